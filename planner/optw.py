@@ -31,6 +31,24 @@ from planner.problem import Instance
 SOLOMON_DECIMALS = 1
 CORDEAU_DECIMALS = 2
 
+#: The OPTW data kept in this repository: the instance folders, ``bks.csv``, ``bks_team.csv``,
+#: ``optimal_routes_solomon100.csv`` and the README that says where they come from. Found
+#: relative to the checkout, so tests and ``skylight bench optw`` never read outside it.
+BENCHMARK_DIR = Path(__file__).resolve().parents[1] / "benchmarks" / "optw"
+
+#: Instances whose runs chose the routing solver's defaults (``RoutingParams``), from the git
+#: history of ``planner/solvers/routing.py``: the fresh-restart seeding was measured "on
+#: pr02-pr10 and the same on Solomon" (commit 504fed5), the alternating restarts on rc105
+#: (6bee0b9), compaction, scattered removal and the acceptance bound left off for "no gain on
+#: the pr sample" (2674b3c, f74d862), the OR-Tools share on pr02, pr05 and rc105 (6a2aaa3).
+#: The history does not list which Solomon instances were run, so all 29 count as tuning.
+#: Gaps on these are in-sample; ``skylight bench optw`` reports the rest apart, as held out.
+TUNING_INSTANCES: frozenset[str] = frozenset(
+    [f"pr{i:02d}" for i in range(2, 11)]
+    + [f"c1{i:02d}" for i in range(1, 10)]
+    + [f"r1{i:02d}" for i in range(1, 13)]
+    + [f"rc1{i:02d}" for i in range(1, 9)])
+
 
 @dataclass(frozen=True)
 class BestKnown:
@@ -40,6 +58,26 @@ class BestKnown:
     customers: int
     best_known_score: float
     proven_optimal: bool
+
+
+def benchmark_dir() -> Path:
+    """The repository's OPTW folder (:data:`BENCHMARK_DIR`), checked to be there.
+
+    Raises
+    ------
+    FileNotFoundError
+        When the checkout has no ``benchmarks/optw/bks.csv`` (an installed wheel, not a
+        checkout: pass the folder explicitly).
+    """
+    if not (BENCHMARK_DIR / "bks.csv").is_file():
+        raise FileNotFoundError(f"{BENCHMARK_DIR}: no OPTW benchmark data (bks.csv) here; it is "
+                                "part of the repository checkout (benchmarks/optw/)")
+    return BENCHMARK_DIR
+
+
+def used_for_tuning(name: str) -> bool:
+    """Whether instance ``name`` (a file stem such as ``pr03``) tuned routing's defaults."""
+    return Path(name).stem in TUNING_INSTANCES
 
 
 def distance_decimals_for(name: str) -> int:

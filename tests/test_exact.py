@@ -7,10 +7,9 @@ import time
 
 import numpy as np
 import pytest
-from test_feasibility import build_instance
+from helpers import brute_force, build_instance, golden_instance
 
-from planner.feasibility import check_plan, schedule
-from planner.scoring import score_route
+from planner.feasibility import check_plan
 from planner.solvers import get_solver, solve_checked
 from planner.solvers.exact import (
     SCORE_UNITS_PER_POINT,
@@ -21,48 +20,6 @@ from planner.solvers.exact import (
 )
 from planner.state import MissionState
 from planner.synthetic import random_instance
-
-
-def golden_instance(**kw):
-    """3 sites on a line (S0 = 0 m start, S1 = 10 m, S2 = 30 m), speed 1 m/s, two divisions of
-    100 s, service 10 s, total distance cap 40 m; relative thresholds 5..40 deg view, <= 15 deg
-    incidence; 2 patches, 0.5 single + 0.5 pair each.
-
-    node 0 (div 0, S1): patch 0 (0, 10)
-    node 1 (div 0, S2): patch 0 (20, 10), patch 1 (0, 10)
-    node 2 (div 1, S1): patch 1 (20, 10)
-    node 3 (div 1, S2): patch 1 (10, 15)
-
-    Pairs: patch 0 n0-n1; patch 1 n1-n3 (10, 5), n2-n3 (10, 5), n1-n2 (20, 0).
-    Feasible routes by distance: [0, 1, 3] = 10 + 20 + 0 = 30 m -> patch 0 pair + patch 1 pair
-    = 2.0, the maximum possible. Every route with nodes 1 and 2 is >= 50 m (too long);
-    [0, 2, 3] = 30 m -> 0.5 + 1.0 = 1.5. So the optimum is 2.0, uniquely by [0, 1, 3].
-    With a per-division cap of 25 m, node 1 (>= 30 m in division 0) is out and the optimum is
-    [0, 2, 3] = 1.5 (division 0: 10 m, division 1: 20 m).
-    """
-    kw.setdefault("max_total_distance_m", 40.0)
-    return build_instance([0.0, 10.0, 30.0], [
-        (0, 1, 10.0, [(0, 0, 10)]),
-        (0, 2, 10.0, [(0, 20, 10), (1, 0, 10)]),
-        (1, 1, 10.0, [(1, 20, 10)]),
-        (1, 2, 10.0, [(1, 10, 15)]),
-    ], n_patches=2, **kw)
-
-
-def brute_force(instance, state=None):
-    """Best score over every feasible time-ordered route (depth-first over appends)."""
-    best = [score_route(instance, [], state).total, []]
-
-    def extend(route):
-        value = score_route(instance, route, state).total
-        if value > best[0] + 1e-12:
-            best[:] = [value, list(route)]
-        for n in range(instance.n_nodes):
-            if n not in route and schedule(instance, [*route, n], state) is not None:
-                extend([*route, n])
-
-    extend([])
-    return best[0], best[1]
 
 
 def test_golden_optimum():

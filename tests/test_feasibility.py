@@ -6,6 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from helpers import build_instance
 
 from planner.feasibility import (
     TOLERANCE,
@@ -16,69 +17,8 @@ from planner.feasibility import (
     schedule,
 )
 from planner.plan import Plan, Visit
-from planner.problem import Instance
 from planner.state import MissionState
 from planner.synthetic import random_instance
-
-
-def build_instance(site_x_m, nodes, *, n_patches, division_length_s=100.0, n_divisions=2,
-                   speed_m_per_s=1.0, rel_min_deg=(5.0, 0.0), rel_max_deg=(40.0, 15.0),
-                   max_total_distance_m=float("inf"),
-                   max_distance_per_division_m=float("inf"), end_site=-1,
-                   end_by_s=float("inf"), score_single=0.5, score_stereo=0.5) -> Instance:
-    """A hand-made instance: sites on a line at ``site_x_m``; ``nodes`` is a list of
-    ``(division, site, service_s, [(patch, view_h_deg, incidence_deg), ...])``; windows are
-    ``[t T, (t + 1) T - service]``; one image per view."""
-    x = np.asarray(site_x_m, dtype=float)
-    n_sites = x.size
-    dist = np.abs(x[:, None] - x[None, :])
-    div, site, service, ptr, vpatch, vrat = [], [], [], [0], [], []
-    for d, s, serv, views in nodes:
-        div.append(d)
-        site.append(s)
-        service.append(serv)
-        for k, h, inc in views:
-            vpatch.append(k)
-            vrat.append([h, inc])
-        ptr.append(len(vpatch))
-    div_a = np.array(div, dtype=np.int64)
-    service_a = np.array(service, dtype=float)
-    vrat_a = np.array(vrat, dtype=np.int32).reshape(-1, 2)
-    vpatch_a = np.array(vpatch, dtype=np.int64)
-    rel_min, rel_max = np.array(rel_min_deg), np.array(rel_max_deg)
-    single = np.full(n_patches, score_single)
-    stereo = np.full(n_patches, score_stereo)
-    best = np.zeros(n_patches)
-    for k in range(n_patches):
-        r = vrat_a[vpatch_a == k]
-        if len(r):
-            best[k] = single[k]
-            dd = np.abs(r[:, None, :] - r[None, :, :])
-            ok = np.all((dd >= rel_min) & (dd <= rel_max), axis=-1)
-            np.fill_diagonal(ok, False)
-            best[k] += stereo[k] if ok.any() else 0.0
-    n_views = vpatch_a.size
-    return Instance(
-        name="hand", mission_start_utc="2025-01-01T00:00:00Z",
-        division_length_s=division_length_s, n_divisions=n_divisions,
-        division_sun_up=np.ones(n_divisions, dtype=bool),
-        site_names=tuple(f"S{i}" for i in range(n_sites)),
-        site_xyz_m=np.column_stack([x, np.zeros(n_sites), np.zeros(n_sites)]),
-        distance_m=dist, start_site=0, speed_m_per_s=speed_m_per_s,
-        max_total_distance_m=max_total_distance_m,
-        max_distance_per_division_m=max_distance_per_division_m,
-        node_division=div_a, node_site=np.array(site, dtype=np.int64),
-        node_open_s=div_a * division_length_s,
-        node_close_s=(div_a + 1) * division_length_s - service_a, node_service_s=service_a,
-        node_image_ptr=np.array(ptr, dtype=np.int64),
-        image_pan_deg=np.zeros(n_views), image_tilt_deg=np.zeros(n_views),
-        node_view_ptr=np.array(ptr, dtype=np.int64), view_patch=vpatch_a,
-        view_ratings_deg=vrat_a, view_image=np.arange(n_views, dtype=np.int64),
-        n_patches=n_patches, patch_label=np.zeros(n_patches, dtype=np.int64),
-        patch_label_names=("wall",), score_single=single, score_stereo=stereo,
-        best_score=best, rating_names=("view_h_deg", "incidence_deg"),
-        abs_min_deg=np.array([-90.0, 0.0]), abs_max_deg=np.array([90.0, 90.0]),
-        rel_min_deg=rel_min, rel_max_deg=rel_max, end_site=end_site, end_by_s=end_by_s)
 
 
 @pytest.fixture

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_exact import golden_instance
 
 from planner.feasibility import check_plan, schedule
 from planner.scoring import RouteScorer, score_route
@@ -13,7 +12,7 @@ from planner.state import MissionState
 from planner.synthetic import random_instance
 
 
-def test_golden_greedy_route():
+def test_golden_greedy_route(hand_instance):
     """Literal rule (waiting free) on golden_instance: from S0, n0 (0.5 / 20 s) ties n1
     (1.0 / 40 s) and wins on the earlier start; then n2 (0.5 / 10 s) beats n1 (1.0 / 30 s);
     then n3 pairs patch 1 (0.5 / 30 s); n1 no longer fits the 40 m cap. Value 1.5, below the
@@ -21,7 +20,7 @@ def test_golden_greedy_route():
     from planner.solvers.greedy import GreedyParams, GreedySolver
 
     plan, score = solve_checked(GreedySolver(GreedyParams(charge_waiting=False)),
-                                golden_instance())
+                                hand_instance)
     assert plan.nodes == [0, 2, 3]
     assert score.total == pytest.approx(1.5)
 

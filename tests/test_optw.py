@@ -5,12 +5,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import OPTW
 
 from planner.feasibility import check_plan, schedule
 from planner.optw import read_bks, read_optw, truncated_distances
 from planner.scoring import score_route
 
-OPTW = Path("/work/shared/benchmarks/optw")
 ROUTES = list(csv.DictReader((OPTW / "optimal_routes_solomon100.csv").open()))
 
 
@@ -135,3 +135,70 @@ def test_bench_optw_bad_input_is_one_line(capsys, argv, message):
     assert main(["bench", "optw", *argv, "--no-pyvrp"]) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
+
+
+def test_data_is_inside_the_checkout():
+    """The OPTW folder the tests and the command use is the repository's, with its provenance."""
+    from planner.optw import BENCHMARK_DIR, benchmark_dir
+
+    root = Path(__file__).resolve().parents[1]
+    assert benchmark_dir() == BENCHMARK_DIR == root / "benchmarks" / "optw"
+    for name in ("README.md", "bks.csv", "bks_team.csv", "optimal_routes_solomon100.csv"):
+        assert (OPTW / name).is_file(), name
+    counts = {d: len(list((OPTW / d).glob("*.txt")))
+              for d in ("solomon_100", "cordeau_pr01_10", "solomon_100_first50")}
+    assert counts == {"solomon_100": 29, "cordeau_pr01_10": 10, "solomon_100_first50": 29}
+
+
+def test_tuning_instances_name_files_and_leave_some_out():
+    """Every instance that tuned routing exists here; pr01 and the 50-customer set are held out."""
+    from planner.optw import TUNING_INSTANCES, used_for_tuning
+
+    stems = {p.stem for p in OPTW.rglob("*.txt")}
+    assert TUNING_INSTANCES <= stems
+    assert {p.stem for p in (OPTW / "solomon_100").glob("*.txt")} <= TUNING_INSTANCES
+    assert not used_for_tuning("pr01") and used_for_tuning("pr02") and used_for_tuning("rc105")
+    assert not any(used_for_tuning(p.stem) for p in (OPTW / "solomon_100_first50").glob("*"))
+
+
+def test_bench_optw_defaults_to_the_repository_data_and_splits_held_out(capsys):
+    """Without DIR the command reads benchmarks/optw; tuned-on and held-out gaps come apart."""
+    import json
+
+    from services.cli import main
+
+    code = main(["bench", "optw", "--instances", "pr01,pr02", "--time-limit", "0.3", "--json",
+                 "--no-pyvrp", "--seed", "1"])
+    assert code == 0
+    out = json.loads(capsys.readouterr().out)
+    rows = {r["instance"]: r for r in out["instances"]}
+    assert rows["pr01"]["used_for_tuning"] is False and rows["pr02"]["used_for_tuning"] is True
+    split = out["by_tuning"]
+    assert split["held_out"]["instances"] == ["pr01"]
+    assert split["tuned_on"]["instances"] == ["pr02"]
+    for group, name in (("held_out", "pr01"), ("tuned_on", "pr02")):
+        got = split[group]["by_solver"]["routing"]
+        assert got["n"] == 1
+        assert got["mean_gap_pct"] == pytest.approx(rows[name]["routing"]["gap_pct"])
+
+
+def test_bench_optw_help_names_the_in_repository_path(capsys):
+    """`skylight bench optw --help` points at benchmarks/optw, never outside the checkout."""
+    from services.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["bench", "optw", "--help"])
+    text = capsys.readouterr().out
+    assert "benchmarks/optw" in text and "shared" not in text
+
+
+def test_missing_pyvrp_is_one_clear_message(monkeypatch):
+    """Without PyVRP the peer raises a UserError naming the package and --no-pyvrp."""
+    import sys
+
+    from services.errors import UserError
+    from services.optw_peer import require_pyvrp
+
+    monkeypatch.setitem(sys.modules, "pyvrp", None)  # import pyvrp now raises ImportError
+    with pytest.raises(UserError, match=r"pyvrp==0\.14.*--no-pyvrp"):
+        require_pyvrp()

@@ -1,19 +1,18 @@
 """The OR-Tools + ILS routing solver: checked plans, determinism, state, optimality on tiny cases."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import OPTW, brute_force
 
-from planner.feasibility import check_plan, schedule
+from planner.feasibility import check_plan
 from planner.optw import read_optw
-from planner.scoring import RouteScorer, score_route
+from planner.scoring import score_route
 from planner.solvers import get_solver, solve_checked
 from planner.solvers.routing import RoutingParams, RoutingSolver
 from planner.state import MissionState
 from planner.synthetic import random_instance
 
-OPTW = Path("/work/shared/benchmarks/optw")
 #: Stops every stage by counts, so results do not depend on machine load.
 COUNTED = RoutingParams(ortools_solution_limit=30, ils_iterations=40)
 
@@ -24,28 +23,6 @@ def _hard(seed: int, **kw):
                 max_total_distance_m=160.0, max_distance_per_division_m=90.0)
     args.update(kw)
     return random_instance(seed, **args)
-
-
-def _brute_force(inst, state=None) -> float:
-    """The best value over every feasible route, by depth-first enumeration."""
-    visited = state.visited_nodes if state is not None else frozenset()
-    nodes = [n for n in range(inst.n_nodes) if n not in visited]
-    best = 0.0
-
-    def dfs(route, scorer):
-        nonlocal best
-        best = max(best, scorer.total)
-        for n in nodes:
-            if n in scorer:
-                continue
-            if schedule(inst, route + [n], state) is None:
-                continue  # every extension of an infeasible prefix is infeasible too
-            scorer.add(n)
-            dfs(route + [n], scorer)
-            scorer.remove(n)
-
-    dfs([], RouteScorer(inst, state))
-    return best
 
 
 def test_registry_finds_the_routing_solver():
@@ -67,7 +44,7 @@ def test_reaches_the_brute_force_optimum_on_tiny_instances(seed):
     """On tiny instances the solver finds the best value that any feasible route has."""
     inst = _hard(seed, n_sites=4, n_divisions=2, n_patches=8)
     plan = RoutingSolver(COUNTED).solve(inst, time_limit_s=2.0, seed=0)
-    assert score_route(inst, plan.nodes).total == pytest.approx(_brute_force(inst))
+    assert score_route(inst, plan.nodes).total == pytest.approx(brute_force(inst)[0])
 
 
 def test_same_seed_same_plan():
@@ -96,7 +73,7 @@ def test_respects_the_state():
 
     assert route_distance_m(inst, plan.nodes, state) <= 50.0 + 1e-6
     assert score_route(inst, plan.nodes, state).total == pytest.approx(
-        _brute_force(inst, state))
+        brute_force(inst, state)[0])
 
 
 def test_no_room_left_gives_an_empty_checked_plan():

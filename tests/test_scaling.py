@@ -1,15 +1,13 @@
 """Integer tick scaling: round trips, rounding directions, exactness on benchmark distances."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import OPTW
 
 from planner.optw import read_optw
 from planner.scaling import UNBOUNDED_TICKS, TickScale, scale_for, to_ticks
 from planner.synthetic import random_instance
-
-OPTW = Path("/work/shared/benchmarks/optw")
 
 
 def test_round_trip_of_tick_multiples_is_exact():

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_feasibility import build_instance
 
 from planner.plan import Plan, Visit
 from planner.scoring import (
@@ -22,7 +21,7 @@ from planner.synthetic import random_instance
 
 
 @pytest.fixture
-def hand():
+def hand(build_instance):
     """Three patches; relative thresholds: view 5..40 deg apart, incidence <= 15 deg apart.
 
     node 0: patch 0 at (0, 10), patch 1 at (0, 10)

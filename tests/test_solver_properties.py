@@ -180,10 +180,8 @@ def tiny_instance_and_state(draw):
 
 @PROPERTY
 @given(case=tiny_instance_and_state())
-def test_exact_equals_brute_force(case):
+def test_exact_equals_brute_force(brute_force, case):
     """exact's value is the brute-force optimum over every feasible time-ordered route."""
-    from test_exact import brute_force
-
     inst, state = case
     plan, score = solve_checked("exact", inst, state=state, time_limit_s=10.0)
     assert plan.info["optimal"]

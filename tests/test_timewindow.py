@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_exact import golden_instance
 
 from planner.feasibility import check_plan, route_distance_m
 from planner.solvers import get_solver, solve_checked
@@ -20,25 +19,25 @@ from planner.state import MissionState
 from planner.synthetic import random_instance
 
 
-def test_step1_node_values_by_hand():
+def test_step1_node_values_by_hand(hand_instance):
     """golden_instance: patch 0 is available in division 0 only (100 s), patch 1 in both
     (200 s); both can still earn 1.0. Values: n0 = 1/100, n1 = 1/100 + 1/200, n2 = n3 = 1/200."""
-    np.testing.assert_allclose(node_values(golden_instance()), [0.01, 0.015, 0.005, 0.005])
+    np.testing.assert_allclose(node_values(hand_instance), [0.01, 0.015, 0.005, 0.005])
 
 
-def test_step1_state_lowers_potential():
+def test_step1_state_lowers_potential(hand_instance):
     """A patch the state already covers with a pair has no potential left."""
-    inst = golden_instance()
+    inst = hand_instance
     state = MissionState(views_patch=np.array([0, 0]),
                          views_ratings_deg=np.array([[0, 10], [20, 10]], dtype=np.int32))
     np.testing.assert_allclose(node_values(inst, state), [0.0, 0.005, 0.005, 0.005])
 
 
-def test_golden_walk_through():
+def test_golden_walk_through(hand_instance):
     """Step 2 takes n1 (top of division 0) then n3 (n2 ties on value, wins on index, but
     [1, 2] is 50 m > 40 m); step 3 inserts n0 in division 0 (it pairs patch 0) at the front
     (10 + 20 m) rather than after n1 (70 m): [0, 1, 3] = 2.0, the optimum."""
-    inst = golden_instance()
+    inst = hand_instance
     search = _Search(inst, None, Reporter(None, 10.0))
     search.initial_trajectory(node_values(inst))
     assert search.route == [1, 3]

@@ -1,15 +1,16 @@
-"""`skylight bench optw DIR`: the routing solver (and PyVRP as a peer) on OPTW benchmark files.
+"""`skylight bench optw [DIR]`: the routing solver (and PyVRP as a peer) on OPTW benchmark files.
 
 Per instance: our score (re-scored by ``planner.scoring`` and checked by
 ``planner.feasibility``), the best-known score, the gap in percent, the time; then the mean gap
-per set (the folder a file is in). PyVRP runs in the same process, one instance after the
-other, with the same time limit, and its route is re-scored by our evaluator.
+per set (the folder a file is in), and the same figures apart for the instances that tuned
+routing's defaults (``planner.optw.TUNING_INSTANCES``: in-sample) and for the rest (held out).
+PyVRP runs in the same process, one instance after the other, with the same time limit, and
+its route is re-scored by our evaluator. DIR defaults to the repository's ``benchmarks/optw``.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import math
 import statistics
@@ -20,14 +21,12 @@ from pathlib import Path
 
 from services.errors import UserError
 
-_PEER = Path(__file__).resolve().parents[2] / "benchmarks" / "optw_pyvrp.py"
-
 
 def register_bench(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("optw", help="OPTW benchmark: routing solver vs best-known (and PyVRP)")
-    p.add_argument("dir", metavar="DIR", type=Path,
-                   help="a folder of OPTW files (searched recursively), e.g. "
-                        "/work/shared/benchmarks/optw or one set inside it")
+    p.add_argument("dir", metavar="DIR", type=Path, nargs="?", default=None,
+                   help="a folder of OPTW files (searched recursively), e.g. one set inside "
+                        "benchmarks/optw (default: the repository's benchmarks/optw, all sets)")
     p.add_argument("--time-limit", type=float, default=10.0, metavar="S",
                    help="seconds per instance and solver (default 10)")
     p.add_argument("--instances", default="",
@@ -48,19 +47,10 @@ def _find_bks(directory: Path) -> Path | None:
 
 
 def _load_peer():
-    if not _PEER.is_file():
-        raise UserError(f"PyVRP peer {_PEER} is missing; use --no-pyvrp")
-    try:
-        import pyvrp  # noqa: F401
-    except ImportError:
-        raise UserError("PyVRP is not installed (pip install 'pyvrp==0.14.*'); "
-                        "use --no-pyvrp") from None
-    spec = importlib.util.spec_from_file_location("optw_pyvrp", _PEER)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up while it executes
-    spec.loader.exec_module(module)
-    return module
+    from services import optw_peer
+
+    optw_peer.require_pyvrp()
+    return optw_peer
 
 
 def _gap(score: float, best: float | None) -> float | None:
@@ -71,13 +61,19 @@ def _gap(score: float, best: float | None) -> float | None:
 
 def run(args: argparse.Namespace) -> int:
     from planner.feasibility import check_plan
-    from planner.optw import read_bks, read_optw
+    from planner.optw import benchmark_dir, read_bks, read_optw, used_for_tuning
     from planner.scoring import score_route
     from planner.solvers.routing import RoutingSolver
 
     if not args.time_limit > 0:
         raise UserError(f"--time-limit must be > 0 seconds, got {args.time_limit}")
-    directory: Path = args.dir
+    if args.dir is None:
+        try:
+            directory = benchmark_dir()
+        except FileNotFoundError as exc:
+            raise UserError(f"{exc}; pass DIR") from None
+    else:
+        directory = args.dir
     if not directory.is_dir():
         raise UserError(f"{directory}: not a folder of OPTW benchmark files")
     files = sorted(p for p in directory.rglob("*.txt") if p.name.lower() != "readme.txt")
@@ -110,6 +106,7 @@ def run(args: argparse.Namespace) -> int:
         problems = check_plan(inst, plan)
         score = score_route(inst, plan.nodes).total if not problems else 0.0
         row = {"set": path.parent.name, "instance": path.stem, "best_known": best,
+               "used_for_tuning": used_for_tuning(path.stem),
                "routing": {"score": score, "gap_pct": _gap(score, best), "time_s": t_routing,
                            "checked": not problems, "visits": len(plan.visits)}}
         if peer:
@@ -122,19 +119,32 @@ def run(args: argparse.Namespace) -> int:
         rows.append(row)
         if not args.json:
             print(_format_row(row, peer is not None), flush=True)
-    summary = _summary(rows, ["routing"] + (["pyvrp"] if peer else []))
+    solvers = ["routing"] + (["pyvrp"] if peer else [])
+    summary = _summary(rows, solvers)
+    split = _tuning_split(rows, solvers)
     if args.json:
         json.dump({"time_limit_s": args.time_limit, "seed": args.seed, "instances": rows,
-                   "mean_gap_pct_by_set": summary}, sys.stdout, indent=2)
+                   "mean_gap_pct_by_set": summary, "by_tuning": split}, sys.stdout, indent=2)
         print()
     else:
         print()
         for set_name, per in summary.items():
-            cells = "  ".join(f"{s}: mean gap {v['mean_gap_pct']:.2f}% "
-                              f"(median {v['median_gap_pct']:.2f}%, n={v['n']})"
-                              for s, v in per.items())
-            print(f"{set_name:<20} {cells}")
+            print(f"{set_name:<20} {_cells(per)}")
+        print()
+        labels = {"tuned_on": "tuned on (in-sample)", "held_out": "held out"}
+        for group, g in split.items():
+            cells = _cells(g["by_solver"]) or "no best-known scores"
+            print(f"{labels[group]:<20} {cells}  [{g['n_instances']} instances, "
+                  f"{g['n_without_best_known']} without a best-known score]")
+            if "routing_over_pyvrp" in g:
+                print(f"{'':<20} routing / pyvrp score: mean {g['routing_over_pyvrp']:.4f} "
+                      f"over all {g['n_instances']}")
     return 0
+
+
+def _cells(per: dict) -> str:
+    return "  ".join(f"{s}: mean gap {v['mean_gap_pct']:.2f}% "
+                     f"(median {v['median_gap_pct']:.2f}%, n={v['n']})" for s, v in per.items())
 
 
 def _fmt(x: float | None, spec: str) -> str:
@@ -155,16 +165,42 @@ def _format_row(row: dict, with_peer: bool) -> str:
     return s
 
 
+def _gap_stats(rows: list[dict], solvers: list[str]) -> dict:
+    per = {}
+    for s in solvers:
+        gaps = [r[s]["gap_pct"] for r in rows if r[s]["gap_pct"] is not None]
+        if gaps:
+            per[s] = {"mean_gap_pct": statistics.fmean(gaps),
+                      "median_gap_pct": statistics.median(gaps), "n": len(gaps)}
+    return per
+
+
+def _tuning_split(rows: list[dict], solvers: list[str]) -> dict:
+    """Gaps apart for the instances that tuned routing's defaults and for the held-out rest.
+
+    Held-out instances without a best-known score (``solomon_100_first50``) still get a figure
+    when PyVRP ran: the mean ratio of routing's score to PyVRP's, both re-scored by us.
+    """
+    out: dict = {}
+    for group, tuned in (("tuned_on", True), ("held_out", False)):
+        members = [r for r in rows if r["used_for_tuning"] == tuned]
+        if not members:
+            continue
+        g: dict = {"instances": [r["instance"] for r in members], "n_instances": len(members),
+                   "n_without_best_known": sum(r["best_known"] is None for r in members),
+                   "by_solver": _gap_stats(members, solvers)}
+        ratios = [r["routing"]["score"] / r["pyvrp"]["score"] for r in members
+                  if "pyvrp" in r and r["pyvrp"]["score"] > 0]
+        if "pyvrp" in solvers and len(ratios) == len(members):
+            g["routing_over_pyvrp"] = statistics.fmean(ratios)
+        out[group] = g
+    return out
+
+
 def _summary(rows: list[dict], solvers: list[str]) -> dict:
     out: dict = {}
     for set_name in sorted({r["set"] for r in rows}):
-        per = {}
-        for s in solvers:
-            gaps = [r[s]["gap_pct"] for r in rows
-                    if r["set"] == set_name and r[s]["gap_pct"] is not None]
-            if gaps:
-                per[s] = {"mean_gap_pct": statistics.fmean(gaps),
-                          "median_gap_pct": statistics.median(gaps), "n": len(gaps)}
+        per = _gap_stats([r for r in rows if r["set"] == set_name], solvers)
         if per:
             out[set_name] = per
     return out

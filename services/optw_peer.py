@@ -10,6 +10,10 @@ route's length (travel time equals distance and the route ends by ``Tmax``): a u
 PyVRP's answer is not trusted: the route is re-timed by ``planner.feasibility.schedule`` and
 re-scored by ``planner.scoring.score_route`` (:func:`solve_pyvrp` returns ``None`` for the
 plan when our evaluator rejects it).
+
+PyVRP is a dev extra (``pip install -e '.[dev]'``), imported only when a model is built:
+:func:`require_pyvrp` raises :class:`~services.errors.UserError` with the install line when it
+is absent, so ``skylight bench optw`` says so in one line (or runs with ``--no-pyvrp``).
 """
 
 from __future__ import annotations
@@ -24,6 +28,10 @@ from planner.plan import Plan
 from planner.problem import Instance
 from planner.scaling import scale_for
 from planner.scoring import score_route
+from services.errors import UserError
+
+#: What to install for the peer column (the dev extra pins the same minor version).
+PYVRP_REQUIREMENT = "pyvrp==0.14.*"
 
 
 @dataclass(frozen=True)
@@ -37,8 +45,25 @@ class PyVRPResult:
     solve_time_s: float
 
 
+def require_pyvrp() -> None:
+    """Check that PyVRP can be imported.
+
+    Raises
+    ------
+    UserError
+        Naming the package to install and ``--no-pyvrp``, when PyVRP is not installed.
+    """
+    try:
+        import pyvrp  # noqa: F401
+    except ImportError:
+        raise UserError(f"PyVRP is not installed (pip install '{PYVRP_REQUIREMENT}', or the dev "
+                        "extra: pip install -e '.[dev]'); use --no-pyvrp to skip the peer "
+                        "column") from None
+
+
 def build_model(instance: Instance):
     """The PyVRP ``Model`` of an OPTW ``instance`` (end site = start site, speed 1)."""
+    require_pyvrp()
     from pyvrp import Model
 
     if instance.end_site != instance.start_site or instance.n_divisions != 1:
