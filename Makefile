@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-all lint bench clean
+.PHONY: demo test test-all test-timed lint bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -18,8 +18,13 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -n 2
 
+# everything but the wall-clock assertions (those need a quiet machine: test-timed)
 test-all: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2 -m ''
+	$(BIN)/python -m pytest -q -n 2 -m 'not timed'
+
+# the tests that assert wall-clock time, one at a time, printing their figures
+test-timed: $(STAMP)
+	$(BIN)/python -m pytest -q -s -p no:xdist -m timed
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -65,3 +65,19 @@ def brute_force() -> Callable[[Instance, MissionState | None], tuple[float, list
     """The oracle: ``brute_force(instance, state=None) -> (best value, a best route)``."""
     return helpers.brute_force
 
+
+
+@pytest.fixture
+def speed_target(request) -> Callable[[bool, str], None]:
+    """``speed_target(met, what)``: asserts ``met`` in a test marked ``timed`` (run by
+    ``make test-timed`` on a quiet machine); elsewhere only prints a missed target, so a loaded
+    machine cannot fail the default suite on wall time."""
+    timed = request.node.get_closest_marker("timed") is not None
+
+    def check(met: bool, what: str) -> None:
+        if timed:
+            assert met, what
+        elif not met:
+            print(f"speed target missed (asserted only under -m timed): {what}")
+
+    return check

@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from planner.feasibility import check_plan, schedule
 from planner.optw import BENCHMARK_DIR
@@ -143,3 +144,10 @@ def brute_force(instance: Instance, state: MissionState | None = None) -> tuple[
     plan = schedule(instance, best[1], state)
     assert plan is not None and check_plan(instance, plan, state) == [], "oracle's own route"
     return float(best[0]), best[1]
+
+
+#: Runs a test twice: the default run checks what it checks and prints its figures; the
+#: ``timed`` variant (``-m timed``) also asserts the speed targets it hands to the
+#: ``speed_target`` fixture. The parameter's value is only the variant's name.
+with_timed_variant = pytest.mark.parametrize(
+    "timing", ["untimed", pytest.param("timed", marks=pytest.mark.timed)])

@@ -90,24 +90,40 @@ def test_end_site_deadline():
     assert plan.visits[-1].depart_s + inst.distance_m[inst.node_site[plan.nodes[-1]], 0] <= 150.0
 
 
-def test_size_guard_refuses_quickly():
+def test_size_guard_refuses_before_solving():
     """A big instance raises ValueError naming the size and 'routing', without solving."""
     inst = random_instance(0, n_sites=30, n_divisions=12, n_patches=50, view_prob=0.3)
-    t0 = time.perf_counter()
     with pytest.raises(ValueError, match="too large.*routing"):
         get_solver("exact").solve(inst, time_limit_s=60.0)
-    assert time.perf_counter() - t0 < 5.0
     with pytest.raises(ValueError, match="pair variables"):
         build_model(random_instance(1), params=ExactParams(max_pair_vars=3))
+
+
+@pytest.mark.timed
+def test_size_guard_refuses_quickly():
+    """The size guard answers in well under 5 s although the time limit is 60 s."""
+    inst = random_instance(0, n_sites=30, n_divisions=12, n_patches=50, view_prob=0.3)
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match="too large"):
+        get_solver("exact").solve(inst, time_limit_s=60.0)
+    assert time.perf_counter() - t0 < 5.0
+
+
+@pytest.mark.timed
+def test_time_limit_is_kept():
+    """A 0.5 s limit on a mid-size instance returns within 5 s (model building included)."""
+    inst = random_instance(3, n_sites=8, n_divisions=4, n_patches=25, view_prob=0.4,
+                           max_total_distance_m=400.0)
+    t0 = time.perf_counter()
+    solve_checked("exact", inst, time_limit_s=0.5)
+    assert time.perf_counter() - t0 < 5.0
 
 
 def test_time_limit_returns_best_with_bound():
     """At a short time limit a mid-size instance still yields a valid plan with a bound."""
     inst = random_instance(3, n_sites=8, n_divisions=4, n_patches=25, view_prob=0.4,
                            max_total_distance_m=400.0)
-    t0 = time.perf_counter()
     plan, score = solve_checked("exact", inst, time_limit_s=0.5)
-    assert time.perf_counter() - t0 < 5.0
     ub = plan.info["upper_bound"]
     assert ub is None or ub >= score.total - 1e-9
     if plan.info["optimal"]:

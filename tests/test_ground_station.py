@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from helpers import with_timed_variant
 
 from ground import paths
 from ground.readback import by_entity, read_rows
@@ -169,15 +170,18 @@ def test_send_command_waits_for_the_schedulers_answer(router, verdict):
     assert out.by == "scheduler-r1"
 
 
-def test_send_command_times_out_without_a_scheduler(router):
-    """Nobody listening: no acknowledgment, and the outcome says nobody subscribes."""
+@with_timed_variant
+def test_send_command_times_out_without_a_scheduler(router, speed_target, timing):
+    """Nobody listening: no acknowledgment, and the outcome says nobody subscribes (and it gave
+    up near its 1 s timeout: asserted under -m timed)."""
     ep, _ = router
     t0 = time.monotonic()
     out = send_command(BusSettings(mode="client", connect=(ep,)), "r9", "replan",
                        ground_id="ground", timeout_s=1.0)
     assert not out.acknowledged and not out.refused
     assert "nobody subscribes" in out.text and out.by == ""
-    assert time.monotonic() - t0 < 6.0  # gave up near its 1 s timeout, not hung
+    waited_s = time.monotonic() - t0
+    speed_target(waited_s < 6.0, f"gave up after {waited_s:.2f} s, timeout 1 s")
 
 
 def test_cmd_cli_exit_codes(router):

@@ -114,6 +114,7 @@ def test_errors_are_user_errors(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.timed
 @pytest.mark.parametrize("name", ["lacus_mortis.toml", "tranquillitatis.toml"])
 def test_reference_prepares_fast(tmp_path, name):
     """The reference scenario prepares cold in under 5 s and from cache in under 0.5 s."""

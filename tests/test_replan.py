@@ -91,6 +91,21 @@ def test_rejected_image_regains_value():
         inst, residual.nodes, done).total
 
 
+def test_repairs_of_a_mid_size_instance_are_checked():
+    """Repairs from a situation after each visit (on time, late by 300 s or 600 s) of a
+    mid-size instance all pass the checker and keep no node already flown."""
+    inst = random_instance(7, n_sites=30, n_divisions=12, n_patches=200)
+    st = _start(inst)
+    plan = repair(inst, Plan(visits=()), st, params=RepairParams(time_budget_s=2.0))
+    assert len(plan.visits) >= 5
+    for i, v in enumerate(plan.visits):
+        now = replace(advance_past(inst, st, v), t_s=v.depart_s + 300.0 * (i % 3))
+        fixed = repair(inst, plan, now)
+        assert check_plan(inst, fixed, now) == []
+        assert not set(fixed.nodes) & now.visited_nodes
+
+
+@pytest.mark.timed
 def test_repair_latency():
     """Repair of a mid-size instance takes well under 200 ms (p95 over 20 situations)."""
     inst = random_instance(7, n_sites=30, n_divisions=12, n_patches=200)
@@ -107,18 +122,28 @@ def test_repair_latency():
 
 
 def test_reoptimise_not_worse_than_repair():
-    """Re-optimising returns a valid plan worth at least the repaired warm start, within time."""
+    """Re-optimising returns a valid plan worth at least the repaired warm start."""
+    inst = _inst(5)
+    st = _start(inst)
+    warm = repair(inst, Plan(visits=()), st)
+    now = advance_past(inst, st, warm.visits[0])
+    best = reoptimise(inst, now, warm, time_limit_s=1.0, solver="routing")
+    assert check_plan(inst, best, now) == []
+    floor = repair(inst, warm, now)
+    assert score_route(inst, best.nodes, now).total >= score_route(inst, floor.nodes, now).total - 1e-9
+    assert "repair" in best.info["candidates"]
+
+
+@pytest.mark.timed
+def test_reoptimise_keeps_its_time_limit():
+    """A 1 s re-optimisation returns within 2 s."""
     inst = _inst(5)
     st = _start(inst)
     warm = repair(inst, Plan(visits=()), st)
     now = advance_past(inst, st, warm.visits[0])
     t0 = time.perf_counter()
-    best = reoptimise(inst, now, warm, time_limit_s=1.0, solver="routing")
+    reoptimise(inst, now, warm, time_limit_s=1.0, solver="routing")
     assert time.perf_counter() - t0 < 2.0
-    assert check_plan(inst, best, now) == []
-    floor = repair(inst, warm, now)
-    assert score_route(inst, best.nodes, now).total >= score_route(inst, floor.nodes, now).total - 1e-9
-    assert "repair" in best.info["candidates"]
 
 
 def test_reoptimise_survives_a_broken_solver():
@@ -139,6 +164,7 @@ def test_bad_params():
 
 
 @pytest.mark.slow
+@pytest.mark.timed
 def test_reference_scenario_replan_latency():
     """On the reference scenario (Lacus Mortis) repair stays under 200 ms at p95 through a
     simulated mission (half of every visit's views rejected, random delays), every repair is

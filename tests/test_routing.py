@@ -89,9 +89,16 @@ def test_optw_instance_in_a_short_time_limit():
     """A 50-customer OPTW file solved in 1.5 s gives a checked plan that returns to the depot."""
     inst = read_optw(OPTW / "solomon_100_first50" / "50_r101.txt")
     plan, score = solve_checked(RoutingSolver(), inst, time_limit_s=1.5)
-    assert plan.solve_time_s < 1.5 + 2.5  # the limit holds, give or take a loaded machine's lag
     assert score.total > 0
     assert plan.info["additive"] is True
+
+
+@pytest.mark.timed
+def test_time_limit_holds_on_an_optw_instance():
+    """A 1.5 s limit on a 50-customer OPTW file is kept, give or take 0.5 s of wind-down."""
+    inst = read_optw(OPTW / "solomon_100_first50" / "50_r101.txt")
+    plan = RoutingSolver().solve(inst, time_limit_s=1.5)
+    assert plan.solve_time_s < 1.5 + 0.5
 
 
 def test_progress_is_reported():
@@ -147,7 +154,7 @@ def test_stops_early_once_every_value_is_collected():
     assert score_route(inst, plan.nodes).total == pytest.approx(plan.info["upper_bound"])
     # counted, not timed (a loaded machine must not fail this): the search stopped after a
     # handful of iterations, far inside the 5 s limit, instead of running it out
-    assert plan.info["ils_iterations"] < 50 and plan.solve_time_s < 5.0
+    assert plan.info["ils_iterations"] < 50
 
 
 @pytest.mark.parametrize("seed", [11, 12, 13])

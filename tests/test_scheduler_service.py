@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
+from helpers import with_timed_variant
 
 from planner.synthetic import random_instance
 from schemas import messages as m
@@ -98,16 +99,6 @@ class Bus:
         self.session.close()
 
 
-def speed_target(met: bool, what: str) -> None:
-    """A speed target of the issue: checked when ``SKYLIGHT_TIMED=1`` (the benchmark run, on a
-    quiet machine), otherwise only printed, so a loaded CI machine cannot fail the suite on
-    wall time; what the test asserts besides (nothing lost, same coverage) always holds."""
-    if os.environ.get("SKYLIGHT_TIMED") == "1":
-        assert met, what
-    elif not met:
-        print(f"speed target missed (not asserted without SKYLIGHT_TIMED=1): {what}")
-
-
 def wait_for(fn, timeout_s, what, proc=None):
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout_s:
@@ -168,9 +159,11 @@ def test_sigint_exits_cleanly(bus, tmp_path):
     assert "Traceback" not in s.tail()
 
 
-def test_sigkill_recovery(bus, tmp_path, inst):
-    """After SIGKILL a restarted scheduler serves a plan within 2 s of being up, publishes the
-    same coverage, loses no journal row, and still treats re-sent reports as duplicates."""
+@with_timed_variant
+def test_sigkill_recovery(bus, tmp_path, inst, speed_target, timing):
+    """After SIGKILL a restarted scheduler serves a plan (within 2 s of being up: asserted under
+    -m timed), publishes the same coverage, loses no journal row, and still treats re-sent
+    reports as duplicates."""
     journal = tmp_path / "j.sqlite"
     s = Scheduler(journal, bus.endpoint, tmp_path / "log")
     s.start()
@@ -242,9 +235,10 @@ def test_malformed_payloads_answered_with_events(bus, tmp_path):
     assert s.signal(signal.SIGINT) == 0
 
 
-def test_flood_of_image_reports(bus, tmp_path, inst):
+@with_timed_variant
+def test_flood_of_image_reports(bus, tmp_path, inst, speed_target, timing):
     """1,000 image reports sent as fast as possible are all journaled and acknowledged, none
-    dropped, faster than 1,000 per second."""
+    dropped (faster than 1,000 per second: asserted under -m timed)."""
     journal = tmp_path / "j.sqlite"
     s = Scheduler(journal, bus.endpoint, tmp_path / "log")
     s.start()
@@ -406,15 +400,14 @@ class _NoReoptimiser:
 
 
 def test_ack_is_not_held_up_by_a_repair(tmp_path, monkeypatch, inst):
-    """A report is acknowledged while a slow repair runs (the first plan, then one its own
-    rejected image caused), not after it: Ack means journaled, not applied. The bound is half
-    the repair's duration, so an fsync slowed by a loaded disk cannot fail it; the measured
-    delays (a few ms, against the rover's 0.25 s re-send time) are printed with ``-s``."""
+    """A report is acknowledged while a repair runs (the first plan, then one its own rejected
+    image caused), not after it: Ack means journaled, not applied. Each repair is held at a
+    gate until the test has seen the Ack, so the check is about order, not wall time; the
+    measured delays (a few ms, against the rover's 0.25 s re-send time) are printed with ``-s``."""
     from services import scheduler as sched
     from services.journal import Journal
     from services.scheduler_state import CoreSettings, SchedulerCore
 
-    REPAIR_S = 2.0
     monkeypatch.setattr(sched, "_Reoptimiser", _NoReoptimiser)
     settings = sched.SchedulerSettings(journal=tmp_path / "j.sqlite", synthetic_seed=SEED)
     journal = Journal(settings.journal, scenario=inst.name, instance_hash="h")
@@ -422,11 +415,17 @@ def test_ack_is_not_held_up_by_a_repair(tmp_path, monkeypatch, inst):
     core = SchedulerCore(inst, journal, CoreSettings(), clock.now_s, observe_t=clock.observe)
     core.recover()
     real_replan = core.replan
+    started = threading.Semaphore(0)  # one release per repair that has begun
+    gate = threading.Semaphore(0)  # one release per repair the test lets finish
+    in_repair = threading.Event()
 
-    def slow_replan(*a, **kw):
-        time.sleep(REPAIR_S)  # far slower than any real repair: the Ack must not wait for it
+    def gated_replan(*a, **kw):
+        in_repair.set()
+        started.release()
+        gate.acquire(timeout=60)  # held until the test has seen the Ack (or gives up)
+        in_repair.clear()
         return real_replan(*a, **kw)
-    monkeypatch.setattr(core, "replan", slow_replan)
+    monkeypatch.setattr(core, "replan", gated_replan)
     session = _FakeSession()
     svc = sched._Service(settings, session, core, lambda _m: None)
     svc.core_clock = clock
@@ -442,30 +441,34 @@ def test_ack_is_not_held_up_by_a_repair(tmp_path, monkeypatch, inst):
         svc.inbox.put((KEYS.image if model is m.ImageReport else KEYS.state, m.encode(msg)))
         return msg.seq, time.monotonic()
 
-    def ack_delay(s: int, t0: float) -> float:
-        deadline = t0 + 5.0
+    def ack_while_repairing(s: int, t0: float) -> float:
+        """The Ack's delay; it must come while the gated repair is still running."""
+        deadline = t0 + 30.0  # liveness only: on a sane machine it takes milliseconds
         while time.monotonic() < deadline:
             got = [t for t, seqs in session.acks() if s in seqs]
             if got:
+                assert in_repair.is_set(), "the Ack came only after the repair"
                 return got[0] - t0
             time.sleep(0.005)
-        return float("inf")
+        pytest.fail(f"no Ack of report {s} while a repair was running")
 
     state = dict(t_s=0.0, site=inst.site_names[inst.start_site], mode="idle",
                  battery_soc=0.9, odometer_m=0.0)
     try:
         runner.start()
-        time.sleep(0.2)  # the first plan's (slow) repair is under way
-        delays = [ack_delay(*send(m.RoverState, **state))]
+        assert started.acquire(timeout=30), "the first plan's repair did not begin"
+        delays = [ack_while_repairing(*send(m.RoverState, **state))]
+        gate.release()
         while core.current is None:
             time.sleep(0.02)
         node = core.current.plan.visits[0].node
         send(m.ImageReport, **_report(inst, node, 1.0, "img-1", reject_first=True))
-        time.sleep(0.35)  # its repair is under way (min_replan_interval_s + the apply)
-        delays.append(ack_delay(*send(m.RoverState, **{**state, "t_s": 2.0})))
+        assert started.acquire(timeout=30), "the rejected image's repair did not begin"
+        delays.append(ack_while_repairing(*send(m.RoverState, **{**state, "t_s": 2.0})))
     finally:
+        for _ in range(100):
+            gate.release()  # let every held (or later) repair finish so the service can stop
         stop.set()
         runner.join(10)
         journal.close()
     print(f"ack delays while a repair runs: {[round(d, 4) for d in delays]} s")
-    assert max(delays) < 0.5 * REPAIR_S, f"Ack delays {delays} s"
