@@ -102,8 +102,12 @@ def test_one_plan_version_per_published_plan(mission):
 
 @pytest.mark.parametrize("target, kind", [("memory", MemorySink), ("null", NullSink)])
 def test_open_sink_modes(target, kind):
-    """'memory' and 'null' give the in-process sinks."""
-    assert isinstance(open_sink(target), kind)
+    """'memory' and 'null' give the in-process sinks: memory keeps what is logged."""
+    sink = open_sink(target)
+    assert type(sink) is kind
+    sink.log_scalar("value", 1.0)
+    if kind is MemorySink:
+        assert [r.data["value"] for r in sink.of("scalar", "value")] == [1.0]
 
 
 def test_open_sink_rejects_unknown_targets():

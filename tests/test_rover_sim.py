@@ -68,11 +68,20 @@ def test_executes_the_plan_images_every_node_inside_its_window(inst):
 
 
 def test_reports_are_valid_wire_messages(inst):
-    """State and image fields validate as RoverState / ImageReport with a header."""
+    """State and image fields validate as RoverState / ImageReport with a header, and survive
+    the wire (encode, decode) unchanged."""
+    from schemas.messages import decode, encode
+
     _, reports = _run(inst, _route(inst))
+    assert {r.kind for r in reports} == {"state", "image"}
     for i, r in enumerate(reports):
         model = RoverState if r.kind == "state" else ImageReport
-        model(sender="r1", seq=i, **r.fields)
+        msg = model(sender="r1", seq=i, **r.fields)
+        back = decode(r.kind, encode(msg))
+        assert type(back) is model and back == msg
+        assert (back.sender, back.seq) == ("r1", i)
+        for name in ("t_s", "site") if r.kind == "state" else ("image_id",):
+            assert getattr(back, name) == r.fields[name]
 
 
 def test_same_seed_same_reports_and_other_seed_differs(inst):

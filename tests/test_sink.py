@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import inspect
+
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
@@ -31,10 +33,27 @@ def geom() -> SceneGeometry:
     return cylinder_geometry(n_around=8, n_down=2, n_sites=4, n_divisions=4)
 
 
-def test_sinks_satisfy_the_protocol():
-    """Memory and null sinks are TelemetrySinks."""
-    assert isinstance(MemorySink(), TelemetrySink)
-    assert isinstance(NullSink(), TelemetrySink)
+def _protocol_methods() -> dict[str, inspect.Signature]:
+    return {name: inspect.signature(getattr(TelemetrySink, name)) for name in dir(TelemetrySink)
+            if not name.startswith("_") and callable(getattr(TelemetrySink, name))}
+
+
+@pytest.mark.parametrize("sink_type", [MemorySink, NullSink])
+def test_sinks_satisfy_the_protocol(sink_type):
+    """Each sink is a TelemetrySink, and every protocol method takes the protocol's arguments
+    under the same names (or swallows them with ``*args, **kwargs``)."""
+    sink = sink_type()
+    assert isinstance(sink, TelemetrySink)
+    methods = _protocol_methods()
+    assert {"set_time", "log_mesh", "log_points", "log_camera", "close"} <= set(methods)
+    for name, proto in methods.items():
+        impl = inspect.signature(getattr(sink, name)).parameters
+        kinds = {p.kind for p in impl.values()}
+        for param in list(proto.parameters.values())[1:]:  # past self
+            if param.kind is param.KEYWORD_ONLY:
+                assert param.name in impl or param.VAR_KEYWORD in kinds, (name, param.name)
+            else:
+                assert param.name in impl or param.VAR_POSITIONAL in kinds, (name, param.name)
 
 
 def test_memory_sink_stamps_records_with_the_latest_time():
@@ -52,13 +71,23 @@ def test_memory_sink_stamps_records_with_the_latest_time():
     assert s.of("scalar", "b")[0].data["value"] == 1.0
 
 
-def test_null_sink_accepts_everything():
-    """A NullSink takes every call without error."""
-    s = NullSink()
-    s.set_time(mission_s=1.0)
-    s.log_camera("x", np.zeros(3), np.eye(3), fov_h_deg=60, fov_v_deg=40, frustum_m=1)
-    s.log_mesh_colors("x", np.zeros((4, 3), np.uint8))
-    s.close()
+def test_null_sink_accepts_everything_and_keeps_nothing():
+    """A NullSink takes every call the protocol has, returns None and holds no state, where a
+    MemorySink given the same calls records them."""
+    calls = [("set_time", (), {"mission_s": 1.0}),
+             ("log_camera", ("x", np.zeros(3), np.eye(3)),
+              {"fov_h_deg": 60, "fov_v_deg": 40, "frustum_m": 1}),
+             ("log_mesh_colors", ("x", np.zeros((4, 3), np.uint8)), {}),
+             ("log_points", ("p", np.zeros((2, 3))), {}),
+             ("log_scalar", ("s", 1.0), {}),
+             ("log_text", ("t", "hello"), {}),
+             ("flush", (), {}), ("close", (), {})]
+    null, memory = NullSink(), MemorySink()
+    for name, args, kw in calls:
+        assert getattr(null, name)(*args, **kw) is None
+        getattr(memory, name)(*args, **kw)
+    assert vars(null) == {}
+    assert {r.kind for r in memory.records} >= {"camera", "scalar", "text", "points"}
 
 
 def test_patch_mesh_gives_each_patch_four_vertices_and_two_triangles():

@@ -1,26 +1,61 @@
-"""The small scenario variants: each prepares, exact proves its optimum, heuristics stay below."""
-
-from pathlib import Path
+"""The tiny scenario and its small variants: each prepares, exact proves its optimum, routing
+reaches that optimum, and the baselines stay at or below it."""
 
 import pytest
+from helpers import SCENARIOS, TINY
 
+from planner.feasibility import check_plan
+from planner.scoring import score_route
 from planner.solvers import solve_checked
+from planner.solvers.routing import RoutingParams, RoutingSolver
 from services.prepare import prepare
 
-VARIANTS = sorted((Path(__file__).resolve().parents[1] / "scenarios" / "variants").glob("*.toml"))
+VARIANTS = sorted((SCENARIOS / "variants").glob("*.toml"))
+#: Every stage stopped by counts, so the result does not depend on machine load.
+COUNTED = RoutingParams(ortools_solution_limit=30, ils_iterations=40)
 
 
-@pytest.mark.parametrize("path", VARIANTS, ids=[p.stem for p in VARIANTS])
-def test_variant_is_solved_exactly_and_heuristics_do_not_exceed_it(path, tmp_path):
-    """The exact optimum is proven; greedy and timewindow plans pass the checker (inside
-    solve_checked) and score no more than it."""
-    inst = prepare(path, cache_dir=tmp_path).instance
-    best, best_score = solve_checked("exact", inst, time_limit_s=30.0)
-    assert best.info["optimal"], best.info
-    assert 0 < best_score.total <= inst.max_value
-    for name in ("greedy", "timewindow"):
-        _, score = solve_checked(name, inst, time_limit_s=5.0)
-        assert score.total <= best_score.total + 1e-9
+@pytest.fixture(scope="module")
+def solved(tmp_path_factory):
+    """Each scenario's instance and exact's proven optimum, computed once per scenario."""
+    cache = tmp_path_factory.mktemp("variants-cache")
+    out = {}
+
+    def get(path):
+        if path not in out:
+            inst = prepare(path, cache_dir=cache).instance
+            plan, score = solve_checked("exact", inst, time_limit_s=30.0)
+            assert plan.info["optimal"], plan.info
+            assert 0 < score.total <= inst.max_value
+            out[path] = inst, score.total
+        return out[path]
+
+    return get
+
+
+SCENARIO_FILES = [TINY, *VARIANTS]
+IDS = [p.stem for p in SCENARIO_FILES]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("path", SCENARIO_FILES, ids=IDS)
+def test_routing_reaches_the_proven_optimum(solved, path, seed):
+    """Routing's checked plan is worth exactly exact's proven optimum (to 1e-6)."""
+    inst, optimum = solved(path)
+    plan, score = solve_checked(RoutingSolver(COUNTED), inst, time_limit_s=10.0, seed=seed)
+    assert check_plan(inst, plan) == []
+    assert score.total == pytest.approx(score_route(inst, plan.nodes).total)
+    assert score.total == pytest.approx(optimum, abs=1e-6)
+
+
+@pytest.mark.parametrize("name", ["greedy", "timewindow"])
+@pytest.mark.parametrize("path", SCENARIO_FILES, ids=IDS)
+def test_baselines_do_not_exceed_the_optimum(solved, path, name):
+    """Greedy and timewindow plans pass the checker (inside solve_checked) and score no more
+    than the proven optimum."""
+    inst, optimum = solved(path)
+    _, score = solve_checked(name, inst, time_limit_s=5.0)
+    assert 0 < score.total <= optimum + 1e-9
 
 
 def test_there_are_at_least_three_variants():
