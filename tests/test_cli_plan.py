@@ -8,13 +8,12 @@ import pytest
 
 from services.cli import main
 from services.plan_io import read_plan_file
-from services.prepare import prepare
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 TINY = SCENARIOS / "tiny.toml"
 
 
-def test_plan_writes_plan_csv_geojson(tmp_path, capsys):
+def test_plan_writes_plan_csv_geojson(tmp_path, capsys, tiny_instance):
     """A greedy plan of tiny is written as JSON, CSV and GeoJSON, and reads back against the instance."""
     out, csv_f, gj = tmp_path / "plan.json", tmp_path / "img.csv", tmp_path / "pos.geojson"
     code = main(["plan", str(TINY), "--solver", "greedy", "--time-limit", "2", "--cache-dir",
@@ -24,8 +23,7 @@ def test_plan_writes_plan_csv_geojson(tmp_path, capsys):
     assert code == 0
     for word in ("model value", "patches", "distance", "images", "solver time"):
         assert word in text
-    inst = prepare(TINY, cache_dir=tmp_path / "c").instance
-    msg, plan = read_plan_file(out, inst)
+    msg, plan = read_plan_file(out, tiny_instance)
     assert msg.solver == "greedy" and len(plan.visits) == len(msg.visits) > 0
     rows = list(csv.DictReader(csv_f.open()))
     assert len(rows) == msg.score.n_images

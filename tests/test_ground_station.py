@@ -106,12 +106,10 @@ def test_station_logs_two_rovers_and_a_late_joiners_plan(router):
         assert logger.images(rover)[0] == accepted
 
 
-def test_ground_cli_records_and_stops_cleanly_on_sigint(router, tmp_path):
+def test_ground_cli_records_and_stops_cleanly_on_sigint(router, tmp_path, tiny_prepared):
     """`skylight ground --save` as a user runs it: records, writes the message log, exits 0."""
-    from services.prepare import prepare
-
     ep, rsession = router
-    geom = geometry_from_prepared(prepare(TINY))
+    geom = geometry_from_prepared(tiny_prepared)
     msgs = synthetic_mission(geom, n_visits=5, seed=6)
     rrd, log = tmp_path / "live.rrd", tmp_path / "messages.jsonl"
     env = {**os.environ, "RERUN": "on"}
@@ -199,13 +197,13 @@ def test_cmd_cli_exit_codes(router):
     assert "no answer to pause from rover r2" in late.stderr
 
 
-def test_recorder_process_starts_subscribed_and_finalises_the_rrd(router, tmp_path):
+def test_recorder_process_starts_subscribed_and_finalises_the_rrd(router, tmp_path,
+                                                                   tiny_prepared):
     """RecorderProcess: start() returns once subscribed; stop() exits 0 with a valid .rrd."""
     from services.ground_station import RecorderProcess
-    from services.prepare import prepare
 
     ep, rsession = router
-    geom = geometry_from_prepared(prepare(TINY))
+    geom = geometry_from_prepared(tiny_prepared)
     msgs = synthetic_mission(geom, n_visits=3, reject_prob=0.0, seed=9)
     rrd = tmp_path / "m.rrd"
     rec = RecorderProcess(TINY, "r1", rrd, ep, message_log=tmp_path / "m.jsonl")

@@ -68,10 +68,9 @@ def test_hash_includes_referenced_file_bytes(tmp_path):
     assert scenario_hash(load_scenario(path)) != h1
 
 
-def test_geometry_is_consistent_with_instance(tmp_path):
+def test_geometry_is_consistent_with_instance(tiny_prepared):
     """The geometry arrays match the instance's sizes (patches, sites, divisions)."""
-    prep = prepare(SCENARIOS / "tiny.toml", cache_dir=tmp_path)
-    g, inst = prep.geometry, prep.instance
+    g, inst = tiny_prepared.geometry, tiny_prepared.instance
     p, l_, k = inst.n_patches, inst.n_sites, inst.n_divisions
     assert g.patch_centre_m.shape == (p, 3) and g.patch_corners_m.shape == (p, 4, 3)
     assert g.incidence_deg.shape == (k, p) and g.sun_in_site.shape == (k, 3)
@@ -127,9 +126,9 @@ def test_reference_prepares_fast(tmp_path, name):
     assert time.perf_counter() - t0 < 0.5
 
 
-def test_vertical_view_rating_and_label_weights(tmp_path):
+def test_vertical_view_rating_and_label_weights(tmp_path, tiny_instance):
     """view_v_deg thresholds add a third rating; a label weight scales that label's scores."""
-    base = prepare(SCENARIOS / "tiny.toml", cache_dir=tmp_path).instance
+    base = tiny_instance
     d = tiny_data()
     d["thresholds"]["view_v_deg"] = {"abs_deg": [-90.0, 90.0], "rel_deg": [0.0, 180.0]}
     d["scores"]["label_weights"] = {"wall": 2.0}
