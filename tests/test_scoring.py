@@ -236,6 +236,7 @@ def test_two_instances_never_share_a_cache_entry():
     """Two instances with the same shapes and the same state views but different pair
     thresholds keep separate entries and score differently; a dropped instance's entries go."""
     import gc
+    import weakref
     from dataclasses import replace
 
     from planner import scoring
@@ -252,9 +253,12 @@ def test_two_instances_never_share_a_cache_entry():
     assert sa.score().n_pair == score_route(a, route, state).n_pair > 0
     assert sa.total == score_route(a, route, state).total
     assert sb.total == score_route(b, route, state).total < sa.total
+    gc.collect()  # earlier tests' garbage goes first, so only b can go below
     n_before = len(scoring._STATE_CACHE)
+    b_ref = weakref.ref(b)
     del b, sb
     gc.collect()
+    assert b_ref() is None and a in scoring._STATE_CACHE
     assert len(scoring._STATE_CACHE) == n_before - 1
 
 
