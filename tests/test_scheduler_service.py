@@ -176,9 +176,12 @@ def test_sigkill_recovery(bus, tmp_path, inst, speed_target, timing):
                                       reject_first=(i == 1)))
         sent.append(msg)
     wait_for(lambda: {x.seq for x in sent} <= _acked(bus), 20, "acks of every report", s)
-    wait_for(lambda: bus.take("coverage") and bus.take("coverage")[-1]["patches"]
-             and sum(p["views"] for p in bus.take("coverage")[-1]["patches"]) > 0,
-             10, "coverage with the views", s)
+    n_accepted = sum(r.accepted for x in sent for r in x.patches)
+    # acknowledged means journaled, not yet applied: wait for a coverage that counts every
+    # accepted view of the reports, not for a sleep to pass
+    wait_for(lambda: bus.take("coverage") and sum(
+        p["views"] for p in bus.take("coverage")[-1]["patches"]) == n_accepted > 0,
+             20, "coverage of every accepted view", s)
     time.sleep(0.3)  # let any in-flight re-plan finish publishing
     before_cov = bus.take("coverage")[-1]
     rows_before = sqlite3.connect(journal).execute("SELECT COUNT(*) FROM messages").fetchone()[0]
