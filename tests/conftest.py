@@ -49,12 +49,6 @@ def hand_instance() -> Instance:
 
 
 @pytest.fixture(scope="session")
-def golden_instance() -> Callable[..., Instance]:
-    """The golden instance's builder, for variants of it (other caps, an end site)."""
-    return helpers.golden_instance
-
-
-@pytest.fixture(scope="session")
 def build_instance() -> Callable[..., Instance]:
     """The hand-made instance builder (sites on a line, nodes listed by hand)."""
     return helpers.build_instance

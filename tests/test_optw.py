@@ -103,14 +103,14 @@ def test_bad_bks(tmp_path):
         read_bks(p)
 
 
-def test_bench_optw_command_as_a_user_runs_it(capsys):
+def test_bench_optw_command_as_a_user_runs_it(capsys, optw_dir):
     """`skylight bench optw` prints per-instance scores, gaps and PyVRP's re-checked column."""
     import json
 
     from services.cli import main
 
     pytest.importorskip("pyvrp")  # a dev dependency: the peer column needs it
-    code = main(["bench", "optw", str(OPTW), "--instances", "pr01", "--time-limit", "0.5",
+    code = main(["bench", "optw", str(optw_dir), "--instances", "pr01", "--time-limit", "0.5",
                  "--json"])
     assert code == 0
     out = json.loads(capsys.readouterr().out)

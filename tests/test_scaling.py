@@ -3,7 +3,6 @@
 
 import numpy as np
 import pytest
-from helpers import OPTW
 
 from planner.optw import read_optw
 from planner.scaling import UNBOUNDED_TICKS, TickScale, scale_for, to_ticks
@@ -49,9 +48,9 @@ def test_nan_and_bad_rounding_are_rejected():
 
 
 @pytest.mark.parametrize("rel", ["solomon_100/rc101.txt", "cordeau_pr01_10/pr01.txt"])
-def test_truncated_benchmark_distances_stay_exact(rel):
+def test_truncated_benchmark_distances_stay_exact(optw_dir, rel):
     """Benchmark distances (k / 10**decimals) scale to the integers k in either direction."""
-    inst = read_optw(OPTW / rel)
+    inst = read_optw(optw_dir / rel)
     scale = scale_for(inst)
     assert scale.ticks_per_m == 10 ** inst.meta["distance_decimals"]
     up = scale.distance_ticks(inst.distance_m, "up")
