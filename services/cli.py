@@ -12,6 +12,7 @@ import os
 import sys
 
 from services.errors import UserError
+from services.signals import die_with_parent_from_env
 
 # In help order. Every module listed here must exist.
 COMMANDS = (
@@ -32,6 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # a child of `skylight mission` (or of any parent that marked it) dies with its parent
+    die_with_parent_from_env()
     args = build_parser().parse_args(argv)
     try:
         code = args.func(args)

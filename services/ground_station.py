@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from services.bus import BusSettings, RoverKeys, query_json
+from services.signals import child_env, install_stop_handlers
 
 #: Message kinds the ground station subscribes to, per rover.
 WATCHED = ("plan", "coverage", "state", "image", "event")
@@ -216,9 +217,7 @@ def main(settings: GroundSettings, *, on_event: EventCallback | None = None,
 
     say = on_event or (lambda _msg: None)
     stop = stop or threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
+    install_stop_handlers(stop)
     geom = geometry_from_prepared(prepare(settings.scenario))
     sink = open_sink(settings.target, grpc_port=settings.grpc_port, web_port=settings.web_port)
     log_fh = None
@@ -410,7 +409,7 @@ class RecorderProcess:
         import subprocess
 
         root = str(Path(__file__).resolve().parents[1])
-        env = dict(os.environ)
+        env = child_env()  # the recorder dies with the runner, however the runner ends
         env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH")
                                     else "")
         out = self.log_path.open("w") if self.log_path is not None else subprocess.DEVNULL

@@ -43,6 +43,7 @@ from planner.problem import Instance, save_instance
 from planner.state import MissionState
 from services.faults import ResolvedFault, kill_schedule, load_faults
 from services.rover_sim import load_mission_instance
+from services.signals import child_env
 
 EventCallback = Callable[[str], None]
 
@@ -231,7 +232,7 @@ def _python() -> list[str]:
 
 
 def _child_env() -> dict[str, str]:
-    env = dict(os.environ)
+    env = child_env()  # bound to this process: they die with it, SIGKILL included
     # the children must import this very tree, whatever the caller's working directory
     root = str(Path(__file__).resolve().parents[1])
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")

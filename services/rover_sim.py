@@ -26,7 +26,6 @@ from __future__ import annotations
 import json
 import math
 import queue
-import signal
 import threading
 import time
 from collections.abc import Callable
@@ -42,6 +41,7 @@ from planner.plan import Visit
 from planner.problem import Instance
 from services.bus import BusSettings
 from services.faults import FaultyLink, ResolvedFault, RoverFaults, malformed_payloads
+from services.signals import install_stop_handlers
 
 RANDOM_REASONS = ("blur", "exposure", "occlusion")
 _TOL_S = 1e-6
@@ -477,9 +477,7 @@ def main(settings: RoverSimSettings, *, on_event: Callable[[str], None] | None =
     down = FaultyLink(faults, seed=(script.seed, seed, 2))  # scheduler -> rover
     keys = RoverKeys(settings.rover)
     stop = stop or threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
+    install_stop_handlers(stop)
 
     inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=10_000)
     clock = SimClock()

@@ -46,6 +46,7 @@ from services.clock import SimClock, WallClock
 from services.errors import UserError
 from services.journal import Journal
 from services.scheduler_state import CoreSettings, PublishedPlan, SchedulerCore
+from services.signals import die_with_parent, install_stop_handlers
 
 
 @dataclass(frozen=True)
@@ -450,17 +451,10 @@ class _Service:
 
 def _worker_main(instance: Instance, requests: Any, results: Any, parent_pid: int) -> None:
     """The re-optimisation process: one request at a time, results back; exits with the parent."""
-    import os
     from dataclasses import replace
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
-
-    def watch_parent() -> None:
-        while True:  # a SIGKILLed parent must not leave an orphan solving forever
-            if os.getppid() != parent_pid:
-                os._exit(0)
-            time.sleep(0.5)
-    threading.Thread(target=watch_parent, daemon=True).start()
+    die_with_parent(parent_pid)  # a SIGKILLed scheduler must not leave an orphan solving forever
     while True:
         job = requests.get()
         if job is None:
@@ -561,7 +555,7 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
     say(f"journal {settings.journal}: {replayed} accepted messages replayed in "
         f"{time.perf_counter() - t0:.3f} s")
     stop = stop or threading.Event()
-    restore = _install_signals(stop)
+    restore = install_stop_handlers(stop)
     try:
         try:
             session_cm = zenoh.open(settings.bus.to_config())
@@ -610,16 +604,4 @@ def _follow_rover(clock: SimClock | WallClock) -> Callable[[float], None] | None
     return observe
 
 
-def _install_signals(stop: threading.Event) -> Callable[[], None]:
-    """SIGINT and SIGTERM set ``stop`` (main thread only); returns a function restoring them."""
-    if threading.current_thread() is not threading.main_thread():
-        return lambda: None
-    old = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
-    for sig in old:
-        signal.signal(sig, lambda *_: stop.set())
-
-    def restore() -> None:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
-    return restore
 

@@ -7,12 +7,12 @@ hosts, routers connect to each other with ``--connect``.
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 import threading
 
 from services.bus import DEFAULT_ROUTER, add_bus_arguments, bus_settings_from_args
 from services.errors import UserError
+from services.signals import install_stop_handlers
 
 
 def register(subparsers) -> None:
@@ -29,8 +29,7 @@ def run(args: argparse.Namespace) -> int:
 
     settings = bus_settings_from_args(args, mode="router")
     stop = threading.Event()
-    old = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT,
-                                                                    signal.SIGTERM)}
+    restore = install_stop_handlers(stop)
     try:
         try:
             session = zenoh.open(settings.to_config())
@@ -45,7 +44,6 @@ def run(args: argparse.Namespace) -> int:
             while not stop.wait(0.2):
                 pass
     finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
+        restore()
     print("skylight router: stopped", file=sys.stderr)
     return 0

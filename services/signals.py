@@ -1,0 +1,107 @@
+"""How a service stops: SIGINT and SIGTERM set a stop event, and a child dies with its parent.
+
+Two concerns every runnable process shares, kept in one place:
+
+- :func:`install_stop_handlers`: SIGINT (Ctrl-C) and SIGTERM set a ``threading.Event`` that
+  the service's loop waits on, so it leaves its ``with zenoh.open(...)`` block with journal and
+  logs closed; it returns the function that puts the previous handlers back.
+- :func:`die_with_parent`: a child of ``skylight mission`` (scheduler, rover, recorder) or of
+  the scheduler (its re-optimisation process) must not outlive its parent, however the parent
+  ends, SIGKILL included, when no ``finally`` of the parent runs. On Linux the kernel does it:
+  ``prctl(PR_SET_PDEATHSIG)`` asks for a signal when the parent dies (SIGTERM, so a service
+  still stops cleanly). Elsewhere a daemon thread polls ``os.getppid()``. Either way, a parent
+  that died before the child got there (the race between ``fork`` and ``prctl``) is caught by
+  comparing ``os.getppid()`` with the parent's pid.
+
+A parent marks its children with :func:`child_env` (the ``SKYLIGHT_PARENT_PID`` variable);
+``skylight``'s entry point calls :func:`die_with_parent_from_env`, so any subcommand started
+that way is bound to its parent, and the variable is consumed there (a grandchild is bound to
+its own parent, not to this one).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Mapping
+
+#: Environment variable holding the pid of the parent a child must die with.
+PARENT_PID_ENV = "SKYLIGHT_PARENT_PID"
+#: ``PR_SET_PDEATHSIG`` from ``<linux/prctl.h>``.
+_PR_SET_PDEATHSIG = 1
+#: Wall seconds between two looks at the parent where ``prctl`` is not available.
+_POLL_S = 0.5
+
+
+def install_stop_handlers(stop: threading.Event) -> Callable[[], None]:
+    """Have SIGINT and SIGTERM set ``stop``; returns a function that puts the old handlers back.
+
+    Signal handlers can only be installed from the main thread: in any other thread (a test
+    running a service in a thread, stopping it through ``stop``) this does nothing.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    old = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    for sig in old:
+        signal.signal(sig, lambda *_: stop.set())
+
+    def restore() -> None:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+    return restore
+
+
+def child_env(env: Mapping[str, str] | None = None) -> dict[str, str]:
+    """``env`` (default: this process's) plus the mark that binds a child to this process."""
+    out = dict(os.environ if env is None else env)
+    out[PARENT_PID_ENV] = str(os.getpid())
+    return out
+
+
+def die_with_parent(parent_pid: int, sig: int = signal.SIGTERM) -> str:
+    """Have this process receive ``sig`` when ``parent_pid`` (its parent) ends.
+
+    Returns how: ``"prctl"`` (Linux: the kernel sends ``sig``) or ``"poll"`` (a daemon thread
+    sends it to this process once the parent is gone). If the parent is already gone, ``sig``
+    is sent at once.
+
+    With ``prctl``, "the parent" is the thread that started this process: a parent that starts
+    children from a thread which exits while the process lives on would kill them early. The
+    runner and the scheduler start theirs from the thread that also stops them.
+    """
+    how = "poll"
+    if sys.platform.startswith("linux"):
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        if libc.prctl(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0) == 0:
+            how = "prctl"
+    if os.getppid() != parent_pid:  # died before the prctl took hold: we are an orphan already
+        os.kill(os.getpid(), sig)
+        return how
+    if how == "poll":
+        def watch() -> None:
+            while os.getppid() == parent_pid:
+                time.sleep(_POLL_S)
+            os.kill(os.getpid(), sig)
+        threading.Thread(target=watch, name="skylight-parent-watch", daemon=True).start()
+    return how
+
+
+def die_with_parent_from_env(sig: int = signal.SIGTERM) -> str | None:
+    """:func:`die_with_parent` if a parent marked this process with :func:`child_env`.
+
+    The mark is removed from ``os.environ`` so this process's own children do not inherit it.
+    Returns how (see :func:`die_with_parent`), or None when the process was not marked.
+    """
+    text = os.environ.pop(PARENT_PID_ENV, None)
+    if text is None:
+        return None
+    try:
+        parent_pid = int(text)
+    except ValueError:
+        return None  # not ours to interpret: run unbound rather than refuse to start
+    return die_with_parent(parent_pid, sig)
