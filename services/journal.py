@@ -186,18 +186,15 @@ def state_from_json(d: dict, n_ratings: int) -> Any:
     ValueError
         A field is missing or has the wrong type (names it).
     """
-    import numpy as np
-
-    from planner.state import MissionState
+    from services.mission_state import build_mission_state
 
     try:
         visited = frozenset(int(n) for n in d["visited_nodes"]) | \
             frozenset(int(n) for n in d.get("forbidden_nodes", ()))
-        return MissionState(t_s=float(d["t_s"]), site=int(d["site"]),
-                            distance_travelled_m=float(d["distance_travelled_m"]),
-                            distance_in_division_m=float(d["distance_in_division_m"]),
-                            views_ratings_deg=np.zeros((0, n_ratings), dtype=np.int32),
-                            visited_nodes=visited)
+        return build_mission_state(n_ratings, t_s=float(d["t_s"]), site=int(d["site"]),
+                                   distance_travelled_m=float(d["distance_travelled_m"]),
+                                   distance_in_division_m=float(d["distance_in_division_m"]),
+                                   visited_nodes=visited)
     except KeyError as exc:
         raise ValueError(f"journaled plan state has no field {exc}") from None
     except (TypeError, ValueError) as exc:
@@ -410,3 +407,46 @@ class Journal:
             return {s: int(q) for s, q in self._db.execute(
                 "SELECT sender, MAX(seq) FROM messages WHERE sender IS NOT NULL AND seq IS NOT "
                 "NULL GROUP BY sender")}
+
+
+# ----- reading a journal from outside (the mission runner's audit, tests) -------------------
+
+
+def _read_only(path: str | Path) -> sqlite3.Connection:
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"journal {path}: no such file")
+    return sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+
+
+def read_messages(path: str | Path, status: str | None = None) -> list[MessageRow]:
+    """Every journaled message of the journal file at ``path`` (optionally of one status), in
+    arrival order, read-only: no identity check, nothing created or migrated."""
+    sql = ("SELECT id, received_utc, key, kind, sender, seq, status, reason, t_s, image_id, "
+           "payload FROM messages")
+    args: tuple = ()
+    if status is not None:
+        sql, args = sql + " WHERE status = ?", (status,)
+    db = _read_only(path)
+    try:
+        rows = db.execute(sql + " ORDER BY id", args).fetchall()
+    finally:
+        db.close()
+    return [MessageRow(id=r[0], received_utc=r[1], key=r[2], kind=r[3], sender=r[4], seq=r[5],
+                       status=r[6], reason=r[7], t_s=r[8], image_id=r[9], payload=bytes(r[10]))
+            for r in rows]
+
+
+def read_plans(path: str | Path) -> list[PlanRow]:
+    """Every plan version of the journal file at ``path``, oldest first, read-only. A format-1
+    journal not yet migrated reads too: its plans have ``state`` None and ``committed`` 0."""
+    db = _read_only(path)
+    try:
+        cols = {r[1] for r in db.execute("PRAGMA table_info(plans)")}
+        sql = Journal._PLAN_COLUMNS
+        if "state" not in cols:
+            sql = sql.replace("state, committed", "NULL, 0")
+        rows = db.execute(sql + "ORDER BY version").fetchall()
+    finally:
+        db.close()
+    return [Journal._plan_row(r) for r in rows]

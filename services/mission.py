@@ -8,14 +8,11 @@ subprocesses that meet through the runner's own Zenoh router on a free loopback 
 (the rover applies the other faults itself), and, once mission time has reached the end and
 the rover's log is fully acknowledged, stops both with SIGINT.
 
-The report (:class:`MissionResult`, JSON-able through :meth:`MissionResult.to_dict`) holds the
-model value over time (from the views the rover had accepted by each division end, scored by
-``planner.scoring``) against the offline plan (the same solver, planned once up front), the
-distance, images taken / accepted / rejected, lost reports (rover log against the scheduler's
-journal), plan versions and how many failed ``planner.feasibility.check_plan`` (each against
-the planning state the scheduler journaled with it), replans and their latency percentiles,
-and each fault injected with the evidence that it took effect (for ``clock_jump``: whether
-the scheduler's clock-skew check caught it, from the journal's clipped report times).
+What the run left behind (the rover's log, the scheduler's journal, the plans and coverage
+seen on the wire) goes to ``services.mission_audit``, which tallies the report
+(:class:`~services.mission_audit.MissionResult`): model value over time against the offline
+plan, images, lost reports, plan checks, replan latencies and each fault's evidence. This
+module only runs processes; it reads no table and decodes no payload of its own.
 
 One lunar daylight (~1.28e6 s) at the default target of 30 wall seconds runs at ~43,000
 mission seconds per wall second; a Mars scenario's night divisions pass with the rover asleep.
@@ -33,15 +30,13 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from planner.problem import Instance, save_instance
-from planner.state import MissionState
-from services.faults import ResolvedFault, kill_schedule, load_faults
+from services.faults import kill_schedule, load_faults
+from services.mission_audit import MissionResult, RunRecord, RunResult, audit_run, offline_plan
 from services.rover_sim import load_mission_instance
 from services.signals import child_env
 
@@ -114,114 +109,6 @@ class MissionSettings:
             raise ValueError(f"target_wall_s must be > 0, got {self.target_wall_s}")
         if not self.clock_hz > 0 or not self.drain_timeout_s > 0:
             raise ValueError("clock_hz and drain_timeout_s must be > 0")
-
-
-@dataclass
-class RunResult:
-    """What one run (with or without faults) did. Times in mission seconds unless ``_wall``."""
-
-    label: str
-    faults_script: str | None
-    wall_s: float
-    rate: float
-    finished: bool
-    value_total: float
-    model_value_pct: float
-    value_over_time: list[tuple[float, float]]  # (t_s, model value % of accepted views by t)
-    distance_m: float
-    images_taken: int
-    images_with_accepted: int
-    patch_views_accepted: int
-    patch_views_rejected: int
-    reports_sent: int
-    resends: int
-    unacked_at_end: int
-    accepted_images_lost: int
-    journal_image_reports: int
-    plans_published: int
-    plans_failing_check: int
-    plan_check_problems: list[str]
-    replans: int
-    replan_latency_s: dict[str, dict[str, float]]  # start, repair, reoptimise, all -> n, p50..
-    scheduler_restarts: int
-    faults: list[dict]
-    exit_codes: dict[str, list[int]]
-    notes: list[str] = field(default_factory=list)
-
-
-@dataclass
-class MissionResult:
-    """The mission report: the run under faults, the offline plan, optionally the fault-free run."""
-
-    scenario: str
-    instance: str
-    mission_length_s: float
-    n_divisions: int
-    offline: dict
-    run: RunResult
-    fault_free: RunResult | None = None
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        if self.fault_free is not None and self.fault_free.value_total > 0:
-            d["value_ratio_vs_fault_free"] = self.run.value_total / self.fault_free.value_total
-        if self.offline.get("value_total", 0) > 0:
-            d["value_ratio_vs_offline"] = self.run.value_total / self.offline["value_total"]
-        return d
-
-
-# ----- offline plan ------------------------------------------------------------------------
-
-
-def offline_plan(inst: Instance, solver: str, time_limit_s: float, seed: int) -> dict:
-    """Plan once up front; its value, distance, images and value by each division end."""
-    from planner.feasibility import route_distance_m
-    from planner.scoring import score_route
-    from planner.solvers import solve_checked
-
-    plan, score = solve_checked(solver, inst, time_limit_s=time_limit_s, seed=seed)
-    ends = division_ends_s(inst)
-    over_time = [(t, score_route(inst, [v.node for v in plan.visits if v.depart_s <= t + 1e-6])
-                  .model_value_pct) for t in ends]
-    n_images = sum(inst.images_of(v.node).stop - inst.images_of(v.node).start for v in plan.visits)
-    return {"solver": plan.solver, "solve_time_s": plan.solve_time_s, "visits": len(plan.visits),
-            "value_total": score.total, "model_value_pct": score.model_value_pct,
-            "distance_m": route_distance_m(inst, plan.nodes), "images": int(n_images),
-            "value_over_time": over_time}
-
-
-def division_ends_s(inst: Instance) -> list[float]:
-    return [float((k + 1) * inst.division_length_s) for k in range(inst.n_divisions)]
-
-
-# ----- reading the rover log and the scheduler journal -------------------------------------
-
-
-def accepted_views(rover_log: Path, rating_names: tuple[str, ...],
-                   until_s: float = float("inf")) -> tuple[np.ndarray, np.ndarray]:
-    """(patch, ratings) of every accepted patch view in the rover's log taken by ``until_s``."""
-    from services.rover_outbox import image_payloads
-
-    patches, ratings = [], []
-    for _seq, t_s, payload in image_payloads(rover_log):
-        if t_s > until_s:
-            continue
-        rep = json.loads(payload)
-        for p in rep["patches"]:
-            if p["accepted"]:
-                patches.append(p["patch"])
-                ratings.append([p["ratings_deg"][n] for n in rating_names])
-    return (np.array(patches, dtype=np.int64),
-            np.array(ratings, dtype=float).reshape(-1, len(rating_names)))
-
-
-def value_of_views(inst: Instance, patch: np.ndarray, ratings: np.ndarray):
-    """``planner.scoring`` score of a set of accepted views (no further visits)."""
-    from planner.scoring import score_route
-
-    state = MissionState(t_s=0.0, site=inst.start_site, views_patch=patch,
-                         views_ratings_deg=np.rint(ratings).astype(np.int32))
-    return score_route(inst, [], state)
 
 
 # ----- processes ---------------------------------------------------------------------------
@@ -319,14 +206,6 @@ class _Observer:
             with self.lock:
                 store.append(sample.payload.to_bytes())
         return on_sample
-
-
-def _percentiles(values: list[float]) -> dict[str, float]:
-    if not values:
-        return {}
-    a = np.asarray(values, dtype=float)
-    return {"n": float(a.size), "p50": float(np.percentile(a, 50)),
-            "p95": float(np.percentile(a, 95)), "max": float(a.max())}
 
 
 def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], work: Path,
@@ -449,299 +328,14 @@ def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], wo
             rover.stop()
             sched.stop()
             del subs
-    wall_s = time.monotonic() - wall0
-    return _tally(inst, label, faults_path, faults, wall_s, rate, finished, outbox, journal,
-                  obs, restarts, {"scheduler": sched.exit_codes, "rover": rover.exit_codes},
-                  notes, settings.rover)
-
-
-# ----- tallies -----------------------------------------------------------------------------
-
-
-def read_journal(journal: Path) -> dict:
-    """The scheduler journal's messages and plans, read directly (read-only SQLite).
-
-    Returns ``{"messages": [(kind, sender, seq, status), ...], "plans": [(version, t_s,
-    based_on_state_seq, method, reason, latency_s, visits, state, committed), ...],
-    "clipped": [(kind, rover_t_s, believed_t_s), ...]}`` (``services.journal``'s tables: the
-    file is the contract between the two processes). ``state`` is the plan's journaled
-    planning state (``services.journal.state_to_json``; None in a migrated format-1 journal);
-    ``clipped`` holds the accepted reports whose rover time the scheduler did not believe
-    (more than its skew bound ahead of its clock: it journals the clock's time instead).
-    """
-    import sqlite3
-
-    if not journal.exists():
-        return {"messages": [], "plans": [], "clipped": []}
-    db = sqlite3.connect(f"file:{journal}?mode=ro", uri=True)
-    try:
-        messages = db.execute("SELECT kind, sender, seq, status FROM messages").fetchall()
-        cols = {r[1] for r in db.execute("PRAGMA table_info(plans)")}
-        extra = ", state, committed" if "state" in cols else ", NULL, 0"
-        plans = [(int(v), float(t), b, m, r, float(lat), json.loads(vis),
-                  json.loads(st) if st is not None else None, int(c))
-                 for v, t, b, m, r, lat, vis, st, c
-                 in db.execute("SELECT version, t_s, based_on_state_seq, method, reason, "
-                               f"latency_s, visits{extra} FROM plans ORDER BY version")]
-        clipped = []
-        for kind, t_s, payload in db.execute(
-                "SELECT kind, t_s, payload FROM messages WHERE status = 'accepted' AND "
-                "kind IN ('state', 'image') AND t_s IS NOT NULL"):
-            rover_t = json.loads(payload).get("t_s")
-            if isinstance(rover_t, int | float) and rover_t > float(t_s) + 1e-6:
-                clipped.append((kind, float(rover_t), float(t_s)))
-    finally:
-        db.close()
-    return {"messages": messages, "plans": plans, "clipped": clipped}
-
-
-def _rover_odometer_by_seq(rover_log: Path) -> dict[int, float]:
-    import sqlite3
-
-    db = sqlite3.connect(f"file:{rover_log}?mode=ro", uri=True)
-    try:
-        return {int(s): float(json.loads(p)["odometer_m"]) for s, p in
-                db.execute("SELECT seq, payload FROM report WHERE kind = 'state'")}
-    finally:
-        db.close()
-
-
-def check_journal_plans(inst: Instance, plans: list, odometer_by_seq: dict[int, float]) -> list[str]:
-    """``planner.feasibility.check_plan`` on every plan version the scheduler journaled.
-
-    A plan is checked against the planning state journaled with it, as the scheduler checked
-    it before publishing: from the rover's site at the state's time (so its first leg is
-    checked), with the distance already driven in total and in the current division, the
-    nodes visited and those the ground excluded. The first ``committed`` visits (the visit in
-    progress, kept from the previous version) precede that state: they must be the state's
-    site and among its visited nodes.
-
-    A plan without a journaled state (a journal migrated from format 1) can only be checked
-    from its first visit on, with the odometer of the rover state it was based on; its
-    problems say so.
-
-    ``plans`` rows are :func:`read_journal`'s; rows of seven fields (no state) are accepted.
-    """
-    from planner.feasibility import check_plan
-    from planner.plan import Plan, Visit
-    from services.journal import state_from_json
-
-    problems = []
-    for row in plans:
-        version, _t_s, based_on, _m, _r, _lat, visits = row[:7]
-        state_json, committed = (row[7], int(row[8])) if len(row) > 8 else (None, 0)
-        vs = tuple(Visit(int(n), float(a), float(s), float(d)) for n, a, s, d in visits)
-        if state_json is None:
-            if not vs:
-                continue
-            first = vs[0]
-            state = MissionState(t_s=first.arrive_s, site=int(inst.node_site[first.node]),
-                                 distance_travelled_m=odometer_by_seq.get(based_on, 0.0)
-                                 if based_on is not None else 0.0)
-            for p in check_plan(inst, Plan(vs), state):
-                problems.append(f"plan version {version}: {p} (no journaled state: checked "
-                                "from its first visit only)")
-            continue
-        try:
-            state = state_from_json(state_json, inst.n_ratings)
-        except ValueError as exc:
-            problems.append(f"plan version {version}: {exc}")
-            continue
-        if not 0 <= committed <= len(vs):
-            problems.append(f"plan version {version}: committed {committed} of {len(vs)} visits")
-            continue
-        for i, v in enumerate(vs[:committed]):
-            if not 0 <= v.node < inst.n_nodes:
-                problems.append(f"plan version {version}: committed visit {i}: node {v.node} "
-                                f"is not an index 0..{inst.n_nodes - 1}")
-            elif v.node not in state.visited_nodes or int(inst.node_site[v.node]) != state.site:
-                problems.append(f"plan version {version}: committed visit {i} (node {v.node}) "
-                                "is not where the journaled state says the rover is after it")
-        for p in check_plan(inst, Plan(vs[committed:]), state):
-            problems.append(f"plan version {version}: {p}")
-    return problems
-
-
-def check_wire_plans(inst: Instance, payloads: list[bytes],
-                     odometer_by_seq: dict[int, float], journaled: list | None = None
-                     ) -> list[str]:
-    """The same check on every plan seen on ``skylight/<rover>/plan`` (decoded through
-    ``services.plan_io``, so a plan that does not belong to the instance is a problem too).
-
-    A published version is checked against the planning state journaled with that version
-    (``journaled``: :func:`read_journal`'s plan rows), and must be the route journaled; a
-    version the journal does not hold is checked from its first visit only, and says so.
-    """
-    from schemas.messages import decode
-    from services.errors import UserError
-    from services.plan_io import plan_from_wire
-
-    by_version = {row[0]: row for row in journaled or []}
-    problems, rows = [], []
-    for i, payload in enumerate(payloads):
-        try:
-            msg = decode("plan", payload)
-            plan = plan_from_wire(inst, msg, source=f"published plan {i}")
-        except (ValueError, UserError) as exc:
-            problems.append(f"published plan {i}: {exc}")
-            continue
-        visits = [[v.node, v.arrive_s, v.start_s, v.depart_s] for v in plan.visits]
-        row = by_version.get(msg.version)
-        state, committed = (row[7], row[8]) if row is not None and len(row) > 8 else (None, 0)
-        if row is not None and not _same_route(row[6], visits):
-            problems.append(f"plan version {msg.version}: the published route is not the "
-                            "journaled one")
-        rows.append((msg.version, 0.0, msg.based_on_state_seq, "", "", 0.0, visits, state,
-                     committed))
-    return problems + check_journal_plans(inst, rows, odometer_by_seq)
-
-
-def _same_route(a: list, b: list, tol_s: float = 1e-6) -> bool:
-    return len(a) == len(b) and all(
-        int(x[0]) == int(y[0]) and all(abs(float(p) - float(q)) <= tol_s
-                                       for p, q in zip(x[1:], y[1:], strict=True))
-        for x, y in zip(a, b, strict=True))
-
-
-def lost_accepted_images(rover_log: Path, journal: dict, rover: str) -> tuple[list[int], set[int]]:
-    """Seqs of image reports with an accepted patch in the rover's log that the scheduler's
-    journal does not hold as accepted (the lost ones), and the accepted image seqs it holds."""
-    from services.rover_outbox import image_rows
-
-    in_journal = {seq for kind, sender, seq, status in journal["messages"]
-                  if kind == "image" and sender == rover and status == "accepted"}
-    rover_accepted = [seq for seq, _id, _t, _n, n_ok in image_rows(rover_log) if n_ok > 0]
-    return [s for s in rover_accepted if s not in in_journal], in_journal
-
-
-def fault_effects(faults: list[ResolvedFault], rover_log: Path, journal: dict,
-                  link_counts: dict, restarts: int) -> list[dict[str, int]]:
-    """Evidence that each fault did something, from the rover log, the journal and the link.
-
-    Link faults share their counters (one link per direction), so two faults of the same kind
-    report the same totals.
-    """
-    import sqlite3
-
-    db = sqlite3.connect(f"file:{rover_log}?mode=ro", uri=True)
-    try:
-        rows = [(kind, float(t), json.loads(p)) for kind, t, p in
-                db.execute("SELECT kind, t_s, payload FROM report ORDER BY seq")]
-    finally:
-        db.close()
-    statuses: dict[str, int] = {}
-    for _kind, _sender, _seq, status in journal["messages"]:
-        statuses[status] = statuses.get(status, 0) + 1
-    up, down = link_counts.get("up", {}), link_counts.get("down", {})
-    link_key = {"drop": "dropped", "duplicate": "duplicated", "reorder": "reordered",
-                "delay": "delayed", "blackout": "blacked_out"}
-    out = []
-    for f in faults:
-        inside = [(k, t, p) for k, t, p in rows if f.start_s <= t < max(f.end_s, f.start_s + 1e-9)]
-        if f.kind in link_key:
-            c = link_key[f.kind]
-            e = {f"up_{c}": up.get(c, 0), f"down_{c}": down.get(c, 0)}
-            if f.kind == "duplicate":
-                e["journal_duplicates"] = statuses.get("duplicate", 0)
-        elif f.kind == "malformed":
-            e = {"journal_rejected": statuses.get("rejected", 0)}
-        elif f.kind == "scheduler_kill":
-            e = {"restarts": restarts, "plans_after_restart": sum(
-                1 for _v, t, *_ in journal["plans"] if t >= f.end_s - 1e-6)}
-        elif f.kind == "rover_stuck":
-            e = {"stuck_states": sum(1 for k, _t, p in inside
-                                     if k == "state" and p["mode"] == "stuck")}
-        elif f.kind == "rover_slow":
-            e = {"driving_states": sum(1 for k, _t, p in inside
-                                       if k == "state" and p["mode"] == "driving")}
-        elif f.kind == "reject_burst":
-            e = {"patches_rejected": sum(1 for k, _t, p in inside if k == "image"
-                                         for q in p["patches"] if q["reason"] == f.params["reason"])}
-        elif f.kind == "clock_jump":
-            # shifted: what the rover stamped wrong; caught: what the scheduler's clock check
-            # clipped (journaled at its clock's time), counted from the jump on
-            caught = [rt - bt for _k, rt, bt in journal.get("clipped", []) if bt >= f.start_s]
-            e = {"reports_shifted": sum(1 for _k, t, p in rows if t >= f.start_s
-                                        and abs(p["t_s"] - t) > 1.0),
-                 "reports_caught_clock_skew": len(caught),
-                 "max_skew_caught_s": int(round(max(caught, default=0.0)))}
-        else:
-            e = {}
-        out.append(e)
-    return out
-
-
-def _tally(inst: Instance, label: str, faults_path: Path | None, faults: list[ResolvedFault],
-           wall_s: float, rate: float, finished: bool, outbox: Path, journal: Path,
-           obs: _Observer, restarts: int, exit_codes: dict[str, list[int]], notes: list[str],
-           rover: str) -> RunResult:
-    from services.rover_outbox import read_stats
-
-    stats = read_stats(outbox)
-    j = read_journal(journal)
-    lost, accepted_in_journal = lost_accepted_images(outbox, j, rover)
-    patch, ratings = accepted_views(outbox, inst.rating_names)
-    score = value_of_views(inst, patch, ratings)
-    over_time = []
-    for t in division_ends_s(inst):
-        p_t, r_t = accepted_views(outbox, inst.rating_names, until_s=t)
-        over_time.append((t, value_of_views(inst, p_t, r_t).model_value_pct))
-    odometer = _rover_odometer_by_seq(outbox)
-    problems = check_journal_plans(inst, j["plans"], odometer)
     with obs.lock:
-        wire_plans, coverage = list(obs.plans), list(obs.coverage)
-    problems += [f"{p} (as published)"
-                 for p in check_wire_plans(inst, wire_plans, odometer, j["plans"])]
-    failing = {p.split(":")[0] for p in problems}
-    if coverage:
-        last = json.loads(coverage[-1])
-        notes.append(f"scheduler's last Coverage: model value {last['model_value_pct']:.1f} % "
-                     f"(plan v{last['plan_version']}, "
-                     f"{last['model_value_if_plan_completes_pct']:.1f} % if it completes)")
-    # in the order the report prints them; kinds with no plan are dropped below
-    latency: dict[str, list[float]] = {"start": [], "repair": [], "reoptimise": [], "all": []}
-    for _v, _t, _b, method, reason, lat, *_ in j["plans"]:
-        # the first plan is made at start with its own, larger budget and answers no event:
-        # counted apart, so the repair percentiles are those of repairs
-        latency.setdefault("start" if reason == "start" else method, []).append(lat)
-        latency["all"].append(lat)
-    import sqlite3
-
-    db = sqlite3.connect(f"file:{outbox}?mode=ro", uri=True)
-    try:
-        row = db.execute("SELECT value FROM meta WHERE key = 'sim_snapshot'").fetchone()
-        link = db.execute("SELECT value FROM meta WHERE key = 'link_counts'").fetchone()
-    finally:
-        db.close()
-    snap = json.loads(row[0]) if row else {}
-    link_counts = json.loads(link[0]) if link else {}
-    if link_counts:
-        notes.append(f"link counters: {link[0]}")
-    effects = fault_effects(faults, outbox, j, link_counts, restarts)
-    fault_rows = [{"kind": f.kind, "start_s": f.start_s, "end_s": f.end_s,
-                   "survived": bool(finished and not lost and not problems),
-                   # a fault that hit nothing (a reject burst while no image was taken) was
-                   # survived trivially: say so rather than count it as exercised
-                   "took_effect": any(v > 0 for v in effects[i].values()),
-                   # a fault the scheduler should notice by itself: did it?
-                   "caught": effects[i].get("reports_caught_clock_skew", 0) > 0
-                   if f.kind == "clock_jump" else None,
-                   "effect": effects[i], "what": f.describe()} for i, f in enumerate(faults)]
-    return RunResult(
-        label=label, faults_script=str(faults_path) if faults_path else None, wall_s=wall_s,
-        rate=rate, finished=finished, value_total=score.total,
-        model_value_pct=score.model_value_pct, value_over_time=over_time,
-        distance_m=float(snap.get("odometer_m", 0.0)), images_taken=stats["images"],
-        images_with_accepted=stats["images_with_accepted"],
-        patch_views_accepted=stats["patch_views_accepted"],
-        patch_views_rejected=stats["patch_views_rejected"], reports_sent=stats["reports"],
-        resends=stats["resends"], unacked_at_end=stats["unacked"],
-        accepted_images_lost=len(lost), journal_image_reports=len(accepted_in_journal),
-        plans_published=len(obs.plans), plans_failing_check=len(failing),
-        plan_check_problems=problems[:20], replans=max(0, len(j["plans"]) - 1),
-        replan_latency_s={m: _percentiles(v) for m, v in latency.items() if v},
-        scheduler_restarts=restarts,
-        faults=fault_rows, exit_codes=exit_codes, notes=notes)
+        wire_plans, wire_coverage = list(obs.plans), list(obs.coverage)
+    return audit_run(inst, RunRecord(
+        label=label, faults_path=faults_path, faults=faults,
+        wall_s=time.monotonic() - wall0, rate=rate, finished=finished, rover_log=outbox,
+        journal=journal, rover=settings.rover, wire_plans=wire_plans,
+        wire_coverage=wire_coverage, restarts=restarts,
+        exit_codes={"scheduler": sched.exit_codes, "rover": rover.exit_codes}, notes=notes))
 
 
 # ----- the whole mission -------------------------------------------------------------------

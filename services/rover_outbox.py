@@ -275,3 +275,49 @@ def image_payloads(path: str | Path) -> list[tuple[int, float, bytes]]:
             "SELECT seq, t_s, payload FROM report WHERE kind = 'image' ORDER BY seq")]
     finally:
         db.close()
+
+
+@dataclass(frozen=True)
+class ReportRow:
+    """One report of a rover log as stored: ``payload`` is the exact bytes sent, ``t_s`` the
+    true mission time of the report (the payload's own ``t_s`` is what the rover believed,
+    which a clock fault moves)."""
+
+    seq: int
+    kind: str
+    key: str
+    t_s: float
+    payload: bytes
+    image_id: str | None
+    n_patches: int
+    n_accepted: int
+    acked: bool
+    sends: int
+
+
+def read_reports(path: str | Path, kind: str | None = None) -> list[ReportRow]:
+    """Every report of a rover log (optionally of one ``kind``: state or image), in seq
+    order, read-only."""
+    sql = ("SELECT seq, kind, key, t_s, payload, image_id, n_patches, n_accepted, acked, sends"
+           " FROM report")
+    args: tuple = ()
+    if kind is not None:
+        sql, args = sql + " WHERE kind = ?", (kind,)
+    db = sqlite3.connect(f"file:{Path(path)}?mode=ro", uri=True)
+    try:
+        return [ReportRow(int(s), str(k), str(key), float(t), bytes(p),
+                          None if i is None else str(i), int(n), int(a), bool(ack), int(sends))
+                for s, k, key, t, p, i, n, a, ack, sends
+                in db.execute(sql + " ORDER BY seq", args)]
+    finally:
+        db.close()
+
+
+def read_meta(path: str | Path) -> dict[str, str]:
+    """The ``meta`` entries of a rover log (its sender, last seq, and what the simulator keeps
+    there: ``sim_snapshot``, ``link_counts``), read-only."""
+    db = sqlite3.connect(f"file:{Path(path)}?mode=ro", uri=True)
+    try:
+        return {str(k): str(v) for k, v in db.execute("SELECT key, value FROM meta")}
+    finally:
+        db.close()

@@ -55,6 +55,7 @@ from planner.scoring import score_route
 from planner.state import MissionState
 from schemas import messages as m
 from services.journal import Journal, MessageRow, PlanRow, state_to_json
+from services.mission_state import build_mission_state
 
 
 @dataclass(frozen=True)
@@ -530,10 +531,10 @@ class SchedulerCore:
         div = division_of(inst, now)
         in_div = max(0.0, odo - self._odo_at_division.get(div, odo))
         views_patch, views_ratings = self._views()
-        return MissionState(
-            t_s=now, site=site, distance_travelled_m=odo, distance_in_division_m=in_div,
-            views_patch=views_patch, views_ratings_deg=views_ratings,
-            visited_nodes=frozenset(self.visited))
+        return build_mission_state(
+            inst.n_ratings, t_s=now, site=site, distance_travelled_m=odo,
+            distance_in_division_m=in_div, views_patch=views_patch,
+            views_ratings_deg=views_ratings, visited_nodes=self.visited)
 
     def _views(self) -> tuple[np.ndarray, np.ndarray]:
         """The accepted views as ``(W,)`` patch and ``(W, Z)`` ratings arrays (cached; the

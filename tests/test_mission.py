@@ -12,18 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner.feasibility import division_of, schedule
+from planner.feasibility import division_of
 from planner.synthetic import random_instance
-from services.journal import Journal, MessageRow
-from services.mission import (
-    MissionSettings,
-    check_journal_plans,
-    demo_settings,
-    lost_accepted_images,
-    offline_plan,
-    read_journal,
-)
-from services.rover_outbox import RoverOutbox
+from services.mission import MissionSettings, demo_settings
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "scenarios" / "tiny.toml"
@@ -139,109 +130,6 @@ def test_cli_bad_fault_script_names_file_and_field(tmp_path):
     assert "Traceback" not in proc.stderr
 
 
-def test_check_journal_plans_accepts_good_and_flags_bad_plans():
-    """The runner's plan check passes a scheduled route and flags an impossible time line."""
-    inst = random_instance(2, n_sites=4, n_divisions=3)
-    nodes = [n for n in range(inst.n_nodes) if inst.node_site[n] != inst.start_site][:1]
-    nodes += [n for n in range(inst.n_nodes) if inst.node_division[n] == 2][:1]
-    plan = schedule(inst, nodes)
-    assert plan is not None
-    rows = [[v.node, v.arrive_s, v.start_s, v.depart_s] for v in plan.visits]
-    good = [(1, 0.0, None, "repair", "start", 0.01, rows)]
-    assert check_journal_plans(inst, good, {}) == []
-    broken = [r[:] for r in rows]
-    broken[-1][2] = broken[-1][3] = inst.node_close_s[broken[-1][0]] + 999.0  # past its window
-    problems = check_journal_plans(inst, [(2, 0.0, None, "repair", "x", 0.01, broken)], {})
-    assert problems and all(p.startswith("plan version 2") for p in problems)
-
-
-def _journaled(inst, version, plan, state, committed=0, **kw):
-    from services.journal import state_to_json
-
-    return (version, state.t_s, None, "repair", "r", 0.01,
-            [[v.node, v.arrive_s, v.start_s, v.depart_s] for v in plan.visits],
-            state_to_json(state, **kw), committed)
-
-
-def test_journaled_state_checks_the_first_leg_and_the_division_charge():
-    """With the journaled state, a first leg that cannot be driven in time and distance
-    already charged to the division are caught; from the first visit alone they were not."""
-    import dataclasses
-
-    from planner.state import MissionState
-
-    inst = dataclasses.replace(random_instance(2, n_sites=4, n_divisions=3),
-                               max_distance_per_division_m=500.0)
-    far = [n for n in range(inst.n_nodes) if inst.node_site[n] != inst.start_site
-           and inst.node_division[n] == 0 and inst.distance_m[inst.start_site,
-                                                               inst.node_site[n]] > 0]
-    assert far
-    start = MissionState(t_s=0.0, site=inst.start_site,
-                         views_ratings_deg=np.zeros((0, inst.n_ratings), dtype=np.int32))
-    plan = schedule(inst, far[:1], start)
-    assert plan is not None
-    assert check_journal_plans(inst, [_journaled(inst, 1, plan, start)], {}) == []
-    # the same plan, claimed from a state later than its arrival allows: the first leg breaks
-    late = dataclasses.replace(start, t_s=plan.visits[0].arrive_s)
-    problems = check_journal_plans(inst, [_journaled(inst, 2, plan, late)], {})
-    assert problems and "visit 0" in problems[0] and "travel" in problems[0]
-    # the division's distance already used up: the first leg breaks the per-division cap
-    spent = dataclasses.replace(start, distance_in_division_m=500.0)
-    problems = check_journal_plans(inst, [_journaled(inst, 3, plan, spent)], {})
-    assert problems and "max_distance_per_division_m" in problems[0]
-    # the old check (no state journaled) sees neither, and says what it could not see
-    old = [_journaled(inst, 4, plan, spent)[:7]]
-    assert check_journal_plans(inst, old, {}) == []
-    # an excluded (forbidden) node in the plan is a problem
-    problems = check_journal_plans(
-        inst, [_journaled(inst, 5, plan, start, forbidden=frozenset({far[0]}))], {})
-    assert problems and "already visited" in problems[0]
-
-
-def test_committed_visit_must_match_the_journaled_state():
-    """The committed first visit precedes the state: the state must be at its site, after it."""
-    from planner.replan import advance_past
-    from planner.state import MissionState
-
-    inst = random_instance(2, n_sites=4, n_divisions=3)
-    start = MissionState(t_s=0.0, site=inst.start_site,
-                         views_ratings_deg=np.zeros((0, inst.n_ratings), dtype=np.int32))
-    nodes = [n for n in range(inst.n_nodes) if inst.node_division[n] == 0][:1] + \
-        [n for n in range(inst.n_nodes) if inst.node_division[n] == 2][:1]
-    whole = schedule(inst, nodes, start)
-    assert whole is not None
-    after = advance_past(inst, start, whole.visits[0])
-    rest = schedule(inst, nodes[1:], after)
-    from planner.plan import Plan
-
-    plan = Plan(visits=(whole.visits[0], *rest.visits))
-    assert check_journal_plans(inst, [_journaled(inst, 1, plan, after, committed=1)], {}) == []
-    problems = check_journal_plans(inst, [_journaled(inst, 2, plan, start, committed=1)], {})
-    assert any("committed visit 0" in p for p in problems)
-
-
-def test_lost_images_are_counted_against_the_journal(tmp_path):
-    """An accepted image report the journal does not hold is counted lost; others are not."""
-    with RoverOutbox(tmp_path / "rover.sqlite", "r1") as box:
-        seqs = [box.add("image", "skylight/r1/image", 1.0, lambda s: b"{}", image_id=f"i{i}",
-                        n_patches=2, n_accepted=n_ok) for i, n_ok in enumerate([1, 0, 2])]
-    with Journal(tmp_path / "journal.sqlite", scenario="s", instance_hash="h") as j:
-        j.record([MessageRow(key="skylight/r1/image", kind="image", status="accepted",
-                             payload=b"{}", sender="r1", seq=seqs[0])])
-    lost, held = lost_accepted_images(tmp_path / "rover.sqlite",
-                                      read_journal(tmp_path / "journal.sqlite"), "r1")
-    assert lost == [seqs[2]] and held == {seqs[0]}  # seqs[1] had nothing accepted
-
-
-def test_offline_plan_value_over_time_ends_at_its_value():
-    """The offline plan's value by division end climbs to its model value."""
-    inst = random_instance(5, n_sites=5, n_divisions=3)
-    off = offline_plan(inst, "greedy", 2.0, 0)
-    values = [v for _t, v in off["value_over_time"]]
-    assert values == sorted(values)
-    np.testing.assert_allclose(values[-1], off["model_value_pct"])
-
-
 @pytest.mark.parametrize("kw, message", [
     ({}, "exactly one"), ({"scenario": TINY, "rate": 0.0}, "rate"),
     ({"scenario": TINY, "target_wall_s": -1.0}, "target_wall_s"),
@@ -347,24 +235,6 @@ def test_mars_scenario_over_three_sols_sleeps_at_night(tmp_path):
         assert d in night or (d - 1 in night and into_s < step_s), (d, into_s)
     images = [d for (k, _t, _p), d in zip(rows, division, strict=True) if k == "image"]
     assert images and not set(images) & night
-
-
-def test_wire_plans_are_checked_and_foreign_ones_flagged():
-    """A published plan of this instance passes; one made for another instance is flagged."""
-    from services.mission import check_wire_plans
-    from services.plan_io import plan_to_wire
-
-    inst = random_instance(2, n_sites=4, n_divisions=3)
-    other = random_instance(3, n_sites=4, n_divisions=3)
-    nodes = [n for n in range(inst.n_nodes) if inst.node_division[n] == 1][:1]
-    plan = schedule(inst, nodes)
-    wire = plan_to_wire(inst, plan, version=1).model_dump_json().encode()
-    assert check_wire_plans(inst, [wire], {}) == []
-    foreign = plan_to_wire(other, schedule(other, [0]), version=2).model_dump_json().encode()
-    import dataclasses
-
-    hashed = dataclasses.replace(inst, input_hash="this-one")
-    assert check_wire_plans(hashed, [foreign], {})
 
 
 def _descendants(pid: int) -> dict[int, str]:

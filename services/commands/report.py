@@ -107,7 +107,7 @@ def plan_report(args: argparse.Namespace, path: Path) -> Any:
 
 def mission_report(args: argparse.Namespace, mission_json: Path) -> Any:
     """Report data of a mission report directory."""
-    from services.mission import accepted_views, value_of_views
+    from services.mission_audit import accepted_views, value_of_views
     from services.prepare import prepare
 
     try:

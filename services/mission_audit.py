@@ -1,0 +1,488 @@
+"""The mission audit: what one run of the mission runner did, from what it left behind.
+
+:func:`audit_run` reads the rover's log (``services.rover_outbox``'s typed readers), the
+scheduler's journal (``services.journal``'s) and the plans and coverage seen on the wire,
+decodes every payload through its ``schemas`` model, and tallies a :class:`RunResult`: the
+model value over time (from the views the rover had accepted by each division end, scored by
+``planner.scoring``), the distance, images taken / accepted / rejected, lost reports (rover
+log against the journal), plan versions and how many fail ``planner.feasibility.check_plan``
+(each against the planning state the scheduler journaled with it), replans and their latency
+percentiles, and each fault injected with the evidence that it took effect (for
+``clock_jump``: whether the scheduler's clock-skew check caught it, from the journal's clipped
+report times).
+
+:class:`MissionResult` is the whole report (JSON-able through :meth:`MissionResult.to_dict`):
+the run under faults, the offline plan (:func:`offline_plan`, the same solver planned once up
+front), and optionally the fault-free run. The runner that produces the files is
+``services.mission``.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from planner.problem import Instance
+from schemas.messages import Coverage, ImageReport, MessageError, RoverState, decode
+from services.faults import ResolvedFault
+from services.journal import MessageRow, PlanRow, read_messages, read_plans
+from services.mission_state import build_mission_state
+from services.rover_outbox import ReportRow, read_meta, read_reports, read_stats
+
+
+@dataclass
+class RunResult:
+    """What one run (with or without faults) did. Times in mission seconds unless ``_wall``."""
+
+    label: str
+    faults_script: str | None
+    wall_s: float
+    rate: float
+    finished: bool
+    value_total: float
+    model_value_pct: float
+    value_over_time: list[tuple[float, float]]  # (t_s, model value % of accepted views by t)
+    distance_m: float
+    images_taken: int
+    images_with_accepted: int
+    patch_views_accepted: int
+    patch_views_rejected: int
+    reports_sent: int
+    resends: int
+    unacked_at_end: int
+    accepted_images_lost: int
+    journal_image_reports: int
+    plans_published: int
+    plans_failing_check: int
+    plan_check_problems: list[str]
+    replans: int
+    replan_latency_s: dict[str, dict[str, float]]  # start, repair, reoptimise, all -> n, p50..
+    scheduler_restarts: int
+    faults: list[dict]
+    exit_codes: dict[str, list[int]]
+    notes: list[str] = field(default_factory=list)
+
+
+@dataclass
+class MissionResult:
+    """The mission report: the run under faults, the offline plan, optionally the fault-free run."""
+
+    scenario: str
+    instance: str
+    mission_length_s: float
+    n_divisions: int
+    offline: dict
+    run: RunResult
+    fault_free: RunResult | None = None
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        if self.fault_free is not None and self.fault_free.value_total > 0:
+            d["value_ratio_vs_fault_free"] = self.run.value_total / self.fault_free.value_total
+        if self.offline.get("value_total", 0) > 0:
+            d["value_ratio_vs_offline"] = self.run.value_total / self.offline["value_total"]
+        return d
+
+
+@dataclass
+class RunRecord:
+    """What the runner itself knows of a run when it ends; the audit reads the rest from the
+    rover log and the journal.
+
+    Attributes
+    ----------
+    wire_plans, wire_coverage : list of bytes
+        Every payload seen on ``skylight/<rover>/plan`` and ``coverage``, in arrival order.
+    exit_codes : dict
+        ``scheduler`` and ``rover`` exit codes, one per process that ended.
+    notes : list of str
+        The runner's own notes (the audit appends its own).
+    """
+
+    label: str
+    faults_path: Path | None
+    faults: list[ResolvedFault]
+    wall_s: float
+    rate: float
+    finished: bool
+    rover_log: Path
+    journal: Path
+    rover: str
+    wire_plans: list[bytes] = field(default_factory=list)
+    wire_coverage: list[bytes] = field(default_factory=list)
+    restarts: int = 0
+    exit_codes: dict[str, list[int]] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+
+# ----- offline plan ------------------------------------------------------------------------
+
+
+def offline_plan(inst: Instance, solver: str, time_limit_s: float, seed: int) -> dict:
+    """Plan once up front; its value, distance, images and value by each division end."""
+    from planner.feasibility import route_distance_m
+    from planner.scoring import score_route
+    from planner.solvers import solve_checked
+
+    plan, score = solve_checked(solver, inst, time_limit_s=time_limit_s, seed=seed)
+    ends = division_ends_s(inst)
+    over_time = [(t, score_route(inst, [v.node for v in plan.visits if v.depart_s <= t + 1e-6])
+                  .model_value_pct) for t in ends]
+    n_images = sum(inst.images_of(v.node).stop - inst.images_of(v.node).start for v in plan.visits)
+    return {"solver": plan.solver, "solve_time_s": plan.solve_time_s, "visits": len(plan.visits),
+            "value_total": score.total, "model_value_pct": score.model_value_pct,
+            "distance_m": route_distance_m(inst, plan.nodes), "images": int(n_images),
+            "value_over_time": over_time}
+
+
+def division_ends_s(inst: Instance) -> list[float]:
+    return [float((k + 1) * inst.division_length_s) for k in range(inst.n_divisions)]
+
+
+# ----- the rover log, decoded --------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RoverLog:
+    """A rover log read once: every report with its payload decoded through ``schemas``.
+
+    Attributes
+    ----------
+    reports : list of (ReportRow, RoverState or ImageReport)
+        In seq order; ``row.t_s`` is the true time, ``msg.t_s`` what the rover believed.
+    undecodable : list of str
+        Reports whose payload is not a valid message (none, unless the rover has a bug).
+    """
+
+    reports: list[tuple[ReportRow, RoverState | ImageReport]]
+    undecodable: list[str] = field(default_factory=list)
+
+    @classmethod
+    def read(cls, path: Path) -> RoverLog:
+        reports, bad = [], []
+        for row in read_reports(path):
+            try:
+                reports.append((row, decode(row.kind, row.payload)))
+            except (MessageError, ValueError) as exc:
+                bad.append(f"rover log {path} seq {row.seq}: {exc}")
+        return cls(reports, bad)
+
+    def images(self) -> list[tuple[ReportRow, ImageReport]]:
+        return [(r, m) for r, m in self.reports if isinstance(m, ImageReport)]
+
+    def states(self) -> list[tuple[ReportRow, RoverState]]:
+        return [(r, m) for r, m in self.reports if isinstance(m, RoverState)]
+
+
+def accepted_views(rover_log: Path | RoverLog, rating_names: tuple[str, ...],
+                   until_s: float = float("inf")) -> tuple[np.ndarray, np.ndarray]:
+    """(patch, ratings) of every accepted patch view in the rover's log taken by ``until_s``."""
+    log = rover_log if isinstance(rover_log, RoverLog) else RoverLog.read(rover_log)
+    patches, ratings = [], []
+    for row, rep in log.images():
+        if row.t_s > until_s:
+            continue
+        for p in rep.patches:
+            if p.accepted:
+                patches.append(p.patch)
+                ratings.append([p.ratings_deg[n] for n in rating_names])
+    return (np.array(patches, dtype=np.int64),
+            np.array(ratings, dtype=float).reshape(-1, len(rating_names)))
+
+
+def value_of_views(inst: Instance, patch: np.ndarray, ratings: np.ndarray):
+    """``planner.scoring`` score of a set of accepted views (no further visits)."""
+    from planner.scoring import score_route
+
+    state = build_mission_state(inst.n_ratings, site=inst.start_site, views_patch=patch,
+                                views_ratings_deg=ratings)
+    return score_route(inst, [], state)
+
+
+def odometer_by_seq(log: RoverLog) -> dict[int, float]:
+    """The rover's odometer in each of its state reports, by report seq."""
+    return {row.seq: float(st.odometer_m) for row, st in log.states()}
+
+
+# ----- the journal -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class JournalRecord:
+    """The scheduler journal's messages and plans (``services.journal``'s typed readers).
+
+    ``clipped`` holds ``(kind, rover_t_s, believed_t_s)`` of the accepted reports whose rover
+    time the scheduler did not believe (more than its skew bound ahead of its clock: it
+    journals the clock's time instead).
+    """
+
+    messages: list[MessageRow]
+    plans: list[PlanRow]
+    clipped: list[tuple[str, float, float]]
+
+    @classmethod
+    def read(cls, path: Path) -> JournalRecord:
+        """The journal at ``path``; an empty record if the file does not exist."""
+        if not Path(path).exists():
+            return cls([], [], [])
+        messages = read_messages(path)
+        clipped = []
+        for msg in messages:
+            if msg.status != "accepted" or msg.kind not in ("state", "image") or msg.t_s is None:
+                continue
+            try:
+                rover_t = float(decode(msg.kind, msg.payload).t_s)
+            except (MessageError, ValueError):
+                continue  # accepted, so valid when it came; a later schema may differ
+            if rover_t > float(msg.t_s) + 1e-6:
+                clipped.append((msg.kind, rover_t, float(msg.t_s)))
+        return cls(messages, read_plans(path), clipped)
+
+    def status_counts(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for msg in self.messages:
+            out[msg.status] = out.get(msg.status, 0) + 1
+        return out
+
+
+# ----- plan checks -------------------------------------------------------------------------
+
+
+def check_journal_plans(inst: Instance, plans: Sequence[PlanRow],
+                        odometer_by_seq: dict[int, float]) -> list[str]:
+    """``planner.feasibility.check_plan`` on every plan version the scheduler journaled.
+
+    A plan is checked against the planning state journaled with it, as the scheduler checked
+    it before publishing: from the rover's site at the state's time (so its first leg is
+    checked), with the distance already driven in total and in the current division, the
+    nodes visited and those the ground excluded. The first ``committed`` visits (the visit in
+    progress, kept from the previous version) precede that state: they must be the state's
+    site and among its visited nodes.
+
+    A plan without a journaled state (a journal migrated from format 1) can only be checked
+    from its first visit on, with the odometer of the rover state it was based on; its
+    problems say so.
+    """
+    from planner.feasibility import check_plan
+    from planner.plan import Plan, Visit
+    from services.journal import state_from_json
+
+    problems = []
+    for row in plans:
+        version, based_on = row.version, row.based_on_state_seq
+        vs = tuple(Visit(int(n), float(a), float(s), float(d)) for n, a, s, d in row.visits)
+        if row.state is None:
+            if not vs:
+                continue
+            first = vs[0]
+            state = build_mission_state(
+                inst.n_ratings, t_s=first.arrive_s, site=int(inst.node_site[first.node]),
+                distance_travelled_m=odometer_by_seq.get(based_on, 0.0)
+                if based_on is not None else 0.0)
+            for p in check_plan(inst, Plan(vs), state):
+                problems.append(f"plan version {version}: {p} (no journaled state: checked "
+                                "from its first visit only)")
+            continue
+        try:
+            state = state_from_json(row.state, inst.n_ratings)
+        except ValueError as exc:
+            problems.append(f"plan version {version}: {exc}")
+            continue
+        committed = int(row.committed)
+        if not 0 <= committed <= len(vs):
+            problems.append(f"plan version {version}: committed {committed} of {len(vs)} visits")
+            continue
+        for i, v in enumerate(vs[:committed]):
+            if not 0 <= v.node < inst.n_nodes:
+                problems.append(f"plan version {version}: committed visit {i}: node {v.node} "
+                                f"is not an index 0..{inst.n_nodes - 1}")
+            elif v.node not in state.visited_nodes or int(inst.node_site[v.node]) != state.site:
+                problems.append(f"plan version {version}: committed visit {i} (node {v.node}) "
+                                "is not where the journaled state says the rover is after it")
+        for p in check_plan(inst, Plan(vs[committed:]), state):
+            problems.append(f"plan version {version}: {p}")
+    return problems
+
+
+def check_wire_plans(inst: Instance, payloads: Sequence[bytes],
+                     odometer_by_seq: dict[int, float],
+                     journaled: Sequence[PlanRow] | None = None) -> list[str]:
+    """The same check on every plan seen on ``skylight/<rover>/plan`` (decoded through
+    ``services.plan_io``, so a plan that does not belong to the instance is a problem too).
+
+    A published version is checked against the planning state journaled with that version
+    (``journaled``: the journal's plan rows), and must be the route journaled; a version the
+    journal does not hold is checked from its first visit only, and says so.
+    """
+    from services.errors import UserError
+    from services.plan_io import plan_from_wire
+
+    by_version = {row.version: row for row in journaled or []}
+    problems, rows = [], []
+    for i, payload in enumerate(payloads):
+        try:
+            msg = decode("plan", payload)
+            plan = plan_from_wire(inst, msg, source=f"published plan {i}")
+        except (ValueError, UserError) as exc:
+            problems.append(f"published plan {i}: {exc}")
+            continue
+        visits = [[v.node, v.arrive_s, v.start_s, v.depart_s] for v in plan.visits]
+        row = by_version.get(msg.version)
+        if row is not None and not _same_route(row.visits, visits):
+            problems.append(f"plan version {msg.version}: the published route is not the "
+                            "journaled one")
+        rows.append(PlanRow(version=msg.version, t_s=0.0, method="", reason="", latency_s=0.0,
+                            visits=visits, based_on_state_seq=msg.based_on_state_seq,
+                            state=row.state if row is not None else None,
+                            committed=row.committed if row is not None else 0))
+    return problems + check_journal_plans(inst, rows, odometer_by_seq)
+
+
+def _same_route(a: list, b: list, tol_s: float = 1e-6) -> bool:
+    return len(a) == len(b) and all(
+        int(x[0]) == int(y[0]) and all(abs(float(p) - float(q)) <= tol_s
+                                       for p, q in zip(x[1:], y[1:], strict=True))
+        for x, y in zip(a, b, strict=True))
+
+
+# ----- lost reports and fault evidence ------------------------------------------------------
+
+
+def lost_accepted_images(rover_reports: Sequence[ReportRow], journal: Sequence[MessageRow],
+                         rover: str) -> tuple[list[int], set[int]]:
+    """Seqs of image reports with an accepted patch in the rover's log that the scheduler's
+    journal does not hold as accepted (the lost ones), and the accepted image seqs it holds."""
+    in_journal = {int(m.seq) for m in journal if m.kind == "image" and m.sender == rover
+                  and m.status == "accepted" and m.seq is not None}
+    rover_accepted = [r.seq for r in rover_reports if r.kind == "image" and r.n_accepted > 0]
+    return [s for s in rover_accepted if s not in in_journal], in_journal
+
+
+#: The link counter that shows each link fault at work.
+_LINK_COUNTER = {"drop": "dropped", "duplicate": "duplicated", "reorder": "reordered",
+                 "delay": "delayed", "blackout": "blacked_out"}
+
+
+def fault_effects(faults: Sequence[ResolvedFault], log: RoverLog, journal: JournalRecord,
+                  link_counts: dict, restarts: int) -> list[dict[str, int]]:
+    """Evidence that each fault did something, from the rover log, the journal and the link.
+
+    Link faults share their counters (one link per direction), so two faults of the same kind
+    report the same totals.
+    """
+    statuses = journal.status_counts()
+    up, down = link_counts.get("up", {}), link_counts.get("down", {})
+    out = []
+    for f in faults:
+        end_s = max(f.end_s, f.start_s + 1e-9)
+        inside = [(r, m) for r, m in log.reports if f.start_s <= r.t_s < end_s]
+        e: dict[str, int]
+        if f.kind in _LINK_COUNTER:
+            c = _LINK_COUNTER[f.kind]
+            e = {f"up_{c}": up.get(c, 0), f"down_{c}": down.get(c, 0)}
+            if f.kind == "duplicate":
+                e["journal_duplicates"] = statuses.get("duplicate", 0)
+        elif f.kind == "malformed":
+            e = {"journal_rejected": statuses.get("rejected", 0)}
+        elif f.kind == "scheduler_kill":
+            e = {"restarts": restarts, "plans_after_restart": sum(
+                1 for p in journal.plans if p.t_s >= f.end_s - 1e-6)}
+        elif f.kind in ("rover_stuck", "rover_slow"):
+            mode, name = ("stuck", "stuck_states") if f.kind == "rover_stuck" \
+                else ("driving", "driving_states")
+            e = {name: sum(1 for _r, m in inside if isinstance(m, RoverState) and m.mode == mode)}
+        elif f.kind == "reject_burst":
+            e = {"patches_rejected": sum(1 for _r, m in inside if isinstance(m, ImageReport)
+                                         for q in m.patches if q.reason == f.params["reason"])}
+        elif f.kind == "clock_jump":
+            # shifted: what the rover stamped wrong; caught: what the scheduler's clock check
+            # clipped (journaled at its clock's time), counted from the jump on
+            caught = [rt - bt for _k, rt, bt in journal.clipped if bt >= f.start_s]
+            e = {"reports_shifted": sum(1 for r, m in log.reports if r.t_s >= f.start_s
+                                        and abs(m.t_s - r.t_s) > 1.0),
+                 "reports_caught_clock_skew": len(caught),
+                 "max_skew_caught_s": int(round(max(caught, default=0.0)))}
+        else:
+            e = {}
+        out.append(e)
+    return out
+
+
+def _percentiles(values: list[float]) -> dict[str, float]:
+    if not values:
+        return {}
+    a = np.asarray(values, dtype=float)
+    return {"n": float(a.size), "p50": float(np.percentile(a, 50)),
+            "p95": float(np.percentile(a, 95)), "max": float(a.max())}
+
+
+# ----- the tally ---------------------------------------------------------------------------
+
+
+def audit_run(inst: Instance, rec: RunRecord) -> RunResult:
+    """The :class:`RunResult` of one run, from its files and what the runner saw."""
+    notes = rec.notes
+    stats = read_stats(rec.rover_log)
+    log = RoverLog.read(rec.rover_log)
+    notes.extend(log.undecodable[:5])
+    j = JournalRecord.read(rec.journal)
+    lost, accepted_in_journal = lost_accepted_images([r for r, _m in log.reports],
+                                                     j.messages, rec.rover)
+    score = value_of_views(inst, *accepted_views(log, inst.rating_names))
+    over_time = [(t, value_of_views(inst, *accepted_views(log, inst.rating_names, until_s=t))
+                  .model_value_pct) for t in division_ends_s(inst)]
+    odometer = odometer_by_seq(log)
+    problems = check_journal_plans(inst, j.plans, odometer)
+    problems += [f"{p} (as published)"
+                 for p in check_wire_plans(inst, rec.wire_plans, odometer, j.plans)]
+    failing = {p.split(":")[0] for p in problems}
+    if rec.wire_coverage:
+        try:
+            last: Coverage = decode("coverage", rec.wire_coverage[-1])
+            notes.append(f"scheduler's last Coverage: model value {last.model_value_pct:.1f} % "
+                         f"(plan v{last.plan_version}, "
+                         f"{last.model_value_if_plan_completes_pct:.1f} % if it completes)")
+        except MessageError as exc:
+            notes.append(f"scheduler's last Coverage is not valid: {exc}")
+    # in the order the report prints them; kinds with no plan are dropped below
+    latency: dict[str, list[float]] = {"start": [], "repair": [], "reoptimise": [], "all": []}
+    for plan in j.plans:
+        # the first plan is made at start with its own, larger budget and answers no event:
+        # counted apart, so the repair percentiles are those of repairs
+        latency.setdefault("start" if plan.reason == "start" else plan.method, []).append(
+            plan.latency_s)
+        latency["all"].append(plan.latency_s)
+    meta = read_meta(rec.rover_log)
+    snap = json.loads(meta["sim_snapshot"]) if "sim_snapshot" in meta else {}
+    link_counts = json.loads(meta["link_counts"]) if "link_counts" in meta else {}
+    if link_counts:
+        notes.append(f"link counters: {meta['link_counts']}")
+    effects = fault_effects(rec.faults, log, j, link_counts, rec.restarts)
+    fault_rows = [{"kind": f.kind, "start_s": f.start_s, "end_s": f.end_s,
+                   "survived": bool(rec.finished and not lost and not problems),
+                   # a fault that hit nothing (a reject burst while no image was taken) was
+                   # survived trivially: say so rather than count it as exercised
+                   "took_effect": any(v > 0 for v in effects[i].values()),
+                   # a fault the scheduler should notice by itself: did it?
+                   "caught": effects[i].get("reports_caught_clock_skew", 0) > 0
+                   if f.kind == "clock_jump" else None,
+                   "effect": effects[i], "what": f.describe()} for i, f in enumerate(rec.faults)]
+    return RunResult(
+        label=rec.label, faults_script=str(rec.faults_path) if rec.faults_path else None,
+        wall_s=rec.wall_s, rate=rec.rate, finished=rec.finished, value_total=score.total,
+        model_value_pct=score.model_value_pct, value_over_time=over_time,
+        distance_m=float(snap.get("odometer_m", 0.0)), images_taken=stats["images"],
+        images_with_accepted=stats["images_with_accepted"],
+        patch_views_accepted=stats["patch_views_accepted"],
+        patch_views_rejected=stats["patch_views_rejected"], reports_sent=stats["reports"],
+        resends=stats["resends"], unacked_at_end=stats["unacked"],
+        accepted_images_lost=len(lost), journal_image_reports=len(accepted_in_journal),
+        plans_published=len(rec.wire_plans), plans_failing_check=len(failing),
+        plan_check_problems=problems[:20], replans=max(0, len(j.plans) - 1),
+        replan_latency_s={m: _percentiles(v) for m, v in latency.items() if v},
+        scheduler_restarts=rec.restarts,
+        faults=fault_rows, exit_codes=rec.exit_codes, notes=notes)
