@@ -277,6 +277,13 @@ def image_payloads(path: str | Path) -> list[tuple[int, float, bytes]]:
         db.close()
 
 
+def _read_only(path: str | Path) -> sqlite3.Connection:
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"rover log {path}: no such file")
+    return sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+
+
 @dataclass(frozen=True)
 class ReportRow:
     """One report of a rover log as stored: ``payload`` is the exact bytes sent, ``t_s`` the
@@ -303,7 +310,7 @@ def read_reports(path: str | Path, kind: str | None = None) -> list[ReportRow]:
     args: tuple = ()
     if kind is not None:
         sql, args = sql + " WHERE kind = ?", (kind,)
-    db = sqlite3.connect(f"file:{Path(path)}?mode=ro", uri=True)
+    db = _read_only(path)
     try:
         return [ReportRow(int(s), str(k), str(key), float(t), bytes(p),
                           None if i is None else str(i), int(n), int(a), bool(ack), int(sends))
@@ -316,7 +323,7 @@ def read_reports(path: str | Path, kind: str | None = None) -> list[ReportRow]:
 def read_meta(path: str | Path) -> dict[str, str]:
     """The ``meta`` entries of a rover log (its sender, last seq, and what the simulator keeps
     there: ``sim_snapshot``, ``link_counts``), read-only."""
-    db = sqlite3.connect(f"file:{Path(path)}?mode=ro", uri=True)
+    db = _read_only(path)
     try:
         return {str(k): str(v) for k, v in db.execute("SELECT key, value FROM meta")}
     finally:

@@ -196,3 +196,47 @@ def test_concurrent_writers_do_not_interleave_transactions(tmp_path):
             j.record([_row(2 * i), _row(2 * i + 1)])
         t.join()
         assert j.n_messages() == 200 and j.n_plans() == 100
+
+
+# ----- the read-only readers (the mission audit's view of a journal) -----------------------------
+
+
+def test_readers_give_what_the_journal_holds_without_opening_it(tmp_path):
+    """read_messages and read_plans see every row as the Journal does, and write nothing."""
+    from services.journal import read_messages, read_plans
+
+    path = tmp_path / "j.sqlite"
+    with Journal(path, scenario="s", instance_hash="h") as j:
+        j.record([_row(1), _row(2, "rejected", reason="bad"), _row(1)])
+        j.record_plan(PlanRow(version=1, t_s=0.0, method="repair", reason="start",
+                              latency_s=0.01, visits=[[3, 0.0, 1.0, 2.0]], wire=b'{"v": 1}',
+                              state={"t_s": 0.0}, committed=0))
+        want_messages, want_plans = list(j.messages()), list(j.plans())
+    before = path.read_bytes()
+    assert read_messages(path) == want_messages
+    assert [m.status for m in read_messages(path, "duplicate")] == ["duplicate"]
+    assert read_plans(path) == want_plans and want_plans[0].wire == b'{"v": 1}'
+    assert path.read_bytes() == before
+
+
+def test_readers_read_a_format_1_journal_unmigrated(tmp_path):
+    """An old journal reads as it is (no state), and is left at format 1."""
+    from services.journal import read_plans
+
+    path = tmp_path / "old.sqlite"
+    _format_1_journal(path)
+    (plan,) = read_plans(path)
+    assert plan.visits == [[3, 0.0, 1.0, 2.0]] and plan.state is None and plan.committed == 0
+    db = sqlite3.connect(path)
+    assert db.execute("SELECT value FROM meta WHERE key='journal_format'").fetchone() == ("1",)
+    db.close()
+
+
+def test_readers_name_a_missing_journal(tmp_path):
+    """A journal that is not there is a FileNotFoundError naming the path, not a new file."""
+    from services.journal import read_messages, read_plans
+
+    for read in (read_messages, read_plans):
+        with pytest.raises(FileNotFoundError, match="none.sqlite"):
+            read(tmp_path / "none.sqlite")
+    assert not (tmp_path / "none.sqlite").exists()
