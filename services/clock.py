@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import threading
 import time
-from datetime import UTC, datetime
+from datetime import UTC, datetime, timedelta
 
 
 def parse_utc(text: str) -> datetime:
@@ -113,3 +113,59 @@ class SimClock:
             if t_s > self._raw():
                 self._t_s, self._mono = float(t_s), time.monotonic()
                 self._shown = max(self._shown, float(t_s))
+
+
+def _duration(seconds: float) -> str:
+    seconds = abs(seconds)
+    if seconds < 2 * 3600:
+        return f"{seconds / 60:.0f} min"
+    if seconds < 3 * 86400:
+        return f"{seconds / 3600:.1f} h"
+    return f"{seconds / 86400:.1f} days"
+
+
+def check_wall_clock_span(mission_start_utc: str, mission_length_s: float, *, rate: float = 1.0,
+                          now_utc: datetime | None = None) -> str | None:
+    """Whether a :class:`WallClock` started now falls inside the mission's span.
+
+    A scheduler on the wall clock after its mission has ended would run with health "ok" and
+    an empty plan, forever; before its start, its clock stands at ``t_s = 0`` until the start.
+
+    Parameters
+    ----------
+    mission_start_utc : str
+        ISO-8601 UTC of ``t_s = 0``.
+    mission_length_s : float
+        ``n_divisions * division_length_s``.
+    rate : float
+        Mission seconds per wall second of the clock.
+    now_utc : datetime or None
+        Now (default: the system clock); for tests.
+
+    Returns
+    -------
+    str or None
+        None inside the span; a warning with the times when the mission has not begun.
+
+    Raises
+    ------
+    UserError
+        The span is already over: the message gives the start, the end and now.
+    """
+    from services.errors import UserError
+
+    start = parse_utc(mission_start_utc)
+    now = (now_utc or datetime.now(UTC)).astimezone(UTC).replace(microsecond=0)
+    t_s = (now - start).total_seconds() * rate
+    end = start + timedelta(seconds=mission_length_s / rate)
+    span = f"{start.isoformat()} to {end.isoformat()}"
+    if t_s >= mission_length_s:
+        raise UserError(f"--clock wall: the mission ran from {span} (UTC); it is now "
+                        f"{now.isoformat()}, {_duration((now - end).total_seconds())} after its "
+                        "end, so there is nothing left to plan or fly. Use --clock sim (a "
+                        "mission runner's clock), or a scenario whose start_utc is not past")
+    if t_s < 0:
+        return (f"--clock wall: the mission runs from {span} (UTC) and has not begun: it "
+                f"starts in {_duration((start - now).total_seconds())}; until then mission "
+                "time stays at t = 0 s")
+    return None
