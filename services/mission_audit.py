@@ -182,15 +182,23 @@ def accepted_views(rover_log: Path | RoverLog, rating_names: tuple[str, ...],
                    until_s: float = float("inf")) -> tuple[np.ndarray, np.ndarray]:
     """(patch, ratings) of every accepted patch view in the rover's log taken by ``until_s``."""
     log = rover_log if isinstance(rover_log, RoverLog) else RoverLog.read(rover_log)
-    patches, ratings = [], []
+    t, patch, ratings = _timed_views(log, rating_names)
+    keep = t <= until_s
+    return patch[keep], ratings[keep]
+
+
+def _timed_views(log: RoverLog, rating_names: tuple[str, ...]
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t_s, patch, ratings) of every accepted patch view, in log order; ``t_s`` is the true
+    time of its report."""
+    times, patches, ratings = [], [], []
     for row, rep in log.images():
-        if row.t_s > until_s:
-            continue
         for p in rep.patches:
             if p.accepted:
+                times.append(row.t_s)
                 patches.append(p.patch)
                 ratings.append([p.ratings_deg[n] for n in rating_names])
-    return (np.array(patches, dtype=np.int64),
+    return (np.array(times, dtype=float), np.array(patches, dtype=np.int64),
             np.array(ratings, dtype=float).reshape(-1, len(rating_names)))
 
 
@@ -432,8 +440,9 @@ def audit_run(inst: Instance, rec: RunRecord) -> RunResult:
     j = JournalRecord.read(rec.journal)
     lost, accepted_in_journal = lost_accepted_images([r for r, _m in log.reports],
                                                      j.messages, rec.rover)
-    score = value_of_views(inst, *accepted_views(log, inst.rating_names))
-    over_time = [(t, value_of_views(inst, *accepted_views(log, inst.rating_names, until_s=t))
+    view_t, view_patch, view_ratings = _timed_views(log, inst.rating_names)
+    score = value_of_views(inst, view_patch, view_ratings)
+    over_time = [(t, value_of_views(inst, view_patch[view_t <= t], view_ratings[view_t <= t])
                   .model_value_pct) for t in division_ends_s(inst)]
     odometer = odometer_by_seq(log)
     problems = check_journal_plans(inst, j.plans, odometer)
