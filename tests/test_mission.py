@@ -219,13 +219,8 @@ def test_mars_scenario_over_three_sols_sleeps_at_night(tmp_path):
     inst = load_mission_instance(mars, None)
     night = {t for t in range(inst.n_divisions) if not inst.division_sun_up[t]}
     assert night and len(night) < inst.n_divisions  # days and nights both
-    from planner.problem import save_instance
-
-    # the children load the prepared instance (as `skylight mission` hands it to them)
-    npz = save_instance(inst, tmp_path / "mars.npz")
-    settings = MissionSettings(instance_path=npz, target_wall_s=3.0, solver="greedy")
-    run = run_once(settings, inst, ["--instance", str(npz)], tmp_path / "run", None, "mars",
-                   lambda _m: None)
+    settings = MissionSettings(scenario=mars, target_wall_s=6.0, solver="greedy")
+    run = run_once(settings, inst, [str(mars)], tmp_path / "run", None, "mars", lambda _m: None)
     assert run.finished and run.accepted_images_lost == 0 and run.plans_failing_check == 0
     db = sqlite3.connect(tmp_path / "run" / "rover.sqlite")
     rows = [(kind, t, json.loads(p)) for kind, t, p in
