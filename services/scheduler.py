@@ -42,7 +42,7 @@ from planner.problem import Instance
 from planner.replan import reoptimise
 from schemas import messages as m
 from services.bus import BusSettings, Outbox, RoverKeys
-from services.clock import SimClock, WallClock, check_wall_clock_span
+from services.clock import SimClock, WallClock
 from services.errors import UserError
 from services.journal import Journal
 from services.scheduler_state import CoreSettings, PublishedPlan, SchedulerCore
@@ -536,6 +536,8 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
     say = on_log or (lambda _msg: None)
     inst, identity = load_instance_for(settings)
     if settings.clock == "wall":  # refused past the mission's span, warned before it
+        from services.clock import check_wall_clock_span
+
         note = check_wall_clock_span(inst.mission_start_utc,
                                      inst.n_divisions * inst.division_length_s)
         if note:
