@@ -609,6 +609,3 @@ def _follow_rover(clock: SimClock | WallClock) -> Callable[[float], None] | None
         if clock.updates == 0:
             clock.observe(t_s)
     return observe
-
-
-
