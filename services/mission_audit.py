@@ -211,6 +211,39 @@ def value_of_views(inst: Instance, patch: np.ndarray, ratings: np.ndarray):
     return score_route(inst, [], state)
 
 
+@dataclass(frozen=True)
+class RoverEnd:
+    """What the simulator left in its log's meta table when it stopped.
+
+    Attributes
+    ----------
+    odometer_m : float
+        Distance driven over the whole run (``sim_snapshot``; 0 if the rover never saved one).
+    link_counts : dict
+        ``{"up": {...}, "down": {...}}``: the fault link's counters per direction
+        (``services.faults.FaultyLink.counts``); empty if the rover never saved them.
+    link_counts_text : str or None
+        The same as stored, for the report's note.
+    """
+
+    odometer_m: float = 0.0
+    link_counts: dict[str, dict[str, int]] = field(default_factory=dict)
+    link_counts_text: str | None = None
+
+    @classmethod
+    def read(cls, path: Path) -> RoverEnd:
+        """From the rover log at ``path``; ``ValueError`` naming it if an entry is malformed."""
+        meta = read_meta(path)
+        try:
+            snap = json.loads(meta["sim_snapshot"]) if "sim_snapshot" in meta else {}
+            text = meta.get("link_counts")
+            counts = json.loads(text) if text is not None else {}
+            link = {str(d): {str(k): int(v) for k, v in c.items()} for d, c in counts.items()}
+            return cls(float(snap.get("odometer_m", 0.0)), link, text)
+        except (ValueError, TypeError, AttributeError) as exc:
+            raise ValueError(f"rover log {path}: malformed simulator meta ({exc})") from None
+
+
 def odometer_by_seq(log: RoverLog) -> dict[int, float]:
     """The rover's odometer in each of its state reports, by report seq."""
     return {row.seq: float(st.odometer_m) for row, st in log.states()}
@@ -376,7 +409,7 @@ _LINK_COUNTER = {"drop": "dropped", "duplicate": "duplicated", "reorder": "reord
 
 
 def fault_effects(faults: Sequence[ResolvedFault], log: RoverLog, journal: JournalRecord,
-                  link_counts: dict, restarts: int) -> list[dict[str, int]]:
+                  link_counts: dict[str, dict[str, int]], restarts: int) -> list[dict[str, int]]:
     """Evidence that each fault did something, from the rover log, the journal and the link.
 
     Link faults share their counters (one link per direction), so two faults of the same kind
@@ -465,12 +498,10 @@ def audit_run(inst: Instance, rec: RunRecord) -> RunResult:
         latency.setdefault("start" if plan.reason == "start" else plan.method, []).append(
             plan.latency_s)
         latency["all"].append(plan.latency_s)
-    meta = read_meta(rec.rover_log)
-    snap = json.loads(meta["sim_snapshot"]) if "sim_snapshot" in meta else {}
-    link_counts = json.loads(meta["link_counts"]) if "link_counts" in meta else {}
-    if link_counts:
-        notes.append(f"link counters: {meta['link_counts']}")
-    effects = fault_effects(rec.faults, log, j, link_counts, rec.restarts)
+    end = RoverEnd.read(rec.rover_log)
+    if end.link_counts:
+        notes.append(f"link counters: {end.link_counts_text}")
+    effects = fault_effects(rec.faults, log, j, end.link_counts, rec.restarts)
     fault_rows = [{"kind": f.kind, "start_s": f.start_s, "end_s": f.end_s,
                    "survived": bool(rec.finished and not lost and not problems),
                    # a fault that hit nothing (a reject burst while no image was taken) was
@@ -484,7 +515,7 @@ def audit_run(inst: Instance, rec: RunRecord) -> RunResult:
         label=rec.label, faults_script=str(rec.faults_path) if rec.faults_path else None,
         wall_s=rec.wall_s, rate=rec.rate, finished=rec.finished, value_total=score.total,
         model_value_pct=score.model_value_pct, value_over_time=over_time,
-        distance_m=float(snap.get("odometer_m", 0.0)), images_taken=stats["images"],
+        distance_m=end.odometer_m, images_taken=stats["images"],
         images_with_accepted=stats["images_with_accepted"],
         patch_views_accepted=stats["patch_views_accepted"],
         patch_views_rejected=stats["patch_views_rejected"], reports_sent=stats["reports"],

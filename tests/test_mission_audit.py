@@ -265,3 +265,24 @@ def test_accepted_views_by_time_and_rounded_like_the_scheduler(hand_run):
                                 views_ratings_deg=ratings)
     assert state.views_ratings_deg.dtype == np.int32
     assert state.views_ratings_deg[0].tolist() == [round(10.4 + k) for k in range(inst.n_ratings)]
+
+
+@pytest.mark.parametrize("key, value", [("sim_snapshot", "{"), ("link_counts", "[1, 2]"),
+                                        ("link_counts", '{"up": {"dropped": "x"}}')])
+def test_malformed_simulator_meta_names_the_log(tmp_path, key, value):
+    """A simulator entry that is not what the simulator writes is an error naming the log."""
+    from services.mission_audit import RoverEnd
+
+    with RoverOutbox(tmp_path / "rover.sqlite", "r1") as box:
+        box.set_meta(key, value)
+    with pytest.raises(ValueError, match=r"rover log .*rover\.sqlite: malformed simulator meta"):
+        RoverEnd.read(tmp_path / "rover.sqlite")
+
+
+def test_a_rover_that_saved_nothing_drove_nothing(tmp_path):
+    """No snapshot and no link counters: zero distance and no counters, not an error."""
+    from services.mission_audit import RoverEnd
+
+    with RoverOutbox(tmp_path / "rover.sqlite", "r1"):
+        pass
+    assert RoverEnd.read(tmp_path / "rover.sqlite") == RoverEnd()
