@@ -56,6 +56,22 @@ def install_stop_handlers(stop: threading.Event) -> Callable[[], None]:
     return restore
 
 
+def interrupt_on_sigterm() -> Callable[[], None]:
+    """Have SIGTERM interrupt the main thread as Ctrl-C does (``KeyboardInterrupt``), so a
+    command that cleans up on Ctrl-C (the mission runner stops its children, removes its
+    scratch directory) does the same when a supervisor stops it. Returns the restorer; off the
+    main thread it does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    old = signal.getsignal(signal.SIGTERM)
+
+    def interrupt(*_: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)
+    return lambda: signal.signal(signal.SIGTERM, old)
+
+
 def child_env(env: Mapping[str, str] | None = None) -> dict[str, str]:
     """``env`` (default: this process's) plus the mark that binds a child to this process."""
     out = dict(os.environ if env is None else env)

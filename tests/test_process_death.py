@@ -122,3 +122,32 @@ def test_sigkill_of_the_scheduler_takes_its_worker_and_tracker_with_it(tmp_path)
             proc.kill()
         for p in _alive(kids):
             os.kill(p, signal.SIGKILL)
+
+
+def test_sigterm_stops_the_mission_as_ctrl_c_does(tmp_path):
+    """SIGTERM to `skylight mission`: exit 130 like Ctrl-C, the scheduler and the rover
+    stopped cleanly (exit 0, their logs say so), nothing left running."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "mission", str(TINY),
+                             "--wall-s", "60", "--solver", "greedy", "--time-limit", "1",
+                             "--report", str(tmp_path)], cwd=ROOT, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    kids: dict[int, str] = {}
+    try:
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            if "mission clock running" in line:
+                break
+        else:
+            pytest.fail(f"the mission never started (exit {proc.wait()})")
+        kids = _descendants(proc.pid)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(30) == 130
+        assert not _alive(kids), f"outlived the mission: {_alive(kids)}"
+        assert "scheduler stopped" in (tmp_path / "run" / "scheduler.log").read_text()
+        assert "stopping the rover and the scheduler" in proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for p in _alive(kids):
+            os.kill(p, signal.SIGKILL)

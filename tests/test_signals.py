@@ -96,3 +96,18 @@ def test_a_marked_child_dies_when_its_parent_is_sigkilled():
     else:
         os.kill(child, signal.SIGKILL)
         pytest.fail("the child outlived its SIGKILLed parent")
+
+
+def test_sigterm_interrupts_like_ctrl_c_and_is_restored():
+    """SIGTERM raises KeyboardInterrupt while installed; the old handler is back afterwards."""
+    from services.signals import interrupt_on_sigterm
+
+    before = signal.getsignal(signal.SIGTERM)
+    restore = interrupt_on_sigterm()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(5)  # the handler runs at the next bytecode; never reached
+    finally:
+        restore()
+    assert signal.getsignal(signal.SIGTERM) is before

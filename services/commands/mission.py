@@ -101,6 +101,7 @@ def format_report(rep: dict) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from services.mission import MissionSettings, main
+    from services.signals import interrupt_on_sigterm
 
     require_scenario_or_instance(args, "faults")
     rerun = args.rerun
@@ -114,11 +115,16 @@ def run(args: argparse.Namespace) -> int:
         report_dir=args.report, rate=args.rate, target_wall_s=args.wall_s,
         compare_fault_free=args.compare_fault_free, solver=args.solver,
         solver_time_limit_s=args.time_limit, seed=args.seed, rerun=rerun)
+    # SIGTERM stops the mission as Ctrl-C does: children stopped cleanly, scratch removed (a
+    # SIGKILL cannot be caught; the children then end by themselves, services.signals)
+    restore = interrupt_on_sigterm()
     try:
         result = main(settings, on_event=lambda m: print(m, file=sys.stderr, flush=True))
     except RuntimeError as exc:  # a process died or never came up: its log tail says why
         print(f"skylight mission: failed: {exc}", file=sys.stderr)
         return 1
+    finally:
+        restore()
     rep = result.to_dict()
     print(json.dumps(rep, indent=2) if args.json else format_report(rep))
     ok = rep["run"]["finished"] and rep["run"]["accepted_images_lost"] == 0 \
