@@ -69,7 +69,10 @@ def interrupt_on_sigterm() -> Callable[[], None]:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, interrupt)
-    return lambda: signal.signal(signal.SIGTERM, old)
+
+    def restore() -> None:
+        signal.signal(signal.SIGTERM, old)
+    return restore
 
 
 def child_env(env: Mapping[str, str] | None = None) -> dict[str, str]:
