@@ -1,10 +1,12 @@
 """How a service stops: SIGINT and SIGTERM set a stop event, and a child dies with its parent.
 
-Two concerns every runnable process shares, kept in one place:
+What every runnable process shares, kept in one place:
 
 - :func:`install_stop_handlers`: SIGINT (Ctrl-C) and SIGTERM set a ``threading.Event`` that
   the service's loop waits on, so it leaves its ``with zenoh.open(...)`` block with journal and
   logs closed; it returns the function that puts the previous handlers back.
+- :func:`interrupt_on_sigterm`: for a command that cleans up on Ctrl-C (``skylight
+  mission``), SIGTERM raises ``KeyboardInterrupt`` too, so a supervisor's stop is as clean.
 - :func:`die_with_parent`: a child of ``skylight mission`` (scheduler, rover, recorder) or of
   the scheduler (its re-optimisation process) must not outlive its parent, however the parent
   ends, SIGKILL included, when no ``finally`` of the parent runs. On Linux the kernel does it:
