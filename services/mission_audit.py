@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from planner.problem import Instance
+from planner.scoring import Score
 from schemas.messages import Coverage, ImageReport, MessageError, RoverState, decode
 from services.faults import ResolvedFault
 from services.journal import MessageRow, PlanRow, read_messages, read_plans
@@ -202,8 +203,11 @@ def _timed_views(log: RoverLog, rating_names: tuple[str, ...]
             np.array(ratings, dtype=float).reshape(-1, len(rating_names)))
 
 
-def value_of_views(inst: Instance, patch: np.ndarray, ratings: np.ndarray):
-    """``planner.scoring`` score of a set of accepted views (no further visits)."""
+def value_of_views(inst: Instance, patch: np.ndarray, ratings: np.ndarray) -> Score:
+    """``planner.scoring`` score of a set of accepted views (no further visits).
+
+    ``patch`` (W,) and ``ratings`` (W, Z) degrees, in ``inst.rating_names`` order.
+    """
     from planner.scoring import score_route
 
     state = build_mission_state(inst.n_ratings, site=inst.start_site, views_patch=patch,
