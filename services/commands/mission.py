@@ -115,16 +115,17 @@ def run(args: argparse.Namespace) -> int:
         report_dir=args.report, rate=args.rate, target_wall_s=args.wall_s,
         compare_fault_free=args.compare_fault_free, solver=args.solver,
         solver_time_limit_s=args.time_limit, seed=args.seed, rerun=rerun)
-    # SIGTERM stops the mission as Ctrl-C does: children stopped cleanly, scratch removed (a
-    # SIGKILL cannot be caught; the children then end by themselves, services.signals)
-    restore = interrupt_on_sigterm()
     try:
-        result = main(settings, on_event=lambda m: print(m, file=sys.stderr, flush=True))
+        # SIGTERM stops the mission as Ctrl-C does: children stopped cleanly, scratch removed
+        # (SIGKILL cannot be caught; the children then end by themselves, services.signals)
+        restore = interrupt_on_sigterm()
+        try:
+            result = main(settings, on_event=lambda m: print(m, file=sys.stderr, flush=True))
+        finally:
+            restore()
     except RuntimeError as exc:  # a process died or never came up: its log tail says why
         print(f"skylight mission: failed: {exc}", file=sys.stderr)
         return 1
-    finally:
-        restore()
     rep = result.to_dict()
     print(json.dumps(rep, indent=2) if args.json else format_report(rep))
     ok = rep["run"]["finished"] and rep["run"]["accepted_images_lost"] == 0 \
