@@ -20,6 +20,9 @@ Units and frames: times ``t_s`` are seconds since mission start; positions are s
 from __future__ import annotations
 
 import json
+import math
+import re
+import time
 from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
@@ -40,9 +43,48 @@ SCHEMA_VERSION = 1
 #: well under this; anything bigger is a bug or an attack, refused before parsing.
 MAX_PAYLOAD_BYTES = 1_000_000
 
+#: Deepest JSON nesting :func:`decode` parses (the deepest wire model, a plan's
+#: ``visits.images.ratings_deg``, is 6 deep); checked on the raw bytes before ``json.loads``,
+#: whose recursion a payload nested 200,000 deep would otherwise exhaust.
+MAX_JSON_DEPTH = 16
+
+# ----- the ranges of every field (a value outside is refused with the field named) --------
+#: Largest sequence number or version: 2^53 - 1, exact in every JSON reader and in SQLite.
+#: Seqs start at the wall clock in microseconds (1.8e15 in 2027, 2^53 in 2255).
+MAX_SEQ = 2**53 - 1
+#: How far a seq may run ahead of the receiver's wall clock in microseconds (one day): a
+#: ``services.bus.SeqCounter`` never runs ahead unless it issues more than a million numbers
+#: a second for a day, so a seq beyond this is forged and refused (one forged seq of 2^63 - 1
+#: would otherwise make every real message look stale, for ever).
+SEQ_AHEAD_US = 86_400 * 10**6
+#: Latest mission time of any message, seconds (about 317 years).
+MAX_T_S = 1e10
+#: Largest clock rate, mission seconds per wall second (the mission runner uses up to ~2e5).
+MAX_CLOCK_RATE = 1e7
+#: Angles (ratings, headings, pan) lie in [-360, 360] degrees; a tilt in [-90, 90].
+MAX_ANGLE_DEG = 360.0
+#: Positions and distances, metres (a pit is a few hundred metres; a traverse a few km).
+MAX_DISTANCE_M = 1e7
+#: Largest patch index, count of patches in one message, of list items, of map entries.
+MAX_INDEX = 10_000_000
+MAX_ITEMS = 100_000
+MAX_KEYS = 1_000
+#: Longest name (site, image id, rating name, scenario, solver) and text.
+MAX_NAME = 128
+MAX_TEXT = 2000
+
 SenderId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.\-]+$")]
+Name = Annotated[str, Field(min_length=1, max_length=MAX_NAME)]
 NonNegFloat = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+MissionTime = Annotated[float, Field(ge=0.0, le=MAX_T_S, allow_inf_nan=False)]
+Angle = Annotated[float, Field(ge=-MAX_ANGLE_DEG, le=MAX_ANGLE_DEG, allow_inf_nan=False)]
+Tilt = Annotated[float, Field(ge=-90.0, le=90.0, allow_inf_nan=False)]
+Coordinate = Annotated[float, Field(ge=-MAX_DISTANCE_M, le=MAX_DISTANCE_M, allow_inf_nan=False)]
+Distance = Annotated[float, Field(ge=0.0, le=MAX_DISTANCE_M, allow_inf_nan=False)]
+Seq = Annotated[int, Field(ge=0, le=MAX_SEQ)]
+Count = Annotated[int, Field(ge=0, le=MAX_SEQ)]
+PatchIndex = Annotated[int, Field(ge=0, le=MAX_INDEX)]
 
 
 def utc_now() -> datetime:
@@ -73,7 +115,7 @@ class Header(_Strict):
 
     schema_version: int = SCHEMA_VERSION
     sender: SenderId
-    seq: int = Field(ge=0)
+    seq: Seq
     stamp_utc: AwareDatetime = Field(default_factory=utc_now)
 
     @field_validator("schema_version")
@@ -112,14 +154,14 @@ class RoverState(Header):
         Version of the plan the rover is executing (None before it has one).
     """
 
-    t_s: NonNegFloat
-    site: str | None = None
-    position_m: tuple[FiniteFloat, FiniteFloat, FiniteFloat] | None = None
-    heading_deg: FiniteFloat = 0.0
-    odometer_m: NonNegFloat = 0.0
+    t_s: MissionTime
+    site: Name | None = None
+    position_m: tuple[Coordinate, Coordinate, Coordinate] | None = None
+    heading_deg: Angle = 0.0
+    odometer_m: Distance = 0.0
     mode: RoverMode
     battery_soc: float = Field(ge=0.0, le=1.0)
-    plan_version: int | None = Field(default=None, ge=0)
+    plan_version: Seq | None = None
 
     @model_validator(mode="after")
     def _somewhere(self) -> RoverState:
@@ -147,10 +189,10 @@ class PatchResult(_Strict):
         ``incidence_deg``), degrees.
     """
 
-    patch: int = Field(ge=0)
+    patch: PatchIndex
     accepted: bool
     reason: RejectReason | None = None
-    ratings_deg: dict[str, FiniteFloat] = Field(default_factory=dict)
+    ratings_deg: dict[Name, Angle] = Field(default_factory=dict, max_length=64)
 
     @model_validator(mode="after")
     def _reason_iff_rejected(self) -> PatchResult:
@@ -178,11 +220,11 @@ class ImageReport(Header):
         Every patch the image was meant to cover.
     """
 
-    image_id: str = Field(min_length=1, max_length=128)
-    t_s: NonNegFloat
-    site: str = Field(min_length=1)
-    pan_deg: FiniteFloat
-    tilt_deg: FiniteFloat
+    image_id: Name
+    t_s: MissionTime
+    site: Name
+    pan_deg: Angle
+    tilt_deg: Tilt
     patches: list[PatchResult] = Field(max_length=10_000)
 
 
@@ -202,9 +244,9 @@ class Constraints(_Strict):
         Sites the rover must no longer visit (hazard found, say).
     """
 
-    max_total_distance_m: NonNegFloat | None = None
-    max_distance_per_division_m: NonNegFloat | None = None
-    exclude_sites: list[str] = Field(default_factory=list)
+    max_total_distance_m: Distance | None = None
+    max_distance_per_division_m: Distance | None = None
+    exclude_sites: list[Name] = Field(default_factory=list, max_length=MAX_ITEMS)
 
 
 class Command(Header):
@@ -249,10 +291,10 @@ class PatchCoverage(_Strict):
         Score earned so far (0, single view, single + stereo; 0 / 0.5 / 1 by default).
     """
 
-    patch: int = Field(ge=0)
-    views: int = Field(ge=0)
-    best_ratings_deg: dict[str, FiniteFloat] = Field(default_factory=dict)
-    score: NonNegFloat
+    patch: PatchIndex
+    views: Count
+    best_ratings_deg: dict[Name, Angle] = Field(default_factory=dict, max_length=64)
+    score: Annotated[float, Field(ge=0.0, le=1e6, allow_inf_nan=False)]
 
 
 class Coverage(Header):
@@ -272,9 +314,9 @@ class Coverage(Header):
         The same, if the rest of the current plan is carried out as planned.
     """
 
-    t_s: NonNegFloat
-    plan_version: int = Field(ge=0)
-    patches: list[PatchCoverage]
+    t_s: MissionTime
+    plan_version: Seq
+    patches: list[PatchCoverage] = Field(max_length=MAX_INDEX)
     model_value_pct: float = Field(ge=0.0, le=100.0)
     model_value_if_plan_completes_pct: float = Field(ge=0.0, le=100.0)
 
@@ -308,21 +350,34 @@ class Event(Header):
     """
 
     kind: EventKind
-    text: str = Field(max_length=2000)
-    refs: dict[str, RefValue] = Field(default_factory=dict)
+    text: str = Field(max_length=MAX_TEXT)
+    refs: dict[Annotated[str, Field(max_length=64)], RefValue] = Field(default_factory=dict,
+                                                                        max_length=64)
+
+    @field_validator("refs")
+    @classmethod
+    def _bounded_refs(cls, v: dict) -> dict:
+        for k, x in v.items():
+            if isinstance(x, str) and len(x) > MAX_TEXT:
+                raise ValueError(f"refs.{k}: a text of {len(x)} characters, at most {MAX_TEXT}")
+            if isinstance(x, int) and not isinstance(x, bool) and abs(x) > MAX_SEQ:
+                raise ValueError(f"refs.{k}: {x} is beyond +-{MAX_SEQ}")
+            if isinstance(x, float) and not math.isfinite(x):
+                raise ValueError(f"refs.{k}: {x} is not a finite number")
+        return v
 
 
 class Counters(_Strict):
     """The scheduler's message counters since its journal was created."""
 
-    accepted: int = Field(default=0, ge=0)
-    rejected: int = Field(default=0, ge=0)
-    duplicates: int = Field(default=0, ge=0)
-    stale: int = Field(default=0, ge=0)
-    replans: int = Field(default=0, ge=0)
-    journal_rows: int = Field(default=0, ge=0)
-    dropped: int = Field(default=0, ge=0)  # queue full: not journaled, not acknowledged
-    clock_skewed: int = Field(default=0, ge=0)  # reports ahead of the clock, time clipped
+    accepted: Count = 0
+    rejected: Count = 0
+    duplicates: Count = 0
+    stale: Count = 0
+    replans: Count = 0
+    journal_rows: Count = 0
+    dropped: Count = 0  # queue full or journal unwritable: not journaled, not acknowledged
+    clock_skewed: Count = 0  # reports ahead of the clock, time clipped
 
 
 class Status(Header):
@@ -345,9 +400,9 @@ class Status(Header):
 
     rover: SenderId
     health: Literal["ok", "paused", "degraded", "starting"]
-    t_s: NonNegFloat
-    plan_version: int = Field(ge=0)
-    queue_depth: int = Field(ge=0)
+    t_s: MissionTime
+    plan_version: Seq
+    queue_depth: Count
     counters: Counters
 
 
@@ -370,8 +425,9 @@ class Ack(Header):
     acknowledged (re-sending them would not help).
     """
 
-    highest_seq: dict[str, int]
-    seqs: dict[str, list[int]] = Field(default_factory=dict)
+    highest_seq: dict[SenderId, Seq] = Field(max_length=MAX_KEYS)
+    seqs: dict[SenderId, Annotated[list[Seq], Field(max_length=MAX_ITEMS)]] = Field(
+        default_factory=dict, max_length=MAX_KEYS)
 
 
 # ----- mission runner -> all ---------------------------------------------------------------
@@ -388,8 +444,8 @@ class Clock(Header):
         Simulated seconds per wall second (0 = paused).
     """
 
-    t_s: NonNegFloat
-    rate: NonNegFloat
+    t_s: MissionTime
+    rate: float = Field(ge=0.0, le=MAX_CLOCK_RATE, allow_inf_nan=False)
 
 
 # ----- decoding ----------------------------------------------------------------------------
@@ -445,8 +501,54 @@ class MessageError(ValueError):
         super().__init__(f"{kind} message: {field}: {reason}")
 
 
+# a JSON string (unrolled loop: linear, no backtracking), blanked out before counting brackets
+_JSON_STRING = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"')
+_NOT_BRACKETS = bytes(sorted(set(range(256)) - set(b"[]{}")))
+_DEPTH_STEP = {ord("["): 1, ord("{"): 1, ord("]"): -1, ord("}"): -1}
+
+
+def json_depth_exceeds(raw: bytes, limit: int = MAX_JSON_DEPTH) -> bool:
+    """Whether the JSON text ``raw`` nests arrays and objects deeper than ``limit``.
+
+    Computed on the bytes (brackets outside strings), so it runs before any parser recurses;
+    linear in the size, and stops at the first bracket past the limit.
+    """
+    if raw.count(b"[") + raw.count(b"{") <= limit:
+        return False  # fewer openers than the limit cannot nest deeper
+    depth = 0
+    for c in _JSON_STRING.sub(b'""', raw).translate(None, _NOT_BRACKETS):
+        depth += _DEPTH_STEP[c]
+        if depth > limit:
+            return True
+    return False
+
+
+def load_json(raw: bytes, *, what: str = "payload", max_depth: int = MAX_JSON_DEPTH) -> Any:
+    """``json.loads`` of bounded nesting: ``ValueError`` naming ``what`` when deeper than
+    ``max_depth`` (checked before parsing), not UTF-8 or not JSON."""
+    if json_depth_exceeds(raw, max_depth):
+        raise ValueError(f"{what}: JSON nested deeper than {max_depth} levels")
+    try:
+        text = raw.decode("utf-8")  # explicitly: json.loads(bytes) would also guess UTF-16/32
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{what}: not UTF-8 text ({exc.reason})") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{what}: not JSON ({exc.msg} at line {exc.lineno} column "
+                         f"{exc.colno})") from None
+    except RecursionError:  # belt and braces: the depth check should have caught it
+        raise ValueError(f"{what}: JSON nested too deep") from None
+
+
+def wall_us() -> int:
+    """The wall clock in microseconds (what sequence numbers start from)."""
+    return int(time.time() * 1e6)
+
+
 def decode(kind: str, payload: bytes | bytearray | memoryview | str, *,
-           max_bytes: int = MAX_PAYLOAD_BYTES) -> Any:
+           max_bytes: int = MAX_PAYLOAD_BYTES, now_us: int | None = None,
+           check_seq_ahead: bool = True) -> Any:
     """Parse and validate one wire payload.
 
     Parameters
@@ -457,6 +559,11 @@ def decode(kind: str, payload: bytes | bytearray | memoryview | str, *,
         Raw JSON, UTF-8.
     max_bytes : int
         Largest payload accepted; bigger ones are refused without being parsed.
+    now_us : int, optional
+        The receiver's wall clock in microseconds (default: now); a ``seq`` more than
+        :data:`SEQ_AHEAD_US` beyond it is refused (no sender can have produced it).
+    check_seq_ahead : bool
+        Refuse seqs far ahead of ``now_us`` (off for plan files read from disk).
 
     Returns
     -------
@@ -465,8 +572,9 @@ def decode(kind: str, payload: bytes | bytearray | memoryview | str, *,
     Raises
     ------
     MessageError
-        Oversize, not UTF-8, not JSON, not an object, wrong ``schema_version``, a missing,
-        extra or mistyped field, or a value out of range; the error names the field.
+        Oversize, nested deeper than :data:`MAX_JSON_DEPTH`, not UTF-8, not JSON, not an
+        object, wrong ``schema_version``, a missing, extra or mistyped field, or a value out
+        of range (a seq far ahead included); the error names the field.
     """
     model = model_for(kind)
     raw = payload.encode() if isinstance(payload, str) else bytes(payload)
@@ -474,15 +582,9 @@ def decode(kind: str, payload: bytes | bytearray | memoryview | str, *,
         raise MessageError(kind, "<payload>", f"{len(raw)} bytes exceeds the limit of "
                                               f"{max_bytes} bytes")
     try:
-        text = raw.decode("utf-8")  # explicitly: json.loads(bytes) would also guess UTF-16/32
-    except UnicodeDecodeError as exc:
-        raise MessageError(kind, "<payload>", f"not UTF-8 text ({exc.reason})") from None
-    try:
-        obj = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise MessageError(kind, "<payload>",
-                           f"not JSON ({exc.msg} at line {exc.lineno} column {exc.colno})") \
-            from None
+        obj = load_json(raw)
+    except ValueError as exc:
+        raise MessageError(kind, "<payload>", str(exc).partition(": ")[2]) from None
     if not isinstance(obj, dict):
         raise MessageError(kind, "<payload>", f"expected a JSON object, got {type(obj).__name__}")
     # checked first and on its own: a newer sender's message fails many fields, and the
@@ -491,14 +593,22 @@ def decode(kind: str, payload: bytes | bytearray | memoryview | str, *,
         raise MessageError(kind, "schema_version", f"missing (expected {SCHEMA_VERSION})")
     if obj["schema_version"] != SCHEMA_VERSION or isinstance(obj["schema_version"], bool):
         raise MessageError(kind, "schema_version",
-                           f"{obj['schema_version']!r} is not supported, expected {SCHEMA_VERSION}")
+                           f"{str(obj['schema_version'])[:40]!r} is not supported, expected "
+                           f"{SCHEMA_VERSION}")
     try:
-        return model.model_validate_json(raw)
+        msg = model.model_validate_json(raw)
     except ValidationError as exc:
         err = exc.errors(include_url=False)[0]
         where = ".".join(str(p) for p in err["loc"]) or "<payload>"
         more = f" (and {exc.error_count() - 1} more problems)" if exc.error_count() > 1 else ""
-        raise MessageError(kind, where, f"{err['msg']}{more}") from None
+        raise MessageError(kind, where, f"{err['msg'][:300]}{more}") from None
+    seq = getattr(msg, "seq", 0)
+    if check_seq_ahead:
+        now = wall_us() if now_us is None else now_us
+        if seq > now + SEQ_AHEAD_US:
+            raise MessageError(kind, "seq", f"{seq} is more than a day of microseconds "
+                               f"ahead of the wall clock ({now}); no sender can have made it")
+    return msg
 
 
 def encode(msg: BaseModel) -> bytes:
@@ -509,14 +619,16 @@ def encode(msg: BaseModel) -> bytes:
 def header_of(payload: bytes) -> tuple[str | None, int | None]:
     """Best-effort ``(sender, seq)`` of a payload that may be invalid (for journaling rejects)."""
     try:
-        obj = json.loads(payload)
-    except (ValueError, UnicodeDecodeError):
+        obj = load_json(bytes(payload))
+    except ValueError:
         return None, None
     if not isinstance(obj, dict):
         return None, None
     sender, seq = obj.get("sender"), obj.get("seq")
-    return (sender if isinstance(sender, str) and len(sender) <= 64 else None,
-            seq if isinstance(seq, int) and not isinstance(seq, bool) else None)
+    # only a seq in range: one of 2^64 would not even fit in the journal's integer column
+    return (sender if isinstance(sender, str) and 0 < len(sender) <= 64 else None,
+            seq if isinstance(seq, int) and not isinstance(seq, bool) and 0 <= seq <= MAX_SEQ
+            and seq <= wall_us() + SEQ_AHEAD_US else None)
 
 
 def json_schemas() -> dict[str, dict]:

@@ -14,10 +14,27 @@ from typing import Annotated
 
 from pydantic import AwareDatetime, BaseModel, ConfigDict, Field
 
-from schemas.messages import Header
+from schemas.messages import (
+    MAX_ANGLE_DEG,
+    MAX_DISTANCE_M,
+    MAX_INDEX,
+    MAX_ITEMS,
+    MAX_NAME,
+    MAX_SEQ,
+    MAX_T_S,
+    Header,
+)
 
-Seconds = Annotated[float, Field(ge=0.0, allow_inf_nan=False, description="seconds since mission start")]
-Degrees = Annotated[float, Field(allow_inf_nan=False)]
+Seconds = Annotated[float, Field(ge=0.0, le=MAX_T_S, allow_inf_nan=False,
+                                 description="seconds since mission start")]
+Degrees = Annotated[float, Field(ge=-MAX_ANGLE_DEG, le=MAX_ANGLE_DEG, allow_inf_nan=False)]
+Name = Annotated[str, Field(min_length=1, max_length=MAX_NAME)]
+Index = Annotated[int, Field(ge=0, le=MAX_INDEX)]
+Count = Annotated[int, Field(ge=0, le=MAX_SEQ)]
+Rating = Annotated[int, Field(ge=-int(MAX_ANGLE_DEG), le=int(MAX_ANGLE_DEG))]
+#: Largest score figure (a plan's value is at most one per patch).
+MAX_SCORE = float(MAX_INDEX)
+Score = Annotated[float, Field(ge=0.0, le=MAX_SCORE, allow_inf_nan=False)]
 
 
 class _Strict(BaseModel):
@@ -27,56 +44,61 @@ class _Strict(BaseModel):
 class PlannedImage(_Strict):
     """One camera pointing of a visit and the patches it serves."""
 
-    image: int = Field(ge=0, description="index of the image in the instance")
+    image: Index = Field(description="index of the image in the instance")
     t_s: Seconds
     time_utc: AwareDatetime
-    site: str = Field(min_length=1)
+    site: Name
     pan_deg: Degrees = Field(description="camera azimuth, degrees clockwise from north")
-    tilt_deg: Degrees = Field(description="camera elevation, degrees (negative = down)")
-    patches: tuple[int, ...] = Field(description="patch ids served by this image")
-    ratings_deg: tuple[tuple[int, ...], ...] = Field(
+    tilt_deg: Degrees = Field(ge=-90.0, le=90.0,
+                              description="camera elevation, degrees (negative = down)")
+    patches: tuple[Index, ...] = Field(max_length=MAX_ITEMS,
+                                       description="patch ids served by this image")
+    ratings_deg: tuple[Annotated[tuple[Rating, ...], Field(max_length=64)], ...] = Field(
+        max_length=MAX_ITEMS,
         description="per served patch, its integer ratings in the plan's rating_names order")
 
 
 class PlannedVisit(_Strict):
     """Rover at ``site`` during ``division``: arrive, image from ``start``, leave at ``depart``."""
 
-    division: int = Field(ge=0)
-    site: str = Field(min_length=1)
+    division: Index
+    site: Name
     arrive_s: Seconds
     start_s: Seconds
     depart_s: Seconds
     arrive_utc: AwareDatetime
     start_utc: AwareDatetime
     depart_utc: AwareDatetime
-    images: tuple[PlannedImage, ...] = ()
+    images: tuple[PlannedImage, ...] = Field((), max_length=MAX_ITEMS)
 
 
 class ScoreSummary(_Strict):
     """The plan's value by ``planner.scoring`` and its headline figures."""
 
-    total: float = Field(ge=0.0)
-    max_value: float = Field(ge=0.0)
-    model_value_pct: float = Field(ge=0.0, le=100.0 + 1e-9)
-    n_zero: int = Field(ge=0)
-    n_single: int = Field(ge=0)
-    n_pair: int = Field(ge=0)
-    distance_m: float = Field(ge=0.0)
-    n_images: int = Field(ge=0)
+    total: Score
+    max_value: Score
+    model_value_pct: float = Field(ge=0.0, le=100.0 + 1e-9, allow_inf_nan=False)
+    n_zero: Count
+    n_single: Count
+    n_pair: Count
+    distance_m: float = Field(ge=0.0, le=MAX_DISTANCE_M, allow_inf_nan=False)
+    n_images: Count
 
 
 class Plan(Header):
     """A route with its images, for one instance."""
 
-    scenario: str
-    instance_hash: str
-    solver: str = ""
-    version: int = Field(0, ge=0, description="increases with every plan the scheduler publishes")
-    based_on_state_seq: int | None = Field(None, ge=0, description="seq of the RoverState it was made from")
+    scenario: str = Field(max_length=256)
+    instance_hash: str = Field(max_length=256)
+    solver: str = Field("", max_length=MAX_NAME)
+    version: int = Field(0, ge=0, le=MAX_SEQ,
+                         description="increases with every plan the scheduler publishes")
+    based_on_state_seq: int | None = Field(None, ge=0, le=MAX_SEQ,
+                                           description="seq of the RoverState it was made from")
     made_at_s: Seconds = 0.0
     mission_start_utc: AwareDatetime
-    division_length_s: float = Field(gt=0.0)
-    rating_names: tuple[str, ...]
-    solve_time_s: float = Field(0.0, ge=0.0)
-    visits: tuple[PlannedVisit, ...] = ()
+    division_length_s: float = Field(gt=0.0, le=MAX_T_S, allow_inf_nan=False)
+    rating_names: tuple[Name, ...] = Field(max_length=64)
+    solve_time_s: float = Field(0.0, ge=0.0, le=MAX_T_S, allow_inf_nan=False)
+    visits: tuple[PlannedVisit, ...] = Field((), max_length=MAX_ITEMS)
     score: ScoreSummary | None = None

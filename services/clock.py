@@ -30,6 +30,35 @@ def parse_utc(text: str) -> datetime:
     return t.astimezone(UTC)
 
 
+#: A clock message may move time ahead of where the receiver's clock already is by at most
+#: this many mission seconds ...
+CLOCK_JUMP_FLOOR_S = 3600.0
+#: ... or this many wall seconds at the larger of the clock's and the message's rates (the
+#: mission runner ticks 20 times a wall second: a legitimate tick is a few hundredths of a wall
+#: second ahead of the extrapolated time, a stalled machine a second or so).
+CLOCK_JUMP_WALL_S = 2.0
+
+
+def clock_refusal(clock: SimClock, t_s: float, rate: float,
+                  mission_end_s: float) -> tuple[str, str] | None:
+    """Why a ``Clock`` message (``t_s``, ``rate``) must not be applied, as ``(field, reason)``,
+    or None when it may.
+
+    Refused: a time past the mission's end (the runner stops there; one forged 1e15 s would
+    leave a service in the future for good), and, once the clock has had a message, a jump
+    ahead of it beyond :data:`CLOCK_JUMP_FLOOR_S` or :data:`CLOCK_JUMP_WALL_S` at the rate.
+    """
+    if t_s > mission_end_s * 1.001 + CLOCK_JUMP_FLOOR_S:
+        return "t_s", f"{t_s:.6g} s is past the mission's end ({mission_end_s:.6g} s)"
+    if clock.updates:
+        now = clock.now_s()
+        bound = max(CLOCK_JUMP_FLOOR_S, CLOCK_JUMP_WALL_S * max(clock.rate, rate))
+        if t_s - now > bound:
+            return "t_s", (f"{t_s:.6g} s jumps {t_s - now:.6g} s ahead of the clock "
+                           f"({now:.6g} s), beyond the bound of {bound:.6g} s")
+    return None
+
+
 class WallClock:
     """Mission time from the wall clock.
 

@@ -17,8 +17,18 @@ What must survive a crash (SIGKILL, power loss) lives here, on the rover's own s
   reference scenario, and a plan is journaled at every repair. Compression takes them to about
   a sixth for about half a millisecond a plan. Rows written raw (before compression was added)
   still read: a JSON document starts with ``{``, a zlib stream never does.
-- ``meta``: the scenario's identity (name and instance hash). A journal from another scenario
-  is refused at open with a message saying both.
+- ``meta``: the scenario's identity (name and instance hash) and the rover id. A journal from
+  another scenario or rover is refused at open with a message saying both.
+
+A journal never lies (opening, :class:`Journal`): a file that exists is used only if it is a
+whole, healthy skylight journal. An empty file, one that is not SQLite, truncated or corrupt
+(``PRAGMA quick_check``), on a read-only file system or unwritable, or in use by another
+process (an exclusive ``flock`` held for the journal's lifetime: one process per journal) is
+refused with a :class:`JournalError` naming the path and what to do. A fresh journal is made
+only when the file does not exist or the caller says ``new=True`` (the old file is then moved
+aside, never deleted). A write that fails at run time (a full disk, an I/O error) is rolled
+back whole and raised as :class:`JournalWriteError`: nothing of the batch is stored, so
+nothing of it may be acknowledged, and the caller retries.
 
 Rows are written in batches, one transaction per batch, committed (``synchronous=FULL``)
 before the scheduler applies or acknowledges them; :meth:`Journal.record` is the only write
@@ -33,7 +43,10 @@ other format is refused with a message naming both.
 
 from __future__ import annotations
 
+import errno
+import fcntl
 import json
+import os
 import sqlite3
 import threading
 import zlib
@@ -92,8 +105,79 @@ CREATE TABLE IF NOT EXISTS plans (
 """
 
 
-class JournalMismatch(ValueError):
-    """The journal belongs to another scenario or format."""
+class JournalError(ValueError):
+    """The journal file cannot be used as it is; the message names the path and what to do."""
+
+
+class JournalMismatch(JournalError):
+    """The journal belongs to another scenario, instance, rover or format."""
+
+
+class JournalWriteError(RuntimeError):
+    """A write failed (disk full, I/O error) and was rolled back: nothing of it is stored."""
+
+
+#: The first 16 bytes of every SQLite 3 database file.
+_SQLITE_MAGIC = b"SQLite format 3\x00"
+
+
+def _is_full(exc: BaseException) -> bool:
+    return isinstance(exc, sqlite3.Error) and "full" in str(exc) or \
+        isinstance(exc, OSError) and exc.errno == errno.ENOSPC
+
+
+def _advice(path: Path, exc: BaseException) -> str:
+    """What an operator should do about a failed journal write or open."""
+    if _is_full(exc):
+        return f"the disk holding {path} is full: free space there (nothing was stored)"
+    if "readonly" in str(exc) or isinstance(exc, OSError) and exc.errno in (errno.EROFS,
+                                                                            errno.EACCES):
+        return f"{path} cannot be written (read-only file system or permissions): remount it " \
+               "read-write or give a --journal on writable storage"
+    return f"check the storage holding {path} ({exc})"
+
+
+def _move_aside(path: Path) -> Path:
+    """Rename a journal (and its -wal, -shm) to ``<name>.old-<UTC time>``; returns the new name."""
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S%f")
+    target = path.with_name(f"{path.name}.old-{stamp}")
+    for suffix in ("", "-wal", "-shm"):
+        src = Path(str(path) + suffix)
+        if src.exists():
+            src.rename(Path(str(target) + suffix))
+    return target
+
+
+def check_journal_file(path: Path) -> None:
+    """Refuse an existing journal file that cannot be a whole SQLite database.
+
+    Raises
+    ------
+    JournalError
+        A directory, an empty file, not SQLite, or shorter than its header says (truncated).
+    """
+    if path.is_dir():
+        raise JournalError(f"journal {path} is a directory; give the path of a journal file")
+    size = path.stat().st_size
+    if size == 0:
+        raise JournalError(
+            f"journal {path} exists but is empty (0 bytes), so it holds nothing a scheduler "
+            "wrote (a failed copy, or a disk that filled?). Restore it from a backup, or pass "
+            "--new to start a fresh journal (the empty file is moved aside)")
+    with path.open("rb") as f:
+        head = f.read(100)
+    if not head.startswith(_SQLITE_MAGIC):
+        raise JournalError(f"journal {path}: not a SQLite journal (it starts with "
+                           f"{head[:16]!r}); give the right file, or --new to start afresh")
+    page = int.from_bytes(head[16:18], "big")
+    page = 65536 if page == 1 else page
+    # the header's page count is valid only when its "valid-for" counter matches
+    pages = int.from_bytes(head[28:32], "big") if head[92:96] == head[24:28] else 0
+    if len(head) < 100 or page < 512 or size % page or size < pages * page:
+        raise JournalError(
+            f"journal {path} is truncated ({size} bytes; its header says {pages} pages of "
+            f"{page} bytes). Restore it from a backup, or pass --new to start afresh (it is "
+            "moved aside, never deleted)")
 
 
 @dataclass(frozen=True)
@@ -215,40 +299,130 @@ class Journal:
         Scenario name stored at creation and checked at every later open.
     instance_hash : str
         Instance content hash, checked likewise.
+    rover : str, optional
+        Rover id, checked likewise (a journal without one, from before, is given it).
+    new : bool
+        Start a fresh journal even if the file exists (it is moved aside, never deleted).
 
     Raises
     ------
     JournalMismatch
-        The file was created for another scenario or instance, or by another format.
-    ValueError
-        The file is not a SQLite database.
+        The file was created for another scenario, instance or rover, or by another format.
+    JournalError
+        The file is a directory, empty, not SQLite, truncated, corrupt, read-only, on a full
+        disk or in use by another process (see the module docstring).
     """
 
-    def __init__(self, path: str | Path, *, scenario: str, instance_hash: str) -> None:
+    def __init__(self, path: str | Path, *, scenario: str, instance_hash: str,
+                 rover: str | None = None, new: bool = False) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        # check_same_thread off: the handler thread writes, the Zenoh query thread reads
-        # counters through the scheduler's lock, never concurrently with a write
-        self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
         self._lock = threading.RLock()
+        self._lock_fd: int | None = None
+        if new and self.path.exists():
+            self._take_lock()  # not while another process uses it
+            self._release_lock()
+            self.moved_aside: Path | None = _move_aside(self.path)
+        else:
+            self.moved_aside = None
+        existed = self.path.exists()
+        if existed:
+            check_journal_file(self.path)
+        else:
+            try:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise JournalError(f"journal {self.path}: cannot make its folder: "
+                                   f"{_advice(self.path, exc)}") from None
+        self._take_lock()
         try:
+            self._check_writable()
+            # check_same_thread off: the handler thread writes, the Zenoh query thread reads
+            # counters through the scheduler's lock, never concurrently with a write
+            self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
+        except (OSError, sqlite3.Error) as exc:
+            self._release_lock()
+            raise JournalError(f"journal {self.path}: cannot open: "
+                               f"{_advice(self.path, exc)}") from None
+        try:
+            if existed:
+                self._check_healthy()
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA synchronous=FULL")
             self._db.executescript(_SCHEMA)
-        except sqlite3.DatabaseError as exc:
-            self._db.close()
-            raise ValueError(f"journal {self.path}: not a SQLite journal ({exc})") from None
-        self._check_identity(scenario, instance_hash)
+        except (sqlite3.DatabaseError, JournalError) as exc:
+            self.close()
+            if isinstance(exc, JournalError):
+                raise
+            if _is_full(exc) or "readonly" in str(exc):
+                raise JournalError(f"journal {self.path}: cannot open: "
+                                   f"{_advice(self.path, exc)}") from None
+            raise JournalError(f"journal {self.path}: not a SQLite journal ({exc}); restore "
+                               "it from a backup, or --new to start afresh") from None
+        self._check_identity(scenario, instance_hash, rover)
 
-    def _check_identity(self, scenario: str, instance_hash: str) -> None:
+    def _take_lock(self) -> None:
+        """An exclusive ``flock`` on the journal file, held until :meth:`close`: a second
+        process (a second scheduler on the same file) is refused, not left to corrupt it."""
+        try:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            if exc.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
+                try:  # a read-only file: still say whether someone else has it
+                    fd = os.open(self.path, os.O_RDONLY)
+                except OSError:
+                    raise JournalError(f"journal {self.path}: {_advice(self.path, exc)}") \
+                        from None
+            else:
+                raise JournalError(f"journal {self.path}: cannot open: "
+                                   f"{_advice(self.path, exc)}") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            raise JournalError(
+                f"journal {self.path} is in use by another process (a scheduler already "
+                "running on it?); one process per journal: stop that one, or give another "
+                "--journal") from None
+        self._lock_fd = fd
+
+    def _release_lock(self) -> None:
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)  # closing the descriptor releases the flock
+            self._lock_fd = None
+
+    def _check_writable(self) -> None:
+        folder = self.path.parent
+        st = os.statvfs(folder)
+        if st.f_flag & os.ST_RDONLY:
+            raise OSError(errno.EROFS, "read-only file system", str(folder))
+        if not os.access(self.path, os.W_OK) or not os.access(folder, os.W_OK):
+            raise OSError(errno.EACCES, "not writable", str(self.path))
+
+    def _check_healthy(self) -> None:
+        """``PRAGMA quick_check`` of an existing file: a scribbled page is refused at open,
+        not met as a traceback in the middle of a recovery."""
+        try:
+            rows = [r[0] for r in self._db.execute("PRAGMA quick_check(5)")]
+        except sqlite3.DatabaseError as exc:
+            raise JournalError(f"journal {self.path} is corrupt ({exc}); restore it from a "
+                               "backup, or --new to start afresh") from None
+        if rows != ["ok"]:
+            raise JournalError(f"journal {self.path} is corrupt ({'; '.join(rows)[:300]}); "
+                               "restore it from a backup, or --new to start afresh")
+        tables = {r[0] for r in self._db.execute(
+            "SELECT name FROM sqlite_master WHERE type = 'table'")}
+        if "meta" not in tables:
+            raise JournalError(f"journal {self.path}: a SQLite file, but not a skylight "
+                               "journal (no meta table); give the right file, or --new")
+
+    def _check_identity(self, scenario: str, instance_hash: str, rover: str | None) -> None:
         meta = dict(self._db.execute("SELECT key, value FROM meta"))
         want = {"scenario": scenario, "instance_hash": instance_hash,
                 "journal_format": str(JOURNAL_FORMAT)}
+        if rover is not None:
+            want["rover"] = rover
         if not meta:
-            self._db.execute("BEGIN")
-            self._db.executemany("INSERT INTO meta VALUES (?, ?)",
-                                 [*want.items(), ("created_utc", _now())])
-            self._db.execute("COMMIT")
+            self._write_meta([*want.items(), ("created_utc", _now())])
             return
         if meta.get("journal_format") not in ("1", want["journal_format"]):
             self.close()
@@ -261,8 +435,35 @@ class Journal:
                 f"journal {self.path} belongs to scenario {meta.get('scenario')!r} (instance "
                 f"{meta.get('instance_hash')}), not {scenario!r} (instance {instance_hash}); "
                 "use another --journal or move that file away")
+        if rover is not None and meta.get("rover", rover) != rover:
+            self.close()
+            raise JournalMismatch(
+                f"journal {self.path} belongs to rover {meta['rover']!r}, not {rover!r}; "
+                "use that rover's --rover or another --journal")
+        if rover is not None and "rover" not in meta:  # older journals learn their rover once
+            self._write_meta([("rover", rover)])
         if meta["journal_format"] == "1":  # only our own journal is migrated, never a foreign one
             self._migrate_from_1()
+
+    def _write_meta(self, items: list[tuple[str, str]]) -> None:
+        try:
+            self._db.execute("BEGIN")
+            self._db.executemany("INSERT INTO meta VALUES (?, ?)", items)
+            self._db.execute("COMMIT")
+        except sqlite3.Error as exc:
+            self._rollback()
+            self.close()
+            raise JournalError(f"journal {self.path}: cannot write: "
+                               f"{_advice(self.path, exc)}") from None
+
+    def _rollback(self) -> None:
+        """Roll back if a transaction is open; SQLite has already rolled back after some
+        errors (a full disk), and a failing ROLLBACK must not hide the error that caused it."""
+        try:
+            if self._db.in_transaction:
+                self._db.execute("ROLLBACK")
+        except sqlite3.Error:
+            pass
 
     def _migrate_from_1(self) -> None:
         """Format 1 -> 2 in one transaction: the plans' state columns (NULL for old plans)."""
@@ -276,12 +477,15 @@ class Journal:
                              (str(JOURNAL_FORMAT),))
             self._db.execute("COMMIT")
         except BaseException:
-            self._db.execute("ROLLBACK")
+            self._rollback()
             raise
 
     def close(self) -> None:
         with self._lock:
-            self._db.close()
+            db = getattr(self, "_db", None)
+            if db is not None:
+                db.close()
+            self._release_lock()
 
     def __enter__(self) -> Journal:
         return self
@@ -298,7 +502,12 @@ class Journal:
         batches). Returns the rows as stored (status possibly changed, ids filled in).
         """
         with self._lock:
-            return self._record(rows)
+            try:
+                return self._record(rows)
+            except sqlite3.Error as exc:
+                self._rollback()
+                raise JournalWriteError(f"journal {self.path}: {len(rows)} messages not "
+                                        f"stored: {_advice(self.path, exc)}") from exc
 
     def _record(self, rows: Sequence[MessageRow]) -> list[MessageRow]:
         out = []
@@ -328,7 +537,7 @@ class Journal:
                                          "received_utc": args[0]}))
             self._db.execute("COMMIT")
         except BaseException:
-            self._db.execute("ROLLBACK")
+            self._rollback()
             raise
         return out
 
@@ -346,9 +555,28 @@ class Journal:
                      row.method, row.reason, row.latency_s, json.dumps(row.visits),
                      _pack(row.wire), _pack(row.coverage), state, int(row.committed)))
                 self._db.execute("COMMIT")
+            except sqlite3.Error as exc:
+                self._rollback()
+                raise JournalWriteError(f"journal {self.path}: plan v{row.version} not stored: "
+                                        f"{_advice(self.path, exc)}") from exc
             except BaseException:
-                self._db.execute("ROLLBACK")
+                self._rollback()
                 raise
+
+    def quarantine(self, rows: Sequence[tuple[int, str]]) -> None:
+        """Mark accepted rows that cannot be applied as rejected (``(id, reason)`` pairs), in
+        one transaction: recovery skips them from now on, and the reason says why."""
+        with self._lock:
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                self._db.executemany(
+                    "UPDATE messages SET status = 'rejected', reason = ? WHERE id = ?",
+                    [(f"quarantined at recovery: {reason}"[:2000], i) for i, reason in rows])
+                self._db.execute("COMMIT")
+            except sqlite3.Error as exc:
+                self._rollback()
+                raise JournalWriteError(f"journal {self.path}: quarantine not stored: "
+                                        f"{_advice(self.path, exc)}") from exc
 
     # ----- reads -----------------------------------------------------------------------
     def messages(self, status: str | None = None) -> Iterator[MessageRow]:

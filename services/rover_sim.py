@@ -400,6 +400,8 @@ class RoverSimSettings:
         Re-send an unacknowledged report after this many wall seconds.
     tick_wall_s : float
         Wall seconds between simulation steps.
+    clock_sender : str
+        The only sender whose ``skylight/clock`` messages are followed.
     """
 
     scenario: Path | None = None
@@ -416,6 +418,7 @@ class RoverSimSettings:
     window: int = 16
     resend_after_wall_s: float = 0.25
     tick_wall_s: float = 0.01
+    clock_sender: str = "mission"
 
     def __post_init__(self) -> None:
         if (self.scenario is None) == (self.instance_path is None):
@@ -441,14 +444,18 @@ def load_mission_instance(scenario: Path | None, instance_path: Path | None) -> 
     return prepare(scenario).instance
 
 
-def plan_visits(payload: bytes, inst: Instance) -> tuple[int, tuple[Visit, ...]]:
+def plan_visits(payload: bytes, inst: Instance,
+                sender: str | None = None) -> tuple[int, tuple[Visit, ...]]:
     """(version, planner visits) of a wire plan (``schemas.plan.Plan`` via ``services.plan_io``);
-    ``ValueError`` naming the field when it is not a plan of this instance."""
+    ``ValueError`` naming the field when it is not a plan of this instance or, with
+    ``sender``, not from that sender (the rover follows only its own scheduler)."""
     from schemas.messages import decode
     from services.errors import UserError
     from services.plan_io import plan_from_wire
 
     msg = decode("plan", payload)
+    if sender is not None and msg.sender != sender:
+        raise ValueError(f"plan from {msg.sender!r}, not {sender!r}")
     try:
         return msg.version, plan_from_wire(inst, msg, source="plan message").visits
     except UserError as exc:
@@ -462,7 +469,7 @@ def main(settings: RoverSimSettings, *, on_event: Callable[[str], None] | None =
 
     from schemas.messages import ImageReport, RoverState, decode
     from services.bus import RoverKeys, query_json
-    from services.clock import SimClock
+    from services.clock import SimClock, clock_refusal
     from services.faults import load_faults
     from services.rover_outbox import NewReport, RoverOutbox
 
@@ -493,10 +500,18 @@ def main(settings: RoverSimSettings, *, on_event: Callable[[str], None] | None =
                 pass  # an unacknowledged Ack or plan is sent again; never block Zenoh
         return cb
 
+    scheduler_id = f"scheduler-{settings.rover}"  # the only sender of plans and acks obeyed
+
     def on_clock(sample: Any) -> None:
         try:
             msg = decode("clock", sample.payload.to_bytes())
-        except ValueError:
+        except ValueError as exc:
+            say(f"ignored a bad clock message: {exc}")
+            return
+        refused = clock_refusal(clock, msg.t_s, msg.rate, mission_length_s)
+        if msg.sender != settings.clock_sender or refused:
+            say(f"ignored a clock message from {msg.sender}: "
+                + (f"{refused[0]}: {refused[1]}" if refused else "not the mission runner"))
             return
         clock.set(msg.t_s, msg.rate)
 
@@ -533,19 +548,22 @@ def main(settings: RoverSimSettings, *, on_event: Callable[[str], None] | None =
         def deliver(kind: str, payload: bytes) -> None:
             try:
                 if kind == "plan":
-                    version, visits = plan_visits(payload, inst)
+                    version, visits = plan_visits(payload, inst, sender=scheduler_id)
                     if sim.set_plan(visits, version):
                         say(f"plan version {version}: {len(visits)} visits")
                 else:
-                    outbox.ack(decode("ack", payload).seqs.get(settings.rover, []))
+                    ack = decode("ack", payload)
+                    if ack.sender != scheduler_id:  # a forged Ack would delete unjournaled reports
+                        raise ValueError(f"ack from {ack.sender!r}, not {scheduler_id!r}")
+                    outbox.ack(ack.seqs.get(settings.rover, []))
                     now_wall = time.monotonic()
                     if now_wall - last_ack_wall[0] > settings.resend_after_wall_s * 4:
                         # the scheduler is back after a silence (restart, blackout): send
                         # everything still unacknowledged now, not when each back-off ends
                         outbox.reset_send_times(retried_only=True)
                     last_ack_wall[0] = now_wall
-            except ValueError as exc:
-                say(f"ignored a bad {kind} message: {exc}")
+            except Exception as exc:  # noqa: BLE001 - no message may stop the rover
+                say(f"ignored a bad {kind} message: {type(exc).__name__}: {exc}")
 
         last_query = -math.inf
         while not stop.is_set():

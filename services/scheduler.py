@@ -42,9 +42,9 @@ from planner.problem import Instance
 from planner.replan import reoptimise
 from schemas import messages as m
 from services.bus import BusSettings, Outbox, RoverKeys
-from services.clock import SimClock, WallClock
+from services.clock import SimClock, WallClock, clock_refusal
 from services.errors import UserError
-from services.journal import Journal
+from services.journal import Journal, JournalWriteError
 from services.scheduler_state import CoreSettings, PublishedPlan, SchedulerCore
 
 
@@ -86,6 +86,11 @@ class SchedulerSettings:
         Least wall time between two event-driven repairs (reasons in between are merged).
     first_plan_budget_s : float
         Repair budget of the very first plan (built from nothing; later repairs get 0.1 s).
+    clock_sender : str
+        The only sender whose ``skylight/clock`` messages are followed (the mission runner).
+    new_journal : bool
+        Start a fresh journal even if ``journal`` exists (moved aside, never deleted); without
+        it an existing file must be a healthy journal of this scenario and rover.
     """
 
     journal: Path
@@ -105,6 +110,8 @@ class SchedulerSettings:
     coverage_period_s: float = 1.0
     min_replan_interval_s: float = 0.2
     first_plan_budget_s: float = 1.0
+    new_journal: bool = False
+    clock_sender: str = "mission"
 
     def __post_init__(self) -> None:
         given = [x is not None for x in (self.scenario, self.instance_path, self.synthetic_seed)]
@@ -203,6 +210,8 @@ class _Service:
         self.core_clock: SimClock | WallClock | None = None
         self.journaled: queue.Queue = queue.Queue()  # ingest -> handler, in journal order
         self.ingest_error: BaseException | None = None
+        self._last_journal_fault = -math.inf
+        self.mission_end_s = core.instance.n_divisions * core.instance.division_length_s
 
     # --- Zenoh callbacks: never block, never plan ---
     def enqueue(self, sample: Any) -> None:
@@ -239,7 +248,12 @@ class _Service:
         payload = wire_plan(self.core.instance, pub, self.out.sender, self.out.seq(),
                             score=self.core.last_plan_score)
         cov_bytes = m.encode(coverage)
-        self.core.journal_plan(pub, payload, cov_bytes)  # journaled before anyone sees it
+        try:
+            self.core.journal_plan(pub, payload, cov_bytes)  # journaled before anyone sees it
+        except JournalWriteError as exc:
+            self.core.withdraw(pub)  # never seen, so never was: the previous plan stands
+            self._journal_fault(exc)
+            return
         with self.lock:
             self.latest_plan = payload
         self.session.put(self.keys.plan, payload)
@@ -306,13 +320,38 @@ class _Service:
             self.apply_clock(item[1])
         if not inputs:
             return
-        out, journaled = self.core.journal_batch(inputs)
+        try:
+            out, journaled = self.core.journal_batch(inputs)
+        except JournalWriteError as exc:
+            # not journaled, so not acknowledged: the senders keep and re-send them; the
+            # service stays up and retries with their re-sends once the journal is writable
+            with self.dropped_lock:
+                self.dropped += len(inputs)
+            self._journal_fault(exc)
+            time.sleep(self.JOURNAL_RETRY_S)
+            return
         self.refresh_status()  # before the Ack: whoever sees the Ack sees these counters
         acks = {s: sorted(set(q)) for s, q in out.ack_seqs.items()}
         if acks:
             self.out.put(self.keys.ack, m.Ack, highest_seq=self._highest(acks), seqs=acks)
         self._events(out)
         self.journaled.put(journaled)
+
+    #: Wall seconds the ingest thread waits after a failed journal write before the next batch.
+    JOURNAL_RETRY_S = 0.5
+
+    def _journal_fault(self, exc: BaseException) -> None:
+        """One warning event (at most every 2 s) and a log line about an unwritable journal."""
+        now = time.monotonic()
+        if now - self._last_journal_fault < 2.0:
+            return
+        self._last_journal_fault = now
+        self.say(f"{exc}; retrying")
+        try:
+            self.event("fault", f"{exc}; not acknowledged, retrying",
+                       {"what": "journal_write_failed", "path": str(self.core.journal.path)})
+        except Exception:  # noqa: BLE001 - the bus may be down too; the log line was said
+            pass
 
     def apply_journaled(self) -> None:
         """The handler's step: apply every journaled batch waiting (in order)."""
@@ -368,9 +407,15 @@ class _Service:
             return
         try:
             msg = m.decode("clock", payload)
+            if msg.sender != self.s.clock_sender:
+                raise m.MessageError("clock", "sender", f"{msg.sender!r} is not the mission "
+                                     f"runner {self.s.clock_sender!r}")
+            refused = clock_refusal(clock, msg.t_s, msg.rate, self.mission_end_s)
+            if refused:
+                raise m.MessageError("clock", *refused)
         except m.MessageError as exc:
             self.event("rejected", f"rejected {self.keys.clock}: {exc}",
-                       {"key": self.keys.clock, "field": exc.field, "reason": exc.reason})
+                       {"key": self.keys.clock, "field": exc.field, "reason": exc.reason[:200]})
             return
         clock.set(msg.t_s, msg.rate)
 
@@ -388,6 +433,8 @@ class _Service:
             raise self.ingest_error
 
     def _handle(self, stop: threading.Event, t_start: float) -> None:
+        for ev in self.core.recovery_events:  # rows quarantined at recovery, said once
+            self.event(ev["kind"], ev["text"], ev["refs"])
         if self.core.current is not None:  # restarted: the same plan and coverage at once
             pub = self.core.current
             payload = wire_plan(self.core.instance, pub, self.out.sender, self.out.seq())
@@ -542,7 +589,8 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
     say = on_log or (lambda _msg: None)
     inst, identity = load_instance_for(settings)
     try:
-        journal = Journal(settings.journal, scenario=inst.name, instance_hash=identity)
+        journal = Journal(settings.journal, scenario=inst.name, instance_hash=identity,
+                          rover=settings.rover, new=settings.new_journal)
     except ValueError as exc:
         raise UserError(str(exc)) from None
     clock: SimClock | WallClock = SimClock() if settings.clock == "sim" \
@@ -569,6 +617,7 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
             raise UserError(f"cannot open Zenoh ({settings.bus.mode}, connect "
                             f"{list(settings.bus.effective_connect)}): {exc}") from None
         with session_cm as session:
+            _refuse_if_live(session, RoverKeys(settings.rover))
             svc = _Service(settings, session, core, say)
             svc.core_clock = clock
             keys = svc.keys
@@ -592,6 +641,17 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
         journal.close()
     say("scheduler stopped")
     return 0
+
+
+def _refuse_if_live(session: Any, keys: RoverKeys, timeout_s: float = 1.0) -> None:
+    """Refuse to start while another scheduler's liveliness token for this rover is alive:
+    two would publish versions 1, 1, 2, 2 under one sender id (DESIGN: one scheduler per
+    rover id)."""
+    for reply in session.liveliness().get(keys.liveliness, timeout=timeout_s):
+        if reply.ok is not None:
+            raise UserError(f"a scheduler for rover {keys.rover} is already running (its "
+                            f"liveliness token {keys.liveliness} is alive); one scheduler per "
+                            "rover: stop that one first, or give another --rover")
 
 
 def _rate_skew_bound(clock: SimClock) -> Callable[[], float]:

@@ -139,6 +139,16 @@ class PublishedPlan:
     views_through_row: int | None = None  # journal row of the last message in ``state``
 
 
+def _received_us(received_utc: str) -> int | None:
+    """A journal row's arrival time in wall-clock microseconds (None if unreadable)."""
+    from datetime import datetime
+
+    try:
+        return int(datetime.fromisoformat(received_utc).timestamp() * 1e6)
+    except (TypeError, ValueError):
+        return None
+
+
 def _kind_of(key: str, rover: str) -> str | None:
     prefix = f"skylight/{rover}/"
     if not key.startswith(prefix):
@@ -205,18 +215,44 @@ class SchedulerCore:
         self.facts_version = 0  # bumped whenever the planning state changes
         self.last_plan_score: Any = None  # planner.scoring.Score of the current plan, if known
         self._last_division = -1
+        self._previous: PublishedPlan | None = None
+        self.recovery_events: list[dict] = []  # Event fields: rows quarantined at recovery
 
     # ----- recovery ----------------------------------------------------------------------
     def recover(self) -> int:
-        """Rebuild the state from the journal; returns the number of messages replayed."""
+        """Rebuild the state from the journal; returns the number of messages replayed.
+
+        Every accepted row is checked again as it was at arrival (decoded, its seq against the
+        wall clock of its arrival, its meaning against the instance). A row that fails (it was
+        accepted by an older, looser scheduler, or the file was edited) is *quarantined*:
+        marked rejected in the journal with the reason, reported in :attr:`recovery_events`,
+        and skipped, so one bad row cannot stop every restart.
+        """
         n = 0
+        quarantined: list[tuple[int, str]] = []
         for row in self.journal.messages("accepted"):
             kind = row.kind
-            msg = m.decode(kind, row.payload, max_bytes=max(len(row.payload),
-                                                             self.settings.max_payload_bytes))
+            try:
+                if kind not in ("state", "image", "cmd"):
+                    raise m.MessageError(kind, "<key>", f"{row.key} is not an input")
+                msg = m.decode(kind, row.payload,
+                               max_bytes=max(len(row.payload), self.settings.max_payload_bytes),
+                               now_us=_received_us(row.received_utc))
+                self._check_meaning(kind, msg)
+            except m.MessageError as exc:
+                assert row.id is not None  # rows read back from the journal have ids
+                quarantined.append((row.id, f"{exc.field}: {exc.reason}"))
+                self.recovery_events.append({
+                    "kind": "warning", "text": f"journal row {row.id} ({row.key}, sender "
+                    f"{row.sender}, seq {row.seq}) quarantined at recovery: {exc}",
+                    "refs": {"what": "quarantined", "row": row.id, "key": row.key,
+                             "field": exc.field, "reason": exc.reason[:200]}})
+                continue
             self._mark_seen(kind, msg, row)
             self._apply_guarded(kind, msg, row, Outputs(), replaying=True)
             n += 1
+        if quarantined:
+            self.journal.quarantine(quarantined)
         counts = self.journal.counts()
         self.counters.update(accepted=counts["accepted"], rejected=counts["rejected"],
                              duplicates=counts["duplicate"], stale=counts["stale"],
@@ -226,9 +262,17 @@ class SchedulerCore:
         if latest is not None:
             visits = tuple(Visit(int(a), float(b), float(c), float(d))
                            for a, b, c, d in latest.visits)
+            plan = Plan(visits=visits, solver=latest.method)
+            state = self.mission_state()
+            if any(not 0 <= v.node < self.instance.n_nodes for v in visits):
+                self.recovery_events.append({
+                    "kind": "warning", "text": f"journaled plan v{latest.version} names nodes "
+                    "outside the instance; not resumed, a new plan is made",
+                    "refs": {"what": "quarantined", "version": latest.version}})
+                plan = Plan(visits=())
             self.current = PublishedPlan(
-                version=latest.version, plan=Plan(visits=visits, solver=latest.method),
-                state=self.mission_state(), committed=None, forbidden=self.forbidden,
+                version=latest.version, plan=plan,
+                state=state, committed=None, forbidden=self.forbidden,
                 views_through_row=self.last_applied_row,
                 based_on_state_seq=latest.based_on_state_seq, method=latest.method,
                 reason=latest.reason, latency_s=latest.latency_s, t_s=latest.t_s)
@@ -600,9 +644,16 @@ class SchedulerCore:
                             views_through_row=self.last_applied_row,
                             based_on_state_seq=self.last_state_seq, method=method,
                             reason=reason, latency_s=latency, t_s=self.now_s())
-        self.current = pub
+        self._previous, self.current = self.current, pub
         self.counters["replans"] += 1 if version > 1 else 0
         return pub
+
+    def withdraw(self, pub: PublishedPlan) -> None:
+        """Undo :meth:`replan`/:meth:`offer` of ``pub`` when it could not be journaled (so it
+        was never published): the plan before it is current again."""
+        if self.current is pub:
+            self.current = self._previous
+            self.counters["replans"] -= 1 if pub.version > 1 else 0
 
     def journal_plan(self, pub: PublishedPlan, wire: bytes | None, coverage: bytes | None) -> None:
         """Record a published version (called by the service with its wire forms)."""
