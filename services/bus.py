@@ -9,6 +9,12 @@ on the same terms:
   through the router, or through one peer that was given ``--listen`` on a known port.
 - ``client`` mode to a router (``--mode client --connect tcp/host:7447``) for real deployments.
 - ``router`` mode for ``skylight router``.
+- **Authenticated** (``--tls-dir DIR``, a real deployment): every link is TLS with mutual
+  authentication against one CA (``skylight certs``), services are clients of a router, and
+  the router enforces DESIGN.md's "Who may say what" table as Zenoh access-control rules on
+  the certificates' common names, deny by default (:func:`access_control`). Without it the
+  bus is open (fine for loopback demos and tests), and :meth:`BusSettings.security_note` says
+  so once at start-up.
 
 Usage in a service::
 
@@ -24,6 +30,7 @@ import json
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 #: Where ``skylight router`` listens by default and where peers and clients look for it.
@@ -34,6 +41,33 @@ DEFAULT_PEER_LISTEN = "tcp/127.0.0.1:0"
 CLOCK_KEY = "skylight/clock"
 
 _MODES = ("peer", "client", "router")
+
+
+@dataclass(frozen=True)
+class TlsFiles:
+    """The PEM files of one identity: the CA that signs every peer, its certificate and key.
+
+    ``identity`` is the certificate's common name (``router``, ``ground``, ``mission``, a
+    rover id, ``scheduler-<rover>``): what the router's access rules know it by.
+    """
+
+    ca: Path
+    cert: Path
+    key: Path
+    identity: str
+
+    def __post_init__(self) -> None:
+        for what, p in (("CA certificate", self.ca), ("certificate", self.cert),
+                        ("private key", self.key)):
+            if not p.is_file():
+                raise ValueError(f"TLS {what} {p} is not a file (make development ones with "
+                                 "`skylight certs --out DIR`)")
+
+    @classmethod
+    def from_dir(cls, folder: Path, identity: str) -> TlsFiles:
+        """``ca.pem``, ``<identity>.pem`` and ``<identity>.key`` in ``folder``."""
+        return cls(ca=folder / "ca.pem", cert=folder / f"{identity}.pem",
+                   key=folder / f"{identity}.key", identity=identity)
 
 
 @dataclass(frozen=True)
@@ -60,10 +94,21 @@ class BusSettings:
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
     multicast_scouting: bool = False
+    tls: TlsFiles | None = None
+    acl_rovers: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.mode not in _MODES:
             raise ValueError(f"bus mode must be one of {_MODES}, got {self.mode!r}")
+        if self.tls is not None:
+            if self.mode == "peer":
+                raise ValueError("with TLS a service is a client of a router (--mode client), "
+                                 "which enforces the access rules; peers would bypass them")
+            for ep in (*self.connect, *self.listen):
+                if not ep.startswith("tls/"):
+                    raise ValueError(f"with TLS every endpoint is tls/host:port, got {ep!r}")
+        elif self.acl_rovers:
+            raise ValueError("access rules need TLS identities: give --tls-dir")
         for ep in (*self.connect, *self.listen):
             if "/" not in ep:
                 raise ValueError(f"Zenoh endpoint {ep!r} must look like tcp/127.0.0.1:7447")
@@ -77,14 +122,28 @@ class BusSettings:
         # a router, or a peer given its own --listen, is the meeting point: it waits
         if self.mode == "router" or (self.mode == "peer" and self.listen):
             return ()
-        return (DEFAULT_ROUTER,)
+        return (self._default_router,)
 
     @property
     def effective_listen(self) -> tuple[str, ...]:
         if self.listen:
             return self.listen
-        return {"peer": (DEFAULT_PEER_LISTEN,), "router": (DEFAULT_ROUTER,), "client": ()}[
-            self.mode]
+        return {"peer": (DEFAULT_PEER_LISTEN,), "router": (self._default_router,),
+                "client": ()}[self.mode]
+
+    @property
+    def _default_router(self) -> str:
+        return DEFAULT_ROUTER.replace("tcp/", "tls/") if self.tls else DEFAULT_ROUTER
+
+    def security_note(self) -> str:
+        """One line for the start-up log: who can reach this bus and what they may do."""
+        if self.tls is None:
+            return ("Zenoh is open: no TLS, no access control; anyone who reaches these "
+                    "endpoints can read and forge every message (fine on loopback; for a "
+                    "deployment give --tls-dir, see the README's security section)")
+        rules = (f", access rules for rovers {', '.join(self.acl_rovers)}, deny by default"
+                 if self.acl_rovers else "")
+        return f"Zenoh over mutual TLS as {self.tls.identity!r} (CA {self.tls.ca}){rules}"
 
     def to_config(self) -> Any:
         """A ``zenoh.Config`` for these settings.
@@ -99,31 +158,163 @@ class BusSettings:
         conf.insert_json5("connect/endpoints", json.dumps(list(self.effective_connect)))
         conf.insert_json5("listen/endpoints", json.dumps(list(self.effective_listen)))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+        if self.tls is not None:
+            t = self.tls
+            conf.insert_json5("transport/link/tls", json.dumps({
+                "root_ca_certificate": str(t.ca), "enable_mtls": True,
+                "listen_certificate": str(t.cert), "listen_private_key": str(t.key),
+                "connect_certificate": str(t.cert), "connect_private_key": str(t.key),
+                "verify_name_on_connect": True, "close_link_on_expiration": True}))
+        if self.acl_rovers:
+            conf.insert_json5("access_control", json.dumps(access_control(self.acl_rovers)))
         return conf
 
 
+def zenohd_config(rovers: tuple[str, ...], cert_dir: str = "/certs",
+                  listen: str = "tls/0.0.0.0:7447") -> dict:
+    """The official Zenoh router's (``zenohd --config``) configuration: router mode, mutual TLS
+    with the ``router`` certificate in ``cert_dir``, and :func:`access_control`."""
+    return {"mode": "router", "listen": {"endpoints": [listen]},
+            "scouting": {"multicast": {"enabled": False}},
+            "transport": {"link": {"tls": {
+                "root_ca_certificate": f"{cert_dir}/ca.pem", "enable_mtls": True,
+                "listen_certificate": f"{cert_dir}/router.pem",
+                "listen_private_key": f"{cert_dir}/router.key",
+                "connect_certificate": f"{cert_dir}/router.pem",
+                "connect_private_key": f"{cert_dir}/router.key",
+                "verify_name_on_connect": True}}},
+            "access_control": access_control(rovers)}
+
+
+_PUB = ["put"]
+_SUB = ["declare_subscriber"]
+#: What an identity may be told exists (declarations only, no data): publishers must learn of
+#: subscribers and queriers of queryables, or nothing is routed to them.
+_DISCOVERY = ["declare_subscriber", "declare_queryable", "liveliness_token",
+              "declare_liveliness_subscriber"]
+
+
+def access_control(rovers: tuple[str, ...], ground: str = "ground",
+                   runner: str = "mission", router: str = "router") -> dict:
+    """The router's Zenoh ``access_control`` section for DESIGN.md's "Who may say what" table.
+
+    Deny by default; subjects are certificate common names (mutual TLS). Per rover ``r``:
+    the ground may put ``skylight/r/cmd`` and read everything of ``r``; rover ``r`` may put
+    ``state`` and ``image`` and read its plan, ack, cmd, the clock and ``plan/latest``;
+    ``scheduler-r`` may put plan, coverage, event, ack, answer ``plan/latest`` and ``status``,
+    hold the liveliness token and read its rover's state and images, cmd and the clock; the
+    mission runner may put the clock. Other routers (``router``) are trusted in full.
+    Ingress rules say what an identity may send, egress rules what it may receive.
+    """
+    rules: list[dict] = []
+    subjects: list[dict] = []
+    policies: list[dict] = []
+
+    def grant(who: str, rid: str, messages: list[str], flow: str, keys: list[str]) -> None:
+        rules.append({"id": rid, "messages": messages, "flows": [flow], "permission": "allow",
+                      "key_exprs": keys})
+        policies.append({"rules": [rid], "subjects": [who]})
+
+    def subject(name: str) -> None:
+        subjects.append({"id": name, "cert_common_names": [name]})
+
+    for name in (ground, runner, router):
+        subject(name)
+    grant(router, "router-all", ["put", "delete", "query", "reply", *_DISCOVERY,
+                                 "liveliness_query"], "ingress", ["**"])
+    grant(router, "router-all-out", ["put", "delete", "query", "reply", *_DISCOVERY,
+                                     "liveliness_query"], "egress", ["**"])
+    grant(runner, "runner-clock", _PUB, "ingress", [CLOCK_KEY])
+    grant(runner, "runner-discovery", _DISCOVERY, "egress", [CLOCK_KEY])
+    for r in rovers:
+        k = RoverKeys(r)
+        sched = f"scheduler-{r}"
+        subject(r)
+        subject(sched)
+        mine = [f"skylight/{r}/**"]
+        grant(ground, f"ground-{r}-cmd", _PUB, "ingress", [k.cmd])
+        grant(ground, f"ground-{r}-read", [*_SUB, "query", "liveliness_query",
+                                           "declare_liveliness_subscriber"], "ingress", mine)
+        grant(ground, f"ground-{r}-data", ["put", "reply", *_DISCOVERY], "egress", mine)
+        grant(r, f"{r}-put", _PUB, "ingress", [k.state, k.image])
+        grant(r, f"{r}-read", [*_SUB, "query"], "ingress",
+              [k.plan, k.ack, k.cmd, CLOCK_KEY, k.plan_latest])
+        grant(r, f"{r}-data", ["put"], "egress", [k.plan, k.ack, k.cmd, CLOCK_KEY])
+        grant(r, f"{r}-replies", ["reply"], "egress", [k.plan_latest])
+        grant(r, f"{r}-discovery", _DISCOVERY, "egress", [*mine, CLOCK_KEY])
+        grant(sched, f"{sched}-put", _PUB, "ingress", [k.plan, k.coverage, k.event, k.ack])
+        grant(sched, f"{sched}-serve", ["declare_queryable", "reply"], "ingress",
+              [k.plan_latest, k.status])
+        grant(sched, f"{sched}-alive", ["liveliness_token", "liveliness_query"], "ingress",
+              [k.liveliness])
+        grant(sched, f"{sched}-read", _SUB, "ingress", [k.state, k.image, k.cmd, CLOCK_KEY])
+        grant(sched, f"{sched}-data", ["put"], "egress", [k.state, k.image, k.cmd, CLOCK_KEY])
+        grant(sched, f"{sched}-queries", ["query"], "egress", [k.plan_latest, k.status])
+        grant(sched, f"{sched}-discovery", _DISCOVERY, "egress", [*mine, CLOCK_KEY])
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": subjects, "policies": policies}
+
+
 def add_bus_arguments(parser: argparse.ArgumentParser, *, with_mode: bool = True) -> None:
-    """Add the shared Zenoh flags (``--mode``, ``--connect``, ``--listen``, ``--multicast``).
+    """Add the shared Zenoh flags (``--mode``, ``--connect``, ``--listen``, ``--multicast``,
+    the TLS flags).
 
     ``with_mode=False`` leaves out ``--mode`` (for ``skylight router``, always a router).
     """
     g = parser.add_argument_group("Zenoh")
     if with_mode:
-        g.add_argument("--mode", choices=_MODES, default="peer",
-                       help="Zenoh mode (default: peer on loopback)")
+        g.add_argument("--mode", choices=_MODES, default=None,
+                       help="Zenoh mode (default: peer on loopback; client with --tls-dir)")
     g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help=f"endpoint to connect to, repeatable (default: {DEFAULT_ROUTER})")
+                   help=f"endpoint to connect to, repeatable (default: {DEFAULT_ROUTER}; "
+                        "tls/127.0.0.1:7447 with --tls-dir)")
     g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help=f"endpoint to listen on, repeatable (peer default: {DEFAULT_PEER_LISTEN})")
     g.add_argument("--multicast", action="store_true",
                    help="enable UDP multicast scouting (off by default)")
+    t = parser.add_argument_group(
+        "Zenoh security", "mutual TLS against one CA; the router enforces who may say what "
+        "(see `skylight certs` and the README's security section)")
+    t.add_argument("--tls-dir", type=Path, metavar="DIR",
+                   help="folder of ca.pem, <identity>.pem and <identity>.key "
+                        "(`skylight certs --out DIR` makes development ones)")
+    t.add_argument("--tls-identity", metavar="NAME",
+                   help="the certificate to use, by common name (default: this service's own "
+                        "identity)")
+    t.add_argument("--tls-ca", type=Path, metavar="PEM", help="CA certificate (overrides DIR)")
+    t.add_argument("--tls-cert", type=Path, metavar="PEM", help="certificate (overrides DIR)")
+    t.add_argument("--tls-key", type=Path, metavar="PEM", help="private key (overrides DIR)")
 
 
-def bus_settings_from_args(args: argparse.Namespace, *, mode: str | None = None) -> BusSettings:
-    """The :class:`BusSettings` of parsed :func:`add_bus_arguments` flags."""
-    chosen: str = mode or getattr(args, "mode", None) or "peer"
+def tls_from_args(args: argparse.Namespace, identity: str) -> TlsFiles | None:
+    """The :class:`TlsFiles` of parsed TLS flags (None when none is given); ``identity`` is the
+    service's own, used unless ``--tls-identity`` names another."""
+    folder = getattr(args, "tls_dir", None)
+    files = [getattr(args, f"tls_{k}", None) for k in ("ca", "cert", "key")]
+    if folder is None and not any(files):
+        return None
+    ident = getattr(args, "tls_identity", None) or identity
+    if folder is None and not all(files):
+        raise ValueError("give --tls-dir, or all of --tls-ca, --tls-cert and --tls-key")
+    base = TlsFiles.from_dir(folder, ident) if folder is not None else None
+    ca, cert, key = (f if f is not None else getattr(base, n)
+                     for f, n in zip(files, ("ca", "cert", "key"), strict=True))
+    return TlsFiles(ca=ca, cert=cert, key=key, identity=ident)
+
+
+def bus_settings_from_args(args: argparse.Namespace, *, mode: str | None = None,
+                           identity: str = "ground",
+                           acl_rovers: tuple[str, ...] = ()) -> BusSettings:
+    """The :class:`BusSettings` of parsed :func:`add_bus_arguments` flags.
+
+    ``identity`` is the TLS identity of the calling service (its sender id); with TLS and no
+    ``--mode``, the mode is ``client``.
+    """
+    tls = tls_from_args(args, identity)
+    chosen: str = mode or getattr(args, "mode", None) or ("client" if tls else "peer")
     return BusSettings(mode=chosen, connect=tuple(args.connect),
-                       listen=tuple(args.listen), multicast_scouting=args.multicast)
+                       listen=tuple(args.listen), multicast_scouting=args.multicast,
+                       tls=tls, acl_rovers=acl_rovers)
 
 
 @dataclass(frozen=True)

@@ -346,6 +346,8 @@ def send_command(bus: BusSettings, rover: str, action: str, *, ground_id: str,
                     event = decode("event", payload)
                 except MessageError:
                     continue
+                if event.sender != f"scheduler-{rover}":
+                    continue  # only this rover's scheduler answers for it (a forged event)
                 verdict = _answers(event, action, msg.seq, ground_id)
                 if verdict is not None:
                     return CommandOutcome(verdict == "ack", verdict == "refused", event.sender,

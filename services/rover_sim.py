@@ -522,6 +522,7 @@ def main(settings: RoverSimSettings, *, on_event: Callable[[str], None] | None =
         return clock.now_s() if clock.updates else None
 
     bus = settings.bus or BusSettings()
+    say(bus.security_note())
     with RoverOutbox(settings.outbox, settings.rover, window=settings.window) as outbox, \
             zenoh.open(bus.to_config()) as session:
         snap = outbox.get_meta("sim_snapshot")

@@ -587,6 +587,7 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
     import zenoh
 
     say = on_log or (lambda _msg: None)
+    say(settings.bus.security_note())
     inst, identity = load_instance_for(settings)
     try:
         journal = Journal(settings.journal, scenario=inst.name, instance_hash=identity,

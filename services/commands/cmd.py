@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
                        "max_distance_per_division_m": args.max_distance_per_division_m,
                        "exclude_sites": list(args.exclude_site)}
     try:
-        outcome = send_command(bus_settings_from_args(args), args.rover, args.action,
+        outcome = send_command(bus_settings_from_args(args, identity=args.ground_id), args.rover, args.action,
                                ground_id=args.ground_id, constraints=constraints,
                                timeout_s=args.timeout)
     except ValueError as exc:

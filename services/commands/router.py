@@ -20,6 +20,9 @@ def register(subparsers) -> None:
         "router", help="run a Zenoh router (where local services meet) until Ctrl-C",
         description=f"Open a Zenoh session in router mode listening on --listen (default "
                     f"{DEFAULT_ROUTER}) with multicast scouting off, until SIGINT/SIGTERM.")
+    p.add_argument("--rover", action="append", default=[], metavar="ID",
+                   help="with --tls-dir: a rover whose keys the access rules cover, repeatable "
+                        "(default r1)")
     add_bus_arguments(p, with_mode=False)
     p.set_defaults(func=run)
 
@@ -27,7 +30,12 @@ def register(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     import zenoh
 
-    settings = bus_settings_from_args(args, mode="router")
+    tls = args.tls_dir is not None or args.tls_ca is not None
+    if args.rover and not tls:
+        raise UserError("--rover names the rovers of the access rules, which need --tls-dir")
+    rovers = tuple(args.rover or ["r1"]) if tls else ()
+    settings = bus_settings_from_args(args, mode="router", identity="router", acl_rovers=rovers)
+    print(f"skylight router: {settings.security_note()}", file=sys.stderr, flush=True)
     stop = threading.Event()
     old = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT,
                                                                     signal.SIGTERM)}

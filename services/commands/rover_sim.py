@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     settings = RoverSimSettings(
         scenario=args.scenario, instance_path=args.instance, rover=args.rover,
         outbox=args.outbox or Path(f"rover-{args.rover}.sqlite"),
-        bus=bus_settings_from_args(args), faults=args.faults, seed=args.seed,
+        bus=bus_settings_from_args(args, identity=args.rover), faults=args.faults, seed=args.seed,
         quality=QualityModel(rating_noise_deg=args.rating_noise_deg,
                              random_reject_rate=args.reject_rate),
         clock=args.clock, rate=args.rate, window=args.window)

@@ -51,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     settings = SchedulerSettings(
         journal=args.journal, scenario=args.scenario, instance_path=args.instance,
         synthetic_seed=args.synthetic, rover=args.rover, ground=args.ground,
-        bus=bus_settings_from_args(args), clock=args.clock, solver=args.solver,
+        bus=bus_settings_from_args(args, identity=f"scheduler-{args.rover}"), clock=args.clock, solver=args.solver,
         reoptimise_time_s=args.reoptimise_time, queue_size=args.queue_size,
         max_payload_bytes=args.max_payload, max_clock_skew_s=args.max_clock_skew)
 
