@@ -1,6 +1,11 @@
 # skylight deployment: a Zenoh router (the official image), the onboard scheduler, the rover
 # simulator and a ground recorder that saves a Rerun .rrd (and a message log) to a volume.
 #
+# Every link is mutual TLS against one CA and the router enforces who may say what (DESIGN.md),
+# deny by default. Make development certificates (and the router's zenohd.json5) first:
+#
+#   skylight certs --out certs      # or a site's own CA: see the README's security section
+#   chown -R 1000 certs             # the services run as uid 1000 and keys are mode 600
 #   docker compose up -d            # start; `docker compose logs -f` to watch
 #   docker compose down             # stop (the recorder finalises the .rrd on SIGTERM)
 #
@@ -9,9 +14,10 @@
 #   SKYLIGHT_ROVER          rover id (default r1)
 #   SKYLIGHT_MISSION_RATE   simulated mission seconds per wall second (default 1000)
 #   ZENOH_VERSION           eclipse/zenoh image tag (default 1.10.2, matches eclipse-zenoh)
-#   ZENOH_LISTEN            router listen endpoints, JSON5 list (default ["tcp/0.0.0.0:7447"])
+#   SKYLIGHT_CERTS          folder of `skylight certs` (default ./certs), mounted at /certs
+#   ZENOH_LISTEN            router listen endpoints, JSON5 list (default ["tls/0.0.0.0:7447"])
 #   ZENOH_CONNECT           routers to connect to across hosts, JSON5 list (default [])
-#   ZENOH_ROUTER_ENDPOINT   where the services reach the router (default tcp/router:7447)
+#   ZENOH_ROUTER_ENDPOINT   where the services reach the router (default tls/router:7447)
 #   ZENOH_PORT              host port published for the router (default 7447)
 
 x-skylight: &skylight
@@ -22,16 +28,21 @@ x-skylight: &skylight
   stop_grace_period: 30s
   environment:
     PYTHONUNBUFFERED: "1"
+  # each service mounts ${SKYLIGHT_CERTS:-./certs} at /certs (one folder for the development
+  # compose; on real hosts give each only ca.pem and its own certificate and key)
 
 services:
   router:
     image: eclipse/zenoh:${ZENOH_VERSION:-1.10.2}
     restart: unless-stopped
     command:
-      - '--cfg=listen/endpoints:${ZENOH_LISTEN:-["tcp/0.0.0.0:7447"]}'
+      - '--config=/certs/zenohd.json5'        # mutual TLS and the access rules
+      - '--cfg=listen/endpoints:${ZENOH_LISTEN:-["tls/0.0.0.0:7447"]}'
       - '--cfg=connect/endpoints:${ZENOH_CONNECT:-[]}'
       - '--cfg=scouting/multicast/enabled:false'
-      - '--rest-http-port=8000'
+      - '--rest-http-port=127.0.0.1:8000'     # health check only: not reachable from outside
+    volumes:
+      - ${SKYLIGHT_CERTS:-./certs}:/certs:ro
     ports:
       - "${ZENOH_PORT:-7447}:7447"
     healthcheck:
@@ -50,9 +61,10 @@ services:
       - --rover=${SKYLIGHT_ROVER:-r1}
       - --journal=/data/journal-${SKYLIGHT_ROVER:-r1}.sqlite
       - --clock=sim            # follows the rover's reported mission time
-      - --mode=client
-      - --connect=${ZENOH_ROUTER_ENDPOINT:-tcp/router:7447}
+      - --tls-dir=/certs
+      - --connect=${ZENOH_ROUTER_ENDPOINT:-tls/router:7447}
     volumes:
+      - ${SKYLIGHT_CERTS:-./certs}:/certs:ro
       - scheduler-data:/data
     depends_on:
       router:
@@ -64,10 +76,11 @@ services:
         - python
         - -c
         - >-
-          import sys, zenoh;
-          from services.bus import BusSettings, query_json;
+          import sys, zenoh; from pathlib import Path;
+          from services.bus import BusSettings, TlsFiles, query_json;
           s = zenoh.open(BusSettings(mode='client',
-          connect=('${ZENOH_ROUTER_ENDPOINT:-tcp/router:7447}',)).to_config());
+          connect=('${ZENOH_ROUTER_ENDPOINT:-tls/router:7447}',),
+          tls=TlsFiles.from_dir(Path('/certs'), 'scheduler-${SKYLIGHT_ROVER:-r1}')).to_config());
           sys.exit(0 if query_json(s, 'skylight/${SKYLIGHT_ROVER:-r1}/status', 2.0) else 1)
       interval: 10s
       timeout: 8s
@@ -83,9 +96,10 @@ services:
       - --outbox=/data/rover-${SKYLIGHT_ROVER:-r1}.sqlite
       - --clock=wall
       - --rate=${SKYLIGHT_MISSION_RATE:-1000}
-      - --mode=client
-      - --connect=${ZENOH_ROUTER_ENDPOINT:-tcp/router:7447}
+      - --tls-dir=/certs
+      - --connect=${ZENOH_ROUTER_ENDPOINT:-tls/router:7447}
     volumes:
+      - ${SKYLIGHT_CERTS:-./certs}:/certs:ro
       - rover-data:/data
     depends_on:
       scheduler:
@@ -106,9 +120,10 @@ services:
       - --rover=${SKYLIGHT_ROVER:-r1}
       - --save=/recordings/live.rrd
       - --message-log=/recordings/messages.jsonl
-      - --mode=client
-      - --connect=${ZENOH_ROUTER_ENDPOINT:-tcp/router:7447}
+      - --tls-dir=/certs
+      - --connect=${ZENOH_ROUTER_ENDPOINT:-tls/router:7447}
     volumes:
+      - ${SKYLIGHT_CERTS:-./certs}:/certs:ro
       - recordings:/recordings
     depends_on:
       router:

@@ -250,6 +250,9 @@ def access_control(rovers: tuple[str, ...], ground: str = "ground",
         grant(sched, f"{sched}-read", _SUB, "ingress", [k.state, k.image, k.cmd, CLOCK_KEY])
         grant(sched, f"{sched}-data", ["put"], "egress", [k.state, k.image, k.cmd, CLOCK_KEY])
         grant(sched, f"{sched}-queries", ["query"], "egress", [k.plan_latest, k.status])
+        # its own health check (compose.yaml) asks its status under its own identity
+        grant(sched, f"{sched}-health", ["query"], "ingress", [k.status])
+        grant(sched, f"{sched}-health-reply", ["reply"], "egress", [k.status])
         grant(sched, f"{sched}-discovery", _DISCOVERY, "egress", [*mine, CLOCK_KEY])
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}

@@ -231,9 +231,9 @@ def test_rover_inputs_bounded(inst, kind):
 
 def test_forged_plan_sender_refused_by_rover(inst):
     """A plan not from the rover's own scheduler is refused by ``plan_visits``."""
+    from planner.plan import Plan
     from services.plan_io import plan_to_wire
     from services.rover_sim import plan_visits
-    from planner.plan import Plan
 
     wire = plan_to_wire(inst, Plan(visits=()), version=2**40, based_on_state_seq=None,
                         sender="mallory", seq=1, made_at_s=0.0).model_dump_json().encode()

@@ -22,6 +22,9 @@ def register(subparsers) -> None:
                    help="a synthetic random instance instead of a scenario (tests)")
     p.add_argument("--journal", "--db", dest="journal", type=Path, required=True,
                    help="SQLite journal file (the rover's crash-safe state)")
+    p.add_argument("--new", action="store_true",
+                   help="start a fresh journal even if --journal exists (the old file is moved "
+                        "aside, never deleted); without it an existing journal must be healthy")
     p.add_argument("--rover", default="r1", help="rover id (default: r1)")
     p.add_argument("--ground", default="ground",
                    help="the only sender whose commands are obeyed (default: ground)")
@@ -53,7 +56,8 @@ def run(args: argparse.Namespace) -> int:
         synthetic_seed=args.synthetic, rover=args.rover, ground=args.ground,
         bus=bus_settings_from_args(args, identity=f"scheduler-{args.rover}"), clock=args.clock, solver=args.solver,
         reoptimise_time_s=args.reoptimise_time, queue_size=args.queue_size,
-        max_payload_bytes=args.max_payload, max_clock_skew_s=args.max_clock_skew)
+        max_payload_bytes=args.max_payload, max_clock_skew_s=args.max_clock_skew,
+        new_journal=args.new)
 
     def say(msg: str) -> None:
         if not args.quiet:
