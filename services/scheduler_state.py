@@ -216,6 +216,7 @@ class SchedulerCore:
         self.last_plan_score: Any = None  # planner.scoring.Score of the current plan, if known
         self._last_division = -1
         self._previous: PublishedPlan | None = None
+        self._greedy_key: tuple | None = None
         self.recovery_events: list[dict] = []  # Event fields: rows quarantined at recovery
 
     # ----- recovery ----------------------------------------------------------------------
@@ -626,9 +627,38 @@ class SchedulerCore:
         state = self.mission_state()
         committed, after = self._commit(state)
         base = self.current.plan if self.current is not None else Plan(visits=())
+        if not any(v.depart_s > after.t_s for v in base.visits):
+            # nothing left to repair (the first plan, or a plan run out): start from the
+            # greedy route, which is never empty when a feasible non-empty plan exists; repair
+            # only inserts its top candidates and can come back empty (the first plan on
+            # mars_arsia did, every time), or spend its budget warming up in a fresh process
+            base = self._greedy_seed(after) or base
         fixed = repair(self.instance, base, after, forbidden=self.forbidden,
                        params=RepairParams(time_budget_s=budget_s or self.settings.repair_budget_s))
         return self._publish(fixed, after, committed, "repair", reason, t0)
+
+    def _greedy_seed(self, after: MissionState) -> Plan | None:
+        """The greedy plan from ``after`` (``planner.solvers.greedy``), timed; None if empty.
+
+        Cached per planning situation (division, facts, forbidden nodes): at the end of a
+        mission, when nothing is left, it is not recomputed at every re-plan."""
+        key = (division_of(self.instance, after.t_s), self.facts_version, after.site,
+               len(self.forbidden), after.visited_nodes)
+        if self._greedy_key == key:
+            return None
+        self._greedy_key = key
+        from planner.solvers.greedy import greedy_route
+
+        pstate = planning_state(after, self.forbidden)
+        try:
+            route = greedy_route(self.instance, pstate)
+        except Exception:  # noqa: BLE001 - a seed is an optimisation; repair still runs
+            return None
+        timed = schedule(self.instance, route, pstate) if route else None
+        if timed is None or not timed.visits:
+            return None
+        self._greedy_key = None  # a non-empty seed may be worth recomputing next time
+        return Plan(visits=timed.visits, solver="greedy")
 
     def _publish(self, rest: Plan, after: MissionState, committed: Visit | None, method: str,
                  reason: str, t0: float) -> PublishedPlan:

@@ -196,10 +196,17 @@ def test_off_plan_and_late_detected(core, inst):
     if unused:
         out = core.ingest([(R + "state", _state_msg(40, 1.0, inst.site_names[unused[0]]))])
         assert any("did not put it" in r for r in out.replan_reasons)
-    last = core.current.plan.visits[-1]
-    core.now_s = lambda: last.start_s + 1.0
-    out = core.ingest([(R + "state", _state_msg(41, last.start_s + 1.0,
-                                                inst.site_names[inst.start_site], "driving"))])
+    # the visit with the least slack, the rover at the site farthest from it just after its
+    # planned start: it cannot make it in its window any more
+    def slack(v):
+        far_m = inst.distance_m[int(inst.node_site[v.node])].max()
+        return inst.node_close_s[v.node] - v.start_s - far_m / inst.speed_m_per_s
+    tight = min(core.current.plan.visits, key=slack)
+    assert slack(tight) < 0
+    far = int(inst.distance_m[int(inst.node_site[tight.node])].argmax())
+    core.now_s = lambda: tight.start_s + 1.0
+    out = core.ingest([(R + "state", _state_msg(41, tight.start_s + 1.0,
+                                                inst.site_names[far], "driving"))])
     assert any("late" in r for r in out.replan_reasons)
 
 
@@ -356,3 +363,24 @@ def test_skew_is_judged_at_arrival_and_reported_once_per_batch(inst, tmp_path):
     assert core.clock_skewed == 3 and len(core.views_patch) > 0  # the images count
     assert core.status_fields(0)["counters"].clock_skewed == 3  # and Status reports them
     j.close()
+
+
+def test_first_plan_is_not_empty_on_mars_arsia(tmp_path):
+    """The first plan on the Mars scenario (whose repair-from-nothing came back empty every
+    time) has visits, passes the checker and is worth at least the greedy plan."""
+    from pathlib import Path
+
+    from planner.scoring import score_route
+    from planner.solvers.greedy import greedy_route
+    from services.rover_sim import load_mission_instance
+
+    inst = load_mission_instance(Path(__file__).resolve().parents[1] / "scenarios" /
+                                 "mars_arsia.toml", None)
+    core = _core(inst, tmp_path / "j.sqlite")
+    pub = core.replan("start", budget_s=1.0)
+    state = core.mission_state()
+    assert pub.plan.visits
+    assert check_plan(inst, pub.plan, state) == []
+    greedy = score_route(inst, greedy_route(inst, state), state).total
+    assert score_route(inst, pub.plan.nodes, state).total >= greedy - 1e-9
+    core.journal.close()
