@@ -194,13 +194,14 @@ def parse_fault_script(data: dict, source: str = "<fault script>") -> FaultScrip
 
 def load_fault_script(path: str | Path) -> FaultScript:
     """Read and validate a TOML fault script; errors name the file, line or field."""
+    from schemas.scenario import read_toml_text
+
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read fault script ({exc.strerror})") from None
+    text = read_toml_text(path, "fault script")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{path}: not valid TOML ({exc})") from None
+    except RecursionError:
+        raise ValueError(f"{path}: nested too deep to be a fault script") from None
     return parse_fault_script(data, str(path))

@@ -10,6 +10,7 @@ positions are site-frame metres (east, north, up; origin at the pit centre on th
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from datetime import UTC, datetime
@@ -28,6 +29,20 @@ from pydantic import (
 )
 
 SCHEMA_VERSION = 1
+
+# ----- sizes refused before any work (estimated from the file, so memory and time cannot run
+# out before the error): a few times the largest built-in scenario, far beyond a real campaign
+#: Most time divisions of a mission.
+MAX_DIVISIONS = 5_000
+#: Most candidate sites (a ring's estimate included).
+MAX_SITES = 2_000
+#: Most surface patches (estimated from the prior's wall and floor areas and ``size_m``).
+MAX_PATCHES = 100_000
+#: Most OPTWIND nodes (divisions x sites).
+MAX_NODES = 200_000
+#: Deepest nesting of arrays and inline tables in a TOML file (checked before parsing:
+#: ``tomllib`` recurses, and a file nested 100,000 deep would exhaust the stack).
+MAX_TOML_DEPTH = 64
 
 
 class ScenarioError(ValueError):
@@ -152,7 +167,8 @@ class MissionSpec(_Strict):
 
     start_utc: UtcTime
     end_utc: UtcTime
-    n_divisions: int | None = Field(None, gt=0, description="number of equal time divisions")
+    n_divisions: int | None = Field(None, gt=0, le=MAX_DIVISIONS,
+                                    description="number of equal time divisions")
     division_length_s: float | None = Field(None, gt=0, description="length of one division, seconds")
 
     @model_validator(mode="after")
@@ -161,6 +177,12 @@ class MissionSpec(_Strict):
             raise ValueError(f"end_utc after start_utc (got {self.end_utc.isoformat()} <= {self.start_utc.isoformat()})")
         if (self.n_divisions is None) == (self.division_length_s is None):
             raise ValueError("exactly one of n_divisions or division_length_s")
+        if self.division_length_s is not None and \
+                self.span_s / self.division_length_s > MAX_DIVISIONS:
+            raise ValueError(
+                f"at most {MAX_DIVISIONS} divisions (got {self.span_s:.0f} s in divisions of "
+                f"{self.division_length_s:g} s, {self.span_s / self.division_length_s:.3g} of "
+                "them; use longer divisions or a shorter span)")
         return self
 
     @property
@@ -293,7 +315,7 @@ class CameraSpec(_Strict):
 
 
 class PatchSpec(_Strict):
-    size_m: float = Field(5.0, gt=0, description="patch edge length, metres")
+    size_m: float = Field(5.0, ge=0.05, description="patch edge length, metres (>= 0.05)")
     include_floor: bool = True
     max_depth_m: float | None = Field(None, gt=0, description="tile the wall only down to this depth, metres")
 
@@ -361,6 +383,35 @@ class Scenario(_Strict):
     scores: ScoreSpec = Field(default_factory=lambda: ScoreSpec.model_validate({}))
 
     @model_validator(mode="after")
+    def _sizes(self) -> Scenario:
+        """Refuse what would exhaust memory or time, estimated before any work."""
+        rim = _rim_estimate(self.prior)
+        n_div = self.mission.divisions[0]
+        if rim is not None:
+            perimeter_m, area_m2, depth_m = rim
+            patches = (perimeter_m * depth_m + area_m2) / self.patches.size_m ** 2
+            if patches > MAX_PATCHES:
+                raise ValueError(
+                    f"at most {MAX_PATCHES} patches (patches.size_m = {self.patches.size_m} m "
+                    f"tiles this pit's ~{perimeter_m * depth_m + area_m2:.3g} m2 of wall and "
+                    f"floor into ~{patches:.3g}; use a larger size_m)")
+        sites: float | None = None
+        if isinstance(self.sites, RingSitesSpec) and rim is not None:
+            radius_m = rim[0] / (2 * math.pi)
+            sites = sum(2 * math.pi * (radius_m + d) / self.sites.spacing_m
+                        for d in self.sites.standoffs_m)
+            if sites > MAX_SITES:
+                raise ValueError(
+                    f"at most {MAX_SITES} sites (sites.spacing_m = {self.sites.spacing_m} m "
+                    f"gives ~{sites:.3g} on the rings; use a larger spacing_m)")
+        elif isinstance(self.sites, ListSitesSpec):
+            sites = len(self.sites.sites)
+        if sites is not None and sites * n_div > MAX_NODES:
+            raise ValueError(f"at most {MAX_NODES} nodes (divisions x sites: {n_div} x "
+                             f"~{sites:.0f}); use fewer divisions or sites")
+        return self
+
+    @model_validator(mode="after")
     def _patch_fits_camera(self) -> Scenario:
         footprint = self.camera.min_footprint_m
         if self.patches.size_m >= footprint:
@@ -369,6 +420,66 @@ class Scenario(_Strict):
                 f"(2 * camera.min_range_m * tan(min FOV / 2) = {footprint:.3f} m; "
                 f"got patches.size_m = {self.patches.size_m} m)")
         return self
+
+
+def _rim_estimate(prior: Any) -> tuple[float, float, float] | None:
+    """(rim perimeter m, floor area m2, depth m) of a prior, or None when only its file knows."""
+    if isinstance(prior, CylinderPriorSpec):
+        r = prior.radius_m
+        return 2 * math.pi * r, math.pi * r * r, prior.depth_m
+    if isinstance(prior, ParametricPriorSpec):
+        a = prior.semi_major_m + prior.funnel_width_m
+        b = prior.semi_minor_m + prior.funnel_width_m
+        return 2 * math.pi * math.sqrt((a * a + b * b) / 2), math.pi * a * b, prior.depth_m
+    if isinstance(prior, OutlinePriorSpec) and prior.outline_xy_m is not None:
+        pts = list(prior.outline_xy_m)
+        per = sum(math.dist(p, q) for p, q in zip(pts, pts[1:] + pts[:1], strict=True))
+        area = abs(sum(p[0] * q[1] - q[0] * p[1]
+                       for p, q in zip(pts, pts[1:] + pts[:1], strict=True))) / 2
+        return per, area, prior.depth_m
+    return None
+
+
+def _first_nan(data: Any, loc: str = "") -> str | None:
+    """The dotted path of the first NaN number in parsed TOML, or None (NaN is never valid:
+    it passes every comparison-free check and surfaces as GEOS errors or "maximum nan")."""
+    if isinstance(data, float) and math.isnan(data):
+        return loc or "(top level)"
+    items = data.items() if isinstance(data, dict) else \
+        enumerate(data) if isinstance(data, list) else ()
+    for k, v in items:
+        found = _first_nan(v, f"{loc}.{k}" if loc else str(k))
+        if found:
+            return found
+    return None
+
+
+def read_toml_text(path: Path, what: str) -> str:
+    """The text of a TOML file, refused with the file named when it is missing, unreadable,
+    binary, not UTF-8 or nested deeper than :data:`MAX_TOML_DEPTH` (before parsing).
+
+    Raises
+    ------
+    ScenarioError
+    """
+    from schemas.messages import json_depth_exceeds
+
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise ScenarioError(f"{path}: cannot read: no such {what}") from None
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read the {what} ({exc.strerror})") from None
+    if b"\0" in raw[:65536]:
+        raise ScenarioError(f"{path}: a binary file, not a {what} (TOML text)")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{path}: not UTF-8 text (byte {exc.start}), not a {what}") from None
+    if json_depth_exceeds(raw, MAX_TOML_DEPTH):
+        raise ScenarioError(f"{path}: arrays or inline tables nested deeper than "
+                            f"{MAX_TOML_DEPTH} levels; not a {what}")
+    return text
 
 
 #: Tables that are discriminated unions: pydantic puts the ``kind`` in the error path.
@@ -396,26 +507,42 @@ def _format_errors(path: Path, exc: ValidationError, data: dict[str, Any]) -> st
 
 
 def parse_scenario(data: dict[str, Any], path: Path) -> Scenario:
-    """Validate an already-parsed TOML table; ``path`` names the file in errors and anchors paths."""
+    """Validate an already-parsed TOML table; ``path`` names the file in errors and anchors paths.
+
+    Strict: no coercion (``radius_m = "25"`` and ``floor = "no"`` are refused, not read as 25
+    and True); NaN is refused wherever it is. Validated as JSON, whose strict mode still reads
+    arrays as tuples, text as paths and TOML datetimes as times.
+    """
+    nan = _first_nan(data)
+    if nan:
+        raise ScenarioError(f"{path}: {nan}: expected a number, got nan")
     try:
-        return Scenario.model_validate(data, context={"base_dir": path.parent})
+        doc = json.dumps(data, default=_toml_value)
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"{path}: cannot read its values ({exc})") from None
+    try:
+        return Scenario.model_validate_json(doc, strict=True, context={"base_dir": path.parent})
     except ValidationError as exc:
         raise ScenarioError(_format_errors(path, exc, data)) from None
+
+
+def _toml_value(v: Any) -> str:
+    """TOML dates and times as ISO-8601 text for the JSON validation."""
+    if hasattr(v, "isoformat"):
+        return v.isoformat()
+    raise TypeError(f"unsupported value {v!r}")
 
 
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario file; raises :class:`ScenarioError` with one clear message."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ScenarioError(f"{path}: no such scenario file") from None
-    except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read the scenario file ({exc.strerror})") from None
+    text = read_toml_text(path, "scenario file")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ScenarioError(f"{path}: nested too deep to be a scenario file") from None
     return parse_scenario(data, path)
 
 
