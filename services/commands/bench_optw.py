@@ -18,6 +18,7 @@ import time
 import warnings
 from pathlib import Path
 
+from services.commands import inputs
 from services.errors import UserError
 
 _PEER = Path(__file__).resolve().parents[2] / "benchmarks" / "optw_pyvrp.py"
@@ -28,13 +29,13 @@ def register_bench(sub: argparse._SubParsersAction) -> None:
     p.add_argument("dir", metavar="DIR", type=Path,
                    help="a folder of OPTW files (searched recursively), e.g. "
                         "/work/shared/benchmarks/optw or one set inside it")
-    p.add_argument("--time-limit", type=float, default=10.0, metavar="S",
+    p.add_argument("--time-limit", type=inputs.duration_s, default=10.0, metavar="S",
                    help="seconds per instance and solver (default 10)")
     p.add_argument("--instances", default="",
                    help="comma-separated instance names (file stems), e.g. c101,r101")
     p.add_argument("--bks", type=Path, default=None,
                    help="best-known scores CSV (default: bks.csv in DIR or a parent of it)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=inputs.seed, default=0)
     p.add_argument("--json", action="store_true", help="print one JSON document instead")
     p.add_argument("--no-pyvrp", action="store_true", help="skip the PyVRP peer column")
     p.set_defaults(func=run)

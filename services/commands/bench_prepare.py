@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from services.commands import inputs
 from services.errors import UserError
 
 DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "lacus_mortis.toml"
@@ -33,9 +34,9 @@ def register_bench(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("prepare", help="time the prepare stages and the ray throughput")
     p.add_argument("scenario", nargs="?", type=Path, default=DEFAULT_SCENARIO,
                    help=f"scenario TOML (default {DEFAULT_SCENARIO.name})")
-    p.add_argument("--repeat", type=int, default=3, metavar="N",
+    p.add_argument("--repeat", type=inputs.int_in(1, 1000), default=3, metavar="N",
                    help="uncached runs and cache loads to take the median of (default 3)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random raw-Embree rays")
+    p.add_argument("--seed", type=inputs.seed, default=0, help="seed of the random raw-Embree rays")
     p.add_argument("--json", action="store_true", help="print one JSON document instead")
     p.set_defaults(func=run)
 

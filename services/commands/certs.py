@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 
+from services.commands import inputs
 from services.errors import UserError
 
 
@@ -19,11 +19,11 @@ def register(subparsers) -> None:
                     "zenohd.json5, the official Zenoh router's configuration with TLS and the "
                     "access rules, for compose.yaml (certificates mounted at /certs). For "
                     "development and tests; see the README for a site's own CA.")
-    p.add_argument("--out", type=Path, required=True, metavar="DIR",
+    p.add_argument("--out", type=inputs.out_dir, required=True, metavar="DIR",
                    help="new or empty folder to write into (never overwritten)")
     p.add_argument("--rover", action="append", default=[], metavar="ID",
                    help="rover id, repeatable (default r1)")
-    p.add_argument("--days", type=int, default=365, help="validity in days (default 365)")
+    p.add_argument("--days", type=inputs.int_in(1, 3650), default=365, help="validity in days (default 365)")
     p.set_defaults(func=run)
 
 

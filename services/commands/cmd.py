@@ -6,6 +6,7 @@ import argparse
 import os
 import sys
 
+from services.commands import inputs
 from services.errors import UserError
 
 #: Sender id the scheduler obeys by default (its configured ground id must match).
@@ -26,11 +27,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--ground-id", default=os.environ.get("SKYLIGHT_GROUND_ID", DEFAULT_GROUND_ID),
                    help="sender id of this ground station (default $SKYLIGHT_GROUND_ID or "
                         f"{DEFAULT_GROUND_ID!r}); the scheduler obeys only its configured id")
-    p.add_argument("--timeout", type=float, default=10.0, metavar="SECONDS",
+    p.add_argument("--timeout", type=inputs.duration_s, default=10.0, metavar="SECONDS",
                    help="how long to wait for the acknowledgment (default 10)")
     g = p.add_argument_group("set_constraints")
-    g.add_argument("--max-total-distance-m", type=float, default=None)
-    g.add_argument("--max-distance-per-division-m", type=float, default=None)
+    g.add_argument("--max-total-distance-m", type=inputs.nonneg_float, default=None)
+    g.add_argument("--max-distance-per-division-m", type=inputs.nonneg_float, default=None)
     g.add_argument("--exclude-site", action="append", default=[], metavar="NAME")
     add_bus_arguments(p)
     p.set_defaults(func=run)

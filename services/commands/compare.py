@@ -9,6 +9,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from services.commands import inputs
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
@@ -20,10 +22,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("scenario", type=Path, nargs="+", help="scenario TOML file(s)")
     p.add_argument("--solvers", nargs="+", default=None, metavar="NAME",
                    help="solvers to run (default: all of planner.solvers.SOLVER_NAMES)")
-    p.add_argument("--time-limit", type=float, default=10.0, help="per solver, s (default 10)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--time-limit", type=inputs.duration_s, default=10.0, help="per solver, s (default 10)")
+    p.add_argument("--seed", type=inputs.seed, default=0)
     p.add_argument("--json", action="store_true", help="print the rows as one JSON object")
-    p.add_argument("--cache-dir", type=Path, default=None,
+    p.add_argument("--cache-dir", type=inputs.out_dir, default=None,
                    help="cache folder (default .skylight-cache in the working directory)")
     p.set_defaults(func=run)
 

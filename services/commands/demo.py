@@ -16,13 +16,15 @@ import argparse
 import sys
 from pathlib import Path
 
+from services.commands import inputs
+
 REFERENCE = Path(__file__).resolve().parents[2] / "scenarios" / "lacus_mortis.toml"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("demo", help="prepare, plan and fly the reference scenario")
-    p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
-    p.add_argument("--time-limit", type=float, default=10.0,
+    p.add_argument("--out", type=inputs.out_dir, default=Path("out/demo"), help="output folder")
+    p.add_argument("--time-limit", type=inputs.duration_s, default=10.0,
                    help="planning time limit for the reference scenario, s (default 10)")
     p.add_argument("--skip-mission", action="store_true", help="stop after planning")
     p.set_defaults(func=run)

@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from services.commands import inputs
 from services.errors import UserError
 
 
@@ -24,19 +25,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="rover id to watch, repeatable (default r1)")
     out = p.add_mutually_exclusive_group(required=True)
     out.add_argument("--spawn", action="store_true", help="start a Rerun viewer and stream to it")
-    out.add_argument("--save", type=Path, metavar="FILE.rrd", help="record to an .rrd file")
+    out.add_argument("--save", type=inputs.out_file, metavar="FILE.rrd", help="record to an .rrd file")
     out.add_argument("--serve", action="store_true",
                      help="serve over gRPC and host a web viewer (open the printed URL)")
     out.add_argument("--connect-viewer", metavar="URL",
                      help="stream to a running viewer (rerun+http://host:9876/proxy)")
-    p.add_argument("--grpc-port", type=int, default=None, help="gRPC port with --serve (9876)")
-    p.add_argument("--web-port", type=int, default=None, help="web viewer port with --serve")
-    p.add_argument("--message-log", type=Path, metavar="FILE.jsonl",
+    p.add_argument("--grpc-port", type=inputs.port, default=None, help="gRPC port with --serve (9876)")
+    p.add_argument("--web-port", type=inputs.port, default=None, help="web viewer port with --serve")
+    p.add_argument("--message-log", type=inputs.out_file, metavar="FILE.jsonl",
                    help="also append every valid message to this JSON-lines file "
                         "(input of `skylight report`)")
-    p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
+    p.add_argument("--duration", type=inputs.duration_s, default=None, metavar="SECONDS",
                    help="stop after this many wall seconds (default: until Ctrl-C)")
-    p.add_argument("--queue-size", type=int, default=10_000,
+    p.add_argument("--queue-size", type=inputs.int_in(1, 10_000_000), default=10_000,
                    help="samples buffered for the logger before dropping (default 10000)")
     p.add_argument("--quiet", action="store_true", help="do not print status lines")
     add_bus_arguments(p)

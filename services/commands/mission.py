@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from services.commands import inputs
 from services.commands.inputs import require_scenario_or_instance
 from services.errors import UserError
 
@@ -22,11 +23,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("scenario", nargs="?", type=Path, help="scenario TOML file")
     p.add_argument("--instance", type=Path, help="an instance .npz instead of a scenario")
     p.add_argument("--faults", type=Path, help="TOML fault script (default: none)")
-    p.add_argument("--report", type=Path, metavar="DIR",
+    p.add_argument("--report", type=inputs.out_dir, metavar="DIR",
                    help="write mission.json and the runs' logs and databases here")
-    p.add_argument("--rate", type=float,
+    p.add_argument("--rate", type=inputs.positive_float,
                    help="mission seconds per wall second (default: fit --wall-s)")
-    p.add_argument("--wall-s", type=float, default=30.0,
+    p.add_argument("--wall-s", type=inputs.duration_s, default=30.0,
                    help="wall seconds the mission should take when --rate is not given "
                         "(default 30)")
     p.add_argument("--compare-fault-free", action="store_true",
@@ -34,8 +35,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--solver", default="routing",
                    help="solver of the offline plan and of the scheduler's re-optimisation "
                         "(default routing)")
-    p.add_argument("--time-limit", type=float, default=5.0, help="offline solver time limit, s")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--time-limit", type=inputs.duration_s, default=5.0, help="offline solver time limit, s")
+    p.add_argument("--seed", type=inputs.seed, default=0)
     p.add_argument("--rerun", metavar="FILE.rrd|spawn|serve",
                    help="record the mission for review in Rerun (a .rrd file, or 'spawn' a "
                         "viewer, or 'serve' a web viewer); needs SCENARIO")

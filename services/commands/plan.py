@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from services.commands import inputs
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
@@ -18,16 +20,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("scenario", type=Path, help="scenario TOML file")
     p.add_argument("--solver", default="routing",
                    help="greedy, timewindow, routing or exact (default routing)")
-    p.add_argument("--time-limit", type=float, default=10.0, help="solver time limit, s (default 10)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, metavar="FILE", help="plan JSON file")
+    p.add_argument("--time-limit", type=inputs.duration_s, default=10.0, help="solver time limit, s (default 10)")
+    p.add_argument("--seed", type=inputs.seed, default=0)
+    p.add_argument("--out", type=inputs.out_file, metavar="FILE", help="plan JSON file")
     p.add_argument("--csv", type=Path, metavar="FILE", help="CSV of image commands")
     p.add_argument("--geojson", type=Path, metavar="FILE", help="GeoJSON of rover positions")
     p.add_argument("--rerun", metavar="FILE.rrd|spawn|serve",
                    help="record the scene and the plan for review in Rerun: a .rrd file, or "
                         "'spawn' a viewer, or 'serve' a web viewer")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    p.add_argument("--cache-dir", type=Path, default=None,
+    p.add_argument("--cache-dir", type=inputs.out_dir, default=None,
                    help="cache folder (default .skylight-cache in the working directory)")
     p.set_defaults(func=run)
 

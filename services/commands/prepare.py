@@ -8,6 +8,8 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from services.commands import inputs
+
 if TYPE_CHECKING:  # the pipeline loads only when the command runs (fast CLI start-up)
     from services.prepare import Prepared, StageEvent
 
@@ -23,10 +25,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "-> instance for a scenario TOML, caches the result under its content hash "
                     "and prints what the instance holds and how long each stage took.")
     p.add_argument("scenario", type=Path, help="scenario TOML file")
-    p.add_argument("--out", type=Path, metavar="FILE", help="also write the instance .npz here")
+    p.add_argument("--out", type=inputs.out_file, metavar="FILE", help="also write the instance .npz here")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--no-cache", action="store_true", help="recompute even if cached")
-    p.add_argument("--cache-dir", type=Path, default=None,
+    p.add_argument("--cache-dir", type=inputs.out_dir, default=None,
                    help="cache folder (default .skylight-cache in the working directory)")
     p.set_defaults(func=run)
 

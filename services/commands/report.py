@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from services.commands import inputs
 from services.errors import UserError
 
 SCENARIOS_DIR = Path(__file__).resolve().parents[2] / "scenarios"
@@ -36,7 +37,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("input", type=Path, metavar="PLAN_OR_MISSION",
                    help="plan .json, mission report directory (or its mission.json), or "
                         "ground message log .jsonl")
-    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
+    p.add_argument("--out", type=inputs.out_dir, required=True, metavar="DIR", help="output directory")
     p.add_argument("--scenario", type=Path, default=None,
                    help="scenario TOML (default: found from the input)")
     p.add_argument("--rover", default=None, help="rover of a message log (default: the first)")

@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from services.commands import inputs
 from services.commands.inputs import require_scenario_or_instance
 
 
@@ -22,18 +23,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("scenario", nargs="?", type=Path, help="scenario TOML file")
     p.add_argument("--instance", type=Path, help="an instance .npz instead of a scenario")
     p.add_argument("--rover", default="r1", help="rover id (default r1)")
-    p.add_argument("--outbox", type=Path, help="rover log SQLite file (default rover-<id>.sqlite)")
+    p.add_argument("--outbox", type=inputs.out_file, help="rover log SQLite file (default rover-<id>.sqlite)")
     p.add_argument("--faults", type=Path, help="TOML fault script (default: none)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the drive and image models")
+    p.add_argument("--seed", type=inputs.seed, default=0, help="seed of the drive and image models")
     p.add_argument("--clock", choices=("sim", "wall"), default="sim",
                    help="sim: follow skylight/clock (default); wall: rate x wall time")
-    p.add_argument("--rate", type=float, default=1.0,
+    p.add_argument("--rate", type=inputs.positive_float, default=1.0,
                    help="mission seconds per wall second with --clock wall (default 1)")
-    p.add_argument("--rating-noise-deg", type=float, default=2.0,
+    p.add_argument("--rating-noise-deg", type=inputs.nonneg_float, default=2.0,
                    help="std. dev. of achieved minus planned ratings, degrees (default 2)")
-    p.add_argument("--reject-rate", type=float, default=0.05,
+    p.add_argument("--reject-rate", type=inputs.fraction, default=0.05,
                    help="chance a good patch image is still rejected (default 0.05)")
-    p.add_argument("--window", type=int, default=16,
+    p.add_argument("--window", type=inputs.int_in(1, 10_000), default=16,
                    help="reports unacknowledged on the wire at once (default 16; 1 = stop "
                         "and wait)")
     p.add_argument("--quiet", action="store_true", help="do not print events")

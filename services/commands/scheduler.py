@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from services.bus import add_bus_arguments, bus_settings_from_args
+from services.commands import inputs
 from services.errors import UserError
 
 
@@ -18,9 +19,9 @@ def register(subparsers) -> None:
                     "SQLite. Stop with Ctrl-C; restart with the same --journal to recover.")
     p.add_argument("scenario", nargs="?", type=Path, help="scenario file (prepared and cached)")
     p.add_argument("--instance", type=Path, help="a saved instance .npz instead of a scenario")
-    p.add_argument("--synthetic", type=int, metavar="SEED",
+    p.add_argument("--synthetic", type=inputs.seed, metavar="SEED",
                    help="a synthetic random instance instead of a scenario (tests)")
-    p.add_argument("--journal", "--db", dest="journal", type=Path, required=True,
+    p.add_argument("--journal", "--db", dest="journal", type=inputs.out_file, required=True,
                    help="SQLite journal file (the rover's crash-safe state)")
     p.add_argument("--new", action="store_true",
                    help="start a fresh journal even if --journal exists (the old file is moved "
@@ -31,12 +32,12 @@ def register(subparsers) -> None:
     p.add_argument("--clock", choices=("sim", "wall"), default="sim",
                    help="sim: follow skylight/clock (default); wall: UTC since mission start")
     p.add_argument("--solver", default="routing", help="re-optimisation solver (default: routing)")
-    p.add_argument("--reoptimise-time", type=float, default=2.0, metavar="S",
+    p.add_argument("--reoptimise-time", type=inputs.duration_s, default=2.0, metavar="S",
                    help="wall seconds per background re-optimisation (default: 2)")
-    p.add_argument("--queue-size", type=int, default=50_000, help="bounded input queue length")
-    p.add_argument("--max-payload", type=int, default=1_000_000, metavar="BYTES",
+    p.add_argument("--queue-size", type=inputs.int_in(1, 10_000_000), default=50_000, help="bounded input queue length")
+    p.add_argument("--max-payload", type=inputs.int_in(1_000, 100_000_000), default=1_000_000, metavar="BYTES",
                    help="largest accepted message (default: 1000000)")
-    p.add_argument("--max-clock-skew", type=float, default=None, metavar="S",
+    p.add_argument("--max-clock-skew", type=inputs.positive_float_or_inf, default=None, metavar="S",
                    help="a rover time further than S mission seconds ahead of the clock is a "
                         "clock fault, clipped to the clock (default: with --clock sim, "
                         "max(60 s, 5 ms of wall time at the clock's rate); with --clock wall, off; "

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
+
+from services.commands import inputs
 
 
 def register(subparsers) -> None:
@@ -13,7 +14,7 @@ def register(subparsers) -> None:
         description="Write one <kind>.schema.json per wire message kind (state, image, cmd, "
                     "plan, coverage, event, status, ack, clock) to --out, or print them all "
                     "as one JSON object.")
-    p.add_argument("--out", type=Path, metavar="DIR", help="directory to write the files to")
+    p.add_argument("--out", type=inputs.out_dir, metavar="DIR", help="directory to write the files to")
     p.set_defaults(func=run)
 
 
