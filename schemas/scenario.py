@@ -34,6 +34,9 @@ SCHEMA_VERSION = 1
 # out before the error): a few times the largest built-in scenario, far beyond a real campaign
 #: Most time divisions of a mission.
 MAX_DIVISIONS = 5_000
+#: Longest mission span, seconds (a century: every message time must fit
+#: ``schemas.messages.MAX_T_S``, and the embedded ephemeris covers 1900-2053).
+MAX_SPAN_S = 100 * 365.25 * 86_400
 #: Most candidate sites (a ring's estimate included).
 MAX_SITES = 2_000
 #: Most surface patches (estimated from the prior's wall and floor areas and ``size_m``).
@@ -177,6 +180,9 @@ class MissionSpec(_Strict):
             raise ValueError(f"end_utc after start_utc (got {self.end_utc.isoformat()} <= {self.start_utc.isoformat()})")
         if (self.n_divisions is None) == (self.division_length_s is None):
             raise ValueError("exactly one of n_divisions or division_length_s")
+        if self.span_s > MAX_SPAN_S:
+            raise ValueError(f"a mission of at most 100 years (got {self.span_s / 3.15576e7:.4g} "
+                             "years from start_utc to end_utc)")
         if self.division_length_s is not None and \
                 self.span_s / self.division_length_s > MAX_DIVISIONS:
             raise ValueError(

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from schemas.messages import load_json
 from services.commands import inputs
 from services.errors import UserError
 
@@ -112,7 +113,7 @@ def mission_report(args: argparse.Namespace, mission_json: Path) -> Any:
     from services.prepare import prepare
 
     try:
-        result = json.loads(mission_json.read_text())
+        result = load_json(mission_json.read_bytes(), what=str(mission_json), max_depth=64)
         run = result["run"]
     except (OSError, ValueError, KeyError) as exc:
         raise UserError(f"{mission_json}: not a mission report ({exc})") from None
@@ -185,7 +186,7 @@ def run(args: argparse.Namespace) -> int:
         data = log_report(args, src)
     else:
         try:
-            head = json.loads(src.read_text())
+            head = load_json(src.read_bytes(), what=str(src), max_depth=64)
         except (OSError, ValueError) as exc:
             raise UserError(f"{src}: not JSON ({exc})") from None
         if isinstance(head, dict) and "run" in head and "offline" in head:
