@@ -553,3 +553,153 @@ def test_open_bus_says_so_once(tmp_path):
         s.send_signal(2)
         s.wait(30)
     assert log.read_text().count("Zenoh is open") == 1
+
+
+# ----- the services under attack on an open bus ----------------------------------------------
+
+def test_rover_survives_poison_and_ignores_forged_acks_and_plans(tmp_path):
+    """The rover simulator keeps running through 200,000-deep plans, acks and clocks; a forged
+    Ack (another sender) deletes nothing and a forged plan of version 2^62 is not adopted;
+    its own scheduler's Ack is honoured."""
+    import zenoh
+
+    from planner.plan import Plan
+    from planner.problem import save_instance
+    from services.plan_io import plan_to_wire
+
+    inst = random_instance(1)
+    npz = save_instance(inst, tmp_path / "i.npz")
+    outbox, ep = tmp_path / "rover.sqlite", free_tcp_endpoint()
+    k = RoverKeys("r1")
+    log = tmp_path / "rover.log"
+    with zenoh.open(BusSettings(mode="router", listen=(ep,)).to_config()) as session:
+        seen: list[int] = []
+        session.declare_subscriber(k.state, lambda s: seen.append(
+            json.loads(s.payload.to_bytes())["seq"]))
+        with open(log, "wb") as out:
+            rover = subprocess.Popen(
+                [sys.executable, "-m", "services.cli", "rover-sim", "--instance", str(npz),
+                 "--outbox", str(outbox), "--clock", "wall", "--rate", "20000", "--mode",
+                 "client", "--connect", ep], cwd=ROOT, env=_env(), stdout=out,
+                stderr=subprocess.STDOUT)
+        try:
+            _wait(lambda: len(seen) >= 3, 30, "rover reports", rover, log)
+            for key in (k.plan, k.ack, k.clock):
+                session.put(key, DEEP)
+            forged = m.Ack(sender="mallory", seq=m.wall_us(), highest_seq={"r1": max(seen)},
+                           seqs={"r1": list(seen)})
+            session.put(k.ack, forged.model_dump_json())
+            bad = forged.model_dump()
+            bad["sender"], bad["highest_seq"] = "scheduler-r1", {"r1": 2**64}
+            session.put(k.ack, json.dumps(bad, default=str))
+            plan = plan_to_wire(inst, Plan(visits=()), version=5, based_on_state_seq=None,
+                                sender="mallory", seq=m.wall_us(), made_at_s=0.0).model_dump()
+            session.put(k.plan, json.dumps(plan, default=str))  # a forged sender
+            plan["version"], plan["sender"] = 2**62, "scheduler-r1"
+            session.put(k.plan, json.dumps(plan, default=str))  # a forged version
+            time.sleep(1.0)
+            assert rover.poll() is None, log.read_text()
+            db = sqlite3.connect(outbox)
+            assert db.execute("SELECT COUNT(*) FROM report WHERE acked = 1").fetchone()[0] == 0
+            first = seen[0]
+            session.put(k.ack, m.Ack(sender="scheduler-r1", seq=m.wall_us(),
+                                     highest_seq={"r1": first}, seqs={"r1": [first]})
+                        .model_dump_json())
+            _wait(lambda: sqlite3.connect(outbox).execute(
+                "SELECT acked FROM report WHERE seq = ?", (first,)).fetchone() == (1,), 10,
+                "the real ack", rover, log)
+        finally:
+            rover.send_signal(2)
+            assert rover.wait(30) == 0
+    text = log.read_text()
+    assert "Zenoh is open" in text and "not 'scheduler-r1'" in text and "plan version" not in text
+
+
+def test_scheduler_on_a_full_disk_keeps_running_and_acks_nothing_unjournaled(tmp_path):
+    """The scheduler's journal fills its disk mid-run: reports are not acknowledged, a fault
+    event names the journal, the service keeps answering; with room again the re-sent
+    reports are journaled and acknowledged, none lost."""
+    import zenoh
+
+    with _tmpfs(tmp_path / "mnt", "2m") as mnt:
+        journal = mnt / "j.sqlite"
+        ep = free_tcp_endpoint()
+        log = tmp_path / "s.log"
+        bus = zenoh.open(BusSettings(listen=(ep,)).to_config())
+        k = RoverKeys("r1")
+        acked: set[int] = set()
+        events: list[dict] = []
+        bus.declare_subscriber(k.ack, lambda s: acked.update(
+            json.loads(s.payload.to_bytes())["seqs"].get("r1", [])))
+        bus.declare_subscriber(k.event, lambda s: events.append(json.loads(s.payload.to_bytes())))
+        s = _scheduler(journal, ep, log, "--listen", "tcp/127.0.0.1:0")
+        inst = random_instance(1)
+        try:
+            _wait(lambda: query_json(bus, k.plan_latest, 0.3), 60, "a plan", s, log)
+            fd = os.open(mnt / "filler", os.O_WRONLY | os.O_CREAT)
+            with contextlib.suppress(OSError):
+                while True:
+                    os.write(fd, b"\0" * 65536)
+            os.close(fd)
+            reports = {seq: _image(inst, seq) for seq in range(m.wall_us(), m.wall_us() + 400)}
+            for p in reports.values():  # until the journal cannot take them
+                bus.put(k.image, p)
+            _wait(lambda: any(e["refs"].get("what") == "journal_write_failed" for e in events),
+                  20, "the journal fault event", s, log)
+            assert s.poll() is None and query_json(bus, k.status, 1.0)
+            journaled = {q for (q,) in sqlite3.connect(journal).execute(
+                "SELECT seq FROM messages")}
+            assert acked <= journaled  # nothing acknowledged that is not journaled
+            lost = set(reports) - acked
+            assert lost  # the disk filled before all were taken
+            (mnt / "filler").unlink()
+            deadline = time.monotonic() + 30
+            while set(reports) - acked and time.monotonic() < deadline:
+                for seq in sorted(set(reports) - acked):  # the rover's re-send
+                    bus.put(k.image, reports[seq])
+                time.sleep(0.5)
+            assert set(reports) <= acked
+        finally:
+            s.send_signal(2)
+            s.wait(30)
+            bus.close()
+        ev = next(e for e in events if e["refs"].get("what") == "journal_write_failed")
+        assert str(journal) in ev["text"] and "full" in ev["text"]
+
+
+def test_scheduler_refuses_poison_on_every_input_and_keeps_running(tmp_path):
+    """On an open bus: 200,000-deep cmd, image, state and clock payloads, seq 2^64, a clock at
+    t = 1e15 s, a clock rate of 1e308 and a clock from another sender are each refused with an
+    event naming the field; the scheduler's time stays put and it answers after all of them."""
+    import zenoh
+
+    ep = free_tcp_endpoint()
+    log = tmp_path / "s.log"
+    k = RoverKeys("r1")
+    with zenoh.open(BusSettings(listen=(ep,)).to_config()) as bus:
+        events: list[dict] = []
+        bus.declare_subscriber(k.event, lambda s: events.append(json.loads(s.payload.to_bytes())))
+        s = _scheduler(tmp_path / "j.sqlite", ep, log, "--listen", "tcp/127.0.0.1:0")
+        try:
+            _wait(lambda: query_json(bus, k.plan_latest, 0.3), 60, "a plan", s, log)
+            clock = m.Clock(sender="mission", seq=m.wall_us(), t_s=100.0, rate=1.0)
+            bus.put(k.clock, clock.model_dump_json())
+            for key in (k.cmd, k.image, k.state, k.clock):
+                bus.put(key, DEEP)
+            bus.put(k.state, _state(2**64))
+            bus.put(k.cmd, _cmd(2**63 - 1))
+            for t_s, rate, sender in [(1e15, 1.0, "mission"), (200.0, 1e308, "mission"),
+                                      (200.0, 1.0, "mallory")]:
+                raw = clock.model_dump() | {"t_s": t_s, "rate": rate, "sender": sender,
+                                            "seq": m.wall_us()}
+                bus.put(k.clock, json.dumps(raw, default=str))
+            _wait(lambda: sum(e["kind"] == "rejected" for e in events) >= 9, 20,
+                  "nine rejections", s, log)
+            st = json.loads(query_json(bus, k.status, 1.0)[0])
+            assert st["t_s"] < 1000 and st["health"] != "paused"
+            clock_fields = sorted(e["refs"]["field"] for e in events
+                                  if e["kind"] == "rejected" and e["refs"]["key"] == k.clock)
+            assert clock_fields == ["<payload>", "rate", "sender", "t_s"]
+        finally:
+            s.send_signal(2)
+            assert s.wait(30) == 0
