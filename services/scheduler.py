@@ -644,15 +644,28 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
     return 0
 
 
-def _refuse_if_live(session: Any, keys: RoverKeys, timeout_s: float = 1.0) -> None:
+#: Wall seconds a scheduler waits for another's liveliness token to go before refusing: the
+#: token of one just killed lingers until its router sees the link drop (at once for a closed
+#: socket, up to the Zenoh lease for a host that vanished).
+LIVELINESS_GRACE_S = 3.0
+
+
+def _refuse_if_live(session: Any, keys: RoverKeys, timeout_s: float = 1.0,
+                    grace_s: float = LIVELINESS_GRACE_S) -> None:
     """Refuse to start while another scheduler's liveliness token for this rover is alive:
     two would publish versions 1, 1, 2, 2 under one sender id (DESIGN: one scheduler per
     rover id)."""
-    for reply in session.liveliness().get(keys.liveliness, timeout=timeout_s):
-        if reply.ok is not None:
+    deadline = time.monotonic() + grace_s
+    while True:
+        alive = any(reply.ok is not None for reply in
+                    session.liveliness().get(keys.liveliness, timeout=timeout_s))
+        if not alive:
+            return
+        if time.monotonic() >= deadline:
             raise UserError(f"a scheduler for rover {keys.rover} is already running (its "
                             f"liveliness token {keys.liveliness} is alive); one scheduler per "
                             "rover: stop that one first, or give another --rover")
+        time.sleep(0.25)
 
 
 def _rate_skew_bound(clock: SimClock) -> Callable[[], float]:
