@@ -199,7 +199,7 @@ def access_control(rovers: tuple[str, ...], ground: str = "ground",
     """The router's Zenoh ``access_control`` section for DESIGN.md's "Who may say what" table.
 
     Deny by default; subjects are certificate common names (mutual TLS). Per rover ``r``:
-    the ground may put ``skylight/r/cmd`` and read everything of ``r``; rover ``r`` may put
+    the ground may put ``skylight/r/cmd`` and read everything of ``r`` and the clock; rover ``r`` may put
     ``state`` and ``image`` and read its plan, ack, cmd, the clock and ``plan/latest``;
     ``scheduler-r`` may put plan, coverage, event, ack, answer ``plan/latest`` and ``status``,
     hold the liveliness token and read its rover's state and images, cmd and the clock; the
@@ -225,6 +225,9 @@ def access_control(rovers: tuple[str, ...], ground: str = "ground",
     grant(router, "router-all-out", ["put", "delete", "query", "reply", *_DISCOVERY,
                                      "liveliness_query"], "egress", ["**"])
     grant(runner, "runner-clock", _PUB, "ingress", [CLOCK_KEY])
+    # the ground station shows mission time: it may follow the clock
+    grant(ground, "ground-clock", [*_SUB, "declare_liveliness_subscriber"], "ingress", [CLOCK_KEY])
+    grant(ground, "ground-clock-data", ["put", *_DISCOVERY], "egress", [CLOCK_KEY])
     grant(runner, "runner-discovery", _DISCOVERY, "egress", [CLOCK_KEY])
     for r in rovers:
         k = RoverKeys(r)

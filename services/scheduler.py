@@ -241,7 +241,8 @@ class _Service:
 
     # --- publishing ---
     def event(self, kind: str, text: str, refs: dict | None = None) -> None:
-        self.out.put(self.keys.event, m.Event, kind=kind, text=text[:2000], refs=refs or {})
+        self.out.put(self.keys.event, m.Event, kind=kind, text=text[:m.MAX_TEXT],
+                     refs=_bounded_refs(refs or {}))
 
     def publish_plan(self, pub: PublishedPlan) -> None:
         coverage = self.out.make(m.Coverage, **self.core.coverage_fields())
@@ -491,6 +492,21 @@ class _Service:
             pub = self.core.offer(plan, elapsed)
             if pub is not None:
                 self.publish_plan(pub)
+
+
+def _bounded_refs(refs: dict) -> dict:
+    """Event refs within the Event schema's ranges (an event about a hostile message must not
+    fail to be made: texts cut, non-finite numbers and oversized integers said as text)."""
+    out: dict = {}
+    for k, v in list(refs.items())[:64]:
+        key = str(k)[:64]
+        if isinstance(v, str):
+            v = v[:m.MAX_TEXT]
+        elif isinstance(v, float) and not math.isfinite(v) or \
+                isinstance(v, int) and not isinstance(v, bool) and abs(v) > m.MAX_SEQ:
+            v = str(v)
+        out[key] = v
+    return out
 
 
 # ----- the re-optimisation process ---------------------------------------------------------
