@@ -250,7 +250,16 @@ class SchedulerCore:
                              "field": exc.field, "reason": exc.reason[:200]}})
                 continue
             self._mark_seen(kind, msg, row)
-            self._apply_guarded(kind, msg, row, Outputs(), replaying=True)
+            failed = Outputs()
+            if not self._apply_guarded(kind, msg, row, failed, replaying=True):
+                assert row.id is not None
+                why = failed.events[-1]["text"]
+                quarantined.append((row.id, f"<apply>: {why}"))
+                self.recovery_events.append({
+                    "kind": "warning", "text": f"journal row {row.id} quarantined at "
+                    f"recovery: {why}", "refs": {"what": "quarantined", "row": row.id,
+                                                "key": row.key, "field": "<apply>"}})
+                continue
             n += 1
         if quarantined:
             self.journal.quarantine(quarantined)
@@ -432,17 +441,20 @@ class SchedulerCore:
             self._image_ids.add(msg.image_id)
 
     def _apply_guarded(self, kind: str, msg, row: MessageRow, out: Outputs, *,
-                       replaying: bool) -> None:
+                       replaying: bool) -> bool:
         """Apply, but never let one message take the scheduler down: it is journaled already,
-        so a crash here would crash every restart again on replay (a poison message)."""
+        so a crash here would crash every restart again on replay (a poison message; recovery
+        quarantines it). Returns whether it was applied."""
         try:
             self._apply(kind, msg, row.t_s, out, replaying=replaying)
             self.last_applied_row = row.id
+            return True
         except Exception as exc:
             out.events.append({"kind": "warning", "text": f"{kind} seq {msg.seq} from "
                                f"{msg.sender} journaled but not applied: "
                                f"{type(exc).__name__}: {exc}",
                                "refs": {"what": "apply_failed", "row": row.id}})
+            return False
 
     def _apply(self, kind: str, msg, t_s: float | None, out: Outputs, *,
                replaying: bool) -> None:

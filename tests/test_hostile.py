@@ -703,3 +703,27 @@ def test_scheduler_refuses_poison_on_every_input_and_keeps_running(tmp_path):
         finally:
             s.send_signal(2)
             assert s.wait(30) == 0
+
+
+def test_row_that_fails_to_apply_is_quarantined_once(inst, tmp_path, monkeypatch):
+    """A journaled row whose apply raises at recovery is quarantined with an event, not
+    replayed at every restart; the other rows are applied."""
+    path = tmp_path / "j.sqlite"
+    c = _core(inst, path)
+    c.ingest([(R + "image", _image(inst, 5, image_id="bad")),
+              (R + "state", _state(6))])
+    c.journal.close()
+    real = SchedulerCore._apply_image
+
+    def failing(self, msg, *a, **kw):
+        if msg.image_id == "bad":
+            raise OverflowError("boom")
+        return real(self, msg, *a, **kw)
+    monkeypatch.setattr(SchedulerCore, "_apply_image", failing)
+    c = _core(inst, path)
+    assert [e["refs"]["field"] for e in c.recovery_events] == ["<apply>"]
+    assert c.last_state is not None and c.last_state.seq == 6
+    c.journal.close()
+    c = _core(inst, path)
+    assert c.recovery_events == [] and c.journal.counts()["accepted"] == 1
+    c.journal.close()
