@@ -72,3 +72,28 @@ def test_dockerfile_installs_the_project_and_runs_skylight():
     assert "pip install" in text and 'ENTRYPOINT ["skylight"]' in text
     ignored = (REPO / ".dockerignore").read_text().split()
     assert ".venv" in ignored and ".git" in ignored
+
+
+def test_every_link_is_mutual_tls_with_access_rules():
+    """The router reads the zenohd.json5 of `skylight certs` (TLS and access rules) and every
+    project service connects over tls with its certificates mounted; no tcp endpoint is left."""
+    text = COMPOSE.read_text()
+    assert "--config=/certs/zenohd.json5" in text
+    assert text.count("--tls-dir=/certs") == 3
+    assert "tcp/" not in text  # no plain endpoint anywhere
+
+
+def test_zenohd_config_of_skylight_certs_has_tls_and_deny_by_default(tmp_path):
+    """`skylight certs` writes a router configuration with mutual TLS and deny-by-default rules."""
+    import json
+
+    from services.cli import main
+
+    assert main(["certs", "--out", str(tmp_path / "c"), "--rover", "r1"]) == 0
+    conf = json.loads((tmp_path / "c" / "zenohd.json5").read_text())
+    tls = conf["transport"]["link"]["tls"]
+    assert tls["enable_mtls"] is True and tls["root_ca_certificate"] == "/certs/ca.pem"
+    acl = conf["access_control"]
+    assert acl["enabled"] is True and acl["default_permission"] == "deny"
+    assert {s["id"] for s in acl["subjects"]} == {"router", "ground", "mission", "r1",
+                                                  "scheduler-r1"}
