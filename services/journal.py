@@ -318,6 +318,7 @@ class Journal:
         self.path = Path(path)
         self._lock = threading.RLock()
         self._lock_fd: int | None = None
+        self._held = False  # this object took the file's lock
         if new and self.path.exists():
             self._take_lock()  # not while another process uses it
             self._release_lock()
@@ -333,7 +334,20 @@ class Journal:
             except OSError as exc:
                 raise JournalError(f"journal {self.path}: cannot make its folder: "
                                    f"{_advice(self.path, exc)}") from None
+        try:
+            self._open(existed, scenario, instance_hash, rover)
+        except BaseException:
+            if not existed and self._held:  # a file this call created and locked, and could
+                # not make a journal of (a full disk): leave nothing behind, or the next start
+                # would find it empty (never another process's file: that one holds the lock)
+                for suffix in ("", "-wal", "-shm"):
+                    Path(str(self.path) + suffix).unlink(missing_ok=True)
+            raise
+
+    def _open(self, existed: bool, scenario: str, instance_hash: str,
+              rover: str | None) -> None:
         self._take_lock()
+        self._held = True
         try:
             self._check_writable()
             # check_same_thread off: the handler thread writes, the Zenoh query thread reads

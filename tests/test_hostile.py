@@ -372,6 +372,10 @@ def test_full_disk_at_open_and_at_run_time(tmp_path):
                 failed = exc
             seq += 20
         assert failed is not None and str(path) in str(failed) and "full" in str(failed)
+        fresh = mnt / "fresh.sqlite"
+        with pytest.raises(JournalError, match=f"{fresh}.*full"):
+            _journal(fresh)  # at open: refused, and no empty file left behind
+        assert not fresh.exists()
         assert sorted(r.seq for r in j.messages()) == stored  # all or nothing per batch
         filler.unlink()
         j.record([_row(seq)])
