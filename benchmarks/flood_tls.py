@@ -4,10 +4,11 @@ Usage (from the repository root)::
 
     .venv/bin/python benchmarks/flood_tls.py [--reports 2000] [--rounds 2]
 
-Each round runs ``skylight scheduler --synthetic 1`` twice, once on an open loopback bus (the
-test's peer listens, as in ``tests/test_scheduler_service.py::test_flood_of_image_reports``)
-and once behind a router with mutual TLS and the access rules of ``services.bus``
-(``--tls-dir``, the rover's own certificate publishing), alternating which goes first. It sends
+Each round runs ``skylight scheduler --synthetic 1`` twice, both times as a client of a router
+in this process with the rover's session a client too (the flood of
+``tests/test_scheduler_service.py::test_flood_of_image_reports``): once on plain TCP with no
+access control, once over mutual TLS with the access rules of ``services.bus`` (``--tls-dir``,
+the rover's own certificate publishing), alternating which goes first. It sends
 the same number of image reports as fast as the bus takes them and times until every one is
 acknowledged, then prints reports per second per run and the median of each.
 """
@@ -72,9 +73,10 @@ def run(tls: bool, n: int, work: Path, certs: Path) -> float:
                                         tls=TlsFiles.from_dir(certs, "router")).to_config())
         rover_bus = BusSettings(mode="client", connect=(ep,), tls=TlsFiles.from_dir(certs, "r1"))
         extra = ["--tls-dir", str(certs), "--connect", ep]
-    else:
-        rover_bus = BusSettings(listen=(ep,))
-        extra = ["--connect", ep, "--listen", "tcp/127.0.0.1:0"]
+    else:  # the same topology: a router here, the rover and the scheduler its clients
+        router = zenoh.open(BusSettings(mode="router", listen=(ep,)).to_config())
+        rover_bus = BusSettings(mode="client", connect=(ep,))
+        extra = ["--mode", "client", "--connect", ep]
     session = zenoh.open(rover_bus.to_config())
     acked: set[int] = set()
     lock = threading.Lock()
