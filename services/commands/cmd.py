@@ -55,8 +55,9 @@ def run(args: argparse.Namespace) -> int:
         constraints = {"max_total_distance_m": args.max_total_distance_m,
                        "max_distance_per_division_m": args.max_distance_per_division_m,
                        "exclude_sites": list(args.exclude_site)}
+    bus = bus_settings_from_args(args, identity=args.ground_id)
     try:
-        outcome = send_command(bus_settings_from_args(args, identity=args.ground_id), args.rover, args.action,
+        outcome = send_command(bus, args.rover, args.action,
                                ground_id=args.ground_id, constraints=constraints,
                                timeout_s=args.timeout)
     except ValueError as exc:
@@ -71,4 +72,7 @@ def run(args: argparse.Namespace) -> int:
         return 1
     raise UserError(f"no answer to {args.action} from rover {args.rover}'s scheduler within "
                     f"{args.timeout:g} s ({outcome.text}); is it running, and connected to the "
-                    "same router (--connect)?")
+                    "same router (--connect)?"
+                    + (f" With TLS only the 'ground' identity may command; this one is "
+                       f"{bus.tls.identity!r}." if bus.tls is not None
+                       and bus.tls.identity != "ground" else ""))
