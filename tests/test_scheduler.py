@@ -318,7 +318,7 @@ def test_offer_publishes_only_better_valid_plans(core, inst):
 
 def test_a_message_that_breaks_apply_does_not_poison_the_journal(core, inst, monkeypatch):
     """If applying a journaled message fails, the core reports it and goes on, live and on
-    replay."""
+    replay (where the row is quarantined: it would fail at every restart)."""
     def boom(*_a, **_k):
         raise ZeroDivisionError("bug")
 
@@ -326,7 +326,8 @@ def test_a_message_that_breaks_apply_does_not_poison_the_journal(core, inst, mon
     out = core.ingest([(R + "image", _image_msg(inst, 70, 0, 0.0))])
     assert out.events[0]["refs"]["what"] == "apply_failed"
     assert core.counters["accepted"] == 1
-    assert core.recover() == 1  # replay survives it too
+    assert core.recover() == 0  # replay survives it too, and sets the row aside
+    assert [e["refs"]["what"] for e in core.recovery_events] == ["quarantined"]
 
 
 def test_sim_mode_skew_bound_follows_the_rate():

@@ -327,7 +327,7 @@ def test_journal_of_another_scenario_refused_at_start(tmp_path):
     (["--synthetic", "1", "--instance", "x.npz", "--journal", "j.sqlite"], "exactly one of"),
     (["--synthetic", "1", "--journal", "j.sqlite", "--rover", "a/b"], "rover id"),
     (["--synthetic", "1", "--journal", "j.sqlite", "--max-clock-skew", "0"],
-     "--max-clock-skew must be > 0"),
+     "--max-clock-skew: expected a number > 0"),
 ])
 def test_bad_arguments_are_clear_errors(tmp_path, args, words):
     """Bad command lines exit 2 with a one-line reason."""

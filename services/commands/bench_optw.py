@@ -29,7 +29,7 @@ def register_bench(sub: argparse._SubParsersAction) -> None:
     p.add_argument("dir", metavar="DIR", type=Path,
                    help="a folder of OPTW files (searched recursively), e.g. "
                         "/work/shared/benchmarks/optw or one set inside it")
-    p.add_argument("--time-limit", type=inputs.duration_s, default=10.0, metavar="S",
+    p.add_argument("--time-limit", type=float, default=10.0, metavar="S",
                    help="seconds per instance and solver (default 10)")
     p.add_argument("--instances", default="",
                    help="comma-separated instance names (file stems), e.g. c101,r101")
@@ -76,8 +76,9 @@ def run(args: argparse.Namespace) -> int:
     from planner.scoring import score_route
     from planner.solvers.routing import RoutingSolver
 
-    if not args.time_limit > 0:
-        raise UserError(f"--time-limit must be > 0 seconds, got {args.time_limit}")
+    if not 0 < args.time_limit <= inputs.MAX_WALL_S:  # NaN and inf fail this too
+        raise UserError(f"--time-limit must be > 0 seconds and at most a week, got "
+                        f"{args.time_limit}")
     directory: Path = args.dir
     if not directory.is_dir():
         raise UserError(f"{directory}: not a folder of OPTW benchmark files")
