@@ -23,6 +23,15 @@ Keys (``services.bus.RoverKeys``): subscribes ``state``, ``image``, ``cmd`` and
 ``skylight/clock``; publishes ``plan``, ``coverage``, ``event`` and ``ack`` (added to the
 DESIGN table: the end-to-end acknowledgment); queryables ``plan/latest`` and ``status``; a
 liveliness token on ``status``.
+
+One of each: the journal is held under an exclusive lock (``services.journal``), and a
+scheduler refuses to start while another's liveliness token for its rover is alive. Trust:
+commands count only from the ground id, reports only from the rover id, clock messages only
+from the mission runner (``clock_sender``) and only within the mission's span and a bounded
+jump (``services.clock.clock_refusal``); with ``--tls-dir`` the router's access rules make
+those identities real (``services.bus.access_control``). A journal write that fails (a full
+disk) is reported as a fault event and not acknowledged; the service stays up and catches up
+from the rover's re-sends.
 """
 
 from __future__ import annotations
