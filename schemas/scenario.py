@@ -446,15 +446,22 @@ def _rim_estimate(prior: Any) -> tuple[float, float, float] | None:
     return None
 
 
-def _first_nan(data: Any, loc: str = "") -> str | None:
-    """The dotted path of the first NaN number in parsed TOML, or None (NaN is never valid:
-    it passes every comparison-free check and surfaces as GEOS errors or "maximum nan")."""
-    if isinstance(data, float) and math.isnan(data):
-        return loc or "(top level)"
+#: The fields where ``inf`` means something ("no cap"); anywhere else it is refused.
+_INF_ALLOWED = frozenset({"max_distance_per_division_m", "max_total_distance_m"})
+
+
+def _first_nonfinite(data: Any, loc: str = "") -> tuple[str, float] | None:
+    """The dotted path and value of the first NaN (anywhere) or infinity (outside
+    :data:`_INF_ALLOWED`) in parsed TOML, or None. NaN is never valid: it passes every
+    comparison-free check and surfaces as GEOS errors or "achievable maximum nan"."""
+    if isinstance(data, float) and not math.isfinite(data):
+        if math.isnan(data) or loc.rsplit(".", 1)[-1] not in _INF_ALLOWED:
+            return loc or "(top level)", data
+        return None
     items = data.items() if isinstance(data, dict) else \
         enumerate(data) if isinstance(data, list) else ()
     for k, v in items:
-        found = _first_nan(v, f"{loc}.{k}" if loc else str(k))
+        found = _first_nonfinite(v, f"{loc}.{k}" if loc else str(k))
         if found:
             return found
     return None
@@ -519,9 +526,9 @@ def parse_scenario(data: dict[str, Any], path: Path) -> Scenario:
     and True); NaN is refused wherever it is. Validated as JSON, whose strict mode still reads
     arrays as tuples, text as paths and TOML datetimes as times.
     """
-    nan = _first_nan(data)
-    if nan:
-        raise ScenarioError(f"{path}: {nan}: expected a number, got nan")
+    bad = _first_nonfinite(data)
+    if bad:
+        raise ScenarioError(f"{path}: {bad[0]}: expected a finite number, got {bad[1]}")
     try:
         doc = json.dumps(data, default=_toml_value)
     except (TypeError, ValueError) as exc:

@@ -45,9 +45,10 @@ def _scenario(tmp_path, old: str, new: str) -> Path:
      'end_utc = "2099-12-31T00:00:00Z"\ndivision_length_s = 1.0', "at most 5000 divisions"),
     (r"^size_m = 4.0", "size_m = 1e-4", "patches.size_m"),
     (r"^spacing_m = 30.0", "spacing_m = 1e-4", "at most 2000 sites"),
-    (r"^single = 0.5", "single = nan", "scores.single: expected a number, got nan"),
+    (r"^single = 0.5", "single = nan", "scores.single: expected a finite number, got nan"),
     (r"^pair_total = 1.0", "pair_total = 1.0\nlabel_weights = { wall = nan }",
-     "scores.label_weights.wall: expected a number, got nan"),
+     "scores.label_weights.wall: expected a finite number, got nan"),
+    (r"^speed_m_per_s = 0.05", "speed_m_per_s = inf", "rover.speed_m_per_s: expected a finite"),
     (r"^radius_m = 25.0\ndepth_m = 10.0", "radius_m = 25.0\ndepth_m = nan", "prior.depth_m"),
 ])
 def test_scenario_values_refused_strictly(tmp_path, old, new, words):
@@ -63,7 +64,7 @@ def test_nan_in_an_outline_refused(tmp_path):
     """A NaN vertex in an outline is refused before any geometry (it was a GEOS error)."""
     path = _scenario(tmp_path, r'^kind = "cylinder"\nradius_m = 25.0',
                      'kind = "outline"\noutline_xy_m = [[0.0, 0.0], [30.0, nan], [0.0, 30.0]]')
-    with pytest.raises(ScenarioError, match=r"prior\.outline_xy_m\.1\.1: expected a number"):
+    with pytest.raises(ScenarioError, match=r"prior\.outline_xy_m\.1\.1: expected a finite"):
         load_scenario(path)
 
 
@@ -146,3 +147,10 @@ def test_scheduler_refuses_an_empty_journal_and_takes_new(tmp_path, capsys):
     journal.write_bytes(b"")
     code, err = _cli(capsys, "scheduler", "--synthetic", "1", "--journal", journal, "--quiet")
     assert code == 2 and str(journal) in err and "--new" in err
+
+
+def test_inf_allowed_where_it_means_no_cap(tmp_path):
+    """``inf`` stays valid for the distance caps, where it means no cap."""
+    path = _scenario(tmp_path, r"^max_distance_per_division_m = 80.0",
+                     "max_distance_per_division_m = inf")
+    assert load_scenario(path).rover.max_distance_per_division_m == float("inf")
