@@ -731,3 +731,26 @@ def test_row_that_fails_to_apply_is_quarantined_once(inst, tmp_path, monkeypatch
     c = _core(inst, path)
     assert c.recovery_events == [] and c.journal.counts()["accepted"] == 1
     c.journal.close()
+
+
+@pytest.mark.parametrize(("forger", "counted"), [("mallory", False), ("scheduler-r2", False),
+                                                 ("scheduler-r1", True)])
+def test_cmd_counts_only_its_schedulers_answer(forger, counted):
+    """``skylight cmd`` takes an acknowledgement only from ``scheduler-<rover>`` (on an open
+    bus the name can still be forged; with TLS the access rules stop that)."""
+    import zenoh
+
+    from services.ground_station import send_command
+
+    ep = free_tcp_endpoint()
+    k = RoverKeys("r1")
+    with zenoh.open(BusSettings(listen=(ep,)).to_config()) as bus:
+        def answer(sample):
+            cmd = json.loads(sample.payload.to_bytes())
+            ev = m.Event(sender=forger, seq=m.wall_us(), kind="command", text="obeyed",
+                         refs={"action": cmd["action"], "seq": cmd["seq"]})
+            bus.put(k.event, ev.model_dump_json())
+        bus.declare_subscriber(k.cmd, answer)
+        out = send_command(BusSettings(connect=(ep,)), "r1", "pause", ground_id="ground",
+                           timeout_s=1.5)
+    assert out.acknowledged is counted
