@@ -140,6 +140,16 @@ class PublishedPlan:
     views_through_row: int | None = None  # journal row of the last message in ``state``
 
 
+def _received_us(received_utc: str) -> int | None:
+    """A journal row's arrival time in wall-clock microseconds (None if unreadable)."""
+    from datetime import datetime
+
+    try:
+        return int(datetime.fromisoformat(received_utc).timestamp() * 1e6)
+    except (TypeError, ValueError):
+        return None
+
+
 def _kind_of(key: str, rover: str) -> str | None:
     prefix = f"skylight/{rover}/"
     if not key.startswith(prefix):
@@ -206,18 +216,54 @@ class SchedulerCore:
         self.facts_version = 0  # bumped whenever the planning state changes
         self.last_plan_score: Any = None  # planner.scoring.Score of the current plan, if known
         self._last_division = -1
+        self._previous: PublishedPlan | None = None
+        self._greedy_key: tuple | None = None
+        self.recovery_events: list[dict] = []  # Event fields: rows quarantined at recovery
 
     # ----- recovery ----------------------------------------------------------------------
     def recover(self) -> int:
-        """Rebuild the state from the journal; returns the number of messages replayed."""
+        """Rebuild the state from the journal; returns the number of messages replayed.
+
+        Every accepted row is checked again as it was at arrival (decoded, its seq against the
+        wall clock of its arrival, its meaning against the instance). A row that fails (it was
+        accepted by an older, looser scheduler, or the file was edited) is *quarantined*:
+        marked rejected in the journal with the reason, reported in :attr:`recovery_events`,
+        and skipped, so one bad row cannot stop every restart.
+        """
         n = 0
+        quarantined: list[tuple[int, str]] = []
         for row in self.journal.messages("accepted"):
             kind = row.kind
-            msg = m.decode(kind, row.payload, max_bytes=max(len(row.payload),
-                                                             self.settings.max_payload_bytes))
+            try:
+                if kind not in ("state", "image", "cmd"):
+                    raise m.MessageError(kind, "<key>", f"{row.key} is not an input")
+                msg = m.decode(kind, row.payload,
+                               max_bytes=max(len(row.payload), self.settings.max_payload_bytes),
+                               now_us=_received_us(row.received_utc))
+                self._check_meaning(kind, msg)
+            except m.MessageError as exc:
+                assert row.id is not None  # rows read back from the journal have ids
+                quarantined.append((row.id, f"{exc.field}: {exc.reason}"))
+                self.recovery_events.append({
+                    "kind": "warning", "text": f"journal row {row.id} ({row.key}, sender "
+                    f"{row.sender}, seq {row.seq}) quarantined at recovery: {exc}",
+                    "refs": {"what": "quarantined", "row": row.id, "key": row.key,
+                             "field": exc.field, "reason": exc.reason[:200]}})
+                continue
             self._mark_seen(kind, msg, row)
-            self._apply_guarded(kind, msg, row, Outputs(), replaying=True)
+            failed = Outputs()
+            if not self._apply_guarded(kind, msg, row, failed, replaying=True):
+                assert row.id is not None
+                why = failed.events[-1]["text"]
+                quarantined.append((row.id, f"<apply>: {why}"))
+                self.recovery_events.append({
+                    "kind": "warning", "text": f"journal row {row.id} quarantined at "
+                    f"recovery: {why}", "refs": {"what": "quarantined", "row": row.id,
+                                                "key": row.key, "field": "<apply>"}})
+                continue
             n += 1
+        if quarantined:
+            self.journal.quarantine(quarantined)
         counts = self.journal.counts()
         self.counters.update(accepted=counts["accepted"], rejected=counts["rejected"],
                              duplicates=counts["duplicate"], stale=counts["stale"],
@@ -227,9 +273,17 @@ class SchedulerCore:
         if latest is not None:
             visits = tuple(Visit(int(a), float(b), float(c), float(d))
                            for a, b, c, d in latest.visits)
+            plan = Plan(visits=visits, solver=latest.method)
+            state = self.mission_state()
+            if any(not 0 <= v.node < self.instance.n_nodes for v in visits):
+                self.recovery_events.append({
+                    "kind": "warning", "text": f"journaled plan v{latest.version} names nodes "
+                    "outside the instance; not resumed, a new plan is made",
+                    "refs": {"what": "quarantined", "version": latest.version}})
+                plan = Plan(visits=())
             self.current = PublishedPlan(
-                version=latest.version, plan=Plan(visits=visits, solver=latest.method),
-                state=self.mission_state(), committed=None, forbidden=self.forbidden,
+                version=latest.version, plan=plan,
+                state=state, committed=None, forbidden=self.forbidden,
                 views_through_row=self.last_applied_row,
                 based_on_state_seq=latest.based_on_state_seq, method=latest.method,
                 reason=latest.reason, latency_s=latest.latency_s, t_s=latest.t_s)
@@ -388,17 +442,20 @@ class SchedulerCore:
             self._image_ids.add(msg.image_id)
 
     def _apply_guarded(self, kind: str, msg, row: MessageRow, out: Outputs, *,
-                       replaying: bool) -> None:
+                       replaying: bool) -> bool:
         """Apply, but never let one message take the scheduler down: it is journaled already,
-        so a crash here would crash every restart again on replay (a poison message)."""
+        so a crash here would crash every restart again on replay (a poison message; recovery
+        quarantines it). Returns whether it was applied."""
         try:
             self._apply(kind, msg, row.t_s, out, replaying=replaying)
             self.last_applied_row = row.id
+            return True
         except Exception as exc:
             out.events.append({"kind": "warning", "text": f"{kind} seq {msg.seq} from "
                                f"{msg.sender} journaled but not applied: "
                                f"{type(exc).__name__}: {exc}",
                                "refs": {"what": "apply_failed", "row": row.id}})
+            return False
 
     def _apply(self, kind: str, msg, t_s: float | None, out: Outputs, *,
                replaying: bool) -> None:
@@ -583,9 +640,38 @@ class SchedulerCore:
         state = self.mission_state()
         committed, after = self._commit(state)
         base = self.current.plan if self.current is not None else Plan(visits=())
+        if not any(v.depart_s > after.t_s for v in base.visits):
+            # nothing left to repair (the first plan, or a plan run out): start from the
+            # greedy route, which is never empty when a feasible non-empty plan exists; repair
+            # only inserts its top candidates and can come back empty (the first plan on
+            # mars_arsia did, every time), or spend its budget warming up in a fresh process
+            base = self._greedy_seed(after) or base
         fixed = repair(self.instance, base, after, forbidden=self.forbidden,
                        params=RepairParams(time_budget_s=budget_s or self.settings.repair_budget_s))
         return self._publish(fixed, after, committed, "repair", reason, t0)
+
+    def _greedy_seed(self, after: MissionState) -> Plan | None:
+        """The greedy plan from ``after`` (``planner.solvers.greedy``), timed; None if empty.
+
+        Cached per planning situation (division, facts, forbidden nodes): at the end of a
+        mission, when nothing is left, it is not recomputed at every re-plan."""
+        key = (division_of(self.instance, after.t_s), self.facts_version, after.site,
+               len(self.forbidden), after.visited_nodes)
+        if self._greedy_key == key:
+            return None
+        self._greedy_key = key
+        from planner.solvers.greedy import greedy_route
+
+        pstate = planning_state(after, self.forbidden)
+        try:
+            route = greedy_route(self.instance, pstate)
+        except Exception:  # noqa: BLE001 - a seed is an optimisation; repair still runs
+            return None
+        timed = schedule(self.instance, route, pstate) if route else None
+        if timed is None or not timed.visits:
+            return None
+        self._greedy_key = None  # a non-empty seed may be worth recomputing next time
+        return Plan(visits=timed.visits, solver="greedy")
 
     def _publish(self, rest: Plan, after: MissionState, committed: Visit | None, method: str,
                  reason: str, t0: float) -> PublishedPlan:
@@ -601,9 +687,16 @@ class SchedulerCore:
                             views_through_row=self.last_applied_row,
                             based_on_state_seq=self.last_state_seq, method=method,
                             reason=reason, latency_s=latency, t_s=self.now_s())
-        self.current = pub
+        self._previous, self.current = self.current, pub
         self.counters["replans"] += 1 if version > 1 else 0
         return pub
+
+    def withdraw(self, pub: PublishedPlan) -> None:
+        """Undo :meth:`replan`/:meth:`offer` of ``pub`` when it could not be journaled (so it
+        was never published): the plan before it is current again."""
+        if self.current is pub:
+            self.current = self._previous
+            self.counters["replans"] -= 1 if pub.version > 1 else 0
 
     def journal_plan(self, pub: PublishedPlan, wire: bytes | None, coverage: bytes | None) -> None:
         """Record a published version (called by the service with its wire forms)."""

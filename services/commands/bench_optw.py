@@ -19,6 +19,7 @@ import time
 import warnings
 from pathlib import Path
 
+from services.commands import inputs
 from services.errors import UserError
 
 
@@ -33,7 +34,7 @@ def register_bench(sub: argparse._SubParsersAction) -> None:
                    help="comma-separated instance names (file stems), e.g. c101,r101")
     p.add_argument("--bks", type=Path, default=None,
                    help="best-known scores CSV (default: bks.csv in DIR or a parent of it)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=inputs.seed, default=0)
     p.add_argument("--json", action="store_true", help="print one JSON document instead")
     p.add_argument("--no-pyvrp", action="store_true", help="skip the PyVRP peer column")
     p.set_defaults(func=run)
@@ -65,8 +66,9 @@ def run(args: argparse.Namespace) -> int:
     from planner.scoring import score_route
     from planner.solvers.routing import RoutingSolver
 
-    if not args.time_limit > 0:
-        raise UserError(f"--time-limit must be > 0 seconds, got {args.time_limit}")
+    if not 0 < args.time_limit <= inputs.MAX_WALL_S:  # NaN and inf fail this too
+        raise UserError(f"--time-limit must be > 0 seconds and at most a week, got "
+                        f"{args.time_limit}")
     if args.dir is None:
         try:
             directory = benchmark_dir()

@@ -6,6 +6,7 @@ import argparse
 import os
 import sys
 
+from services.commands import inputs
 from services.errors import UserError
 
 #: Sender id the scheduler obeys by default (its configured ground id must match).
@@ -26,11 +27,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--ground-id", default=os.environ.get("SKYLIGHT_GROUND_ID", DEFAULT_GROUND_ID),
                    help="sender id of this ground station (default $SKYLIGHT_GROUND_ID or "
                         f"{DEFAULT_GROUND_ID!r}); the scheduler obeys only its configured id")
-    p.add_argument("--timeout", type=float, default=10.0, metavar="SECONDS",
+    p.add_argument("--timeout", type=inputs.duration_s, default=10.0, metavar="SECONDS",
                    help="how long to wait for the acknowledgment (default 10)")
     g = p.add_argument_group("set_constraints")
-    g.add_argument("--max-total-distance-m", type=float, default=None)
-    g.add_argument("--max-distance-per-division-m", type=float, default=None)
+    g.add_argument("--max-total-distance-m", type=inputs.nonneg_float, default=None)
+    g.add_argument("--max-distance-per-division-m", type=inputs.nonneg_float, default=None)
     g.add_argument("--exclude-site", action="append", default=[], metavar="NAME")
     add_bus_arguments(p)
     p.set_defaults(func=run)
@@ -54,8 +55,9 @@ def run(args: argparse.Namespace) -> int:
         constraints = {"max_total_distance_m": args.max_total_distance_m,
                        "max_distance_per_division_m": args.max_distance_per_division_m,
                        "exclude_sites": list(args.exclude_site)}
+    bus = bus_settings_from_args(args, identity=args.ground_id)
     try:
-        outcome = send_command(bus_settings_from_args(args), args.rover, args.action,
+        outcome = send_command(bus, args.rover, args.action,
                                ground_id=args.ground_id, constraints=constraints,
                                timeout_s=args.timeout)
     except ValueError as exc:
@@ -70,4 +72,7 @@ def run(args: argparse.Namespace) -> int:
         return 1
     raise UserError(f"no answer to {args.action} from rover {args.rover}'s scheduler within "
                     f"{args.timeout:g} s ({outcome.text}); is it running, and connected to the "
-                    "same router (--connect)?")
+                    "same router (--connect)?"
+                    + (f" With TLS only the 'ground' identity may command; this one is "
+                       f"{bus.tls.identity!r}." if bus.tls is not None
+                       and bus.tls.identity != "ground" else ""))

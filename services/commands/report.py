@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from schemas.messages import load_json
+from services.commands import inputs
 from services.errors import UserError
 
 SCENARIOS_DIR = Path(__file__).resolve().parents[2] / "scenarios"
@@ -36,7 +38,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("input", type=Path, metavar="PLAN_OR_MISSION",
                    help="plan .json, mission report directory (or its mission.json), or "
                         "ground message log .jsonl")
-    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
+    p.add_argument("--out", type=inputs.out_dir, required=True, metavar="DIR", help="output directory")
     p.add_argument("--scenario", type=Path, default=None,
                    help="scenario TOML (default: found from the input)")
     p.add_argument("--rover", default=None, help="rover of a message log (default: the first)")
@@ -111,7 +113,7 @@ def mission_report(args: argparse.Namespace, mission_json: Path) -> Any:
     from services.prepare import prepare
 
     try:
-        result = json.loads(mission_json.read_text())
+        result = load_json(mission_json.read_bytes(), what=str(mission_json), max_depth=64)
         run = result["run"]
     except (OSError, ValueError, KeyError) as exc:
         raise UserError(f"{mission_json}: not a mission report ({exc})") from None
@@ -184,7 +186,7 @@ def run(args: argparse.Namespace) -> int:
         data = log_report(args, src)
     else:
         try:
-            head = json.loads(src.read_text())
+            head = load_json(src.read_bytes(), what=str(src), max_depth=64)
         except (OSError, ValueError) as exc:
             raise UserError(f"{src}: not JSON ({exc})") from None
         if isinstance(head, dict) and "run" in head and "offline" in head:

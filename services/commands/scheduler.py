@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from services.bus import add_bus_arguments, bus_settings_from_args
+from services.commands import inputs
 from services.errors import UserError
 
 
@@ -18,22 +19,25 @@ def register(subparsers) -> None:
                     "SQLite. Stop with Ctrl-C; restart with the same --journal to recover.")
     p.add_argument("scenario", nargs="?", type=Path, help="scenario file (prepared and cached)")
     p.add_argument("--instance", type=Path, help="a saved instance .npz instead of a scenario")
-    p.add_argument("--synthetic", type=int, metavar="SEED",
+    p.add_argument("--synthetic", type=inputs.seed, metavar="SEED",
                    help="a synthetic random instance instead of a scenario (tests)")
-    p.add_argument("--journal", "--db", dest="journal", type=Path, required=True,
+    p.add_argument("--journal", "--db", dest="journal", type=inputs.out_file, required=True,
                    help="SQLite journal file (the rover's crash-safe state)")
+    p.add_argument("--new", action="store_true",
+                   help="start a fresh journal even if --journal exists (the old file is moved "
+                        "aside, never deleted); without it an existing journal must be healthy")
     p.add_argument("--rover", default="r1", help="rover id (default: r1)")
     p.add_argument("--ground", default="ground",
                    help="the only sender whose commands are obeyed (default: ground)")
     p.add_argument("--clock", choices=("sim", "wall"), default="sim",
                    help="sim: follow skylight/clock (default); wall: UTC since mission start")
     p.add_argument("--solver", default="routing", help="re-optimisation solver (default: routing)")
-    p.add_argument("--reoptimise-time", type=float, default=2.0, metavar="S",
+    p.add_argument("--reoptimise-time", type=inputs.duration_s, default=2.0, metavar="S",
                    help="wall seconds per background re-optimisation (default: 2)")
-    p.add_argument("--queue-size", type=int, default=50_000, help="bounded input queue length")
-    p.add_argument("--max-payload", type=int, default=1_000_000, metavar="BYTES",
+    p.add_argument("--queue-size", type=inputs.int_in(1, 10_000_000), default=50_000, help="bounded input queue length")
+    p.add_argument("--max-payload", type=inputs.int_in(1_000, 100_000_000), default=1_000_000, metavar="BYTES",
                    help="largest accepted message (default: 1000000)")
-    p.add_argument("--max-clock-skew", type=float, default=None, metavar="S",
+    p.add_argument("--max-clock-skew", type=inputs.positive_float_or_inf, default=None, metavar="S",
                    help="a rover time further than S mission seconds ahead of the clock is a "
                         "clock fault, clipped to the clock (default: with --clock sim, "
                         "max(60 s, 5 ms of wall time at the clock's rate); with --clock wall, off; "
@@ -51,9 +55,10 @@ def run(args: argparse.Namespace) -> int:
     settings = SchedulerSettings(
         journal=args.journal, scenario=args.scenario, instance_path=args.instance,
         synthetic_seed=args.synthetic, rover=args.rover, ground=args.ground,
-        bus=bus_settings_from_args(args), clock=args.clock, solver=args.solver,
+        bus=bus_settings_from_args(args, identity=f"scheduler-{args.rover}"), clock=args.clock, solver=args.solver,
         reoptimise_time_s=args.reoptimise_time, queue_size=args.queue_size,
-        max_payload_bytes=args.max_payload, max_clock_skew_s=args.max_clock_skew)
+        max_payload_bytes=args.max_payload, max_clock_skew_s=args.max_clock_skew,
+        new_journal=args.new)
 
     def say(msg: str) -> None:
         if not args.quiet:
