@@ -29,7 +29,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from planner.feasibility import TOLERANCE, check_plan, division_of, schedule
+from planner.feasibility import TOLERANCE, Tail, check_plan, division_of, schedule
 from planner.plan import Plan, Visit
 from planner.problem import Instance
 from planner.scoring import score_route, scorer_for
@@ -115,11 +115,11 @@ def _feasible_subsequence(instance: Instance, nodes: list[int],
                           state: MissionState) -> tuple[list[int], list[int]]:
     """Keep ``nodes`` in order, skipping each one that cannot be appended feasibly.
 
-    Appending is checked with an O(1) running time line (the rules of
-    :func:`planner.feasibility.schedule`); returns (kept, dropped).
+    Appending is checked with an O(1) running time line (:class:`planner.feasibility.Tail`,
+    the rules of :func:`planner.feasibility.schedule`); returns (kept, dropped).
     """
     kept, dropped = [], []
-    tl = _Tail.start(instance, state)
+    tl = Tail.begin(instance, state)
     for n in nodes:
         nxt = tl.append(instance, n)
         if nxt is None:
@@ -127,41 +127,10 @@ def _feasible_subsequence(instance: Instance, nodes: list[int],
         else:
             kept.append(n)
             tl = nxt
-    # the end-site leg (OPTW) and anything _Tail does not model are settled by schedule()
+    # the end-site leg (OPTW), which Tail does not model, is settled by schedule()
     while kept and schedule(instance, kept, state) is None:
         dropped.append(kept.pop())
     return kept, dropped
-
-
-@dataclass(frozen=True)
-class _Tail:
-    """The end of a time line: where and when the rover is, and what it has driven."""
-
-    site: int
-    t_s: float
-    total_m: float
-    per_div: tuple[tuple[int, float], ...]
-
-    @staticmethod
-    def start(instance: Instance, state: MissionState) -> _Tail:
-        return _Tail(state.site, float(state.t_s), float(state.distance_travelled_m),
-                     ((division_of(instance, state.t_s), float(state.distance_in_division_m)),))
-
-    def append(self, instance: Instance, n: int) -> _Tail | None:
-        site = int(instance.node_site[n])
-        leg = float(instance.distance_m[self.site, site])
-        begin = max(self.t_s + leg / instance.speed_m_per_s, float(instance.node_open_s[n]))
-        if not begin <= instance.node_close_s[n] + TOLERANCE:
-            return None
-        total = self.total_m + leg
-        d = int(instance.node_division[n])
-        per = dict(self.per_div)
-        per[d] = per.get(d, 0.0) + leg
-        if total > instance.max_total_distance_m + TOLERANCE \
-                or per[d] > instance.max_distance_per_division_m + TOLERANCE:
-            return None
-        return _Tail(site, begin + float(instance.node_service_s[n]), total,
-                     tuple(per.items()))
 
 
 def repair(instance: Instance, plan: Plan, state: MissionState, *,

@@ -6,14 +6,20 @@ import dataclasses
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from planner.feasibility import (
     TOLERANCE,
     check_plan,
     division_of,
+    insertions,
     is_feasible,
+    residual_of,
     route_distance_m,
     schedule,
+    timeline,
+    why_infeasible,
 )
 from planner.plan import Plan, Visit
 from planner.problem import Instance
@@ -94,12 +100,14 @@ def line():
 
 
 def test_schedule_earliest_start_time_line(line):
-    """Arrivals follow travel, starts wait for windows, departs add service."""
+    """Arrivals follow travel, starts wait for windows, departs add service, and a leg into
+    the next division waits at its origin for that division to begin."""
     plan = schedule(line, [0, 1, 2])
     assert plan is not None
     got = [(v.node, v.arrive_s, v.start_s, v.depart_s) for v in plan.visits]
-    # 0->site1: 10 m; 1: 10+10 -> 20 m at 1 m/s; node 2 opens at 100
-    assert got == [(0, 10.0, 10.0, 20.0), (1, 40.0, 40.0, 50.0), (2, 70.0, 100.0, 110.0)]
+    # 0->site1: 10 m; 1: 10+10 -> 20 m at 1 m/s; the 20 m leg to node 2 is charged to
+    # division 1, so it leaves site 2 at 100 s (not at 50 s) and arrives at 120 s
+    assert got == [(0, 10.0, 10.0, 20.0), (1, 40.0, 40.0, 100.0), (2, 120.0, 120.0, 130.0)]
     assert check_plan(line, plan) == []
     assert route_distance_m(line, [0, 1, 2]) == pytest.approx(50.0)
 
@@ -144,8 +152,8 @@ def test_schedule_state_start_and_visited(line):
                          views_ratings_deg=np.zeros((0, 2), dtype=np.int32))
     assert schedule(line, [1], state) is None
     assert schedule(line, [0], state) is not None  # 50 + 20 = 70 <= close 90
-    plan = schedule(line, [3], state)
-    assert plan.visits[0].arrive_s == pytest.approx(80.0)
+    plan = schedule(line, [3], state)  # 30 m into division 1: leaves at 100 s, not at 50 s
+    assert plan.visits[0].arrive_s == pytest.approx(130.0)
     late = MissionState(t_s=85.0, site=2, views_ratings_deg=np.zeros((0, 2), dtype=np.int32))
     assert schedule(line, [0], late) is None
 
@@ -282,3 +290,95 @@ def test_bad_state_is_a_clear_error(line):
                                          views_ratings_deg=np.zeros((0, 2), np.int32)))
     assert "MissionState.site" in check_plan(line, schedule(line, [0]),
                                              MissionState(site=7))[0]
+
+
+@st.composite
+def _route_case(draw):
+    """A random instance (caps, an end site or not), a state (possibly past the caps) and a
+    random route of its candidates, with no state excluded."""
+    inst = random_instance(draw(st.integers(0, 10_000)), n_sites=draw(st.integers(1, 6)),
+                           n_divisions=draw(st.integers(1, 4)),
+                           n_patches=draw(st.integers(1, 6)),
+                           max_total_distance_m=draw(st.sampled_from([float("inf"), 60.0,
+                                                                      200.0])),
+                           max_distance_per_division_m=draw(st.sampled_from([float("inf"),
+                                                                             30.0, 90.0])))
+    if draw(st.booleans()):
+        end_by = draw(st.floats(0.0, inst.division_length_s * inst.n_divisions * 1.2))
+        inst = dataclasses.replace(inst, end_site=draw(st.integers(0, inst.n_sites - 1)),
+                                   end_by_s=end_by)
+    state = None
+    if draw(st.booleans()):
+        state = MissionState(
+            t_s=draw(st.floats(0.0, inst.division_length_s * inst.n_divisions)),
+            site=draw(st.integers(0, inst.n_sites - 1)),
+            distance_travelled_m=draw(st.floats(0.0, 300.0)),
+            distance_in_division_m=draw(st.floats(0.0, 150.0)),
+            visited_nodes=frozenset(draw(st.sets(st.integers(0, max(inst.n_nodes - 1, 0)),
+                                                 max_size=2)) if inst.n_nodes else ()),
+            views_ratings_deg=np.zeros((0, 2), dtype=np.int32))
+    res = residual_of(inst, state)
+    route = (draw(st.lists(st.integers(0, res.m - 1), min_size=1, max_size=6, unique=True))
+             if res.m else [])
+    # mostly time-ordered routes, so that many are feasible
+    if draw(st.booleans()):
+        route.sort(key=lambda j: (res.div[j], res.open_s[j]))
+    return inst, state, res, route
+
+
+@settings(max_examples=300, deadline=None)
+@given(case=_route_case())
+def test_fast_timeline_agrees_with_schedule(case):
+    """The fast time line of routing is feasible exactly when ``schedule`` is, with the same
+    starts, distance and end, on random routes, instances and states (caps exceeded
+    included)."""
+    inst, state, res, route = case
+    tl = timeline(res, route)
+    nodes = [int(res.cand[j]) for j in route]
+    plan = schedule(inst, nodes, state)
+    assert tl.feasible == (plan is not None), why_infeasible(inst, nodes, state)
+    if plan is not None:
+        assert check_plan(inst, plan, state) == []
+        np.testing.assert_allclose(tl.start_s, [v.start_s for v in plan.visits], atol=1e-9)
+        assert tl.total_m == pytest.approx(route_distance_m(inst, nodes, state))
+
+
+@settings(max_examples=200, deadline=None)
+@given(case=_route_case(), pick=st.integers(0, 10_000))
+def test_insertion_test_agrees_with_schedule(case, pick):
+    """An insertion the vectorised test accepts is feasible by ``schedule``; one it refuses is
+    infeasible (without an end site, where the test is exact for every rule)."""
+    inst, state, res, route = case
+    tl = timeline(res, route)
+    if not tl.feasible or res.m == 0:
+        return
+    js = np.array([j for j in range(res.m) if j not in route], dtype=np.int64)
+    if js.size == 0:
+        return
+    ok, _ = insertions(res, tl, js)
+    for flat in range(min(ok.size, 40)):
+        p, c = np.unravel_index((pick + 7 * flat) % ok.size, ok.shape)
+        trial = route[:p] + [int(js[c])] + route[p:]
+        feasible = schedule(inst, [int(res.cand[j]) for j in trial], state) is not None
+        if ok[p, c]:
+            assert feasible or res.has_end, (route, p, int(js[c]))
+        elif not res.has_end:
+            assert not feasible, (route, p, int(js[c]))
+
+
+def test_departure_rule_is_enforced_by_the_checker(line):
+    """A leg charged to the next division that leaves before it begins is a violation that
+    names the division; waiting at the origin instead is valid."""
+    early = Plan(visits=(Visit(1, 30.0, 30.0, 40.0), Visit(2, 60.0, 100.0, 110.0)))
+    problems = check_plan(line, early)
+    assert any("before division 1" in p and "begins at 100" in p for p in problems), problems
+    assert check_plan(line, schedule(line, [1, 2])) == []
+    assert schedule(line, [1, 2]).visits[0].depart_s == pytest.approx(100.0)
+
+
+def test_over_cap_states_are_budgets_of_zero():
+    """A scope past its cap has a budget of zero: the same rule in the fast and reference
+    engines."""
+    from planner.feasibility import budget_m, within
+
+    assert budget_m(50.0, 60.0) == 0.0 and within(0.0, 0.0) and not within(1e-3, 0.0)

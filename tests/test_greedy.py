@@ -41,11 +41,13 @@ def test_greedy_stops_only_when_nothing_adds_value(seed, charge_waiting):
 
     def cost_s(prefix: list[int], m: int) -> float:
         plan = schedule(inst, [*prefix, m])
-        t_now = plan.visits[-2].depart_s if prefix else 0.0
+        # ready to leave when imaging ends (it may then wait at the origin for a division)
+        ready = (plan.visits[-2].start_s + inst.node_service_s[prefix[-1]]) if prefix else 0.0
         last = plan.visits[-1]
         if charge_waiting:
-            return last.depart_s - t_now
-        return (last.arrive_s - t_now) + inst.node_service_s[m]
+            return last.depart_s - ready
+        at = inst.node_site[prefix[-1]] if prefix else inst.start_site
+        return inst.distance_m[at, inst.node_site[m]] / inst.speed_m_per_s + inst.node_service_s[m]
 
     for i, n in enumerate(route):
         prefix, best = route[:i], -1.0

@@ -165,7 +165,7 @@ def test_ortools_model_respects_windows_and_caps(seed):
 
 def test_stops_early_once_every_value_is_collected():
     """When the route holds all the value the candidates have, the solver returns at once."""
-    inst = random_instance(0)  # loose: a greedy route already sees everything
+    inst = random_instance(3)  # loose: a greedy route already sees everything
     plan = RoutingSolver().solve(inst, time_limit_s=5.0)
     assert score_route(inst, plan.nodes).total == pytest.approx(plan.info["upper_bound"])
     # counted, not timed (a loaded machine must not fail this): the search stopped after a
@@ -180,6 +180,48 @@ def test_matches_the_exact_solver_where_it_proves_optimality(seed):
     exact = get_solver("exact").solve(inst, time_limit_s=10.0)
     if not exact.info.get("optimal"):
         pytest.skip(f"CP-SAT did not prove optimality on seed {seed} in time")
-    plan = RoutingSolver(COUNTED).solve(inst, time_limit_s=2.0, seed=0)
+    # counted, and long enough: with departures at division starts seed 13 needs about 300
+    # ILS iterations (40 sufficed when legs could be driven in the division before)
+    params = RoutingParams(ortools_solution_limit=30, ils_iterations=400)
+    plan = RoutingSolver(params).solve(inst, time_limit_s=20.0, seed=0)
     # exact is optimal on a conservatively rounded time line, so routing may only tie or beat it
     assert score_route(inst, plan.nodes).total >= score_route(inst, exact.nodes).total - 1e-9
+
+
+@pytest.mark.parametrize("over", ["total", "division", "both"])
+def test_over_cap_state_gives_a_checked_plan(over):
+    """A state already past a distance cap (the rover drove more than planned) gives a
+    checked plan that drives no further in that scope, as the other solvers do."""
+    inst = _hard(4)
+    state = MissionState(t_s=100.0, site=1,
+                         distance_travelled_m=200.0 if over != "division" else 10.0,
+                         distance_in_division_m=120.0 if over != "total" else 0.0,
+                         views_ratings_deg=np.zeros((0, 2), dtype=np.int32))
+    plan, _ = solve_checked(RoutingSolver(COUNTED), inst, state=state, time_limit_s=1.0)
+    greedy, _ = solve_checked("greedy", inst, state=state)
+    from planner.feasibility import route_distance_m
+
+    if over != "division":
+        assert route_distance_m(inst, plan.nodes, state) == 0.0
+    assert score_route(inst, plan.nodes, state).total >= score_route(inst, greedy.nodes,
+                                                                     state).total - 1e-9
+
+
+def test_refused_route_is_an_error_naming_the_violation(monkeypatch):
+    """A route the checker refuses raises InvalidPlanError naming the rule, never an empty
+    plan."""
+    from planner.solvers import InvalidPlanError
+    from planner.solvers.routing import solver as routing_solver
+
+    inst = _hard(0)
+    real = routing_solver.ils
+
+    def broken(res, valuer, start, *args, **kw):  # a bug: a visit twice
+        best, it = real(res, valuer, start, *args, **kw)
+        if best.nodes:
+            best.nodes = best.nodes + best.nodes[:1]
+        return best, it
+
+    monkeypatch.setattr(routing_solver, "ils", broken)
+    with pytest.raises(InvalidPlanError, match="visited twice"):
+        RoutingSolver(COUNTED).solve(inst, time_limit_s=1.0)

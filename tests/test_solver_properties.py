@@ -6,6 +6,9 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from test_exact import (
+    brute_force,  # at import: a module of @given tests imported inside one nests them
+)
 
 from planner.feasibility import check_plan
 from planner.scoring import score_route
@@ -34,11 +37,10 @@ def instances(draw):
 
 
 @st.composite
-def instance_and_state(draw, within_caps=False):
+def instance_and_state(draw):
     """An instance and a mid-mission state on it (whose distances may exceed the caps)."""
     inst = draw(instances())
-    cap_total = min(200.0, inst.max_total_distance_m) if within_caps else 200.0
-    cap_div = min(100.0, inst.max_distance_per_division_m) if within_caps else 100.0
+    cap_total, cap_div = 200.0, 100.0
     t_s = draw(st.floats(0.0, inst.division_length_s * inst.n_divisions))
     n_views = draw(st.integers(0, 3))
     visited = (draw(st.sets(st.integers(0, inst.n_nodes - 1), max_size=2))
@@ -73,11 +75,11 @@ def test_plan_passes_checker_and_score_in_range(name, case):
     _check_solver(name, *case, time_limit_s=2.0)
 
 
-@settings(max_examples=8, deadline=None)
-@given(case=instance_and_state(within_caps=True))
+@settings(max_examples=15, deadline=None)
+@given(case=instance_and_state())
 def test_routing_plan_passes_checker_and_score_in_range(case):
-    """The same for the routing solver, at a short time limit (states within the caps: routing
-    refuses a state already past a cap, see the report to its owner)."""
+    """The same for the routing solver, at a short time limit, on the same states (those past
+    a cap included)."""
     _check_solver("routing", *case, time_limit_s=0.3)
 
 
@@ -182,8 +184,6 @@ def tiny_instance_and_state(draw):
 @given(case=tiny_instance_and_state())
 def test_exact_equals_brute_force(case):
     """exact's value is the brute-force optimum over every feasible time-ordered route."""
-    from test_exact import brute_force
-
     inst, state = case
     plan, score = solve_checked("exact", inst, state=state, time_limit_s=10.0)
     assert plan.info["optimal"]

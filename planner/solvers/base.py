@@ -9,7 +9,7 @@ fails the checker raises and is never returned.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Protocol, runtime_checkable
 
@@ -40,8 +40,13 @@ class Solver(Protocol):
 
     def solve(self, instance: Instance, *, state: MissionState | None = None,
               time_limit_s: float = 10.0, seed: int = 0,
-              on_progress: ProgressCallback | None = None) -> Plan:
-        """A feasible plan (possibly empty), within ``time_limit_s`` of wall time."""
+              on_progress: ProgressCallback | None = None,
+              warm_start: Plan | Sequence[int] | None = None) -> Plan:
+        """A feasible plan (possibly empty), within ``time_limit_s`` of wall time.
+
+        ``warm_start`` is a route to start from (a plan, or global node ids in order), such
+        as the current plan when re-planning; a solver may drop what no longer fits.
+        """
         ...
 
 
@@ -87,9 +92,10 @@ class Reporter:
 
 def solve_checked(solver: Solver | str, instance: Instance, *,
                   state: MissionState | None = None, time_limit_s: float = 10.0, seed: int = 0,
-                  on_progress: ProgressCallback | None = None) -> tuple[Plan, Score]:
+                  on_progress: ProgressCallback | None = None,
+                  warm_start: Plan | Sequence[int] | None = None) -> tuple[Plan, Score]:
     """Run a solver (an object or a name for :func:`planner.solvers.get_solver`), then re-score
-    and check its plan.
+    and check its plan. ``warm_start`` is passed on to the solver when given.
 
     Returns
     -------
@@ -107,8 +113,10 @@ def solve_checked(solver: Solver | str, instance: Instance, *,
 
         solver = get_solver(solver)
     t0 = time.perf_counter()
+    # warm_start only when given, so a solver without one still runs
+    extra = {} if warm_start is None else {"warm_start": warm_start}
     plan = solver.solve(instance, state=state, time_limit_s=time_limit_s, seed=seed,
-                        on_progress=on_progress)
+                        on_progress=on_progress, **extra)
     elapsed = time.perf_counter() - t0
     problems = check_plan(instance, plan, state)
     if problems:

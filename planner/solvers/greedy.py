@@ -27,6 +27,7 @@ The rule has no randomness: ``seed`` is accepted for the protocol and ignored.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -64,20 +65,24 @@ def greedy_route(instance: Instance, state: MissionState | None = None,
     allowed[list(start.visited)] = False
     route: list[int] = []
     at, t_s, division = start.site, start.t_s, division_of(instance, start.t_s)
-    total_m = start.distance_m
-    per_div_m = np.zeros(instance.n_divisions)
-    per_div_m[start.division] += start.distance_in_division_m
+    # the rules of planner.feasibility: budgets of the caps, departures at division starts
+    total_budget_m = start.total_budget_m(instance)
+    div_budget_m = np.array([start.division_budget_m(instance, k)
+                             for k in range(instance.n_divisions)])
+    node_begin_s = instance.node_division * instance.division_length_s
+    driven_m = 0.0
+    driven_div_m = np.zeros(instance.n_divisions)
     while reporter is None or not reporter.out_of_time:
         # vectorised necessary conditions; the exact test is schedule() on the winner
         leg_m = instance.distance_m[at, site]
+        leave_s = np.where(leg_m > TOLERANCE, np.maximum(t_s, node_begin_s), t_s)
         with np.errstate(invalid="ignore"):
-            begin_s = np.maximum(t_s + leg_m / speed, instance.node_open_s)
+            begin_s = np.maximum(leave_s + leg_m / speed, instance.node_open_s)
         ok = (allowed & (instance.node_division >= division)
               & (begin_s <= instance.node_close_s + TOLERANCE)
-              & ((leg_m <= TOLERANCE)
-                 | ((total_m + leg_m <= instance.max_total_distance_m + TOLERANCE)
-                    & (per_div_m[instance.node_division] + leg_m
-                       <= instance.max_distance_per_division_m + TOLERANCE))))
+              & (driven_m + leg_m <= total_budget_m + TOLERANCE)
+              & (driven_div_m[instance.node_division] + leg_m
+                 <= div_budget_m[instance.node_division] + TOLERANCE))
         cand = np.flatnonzero(ok)
         gain = scorer.gains(cand)
         keep = gain > 0
@@ -105,8 +110,8 @@ def greedy_route(instance: Instance, state: MissionState | None = None,
         scorer.add(chosen)
         allowed[chosen] = False
         leg = float(instance.distance_m[at, site[chosen]])
-        total_m += leg
-        per_div_m[instance.node_division[chosen]] += leg
+        driven_m += leg
+        driven_div_m[instance.node_division[chosen]] += leg
         t_s = float(begin_s[chosen] + instance.node_service_s[chosen])
         at, division = int(site[chosen]), int(instance.node_division[chosen])
         if reporter is not None:
@@ -124,7 +129,10 @@ class GreedySolver:
 
     def solve(self, instance: Instance, *, state: MissionState | None = None,
               time_limit_s: float = 10.0, seed: int = 0,
-              on_progress: ProgressCallback | None = None) -> Plan:
+              on_progress: ProgressCallback | None = None,
+              warm_start: Plan | Sequence[int] | None = None) -> Plan:
+        """The rule's route; ``warm_start`` is accepted for the protocol and ignored (the
+        rule constructs its route from the state alone)."""
         reporter = Reporter(on_progress, time_limit_s)
         route = greedy_route(instance, state, reporter, self.params)
         plan = schedule(instance, route, state)

@@ -26,6 +26,7 @@ on their own (the usual case: steps 3-5 converge in a few rounds) repeat exactly
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -220,7 +221,10 @@ class TimewindowSolver:
 
     def solve(self, instance: Instance, *, state: MissionState | None = None,
               time_limit_s: float = 10.0, seed: int = 0,
-              on_progress: ProgressCallback | None = None) -> Plan:
+              on_progress: ProgressCallback | None = None,
+              warm_start: Plan | Sequence[int] | None = None) -> Plan:
+        """The rule's route; ``warm_start`` is accepted for the protocol and ignored (the
+        rule constructs its route from the state alone)."""
         reporter = Reporter(on_progress, time_limit_s)
         route, rounds = timewindow_route(instance, state, reporter, self.params)
         plan = schedule(instance, route, state)

@@ -1,24 +1,26 @@
-"""The time line of a route and the plan checker (eqs. 4-7 and the per-division distance cap).
+"""The reference time line of a route and the plan checker (eqs. 4-7, the distance caps and
+the departure rule).
 
-Rules (``notes/optwind.md``, ``planner/problem.py``):
+Rules (``notes/optwind.md``, ``planner/problem.py``, :mod:`planner.feasibility.rules`):
 
 - The rover starts at ``state.site`` at ``state.t_s`` (default: ``start_site`` at 0).
-- For each visit, in order: ``arrive = previous depart + distance / speed`` (the first leg
-  departs from the start); ``start = max(arrive, node_open_s)``; the visit is feasible iff
-  ``start <= node_close_s``; ``depart = start + node_service_s``.
+- For each visit, in order: the leg leaves when the previous visit's imaging ends (the first
+  leg: at the start time), or, if it drives and its node's division has not begun by then,
+  when that division begins (the departure rule: the rover waits at the origin);
+  ``arrive = leave + distance / speed``; ``start = max(arrive, node_open_s)``; the visit is
+  feasible iff ``start <= node_close_s``; a visit's ``depart_s`` is when its next leg leaves
+  (``start + node_service_s``, or later when that leg waits for its division).
 - A node appears at most once and never if it is in ``state.visited_nodes``.
-- Total distance, including ``state.distance_travelled_m``, is at most ``max_total_distance_m``.
-- Each leg's distance is charged to the division of the node it leads to; per division the
-  charge (plus ``state.distance_in_division_m`` for the division containing ``state.t_s``) is
-  at most ``max_distance_per_division_m``. The return leg to ``end_site`` (if any) is charged
-  to the division in which it arrives (clipped to the last division).
-- A cap binds the legs the route drives: when the state already exceeds a cap (the rover
-  drove more than planned), a route that drives no further in that scope is still valid, so
-  stopping, or staying at a site into the next division, remains possible.
+- Each leg's distance is charged to the division of the node it leads to; the return leg to
+  ``end_site`` (if any) to the division in which it arrives (clipped to the last division).
+  What the route drives in all, and in each division, is within its budget
+  (:func:`planner.feasibility.rules.budget_m`: the cap minus what the state already drove,
+  never below zero), so a state already past a cap still allows a route that drives no
+  further there.
 - If ``end_site >= 0`` the return leg must arrive by ``end_by_s`` and counts toward the total.
 
-Every comparison allows :data:`TOLERANCE` (seconds or metres) so that the scheduler, the solvers
-and the checker agree on boundary cases.
+Every comparison allows :data:`~planner.feasibility.rules.TOLERANCE` (seconds or metres), the
+same slack as the fast time line of :mod:`planner.feasibility.fast`.
 """
 
 from __future__ import annotations
@@ -30,12 +32,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.feasibility.rules import (
+    TOLERANCE,
+    departure_s,
+    division_of,
+    division_start_s,
+    return_leg,
+    start_of,
+    within,
+)
 from planner.plan import Plan, Visit
 from planner.problem import Instance
 from planner.state import MissionState
-
-#: Slack of every time (s) and distance (m) comparison, in schedule and check_plan alike.
-TOLERANCE = 1e-6
 
 
 @dataclass(frozen=True, eq=False)
@@ -45,6 +53,7 @@ class _Lists:
     dist: list
     site: list
     division: list
+    begin_s: list  # start of each node's division
     open_s: list
     close_s: list
     service_s: list
@@ -58,57 +67,13 @@ def _lists(instance: Instance) -> _Lists:
     if cached is None:
         cached = _Lists(dist=instance.distance_m.tolist(), site=instance.node_site.tolist(),
                         division=instance.node_division.tolist(),
+                        begin_s=[division_start_s(instance, int(k))
+                                 for k in instance.node_division.tolist()],
                         open_s=instance.node_open_s.tolist(),
                         close_s=instance.node_close_s.tolist(),
                         service_s=instance.node_service_s.tolist())
         _LIST_CACHE[instance] = cached
     return cached
-
-
-@dataclass(frozen=True)
-class Start:
-    """Where and when a route begins, and the distance already charged (from a state)."""
-
-    site: int
-    t_s: float
-    distance_m: float
-    division: int  # division containing t_s (clipped), charged distance_in_division_m
-    distance_in_division_m: float
-    visited: frozenset[int]
-
-
-def start_of(instance: Instance, state: MissionState | None = None) -> Start:
-    """The route's starting point: ``state``'s, or ``start_site`` at 0 with nothing done."""
-    if state is None:
-        return Start(instance.start_site, 0.0, 0.0, 0, 0.0, frozenset())
-    if not 0 <= state.site < instance.n_sites:
-        raise ValueError(f"MissionState.site {state.site} is not a site index "
-                         f"(0..{instance.n_sites - 1})")
-    bad = [n for n in state.visited_nodes if not 0 <= n < instance.n_nodes]
-    if bad:
-        raise ValueError(f"MissionState.visited_nodes holds {sorted(bad)[:5]}, not node indices "
-                         f"of instance {instance.name!r} (0..{instance.n_nodes - 1})")
-    return Start(state.site, float(state.t_s), float(state.distance_travelled_m),
-                 division_of(instance, state.t_s), float(state.distance_in_division_m),
-                 frozenset(int(n) for n in state.visited_nodes))
-
-
-def division_of(instance: Instance, t_s: float) -> int:
-    """The division containing ``t_s`` (seconds since mission start), clipped to 0..K-1.
-
-    Division ``k`` is ``[k * T, (k + 1) * T)`` with the boundaries computed as the float
-    products ``k * T``, exactly as the node windows are. Neither ``t_s // T`` nor
-    ``floor(t_s / T)`` alone honours that: ``(14 * T) // T`` is 13 for the Mars scenario's
-    ``T = 7398.33... s``, which put a rover waiting for a window that opens at dawn in the
-    night before it. The quotient is a first guess that the products then correct.
-    """
-    length_s = instance.division_length_s
-    k = math.floor(t_s / length_s)
-    if k * length_s > t_s:
-        k -= 1
-    elif (k + 1) * length_s <= t_s:
-        k += 1
-    return min(max(k, 0), instance.n_divisions - 1)
 
 
 def route_distance_m(instance: Instance, nodes: Sequence[int],
@@ -145,42 +110,67 @@ def schedule(instance: Instance, nodes: Sequence[int],
         Visits with arrive/start/depart in seconds since mission start (``solver`` empty), or
         ``None`` when any rule of the module docstring is broken.
     """
+    return _schedule(instance, nodes, state)[0]
+
+
+def why_infeasible(instance: Instance, nodes: Sequence[int],
+                   state: MissionState | None = None) -> str:
+    """The first rule ``nodes`` breaks in :func:`schedule`'s order, or ``""`` if none."""
+    return _schedule(instance, nodes, state)[1]
+
+
+def _schedule(instance: Instance, nodes: Sequence[int],
+              state: MissionState | None) -> tuple[Plan | None, str]:
+    """:func:`schedule`, and the first rule the route breaks ("" when it breaks none)."""
     lists, start = _lists(instance), start_of(instance, state)
     n_nodes, tol = instance.n_nodes, TOLERANCE
     speed = instance.speed_m_per_s
-    cap_total, cap_div = instance.max_total_distance_m, instance.max_distance_per_division_m
-    per_div: dict[int, float] = {start.division: start.distance_in_division_m}
+    total_budget = start.total_budget_m(instance)
+    driven_div: dict[int, float] = {}
     seen: set[int] = set()
-    at, t, total = start.site, start.t_s, start.distance_m
-    visits = []
+    at, t, driven = start.site, start.t_s, 0.0
+    visits: list[Visit] = []
     for n in nodes:
         n = int(n)
-        if not 0 <= n < n_nodes or n in seen or n in start.visited:
-            return None
+        if not 0 <= n < n_nodes:
+            return None, f"node {n} is not an index 0..{n_nodes - 1}"
+        if n in seen or n in start.visited:
+            return None, f"node {n} is visited twice (or was visited before the state)"
         seen.add(n)
         leg = lists.dist[at][lists.site[n]]
-        arrive = t + leg / speed
+        leave = departure_s(t, leg, lists.begin_s[n])
+        if visits and leave > t:  # the previous visit waits at its site for this division
+            visits[-1] = Visit(visits[-1].node, visits[-1].arrive_s, visits[-1].start_s, leave)
+        arrive = leave + leg / speed
         begin = max(arrive, lists.open_s[n])
         if not begin <= lists.close_s[n] + tol:  # also rejects inf/nan legs
-            return None
-        total += leg
+            return None, (f"node {n} cannot start by its close {lists.close_s[n]:.6f} s "
+                          f"(earliest {begin:.6f} s)")
         d = lists.division[n]
-        per_div[d] = per_div.get(d, 0.0) + leg
-        if leg > tol and (total > cap_total + tol or per_div[d] > cap_div + tol):
-            return None
+        driven += leg
+        driven_div[d] = driven_div.get(d, 0.0) + leg
+        if not within(driven, total_budget):
+            return None, f"the leg to node {n} takes the total distance past its cap"
+        if not within(driven_div[d], start.division_budget_m(instance, d)):
+            return None, f"the leg to node {n} takes division {d}'s distance past its cap"
         t = begin + lists.service_s[n]
         at = lists.site[n]
         visits.append(Visit(node=n, arrive_s=arrive, start_s=begin, depart_s=t))
     if instance.end_site >= 0:
         leg = lists.dist[at][instance.end_site]
-        arrive = t + leg / speed
-        total += leg
-        d = division_of(instance, arrive) if math.isfinite(arrive) else 0
-        per_div[d] = per_div.get(d, 0.0) + leg
-        if not arrive <= instance.end_by_s + tol or (
-                leg > tol and (total > cap_total + tol or per_div[d] > cap_div + tol)):
-            return None
-    return Plan(visits=tuple(visits))
+        leave, arrive, d = return_leg(instance, t, leg)
+        if leg > tol and leave < division_start_s(instance, d) - tol:
+            return None, "the return leg is longer than a division: no departure fits it"
+        if visits and leave > t:
+            visits[-1] = Visit(visits[-1].node, visits[-1].arrive_s, visits[-1].start_s, leave)
+        driven += leg
+        driven_div[d] = driven_div.get(d, 0.0) + leg
+        if not arrive <= instance.end_by_s + tol:
+            return None, f"the return leg arrives at {arrive:.6f} s, after end_by_s"
+        if not (within(driven, total_budget)
+                and within(driven_div[d], start.division_budget_m(instance, d))):
+            return None, "the return leg takes a distance past its cap"
+    return Plan(visits=tuple(visits)), ""
 
 
 def is_feasible(instance: Instance, nodes: Sequence[int],
@@ -194,7 +184,10 @@ def check_plan(instance: Instance, plan: Plan, state: MissionState | None = None
 
     Recomputes everything from the plan's recorded times, independently of :func:`schedule`:
     a visit may start later than the earliest possible (waiting is allowed) but never earlier
-    than travel allows, and the rover never leaves before imaging ends.
+    than travel allows, the rover never leaves before imaging ends, and a leg that drives
+    leaves no earlier than the division it is charged to begins. A leg leaves at the previous
+    visit's ``depart_s``; the first leg at ``arrive_s`` minus its travel time (a plan does not
+    record when the rover leaves its start, so the latest departure its arrival allows).
 
     Returns
     -------
@@ -209,8 +202,6 @@ def check_plan(instance: Instance, plan: Plan, state: MissionState | None = None
     tol, speed = TOLERANCE, instance.speed_m_per_s
     at, t = start.site, start.t_s
     where = f"start site {start.site} ({instance.site_names[start.site]}) at t={start.t_s:g} s"
-    total = start.distance_m
-    per_div: dict[int, float] = {start.division: start.distance_in_division_m}
     driven_total, driven_div = 0.0, dict[int, float]()  # what this plan drives: caps bind it
     seen: dict[int, int] = {}
     for i, v in enumerate(plan.visits):
@@ -237,6 +228,12 @@ def check_plan(instance: Instance, plan: Plan, state: MissionState | None = None
         if v.arrive_s < earliest - tol:
             problems.append(f"{tag}: arrives at {v.arrive_s:.6f} s but travel of {leg:.3f} m from "
                             f"{where} takes until {earliest:.6f} s")
+        leaves = t if i else v.arrive_s - leg / speed
+        begins = division_start_s(instance, d)
+        if leg > tol and leaves < begins - tol:
+            problems.append(f"{tag}: its {leg:.3f} m leg from {where} leaves at {leaves:.6f} s, "
+                            f"before division {d} (to which it is charged) begins at "
+                            f"{begins:.6f} s")
         if v.start_s < v.arrive_s - tol:
             problems.append(f"{tag}: starts at {v.start_s:.6f} s before arriving at "
                             f"{v.arrive_s:.6f} s")
@@ -248,31 +245,35 @@ def check_plan(instance: Instance, plan: Plan, state: MissionState | None = None
         if v.depart_s < v.start_s + service - tol:
             problems.append(f"{tag}: departs at {v.depart_s:.6f} s before imaging "
                             f"({service:g} s from {v.start_s:.6f} s) ends")
-        total += leg
-        per_div[d] = per_div.get(d, 0.0) + leg
         driven_total += leg
         driven_div[d] = driven_div.get(d, 0.0) + leg
         at, t = site, v.depart_s
         where = f"visit {i} (site {site}) departing at {t:.6f} s"
     if instance.end_site >= 0:
         leg = float(instance.distance_m[at, instance.end_site])
+        if not plan.visits and math.isfinite(leg):  # nothing recorded: it waits at the start
+            t, arrive, _ = return_leg(instance, t, leg)
         arrive = t + leg / speed
         if not arrive <= instance.end_by_s + tol:
             problems.append(f"return to end site {instance.end_site} from {where} arrives at "
                             f"{arrive:.6f} s, after end_by_s {instance.end_by_s:.6f} s")
         if math.isfinite(leg):
-            total += leg
             d = division_of(instance, arrive)
-            per_div[d] = per_div.get(d, 0.0) + leg
+            begins = division_start_s(instance, d)
+            if leg > tol and t < begins - tol:
+                problems.append(f"the {leg:.3f} m return leg from {where} leaves before "
+                                f"division {d} (in which it arrives, to which it is charged) "
+                                f"begins at {begins:.6f} s")
             driven_total += leg
             driven_div[d] = driven_div.get(d, 0.0) + leg
-    if driven_total > tol and total > instance.max_total_distance_m + tol:
-        problems.append(f"total distance {total:.3f} m (including {start.distance_m:.3f} m "
-                        f"already travelled) exceeds max_total_distance_m "
-                        f"{instance.max_total_distance_m:.3f} m")
+    if not within(driven_total, start.total_budget_m(instance)):
+        problems.append(f"total distance {start.distance_m + driven_total:.3f} m (including "
+                        f"{start.distance_m:.3f} m already travelled) exceeds "
+                        f"max_total_distance_m {instance.max_total_distance_m:.3f} m")
     for d in sorted(driven_div):
-        if driven_div[d] > tol and per_div[d] > instance.max_distance_per_division_m + tol:
-            problems.append(f"division {d}: distance {per_div[d]:.3f} m exceeds "
+        if not within(driven_div[d], start.division_budget_m(instance, d)):
+            before = start.distance_in_division_m if d == start.division else 0.0
+            problems.append(f"division {d}: distance {before + driven_div[d]:.3f} m exceeds "
                             f"max_distance_per_division_m "
                             f"{instance.max_distance_per_division_m:.3f} m")
     return problems

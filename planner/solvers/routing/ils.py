@@ -1,0 +1,388 @@
+"""The iterated local search of the routing solver, on the true objective.
+
+After Vansteenwegen et al. 2009 ("Iterated local search for the team orienteering problem with
+time windows"): insertion by the ratio ``gain**power / shift`` with the vectorised feasibility
+test of :func:`planner.feasibility.insertions` (``power`` drawn per iteration from
+``RoutingParams.powers`` and the ratios jittered by a random noise level); a replace move
+(exchange a visit for a more valuable unvisited node in place, vectorised, else drop it and
+insert that node anywhere); a perturbation that removes ``S`` consecutive visits from position
+``R``. After ``ils_restart_after`` iterations without a new best the search restarts,
+alternately from the best route and from an empty one: segment removals seldom move a route
+from one cluster of customers to another (rc105 sits at 221 of 244 without the fresh starts).
+
+Routes are lists of local candidate indices of a :class:`planner.feasibility.Residual`; every
+move is re-timed by :func:`planner.feasibility.timeline` before it is taken, so a route here is
+always feasible by the rules of :mod:`planner.feasibility`. All randomness comes from the
+``numpy.random.Generator`` passed in.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.feasibility import TOLERANCE, Residual, Timeline, insertions, timeline
+from planner.feasibility.fast import fits
+from planner.solvers.routing.params import RoutingParams
+from planner.solvers.routing.values import AdditiveTracker, Tracker, Valuer
+
+
+@dataclass
+class Route:
+    nodes: list[int]
+    tl: Timeline
+    tracker: Tracker
+
+    @property
+    def value(self) -> float:
+        return float(self.tracker.total)
+
+    def copy(self) -> Route:
+        return Route(list(self.nodes), self.tl, self.tracker.copy())
+
+
+def make_route(res: Residual, valuer: Valuer, nodes: list[int]) -> Route | None:
+    tl = timeline(res, nodes)
+    if not tl.feasible:
+        return None
+    tr = valuer.new_tracker()
+    for j in nodes:
+        tr.add(j)
+    return Route(list(nodes), tl, tr)
+
+
+def repair(res: Residual, nodes: list[int]) -> list[int]:
+    """Drop visits until the route is feasible (removals can break non-metric distances)."""
+    nodes = list(nodes)
+    while nodes:
+        tl = timeline(res, nodes)
+        if tl.feasible:
+            return nodes
+        # drop the first visit whose window is violated, else the last one
+        bad = [i for i, j in enumerate(nodes) if tl.start_s[i] > res.close_s[j] + TOLERANCE]
+        nodes.pop(bad[0] if bad else len(nodes) - 1)
+    return nodes
+
+
+def insert_all(res: Residual, route: Route, rng: np.random.Generator | None,
+                noise: float, deadline: float, power: float = 2.0) -> Route:
+    """Insert by best ratio ``gain**power / shift`` until nothing fits or adds value."""
+    m = res.m
+    refused: set[int] = set()
+    while time.monotonic() < deadline:
+        members = route.tracker.members
+        if len(members) == m:
+            break
+        mask = np.ones(m, dtype=bool)
+        mask[list(members)] = False
+        js = np.flatnonzero(mask)
+        gains = route.tracker.gains(js)
+        pos = gains > 1e-12
+        if not pos.any():
+            break
+        js, gains = js[pos], gains[pos]
+        if refused:
+            keep = ~np.isin(js, list(refused))
+            js, gains = js[keep], gains[keep]
+        ok, shift = insertions(res, route.tl, js)
+        if not ok.any():
+            break
+        ratio = np.where(ok, (gains[None, :] ** power) / (np.maximum(shift, 0.0) + 1e-3),
+                         -np.inf)
+        if rng is not None and noise > 0:
+            ratio = np.where(ok, ratio * (1.0 + noise * rng.random(ratio.shape)), -np.inf)
+        p, c = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
+        j = int(js[c])
+        new_nodes = route.nodes[:p] + [j] + route.nodes[p:]
+        tl = timeline(res, new_nodes)
+        if not tl.feasible:  # a return leg waiting for its division: the insertion test
+            refused.add(j)  # leaves that to the full time line; try the next best
+            continue
+        route.nodes, route.tl = new_nodes, tl
+        route.tracker.add(j)
+    return route
+
+
+def replace_visit(res: Residual, route: Route, deadline: float, scan: int = 0) -> bool:
+    """Try dropping one visit so that a more valuable unvisited node fits; first improvement."""
+    m = res.m
+    members = route.tracker.members
+    if not route.nodes or len(members) == m:
+        return False
+    mask = np.ones(m, dtype=bool)
+    mask[list(members)] = False
+    js = np.flatnonzero(mask)
+    losses = route.tracker.losses(route.nodes)
+    if isinstance(route.tracker, AdditiveTracker) and swap_in_place(res, route, js, losses):
+        return True
+    order = np.argsort(losses, kind="stable")
+    if scan > 0:
+        order = order[:scan]
+    for i in order:
+        if time.monotonic() > deadline:
+            return False
+        out = route.nodes[i]
+        nodes = route.nodes[:i] + route.nodes[i + 1:]
+        tl = timeline(res, nodes)
+        if not tl.feasible:
+            continue
+        tr = route.tracker.copy()
+        tr.remove(out)
+        cand = js
+        gains = tr.gains(cand)
+        better = gains > losses[i] + 1e-9
+        if not better.any():
+            continue
+        cand, gains = cand[better], gains[better]
+        ok, shift = insertions(res, tl, cand)
+        feas = ok.any(axis=0)
+        if not feas.any():
+            continue
+        # the most valuable node that fits, at its cheapest gap
+        c = int(np.argmax(np.where(feas, gains, -np.inf)))
+        p = int(np.argmin(np.where(ok[:, c], shift[:, c], np.inf)))
+        j = int(cand[c])
+        new_nodes = nodes[:p] + [j] + nodes[p:]
+        new_tl = timeline(res, new_nodes)
+        if not new_tl.feasible:
+            continue
+        tr.add(j)
+        route.nodes, route.tl, route.tracker = new_nodes, new_tl, tr
+        return True
+    return False
+
+
+def swap_in_place(res: Residual, route: Route, js: np.ndarray, losses: np.ndarray) -> bool:
+    """Best exchange of a visit for a more valuable unvisited node at the same place.
+
+    All (visit, node) pairs at once from the forward slack; additive values only (the gain of
+    the new node does not depend on the visit it replaces).
+    """
+    r = len(route.nodes)
+    gain = route.tracker.gains(js)[None, :] - losses[:, None]
+    if not (gain > 1e-9).any():
+        return False
+    before = np.arange(r)
+    ok, _, _ = fits(res, route.tl, before, before + 1, js)
+    ok &= gain > 1e-9
+    if not ok.any():
+        return False
+    score = np.where(ok, gain, -np.inf)
+    # try the best few: distance caps are checked on the full time line only
+    for flat in np.argsort(-score, axis=None, kind="stable")[:4]:
+        i, c = np.unravel_index(int(flat), score.shape)
+        if not np.isfinite(score[i, c]):
+            break
+        new_nodes = list(route.nodes)
+        out, new_nodes[i] = new_nodes[i], int(js[c])
+        new_tl = timeline(res, new_nodes)
+        if new_tl.feasible:
+            route.tracker.remove(out)
+            route.tracker.add(int(js[c]))
+            route.nodes, route.tl = new_nodes, new_tl
+            return True
+    return False
+
+
+def insert_eject(res: Residual, route: Route, top: int, deadline: float) -> bool:
+    """Force one of the ``top`` most valuable unvisited nodes in; eject cheap visits to fit.
+
+    For each such node, at its window-feasible gap with the least shift, the visits after it
+    are ejected lowest loss first until the route is feasible again; the move is taken if the
+    value rises. First improvement.
+    """
+    m = res.m
+    members = route.tracker.members
+    if len(members) == m:
+        return False
+    mask = np.ones(m, dtype=bool)
+    mask[list(members)] = False
+    js = np.flatnonzero(mask)
+    gains = route.tracker.gains(js)
+    order = np.argsort(-gains, kind="stable")[:top]
+    tl = route.tl
+    for c in order:
+        if gains[c] <= 1e-9 or time.monotonic() > deadline:
+            return False
+        j = int(js[c])
+        gaps = np.arange(len(route.nodes) + 1)
+        _, st, arrive_next = fits(res, tl, gaps, gaps, np.array([j]))
+        ok = st[:, 0] <= res.close_s[j] + TOLERANCE  # its own window; the rest may be ejected
+        if not ok.any():
+            continue
+        shift = arrive_next[:, 0] - tl.arrive_s
+        p = int(np.argmin(np.where(ok, shift, np.inf)))
+        nodes = route.nodes[:p] + [j] + route.nodes[p:]
+        tr = route.tracker.copy()
+        tr.add(j)
+        base = route.value
+        while True:
+            new_tl = timeline(res, nodes)
+            if new_tl.feasible:
+                break
+            after = nodes[p + 1:]
+            if not after or tr.total <= base + 1e-9:
+                break
+            loss = tr.losses(after)
+            out = after[int(np.argmin(loss))]
+            nodes.remove(out)
+            tr.remove(out)
+        if new_tl.feasible and tr.total > base + 1e-9:
+            route.nodes, route.tl, route.tracker = nodes, new_tl, tr
+            return True
+    return False
+
+
+def compact_route(res: Residual, route: Route, deadline: float) -> bool:
+    """Relocate visits (same set) while that ends the route earlier; True if it moved any.
+
+    An earlier end and more slack make room for insertions the time windows blocked.
+    """
+    moved = False
+    improved = True
+    while improved and time.monotonic() < deadline:
+        improved = False
+        end = route.tl.end_s
+        for i in range(len(route.nodes)):
+            j = route.nodes[i]
+            rest = route.nodes[:i] + route.nodes[i + 1:]
+            tl = timeline(res, rest)
+            if not tl.feasible:
+                continue
+            ok, shift = insertions(res, tl, np.array([j]))
+            ok[min(i, len(rest)), 0] = False  # its own place: no move
+            if not ok.any():
+                continue
+            p = int(np.argmin(np.where(ok[:, 0], shift[:, 0], np.inf)))
+            nodes = rest[:p] + [j] + rest[p:]
+            new_tl = timeline(res, nodes)
+            if new_tl.feasible and new_tl.end_s < end - 1e-6:
+                route.nodes, route.tl = nodes, new_tl
+                moved = improved = True
+                break
+    return moved
+
+
+def local_search(res: Residual, route: Route, rng: np.random.Generator | None, noise: float,
+                 deadline: float, compact: bool = True, power: float = 2.0, replace: bool = True,
+                  eject: int = 0, replace_scan: int = 0) -> Route:
+    route = insert_all(res, route, rng, noise, deadline, power)
+    while time.monotonic() < deadline:
+        if replace and replace_visit(res, route, deadline, replace_scan):
+            route = insert_all(res, route, None, 0.0, deadline)
+            continue
+        if eject and insert_eject(res, route, eject, deadline):
+            route = insert_all(res, route, None, 0.0, deadline)
+            continue
+        before = len(route.nodes)
+        if compact and compact_route(res, route, deadline):
+            route = insert_all(res, route, None, 0.0, deadline)
+            if len(route.nodes) > before:
+                continue
+        break
+    return route
+
+
+def shake(res: Residual, valuer: Valuer, route: Route, s: int, r: int) -> Route:
+    """Remove ``s`` consecutive visits starting at position ``r`` (cyclically)."""
+    n = len(route.nodes)
+    if n == 0:
+        return route
+    drop = {(r + i) % n for i in range(min(s, n))}
+    kept = [j for i, j in enumerate(route.nodes) if i not in drop]
+    kept = repair(res, kept)
+    new = make_route(res, valuer, kept)
+    assert new is not None  # repair returns a feasible route
+    return new
+
+
+def shake_scattered(res: Residual, valuer: Valuer, route: Route, s: int,
+                     rng: np.random.Generator) -> Route:
+    """Remove ``s`` visits at random positions."""
+    n = len(route.nodes)
+    drop = set(rng.choice(n, size=min(s, n), replace=False).tolist())
+    kept = repair(res, [j for i, j in enumerate(route.nodes) if i not in drop])
+    new = make_route(res, valuer, kept)
+    assert new is not None
+    return new
+
+
+def seed_route(res: Residual, route: Route, rng: np.random.Generator, k: int) -> Route:
+    """Put up to ``k`` random nodes (drawn by value) into an empty route, where they fit.
+
+    A fresh start built by the ratio alone tends to rebuild the same route; forcing a random
+    first visit or two sends the construction to other parts of the map.
+    """
+    m = res.m
+    for _ in range(k):
+        members = route.tracker.members
+        js = np.array([j for j in range(m) if j not in members], dtype=np.int64)
+        if js.size == 0:
+            break
+        gains = np.maximum(route.tracker.gains(js), 0.0)
+        if gains.sum() <= 0:
+            break
+        j = int(rng.choice(js, p=gains / gains.sum()))
+        ok, shift = insertions(res, route.tl, np.array([j]))
+        if not ok.any():
+            continue
+        p = int(np.argmin(np.where(ok[:, 0], shift[:, 0], np.inf)))
+        nodes = route.nodes[:p] + [j] + route.nodes[p:]
+        tl = timeline(res, nodes)
+        if tl.feasible:
+            route.nodes, route.tl = nodes, tl
+            route.tracker.add(j)
+    return route
+
+
+def ils(res: Residual, valuer: Valuer, start: Route, params: RoutingParams,
+         rng: np.random.Generator, deadline: float,
+         report: Callable[[float, int], None], bound: float = math.inf) -> tuple[Route, int]:
+    best = start.copy()
+    cur = start
+    s, r, since_best, it = 1, 0, 0, 0
+    while time.monotonic() < deadline and best.value < bound - 1e-9:
+        if params.ils_iterations and it >= params.ils_iterations:
+            break
+        it += 1
+        before = cur
+        if params.scatter > 0 and rng.random() < params.scatter and cur.nodes:
+            cur = shake_scattered(res, valuer, cur, s, rng)
+        else:
+            cur = shake(res, valuer, cur, s, r)
+        # a fresh noise level each iteration: sometimes greedy, sometimes far from it
+        # the ratio gain**power / shift: power 1 favours short detours, 3 high prizes
+        power = float(rng.choice(params.powers))
+        cur = local_search(res, cur, rng, params.noise * float(rng.random()), deadline,
+                            params.compact, power, params.replace, params.eject,
+                            params.replace_scan)
+        if cur.value > best.value + 1e-9:
+            best = cur.copy()
+            s, since_best = 1, 0
+            report(best.value, it)
+            if best.value >= bound - 1e-9:
+                break  # every candidate's value is collected: nothing left to find
+        else:
+            s += 1
+            since_best += 1
+            if cur.value < before.value - params.accept_drop * max(best.value, 1e-9):
+                cur = before  # too much worse: perturb the previous route again instead
+        n = max(len(cur.nodes), 1)
+        r = (r + s) % n
+        if s > max(n // 2, 1):
+            s = 1
+        if since_best and since_best % params.ils_restart_after == 0:
+            # alternate: intensify around the best, or rebuild from nothing so the search can
+            # move to another region (segment removals rarely cross between clusters)
+            if (since_best // params.ils_restart_after) % 2 == 1:
+                cur = best.copy()
+            else:
+                cur = shake(res, valuer, cur, len(cur.nodes), 0)
+                cur = seed_route(res, cur, rng, params.seed_nodes)
+            s, r = 1, int(rng.integers(0, max(len(cur.nodes), 1)))
+    return best, it
+

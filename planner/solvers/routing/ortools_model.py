@@ -1,0 +1,165 @@
+"""The OR-Tools routing model of one re-priced round (``ortools.constraint_solver``).
+
+One vehicle from an extra start node (the rover's site at ``state.t_s``) to an end node (the
+depot for OPTW, a dummy with zero arcs for OPTWIND's open end). A time dimension carries the
+windows with service times in the transit matrix (waiting is slack); the departure rule of
+:mod:`planner.feasibility.rules` (a leg that drives leaves once its destination's division has
+begun) is one element constraint per node on its slack: ``start + service + slack >=
+begin(next)``. A distance dimension carries the total budget; one dimension per division with a
+finite cap charges the legs that lead into that division's nodes. Every node is optional
+through a disjunction whose penalty is its marginal value given the current route (a route
+node: the value lost without it; another node: the value it would add); the round is
+warm-started from a route (``ReadAssignmentFromRoutes`` + ``SolveFromAssignmentWithParameters``)
+under guided local search. Arc costs are distance ticks, scaled far below one unit of value,
+as a tie-break. Times and distances become integers through :mod:`planner.scaling`, rounded so
+that a tick-feasible route is feasible in real arithmetic.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from planner.feasibility import TOLERANCE, Residual
+from planner.scaling import UNBOUNDED_TICKS, TickScale
+
+
+def ortools_round(res: Residual, prizes: np.ndarray, warm: list[int], scale: TickScale,
+                   time_limit_s: float, solution_limit: int,
+                   max_division_dims: int = 24) -> list[int] | None:
+    """One OR-Tools solve with node prizes ``prizes`` (value units), warm-started."""
+    from ortools.constraint_solver import pywrapcp, routing_enums_pb2
+
+    m = res.m
+    l_ = res.inst.n_sites
+    # node 0 = start, 1..m = candidates, m + 1 = end
+    sites = np.concatenate([[res.start_site], res.site, [res.end_site]])
+    service = np.concatenate([[0.0], res.service_s, [0.0]])
+    travel_t = scale.time_ticks(res.travel_s[np.ix_(sites, sites)], "up")
+    service_t = scale.time_ticks(service, "up")
+    time_mat = travel_t + service_t[:, None]
+    dist_t = scale.distance_ticks(res.dist_m[np.ix_(sites, sites)], "up")
+    for mat in (time_mat, dist_t):
+        mat[:, 0] = 0  # nothing returns to the start
+        mat[m + 1, :] = 0
+        if res.end_site == l_:
+            mat[:, m + 1] = 0  # open end: the dummy end costs nothing
+    finite_travel = res.travel_s[np.isfinite(res.travel_s)]
+    latest_s = (max(float(res.close_s.max(initial=res.t0_s)), res.t0_s)
+                + float(res.service_s.max(initial=0.0)) + float(finite_travel.max(initial=0.0)))
+    if math.isfinite(res.end_by_s):
+        latest_s = max(latest_s, res.end_by_s)
+    horizon = int(min(UNBOUNDED_TICKS, int(scale.time_ticks(latest_s, "up"))))
+    time_mat = np.minimum(time_mat, horizon + 1)
+    dist_t = np.minimum(dist_t, UNBOUNDED_TICKS)
+
+    manager = pywrapcp.RoutingIndexManager(m + 2, 1, [0], [m + 1])
+    routing = pywrapcp.RoutingModel(manager)
+    # matrices are indexed by NodeIndex; RegisterTransitMatrix maps indices itself
+    t_idx = routing.RegisterTransitMatrix(time_mat.tolist())
+    d_idx = routing.RegisterTransitMatrix(dist_t.tolist())
+    routing.AddDimension(t_idx, horizon, horizon, False, "time")
+    time_dim = routing.GetDimensionOrDie("time")
+    open_t = scale.time_ticks(res.open_s, "up")
+    close_t = scale.time_ticks(res.close_s, "down")
+    too_narrow = []  # windows narrower than a tick once rounded inwards: never visited here
+    for j in range(m):
+        idx = manager.NodeToIndex(j + 1)
+        lo, hi = int(min(int(open_t[j]), horizon)), int(min(int(close_t[j]), horizon))
+        if lo > hi:
+            too_narrow.append(idx)
+            continue
+        time_dim.CumulVar(idx).SetRange(lo, hi)
+    t0 = int(scale.time_ticks(res.t0_s, "up"))
+    _departure_rule(routing, manager, time_dim, res, scale, service_t, horizon)
+    time_dim.CumulVar(routing.Start(0)).SetRange(t0, t0)
+    if math.isfinite(res.end_by_s):
+        time_dim.CumulVar(routing.End(0)).SetMax(int(scale.time_ticks(res.end_by_s, "down")))
+    if math.isfinite(res.total_left_m):
+        cap = int(max(int(scale.distance_ticks(res.total_left_m, "down")), 0))
+        routing.AddDimension(d_idx, 0, cap, True, "distance")
+    if res.has_div_caps:
+        # legs into a division's nodes are charged to it; the return leg's division depends on
+        # its arrival time, which no arc can express: _timeline checks that one afterwards.
+        # Each dimension holds a full matrix, so past max_division_dims divisions the rest are
+        # left to the repair after the solve (memory, not correctness)
+        capped = [int(k) for k in np.flatnonzero(np.isfinite(res.div_cap_m))
+                  if np.any(res.div == k)]
+        # and about 4 million matrix entries in all is where building them starts to cost
+        # more than the solve
+        n_dims = min(max_division_dims, 4_000_000 // (m + 2) ** 2)
+        for k in capped[:n_dims]:
+            charge = np.zeros_like(dist_t)
+            cols = np.concatenate([[False], res.div == k, [False]])
+            charge[:, cols] = dist_t[:, cols]
+            cap = int(max(int(scale.distance_ticks(res.div_cap_m[k], "down")), 0))
+            c_idx = routing.RegisterTransitMatrix(charge.tolist())
+            routing.AddDimension(c_idx, 0, cap, True, f"distance_div{k}")
+    routing.SetArcCostEvaluatorOfAllVehicles(d_idx)
+    # one unit of value must outweigh any route's distance ticks
+    max_route_ticks = float(dist_t[dist_t < UNBOUNDED_TICKS].max(initial=0)) * (m + 1) + 1.0
+    pos = prizes[prizes > 1e-12]
+    unit = float(pos.min()) if pos.size else 1.0
+    factor = max_route_ticks / unit + 1.0
+    if factor * float(prizes.max(initial=0.0)) > 2**55:  # keep int64 sums safe
+        factor = 2**55 / max(float(prizes.max(initial=1.0)), 1.0)
+    for j in range(m):
+        pen = int(round(prizes[j] * factor))
+        routing.AddDisjunction([manager.NodeToIndex(j + 1)], max(pen, 0))
+    for idx in too_narrow:
+        routing.ActiveVar(idx).SetValue(0)
+    params = pywrapcp.DefaultRoutingSearchParameters()
+    params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
+    params.local_search_metaheuristic = (
+        routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH)
+    params.time_limit.FromMilliseconds(max(int(time_limit_s * 1000), 1))
+    if solution_limit > 0:
+        params.solution_limit = solution_limit
+    routing.CloseModelWithParameters(params)
+    sol = None
+    if warm:
+        init = routing.ReadAssignmentFromRoutes([[manager.NodeToIndex(j + 1) for j in warm]],
+                                                True)
+        if init is not None:
+            sol = routing.SolveFromAssignmentWithParameters(init, params)
+    if sol is None:
+        sol = routing.SolveWithParameters(params)
+    if sol is None:
+        return None
+    out = []
+    idx = sol.Value(routing.NextVar(routing.Start(0)))
+    while not routing.IsEnd(idx):
+        out.append(manager.IndexToNode(idx) - 1)
+        idx = sol.Value(routing.NextVar(idx))
+    return out
+
+
+def _departure_rule(routing, manager, time_dim, res: Residual, scale: TickScale,
+                    service_t: np.ndarray, horizon: int) -> None:
+    """``start + service + slack >= begin(next)`` for every node whose next leg may drive into
+    a division that has not begun by the time the node's imaging can end (ticks, rounded up).
+
+    The slack of a node is its wait before its next leg leaves, so the left side is that leg's
+    departure; ``begin(next)`` is an element of the next node's division start, zero for a
+    zero-length leg (it drives nothing, so waits for nothing) and for the end node.
+    """
+    m = res.m
+    solver = routing.solver()
+    sites = np.concatenate([[res.start_site], res.site, [res.end_site]])
+    begin_t = np.minimum(scale.time_ticks(np.concatenate([[0.0], res.begin_s, [0.0]]), "up"),
+                         horizon)
+    ready_t = np.concatenate([[int(scale.time_ticks(res.t0_s, "up"))],
+                              scale.time_ticks(res.open_s, "up") + service_t[1:m + 1], [0]])
+    drives = res.dist_m[np.ix_(sites, sites)] > TOLERANCE
+    size = routing.Size() + routing.vehicles()
+    node_of = [manager.IndexToNode(i) for i in range(size)]
+    for node in range(m + 1):  # the start and each candidate (the end has no next)
+        bound = np.where(drives[node], begin_t, 0)
+        bound[0] = 0
+        if not (bound > ready_t[node]).any():
+            continue  # every next leg leaves after its division began anyway
+        idx = manager.NodeToIndex(node) if node else routing.Start(0)
+        table = [int(bound[node_of[i]]) for i in range(size)]
+        leaves = time_dim.CumulVar(idx) + int(service_t[node]) + time_dim.SlackVar(idx)
+        solver.Add(leaves >= solver.Element(table, routing.NextVar(idx)))

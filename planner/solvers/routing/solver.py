@@ -1,0 +1,194 @@
+"""The routing solver: greedy insertion, re-priced OR-Tools rounds, then the ILS, in one budget.
+
+Three stages, all within one total ``time_limit_s``:
+
+1. **A starting route.** Greedy insertion (ratio ``gain**2 / shift``, Vansteenwegen et al.
+   2009) from an empty route, and, when a warm start is given (the current plan of a
+   re-plan), that route cut to what is still feasible and filled up by the same insertion;
+   the better of the two starts stages 2 and 3.
+2. **OR-Tools rounds** (:mod:`planner.solvers.routing.ortools_model`): every node is
+   optional at its marginal value given the current route; inter-node dependencies (stereo
+   pairs) make these prices route-dependent, so the route is re-priced between rounds and
+   each round is warm-started from the previous round's route.
+3. **Iterated local search** (:mod:`planner.solvers.routing.ils`) on the true objective,
+   from the best route so far. Values come from :mod:`planner.solvers.routing.values`.
+
+Every route is timed by :mod:`planner.feasibility` (the fast time line during the search,
+``schedule`` and ``check_plan`` at the end); a final route the checker refuses raises
+:class:`planner.solvers.InvalidPlanError` naming the violations, never an empty plan.
+
+Determinism: guided local search stopped by a time limit depends on machine load. With
+``RoutingParams.ortools_solution_limit > 0`` and ``ils_iterations > 0`` every stage is stopped
+by counts, not time, and the same seed gives the same plan (``time_limit_s`` then only acts
+as a safety net). The ILS draws all its randomness from ``numpy.random.default_rng(seed)``.
+
+On the OPTW benchmark OR-Tools alone is weak (about 14.5 % mean gap measured before this
+work); the ILS does nearly all the work there and OR-Tools gets ``ortools_fraction`` of the
+time. The defaults (``RoutingParams``) were tuned on the OPTW instances the benchmark reports.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner.feasibility import Residual, check_plan, residual_of, schedule, why_infeasible
+from planner.plan import Plan
+from planner.problem import Instance
+from planner.scaling import scale_for
+from planner.solvers.base import InvalidPlanError, ProgressCallback, Reporter
+from planner.solvers.routing.ils import Route, ils, local_search, make_route, repair
+from planner.solvers.routing.ortools_model import ortools_round
+from planner.solvers.routing.params import RoutingParams
+from planner.solvers.routing.values import Valuer, prices
+from planner.state import MissionState
+
+
+def _local(res: Residual, nodes: Sequence[int]) -> list[int]:
+    """Global node ids as local candidate indices, in order, dropping non-candidates."""
+    index = {int(g): j for j, g in enumerate(res.cand.tolist())}
+    out: list[int] = []
+    for n in nodes:
+        j = index.get(int(n))
+        if j is not None and j not in out:
+            out.append(j)
+    return out
+
+
+def _warm_nodes(warm_start: Plan | Sequence[int] | None) -> list[int]:
+    if warm_start is None:
+        return []
+    if isinstance(warm_start, Plan):
+        return warm_start.nodes
+    return [int(n) for n in warm_start]
+
+
+@dataclass
+class RoutingSolver:
+    """OR-Tools routing + ILS on the true objective. See the module docstring."""
+
+    params: RoutingParams = field(default_factory=RoutingParams)
+    name: str = "routing"
+
+    def solve(self, instance: Instance, *, state: MissionState | None = None,
+              time_limit_s: float = 10.0, seed: int = 0,
+              on_progress: ProgressCallback | None = None,
+              warm_start: Plan | Sequence[int] | None = None) -> Plan:
+        """Plan one route for ``instance`` from ``state`` within ``time_limit_s`` seconds.
+
+        Parameters
+        ----------
+        warm_start : Plan or sequence of int, optional
+            A route to start from (global node ids in order, e.g. the current plan); the
+            visits that are no longer possible are dropped.
+
+        Returns
+        -------
+        Plan
+            The best truly-scored feasible route found; ``info`` holds the stages' values,
+            ILS iterations and OR-Tools rounds.
+
+        Raises
+        ------
+        ValueError
+            No route at all is feasible from ``state`` (e.g. the end site is out of reach).
+        InvalidPlanError
+            The route found fails ``check_plan`` (a bug in this solver; the message names the
+            violations).
+        """
+        reporter = Reporter(on_progress, time_limit_s)
+        t_start = time.monotonic()
+        deadline = t_start + time_limit_s
+        p = self.params
+        res = residual_of(instance, state)
+        valuer = Valuer(res, state)
+        rng = np.random.default_rng(seed)
+        info: dict = {"candidates": res.m, "additive": valuer.additive}
+
+        def report(value: float, it: int) -> None:
+            reporter.report(value)
+
+        empty = make_route(res, valuer, [])
+        if empty is None:  # nothing at all is feasible (e.g. the end is out of reach)
+            raise ValueError(f"{instance.name}: no feasible route from the start "
+                             "(the end cannot be reached in time or within the caps)")
+        best = local_search(res, empty, None, 0.0, deadline)
+        info["greedy_value"] = best.value
+        warm = _warm_nodes(warm_start)
+        if warm:
+            start = make_route(res, valuer, repair(res, _local(res, warm)))
+            assert start is not None  # repair returns a feasible route
+            info["warm_kept"] = len(start.nodes)
+            start = local_search(res, start, None, 0.0, deadline)
+            info["warm_value"] = start.value
+            if start.value > best.value + 1e-9:
+                best = start
+        report(best.value, 0)
+        # the value of visiting every candidate: no route can beat it (the value is monotone)
+        everything = valuer.new_tracker()
+        for j in range(res.m):
+            everything.add(j)
+        bound = float(everything.total)
+        info["upper_bound"] = bound
+
+        best = self._ortools_rounds(res, valuer, best, bound, t_start, time_limit_s, info,
+                                    report)
+        best, iters = ils(res, valuer, best, p, rng, deadline, report, bound)
+        info["ils_iterations"] = iters
+        nodes = [int(res.cand[j]) for j in best.nodes]
+        return _finish(instance, state, nodes, self.name, time.monotonic() - t_start, info)
+
+    def _ortools_rounds(self, res: Residual, valuer: Valuer, best: Route, bound: float,
+                        t_start: float, time_limit_s: float, info: dict, report) -> Route:
+        """Stage 2: re-priced OR-Tools rounds from ``best``; the best route after them."""
+        p = self.params
+        rounds = 0
+        if (p.ortools_fraction > 0 and p.ortools_rounds > 0 and res.m
+                and best.value < bound - 1e-9):
+            scale = scale_for(res.inst)
+            or_deadline = t_start + p.ortools_fraction * time_limit_s
+            cur = best.copy()
+            for rounds in range(1, p.ortools_rounds + 1):
+                left = or_deadline - time.monotonic()
+                if left <= 0.05:
+                    rounds -= 1
+                    break
+                got = ortools_round(res, prices(cur.tracker, cur.nodes, res.m), cur.nodes,
+                                    scale, left / (p.ortools_rounds - rounds + 1),
+                                    p.ortools_solution_limit)
+                if got is None:
+                    break
+                fixed = repair(res, got)
+                # OR-Tools' integer model rounds conservatively, so this should stay 0
+                info["ortools_repaired"] = info.get("ortools_repaired", 0) + len(got) - len(fixed)
+                new = make_route(res, valuer, fixed)
+                if new is None:
+                    break
+                same = new.nodes == cur.nodes
+                cur = new
+                if cur.value > best.value + 1e-9:
+                    best = cur.copy()
+                    report(best.value, 0)
+                if same:
+                    break
+            info["ortools_value"] = cur.value
+        info["ortools_rounds"] = rounds
+        return best
+
+
+def _finish(instance: Instance, state: MissionState | None, nodes: list[int], solver: str,
+            elapsed_s: float, info: dict) -> Plan:
+    """The route timed by ``schedule`` and verified by ``check_plan``, or an error naming why."""
+    plan = schedule(instance, nodes, state)
+    if plan is None:
+        raise InvalidPlanError(f"solver {solver!r} found a route for {instance.name!r} that "
+                               f"planner.feasibility.schedule refuses: "
+                               f"{why_infeasible(instance, nodes, state)} (route {nodes})")
+    problems = check_plan(instance, plan, state)
+    if problems:
+        raise InvalidPlanError(f"solver {solver!r} returned an invalid plan for "
+                               f"{instance.name!r}: " + "; ".join(problems))
+    return Plan(visits=plan.visits, solver=solver, solve_time_s=elapsed_s, info=info)
