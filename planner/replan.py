@@ -10,8 +10,9 @@ plan, a command, a new time division), it needs a valid plan *now* and a better 
   and imaging) while the route stays feasible. Marginal values come from
   :class:`planner.scoring.RouteScorer`, so a rejected image's patch regains its value.
 - :func:`reoptimise` (bounded by ``time_limit_s``): run a full solver from the state
-  (``planner.solvers``; ``routing`` by default) and return the best-scoring of its plan and
-  the repaired warm start, so a re-optimisation never does worse than the repair it follows.
+  (``planner.solvers``; ``routing`` by default), warm-started from the repaired plan, and
+  return the best-scoring of its plan and the repaired plan, so a re-optimisation never does
+  worse than the repair it follows.
 
 Both return plans that :func:`planner.feasibility.check_plan` accepts for the given state.
 Nodes a ground operator excluded travel as ``forbidden``: they are added to the state's
@@ -21,11 +22,11 @@ checker all already honour.
 
 from __future__ import annotations
 
-import inspect
 import math
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -34,6 +35,9 @@ from planner.plan import Plan, Visit
 from planner.problem import Instance
 from planner.scoring import score_route, scorer_for
 from planner.state import MissionState
+
+if TYPE_CHECKING:
+    from planner.solvers.params import SolverParams
 
 
 @dataclass(frozen=True)
@@ -233,17 +237,11 @@ def _insert_cheapest(instance: Instance, route: list[int], scorer, state: Missio
     return inserted
 
 
-def _accepts_warm_start(solver) -> bool:
-    try:
-        return "warm_start" in inspect.signature(solver.solve).parameters
-    except (TypeError, ValueError):
-        return False
-
-
 def reoptimise(instance: Instance, state: MissionState, warm_start: Plan | None = None, *,
                time_limit_s: float = 2.0, solver: str = "routing", seed: int = 0,
                forbidden: Iterable[int] = (),
-               on_progress: Callable[..., None] | None = None) -> Plan:
+               on_progress: Callable[..., None] | None = None, warm: bool = True,
+               params: SolverParams | None = None) -> Plan:
     """A fully re-optimised plan from ``state``, never worse than repairing ``warm_start``.
 
     Parameters
@@ -251,8 +249,9 @@ def reoptimise(instance: Instance, state: MissionState, warm_start: Plan | None 
     instance : Instance
     state : MissionState
     warm_start : Plan, optional
-        The current plan. It is repaired first (that is the floor); a solver whose ``solve``
-        takes ``warm_start`` also gets the repaired route.
+        The current plan. It is repaired first (that is the floor), and the solver starts
+        from the repaired route (``routing``: the ILS's starting route and the first OR-Tools
+        round's ``ReadAssignmentFromRoutes``; ``exact``: a CP-SAT hint).
     time_limit_s : float
         Wall-time budget for the whole call, seconds.
     solver : str
@@ -263,6 +262,12 @@ def reoptimise(instance: Instance, state: MissionState, warm_start: Plan | None 
         Nodes no longer allowed.
     on_progress : callable, optional
         Passed to the solver.
+    warm : bool
+        Pass the repaired plan to the solver as its warm start (False: a cold start, for
+        measuring what the warm start buys).
+    params : SolverParams, optional
+        The solver's parameters (its table) and the repair's (``[repair]``; the repair's time
+        budget is capped at a quarter of ``time_limit_s`` and 0.2 s).
 
     Returns
     -------
@@ -277,22 +282,21 @@ def reoptimise(instance: Instance, state: MissionState, warm_start: Plan | None 
 
     t0 = time.perf_counter()
     pstate = planning_state(state, forbidden)
+    repair_params = params.of("repair") if params is not None else RepairParams()
     base = repair(instance, warm_start or Plan(visits=()), pstate,
-                  params=RepairParams(time_budget_s=min(0.2, time_limit_s / 4)))
+                  params=replace(repair_params, time_budget_s=min(
+                      repair_params.time_budget_s, 0.2, time_limit_s / 4)))
     candidates: list[tuple[float, int, Plan]] = [
         (score_route(instance, base.nodes, pstate).total, 1, base)]
     info: dict = {}
     left = time_limit_s - (time.perf_counter() - t0)
     if left > 0.05:
         try:
-            s = get_solver(solver)
+            s = get_solver(solver, params)
             # the solver's own set-up and check run past its limit: keep a margin
-            kw: dict = {"state": pstate, "time_limit_s": max(0.05, 0.85 * (left - 0.05)),
-                        "seed": seed,
-                        "on_progress": on_progress}
-            if _accepts_warm_start(s):
-                kw["warm_start"] = base
-            got = s.solve(instance, **kw)
+            got = s.solve(instance, state=pstate, time_limit_s=max(0.05, 0.85 * (left - 0.05)),
+                          seed=seed, on_progress=on_progress,
+                          warm_start=base if warm else None)
             problems = check_plan(instance, got, pstate)
             if problems:
                 info["solver_error"] = f"{solver} plan invalid: " + "; ".join(problems[:3])

@@ -194,3 +194,29 @@ def test_repair_always_valid_property(seed, n_done, delay_s, keep, cap):
     fixed = repair(inst, plan, state)
     assert check_plan(inst, fixed, state) == []
     assert not set(fixed.nodes) & state.visited_nodes
+
+
+def test_reoptimise_passes_the_repaired_plan_as_warm_start(monkeypatch):
+    """The solver receives the repaired current plan as its warm start (and none when warm
+    is off)."""
+    import planner.solvers as solvers
+
+    seen = []
+
+    class Spy:
+        name = "spy"
+
+        def solve(self, instance, *, state=None, time_limit_s=10.0, seed=0, on_progress=None,
+                  warm_start=None):
+            seen.append(warm_start)
+            return schedule(instance, [], state)
+
+    monkeypatch.setattr(solvers, "get_solver", lambda name: Spy())
+    inst = _inst(2)
+    st0 = _start(inst)
+    plan = repair(inst, Plan(visits=()), st0)
+    got = reoptimise(inst, st0, plan, time_limit_s=1.0, solver="spy")
+    assert seen and seen[0] is not None and seen[0].nodes == plan.nodes
+    assert got.nodes == plan.nodes  # the spy's empty plan loses to the warm start
+    reoptimise(inst, st0, plan, time_limit_s=1.0, solver="spy", warm=False)
+    assert seen[1] is None

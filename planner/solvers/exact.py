@@ -43,6 +43,7 @@ numbers and suggesting the ``routing`` solver) instead of building a model that 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -318,21 +319,34 @@ class ExactSolver:
         self.params = params or ExactParams()
 
     @staticmethod
-    def _warm_start(instance: Instance, state: MissionState | None,
-                    reporter: Reporter) -> list[int]:
-        """The better of the greedy and timewindow routes, within a tenth of the time limit."""
+    def _warm_start(instance: Instance, state: MissionState | None, reporter: Reporter,
+                    given: Sequence[int] = ()) -> list[int]:
+        """The best of the greedy and timewindow routes (within a tenth of the time limit)
+        and of ``given`` cut to its longest feasible in-order part."""
         budget = Reporter(None, max(0.1 * reporter.time_limit_s, 1e-3))
         routes = [greedy_route(instance, state, budget)]
         if not budget.out_of_time:
             routes.append(timewindow_route(instance, state, budget)[0])
+        if given:
+            kept: list[int] = []
+            for n in given:
+                if schedule(instance, [*kept, int(n)], state) is not None:
+                    kept.append(int(n))
+            routes.append(kept)
         return max(routes, key=lambda r: score_route(instance, r, state).total)
 
     def solve(self, instance: Instance, *, state: MissionState | None = None,
               time_limit_s: float = 10.0, seed: int = 0,
-              on_progress: ProgressCallback | None = None) -> Plan:
+              on_progress: ProgressCallback | None = None,
+              warm_start: Plan | Sequence[int] | None = None) -> Plan:
+        """The CP-SAT optimum (or the best found in time); ``warm_start`` (a plan or node ids)
+        joins the greedy and timewindow routes as a candidate hint."""
         reporter = Reporter(on_progress, time_limit_s)
         built = build_model(instance, state, self.params)
-        hint = self._warm_start(instance, state, reporter) if self.params.warm_start else []
+        given = (warm_start.nodes if isinstance(warm_start, Plan)
+                 else list(warm_start or ()))
+        hint = (self._warm_start(instance, state, reporter, given) if self.params.warm_start
+                else [])
         if hint:
             chosen = set(hint)
             index = {int(n): i + 1 for i, n in enumerate(built.nodes)}

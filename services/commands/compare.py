@@ -22,6 +22,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="solvers to run (default: all of planner.solvers.SOLVER_NAMES)")
     p.add_argument("--time-limit", type=float, default=10.0, help="per solver, s (default 10)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--params", type=Path, metavar="FILE.toml", default=None,
+                   help="solver parameters: tables [greedy], [timewindow], [routing], [exact] "
+                        "(see planner/solvers/params.py)")
     p.add_argument("--json", action="store_true", help="print the rows as one JSON object")
     p.add_argument("--cache-dir", type=Path, default=None,
                    help="cache folder (default .skylight-cache in the working directory)")
@@ -29,7 +32,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def compare(instance, solvers: list[str], *, time_limit_s: float, seed: int,
-            say=lambda _m: None) -> list[dict]:
+            say=lambda _m: None, params=None) -> list[dict]:
     """One row per solver. A solver that refuses the instance (e.g. exact: too large) gets a row
     with ``error``; a plan failing the checker is reported as ``check`` problems, never scored."""
     from planner.feasibility import check_plan, route_distance_m
@@ -39,7 +42,7 @@ def compare(instance, solvers: list[str], *, time_limit_s: float, seed: int,
     rows: list[dict[str, Any]] = []
     for name in solvers:
         say(f"{name} ...")
-        solver = get_solver(name)
+        solver = get_solver(name, params)
         t0 = time.perf_counter()
         try:
             plan = solver.solve(instance, time_limit_s=time_limit_s, seed=seed)
@@ -112,10 +115,12 @@ def _jsonable(x: Any) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     from planner.solvers import SOLVER_NAMES, get_solver
+    from services.commands.plan import load_params
     from services.commands.prepare import progress_printer
     from services.errors import UserError
     from services.prepare import prepare
 
+    params = load_params(args.params)
     names = args.solvers or list(SOLVER_NAMES)
     for n in names:
         try:
@@ -128,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
         prep = prepare(path, cache_dir=args.cache_dir, on_stage=progress_printer(quiet=True))
         say(f"{prep.instance.name}:")
         rows = compare(prep.instance, names, time_limit_s=args.time_limit, seed=args.seed,
-                       say=say)
+                       say=say, params=params)
         results.append((prep.instance.name, prep.instance.max_value, rows))
         docs.append({"scenario": prep.instance.name, "instance_hash": prep.instance.input_hash,
                      "max_value": prep.instance.max_value, "time_limit_s": args.time_limit,

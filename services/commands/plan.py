@@ -20,6 +20,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="greedy, timewindow, routing or exact (default routing)")
     p.add_argument("--time-limit", type=float, default=10.0, help="solver time limit, s (default 10)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--params", type=Path, metavar="FILE.toml", default=None,
+                   help="solver parameters: tables [greedy], [timewindow], [routing], [exact] "
+                        "(see planner/solvers/params.py; e.g. the deterministic routing mode)")
     p.add_argument("--out", type=Path, metavar="FILE", help="plan JSON file")
     p.add_argument("--csv", type=Path, metavar="FILE", help="CSV of image commands")
     p.add_argument("--geojson", type=Path, metavar="FILE", help="GeoJSON of rover positions")
@@ -73,14 +76,33 @@ def format_plan_summary(s: dict) -> str:
     ])
 
 
+def load_params(path: Path | None):
+    """The ``--params`` file as :class:`planner.solvers.SolverParams` (None: defaults); a bad
+    file is a :class:`UserError` naming the file and the key."""
+    from planner.solvers import SolverParams
+    from services.errors import UserError
+
+    if path is None:
+        return None
+    try:
+        return SolverParams.from_file(path)
+    except ValueError as exc:
+        raise UserError(f"--params {exc}") from None
+
+
 def run(args: argparse.Namespace) -> int:
     from planner.solvers import get_solver, solve_checked
     from services import plan_io
     from services.commands.prepare import progress_printer
+    from services.errors import UserError
     from services.prepare import prepare
 
+    params = load_params(args.params)
     prep = prepare(args.scenario, cache_dir=args.cache_dir, on_stage=progress_printer(quiet=True))
-    solver = get_solver(args.solver)
+    try:
+        solver = get_solver(args.solver, params)
+    except ValueError as exc:
+        raise UserError(f"--solver: {exc}") from None
     if not args.json:
         print(f"solving with {args.solver} (time limit {args.time_limit:g} s) ...", file=sys.stderr)
     plan, score = solve_checked(solver, prep.instance, time_limit_s=args.time_limit, seed=args.seed)
