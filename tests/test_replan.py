@@ -211,7 +211,7 @@ def test_reoptimise_passes_the_repaired_plan_as_warm_start(monkeypatch):
             seen.append(warm_start)
             return schedule(instance, [], state)
 
-    monkeypatch.setattr(solvers, "get_solver", lambda name: Spy())
+    monkeypatch.setattr(solvers, "get_solver", lambda name, params=None: Spy())
     inst = _inst(2)
     st0 = _start(inst)
     plan = repair(inst, Plan(visits=()), st0)
