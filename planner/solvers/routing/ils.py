@@ -33,6 +33,8 @@ from planner.solvers.routing.values import AdditiveTracker, Tracker, Valuer
 
 @dataclass
 class Route:
+    """A feasible route of local candidates, its time line and its value tracker."""
+
     nodes: list[int]
     tl: Timeline
     tracker: Tracker
@@ -46,6 +48,7 @@ class Route:
 
 
 def make_route(res: Residual, valuer: Valuer, nodes: list[int]) -> Route | None:
+    """``nodes`` as a :class:`Route`, or ``None`` if its time line is infeasible."""
     tl = timeline(res, nodes)
     if not tl.feasible:
         return None
@@ -69,7 +72,7 @@ def repair(res: Residual, nodes: list[int]) -> list[int]:
 
 
 def insert_all(res: Residual, route: Route, rng: np.random.Generator | None,
-                noise: float, deadline: float, power: float = 2.0) -> Route:
+               noise: float, deadline: float, power: float = 2.0) -> Route:
     """Insert by best ratio ``gain**power / shift`` until nothing fits or adds value."""
     m = res.m
     refused: set[int] = set()
@@ -269,7 +272,8 @@ def compact_route(res: Residual, route: Route, deadline: float) -> bool:
 
 def local_search(res: Residual, route: Route, rng: np.random.Generator | None, noise: float,
                  deadline: float, compact: bool = True, power: float = 2.0, replace: bool = True,
-                  eject: int = 0, replace_scan: int = 0) -> Route:
+                 eject: int = 0, replace_scan: int = 0) -> Route:
+    """Insert, then replace / eject / compact (each followed by insertion) until none helps."""
     route = insert_all(res, route, rng, noise, deadline, power)
     while time.monotonic() < deadline:
         if replace and replace_visit(res, route, deadline, replace_scan):
@@ -301,7 +305,7 @@ def shake(res: Residual, valuer: Valuer, route: Route, s: int, r: int) -> Route:
 
 
 def shake_scattered(res: Residual, valuer: Valuer, route: Route, s: int,
-                     rng: np.random.Generator) -> Route:
+                    rng: np.random.Generator) -> Route:
     """Remove ``s`` visits at random positions."""
     n = len(route.nodes)
     drop = set(rng.choice(n, size=min(s, n), replace=False).tolist())
@@ -340,8 +344,11 @@ def seed_route(res: Residual, route: Route, rng: np.random.Generator, k: int) ->
 
 
 def ils(res: Residual, valuer: Valuer, start: Route, params: RoutingParams,
-         rng: np.random.Generator, deadline: float,
-         report: Callable[[float, int], None], bound: float = math.inf) -> tuple[Route, int]:
+        rng: np.random.Generator, deadline: float,
+        report: Callable[[float, int], None], bound: float = math.inf) -> tuple[Route, int]:
+    """The ILS from ``start`` until ``deadline``, ``params.ils_iterations`` or ``bound``;
+    returns the best route and the iterations run (``report(value, iteration)`` on each new
+    best)."""
     best = start.copy()
     cur = start
     s, r, since_best, it = 1, 0, 0, 0
