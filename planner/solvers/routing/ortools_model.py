@@ -161,5 +161,9 @@ def _departure_rule(routing, manager, time_dim, res: Residual, scale: TickScale,
             continue  # every next leg leaves after its division began anyway
         idx = manager.NodeToIndex(node) if node else routing.Start(0)
         table = [int(bound[node_of[i]]) for i in range(size)]
-        leaves = time_dim.CumulVar(idx) + int(service_t[node]) + time_dim.SlackVar(idx)
-        solver.Add(leaves >= solver.Element(table, routing.NextVar(idx)))
+        # an interval-domain target: Element(...).Var() enumerates the table's values into
+        # the variable's domain, which costs milliseconds a node in a full model
+        begins = solver.IntVar(0, int(max(table)), f"begin_after_{node}")
+        solver.Add(solver.ElementEquality(table, routing.NextVar(idx), begins))
+        solver.Add(time_dim.CumulVar(idx) + time_dim.SlackVar(idx) + int(service_t[node])
+                   >= begins)
