@@ -179,11 +179,14 @@ def timeline(res: Residual, route: list[int]) -> Timeline:
     feasible = True
     per_div: dict[int, float] = {}
     total = 0.0
+    tol = TOLERANCE
+    caps = res.has_div_caps
     for i, j in enumerate(route):
         ready[i] = t
         sj = site_l[j]
         d = dist[prev[i]][sj]
-        a = departure_s(t, d, begin_l[j]) + travel[prev[i]][sj]
+        b = begin_l[j]  # the departure rule (rules.departure_s), inlined: this loop is hot
+        a = (b if d > tol and t < b else t) + travel[prev[i]][sj]
         arrive[i] = a
         o = open_l[j]
         if a < o:
@@ -192,14 +195,21 @@ def timeline(res: Residual, route: list[int]) -> Timeline:
             feasible = False
         start[i] = a
         total += d
-        dj = div_l[j]
-        per_div[dj] = per_div.get(dj, 0.0) + d
+        if caps:
+            dj = div_l[j]
+            per_div[dj] = per_div.get(dj, 0.0) + d
         t = a + svc_l[j]
     ready[r] = t
     end = res.end_site
     d_end = dist[prev[r]][end]
     next_div = [div_l[j] for j in route] + [-1]
-    if res.has_end:
+    if res.has_end and res.inst.n_divisions == 1:  # OPTW: one division, nothing to wait for
+        a_end = t + travel[prev[r]][end]
+        next_div[r] = 0
+        per_div[0] = per_div.get(0, 0.0) + d_end
+        if a_end > res.end_by_s + TOLERANCE:
+            feasible = False
+    elif res.has_end:
         leave, a_end, end_div = return_leg(res.inst, t, d_end)
         if d_end > TOLERANCE and leave < division_start_s(res.inst, end_div) - TOLERANCE:
             feasible = False
@@ -211,7 +221,7 @@ def timeline(res: Residual, route: list[int]) -> Timeline:
         a_end = t  # the dummy end: zero distance
     arrive[r] = a_end
     total += d_end
-    if not within(total, res.total_left_m):
+    if total > res.total_left_m + TOLERANCE:  # rules.within, inlined
         feasible = False
     div_used = np.zeros(res.inst.n_divisions)
     if res.has_div_caps:
@@ -225,15 +235,16 @@ def timeline(res: Residual, route: list[int]) -> Timeline:
     latest[r] = ls
     for i in range(r - 1, -1, -1):
         j = route[i]
-        ls = min(close_l[j], ls - travel[site_l[j]][prev[i + 2] if i + 1 < r else end]
-                 - svc_l[j])
+        ls -= travel[prev[i + 1]][prev[i + 2] if i + 1 < r else end] + svc_l[j]
+        c = close_l[j]
+        if c < ls:
+            ls = c
         latest[i] = ls
     prev_a = np.array(prev, dtype=np.int64)
     next_a = np.empty(r + 1, dtype=np.int64)
     next_a[:r] = prev_a[1:]
     next_a[r] = end
-    next_begin = np.zeros(r + 1)
-    next_begin[:r] = [begin_l[j] for j in route]
+    next_begin = np.array([begin_l[j] for j in route] + [0.0])
     return Timeline(route=list(route), prev_site=prev_a, next_site=next_a,
                     ready_s=np.array(ready), arrive_s=np.array(arrive),
                     latest_s=np.array(latest), next_begin_s=next_begin,
@@ -241,10 +252,11 @@ def timeline(res: Residual, route: list[int]) -> Timeline:
                     total_m=total, div_used_m=div_used, feasible=feasible)
 
 
-def fits(res: Residual, tl: Timeline, before: np.ndarray, after: np.ndarray,
+def fits(res: Residual, tl: Timeline, before: np.ndarray | None, after: np.ndarray | None,
          js: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Times of putting each of ``js`` between the site before gap ``before[g]`` and the visit
-    after gap ``after[g]`` (an insertion: ``before == after``; a swap: ``after = before + 1``).
+    after gap ``after[g]`` (an insertion: ``before == after``, ``None`` for every gap; a swap:
+    ``after = before + 1``).
 
     Returns
     -------
@@ -256,18 +268,26 @@ def fits(res: Residual, tl: Timeline, before: np.ndarray, after: np.ndarray,
         The new arrival at the visit (or end) after it.
     """
     travel, dist = res.travel_s, res.dist_m
-    ps, ns = tl.prev_site[before][:, None], tl.next_site[after][:, None]
+
+    def at(a: np.ndarray, gaps: np.ndarray | None) -> np.ndarray:
+        return a if gaps is None else a[gaps]
+
+    ps, ns = at(tl.prev_site, before)[:, None], at(tl.next_site, after)[:, None]
     sj = res.site[js][None, :]
-    ready = tl.ready_s[before][:, None]
-    leave = np.where(dist[ps, sj] > TOLERANCE, np.maximum(ready, res.begin_s[js][None, :]),
-                     ready)
+    ready = at(tl.ready_s, before)[:, None]
+    begin = res.begin_s[js][None, :]
+    if res.inst.n_divisions > 1:  # the departure rule can bind
+        leave = np.where((dist[ps, sj] > TOLERANCE) & (ready < begin), begin, ready)
+    else:
+        leave = ready
     st = np.maximum(leave + travel[ps, sj], res.open_s[js][None, :])
     ok = st <= res.close_s[js][None, :] + TOLERANCE
     done = st + res.service_s[js][None, :]
-    nb = tl.next_begin_s[after][:, None]
-    leave2 = np.where(dist[sj, ns] > TOLERANCE, np.maximum(done, nb), done)
-    arrive_next = leave2 + travel[sj, ns]
-    ok &= arrive_next <= tl.latest_s[after][:, None] + TOLERANCE
+    if res.inst.n_divisions > 1:
+        nb = at(tl.next_begin_s, after)[:, None]
+        done = np.where((dist[sj, ns] > TOLERANCE) & (done < nb), nb, done)
+    arrive_next = done + travel[sj, ns]
+    ok &= arrive_next <= at(tl.latest_s, after)[:, None] + TOLERANCE
     return ok, st, arrive_next
 
 
@@ -281,8 +301,7 @@ def insertions(res: Residual, tl: Timeline, js: np.ndarray) -> tuple[np.ndarray,
     shift_s : (R+1, J) float
         How much later the visit (or end) after the gap is reached; the ratio's denominator.
     """
-    gaps = np.arange(len(tl.route) + 1)
-    ok, _, arrive_next = fits(res, tl, gaps, gaps, js)
+    ok, _, arrive_next = fits(res, tl, None, None, js)
     shift = arrive_next - tl.arrive_s[:, None]
     if math.isfinite(res.total_left_m) or res.has_div_caps:
         dist = res.dist_m

@@ -212,8 +212,7 @@ def insert_eject(res: Residual, route: Route, top: int, deadline: float) -> bool
         if gains[c] <= 1e-9 or time.monotonic() > deadline:
             return False
         j = int(js[c])
-        gaps = np.arange(len(route.nodes) + 1)
-        _, st, arrive_next = fits(res, tl, gaps, gaps, np.array([j]))
+        _, st, arrive_next = fits(res, tl, None, None, np.array([j]))
         ok = st[:, 0] <= res.close_s[j] + TOLERANCE  # its own window; the rest may be ejected
         if not ok.any():
             continue
