@@ -18,9 +18,12 @@ reachable node adds value, or at the time limit.
 ``notes/optwind.md`` gives "value per unit of travel plus imaging time" as an example and leaves
 waiting open. Charging waiting is the default because with waiting free the rule jumps to a
 late division whose node has a large gain and gives up everything before it (on the reference
-scenario: 39 % model value against 99.9 % with waiting charged), which makes a poor baseline
-and flatters every other solver. ``GreedyParams(charge_waiting=False)`` is the literal
-"travel plus imaging" variant.
+scenario, ``scenarios/lacus_mortis.toml``: 38.6 % model value with waiting free against
+60.8 % with waiting charged, measured with ``GreedySolver(GreedyParams(charge_waiting=...))``),
+which makes a poor baseline and flatters every other solver.
+``GreedyParams(charge_waiting=False)`` is the literal "travel plus imaging" variant. Waiting
+includes the wait at the origin for the next leg's division to begin (the departure rule of
+:mod:`planner.feasibility.rules`).
 
 The rule has no randomness: ``seed`` is accepted for the protocol and ignored.
 """
