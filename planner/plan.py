@@ -15,7 +15,9 @@ class Visit:
     """One node of a route: rover at ``node``'s site during ``node``'s division.
 
     ``arrive_s`` is when the rover reaches the site, ``start_s`` when imaging starts
-    (``>= arrive_s`` and inside the node's window), ``depart_s = start_s + service``.
+    (``>= arrive_s`` and inside the node's window), ``depart_s`` when it leaves:
+    ``start_s + service``, or later when the next leg waits at this site for the division it
+    is charged to (``planner.feasibility.rules``).
     """
 
     node: int
