@@ -180,9 +180,10 @@ def test_matches_the_exact_solver_where_it_proves_optimality(seed):
     exact = get_solver("exact").solve(inst, time_limit_s=10.0)
     if not exact.info.get("optimal"):
         pytest.skip(f"CP-SAT did not prove optimality on seed {seed} in time")
-    # counted, and long enough: with departures at division starts seed 13 needs about 300
-    # ILS iterations (40 sufficed when legs could be driven in the division before)
-    params = RoutingParams(ortools_solution_limit=30, ils_iterations=400)
+    # counted, and long enough: with departures at division starts seed 13 (search seed 0)
+    # needs between 41 and 80 ILS iterations (40 sufficed when legs could be driven in the
+    # division before)
+    params = RoutingParams(ortools_solution_limit=30, ils_iterations=150)
     plan = RoutingSolver(params).solve(inst, time_limit_s=20.0, seed=0)
     # exact is optimal on a conservatively rounded time line, so routing may only tie or beat it
     assert score_route(inst, plan.nodes).total >= score_route(inst, exact.nodes).total - 1e-9
@@ -238,3 +239,17 @@ def test_warm_start_is_the_ils_starting_route():
     assert score_route(inst, warm.nodes).total >= best - 1e-9
     assert warm.info["warm_kept"] == len(exact.nodes)
     assert score_route(inst, cold.nodes).total < best
+
+
+@pytest.mark.slow
+def test_counted_search_quality_on_the_reference_scenario(tmp_path):
+    """A short counted search on lacus_mortis reaches at least 556 of 558 on each of four
+    seeds (the insertion ratio's time measure decides this: see planner.feasibility.fast)."""
+    from services.prepare import prepare
+
+    inst = prepare(Path(__file__).resolve().parents[1] / "scenarios" / "lacus_mortis.toml",
+                   cache_dir=tmp_path).instance
+    params = RoutingParams(ortools_fraction=0.0, ils_iterations=25)
+    for seed in range(4):
+        plan = RoutingSolver(params).solve(inst, time_limit_s=120.0, seed=seed)
+        assert score_route(inst, plan.nodes).total >= 556.0 - 1e-9, seed

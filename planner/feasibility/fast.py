@@ -299,10 +299,20 @@ def insertions(res: Residual, tl: Timeline, js: np.ndarray) -> tuple[np.ndarray,
     ok : (R+1, J) bool
         Windows, the latest arrivals after it, and the distance budgets all hold.
     shift_s : (R+1, J) float
-        How much later the visit (or end) after the gap is reached; the ratio's denominator.
+        The time the insertion adds at the gap (its wait, drive and imaging, less the leg it
+        replaces): the denominator of the insertion ratio.
     """
-    ok, _, arrive_next = fits(res, tl, None, None, js)
-    shift = arrive_next - tl.arrive_s[:, None]
+    ok, st, _ = fits(res, tl, None, None, js)
+    # the time the visit adds before the next leg could leave: its own wait, drive and
+    # imaging, less the leg it replaces. Not the change in the next visit's arrival: that
+    # nets out a wait for the next leg's division and so prices visits inserted before a
+    # division boundary as nearly free; on lacus_mortis (25 ILS iterations, 4 seeds) that
+    # measure found 552.5 three times where this one finds 556-558, as before the move
+    # (tests/test_routing.py::test_counted_search_quality_on_the_reference_scenario)
+    ps, ns = tl.prev_site[:, None], tl.next_site[:, None]
+    sj = res.site[js][None, :]
+    shift = (st + res.service_s[js][None, :] + res.travel_s[sj, ns]
+             - (tl.ready_s[:, None] + res.travel_s[ps, ns]))
     if math.isfinite(res.total_left_m) or res.has_div_caps:
         dist = res.dist_m
         ps, ns = tl.prev_site[:, None], tl.next_site[:, None]

@@ -212,11 +212,13 @@ def insert_eject(res: Residual, route: Route, top: int, deadline: float) -> bool
         if gains[c] <= 1e-9 or time.monotonic() > deadline:
             return False
         j = int(js[c])
-        _, st, arrive_next = fits(res, tl, None, None, np.array([j]))
+        _, st, _ = fits(res, tl, None, None, np.array([j]))
         ok = st[:, 0] <= res.close_s[j] + TOLERANCE  # its own window; the rest may be ejected
         if not ok.any():
             continue
-        shift = arrive_next[:, 0] - tl.arrive_s
+        # the time added at each gap, as planner.feasibility.insertions prices it
+        shift = (st[:, 0] + res.service_s[j] + res.travel_s[res.site[j], tl.next_site]
+                 - (tl.ready_s + res.travel_s[tl.prev_site, tl.next_site]))
         p = int(np.argmin(np.where(ok, shift, np.inf)))
         nodes = route.nodes[:p] + [j] + route.nodes[p:]
         tr = route.tracker.copy()
