@@ -294,6 +294,9 @@ def fits(res: Residual, tl: Timeline, before: np.ndarray | None, after: np.ndarr
 def insertions(res: Residual, tl: Timeline, js: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Feasibility and time shift of inserting each of ``js`` into each gap of ``tl``.
 
+    The same tests as :func:`fits` for every gap, written out so that each (gap, node) array
+    is gathered once (this is the search's innermost call), plus the distance budgets.
+
     Returns
     -------
     ok : (R+1, J) bool
@@ -302,23 +305,37 @@ def insertions(res: Residual, tl: Timeline, js: np.ndarray) -> tuple[np.ndarray,
         The time the insertion adds at the gap (its wait, drive and imaging, less the leg it
         replaces): the denominator of the insertion ratio.
     """
-    ok, st, _ = fits(res, tl, None, None, js)
+    travel = res.travel_s
+    ps, ns = tl.prev_site[:, None], tl.next_site[:, None]
+    sj = res.site[js][None, :]
+    ready = tl.ready_s[:, None]
+    t_in, t_out = travel[ps, sj], travel[sj, ns]
+    several = res.inst.n_divisions > 1  # else the departure rule cannot bind
+    needs_dist = several or math.isfinite(res.total_left_m) or res.has_div_caps
+    if needs_dist:
+        dist = res.dist_m
+        d_in, d_out = dist[ps, sj], dist[sj, ns]
+    if several:
+        begin = res.begin_s[js][None, :]
+        leave = np.where((d_in > TOLERANCE) & (ready < begin), begin, ready)
+    else:
+        leave = ready
+    st = np.maximum(leave + t_in, res.open_s[js][None, :])
+    ok = st <= res.close_s[js][None, :] + TOLERANCE
+    done = st + res.service_s[js][None, :]
     # the time the visit adds before the next leg could leave: its own wait, drive and
     # imaging, less the leg it replaces. Not the change in the next visit's arrival: that
     # nets out a wait for the next leg's division and so prices visits inserted before a
     # division boundary as nearly free; on lacus_mortis (25 ILS iterations, 4 seeds) that
     # measure found 552.5 three times where this one finds 556-558, as before the move
     # (tests/test_routing.py::test_counted_search_quality_on_the_reference_scenario)
-    ps, ns = tl.prev_site[:, None], tl.next_site[:, None]
-    sj = res.site[js][None, :]
-    shift = (st + res.service_s[js][None, :] + res.travel_s[sj, ns]
-             - (tl.ready_s[:, None] + res.travel_s[ps, ns]))
+    shift = done + t_out - (ready + travel[ps, ns])
+    if several:
+        nb = tl.next_begin_s[:, None]
+        done = np.where((d_out > TOLERANCE) & (done < nb), nb, done)
+    ok &= done + t_out <= tl.latest_s[:, None] + TOLERANCE
     if math.isfinite(res.total_left_m) or res.has_div_caps:
-        dist = res.dist_m
-        ps, ns = tl.prev_site[:, None], tl.next_site[:, None]
-        sj = res.site[js][None, :]
-        d_in = dist[ps, sj]
-        d_delta_next = dist[sj, ns] - dist[ps, ns]
+        d_delta_next = d_out - dist[ps, ns]
         if math.isfinite(res.total_left_m):
             ok &= tl.total_m + d_in + d_delta_next <= res.total_left_m + TOLERANCE
         if res.has_div_caps:
