@@ -10,8 +10,9 @@ plan, a command, a new time division), it needs a valid plan *now* and a better 
   and imaging) while the route stays feasible. Marginal values come from
   :class:`planner.scoring.RouteScorer`, so a rejected image's patch regains its value.
 - :func:`reoptimise` (bounded by ``time_limit_s``): run a full solver from the state
-  (``planner.solvers``; ``routing`` by default) and return the best-scoring of its plan and
-  the repaired warm start, so a re-optimisation never does worse than the repair it follows.
+  (``planner.solvers``; ``routing`` by default), warm-started from the repaired plan, and
+  return the best-scoring of its plan and the repaired plan, so a re-optimisation never does
+  worse than the repair it follows.
 
 Both return plans that :func:`planner.feasibility.check_plan` accepts for the given state.
 Nodes a ground operator excluded travel as ``forbidden``: they are added to the state's
@@ -21,19 +22,22 @@ checker all already honour.
 
 from __future__ import annotations
 
-import inspect
 import math
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from planner.feasibility import TOLERANCE, check_plan, division_of, schedule
+from planner.feasibility import TOLERANCE, Tail, check_plan, division_of, schedule
 from planner.plan import Plan, Visit
 from planner.problem import Instance
 from planner.scoring import score_route, scorer_for
 from planner.state import MissionState
+
+if TYPE_CHECKING:
+    from planner.solvers.params import SolverParams
 
 
 @dataclass(frozen=True)
@@ -115,11 +119,11 @@ def _feasible_subsequence(instance: Instance, nodes: list[int],
                           state: MissionState) -> tuple[list[int], list[int]]:
     """Keep ``nodes`` in order, skipping each one that cannot be appended feasibly.
 
-    Appending is checked with an O(1) running time line (the rules of
-    :func:`planner.feasibility.schedule`); returns (kept, dropped).
+    Appending is checked with an O(1) running time line (:class:`planner.feasibility.Tail`,
+    the rules of :func:`planner.feasibility.schedule`); returns (kept, dropped).
     """
     kept, dropped = [], []
-    tl = _Tail.start(instance, state)
+    tl = Tail.begin(instance, state)
     for n in nodes:
         nxt = tl.append(instance, n)
         if nxt is None:
@@ -127,41 +131,10 @@ def _feasible_subsequence(instance: Instance, nodes: list[int],
         else:
             kept.append(n)
             tl = nxt
-    # the end-site leg (OPTW) and anything _Tail does not model are settled by schedule()
+    # the end-site leg (OPTW), which Tail does not model, is settled by schedule()
     while kept and schedule(instance, kept, state) is None:
         dropped.append(kept.pop())
     return kept, dropped
-
-
-@dataclass(frozen=True)
-class _Tail:
-    """The end of a time line: where and when the rover is, and what it has driven."""
-
-    site: int
-    t_s: float
-    total_m: float
-    per_div: tuple[tuple[int, float], ...]
-
-    @staticmethod
-    def start(instance: Instance, state: MissionState) -> _Tail:
-        return _Tail(state.site, float(state.t_s), float(state.distance_travelled_m),
-                     ((division_of(instance, state.t_s), float(state.distance_in_division_m)),))
-
-    def append(self, instance: Instance, n: int) -> _Tail | None:
-        site = int(instance.node_site[n])
-        leg = float(instance.distance_m[self.site, site])
-        begin = max(self.t_s + leg / instance.speed_m_per_s, float(instance.node_open_s[n]))
-        if not begin <= instance.node_close_s[n] + TOLERANCE:
-            return None
-        total = self.total_m + leg
-        d = int(instance.node_division[n])
-        per = dict(self.per_div)
-        per[d] = per.get(d, 0.0) + leg
-        if total > instance.max_total_distance_m + TOLERANCE \
-                or per[d] > instance.max_distance_per_division_m + TOLERANCE:
-            return None
-        return _Tail(site, begin + float(instance.node_service_s[n]), total,
-                     tuple(per.items()))
 
 
 def repair(instance: Instance, plan: Plan, state: MissionState, *,
@@ -264,17 +237,11 @@ def _insert_cheapest(instance: Instance, route: list[int], scorer, state: Missio
     return inserted
 
 
-def _accepts_warm_start(solver) -> bool:
-    try:
-        return "warm_start" in inspect.signature(solver.solve).parameters
-    except (TypeError, ValueError):
-        return False
-
-
 def reoptimise(instance: Instance, state: MissionState, warm_start: Plan | None = None, *,
                time_limit_s: float = 2.0, solver: str = "routing", seed: int = 0,
                forbidden: Iterable[int] = (),
-               on_progress: Callable[..., None] | None = None) -> Plan:
+               on_progress: Callable[..., None] | None = None, warm: bool = True,
+               params: SolverParams | None = None) -> Plan:
     """A fully re-optimised plan from ``state``, never worse than repairing ``warm_start``.
 
     Parameters
@@ -282,8 +249,9 @@ def reoptimise(instance: Instance, state: MissionState, warm_start: Plan | None 
     instance : Instance
     state : MissionState
     warm_start : Plan, optional
-        The current plan. It is repaired first (that is the floor); a solver whose ``solve``
-        takes ``warm_start`` also gets the repaired route.
+        The current plan. It is repaired first (that is the floor), and the solver starts
+        from the repaired route (``routing``: the ILS's starting route and the first OR-Tools
+        round's ``ReadAssignmentFromRoutes``; ``exact``: a CP-SAT hint).
     time_limit_s : float
         Wall-time budget for the whole call, seconds.
     solver : str
@@ -294,6 +262,12 @@ def reoptimise(instance: Instance, state: MissionState, warm_start: Plan | None 
         Nodes no longer allowed.
     on_progress : callable, optional
         Passed to the solver.
+    warm : bool
+        Pass the repaired plan to the solver as its warm start (False: a cold start, for
+        measuring what the warm start buys).
+    params : SolverParams, optional
+        The solver's parameters (its table) and the repair's (``[repair]``; the repair's time
+        budget is capped at a quarter of ``time_limit_s`` and 0.2 s).
 
     Returns
     -------
@@ -308,22 +282,21 @@ def reoptimise(instance: Instance, state: MissionState, warm_start: Plan | None 
 
     t0 = time.perf_counter()
     pstate = planning_state(state, forbidden)
+    repair_params = params.of("repair") if params is not None else RepairParams()
     base = repair(instance, warm_start or Plan(visits=()), pstate,
-                  params=RepairParams(time_budget_s=min(0.2, time_limit_s / 4)))
+                  params=replace(repair_params, time_budget_s=min(
+                      repair_params.time_budget_s, 0.2, time_limit_s / 4)))
     candidates: list[tuple[float, int, Plan]] = [
         (score_route(instance, base.nodes, pstate).total, 1, base)]
     info: dict = {}
     left = time_limit_s - (time.perf_counter() - t0)
     if left > 0.05:
         try:
-            s = get_solver(solver)
+            s = get_solver(solver, params)
             # the solver's own set-up and check run past its limit: keep a margin
-            kw: dict = {"state": pstate, "time_limit_s": max(0.05, 0.85 * (left - 0.05)),
-                        "seed": seed,
-                        "on_progress": on_progress}
-            if _accepts_warm_start(s):
-                kw["warm_start"] = base
-            got = s.solve(instance, **kw)
+            got = s.solve(instance, state=pstate, time_limit_s=max(0.05, 0.85 * (left - 0.05)),
+                          seed=seed, on_progress=on_progress,
+                          warm_start=base if warm else None)
             problems = check_plan(instance, got, pstate)
             if problems:
                 info["solver_error"] = f"{solver} plan invalid: " + "; ".join(problems[:3])

@@ -12,7 +12,7 @@ from services.prepare import prepare
 
 VARIANTS = sorted((SCENARIOS / "variants").glob("*.toml"))
 #: Every stage stopped by counts, so the result does not depend on machine load.
-COUNTED = RoutingParams(ortools_solution_limit=30, ils_iterations=40)
+COUNTED = RoutingParams(ortools_solution_limit=30, ils_iterations=200)
 
 
 @pytest.fixture(scope="module")
@@ -40,12 +40,13 @@ IDS = [p.stem for p in SCENARIO_FILES]
 @pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize("path", SCENARIO_FILES, ids=IDS)
 def test_routing_reaches_the_proven_optimum(solved, path, seed):
-    """Routing's checked plan is worth exactly exact's proven optimum (to 1e-6)."""
+    """Routing's checked plan is worth at least exact's proven optimum (to 1e-6): exact proves it
+    on a conservatively rounded time line, so routing may tie it or, rarely, beat it."""
     inst, optimum = solved(path)
     plan, score = solve_checked(RoutingSolver(COUNTED), inst, time_limit_s=10.0, seed=seed)
     assert check_plan(inst, plan) == []
     assert score.total == pytest.approx(score_route(inst, plan.nodes).total)
-    assert score.total == pytest.approx(optimum, abs=1e-6)
+    assert score.total >= optimum - 1e-6
 
 
 @pytest.mark.parametrize("name", ["greedy", "timewindow"])

@@ -12,6 +12,9 @@ Model (``notes/optwind.md``; eqs. 2-13 of the source):
 - Start times ``s_n`` in ticks within the window; an arc ``i -> j`` enforces
   ``s_j >= s_i + service_i + travel_ij`` (eq. 5); ``0 -> j`` enforces
   ``s_j >= t_start + travel``; ``i -> 0`` with an end site enforces the return by ``end_by_s``.
+- The departure rule (:mod:`planner.feasibility.rules`): an arc ``i -> j`` that drives also
+  enforces ``s_j >= begin(division of j) + travel_ij``; with an end site and several
+  divisions the return leg gets a division variable and a departure inside it.
 - Distances: ``sum arc * d + already travelled <= max_total_distance_m`` (eq. 4) and, per
   division, the legs leading into its nodes (plus the state's distance in the current
   division) ``<= max_distance_per_division_m``; a scope already past its cap gets a right-hand
@@ -40,13 +43,14 @@ numbers and suggesting the ``routing`` solver) instead of building a model that 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from ortools.sat.python import cp_model
 
-from planner.feasibility import schedule, start_of
+from planner.feasibility import TOLERANCE, schedule, start_of
 from planner.plan import Plan
 from planner.problem import Instance
 from planner.scaling import UNBOUNDED_TICKS, scale_for
@@ -97,6 +101,36 @@ def _too_large(what: str, n: int, limit: int) -> ValueError:
                       f"use the 'routing' solver for instances of this size")
 
 
+def _return_leg_rule(md: cp_model.CpModel, instance: Instance, scale, s: list, serv: np.ndarray,
+                     back_m: np.ndarray, back_t: np.ndarray, end_by: int, ends: dict) -> None:
+    """The return leg lies inside one division (it leaves once the division in which it
+    arrives has begun): a division ``k`` and a departure, tied to whichever end arc is used.
+
+    This is stricter than ``schedule`` only in requiring the leg to be shorter than a division,
+    which ``schedule`` requires too when the leg crosses a boundary; any route it allows, the
+    earliest-start time line of ``schedule`` allows (it leaves no later and waits no longer).
+    """
+    k_n = instance.n_divisions
+    length = instance.division_length_s
+    lo_k = [int(scale.time_ticks(k * length, "up")) for k in range(k_n)]
+    hi_k = [int(scale.time_ticks((k + 1) * length, "down")) - 1 for k in range(k_n - 1)]
+    hi_k.append(end_by)
+    top = max(max(hi_k), max(lo_k), end_by, 0)
+    k_var = md.new_int_var(0, k_n - 1, "return_division")
+    lo_var = md.new_int_var(0, top, "return_division_begin")
+    hi_var = md.new_int_var(min(hi_k), top, "return_division_end")
+    leave = md.new_int_var(0, top, "return_leave")
+    md.add_element(k_var, lo_k, lo_var)
+    md.add_element(k_var, hi_k, hi_var)
+    md.add(leave >= lo_var)
+    for i, lit in ends.items():
+        if back_m[i] <= TOLERANCE:
+            continue  # a zero-length return drives nothing, so waits for nothing
+        md.add(leave >= s[i] + int(serv[i])).only_enforce_if(lit)
+        md.add(leave + int(back_t[i]) <= hi_var).only_enforce_if(lit)
+        md.add(leave + int(back_t[i]) <= end_by).only_enforce_if(lit)
+
+
 def build_model(instance: Instance, state: MissionState | None = None,
                 params: ExactParams | None = None) -> _Model:
     """The CP-SAT model of the module docstring (raises ``ValueError`` when too large)."""
@@ -126,8 +160,13 @@ def build_model(instance: Instance, state: MissionState | None = None,
     hi = np.r_[t0, close_t[nodes]]
     serv = np.r_[0, serv_t[nodes]]
     finite = np.isfinite(dist_m)
-    # arc i -> j (j >= 1) can exist only if j may start after i's earliest end plus travel
-    ok = finite & (lo[:, None] + serv[:, None] + travel_t <= hi[None, :])
+    # the departure rule: a leg that drives leaves once its node's division has begun
+    drives = finite & (dist_m > TOLERANCE)
+    begin_t = np.r_[0, tick(instance.node_division[nodes] * instance.division_length_s, "up")]
+    leave_t = np.where(drives, np.maximum(lo[:, None] + serv[:, None], begin_t[None, :]),
+                       lo[:, None] + serv[:, None])
+    # arc i -> j (j >= 1) can exist only if j may start after i's earliest departure + travel
+    ok = finite & (leave_t + travel_t <= hi[None, :])
     np.fill_diagonal(ok, False)
     ok[:, 0] = False
     end_ok = np.ones(m + 1, dtype=bool)
@@ -152,6 +191,8 @@ def build_model(instance: Instance, state: MissionState | None = None,
         arcs[(int(i), int(j))] = lit
         circuit.append((int(i), int(j), lit))
         md.add(s[j] >= s[i] + int(serv[i]) + int(travel_t[i, j])).only_enforce_if(lit)
+        if drives[i, j] and begin_t[j] > lo[i] + serv[i]:
+            md.add(s[j] >= int(begin_t[j]) + int(travel_t[i, j])).only_enforce_if(lit)
     for i in range(1, m + 1):
         if end_ok[i]:
             lit = md.new_bool_var(f"a{i}_0")
@@ -165,6 +206,10 @@ def build_model(instance: Instance, state: MissionState | None = None,
     if not end_ok[0]:
         md.add(empty == 0)  # the rover cannot even go straight back: it must not stay idle
     md.add_circuit(circuit)
+    if instance.end_site >= 0 and instance.n_divisions > 1:
+        ends = {i: lit for (i, j), lit in arcs.items() if j == 0}
+        ends[0] = empty
+        _return_leg_rule(md, instance, scale, s, serv, back_m, back_t, end_by, ends)
 
     def leg_d(i: int, j: int) -> int:
         return int(back_d[i]) if j == 0 and instance.end_site >= 0 else int(dist_t[i, j]) if j else 0
@@ -274,21 +319,34 @@ class ExactSolver:
         self.params = params or ExactParams()
 
     @staticmethod
-    def _warm_start(instance: Instance, state: MissionState | None,
-                    reporter: Reporter) -> list[int]:
-        """The better of the greedy and timewindow routes, within a tenth of the time limit."""
+    def _warm_start(instance: Instance, state: MissionState | None, reporter: Reporter,
+                    given: Sequence[int] = ()) -> list[int]:
+        """The best of the greedy and timewindow routes (within a tenth of the time limit)
+        and of ``given`` cut to its longest feasible in-order part."""
         budget = Reporter(None, max(0.1 * reporter.time_limit_s, 1e-3))
         routes = [greedy_route(instance, state, budget)]
         if not budget.out_of_time:
             routes.append(timewindow_route(instance, state, budget)[0])
+        if given:
+            kept: list[int] = []
+            for n in given:
+                if schedule(instance, [*kept, int(n)], state) is not None:
+                    kept.append(int(n))
+            routes.append(kept)
         return max(routes, key=lambda r: score_route(instance, r, state).total)
 
     def solve(self, instance: Instance, *, state: MissionState | None = None,
               time_limit_s: float = 10.0, seed: int = 0,
-              on_progress: ProgressCallback | None = None) -> Plan:
+              on_progress: ProgressCallback | None = None,
+              warm_start: Plan | Sequence[int] | None = None) -> Plan:
+        """The CP-SAT optimum (or the best found in time); ``warm_start`` (a plan or node ids)
+        joins the greedy and timewindow routes as a candidate hint."""
         reporter = Reporter(on_progress, time_limit_s)
         built = build_model(instance, state, self.params)
-        hint = self._warm_start(instance, state, reporter) if self.params.warm_start else []
+        given = (warm_start.nodes if isinstance(warm_start, Plan)
+                 else list(warm_start or ()))
+        hint = (self._warm_start(instance, state, reporter, given) if self.params.warm_start
+                else [])
         if hint:
             chosen = set(hint)
             index = {int(n): i + 1 for i, n in enumerate(built.nodes)}
