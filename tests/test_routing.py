@@ -3,7 +3,7 @@
 
 import numpy as np
 import pytest
-from helpers import OPTW, brute_force
+from helpers import OPTW, SCENARIOS, brute_force
 
 from planner.feasibility import check_plan
 from planner.optw import read_optw
@@ -231,7 +231,7 @@ def test_counted_search_quality_on_the_reference_scenario(tmp_path):
     seeds (the insertion ratio's time measure decides this: see planner.feasibility.fast)."""
     from services.prepare import prepare
 
-    inst = prepare(Path(__file__).resolve().parents[1] / "scenarios" / "lacus_mortis.toml",
+    inst = prepare(SCENARIOS / "lacus_mortis.toml",
                    cache_dir=tmp_path).instance
     params = RoutingParams(ortools_fraction=0.0, ils_iterations=25)
     for seed in range(4):
