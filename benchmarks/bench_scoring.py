@@ -105,9 +105,12 @@ def main(argv: list[str] | None = None) -> int:
         fn()
         rows.setdefault(name, {}).setdefault(label, []).append(time.perf_counter() - t0)
 
-    for label, mod in (("baseline", base), ("current", cur)):  # pair table: once per instance
-        mod._PAIR_CACHE.pop(inst, None)
-        timed("pair table build (once per instance)", label, lambda m=mod: m._pair_table(inst))
+    for label, mod in (("baseline", base), ("current", cur)):  # once per instance
+        # the pair table until the scorer stopped listing pairs, its view index since
+        build = getattr(mod, "_view_index", mod._pair_table)
+        for name in ("_PAIR_CACHE", "_INDEX_CACHE", "_NODE_PARTNER_CACHE"):
+            getattr(mod, name, {}).pop(inst, None)
+        timed("scorer's instance index build (once)", label, lambda b=build: b(inst))
     for r in range(args.reps):
         fresh = states[1 + r]
         for label, mod in (("baseline", base), ("current", cur)):

@@ -22,15 +22,18 @@ Two implementations on purpose: :func:`score_route` scores from scratch by direc
 comparison; :class:`RouteScorer` keeps counters for fast incremental search. A test checks that
 they agree on random routes.
 
-Speed: everything that depends on the instance only (views grouped by patch, the pair table)
-is built once per instance and cached in a ``WeakKeyDictionary``; what depends on the state's
-accepted views (their pairs among themselves and with instance views, the achievable scores)
-is cached per instance under the exact bytes of those views, so the repair's several scorers
-and ``score_route`` calls for one state compare the state's views once. Those comparisons and
-``score_route``'s run on flat lists of candidate pairs (every two views of one patch), in
-bounded chunks, with :func:`pair_matrix`'s float32 arithmetic, so results are identical to it;
-the pair table, built once, uses :func:`pair_matrix` itself, patch by patch.
-:meth:`RouteScorer.gains` scores many nodes in one vectorised pass.
+Speed and memory: nothing proportional to the number of view pairs is kept (a real-sized pit
+has 10^8-10^9 of them). Per instance, once: the views sorted by (patch, one rating), so a
+view's possible partners are one or two windows found by binary search and then tested
+exactly (:func:`_partners`); and the pairs inside one node's own views. A node's partner list
+is computed when the node is added or removed and kept in a bounded LRU. What depends on the
+state's accepted views (their pairs among themselves and with instance views, the achievable
+scores) is cached per instance under the exact bytes of those views, so the repair's several
+scorers and ``score_route`` calls for one state compare the state's views once. Every test
+uses :func:`pair_matrix`'s float32 arithmetic element for element, so the results are
+identical to it (``tests/test_scoring_oracle.py`` holds the scorer to the pair-table
+implementation it replaced). :meth:`RouteScorer.gains` scores many nodes in one vectorised
+pass.
 """
 
 from __future__ import annotations
@@ -238,6 +241,222 @@ def _views_by_patch(instance: Instance) -> tuple[np.ndarray, np.ndarray]:
     return cached
 
 
+# ----- partners without a pair list ------------------------------------------------------
+#
+# Two views pair only if their ratings differ by rel_min..rel_max on *every* rating, so on one
+# rating ``a`` the partners of a view with value ``q`` there lie in the windows
+# ``q - rel_max[a] .. q - rel_min[a]`` and ``q + rel_min[a] .. q + rel_max[a]``. With the views
+# sorted by (patch, rating a) each window is one contiguous run found by binary search; the
+# exact eq. 11 test (:func:`_pair_ok`) then runs on the windows' views only. Nothing
+# proportional to the number of pairs is ever kept: memory is O(V), and a query costs the size
+# of its windows. (A per-patch occupancy grid with prefix sums was the alternative; its memory
+# is P x the rating space, ~10^4 cells per patch for two ratings and ~10^6 for three, and an
+# update rewrites a whole patch grid, so the sorted windows won.)
+
+#: Sampled same-patch view pairs used to choose the windowed rating.
+_AXIS_SAMPLE = 4096
+
+
+@dataclass(frozen=True, eq=False)
+class _ViewIndex:
+    """Per-instance index of views for partner queries (built once, O(V); never mutated
+    except the lazily filled ``has_pair`` memo)."""
+
+    axis: int  # the rating the windows search: the one fewest same-patch pairs pass
+    order: np.ndarray  # (V,) int64: views by (patch, rating[axis])
+    key: np.ndarray  # (V,) float64: patch * stride + rating[axis] - low, in that order
+    ptr: np.ndarray  # (P + 1,) int64: patch k's views are order[ptr[k]:ptr[k + 1]]
+    stride: float
+    low: float  # smallest rating[axis] of an instance view
+    eps: float  # window margin covering float32 rounding of a difference
+    node_self_ptr: np.ndarray  # (N + 1,) int64: node n's within-node pairs are the runs ...
+    self_patch_flat: np.ndarray  # (S,) int64: ... of these patches (a pair inside its views)
+    self_pairs_flat: np.ndarray  # (S,) int64: ... and these within-node pair counts
+    has_pair: np.ndarray  # (P,) int8 memo: -1 unknown, 0/1 some two instance views pair
+
+
+_INDEX_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_INDEX_LOCK = threading.Lock()
+
+
+def _choose_axis(instance: Instance, order: np.ndarray, ptr: np.ndarray) -> int:
+    """The rating on which the fewest sampled same-patch view pairs pass eq. 11's test."""
+    z_count = instance.n_ratings
+    sizes = np.diff(ptr)
+    big = np.flatnonzero(sizes >= 2)
+    if z_count <= 1 or big.size == 0:
+        return 0
+    rng = np.random.default_rng(0)  # fixed: the choice (not the result) depends on it
+    k = rng.choice(big, _AXIS_SAMPLE, p=sizes[big] ** 2 / np.sum(sizes[big] ** 2.0))
+    a = order[ptr[k] + rng.integers(0, sizes[k])]
+    b = order[ptr[k] + rng.integers(0, sizes[k])]
+    r = _ratings32(instance)
+    diff = np.abs(r[a] - r[b])
+    passing = ((diff >= instance.rel_min_deg) & (diff <= instance.rel_max_deg)).mean(axis=0)
+    return int(np.argmin(passing))
+
+
+def _view_index(instance: Instance) -> _ViewIndex:
+    cached = _INDEX_CACHE.get(instance)
+    if cached is not None:
+        return cached
+    with _INDEX_LOCK:
+        cached = _INDEX_CACHE.get(instance)
+        if cached is None:
+            cached = _INDEX_CACHE[instance] = _build_view_index(instance)
+    return cached
+
+
+def _build_view_index(instance: Instance) -> _ViewIndex:
+    p_count, n_count = instance.n_patches, instance.n_nodes
+    by_patch, ptr = _views_by_patch(instance)
+    axis = _choose_axis(instance, by_patch, ptr)
+    r32 = _ratings32(instance)
+    val = (r32[:, axis].astype(np.float64) if instance.n_ratings
+           else np.zeros(instance.n_views))
+    low = float(val.min()) if val.size else 0.0
+    high = float(val.max()) if val.size else 0.0
+    stride = high - low + 1.0
+    order = np.lexsort((val, instance.view_patch)).astype(np.int64)
+    key = instance.view_patch[order] * stride + (val[order] - low)
+    eps = 1e-5 * (1.0 + max(abs(low), abs(high)))
+    # pairs inside one node's own views, counted per (node, patch): views of a node are
+    # contiguous, so group them by (node, patch) and test only within groups
+    view_node = np.repeat(np.arange(n_count, dtype=np.int64), np.diff(instance.node_view_ptr))
+    np_key = view_node * p_count + instance.view_patch
+    srt = np.argsort(np_key, kind="stable")
+    hits = []
+    for i, j in _upper_pairs(np_key[srt]):
+        ok = _pair_ok(instance, r32, srt[i], r32, srt[j])
+        hits.append(np_key[srt[i[ok]]])
+    u, c = np.unique(np.concatenate(hits) if hits else np.zeros(0, dtype=np.int64),
+                     return_counts=True)
+    cut = np.searchsorted(u // p_count, np.arange(n_count + 1)) if p_count else \
+        np.zeros(n_count + 1, dtype=np.int64)
+    return _ViewIndex(axis=axis, order=order, key=key, ptr=ptr, stride=stride, low=low,
+                      eps=eps, node_self_ptr=cut.astype(np.int64),
+                      self_patch_flat=(u % p_count).astype(np.int64) if p_count else u,
+                      self_pairs_flat=c.astype(np.int64),
+                      has_pair=np.full(p_count, -1, dtype=np.int8))
+
+
+def _partners(instance: Instance, q_patch: np.ndarray, q32: np.ndarray,
+              exclude: np.ndarray | None = None):
+    """Yield ``(query, view)`` index arrays, in chunks: every instance view ``view`` of patch
+    ``q_patch[query]`` that pairs (eq. 11) with the query ratings ``q32[query]``, except
+    ``exclude[query]`` (the query itself, when the queries are instance views).
+
+    ``q32`` is (Q, Z) float32; the test is :func:`_pair_ok`'s arithmetic, so the pairs are
+    exactly those :func:`pair_matrix` accepts. Each pair is yielded once.
+    """
+    if q_patch.size == 0 or instance.n_views == 0 or instance.n_ratings == 0:
+        return
+    idx = _view_index(instance)
+    a = idx.axis
+    lo, hi = float(instance.rel_min_deg[a]), float(instance.rel_max_deg[a])
+    q = q32[:, a].astype(np.float64)
+    eps = idx.eps + 1e-5 * np.abs(q)
+    base = q_patch * idx.stride - idx.low + q
+    p_lo, p_hi = idx.ptr[q_patch], idx.ptr[q_patch + 1]
+
+    def window(off_lo: np.ndarray, off_hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        s = np.clip(np.searchsorted(idx.key, base + off_lo, side="left"), p_lo, p_hi)
+        e = np.clip(np.searchsorted(idx.key, base + off_hi, side="right"), s, p_hi)
+        return s, e
+
+    s1, e1 = window(-hi - eps, (-lo if lo > 0 else hi) + eps)
+    if lo > 0:  # two windows, the second starting where the first ends (no view twice)
+        s2, e2 = window(lo - eps, hi + eps)
+        s2 = np.maximum(s2, e1)
+        e2 = np.maximum(e2, s2)
+        first, count = np.r_[s1, s2], np.r_[e1 - s1, e2 - s2]
+    else:
+        first, count = s1, e1 - s1
+    n_q = q_patch.size
+    r32 = _ratings32(instance)
+    for item, pos in _expand(first, count):
+        qi = item % n_q if lo > 0 else item
+        view = idx.order[pos]
+        ok = _pair_ok(instance, q32, qi, r32, view)
+        if exclude is not None:
+            ok &= view != exclude[qi]
+        if ok.any():
+            yield qi[ok], view[ok]
+
+
+#: Partner entries (int32) kept per instance by :func:`_node_partners`' LRU: 32 MiB, so a
+#: search's few hundred nodes in and out of a route are computed once, while memory stays
+#: bounded whatever the instance's number of pairs.
+_PARTNER_CACHE_ENTRIES = 1 << 23
+
+
+class _PartnerCache:
+    """Least-recently-used node -> partner list, bounded by total entries (thread-safe)."""
+
+    def __init__(self, budget: int) -> None:
+        self.budget = budget
+        self.size = 0
+        self.lists: dict[int, np.ndarray] = {}
+        self.lock = threading.Lock()
+
+    def get(self, node: int) -> np.ndarray | None:
+        with self.lock:
+            hit = self.lists.pop(node, None)
+            if hit is not None:
+                self.lists[node] = hit  # most recently used last
+            return hit
+
+    def put(self, node: int, partners: np.ndarray) -> None:
+        if partners.size > self.budget:
+            return
+        with self.lock:
+            if node in self.lists:
+                return
+            self.lists[node] = partners
+            self.size += partners.size
+            while self.size > self.budget:
+                self.size -= self.lists.pop(next(iter(self.lists))).size
+
+
+_NODE_PARTNER_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _node_partners(instance: Instance, node: int) -> np.ndarray:
+    """Every instance view pairing with a view of ``node`` (with multiplicity: once per
+    pairing view of the node), int32; cached in a bounded LRU per instance."""
+    cache = _NODE_PARTNER_CACHE.get(instance)
+    if cache is None:
+        cache = _NODE_PARTNER_CACHE.setdefault(instance, _PartnerCache(_PARTNER_CACHE_ENTRIES))
+    hit = cache.get(node)
+    if hit is not None:
+        return hit
+    sl = instance.views_of(node)
+    views = np.arange(sl.start, sl.stop, dtype=np.int64)
+    got = [v for _, v in _partners(instance, instance.view_patch[sl].astype(np.int64),
+                                   _ratings32(instance)[sl], exclude=views)]
+    out = np.concatenate(got).astype(np.int32) if got else np.zeros(0, dtype=np.int32)
+    out.setflags(write=False)
+    cache.put(node, out)
+    return out
+
+
+def _patch_has_pair(instance: Instance, patches: np.ndarray) -> np.ndarray:
+    """Whether some two instance views of each of ``patches`` pair, (len,) bool (memoised)."""
+    idx = _view_index(instance)
+    patches = np.asarray(patches, dtype=np.int64)
+    todo = np.unique(patches[idx.has_pair[patches] < 0])
+    if todo.size:
+        by_patch, ptr = _views_by_patch(instance)
+        found = np.zeros(instance.n_patches, dtype=bool)
+        for _, pos in _expand(ptr[todo], ptr[todo + 1] - ptr[todo]):
+            views = by_patch[pos]
+            for qi, _v in _partners(instance, instance.view_patch[views].astype(np.int64),
+                                    _ratings32(instance)[views], exclude=views):
+                found[instance.view_patch[views[qi]]] = True
+        idx.has_pair[todo] = found[todo]
+    return idx.has_pair[patches] > 0
+
+
 @dataclass(frozen=True, eq=False)
 class _StateIndex:
     """What a state's accepted views contribute, for one instance (shared: never mutate)."""
@@ -290,19 +509,24 @@ def _build_state_index(instance: Instance, s_patch: np.ndarray, s_rat: np.ndarra
         ok = _pair_ok(instance, s32, a, s32, b)
         n_pairs += np.bincount(s_patch[a[ok]], minlength=p_count)
     # pairs of an accepted view with an instance view of its patch
-    order, ptr = _views_by_patch(instance)
-    v32 = _ratings32(instance)
     partner_count = np.zeros(v_count, dtype=np.int64)
     cross = np.zeros(p_count, dtype=bool)
-    for w, pos in _expand(ptr[s_patch], ptr[s_patch + 1] - ptr[s_patch]):
-        v = order[pos]
-        ok = _pair_ok(instance, v32, v, s32, w)
-        partner_count += np.bincount(v[ok], minlength=v_count)
-        cross[s_patch[w[ok]]] = True
-    has_pair = cross | (n_pairs > 0) | _pair_table(instance).patch_has_pair
-    value = instance.score_single + np.where(has_pair, instance.score_stereo, 0.0)
-    achievable = np.array(instance.best_score, dtype=float)
+    for w, v in _partners(instance, s_patch, s32):
+        np.add.at(partner_count, v, 1)
+        cross[s_patch[w]] = True
     held = n_views > 0  # only patches the state holds views of can change
+    single, stereo = instance.score_single, instance.score_stereo
+    best = np.asarray(instance.best_score, dtype=float)
+    known = cross | (n_pairs > 0)
+    # whether the instance alone has a pair changes the value only where best_score is below
+    # both candidate values; elsewhere max(best, value) is best either way
+    moot = (best >= single + stereo) & (best >= single + 0.0)
+    ask = np.flatnonzero(held & ~known & ~moot)
+    has_pair = known.copy()
+    if ask.size:
+        has_pair[ask] = _patch_has_pair(instance, ask)
+    value = single + np.where(has_pair, stereo, 0.0)
+    achievable = np.array(instance.best_score, dtype=float)
     achievable[held] = np.maximum(achievable[held], value[held])
     return _StateIndex(n_views=n_views, n_pairs=n_pairs, partner_count=partner_count,
                        achievable=achievable)
@@ -371,70 +595,33 @@ def score_plan(instance: Instance, plan, state: MissionState | None = None) -> S
 
 @dataclass(frozen=True, eq=False)
 class _PairTable:
-    """Per-instance view pairing, computed once: which views pair with which (CSR by view)."""
+    """Every pair of views, as CSR by view: O(pairs) memory, so only for small instances (the
+    exact solver's model enumerates pairs anyway); the scorer never builds it."""
 
-    partner_ptr: np.ndarray  # (V + 1,) int
-    partner: np.ndarray  # (sum,) int32, view indices pairing with each view (same patch, != self)
-    node_partner_ptr: np.ndarray  # (N + 1,) int: a node's views' partners are one run of partner
-    node_self_patch: list  # per node: patches with a pair inside that node's own views
-    node_self_pairs: list  # per node: number of within-node pairs for each of those patches
-    node_self_ptr: np.ndarray  # (N + 1,) int: the same per-node lists as CSR runs of ...
-    self_patch_flat: np.ndarray  # (sum,) int64: ... these patches
-    self_pairs_flat: np.ndarray  # (sum,) int64: ... and these within-node pair counts
-    patch_has_pair: np.ndarray  # (P,) bool: some two instance views of the patch pair
+    partner_ptr: np.ndarray  # (V + 1,) int64
+    partner: np.ndarray  # (sum,) int32, views pairing with each view (same patch, != self), ascending
 
 
 _PAIR_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def _pair_table(instance: Instance) -> _PairTable:
+    """The :class:`_PairTable` of ``instance`` (cached)."""
     cached = _PAIR_CACHE.get(instance)
     if cached is not None:
         return cached
-    v_count, p_count = instance.n_views, instance.n_patches
-    order, ptr = _views_by_patch(instance)
-    # one (n_k, n_k) matrix per patch: outer differences of contiguous columns beat flat
-    # gathers here (measured 130 vs 200 ms on lacus_mortis)
+    views = np.arange(instance.n_views, dtype=np.int64)
     rows, cols = [], []
-    for k in np.flatnonzero(np.diff(ptr) >= 2):
-        vs = order[ptr[k]:ptr[k + 1]]
-        ok = pair_matrix(instance, instance.view_ratings_deg[vs], instance.view_ratings_deg[vs])
-        np.fill_diagonal(ok, False)
-        a, b = np.nonzero(ok)
-        rows.append(vs[a])
-        cols.append(vs[b])
+    for qi, v in _partners(instance, instance.view_patch.astype(np.int64), _ratings32(instance),
+                           exclude=views):
+        rows.append(qi)
+        cols.append(v)
     row = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
     col = np.concatenate(cols) if cols else np.zeros(0, dtype=np.int64)
-    # np.nonzero emits each view's partners as one run, ascending, so sorting the runs (not
-    # the elements, which may be millions) orders the table by view
-    if row.size:
-        run_start = np.r_[0, np.flatnonzero(np.diff(row)) + 1]
-        run_len = np.diff(np.r_[run_start, row.size])
-        by_view = np.argsort(row[run_start], kind="stable")
-        offsets = np.cumsum(run_len[by_view]) - run_len[by_view]
-        srt = (np.repeat(run_start[by_view] - offsets, run_len[by_view])
-               + np.arange(row.size))
-        row, col = row[srt], col[srt]
-    deg = np.bincount(row, minlength=v_count)
-    ptr_v = np.r_[0, np.cumsum(deg)].astype(np.int64)
-    # views of a node are contiguous, so a node's partner list is one contiguous run of `col`
-    node_ptr = ptr_v[instance.node_view_ptr]
-    view_node = np.repeat(np.arange(instance.n_nodes), np.diff(instance.node_view_ptr))
-    inside = view_node[row] == view_node[col]
-    # within-node pairs, counted per (node, patch); each appears twice (both directions)
-    key = view_node[row[inside]] * p_count + instance.view_patch[row[inside]]
-    u, c = np.unique(key, return_counts=True)
-    u_node, u_patch = u // p_count, u % p_count
-    cut = np.searchsorted(u_node, np.arange(instance.n_nodes + 1))
-    u_patch, n_self = u_patch.astype(np.int64), (c // 2).astype(np.int64)
-    self_patch = [u_patch[cut[n]:cut[n + 1]] for n in range(instance.n_nodes)]
-    self_pairs = [n_self[cut[n]:cut[n + 1]] for n in range(instance.n_nodes)]
-    has_pair = np.bincount(instance.view_patch[deg > 0], minlength=p_count) > 0
-    table = _PairTable(partner_ptr=ptr_v, partner=col.astype(np.int32), node_partner_ptr=node_ptr,
-                       node_self_patch=self_patch, node_self_pairs=self_pairs,
-                       node_self_ptr=cut.astype(np.int64), self_patch_flat=u_patch,
-                       self_pairs_flat=n_self, patch_has_pair=has_pair)
-    _PAIR_CACHE[instance] = table
+    srt = np.lexsort((col, row))
+    ptr = np.r_[0, np.cumsum(np.bincount(row, minlength=instance.n_views))].astype(np.int64)
+    table = _PAIR_CACHE[instance] = _PairTable(partner_ptr=ptr,
+                                               partner=col[srt].astype(np.int32))
     return table
 
 
@@ -476,7 +663,7 @@ class RouteScorer:
 
     def __init__(self, instance: Instance, state: MissionState | None = None) -> None:
         self.instance = instance
-        self._table = _pair_table(instance)
+        self._index = _view_index(instance)
         self._excluded = frozenset(state.visited_nodes) if state is not None else frozenset()
         self._excluded_mask = np.zeros(instance.n_nodes, dtype=bool)  # shared by copies
         if self._excluded:
@@ -501,6 +688,12 @@ class RouteScorer:
         self._total: float | None = None
 
     # ----- queries ---------------------------------------------------------------------
+    def _self_pairs(self, node: int) -> tuple[np.ndarray, np.ndarray]:
+        """Patches with a pair inside ``node``'s own views, and how many such pairs each."""
+        ix = self._index
+        lo, hi = int(ix.node_self_ptr[node]), int(ix.node_self_ptr[node + 1])
+        return ix.self_patch_flat[lo:hi], ix.self_pairs_flat[lo:hi]
+
     @property
     def nodes(self) -> list[int]:
         """The counted nodes, ascending."""
@@ -536,7 +729,7 @@ class RouteScorer:
             return empty, empty
         new_single = np.unique(pk[self._n_views[pk] == 0])
         cand = pk[(self._n_pairs[pk] == 0) & (self._partner_count[sl] > 0)]
-        self_patch = self._table.node_self_patch[node]
+        self_patch, _ = self._self_pairs(node)
         if self_patch.size:
             cand = np.r_[cand, self_patch[self._n_pairs[self_patch] == 0]]
         return new_single, np.unique(cand)
@@ -562,7 +755,7 @@ class RouteScorer:
         m = nodes.size
         if m <= _GAINS_LOOP_MAX:  # the vectorised pass costs ~5 gain() calls of set-up
             return np.array([self.gain(int(n)) for n in nodes], dtype=float)
-        inst, tab, p_count = self.instance, self._table, self.instance.n_patches
+        inst, tab, p_count = self.instance, self._index, self.instance.n_patches
         open_ = ~(self._visited[nodes] | self._excluded_mask[nodes])
         vptr, sptr = inst.node_view_ptr, tab.node_self_ptr
         single_keys, pair_keys = [], []
@@ -587,13 +780,12 @@ class RouteScorer:
         if self._visited[node]:
             return 0.0
         before = self.total
-        inst, tab = self.instance, self._table
+        inst = self.instance
         sl = inst.views_of(node)
         pk = inst.view_patch[sl]
         np.add.at(self._n_pairs, pk, self._partner_count[sl])
-        np.add.at(self._n_pairs, tab.node_self_patch[node], tab.node_self_pairs[node])
-        np.add.at(self._partner_count,
-                  tab.partner[tab.node_partner_ptr[node]:tab.node_partner_ptr[node + 1]], 1)
+        np.add.at(self._n_pairs, *self._self_pairs(node))
+        np.add.at(self._partner_count, _node_partners(inst, node), 1)
         np.add.at(self._n_views, pk, 1)
         self._visited[node] = True
         self._refresh(pk)
@@ -604,13 +796,13 @@ class RouteScorer:
         if not self._visited[node]:
             return 0.0
         before = self.total
-        inst, tab = self.instance, self._table
+        inst = self.instance
         sl = inst.views_of(node)
         pk = inst.view_patch[sl]
-        np.add.at(self._partner_count,
-                  tab.partner[tab.node_partner_ptr[node]:tab.node_partner_ptr[node + 1]], -1)
+        np.add.at(self._partner_count, _node_partners(inst, node), -1)
         np.add.at(self._n_pairs, pk, -self._partner_count[sl])
-        np.add.at(self._n_pairs, tab.node_self_patch[node], -tab.node_self_pairs[node])
+        patches, pairs = self._self_pairs(node)
+        np.add.at(self._n_pairs, patches, -pairs)
         np.add.at(self._n_views, pk, -1)
         self._visited[node] = False
         self._refresh(pk)

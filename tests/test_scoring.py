@@ -218,13 +218,13 @@ def test_cached_index_equals_a_fresh_build(seed, monkeypatch):
                 scoring._pair_table(inst).partner.copy())
 
     snapshot()  # warm every cache
-    assert inst in scoring._STATE_CACHE and inst in scoring._PAIR_CACHE
+    assert inst in scoring._STATE_CACHE and inst in scoring._INDEX_CACHE
     warm = snapshot()
-    for cache in (scoring._STATE_CACHE, scoring._PAIR_CACHE, scoring._BY_PATCH_CACHE,
-                  scoring._R32_CACHE):
+    for cache in (scoring._STATE_CACHE, scoring._PAIR_CACHE, scoring._INDEX_CACHE,
+                  scoring._BY_PATCH_CACHE, scoring._R32_CACHE):
         cache.pop(inst, None)
     fresh = snapshot()
-    for cache in (scoring._STATE_CACHE, scoring._PAIR_CACHE):
+    for cache in (scoring._STATE_CACHE, scoring._PAIR_CACHE, scoring._INDEX_CACHE):
         cache.pop(inst, None)
     monkeypatch.setattr(scoring, "_CHUNK_PAIRS", 3)
     chunked = snapshot()
@@ -247,7 +247,7 @@ def test_two_instances_never_share_a_cache_entry():
     state = _random_state(a, rng, 6)
     route = list(range(a.n_nodes))
     sa, sb = scorer_for(a, route, state), scorer_for(b, route, state)
-    assert scoring._PAIR_CACHE[a] is not scoring._PAIR_CACHE[b]
+    assert scoring._INDEX_CACHE[a] is not scoring._INDEX_CACHE[b]
     assert scoring._STATE_CACHE[a] is not scoring._STATE_CACHE[b]
     assert sb.score().n_pair == 0 and score_route(b, route, state).n_pair == 0
     assert sa.score().n_pair == score_route(a, route, state).n_pair > 0
