@@ -38,6 +38,7 @@ pass.
 
 from __future__ import annotations
 
+import math
 import threading
 import weakref
 from collections.abc import Iterable, Sequence
@@ -457,6 +458,103 @@ def _patch_has_pair(instance: Instance, patches: np.ndarray) -> np.ndarray:
     return idx.has_pair[patches] > 0
 
 
+# ----- partner counts of many views at once: an occupancy grid over the rating space --------
+#
+# Adding many nodes at once (a whole plan, or every candidate for a bound) would cost one window
+# search per view. Instance ratings are small integers, so the partners of a view are instead
+# *counted*: per patch, an occupancy grid of the added views over the integer rating space,
+# its prefix sums, and for each view the sum over the (at most 2^Z) boxes of its pair region
+# (inclusion-exclusion on the prefix sums). Cost O(V + patches x cells), memory bounded by
+# chunking the patches; exact, because integer differences are exact in float32.
+
+#: Grid cells (prefix sums, int64) held at once by :func:`_grid_partner_counts`.
+_GRID_CELLS = 1 << 22
+
+
+def _grid_dims(instance: Instance) -> tuple[np.ndarray, np.ndarray] | None:
+    """(lowest rating, cells) per rating for the occupancy grid, or None if ratings are not
+    integers or the grid of one patch would exceed :data:`_GRID_CELLS`."""
+    r = instance.view_ratings_deg
+    if r.size == 0 or not np.issubdtype(r.dtype, np.integer):
+        return None
+    low = r.min(axis=0).astype(np.int64)
+    dims = (r.max(axis=0).astype(np.int64) - low + 1)
+    if float(np.prod(dims.astype(float) + 1.0)) > _GRID_CELLS:
+        return None
+    return low, dims
+
+
+def _pair_offsets(instance: Instance) -> list[list[tuple[int, int]]]:
+    """Per rating, the integer difference intervals (one or two) in which a pair's lies."""
+    out = []
+    for z in range(instance.n_ratings):
+        lo = math.ceil(float(instance.rel_min_deg[z]))
+        top = float(instance.rel_max_deg[z])
+        hi = math.floor(top) if math.isfinite(top) else 1 << 40
+        if lo > hi:
+            out.append([])
+        elif lo <= 0:
+            out.append([(-hi, hi)])
+        else:
+            out.append([(-hi, -lo), (lo, hi)])
+    return out
+
+
+def _grid_partner_counts(instance: Instance, views: np.ndarray) -> np.ndarray | None:
+    """For every instance view, how many of ``views`` (distinct instance views) pair with it,
+    itself excepted: (V,) int64; None when the grid does not apply (see :func:`_grid_dims`)."""
+    dims_of = _grid_dims(instance)
+    if dims_of is None:
+        return None
+    low, dims = dims_of
+    z_count = instance.n_ratings
+    out = np.zeros(instance.n_views, dtype=np.int64)
+    offsets = _pair_offsets(instance)
+    if views.size == 0 or any(not o for o in offsets):
+        return out
+    by_patch, ptr = _views_by_patch(instance)
+    cell = instance.view_ratings_deg.astype(np.int64) - low  # (V, Z) grid coordinates
+    is_new = np.zeros(instance.n_views, dtype=bool)
+    is_new[views] = True
+    zero_inside = all(o[0][0] <= 0 <= o[0][1] for o in offsets)
+    patches = np.unique(instance.view_patch[views])
+    padded = dims + 1
+    per_patch = int(np.prod(padded))
+    chunk = max(1, _GRID_CELLS // per_patch)
+    strides = np.r_[np.cumprod(padded[::-1])[::-1][1:], 1].astype(np.int64)
+    import itertools
+    for c0 in range(0, patches.size, chunk):
+        ks = patches[c0:c0 + chunk]
+        local = np.full(instance.n_patches, -1, dtype=np.int64)
+        local[ks] = np.arange(ks.size)
+        grid = np.zeros((ks.size, *padded), dtype=np.int64)  # index 0 of each axis: padding
+        nv = views[local[instance.view_patch[views]] >= 0]
+        np.add.at(grid, (local[instance.view_patch[nv]], *(cell[nv] + 1).T), 1)
+        for ax in range(1, z_count + 1):
+            np.cumsum(grid, axis=ax, out=grid)
+        flat = grid.reshape(-1)
+        # every view of these patches asks its boxes
+        q = np.concatenate([by_patch[ptr[k]:ptr[k + 1]] for k in ks])
+        base = local[instance.view_patch[q]] * per_patch
+        total = np.zeros(q.size, dtype=np.int64)
+        for box in itertools.product(*offsets):
+            lo_c = np.column_stack([np.clip(cell[q, z] + box[z][0], 0, dims[z])
+                                    for z in range(z_count)])
+            hi_c = np.column_stack([np.clip(cell[q, z] + box[z][1] + 1, 0, dims[z])
+                                    for z in range(z_count)])
+            hi_c = np.maximum(hi_c, lo_c)  # empty boxes sum to 0
+            for corner in itertools.product((0, 1), repeat=z_count):
+                idx = base.copy()
+                for z in range(z_count):
+                    idx += (hi_c[:, z] if corner[z] else lo_c[:, z]) * strides[z]
+                sign = 1 if (z_count - sum(corner)) % 2 == 0 else -1
+                total += sign * flat[idx]
+        if zero_inside:
+            total -= is_new[q]
+        out[q] = total
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class _StateIndex:
     """What a state's accepted views contribute, for one instance (shared: never mutate)."""
@@ -625,6 +723,9 @@ def _pair_table(instance: Instance) -> _PairTable:
     return table
 
 
+#: Up to this many nodes, :meth:`RouteScorer.add_many` adds them one by one.
+_ADD_MANY_MIN = 16
+
 #: Up to this many nodes, :meth:`RouteScorer.gains` loops over :meth:`RouteScorer.gain`.
 _GAINS_LOOP_MAX = 4
 
@@ -791,6 +892,42 @@ class RouteScorer:
         self._refresh(pk)
         return self.total - before
 
+    def add_many(self, nodes: Iterable[int]) -> float:
+        """Count all of ``nodes`` at once; returns the gain. The counters end exactly as after
+        adding the nodes one by one, but the partners of the new views are *counted* on an
+        occupancy grid (:func:`_grid_partner_counts`) instead of searched view by view, so a
+        whole plan or every node costs O(V), not one search per view."""
+        arr = np.unique(np.asarray(nodes if isinstance(nodes, np.ndarray) else list(nodes),
+                                   dtype=np.int64))
+        if arr.size and (arr[0] < 0 or arr[-1] >= self.instance.n_nodes):
+            raise ValueError(f"node outside 0..{self.instance.n_nodes - 1}")
+        if arr.size and self._excluded_mask[arr].any():
+            bad = int(arr[self._excluded_mask[arr]][0])
+            raise ValueError(f"node {bad} was already visited (MissionState.visited_nodes)")
+        arr = arr[~self._visited[arr]]
+        inst = self.instance
+        ptr = inst.node_view_ptr
+        views = (np.concatenate([np.arange(ptr[n], ptr[n + 1]) for n in arr]) if arr.size
+                 else np.zeros(0, dtype=np.int64))
+        delta = (_grid_partner_counts(inst, views) if arr.size > _ADD_MANY_MIN else None)
+        if delta is None:  # few nodes, or ratings the grid cannot hold: one by one
+            before = self.total
+            for n in arr:
+                self.add(int(n))
+            return self.total - before
+        before = self.total
+        pk = inst.view_patch[views]
+        # pairs of a new view with a counted one, plus pairs among the new views (each twice)
+        np.add.at(self._n_pairs, pk, self._partner_count[views])
+        within = np.zeros(inst.n_patches, dtype=np.int64)
+        np.add.at(within, pk, delta[views])
+        self._n_pairs += within // 2
+        self._partner_count += delta
+        np.add.at(self._n_views, pk, 1)
+        self._visited[arr] = True
+        self._refresh(np.unique(pk))
+        return self.total - before
+
     def remove(self, node: int) -> float:
         """Uncount ``node``'s views; returns the loss (>= 0). Removing an absent node is 0."""
         if not self._visited[node]:
@@ -828,6 +965,5 @@ def scorer_for(instance: Instance, nodes: Iterable[int],
                state: MissionState | None = None) -> RouteScorer:
     """A :class:`RouteScorer` with ``nodes`` already added."""
     scorer = RouteScorer(instance, state)
-    for n in nodes:
-        scorer.add(int(n))
+    scorer.add_many(nodes)
     return scorer

@@ -119,3 +119,52 @@ def test_no_pair_list_is_built_by_the_scorer():
     sc.gains(range(inst.n_nodes))
     cur.achievable_per_patch(inst, _state(inst, rng, 3, True))
     assert inst not in cur._PAIR_CACHE
+
+
+@pytest.mark.parametrize("which", range(len(THRESHOLDS)))
+@pytest.mark.parametrize("seed", range(4))
+def test_add_many_counts_as_adding_one_by_one(seed, which, monkeypatch):
+    """The occupancy-grid batch add leaves every counter as sequential adds do, from an empty
+    scorer and on top of a state and earlier nodes, with pairs inside nodes."""
+    monkeypatch.setattr(cur, "_ADD_MANY_MIN", 0)
+    inst = random_instance(seed, n_sites=6, n_patches=5, view_prob=0.8)
+    if THRESHOLDS[which] is not None:
+        lo, hi = THRESHOLDS[which]
+        inst = replace(inst, rel_min_deg=np.array(lo), rel_max_deg=np.array(hi))
+    rng = np.random.default_rng(seed)
+    state = _state(inst, rng, 2, jitter=True)
+    free = [n for n in range(inst.n_nodes) if n not in state.visited_nodes]
+    first, rest = free[::3], [n for n in free if n % 3]
+    one = cur.RouteScorer(inst, state)
+    many = cur.RouteScorer(inst, state)
+    for n in first:
+        one.add(n)
+        many.add(n)
+    gain_one = sum(one.add(n) for n in rest)
+    gain_many = many.add_many(rest + rest[:2])  # repeats and counted nodes are no-ops
+    assert gain_many == pytest.approx(gain_one)
+    assert many.total == one.total
+    for name in ("_n_views", "_n_pairs", "_partner_count", "_visited", "_value"):
+        np.testing.assert_array_equal(getattr(many, name), getattr(one, name))
+    with pytest.raises(ValueError, match="already visited"):
+        many.add_many(sorted(state.visited_nodes))
+
+
+def test_add_many_with_pairs_inside_nodes(monkeypatch):
+    """Within-node pairs (several views of one patch in one visit) count once in a batch."""
+    from test_feasibility import build_instance
+
+    monkeypatch.setattr(cur, "_ADD_MANY_MIN", 0)
+    inst = build_instance([0.0, 1.0], [
+        (0, 0, 1.0, [(0, 0, 10), (0, 10, 10), (0, 20, 11), (1, 3, 0)]),
+        (0, 1, 1.0, [(0, 30, 12), (1, 0, 0), (1, 9, 0)]),
+        (1, 1, 1.0, [(0, 1, 10), (1, 40, 40)]),
+    ], n_patches=3)
+    for nodes in ([0], [1], [0, 1], [0, 1, 2]):
+        one, many = cur.RouteScorer(inst), cur.RouteScorer(inst)
+        for n in nodes:
+            one.add(n)
+        many.add_many(nodes)
+        for name in ("_n_views", "_n_pairs", "_partner_count"):
+            np.testing.assert_array_equal(getattr(many, name), getattr(one, name))
+        assert many.total == ref.score_route(inst, nodes).total
