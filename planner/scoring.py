@@ -38,6 +38,7 @@ pass.
 
 from __future__ import annotations
 
+import itertools
 import math
 import threading
 import weakref
@@ -486,7 +487,7 @@ def _grid_dims(instance: Instance) -> tuple[np.ndarray, np.ndarray] | None:
 
 def _pair_offsets(instance: Instance) -> list[list[tuple[int, int]]]:
     """Per rating, the integer difference intervals (one or two) in which a pair's lies."""
-    out = []
+    out: list[list[tuple[int, int]]] = []
     for z in range(instance.n_ratings):
         lo = math.ceil(float(instance.rel_min_deg[z]))
         top = float(instance.rel_max_deg[z])
@@ -522,7 +523,7 @@ def _grid_partner_counts(instance: Instance, views: np.ndarray) -> np.ndarray | 
     per_patch = int(np.prod(padded))
     chunk = max(1, _GRID_CELLS // per_patch)
     strides = np.r_[np.cumprod(padded[::-1])[::-1][1:], 1].astype(np.int64)
-    import itertools
+
     for c0 in range(0, patches.size, chunk):
         ks = patches[c0:c0 + chunk]
         local = np.full(instance.n_patches, -1, dtype=np.int64)
