@@ -29,7 +29,40 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--cache-dir", type=Path, default=None,
                    help="cache folder (default .skylight-cache in the working directory)")
+    p.add_argument("--max-memory", metavar="SIZE", default=None,
+                   help="refuse, before solving, an instance whose estimated peak memory "
+                        "exceeds SIZE (e.g. 4G, 512M; default half of this machine's memory)")
     p.set_defaults(func=run)
+
+
+def memory_limit_bytes(text: str | None) -> int:
+    """``--max-memory`` as bytes (the default share of the machine when unset)."""
+    from planner.footprint import default_limit_bytes, parse_bytes
+    from services.errors import UserError
+
+    if text is None:
+        return default_limit_bytes()
+    try:
+        return parse_bytes(text)
+    except ValueError as exc:
+        raise UserError(f"--max-memory: {exc}") from exc
+
+
+def check_memory(instance, solver_name: str, limit_bytes: int, knob: str = "--max-memory"):
+    """Refuse (UserError) a solve whose estimated footprint exceeds ``limit_bytes``; returns
+    the :class:`planner.footprint.Footprint` (None for a solver the estimate does not know)."""
+    from planner.footprint import MemoryBudgetError, Sizes, check_fits, estimate
+    from services.errors import UserError
+
+    try:
+        fp = estimate(Sizes.of(instance), solver_name)
+    except ValueError:
+        return None
+    try:
+        check_fits(fp, limit_bytes, knob=knob)
+    except MemoryBudgetError as exc:
+        raise UserError(str(exc)) from exc
+    return fp
 
 
 def record_plan(target: str, prep, plan, msg) -> None:
@@ -79,8 +112,10 @@ def run(args: argparse.Namespace) -> int:
     from services.commands.prepare import progress_printer
     from services.prepare import prepare
 
+    limit_bytes = memory_limit_bytes(args.max_memory)  # a bad size fails before the prepare
     prep = prepare(args.scenario, cache_dir=args.cache_dir, on_stage=progress_printer(quiet=True))
     solver = get_solver(args.solver)
+    check_memory(prep.instance, solver.name, limit_bytes)
     if not args.json:
         print(f"solving with {args.solver} (time limit {args.time_limit:g} s) ...", file=sys.stderr)
     plan, score = solve_checked(solver, prep.instance, time_limit_s=args.time_limit, seed=args.seed)
