@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import importlib
 
-BENCHMARKS = ("bench_prepare", "bench_optw")
+BENCHMARKS = ("bench_prepare", "bench_optw", "bench_scale")
 
 
 def register(sub: argparse._SubParsersAction) -> None:

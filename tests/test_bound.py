@@ -1,0 +1,61 @@
+"""Tests of planner.bound: a valid upper bound, at least exact's optimum, tighter where it can."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner.bound import upper_bound
+from planner.scoring import score_route
+from planner.solvers import get_solver
+from planner.synthetic import random_instance
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = [ROOT / "scenarios" / "tiny.toml", *sorted((ROOT / "scenarios" / "variants").glob("*.toml"))]
+
+
+@pytest.mark.parametrize("path", TINY, ids=lambda p: p.stem)
+def test_bound_is_at_least_exacts_optimum(path, tmp_path):
+    """On the tiny scenario and its variants the bound is >= exact's proven optimum and
+    <= the achievable maximum."""
+    from services.prepare import prepare
+
+    inst = prepare(path, cache_dir=tmp_path).instance
+    plan = get_solver("exact").solve(inst, time_limit_s=60.0)
+    assert plan.info["optimal"]
+    best = score_route(inst, plan.nodes).total
+    b = upper_bound(inst, time_limit_s=10.0)
+    assert best <= b.value + 1e-9 <= inst.max_value + 1e-9
+    assert b.gap_pct(best) >= 0.0
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_bound_holds_with_a_binding_distance_cap(seed):
+    """Random instances whose total cap binds: exact's optimum never exceeds the bound, and
+    the bound is below the achievable maximum when some sites are out of reach."""
+    inst = random_instance(seed, n_sites=5, n_divisions=2, n_patches=6, view_prob=0.6,
+                           max_total_distance_m=60.0)
+    plan = get_solver("exact").solve(inst, time_limit_s=30.0)
+    b = upper_bound(inst, time_limit_s=5.0)
+    assert score_route(inst, plan.nodes).total <= b.value + 1e-9
+    assert b.value <= inst.max_value + 1e-9
+
+
+def test_unreachable_sites_lower_the_bound():
+    """With a cap too short to leave the start, only the start site's views count."""
+    inst = random_instance(1, n_sites=5, n_divisions=2, n_patches=6, view_prob=0.6,
+                           max_total_distance_m=1e-3)
+    at_start = np.flatnonzero(inst.node_site == inst.start_site)
+    b = upper_bound(inst, time_limit_s=2.0)
+    assert b.value <= score_route(inst, at_start).total + 1e-9
+    assert b.parts["reachable"] <= inst.max_value
+
+
+def test_no_cp_sat_gives_the_reachable_bound():
+    """time_limit_s=0 skips the site model and returns the reachable relaxation."""
+    inst = replace(random_instance(2, n_sites=4, n_patches=5), max_total_distance_m=50.0)
+    b = upper_bound(inst, time_limit_s=0.0)
+    assert "sites" not in b.parts and b.value == min(b.parts["reachable"], inst.max_value)
