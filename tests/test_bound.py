@@ -59,3 +59,20 @@ def test_no_cp_sat_gives_the_reachable_bound():
     inst = replace(random_instance(2, n_sites=4, n_patches=5), max_total_distance_m=50.0)
     b = upper_bound(inst, time_limit_s=0.0)
     assert "sites" not in b.parts and b.value == min(b.parts["reachable"], inst.max_value)
+
+
+def test_plan_reports_the_bound_and_the_gap(tmp_path, capsys):
+    """`skylight plan` prints the bound beside the plan, never below the plan's value."""
+    import json
+
+    from services.cli import main
+
+    code = main(["plan", str(TINY[0]), "--solver", "greedy", "--time-limit", "2", "--json",
+                 "--bound-time-limit", "2", "--cache-dir", str(tmp_path)])
+    s = json.loads(capsys.readouterr().out)
+    assert code == 0
+    assert s["value"] <= s["upper_bound"] + 1e-9 <= s["max_value"] + 1e-9
+    assert s["gap_to_bound_pct"] == pytest.approx(
+        100 * (s["upper_bound"] - s["value"]) / s["upper_bound"])
+    assert main(["plan", str(TINY[0]), "--bound-time-limit", "-1",
+                 "--cache-dir", str(tmp_path)]) == 2

@@ -32,6 +32,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--max-memory", metavar="SIZE", default=None,
                    help="refuse, before solving, an instance whose estimated peak memory "
                         "exceeds SIZE (e.g. 4G, 512M; default half of this machine's memory)")
+    p.add_argument("--bound-time-limit", type=float, default=5.0, metavar="S",
+                   help="time for the upper bound reported beside the plan (planner.bound), "
+                        "s (default 5; 0 = the reachable relaxation only)")
     p.set_defaults(func=run)
 
 
@@ -85,9 +88,11 @@ def record_plan(target: str, prep, plan, msg) -> None:
         sink.close()
 
 
-def plan_summary(msg, solver: str, solve_time_s: float) -> dict:
+def plan_summary(msg, solver: str, solve_time_s: float, bound=None) -> dict:
     sc = msg.score
-    return {"scenario": msg.scenario, "instance_hash": msg.instance_hash, "solver": solver,
+    extra = {} if bound is None else {"upper_bound": bound.value, "bound_method": bound.method,
+                                      "gap_to_bound_pct": bound.gap_pct(sc.total)}
+    return {**extra, "scenario": msg.scenario, "instance_hash": msg.instance_hash, "solver": solver,
             "value": sc.total, "max_value": sc.max_value, "model_value_pct": sc.model_value_pct,
             "patches_0": sc.n_zero, "patches_half": sc.n_single, "patches_1": sc.n_pair,
             "distance_m": sc.distance_m, "visits": len(msg.visits), "images": sc.n_images,
@@ -103,7 +108,8 @@ def format_plan_summary(s: dict) -> str:
         f"  distance        {s['distance_m']:.1f} m over {s['visits']} visits",
         f"  images          {s['images']}",
         f"  solver time     {s['solve_time_s']:.2f} s",
-    ])
+    ] + ([f"  upper bound     {s['upper_bound']:g} ({s['bound_method']} relaxation; the plan is "
+          f"{s['gap_to_bound_pct']:.1f} % below it)"] if "upper_bound" in s else []))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -113,12 +119,22 @@ def run(args: argparse.Namespace) -> int:
     from services.prepare import prepare
 
     limit_bytes = memory_limit_bytes(args.max_memory)  # a bad size fails before the prepare
+    if not args.bound_time_limit >= 0:
+        from services.errors import UserError
+
+        raise UserError(f"--bound-time-limit must be >= 0 s, got {args.bound_time_limit}")
     prep = prepare(args.scenario, cache_dir=args.cache_dir, on_stage=progress_printer(quiet=True))
     solver = get_solver(args.solver)
     check_memory(prep.instance, solver.name, limit_bytes)
     if not args.json:
         print(f"solving with {args.solver} (time limit {args.time_limit:g} s) ...", file=sys.stderr)
     plan, score = solve_checked(solver, prep.instance, time_limit_s=args.time_limit, seed=args.seed)
+    from dataclasses import replace
+
+    from planner.bound import upper_bound
+
+    bound = upper_bound(prep.instance, time_limit_s=args.bound_time_limit)
+    plan = replace(plan, info={**plan.info, "upper_bound": bound.summary()})
     msg = plan_io.plan_to_wire(prep.instance, plan, score=score)
     s = prep.scenario
     if args.out:
@@ -132,7 +148,7 @@ def run(args: argparse.Namespace) -> int:
         if args.rerun.endswith(".rrd"):
             Path(args.rerun).parent.mkdir(parents=True, exist_ok=True)
         record_plan(args.rerun, prep, plan, msg)
-    summary = plan_summary(msg, plan.solver, plan.solve_time_s)
+    summary = plan_summary(msg, plan.solver, plan.solve_time_s, bound)
     if args.json:
         print(json.dumps(summary))
     else:
