@@ -78,10 +78,18 @@ def _worker(stage: str, scenario: Path, cache: Path, time_limit_s: float,
         b = upper_bound(inst, time_limit_s=bound_time_limit_s)
         return {"wall_s": time.perf_counter() - t0, "bound": b.value, "method": b.method,
                 "max_value": inst.max_value}
+    from planner.footprint import MemoryBudgetError, Sizes, check_fits, estimate
     from planner.solvers import get_solver, solve_checked
-    from services.commands.plan import check_memory
 
-    fp = check_memory(inst, stage, limit_bytes, knob="bench scale --max-memory")
+    try:
+        fp = estimate(Sizes.of(inst), stage)
+    except ValueError:  # a solver the estimate does not model
+        fp = None
+    if fp is not None:
+        try:
+            check_fits(fp, limit_bytes, knob="bench scale --max-memory")
+        except MemoryBudgetError as exc:  # refused before anything is allocated
+            return {"refused": str(exc), "estimate_bytes": fp.total_bytes, "wall_s": 0.0}
     t0 = time.perf_counter()
     plan, score = solve_checked(get_solver(stage), inst, time_limit_s=time_limit_s)
     info = {k: v for k, v in plan.info.items() if isinstance(v, (int, float, str, bool))}
@@ -152,8 +160,10 @@ def measure(args: argparse.Namespace, limit_bytes: int) -> dict[str, Any]:
 
 
 def _fmt_stage(r: dict[str, Any]) -> str:
+    if "refused" in r:
+        return f"refused: {r['refused'].split(', over')[0]}"
     if "error" in r:
-        return f"refused/failed: {r['error'][:90]}"
+        return f"failed: {r['error'][:110]}"
     mem = r.get("peak_rss_bytes", 0) / 2**20
     out = f"{r['wall_s']:7.1f} s {mem:7.0f} MiB"
     if "value" in r:
@@ -194,14 +204,21 @@ def write_png(rep: dict[str, Any], path: Path) -> None:
 
     fig, (ax_t, ax_m) = plt.subplots(1, 2, figsize=(11, 4.5))
     stages = ["prepare", "bound", *rep["solvers"]]
-    for stage in stages:
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, stage in enumerate(stages):
+        colour = colours[i % len(colours)]
         pts = [(row["prepare"]["views"], row[stage]) for row in rep["rungs"]
-               if stage in row and "error" not in row[stage] and "views" in row["prepare"]]
-        if not pts:
-            continue
-        v = [x for x, _ in pts]
-        ax_t.plot(v, [r["wall_s"] for _, r in pts], "o-", label=stage)
-        ax_m.plot(v, [r["peak_rss_bytes"] / 2**20 for _, r in pts], "o-", label=stage)
+               if "peak_rss_bytes" in row.get(stage, {}) and "refused" not in row[stage]]
+        if pts:
+            v = [x for x, _ in pts]
+            ax_t.plot(v, [r["wall_s"] for _, r in pts], "o-", color=colour, label=stage)
+            ax_m.plot(v, [r["peak_rss_bytes"] / 2**20 for _, r in pts], "o-", color=colour,
+                      label=stage)
+        refused = [(row["prepare"]["views"], row[stage]["estimate_bytes"]) for row in rep["rungs"]
+                   if "refused" in row.get(stage, {})]
+        if refused:  # what the estimate said it would need, where it refused to start
+            ax_m.plot([x for x, _ in refused], [b / 2**20 for _, b in refused], "x",
+                      color=colour, markersize=10, label=f"{stage}: refused (estimated need)")
     views = [row["prepare"]["views"] for row in rep["rungs"] if "views" in row["prepare"]]
     if len(views) >= 2:  # a line through the first rung's memory, growing linearly in views
         first = rep["rungs"][0]["prepare"]
@@ -209,6 +226,8 @@ def write_png(rep: dict[str, Any], path: Path) -> None:
         ax_m.plot(views, ref, "k:", label="linear in views (from prepare's first rung)")
     ax_t.set(xscale="log", yscale="log", xlabel="qualifying views", ylabel="wall time, s",
              title=f"time (solvers: {rep['time_limit_s']:g} s limit)")
+    limit = rep["max_memory_bytes"] / 2**20
+    ax_m.axhline(limit, color="r", lw=0.8, ls="--", label=f"memory limit {limit / 1024:.1f} GiB")
     ax_m.set(xscale="log", yscale="log", xlabel="qualifying views", ylabel="peak RSS, MiB",
              title="peak resident memory per stage")
     for ax in (ax_t, ax_m):
