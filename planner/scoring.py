@@ -275,6 +275,7 @@ class _ViewIndex:
     self_patch_flat: np.ndarray  # (S,) int64: ... of these patches (a pair inside its views)
     self_pairs_flat: np.ndarray  # (S,) int64: ... and these within-node pair counts
     has_pair: np.ndarray  # (P,) int8 memo: -1 unknown, 0/1 some two instance views pair
+    node_patch_order: np.ndarray  # (V,) int64: views by (node, patch); a node's stay its run
 
 
 _INDEX_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -339,7 +340,8 @@ def _build_view_index(instance: Instance) -> _ViewIndex:
                       eps=eps, node_self_ptr=cut.astype(np.int64),
                       self_patch_flat=(u % p_count).astype(np.int64) if p_count else u,
                       self_pairs_flat=c.astype(np.int64),
-                      has_pair=np.full(p_count, -1, dtype=np.int8))
+                      has_pair=np.full(p_count, -1, dtype=np.int8),
+                      node_patch_order=srt.astype(np.int64))
 
 
 def _partners(instance: Instance, q_patch: np.ndarray, q32: np.ndarray,
@@ -737,10 +739,20 @@ def _sum_of(values: np.ndarray) -> float:
     return float(np.add.reduceat(values, [0])[0]) if values.size else 0.0
 
 
-def _sum_by_item(keys: list, weight: np.ndarray, m: int, p_count: int) -> np.ndarray:
-    """Per item ``i < m``: the sum of ``weight[k]`` over distinct keys ``i * p_count + k``."""
+def _sum_by_item(keys: list, weight: np.ndarray, m: int, p_count: int,
+                 presorted: bool = False) -> np.ndarray:
+    """Per item ``i < m``: the sum of ``weight[k]`` over distinct keys ``i * p_count + k``.
+
+    ``presorted``: the concatenated keys are already ascending (repeats allowed), so distinct
+    keys come from dropping adjacent repeats, not from a hash ``np.unique``; the distinct
+    keys, hence the sums, are the same either way.
+    """
     out = np.zeros(m, dtype=float)
-    u = np.unique(np.concatenate(keys)) if keys else np.zeros(0, dtype=np.int64)
+    u = np.concatenate(keys) if keys else np.zeros(0, dtype=np.int64)
+    if presorted:
+        u = u[np.r_[True, u[1:] != u[:-1]]] if u.size else u
+    else:
+        u = np.unique(u)
     if u.size:
         item = u // p_count
         starts = np.flatnonzero(np.r_[True, item[1:] != item[:-1]])
@@ -850,7 +862,8 @@ class RouteScorer:
         """:meth:`gain` of each of ``nodes``, (len,) float, equal to it bit for bit.
 
         One pass over all the nodes' views at once: the (node, patch) pairs a node would
-        newly cover are found with one ``np.unique`` over ``position * P + patch`` keys.
+        newly cover are found as distinct ``position * P + patch`` keys, which come out sorted
+        from the views in (node, patch) order (:attr:`_ViewIndex.node_patch_order`).
         """
         nodes = np.asarray(nodes if isinstance(nodes, np.ndarray) else list(nodes),
                            dtype=np.int64).reshape(-1)
@@ -861,7 +874,9 @@ class RouteScorer:
         open_ = ~(self._visited[nodes] | self._excluded_mask[nodes])
         vptr, sptr = inst.node_view_ptr, tab.node_self_ptr
         single_keys, pair_keys = [], []
-        for item, v in _expand(vptr[nodes], np.where(open_, vptr[nodes + 1] - vptr[nodes], 0)):
+        # views in (node, patch) order: every item's keys come out ascending, in item order
+        for item, pos in _expand(vptr[nodes], np.where(open_, vptr[nodes + 1] - vptr[nodes], 0)):
+            v = tab.node_patch_order[pos]
             pk = inst.view_patch[v].astype(np.int64)
             first = self._n_views[pk] == 0
             single_keys.append(item[first] * p_count + pk[first])
@@ -871,8 +886,9 @@ class RouteScorer:
             sp = tab.self_patch_flat[j]
             cand = self._n_pairs[sp] == 0
             pair_keys.append(item[cand] * p_count + sp[cand])
-        return (_sum_by_item(single_keys, inst.score_single, m, p_count)
-                + _sum_by_item(pair_keys, inst.score_stereo, m, p_count))
+        return (_sum_by_item(single_keys, inst.score_single, m, p_count, presorted=True)
+                + _sum_by_item(pair_keys, inst.score_stereo, m, p_count,
+                               presorted=tab.self_patch_flat.size == 0))
 
     # ----- updates ---------------------------------------------------------------------
     def add(self, node: int) -> float:
