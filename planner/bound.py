@@ -164,10 +164,12 @@ def _site_model(instance: Instance, sp: np.ndarray, site_ok: np.ndarray, ok_node
     terms = []
     for keys, weight, name in ((sees, instance.score_single, "y"),
                                (pairs, instance.score_stereo, "p")):
+        if keys.size == 0:
+            continue
         k_of, s_of = keys % p_count, keys // p_count
         order = np.argsort(k_of, kind="stable")
         k_sorted, s_sorted = k_of[order], s_of[order]
-        cut: np.ndarray = np.flatnonzero(np.r_[True, k_sorted[1:] != k_sorted[:-1]]) if keys.size else np.zeros(0, dtype=np.int64)
+        cut = np.flatnonzero(np.r_[True, k_sorted[1:] != k_sorted[:-1]])
         for a, b in zip(cut, [*cut[1:], keys.size], strict=True):
             k = int(k_sorted[a])
             w = math.ceil(float(weight[k]) * _UNITS_PER_POINT - 1e-9)

@@ -76,3 +76,11 @@ def test_plan_reports_the_bound_and_the_gap(tmp_path, capsys):
         100 * (s["upper_bound"] - s["value"]) / s["upper_bound"])
     assert main(["plan", str(TINY[0]), "--bound-time-limit", "-1",
                  "--cache-dir", str(tmp_path)]) == 2
+
+
+def test_an_instance_without_pairs_is_bounded_by_its_singles():
+    """No view can pair (thresholds impossible): the bound counts single views only."""
+    inst = random_instance(4, n_sites=4, n_patches=5, max_total_distance_m=80.0)
+    inst = replace(inst, rel_min_deg=inst.rel_max_deg + 1.0)
+    b = upper_bound(inst, time_limit_s=2.0)
+    assert b.value <= float(inst.score_single.sum()) + 1e-9
