@@ -39,6 +39,15 @@ def test_ladder_is_a_density_sweep_of_one_pit():
             assert r[key] == rungs[0][key]
 
 
+@pytest.mark.parametrize("path", sorted(LADDER.glob("*.toml")), ids=lambda p: p.stem)
+def test_every_rung_is_a_valid_scenario(path):
+    """Each rung loads through the strict scenario schema."""
+    from schemas.scenario import load_scenario
+
+    sc = load_scenario(path)
+    assert sc.name == f"scale_{path.stem}"
+
+
 def test_smallest_rung_runs_and_plots(tmp_path, capsys):
     """The smallest rung: prepare, bound and two solvers each report time, memory and value,
     every plan stays under the bound, and the plot is written."""
