@@ -10,7 +10,11 @@ the one quadratic structure left, OR-Tools' transit matrices in the routing solv
 per pair of candidate nodes, for the time, distance and up to ``max_division_dims``
 per-division dimensions). Constants were measured on the scale ladder
 (``scenarios/scale/``, ``skylight bench scale``) and are rounded up: the estimate is meant
-to err on the side of refusing.
+to err on the side of refusing. Checked against measured peaks: routing 60 s on r1_20m
+(2,262 candidates, OR-Tools ran) 565 MiB measured vs 851 MiB estimated; on r2_10m (6,046
+candidates, OR-Tools ran) 3.1 GiB vs 4.1 GiB; greedy on r4_5m (1.9M views) 317 MiB vs 437 MiB.
+Routing whose OR-Tools stage gets no time (it did not on r2/r3 in 60 s) peaks far lower; the
+estimate assumes the stage runs, since a longer time limit lets it.
 """
 
 from __future__ import annotations
