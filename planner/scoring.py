@@ -503,6 +503,24 @@ def _pair_offsets(instance: Instance) -> list[list[tuple[int, int]]]:
     return out
 
 
+def _grid_pays(instance: Instance, views: np.ndarray) -> bool:
+    """Whether counting the partners of ``views`` on the grid is cheaper than searching them
+    view by view: the grid costs its cells and every view of each touched patch, a search
+    about the views of its patch per added view (its windows' candidates, at most)."""
+    dims_of = _grid_dims(instance)
+    if dims_of is None:
+        return False
+    _, ptr = _views_by_patch(instance)
+    sizes = np.diff(ptr)
+    pk = instance.view_patch[views]
+    touched = np.unique(pk)
+    cells = float(np.prod(dims_of[1].astype(float) + 1.0))
+    # weights from timings on lacus_mortis and r2_10m (30 to 300 nodes): a cell ~ a candidate
+    grid_cost = touched.size * cells + 4.0 * float(sizes[touched].sum())
+    search_cost = 2.0 * float(sizes[pk].sum())
+    return grid_cost < search_cost
+
+
 def _grid_partner_counts(instance: Instance, views: np.ndarray) -> np.ndarray | None:
     """For every instance view, how many of ``views`` (distinct instance views) pair with it,
     itself excepted: (V,) int64; None when the grid does not apply (see :func:`_grid_dims`)."""
@@ -926,7 +944,8 @@ class RouteScorer:
         ptr = inst.node_view_ptr
         views = (np.concatenate([np.arange(ptr[n], ptr[n + 1]) for n in arr]) if arr.size
                  else np.zeros(0, dtype=np.int64))
-        delta = (_grid_partner_counts(inst, views) if arr.size > _ADD_MANY_MIN else None)
+        delta = (_grid_partner_counts(inst, views)
+                 if arr.size > _ADD_MANY_MIN and _grid_pays(inst, views) else None)
         if delta is None:  # few nodes, or ratings the grid cannot hold: one by one
             before = self.total
             for n in arr:

@@ -61,11 +61,15 @@ def _assert_same(inst, route, state) -> None:
             np.testing.assert_array_equal(sa._partner_count, sb._partner_count)
 
 
+@pytest.mark.parametrize("grid", [False, True], ids=["cost-chosen", "grid"])
 @pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)
-def test_built_in_scenarios_score_as_before(path, tmp_path):
-    """Random routes, with and without a mid-mission state, on every built-in scenario."""
+def test_built_in_scenarios_score_as_before(path, grid, tmp_path, monkeypatch):
+    """Random routes, with and without a mid-mission state, on every built-in scenario (batch
+    adds as the cost rule picks them, and all on the occupancy grid)."""
     from services.prepare import prepare
 
+    if grid:
+        monkeypatch.setattr(cur, "_grid_pays", lambda inst, views: True)
     inst = prepare(path, cache_dir=tmp_path).instance
     rng = np.random.default_rng(len(path.stem))
     for size in (0, 8, min(60, inst.n_nodes)):
@@ -127,6 +131,7 @@ def test_add_many_counts_as_adding_one_by_one(seed, which, monkeypatch):
     """The occupancy-grid batch add leaves every counter as sequential adds do, from an empty
     scorer and on top of a state and earlier nodes, with pairs inside nodes."""
     monkeypatch.setattr(cur, "_ADD_MANY_MIN", 0)
+    monkeypatch.setattr(cur, "_grid_pays", lambda inst, views: True)
     inst = random_instance(seed, n_sites=6, n_patches=5, view_prob=0.8)
     if THRESHOLDS[which] is not None:
         lo, hi = THRESHOLDS[which]
@@ -155,6 +160,7 @@ def test_add_many_with_pairs_inside_nodes(monkeypatch):
     from test_feasibility import build_instance
 
     monkeypatch.setattr(cur, "_ADD_MANY_MIN", 0)
+    monkeypatch.setattr(cur, "_grid_pays", lambda inst, views: True)
     inst = build_instance([0.0, 1.0], [
         (0, 0, 1.0, [(0, 0, 10), (0, 10, 10), (0, 20, 11), (1, 3, 0)]),
         (0, 1, 1.0, [(0, 30, 12), (1, 0, 0), (1, 9, 0)]),
@@ -168,3 +174,13 @@ def test_add_many_with_pairs_inside_nodes(monkeypatch):
         for name in ("_n_views", "_n_pairs", "_partner_count"):
             np.testing.assert_array_equal(getattr(many, name), getattr(one, name))
         assert many.total == ref.score_route(inst, nodes).total
+
+
+def test_grid_is_chosen_for_many_nodes_and_not_for_a_few(tmp_path):
+    """The cost rule sends a whole instance to the grid and a short route to the search."""
+    from services.prepare import prepare
+
+    inst = prepare(ROOT / "scenarios" / "lacus_mortis.toml", cache_dir=tmp_path).instance
+    ptr = inst.node_view_ptr
+    assert cur._grid_pays(inst, np.arange(inst.n_views))
+    assert not cur._grid_pays(inst, np.arange(ptr[0], ptr[20]))
