@@ -83,21 +83,6 @@ def _reachable_sites(instance: Instance, sp: np.ndarray) -> np.ndarray:
     return np.isfinite(need) & (need <= cap + 1e-9)
 
 
-def _view_has_partner(instance: Instance) -> np.ndarray:
-    """(V,) bool: the view pairs with at least one other view of the instance."""
-    from planner import scoring
-
-    counts = scoring._grid_partner_counts(instance, np.arange(instance.n_views))
-    if counts is not None:
-        return counts > 0
-    has = np.zeros(instance.n_views, dtype=bool)
-    views = np.arange(instance.n_views, dtype=np.int64)
-    for qi, _v in scoring._partners(instance, instance.view_patch.astype(np.int64),
-                                    scoring._ratings32(instance), exclude=views):
-        has[qi] = True
-    return has
-
-
 def upper_bound(instance: Instance, *, time_limit_s: float = 10.0) -> UpperBound:
     """An upper bound on the value of any feasible plan of ``instance`` from its start.
 
@@ -138,6 +123,8 @@ def _site_model(instance: Instance, sp: np.ndarray, site_ok: np.ndarray, ok_node
     """The aggregated site model's proven bound (points) and whether it is optimal."""
     from ortools.sat.python import cp_model
 
+    from planner.scoring import views_with_a_partner
+
     l_, p_count = instance.n_sites, instance.n_patches
     view_node = np.repeat(np.arange(instance.n_nodes), np.diff(instance.node_view_ptr))
     in_ok = np.zeros(instance.n_nodes, dtype=bool)
@@ -145,7 +132,7 @@ def _site_model(instance: Instance, sp: np.ndarray, site_ok: np.ndarray, ok_node
     keep = in_ok[view_node]
     v_site = instance.node_site[view_node[keep]].astype(np.int64)
     v_patch = instance.view_patch[keep].astype(np.int64)
-    partnered = _view_has_partner(instance)[keep]
+    partnered = views_with_a_partner(instance)[keep]
     sees = np.unique(v_site * p_count + v_patch)
     pairs = np.unique(v_site[partnered] * p_count + v_patch[partnered])
     md = cp_model.CpModel()

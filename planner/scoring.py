@@ -576,6 +576,23 @@ def _grid_partner_counts(instance: Instance, views: np.ndarray) -> np.ndarray | 
     return out
 
 
+def views_with_a_partner(instance: Instance) -> np.ndarray:
+    """(V,) bool: which instance views pair (eq. 11) with at least one other instance view.
+
+    Counted on the occupancy grid when the ratings allow it, else found by window search;
+    O(V) memory either way (``planner.bound`` uses it for the pair terms of its relaxation).
+    """
+    counts = _grid_partner_counts(instance, np.arange(instance.n_views))
+    if counts is not None:
+        return counts > 0
+    has = np.zeros(instance.n_views, dtype=bool)
+    views = np.arange(instance.n_views, dtype=np.int64)
+    for qi, _v in _partners(instance, instance.view_patch.astype(np.int64),
+                            _ratings32(instance), exclude=views):
+        has[qi] = True
+    return has
+
+
 @dataclass(frozen=True, eq=False)
 class _StateIndex:
     """What a state's accepted views contribute, for one instance (shared: never mutate)."""

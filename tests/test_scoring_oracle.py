@@ -184,3 +184,16 @@ def test_grid_is_chosen_for_many_nodes_and_not_for_a_few(tmp_path):
     ptr = inst.node_view_ptr
     assert cur._grid_pays(inst, np.arange(inst.n_views))
     assert not cur._grid_pays(inst, np.arange(ptr[0], ptr[20]))
+
+
+@pytest.mark.parametrize("which", range(len(THRESHOLDS)))
+def test_views_with_a_partner_match_the_pair_table(which, monkeypatch):
+    """views_with_a_partner is the pair table's non-empty rows, on the grid and by search."""
+    inst = random_instance(which, n_sites=6, n_patches=5, view_prob=0.8)
+    if THRESHOLDS[which] is not None:
+        lo, hi = THRESHOLDS[which]
+        inst = replace(inst, rel_min_deg=np.array(lo), rel_max_deg=np.array(hi))
+    want = np.diff(ref._pair_table(inst).partner_ptr) > 0
+    np.testing.assert_array_equal(cur.views_with_a_partner(inst), want)
+    monkeypatch.setattr(cur, "_grid_dims", lambda inst: None)  # the window search instead
+    np.testing.assert_array_equal(cur.views_with_a_partner(inst), want)
