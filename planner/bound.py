@@ -12,7 +12,9 @@ relaxations and reports the smaller:
    some visit at site ``s``; two sites no drive within the cap can both reach
    (``min(d0s, d0t) + dst > cap``, plus the way to the end site if there is one) exclude each
    other; patch ``k`` earns ``score_single`` if a chosen site sees it and ``score_stereo``
-   if a chosen site holds a view of ``k`` that pairs with some view at all. Time, divisions
+   if two chosen sites hold views of ``k`` that pair with some view at all, or one whose own
+   views of ``k`` may pair among themselves (not ruled out by a rating spread below
+   ``rel_min``). Time, divisions
    and the per-division caps are dropped (relaxed), so every real plan's site set is a
    feasible point of it with at least the plan's value. Weights are rounded *up* to
    integer milli-points and CP-SAT's proven bound is used (``best_objective_bound``), so the
@@ -135,6 +137,19 @@ def _site_model(instance: Instance, sp: np.ndarray, site_ok: np.ndarray, ok_node
     partnered = views_with_a_partner(instance)[keep]
     sees = np.unique(v_site * p_count + v_patch)
     pairs = np.unique(v_site[partnered] * p_count + v_patch[partnered])
+    # (site, patch) groups whose own views may pair: not ruled out by a rating whose spread
+    # inside the group is below its rel_min (a sufficient test, so the set is a superset)
+    key = v_site * p_count + v_patch
+    grp, inv = np.unique(key, return_inverse=True)
+    r = instance.view_ratings_deg[keep].astype(float)
+    alone_ok = np.ones(grp.size, dtype=bool)
+    for z in range(instance.n_ratings):
+        lo_z = np.full(grp.size, np.inf)
+        hi_z = np.full(grp.size, -np.inf)
+        np.minimum.at(lo_z, inv, r[:, z])
+        np.maximum.at(hi_z, inv, r[:, z])
+        alone_ok &= (hi_z - lo_z) >= float(instance.rel_min_deg[z]) - 1e-4  # float32 slack
+    self_pair = set(grp[alone_ok].tolist())
     md = cp_model.CpModel()
     sites = np.flatnonzero(site_ok)
     u = {int(s): md.new_bool_var(f"u{s}") for s in sites}
@@ -163,7 +178,11 @@ def _site_model(instance: Instance, sp: np.ndarray, site_ok: np.ndarray, ok_node
             if w <= 0:
                 continue
             var = md.new_bool_var(f"{name}{k}")
-            md.add_bool_or([u[int(s)] for s in s_sorted[a:b]] + [var.Not()])
+            if name == "y":
+                md.add_bool_or([u[int(s)] for s in s_sorted[a:b]] + [var.Not()])
+            else:  # a pair needs two chosen sites, or one whose own views may pair
+                md.add(2 * var <= sum((2 if int(s) * p_count + k in self_pair else 1) * u[int(s)]
+                                      for s in s_sorted[a:b]))
             terms.append(w * var)
     if not terms:
         return 0.0, True

@@ -84,3 +84,14 @@ def test_an_instance_without_pairs_is_bounded_by_its_singles():
     inst = replace(inst, rel_min_deg=inst.rel_max_deg + 1.0)
     b = upper_bound(inst, time_limit_s=2.0)
     assert b.value <= float(inst.score_single.sum()) + 1e-9
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_bound_holds_where_one_site_pairs_with_itself(seed):
+    """Incidence alone may make a pair (no view-angle minimum): views of one site in two
+    divisions pair, so the site model must let one site earn a pair; exact stays below."""
+    inst = random_instance(seed, n_sites=4, n_divisions=3, n_patches=5, view_prob=0.7,
+                           max_total_distance_m=50.0)
+    inst = replace(inst, rel_min_deg=np.array([0.0, 5.0]), rel_max_deg=np.array([40.0, 60.0]))
+    plan = get_solver("exact").solve(inst, time_limit_s=30.0)
+    assert score_route(inst, plan.nodes).total <= upper_bound(inst, time_limit_s=5.0).value + 1e-9
