@@ -92,11 +92,11 @@ def plan_summary(msg, solver: str, solve_time_s: float, bound=None) -> dict:
     sc = msg.score
     extra = {} if bound is None else {"upper_bound": bound.value, "bound_method": bound.method,
                                       "gap_to_bound_pct": bound.gap_pct(sc.total)}
-    return {**extra, "scenario": msg.scenario, "instance_hash": msg.instance_hash, "solver": solver,
+    return {"scenario": msg.scenario, "instance_hash": msg.instance_hash, "solver": solver,
             "value": sc.total, "max_value": sc.max_value, "model_value_pct": sc.model_value_pct,
             "patches_0": sc.n_zero, "patches_half": sc.n_single, "patches_1": sc.n_pair,
             "distance_m": sc.distance_m, "visits": len(msg.visits), "images": sc.n_images,
-            "solve_time_s": solve_time_s}
+            "solve_time_s": solve_time_s, **extra}
 
 
 def format_plan_summary(s: dict) -> str:
