@@ -28,6 +28,14 @@ DEEP = b'{"schema_version": 1, "x": ' + b"[" * 200_000 + b"]" * 200_000 + b"}"
 NOW_US = m.wall_us()
 
 
+def _put(bus, key, payload):
+    """Publish with congestion control BLOCK: the default DROP can lose a 400 KB payload on a
+    loaded host, and the test would then wait for a rejection that never comes."""
+    import zenoh
+
+    bus.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+
+
 @pytest.fixture
 def inst():
     return random_instance(1, n_sites=6, n_divisions=4, n_patches=16)
@@ -647,7 +655,7 @@ def test_scheduler_on_a_full_disk_keeps_running_and_acks_nothing_unjournaled(tmp
             os.close(fd)
             reports = {seq: _image(inst, seq) for seq in range(m.wall_us(), m.wall_us() + 400)}
             for p in reports.values():  # until the journal cannot take them
-                bus.put(k.image, p)
+                _put(bus, k.image, p)
             _wait(lambda: any(e["refs"].get("what") == "journal_write_failed" for e in events),
                   20, "the journal fault event", s, log)
             assert s.poll() is None and query_json(bus, k.status, 1.0)
@@ -660,7 +668,7 @@ def test_scheduler_on_a_full_disk_keeps_running_and_acks_nothing_unjournaled(tmp
             deadline = time.monotonic() + 30
             while set(reports) - acked and time.monotonic() < deadline:
                 for seq in sorted(set(reports) - acked):  # the rover's re-send
-                    bus.put(k.image, reports[seq])
+                    _put(bus, k.image, reports[seq])
                 time.sleep(0.5)
             assert set(reports) <= acked
         finally:
@@ -687,16 +695,16 @@ def test_scheduler_refuses_poison_on_every_input_and_keeps_running(tmp_path):
         try:
             _wait(lambda: query_json(bus, k.plan_latest, 0.3), 60, "a plan", s, log)
             clock = m.Clock(sender="mission", seq=m.wall_us(), t_s=100.0, rate=1.0)
-            bus.put(k.clock, clock.model_dump_json())
+            _put(bus, k.clock, clock.model_dump_json())
             for key in (k.cmd, k.image, k.state, k.clock):
-                bus.put(key, DEEP)
-            bus.put(k.state, _state(2**64))
-            bus.put(k.cmd, _cmd(2**63 - 1))
+                _put(bus, key, DEEP)
+            _put(bus, k.state, _state(2**64))
+            _put(bus, k.cmd, _cmd(2**63 - 1))
             for t_s, rate, sender in [(1e15, 1.0, "mission"), (200.0, 1e308, "mission"),
                                       (200.0, 1.0, "mallory")]:
                 raw = clock.model_dump() | {"t_s": t_s, "rate": rate, "sender": sender,
                                             "seq": m.wall_us()}
-                bus.put(k.clock, json.dumps(raw, default=str))
+                _put(bus, k.clock, json.dumps(raw, default=str))
             _wait(lambda: sum(e["kind"] == "rejected" for e in events) >= 9, 20,
                   "nine rejections", s, log)
             st = json.loads(query_json(bus, k.status, 1.0)[0])
@@ -749,7 +757,7 @@ def test_cmd_counts_only_its_schedulers_answer(forger, counted):
             cmd = json.loads(sample.payload.to_bytes())
             ev = m.Event(sender=forger, seq=m.wall_us(), kind="command", text="obeyed",
                          refs={"action": cmd["action"], "seq": cmd["seq"]})
-            bus.put(k.event, ev.model_dump_json())
+            _put(bus, k.event, ev.model_dump_json())
         bus.declare_subscriber(k.cmd, answer)
         out = send_command(BusSettings(connect=(ep,)), "r1", "pause", ground_id="ground",
                            timeout_s=1.5)
