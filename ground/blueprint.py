@@ -1,37 +1,107 @@
-"""The default Rerun layout: the pit in 3D (by coverage, by lighting), time series, events.
+"""The default Rerun layout: what a ground team looks at first.
 
-The entity paths are the ones :mod:`ground.scene` logs to (see :mod:`ground.paths`).
+Left, the pit: the 3-D scene (by coverage, by lighting) beside the top map, and below it
+the unrolled wall (by coverage, by lighting per division). Right, the numbers: model value
+(%), distance (m), images (counts), replan latency (s), each in its own plot with one unit;
+the timeline tracks (rover mode, link, scheduler, fault windows); the alerts and the event
+log. The time panel opens on ``mission_time``, paused at the start, playing the whole mission
+in about a minute. The entity paths are :mod:`ground.paths`.
+
+A plan recording (``kind="plan"``) has no tracks, alerts or latency: it shows the plan.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import Literal
+
+import rerun as rr
 import rerun.blueprint as rrb
 
 from ground import paths
+from ground.geometry import SceneGeometry
+from ground.sink import MISSION_TIMELINE
+
+#: Wall seconds a played-back mission takes at the blueprint's playback speed.
+PLAYBACK_WALL_S = 60.0
 
 
-def default_blueprint() -> rrb.Blueprint:
-    """Left: two 3D tabs of the site frame; right: model value, progress, the event log.
+def eye_controls(geom: SceneGeometry) -> rrb.EyeControls3D:
+    """An orbit camera above the rim to the south, looking down into the pit."""
+    r, depth = geom.rim_radius_m, geom.depth_m
+    return rrb.EyeControls3D(position=(0.0, -1.5 * r, 1.5 * r), look_target=(0.0, 0.0, -0.5 * depth),
+                             eye_up=(0.0, 0.0, 1.0))
 
-    The coverage tab hides the lighting mesh and the lighting tab hides the coverage meshes:
-    both lie on the same patches and would otherwise hide each other.
-    """
+
+def map_bounds(geom: SceneGeometry) -> rrb.VisualBounds2D:
+    """The map framed on the pit, with the sun spokes around it."""
+    lim = 1.8 * geom.rim_radius_m
+    return rrb.VisualBounds2D(x_range=(-lim, lim), y_range=(-lim, lim))
+
+
+def _whole_mission() -> rr.VisibleTimeRange:
+    return rr.VisibleTimeRange(MISSION_TIMELINE, start=rr.TimeRangeBoundary.infinite(),
+                               end=rr.TimeRangeBoundary.infinite())
+
+
+def _mission_axis(geom: SceneGeometry | None) -> rrb.TimeAxis | None:
+    """The time axis of a plot or track: the whole mission, not a minute around the cursor."""
+    if geom is None:
+        return None
+    return rrb.TimeAxis(view_range=rrb.TimeRange(
+        start=rr.TimeRangeBoundary.absolute(seconds=0.0),
+        end=rr.TimeRangeBoundary.absolute(seconds=geom.mission_length_s)))
+
+
+def _plot(name: str, origin: str, geom: SceneGeometry | None, *,
+          y_range: tuple[float, float] | None = None) -> rrb.TimeSeriesView:
+    return rrb.TimeSeriesView(
+        name=name, origin=origin, contents="$origin/**", time_ranges=[_whole_mission()],
+        axis_x=_mission_axis(geom), axis_y=rrb.ScalarAxis(range=y_range) if y_range else None,
+        plot_legend=rrb.Corner2D.LeftTop)
+
+
+def default_blueprint(geom: SceneGeometry | None = None, *, rovers: Sequence[str] = ("r1",),
+                      kind: Literal["mission", "plan"] = "mission") -> rrb.Blueprint:
+    """The layout above; ``geom`` frames the 3-D view and the map (auto-framed without)."""
+    eye = eye_controls(geom) if geom is not None else None
     coverage_3d = rrb.Spatial3DView(
-        name="Coverage", origin=paths.WORLD,
+        name="Coverage 3D", origin=paths.WORLD, eye_controls=eye,
         contents=[f"+ {paths.WORLD}/**", f"- {paths.LIGHTING}"])
     lighting_3d = rrb.Spatial3DView(
-        name="Lighting", origin=paths.WORLD,
-        contents=[f"+ {paths.WORLD}/**", f"- {paths.COVERAGE}/**", f"- {paths.IMAGES}/**"])
-    value = rrb.TimeSeriesView(name="Model value (%)", origin=paths.METRICS,
-                               contents=[f"+ {paths.METRICS}/**/model_value/**"])
-    progress = rrb.TimeSeriesView(
-        name="Progress", origin=paths.METRICS,
-        contents=[f"+ {paths.METRICS}/**", f"- {paths.METRICS}/**/model_value/**"])
-    events = rrb.TextLogView(name="Events", origin=paths.EVENTS)
+        name="Lighting 3D", origin=paths.WORLD, eye_controls=eye,
+        contents=[f"+ {paths.WORLD}/**", f"- {paths.COVERAGE}/**", f"- {paths.IMAGES}/**",
+                  f"- {paths.ROVERS}/**"])
+    top_map = rrb.Spatial2DView(name="Map (north up)", origin=paths.MAP,
+                                visual_bounds=map_bounds(geom) if geom is not None else None)
+    wall_coverage = rrb.Spatial2DView(name="Wall by coverage (N E S W, rim at top)",
+                                      origin=f"{paths.WALL}/coverage")
+    wall_lighting = rrb.Spatial2DView(name="Wall by lighting, per division",
+                                      origin=paths.WALL_LIGHTING)
+    value = _plot("Model value (%)", paths.VALUE, geom, y_range=(0.0, 100.0))
+    pit = rrb.Vertical(
+        rrb.Horizontal(rrb.Tabs(coverage_3d, lighting_3d), top_map, column_shares=[3, 2]),
+        rrb.Tabs(wall_coverage, wall_lighting), row_shares=[3, 2])
+    if kind == "plan":
+        numbers = rrb.Vertical(value, rrb.TextLogView(name="Events", origin=paths.EVENTS),
+                               row_shares=[1, 1])
+    else:
+        first = rovers[0] if rovers else "r1"
+        numbers = rrb.Vertical(
+            value,
+            rrb.Horizontal(_plot("Distance (m)", paths.DISTANCE, geom),
+                           _plot("Images (count)", paths.IMAGE_COUNTS, geom),
+                           _plot("Replan latency (s)", paths.LATENCY, geom)),
+            rrb.StateTimelineView(name="Tracks: mode, link, scheduler, faults",
+                                  origin=paths.TRACKS, time_ranges=[_whole_mission()],
+                                  time_view=_mission_axis(geom)),
+            rrb.Tabs(rrb.TextDocumentView(name="Alerts", origin=paths.alerts(first)),
+                     rrb.TextLogView(name="Events", origin=paths.EVENTS)),
+            row_shares=[2, 2, 2, 3])
+    speed = (geom.mission_length_s / PLAYBACK_WALL_S) if geom is not None else None
     return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Tabs(coverage_3d, lighting_3d),
-            rrb.Vertical(value, progress, events, row_shares=[2, 2, 3]),
-            column_shares=[3, 2]),
-        rrb.TimePanel(state="expanded"),
+        rrb.Horizontal(pit, numbers, column_shares=[3, 2]),
+        rrb.TimePanel(state="expanded", timeline=MISSION_TIMELINE, playback_speed=speed,
+                      play_state="paused"),
+        rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
         collapse_panels=False)

@@ -3,23 +3,35 @@
 Layout (``<r>`` is a rover id)::
 
     world                         site frame, metres, RIGHT_HAND_Z_UP (static)
-    world/pit                     the pit mesh (static)
-    world/sites                   candidate sites, labelled (static)
+    world/pit                     the terrain mesh around the pit (static)
+    world/sites                   candidate sites, labelled on hover (static)
     world/sun                     sun direction at the current division
     world/lighting                patches coloured by incidence at the current division
     world/coverage/<r>            patches coloured by coverage state (none / single / stereo)
-    world/rovers/<r>/plan         planned route, one row per plan version
-    world/rovers/<r>/trail        executed route so far
+    world/rovers/<r>/plan         planned route along the traverse graph, per plan version
+    world/rovers/<r>/plan_changes visits the latest plan added (green) and dropped (red)
+    world/rovers/<r>/trail        route driven so far, along the traverse graph
     world/rovers/<r>/position     rover position over time
-    world/images/<r>/<n>          one camera frustum per accepted image
-    world/images/<r>/rays         rays from the site to the patches an image serves
-    metrics/<r>/model_value/now   model value (%) achieved
-    metrics/<r>/model_value/projected
-    metrics/<r>/distance_m        distance travelled
-    metrics/<r>/images/accepted   images accepted / rejected (counts)
-    metrics/<r>/images/rejected
-    metrics/<r>/replan_latency_s
+    world/rovers/<r>/planned_camera, planned_rays   a plan recording's images
+    world/images/<r>/camera       the frustum of the latest image
+    world/images/<r>/rays         rays from the camera to the patches it served
+    world/images/<r>/taken        every image as a short arrow along its view: green
+                                  accepted, red rejected
+    map                           2-D top view: x east, y south (north up on screen)
+    map/rim, map/traverse, map/sites, map/sun (current division), map/sun_divisions
+    map/rovers/<r>/plan, map/rovers/<r>/trail, map/rovers/<r>/position
+    wall/coverage/<r>             the unrolled wall (azimuth x depth) by coverage, over time
+    wall/lighting                 the unrolled wall by incidence, per division
+    metrics/model_value_pct/<r>/achieved, metrics/model_value_pct/<r>/projected   (%)
+    metrics/distance_m/<r>        distance driven (m)
+    metrics/images/<r>/accepted, metrics/images/<r>/rejected                     (counts)
+    metrics/replan_latency_s/<r>  (s)
+    tracks/<r>/mode, link, scheduler, fault/<kind>   states on the timeline
+    alerts/<r>                    faults and rejected messages, grouped and counted
     events/<r>                    text log
+
+One unit per ``metrics/<quantity>`` subtree, so each plot of the blueprint takes a subtree
+whole (Rerun's path filters allow ``**`` only at the end).
 """
 
 from __future__ import annotations
@@ -32,7 +44,21 @@ LIGHTING = "world/lighting"
 COVERAGE = "world/coverage"
 ROVERS = "world/rovers"
 IMAGES = "world/images"
+MAP = "map"
+MAP_RIM = "map/rim"
+MAP_TRAVERSE = "map/traverse"
+MAP_SITES = "map/sites"
+MAP_SUN = "map/sun"
+MAP_SUN_DIVISIONS = "map/sun_divisions"
+WALL = "wall"
+WALL_LIGHTING = "wall/lighting"
 METRICS = "metrics"
+VALUE = "metrics/model_value_pct"
+DISTANCE = "metrics/distance_m"
+IMAGE_COUNTS = "metrics/images"
+LATENCY = "metrics/replan_latency_s"
+TRACKS = "tracks"
+ALERTS = "alerts"
 EVENTS = "events"
 
 
@@ -44,6 +70,10 @@ def plan(rover: str) -> str:
     return f"{ROVERS}/{rover}/plan"
 
 
+def plan_changes(rover: str) -> str:
+    return f"{ROVERS}/{rover}/plan_changes"
+
+
 def trail(rover: str) -> str:
     return f"{ROVERS}/{rover}/trail"
 
@@ -52,16 +82,65 @@ def position(rover: str) -> str:
     return f"{ROVERS}/{rover}/position"
 
 
-def image(rover: str, n: int) -> str:
-    return f"{IMAGES}/{rover}/{n:05d}"
+def planned_camera(rover: str) -> str:
+    return f"{ROVERS}/{rover}/planned_camera"
+
+
+def planned_rays(rover: str) -> str:
+    # beside the camera, never under it: nothing 3-D may sit under a pinhole entity
+    return f"{ROVERS}/{rover}/planned_rays"
+
+
+def camera(rover: str) -> str:
+    return f"{IMAGES}/{rover}/camera"
 
 
 def rays(rover: str) -> str:
     return f"{IMAGES}/{rover}/rays"
 
 
-def metric(rover: str, name: str) -> str:
-    return f"{METRICS}/{rover}/{name}"
+def taken(rover: str) -> str:
+    return f"{IMAGES}/{rover}/taken"
+
+
+def map_plan(rover: str) -> str:
+    return f"{MAP}/rovers/{rover}/plan"
+
+
+def map_trail(rover: str) -> str:
+    return f"{MAP}/rovers/{rover}/trail"
+
+
+def map_position(rover: str) -> str:
+    return f"{MAP}/rovers/{rover}/position"
+
+
+def wall_coverage(rover: str) -> str:
+    return f"{WALL}/coverage/{rover}"
+
+
+def value(rover: str, series: str) -> str:
+    return f"{VALUE}/{rover}/{series}"
+
+
+def distance(rover: str) -> str:
+    return f"{DISTANCE}/{rover}"
+
+
+def image_count(rover: str, which: str) -> str:
+    return f"{IMAGE_COUNTS}/{rover}/{which}"
+
+
+def latency(rover: str) -> str:
+    return f"{LATENCY}/{rover}"
+
+
+def track(rover: str, name: str) -> str:
+    return f"{TRACKS}/{rover}/{name}"
+
+
+def alerts(rover: str) -> str:
+    return f"{ALERTS}/{rover}"
 
 
 def events(rover: str) -> str:

@@ -2,11 +2,12 @@
 
 - ``wall.png``: the wall unrolled, azimuth around the pit (clockwise from north) against depth
   below the rim, each patch a cell coloured by its score (none / single view / stereo pair;
-  hatched where nothing is achievable at all).
-- ``map.png``: the sites (labelled), the route in order, the rim, and the sun's azimuth per
-  time division as spokes around the pit (longer = higher sun; night divisions dotted).
+  hatched where nothing is achievable at all), drawn as one raster so cells leave no gaps.
+- ``map.png``: framed on the pit: the rim, the traverse graph, the sites, the route along the
+  traverse graph, and the sun's azimuth per time division as spokes around the pit (longer =
+  higher sun; night divisions dotted).
 - ``value.png``: model value (%) over mission time, one line per series (solvers, or a
-  mission's achieved and projected value).
+  mission's achieved and projected value), fault windows shaded and replans marked.
 
 Inputs are plain arrays (:class:`ReportData`); building them from a plan or a mission is the
 caller's job (``services.commands.report``, or :func:`report_from_messages`).
@@ -14,7 +15,7 @@ caller's job (``services.commands.report``, or :func:`report_from_messages`).
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,9 +26,17 @@ matplotlib.use("Agg")  # files only; never a window (tests, servers, containers)
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.patches import Patch, Rectangle  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
 
-from ground.scene import COVERAGE_COLORS, STEREO_PAIR, SceneGeometry, coverage_states  # noqa: E402
+from ground.geometry import FaultWindow, SceneGeometry  # noqa: E402
+from ground.scene import COVERAGE_COLORS, STEREO_PAIR, coverage_states  # noqa: E402
+from ground.wall import cells_from_corners, wall_raster  # noqa: E402
+from schemas.messages import Coverage, RoverState  # noqa: E402
+from schemas.plan import Plan  # noqa: E402
+
+__all__ = ["ReportData", "cells_from_corners", "plot_map", "plot_value", "plot_wall",
+           "report_from_messages", "write_report"]
 
 _STATE_NAMES = ("no view", "single view", "stereo pair")
 
@@ -66,6 +75,12 @@ class ReportData:
         default: the typical spacing of the patch centres.
     patch_on_wall : (P,) bool, optional
         Patches to draw on the unrolled wall (floor patches have no place there); default all.
+    traverse_edges : (E, 2) int, optional
+        Site pairs of the traverse graph, drawn faintly on the map.
+    fault_windows : list of (kind, start_s, end_s)
+        Shaded on the value plot.
+    replan_t_s : (R,) float
+        Mission times of replans, marked on the value plot.
     """
 
     title: str
@@ -83,6 +98,9 @@ class ReportData:
     patch_width_deg: np.ndarray | None = None
     patch_height_m: np.ndarray | None = None
     patch_on_wall: np.ndarray | None = None
+    traverse_edges: np.ndarray | None = None
+    fault_windows: list[tuple[str, float, float]] = field(default_factory=list)
+    replan_t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def __post_init__(self) -> None:
         p = self.patch_azimuth_deg.shape
@@ -102,104 +120,90 @@ class ReportData:
                                  f"{np.shape(v)} values")
 
 
-def _cell_size(values: np.ndarray, fallback: float) -> float:
-    """Typical spacing of patch coordinates (the median gap between distinct values)."""
-    u = np.unique(np.round(values, 6))
-    gaps = np.diff(u)
-    gaps = gaps[gaps > 1e-6]
-    return float(np.median(gaps)) if gaps.size else fallback
-
-
-def cells_from_corners(corners_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Cell width (degrees of azimuth around the pit axis) and height (m) of each patch.
-
-    ``corners_m`` (P, 4, 3) site frame; azimuth is measured about the vertical axis through
-    the site origin (the pit centre), clockwise from north, unwrapped around each patch.
-    """
-    az = np.degrees(np.arctan2(corners_m[..., 0], corners_m[..., 1]))
-    ref = az[:, :1]
-    unwrapped = (az - ref + 180.0) % 360.0 - 180.0
-    width = unwrapped.max(axis=1) - unwrapped.min(axis=1)
-    height = corners_m[..., 2].max(axis=1) - corners_m[..., 2].min(axis=1)
-    return width, height
-
-
 def plot_wall(data: ReportData, path: Path) -> Path:
-    """The unrolled wall, coloured by coverage state."""
+    """The unrolled wall, coloured by coverage state (one raster, so no gaps between cells)."""
     on = (np.ones(data.patch_state.shape, bool) if data.patch_on_wall is None
           else np.asarray(data.patch_on_wall, bool))
-    az = data.patch_azimuth_deg[on] % 360.0
-    depth, state = data.patch_depth_m[on], data.patch_state[on]
-    achievable = None if data.patch_achievable is None else data.patch_achievable[on]
-    w_all = (np.full(az.shape, _cell_size(az, 10.0)) if data.patch_width_deg is None
-             else np.asarray(data.patch_width_deg)[on])
-    h_all = (np.full(az.shape, _cell_size(depth, 5.0)) if data.patch_height_m is None
-             else np.asarray(data.patch_height_m)[on])
-    fig, ax = plt.subplots(figsize=(11, 4.2), dpi=110)
-    colors = COVERAGE_COLORS / 255.0
-    many = az.shape[0] > 600  # thin white outlines would grey out a dense wall
-    for k in range(az.shape[0]):
-        hatch = None
-        if achievable is not None and not achievable[k]:
-            hatch = "///"
-        w, h = max(float(w_all[k]), 0.2), max(float(h_all[k]), 0.2)
-        ax.add_patch(Rectangle((az[k] - w / 2, depth[k] - h / 2), w, h,
-                               facecolor=colors[int(state[k])],
-                               edgecolor="none" if many else "white", linewidth=0.3,
-                               hatch=hatch))
+    p = data.patch_state.shape[0]
+    width = (np.full(p, _cell_size(data.patch_azimuth_deg % 360.0, 10.0))
+             if data.patch_width_deg is None else np.asarray(data.patch_width_deg, float))
+    height = (np.full(p, _cell_size(data.patch_depth_m, 5.0))
+              if data.patch_height_m is None else np.asarray(data.patch_height_m, float))
+    raster = wall_raster(data.patch_azimuth_deg, data.patch_depth_m, width, height, on,
+                         width_px=720, max_height_px=400)
+    state = data.patch_state.astype(np.int64)
+    picture = raster.paint(COVERAGE_COLORS[state], background=np.array([255, 255, 255]))
+    fig, ax = plt.subplots(figsize=(11, 4.4), dpi=110)
+    ax.imshow(picture, extent=(0.0, 360.0, raster.depth_max_m, 0.0), aspect="auto",
+              interpolation="nearest")
+    achievable = None if data.patch_achievable is None else np.asarray(data.patch_achievable)
+    if achievable is not None and (~achievable & on).any():
+        mask = (raster.label >= 0) & ~achievable[np.clip(raster.label, 0, None)]
+        ys = np.linspace(0.0, raster.depth_max_m, mask.shape[0])
+        xs = np.linspace(0.0, 360.0, mask.shape[1])
+        ax.contourf(xs, ys, mask.astype(float), levels=[0.5, 1.5], colors="none",
+                    hatches=["////"])
     ax.set_xlim(0, 360)
-    lo = float((depth - h_all / 2).min()) if depth.size else 0.0
-    hi = float((depth + h_all / 2).max()) if depth.size else 1.0
-    ax.set_ylim(hi, min(lo, 0.0))  # depth grows downward, rim at the top
+    ax.set_ylim(raster.depth_max_m, 0.0)  # depth grows downward, rim at the top
     ax.set_xticks(np.arange(0, 361, 45))
     ax.set_xticklabels(["N", "NE", "E", "SE", "S", "SW", "W", "NW", "N"])
     ax.set_xlabel("azimuth around the pit (clockwise from north)")
     ax.set_ylabel("depth below rim (m)")
-    counts = np.bincount(state.astype(np.int64), minlength=3)
-    legend = [Patch(facecolor=colors[i], label=f"{_STATE_NAMES[i]} ({counts[i]})")
-              for i in range(3)]
+    wall_state = state[on]
+    counts = np.bincount(wall_state, minlength=3)
+    legend = [Patch(facecolor=COVERAGE_COLORS[i] / 255.0, edgecolor="none",
+                    label=f"{_STATE_NAMES[i]} ({counts[i]})") for i in range(3)]
     if achievable is not None:
-        legend.append(Patch(facecolor="white", edgecolor="grey", hatch="///",
-                            label=f"not achievable at all ({int((~achievable).sum())})"))
-    ax.legend(handles=legend, loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=4,
-              frameon=False)
+        legend.append(Patch(facecolor="white", edgecolor="black", hatch="////",
+                            label=f"not achievable at all ({int((~achievable[on]).sum())})"))
+    ax.legend(handles=legend, loc="upper center", bbox_to_anchor=(0.5, -0.2),
+              ncol=len(legend), frameon=False)
     hidden = int((~on).sum())
-    ax.set_title(f"{data.title}: wall coverage, {counts[STEREO_PAIR]} of {state.size} wall "
-                 "patches with a stereo pair" + (f" ({hidden} floor patches not shown)"
-                                                 if hidden else ""))
+    ax.set_title(f"{data.title}: wall coverage, {counts[STEREO_PAIR]} of {wall_state.size} "
+                 "wall patches with a stereo pair" + (f" ({hidden} floor patches not shown)"
+                                                      if hidden else ""))
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
     return path
 
 
+def _map_radius_m(data: ReportData) -> float:
+    """Half the map's width: the pit and its nearest sites, not every far site."""
+    if data.rim_xy_m is not None and len(data.rim_xy_m):
+        rim_r = float(np.linalg.norm(np.asarray(data.rim_xy_m)[:, :2], axis=1).max())
+        site_r = np.linalg.norm(data.site_xy_m, axis=1) if len(data.site_xy_m) else np.zeros(1)
+        near = site_r[site_r <= 2.0 * rim_r]
+        return max(rim_r * 1.35, float(near.max()) * 1.1 if near.size else 0.0)
+    return float(np.abs(data.site_xy_m).max()) * 1.15 + 1.0 if len(data.site_xy_m) else 10.0
+
+
 def plot_map(data: ReportData, path: Path) -> Path:
-    """Sites, route and the sun's azimuth per division, seen from above (north up)."""
-    fig, ax = plt.subplots(figsize=(7.5, 7.5), dpi=110)
+    """Sites, route and the sun's azimuth per division, seen from above (north up),
+    framed on the pit."""
+    fig, ax = plt.subplots(figsize=(7.5, 7.8), dpi=110)
     if data.rim_xy_m is not None and len(data.rim_xy_m):
         rim = np.vstack([data.rim_xy_m, data.rim_xy_m[:1]])
         ax.fill(rim[:, 0], rim[:, 1], color="#3a3a44", alpha=0.35, label="pit")
         ax.plot(rim[:, 0], rim[:, 1], color="#3a3a44", linewidth=1.2)
     xy = data.site_xy_m
-    ax.scatter(xy[:, 0], xy[:, 1], s=28, color="#5a6acf", zorder=3, label="candidate sites")
+    if data.traverse_edges is not None and len(data.traverse_edges):
+        for k, (a, b) in enumerate(np.asarray(data.traverse_edges, dtype=np.int64)):
+            ax.plot(xy[[a, b], 0], xy[[a, b], 1], color="#b8b8c8", linewidth=0.6, zorder=1,
+                    label="traverse graph" if k == 0 else None)
+    ax.scatter(xy[:, 0], xy[:, 1], s=22, color="#5a6acf", zorder=3, label="candidate sites")
     route = data.route_xy_m
     on_route = (np.linalg.norm(xy[:, None, :] - route[None, :, :], axis=-1) < 0.5).any(axis=1) \
         if len(route) else np.zeros(len(xy), bool)
     for name, (x, y), used in zip(data.site_names, xy, on_route, strict=True):
         if len(xy) <= 20 or used:  # a dense ring of names is unreadable; name the route's
-            ax.annotate(name, (x, y), xytext=(3, 3), textcoords="offset points", fontsize=7)
+            ax.annotate(name, (x, y), xytext=(3, 3), textcoords="offset points", fontsize=6)
     if len(route):
         ax.plot(route[:, 0], route[:, 1], color="#e0502c", linewidth=1.6, zorder=4,
-                label=f"{data.route_label} ({len(route)} points)")
+                label=data.route_label)
         ax.scatter(route[:1, 0], route[:1, 1], marker="*", s=160, color="#e0502c", zorder=5,
                    label="start")
-        if len(route) > 1:
-            mid = (route[:-1] + route[1:]) / 2
-            d = route[1:] - route[:-1]
-            keep = np.linalg.norm(d, axis=1) > 1e-6
-            ax.quiver(mid[keep, 0], mid[keep, 1], d[keep, 0], d[keep, 1], color="#e0502c",
-                      angles="xy", scale_units="xy", scale=4.0, width=0.004, zorder=4)
-    radius = float(np.abs(np.vstack([xy, route]) if len(route) else xy).max()) * 1.15 + 1.0
+    radius = _map_radius_m(data)
     sun = data.sun_in_site
     cmap = plt.get_cmap("plasma")
     k_n = max(len(sun) - 1, 1)
@@ -209,8 +213,8 @@ def plot_map(data: ReportData, path: Path) -> Path:
             continue
         elevation = np.degrees(np.arcsin(np.clip(s[2], -1, 1)))
         u = s[:2] / horiz
-        length = radius * (0.15 + 0.25 * max(elevation, 0.0) / 90.0)
-        start = u * radius
+        length = radius * (0.06 + 0.16 * max(elevation, 0.0) / 90.0)
+        start = u * radius * 1.02
         ax.plot([start[0], start[0] + u[0] * length], [start[1], start[1] + u[1] * length],
                 color=cmap(k / k_n), linewidth=2.5 if elevation > 0 else 1.0,
                 linestyle="-" if elevation > 0 else ":")
@@ -219,15 +223,16 @@ def plot_map(data: ReportData, path: Path) -> Path:
             ax.text(tip[0], tip[1], str(k), fontsize=7, ha="center", va="center",
                     color=cmap(k / k_n))
     ax.set_aspect("equal")
-    lim = radius * 1.5
+    lim = radius * 1.3
     ax.set_xlim(-lim, lim)
     ax.set_ylim(-lim, lim)
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
     ax.set_title(f"{data.title}: sites, route and sun azimuth per division\n"
-                 "(spokes: toward the sun, numbered by division, longer = higher; "
+                 "(spokes toward the sun, numbered by division, longer = higher; "
                  "dotted = below the horizon)", fontsize=10)
-    ax.legend(loc="lower left", fontsize=8)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=3, fontsize=8,
+              frameon=False)
     ax.grid(alpha=0.2)
     fig.tight_layout()
     fig.savefig(path)
@@ -235,22 +240,52 @@ def plot_map(data: ReportData, path: Path) -> Path:
     return path
 
 
+#: Colours of the fault kinds on the value plot (others grey).
+_FAULT_COLORS = {"blackout": "#7a3cbf", "scheduler_kill": "#d62728", "rover_stuck": "#ff7f0e",
+                 "rover_slow": "#e3b505", "reject_burst": "#8c564b", "drop": "#17becf",
+                 "duplicate": "#9edae5", "reorder": "#aec7e8", "delay": "#c5b0d5",
+                 "malformed": "#f7b6d2", "clock_jump": "#bcbd22"}
+
+
 def plot_value(data: ReportData, path: Path) -> Path:
-    """Model value over mission time, one line per series."""
-    fig, ax = plt.subplots(figsize=(9, 4.2), dpi=110)
+    """Model value over mission time, one line per series; fault windows shaded, replans
+    marked."""
+    fig, ax = plt.subplots(figsize=(10, 4.8), dpi=110)
     t_end = max((float(np.max(t)) for t, _ in data.value_series.values() if len(t)), default=0)
+    t_end = max([t_end] + [f[2] for f in data.fault_windows])
     unit_s, unit = (86400.0, "d") if t_end > 3 * 86400 else (3600.0, "h")
+    handles: list[Any] = []
+    seen_kinds: dict[str, Any] = {}
+    min_w = max(t_end, 1.0) / 300
+    for kind, start_s, end_s in sorted(data.fault_windows, key=lambda f: f[1]):
+        color = _FAULT_COLORS.get(kind, "#999999")
+        span = ax.axvspan(start_s / unit_s, max(end_s, start_s + min_w) / unit_s, color=color,
+                          alpha=0.25, linewidth=0, zorder=0)
+        seen_kinds.setdefault(kind, span)
     for name, (t_s, pct) in data.value_series.items():
         t_u = np.asarray(t_s, dtype=float) / unit_s
-        ax.step(t_u, pct, where="post", linewidth=1.8,
-                label=f"{name} (final {float(pct[-1]) if len(pct) else 0:.1f} %)")
+        (line,) = ax.step(t_u, pct, where="post", linewidth=1.8,
+                          label=f"{name} (final {float(pct[-1]) if len(pct) else 0:.1f} %)")
+        handles.append(line)
+    if len(data.replan_t_s):
+        for t in data.replan_t_s:
+            ax.axvline(float(t) / unit_s, color="#444444", linewidth=0.6, linestyle="--",
+                       alpha=0.6, zorder=1)
+        handles.append(Line2D([], [], color="#444444", linewidth=0.8, linestyle="--",
+                              label=f"replans ({len(data.replan_t_s)})"))
+    for kind, span in seen_kinds.items():
+        handles.append(Patch(facecolor=span.get_facecolor(), edgecolor="none",
+                             label=kind.replace("_", " ")))
     ax.set_ylim(0, 100)
+    ax.set_xlim(0, max(t_end, 1.0) / unit_s)
     ax.set_xlabel(f"mission time ({unit})")
     ax.set_ylabel("model value (%)")
-    ax.set_title(f"{data.title}: model value over time")
+    ax.set_title(f"{data.title}: model value over time"
+                 + (" (shaded: fault windows)" if data.fault_windows else ""))
     ax.grid(alpha=0.3)
-    if data.value_series:
-        ax.legend(loc="lower right")
+    if handles:
+        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8,
+                  frameon=False)
     else:
         ax.text(0.5, 0.5, "no value series", ha="center", transform=ax.transAxes)
     fig.tight_layout()
@@ -267,18 +302,24 @@ def write_report(data: ReportData, out_dir: str | Path) -> list[Path]:
             plot_value(data, out / "value.png")]
 
 
+def _cell_size(values: np.ndarray, fallback: float) -> float:
+    """Typical spacing of patch coordinates (the median gap between distinct values)."""
+    u = np.unique(np.round(values, 6))
+    gaps = np.diff(u)
+    gaps = gaps[gaps > 1e-6]
+    return float(np.median(gaps)) if gaps.size else fallback
+
+
 # ----- building report data ----------------------------------------------------------------
 
-def _get(msg: Any, name: str, default: Any = None) -> Any:
-    return msg.get(name, default) if isinstance(msg, dict) else getattr(msg, name, default)
+def report_from_messages(geom: SceneGeometry, messages: Iterable[tuple[str, str, object]],
+                         *, rover: str | None = None, title: str = "mission",
+                         faults: Sequence[FaultWindow] = ()) -> ReportData:
+    """Report data of a mission from its ``(rover, kind, message)`` stream (schemas models).
 
-
-def report_from_messages(geom: SceneGeometry, messages: Iterable[tuple[str, str, Any]],
-                         *, rover: str | None = None, title: str = "mission") -> ReportData:
-    """Report data of a mission from its ``(rover, kind, message)`` stream.
-
-    The wall shows the last Coverage; the map the executed track (RoverState positions or
-    sites); the value plot the achieved and projected model value of every Coverage.
+    The wall shows the last Coverage; the map the sites the rover reported being at, joined
+    along the traverse graph; the value plot the achieved and projected model value of every
+    Coverage, with every new plan version after the first as a replan and ``faults`` shaded.
     Only ``rover``'s messages count (default: the first rover seen). The geometry must have
     ``patch_azimuth_deg`` and ``patch_depth_m``.
     """
@@ -286,39 +327,46 @@ def report_from_messages(geom: SceneGeometry, messages: Iterable[tuple[str, str,
         raise ValueError("a mission report needs patch_azimuth_deg and patch_depth_m in the "
                          "scene geometry")
     site_of = geom.site_index()
-    track: list[np.ndarray] = []
-    t_now, v_now, v_proj = [], [], []
-    last_cov = None
-    for who, kind, msg in messages:
+    visited: list[int] = []
+    t_now, v_now, v_proj, replans = [], [], [], []
+    last_cov: Coverage | None = None
+    versions: set[int] = set()
+    for who, _kind, msg in messages:
         rover = rover or who
         if who != rover:
             continue
-        if kind == "state":
-            pos = _get(msg, "position_m")
-            name = _get(msg, "site")
-            xy = (np.asarray(pos[:2], dtype=float) if pos is not None
-                  else geom.site_xyz_m[site_of[name], :2] if name in site_of else None)
-            if xy is not None and (not track or np.linalg.norm(track[-1] - xy) > 0.5):
-                track.append(xy)
-        elif kind == "coverage":
+        if isinstance(msg, RoverState) and msg.site in site_of:
+            site = site_of[msg.site]
+            if not visited or visited[-1] != site:
+                visited.append(site)
+        elif isinstance(msg, Coverage):
             last_cov = msg
-            t_now.append(float(_get(msg, "t_s")))
-            v_now.append(float(_get(msg, "model_value_pct")))
-            v_proj.append(float(_get(msg, "model_value_if_plan_completes_pct")))
+            t_now.append(msg.t_s)
+            v_now.append(msg.model_value_pct)
+            v_proj.append(msg.model_value_if_plan_completes_pct)
+        elif isinstance(msg, Plan) and msg.version not in versions:
+            if versions:
+                replans.append(min(msg.made_at_s, geom.mission_length_s))
+            versions.add(msg.version)
     if last_cov is not None:
-        entries = _get(last_cov, "patches", [])
-        state = coverage_states(geom.n_patches, [_get(e, "patch") for e in entries],
-                                [_get(e, "views") for e in entries],
-                                [_get(e, "score") for e in entries], geom.score_single)
+        state = coverage_states(geom.n_patches, [e.patch for e in last_cov.patches],
+                                [e.views for e in last_cov.patches],
+                                [e.score for e in last_cov.patches], geom.score_single)
     else:
         state = np.zeros(geom.n_patches, dtype=np.int64)
     series = {}
     if t_now:
         series = {"achieved": (np.array(t_now), np.array(v_now)),
                   "if the plan completes": (np.array(t_now), np.array(v_proj))}
+    route = geom.site_xyz_m[geom.route_path(visited), :2] if visited else np.zeros((0, 2))
+    width_deg, height_m = cells_from_corners(geom.patch_corners_m)
     return ReportData(
         title=title, patch_azimuth_deg=np.asarray(geom.patch_azimuth_deg, dtype=float),
         patch_depth_m=np.asarray(geom.patch_depth_m, dtype=float), patch_state=state,
         site_names=geom.site_names, site_xy_m=geom.site_xyz_m[:, :2],
-        route_xy_m=np.array(track).reshape(-1, 2), sun_in_site=geom.sun_in_site,
-        rim_xy_m=geom.rim_xy_m, value_series=series, route_label="executed track")
+        route_xy_m=route, sun_in_site=geom.sun_in_site,
+        rim_xy_m=geom.rim_xy_m, value_series=series, route_label="driven, along the traverse graph",
+        patch_width_deg=width_deg, patch_height_m=height_m, patch_on_wall=geom.on_wall(),
+        traverse_edges=geom.traverse_edges,
+        fault_windows=[(f.kind, f.start_s, f.end_s) for f in faults],
+        replan_t_s=np.asarray(replans, dtype=float))

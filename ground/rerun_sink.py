@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 import rerun as rr
+import rerun.blueprint as rrb
 
 from ground.blueprint import default_blueprint
 from ground.sink import (
@@ -102,15 +103,19 @@ class RerunSink:
         self._log(path, rr.Mesh3D.from_fields(vertex_colors=np.asarray(vertex_colors)))
 
     def log_points(self, path, xyz_m, *, colors=None, radii_m=None, labels=None,
-                   static=False) -> None:
-        self._log(path, rr.Points3D(np.asarray(xyz_m, np.float32), colors=colors,
-                                    radii=radii_m, labels=labels,
-                                    show_labels=bool(labels) or None), static)
+                   show_labels=None, static=False) -> None:
+        xyz = np.asarray(xyz_m, np.float32)
+        kind = rr.Points2D if xyz.ndim == 2 and xyz.shape[1] == 2 else rr.Points3D
+        self._log(path, kind(xyz, colors=colors, radii=radii_m, labels=labels,
+                             show_labels=show_labels), static)
 
     def log_lines(self, path, strips_m, *, colors=None, radii_m=None, labels=None,
-                  static=False) -> None:
-        self._log(path, rr.LineStrips3D([np.asarray(s, np.float32) for s in strips_m],
-                                        colors=colors, radii=radii_m, labels=labels), static)
+                  show_labels=None, static=False) -> None:
+        strips = [np.asarray(s, np.float32) for s in strips_m]
+        flat = bool(strips) and all(s.ndim == 2 and s.shape[1] == 2 for s in strips)
+        kind = rr.LineStrips2D if flat else rr.LineStrips3D
+        self._log(path, kind(strips, colors=colors, radii=radii_m, labels=labels,
+                             show_labels=show_labels), static)
 
     def log_arrows(self, path, origins_m, vectors_m, *, colors=None, labels=None,
                    static=False) -> None:
@@ -128,6 +133,7 @@ class RerunSink:
             rec.log(path, rr.Transform3D(translation=np.asarray(position_m, np.float32),
                                          mat3x3=np.asarray(site_from_camera, np.float32)),
                     static=static)
+            rec.log(path, rr.TransformAxes3D(0.0), static=static)  # a frustum, no axis arrows
             rec.log(path, rr.Pinhole(fov_y=math.radians(fov_v_deg), aspect_ratio=aspect,
                                      camera_xyz=rr.ViewCoordinates.RDF,
                                      image_plane_distance=frustum_m), static=static)
@@ -137,6 +143,24 @@ class RerunSink:
 
     def log_text(self, path, text, *, level="INFO") -> None:
         self._log(path, rr.TextLog(text, level=level))
+
+    def log_image(self, path, rgb) -> None:
+        self._log(path, rr.Image(np.ascontiguousarray(rgb, np.uint8),
+                                 magnification_filter="Nearest"))
+
+    def log_document(self, path, markdown) -> None:
+        self._log(path, rr.TextDocument(markdown, media_type=rr.MediaType.MARKDOWN))
+
+    def log_state(self, path, state) -> None:
+        self._log(path, rr.StateChange(state=state))
+
+    def log_series_style(self, path, name, color) -> None:
+        self._log(path, rr.SeriesLines(names=name, colors=np.asarray(color, np.uint8), widths=2.0),
+                  static=True)
+
+    def log_state_style(self, path, values, colors) -> None:
+        self._log(path, rr.StateConfiguration(values=list(values),
+                                              colors=np.asarray(colors, np.uint8)), static=True)
 
     def flush(self) -> None:
         self.recording.flush()
@@ -156,7 +180,7 @@ def new_recording(recording_id: str | None = None) -> rr.RecordingStream:
 
 def open_sink(target: str | Path, *, recording_id: str | None = None,
               grpc_port: int | None = None, web_port: int | None = None,
-              blueprint: bool = True) -> TelemetrySink:
+              blueprint: bool | rrb.Blueprint = True) -> TelemetrySink:
     """A sink for a destination named by a path, a URL or a mode.
 
     Parameters
@@ -171,8 +195,9 @@ def open_sink(target: str | Path, *, recording_id: str | None = None,
         :class:`~ground.sink.NullSink`.
     recording_id : str, optional
         Give two processes the same id to merge their data into one recording.
-    blueprint : bool
-        Send :func:`ground.blueprint.default_blueprint` as the default layout.
+    blueprint : bool or rrb.Blueprint
+        The default layout to send: a blueprint (``ground.blueprint.default_blueprint(geom)``
+        frames the pit), True for the unframed default, False for none.
 
     Raises
     ------
@@ -184,7 +209,8 @@ def open_sink(target: str | Path, *, recording_id: str | None = None,
         return MemorySink()
     if text == "null":
         return NullSink()
-    bp = default_blueprint() if blueprint else None
+    bp = (blueprint if isinstance(blueprint, rrb.Blueprint)
+          else default_blueprint() if blueprint else None)
     rec = new_recording(recording_id)
     if text.endswith(".rrd"):
         path = Path(text)

@@ -1,208 +1,130 @@
-"""What a skylight recording shows: geometry, plans, coverage and a mission's messages.
+"""What a skylight recording shows: the scene, plans and coverage, in 3-D, on a map, unrolled.
 
-Everything is logged through a :class:`ground.sink.TelemetrySink` in the site frame (metres,
-east-north-up, z up), at the entity paths of :mod:`ground.paths`, on three timelines: mission
-time, UTC (mission start + mission time) and plan version.
+Everything is logged through a :class:`ground.sink.TelemetrySink` at the entity paths of
+:mod:`ground.paths`, on the mission-time and UTC timelines (and the plan version in a
+mission). Three pictures of one pit:
 
-Entry points
-------------
-- :func:`log_prepared` the static scene (pit mesh, sites) and, per time division, the sun
-  direction and the patches coloured by lighting.
-- :func:`log_plan` a planned route (one plan version).
-- :func:`log_coverage` patches coloured by coverage state, with the model value.
-- :class:`MissionLogger` turns wire messages (``schemas.messages`` models, and plans) into
-  all of the above plus the rover's track, image frusta, counters and the event log; used by
-  the ground station and by :func:`log_mission_messages` for a recorded mission.
+- **3-D** (``world``, site frame, metres, z up): the terrain, the patches coloured by
+  coverage and by lighting, the sun, sites, routes, image frusta;
+- **the map** (``map``, a 2-D top view: x east, y south so that north is up on screen): the
+  rim, the traverse graph, sites, planned and driven routes, the sun's azimuth per division;
+- **the unrolled wall** (``wall``, azimuth against depth): coverage over time and lighting
+  per division, as pictures.
+
+Entry points: :func:`log_prepared` (the scene and, per division, sun and lighting),
+:func:`log_plan` (one plan version), :func:`log_coverage`, :func:`log_wire_plan` (a whole
+plan recording). A mission's messages go through :class:`ground.mission_logger.MissionLogger`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
-from datetime import UTC, datetime, timedelta
-from typing import Any
+from datetime import timedelta
+from functools import lru_cache
 
 import numpy as np
 
 from ground import paths
+from ground.geometry import MAST_HEIGHT_M, FaultWindow, SceneGeometry, crop_mesh
 from ground.sink import TelemetrySink
+from ground.wall import WallRaster, cells_from_corners, wall_raster
+from schemas.plan import Plan
+
+__all__ = [
+    "COVERAGE_COLORS", "MAST_HEIGHT_M", "FaultWindow", "SceneGeometry", "camera_axes",
+    "coverage_colors", "coverage_states", "lighting_colors", "log_coverage", "log_coverage_mesh",
+    "log_plan", "log_prepared", "log_wire_plan", "patch_mesh", "set_mission_time",
+]
 
 #: Coverage states of a patch and their colours (RGB).
 NO_VIEW, SINGLE_VIEW, STEREO_PAIR = 0, 1, 2
 COVERAGE_COLORS = np.array([[110, 110, 118], [240, 176, 32], [38, 170, 90]], dtype=np.uint8)
+COVERAGE_NAMES = ("no view", "single view", "stereo pair")
 SHADOW_COLOR = np.array([28, 36, 70], dtype=np.uint8)
 ROUTE_COLOR = np.array([80, 160, 255], dtype=np.uint8)
 TRAIL_COLOR = np.array([255, 80, 60], dtype=np.uint8)
 SUN_COLOR = np.array([255, 215, 0], dtype=np.uint8)
+SITE_COLOR = np.array([200, 200, 255], dtype=np.uint8)
+ACCEPTED_COLOR = np.array([60, 220, 110], dtype=np.uint8)
+REJECTED_COLOR = np.array([235, 50, 50], dtype=np.uint8)
+RIM_COLOR = np.array([200, 190, 170], dtype=np.uint8)
+TRAVERSE_COLOR = np.array([70, 70, 90], dtype=np.uint8)
+PIT_COLOR = np.array([150, 140, 130], dtype=np.uint8)
 
-#: Camera height above the site's ground point, metres (mast); frusta and rays start there.
-MAST_HEIGHT_M = 1.5
-
-
-@dataclass(frozen=True, eq=False)
-class SceneGeometry:
-    """The geometry a recording needs, as plain arrays (site frame, metres).
-
-    Attributes
-    ----------
-    vertices_m : (V, 3) float
-        Pit mesh vertices.
-    faces : (F, 3) int
-        Pit mesh triangles.
-    patch_corners_m : (P, 4, 3) float
-        Patch corners in order around each patch.
-    patch_centre_m : (P, 3) float
-    site_names : tuple of str
-        L names, in instance order.
-    site_xyz_m : (L, 3) float
-        Ground points of the sites.
-    mission_start_utc : datetime
-        UTC of mission time 0 (timezone-aware).
-    division_length_s : float
-    sun_in_site : (K, 3) float
-        Unit vector toward the sun at each division's centre.
-    incidence_deg : (P, K) float, optional
-        Incidence angle per patch and division; NaN where the patch is in shadow.
-    score_single : (P,) float, optional
-        Score of a single qualifying view per patch (default 0.5): a coverage score above it
-        means a stereo pair.
-    camera_fov_deg : (float, float)
-        Horizontal and vertical field of view, degrees.
-    patch_azimuth_deg, patch_depth_m : (P,) float, optional
-        Angle around the pit axis (clockwise from north) and depth below the rim of each
-        patch: the unrolled-wall picture of :mod:`ground.report`.
-    rim_xy_m : (R, 2) float, optional
-        The rim outline, for the report map.
-    camera_xyz_m : (L, 3) float, optional
-        Camera position at each site (default: the ground point plus :data:`MAST_HEIGHT_M`).
-    """
-
-    vertices_m: np.ndarray
-    faces: np.ndarray
-    patch_corners_m: np.ndarray
-    patch_centre_m: np.ndarray
-    site_names: tuple[str, ...]
-    site_xyz_m: np.ndarray
-    mission_start_utc: datetime
-    division_length_s: float
-    sun_in_site: np.ndarray
-    incidence_deg: np.ndarray | None = None
-    score_single: np.ndarray | None = None
-    camera_fov_deg: tuple[float, float] = (63.0, 45.0)
-    patch_azimuth_deg: np.ndarray | None = None
-    patch_depth_m: np.ndarray | None = None
-    rim_xy_m: np.ndarray | None = None
-    camera_xyz_m: np.ndarray | None = None
-
-    def __post_init__(self) -> None:
-        p = self.patch_corners_m.shape[0]
-        if self.patch_corners_m.shape != (p, 4, 3):
-            raise ValueError(f"patch_corners_m has shape {self.patch_corners_m.shape}, "
-                             "expected (P, 4, 3)")
-        if self.patch_centre_m.shape != (p, 3):
-            raise ValueError(f"patch_centre_m has shape {self.patch_centre_m.shape}, "
-                             f"expected ({p}, 3)")
-        if self.site_xyz_m.shape != (len(self.site_names), 3):
-            raise ValueError(f"site_xyz_m has shape {self.site_xyz_m.shape}, expected "
-                             f"({len(self.site_names)}, 3)")
-        if self.camera_xyz_m is not None and self.camera_xyz_m.shape != self.site_xyz_m.shape:
-            raise ValueError(f"camera_xyz_m has shape {self.camera_xyz_m.shape}, expected "
-                             f"{self.site_xyz_m.shape} like site_xyz_m")
-        k = self.sun_in_site.shape[0]
-        if self.sun_in_site.shape != (k, 3):
-            raise ValueError(f"sun_in_site has shape {self.sun_in_site.shape}, expected (K, 3)")
-        if self.incidence_deg is not None and self.incidence_deg.shape != (p, k):
-            raise ValueError(f"incidence_deg has shape {self.incidence_deg.shape}, "
-                             f"expected ({p}, {k})")
-        for name in ("patch_azimuth_deg", "patch_depth_m", "score_single"):
-            value = getattr(self, name)
-            if value is not None and np.shape(value) != (p,):
-                raise ValueError(f"{name} has shape {np.shape(value)}, expected ({p},)")
-        if self.division_length_s <= 0:
-            raise ValueError(f"division_length_s must be > 0, got {self.division_length_s}")
-        if self.mission_start_utc.tzinfo is None:
-            raise ValueError("mission_start_utc must be timezone-aware (UTC)")
-
-    @property
-    def n_patches(self) -> int:
-        return int(self.patch_corners_m.shape[0])
-
-    @property
-    def n_divisions(self) -> int:
-        return int(self.sun_in_site.shape[0])
-
-    @property
-    def extent_m(self) -> float:
-        """Horizontal radius of the patches around the pit axis (sets arrow and frustum sizes)."""
-        r = np.linalg.norm(self.patch_centre_m[:, :2], axis=1)
-        return float(r.max()) if r.size else 10.0
-
-    def site_index(self) -> dict[str, int]:
-        return {name: i for i, name in enumerate(self.site_names)}
-
-    def eye_m(self, site: int) -> np.ndarray:
-        """Camera position (3,) at site index ``site``."""
-        if self.camera_xyz_m is not None:
-            return np.asarray(self.camera_xyz_m[site], dtype=float)
-        return self.site_xyz_m[site] + np.array([0.0, 0.0, MAST_HEIGHT_M])
+#: How far beyond the rim the terrain is drawn, as a multiple of the rim radius.
+TERRAIN_RADIUS_FACTOR = 1.6
 
 
-def geometry_from_prepared(prepared: Any) -> SceneGeometry:
-    """The scene of a ``services.prepare.Prepared`` (read by attribute; no services import).
+# ----- sizes and shapes ----------------------------------------------------------------------
 
-    Uses ``prepared.geometry`` (mesh, patches, sun, sites, cameras, incidence (K, P)),
-    ``prepared.instance`` (mission start, division length, single-view scores) and
-    ``prepared.scenario.camera`` (field of view).
-    """
-    g, inst = prepared.geometry, prepared.instance
-    start = datetime.fromisoformat(str(inst.mission_start_utc).replace("Z", "+00:00"))
-    if start.tzinfo is None:
-        start = start.replace(tzinfo=UTC)
-    camera = getattr(getattr(prepared, "scenario", None), "camera", None)
-    fov = (float(camera.fov_h_deg), float(camera.fov_v_deg)) if camera is not None else (63.0, 45.0)
-    incidence = np.asarray(g.incidence_deg, dtype=float)
-    n_p = np.asarray(g.patch_centre_m).shape[0]
-    if incidence.ndim == 2 and incidence.shape[1] == n_p and incidence.shape[0] != n_p:
-        incidence = incidence.T  # the pipeline stores (K, P); the scene wants (P, K)
-    return SceneGeometry(
-        vertices_m=np.asarray(g.mesh_vertices_m), faces=np.asarray(g.mesh_faces),
-        patch_corners_m=np.asarray(g.patch_corners_m), patch_centre_m=np.asarray(g.patch_centre_m),
-        site_names=tuple(g.site_names), site_xyz_m=np.asarray(g.site_xyz_m),
-        mission_start_utc=start, division_length_s=float(inst.division_length_s),
-        sun_in_site=np.asarray(g.sun_in_site, dtype=float), incidence_deg=incidence,
-        score_single=np.asarray(inst.score_single, dtype=float), camera_fov_deg=fov,
-        patch_azimuth_deg=np.asarray(g.patch_azimuth_deg, dtype=float),
-        patch_depth_m=np.asarray(g.patch_depth_m, dtype=float),
-        rim_xy_m=np.asarray(g.rim_xy_m, dtype=float),
-        camera_xyz_m=np.asarray(g.camera_xyz_m, dtype=float))
+def map_xy(xy_m: np.ndarray) -> np.ndarray:
+    """Site-frame east/north (N, 2+) -> map coordinates (N, 2): x east, y south (north up)."""
+    xy = np.atleast_2d(np.asarray(xy_m, dtype=float))[:, :2]
+    return np.column_stack([xy[:, 0], -xy[:, 1]])
 
 
-def patch_mesh(corners_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def line_radius_m(geom: SceneGeometry) -> float:
+    return max(0.1, geom.rim_radius_m / 250)
+
+
+def point_radius_m(geom: SceneGeometry) -> float:
+    return max(0.3, geom.rim_radius_m / 90)
+
+
+def frustum_m(geom: SceneGeometry) -> float:
+    """How far a drawn frustum reaches: a sixteenth of the rim radius, a few metres."""
+    return max(1.0, geom.rim_radius_m / 16)
+
+
+def patch_offset_m(geom: SceneGeometry) -> float:
+    """How far the patch meshes stand out of the terrain, so they do not z-fight it."""
+    c = geom.patch_corners_m
+    edge = np.linalg.norm(c[:, 1] - c[:, 0], axis=1) if len(c) else np.array([1.0])
+    return float(np.clip(0.06 * np.median(edge), 0.05, 1.0))
+
+
+def patch_mesh(corners_m: np.ndarray,
+               normals: np.ndarray | None = None, offset_m: float = 0.0,
+               ) -> tuple[np.ndarray, np.ndarray]:
     """Patches as a mesh of quads: vertices (4P, 3) and faces (2P, 3), two per patch.
 
     Patch ``k`` owns vertices ``4k..4k+3``, so per-patch colours are ``np.repeat(c, 4, 0)``.
+    With ``normals`` (P, 3), each patch is moved ``offset_m`` along its normal.
     """
     p = corners_m.shape[0]
-    vertices = corners_m.reshape(4 * p, 3)
+    c = np.asarray(corners_m, dtype=float)
+    if normals is not None and offset_m:
+        c = c + offset_m * np.asarray(normals, dtype=float)[:, None, :]
+    vertices = c.reshape(4 * p, 3)
     base = 4 * np.arange(p)[:, None]
     faces = np.concatenate([base + [0, 1, 2], base + [0, 2, 3]], axis=1).reshape(2 * p, 3)
     return vertices, faces
 
 
+def coverage_rgb(state: np.ndarray) -> np.ndarray:
+    """(P,) coverage states -> (P, 3) colours."""
+    return COVERAGE_COLORS[np.asarray(state, dtype=np.int64)]
+
+
 def coverage_colors(state: np.ndarray) -> np.ndarray:
     """(P,) coverage states -> (4P, 3) vertex colours of :func:`patch_mesh`."""
-    return np.repeat(COVERAGE_COLORS[np.asarray(state, dtype=np.int64)], 4, axis=0)
+    return np.repeat(coverage_rgb(state), 4, axis=0)
 
 
-def lighting_colors(incidence_deg: np.ndarray) -> np.ndarray:
-    """(P,) incidence (NaN = shadow) -> (4P, 3) colours: bright at 0 deg, dim at 90 deg."""
+def lighting_rgb(incidence_deg: np.ndarray) -> np.ndarray:
+    """(P,) incidence (NaN = shadow) -> (P, 3) colours: bright at 0 deg, dim at 90 deg."""
     inc = np.asarray(incidence_deg, dtype=float)
     lit = np.isfinite(inc)
     w = np.clip(np.cos(np.radians(np.where(lit, inc, 90.0))), 0.0, 1.0)[:, None]
     dim, bright = np.array([90, 60, 20.0]), np.array([255, 236, 150.0])
     rgb = (dim + w * (bright - dim)).astype(np.uint8)
     rgb[~lit] = SHADOW_COLOR
-    return np.repeat(rgb, 4, axis=0)
+    return rgb
+
+
+def lighting_colors(incidence_deg: np.ndarray) -> np.ndarray:
+    """(P,) incidence (NaN = shadow) -> (4P, 3) vertex colours of :func:`patch_mesh`."""
+    return np.repeat(lighting_rgb(incidence_deg), 4, axis=0)
 
 
 def coverage_states(n_patches: int, patch: Sequence[int], views: Sequence[int],
@@ -238,6 +160,32 @@ def camera_axes(pan_deg: float, tilt_deg: float) -> np.ndarray:
     return np.column_stack([right, down, forward])
 
 
+@lru_cache(maxsize=8)
+def scene_wall(geom: SceneGeometry) -> WallRaster | None:
+    """The unrolled-wall raster of a scene (None without patch azimuths and depths)."""
+    if geom.patch_azimuth_deg is None or geom.patch_depth_m is None:
+        return None
+    width_deg, height_m = cells_from_corners(geom.patch_corners_m)
+    return wall_raster(geom.patch_azimuth_deg, geom.patch_depth_m, width_deg, height_m,
+                       geom.on_wall())
+
+
+def route_xyz(geom: SceneGeometry, sites: Sequence[int], lift_m: float) -> np.ndarray:
+    """(M, 3) polyline through ``sites`` along the traverse graph, ``lift_m`` above ground."""
+    order = geom.route_path([int(s) for s in sites])
+    if not order:
+        return np.zeros((0, 3))
+    return geom.site_xyz_m[np.asarray(order, dtype=np.int64)] + [0.0, 0.0, lift_m]
+
+
+def sun_azimuth_elevation_deg(sun_in_site: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Azimuth (clockwise from north) and elevation, degrees, of unit sun vectors (K, 3)."""
+    s = np.asarray(sun_in_site, dtype=float)
+    az = np.degrees(np.arctan2(s[:, 0], s[:, 1])) % 360.0
+    el = np.degrees(np.arcsin(np.clip(s[:, 2], -1.0, 1.0)))
+    return az, el
+
+
 # ----- time --------------------------------------------------------------------------------
 
 def set_mission_time(sink: TelemetrySink, geom: SceneGeometry, t_s: float,
@@ -249,331 +197,223 @@ def set_mission_time(sink: TelemetrySink, geom: SceneGeometry, t_s: float,
 
 # ----- the static scene and the sun ----------------------------------------------------------
 
-def log_prepared(sink: TelemetrySink, geom: SceneGeometry, *, rovers: Iterable[str] = ()) -> None:
-    """The pit mesh and sites (static); per division: sun direction and lighting colours.
+def log_prepared(sink: TelemetrySink, geom: SceneGeometry, *, rovers: Iterable[str] = (),
+                 faults: Sequence[FaultWindow] = ()) -> None:
+    """The scene (static), then per division the sun and the lighting, in 3-D, map and wall.
 
-    The patch meshes (lighting, and coverage for each of ``rovers``) are logged once, static,
-    without colours; colours are then logged over time, so a recording holds the patch
-    geometry once.
+    Patch meshes are logged static *without* colours, and their colours over time: static
+    data of a component hides every temporal value of it, so static colours would never
+    change. The terrain is cropped to :data:`TERRAIN_RADIUS_FACTOR` rim radii.
     """
-    sink.log_mesh(paths.PIT, geom.vertices_m, geom.faces, color=np.array([150, 140, 130]),
-                  static=True)
-    sink.log_points(paths.SITES, geom.site_xyz_m, colors=np.array([200, 200, 255]),
-                    radii_m=max(0.3, geom.extent_m / 100), labels=list(geom.site_names),
+    rim_r = geom.rim_radius_m
+    tv, tf = crop_mesh(geom.vertices_m, geom.faces, TERRAIN_RADIUS_FACTOR * rim_r)
+    sink.log_mesh(paths.PIT, tv, tf, color=PIT_COLOR, static=True)
+    labels = list(geom.site_names)
+    sink.log_points(paths.SITES, geom.site_xyz_m, colors=SITE_COLOR,
+                    radii_m=point_radius_m(geom) / 2, labels=labels, show_labels=False,
                     static=True)
-    pv, pf = patch_mesh(geom.patch_corners_m)
+    pv, pf = patch_mesh(geom.patch_corners_m, geom.normals(), patch_offset_m(geom))
     sink.log_mesh(paths.LIGHTING, pv, pf, static=True)
+    _log_map(sink, geom)
     for rover in rovers:
         log_coverage_mesh(sink, geom, rover)
-    arrow_m = 1.5 * geom.extent_m
+    for rover in rovers:
+        log_fault_windows(sink, geom, rover, faults)
+    arrow_m = 1.5 * rim_r
+    az, el = sun_azimuth_elevation_deg(geom.sun_in_site)
+    wall = scene_wall(geom)
     for k in range(geom.n_divisions):
         set_mission_time(sink, geom, k * geom.division_length_s)
         sun = np.asarray(geom.sun_in_site[k], dtype=float)
+        label = f"sun, division {k}: azimuth {az[k]:.0f}°, elevation {el[k]:.1f}°"
         sink.log_arrows(paths.SUN, np.zeros((1, 3)), sun[None, :] * arrow_m,
-                        colors=SUN_COLOR, labels=[f"sun, division {k}"])
+                        colors=SUN_COLOR, labels=[label])
+        sink.log_lines(paths.MAP_SUN, [_sun_spoke(geom, sun, 1.0)], colors=SUN_COLOR,
+                       radii_m=2 * line_radius_m(geom), labels=[label])
         if geom.incidence_deg is not None:
-            sink.log_mesh_colors(paths.LIGHTING, lighting_colors(geom.incidence_deg[:, k]))
+            inc = geom.incidence_deg[:, k]
+            sink.log_mesh_colors(paths.LIGHTING, lighting_colors(inc))
+            if wall is not None:
+                sink.log_image(paths.WALL_LIGHTING, wall.paint(lighting_rgb(inc)))
+
+
+def _sun_spoke(geom: SceneGeometry, sun: np.ndarray, scale: float) -> np.ndarray:
+    """(2, 2) map segment outside the rim toward the sun; longer for a higher sun."""
+    horiz = float(np.hypot(sun[0], sun[1]))
+    u = sun[:2] / horiz if horiz > 1e-9 else np.array([0.0, 1.0])
+    elevation = float(np.degrees(np.arcsin(np.clip(sun[2], -1, 1))))
+    r = 1.15 * geom.rim_radius_m
+    length = geom.rim_radius_m * (0.1 + 0.4 * max(elevation, 0.0) / 90.0) * scale
+    return map_xy(np.array([u * r, u * (r + length)]))
+
+
+def _log_map(sink: TelemetrySink, geom: SceneGeometry) -> None:
+    """The static top map: rim, traverse graph, sites and every division's sun spoke."""
+    if geom.rim_xy_m is not None and len(geom.rim_xy_m):
+        rim = np.asarray(geom.rim_xy_m, dtype=float)[:, :2]
+        sink.log_lines(paths.MAP_RIM, [map_xy(np.vstack([rim, rim[:1]]))], colors=RIM_COLOR,
+                       radii_m=line_radius_m(geom), labels=["rim"], static=True)
+    if geom.traverse_edges is not None and len(geom.traverse_edges):
+        e = np.asarray(geom.traverse_edges, dtype=np.int64)
+        strips = [map_xy(geom.site_xyz_m[[a, b]]) for a, b in e]
+        sink.log_lines(paths.MAP_TRAVERSE, strips, colors=TRAVERSE_COLOR,
+                       radii_m=line_radius_m(geom) / 2, static=True)
+    sink.log_points(paths.MAP_SITES, map_xy(geom.site_xyz_m), colors=SITE_COLOR,
+                    radii_m=point_radius_m(geom) / 2, labels=list(geom.site_names),
+                    show_labels=False, static=True)
+    az, el = sun_azimuth_elevation_deg(geom.sun_in_site)
+    strips = [_sun_spoke(geom, s, 1.0) for s in geom.sun_in_site]
+    colors = np.where((el > 0)[:, None], np.array([150, 130, 40]), np.array([70, 70, 80]))
+    sink.log_lines(paths.MAP_SUN_DIVISIONS, strips, colors=colors.astype(np.uint8),
+                   radii_m=line_radius_m(geom) / 2,
+                   labels=[f"division {k}: sun azimuth {a:.0f}°, elevation {e:.1f}°"
+                           for k, (a, e) in enumerate(zip(az, el, strict=True))],
+                   show_labels=False, static=True)
 
 
 def log_coverage_mesh(sink: TelemetrySink, geom: SceneGeometry, rover: str) -> None:
-    """The static patch mesh of one rover's coverage, all patches at 'no view'."""
-    pv, pf = patch_mesh(geom.patch_corners_m)
-    sink.log_mesh(paths.coverage(rover), pv, pf,
-                  vertex_colors=coverage_colors(np.zeros(geom.n_patches, np.int64)), static=True)
+    """One rover's patch mesh (static, no colours), its 'no view' colours and wall at time 0,
+    and the legend names of its value series."""
+    pv, pf = patch_mesh(geom.patch_corners_m, geom.normals(), 1.5 * patch_offset_m(geom))
+    sink.log_mesh(paths.coverage(rover), pv, pf, static=True)
+    sink.log_series_style(paths.value(rover, "achieved"), f"{rover} achieved",
+                          np.array([38, 170, 90]))
+    sink.log_series_style(paths.value(rover, "projected"), f"{rover} if the plan completes",
+                          np.array([120, 160, 255]))
+    sink.log_series_style(paths.distance(rover), f"{rover} driven", TRAIL_COLOR)
+    sink.log_series_style(paths.image_count(rover, "accepted"), f"{rover} accepted",
+                          ACCEPTED_COLOR)
+    sink.log_series_style(paths.image_count(rover, "rejected"), f"{rover} rejected",
+                          REJECTED_COLOR)
+    sink.log_series_style(paths.latency(rover), f"{rover} replan latency",
+                          np.array([200, 120, 255]))
+    set_mission_time(sink, geom, 0.0)
+    log_coverage(sink, geom, rover, np.zeros(geom.n_patches, np.int64))
 
 
-def log_coverage(sink: TelemetrySink, rover: str, state: np.ndarray, *,
+def log_coverage(sink: TelemetrySink, geom: SceneGeometry, rover: str, state: np.ndarray, *,
                  model_value_pct: float | None = None,
-                 projected_value_pct: float | None = None) -> None:
-    """Patch colours by coverage state (P,) and the model value now and projected."""
-    sink.log_mesh_colors(paths.coverage(rover), coverage_colors(state))
+                 projected_value_pct: float | None = None, pictures: bool = True) -> None:
+    """Patch colours by coverage state (P,) in 3-D and on the wall, and the model value.
+
+    ``pictures=False`` logs only the values (the state has not changed since the last call).
+    """
+    if pictures:
+        sink.log_mesh_colors(paths.coverage(rover), coverage_colors(state))
+        wall = scene_wall(geom)
+        if wall is not None:
+            sink.log_image(paths.wall_coverage(rover), wall.paint(coverage_rgb(state)))
     if model_value_pct is not None:
-        sink.log_scalar(paths.metric(rover, "model_value/now"), model_value_pct)
+        sink.log_scalar(paths.value(rover, "achieved"), model_value_pct)
     if projected_value_pct is not None:
-        sink.log_scalar(paths.metric(rover, "model_value/projected"), projected_value_pct)
+        sink.log_scalar(paths.value(rover, "projected"), projected_value_pct)
+
+
+#: Colours of the fault tracks' states.
+FAULT_COLOR = np.array([235, 90, 60], dtype=np.uint8)
+
+
+def log_fault_windows(sink: TelemetrySink, geom: SceneGeometry, rover: str,
+                      faults: Sequence[FaultWindow]) -> None:
+    """The fault script's windows as tracks ``tracks/<r>/fault/<kind>`` on the timeline.
+
+    An instantaneous fault is drawn a two-hundredth of the mission wide, so it can be seen.
+    """
+    shortest = geom.mission_length_s / 200
+    for f in sorted(faults, key=lambda f: f.start_s):
+        path = paths.track(rover, f"fault/{f.kind}")
+        sink.log_state_style(path, [f.kind], FAULT_COLOR[None, :])
+        set_mission_time(sink, geom, f.start_s)
+        sink.log_state(path, f.kind)
+        set_mission_time(sink, geom, max(f.end_s, f.start_s + shortest))
+        sink.log_state(path, "")
 
 
 # ----- plans ---------------------------------------------------------------------------------
 
 def log_plan(sink: TelemetrySink, geom: SceneGeometry, rover: str, version: int,
              visit_sites: Sequence[int], visit_start_s: Sequence[float], *,
-             from_site: int | None = None, made_at_s: float = 0.0) -> None:
-    """One plan version: the route through its visits' sites, drawn on the ground.
+             from_site: int | None = None, made_at_s: float = 0.0,
+             stamp_version: bool = True) -> None:
+    """One plan version: the route through its visits' sites along the traverse graph.
 
     Parameters
     ----------
     visit_sites : (V,) int
         Site index of each visit, in route order.
     visit_start_s : (V,) float
-        When imaging starts at each visit (labels the route's stops).
+        When imaging starts at each visit.
     from_site : int, optional
         Where the rover is when the plan starts (prepended to the route).
     made_at_s : float
         Mission time the plan was made (its row on the mission timeline).
+    stamp_version : bool
+        Put the plan on the ``plan_version`` timeline (a mission's plans; a single plan's
+        recording has no use for a timeline holding one value).
     """
-    set_mission_time(sink, geom, made_at_s, plan_version=version)
+    set_mission_time(sink, geom, made_at_s, plan_version=version if stamp_version else None)
     order = ([from_site] if from_site is not None else []) + [int(s) for s in visit_sites]
-    lift = np.array([0.0, 0.0, 0.2])  # just above the ground so the line is not z-fighting
-    xyz = geom.site_xyz_m[np.asarray(order, dtype=np.int64)] + lift if order else np.zeros((0, 3))
-    sink.log_lines(paths.plan(rover), [xyz], colors=ROUTE_COLOR,
-                   radii_m=max(0.1, geom.extent_m / 300), labels=[f"plan v{version}"])
+    xyz = route_xyz(geom, order, 0.3)
+    sink.log_lines(paths.plan(rover), [xyz], colors=ROUTE_COLOR, radii_m=line_radius_m(geom),
+                   labels=[f"plan v{version}"])
+    sink.log_lines(paths.map_plan(rover), [map_xy(xyz)], colors=ROUTE_COLOR,
+                   radii_m=line_radius_m(geom), labels=[f"plan v{version}"])
     sink.log_text(paths.events(rover),
                   f"plan v{version}: {len(visit_sites)} visits"
                   + (f", first at t={visit_start_s[0]:.0f} s" if len(visit_start_s) else ""),
                   level="INFO")
 
 
-def log_planned_images(sink: TelemetrySink, geom: SceneGeometry, rover: str,
-                       image_t_s: Sequence[float], image_site: Sequence[int],
-                       pan_deg: Sequence[float], tilt_deg: Sequence[float]) -> None:
-    """Planned images as one camera entity moving over mission time (for plan recordings)."""
-    path = f"{paths.ROVERS}/{rover}/planned_camera"
-    for t, s, pan, tilt in zip(image_t_s, image_site, pan_deg, tilt_deg, strict=True):
-        set_mission_time(sink, geom, float(t))
-        sink.log_camera(path, geom.eye_m(int(s)),
-                        camera_axes(pan, tilt), fov_h_deg=geom.camera_fov_deg[0],
-                        fov_v_deg=geom.camera_fov_deg[1], frustum_m=geom.extent_m / 4)
-
-
-def log_wire_plan(sink: TelemetrySink, geom: SceneGeometry, plan: Any, *, rover: str = "r1",
+def log_wire_plan(sink: TelemetrySink, geom: SceneGeometry, plan: Plan, *, rover: str = "r1",
                   start_site: str | None = None,
                   coverage_after_visit: Sequence[tuple[np.ndarray, float]] | None = None) -> None:
     """A whole plan recording from a ``schemas.plan.Plan`` (``skylight plan --rerun``).
 
-    Logs the route (at the plan's version), every planned image as the moving
-    ``planned_camera`` frustum with rays to its patches, the rover at each visit, and, when
+    Logs the route, every planned image as the moving ``planned_camera`` frustum with rays
+    to its patches (beside it, not under it), the rover at each visit, and, when
     ``coverage_after_visit`` is given (one ``(state (P,), model_value_pct)`` per visit, e.g.
-    from ``planner.scoring.score_route`` on each prefix of the route), the coverage colours and
-    model value at each visit's departure.
+    from ``planner.scoring.score_route`` on each prefix of the route), the coverage colours
+    and model value at each visit's departure.
     """
     index = geom.site_index()
-    visits = list(_get(plan, "visits", []) or [])
-    sites = [index[_get(v, "site")] for v in visits if _get(v, "site") in index]
+    unknown = sorted({v.site for v in plan.visits if v.site not in index})
+    if unknown:
+        raise ValueError(f"plan v{plan.version} names sites the scene does not have: "
+                         f"{', '.join(unknown)}")
     log_coverage_mesh(sink, geom, rover)
-    log_plan(sink, geom, rover, int(_get(plan, "version", 0) or 0), sites,
-             [float(_get(v, "start_s", 0.0)) for v in visits],
-             from_site=index.get(start_site) if start_site else None,
-             made_at_s=float(_get(plan, "made_at_s", 0.0) or 0.0))
-    cam = f"{paths.ROVERS}/{rover}/planned_camera"
-    for i, v in enumerate(visits):
-        site = index.get(_get(v, "site"))
-        if site is None:
-            continue
-        set_mission_time(sink, geom, float(_get(v, "arrive_s", 0.0)))
-        sink.log_points(paths.position(rover), geom.site_xyz_m[site][None, :],
-                        colors=TRAIL_COLOR, radii_m=max(0.4, geom.extent_m / 80),
-                        labels=[f"{rover} at {_get(v, 'site')}"])
-        for img in _get(v, "images", ()) or ():
-            set_mission_time(sink, geom, float(_get(img, "t_s", _get(v, "start_s", 0.0))))
-            eye = geom.eye_m(site)
-            sink.log_camera(cam, eye, camera_axes(float(_get(img, "pan_deg")),
-                                                  float(_get(img, "tilt_deg"))),
+    start = index.get(start_site) if start_site else None
+    log_plan(sink, geom, rover, plan.version, [index[v.site] for v in plan.visits],
+             [v.start_s for v in plan.visits], from_site=start, made_at_s=plan.made_at_s,
+             stamp_version=False)
+    cam, rays = paths.planned_camera(rover), paths.planned_rays(rover)
+    previous = start
+    driven: list[np.ndarray] = []
+    for i, v in enumerate(plan.visits):
+        site = index[v.site]
+        set_mission_time(sink, geom, v.arrive_s)
+        xyz = geom.site_xyz_m[site][None, :]
+        sink.log_points(paths.position(rover), xyz, colors=TRAIL_COLOR,
+                        radii_m=point_radius_m(geom), labels=[f"{rover} at {v.site}"])
+        sink.log_points(paths.map_position(rover), map_xy(xyz), colors=TRAIL_COLOR,
+                        radii_m=point_radius_m(geom), labels=[f"{rover} at {v.site}"])
+        if previous is not None and previous != site:
+            driven.append(route_xyz(geom, [previous, site], 0.3)[int(bool(driven)):])
+            trail = np.vstack(driven)
+            sink.log_lines(paths.trail(rover), [trail], colors=TRAIL_COLOR,
+                           radii_m=line_radius_m(geom))
+            sink.log_lines(paths.map_trail(rover), [map_xy(trail)], colors=TRAIL_COLOR,
+                           radii_m=line_radius_m(geom))
+        previous = site
+        eye = geom.eye_m(site)
+        for img in v.images:
+            set_mission_time(sink, geom, img.t_s)
+            sink.log_camera(cam, eye, camera_axes(img.pan_deg, img.tilt_deg),
                             fov_h_deg=geom.camera_fov_deg[0], fov_v_deg=geom.camera_fov_deg[1],
-                            frustum_m=geom.extent_m / 4)
-            served = [int(k) for k in _get(img, "patches", ()) if 0 <= int(k) < geom.n_patches]
-            sink.log_lines(f"{cam}/rays", [np.array([eye, geom.patch_centre_m[k]])
-                                           for k in served],
-                           colors=COVERAGE_COLORS[SINGLE_VIEW], radii_m=0.05)
+                            frustum_m=frustum_m(geom))
+            served = [k for k in img.patches if 0 <= k < geom.n_patches]
+            sink.log_lines(rays, [np.array([eye, geom.patch_centre_m[k]]) for k in served],
+                           colors=COVERAGE_COLORS[SINGLE_VIEW], radii_m=line_radius_m(geom) / 3)
         if coverage_after_visit is not None and i < len(coverage_after_visit):
             state, value = coverage_after_visit[i]
-            set_mission_time(sink, geom, float(_get(v, "depart_s", 0.0)))
-            log_coverage(sink, rover, np.asarray(state), model_value_pct=float(value))
-
-
-# ----- a mission's messages -------------------------------------------------------------------
-
-def _get(msg: Any, name: str, default: Any = None) -> Any:
-    if isinstance(msg, dict):
-        return msg.get(name, default)
-    return getattr(msg, name, default)
-
-
-@dataclass
-class _RoverTrack:
-    trail_m: list[np.ndarray] = field(default_factory=list)
-    images_accepted: int = 0
-    images_rejected: int = 0
-    plan_version: int | None = None
-    t_s: float = 0.0
-
-
-class MissionLogger:
-    """Feeds wire messages of one or more rovers into a sink.
-
-    Parameters
-    ----------
-    sink : TelemetrySink
-    geom : SceneGeometry
-        The prepared scenario the mission flies (site names map to positions through it).
-    log_scene : bool
-        Log :func:`log_prepared` first (off when the caller already did).
-
-    Notes
-    -----
-    :meth:`handle` takes the message kind (``state``, ``image``, ``coverage``, ``event``,
-    ``plan``, ``clock``; others are ignored) and a validated model (or a dict of its fields).
-    It is not thread-safe: the ground station calls it from one thread.
-    """
-
-    def __init__(self, sink: TelemetrySink, geom: SceneGeometry, *, log_scene: bool = True) -> None:
-        self.sink, self.geom = sink, geom
-        self._site = geom.site_index()
-        self._rovers: dict[str, _RoverTrack] = {}
-        self.t_s = 0.0
-        self.counts: dict[str, int] = {}
-        self.duplicates = 0
-        self._seen: dict[tuple[str, str], set[int]] = {}
-        if log_scene:
-            log_prepared(sink, geom)
-
-    def _rover(self, rover: str) -> _RoverTrack:
-        track = self._rovers.get(rover)
-        if track is None:
-            track = self._rovers[rover] = _RoverTrack()
-            log_coverage_mesh(self.sink, self.geom, rover)
-        return track
-
-    def add_rover(self, rover: str) -> None:
-        """Start a rover's entities (its coverage mesh) before any of its messages arrive."""
-        self._rover(rover)
-
-    def _stamp(self, track: _RoverTrack, t_s: float | None, plan_version: int | None) -> None:
-        if t_s is not None:
-            self.t_s = track.t_s = max(float(t_s), 0.0)
-        if plan_version is not None:
-            track.plan_version = int(plan_version)
-        set_mission_time(self.sink, self.geom, self.t_s if t_s is None else float(t_s),
-                         plan_version=track.plan_version)
-
-    def _site_xyz(self, name: str | None) -> np.ndarray | None:
-        if name is None or name not in self._site:
-            return None
-        return self.geom.site_xyz_m[self._site[name]]
-
-    def handle(self, rover: str, kind: str, msg: Any) -> None:
-        """Log one message of ``kind`` from ``rover``'s keys.
-
-        A message whose ``(sender, seq)`` was seen before on the same kind is a duplicate
-        (a re-sent report, or the late joiner's plan arriving live too): counted, not logged.
-        """
-        sender, seq = _get(msg, "sender"), _get(msg, "seq")
-        if sender is not None and seq is not None:
-            seen = self._seen.setdefault((kind, str(sender)), set())
-            if int(seq) in seen:
-                self.duplicates += 1
-                return
-            seen.add(int(seq))
-        self.counts[kind] = self.counts.get(kind, 0) + 1
-        method = getattr(self, f"_on_{kind}", None)
-        if method is not None:
-            method(rover, msg)
-
-    # ----- per kind -------------------------------------------------------------------------
-    def _on_clock(self, rover: str, msg: Any) -> None:
-        self.t_s = float(_get(msg, "t_s", self.t_s))
-
-    def _on_state(self, rover: str, msg: Any) -> None:
-        track = self._rover(rover)
-        self._stamp(track, _get(msg, "t_s"), _get(msg, "plan_version"))
-        pos = _get(msg, "position_m")
-        xyz = np.asarray(pos, dtype=float) if pos is not None else self._site_xyz(_get(msg, "site"))
-        if xyz is None:
-            self.sink.log_text(paths.events(rover), f"state at unknown site {_get(msg, 'site')!r}",
-                               level="WARN")
-            return
-        self.sink.log_points(paths.position(rover), xyz[None, :], colors=TRAIL_COLOR,
-                             radii_m=max(0.4, self.geom.extent_m / 80),
-                             labels=[f"{rover} {_get(msg, 'mode', '')}"])
-        # the trail grows only when the rover has moved, so a parked rover costs nothing
-        if not track.trail_m or np.linalg.norm(track.trail_m[-1] - xyz) > 0.5:
-            track.trail_m.append(xyz + [0.0, 0.0, 0.25])
-            if len(track.trail_m) >= 2:
-                self.sink.log_lines(paths.trail(rover), [np.array(track.trail_m)],
-                                    colors=TRAIL_COLOR, radii_m=max(0.1, self.geom.extent_m / 300))
-        self.sink.log_scalar(paths.metric(rover, "distance_m"), float(_get(msg, "odometer_m", 0.0)))
-
-    def _on_image(self, rover: str, msg: Any) -> None:
-        track = self._rover(rover)
-        self._stamp(track, _get(msg, "t_s"), None)
-        results = _get(msg, "patches", []) or []
-        good = [int(_get(r, "patch")) for r in results if _get(r, "accepted")]
-        bad = [r for r in results if not _get(r, "accepted")]
-        name = _get(msg, "site")
-        if good:
-            n = track.images_accepted
-            track.images_accepted += 1
-            if name in self._site:
-                eye = self.geom.eye_m(self._site[name])
-                self.sink.log_camera(paths.image(rover, n), eye,
-                                     camera_axes(float(_get(msg, "pan_deg")),
-                                                 float(_get(msg, "tilt_deg"))),
-                                     fov_h_deg=self.geom.camera_fov_deg[0],
-                                     fov_v_deg=self.geom.camera_fov_deg[1],
-                                     frustum_m=self.geom.extent_m / 4)
-                good_ok = [k for k in good if 0 <= k < self.geom.n_patches]
-                self.sink.log_lines(paths.rays(rover),
-                                    [np.array([eye, self.geom.patch_centre_m[k]]) for k in good_ok],
-                                    colors=COVERAGE_COLORS[SINGLE_VIEW], radii_m=0.05)
-        else:
-            track.images_rejected += 1
-        if bad:
-            reasons = sorted({str(_get(r, "reason")) for r in bad})
-            self.sink.log_text(paths.events(rover),
-                               f"image {_get(msg, 'image_id')}: {len(bad)} of {len(results)} "
-                               f"patches rejected ({', '.join(reasons)})",
-                               level="WARN" if not good else "INFO")
-        self.sink.log_scalar(paths.metric(rover, "images/accepted"), track.images_accepted)
-        self.sink.log_scalar(paths.metric(rover, "images/rejected"), track.images_rejected)
-
-    def _on_coverage(self, rover: str, msg: Any) -> None:
-        track = self._rover(rover)
-        self._stamp(track, _get(msg, "t_s"), _get(msg, "plan_version"))
-        entries = _get(msg, "patches", []) or []
-        state = coverage_states(self.geom.n_patches, [_get(e, "patch") for e in entries],
-                                [_get(e, "views") for e in entries],
-                                [_get(e, "score") for e in entries], self.geom.score_single)
-        log_coverage(self.sink, rover, state, model_value_pct=_get(msg, "model_value_pct"),
-                     projected_value_pct=_get(msg, "model_value_if_plan_completes_pct"))
-
-    def _on_event(self, rover: str, msg: Any) -> None:
-        track = self._rover(rover)
-        refs = _get(msg, "refs", {}) or {}
-        self._stamp(track, None, None)
-        kind = str(_get(msg, "kind", "info"))
-        level = {"rejected": "WARN", "fault": "ERROR", "warning": "WARN", "stale": "DEBUG",
-                 "duplicate": "DEBUG"}.get(kind, "INFO")
-        self.sink.log_text(paths.events(rover), f"[{kind}] {_get(msg, 'text', '')}", level=level)
-        if kind == "replan" and isinstance(refs.get("latency_s"), int | float):
-            self.sink.log_scalar(paths.metric(rover, "replan_latency_s"), float(refs["latency_s"]))
-
-    def _on_plan(self, rover: str, msg: Any) -> None:
-        track = self._rover(rover)
-        version = _get(msg, "version")
-        version = int(version) if version is not None else (track.plan_version or 0) + 1
-        visits = _get(msg, "visits", []) or []
-        sites, starts = [], []
-        for v in visits:
-            name = _get(v, "site")
-            if name in self._site:
-                sites.append(self._site[name])
-                starts.append(float(_get(v, "start_s", 0.0)))
-        made_at = _get(msg, "t_s", _get(msg, "made_at_s", self.t_s))
-        track.plan_version = version
-        log_plan(self.sink, self.geom, rover, version, sites, starts,
-                 made_at_s=float(made_at if made_at is not None else self.t_s))
-
-    # ----- summary ----------------------------------------------------------------------
-    def images(self, rover: str) -> tuple[int, int]:
-        """(accepted, rejected) images seen so far for ``rover``."""
-        track = self._rovers.get(rover)
-        return (track.images_accepted, track.images_rejected) if track else (0, 0)
-
-
-def log_mission_messages(sink: TelemetrySink, geom: SceneGeometry,
-                         messages: Iterable[tuple[str, str, Any]], *,
-                         log_scene: bool = True) -> MissionLogger:
-    """Log a recorded mission: ``(rover, kind, message)`` triples in arrival order."""
-    logger = MissionLogger(sink, geom, log_scene=log_scene)
-    for rover, kind, msg in messages:
-        logger.handle(rover, kind, msg)
-    return logger
+            set_mission_time(sink, geom, v.depart_s)
+            log_coverage(sink, geom, rover, np.asarray(state), model_value_pct=float(value))

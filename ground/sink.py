@@ -7,7 +7,8 @@ every call for tests and :class:`NullSink` drops them (the cost of "telemetry of
 
 Conventions
 -----------
-- Positions are site-frame metres (east, north, up), arrays of shape ``(N, 3)``.
+- Positions are site-frame metres (east, north, up), arrays of shape ``(N, 3)``; points and
+  lines of shape ``(N, 2)`` are 2-D (the top map, the unrolled wall) and go to 2-D views.
 - Colours are ``(N, 3)`` or ``(N, 4)`` uint8 RGB(A), or one ``(3,)``/``(4,)`` colour for all.
 - Entity paths are ``/``-separated (``world/patches/coverage``); scene decides them.
 - Time: :meth:`TelemetrySink.set_time` sets the current mission time (seconds since mission
@@ -50,14 +51,20 @@ class TelemetrySink(Protocol):
 
     def log_points(self, path: str, xyz_m: np.ndarray, *, colors: np.ndarray | None = None,
                    radii_m: float | np.ndarray | None = None,
-                   labels: list[str] | None = None, static: bool = False) -> None:
-        """Points (N, 3) metres, optionally labelled."""
+                   labels: list[str] | None = None, show_labels: bool | None = None,
+                   static: bool = False) -> None:
+        """Points (N, 3) or (N, 2) metres, optionally labelled.
+
+        ``show_labels=False`` keeps the labels for hovering and selection without drawing
+        them (a ring of forty names is unreadable); None lets the viewer decide.
+        """
         ...
 
     def log_lines(self, path: str, strips_m: list[np.ndarray], *,
                   colors: np.ndarray | None = None, radii_m: float | None = None,
-                  labels: list[str] | None = None, static: bool = False) -> None:
-        """Polylines, each (M_i, 3) metres."""
+                  labels: list[str] | None = None, show_labels: bool | None = None,
+                  static: bool = False) -> None:
+        """Polylines, each (M_i, 3) or (M_i, 2) metres (``show_labels`` as for points)."""
         ...
 
     def log_arrows(self, path: str, origins_m: np.ndarray, vectors_m: np.ndarray, *,
@@ -82,6 +89,26 @@ class TelemetrySink(Protocol):
 
     def log_text(self, path: str, text: str, *, level: str = "INFO") -> None:
         """A log line; ``level`` is TRACE, DEBUG, INFO, WARN, ERROR or CRITICAL."""
+        ...
+
+    def log_image(self, path: str, rgb: np.ndarray) -> None:
+        """An (H, W, 3) uint8 picture at the current time, drawn with square pixels."""
+        ...
+
+    def log_document(self, path: str, markdown: str) -> None:
+        """A markdown document at the current time (replaces the one shown before)."""
+        ...
+
+    def log_state(self, path: str, state: str) -> None:
+        """A state on a timeline track from now on; ``""`` ends the state (a gap)."""
+        ...
+
+    def log_series_style(self, path: str, name: str, color: np.ndarray) -> None:
+        """Legend name and colour (3,) of the time series at ``path`` (static)."""
+        ...
+
+    def log_state_style(self, path: str, values: list[str], colors: np.ndarray) -> None:
+        """Colours (len(values), 3) of the states of the track at ``path`` (static)."""
         ...
 
     def flush(self) -> None:
@@ -141,14 +168,14 @@ class MemorySink:
         self._add("mesh_colors", path, vertex_colors=np.asarray(vertex_colors))
 
     def log_points(self, path, xyz_m, *, colors=None, radii_m=None, labels=None,
-                   static=False) -> None:
+                   show_labels=None, static=False) -> None:
         self._add("points", path, static, xyz_m=np.asarray(xyz_m), colors=colors,
-                  radii_m=radii_m, labels=labels)
+                  radii_m=radii_m, labels=labels, show_labels=show_labels)
 
     def log_lines(self, path, strips_m, *, colors=None, radii_m=None, labels=None,
-                  static=False) -> None:
+                  show_labels=None, static=False) -> None:
         self._add("lines", path, static, strips_m=[np.asarray(s) for s in strips_m],
-                  colors=colors, radii_m=radii_m, labels=labels)
+                  colors=colors, radii_m=radii_m, labels=labels, show_labels=show_labels)
 
     def log_arrows(self, path, origins_m, vectors_m, *, colors=None, labels=None,
                    static=False) -> None:
@@ -166,6 +193,21 @@ class MemorySink:
 
     def log_text(self, path, text, *, level="INFO") -> None:
         self._add("text", path, text=text, level=level)
+
+    def log_image(self, path, rgb) -> None:
+        self._add("image", path, rgb=np.asarray(rgb))
+
+    def log_document(self, path, markdown) -> None:
+        self._add("document", path, markdown=markdown)
+
+    def log_state(self, path, state) -> None:
+        self._add("state", path, state=state)
+
+    def log_series_style(self, path, name, color) -> None:
+        self._add("series_style", path, True, name=name, color=np.asarray(color))
+
+    def log_state_style(self, path, values, colors) -> None:
+        self._add("state_style", path, True, values=list(values), colors=np.asarray(colors))
 
     def flush(self) -> None:
         pass
@@ -193,7 +235,8 @@ class NullSink:
         pass
 
     log_mesh = log_mesh_colors = log_points = log_lines = log_arrows = _drop
-    log_camera = log_scalar = log_text = _drop
+    log_camera = log_scalar = log_text = log_image = log_document = log_state = _drop
+    log_series_style = log_state_style = _drop
 
     def flush(self) -> None:
         pass

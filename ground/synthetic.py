@@ -11,7 +11,7 @@ from datetime import UTC, datetime
 
 import numpy as np
 
-from ground.scene import SceneGeometry
+from ground.geometry import SceneGeometry
 
 
 def cylinder_geometry(*, radius_m: float = 40.0, depth_m: float = 30.0, n_around: int = 24,
@@ -48,6 +48,8 @@ def cylinder_geometry(*, radius_m: float = 40.0, depth_m: float = 30.0, n_around
     lat = np.radians(latitude_deg)
     # hour angle from midnight: east at 6 h, toward the equator (south) and up at noon
     sun = np.column_stack([np.sin(hour), np.cos(hour) * np.sin(lat), -np.cos(hour) * np.cos(lat)])
+    # the rim ring is the traverse graph: neighbours only, never across the pit
+    ring_edges = np.array([[i, (i + 1) % n_sites] for i in range(n_sites)], dtype=np.int64)
     normals_a = np.array(normals)
     centres_a = np.array(centres)
     cos_inc = normals_a @ sun.T  # (P, K)
@@ -61,7 +63,21 @@ def cylinder_geometry(*, radius_m: float = 40.0, depth_m: float = 30.0, n_around
         score_single=np.full(len(corners), 0.5),
         patch_azimuth_deg=np.degrees(np.arctan2(centres_a[:, 0], centres_a[:, 1])) % 360.0,
         patch_depth_m=-centres_a[:, 2],
-        rim_xy_m=radius_m * np.column_stack([np.sin(az[:-1]), np.cos(az[:-1])]))
+        rim_xy_m=radius_m * np.column_stack([np.sin(az[:-1]), np.cos(az[:-1])]),
+        patch_normal=normals_a, traverse_edges=ring_edges,
+        traverse_predecessor=_predecessors(sites, ring_edges))
+
+
+def _predecessors(xyz: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """Shortest-path predecessors (L, L) over ``edges`` weighted by straight length."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import shortest_path
+
+    n = len(xyz)
+    w = np.linalg.norm(xyz[edges[:, 0]] - xyz[edges[:, 1]], axis=1)
+    graph = csr_matrix((w, (edges[:, 0], edges[:, 1])), shape=(n, n))
+    _, pred = shortest_path(graph, method="D", directed=False, return_predecessors=True)
+    return pred
 
 
 def _xyz(p: np.ndarray) -> tuple[float, float, float]:
@@ -71,16 +87,21 @@ def _xyz(p: np.ndarray) -> tuple[float, float, float]:
 def synthetic_mission(geom: SceneGeometry, *, rover: str = "r1", n_visits: int = 40,
                       images_per_visit: int = 3, states_per_leg: int = 6,
                       reject_prob: float = 0.15, replan_every: int = 10,
-                      seed: int = 0) -> list[tuple[str, str, object]]:
+                      faults: bool = True, seed: int = 0) -> list[tuple[str, str, object]]:
     """``(rover, kind, message)`` triples of a whole mission, in publication order.
 
     Per visit: driving states along the leg, an arrival state, ``images_per_visit`` image
     reports (a patch is rejected with ``reject_prob``), a coverage report; every
     ``replan_every`` visits a new plan version (an Event of kind replan with a latency).
+    A mission clock message comes before every message that moves time on. With ``faults``: a third of the way in, the
+    scheduler's liveliness drops and comes back (a kill and its recovery); half way, a
+    flood of five "rover late" faults at one instant.
     """
     from datetime import timedelta
 
+    from ground.mission_logger import SchedulerLiveliness
     from schemas.messages import (
+        Clock,
         Coverage,
         Event,
         ImageReport,
@@ -129,6 +150,18 @@ def synthetic_mission(geom: SceneGeometry, *, rover: str = "r1", n_visits: int =
 
     out.append((rover, "plan", plan_msg(0)))
     for v in range(n_visits):
+        if faults and v == n_visits // 3:
+            out.append((rover, "liveliness", SchedulerLiveliness(alive=False)))
+        if faults and v == n_visits // 3 + 1:
+            out.append((rover, "liveliness", SchedulerLiveliness(alive=True)))
+            out.append((rover, "event", Event(
+                sender=f"scheduler-{rover}", seq=next(seq), kind="recovered",
+                text="restarted from the journal", refs={"rows": 10})))
+        if faults and v == n_visits // 2:
+            for i in range(5):
+                out.append((rover, "event", Event(
+                    sender=f"scheduler-{rover}", seq=next(seq), kind="fault",
+                    text=f"rover late by {300 + 10 * i} s", refs={"what": "late"})))
         nxt = int((site + rng.integers(-2, 3)) % n_sites)  # a neighbour along the rim
         a, b = geom.site_xyz_m[site], geom.site_xyz_m[nxt]
         leg = float(np.linalg.norm(b - a))
@@ -141,6 +174,10 @@ def synthetic_mission(geom: SceneGeometry, *, rover: str = "r1", n_visits: int =
                 plan_version=version, site=geom.site_names[nxt] if s == states_per_leg else None)))
         odo += leg
         site = nxt
+        out.append((rover, "state", RoverState(
+            sender=rover, seq=next(seq), t_s=t, site=geom.site_names[site], odometer_m=odo,
+            mode="imaging", battery_soc=0.8, plan_version=version)))
+        toward_pit = float(np.degrees(np.arctan2(-b[0], -b[1])))
         for i in range(images_per_visit):
             t += 0.1 * dt_visit
             ks = rng.choice(n_patches, size=min(4, n_patches), replace=False)
@@ -155,7 +192,7 @@ def synthetic_mission(geom: SceneGeometry, *, rover: str = "r1", n_visits: int =
                     score[k] = 1.0 if views[k] >= 2 else 0.5
             out.append((rover, "image", ImageReport(
                 sender=rover, seq=next(seq), image_id=f"{rover}-{v:04d}-{i}", t_s=t,
-                site=geom.site_names[site], pan_deg=float(rng.uniform(0, 360)),
+                site=geom.site_names[site], pan_deg=toward_pit + float(rng.uniform(-30, 30)),
                 tilt_deg=float(rng.uniform(-45, -20)), patches=results)))
         listed = np.flatnonzero(views > 0)
         value = 100.0 * score.sum() / n_patches
@@ -171,4 +208,14 @@ def synthetic_mission(geom: SceneGeometry, *, rover: str = "r1", n_visits: int =
                 text=f"plan v{p.version} after visit {v + 1}",
                 refs={"version": p.version, "latency_s": float(rng.uniform(0.05, 0.5))})))
             out.append((rover, "plan", p))
-    return out
+    # the mission clock, as the mission runner publishes it: never behind what is reported
+    timed: list[tuple[str, str, object]] = []
+    clock_s = -1.0
+    for item in out:
+        t_s = getattr(item[2], "t_s", None)
+        if t_s is not None and item[1] != "plan" and t_s > clock_s:
+            clock_s = float(t_s)
+            timed.append((rover, "clock", Clock(sender="mission", seq=next(seq), t_s=clock_s,
+                                                rate=1.0)))
+        timed.append(item)
+    return timed

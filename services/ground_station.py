@@ -1,7 +1,8 @@
 """The ground station: watches one or more rovers over Zenoh and feeds a telemetry sink.
 
 For each rover it subscribes to ``plan``, ``coverage``, ``state``, ``image`` and ``event`` (and
-the shared ``skylight/clock``), validates every payload with ``schemas.messages.decode`` and
+the shared ``skylight/clock``, and the scheduler's liveliness token, so a killed scheduler
+shows when it dies rather than when it recovers), validates every payload with ``schemas.messages.decode`` and
 hands the messages, in arrival order and from one thread, to a
 :class:`ground.scene.MissionLogger`. A late joiner first asks each rover's
 ``skylight/<rover>/plan/latest`` queryable for the plan in force.
@@ -28,6 +29,9 @@ from services.bus import BusSettings, RoverKeys, query_json
 
 #: Message kinds the ground station subscribes to, per rover.
 WATCHED = ("plan", "coverage", "state", "image", "event")
+
+#: The kind under which the scheduler's liveliness changes reach the logger.
+LIVELINESS = "liveliness"
 
 EventCallback = Callable[[str], None]
 
@@ -56,6 +60,8 @@ class GroundSettings:
         Stop after this many wall seconds (None: until SIGINT/SIGTERM).
     grpc_port, web_port : int or None
         Ports of the gRPC server and the web viewer with target ``serve`` (Rerun defaults).
+    faults : Path or None
+        The mission's fault script: its windows are drawn as timeline tracks.
     """
 
     scenario: Path
@@ -68,6 +74,7 @@ class GroundSettings:
     duration_s: float | None = None
     grpc_port: int | None = None
     web_port: int | None = None
+    faults: Path | None = None
 
     def __post_init__(self) -> None:
         if not self.rovers:
@@ -117,9 +124,22 @@ class GroundStation:
             for kind in WATCHED:
                 self._subs.append(session.declare_subscriber(getattr(keys, kind),
                                                              self._enqueue(rover, kind)))
+            self._subs.append(session.liveliness().declare_subscriber(
+                keys.liveliness, self._on_liveliness(rover), history=True))
         # the clock is shared; give it to the first rover's stream (it only moves time)
         self._subs.append(session.declare_subscriber(RoverKeys(self.rovers[0]).clock,
                                                      self._enqueue(self.rovers[0], "clock")))
+
+    def _on_liveliness(self, rover: str) -> Callable[[Any], None]:
+        import zenoh
+
+        def on_sample(sample: Any) -> None:
+            alive = sample.kind == zenoh.SampleKind.PUT
+            try:
+                self._queue.put_nowait((rover, LIVELINESS, b"1" if alive else b"0"))
+            except queue.Full:
+                self.dropped += 1
+        return on_sample
 
     def _enqueue(self, rover: str, kind: str) -> Callable[[Any], None]:
         def on_sample(sample: Any) -> None:
@@ -142,6 +162,13 @@ class GroundStation:
 
     def _process(self, rover: str, kind: str, payload: bytes) -> None:
         from schemas.messages import MessageError, decode
+
+        if kind == LIVELINESS:  # no payload to validate, nothing to log for `report`
+            from ground.mission_logger import SchedulerLiveliness
+
+            self.handle(rover, kind, SchedulerLiveliness(alive=payload == b"1"))
+            self.handled += 1
+            return
 
         try:
             msg = decode(kind, payload)
@@ -210,8 +237,10 @@ def main(settings: GroundSettings, *, on_event: EventCallback | None = None,
     import zenoh
 
     from ground import paths
+    from ground.blueprint import default_blueprint
+    from ground.mission_logger import MissionLogger
     from ground.rerun_sink import open_sink
-    from ground.scene import MissionLogger, geometry_from_prepared
+    from services.plan_io import fault_windows, scene_geometry
     from services.prepare import prepare
 
     say = on_event or (lambda _msg: None)
@@ -219,11 +248,13 @@ def main(settings: GroundSettings, *, on_event: EventCallback | None = None,
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop.set())
-    geom = geometry_from_prepared(prepare(settings.scenario))
-    sink = open_sink(settings.target, grpc_port=settings.grpc_port, web_port=settings.web_port)
+    geom = scene_geometry(prepare(settings.scenario))
+    faults = fault_windows(settings.faults, geom.mission_length_s)
+    sink = open_sink(settings.target, grpc_port=settings.grpc_port, web_port=settings.web_port,
+                     blueprint=default_blueprint(geom, rovers=settings.rovers))
     log_fh = None
     try:
-        logger = MissionLogger(sink, geom)
+        logger = MissionLogger(sink, geom, faults=faults)
         for rover in settings.rovers:
             logger.add_rover(rover)
 
@@ -384,7 +415,8 @@ class RecorderProcess:
     """
 
     def __init__(self, scenario: Path, rover: str, target: str | Path, endpoint: str, *,
-                 message_log: Path | None = None, log_path: Path | None = None) -> None:
+                 message_log: Path | None = None, log_path: Path | None = None,
+                 faults: Path | None = None) -> None:
         import sys
 
         self.argv = [sys.executable, "-m", "services.cli", "ground", str(scenario),
@@ -400,6 +432,8 @@ class RecorderProcess:
             self.argv += ["--connect-viewer", target]
         if message_log is not None:
             self.argv += ["--message-log", str(message_log)]
+        if faults is not None:
+            self.argv += ["--faults", str(faults)]
         self.keys = RoverKeys(rover)
         self.log_path = log_path
         self.proc: Any = None

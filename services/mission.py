@@ -378,7 +378,7 @@ def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], wo
                 assert settings.scenario is not None  # checked in MissionSettings
                 recorder = RecorderProcess(Path(settings.scenario), settings.rover, record_to,
                                            endpoint, message_log=work / "messages.jsonl",
-                                           log_path=work / "recorder.log")
+                                           log_path=work / "recorder.log", faults=faults_path)
                 recorder.start(session)
                 on_event(f"[{label}] recording to {record_to}")
             sched.start()

@@ -226,3 +226,186 @@ def write_geojson(path: Path, msg: wire.Plan, instance: Instance, **where: Any) 
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(rover_positions_geojson(msg, instance, **where), indent=1))
     return path
+
+
+# ----- ground's typed inputs -----------------------------------------------------------------
+
+def traverse_predecessors(site_xyz_m: np.ndarray, edges: np.ndarray,
+                          distance_m: np.ndarray) -> np.ndarray:
+    """(L, L) shortest-path predecessors over the traverse graph (scipy's convention).
+
+    Each edge weighs the instance's path length between its ends (``distance_m``), so every
+    path found is as long as the distance the planner charges for it.
+    """
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import shortest_path
+
+    n = len(site_xyz_m)
+    e = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    if len(e) == 0:
+        return np.full((n, n), -9999, dtype=np.int64)
+    w = np.asarray(distance_m, dtype=float)[e[:, 0], e[:, 1]]
+    w = np.where(np.isfinite(w) & (w > 0), w,
+                 np.linalg.norm(site_xyz_m[e[:, 0]] - site_xyz_m[e[:, 1]], axis=1) + 1e-9)
+    graph = csr_matrix((w, (e[:, 0], e[:, 1])), shape=(n, n))
+    _, pred = shortest_path(graph, method="D", directed=False, return_predecessors=True)
+    return np.asarray(pred, dtype=np.int64)
+
+
+def scene_geometry(prepared: Any) -> Any:
+    """The :class:`ground.geometry.SceneGeometry` of a ``services.prepare.Prepared``.
+
+    This is where the pipeline's layouts become ground's: incidence (K, P) -> (P, K), the
+    traverse graph -> path predecessors, floor patches -> ``patch_on_wall``.
+    """
+    from ground.geometry import SceneGeometry
+
+    g, inst, s = prepared.geometry, prepared.instance, prepared.scenario
+    start = _start_utc(inst)
+    names = tuple(g.patch_label_names)
+    floor = names.index("floor") if "floor" in names else -1
+    return SceneGeometry(
+        vertices_m=np.asarray(g.mesh_vertices_m, dtype=float),
+        faces=np.asarray(g.mesh_faces, dtype=np.int64),
+        patch_corners_m=np.asarray(g.patch_corners_m, dtype=float),
+        patch_centre_m=np.asarray(g.patch_centre_m, dtype=float),
+        site_names=tuple(g.site_names), site_xyz_m=np.asarray(g.site_xyz_m, dtype=float),
+        mission_start_utc=start, division_length_s=float(inst.division_length_s),
+        sun_in_site=np.asarray(g.sun_in_site, dtype=float),
+        incidence_deg=np.asarray(g.incidence_deg, dtype=float).T,  # stored (K, P)
+        score_single=np.asarray(inst.score_single, dtype=float),
+        camera_fov_deg=(float(s.camera.fov_h_deg), float(s.camera.fov_v_deg)),
+        patch_azimuth_deg=np.asarray(g.patch_azimuth_deg, dtype=float),
+        patch_depth_m=np.asarray(g.patch_depth_m, dtype=float),
+        rim_xy_m=np.asarray(g.rim_xy_m, dtype=float),
+        camera_xyz_m=np.asarray(g.camera_xyz_m, dtype=float),
+        patch_normal=np.asarray(g.patch_normal, dtype=float),
+        patch_on_wall=np.asarray(g.patch_label) != floor,
+        traverse_edges=np.asarray(g.traverse_edges, dtype=np.int64).reshape(-1, 2),
+        traverse_predecessor=traverse_predecessors(np.asarray(g.site_xyz_m, dtype=float),
+                                                   g.traverse_edges, inst.distance_m))
+
+
+def fault_windows(path: Path | None, mission_length_s: float) -> list[Any]:
+    """The fault script at ``path`` as :class:`ground.geometry.FaultWindow` (none for None)."""
+    from ground.geometry import FaultWindow
+    from services.faults import load_faults
+
+    if path is None:
+        return []
+    _, faults = load_faults(path, mission_length_s)
+    return [FaultWindow(f.kind, f.start_s, f.end_s, f.describe()) for f in faults]
+
+
+# ----- KML out ---------------------------------------------------------------------------------
+
+def plan_kml(msg: wire.Plan, instance: Instance, *, body: str, latitude_deg: float,
+             longitude_deg: float, patch_corners_m: np.ndarray,
+             route_xy_m: np.ndarray | None = None) -> str:
+    """KML of a plan in the body's longitude and latitude: the route, the sites and the
+    image footprints (Google Earth's Moon and Mars modes read it).
+
+    Site-frame metres become longitude/latitude about the pit centre on the body's mean
+    sphere (``planner.kml.local_m_to_latlon``, the inverse of the reader's convention).
+
+    Parameters
+    ----------
+    patch_corners_m : (P, 4, 3) float
+        Patch corners (site frame): an image's footprint is the outline, seen from above, of
+        the patches it serves (their corners' convex hull).
+    route_xy_m : (R, 2) float, optional
+        The route as driven (along the traverse graph, :func:`route_xy_along_traverse`);
+        default: straight between visits.
+    """
+    from fastkml import kml
+    from fastkml.containers import Document, Folder
+    from fastkml.features import Placemark
+    from pygeoif.geometry import LineString, Point, Polygon
+
+    from planner.kml import body_radius_m, local_m_to_latlon
+
+    radius = body_radius_m(body)
+
+    def lonlat(xy: np.ndarray) -> list[tuple[float, float]]:
+        ll = local_m_to_latlon(np.asarray(xy, dtype=float).reshape(-1, 2), latitude_deg,
+                               longitude_deg, radius)
+        return [(float(lon), float(lat)) for lat, lon in ll]
+
+    idx = {name: i for i, name in enumerate(instance.site_names)}
+    xyz = np.asarray(instance.site_xyz_m, dtype=float)
+    start = instance.site_names[instance.start_site]
+    if route_xy_m is None:
+        route_xy_m = xyz[[idx[start]] + [idx[v.site] for v in msg.visits], :2]
+    doc = Document(name=f"{msg.scenario} plan ({msg.solver or 'plan'})",
+                   description=f"skylight plan on the {body}, site-frame metres about "
+                               f"lat {latitude_deg:g}, lon {longitude_deg:g} on a sphere of "
+                               f"radius {radius:.0f} m")
+    route = Folder(name="route")
+    route.append(Placemark(name="route", description=f"{len(msg.visits)} visits",
+                           geometry=LineString(lonlat(route_xy_m))))
+    doc.append(route)
+    sites = Folder(name="sites")
+    visited = {v.site for v in msg.visits} | {start}
+    for name in instance.site_names:
+        if name not in visited:
+            continue
+        (pt,) = lonlat(xyz[idx[name], :2])
+        visits = [v for v in msg.visits if v.site == name]
+        text = "start" if name == start else ""
+        text += "; ".join(f"visit {msg.visits.index(v) + 1}: division {v.division}, "
+                          f"{v.arrive_utc.isoformat()} to {v.depart_utc.isoformat()}, "
+                          f"{len(v.images)} images" for v in visits)
+        sites.append(Placemark(name=name, description=text,
+                               geometry=Point(*pt)))
+    doc.append(sites)
+    shots = Folder(name="image footprints")
+    corners = np.asarray(patch_corners_m, dtype=float)
+    for v in msg.visits:
+        for im in v.images:
+            outline = (_hull_xy(corners[list(im.patches), :, :2].reshape(-1, 2))
+                       if im.patches else None)
+            if outline is None or len(outline) < 3:
+                continue
+            ring = lonlat(np.vstack([outline, outline[:1]]))
+            shots.append(Placemark(
+                name=f"image {im.image} at {v.site}",
+                description=f"{im.time_utc.isoformat()}, pan {im.pan_deg:.1f}°, tilt "
+                            f"{im.tilt_deg:.1f}°, {len(im.patches)} patches",
+                geometry=Polygon(ring)))
+    doc.append(shots)
+    root = kml.KML(features=[doc])
+    return root.to_string(prettyprint=True)
+
+
+def route_xy_along_traverse(prepared: Any, msg: wire.Plan) -> np.ndarray:
+    """(R, 2) east/north of a plan's route from the start site through its visits, along
+    the traverse graph (the path the planner's distances are measured on)."""
+    geom = scene_geometry(prepared)
+    inst = prepared.instance
+    idx = {name: i for i, name in enumerate(inst.site_names)}
+    order = geom.route_path([inst.start_site] + [idx[v.site] for v in msg.visits])
+    return np.asarray(geom.site_xyz_m, dtype=float)[order, :2]
+
+
+def _hull_xy(points: np.ndarray) -> np.ndarray | None:
+    """Convex hull (M, 2) of points (N, 2), counter-clockwise; a small square around fewer
+    than three distinct points."""
+    pts = np.unique(np.round(np.asarray(points, dtype=float), 6), axis=0)
+    if len(pts) < 3:
+        c = pts.mean(axis=0)
+        return c + np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        hull = ConvexHull(pts)
+    except QhullError:  # collinear: widen it a little
+        c = pts.mean(axis=0)
+        return c + np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+    return pts[hull.vertices]
+
+
+def write_kml(path: Path, msg: wire.Plan, instance: Instance, **where: Any) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(plan_kml(msg, instance, **where), encoding="utf-8")
+    return path

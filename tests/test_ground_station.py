@@ -15,7 +15,8 @@ import zenoh
 
 from ground import paths
 from ground.readback import by_entity, read_rows
-from ground.scene import MissionLogger, geometry_from_prepared
+from ground.mission_logger import MissionLogger
+from services.plan_io import scene_geometry
 from ground.sink import MemorySink
 from ground.synthetic import cylinder_geometry, synthetic_mission
 from schemas.messages import Event, decode
@@ -72,8 +73,9 @@ def test_station_logs_two_rovers_and_a_late_joiners_plan(router):
     """Plan from plan/latest first, then live messages of two rovers; bad payloads counted."""
     ep, rsession = router
     geom = cylinder_geometry(n_around=8, n_down=2, n_sites=5, n_divisions=4)
-    msgs = (synthetic_mission(geom, rover="r1", n_visits=6, reject_prob=0.6, seed=4)
-            + synthetic_mission(geom, rover="r2", n_visits=4, seed=5))
+    msgs = (synthetic_mission(geom, rover="r1", n_visits=6, reject_prob=0.6, faults=False,
+                              seed=4)
+            + synthetic_mission(geom, rover="r2", n_visits=4, faults=False, seed=5))
     current = msgs[0][2].model_copy(update={"version": 7, "seq": 10**6})
     queryable = rsession.declare_queryable(
         RoverKeys("r1").plan_latest, lambda q: q.reply(q.key_expr, current.model_dump_json()))
@@ -99,10 +101,32 @@ def test_station_logs_two_rovers_and_a_late_joiners_plan(router):
     assert plans_r1[0].plan_version == 7  # the late joiner's plan comes first
     assert len(plans_r1) == 1 + sum(1 for r, k, _ in msgs if r == "r1" and k == "plan")
     for rover in ("r1", "r2"):
-        accepted = sum(1 for r, k, m in msgs if r == rover and k == "image"
-                       and any(p.accepted for p in m.patches))
-        assert len(sink.of("camera", f"{paths.IMAGES}/{rover}")) == accepted
-        assert logger.images(rover)[0] == accepted
+        images = [m for r, k, m in msgs if r == rover and k == "image"]
+        accepted = sum(1 for m in images if any(p.accepted for p in m.patches))
+        assert len(sink.of("camera", paths.camera(rover))) == len(images)
+        assert logger.images(rover) == (accepted, len(images) - accepted)
+
+
+def test_station_sees_the_scheduler_die_when_it_dies(router):
+    """The scheduler's liveliness token going away reaches the logger as 'lost' at once."""
+    ep, rsession = router
+    geom = cylinder_geometry(n_around=8, n_down=2, n_sites=5, n_divisions=4)
+    sink = MemorySink()
+    logger = MissionLogger(sink, geom, log_scene=False)
+    token = rsession.liveliness().declare_token(RoverKeys("r1").liveliness)
+    with _client(ep) as session:
+        station = GroundStation(session, logger.handle, ["r1"])
+        stop = threading.Event()
+        worker = threading.Thread(target=station.run, args=(stop,), daemon=True)
+        worker.start()
+        track = paths.track("r1", "scheduler")
+        assert _wait(lambda: [r.data["state"] for r in sink.of("state", track)] == ["alive"])
+        token.undeclare()
+        assert _wait(lambda: [r.data["state"] for r in sink.of("state", track)]
+                     == ["alive", "lost"])
+        stop.set()
+        worker.join(5)
+        station.close()
 
 
 def test_ground_cli_records_and_stops_cleanly_on_sigint(router, tmp_path):
@@ -110,8 +134,8 @@ def test_ground_cli_records_and_stops_cleanly_on_sigint(router, tmp_path):
     from services.prepare import prepare
 
     ep, rsession = router
-    geom = geometry_from_prepared(prepare(TINY))
-    msgs = synthetic_mission(geom, n_visits=5, seed=6)
+    geom = scene_geometry(prepare(TINY))
+    msgs = synthetic_mission(geom, n_visits=5, faults=False, seed=6)
     rrd, log = tmp_path / "live.rrd", tmp_path / "messages.jsonl"
     env = {**os.environ, "RERUN": "on"}
     proc = subprocess.Popen(
@@ -201,8 +225,8 @@ def test_recorder_process_starts_subscribed_and_finalises_the_rrd(router, tmp_pa
     from services.prepare import prepare
 
     ep, rsession = router
-    geom = geometry_from_prepared(prepare(TINY))
-    msgs = synthetic_mission(geom, n_visits=3, reject_prob=0.0, seed=9)
+    geom = scene_geometry(prepare(TINY))
+    msgs = synthetic_mission(geom, n_visits=3, reject_prob=0.0, faults=False, seed=9)
     rrd = tmp_path / "m.rrd"
     rec = RecorderProcess(TINY, "r1", rrd, ep, message_log=tmp_path / "m.jsonl")
     rec.start(rsession, timeout_s=60)
@@ -211,4 +235,5 @@ def test_recorder_process_starts_subscribed_and_finalises_the_rrd(router, tmp_pa
     assert rec.stop() == 0
     images = sum(1 for _, k, _ in msgs if k == "image")
     ents = by_entity(read_rows(rrd))
-    assert len([e for e in ents if e.startswith(f"{paths.IMAGES}/r1/0")]) == images
+    poses = [r for r in ents[paths.camera("r1")] if "Transform3D:translation" in r.components]
+    assert len(poses) == images

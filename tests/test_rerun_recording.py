@@ -12,9 +12,10 @@ import pytest
 from rerun.chunk import RrdReader
 
 from ground import paths
+from ground.mission_logger import log_mission_messages
 from ground.readback import by_entity, read_rows, unpack_rgba
 from ground.rerun_sink import RerunSink, open_sink
-from ground.scene import COVERAGE_COLORS, coverage_states, log_mission_messages
+from ground.scene import COVERAGE_COLORS, coverage_states
 from ground.sink import MISSION_TIMELINE, PLAN_TIMELINE, UTC_TIMELINE, MemorySink, NullSink
 from ground.synthetic import cylinder_geometry, synthetic_mission
 
@@ -52,7 +53,9 @@ def test_recording_has_the_scene_entities_and_timelines(mission):
     _, _, path, ents = mission
     for e in (paths.PIT, paths.SITES, paths.SUN, paths.LIGHTING, paths.coverage("r1"),
               paths.plan("r1"), paths.trail("r1"), paths.position("r1"), paths.events("r1"),
-              paths.metric("r1", "model_value/now"), paths.metric("r1", "distance_m")):
+              paths.value("r1", "achieved"), paths.distance("r1"), paths.MAP_RIM,
+              paths.map_plan("r1"), paths.wall_coverage("r1"), paths.WALL_LIGHTING,
+              paths.track("r1", "mode"), paths.alerts("r1"), paths.taken("r1")):
         assert e in ents, e
     assert ents[paths.WORLD][0].components["ViewCoordinates:xyz"] is not None
     assert all(r.static for r in ents[paths.PIT])
@@ -63,27 +66,43 @@ def test_recording_has_the_scene_entities_and_timelines(mission):
     assert len(RrdReader(path).blueprints()) == 1  # the default layout travels with the file
 
 
-def test_one_frustum_per_accepted_image(mission):
-    """Every accepted image has a Pinhole and a Transform3D entity; rejected ones none."""
+def test_one_camera_pose_per_image_and_nothing_under_the_pinhole(mission):
+    """The camera entity moves once per image report; no entity lies under a pinhole (the
+    viewer cannot draw 3-D content there)."""
     _, msgs, _, ents = mission
-    accepted = sum(1 for _, k, m in msgs if k == "image" and any(p.accepted for p in m.patches))
-    pinholes = [e for e, rows in ents.items() if e.startswith(paths.IMAGES + "/r1/")
-                and any("Pinhole:image_from_camera" in r.components for r in rows)]
-    transforms = [e for e, rows in ents.items() if e.startswith(paths.IMAGES + "/r1/")
-                  and any("Transform3D:translation" in r.components for r in rows)]
-    assert 0 < accepted < sum(1 for _, k, _ in msgs if k == "image")
-    assert len(pinholes) == len(transforms) == accepted
+    n_images = sum(1 for _, k, _ in msgs if k == "image")
+    cam = ents[paths.camera("r1")]
+    assert sum(1 for r in cam if "Transform3D:translation" in r.components) == n_images
+    pinholes = {e for e, rows in ents.items()
+                if any("Pinhole:image_from_camera" in r.components for r in rows)}
+    assert pinholes == {paths.camera("r1")}
+    assert not [e for e in ents for p in pinholes if e.startswith(p + "/")]
+
+
+def test_patch_meshes_are_static_without_colours(mission):
+    """Static patch meshes hold positions only, so their colours can change over time."""
+    _, _, _, ents = mission
+    for e in (paths.LIGHTING, paths.coverage("r1")):
+        static = [r for r in ents[e] if r.static]
+        assert static and all("Mesh3D:vertex_colors" not in r.components for r in static), e
 
 
 def test_coverage_colours_match_the_coverage_messages(mission):
     """The n-th coverage colour row is the colouring of the n-th Coverage message."""
     geom, msgs, _, ents = mission
-    coverages = [m for _, k, m in msgs if k == "coverage"]
     rows = [r for r in ents[paths.coverage("r1")] if not r.static]
-    assert len(rows) == len(coverages)
-    for msg, row in zip(coverages, rows, strict=True):
-        state = coverage_states(geom.n_patches, [p.patch for p in msg.patches],
-                                [p.views for p in msg.patches], [p.score for p in msg.patches])
+    assert rows[0].times[MISSION_TIMELINE].total_seconds() == 0.0  # all grey at the start
+    first = np.array([unpack_rgba(c)[:3] for c in rows[0].components["Mesh3D:vertex_colors"]])
+    assert (first == COVERAGE_COLORS[0]).all()
+    changes, last = [], None
+    for m in (m for _, k, m in msgs if k == "coverage"):
+        state = coverage_states(geom.n_patches, [p.patch for p in m.patches],
+                                [p.views for p in m.patches], [p.score for p in m.patches])
+        if last is None or not np.array_equal(state, last):
+            changes.append((m, state))
+        last = state
+    assert len(rows) == 1 + len(changes)
+    for (msg, state), row in zip(changes, rows[1:], strict=True):
         got = np.array([unpack_rgba(c)[:3] for c in row.components["Mesh3D:vertex_colors"]])
         np.testing.assert_array_equal(got[::4], COVERAGE_COLORS[state])
         assert row.times[MISSION_TIMELINE].total_seconds() == pytest.approx(msg.t_s, abs=1e-6)
@@ -92,7 +111,7 @@ def test_coverage_colours_match_the_coverage_messages(mission):
 
 
 def test_one_plan_version_per_published_plan(mission):
-    """The route entity has one row per plan, at that plan's version."""
+    """The route entity has one row per plan, at that plan's version (0 is never used)."""
     _, msgs, _, ents = mission
     versions = [m.version for _, k, m in msgs if k == "plan"]
     rows = ents[paths.plan("r1")]
@@ -115,7 +134,8 @@ def test_open_sink_rejects_unknown_targets():
 @pytest.mark.slow
 def test_reference_mission_recording_is_small_and_complete(tmp_path, monkeypatch):
     """A Lacus Mortis mission recorded by `skylight ground` on the mission's router: the .rrd
-    verifies, is under 50 MB and holds one frustum per distinct accepted image (~45 s)."""
+    is under 50 MB, holds a camera pose per image report and nothing after the mission's end
+    (~45 s)."""
     import signal
 
     import services.bus as bus
@@ -156,8 +176,11 @@ def test_reference_mission_recording_is_small_and_complete(tmp_path, monkeypatch
     assert result.run.finished
     assert rrd.stat().st_size < 50e6
     msgs = list(read_message_log(log))
-    distinct = {m.image_id for _, k, m in msgs if k == "image"
-                and any(p.accepted for p in m.patches)}
-    ents = by_entity(read_rows(rrd))
-    frusta = [e for e in ents if e.startswith(paths.IMAGES + "/r1/") and e != paths.rays("r1")]
-    assert len(frusta) == len(distinct) > 0
+    distinct = {m.image_id for _, k, m in msgs if k == "image"}
+    rows = read_rows(rrd)
+    ents = by_entity(rows)
+    poses = [r for r in ents[paths.camera("r1")] if "Transform3D:translation" in r.components]
+    assert len(distinct) <= len(poses) <= sum(1 for _, k, _ in msgs if k == "image")
+    end_s = result.mission_length_s
+    assert max(r.times[MISSION_TIMELINE].total_seconds() for r in rows
+               if MISSION_TIMELINE in r.times) <= end_s + 1e-6

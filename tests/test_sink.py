@@ -6,24 +6,17 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from ground import paths
+from ground.geometry import SceneGeometry
 from ground.scene import (
-    COVERAGE_COLORS,
     NO_VIEW,
     SINGLE_VIEW,
     STEREO_PAIR,
-    MissionLogger,
-    SceneGeometry,
     camera_axes,
     coverage_states,
-    log_coverage,
-    log_mission_messages,
-    log_plan,
-    log_prepared,
     patch_mesh,
 )
 from ground.sink import MemorySink, NullSink, TelemetrySink
-from ground.synthetic import cylinder_geometry, synthetic_mission
+from ground.synthetic import cylinder_geometry
 
 
 @pytest.fixture(scope="module")
@@ -96,83 +89,3 @@ def test_scene_geometry_checks_shapes(geom):
     """A malformed geometry names the offending field."""
     with pytest.raises(ValueError, match="site_xyz_m"):
         SceneGeometry(**{**geom.__dict__, "site_xyz_m": np.zeros((2, 3))})
-
-
-def test_log_prepared_logs_static_scene_and_one_sun_per_division(geom):
-    """Pit and sites are static; sun and lighting have one row per division."""
-    s = MemorySink()
-    log_prepared(s, geom)
-    assert s.of("mesh", paths.PIT)[0].static
-    assert s.of("points", paths.SITES)[0].data["labels"] == list(geom.site_names)
-    suns = s.of("arrows", paths.SUN)
-    assert [r.mission_s for r in suns] == [k * geom.division_length_s for k in range(4)]
-    assert len(s.of("mesh_colors", paths.LIGHTING)) == geom.n_divisions
-
-
-def test_log_coverage_and_plan(geom):
-    """Coverage colours follow the states; a plan draws its route from the given start."""
-    s = MemorySink()
-    state = np.array([0, 1, 2] + [0] * (geom.n_patches - 3))
-    log_coverage(s, "r1", state, model_value_pct=12.5)
-    colors = s.of("mesh_colors", paths.coverage("r1"))[0].data["vertex_colors"]
-    assert_array_equal(colors[8], COVERAGE_COLORS[2])
-    assert s.of("scalar", paths.metric("r1", "model_value/now"))[0].data["value"] == 12.5
-    log_plan(s, geom, "r1", 3, [1, 2], [100.0, 200.0], from_site=0)
-    route = s.of("lines", paths.plan("r1"))[0]
-    assert route.plan_version == 3
-    assert_allclose(route.data["strips_m"][0][:, :2], geom.site_xyz_m[[0, 1, 2], :2])
-
-
-def test_mission_logger_counts_match_the_messages(geom):
-    """One frustum per accepted image, one plan row per plan, one colour row per coverage."""
-    msgs = synthetic_mission(geom, n_visits=12, reject_prob=0.6, replan_every=4, seed=3)
-    s = MemorySink()
-    logger = log_mission_messages(s, geom, msgs)
-    accepted = sum(1 for _, k, m in msgs if k == "image" and any(p.accepted for p in m.patches))
-    rejected = sum(1 for _, k, m in msgs if k == "image") - accepted
-    assert logger.images("r1") == (accepted, rejected)
-    assert rejected > 0  # the seed makes some images fail entirely
-    assert len(s.of("camera", paths.IMAGES)) == accepted
-    assert len(s.of("lines", paths.plan("r1"))) == sum(1 for _, k, _ in msgs if k == "plan")
-    assert len(s.of("mesh_colors", paths.coverage("r1"))) == sum(
-        1 for _, k, _ in msgs if k == "coverage")
-    latencies = s.of("scalar", paths.metric("r1", "replan_latency_s"))
-    assert len(latencies) == sum(1 for _, k, m in msgs if k == "event" and m.kind == "replan")
-    # time never runs backwards for the rover's own messages
-    times = [r.mission_s for r in s.of("points", paths.position("r1"))]
-    assert times == sorted(times)
-
-
-def test_mission_logger_warns_on_unknown_site(geom):
-    """A state naming a site the scene does not have becomes a warning, not a crash."""
-    s = MemorySink()
-    logger = MissionLogger(s, geom, log_scene=False)
-    logger.handle("r1", "state", {"t_s": 5.0, "site": "nowhere", "mode": "idle"})
-    assert s.of("text", paths.events("r1"))[0].data["level"] == "WARN"
-
-
-def test_mission_logger_drops_duplicates(geom):
-    """A re-sent report (same sender and seq) is counted once: one frustum per image."""
-    msgs = synthetic_mission(geom, n_visits=4, reject_prob=0.0, seed=7)
-    images = [t for t in msgs if t[1] == "image"]
-    s = MemorySink()
-    logger = log_mission_messages(s, geom, msgs + images)  # every image report arrives twice
-    assert logger.duplicates == len(images)
-    assert len(s.of("camera", paths.IMAGES)) == len(images)
-
-
-def test_log_wire_plan_draws_route_images_and_coverage(geom):
-    """A plan recording: one route row, one planned frustum per image, coverage per visit."""
-    from ground.scene import log_wire_plan
-
-    plan = next(m for _, k, m in synthetic_mission(geom, n_visits=3, seed=8) if k == "plan")
-    s = MemorySink()
-    states = [(np.full(geom.n_patches, i % 3), 10.0 * i) for i in range(len(plan.visits))]
-    log_wire_plan(s, geom, plan, coverage_after_visit=states)
-    assert len(s.of("lines", paths.plan("r1"))) == 1
-    n_images = sum(len(v.images) for v in plan.visits)
-    assert n_images > 0
-    assert len(s.of("camera", f"{paths.ROVERS}/r1/planned_camera")) == n_images
-    colour_rows = s.of("mesh_colors", paths.coverage("r1"))
-    assert len(colour_rows) == len(plan.visits)
-    assert [r.mission_s for r in colour_rows] == [v.depart_s for v in plan.visits]

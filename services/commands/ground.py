@@ -34,6 +34,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--message-log", type=Path, metavar="FILE.jsonl",
                    help="also append every valid message to this JSON-lines file "
                         "(input of `skylight report`)")
+    p.add_argument("--faults", type=Path, default=None, metavar="FILE.toml",
+                   help="the mission's fault script: its windows become timeline tracks")
     p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
                    help="stop after this many wall seconds (default: until Ctrl-C)")
     p.add_argument("--queue-size", type=int, default=10_000,
@@ -49,6 +51,8 @@ def run(args: argparse.Namespace) -> int:
 
     if not args.scenario.is_file():
         raise UserError(f"{args.scenario}: no such scenario file")
+    if args.faults is not None and not args.faults.is_file():
+        raise UserError(f"--faults {args.faults}: no such fault script")
     if args.save is not None:
         if args.save.suffix != ".rrd":
             raise UserError(f"--save {args.save}: the recording file must end in .rrd")
@@ -67,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
                                   target=target, bus=bus_settings_from_args(args),
                                   message_log=args.message_log, queue_size=args.queue_size,
                                   duration_s=args.duration, grpc_port=args.grpc_port,
-                                  web_port=args.web_port)
+                                  web_port=args.web_port, faults=args.faults)
     except ValueError as exc:
         raise UserError(f"skylight ground: {exc}") from None
     if target == "serve":

@@ -23,6 +23,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, metavar="FILE", help="plan JSON file")
     p.add_argument("--csv", type=Path, metavar="FILE", help="CSV of image commands")
     p.add_argument("--geojson", type=Path, metavar="FILE", help="GeoJSON of rover positions")
+    p.add_argument("--kml", type=Path, metavar="FILE",
+                   help="KML of the route (along the traverse graph), the sites and the image "
+                        "footprints in the body's longitude/latitude (Google Earth's Moon and "
+                        "Mars modes read it)")
     p.add_argument("--rerun", metavar="FILE.rrd|spawn|serve",
                    help="record the scene and the plan for review in Rerun: a .rrd file, or "
                         "'spawn' a viewer, or 'serve' a web viewer")
@@ -34,16 +38,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def record_plan(target: str, prep, plan, msg) -> None:
     """Log the prepared scene and the plan (coverage after each visit) to a Rerun sink."""
+    from ground.blueprint import default_blueprint
     from ground.rerun_sink import open_sink
-    from ground.scene import geometry_from_prepared, log_prepared, log_wire_plan
+    from ground.scene import log_prepared, log_wire_plan
     from planner.scoring import score_route
+    from services.plan_io import scene_geometry
 
     inst = prep.instance
-    geom = geometry_from_prepared(prep)
+    geom = scene_geometry(prep)
     nodes = plan.nodes
     after = [(sc.status, sc.model_value_pct)
              for sc in (score_route(inst, nodes[:i + 1]) for i in range(len(nodes)))]
-    sink = open_sink(target)
+    sink = open_sink(target, blueprint=default_blueprint(geom, kind="plan"))
     try:
         log_prepared(sink, geom)
         log_wire_plan(sink, geom, msg, start_site=inst.site_names[inst.start_site],
@@ -93,6 +99,11 @@ def run(args: argparse.Namespace) -> int:
     if args.geojson:
         plan_io.write_geojson(args.geojson, msg, prep.instance, body=s.body,
                               latitude_deg=s.latitude_deg, longitude_deg=s.longitude_deg)
+    if args.kml:
+        plan_io.write_kml(args.kml, msg, prep.instance, body=s.body,
+                          latitude_deg=s.latitude_deg, longitude_deg=s.longitude_deg,
+                          patch_corners_m=prep.geometry.patch_corners_m,
+                          route_xy_m=plan_io.route_xy_along_traverse(prep, msg))
     if args.rerun:
         if args.rerun.endswith(".rrd"):
             Path(args.rerun).parent.mkdir(parents=True, exist_ok=True)
@@ -103,7 +114,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(format_plan_summary(summary))
         for what, path in (("plan", args.out), ("image commands", args.csv),
-                           ("rover positions", args.geojson), ("rerun", args.rerun)):
+                           ("rover positions", args.geojson), ("kml", args.kml),
+                           ("rerun", args.rerun)):
             if path:
                 print(f"  {what:<15} {path}")
     return 0

@@ -56,12 +56,18 @@ def _scenario_for(args: argparse.Namespace, named: str | None) -> Path:
                     + (f" (it names {named!r})" if named else "") + "; give --scenario FILE")
 
 
-def _base_data(prepared: Any, title: str, state: np.ndarray, route_xy: np.ndarray,
-               series: dict, route_label: str) -> Any:
+def _base_data(prepared: Any, title: str, state: np.ndarray, route_sites: list[int],
+               series: dict, route_label: str, *, faults: list | None = None,
+               replan_t_s: list[float] | None = None) -> Any:
+    """Report data with the route through ``route_sites`` along the traverse graph."""
     from ground.report import ReportData, cells_from_corners
     from planner.scoring import achievable_per_patch
+    from services.plan_io import scene_geometry
 
     g = prepared.geometry
+    geom = scene_geometry(prepared)
+    route_xy = (geom.site_xyz_m[geom.route_path(route_sites), :2] if route_sites
+                else np.zeros((0, 2)))
     width_deg, height_m = cells_from_corners(np.asarray(g.patch_corners_m, dtype=float))
     names = tuple(g.patch_label_names)
     floor = names.index("floor") if "floor" in names else -1
@@ -74,7 +80,8 @@ def _base_data(prepared: Any, title: str, state: np.ndarray, route_xy: np.ndarra
         site_names=tuple(g.site_names), site_xy_m=np.asarray(g.site_xyz_m)[:, :2],
         route_xy_m=route_xy, sun_in_site=np.asarray(g.sun_in_site, dtype=float),
         rim_xy_m=np.asarray(g.rim_xy_m, dtype=float), value_series=series,
-        route_label=route_label)
+        route_label=route_label, traverse_edges=geom.traverse_edges,
+        fault_windows=list(faults or []), replan_t_s=np.asarray(replan_t_s or [], dtype=float))
 
 
 def plan_report(args: argparse.Namespace, path: Path) -> Any:
@@ -99,15 +106,14 @@ def plan_report(args: argparse.Namespace, path: Path) -> Any:
     t = [0.0] + [v.depart_s for v in plan.visits]
     v = [0.0] + [score_route(inst, nodes[: i + 1]).model_value_pct for i in range(len(nodes))]
     sites = [inst.start_site] + [int(inst.node_site[n]) for n in nodes]
-    route = np.asarray(inst.site_xyz_m)[sites, :2]
-    return _base_data(prepared, f"{inst.name} ({wire.solver or 'plan'})", state, route,
+    return _base_data(prepared, f"{inst.name} ({wire.solver or 'plan'})", state, sites,
                       {f"plan ({wire.solver or 'plan'})": (np.array(t), np.array(v))},
-                      "planned route")
+                      "planned route, along the traverse graph")
 
 
 def mission_report(args: argparse.Namespace, mission_json: Path) -> Any:
     """Report data of a mission report directory."""
-    from services.mission import accepted_views, value_of_views
+    from services.mission import accepted_views, read_journal, value_of_views
     from services.prepare import prepare
 
     try:
@@ -129,17 +135,24 @@ def mission_report(args: argparse.Namespace, mission_json: Path) -> Any:
         series[f"offline plan ({result['offline'].get('solver', '')})"] = series_of(
             result["offline"]["value_over_time"])
     rover_log = mission_json.parent / "run" / "rover.sqlite"
+    journal = mission_json.parent / "run" / "journal.sqlite"
     state = np.zeros(inst.n_patches, dtype=np.int64)
-    route = np.zeros((0, 2))
+    route: list[int] = []
     if rover_log.is_file():
         patch, ratings = accepted_views(rover_log, inst.rating_names)
         state = value_of_views(inst, patch, ratings).status
         route = _track_from_rover_log(rover_log, inst)
+    faults = [(str(f["kind"]), float(f["start_s"]), float(f["end_s"]))
+              for f in run.get("faults", []) if {"kind", "start_s", "end_s"} <= set(f)]
+    # every plan after the first is a replan; the journal holds when each was made
+    plans = read_journal(journal)["plans"] if journal.is_file() else []
+    replans = [float(p[1]) for p in plans[1:]]
     return _base_data(prepared, f"{inst.name} mission", state, route, series,
-                      "sites imaged from, in order")
+                      "sites imaged from, along the traverse graph", faults=faults,
+                      replan_t_s=replans)
 
 
-def _track_from_rover_log(rover_log: Path, inst: Any) -> np.ndarray:
+def _track_from_rover_log(rover_log: Path, inst: Any) -> list[int]:
     """The sites of the rover's image reports in order (consecutive repeats dropped)."""
     from services.rover_outbox import image_payloads
 
@@ -149,18 +162,18 @@ def _track_from_rover_log(rover_log: Path, inst: Any) -> np.ndarray:
         site = index.get(json.loads(payload).get("site"))
         if site is not None and site != order[-1]:
             order.append(site)
-    return np.asarray(inst.site_xyz_m)[order, :2]
+    return order
 
 
 def log_report(args: argparse.Namespace, path: Path) -> Any:
     """Report data of a ground-station message log."""
     from ground.report import report_from_messages
-    from ground.scene import geometry_from_prepared
     from services.ground_station import read_message_log
+    from services.plan_io import scene_geometry
     from services.prepare import prepare
 
     prepared = prepare(_scenario_for(args, None))
-    geom = geometry_from_prepared(prepared)
+    geom = scene_geometry(prepared)
     try:
         msgs = list(read_message_log(path))
     except ValueError as exc:
