@@ -14,14 +14,14 @@ import pytest
 import zenoh
 
 from ground import paths
-from ground.readback import by_entity, read_rows
 from ground.mission_logger import MissionLogger
-from services.plan_io import scene_geometry
+from ground.readback import by_entity, read_rows
 from ground.sink import MemorySink
 from ground.synthetic import cylinder_geometry, synthetic_mission
 from schemas.messages import Event, decode
 from services.bus import BusSettings, RoverKeys, free_tcp_endpoint, publish_json
 from services.ground_station import GroundStation, read_message_log, send_command
+from services.plan_io import scene_geometry
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = REPO / "scenarios" / "tiny.toml"
@@ -157,9 +157,9 @@ def test_ground_cli_records_and_stops_cleanly_on_sigint(router, tmp_path):
         if proc.poll() is None:
             proc.kill()
     ents = by_entity(read_rows(rrd))
-    accepted = sum(1 for _, k, m in msgs if k == "image" and any(p.accepted for p in m.patches))
-    frusta = [e for e in ents if e.startswith(f"{paths.IMAGES}/r1/") and e != paths.rays("r1")]
-    assert len(frusta) == accepted > 0
+    images = sum(1 for _, k, _ in msgs if k == "image")
+    poses = [r for r in ents[paths.camera("r1")] if "Transform3D:translation" in r.components]
+    assert len(poses) == images > 0
     # order is kept per key (zenoh orders one publisher's samples), not across keys
     logged = list(read_message_log(log))
     for kind in {k for _, k, _ in msgs}:
