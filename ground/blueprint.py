@@ -97,7 +97,7 @@ def default_blueprint(geom: SceneGeometry | None = None, *, rovers: Sequence[str
                                   time_view=_mission_axis(geom)),
             rrb.Tabs(rrb.TextDocumentView(name="Alerts", origin=paths.alerts(first)),
                      rrb.TextLogView(name="Events", origin=paths.EVENTS)),
-            row_shares=[2, 2, 2, 3])
+            row_shares=[2, 2, 3, 2])
     speed = (geom.mission_length_s / PLAYBACK_WALL_S) if geom is not None else None
     return rrb.Blueprint(
         rrb.Horizontal(pit, numbers, column_shares=[3, 2]),

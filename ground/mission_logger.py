@@ -30,6 +30,7 @@ from ground.geometry import FaultWindow, SceneGeometry
 from ground.scene import (
     ACCEPTED_COLOR,
     COVERAGE_COLORS,
+    MAP_SCALE,
     REJECTED_COLOR,
     ROUTE_COLOR,
     SINGLE_VIEW,
@@ -259,7 +260,7 @@ class MissionLogger:
                 self.sink.log_lines(paths.trail(rover), [trail], colors=TRAIL_COLOR,
                                     radii_m=line_radius_m(g))
                 self.sink.log_lines(paths.map_trail(rover), [map_xy(trail)], colors=TRAIL_COLOR,
-                                    radii_m=line_radius_m(g))
+                                    radii_m=MAP_SCALE * line_radius_m(g))
             track.last_site = site
         elif msg.position_m is not None:
             xyz = self._on_path(track, np.asarray(msg.position_m, dtype=float))
@@ -269,7 +270,7 @@ class MissionLogger:
         self.sink.log_points(paths.position(rover), xyz[None, :], colors=TRAIL_COLOR,
                              radii_m=point_radius_m(g), labels=label)
         self.sink.log_points(paths.map_position(rover), map_xy(xyz), colors=TRAIL_COLOR,
-                             radii_m=point_radius_m(g), labels=label)
+                             radii_m=MAP_SCALE * point_radius_m(g), labels=label)
         self.sink.log_scalar(paths.distance(rover), float(msg.odometer_m))
 
     def _on_path(self, track: _RoverTrack, pos: np.ndarray) -> np.ndarray:

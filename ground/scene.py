@@ -71,6 +71,10 @@ def point_radius_m(geom: SceneGeometry) -> float:
     return max(0.3, geom.rim_radius_m / 90)
 
 
+#: How much thicker lines and points are drawn on the map than in 3-D (a map is seen whole).
+MAP_SCALE = 2.5
+
+
 def frustum_m(geom: SceneGeometry) -> float:
     """How far a drawn frustum reaches: a sixteenth of the rim radius, a few metres."""
     return max(1.0, geom.rim_radius_m / 16)
@@ -229,7 +233,8 @@ def log_prepared(sink: TelemetrySink, geom: SceneGeometry, *, rovers: Iterable[s
         sink.log_arrows(paths.SUN, np.zeros((1, 3)), sun[None, :] * arrow_m,
                         colors=SUN_COLOR, labels=[label])
         sink.log_lines(paths.MAP_SUN, [_sun_spoke(geom, sun, 1.0)], colors=SUN_COLOR,
-                       radii_m=2 * line_radius_m(geom), labels=[label])
+                       radii_m=MAP_SCALE * 2 * line_radius_m(geom), labels=[label],
+                       show_labels=False)
         if geom.incidence_deg is not None:
             inc = geom.incidence_deg[:, k]
             sink.log_mesh_colors(paths.LIGHTING, lighting_colors(inc))
@@ -252,20 +257,21 @@ def _log_map(sink: TelemetrySink, geom: SceneGeometry) -> None:
     if geom.rim_xy_m is not None and len(geom.rim_xy_m):
         rim = np.asarray(geom.rim_xy_m, dtype=float)[:, :2]
         sink.log_lines(paths.MAP_RIM, [map_xy(np.vstack([rim, rim[:1]]))], colors=RIM_COLOR,
-                       radii_m=line_radius_m(geom), labels=["rim"], static=True)
+                       radii_m=MAP_SCALE * line_radius_m(geom), labels=["rim"], show_labels=False,
+                       static=True)
     if geom.traverse_edges is not None and len(geom.traverse_edges):
         e = np.asarray(geom.traverse_edges, dtype=np.int64)
         strips = [map_xy(geom.site_xyz_m[[a, b]]) for a, b in e]
         sink.log_lines(paths.MAP_TRAVERSE, strips, colors=TRAVERSE_COLOR,
-                       radii_m=line_radius_m(geom) / 2, static=True)
+                       radii_m=MAP_SCALE * line_radius_m(geom) / 2, static=True)
     sink.log_points(paths.MAP_SITES, map_xy(geom.site_xyz_m), colors=SITE_COLOR,
-                    radii_m=point_radius_m(geom) / 2, labels=list(geom.site_names),
+                    radii_m=MAP_SCALE * point_radius_m(geom) / 2, labels=list(geom.site_names),
                     show_labels=False, static=True)
     az, el = sun_azimuth_elevation_deg(geom.sun_in_site)
     strips = [_sun_spoke(geom, s, 1.0) for s in geom.sun_in_site]
     colors = np.where((el > 0)[:, None], np.array([150, 130, 40]), np.array([70, 70, 80]))
     sink.log_lines(paths.MAP_SUN_DIVISIONS, strips, colors=colors.astype(np.uint8),
-                   radii_m=line_radius_m(geom) / 2,
+                   radii_m=MAP_SCALE * line_radius_m(geom) / 2,
                    labels=[f"division {k}: sun azimuth {a:.0f}°, elevation {e:.1f}°"
                            for k, (a, e) in enumerate(zip(az, el, strict=True))],
                    show_labels=False, static=True)
@@ -357,7 +363,7 @@ def log_plan(sink: TelemetrySink, geom: SceneGeometry, rover: str, version: int,
     sink.log_lines(paths.plan(rover), [xyz], colors=ROUTE_COLOR, radii_m=line_radius_m(geom),
                    labels=[f"plan v{version}"])
     sink.log_lines(paths.map_plan(rover), [map_xy(xyz)], colors=ROUTE_COLOR,
-                   radii_m=line_radius_m(geom), labels=[f"plan v{version}"])
+                   radii_m=MAP_SCALE * line_radius_m(geom), labels=[f"plan v{version}"])
     sink.log_text(paths.events(rover),
                   f"plan v{version}: {len(visit_sites)} visits"
                   + (f", first at t={visit_start_s[0]:.0f} s" if len(visit_start_s) else ""),
@@ -395,14 +401,14 @@ def log_wire_plan(sink: TelemetrySink, geom: SceneGeometry, plan: Plan, *, rover
         sink.log_points(paths.position(rover), xyz, colors=TRAIL_COLOR,
                         radii_m=point_radius_m(geom), labels=[f"{rover} at {v.site}"])
         sink.log_points(paths.map_position(rover), map_xy(xyz), colors=TRAIL_COLOR,
-                        radii_m=point_radius_m(geom), labels=[f"{rover} at {v.site}"])
+                        radii_m=MAP_SCALE * point_radius_m(geom), labels=[f"{rover} at {v.site}"])
         if previous is not None and previous != site:
             driven.append(route_xyz(geom, [previous, site], 0.3)[int(bool(driven)):])
             trail = np.vstack(driven)
             sink.log_lines(paths.trail(rover), [trail], colors=TRAIL_COLOR,
                            radii_m=line_radius_m(geom))
             sink.log_lines(paths.map_trail(rover), [map_xy(trail)], colors=TRAIL_COLOR,
-                           radii_m=line_radius_m(geom))
+                           radii_m=MAP_SCALE * line_radius_m(geom))
         previous = site
         eye = geom.eye_m(site)
         for img in v.images:
