@@ -321,18 +321,26 @@ FAULT_COLOR = np.array([235, 90, 60], dtype=np.uint8)
 
 def log_fault_windows(sink: TelemetrySink, geom: SceneGeometry, rover: str,
                       faults: Sequence[FaultWindow]) -> None:
-    """The fault script's windows as tracks ``tracks/<r>/fault/<kind>`` on the timeline.
+    """The fault script's windows as one track ``tracks/<r>/faults`` on the timeline.
 
-    An instantaneous fault is drawn a two-hundredth of the mission wide, so it can be seen.
+    Where windows overlap the state names every fault active (``blackout+rover_slow``); an
+    instantaneous fault is drawn a two-hundredth of the mission wide, so it can be seen.
     """
+    if not faults:
+        return
     shortest = geom.mission_length_s / 200
-    for f in sorted(faults, key=lambda f: f.start_s):
-        path = paths.track(rover, f"fault/{f.kind}")
-        sink.log_state_style(path, [f.kind], FAULT_COLOR[None, :])
-        set_mission_time(sink, geom, f.start_s)
-        sink.log_state(path, f.kind)
-        set_mission_time(sink, geom, max(f.end_s, f.start_s + shortest))
-        sink.log_state(path, "")
+    spans = [(f.start_s, max(f.end_s, f.start_s + shortest), f.kind) for f in faults]
+    path = paths.track(rover, "faults")
+    kinds = sorted({k for _, _, k in spans})
+    sink.log_state_style(path, kinds, np.repeat(FAULT_COLOR[None, :], len(kinds), axis=0))
+    edges = sorted({t for a, b, _ in spans for t in (a, b)})
+    last = None
+    for t in edges:
+        active = "+".join(sorted({k for a, b, k in spans if a <= t < b}))
+        if active != last:
+            set_mission_time(sink, geom, t)
+            sink.log_state(path, active)
+            last = active
 
 
 # ----- plans ---------------------------------------------------------------------------------

@@ -64,8 +64,9 @@ def wall_raster(azimuth_deg: np.ndarray, depth_m: np.ndarray, width_deg: np.ndar
     """Rasterise the wall patches: centre azimuth (P,) degrees and depth (P,) m, cell width
     (P,) degrees and height (P,) m (:func:`cells_from_corners`).
 
-    The depth scale keeps cells roughly square where the wall is a cylinder; gaps narrower
-    than the largest cell take the nearest patch, wider ones stay background.
+    The depth scale keeps cells roughly square, but a shallow pit is stretched to at least a
+    sixth of the picture's width so that it reads as a wall, not a line. Gaps narrower than
+    the largest cell take the nearest patch, wider ones stay background.
     """
     p = len(azimuth_deg)
     on = np.ones(p, bool) if on_wall is None else np.asarray(on_wall, bool)
@@ -82,7 +83,7 @@ def wall_raster(azimuth_deg: np.ndarray, depth_m: np.ndarray, width_deg: np.ndar
     px_per_deg = width_px / 360.0
     cell_px_w = float(np.median(w)) * px_per_deg
     m_per_px = float(np.median(h)) / max(cell_px_w, 1.0)
-    height_px = int(np.clip(np.ceil(depth_max / m_per_px), 8, max_height_px))
+    height_px = int(np.clip(np.ceil(depth_max / m_per_px), width_px // 6, max_height_px))
     m_per_px = depth_max / height_px
     label = np.full((height_px, width_px), -1, dtype=np.int64)
     # paint larger cells first, so small cells stay visible on top

@@ -151,8 +151,11 @@ def test_wire_plan_with_unknown_sites_is_refused(geom):
 
 
 def test_fault_windows_become_track_states(geom):
-    """A fault window is a state on its track from its start to its end."""
+    """Fault windows are states on one track, overlapping ones named together."""
     s = MemorySink()
-    log_prepared(s, geom, rovers=["r1"], faults=[FaultWindow("blackout", 100.0, 900.0)])
-    rows = s.of("state", paths.track("r1", "fault/blackout"))
-    assert [(r.mission_s, r.data["state"]) for r in rows] == [(100.0, "blackout"), (900.0, "")]
+    faults = [FaultWindow("blackout", 100.0, 900.0), FaultWindow("rover_slow", 500.0, 1500.0)]
+    log_prepared(s, geom, rovers=["r1"], faults=faults)
+    rows = s.of("state", paths.track("r1", "faults"))
+    assert [(r.mission_s, r.data["state"]) for r in rows] == [
+        (100.0, "blackout"), (500.0, "blackout+rover_slow"), (900.0, "rover_slow"),
+        (1500.0, "")]

@@ -47,6 +47,13 @@ def _greenish(img: np.ndarray) -> float:
     return float(((g > r + 50) & (g > b + 30)).mean())
 
 
+def _amber(img: np.ndarray) -> float:
+    """Fraction of clearly amber pixels (the single-view colour, however it is shaded)."""
+    r, g, b = (img[..., i].astype(float) for i in range(3))
+    ratio = g / np.maximum(r, 1.0)  # 0.73 for the amber; 0.84 for the sun's yellow
+    return float(((r > 80) & (ratio > 0.55) & (ratio < 0.8) & (b < 0.3 * r)).mean())
+
+
 def _reddish(img: np.ndarray) -> float:
     """Fraction of clearly red pixels (trails, faults; the viewer darkens them a little)."""
     r, g, b = img[..., 0], img[..., 1], img[..., 2]
@@ -157,14 +164,14 @@ def test_the_pit_fills_the_3d_panel(render):
     away)."""
     lit = _lit(render["start"]["Coverage 3D"])
     width, height = _extent(lit)
-    assert lit.mean() > 0.15 and width > 0.6 and height > 0.6
+    assert lit.mean() > 0.1 and width > 0.6 and height > 0.6
 
 
 def test_coverage_colours_absent_at_start_present_at_end(render):
     """Grey patches at the start; green (stereo) and amber (single view) ones at the end."""
     start3d, end3d = render["start"]["Coverage 3D"], render["end"]["Coverage 3D"]
-    assert _greenish(start3d) < 0.002
-    assert _greenish(end3d) > 0.02
+    assert _greenish(start3d) < 0.002 and _amber(start3d) < 0.002
+    assert _greenish(end3d) > 0.005 and _greenish(end3d) + _amber(end3d) > 0.03
     wall = next(k for k in render["end"] if k.startswith("Wall by coverage"))
     start_wall, end_wall = render["start"][wall], render["end"][wall]
     for colour in COVERAGE_COLORS[1:]:

@@ -5,7 +5,10 @@
 2. plans it with the routing solver and prints the plan's summary (re-scored and checked);
 3. flies a short simulated mission (the onboard scheduler and a simulated rover as two
    processes over loopback Zenoh, under the standard fault script, against the fault-free run)
-   and prints its report.
+   recorded by the ground station to ``mission.rrd``, and prints its report;
+4. writes the report pictures (``report/plan`` for the reference plan, ``report/mission`` for
+   the mission) and a Rerun recording of the plan (``plan.rrd``), and ends by saying how to
+   open them.
 
 Everything is written under ``--out`` (default ``out/demo``).
 """
@@ -33,10 +36,17 @@ def _step(text: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ground.report import write_report
     from planner.solvers import solve_checked
     from services import plan_io
-    from services.commands.plan import format_plan_summary, plan_summary
-    from services.commands.prepare import format_summary, progress_printer
+    from services.commands.plan import format_plan_summary, plan_summary, record_plan
+    from services.commands.prepare import (
+        format_summary,
+        format_sun_table,
+        progress_printer,
+        sun_table,
+    )
+    from services.commands.report import mission_report, plan_report
     from services.prepare import prepare
 
     out: Path = args.out
@@ -45,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
     _step(f"prepare {REFERENCE.name}")
     prep = prepare(REFERENCE, on_stage=progress_printer())
     print(format_summary(prep))
+    print(format_sun_table(sun_table(prep)))
 
     _step(f"plan with routing ({args.time_limit:g} s)")
     plan, score = solve_checked("routing", prep.instance, time_limit_s=args.time_limit, seed=0)
@@ -52,19 +63,49 @@ def run(args: argparse.Namespace) -> int:
     plan_io.write_plan_file(out / "plan.json", msg)
     plan_io.write_image_csv(out / "images.csv", msg)
     print(format_plan_summary(plan_summary(msg, plan.solver, plan.solve_time_s)))
-    print(f"  written         {out / 'plan.json'}, {out / 'images.csv'}")
+    s = prep.scenario
+    plan_io.write_kml(out / "plan.kml", msg, prep.instance, body=s.body,
+                      latitude_deg=s.latitude_deg, longitude_deg=s.longitude_deg,
+                      patch_corners_m=prep.geometry.patch_corners_m,
+                      route_xy_m=plan_io.route_xy_along_traverse(prep, msg))
+    record_plan(str(out / "plan.rrd"), prep, plan, msg)
+    pictures = write_report(plan_report(_report_args(REFERENCE), out / "plan.json"),
+                            out / "report" / "plan")
+    print(f"  written         {out / 'plan.json'}, {out / 'images.csv'}, {out / 'plan.kml'}, "
+          f"{out / 'plan.rrd'}")
+    opened = [("the plan in Rerun", f"rerun {out / 'plan.rrd'}"),
+              ("the plan's pictures", str(pictures[0].parent))]
 
-    if args.skip_mission:
-        return 0
-    from services.commands.mission import format_report
-    from services.mission import demo_settings, main
+    ok = True
+    if not args.skip_mission:
+        from dataclasses import replace
 
-    _step("simulated mission: scheduler + rover over loopback Zenoh, standard faults")
-    result = main(demo_settings(out / "mission"),
-                  on_event=lambda m: print(f"  {m}", file=sys.stderr, flush=True))
-    rep = result.to_dict()
-    print(format_report(rep))
-    print(f"  report          {out / 'mission' / 'mission.json'}")
-    run_ = rep["run"]
-    ok = run_["finished"] and run_["accepted_images_lost"] == 0 and run_["plans_failing_check"] == 0
+        from services.commands.mission import format_report
+        from services.mission import demo_settings, main
+
+        _step("simulated mission: scheduler + rover over loopback Zenoh, standard faults, "
+              "recorded by the ground station")
+        settings = replace(demo_settings(out / "mission"), rerun=str(out / "mission.rrd"))
+        result = main(settings, on_event=lambda m: print(f"  {m}", file=sys.stderr, flush=True))
+        rep = result.to_dict()
+        print(format_report(rep))
+        print(f"  report          {out / 'mission' / 'mission.json'}")
+        run_ = rep["run"]
+        ok = (run_["finished"] and run_["accepted_images_lost"] == 0
+              and run_["plans_failing_check"] == 0)
+        mission_pictures = write_report(
+            mission_report(_report_args(Path(str(settings.scenario))),
+                           out / "mission" / "mission.json"), out / "report" / "mission")
+        opened = [("the mission in Rerun", f"rerun {out / 'mission.rrd'}"), *opened,
+                  ("the mission's pictures", str(mission_pictures[0].parent))]
+
+    _step("to look at")
+    for what, how in opened:
+        print(f"  {what:<22} {how}")
+    print(f"  {'the route in Google Earth':<22} {out / 'plan.kml'} (Moon mode)")
     return 0 if ok else 1
+
+
+def _report_args(scenario: Path) -> argparse.Namespace:
+    """The arguments ``skylight report`` would get, for its report builders."""
+    return argparse.Namespace(scenario=scenario, input=None, rover=None)

@@ -8,6 +8,8 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 if TYPE_CHECKING:  # the pipeline loads only when the command runs (fast CLI start-up)
     from services.prepare import Prepared, StageEvent
 
@@ -71,6 +73,88 @@ def format_summary(prep: Prepared) -> str:
     return "\n".join(out)
 
 
+# ----- the sun per division ------------------------------------------------------------------
+
+def local_solar_time_h(sun_in_site: np.ndarray, latitude_deg: float) -> np.ndarray:
+    """Local true solar time (hours, 24 per solar day; 12 at the sun's meridian transit) of
+    unit sun vectors (N, 3) in the site's east-north-up frame.
+
+    The hour angle is the sun's angle west of the local meridian about the body's spin axis:
+    ``atan2(-east, up cos(lat) - north sin(lat))`` (the denominator is the component along
+    the celestial equator's meridian point).
+    """
+    s = np.atleast_2d(np.asarray(sun_in_site, dtype=float))
+    lat = np.radians(latitude_deg)
+    hour_angle = np.degrees(np.arctan2(-s[:, 0], s[:, 2] * np.cos(lat) - s[:, 1] * np.sin(lat)))
+    return (12.0 + hour_angle / 15.0) % 24.0
+
+
+def _hhmm(hours: float) -> str:
+    minutes = int(round(hours * 60)) % (24 * 60)
+    return f"{minutes // 60:02d}:{minutes % 60:02d}"
+
+
+def sun_table(prep: Prepared, *, samples: int = 4000) -> dict:
+    """The sun at each division's centre (UTC, local true solar time, azimuth, elevation) and
+    the sunrises and sunsets within the mission, found on a fine grid of the scenario's own
+    sun model and refined by bisection to a second."""
+    from datetime import datetime, timedelta
+
+    from services import convert
+
+    s = prep.scenario
+    inst = prep.instance
+    start = datetime.fromisoformat(str(inst.mission_start_utc).replace("Z", "+00:00"))
+    t_mid = np.asarray(prep.geometry.division_t_s, dtype=float)
+    sun = np.asarray(prep.geometry.sun_in_site, dtype=float)
+    az = np.degrees(np.arctan2(sun[:, 0], sun[:, 1])) % 360.0
+    el = np.degrees(np.arcsin(np.clip(sun[:, 2], -1, 1)))
+    ltst = local_solar_time_h(sun, s.latitude_deg)
+    rows = [{"division": k, "t_s": float(t), "utc": (start + timedelta(seconds=float(t)))
+             .isoformat().replace("+00:00", "Z"), "local_solar_time": _hhmm(float(h)),
+             "azimuth_deg": round(float(a), 2), "elevation_deg": round(float(e), 2)}
+            for k, (t, h, a, e) in enumerate(zip(t_mid, ltst, az, el, strict=True))]
+    model = convert.sun_of(s, prep.scenario_path)
+    length = inst.n_divisions * inst.division_length_s
+    grid = np.linspace(0.0, length, samples)
+
+    def elevation(t: np.ndarray) -> np.ndarray:
+        return np.asarray(model.directions_in_site(np.atleast_1d(t)), dtype=float)[:, 2]
+
+    up = elevation(grid) > 0
+    events = []
+    for i in np.flatnonzero(up[1:] != up[:-1]):
+        lo, hi = float(grid[i]), float(grid[i + 1])
+        rising = bool(up[i + 1])
+        while hi - lo > 1.0:
+            mid = 0.5 * (lo + hi)
+            if (elevation(np.array([mid]))[0] > 0) == rising:
+                hi = mid
+            else:
+                lo = mid
+        events.append({"event": "sunrise" if rising else "sunset", "t_s": round(hi, 1),
+                       "utc": (start + timedelta(seconds=hi)).isoformat(timespec="seconds")
+                       .replace("+00:00", "Z")})
+    always = None if events else ("up" if up.all() else "down" if not up.any() else None)
+    return {"divisions": rows, "events": events, "sun_all_mission": always,
+            "local_solar_time": "local true solar time, 24 h per solar day of the body"}
+
+
+def format_sun_table(table: dict) -> str:
+    out = ["  sun per division (at its centre; LTST = local true solar time, 24 h per solar "
+           "day)", "    div  UTC                    LTST   azimuth  elevation"]
+    for r in table["divisions"]:
+        out.append(f"    {r['division']:>3}  {r['utc'][:19]:<21}  {r['local_solar_time']}  "
+                   f"{r['azimuth_deg']:7.1f}°  {r['elevation_deg']:8.1f}°")
+    if table["events"]:
+        out += [f"  {e['event']:<8} {e['utc']}  (t = {e['t_s'] / 3600:.2f} h)"
+                for e in table["events"]]
+    else:
+        out.append(f"  no sunrise or sunset in the mission: the sun is "
+                   f"{table['sun_all_mission']} throughout")
+    return "\n".join(out)
+
+
 def run(args: argparse.Namespace) -> int:
     from services.prepare import prepare
 
@@ -81,10 +165,12 @@ def run(args: argparse.Namespace) -> int:
         from planner.problem import save_instance
 
         save_instance(prep.instance, args.out)
+    sun = sun_table(prep)
     if args.json:
-        print(json.dumps(prep.summary))
+        print(json.dumps({**prep.summary, "sun": sun}))
     else:
         print(format_summary(prep))
+        print(format_sun_table(sun))
         if args.out:
             print(f"  instance written to {args.out}")
     return 0
