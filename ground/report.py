@@ -168,20 +168,28 @@ def plot_wall(data: ReportData, path: Path) -> Path:
     return path
 
 
-def _map_radius_m(data: ReportData) -> float:
-    """Half the map's width: the pit and its nearest sites, not every far site."""
+def _map_box_m(data: ReportData) -> tuple[np.ndarray, np.ndarray]:
+    """Centre (2,) and half sizes (2,) of the box around the pit and the sites near it."""
+    pts = [data.site_xy_m]
     if data.rim_xy_m is not None and len(data.rim_xy_m):
-        rim_r = float(np.linalg.norm(np.asarray(data.rim_xy_m)[:, :2], axis=1).max())
-        site_r = np.linalg.norm(data.site_xy_m, axis=1) if len(data.site_xy_m) else np.zeros(1)
-        near = site_r[site_r <= 2.0 * rim_r]
-        return max(rim_r * 1.35, float(near.max()) * 1.1 if near.size else 0.0)
-    return float(np.abs(data.site_xy_m).max()) * 1.15 + 1.0 if len(data.site_xy_m) else 10.0
+        rim = np.asarray(data.rim_xy_m, dtype=float)[:, :2]
+        rim_r = float(np.linalg.norm(rim, axis=1).max())
+        near = data.site_xy_m[np.linalg.norm(data.site_xy_m, axis=1) <= 1.5 * rim_r]
+        pts = [rim, near]
+    xy = np.vstack([p for p in pts if len(p)]) if any(len(p) for p in pts) else np.zeros((1, 2))
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    half = np.maximum((hi - lo) / 2, 1.0) * 1.08
+    return (lo + hi) / 2, half
 
 
 def plot_map(data: ReportData, path: Path) -> Path:
     """Sites, route and the sun's azimuth per division, seen from above (north up),
     framed on the pit."""
-    fig, ax = plt.subplots(figsize=(7.5, 7.8), dpi=110)
+    centre, half = _map_box_m(data)
+    spoke_m = 0.25 * float(half.max())
+    lim = half + 1.3 * spoke_m
+    aspect = float(np.clip(lim[1] / lim[0], 0.5, 1.6))
+    fig, ax = plt.subplots(figsize=(8.5, 8.5 * aspect + 1.6), dpi=110)
     if data.rim_xy_m is not None and len(data.rim_xy_m):
         rim = np.vstack([data.rim_xy_m, data.rim_xy_m[:1]])
         ax.fill(rim[:, 0], rim[:, 1], color="#3a3a44", alpha=0.35, label="pit")
@@ -203,7 +211,6 @@ def plot_map(data: ReportData, path: Path) -> Path:
                 label=data.route_label)
         ax.scatter(route[:1, 0], route[:1, 1], marker="*", s=160, color="#e0502c", zorder=5,
                    label="start")
-    radius = _map_radius_m(data)
     sun = data.sun_in_site
     cmap = plt.get_cmap("plasma")
     k_n = max(len(sun) - 1, 1)
@@ -213,25 +220,26 @@ def plot_map(data: ReportData, path: Path) -> Path:
             continue
         elevation = np.degrees(np.arcsin(np.clip(s[2], -1, 1)))
         u = s[:2] / horiz
-        length = radius * (0.06 + 0.16 * max(elevation, 0.0) / 90.0)
-        start = u * radius * 1.02
+        length = spoke_m * (0.3 + 0.7 * max(elevation, 0.0) / 90.0)
+        # on the box around the pit, toward the sun
+        reach = min(half[0] / max(abs(u[0]), 1e-9), half[1] / max(abs(u[1]), 1e-9))
+        start = centre + u * reach
         ax.plot([start[0], start[0] + u[0] * length], [start[1], start[1] + u[1] * length],
                 color=cmap(k / k_n), linewidth=2.5 if elevation > 0 else 1.0,
                 linestyle="-" if elevation > 0 else ":")
         if len(sun) <= 24 or k % max(len(sun) // 12, 1) == 0:
-            tip = start + u * (length + radius * 0.04)
+            tip = start + u * (length + 0.15 * spoke_m)
             ax.text(tip[0], tip[1], str(k), fontsize=7, ha="center", va="center",
                     color=cmap(k / k_n))
     ax.set_aspect("equal")
-    lim = radius * 1.3
-    ax.set_xlim(-lim, lim)
-    ax.set_ylim(-lim, lim)
+    ax.set_xlim(centre[0] - lim[0], centre[0] + lim[0])
+    ax.set_ylim(centre[1] - lim[1], centre[1] + lim[1])
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
     ax.set_title(f"{data.title}: sites, route and sun azimuth per division\n"
                  "(spokes toward the sun, numbered by division, longer = higher; "
                  "dotted = below the horizon)", fontsize=10)
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=3, fontsize=8,
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3, fontsize=8,
               frameon=False)
     ax.grid(alpha=0.2)
     fig.tight_layout()

@@ -101,8 +101,8 @@ def run(args: argparse.Namespace) -> int:
 
     _step("to look at")
     for what, how in opened:
-        print(f"  {what:<22} {how}")
-    print(f"  {'the route in Google Earth':<22} {out / 'plan.kml'} (Moon mode)")
+        print(f"  {what:<26} {how}")
+    print(f"  {'the route in Google Earth':<26} {out / 'plan.kml'} (Moon mode)")
     return 0 if ok else 1
 
 
