@@ -8,16 +8,21 @@ import matplotlib.image as mpimg
 import numpy as np
 import pytest
 
+from ground.geometry import FaultWindow
 from ground.report import ReportData, report_from_messages, write_report
 from ground.scene import COVERAGE_COLORS
 from ground.synthetic import cylinder_geometry, synthetic_mission
 
 
+FAULTS = [FaultWindow("blackout", 3600.0, 7200.0), FaultWindow("scheduler_kill", 10_000.0,
+                                                                 12_000.0)]
+
+
 @pytest.fixture(scope="module")
 def pictures(tmp_path_factory):
     geom = cylinder_geometry(n_around=12, n_down=3, n_sites=6, n_divisions=8)
-    msgs = synthetic_mission(geom, n_visits=10, seed=2)
-    data = report_from_messages(geom, msgs, title="test pit")
+    msgs = synthetic_mission(geom, n_visits=10, replan_every=3, seed=2)
+    data = report_from_messages(geom, msgs, title="test pit", faults=FAULTS)
     return data, write_report(data, tmp_path_factory.mktemp("report"))
 
 
@@ -52,6 +57,35 @@ def test_wall_shows_the_coverage_states_present(pictures):
     assert present.size >= 2  # the synthetic mission leaves a mix of states
     for s in present:
         assert _has_colour(img, COVERAGE_COLORS[s].astype(float)), f"state {s} not drawn"
+
+
+def test_wall_has_no_white_gaps(pictures):
+    """Inside the plotted wall no pixel is white: the cells of the raster tile it."""
+    _, files = pictures
+    img = mpimg.imread(files[0])[..., :3]
+    colours = np.vstack([COVERAGE_COLORS / 255.0])
+    wall = (np.abs(img[..., None, :] - colours[None, None]) <= 3 / 255).all(-1).any(-1)
+    rows = np.flatnonzero(wall.mean(axis=1) > 0.5)  # the wall's rows, not the legend's
+    cols = np.flatnonzero(wall[rows].any(axis=0))
+    inside = img[rows[0] + 2:rows[-1] - 1, cols[0] + 2:cols[-1] - 1]
+    assert not (inside > 0.98).all(axis=-1).any()
+
+
+def test_value_plot_shades_faults_and_marks_replans(pictures):
+    """The value data carries the fault windows and one replan per plan after the first."""
+    data, files = pictures
+    assert [f[0] for f in data.fault_windows] == ["blackout", "scheduler_kill"]
+    assert len(data.replan_t_s) >= 2
+    img = mpimg.imread(files[2])[..., :3]
+    assert _has_colour(img, np.array([0xE1, 0xCE, 0xF2], float), tol=12 / 255)  # blackout
+
+
+def test_route_follows_the_traverse_graph(pictures):
+    """The map's route joins sites along traverse edges (the ring), never across the pit."""
+    data, _ = pictures
+    sites = [int(np.argmin(np.linalg.norm(data.site_xy_m - p, axis=1))) for p in data.route_xy_m]
+    n = len(data.site_names)
+    assert all((b - a) % n in (1, n - 1) for a, b in zip(sites, sites[1:], strict=False))
 
 
 def test_report_data_rejects_mismatched_arrays():
