@@ -13,7 +13,6 @@ from ground.report import ReportData, report_from_messages, write_report
 from ground.scene import COVERAGE_COLORS
 from ground.synthetic import cylinder_geometry, synthetic_mission
 
-
 FAULTS = [FaultWindow("blackout", 3600.0, 7200.0), FaultWindow("scheduler_kill", 10_000.0,
                                                                  12_000.0)]
 
