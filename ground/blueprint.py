@@ -27,16 +27,19 @@ PLAYBACK_WALL_S = 60.0
 
 
 def eye_controls(geom: SceneGeometry) -> rrb.EyeControls3D:
-    """An orbit camera above the rim to the south, looking down into the pit."""
-    r, depth = geom.rim_radius_m, geom.depth_m
-    return rrb.EyeControls3D(position=(0.0, -1.5 * r, 1.5 * r), look_target=(0.0, 0.0, -0.5 * depth),
+    """An orbit camera above the rim to the south, looking down into the pit's middle."""
+    (cx, cy), half = geom.rim_box_m()
+    depth = geom.depth_m
+    d = 1.1 * float(half.max()) + 0.5 * depth
+    return rrb.EyeControls3D(position=(cx, cy - d, 1.1 * d), look_target=(cx, cy, -0.4 * depth),
                              eye_up=(0.0, 0.0, 1.0))
 
 
 def map_bounds(geom: SceneGeometry) -> rrb.VisualBounds2D:
-    """The map framed on the pit, with the sun spokes around it."""
-    lim = 1.8 * geom.rim_radius_m
-    return rrb.VisualBounds2D(x_range=(-lim, lim), y_range=(-lim, lim))
+    """The map framed on the pit, with the sun spokes just outside the rim."""
+    (cx, cy), half = geom.rim_box_m()
+    lim = 1.45 * float(half.max())
+    return rrb.VisualBounds2D(x_range=(cx - lim, cx + lim), y_range=(-cy - lim, -cy + lim))
 
 
 def _whole_mission() -> rr.VisibleTimeRange:

@@ -157,6 +157,15 @@ class SceneGeometry:
             return float(np.linalg.norm(np.asarray(self.rim_xy_m)[:, :2], axis=1).max())
         return self.extent_m
 
+    def rim_box_m(self) -> tuple[np.ndarray, np.ndarray]:
+        """Centre (2,) and half sizes (2,) of the rim outline's east/north bounding box (of
+        the patch centres without a rim)."""
+        xy = (np.asarray(self.rim_xy_m, dtype=float)[:, :2]
+              if self.rim_xy_m is not None and len(self.rim_xy_m)
+              else self.patch_centre_m[:, :2])
+        lo, hi = xy.min(axis=0), xy.max(axis=0)
+        return (lo + hi) / 2, np.maximum((hi - lo) / 2, 1.0)
+
     @property
     def depth_m(self) -> float:
         """Depth of the deepest patch below the rim."""

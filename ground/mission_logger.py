@@ -121,6 +121,7 @@ class MissionLogger:
         self._rovers: dict[str, _RoverTrack] = {}
         self.t_s = 0.0
         self.clock_s: float | None = None
+        self._clock_steps: deque[float] = deque(maxlen=64)  # recent steps of the clock
         self.counts: dict[str, int] = {}
         self.duplicates = 0
         self._seen: dict[tuple[str, str], set[int]] = {}
@@ -154,8 +155,10 @@ class MissionLogger:
             return self.t_s
         t = max(float(t_s), 0.0)
         limit = self.geom.mission_length_s
-        # the scheduler and the rover may lead the ground's clock by a clock tick or two
-        slack = max(60.0, self.geom.division_length_s / 100)
+        # the scheduler and the rover may lead the ground's last clock message by a tick or
+        # two, and a tick is long when the mission runs thousands of times faster than life
+        step = float(np.median(self._clock_steps)) if self._clock_steps else 0.0
+        slack = max(60.0, self.geom.division_length_s / 100, 3.0 * step)
         if self.clock_s is not None:
             limit = min(limit, self.clock_s + slack)
         if t > limit:
@@ -220,7 +223,10 @@ class MissionLogger:
             seen.add(msg.seq)
         self.counts[kind] = self.counts.get(kind, 0) + 1
         if isinstance(msg, Clock):
-            self.clock_s = self.t_s = max(float(msg.t_s), self.clock_s or 0.0)
+            t = float(msg.t_s)
+            if self.clock_s is not None and t > self.clock_s:
+                self._clock_steps.append(t - self.clock_s)
+            self.clock_s = self.t_s = max(t, self.clock_s or 0.0)
         elif isinstance(msg, RoverState):
             self._on_state(rover, msg)
         elif isinstance(msg, ImageReport):

@@ -243,13 +243,16 @@ def log_prepared(sink: TelemetrySink, geom: SceneGeometry, *, rovers: Iterable[s
 
 
 def _sun_spoke(geom: SceneGeometry, sun: np.ndarray, scale: float) -> np.ndarray:
-    """(2, 2) map segment outside the rim toward the sun; longer for a higher sun."""
+    """(2, 2) map segment toward the sun from the box around the rim; longer = higher."""
     horiz = float(np.hypot(sun[0], sun[1]))
     u = sun[:2] / horiz if horiz > 1e-9 else np.array([0.0, 1.0])
     elevation = float(np.degrees(np.arcsin(np.clip(sun[2], -1, 1))))
-    r = 1.15 * geom.rim_radius_m
-    length = geom.rim_radius_m * (0.1 + 0.4 * max(elevation, 0.0) / 90.0) * scale
-    return map_xy(np.array([u * r, u * (r + length)]))
+    centre, half = geom.rim_box_m()
+    box = 1.1 * half
+    reach = min(box[0] / max(abs(u[0]), 1e-9), box[1] / max(abs(u[1]), 1e-9))
+    length = 0.25 * float(half.max()) * (0.3 + 0.7 * max(elevation, 0.0) / 90.0) * scale
+    start = centre + u * reach
+    return map_xy(np.array([start, start + u * length]))
 
 
 def _log_map(sink: TelemetrySink, geom: SceneGeometry) -> None:
