@@ -249,7 +249,12 @@ def main(settings: GroundSettings, *, on_event: EventCallback | None = None,
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop.set())
     geom = scene_geometry(prepare(settings.scenario))
-    faults = fault_windows(settings.faults, geom.mission_length_s)
+    try:
+        faults = fault_windows(settings.faults, geom.mission_length_s)
+    except ValueError as exc:  # a bad script is the user's to fix, not a traceback
+        from services.errors import UserError
+
+        raise UserError(f"--faults {settings.faults}: {exc}") from None
     sink = open_sink(settings.target, grpc_port=settings.grpc_port, web_port=settings.web_port,
                      blueprint=default_blueprint(geom, rovers=settings.rovers))
     log_fh = None

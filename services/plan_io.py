@@ -11,7 +11,7 @@ import csv
 import json
 from datetime import datetime, timedelta
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pydantic import ValidationError
@@ -21,6 +21,10 @@ from planner.plan import Plan, Visit
 from planner.problem import Instance
 from schemas import plan as wire
 from services.errors import UserError
+
+if TYPE_CHECKING:
+    from ground.geometry import FaultWindow, SceneGeometry
+    from services.prepare import Prepared
 
 
 def _start_utc(instance: Instance) -> datetime:
@@ -252,7 +256,7 @@ def traverse_predecessors(site_xyz_m: np.ndarray, edges: np.ndarray,
     return np.asarray(pred, dtype=np.int64)
 
 
-def scene_geometry(prepared: Any) -> Any:
+def scene_geometry(prepared: Prepared) -> SceneGeometry:
     """The :class:`ground.geometry.SceneGeometry` of a ``services.prepare.Prepared``.
 
     This is where the pipeline's layouts become ground's: incidence (K, P) -> (P, K), the
@@ -286,7 +290,7 @@ def scene_geometry(prepared: Any) -> Any:
                                                    g.traverse_edges, inst.distance_m))
 
 
-def fault_windows(path: Path | None, mission_length_s: float) -> list[Any]:
+def fault_windows(path: Path | None, mission_length_s: float) -> list[FaultWindow]:
     """The fault script at ``path`` as :class:`ground.geometry.FaultWindow` (none for None)."""
     from ground.geometry import FaultWindow
     from services.faults import load_faults
@@ -377,7 +381,7 @@ def plan_kml(msg: wire.Plan, instance: Instance, *, body: str, latitude_deg: flo
     return root.to_string(prettyprint=True)
 
 
-def route_xy_along_traverse(prepared: Any, msg: wire.Plan) -> np.ndarray:
+def route_xy_along_traverse(prepared: Prepared, msg: wire.Plan) -> np.ndarray:
     """(R, 2) east/north of a plan's route from the start site through its visits, along
     the traverse graph (the path the planner's distances are measured on)."""
     geom = scene_geometry(prepared)

@@ -237,3 +237,15 @@ def test_recorder_process_starts_subscribed_and_finalises_the_rrd(router, tmp_pa
     ents = by_entity(read_rows(rrd))
     poses = [r for r in ents[paths.camera("r1")] if "Transform3D:translation" in r.components]
     assert len(poses) == images
+
+
+def test_ground_cli_refuses_a_bad_fault_script(tmp_path, capsys):
+    """A fault script that does not parse is a one-line error naming it, exit code 2."""
+    from services.cli import main
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[[fault]]\nkind = 'nonsense'\n")
+    code = main(["ground", str(TINY), "--save", str(tmp_path / "x.rrd"), "--faults", str(bad),
+                 "--duration", "0.1"])
+    err = capsys.readouterr().err
+    assert code == 2 and "bad.toml" in err and "Traceback" not in err
