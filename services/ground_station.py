@@ -414,6 +414,8 @@ class RecorderProcess:
         rec = RecorderProcess(scenario, "r1", "out/mission.rrd", endpoint)
         rec.start(session)      # returns once the recorder's subscriptions are visible
         ...                     # run the mission, drain
+
+    or ``rec.launch()`` first, other start-up work, then ``rec.wait_subscribed(session)``.
         rec.stop()              # SIGINT: the recorder drains its queue and finalises the .rrd
 
     Logging happens in the child, so the runner's clock loop never waits for Rerun.
@@ -445,6 +447,13 @@ class RecorderProcess:
 
     def start(self, session: Any, timeout_s: float = 60.0) -> None:
         """Start the child and wait until it subscribes to the rover's image key."""
+        self.launch()
+        self.wait_subscribed(session, timeout_s)
+
+    def launch(self) -> None:
+        """Start the child without waiting (it takes seconds to import and load the scene);
+        call :meth:`wait_subscribed` before anything it must not miss. A plan published in
+        between reaches it all the same: it asks ``plan/latest`` once subscribed."""
         import os
         import subprocess
 
@@ -454,6 +463,9 @@ class RecorderProcess:
                                     else "")
         out = self.log_path.open("w") if self.log_path is not None else subprocess.DEVNULL
         self.proc = subprocess.Popen(self.argv, stdout=out, stderr=subprocess.STDOUT, env=env)
+
+    def wait_subscribed(self, session: Any, timeout_s: float = 60.0) -> None:
+        """Wait until the launched child subscribes to the rover's image key."""
         probe = session.declare_publisher(self.keys.image)
         try:
             deadline = time.monotonic() + timeout_s

@@ -379,8 +379,7 @@ def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], wo
                 recorder = RecorderProcess(Path(settings.scenario), settings.rover, record_to,
                                            endpoint, message_log=work / "messages.jsonl",
                                            log_path=work / "recorder.log", faults=faults_path)
-                recorder.start(session)
-                on_event(f"[{label}] recording to {record_to}")
+                recorder.launch()  # starts beside the scheduler; waited for before the clock runs
             sched.start()
             rover.start()
             on_event(f"[{label}] scheduler and rover started on {endpoint}; waiting for a plan")
@@ -395,6 +394,9 @@ def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], wo
             if not obs.plans:
                 raise RuntimeError(f"no plan from the scheduler within "
                                    f"{settings.startup_timeout_s:.0f} s:\n" + sched.tail())
+            if recorder is not None:
+                recorder.wait_subscribed(session)
+                on_event(f"[{label}] recording to {record_to}")
             on_event(f"[{label}] first plan; mission clock running at {rate:.0f}x")
             start = time.monotonic()
             pending_kills = list(kills)
