@@ -93,9 +93,9 @@ def synthetic_mission(geom: SceneGeometry, *, rover: str = "r1", n_visits: int =
     Per visit: driving states along the leg, an arrival state, ``images_per_visit`` image
     reports (a patch is rejected with ``reject_prob``), a coverage report; every
     ``replan_every`` visits a new plan version (an Event of kind replan with a latency).
-    A mission clock message comes before every message that moves time on. With ``faults``: a third of the way in, the
-    scheduler's liveliness drops and comes back (a kill and its recovery); half way, a
-    flood of five "rover late" faults at one instant.
+    A mission clock message comes before every message that moves time on. With ``faults``:
+    a third of the way in, the scheduler's liveliness drops and comes back (a kill and its
+    recovery); half way, a flood of five "rover late" faults at one instant.
     """
     from datetime import timedelta
 

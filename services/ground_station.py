@@ -2,8 +2,8 @@
 
 For each rover it subscribes to ``plan``, ``coverage``, ``state``, ``image`` and ``event`` (and
 the shared ``skylight/clock``, and the scheduler's liveliness token, so a killed scheduler
-shows when it dies rather than when it recovers), validates every payload with ``schemas.messages.decode`` and
-hands the messages, in arrival order and from one thread, to a
+shows when it dies rather than when it recovers), validates every payload with
+``schemas.messages.decode`` and hands the messages, in arrival order and from one thread, to a
 :class:`ground.scene.MissionLogger`. A late joiner first asks each rover's
 ``skylight/<rover>/plan/latest`` queryable for the plan in force.
 
