@@ -26,7 +26,7 @@ Layout (``<r>`` is a rover id)::
     metrics/distance_m/<r>        distance driven (m)
     metrics/images/<r>/accepted, metrics/images/<r>/rejected                     (counts)
     metrics/replan_latency_s/<r>  (s)
-    tracks/<r>/mode, link, scheduler, fault/<kind>   states on the timeline
+    tracks/<r>/mode, link, scheduler, faults      states on the timeline
     alerts/<r>                    faults and rejected messages, grouped and counted
     events/<r>                    text log
 

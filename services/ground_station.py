@@ -446,7 +446,7 @@ class RecorderProcess:
         self.proc: Any = None
 
     def start(self, session: Any, timeout_s: float = 60.0) -> None:
-        """Start the child and wait until it subscribes to the rover's image key."""
+        """Start the child and wait until it subscribes to the rover's keys."""
         self.launch()
         self.wait_subscribed(session, timeout_s)
 
@@ -465,8 +465,12 @@ class RecorderProcess:
         self.proc = subprocess.Popen(self.argv, stdout=out, stderr=subprocess.STDOUT, env=env)
 
     def wait_subscribed(self, session: Any, timeout_s: float = 60.0) -> None:
-        """Wait until the launched child subscribes to the rover's image key."""
-        probe = session.declare_publisher(self.keys.image)
+        """Wait until the launched child subscribes to the rover's keys.
+
+        The probe is the ``event`` key, which only ground stations subscribe to: the
+        scheduler's own subscriptions (state, image) would match at once.
+        """
+        probe = session.declare_publisher(self.keys.event)
         try:
             deadline = time.monotonic() + timeout_s
             while not _matching(probe):

@@ -184,3 +184,27 @@ def test_reference_mission_recording_is_small_and_complete(tmp_path, monkeypatch
     end_s = result.mission_length_s
     assert max(r.times[MISSION_TIMELINE].total_seconds() for r in rows
                if MISSION_TIMELINE in r.times) <= end_s + 1e-6
+    # the recorder was listening before the clock ran: the rover's track starts at the start
+    first = min(r.times[MISSION_TIMELINE].total_seconds() for r in ents[paths.position("r1")])
+    assert first <= end_s / 50
+
+
+@pytest.mark.slow
+def test_mission_rerun_records_from_the_start(tmp_path):
+    """`skylight mission --rerun` (tiny, standard faults): the recorder, launched beside the
+    scheduler, is listening before the clock runs, so the track starts at mission time ~0 and
+    the scheduler's kill is on its track (~25 s)."""
+    import services.mission as mission
+
+    repo = Path(__file__).resolve().parents[1]
+    rrd = tmp_path / "mission.rrd"
+    result = mission.main(mission.MissionSettings(
+        scenario=repo / "scenarios" / "tiny.toml",
+        faults=repo / "scenarios" / "faults" / "standard.toml", target_wall_s=6,
+        solver_time_limit_s=2.0, report_dir=tmp_path / "report", rerun=str(rrd)))
+    assert result.run.finished
+    ents = by_entity(read_rows(rrd))
+    first = min(r.times[MISSION_TIMELINE].total_seconds() for r in ents[paths.position("r1")])
+    assert first <= result.mission_length_s / 50
+    states = [r.components.get("StateChange:state") for r in ents[paths.track("r1", "scheduler")]]
+    assert ["lost"] in states or "lost" in states
