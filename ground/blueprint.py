@@ -65,8 +65,13 @@ def _plot(name: str, origin: str, geom: SceneGeometry | None, *,
 
 
 def default_blueprint(geom: SceneGeometry | None = None, *, rovers: Sequence[str] = ("r1",),
-                      kind: Literal["mission", "plan"] = "mission") -> rrb.Blueprint:
-    """The layout above; ``geom`` frames the 3-D view and the map (auto-framed without)."""
+                      kind: Literal["mission", "plan"] = "mission",
+                      live: bool = False) -> rrb.Blueprint:
+    """The layout above; ``geom`` frames the 3-D view and the map (auto-framed without).
+
+    ``live`` (a viewer watching a mission as it flies) follows the latest data instead of
+    opening paused at the start.
+    """
     eye = eye_controls(geom) if geom is not None else None
     coverage_3d = rrb.Spatial3DView(
         name="Coverage 3D", origin=paths.WORLD, eye_controls=eye,
@@ -105,6 +110,6 @@ def default_blueprint(geom: SceneGeometry | None = None, *, rovers: Sequence[str
     return rrb.Blueprint(
         rrb.Horizontal(pit, numbers, column_shares=[3, 2]),
         rrb.TimePanel(state="expanded", timeline=MISSION_TIMELINE, playback_speed=speed,
-                      play_state="paused"),
+                      play_state="following" if live else "paused"),
         rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
         collapse_panels=False)

@@ -256,7 +256,8 @@ def main(settings: GroundSettings, *, on_event: EventCallback | None = None,
 
         raise UserError(f"--faults {settings.faults}: {exc}") from None
     sink = open_sink(settings.target, grpc_port=settings.grpc_port, web_port=settings.web_port,
-                     blueprint=default_blueprint(geom, rovers=settings.rovers))
+                     blueprint=default_blueprint(geom, rovers=settings.rovers,
+                                                 live=not str(settings.target).endswith(".rrd")))
     log_fh = None
     try:
         logger = MissionLogger(sink, geom, faults=faults)
