@@ -29,11 +29,10 @@ from ground.alerts import AlertBoard
 from ground.geometry import FaultWindow, SceneGeometry
 from ground.scene import (
     ACCEPTED_COLOR,
-    COVERAGE_COLORS,
     MAP_SCALE,
+    RAY_COLOR,
     REJECTED_COLOR,
     ROUTE_COLOR,
-    SINGLE_VIEW,
     TRAIL_COLOR,
     camera_axes,
     coverage_states,
@@ -330,8 +329,7 @@ class MissionLogger:
                                  frustum_m=frustum_m(g))
             self.sink.log_lines(paths.rays(rover),
                                 [np.array([eye, g.patch_centre_m[k]]) for k in good],
-                                colors=COVERAGE_COLORS[SINGLE_VIEW],
-                                radii_m=line_radius_m(g) / 3)
+                                colors=RAY_COLOR, radii_m=line_radius_m(g) / 3)
             # every image taken, as a short arrow along its view: rejected ones in red
             track.images_taken.append((eye, axes[:, 2] * frustum_m(g), bool(good)))
             eyes = np.array([e for e, _, _ in track.images_taken])

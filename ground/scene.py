@@ -50,6 +50,8 @@ REJECTED_COLOR = np.array([235, 50, 50], dtype=np.uint8)
 RIM_COLOR = np.array([200, 190, 170], dtype=np.uint8)
 TRAVERSE_COLOR = np.array([70, 70, 90], dtype=np.uint8)
 PIT_COLOR = np.array([150, 140, 130], dtype=np.uint8)
+#: Rays from a camera to its patches: a colour of their own, never a coverage state's.
+RAY_COLOR = np.array([170, 235, 255], dtype=np.uint8)
 
 #: How far beyond the rim the terrain is drawn, as a multiple of the rim radius.
 TERRAIN_RADIUS_FACTOR = 1.6
@@ -429,7 +431,7 @@ def log_wire_plan(sink: TelemetrySink, geom: SceneGeometry, plan: Plan, *, rover
                             frustum_m=frustum_m(geom))
             served = [k for k in img.patches if 0 <= k < geom.n_patches]
             sink.log_lines(rays, [np.array([eye, geom.patch_centre_m[k]]) for k in served],
-                           colors=COVERAGE_COLORS[SINGLE_VIEW], radii_m=line_radius_m(geom) / 3)
+                           colors=RAY_COLOR, radii_m=line_radius_m(geom) / 3)
         if coverage_after_visit is not None and i < len(coverage_after_visit):
             state, value = coverage_after_visit[i]
             set_mission_time(sink, geom, v.depart_s)
