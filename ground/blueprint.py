@@ -31,7 +31,7 @@ def eye_controls(geom: SceneGeometry) -> rrb.EyeControls3D:
     (cx, cy), half = geom.rim_box_m()
     depth = geom.depth_m
     # seen from the south, the pit's north-south extent is foreshortened but still needs room
-    d = 1.1 * float(half.max()) + 0.6 * float(half[1]) + 0.5 * depth
+    d = 1.1 * float(half.max()) + 0.3 * float(half[1]) + 0.5 * depth
     return rrb.EyeControls3D(position=(cx, cy - d, 1.1 * d), look_target=(cx, cy, -0.4 * depth),
                              eye_up=(0.0, 0.0, 1.0))
 

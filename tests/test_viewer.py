@@ -26,6 +26,9 @@ from ground.synthetic import cylinder_geometry, synthetic_mission
 
 OUT = Path(__file__).resolve().parents[1] / "out" / "viewer"
 
+#: Views of the default blueprint that open behind another tab.
+BEHIND_TABS = {"Lighting 3D", "Wall by lighting, per division", "Events"}
+
 pytestmark = pytest.mark.skipif(viewer_unavailable() is not None,
                                 reason=str(viewer_unavailable()))
 
@@ -83,9 +86,12 @@ def _render(rrd: Path, out_dir: Path, last_s: float, *, everything: bool) -> dic
         opened = viewer.client.get_state()
         views = viewer.views()
         out: dict = {"opened": opened, "views": views}
-        first = [v.name for v in views if v.view_class == "3D" or v.name.startswith("Wall")]
+        # views behind another tab are not painted (asking for them leaves an error toast
+        # on the next screenshots): the default blueprint's second tabs are left out
+        shown = [v.name for v in views if v.name not in BEHIND_TABS]
+        first = [n for n in shown if n == "Coverage 3D" or n.startswith("Wall")]
         for tag, t, which in (("start", 0.0, first),
-                              ("end", last_s, None if everything else first)):
+                              ("end", last_s, shown if everything else first)):
             viewer.set_time_s("mission_time", t)
             out[tag] = {s.view: _read(s.path) for s in viewer.shoot(out_dir, tag, views=which)}
         out["reports"] = [(v.name, r.summary) for v in viewer.views() for r in v.reports]
@@ -108,7 +114,7 @@ def _synthetic_rrd(path: Path) -> tuple[Path, float]:
 def quick(tmp_path_factory):
     """The fast case: a synthetic mission, its 3-D and wall views at start and end."""
     rrd, last = _synthetic_rrd(tmp_path_factory.mktemp("viewer") / "mission.rrd")
-    return _render(rrd, OUT / "synthetic", last, everything=False)
+    return {**_render(rrd, OUT / "synthetic", last, everything=False), "synthetic": True}
 
 
 @pytest.fixture(scope="module")
@@ -168,16 +174,27 @@ def test_the_pit_fills_the_3d_panel(render):
 
 
 def test_coverage_colours_absent_at_start_present_at_end(render):
-    """Grey patches at the start; green (stereo) and amber (single view) ones at the end."""
+    """Grey patches at the start; green (stereo) and amber (single view) ones at the end.
+
+    A real rover takes its first image at mission time 0, so there "absent" means far fewer
+    coloured patches at the start than at the end; the synthetic mission starts all grey.
+    """
     start3d, end3d = render["start"]["Coverage 3D"], render["end"]["Coverage 3D"]
-    assert _greenish(start3d) < 0.002 and _amber(start3d) < 0.002
-    assert _greenish(end3d) > 0.005 and _greenish(end3d) + _amber(end3d) > 0.03
+    coloured_start = _greenish(start3d) + _amber(start3d)
+    coloured_end = _greenish(end3d) + _amber(end3d)
+    assert _greenish(end3d) > 0.005 and coloured_end > 0.03
     wall = next(k for k in render["end"] if k.startswith("Wall by coverage"))
     start_wall, end_wall = render["start"][wall], render["end"][wall]
     for colour in COVERAGE_COLORS[1:]:
-        assert _near(start_wall, colour, 12) < 0.001
         assert _near(end_wall, colour, 12) > 0.01
-    assert _near(start_wall, COVERAGE_COLORS[0], 12) > 0.3
+    if render.get("synthetic"):
+        assert coloured_start < 0.002
+        for colour in COVERAGE_COLORS[1:]:
+            assert _near(start_wall, colour, 12) < 0.001
+        assert _near(start_wall, COVERAGE_COLORS[0], 12) > 0.3
+    else:
+        assert coloured_start < 0.5 * coloured_end
+        assert _near(start_wall, COVERAGE_COLORS[0], 12) > _near(end_wall, COVERAGE_COLORS[0], 12)
 
 
 @pytest.mark.parametrize("view, colour", [
