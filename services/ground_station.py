@@ -1,8 +1,9 @@
 """The ground station: watches one or more rovers over Zenoh and feeds a telemetry sink.
 
 For each rover it subscribes to ``plan``, ``coverage``, ``state``, ``image`` and ``event`` (and
-the shared ``skylight/clock``), validates every payload with ``schemas.messages.decode`` and
-hands the messages, in arrival order and from one thread, to a
+the shared ``skylight/clock``, and the scheduler's liveliness token, so a killed scheduler
+shows when it dies rather than when it recovers), validates every payload with
+``schemas.messages.decode`` and hands the messages, in arrival order and from one thread, to a
 :class:`ground.scene.MissionLogger`. A late joiner first asks each rover's
 ``skylight/<rover>/plan/latest`` queryable for the plan in force.
 
@@ -29,6 +30,9 @@ from services.signals import child_env, install_stop_handlers
 
 #: Message kinds the ground station subscribes to, per rover.
 WATCHED = ("plan", "coverage", "state", "image", "event")
+
+#: The kind under which the scheduler's liveliness changes reach the logger.
+LIVELINESS = "liveliness"
 
 EventCallback = Callable[[str], None]
 
@@ -57,6 +61,8 @@ class GroundSettings:
         Stop after this many wall seconds (None: until SIGINT/SIGTERM).
     grpc_port, web_port : int or None
         Ports of the gRPC server and the web viewer with target ``serve`` (Rerun defaults).
+    faults : Path or None
+        The mission's fault script: its windows are drawn as timeline tracks.
     """
 
     scenario: Path
@@ -69,6 +75,7 @@ class GroundSettings:
     duration_s: float | None = None
     grpc_port: int | None = None
     web_port: int | None = None
+    faults: Path | None = None
 
     def __post_init__(self) -> None:
         if not self.rovers:
@@ -118,9 +125,22 @@ class GroundStation:
             for kind in WATCHED:
                 self._subs.append(session.declare_subscriber(getattr(keys, kind),
                                                              self._enqueue(rover, kind)))
+            self._subs.append(session.liveliness().declare_subscriber(
+                keys.liveliness, self._on_liveliness(rover), history=True))
         # the clock is shared; give it to the first rover's stream (it only moves time)
         self._subs.append(session.declare_subscriber(RoverKeys(self.rovers[0]).clock,
                                                      self._enqueue(self.rovers[0], "clock")))
+
+    def _on_liveliness(self, rover: str) -> Callable[[Any], None]:
+        import zenoh
+
+        def on_sample(sample: Any) -> None:
+            alive = sample.kind == zenoh.SampleKind.PUT
+            try:
+                self._queue.put_nowait((rover, LIVELINESS, b"1" if alive else b"0"))
+            except queue.Full:
+                self.dropped += 1
+        return on_sample
 
     def _enqueue(self, rover: str, kind: str) -> Callable[[Any], None]:
         def on_sample(sample: Any) -> None:
@@ -143,6 +163,13 @@ class GroundStation:
 
     def _process(self, rover: str, kind: str, payload: bytes) -> None:
         from schemas.messages import MessageError, decode
+
+        if kind == LIVELINESS:  # no payload to validate, nothing to log for `report`
+            from ground.mission_logger import SchedulerLiveliness
+
+            self.handle(rover, kind, SchedulerLiveliness(alive=payload == b"1"))
+            self.handled += 1
+            return
 
         try:
             msg = decode(kind, payload)
@@ -211,18 +238,28 @@ def main(settings: GroundSettings, *, on_event: EventCallback | None = None,
     import zenoh
 
     from ground import paths
+    from ground.blueprint import default_blueprint
+    from ground.mission_logger import MissionLogger
     from ground.rerun_sink import open_sink
-    from ground.scene import MissionLogger, geometry_from_prepared
+    from services.plan_io import fault_windows, scene_geometry
     from services.prepare import prepare
 
     say = on_event or (lambda _msg: None)
     stop = stop or threading.Event()
     install_stop_handlers(stop)
-    geom = geometry_from_prepared(prepare(settings.scenario))
-    sink = open_sink(settings.target, grpc_port=settings.grpc_port, web_port=settings.web_port)
+    geom = scene_geometry(prepare(settings.scenario))
+    try:
+        faults = fault_windows(settings.faults, geom.mission_length_s)
+    except ValueError as exc:  # a bad script is the user's to fix, not a traceback
+        from services.errors import UserError
+
+        raise UserError(f"--faults {settings.faults}: {exc}") from None
+    sink = open_sink(settings.target, grpc_port=settings.grpc_port, web_port=settings.web_port,
+                     blueprint=default_blueprint(geom, rovers=settings.rovers,
+                                                 live=not str(settings.target).endswith(".rrd")))
     log_fh = None
     try:
-        logger = MissionLogger(sink, geom)
+        logger = MissionLogger(sink, geom, faults=faults)
         for rover in settings.rovers:
             logger.add_rover(rover)
 
@@ -379,13 +416,16 @@ class RecorderProcess:
         rec = RecorderProcess(scenario, "r1", "out/mission.rrd", endpoint)
         rec.start(session)      # returns once the recorder's subscriptions are visible
         ...                     # run the mission, drain
+
+    or ``rec.launch()`` first, other start-up work, then ``rec.wait_subscribed(session)``.
         rec.stop()              # SIGINT: the recorder drains its queue and finalises the .rrd
 
     Logging happens in the child, so the runner's clock loop never waits for Rerun.
     """
 
     def __init__(self, scenario: Path, rover: str, target: str | Path, endpoint: str, *,
-                 message_log: Path | None = None, log_path: Path | None = None) -> None:
+                 message_log: Path | None = None, log_path: Path | None = None,
+                 faults: Path | None = None) -> None:
         import sys
 
         self.argv = [sys.executable, "-m", "services.cli", "ground", str(scenario),
@@ -401,12 +441,21 @@ class RecorderProcess:
             self.argv += ["--connect-viewer", target]
         if message_log is not None:
             self.argv += ["--message-log", str(message_log)]
+        if faults is not None:
+            self.argv += ["--faults", str(faults)]
         self.keys = RoverKeys(rover)
         self.log_path = log_path
         self.proc: Any = None
 
     def start(self, session: Any, timeout_s: float = 60.0) -> None:
-        """Start the child and wait until it subscribes to the rover's image key."""
+        """Start the child and wait until it subscribes to the rover's keys."""
+        self.launch()
+        self.wait_subscribed(session, timeout_s)
+
+    def launch(self) -> None:
+        """Start the child without waiting (it takes seconds to import and load the scene);
+        call :meth:`wait_subscribed` before anything it must not miss. A plan published in
+        between reaches it all the same: it asks ``plan/latest`` once subscribed."""
         import os
         import subprocess
 
@@ -416,7 +465,14 @@ class RecorderProcess:
                                     else "")
         out = self.log_path.open("w") if self.log_path is not None else subprocess.DEVNULL
         self.proc = subprocess.Popen(self.argv, stdout=out, stderr=subprocess.STDOUT, env=env)
-        probe = session.declare_publisher(self.keys.image)
+
+    def wait_subscribed(self, session: Any, timeout_s: float = 60.0) -> None:
+        """Wait until the launched child subscribes to the rover's keys.
+
+        The probe is the ``event`` key, which only ground stations subscribe to: the
+        scheduler's own subscriptions (state, image) would match at once.
+        """
+        probe = session.declare_publisher(self.keys.event)
         try:
             deadline = time.monotonic() + timeout_s
             while not _matching(probe):

@@ -15,13 +15,14 @@ import zenoh
 from helpers import with_timed_variant
 
 from ground import paths
+from ground.mission_logger import MissionLogger
 from ground.readback import by_entity, read_rows
-from ground.scene import MissionLogger, geometry_from_prepared
 from ground.sink import MemorySink
 from ground.synthetic import cylinder_geometry, synthetic_mission
 from schemas.messages import Event, decode
 from services.bus import BusSettings, RoverKeys, free_tcp_endpoint, publish_json
 from services.ground_station import GroundStation, read_message_log, send_command
+from services.plan_io import scene_geometry
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = REPO / "scenarios" / "tiny.toml"
@@ -73,8 +74,9 @@ def test_station_logs_two_rovers_and_a_late_joiners_plan(router):
     """Plan from plan/latest first, then live messages of two rovers; bad payloads counted."""
     ep, rsession = router
     geom = cylinder_geometry(n_around=8, n_down=2, n_sites=5, n_divisions=4)
-    msgs = (synthetic_mission(geom, rover="r1", n_visits=6, reject_prob=0.6, seed=4)
-            + synthetic_mission(geom, rover="r2", n_visits=4, seed=5))
+    msgs = (synthetic_mission(geom, rover="r1", n_visits=6, reject_prob=0.6, faults=False,
+                              seed=4)
+            + synthetic_mission(geom, rover="r2", n_visits=4, faults=False, seed=5))
     current = msgs[0][2].model_copy(update={"version": 7, "seq": 10**6})
     queryable = rsession.declare_queryable(
         RoverKeys("r1").plan_latest, lambda q: q.reply(q.key_expr, current.model_dump_json()))
@@ -100,17 +102,39 @@ def test_station_logs_two_rovers_and_a_late_joiners_plan(router):
     assert plans_r1[0].plan_version == 7  # the late joiner's plan comes first
     assert len(plans_r1) == 1 + sum(1 for r, k, _ in msgs if r == "r1" and k == "plan")
     for rover in ("r1", "r2"):
-        accepted = sum(1 for r, k, m in msgs if r == rover and k == "image"
-                       and any(p.accepted for p in m.patches))
-        assert len(sink.of("camera", f"{paths.IMAGES}/{rover}")) == accepted
-        assert logger.images(rover)[0] == accepted
+        images = [m for r, k, m in msgs if r == rover and k == "image"]
+        accepted = sum(1 for m in images if any(p.accepted for p in m.patches))
+        assert len(sink.of("camera", paths.camera(rover))) == len(images)
+        assert logger.images(rover) == (accepted, len(images) - accepted)
+
+
+def test_station_sees_the_scheduler_die_when_it_dies(router):
+    """The scheduler's liveliness token going away reaches the logger as 'lost' at once."""
+    ep, rsession = router
+    geom = cylinder_geometry(n_around=8, n_down=2, n_sites=5, n_divisions=4)
+    sink = MemorySink()
+    logger = MissionLogger(sink, geom, log_scene=False)
+    token = rsession.liveliness().declare_token(RoverKeys("r1").liveliness)
+    with _client(ep) as session:
+        station = GroundStation(session, logger.handle, ["r1"])
+        stop = threading.Event()
+        worker = threading.Thread(target=station.run, args=(stop,), daemon=True)
+        worker.start()
+        track = paths.track("r1", "scheduler")
+        assert _wait(lambda: [r.data["state"] for r in sink.of("state", track)] == ["alive"])
+        token.undeclare()
+        assert _wait(lambda: [r.data["state"] for r in sink.of("state", track)]
+                     == ["alive", "lost"])
+        stop.set()
+        worker.join(5)
+        station.close()
 
 
 def test_ground_cli_records_and_stops_cleanly_on_sigint(router, tmp_path, tiny_prepared):
     """`skylight ground --save` as a user runs it: records, writes the message log, exits 0."""
     ep, rsession = router
-    geom = geometry_from_prepared(tiny_prepared)
-    msgs = synthetic_mission(geom, n_visits=5, seed=6)
+    geom = scene_geometry(tiny_prepared)
+    msgs = synthetic_mission(geom, n_visits=5, faults=False, seed=6)
     rrd, log = tmp_path / "live.rrd", tmp_path / "messages.jsonl"
     env = {**os.environ, "RERUN": "on"}
     proc = subprocess.Popen(
@@ -132,9 +156,9 @@ def test_ground_cli_records_and_stops_cleanly_on_sigint(router, tmp_path, tiny_p
         if proc.poll() is None:
             proc.kill()
     ents = by_entity(read_rows(rrd))
-    accepted = sum(1 for _, k, m in msgs if k == "image" and any(p.accepted for p in m.patches))
-    frusta = [e for e in ents if e.startswith(f"{paths.IMAGES}/r1/") and e != paths.rays("r1")]
-    assert len(frusta) == accepted > 0
+    images = sum(1 for _, k, _ in msgs if k == "image")
+    poses = [r for r in ents[paths.camera("r1")] if "Transform3D:translation" in r.components]
+    assert len(poses) == images > 0
     # order is kept per key (zenoh orders one publisher's samples), not across keys
     logged = list(read_message_log(log))
     for kind in {k for _, k, _ in msgs}:
@@ -203,8 +227,8 @@ def test_recorder_process_starts_subscribed_and_finalises_the_rrd(router, tmp_pa
     from services.ground_station import RecorderProcess
 
     ep, rsession = router
-    geom = geometry_from_prepared(tiny_prepared)
-    msgs = synthetic_mission(geom, n_visits=3, reject_prob=0.0, seed=9)
+    geom = scene_geometry(tiny_prepared)
+    msgs = synthetic_mission(geom, n_visits=3, reject_prob=0.0, faults=False, seed=9)
     rrd = tmp_path / "m.rrd"
     rec = RecorderProcess(TINY, "r1", rrd, ep, message_log=tmp_path / "m.jsonl")
     rec.start(rsession, timeout_s=60)
@@ -213,4 +237,17 @@ def test_recorder_process_starts_subscribed_and_finalises_the_rrd(router, tmp_pa
     assert rec.stop() == 0
     images = sum(1 for _, k, _ in msgs if k == "image")
     ents = by_entity(read_rows(rrd))
-    assert len([e for e in ents if e.startswith(f"{paths.IMAGES}/r1/0")]) == images
+    poses = [r for r in ents[paths.camera("r1")] if "Transform3D:translation" in r.components]
+    assert len(poses) == images
+
+
+def test_ground_cli_refuses_a_bad_fault_script(tmp_path, capsys):
+    """A fault script that does not parse is a one-line error naming it, exit code 2."""
+    from services.cli import main
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[[fault]]\nkind = 'nonsense'\n")
+    code = main(["ground", str(TINY), "--save", str(tmp_path / "x.rrd"), "--faults", str(bad),
+                 "--duration", "0.1"])
+    err = capsys.readouterr().err
+    assert code == 2 and "bad.toml" in err and "Traceback" not in err
