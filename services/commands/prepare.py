@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+
 from services.commands import inputs
 
 if TYPE_CHECKING:  # the pipeline loads only when the command runs (fast CLI start-up)
