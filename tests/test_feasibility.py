@@ -13,6 +13,9 @@ from hypothesis import strategies as st
 from planner.feasibility import (
     TOLERANCE,
     check_plan,
+    departure_bound_s,
+    departure_bounds_s,
+    departure_rule_binds,
     division_of,
     insertions,
     is_feasible,
@@ -39,15 +42,23 @@ def line():
                            (1, 1, 10.0, views), (1, 0, 10.0, views)], n_patches=1)
 
 
-def test_schedule_earliest_start_time_line(line):
+@pytest.mark.parametrize("per_division_m", [float("inf"), 1000.0])
+def test_schedule_earliest_start_time_line(line, per_division_m):
     """Arrivals follow travel, starts wait for windows, departs add service, and a leg into
-    the next division waits at its origin for that division to begin."""
+    the next division waits at its origin for that division to begin where each division's
+    distance is capped (and leaves right after imaging where it is not)."""
+    line = dataclasses.replace(line, max_distance_per_division_m=per_division_m)
     plan = schedule(line, [0, 1, 2])
     assert plan is not None
     got = [(v.node, v.arrive_s, v.start_s, v.depart_s) for v in plan.visits]
     # 0->site1: 10 m; 1: 10+10 -> 20 m at 1 m/s; the 20 m leg to node 2 is charged to
-    # division 1, so it leaves site 2 at 100 s (not at 50 s) and arrives at 120 s
-    assert got == [(0, 10.0, 10.0, 20.0), (1, 40.0, 40.0, 100.0), (2, 120.0, 120.0, 130.0)]
+    # division 1, so under a per-division cap it leaves site 2 at 100 s (not at 50 s) and
+    # arrives at 120 s; without one it leaves at 50 s and waits for the window at site 1
+    if np.isfinite(per_division_m):
+        assert got == [(0, 10.0, 10.0, 20.0), (1, 40.0, 40.0, 100.0),
+                       (2, 120.0, 120.0, 130.0)]
+    else:
+        assert got == [(0, 10.0, 10.0, 20.0), (1, 40.0, 40.0, 50.0), (2, 70.0, 100.0, 110.0)]
     assert check_plan(line, plan) == []
     assert route_distance_m(line, [0, 1, 2]) == pytest.approx(50.0)
 
@@ -92,7 +103,10 @@ def test_schedule_state_start_and_visited(line):
                          views_ratings_deg=np.zeros((0, 2), dtype=np.int32))
     assert schedule(line, [1], state) is None
     assert schedule(line, [0], state) is not None  # 50 + 20 = 70 <= close 90
-    plan = schedule(line, [3], state)  # 30 m into division 1: leaves at 100 s, not at 50 s
+    plan = schedule(line, [3], state)  # 30 m into division 1, no per-division cap: at 50 s
+    assert plan.visits[0].arrive_s == pytest.approx(80.0)
+    capped = dataclasses.replace(line, max_distance_per_division_m=1000.0)
+    plan = schedule(capped, [3], state)  # under a per-division cap: leaves at 100 s
     assert plan.visits[0].arrive_s == pytest.approx(130.0)
     late = MissionState(t_s=85.0, site=2, views_ratings_deg=np.zeros((0, 2), dtype=np.int32))
     assert schedule(line, [0], late) is None
@@ -232,8 +246,13 @@ def test_bad_state_is_a_clear_error(line):
                                              MissionState(site=7))[0]
 
 
+#: per-division caps of the property tests: none (the departure rule does not bind) or finite
+PER_DIVISION_CAPS = {"no_per_division_cap": (float("inf"),),
+                     "per_division_cap": (30.0, 90.0, 1000.0)}
+
+
 @st.composite
-def _route_case(draw):
+def _route_case(draw, per_division_caps):
     """A random instance (caps, an end site or not), a state (possibly past the caps) and a
     random route of its candidates, with no state excluded."""
     inst = random_instance(draw(st.integers(0, 10_000)), n_sites=draw(st.integers(1, 6)),
@@ -241,8 +260,8 @@ def _route_case(draw):
                            n_patches=draw(st.integers(1, 6)),
                            max_total_distance_m=draw(st.sampled_from([float("inf"), 60.0,
                                                                       200.0])),
-                           max_distance_per_division_m=draw(st.sampled_from([float("inf"),
-                                                                             30.0, 90.0])))
+                           max_distance_per_division_m=draw(st.sampled_from(
+                               per_division_caps)))
     if draw(st.booleans()):
         end_by = draw(st.floats(0.0, inst.division_length_s * inst.n_divisions * 1.2))
         inst = dataclasses.replace(inst, end_site=draw(st.integers(0, inst.n_sites - 1)),
@@ -266,13 +285,14 @@ def _route_case(draw):
     return inst, state, res, route
 
 
-@settings(max_examples=300, deadline=None)
-@given(case=_route_case())
-def test_fast_timeline_agrees_with_schedule(case):
+@pytest.mark.parametrize("caps", PER_DIVISION_CAPS)
+@settings(max_examples=200, deadline=None)
+@given(data=st.data())
+def test_fast_timeline_agrees_with_schedule(caps, data):
     """The fast time line of routing is feasible exactly when ``schedule`` is, with the same
     starts, distance and end, on random routes, instances and states (caps exceeded
-    included)."""
-    inst, state, res, route = case
+    included), with and without a per-division cap (the departure rule binding or not)."""
+    inst, state, res, route = data.draw(_route_case(PER_DIVISION_CAPS[caps]))
     tl = timeline(res, route)
     nodes = [int(res.cand[j]) for j in route]
     plan = schedule(inst, nodes, state)
@@ -283,12 +303,14 @@ def test_fast_timeline_agrees_with_schedule(case):
         assert tl.total_m == pytest.approx(route_distance_m(inst, nodes, state))
 
 
-@settings(max_examples=200, deadline=None)
-@given(case=_route_case(), pick=st.integers(0, 10_000))
-def test_insertion_test_agrees_with_schedule(case, pick):
+@pytest.mark.parametrize("caps", PER_DIVISION_CAPS)
+@settings(max_examples=150, deadline=None)
+@given(data=st.data(), pick=st.integers(0, 10_000))
+def test_insertion_test_agrees_with_schedule(caps, data, pick):
     """An insertion the vectorised test accepts is feasible by ``schedule``; one it refuses is
-    infeasible (without an end site, where the test is exact for every rule)."""
-    inst, state, res, route = case
+    infeasible (without an end site, where the test is exact for every rule), with and
+    without a per-division cap."""
+    inst, state, res, route = data.draw(_route_case(PER_DIVISION_CAPS[caps]))
     tl = timeline(res, route)
     if not tl.feasible or res.m == 0:
         return
@@ -307,13 +329,30 @@ def test_insertion_test_agrees_with_schedule(case, pick):
 
 
 def test_departure_rule_is_enforced_by_the_checker(line):
-    """A leg charged to the next division that leaves before it begins is a violation that
-    names the division; waiting at the origin instead is valid."""
+    """Under a per-division cap, a leg charged to the next division that leaves before it
+    begins is a violation that names the division; waiting at the origin instead is valid."""
+    line = dataclasses.replace(line, max_distance_per_division_m=1000.0)
     early = Plan(visits=(Visit(1, 30.0, 30.0, 40.0), Visit(2, 60.0, 100.0, 110.0)))
     problems = check_plan(line, early)
     assert any("before division 1" in p and "begins at 100" in p for p in problems), problems
     assert check_plan(line, schedule(line, [1, 2])) == []
     assert schedule(line, [1, 2]).visits[0].depart_s == pytest.approx(100.0)
+
+
+def test_departure_rule_binds_only_under_a_per_division_cap(line):
+    """Without a per-division cap (no division's driving to protect) a leg may leave before
+    the division it is charged to: the early plan is valid and nothing waits; the bound is
+    the division's start exactly when the cap is finite and there are several divisions."""
+    early = Plan(visits=(Visit(1, 30.0, 30.0, 40.0), Visit(2, 60.0, 100.0, 110.0)))
+    assert check_plan(line, early) == []
+    assert schedule(line, [1, 2]).visits[0].depart_s == pytest.approx(40.0)
+    capped = dataclasses.replace(line, max_distance_per_division_m=1000.0)
+    one = random_instance(0, n_divisions=1, max_distance_per_division_m=50.0)
+    assert [departure_bound_s(i, 1) for i in (line, capped)] == [-np.inf, 100.0]
+    assert not departure_rule_binds(line) and departure_rule_binds(capped)
+    assert not departure_rule_binds(one)
+    np.testing.assert_array_equal(departure_bounds_s(capped, np.array([0, 1])), [0.0, 100.0])
+    np.testing.assert_array_equal(departure_bounds_s(line, np.array([0, 1])), [-np.inf] * 2)
 
 
 def test_over_cap_states_are_budgets_of_zero():

@@ -21,6 +21,9 @@ from planner.feasibility.rules import (
     TOLERANCE,
     Start,
     budget_m,
+    departure_bound_s,
+    departure_bounds_s,
+    departure_rule_binds,
     departure_s,
     division_of,
     division_start_s,
@@ -29,6 +32,7 @@ from planner.feasibility.rules import (
 )
 
 __all__ = ["TOLERANCE", "Residual", "Start", "Tail", "Timeline", "budget_m", "check_plan",
+           "departure_bound_s", "departure_bounds_s", "departure_rule_binds",
            "departure_s", "division_of", "division_start_s", "insertions", "is_feasible",
            "residual_of", "route_distance_m", "schedule", "start_of", "timeline", "why_infeasible",
            "within"]

@@ -30,8 +30,10 @@ import numpy as np
 from planner.feasibility.rules import (
     TOLERANCE,
     Start,
+    departure_bound_s,
+    departure_bounds_s,
+    departure_rule_binds,
     departure_s,
-    division_start_s,
     return_leg,
     start_of,
     within,
@@ -55,7 +57,7 @@ class Residual:
     close_s: np.ndarray
     service_s: np.ndarray
     div: np.ndarray  # (m,) division
-    begin_s: np.ndarray  # (m,) start of each candidate's division (the departure rule)
+    begin_s: np.ndarray  # (m,) departure bound of each candidate (-inf: none; the rule)
     dist_m: np.ndarray  # (L+1, L+1), dummy end at L
     travel_s: np.ndarray  # (L+1, L+1)
     start_site: int
@@ -65,6 +67,7 @@ class Residual:
     total_left_m: float  # budget of the total cap (inf = none), never negative
     div_cap_m: np.ndarray  # (K,) budget per division (inf = none), never negative
     has_div_caps: bool
+    departures_bind: bool  # rules.departure_rule_binds: else every begin_s is -inf
     lists: dict = field(default_factory=dict)  # the arrays above as lists, for fast loops
 
     def __post_init__(self) -> None:
@@ -130,10 +133,11 @@ def residual_of(inst: Instance, state: MissionState | None) -> Residual:
                     open_s=inst.node_open_s[cand].astype(float),
                     close_s=inst.node_close_s[cand].astype(float),
                     service_s=inst.node_service_s[cand].astype(float), div=div,
-                    begin_s=div * inst.division_length_s, dist_m=dist, travel_s=travel,
+                    begin_s=departure_bounds_s(inst, div), dist_m=dist, travel_s=travel,
                     start_site=s0, t0_s=float(t0), end_site=end, end_by_s=float(end_by),
                     total_left_m=float(total_left), div_cap_m=div_cap,
-                    has_div_caps=bool(np.isfinite(div_cap).any()))
+                    has_div_caps=bool(np.isfinite(div_cap).any()),
+                    departures_bind=departure_rule_binds(inst))
 
 
 @dataclass
@@ -181,12 +185,17 @@ def timeline(res: Residual, route: list[int]) -> Timeline:
     total = 0.0
     tol = TOLERANCE
     caps = res.has_div_caps
+    waits = res.departures_bind
     for i, j in enumerate(route):
         ready[i] = t
         sj = site_l[j]
         d = dist[prev[i]][sj]
-        b = begin_l[j]  # the departure rule (rules.departure_s), inlined: this loop is hot
-        a = (b if d > tol and t < b else t) + travel[prev[i]][sj]
+        a = t
+        if waits:  # the departure rule (rules.departure_s), inlined: this loop is hot
+            b = begin_l[j]
+            if d > tol and t < b:
+                a = b
+        a += travel[prev[i]][sj]
         arrive[i] = a
         o = open_l[j]
         if a < o:
@@ -211,7 +220,8 @@ def timeline(res: Residual, route: list[int]) -> Timeline:
             feasible = False
     elif res.has_end:
         leave, a_end, end_div = return_leg(res.inst, t, d_end)
-        if d_end > TOLERANCE and leave < division_start_s(res.inst, end_div) - TOLERANCE:
+        if (waits and d_end > TOLERANCE
+                and leave < departure_bound_s(res.inst, end_div) - TOLERANCE):
             feasible = False
         next_div[r] = end_div
         per_div[end_div] = per_div.get(end_div, 0.0) + d_end
@@ -276,14 +286,14 @@ def fits(res: Residual, tl: Timeline, before: np.ndarray | None, after: np.ndarr
     sj = res.site[js][None, :]
     ready = at(tl.ready_s, before)[:, None]
     begin = res.begin_s[js][None, :]
-    if res.inst.n_divisions > 1:  # the departure rule can bind
+    if res.departures_bind:
         leave = np.where((dist[ps, sj] > TOLERANCE) & (ready < begin), begin, ready)
     else:
         leave = ready
     st = np.maximum(leave + travel[ps, sj], res.open_s[js][None, :])
     ok = st <= res.close_s[js][None, :] + TOLERANCE
     done = st + res.service_s[js][None, :]
-    if res.inst.n_divisions > 1:
+    if res.departures_bind:
         nb = at(tl.next_begin_s, after)[:, None]
         done = np.where((dist[sj, ns] > TOLERANCE) & (done < nb), nb, done)
     arrive_next = done + travel[sj, ns]
@@ -310,7 +320,7 @@ def insertions(res: Residual, tl: Timeline, js: np.ndarray) -> tuple[np.ndarray,
     sj = res.site[js][None, :]
     ready = tl.ready_s[:, None]
     t_in, t_out = travel[ps, sj], travel[sj, ns]
-    several = res.inst.n_divisions > 1  # else the departure rule cannot bind
+    several = res.departures_bind  # else no departure waits for its division
     needs_dist = several or math.isfinite(res.total_left_m) or res.has_div_caps
     if needs_dist:
         dist = res.dist_m
@@ -376,7 +386,7 @@ class Tail:
         site = int(instance.node_site[n])
         leg = float(instance.distance_m[self.site, site])
         d = int(instance.node_division[n])
-        leave = departure_s(self.ready_s, leg, division_start_s(instance, d))
+        leave = departure_s(self.ready_s, leg, departure_bound_s(instance, d))
         begin = max(leave + leg / instance.speed_m_per_s, float(instance.node_open_s[n]))
         if not begin <= instance.node_close_s[n] + TOLERANCE:
             return None

@@ -5,8 +5,9 @@ Rules (``notes/optwind.md``, ``planner/problem.py``, :mod:`planner.feasibility.r
 
 - The rover starts at ``state.site`` at ``state.t_s`` (default: ``start_site`` at 0).
 - For each visit, in order: the leg leaves when the previous visit's imaging ends (the first
-  leg: at the start time), or, if it drives and its node's division has not begun by then,
-  when that division begins (the departure rule: the rover waits at the origin);
+  leg: at the start time), or, if it drives, the instance caps each division's distance and
+  its node's division has not begun by then, when that division begins (the departure rule,
+  :func:`~planner.feasibility.rules.departure_bound_s`: the rover waits at the origin);
   ``arrive = leave + distance / speed``; ``start = max(arrive, node_open_s)``; the visit is
   feasible iff ``start <= node_close_s``; a visit's ``depart_s`` is when its next leg leaves
   (``start + node_service_s``, or later when that leg waits for its division).
@@ -34,9 +35,10 @@ import numpy as np
 
 from planner.feasibility.rules import (
     TOLERANCE,
+    departure_bound_s,
+    departure_bounds_s,
     departure_s,
     division_of,
-    division_start_s,
     return_leg,
     start_of,
     within,
@@ -53,7 +55,7 @@ class _Lists:
     dist: list
     site: list
     division: list
-    begin_s: list  # start of each node's division
+    begin_s: list  # departure bound of each node's division (rules.departure_bound_s)
     open_s: list
     close_s: list
     service_s: list
@@ -67,8 +69,7 @@ def _lists(instance: Instance) -> _Lists:
     if cached is None:
         cached = _Lists(dist=instance.distance_m.tolist(), site=instance.node_site.tolist(),
                         division=instance.node_division.tolist(),
-                        begin_s=[division_start_s(instance, int(k))
-                                 for k in instance.node_division.tolist()],
+                        begin_s=departure_bounds_s(instance, instance.node_division).tolist(),
                         open_s=instance.node_open_s.tolist(),
                         close_s=instance.node_close_s.tolist(),
                         service_s=instance.node_service_s.tolist())
@@ -159,7 +160,7 @@ def _schedule(instance: Instance, nodes: Sequence[int],
     if instance.end_site >= 0:
         leg = lists.dist[at][instance.end_site]
         leave, arrive, d = return_leg(instance, t, leg)
-        if leg > tol and leave < division_start_s(instance, d) - tol:
+        if leg > tol and leave < departure_bound_s(instance, d) - tol:
             return None, "the return leg is longer than a division: no departure fits it"
         if visits and leave > t:
             visits[-1] = Visit(visits[-1].node, visits[-1].arrive_s, visits[-1].start_s, leave)
@@ -185,7 +186,9 @@ def check_plan(instance: Instance, plan: Plan, state: MissionState | None = None
     Recomputes everything from the plan's recorded times, independently of :func:`schedule`:
     a visit may start later than the earliest possible (waiting is allowed) but never earlier
     than travel allows, the rover never leaves before imaging ends, and a leg that drives
-    leaves no earlier than the division it is charged to begins. A leg leaves at the previous
+    leaves no earlier than its departure bound
+    (:func:`~planner.feasibility.rules.departure_bound_s`: where the instance caps each
+    division's distance, the start of the division it is charged to). A leg leaves at the previous
     visit's ``depart_s``; the first leg at ``arrive_s`` minus its travel time (a plan does not
     record when the rover leaves its start, so the latest departure its arrival allows).
 
@@ -229,7 +232,7 @@ def check_plan(instance: Instance, plan: Plan, state: MissionState | None = None
             problems.append(f"{tag}: arrives at {v.arrive_s:.6f} s but travel of {leg:.3f} m from "
                             f"{where} takes until {earliest:.6f} s")
         leaves = t if i else v.arrive_s - leg / speed
-        begins = division_start_s(instance, d)
+        begins = departure_bound_s(instance, d)
         if leg > tol and leaves < begins - tol:
             problems.append(f"{tag}: its {leg:.3f} m leg from {where} leaves at {leaves:.6f} s, "
                             f"before division {d} (to which it is charged) begins at "
@@ -259,7 +262,7 @@ def check_plan(instance: Instance, plan: Plan, state: MissionState | None = None
                             f"{arrive:.6f} s, after end_by_s {instance.end_by_s:.6f} s")
         if math.isfinite(leg):
             d = division_of(instance, arrive)
-            begins = division_start_s(instance, d)
+            begins = departure_bound_s(instance, d)
             if leg > tol and t < begins - tol:
                 problems.append(f"the {leg:.3f} m return leg from {where} leaves before "
                                 f"division {d} (in which it arrives, to which it is charged) "

@@ -5,12 +5,21 @@
 these functions, so the two engines cannot drift apart: one tolerance, one departure rule, one
 cap rule.
 
-- **Departure rule.** A leg that drives (longer than :data:`TOLERANCE`) leaves no earlier than
-  the start of the division it is charged to (:func:`division_start_s`): the rover waits at
-  the origin, not at the destination, so the leg is driven inside its division and a
-  division's driving as timed is what is charged to it (on Mars it also keeps the rover from
-  driving through the night before a dawn window). A zero-length leg (staying at a site into
-  the next division) drives nothing and waits for nothing.
+- **Departure rule.** Where the instance caps each division's distance (a finite
+  ``max_distance_per_division_m``), a leg that drives (longer than :data:`TOLERANCE`) leaves
+  no earlier than the start of the division it is charged to: the rover waits at the origin,
+  not at the destination, so the leg is driven inside its division and a division's driving
+  as timed is what is charged to it (without the rule, legs charged to a division were driven
+  in the previous one and broke its cap as timed; on Mars it also keeps the rover from driving
+  through the night before a dawn window). A zero-length leg (staying at a site into the next
+  division) drives nothing and waits for nothing. Without a per-division cap no division has
+  a budget to keep, so the rule protects nothing and does not bind: waiting at the origin for
+  a division to begin would only make legs miss their windows (a repair from scratch of
+  ``random_instance(7, n_sites=30, n_divisions=12, n_patches=200)``, rover at 0.05 m/s, found
+  2 visits, value 91, with the rule binding and 9, value 187.5, without).
+  :func:`departure_bound_s` (and :func:`departure_bounds_s`, its array form) is the one place
+  that decides; every time line, the checker and every solver model take the bound from
+  there, and :func:`departure_rule_binds` is its shortcut for hot loops.
 - **Cap rule.** What a route may still drive in a scope (the whole mission, or one division)
   is :func:`budget_m`: the cap minus what the state already drove there, never below zero.
   A route is within a cap when what it drives in that scope is at most the budget plus
@@ -22,6 +31,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
+import numpy as np
 
 from planner.problem import Instance
 from planner.state import MissionState
@@ -53,10 +64,31 @@ def division_start_s(instance: Instance, division: int) -> float:
     return division * instance.division_length_s
 
 
-def departure_s(ready_s: float, leg_m: float, division_begin_s: float) -> float:
-    """When a leg leaves: at ``ready_s``, or at ``division_begin_s`` if it drives and that is
-    later (the departure rule of the module docstring)."""
-    return division_begin_s if leg_m > TOLERANCE and ready_s < division_begin_s else ready_s
+def departure_rule_binds(instance: Instance) -> bool:
+    """Whether the departure rule can delay any leg: a finite per-division cap and more than
+    one division (with one division every leg leaves after it began anyway)."""
+    return instance.n_divisions > 1 and math.isfinite(instance.max_distance_per_division_m)
+
+
+def departure_bound_s(instance: Instance, division: int) -> float:
+    """The earliest a driving leg charged to ``division`` may leave (s): the division's start
+    (:func:`division_start_s`) where the departure rule binds, else ``-inf`` (no bound)."""
+    return division_start_s(instance, division) if departure_rule_binds(instance) else -math.inf
+
+
+def departure_bounds_s(instance: Instance, divisions: np.ndarray) -> np.ndarray:
+    """:func:`departure_bound_s` of each of ``divisions`` (the same float products)."""
+    divisions = np.asarray(divisions, dtype=np.int64)
+    if departure_rule_binds(instance):
+        return divisions * instance.division_length_s
+    return np.full(divisions.shape, -math.inf)
+
+
+def departure_s(ready_s: float, leg_m: float, bound_s: float) -> float:
+    """When a leg leaves: at ``ready_s``, or at its departure bound ``bound_s``
+    (:func:`departure_bound_s`) if it drives and that is later (the departure rule of the
+    module docstring)."""
+    return bound_s if leg_m > TOLERANCE and ready_s < bound_s else ready_s
 
 
 def budget_m(cap_m: float, used_m: float) -> float:
@@ -109,18 +141,19 @@ def start_of(instance: Instance, state: MissionState | None = None) -> Start:
 def return_leg(instance: Instance, ready_s: float, leg_m: float) -> tuple[float, float, int]:
     """Departure, arrival (s) and charged division of the return leg to ``end_site``.
 
-    The return leg is charged to the division in which it arrives; by the departure rule it
-    leaves once that division has begun (leaving at ``ready_s`` when it stays inside one
-    division). A return leg longer than a division that must cross a boundary cannot satisfy
-    the rule: its departure then lies before the charged division's start, which
-    :func:`planner.feasibility.check_plan` reports and ``schedule`` refuses.
+    The return leg is charged to the division in which it arrives; by the departure rule
+    (where it binds) it leaves once that division has begun (leaving at ``ready_s`` when it
+    stays inside one division). A return leg longer than a division that must cross a
+    boundary cannot satisfy the rule: its departure then lies before the charged division's
+    :func:`departure_bound_s`, which :func:`planner.feasibility.check_plan` reports and
+    ``schedule`` refuses.
     """
     travel_s = leg_m / instance.speed_m_per_s
     leave = ready_s
     arrive = leave + travel_s
-    if math.isfinite(arrive):
+    if math.isfinite(arrive) and departure_rule_binds(instance):
         leave = departure_s(ready_s, leg_m,
-                            division_start_s(instance, division_of(instance, arrive)))
+                            departure_bound_s(instance, division_of(instance, arrive)))
         arrive = leave + travel_s
     charged = division_of(instance, arrive) if math.isfinite(arrive) else 0
     return leave, arrive, charged

@@ -12,9 +12,10 @@ Model (``notes/optwind.md``; eqs. 2-13 of the source):
 - Start times ``s_n`` in ticks within the window; an arc ``i -> j`` enforces
   ``s_j >= s_i + service_i + travel_ij`` (eq. 5); ``0 -> j`` enforces
   ``s_j >= t_start + travel``; ``i -> 0`` with an end site enforces the return by ``end_by_s``.
-- The departure rule (:mod:`planner.feasibility.rules`): an arc ``i -> j`` that drives also
-  enforces ``s_j >= begin(division of j) + travel_ij``; with an end site and several
-  divisions the return leg gets a division variable and a departure inside it.
+- The departure rule (:mod:`planner.feasibility.rules`, where it binds: a finite per-division
+  cap): an arc ``i -> j`` that drives also enforces ``s_j >= begin(division of j) +
+  travel_ij``. The return leg needs no such constraint: a per-division cap together with an
+  end site is refused (below), and without the cap the rule does not bind.
 - Distances: ``sum arc * d + already travelled <= max_total_distance_m`` (eq. 4) and, per
   division, the legs leading into its nodes (plus the state's distance in the current
   division) ``<= max_distance_per_division_m``; a scope already past its cap gets a right-hand
@@ -50,7 +51,7 @@ from typing import Any
 import numpy as np
 from ortools.sat.python import cp_model
 
-from planner.feasibility import TOLERANCE, schedule, start_of
+from planner.feasibility import TOLERANCE, departure_bounds_s, schedule, start_of
 from planner.plan import Plan
 from planner.problem import Instance
 from planner.scaling import UNBOUNDED_TICKS, scale_for
@@ -101,36 +102,6 @@ def _too_large(what: str, n: int, limit: int) -> ValueError:
                       f"use the 'routing' solver for instances of this size")
 
 
-def _return_leg_rule(md: cp_model.CpModel, instance: Instance, scale, s: list, serv: np.ndarray,
-                     back_m: np.ndarray, back_t: np.ndarray, end_by: int, ends: dict) -> None:
-    """The return leg lies inside one division (it leaves once the division in which it
-    arrives has begun): a division ``k`` and a departure, tied to whichever end arc is used.
-
-    This is stricter than ``schedule`` only in requiring the leg to be shorter than a division,
-    which ``schedule`` requires too when the leg crosses a boundary; any route it allows, the
-    earliest-start time line of ``schedule`` allows (it leaves no later and waits no longer).
-    """
-    k_n = instance.n_divisions
-    length = instance.division_length_s
-    lo_k = [int(scale.time_ticks(k * length, "up")) for k in range(k_n)]
-    hi_k = [int(scale.time_ticks((k + 1) * length, "down")) - 1 for k in range(k_n - 1)]
-    hi_k.append(end_by)
-    top = max(max(hi_k), max(lo_k), end_by, 0)
-    k_var = md.new_int_var(0, k_n - 1, "return_division")
-    lo_var = md.new_int_var(0, top, "return_division_begin")
-    hi_var = md.new_int_var(min(hi_k), top, "return_division_end")
-    leave = md.new_int_var(0, top, "return_leave")
-    md.add_element(k_var, lo_k, lo_var)
-    md.add_element(k_var, hi_k, hi_var)
-    md.add(leave >= lo_var)
-    for i, lit in ends.items():
-        if back_m[i] <= TOLERANCE:
-            continue  # a zero-length return drives nothing, so waits for nothing
-        md.add(leave >= s[i] + int(serv[i])).only_enforce_if(lit)
-        md.add(leave + int(back_t[i]) <= hi_var).only_enforce_if(lit)
-        md.add(leave + int(back_t[i]) <= end_by).only_enforce_if(lit)
-
-
 def build_model(instance: Instance, state: MissionState | None = None,
                 params: ExactParams | None = None) -> _Model:
     """The CP-SAT model of the module docstring (raises ``ValueError`` when too large)."""
@@ -160,9 +131,11 @@ def build_model(instance: Instance, state: MissionState | None = None,
     hi = np.r_[t0, close_t[nodes]]
     serv = np.r_[0, serv_t[nodes]]
     finite = np.isfinite(dist_m)
-    # the departure rule: a leg that drives leaves once its node's division has begun
+    # the departure rule: a leg that drives leaves no earlier than its node's departure bound
+    # (no bound, -inf, becomes 0: no start precedes it, so no arc gets the constraint)
     drives = finite & (dist_m > TOLERANCE)
-    begin_t = np.r_[0, tick(instance.node_division[nodes] * instance.division_length_s, "up")]
+    bound_s = np.maximum(departure_bounds_s(instance, instance.node_division[nodes]), 0.0)
+    begin_t = np.r_[0, tick(bound_s, "up")]
     leave_t = np.where(drives, np.maximum(lo[:, None] + serv[:, None], begin_t[None, :]),
                        lo[:, None] + serv[:, None])
     # arc i -> j (j >= 1) can exist only if j may start after i's earliest departure + travel
@@ -206,10 +179,6 @@ def build_model(instance: Instance, state: MissionState | None = None,
     if not end_ok[0]:
         md.add(empty == 0)  # the rover cannot even go straight back: it must not stay idle
     md.add_circuit(circuit)
-    if instance.end_site >= 0 and instance.n_divisions > 1:
-        ends = {i: lit for (i, j), lit in arcs.items() if j == 0}
-        ends[0] = empty
-        _return_leg_rule(md, instance, scale, s, serv, back_m, back_t, end_by, ends)
 
     def leg_d(i: int, j: int) -> int:
         return int(back_d[i]) if j == 0 and instance.end_site >= 0 else int(dist_t[i, j]) if j else 0

@@ -22,8 +22,8 @@ scenario, ``scenarios/lacus_mortis.toml``: 38.6 % model value with waiting free 
 60.8 % with waiting charged, measured with ``GreedySolver(GreedyParams(charge_waiting=...))``),
 which makes a poor baseline and flatters every other solver.
 ``GreedyParams(charge_waiting=False)`` is the literal "travel plus imaging" variant. Waiting
-includes the wait at the origin for the next leg's division to begin (the departure rule of
-:mod:`planner.feasibility.rules`).
+includes the wait at the origin for the next leg's division to begin where the departure rule
+of :mod:`planner.feasibility.rules` binds (instances with a per-division cap).
 
 The rule has no randomness: ``seed`` is accepted for the protocol and ignored.
 """
@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.feasibility import TOLERANCE, division_of, schedule, start_of
+from planner.feasibility import TOLERANCE, departure_bounds_s, division_of, schedule, start_of
 from planner.plan import Plan
 from planner.problem import Instance
 from planner.scoring import RouteScorer
@@ -68,11 +68,11 @@ def greedy_route(instance: Instance, state: MissionState | None = None,
     allowed[list(start.visited)] = False
     route: list[int] = []
     at, t_s, division = start.site, start.t_s, division_of(instance, start.t_s)
-    # the rules of planner.feasibility: budgets of the caps, departures at division starts
+    # the rules of planner.feasibility: budgets of the caps, departure bounds
     total_budget_m = start.total_budget_m(instance)
     div_budget_m = np.array([start.division_budget_m(instance, k)
                              for k in range(instance.n_divisions)])
-    node_begin_s = instance.node_division * instance.division_length_s
+    node_begin_s = departure_bounds_s(instance, instance.node_division)
     driven_m = 0.0
     driven_div_m = np.zeros(instance.n_divisions)
     while reporter is None or not reporter.out_of_time:

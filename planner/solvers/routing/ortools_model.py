@@ -3,9 +3,9 @@
 One vehicle from an extra start node (the rover's site at ``state.t_s``) to an end node (the
 depot for OPTW, a dummy with zero arcs for OPTWIND's open end). A time dimension carries the
 windows with service times in the transit matrix (waiting is slack); the departure rule of
-:mod:`planner.feasibility.rules` (a leg that drives leaves once its destination's division has
-begun) is one element constraint per node on its slack: ``start + service + slack >=
-begin(next)``. A distance dimension carries the total budget; one dimension per division with a
+:mod:`planner.feasibility.rules` (where each division's distance is capped, a leg that drives
+leaves once its destination's division has begun) is one element constraint per node on its
+slack: ``start + service + slack >= begin(next)``, left out where the rule does not bind. A distance dimension carries the total budget; one dimension per division with a
 finite cap charges the legs that lead into that division's nodes. Every node is optional
 through a disjunction whose penalty is its marginal value given the current route (a route
 node: the value lost without it; another node: the value it would add); the round is
@@ -141,9 +141,13 @@ def _departure_rule(routing, manager, time_dim, res: Residual, scale: TickScale,
     a division that has not begun by the time the node's imaging can end (ticks, rounded up).
 
     The slack of a node is its wait before its next leg leaves, so the left side is that leg's
-    departure; ``begin(next)`` is an element of the next node's division start, zero for a
-    zero-length leg (it drives nothing, so waits for nothing) and for the end node.
+    departure; ``begin(next)`` is an element of the next node's departure bound
+    (:func:`planner.feasibility.rules.departure_bound_s`), zero for a zero-length leg (it
+    drives nothing, so waits for nothing) and for the end node. Nothing is added where the
+    rule does not bind (no per-division cap): every bound is then ``-inf``.
     """
+    if not res.departures_bind:
+        return
     m = res.m
     solver = routing.solver()
     sites = np.concatenate([[res.start_site], res.site, [res.end_site]])
