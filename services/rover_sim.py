@@ -4,8 +4,9 @@ Two layers:
 
 - :class:`RoverSimulator`, the rover itself in mission time, no I/O: it drives the plan's legs
   at the instance's speed (seeded per-leg noise, and slower under a ``rover_slow`` fault),
-  waits for windows, images each node's images, sleeps through night divisions and stands
-  still while ``rover_stuck``. ``advance(t_s)`` runs it up to mission time ``t_s`` and returns
+  never leaving before the plan's departure (the previous visit's ``depart_s``; for a plan's
+  first visit, its ``arrive_s`` less the drive), waits for windows, images each node's
+  images, sleeps through night divisions and stands still while ``rover_stuck``. ``advance(t_s)`` runs it up to mission time ``t_s`` and returns
   the reports (:class:`Report`) it produced on the way.
 - :func:`main`, the service: follows the mission clock (``skylight/clock``), receives plans and
   acks over Zenoh, puts every report in the durable outbox (``services.rover_outbox``) and sends
@@ -255,7 +256,7 @@ class RoverSimulator:
     def _choose(self, horizon_s: float, out: list[Report]) -> None:
         """No leg or image in progress: pick the plan's next visit and start on it."""
         inst = self.inst
-        for v in self.plan:
+        for i, v in enumerate(self.plan):
             n = v.node
             if n in self.done_nodes or n in self.missed_nodes:
                 continue
@@ -265,6 +266,14 @@ class RoverSimulator:
                 self.missed_nodes.add(n)  # cannot make its window any more
                 continue
             if site != self.site:
+                # the plan's departure: a leg charged to a division that has not begun waits
+                # at its origin (planner.feasibility.rules), so leaving early would drive it
+                # in the previous division
+                leave_s = self.plan[i - 1].depart_s if i else v.arrive_s - travel_s
+                if self.t_s < leave_s - _TOL_S:
+                    self._set_mode("idle" if self._sun_up(self.t_s) else "sleeping", out)
+                    self._pass_time(min(horizon_s, leave_s))
+                    return
                 a, b = inst.site_xyz_m[self.site], inst.site_xyz_m[site]
                 self._heading_deg = float(np.degrees(np.arctan2(b[0] - a[0], b[1] - a[1])) % 360)
                 rng = np.random.default_rng([self.seed, 1, n, len(self.done_nodes)])

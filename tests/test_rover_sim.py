@@ -176,6 +176,28 @@ def test_slow_rover_takes_longer_to_drive(inst):
     assert arrival(slow) == pytest.approx(4 * leg_s, abs=4.0)
 
 
+def test_rover_leaves_at_the_plans_departure_not_before(inst):
+    """Under a per-division cap a leg into the next division waits at its origin for the
+    plan's ``depart_s``: at each division boundary the rover has driven exactly the legs
+    charged to the divisions before it, and it imaged every node."""
+    import dataclasses
+
+    capped = dataclasses.replace(inst, max_distance_per_division_m=1e6)
+    plan = _route(capped)
+    waits = [a for a, b in zip(plan.visits, plan.visits[1:], strict=False)
+             if a.depart_s > a.start_s + capped.node_service_s[a.node] + 1.0]
+    assert waits  # the plan holds a wait at an origin, so the test can see an early leg
+    sim = RoverSimulator(capped, [], seed=0, drive=DriveModel(speed_noise_frac=0.0))
+    sim.set_plan(plan.visits, 1)
+    length = capped.division_length_s
+    for k in range(1, capped.n_divisions + 1):
+        sim.advance(k * length)
+        charged = route_distance_m(capped, [v.node for v in plan.visits
+                                            if capped.node_division[v.node] < k])
+        assert sim.odometer_m == pytest.approx(charged, abs=1e-6), k
+    assert sim.done_nodes == set(plan.nodes)
+
+
 def test_rover_sleeps_through_night(inst):
     """In a night division with nothing to do the rover reports sleeping."""
     import dataclasses
