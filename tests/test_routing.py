@@ -237,3 +237,33 @@ def test_counted_search_quality_on_the_reference_scenario(tmp_path):
     for seed in range(4):
         plan = RoutingSolver(params).solve(inst, time_limit_s=120.0, seed=seed)
         assert score_route(inst, plan.nodes).total >= 556.0 - 1e-9, seed
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("grid", [False, True])
+def test_value_of_all_is_the_one_by_one_bound(seed, grid, monkeypatch):
+    """The upper bound (every candidate at once, by ``RouteScorer.add_many``) equals adding
+    every candidate to a tracker one by one, bit for bit, with and without the grid, and on
+    top of a state holding views (odd seeds)."""
+    import planner.scoring as scoring
+    from planner.feasibility import residual_of
+    from planner.solvers.routing.values import Valuer
+
+    if grid:
+        monkeypatch.setattr(scoring, "_ADD_MANY_MIN", 0)
+        monkeypatch.setattr(scoring, "_grid_pays", lambda inst, views: True)
+    inst = random_instance(seed, n_sites=6, n_divisions=3, n_patches=12, view_prob=0.7)
+    state = None
+    if seed % 2:
+        views = inst.views_of(0)  # node 0's views, as if it had been flown
+        state = MissionState(t_s=600.0, site=int(inst.node_site[0]),
+                             views_patch=inst.view_patch[views],
+                             views_ratings_deg=inst.view_ratings_deg[views],
+                             visited_nodes=frozenset({0}))
+    res = residual_of(inst, state)
+    valuer = Valuer(res, state)
+    tracker = valuer.new_tracker()
+    for j in range(res.m):
+        tracker.add(j)
+    assert res.m > 10
+    assert valuer.value_of_all() == tracker.total

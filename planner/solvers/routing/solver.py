@@ -127,11 +127,7 @@ class RoutingSolver:
             if start.value > best.value + 1e-9:
                 best = start
         report(best.value, 0)
-        # the value of visiting every candidate: no route can beat it (the value is monotone)
-        everything = valuer.new_tracker()
-        for j in range(res.m):
-            everything.add(j)
-        bound = float(everything.total)
+        bound = valuer.value_of_all()
         info["upper_bound"] = bound
 
         best = self._ortools_rounds(res, valuer, best, bound, t_start, time_limit_s, info,

@@ -137,6 +137,23 @@ class Valuer:
         self.prize = (np.array([float(inst.score_single[np.unique(p)].sum())
                                 for p in patches_of]) if self.additive else np.zeros(m))
 
+    def value_of_all(self) -> float:
+        """The value of visiting every candidate: no route beats it (the value is monotone).
+
+        The same number as adding every candidate to a :meth:`new_tracker` one by one (the
+        prizes summed in the same order; :meth:`planner.scoring.RouteScorer.add_many`, which
+        leaves the counters exactly as sequential adds do), without one search per view: on a
+        6,000-candidate instance one by one took most of a routing time limit.
+        """
+        if self.additive:
+            total = 0.0
+            for prize in self.prize.tolist():  # in order, as AdditiveTracker.add sums them
+                total += prize
+            return total
+        scorer = RouteScorer(self.res.inst, self.state)
+        scorer.add_many(self.res.cand)
+        return float(scorer.total)
+
     def new_tracker(self) -> Tracker:
         if self.additive:
             return AdditiveTracker(self.prize)
