@@ -101,7 +101,7 @@ def test_random_instances_score_as_before(seed, which, jitter, size):
 
 def test_within_node_pairs_score_as_before():
     """Several views of one patch in one node (pairs inside a visit) score as before."""
-    from test_feasibility import build_instance
+    from helpers import build_instance
 
     inst = build_instance([0.0, 1.0], [
         (0, 0, 1.0, [(0, 0, 10), (0, 10, 10), (0, 20, 11), (1, 3, 0)]),
@@ -157,7 +157,7 @@ def test_add_many_counts_as_adding_one_by_one(seed, which, monkeypatch):
 
 def test_add_many_with_pairs_inside_nodes(monkeypatch):
     """Within-node pairs (several views of one patch in one visit) count once in a batch."""
-    from test_feasibility import build_instance
+    from helpers import build_instance
 
     monkeypatch.setattr(cur, "_ADD_MANY_MIN", 0)
     monkeypatch.setattr(cur, "_grid_pays", lambda inst, views: True)
