@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner.image_time import ImageTimeParams, sample_times_s
 from planner.imaging import ImageGroups, group_images
 from planner.problem import Instance
 
@@ -89,6 +90,9 @@ class AssemblyInputs:
     patch_centre_m : (P, 3), patch_corners_m : (P, 4, 3) float
     patch_label : (P,) int code into ``patch_label_names``
     distance_m : (L, L) float, shortest traverse path lengths, inf where unreachable
+    sample_incidence_deg : (K, S + 1, P) float or None
+        Incidence at the sample times ``planner.image_time.sample_times_s`` of each division,
+        NaN where unlit (sun down included); needed by every rule but ``centre``.
     """
 
     name: str
@@ -115,6 +119,7 @@ class AssemblyInputs:
     fov_h_deg: float
     fov_v_deg: float
     imaging_time_s: float
+    sample_incidence_deg: np.ndarray | None = None
 
 
 def _pair_ok(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -163,13 +168,96 @@ def best_scores(site_q: np.ndarray, site_r: np.ndarray, site_lo: np.ndarray, sit
     return np.asarray(has_view), np.asarray(has_pair & has_view)
 
 
+def best_from_views(n_patches: int, view_patch: np.ndarray, ratings: np.ndarray,
+                    rel_lo: np.ndarray, rel_hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Whether each patch has any view, and whether two of its views form a pair (eq. 11).
+
+    The direct form of :func:`best_scores`, for views that do not separate into a site part
+    and a division part (the ``clipped`` rule rates each node's incidence over its own window).
+
+    Parameters
+    ----------
+    view_patch : (V,) int
+    ratings : (V, Z) int, degrees
+    rel_lo, rel_hi : (Z,) float, relative thresholds
+
+    Returns
+    -------
+    has_view, has_pair : (P,) bool
+    """
+    has_view = np.zeros(n_patches, dtype=bool)
+    has_pair = np.zeros(n_patches, dtype=bool)
+    has_view[view_patch] = True
+    order = np.argsort(view_patch, kind="stable")
+    sorted_patch = view_patch[order]
+    bounds = np.flatnonzero(np.diff(sorted_patch)) + 1
+    for group in np.split(order, bounds):
+        if group.size < 2:
+            continue
+        r = ratings[group]
+        ok = _pair_ok(r[:, None, :], r[None, :, :], rel_lo, rel_hi)
+        np.fill_diagonal(ok, False)
+        has_pair[view_patch[group[0]]] = bool(ok.any())
+    return has_view, has_pair
+
+
+@dataclass(frozen=True, eq=False)
+class _Intervals:
+    """The sub-intervals ``[i, j]`` (sample indices, ``i < j``) of one division's samples."""
+
+    lo: np.ndarray  # (M,) int
+    hi: np.ndarray  # (M,) int
+
+    @classmethod
+    def of(cls, n_intervals: int) -> _Intervals:
+        lo, hi = np.triu_indices(n_intervals + 1, k=1)
+        return cls(lo.astype(np.int64), hi.astype(np.int64))
+
+    def valid_throughout(self, ok: np.ndarray) -> np.ndarray:
+        """(M, P) bool: the patch qualifies at every sample of the interval, from ``ok`` (S+1, P)."""
+        out = np.empty((self.lo.size, ok.shape[1]), dtype=bool)
+        n = ok.shape[0]
+        row = 0
+        for i in range(n - 1):
+            acc = np.logical_and.accumulate(ok[i:], axis=0)[1:]  # j = i+1 .. S
+            out[row:row + acc.shape[0]] = acc
+            row += acc.shape[0]
+        return out
+
+
+def _pick_interval(gain: np.ndarray, length_s: np.ndarray, allowed: np.ndarray,
+                   keep_share: float) -> int:
+    """The longest allowed interval whose gain is at least ``keep_share`` of the best allowed
+    gain (ties: the earliest); -1 if none gains anything."""
+    g = np.where(allowed, gain, 0.0)
+    best = float(g.max(initial=0.0))
+    if best <= 0:
+        return -1
+    good = allowed & (g >= keep_share * best - 1e-9)
+    score = np.where(good, length_s, -1.0)
+    return int(np.argmax(score))
+
+
 def build_instance(inp: AssemblyInputs, params: OptwindParams, *, input_hash: str = "",
-                   meta: dict | None = None) -> Instance:
+                   meta: dict | None = None, image_time: ImageTimeParams | None = None
+                   ) -> Instance:
     """The OPTWIND instance of the inputs (see the module docstring for every rule).
 
     Nodes are ordered by (division, site); views of a node by patch index. Nodes at sites not
     reachable from the start and nodes whose imaging does not fit in the division are left
     out; ``meta`` counts them (``dropped_unreachable_nodes``, ``dropped_overlong_nodes``).
+
+    ``image_time`` chooses the lighting rule (``planner.image_time``); ``None`` is the
+    ``centre`` rule. The other rules read ``inp.sample_incidence_deg``:
+
+    - ``whole``: the division part of a view qualifies iff it does at every sample of the
+      division; the incidence rating is the mean over the samples, rounded.
+    - ``clipped``: for each node, among the sub-intervals ``[tau_i, tau_j]`` of its division's
+      samples, the one that keeps the most weight of views qualifying at every sample in it
+      (the longest within ``keep_share`` of the most; ties the earliest) and is long enough
+      for the node's imaging. The window is ``[tau_i, tau_j - service]``, the views those
+      qualifying throughout, their incidence rating the mean over the interval's samples.
+      Nodes may then lie in a division whose centre is at night (dawn, dusk).
     """
     k_, p_ = inp.incidence_deg.shape
     l_ = len(inp.site_names)
@@ -209,16 +297,42 @@ def build_instance(inp: AssemblyInputs, params: OptwindParams, *, input_hash: st
     site_q &= reach[None, :]
 
     # ---- division part: (P, K) -----------------------------------------------------------
+    rule = image_time.rule if image_time is not None else "centre"
+    t_len = inp.division_length_s
     lit = np.isfinite(inp.incidence_deg) & inp.division_sun_up[:, None]
     inc = np.rint(np.where(lit, inp.incidence_deg, 0.0)).astype(np.int32)
     div_q = (lit & (inc >= lo_abs["incidence_deg"]) & (inc <= hi_abs["incidence_deg"])).T
+    n_int = 0
+    if rule != "centre":
+        samples = inp.sample_incidence_deg
+        if samples is None or samples.ndim != 3 or samples.shape[0] != k_ \
+                or samples.shape[2] != p_ or samples.shape[1] < 3:
+            raise ValueError(f"the {rule!r} lighting rule needs sample_incidence_deg of shape "
+                             f"({k_}, S + 1 >= 3, {p_}), got "
+                             f"{None if samples is None else samples.shape}")
+        n_int = samples.shape[1] - 1
+        s_lit = np.isfinite(samples)
+        s_val = np.where(s_lit, samples, 0.0)
+        s_inc = np.rint(s_val)
+        s_ok = s_lit & (s_inc >= lo_abs["incidence_deg"]) & (s_inc <= hi_abs["incidence_deg"])
+        s_cum = np.concatenate([np.zeros((k_, 1, p_)), np.cumsum(s_val, axis=1)], axis=1)
+        tau = sample_times_s(k_, t_len, n_int)
+        intervals = _Intervals.of(n_int)
+        if rule == "whole":
+            div_q = (s_ok.all(axis=1) & inp.division_sun_up[:, None]).T
+            inc = np.rint(s_val.mean(axis=1)).astype(np.int32)
     div_r = inc.T[:, :, None]
 
     rel = {n: params.rel_deg[n] for n in names}
-    has_view, has_pair = best_scores(
-        site_q, site_r, np.array([rel[n][0] for n in site_names_z]),
-        np.array([rel[n][1] for n in site_names_z]),
-        div_q, div_r, np.array([rel["incidence_deg"][0]]), np.array([rel["incidence_deg"][1]]))
+    rel_lo = np.array([params.rel_deg[n][0] for n in names])
+    rel_hi = np.array([params.rel_deg[n][1] for n in names])
+    if rule != "clipped":
+        has_view, has_pair = best_scores(
+            site_q, site_r, np.array([rel[n][0] for n in site_names_z]),
+            np.array([rel[n][1] for n in site_names_z]),
+            div_q, div_r, np.array([rel["incidence_deg"][0]]), np.array([rel["incidence_deg"][1]]))
+    weight = np.array([params.label_weights.get(inp.patch_label_names[c], 1.0)
+                       for c in np.asarray(inp.patch_label, dtype=np.int64)], dtype=float)
 
     # ---- nodes, views and images ---------------------------------------------------------
     node_div: list[int] = []
@@ -234,23 +348,54 @@ def build_instance(inp: AssemblyInputs, params: OptwindParams, *, input_hash: st
     tilt: list[float] = []
     dropped_long = 0
     image_cache: dict[tuple[int, bytes], ImageGroups] = {}
-    t_len = inp.division_length_s
     col = {n: i for i, n in enumerate(names)}
+    keep_share = image_time.keep_share if image_time is not None else 1.0
+
+    def images_of(site: int, patches: np.ndarray) -> ImageGroups:
+        key = (site, patches.tobytes())
+        groups = image_cache.get(key)
+        if groups is None:
+            groups = group_images(inp.camera_xyz_m[site], inp.patch_corners_m[patches],
+                                  inp.patch_centre_m[patches], inp.fov_h_deg, inp.fov_v_deg)
+            image_cache[key] = groups
+        return groups
+
     for t in range(k_):
-        if not inp.division_sun_up[t]:
+        if rule != "clipped" and not inp.division_sun_up[t]:
             continue
-        for site in range(l_):
-            patches = np.flatnonzero(site_q[:, site] & div_q[:, t])
-            if patches.size == 0:
+        if rule == "clipped":
+            throughout = intervals.valid_throughout(s_ok[t])  # (M, P)
+            if not throughout.any():
                 continue
-            key = (site, patches.tobytes())
-            groups = image_cache.get(key)
-            if groups is None:
-                groups = group_images(inp.camera_xyz_m[site], inp.patch_corners_m[patches],
-                                      inp.patch_centre_m[patches], inp.fov_h_deg, inp.fov_v_deg)
-                image_cache[key] = groups
+            length_s = tau[t, intervals.hi] - tau[t, intervals.lo]
+            gain = (throughout * weight) @ site_q.astype(float)  # (M, L)
+        for site in range(l_):
+            lo_s, hi_s = t * t_len, (t + 1) * t_len
+            if rule == "clipped":
+                allowed = length_s >= inp.imaging_time_s - 1e-9
+                while True:
+                    m = _pick_interval(gain[:, site], length_s, allowed, keep_share)
+                    if m < 0:
+                        break
+                    patches = np.flatnonzero(site_q[:, site] & throughout[m])
+                    groups = images_of(site, patches)
+                    if len(groups) * inp.imaging_time_s <= length_s[m] + 1e-9:
+                        break
+                    allowed &= length_s >= len(groups) * inp.imaging_time_s - 1e-9
+                if m < 0:
+                    continue
+                i0, i1 = int(intervals.lo[m]), int(intervals.hi[m])
+                lo_s, hi_s = float(tau[t, i0]), float(tau[t, i1])
+                node_inc = np.rint((s_cum[t, i1 + 1, patches] - s_cum[t, i0, patches])
+                                   / (i1 - i0 + 1)).astype(np.int32)
+            else:
+                patches = np.flatnonzero(site_q[:, site] & div_q[:, t])
+                if patches.size == 0:
+                    continue
+                groups = images_of(site, patches)
+                node_inc = inc[t, patches]
             svc = len(groups) * inp.imaging_time_s
-            if svc > t_len:
+            if svc > hi_s - lo_s:
                 dropped_long += 1
                 continue
             base = len(pan)
@@ -259,7 +404,7 @@ def build_instance(inp: AssemblyInputs, params: OptwindParams, *, input_hash: st
             img_ptr.append(len(pan))
             r = np.zeros((patches.size, len(names)), dtype=np.int32)
             r[:, col["view_h_deg"]] = site_r[patches, site, 0]
-            r[:, col["incidence_deg"]] = inc[t, patches]
+            r[:, col["incidence_deg"]] = node_inc
             if use_v:
                 r[:, col["view_v_deg"]] = site_r[patches, site, 1]
             v_patch.append(patches)
@@ -268,19 +413,21 @@ def build_instance(inp: AssemblyInputs, params: OptwindParams, *, input_hash: st
             view_ptr.append(view_ptr[-1] + patches.size)
             node_div.append(t)
             node_site.append(site)
-            open_s.append(t * t_len)
-            close_s.append((t + 1) * t_len - svc)
+            open_s.append(lo_s)
+            close_s.append(hi_s - svc)
             service.append(svc)
 
-    weight = np.array([params.label_weights.get(inp.patch_label_names[c], 1.0)
-                       for c in np.asarray(inp.patch_label, dtype=np.int64)], dtype=float)
+    all_patch = np.concatenate(v_patch).astype(np.int64) if v_patch else np.zeros(0, np.int64)
+    all_rat = np.concatenate(v_rat) if v_rat else np.zeros((0, len(names)), np.int32)
+    if rule == "clipped":
+        has_view, has_pair = best_from_views(p_, all_patch, all_rat, rel_lo, rel_hi)
     score_single = params.score_single * weight
     score_stereo = (params.score_pair_total - params.score_single) * weight
     best = score_single * has_view + score_stereo * has_pair
-    z = len(names)
     info = dict(meta or {})
     info.update(dropped_overlong_nodes=dropped_long,
-                dropped_unreachable_views=int((unreachable_q[:, :, None] & div_q[:, None, :]).sum()))
+                dropped_unreachable_views=int((unreachable_q[:, :, None] & div_q[:, None, :]).sum()),
+                image_time_rule=rule, samples_per_division=n_int)
 
     def arr(x: list, dtype: type) -> np.ndarray:
         return np.array(x, dtype=dtype)
@@ -300,8 +447,7 @@ def build_instance(inp: AssemblyInputs, params: OptwindParams, *, input_hash: st
         node_image_ptr=arr(img_ptr, np.int64),
         image_pan_deg=arr(pan, float), image_tilt_deg=arr(tilt, float),
         node_view_ptr=arr(view_ptr, np.int64),
-        view_patch=np.concatenate(v_patch).astype(np.int64) if v_patch else np.zeros(0, np.int64),
-        view_ratings_deg=(np.concatenate(v_rat) if v_rat else np.zeros((0, z), np.int32)),
+        view_patch=all_patch, view_ratings_deg=all_rat,
         view_image=np.concatenate(v_img).astype(np.int64) if v_img else np.zeros(0, np.int64),
         n_patches=int(p_), patch_label=np.asarray(inp.patch_label, dtype=np.int64),
         patch_label_names=tuple(inp.patch_label_names),

@@ -127,6 +127,55 @@ def occluded(mesh: trimesh.Trimesh, origins_m: np.ndarray, directions: np.ndarra
     return np.asarray(hit) != -1
 
 
+def _unit_suns(sun_in_site: np.ndarray) -> np.ndarray:
+    sun = np.asarray(sun_in_site, dtype=float).reshape(-1, 3)
+    norms = np.linalg.norm(sun, axis=1, keepdims=True)
+    if np.any(~np.isfinite(norms)) or np.any(norms == 0):
+        raise ValueError("sun_in_site must be finite, non-zero (K, 3) directions")
+    return sun / norms
+
+
+def incidence_of_pairs(mesh: trimesh.Trimesh, centre_m: np.ndarray, normal: np.ndarray,
+                       sun_in_site: np.ndarray, offset_m: float = LightingParams().offset_m
+                       ) -> np.ndarray:
+    """Incidence angle of R (patch, sun) pairs, each with its own sun; NaN where unlit.
+
+    The rule of :func:`compute_lighting` (sun above the horizon, in front of the patch, the
+    centre's shadow ray unblocked), for pairs instead of a full patches x divisions grid: what
+    a judge of single images at their own times needs.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        Site frame, metres.
+    centre_m, normal : (R, 3) float
+        Patch centre (site frame, metres) and unit normal (into the open pit) of each pair.
+    sun_in_site : (R, 3) float
+        Direction toward the sun of each pair, site frame (normalised here).
+    offset_m : float
+        Lift of the shadow ray's origin along the normal, metres (``LightingParams.offset_m``).
+
+    Returns
+    -------
+    (R,) float
+        Degrees in [0, 90), NaN where the pair is not lit.
+    """
+    sun = _unit_suns(sun_in_site)
+    centre_m = np.asarray(centre_m, dtype=float).reshape(-1, 3)
+    normal = np.asarray(normal, dtype=float).reshape(-1, 3)
+    if not centre_m.shape == normal.shape == sun.shape:
+        raise ValueError(f"centre_m, normal and sun_in_site must all be (R, 3), got "
+                         f"{centre_m.shape}, {normal.shape} and {sun.shape}")
+    cos_inc = np.einsum("ij,ij->i", sun, normal)
+    candidate = np.flatnonzero((sun[:, 2] > 0) & (cos_inc > EDGE_ON_COS))
+    origins = centre_m[candidate] + offset_m * normal[candidate]
+    blocked = occluded(mesh, origins, sun[candidate])
+    lit = candidate[~blocked]
+    out = np.full(sun.shape[0], np.nan)
+    out[lit] = np.degrees(np.arccos(np.clip(cos_inc[lit], -1.0, 1.0)))
+    return out
+
+
 def compute_lighting(mesh: trimesh.Trimesh, patches: Patches, sun_in_site: np.ndarray,
                      params: LightingParams | None = None) -> Lighting:
     """Incidence angle and lit state of every patch in every division.
@@ -146,11 +195,7 @@ def compute_lighting(mesh: trimesh.Trimesh, patches: Patches, sun_in_site: np.nd
     Lighting
     """
     params = params or LightingParams()
-    sun = np.asarray(sun_in_site, dtype=float).reshape(-1, 3)
-    norms = np.linalg.norm(sun, axis=1, keepdims=True)
-    if np.any(~np.isfinite(norms)) or np.any(norms == 0):
-        raise ValueError("sun_in_site must be finite, non-zero (K, 3) directions")
-    sun = sun / norms
+    sun = _unit_suns(sun_in_site)
     normal = np.asarray(patches.normal, dtype=float)
     cos_inc = sun @ normal.T  # (K, P)
     candidate = (sun[:, 2:3] > 0) & (cos_inc > EDGE_ON_COS)

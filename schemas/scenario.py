@@ -180,6 +180,14 @@ class SunSpec(_Strict):
     model: Literal["analytic", "spice"] = "analytic"
     meta_kernel: FilePath | None = Field(None, description="a user SPICE meta-kernel replacing the embedded kernels")
     noon_utc: UtcTime | None = Field(None, description="analytic model: a local noon; default the middle of the mission")
+    lighting_rule: Literal["centre", "whole", "clipped"] = Field(
+        "clipped", description="when a view counts as lit: 'centre' = the sun at the division's "
+        "centre only; 'whole' = at every sample of the division; 'clipped' = each node's window "
+        "is clipped to where its views are lit at every sample (planner.image_time)")
+    lighting_step_deg: float = Field(1.0, gt=0, description="largest sun motion between two "
+                                     "lighting samples, degrees")
+    lighting_keep_share: float = Field(1.0, gt=0, le=1, description="'clipped': the longest "
+                                       "window keeping this share of the most views")
 
     @model_validator(mode="after")
     def _kernel_only_for_spice(self) -> SunSpec:

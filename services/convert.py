@@ -140,6 +140,14 @@ def sun_of(s: Scenario, path: Path) -> Any:
                  utc_iso(s.mission.start_utc), meta_kernel=s.sun.meta_kernel)
 
 
+def image_time_params_of(s: Scenario, path: Path) -> Any:
+    """The ``planner.image_time.ImageTimeParams`` of ``[sun]``'s lighting rule."""
+    from planner.image_time import ImageTimeParams
+
+    return _wrap(path, "sun", ImageTimeParams, rule=s.sun.lighting_rule,
+                 sun_step_deg=s.sun.lighting_step_deg, keep_share=s.sun.lighting_keep_share)
+
+
 def optwind_params_of(s: Scenario, path: Path) -> OptwindParams:
     th = s.thresholds
     limits = {"view_h_deg": th.view_h_deg, "incidence_deg": th.incidence_deg}

@@ -32,7 +32,8 @@ from schemas.scenario import Scenario, ScenarioError, load_scenario, scenario_di
 from services import convert
 from services.errors import UserError
 
-STAGES = ("terrain", "patches", "sun", "lighting", "sites", "visibility", "instance")
+STAGES = ("terrain", "patches", "sun", "lighting", "lighting_samples", "sites", "visibility",
+          "instance")
 DEFAULT_CACHE_DIR = Path(".skylight-cache")
 
 #: Bumped when the geometry npz layout changes.
@@ -112,7 +113,7 @@ def _noop(_: StageEvent) -> None:
 
 #: Modules whose code decides the instance: a change to any of them invalidates cached entries.
 _STAGE_MODULES = ("terrain", "patches", "sites", "kml", "dem", "sun", "kernels", "lighting",
-                  "visibility", "imaging", "assemble", "problem")
+                  "visibility", "imaging", "image_time", "assemble", "problem")
 
 
 def code_fingerprint() -> str:
@@ -208,6 +209,23 @@ def _compute(s: Scenario, path: Path, timer: _Timer, input_hash: str,
     sun_up = sun_in_site[:, 2] > 0
     lighting = timer.run("lighting", _guard(path, "sun", lambda: compute_lighting(
         model.mesh, patches, sun_in_site)))
+    light_rule = convert.image_time_params_of(s, path)
+
+    def sample_stage() -> np.ndarray | None:
+        # the sun through each division, not only at its centre (planner.image_time)
+        if light_rule.rule == "centre":
+            return None
+        from planner import image_time
+
+        sun = convert.sun_of(s, path)
+        n_int = image_time.samples_per_division(
+            image_time.sun_sweep_deg(sun, k, t_len), light_rule)
+        times = image_time.sample_times_s(k, t_len, n_int)
+        dirs = np.asarray(sun.directions_in_site(times.ravel()), dtype=float)
+        light = compute_lighting(model.mesh, patches, dirs)
+        return np.asarray(light.incidence_deg, dtype=float).reshape(k, n_int + 1, -1)
+
+    samples = timer.run("lighting_samples", _guard(path, "sun", sample_stage))
     sites, traverse, site_info = timer.run("sites", _guard(path, "sites", lambda: convert.sites_and_traverse(
         s, path, model)))
     for name in traverse.unreachable:
@@ -233,14 +251,14 @@ def _compute(s: Scenario, path: Path, timer: _Timer, input_hash: str,
         patch_centre_m=patches.centre_m, patch_corners_m=patches.corners_m,
         patch_label=np.asarray(patches.label), patch_label_names=tuple(LABELS),
         fov_h_deg=s.camera.fov_h_deg, fov_v_deg=s.camera.fov_v_deg,
-        imaging_time_s=s.camera.imaging_time_s)
+        imaging_time_s=s.camera.imaging_time_s, sample_incidence_deg=samples)
     meta = {"scenario": s.name, "scenario_file": str(path), "body": s.body,
             "latitude_deg": s.latitude_deg, "longitude_deg": s.longitude_deg,
             "lighting_rays": int(getattr(lighting, "n_rays", 0)),
             "visibility_rays": int(getattr(vis, "n_rays", 0)),
             "unreachable_sites": list(traverse.unreachable), **site_info}
     inst = timer.run("instance", lambda: build_instance(inputs, params, input_hash=input_hash,
-                                                        meta=meta))
+                                                        meta=meta, image_time=light_rule))
     geo = Geometry(
         mesh_vertices_m=np.asarray(model.mesh.vertices, dtype=float),
         mesh_faces=np.asarray(model.mesh.faces, dtype=np.int64),
@@ -292,7 +310,8 @@ def summarize(inst: Instance, geo: Geometry, stage_s: dict[str, float], *, from_
 
 
 def prepare(scenario_path: str | Path, *, cache_dir: str | Path | None = None,
-            on_stage: OnStage | None = None, use_cache: bool = True) -> Prepared:
+            on_stage: OnStage | None = None, use_cache: bool = True,
+            scenario: Scenario | None = None) -> Prepared:
     """Run (or load from the cache) the whole pipeline of one scenario file.
 
     Parameters
@@ -301,6 +320,8 @@ def prepare(scenario_path: str | Path, *, cache_dir: str | Path | None = None,
     cache_dir : where instances are cached; default ``.skylight-cache`` in the working directory.
     on_stage : called with a :class:`StageEvent` as each stage starts and ends, and for warnings.
     use_cache : False recomputes (and refreshes the cache).
+    scenario : the scenario already loaded (and perhaps edited, e.g. another lighting rule);
+        ``scenario_path`` still names it in messages and anchors its relative file paths.
 
     Raises
     ------
@@ -309,10 +330,13 @@ def prepare(scenario_path: str | Path, *, cache_dir: str | Path | None = None,
     """
     path = Path(scenario_path)
     emit = on_stage or _noop
-    try:
-        s = load_scenario(path)
-    except ScenarioError as exc:
-        raise UserError(str(exc)) from None
+    if scenario is not None:
+        s = scenario
+    else:
+        try:
+            s = load_scenario(path)
+        except ScenarioError as exc:
+            raise UserError(str(exc)) from None
     t0 = time.perf_counter()
     input_hash = scenario_hash(s)
     cache = Path(cache_dir) if cache_dir is not None else DEFAULT_CACHE_DIR
@@ -354,3 +378,16 @@ def prepare(scenario_path: str | Path, *, cache_dir: str | Path | None = None,
     for final in (inst_path, geo_path, sum_path):
         os.replace(final.with_name(final.name + tag), final)
     return Prepared(s, path, inst, geo, summary, timer.stage_s, False, tuple(warnings))
+
+
+def light_scene(prep: Prepared) -> Any:
+    """The ``planner.image_time.LightScene`` of a prepared scenario: its mesh (the one its
+    lighting was computed on), its patches and its sun model, for judging views at any time."""
+    import trimesh
+
+    from planner.image_time import LightScene
+
+    g = prep.geometry
+    mesh = trimesh.Trimesh(g.mesh_vertices_m, g.mesh_faces, process=False)
+    return LightScene(mesh=mesh, patch_centre_m=g.patch_centre_m, patch_normal=g.patch_normal,
+                      sun=convert.sun_of(prep.scenario, prep.scenario_path))

@@ -61,8 +61,8 @@ def test_json_summary_matches_instance(tmp_path, capsys):
     inst = load_instance(tmp_path / "i.npz")
     assert s["nodes"] == inst.n_nodes and s["qualifying_node_patch_pairs"] == inst.n_views
     assert s["achievable"]["max_value"] == pytest.approx(inst.max_value)
-    assert set(s["stage_s"]) == {"terrain", "patches", "sun", "lighting", "sites", "visibility",
-                                 "instance"}
+    assert set(s["stage_s"]) == {"terrain", "patches", "sun", "lighting", "lighting_samples",
+                                 "sites", "visibility", "instance"}
 
 
 def test_unknown_key(tmp_path, capsys):

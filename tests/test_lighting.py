@@ -12,6 +12,7 @@ from planner.lighting import (
     LightingParams,
     compute_lighting,
     embree_intersector,
+    incidence_of_pairs,
     occluded,
 )
 from planner.patches import FLOOR, WALL, PatchParams, make_patches
@@ -202,3 +203,24 @@ def test_an_occluder_between_patch_and_sun_casts_a_shadow():
                                                                            + [5.0, 0, 0])])
     assert not compute_lighting(shade, patch, n[None]).lit[0, 0]
     assert compute_lighting(aside, patch, n[None]).lit[0, 0]
+
+
+def test_pairs_equal_the_grid(pit):
+    """incidence_of_pairs on every (division, patch) pair gives compute_lighting's grid."""
+    model, patches = pit
+    sun = np.array([sun_from_south(e)[0] for e in (-5.0, 20.0, 45.0, 80.0)])
+    sun[1] = [0.6, -0.5, 0.62]  # a sun off the meridian too
+    grid = compute_lighting(model.mesh, patches, sun)
+    k, p = np.meshgrid(np.arange(sun.shape[0]), np.arange(len(patches)), indexing="ij")
+    pairs = incidence_of_pairs(model.mesh, patches.centre_m[p.ravel()],
+                               patches.normal[p.ravel()], sun[k.ravel()])
+    assert_allclose(pairs.reshape(grid.incidence_deg.shape), grid.incidence_deg, equal_nan=True)
+    assert np.isfinite(pairs).sum() == grid.lit.sum() > 0
+
+
+def test_pairs_refuse_mismatched_shapes(pit):
+    """Pairs need one sun per patch centre."""
+    model, patches = pit
+    with pytest.raises(ValueError, match="centre_m, normal and sun_in_site"):
+        incidence_of_pairs(model.mesh, patches.centre_m[:3], patches.normal[:3],
+                           sun_from_south(30.0))

@@ -185,3 +185,19 @@ def test_dem_prior(tmp_path):
                          patches={"size_m": 4.0, "include_floor": True})
     assert prep.instance.n_patches > 0
     assert prep.geometry.patch_depth_m.max() == pytest.approx(10.0, abs=0.5)  # the floor
+
+
+@pytest.mark.parametrize("update", [{"lighting_rule": "centre"}, {"lighting_rule": "whole"},
+                                    {"lighting_step_deg": 2.0}, {"lighting_keep_share": 0.9}])
+def test_lighting_rule_is_part_of_the_hash(tmp_path, update):
+    """Another lighting rule (or sampling) is another instance: the cache key changes, and the
+    instance says which rule made it."""
+    path = SCENARIOS / "tiny.toml"
+    s = load_scenario(path)
+    other = s.model_copy(update={"sun": s.sun.model_copy(update=update)})
+    assert scenario_hash(other) != scenario_hash(s)
+    a = prepare(path, cache_dir=tmp_path)
+    b = prepare(path, cache_dir=tmp_path, scenario=other)
+    assert not b.from_cache and a.instance.input_hash != b.instance.input_hash
+    assert a.instance.meta["image_time_rule"] == "clipped"
+    assert b.instance.meta["image_time_rule"] == update.get("lighting_rule", "clipped")

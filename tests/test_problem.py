@@ -178,3 +178,159 @@ def test_params_validate(bad, match):
     """OptwindParams refuses inconsistent thresholds and scores, saying what is wrong."""
     with pytest.raises(ValueError, match=match):
         OptwindParams(**bad)
+
+
+# ----- lighting at the image's own time (planner.image_time rules) ----------------------------
+
+S_INT = 6  # sample intervals per division in these tests
+
+
+def with_samples(inp, seed, n_int=S_INT):
+    """``inp`` plus (K, S + 1, P) sample incidences: the centre value drifting through the
+    division, with random shadow runs, so that views come and go within a division."""
+    import dataclasses
+
+    rng = np.random.default_rng(100 + seed)
+    k_, p_ = inp.incidence_deg.shape
+    base = np.where(np.isnan(inp.incidence_deg), rng.uniform(0, 90, (k_, p_)), inp.incidence_deg)
+    drift = rng.uniform(-20, 20, (k_, 1, p_)) * np.linspace(-1, 1, n_int + 1)[None, :, None]
+    s = base[:, None, :] + drift
+    shade = np.zeros_like(s, dtype=bool)
+    starts = rng.integers(0, n_int + 1, (k_, p_))
+    lengths = rng.integers(0, n_int + 2, (k_, p_))
+    i = np.arange(n_int + 1)[None, :, None]
+    shade = (rng.random((k_, 1, p_)) < 0.5) & (i >= starts[:, None, :]) & (i < (starts + lengths)[:, None, :])
+    s[shade | (s < 0) | (s >= 90)] = np.nan
+    return dataclasses.replace(inp, sample_incidence_deg=s)
+
+
+def sample_ok(inp, params):
+    s = inp.sample_incidence_deg
+    r = np.rint(np.where(np.isfinite(s), s, 0.0))
+    lo, hi = params.abs_deg["incidence_deg"]
+    return np.isfinite(s) & (r >= lo) & (r <= hi)
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("params", [PARAMS, PARAMS_V], ids=["hv", "hvv"])
+def test_whole_rule_is_the_centre_rule_on_views_lit_throughout(seed, params):
+    """'whole' = the centre rule applied to the mean incidence of views that qualify at every
+    sample of their division (and nothing else)."""
+    import dataclasses
+
+    from planner.image_time import ImageTimeParams
+
+    inp = with_samples(make_inputs(seed, unreachable=(4,) if seed % 2 else ()), seed)
+    ok_all = sample_ok(inp, params).all(axis=1)
+    mean = np.where(np.isfinite(inp.sample_incidence_deg), inp.sample_incidence_deg, 0).mean(axis=1)
+    ref = dataclasses.replace(inp, incidence_deg=np.where(ok_all, mean, np.nan))
+    views, best = brute_force(ref, params)
+    inst = build_instance(inp, params, image_time=ImageTimeParams(rule="whole"))
+    got = {}
+    for n in range(inst.n_nodes):
+        for v in range(*inst.views_of(n).indices(inst.n_views)):
+            key = (int(inst.node_division[n]), int(inst.node_site[n]), int(inst.view_patch[v]))
+            got[key] = tuple(int(x) for x in inst.view_ratings_deg[v])
+    assert got == views and len(views) > 0
+    np.testing.assert_allclose(inst.best_score, best)
+
+
+def site_part(inp, params, site):
+    """Patches that ``site`` sees within the absolute view limits (floors skip view_h's)."""
+    out = set()
+    for w in np.flatnonzero(inp.vis_site == site):
+        k = int(inp.vis_patch[w])
+        vals = {"view_h_deg": np.rint(inp.vis_view_h_deg[w]), "view_v_deg": np.rint(inp.vis_view_v_deg[w])}
+        floor = inp.patch_label_names[inp.patch_label[k]] == "floor"
+        if all(params.abs_deg[n][0] <= vals[n] <= params.abs_deg[n][1] for n in vals
+               if n in params.abs_deg and not (floor and n == "view_h_deg")):
+            out.add(k)
+    return out
+
+
+def all_pairs_best(inst, params, inp):
+    """best_score by comparing every two views of a patch (eq. 11), from the instance's views."""
+    best = np.zeros(inst.n_patches)
+    for k in range(inst.n_patches):
+        r = inst.view_ratings_deg[inst.view_patch == k]
+        if r.shape[0] == 0:
+            continue
+        w = params.label_weights.get(inp.patch_label_names[inp.patch_label[k]], 1.0)
+        pair = any(np.all((np.abs(a - b) >= inst.rel_min_deg) & (np.abs(a - b) <= inst.rel_max_deg))
+                   for a, b in itertools.combinations(r.astype(float), 2))
+        best[k] = (params.score_pair_total if pair else params.score_single) * w
+    return best
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("params", [PARAMS, PARAMS_V], ids=["hv", "hvv"])
+def test_clipped_rule_windows_hold_only_views_lit_throughout(seed, params):
+    """'clipped': each window runs between two samples of its division, every view qualifies at
+    every sample from its opening to the end of its imaging and is rated with the mean there,
+    no sub-interval that fits its images keeps more view weight, and best_score is eq. 11 over the
+    views."""
+    from planner.image_time import ImageTimeParams, sample_times_s
+    from planner.imaging import group_images
+
+    inp = with_samples(make_inputs(seed, unreachable=(4,) if seed % 2 else ()), seed)
+    inst = build_instance(inp, params, image_time=ImageTimeParams(rule="clipped"))
+    ok = sample_ok(inp, params)
+    tau = sample_times_s(inp.incidence_deg.shape[0], inp.division_length_s, S_INT)
+    z_inc = inst.rating_names.index("incidence_deg")
+    assert inst.n_nodes > 0 and inst.meta["samples_per_division"] == S_INT
+    for n in range(inst.n_nodes):
+        t, site = int(inst.node_division[n]), int(inst.node_site[n])
+        i0 = int(np.flatnonzero(np.isclose(tau[t], inst.node_open_s[n]))[0])
+        i1 = int(np.flatnonzero(np.isclose(tau[t], inst.node_close_s[n] + inst.node_service_s[n]))[0])
+        assert i0 < i1
+        vs = inst.views_of(n)
+        patches = inst.view_patch[vs]
+        assert ok[t, i0:i1 + 1][:, patches].all()
+        mean = inp.sample_incidence_deg[t, i0:i1 + 1][:, patches].mean(axis=0)
+        assert_array_equal(inst.view_ratings_deg[vs, z_inc], np.rint(mean))
+        site_patches = site_part(inp, params, site)
+        assert set(patches.tolist()) <= site_patches
+        weight = {k: params.label_weights.get(inp.patch_label_names[inp.patch_label[k]], 1.0)
+                  for k in site_patches}
+        kept = sum(weight[k] for k in patches.tolist())
+        for a in range(S_INT):
+            for b in range(a + 1, S_INT + 1):
+                more = [p for p in site_patches if ok[t, a:b + 1, p].all()]
+                if sum(weight[k] for k in more) > kept + 1e-9:
+                    g = group_images(inp.camera_xyz_m[site], inp.patch_corners_m[more],
+                                     inp.patch_centre_m[more], inp.fov_h_deg, inp.fov_v_deg)
+                    assert len(g) * inp.imaging_time_s > tau[t, b] - tau[t, a] + 1e-9
+    np.testing.assert_allclose(inst.best_score, all_pairs_best(inst, params, inp))
+
+
+def test_clipped_rule_golden_keep_share():
+    """Two patches, one lit all division long, one only in its first half: the clipped window is
+    that first half with both; keeping half the views is enough for the whole division with one."""
+    import dataclasses
+
+    from planner.image_time import ImageTimeParams
+
+    inp = make_inputs(0, n_sites=1, n_div=2, n_patches=2, view_prob=1.0)
+    s = np.full((2, 5, 2), np.nan)
+    s[0, :, 0] = 30.0
+    s[0, :3, 1] = 40.0
+    inp = dataclasses.replace(inp, sample_incidence_deg=s, vis_view_h_deg=np.zeros(2))
+    t_len = inp.division_length_s
+    inst = build_instance(inp, PARAMS, image_time=ImageTimeParams(rule="clipped"))
+    assert inst.n_nodes == 1
+    assert inst.view_patch.tolist() == [0, 1]
+    assert inst.node_open_s[0] == 0.0
+    assert inst.node_close_s[0] + inst.node_service_s[0] == pytest.approx(t_len / 2)
+    half = build_instance(inp, PARAMS, image_time=ImageTimeParams(rule="clipped", keep_share=0.5))
+    assert half.view_patch.tolist() == [0]
+    assert half.node_close_s[0] + half.node_service_s[0] == pytest.approx(t_len)
+    whole = build_instance(inp, PARAMS, image_time=ImageTimeParams(rule="whole"))
+    assert whole.view_patch.tolist() == [0]  # patch 1 is dark in the second half
+
+
+def test_sampled_rules_need_samples():
+    """A rule other than 'centre' without sample incidences is refused, saying what it needs."""
+    from planner.image_time import ImageTimeParams
+
+    with pytest.raises(ValueError, match="sample_incidence_deg"):
+        build_instance(make_inputs(0), PARAMS, image_time=ImageTimeParams(rule="clipped"))
