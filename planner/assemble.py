@@ -191,13 +191,23 @@ def best_from_views(n_patches: int, view_patch: np.ndarray, ratings: np.ndarray,
     order = np.argsort(view_patch, kind="stable")
     sorted_patch = view_patch[order]
     bounds = np.flatnonzero(np.diff(sorted_patch)) + 1
+    zero_ok = bool(np.all(np.asarray(rel_lo) <= 0))  # two views with equal ratings pair
+    block = 64
     for group in np.split(order, bounds):
         if group.size < 2:
             continue
-        r = ratings[group]
-        ok = _pair_ok(r[:, None, :], r[None, :, :], rel_lo, rel_hi)
-        np.fill_diagonal(ok, False)
-        has_pair[view_patch[group[0]]] = bool(ok.any())
+        # many views share their ratings (one site, several divisions): compare distinct
+        # rating rows, blockwise, and stop at the first pair
+        rows, count = np.unique(ratings[group], axis=0, return_counts=True)
+        found = zero_ok and bool((count > 1).any())
+        for b in range(0, rows.shape[0], block):
+            if found:
+                break
+            ok = _pair_ok(rows[b:b + block, None, :], rows[None, :, :], rel_lo, rel_hi)
+            idx = np.arange(b, min(b + block, rows.shape[0]))
+            ok[idx - b, idx] = False  # a row with itself is one view (or handled by count)
+            found = bool(ok.any())
+        has_pair[view_patch[group[0]]] = found
     return has_view, has_pair
 
 

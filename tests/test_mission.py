@@ -323,7 +323,7 @@ def test_multi_sol_mission_sleeps_through_the_nights(tmp_path):
 
 def test_mars_scenario_over_three_sols_sleeps_at_night(tmp_path):
     """The built-in Mars scenario (SPICE sun, three sols, nights between the days): the mission
-    finishes, loses nothing, the rover sleeps in night divisions and images only by day."""
+    finishes, loses nothing, the rover sleeps in night divisions and images only by daylight."""
     from services.mission import load_mission_instance, run_once
 
     mars = ROOT / "scenarios" / "mars_arsia.toml"
@@ -345,8 +345,14 @@ def test_mars_scenario_over_three_sols_sleeps_at_night(tmp_path):
     assert sleeping
     for d, into_s in sleeping:
         assert d in night or (d - 1 in night and into_s < step_s), (d, into_s)
-    images = [d for (k, _t, _p), d in zip(rows, division, strict=True) if k == "image"]
-    assert images and not set(images) & night
+    # images only with the sun up when they are taken: under the clipped lighting rule
+    # (planner.image_time) a division whose centre is at night may hold a dawn or dusk window
+    from schemas.scenario import load_scenario
+    from services.convert import sun_of
+
+    image_t = np.array([p["t_s"] for k, _t, p in rows if k == "image"])
+    assert image_t.size
+    assert (sun_of(load_scenario(mars), mars).directions_in_site(image_t)[:, 2] > 0).all()
 
 
 def test_wire_plans_are_checked_and_foreign_ones_flagged():

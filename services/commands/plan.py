@@ -61,8 +61,30 @@ def plan_summary(msg, solver: str, solve_time_s: float) -> dict:
             "solve_time_s": solve_time_s}
 
 
+def image_time_summary(prep, plan) -> dict:
+    """The plan's credited views re-lit at their images' own times (planner.image_time)."""
+    from planner.image_time import judge_plan
+    from services.prepare import light_scene
+
+    j = judge_plan(prep.instance, plan, light_scene(prep)).summary()
+    return {"rule": prep.instance.meta.get("image_time_rule", "centre"),
+            "credited_views": j["credited_views"], "valid_pct": j["valid_pct"],
+            "value_at_image_time": j["value_at_image_time"],
+            "model_value_at_image_time_pct": j["model_value_at_image_time_pct"]}
+
+
 def format_plan_summary(s: dict) -> str:
-    return "\n".join([
+    lines = _summary_lines(s)
+    if "image_time" in s:
+        it = s["image_time"]
+        lines.append(f"  at image time   {it['valid_pct']:.1f} % of {it['credited_views']} credited "
+                     f"views lit and within thresholds; model value "
+                     f"{it['model_value_at_image_time_pct']:.1f} % (lighting rule {it['rule']})")
+    return "\n".join(lines)
+
+
+def _summary_lines(s: dict) -> list[str]:
+    return [
         f"plan {s['scenario']} with {s['solver']}  (instance {s['instance_hash']})",
         f"  model value     {s['model_value_pct']:.1f} %  ({s['value']:g} of {s['max_value']:g})",
         f"  patches         {s['patches_1']} with a pair (1), {s['patches_half']} single (0.5), "
@@ -70,7 +92,7 @@ def format_plan_summary(s: dict) -> str:
         f"  distance        {s['distance_m']:.1f} m over {s['visits']} visits",
         f"  images          {s['images']}",
         f"  solver time     {s['solve_time_s']:.2f} s",
-    ])
+    ]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -98,6 +120,7 @@ def run(args: argparse.Namespace) -> int:
             Path(args.rerun).parent.mkdir(parents=True, exist_ok=True)
         record_plan(args.rerun, prep, plan, msg)
     summary = plan_summary(msg, plan.solver, plan.solve_time_s)
+    summary["image_time"] = image_time_summary(prep, plan)
     if args.json:
         print(json.dumps(summary))
     else:
