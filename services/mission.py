@@ -79,6 +79,8 @@ class MissionSettings:
         Clock messages per wall second.
     scheduler_args : tuple of str
         Extra flags for ``skylight scheduler``.
+    rover_args : tuple of str
+        Extra flags for ``skylight rover-sim`` (``--render``: images judged by their pixels).
     rerun : str or None
         Record the (faulted) run for review in Rerun: a ``.rrd`` path, ``spawn`` or ``serve``.
         The recorder is ``skylight ground`` as a third process on the mission's router, so
@@ -100,6 +102,7 @@ class MissionSettings:
     startup_timeout_s: float = 30.0
     clock_hz: float = 20.0
     scheduler_args: tuple[str, ...] = ()
+    rover_args: tuple[str, ...] = ()
     rerun: str | None = None
 
     def __post_init__(self) -> None:
@@ -294,13 +297,13 @@ def scheduler_argv(inst_args: list[str], rover: str, journal: Path, endpoint: st
 
 
 def rover_argv(inst_args: list[str], rover: str, outbox: Path, endpoint: str,
-               faults: Path | None, seed: int) -> list[str]:
+               faults: Path | None, seed: int, extra: tuple[str, ...] = ()) -> list[str]:
     """The ``skylight rover_sim`` command line of a mission's rover."""
     argv = [*_python(), "rover-sim", *inst_args, "--rover", rover, "--outbox", str(outbox),
             "--seed", str(seed), "--clock", "sim", "--mode", "client", "--connect", endpoint]
     if faults is not None:
         argv += ["--faults", str(faults)]
-    return argv
+    return argv + list(extra)
 
 
 class _Observer:
@@ -353,7 +356,7 @@ def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], wo
                                               settings.solver, settings.scheduler_args),
                   work / "scheduler.log")
     rover = _Proc("rover", rover_argv(inst_args, settings.rover, outbox, endpoint, faults_path,
-                                      settings.seed), work / "rover.log")
+                                      settings.seed, settings.rover_args), work / "rover.log")
     obs = _Observer()
     notes: list[str] = []
     keys_root = f"skylight/{settings.rover}"

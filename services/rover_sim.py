@@ -133,8 +133,11 @@ class RoverSimulator:
 
     def __init__(self, instance: Instance, faults: list[ResolvedFault] | None = None, *,
                  seed: int = 0, quality: QualityModel | None = None,
-                 drive: DriveModel | None = None):
+                 drive: DriveModel | None = None, camera: Any = None):
         self.inst = instance
+        # a services.rover_camera.RoverCamera renders each image and judges it by its pixels;
+        # None keeps the seeded random quality model
+        self.camera = camera
         self.faults = RoverFaults(faults or [])
         self.seed = seed
         self.quality = quality or QualityModel()
@@ -333,6 +336,12 @@ class RoverSimulator:
         rng = np.random.default_rng([self.seed, node, image - inst.images_of(node).start])
         forced = self.faults.forced_rejection(self.t_s)
         patches, n_ok = [], 0
+        if self.camera is not None:  # rendered: the verdicts come from the pixels
+            patches = self.camera.patch_results(
+                inst, views, image, self.t_s - self._image_time_s(node), forced,
+                image_seed=int(rng.integers(2**31)))
+            n_ok = sum(p["accepted"] for p in patches)
+            views = views[:0]
         for v in views:
             planned = inst.view_ratings_deg[v].astype(float)
             actual = np.rint(planned + rng.normal(0.0, q.rating_noise_deg, planned.shape))
@@ -400,6 +409,11 @@ class RoverSimSettings:
         Re-send an unacknowledged report after this many wall seconds.
     tick_wall_s : float
         Wall seconds between simulation steps.
+    render : bool
+        Render each image from the scenario's true pit and judge it by its pixels
+        (``services.rover_camera``) instead of the random quality model.
+    render_scale : float
+        Rendered size relative to the scenario's camera resolution (0..1].
     """
 
     scenario: Path | None = None
@@ -416,10 +430,14 @@ class RoverSimSettings:
     window: int = 16
     resend_after_wall_s: float = 0.25
     tick_wall_s: float = 0.01
+    render: bool = False
+    render_scale: float = 1.0
 
     def __post_init__(self) -> None:
         if (self.scenario is None) == (self.instance_path is None):
             raise ValueError("give exactly one of scenario and instance_path")
+        if self.render and self.scenario is None:
+            raise ValueError("render needs a scenario (its true pit and camera), not an instance")
         if self.clock not in ("sim", "wall"):
             raise ValueError(f"clock must be 'sim' or 'wall', got {self.clock!r}")
         if not self.rate > 0:
@@ -472,7 +490,18 @@ def main(settings: RoverSimSettings, *, on_event: Callable[[str], None] | None =
     script, faults = load_faults(settings.faults, mission_length_s)
     seed = settings.seed
     drive = settings.drive or DriveModel(state_period_s=inst.division_length_s / 24)
-    sim = RoverSimulator(inst, faults, seed=seed, quality=settings.quality, drive=drive)
+    camera = None
+    if settings.render:
+        from services.prepare import prepare
+        from services.rover_camera import PixelQualityParams, RoverCamera
+
+        assert settings.scenario is not None
+        say("rendering images from the true pit (building it on first use)")
+        camera = RoverCamera.from_prepared(
+            prepare(settings.scenario),
+            params=PixelQualityParams(render_scale=settings.render_scale), seed=seed)
+    sim = RoverSimulator(inst, faults, seed=seed, quality=settings.quality, drive=drive,
+                         camera=camera)
     up = FaultyLink(faults, seed=(script.seed, seed, 1))    # rover -> scheduler
     down = FaultyLink(faults, seed=(script.seed, seed, 2))  # scheduler -> rover
     keys = RoverKeys(settings.rover)

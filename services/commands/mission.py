@@ -39,6 +39,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--rerun", metavar="FILE.rrd|spawn|serve",
                    help="record the mission for review in Rerun (a .rrd file, or 'spawn' a "
                         "viewer, or 'serve' a web viewer); needs SCENARIO")
+    p.add_argument("--render", action="store_true",
+                   help="the rover renders each image from the scenario's true pit and judges "
+                        "it by its pixels (needs SCENARIO with a [truth] table)")
+    p.add_argument("--render-scale", type=float, default=1.0,
+                   help="with --render: rendered size relative to the camera's resolution")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=run)
 
@@ -109,11 +114,16 @@ def run(args: argparse.Namespace) -> int:
             raise UserError("--rerun needs a SCENARIO file (an --instance has no geometry)")
         rerun = str(Path(rerun).resolve())
         Path(rerun).parent.mkdir(parents=True, exist_ok=True)
+    if args.render and args.scenario is None:
+        raise UserError("--render needs a SCENARIO file (its true pit and camera), not an "
+                        "--instance")
     settings = MissionSettings(
         scenario=args.scenario, instance_path=args.instance, faults=args.faults,
         report_dir=args.report, rate=args.rate, target_wall_s=args.wall_s,
         compare_fault_free=args.compare_fault_free, solver=args.solver,
-        solver_time_limit_s=args.time_limit, seed=args.seed, rerun=rerun)
+        solver_time_limit_s=args.time_limit, seed=args.seed, rerun=rerun,
+        rover_args=(("--render", "--render-scale", str(args.render_scale)) if args.render
+                    else ()))
     try:
         result = main(settings, on_event=lambda m: print(m, file=sys.stderr, flush=True))
     except RuntimeError as exc:  # a process died or never came up: its log tail says why

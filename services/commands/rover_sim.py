@@ -36,6 +36,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--window", type=int, default=16,
                    help="reports unacknowledged on the wire at once (default 16; 1 = stop "
                         "and wait)")
+    p.add_argument("--render", action="store_true",
+                   help="render each image from the scenario's true pit and judge its patches "
+                        "by the pixels (lit share, contrast, features, saturation) instead of "
+                        "the random quality model")
+    p.add_argument("--render-scale", type=float, default=1.0,
+                   help="rendered size relative to the scenario's camera resolution (0..1]")
     p.add_argument("--quiet", action="store_true", help="do not print events")
     add_bus_arguments(p)
     p.set_defaults(func=run)
@@ -52,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
         bus=bus_settings_from_args(args), faults=args.faults, seed=args.seed,
         quality=QualityModel(rating_noise_deg=args.rating_noise_deg,
                              random_reject_rate=args.reject_rate),
-        clock=args.clock, rate=args.rate, window=args.window)
+        clock=args.clock, rate=args.rate, window=args.window, render=args.render,
+        render_scale=args.render_scale)
 
     def say(msg: str) -> None:
         if not args.quiet:
