@@ -274,6 +274,8 @@ class CameraSpec(_Strict):
     tilt_min_deg: float = Field(-90.0, ge=-90, le=90, description="lowest camera elevation, degrees (negative = down)")
     tilt_max_deg: float = Field(30.0, ge=-90, le=90)
     imaging_time_s: float = Field(60.0, gt=0, description="time to take one image, seconds")
+    width_px: int = Field(1024, ge=64, le=8192, description="rendered image width, pixels")
+    height_px: int = Field(768, ge=64, le=8192, description="rendered image height, pixels")
 
     @model_validator(mode="after")
     def _ordered(self) -> CameraSpec:
@@ -341,6 +343,49 @@ class ScoreSpec(_Strict):
         return self
 
 
+# ----- the true pit (rendering and evaluation only; plans never see it) ---------------------
+
+class _TruthAlbedo(_Strict):
+    seed: int = Field(0, ge=0, description="seeds the shape perturbation and the albedo texture")
+    albedo: float = Field(0.12, gt=0, lt=1, description="mean normal albedo of the surface")
+    albedo_contrast: float = Field(0.35, ge=0, lt=1, description="relative spread of the albedo texture")
+    albedo_scale_m: float = Field(4.0, gt=0, description="coarsest wavelength of the albedo texture, metres")
+
+
+class PerturbedTruthSpec(_TruthAlbedo):
+    """The prior perturbed at the scales a satellite prior misses (see planner.model.truth)."""
+
+    kind: Literal["perturbed"]
+    roughness_m: float = Field(0.5, ge=0.0, le=5.0, description="RMS wall roughness, metres (0.2-2 is typical)")
+    roughness_scale_m: float = Field(6.0, gt=0.0, le=50.0, description="coarsest roughness wavelength, metres (1-10 is typical)")
+    layer_thickness_m: tuple[float, float] = Field((3.0, 8.0), description="[min, max] bed thickness, metres")
+    ledge_m: float = Field(1.0, ge=0.0, le=10.0, description="how far the most resistant bed juts out, metres")
+    talus_height_m: float = Field(8.0, ge=0.0, description="height of the scree apron at the wall foot, metres")
+    talus_slope_deg: float = Field(34.0, ge=5.0, le=60.0, description="slope of the apron (angle of repose), degrees")
+    boulders: int = Field(40, ge=0, le=10000, description="number of boulders on the floor")
+    boulder_radius_m: tuple[float, float] = Field((0.4, 2.5), description="[min, max] boulder radius, metres")
+    mesh_step_m: float = Field(0.8, ge=0.1, le=10.0, description="longest edge of the truth mesh in the pit, metres")
+
+    @field_validator("layer_thickness_m", "boulder_radius_m")
+    @classmethod
+    def _range(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if not 0 < v[0] <= v[1]:
+            raise ValueError(f"[min, max] with 0 < min <= max (got {list(v)})")
+        return v
+
+
+class MeshTruthSpec(_TruthAlbedo):
+    """A user's truth mesh (e.g. a LiDAR model), in the site frame after scale and offset."""
+
+    kind: Literal["mesh"]
+    file: FilePath
+    scale: float = Field(1.0, gt=0)
+    offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+TruthSpec = Annotated[PerturbedTruthSpec | MeshTruthSpec, Field(discriminator="kind")]
+
+
 class Scenario(_Strict):
     schema_version: Literal[1] = 1  # SCHEMA_VERSION
     name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.\-]+$",
@@ -359,6 +404,7 @@ class Scenario(_Strict):
     patches: PatchSpec = Field(default_factory=lambda: PatchSpec.model_validate({}))
     thresholds: ThresholdSpec = Field(default_factory=lambda: ThresholdSpec.model_validate({}))
     scores: ScoreSpec = Field(default_factory=lambda: ScoreSpec.model_validate({}))
+    truth: TruthSpec | None = Field(None, description="the true pit images are rendered from; none = no rendering")
 
     @model_validator(mode="after")
     def _patch_fits_camera(self) -> Scenario:
@@ -372,7 +418,7 @@ class Scenario(_Strict):
 
 
 #: Tables that are discriminated unions: pydantic puts the ``kind`` in the error path.
-_TAGGED = ("prior", "sites")
+_TAGGED = ("prior", "sites", "truth")
 
 
 def _format_errors(path: Path, exc: ValidationError, data: dict[str, Any]) -> str:
@@ -419,6 +465,18 @@ def load_scenario(path: str | Path) -> Scenario:
     return parse_scenario(data, path)
 
 
+#: Fields that only rendering and evaluation read: a plan never depends on them, so they are
+#: left out of :func:`scenario_dict` and a plan stays valid when the truth or image size changes.
+RENDER_ONLY: dict[str, Any] = {"truth": True, "camera": {"width_px", "height_px"}}
+
+
 def scenario_dict(scenario: Scenario) -> dict[str, Any]:
-    """The normalised, JSON-able form of a scenario (defaults filled in), for hashing and display."""
-    return scenario.model_dump(mode="json")
+    """The normalised, JSON-able form of what decides the instance (defaults filled in), for
+    hashing: every field but the rendering-only ones (:data:`RENDER_ONLY`)."""
+    return scenario.model_dump(mode="json", exclude=RENDER_ONLY)
+
+
+def truth_files(scenario: Scenario) -> list[Path]:
+    """Files the ``[truth]`` table points to (a user's truth mesh)."""
+    t = scenario.truth
+    return [t.file] if isinstance(t, MeshTruthSpec) else []

@@ -15,7 +15,7 @@ from services.errors import UserError
 
 # In help order. Every module listed here must exist.
 COMMANDS = (
-    "demo", "prepare", "plan", "compare", "bench", "report",
+    "demo", "prepare", "plan", "compare", "bench", "report", "render",
     "mission", "scheduler", "rover_sim", "router", "ground", "cmd", "schemas",
 )
 
