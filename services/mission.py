@@ -388,7 +388,9 @@ def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], wo
             rover.start()
             on_event(f"[{label}] scheduler and rover started on {endpoint}; waiting for a plan")
             deadline = time.monotonic() + settings.startup_timeout_s
-            while not obs.plans and time.monotonic() < deadline:
+            # the clock starts once the scheduler has planned and the rover's log exists (a
+            # rendering rover first builds its true pit)
+            while not (obs.plans and outbox.exists()) and time.monotonic() < deadline:
                 if not sched.alive():
                     raise RuntimeError("the scheduler exited at start:\n" + sched.tail())
                 if not rover.alive():
@@ -398,6 +400,9 @@ def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], wo
             if not obs.plans:
                 raise RuntimeError(f"no plan from the scheduler within "
                                    f"{settings.startup_timeout_s:.0f} s:\n" + sched.tail())
+            if not outbox.exists():
+                raise RuntimeError(f"no rover log from the rover within "
+                                   f"{settings.startup_timeout_s:.0f} s:\n" + rover.tail())
             on_event(f"[{label}] first plan; mission clock running at {rate:.0f}x")
             start = time.monotonic()
             pending_kills = list(kills)

@@ -9,13 +9,16 @@ each patch the image was meant to cover over the patch's footprint in the image:
   those, the *visible* ones hit the surface within ``plane_tolerance_m`` of the patch's
   plane (a ledge or boulder in front, or a wall that is not where the prior put it, fails).
 - **lit share**: a visible pixel is lit when its radiance, recovered from the 8-bit value
-  through the camera's own exposure and response, is at least the geometric mean of the
-  radiance expected for the patch lit and in shadow (the body's photometric law at the patch's
-  prior normal, the sun at the image's time, the regolith's mean albedo): the one threshold
-  that splits the two levels evenly under the albedo texture's spread.
+  through the camera's own exposure and response, is above a level ``lit_split`` of the way
+  (in log radiance) from the radiance expected for the patch in shadow to that expected for it
+  lit (the body's photometric law at the patch's prior normal, the sun at the image's time,
+  the regolith's mean albedo). ``0.3`` was measured against the renderer's own shadow mask
+  over the footprints of greedy plans' images: 99.9 % of pixels agree on tiny (Moon), 97.7 %
+  on mars_arsia, where grazing sun over the true pit's rough wall is ambiguous (0.5, the
+  geometric mean, gave 99.8 % and 95.1 %).
 - **contrast**: RMS contrast (standard deviation over mean) of the lit pixels' radiance.
-- **features**: Shi-Tomasi corners (OpenCV ``goodFeaturesToTrack``, once per image) found in
-  the visible footprint: what a matcher will have to work with.
+- **features**: SIFT keypoints (OpenCV, once per image, COLMAP's detection threshold) found in
+  the visible footprint: what the reconstruction's matcher will have to work with.
 - **saturation**: the share of visible pixels at 255.
 
 A patch is rejected for ``occlusion`` when too little of its footprint is visible, for
@@ -33,9 +36,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-#: Bounds on a corner search per image (OpenCV goodFeaturesToTrack).
-_MAX_CORNERS = 20000
 
 
 @dataclass(frozen=True)
@@ -58,13 +58,16 @@ class PixelQualityParams:
         A footprint smaller than this many pixels cannot be judged: ``occlusion``.
     plane_tolerance_m : float
         How far from the patch's prior plane a hit still belongs to the patch, metres.
-    corner_quality : float
-        ``qualityLevel`` of the corner search, relative to the image's strongest corner.
-    corner_distance_px : float
-        ``minDistance`` between two corners, pixels.
+    sift_contrast : float
+        OpenCV SIFT ``contrastThreshold``. 0.02 is COLMAP's default peak threshold
+        (0.02 / 3 octave layers, as OpenCV divides it too): the features the reconstruction
+        step will look for.
     render_scale : float
         Rendered size relative to the scenario's camera resolution (0 < scale <= 1); the
         field of view is kept.
+    lit_split : float
+        Where between the expected shadow (0) and lit (1) levels, in log radiance, a pixel
+        starts to count as lit.
     """
 
     min_visible_share: float = 0.5
@@ -74,9 +77,9 @@ class PixelQualityParams:
     min_features: int = 4
     min_pixels: int = 16
     plane_tolerance_m: float = 3.0
-    corner_quality: float = 0.01
-    corner_distance_px: float = 3.0
+    sift_contrast: float = 0.02
     render_scale: float = 1.0
+    lit_split: float = 0.3
 
     def __post_init__(self) -> None:
         for name in ("min_visible_share", "min_lit_share", "max_saturated_share"):
@@ -89,9 +92,11 @@ class PixelQualityParams:
         if not self.plane_tolerance_m > 0:
             raise ValueError(f"PixelQualityParams.plane_tolerance_m must be > 0, got "
                              f"{self.plane_tolerance_m}")
-        if not 0 < self.corner_quality < 1 or self.corner_distance_px < 0:
-            raise ValueError("PixelQualityParams: corner_quality in (0, 1), corner_distance_px "
-                             ">= 0 needed")
+        if not self.sift_contrast > 0:
+            raise ValueError(f"PixelQualityParams.sift_contrast must be > 0, got "
+                             f"{self.sift_contrast}")
+        if not 0 < self.lit_split < 1:
+            raise ValueError(f"PixelQualityParams.lit_split must be in (0, 1), got {self.lit_split}")
         if not 0 < self.render_scale <= 1:
             raise ValueError(f"PixelQualityParams.render_scale must be in (0, 1], got "
                              f"{self.render_scale}")
@@ -189,11 +194,10 @@ def measure_patches(rendered: Any, radiance: np.ndarray, corners_uv_px: np.ndarr
     union = np.zeros((h, w), dtype=np.uint8)
     for vis in visible:
         union |= vis.astype(np.uint8)
-    found = cv2.goodFeaturesToTrack(image, _MAX_CORNERS, params.corner_quality,
-                                    params.corner_distance_px, mask=union * 255) \
-        if union.any() else None
-    corner_px = (np.zeros((0, 2), dtype=np.int64) if found is None
-                 else np.clip(np.floor(found.reshape(-1, 2)).astype(np.int64), 0, [w - 1, h - 1]))
+    sift = cv2.SIFT_create(contrastThreshold=params.sift_contrast)  # type: ignore[attr-defined]
+    found = sift.detect(image, mask=union * 255) if union.any() else ()
+    corner_px = np.array([k.pt for k in found], dtype=float).reshape(-1, 2)
+    corner_px = np.clip(np.floor(corner_px).astype(np.int64), 0, [w - 1, h - 1])
     out = []
     for i, (m, vis) in enumerate(zip(masks, visible, strict=True)):
         n_px, n_vis = int(m.sum()), int(vis.sum())
@@ -238,7 +242,6 @@ class RoverCamera:
         from planner.model.camera import Intrinsics
         from planner.model.photometry import PhotometryParams, SensorParams
         from planner.model.render import RenderScene
-
         from services import convert
         from services.model_loop import intrinsics_of, load_truth
 
@@ -273,8 +276,9 @@ class RoverCamera:
 
     def lit_threshold(self, patches: np.ndarray, sun: np.ndarray, camera_m: np.ndarray
                       ) -> np.ndarray:
-        """Radiance factor splitting lit from shadowed pixels of each patch: the geometric mean
-        of the levels the photometric law expects at the patch's prior geometry."""
+        """Radiance factor splitting lit from shadowed pixels of each patch: ``lit_split`` of
+        the way, in log radiance, from the shadow level the photometric law expects at the
+        patch's prior geometry to the lit level."""
         from planner.model.photometry import reflectance
 
         n = self.patch_normal[patches]
@@ -284,7 +288,12 @@ class RoverCamera:
         mu = np.einsum("ij,ij->i", n, view)
         lit = reflectance(self.photometry, mu0, mu, np.ones(len(patches), bool), n[:, 2])
         dark = reflectance(self.photometry, mu0, mu, np.zeros(len(patches), bool), n[:, 2])
-        return self.albedo_mean * np.sqrt(np.maximum(lit, 1e-9) * np.maximum(dark, 1e-9))
+        lit, dark = np.maximum(lit, 1e-9), np.maximum(dark, 1e-9)
+        out = self.albedo_mean * dark * (lit / dark) ** self.params.lit_split
+        # the sun below the horizon or behind the patch lights nothing, however the
+        # auto-exposure stretches the ambient light
+        out[(mu0 <= 0) | (sun[2] <= 0)] = np.inf
+        return out
 
     def measure(self, site: int, pan_deg: float, tilt_deg: float, t_s: float,
                 patches: np.ndarray, image_seed: int) -> tuple[list[PatchMeasure], np.ndarray]:

@@ -414,6 +414,9 @@ class RoverSimSettings:
         (``services.rover_camera``) instead of the random quality model.
     render_scale : float
         Rendered size relative to the scenario's camera resolution (0..1].
+    render_scenario : Path or None
+        With ``instance_path``: the scenario of that instance, whose truth and camera are
+        rendered (its prepared instance must be the same, by content hash).
     """
 
     scenario: Path | None = None
@@ -432,12 +435,14 @@ class RoverSimSettings:
     tick_wall_s: float = 0.01
     render: bool = False
     render_scale: float = 1.0
+    render_scenario: Path | None = None
 
     def __post_init__(self) -> None:
         if (self.scenario is None) == (self.instance_path is None):
             raise ValueError("give exactly one of scenario and instance_path")
-        if self.render and self.scenario is None:
-            raise ValueError("render needs a scenario (its true pit and camera), not an instance")
+        if self.render and self.scenario is None and self.render_scenario is None:
+            raise ValueError("render needs a scenario (its true pit and camera): the scenario "
+                             "itself or, with an instance, render_scenario")
         if self.clock not in ("sim", "wall"):
             raise ValueError(f"clock must be 'sim' or 'wall', got {self.clock!r}")
         if not self.rate > 0:
@@ -473,6 +478,23 @@ def plan_visits(payload: bytes, inst: Instance) -> tuple[int, tuple[Visit, ...]]
         raise ValueError(str(exc)) from None
 
 
+def _camera_of(settings: RoverSimSettings, inst: Instance, say: Callable[[str], None]) -> Any:
+    """The ``services.rover_camera.RoverCamera`` of a rendering rover."""
+    from services.prepare import prepare
+    from services.rover_camera import PixelQualityParams, RoverCamera
+
+    scenario = settings.render_scenario or settings.scenario
+    assert scenario is not None
+    say("rendering images from the true pit (building it on first use)")
+    prep = prepare(scenario)
+    if prep.instance.input_hash != inst.input_hash:
+        raise ValueError(f"{scenario}: its instance ({prep.instance.input_hash}) is not the one "
+                         f"the rover flies ({inst.input_hash}); render the scenario the "
+                         "instance was prepared from")
+    return RoverCamera.from_prepared(
+        prep, params=PixelQualityParams(render_scale=settings.render_scale), seed=settings.seed)
+
+
 def main(settings: RoverSimSettings, *, on_event: Callable[[str], None] | None = None,
          stop: threading.Event | None = None) -> int:
     """Run the rover simulator until SIGINT/SIGTERM (or ``stop`` is set). Returns 0."""
@@ -490,16 +512,9 @@ def main(settings: RoverSimSettings, *, on_event: Callable[[str], None] | None =
     script, faults = load_faults(settings.faults, mission_length_s)
     seed = settings.seed
     drive = settings.drive or DriveModel(state_period_s=inst.division_length_s / 24)
-    camera = None
-    if settings.render:
-        from services.prepare import prepare
-        from services.rover_camera import PixelQualityParams, RoverCamera
-
-        assert settings.scenario is not None
-        say("rendering images from the true pit (building it on first use)")
-        camera = RoverCamera.from_prepared(
-            prepare(settings.scenario),
-            params=PixelQualityParams(render_scale=settings.render_scale), seed=seed)
+    # a rendering rover builds its true pit before its log exists: a mission runner starts
+    # the clock only once the rover's log is there
+    camera = _camera_of(settings, inst, say) if settings.render else None
     sim = RoverSimulator(inst, faults, seed=seed, quality=settings.quality, drive=drive,
                          camera=camera)
     up = FaultyLink(faults, seed=(script.seed, seed, 1))    # rover -> scheduler

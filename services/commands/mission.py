@@ -122,7 +122,8 @@ def run(args: argparse.Namespace) -> int:
         report_dir=args.report, rate=args.rate, target_wall_s=args.wall_s,
         compare_fault_free=args.compare_fault_free, solver=args.solver,
         solver_time_limit_s=args.time_limit, seed=args.seed, rerun=rerun,
-        rover_args=(("--render", "--render-scale", str(args.render_scale)) if args.render
+        rover_args=(("--render", "--render-scale", str(args.render_scale),
+                     "--render-scenario", str(Path(args.scenario).resolve())) if args.render
                     else ()))
     try:
         result = main(settings, on_event=lambda m: print(m, file=sys.stderr, flush=True))

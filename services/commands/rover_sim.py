@@ -42,6 +42,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "the random quality model")
     p.add_argument("--render-scale", type=float, default=1.0,
                    help="rendered size relative to the scenario's camera resolution (0..1]")
+    p.add_argument("--render-scenario", type=Path, metavar="SCENARIO",
+                   help="with --instance and --render: the scenario the instance was "
+                        "prepared from (its true pit and camera)")
     p.add_argument("--quiet", action="store_true", help="do not print events")
     add_bus_arguments(p)
     p.set_defaults(func=run)
@@ -59,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
         quality=QualityModel(rating_noise_deg=args.rating_noise_deg,
                              random_reject_rate=args.reject_rate),
         clock=args.clock, rate=args.rate, window=args.window, render=args.render,
-        render_scale=args.render_scale)
+        render_scale=args.render_scale, render_scenario=args.render_scenario)
 
     def say(msg: str) -> None:
         if not args.quiet:
