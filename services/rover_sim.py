@@ -18,7 +18,9 @@ instance's absolute thresholds (reason ``exposure`` for the illumination angle, 
 for a view angle), else at random with ``random_reject_rate`` (reason drawn from blur, exposure,
 occlusion), and always during a ``reject_burst`` fault. The random draws of image ``j`` of node
 ``n`` come from ``default_rng([seed, n, j])``, so a re-run gives the same verdicts whatever the
-timing.
+timing. With a camera (``--render``: :mod:`services.rover_camera`) the verdicts come from the
+pixels of the image rendered at its real time instead; its sensor noise is seeded from the
+same generator.
 """
 
 from __future__ import annotations

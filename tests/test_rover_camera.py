@@ -147,3 +147,89 @@ def test_rover_with_a_camera_reports_pixel_verdicts(tiny):
     assert 0 < sum(r.n_accepted for r in images) <= sum(r.n_patches for r in images)
     again = fly(0)
     assert [r.fields for r in again] == [r.fields for r in images]
+
+
+def _mission(out: Path, scenario: Path, *extra: str, timeout: float = 300.0):
+    import os
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    env.pop("SKYLIGHT_DEBUG", None)
+    return subprocess.run([sys.executable, "-m", "services.cli", "mission", str(scenario),
+                           "--render", "--report", str(out), "--solver", "greedy", *extra],
+                          cwd=root, env=env, capture_output=True, text=True, timeout=timeout)
+
+
+def _check_flown_reports(out: Path, prep, cam) -> tuple[int, int]:
+    """Every image report in the rover's log is what the camera sees re-rendering that image
+    (same time, same noise seed); returns (patches, accepted)."""
+    import json
+    import sqlite3
+
+    inst = prep.instance
+    db = sqlite3.connect(out / "run" / "rover.sqlite")
+    rows = [json.loads(p) for (p,) in
+            db.execute("SELECT payload FROM report WHERE kind = 'image' ORDER BY seq")]
+    assert rows
+    n_patches = n_ok = 0
+    for r in rows:
+        node, local = (int(x[1:]) for x in r["image_id"].split("-"))
+        image = inst.images_of(node).start + local
+        vs = inst.views_of(node)
+        views = np.flatnonzero(inst.view_image[vs] == image) + vs.start
+        seed = int(np.random.default_rng([0, node, local]).integers(2**31))
+        again = cam.patch_results(inst, views, image, r["t_s"], None, image_seed=seed)
+        assert [(p["patch"], p["accepted"], p["reason"]) for p in r["patches"]] == \
+            [(p["patch"], p["accepted"], p["reason"]) for p in again]
+        n_patches += len(again)
+        n_ok += sum(p["accepted"] for p in again)
+    return n_patches, n_ok
+
+
+def test_cli_mission_with_render_flies_on_pixel_verdicts(tmp_path, tiny):
+    """`skylight mission tiny --render`: the rover renders what it images, its verdicts are the
+    pixels' (re-rendering each reported image gives the same verdicts), the scheduler replans
+    on them, nothing accepted is lost and every plan checks out."""
+    import json
+
+    prep, _, _ = tiny
+    proc = _mission(tmp_path, SCENARIOS / "tiny.toml", "--render-scale", "0.25", "--wall-s", "3")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    run = json.loads((tmp_path / "mission.json").read_text())["run"]
+    assert run["finished"] and run["accepted_images_lost"] == 0
+    assert run["plans_failing_check"] == 0 and run["images_taken"] > 0
+    assert run["plans_published"] >= 2  # replanned on the reports
+    assert "rendering images from the true pit" in (tmp_path / "run" / "rover.log").read_text()
+    cam = RoverCamera.from_prepared(prep, params=PixelQualityParams(render_scale=0.25))
+    n_patches, n_ok = _check_flown_reports(tmp_path, prep, cam)
+    assert run["patch_views_accepted"] == n_ok
+    assert run["patch_views_accepted"] + run["patch_views_rejected"] == n_patches
+
+
+def test_mission_render_needs_a_scenario(tmp_path, tiny, capsys):
+    """--render with an --instance is refused with a clear message, not a traceback."""
+    from planner.problem import save_instance
+    from services.cli import main
+
+    npz = save_instance(tiny[0].instance, tmp_path / "x.npz")
+    assert main(["mission", "--instance", str(npz), "--render"]) == 2
+    assert "--render needs a SCENARIO" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_reference_scenario_mission_with_render(tmp_path):
+    """Benchmark: the reference scenario (lacus_mortis) flown with rendered images at full
+    resolution; its reports are the pixels' and the mission loses nothing."""
+    import json
+
+    proc = _mission(tmp_path, SCENARIOS / "lacus_mortis.toml", "--wall-s", "60", timeout=1800.0)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    run = json.loads((tmp_path / "mission.json").read_text())["run"]
+    assert run["finished"] and run["accepted_images_lost"] == 0
+    assert run["plans_failing_check"] == 0 and run["images_taken"] > 0
+    prep = prepare(SCENARIOS / "lacus_mortis.toml", cache_dir=tmp_path / "cache")
+    cam = RoverCamera.from_prepared(prep, cache_dir=tmp_path / "cache")
+    n_patches, n_ok = _check_flown_reports(tmp_path, prep, cam)
+    assert run["patch_views_accepted"] == n_ok > 0

@@ -117,6 +117,13 @@ def run(args: argparse.Namespace) -> int:
     if args.render and args.scenario is None:
         raise UserError("--render needs a SCENARIO file (its true pit and camera), not an "
                         "--instance")
+    if args.render:  # build (or load) the true pit once, before the rover's start-up clock
+        from schemas.scenario import load_scenario
+        from services.model_loop import load_truth
+
+        print("the rover's camera: building the true pit (cached) ...", file=sys.stderr,
+              flush=True)
+        load_truth(load_scenario(args.scenario), args.scenario)
     settings = MissionSettings(
         scenario=args.scenario, instance_path=args.instance, faults=args.faults,
         report_dir=args.report, rate=args.rate, target_wall_s=args.wall_s,
