@@ -436,7 +436,8 @@ def build_instance(inp: AssemblyInputs, params: OptwindParams, *, input_hash: st
     best = score_single * has_view + score_stereo * has_pair
     info = dict(meta or {})
     info.update(dropped_overlong_nodes=dropped_long,
-                dropped_unreachable_views=int((unreachable_q[:, :, None] & div_q[:, None, :]).sum()),
+                dropped_unreachable_views=int((unreachable_q[:, :, None] & (
+                    s_ok.any(axis=1).T if rule == "clipped" else div_q)[:, None, :]).sum()),
                 image_time_rule=rule, samples_per_division=n_int)
 
     def arr(x: list, dtype: type) -> np.ndarray:
