@@ -15,7 +15,8 @@ from services.errors import UserError
 
 # In help order. Every module listed here must exist.
 COMMANDS = (
-    "demo", "prepare", "plan", "compare", "bench", "report", "render",
+    "demo", "prepare", "plan", "compare", "bench", "report", "render", "reconstruct",
+    "evaluate",
     "mission", "scheduler", "rover_sim", "router", "ground", "cmd", "schemas",
 )
 

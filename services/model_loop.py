@@ -119,12 +119,27 @@ class RenderSummary:
     lit_share: float
 
 
+def predicted_scores(prep: Any, msg: WirePlan) -> np.ndarray:
+    """(P,) the plan's predicted score per patch: 0, 0.5 (one view) or 1 (a stereo pair).
+
+    From the one scoring function (``planner.scoring.score_route``) on the plan's nodes.
+    """
+    from planner.scoring import score_route
+    from services import plan_io
+
+    plan = plan_io.plan_from_wire(prep.instance, msg)
+    return np.asarray(score_route(prep.instance, plan.nodes).status, dtype=float) / 2.0
+
+
 def render_plan(prep: Any, msg: WirePlan, out_dir: Path, *, cache_dir: Path | None = None,
-                on_progress: OnProgress = _noop, seed: int = 0) -> RenderSummary:
+                on_progress: OnProgress = _noop, seed: int = 0,
+                select: slice | None = None) -> RenderSummary:
     """Render every planned image of ``msg`` from the truth of ``prep``'s scenario.
 
     Writes ``out_dir/<image_name>.png`` and ``out_dir/cameras.json``. The sun of each image is
-    the scenario's sun model at the image's own time ``t_s``.
+    the scenario's sun model at the image's own time ``t_s``. ``select`` renders only a slice
+    of the plan's images (in plan order; names keep their plan index). ``cameras.json`` also
+    keeps the plan's predicted score per patch, for the evaluation.
     """
     from PIL import Image
 
@@ -134,10 +149,12 @@ def render_plan(prep: Any, msg: WirePlan, out_dir: Path, *, cache_dir: Path | No
 
     s, path = prep.scenario, prep.scenario_path
     images = [img for v in msg.visits for img in v.images]
-    if not images:
-        raise UserError("the plan has no images to render")
+    order = list(range(len(images)))[select or slice(None)]
+    if not order:
+        raise UserError("the plan has no images to render" if not images else
+                        f"the selection {select} leaves none of the plan's {len(images)} images")
     t0 = time.perf_counter()
-    on_progress(0, len(images), "building the true pit")
+    on_progress(0, len(order), "building the true pit")
     truth = load_truth(s, path, cache_dir)
     scene = RenderScene.from_truth(truth)
     truth_s = time.perf_counter() - t0
@@ -145,7 +162,7 @@ def render_plan(prep: Any, msg: WirePlan, out_dir: Path, *, cache_dir: Path | No
     photometry = PhotometryParams.for_body(s.body)
     sensor = SensorParams()
     sun_model = convert.sun_of(s, path)
-    t_img = np.array([img.t_s for img in images], dtype=float)
+    t_img = np.array([images[k].t_s for k in order], dtype=float)
     suns = np.asarray(sun_model.directions_in_site(t_img), dtype=float)
     geo = prep.geometry
     site_index = {n: i for i, n in enumerate(geo.site_names)}
@@ -153,7 +170,8 @@ def render_plan(prep: Any, msg: WirePlan, out_dir: Path, *, cache_dir: Path | No
     out_dir.mkdir(parents=True, exist_ok=True)
     records, rays, lit = [], 0, []
     t1 = time.perf_counter()
-    for k, (img, sun) in enumerate(zip(images, suns, strict=True)):
+    for n_done, (k, sun) in enumerate(zip(order, suns, strict=True)):
+        img = images[k]
         if img.site not in site_index:
             raise UserError(f"plan image {k}: site {img.site!r} is not a site of the scenario")
         centre = np.asarray(geo.camera_xyz_m[site_index[img.site]], dtype=float)
@@ -174,7 +192,7 @@ def render_plan(prep: Any, msg: WirePlan, out_dir: Path, *, cache_dir: Path | No
             "sun_elevation_deg": float(np.degrees(np.arcsin(np.clip(sun[2] / np.linalg.norm(sun), -1, 1)))),
             "exposure_e_per_unit": out.exposure, "lit_share": lit[-1],
             "sky_share": float((~hit).mean())})
-        on_progress(k + 1, len(images), name)
+        on_progress(n_done + 1, len(order), name)
     render_s = time.perf_counter() - t1
     cameras = {"scenario": s.name, "scenario_file": str(path), "instance_hash": msg.instance_hash,
                "solver": msg.solver, "body": s.body,
@@ -182,7 +200,174 @@ def render_plan(prep: Any, msg: WirePlan, out_dir: Path, *, cache_dir: Path | No
                               "focal_px": intr.focal_px, "cx_px": intr.cx_px, "cy_px": intr.cy_px,
                               "model": "PINHOLE"},
                "frame": "site (ENU metres); camera axes x right, y down, z forward",
-               "images": records}
+               "images": records,
+               "plan_patch_predicted": predicted_scores(prep, msg).tolist()}
     (out_dir / CAMERAS_FILE).write_text(json.dumps(cameras, indent=1))
-    return RenderSummary(n_images=len(images), out_dir=out_dir, render_s=render_s,
+    return RenderSummary(n_images=len(order), out_dir=out_dir, render_s=render_s,
                          truth_s=truth_s, rays=rays, lit_share=float(np.mean(lit)))
+
+
+# ----- reconstruction ------------------------------------------------------------------------
+
+RECONSTRUCTION_FILE = "reconstruction.json"
+MODEL_FILE = "model.ply"
+SPARSE_FILE = "sparse.ply"
+
+
+def write_ply(path: Path, points: np.ndarray, grey: np.ndarray | None = None,
+              rgb: np.ndarray | None = None) -> Path:
+    import trimesh
+
+    colors = None
+    if rgb is not None:
+        colors = np.c_[rgb, np.full(len(rgb), 255)].astype(np.uint8)
+    elif grey is not None and len(grey) == len(points):
+        g = np.asarray(grey, dtype=np.uint8)
+        colors = np.c_[g, g, g, np.full(g.size, 255, np.uint8)]
+    trimesh.PointCloud(np.asarray(points, float).reshape(-1, 3), colors=colors).export(path)
+    return path
+
+
+def reconstruct_images(image_dir: Path, out_dir: Path, params: Any = None,
+                       on_progress: Callable[[str, int, int], None] | None = None) -> dict[str, Any]:
+    """Run :func:`planner.model.reconstruct.reconstruct` and write its outputs.
+
+    Writes ``out_dir/model.ply`` (the fused dense cloud, SfM frame), ``sparse.ply``,
+    ``reconstruction.json`` (per-image status and reasons, SfM camera centres, timing) and the
+    COLMAP workspace under ``out_dir/colmap``. Returns the JSON-able summary. A reconstruction
+    that finds no model still writes the report (and no PLY); it is not an error.
+    """
+    from planner.model.reconstruct import reconstruct
+
+    image_dir, out_dir = Path(image_dir), Path(out_dir)
+    if not image_dir.is_dir():
+        raise UserError(f"{image_dir}: no such folder of images")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    try:
+        r = reconstruct(image_dir, out_dir / "colmap", params,
+                        on_progress=on_progress or (lambda s, d, n: None))
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    total_s = time.perf_counter() - t0
+    for f in (MODEL_FILE, SPARSE_FILE):
+        (out_dir / f).unlink(missing_ok=True)
+    if r.points.shape[0]:
+        write_ply(out_dir / MODEL_FILE, r.points, r.colors)
+        write_ply(out_dir / SPARSE_FILE, r.sparse_points)
+    n = len(r.images)
+    summary = {
+        "image_dir": str(image_dir.resolve()), "images": n, "registered": r.n_registered,
+        "registered_share": r.n_registered / n if n else 0.0, "models": r.models,
+        "matcher": r.matcher, "focal_px": r.focal_px, "dense_pairs": r.dense_pairs,
+        "points": int(r.points.shape[0]), "sparse_points": int(r.sparse_points.shape[0]),
+        "timing_s": {k: round(v, 3) for k, v in r.timing_s.items()},
+        "total_s": round(total_s, 3),
+        "model_file": str(out_dir / MODEL_FILE) if r.points.shape[0] else None,
+        "cameras_sfm": {name: {"centre": c.tolist(), "cam_from_world": m.tolist()}
+                        for name, (c, m) in r.cameras.items()},
+        "image_status": [{"name": s.name, "keypoints": s.keypoints,
+                          "verified_pairs": s.verified_pairs, "best_inliers": s.best_inliers,
+                          "model": s.model, "reason": s.reason} for s in r.images],
+        "problems": reconstruction_problems(r),
+    }
+    (out_dir / RECONSTRUCTION_FILE).write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def reconstruction_problems(r: Any) -> list[str]:
+    """Plain sentences for a bad image set (too few registered, several models)."""
+    out = []
+    n = len(r.images)
+    if not r.models:
+        out.append(f"no model: none of the {n} images could be put together (too few "
+                   "matches between them)")
+        return out
+    if r.n_registered < 0.9 * n:
+        out.append(f"only {r.n_registered} of {n} images registered in the main model")
+    if len(r.models) > 1:
+        out.append(f"{len(r.models)} disconnected models ({', '.join(map(str, r.models))} "
+                   "images): the image set falls apart into groups that share too few features")
+    if r.n_registered < 3:
+        out.append("fewer than 3 registered images: the model cannot be aligned to the truth")
+    return out
+
+
+# ----- evaluation ----------------------------------------------------------------------------
+
+def read_json(path: Path, what: str) -> Any:
+    try:
+        return json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise UserError(f"{path}: no such {what}") from None
+    except ValueError as exc:
+        raise UserError(f"{path}: not a valid {what} ({exc})") from None
+
+
+def load_points(path: Path) -> np.ndarray:
+    import trimesh
+
+    try:
+        cloud = trimesh.load(path)
+    except Exception as exc:  # trimesh raises many types for unreadable files
+        raise UserError(f"{path}: not a readable point cloud ({exc})") from None
+    return np.asarray(getattr(cloud, "vertices", np.zeros((0, 3))), dtype=float).reshape(-1, 3)
+
+
+def evaluate_model_dir(model_dir: Path, scenario_path: Path, *, cameras_path: Path | None = None,
+                       params: Any = None, cache_dir: Path | None = None,
+                       prep: Any = None) -> tuple[dict[str, Any], Any]:
+    """Evaluate ``model_dir`` (``skylight reconstruct --out``) against the scenario's truth.
+
+    Returns (JSON-able summary, ``planner.model.evaluate.Evaluation``).
+    """
+    from planner.model.evaluate import EvalParams, evaluate_model
+    from services.prepare import prepare
+
+    model_dir = Path(model_dir)
+    rec = read_json(model_dir / RECONSTRUCTION_FILE, "reconstruction report")
+    cams_file = Path(cameras_path) if cameras_path else Path(rec["image_dir"]) / CAMERAS_FILE
+    cams = read_json(cams_file, "cameras file")
+    prep = prep or prepare(scenario_path, cache_dir=cache_dir)
+    if cams.get("scenario") != prep.scenario.name:
+        raise UserError(f"{cams_file}: images of scenario {cams.get('scenario')!r}, but "
+                        f"{scenario_path} is {prep.scenario.name!r}")
+    params = params or EvalParams()
+    true_by_name = {c["name"]: np.asarray(c["centre_m"], float) for c in cams["images"]}
+    names = [n for n in rec["cameras_sfm"] if n in true_by_name]
+    if len(names) < 3:
+        raise UserError(f"{model_dir}: {len(names)} registered image(s) with a true pose in "
+                        f"{cams_file}; aligning needs at least 3 (see {RECONSTRUCTION_FILE})")
+    if rec.get("model_file") is None or not (model_dir / MODEL_FILE).exists():
+        raise UserError(f"{model_dir}: no {MODEL_FILE} (the reconstruction found no model)")
+    points = load_points(model_dir / MODEL_FILE)
+    sfm_c = np.array([rec["cameras_sfm"][n]["centre"] for n in names])
+    true_c = np.array([true_by_name[n] for n in names])
+    truth = load_truth(prep.scenario, prep.scenario_path, cache_dir)
+    inst, geo = prep.instance, prep.geometry
+    predicted = np.asarray(cams.get("plan_patch_predicted", np.zeros(inst.n_patches)), float)
+    if predicted.shape[0] != inst.n_patches:
+        raise UserError(f"{cams_file}: plan_patch_predicted has {predicted.shape[0]} patches, "
+                        f"the instance {inst.n_patches}")
+    t0 = time.perf_counter()
+    try:
+        ev = evaluate_model(points, sfm_c, true_c, truth.mesh, truth.in_pit,
+                            geo.patch_centre_m, predicted, inst.best_score > 0, params,
+                            patch_size_m=prep.scenario.patches.size_m)
+    except ValueError as exc:
+        raise UserError(f"{model_dir}: {exc}") from None
+    summary = {
+        "scenario": prep.scenario.name, "model_dir": str(model_dir), "voxel_m": params.voxel_m,
+        "images": rec["images"], "registered": rec["registered"],
+        "coverage_pct": 100 * ev.coverage, "coverage_achievable_pct": 100 * ev.coverage_achievable,
+        "not_in_truth_pct": 100 * ev.not_in_truth, "points": ev.n_points,
+        "camera_rms_m": ev.camera_rms_m, "scale_m_per_unit": ev.scale,
+        "icp_rms_m": ev.icp_rms_m, "spearman": ev.spearman,
+        "class_mean_coverage": {f"{k:g}": {"patches": n, "mean_coverage": m}
+                                for k, (n, m) in ev.class_mean.items()},
+        "patch_predicted": ev.patch_predicted.tolist(),
+        "patch_coverage": [None if not np.isfinite(x) else float(x) for x in ev.patch_coverage],
+        "transform_site_from_sfm": ev.transform.tolist(),
+        "evaluate_s": round(time.perf_counter() - t0, 3),
+    }
+    return summary, ev

@@ -2,7 +2,7 @@
 
 Owner: model.
 
-- **Albedo** (:func:`albedo_at`): the truth's mean albedo times ``1 + contrast * noise``, with
+- **Albedo** (:func:`albedo_at`): the truth's mean albedo times ``exp(contrast * noise)``, with
   the noise a fractal sum fixed to the site-frame position (:func:`planner.model.noise.fbm`) and
   band-limited to each pixel's footprint, so every view sees the same surface and none aliases.
 - **Reflectance** (:func:`reflectance`), as the radiance factor I/F over the albedo:
@@ -28,6 +28,8 @@ import numpy as np
 
 from planner.model.noise import fbm
 
+#: Spread of one octave of :func:`planner.model.noise.value_noise` (measured over 10^6 points).
+VALUE_NOISE_STD = 0.40
 #: Albedo values are kept in this range whatever the texture does.
 ALBEDO_RANGE = (0.01, 0.95)
 
@@ -41,13 +43,14 @@ class AlbedoTexture:
     albedo : float
         Mean albedo.
     contrast : float
-        Relative spread.
+        Relative spread (the standard deviation of log albedo).
     scale_m : float
         Wavelength of the coarsest octave, metres.
     finest_m : float
         Wavelength of the finest octave, metres (below any pixel footprint used).
     gain : float
-        Amplitude ratio between octaves (0.7: rock and regolith stay textured at small scales).
+        Amplitude ratio between octaves (0.85: rock and regolith stay textured at small
+        scales, as blocks, fractures and clasts keep them down to centimetres).
     seed : int
     """
 
@@ -55,7 +58,7 @@ class AlbedoTexture:
     contrast: float = 0.35
     scale_m: float = 4.0
     finest_m: float = 0.005
-    gain: float = 0.7
+    gain: float = 0.85
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -75,8 +78,12 @@ def albedo_at(texture: AlbedoTexture, points_m: np.ndarray,
     """Albedo (N,) float32 at site-frame points, band-limited to ``footprint_m`` (N,) metres."""
     n = fbm(points_m, texture.scale_m, texture.octaves, seed=texture.seed, gain=texture.gain,
             footprint_m=footprint_m)
-    # a sum of many octaves has a spread well under 1; 2.5 brings it back to about +-1
-    a = texture.albedo * (1.0 + texture.contrast * 2.5 * n)
+    # fbm divides by the sum of the octave amplitudes; rescale so that the unfiltered texture
+    # has unit spread (independent octaves add in quadrature; one octave's spread is about
+    # VALUE_NOISE_STD), then log-normal: the albedo stays positive whatever the contrast
+    amps = texture.gain ** np.arange(texture.octaves)
+    z = n * np.float32(amps.sum() / np.sqrt(np.sum(amps ** 2)) / VALUE_NOISE_STD)
+    a = texture.albedo * np.exp(np.float32(texture.contrast) * z)
     return np.clip(a, *ALBEDO_RANGE).astype(np.float32)
 
 

@@ -20,6 +20,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--scenario", type=Path, default=None,
                    help="scenario TOML (default scenarios/<plan's scenario>.toml)")
     p.add_argument("--seed", type=int, default=0, help="sensor noise seed (default 0)")
+    p.add_argument("--images", default=None, metavar="A:B",
+                   help="render only the plan's images A to B-1 (plan order)")
     p.add_argument("--cache-dir", type=Path, default=None)
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=run)
@@ -61,6 +63,19 @@ def load_plan_and_scenario(plan_path: Path, scenario: Path | None, cache_dir: Pa
     return prep, msg
 
 
+def parse_slice(text: str | None) -> slice | None:
+    """``"A:B"`` -> slice(A, B); None -> None; anything else is a UserError."""
+    from services.errors import UserError
+
+    if text is None:
+        return None
+    try:
+        a, b = (int(x) if x.strip() else None for x in text.split(":"))
+    except ValueError:
+        raise UserError(f"--images {text!r}: expected A:B, e.g. 0:10") from None
+    return slice(a, b)
+
+
 def run(args: argparse.Namespace) -> int:
     from services.model_loop import render_plan
 
@@ -69,7 +84,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"rendering {sum(len(v.images) for v in msg.visits)} images of {args.plan} ...",
               file=sys.stderr)
     r = render_plan(prep, msg, args.out, cache_dir=args.cache_dir,
-                    on_progress=progress(args.json), seed=args.seed)
+                    on_progress=progress(args.json), seed=args.seed,
+                    select=parse_slice(args.images))
     summary = {"images": r.n_images, "out": str(r.out_dir), "truth_s": round(r.truth_s, 3),
                "render_s": round(r.render_s, 3),
                "per_image_s": round(r.render_s / max(r.n_images, 1), 4),

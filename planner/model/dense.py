@@ -1,0 +1,189 @@
+"""The CPU dense step: rectified image pairs, semi-global matching, fused depth points.
+
+Owner: model. See :mod:`planner.model.reconstruct` (step 4) for the method and why: pycolmap's
+PatchMatch stereo needs CUDA, and OpenCV's StereoSGBM on rectified pairs is the standard CPU
+alternative. Frames: everything is in the SfM frame of the pycolmap reconstruction.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+#: Widest disparity search (pixels at the dense scale): the time of SGBM grows with it.
+MAX_DISPARITY_SPAN_PX = 192
+#: Darker rectified pixels are not matched: shadow and sky carry only sensor noise.
+DARK_LEVEL = 12
+#: Fewest shared sparse points that make two images a dense pair.
+MIN_SHARED_POINTS = 20
+
+
+def _pose(im: Any) -> tuple[np.ndarray, np.ndarray]:
+    m = np.asarray(im.cam_from_world().matrix(), dtype=float)
+    return m[:, :3], m[:, 3]
+
+
+def choose_pairs(rec: Any, params: Any) -> list[tuple[int, int, np.ndarray]]:
+    """Dense pairs (image id a, image id b, shared point ids) of a pycolmap reconstruction."""
+    ims = {i: im for i, im in rec.images.items() if im.has_pose}
+    centre = {i: np.asarray(im.projection_center(), dtype=float) for i, im in ims.items()}
+    axis = {i: _pose(im)[0][2] for i, im in ims.items()}
+    shared: dict[tuple[int, int], list[int]] = defaultdict(list)
+    for pid, p in rec.points3D.items():
+        ids = sorted({el.image_id for el in p.track.elements if el.image_id in ims})
+        for a in range(len(ids)):
+            for b in range(a + 1, len(ids)):
+                shared[(ids[a], ids[b])].append(pid)
+    xyz = {pid: np.asarray(p.xyz, dtype=float) for pid, p in rec.points3D.items()}
+    scored: dict[int, list[tuple[int, int, int]]] = defaultdict(list)
+    lo, hi = np.radians(params.min_pair_angle_deg), np.radians(params.max_pair_angle_deg)
+    cos_axis = np.cos(np.radians(params.max_axis_angle_deg))
+    for (a, b), pids in shared.items():
+        if len(pids) < MIN_SHARED_POINTS or float(axis[a] @ axis[b]) < cos_axis:
+            continue
+        x = np.array([xyz[p] for p in pids])
+        ra, rb = x - centre[a], x - centre[b]
+        cos = np.sum(ra * rb, axis=1) / (np.linalg.norm(ra, axis=1) * np.linalg.norm(rb, axis=1))
+        ang = float(np.median(np.arccos(np.clip(cos, -1.0, 1.0))))
+        if lo <= ang <= hi:
+            scored[a].append((len(pids), a, b))
+            scored[b].append((len(pids), a, b))
+    chosen: dict[tuple[int, int], None] = {}
+    for i in sorted(scored):
+        for _, a, b in sorted(scored[i], reverse=True)[:params.pairs_per_image]:
+            chosen[(a, b)] = None
+    return [(a, b, np.asarray(shared[(a, b)])) for a, b in chosen]
+
+
+def _rectified_pair(rec: Any, a: int, b: int, pids: np.ndarray, image_dir: Path,
+                    params: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    """Points (N, 3) SfM frame and grey values (N,) of one rectified SGBM pair, or None."""
+    import cv2
+
+    ia, ib = rec.images[a], rec.images[b]
+    cam = rec.cameras[ia.camera_id]
+    f, cx, cy = (float(v) for v in cam.params[:3])
+    k1 = float(cam.params[3]) if len(cam.params) > 3 else 0.0
+    w, h = int(cam.width), int(cam.height)
+    kmat = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1.0]])
+    dist = np.array([k1, 0.0, 0.0, 0.0, 0.0])
+    ra, ta = _pose(ia)
+    rb, tb = _pose(ib)
+    r_rel = rb @ ra.T
+    t_rel = tb - r_rel @ ta
+    size = (max(16, int(round(w * params.dense_scale))), max(16, int(round(h * params.dense_scale))))
+    r1, r2, p1, p2, _, _, _ = cv2.stereoRectify(kmat, dist, kmat, dist, (w, h), r_rel, t_rel,
+                                                flags=0, alpha=0.5,
+                                                newImageSize=size)
+    if abs(p2[1, 3]) > abs(p2[0, 3]):
+        return None  # a vertical baseline: SGBM searches along rows only
+    # where the pair's sparse points land in the rectified views; each view's principal point
+    # is then moved so that they sit in the middle of it (convergent views otherwise leave the
+    # shared part of the scene hundreds of pixels apart, or outside one of the images)
+    # (P2 projects points given in the rectified frame of view a, not of view b)
+    x = np.array([rec.points3D[int(p)].xyz for p in pids], dtype=float)
+    xa = (r1 @ (ra @ x.T + ta[:, None])).T
+    ok = xa[:, 2] > 0
+    if ok.sum() < MIN_SHARED_POINTS:
+        return None
+    xa = xa[ok]
+    fr = float(p1[0, 0])
+    ua = fr * xa[:, 0] / xa[:, 2]
+    ub = (fr * xa[:, 0] + p2[0, 3]) / xa[:, 2]
+    p1, p2 = p1.copy(), p2.copy()
+    p1[0, 2] = size[0] / 2.0 - float(np.median(ua))
+    p2[0, 2] = size[0] / 2.0 - float(np.median(ub))
+    disp = (ua + p1[0, 2]) - (ub + p2[0, 2])
+    # the middle of the sparse disparities, widened, at most MAX_DISPARITY_SPAN_PX: the near
+    # ground under the mast spans hundreds of pixels of disparity and is not what is modelled
+    d_lo, d_med, d_hi = np.percentile(disp, [10, 50, 90])
+    margin = 0.25 * (d_hi - d_lo) + 16
+    d_lo = max(d_lo - margin, d_med - MAX_DISPARITY_SPAN_PX / 2)
+    d_hi = min(d_hi + margin, d_med + MAX_DISPARITY_SPAN_PX / 2)
+    d_min = int(np.floor(d_lo))
+    n_disp = int(np.ceil((d_hi - d_min) / 16.0)) * 16
+    if abs(d_min) + n_disp >= size[0] - 2 * 5:
+        return None
+    img_a = cv2.imread(str(image_dir / ia.name), cv2.IMREAD_GRAYSCALE)
+    img_b = cv2.imread(str(image_dir / ib.name), cv2.IMREAD_GRAYSCALE)
+    if img_a is None or img_b is None:
+        return None
+    maps = [cv2.initUndistortRectifyMap(kmat, dist, r, p, size, cv2.CV_32FC1) for r, p in
+            ((r1, p1), (r2, p2))]
+    rect_a = cv2.remap(img_a, maps[0][0], maps[0][1], cv2.INTER_LINEAR)
+    rect_b = cv2.remap(img_b, maps[1][0], maps[1][1], cv2.INTER_LINEAR)
+    block = 5
+    sgbm = cv2.StereoSGBM.create(minDisparity=d_min, numDisparities=n_disp, blockSize=block,
+                                 P1=8 * block * block, P2=32 * block * block, disp12MaxDiff=1,
+                                 uniquenessRatio=10, speckleWindowSize=100, speckleRange=2,
+                                 mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    d = sgbm.compute(rect_a, rect_b).astype(np.float32) / 16.0
+    valid = (d > d_min) & (rect_a > DARK_LEVEL)
+    if not valid.any():
+        return None
+    # triangulate in the rectified frame of view a: d = ua - ub = -f Tx / Z + (cx1 - cx2)
+    vv, uu = np.nonzero(valid)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = -p2[0, 3] / (d[valid].astype(np.float64) - (p1[0, 2] - p2[0, 2]))
+    pts = np.c_[(uu - p1[0, 2]) * z / fr, (vv - p1[1, 2]) * z / fr, z]
+    grey = rect_a[valid]
+    med = float(np.median(xa[:, 2]))
+    depth_ok = np.isfinite(z) & (z > 0.05 * med) & (z < 5.0 * med)
+    pts, grey = pts[depth_ok], grey[depth_ok]
+    cam_pts = pts @ r1  # rectified -> camera a (R1 maps camera a to rectified)
+    world = (cam_pts - ta) @ ra  # camera a -> SfM frame: R^T (x - t)
+    return world, grey
+
+
+def dense_cloud(rec: Any, image_dir: Path, params: Any,
+                on_progress: Any) -> tuple[np.ndarray, np.ndarray, int]:
+    """Fused dense points (N, 3), grey values (N,) uint8 and the number of pairs used."""
+    pairs = choose_pairs(rec, params)
+    clouds, greys, tags = [], [], []
+    for k, (a, b, pids) in enumerate(pairs):
+        on_progress("dense", k, len(pairs))
+        out = _rectified_pair(rec, a, b, pids, image_dir, params)
+        if out is not None and out[0].shape[0]:
+            clouds.append(out[0])
+            greys.append(out[1])
+            tags.append(np.full(out[0].shape[0], k, dtype=np.int64))
+    on_progress("dense", len(pairs), len(pairs))
+    if not clouds:
+        return np.zeros((0, 3)), np.zeros(0, np.uint8), 0
+    pts, grey, tag = np.concatenate(clouds), np.concatenate(greys), np.concatenate(tags)
+    footprint = _footprint(rec, params)
+    keep = _supported(pts, tag, params.support_px * footprint)
+    pts, grey = pts[keep], grey[keep]
+    # one point per pixel footprint (at the median depth): the pairs overlap many times over
+    key = np.floor(pts / footprint).astype(np.int64)
+    _, first = np.unique(key, axis=0, return_index=True)
+    return pts[first], grey[first].astype(np.uint8), len(clouds)
+
+
+def _footprint(rec: Any, params: Any) -> float:
+    """A pixel's footprint at the dense scale and the median depth of the sparse points."""
+    depths = []
+    for im in rec.images.values():
+        if not im.has_pose:
+            continue
+        r, t = _pose(im)
+        ids = [p.point3D_id for p in im.points2D if p.has_point3D()]
+        if ids:
+            x = np.array([rec.points3D[i].xyz for i in ids[:200]])
+            depths.append(np.median((x @ r.T + t)[:, 2]))
+    cam = next(iter(rec.cameras.values()))
+    f = float(cam.params[0]) * params.dense_scale
+    return float(np.median(depths)) / f
+
+
+def _supported(pts: np.ndarray, tag: np.ndarray, voxel: float) -> np.ndarray:
+    """Points whose voxel holds points of at least two pairs."""
+    key = np.floor(pts / voxel).astype(np.int64)
+    _, vox = np.unique(key, axis=0, return_inverse=True)
+    vox = vox.ravel()
+    pair_in_vox = np.unique(np.c_[vox, tag], axis=0)
+    n_pairs = np.bincount(pair_in_vox[:, 0], minlength=int(vox.max()) + 1)
+    return n_pairs[vox] >= 2
