@@ -6,8 +6,9 @@ Owner: model. The source judged its models against a LiDAR truth after ICP at 0.
 1. **Alignment.** A similarity transform (scale, rotation, translation) from the registered
    camera centres in the SfM frame to the true ones (``trimesh.registration.procrustes``), then
    a trimmed ICP: repeated closest-point pairing with the truth, each round keeping the pairs
-   closer than ``icp_trim_voxels`` voxels (the dense cloud's outliers would otherwise drag the
-   fit) and refitting a rigid transform with the same procrustes.
+   closer than ``icp_trim_voxels`` voxels and than three median residuals (the dense cloud's
+   outliers would otherwise drag the fit) and refitting a rigid transform with the same
+   procrustes.
 2. **Truth samples.** The truth surface inside the pit is sampled uniformly by area, one point
    per ``voxel_m ** 2``: each sample stands for one surface voxel.
 3. **Coverage**: the share of samples with a model point within ``voxel_m``; **achievable
@@ -158,6 +159,9 @@ def trimmed_icp(points_m: np.ndarray, target: cKDTree, target_points: np.ndarray
         ok = np.isfinite(d)
         if ok.sum() < 10:
             break
+        # tighten to three median residuals (at least a voxel): far pairs are outliers, and a
+        # fixed cut-off would let them pull the fit toward themselves
+        ok &= d <= max(params.voxel_m, 3.0 * float(np.median(d[ok])))
         rms.append(float(np.sqrt(np.mean(d[ok] ** 2))))
         step, _, _ = trimesh.registration.procrustes(moved[ok], target_points[j[ok]],
                                                      reflection=False, translation=True,

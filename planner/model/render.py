@@ -86,6 +86,8 @@ class Rendered:
         The hit point sees the sun.
     incidence_deg, emission_deg : (H, W) float32
         Sun and view angles to the shading normal at the hit (NaN for sky).
+    footprint_m : (H, W) float32
+        Size of the pixel on the surface, metres (what the albedo is filtered to; NaN for sky).
     exposure : float
         Electrons per unit radiance factor used.
     n_rays : int
@@ -102,6 +104,7 @@ class Rendered:
     lit: np.ndarray
     incidence_deg: np.ndarray
     emission_deg: np.ndarray
+    footprint_m: np.ndarray
     exposure: float
     n_rays: int
     timing_s: dict[str, float] = field(default_factory=dict)
@@ -208,4 +211,5 @@ def render(scene: RenderScene, pose: Pose, intr: Intrinsics, sun_in_site: np.nda
         lit=lit.reshape(h, w),
         incidence_deg=full(np.degrees(np.arccos(np.clip(mu0, -1, 1))), np.nan, np.float32),
         emission_deg=full(np.degrees(np.arccos(np.clip(mu, -1, 1))), np.nan, np.float32),
+        footprint_m=full(footprint.astype(np.float32), np.nan, np.float32),
         exposure=gain, n_rays=int(n + cand.size), timing_s=timing)

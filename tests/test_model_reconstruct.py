@@ -1,0 +1,81 @@
+"""Tests of planner.model.reconstruct (pycolmap + dense) on a small rendered scene."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from planner.model.camera import Intrinsics, Pose
+from planner.model.evaluate import similarity_from_cameras
+from planner.model.photometry import PhotometryParams, SensorParams
+from planner.model.reconstruct import ReconstructParams, reconstruct
+from planner.model.render import RenderScene, render
+from planner.model.truth import TruthParams, build_truth
+from planner.terrain import CylinderPrior, build_pit_model
+
+
+def camera_centres() -> np.ndarray:
+    return np.c_[np.linspace(-5, 5, 9), np.full(9, -14.0), np.full(9, 1.5)]
+
+
+@pytest.fixture(scope="module")
+def scene_images(tmp_path_factory):
+    """Nine 400x300 views along the rim of a 24 m wide textured pit, at its far wall."""
+    model = build_pit_model(CylinderPrior(radius_m=12.0, depth_m=8.0))
+    truth = build_truth(model, TruthParams(seed=1, roughness_m=0.3, roughness_scale_m=3.0,
+                                           layer_thickness_m=(1.0, 2.0), ledge_m=0.3,
+                                           talus_height_m=1.0, boulders=5,
+                                           boulder_radius_m=(0.2, 0.5), mesh_step_m=1.0))
+    scene = RenderScene.from_truth(truth)
+    folder = tmp_path_factory.mktemp("images")
+    intr = Intrinsics.from_fov(50.0, 40.0, 400, 300)
+    sun = np.array([0.0, -0.6, 0.8]) / 1.0
+    for k, c in enumerate(camera_centres()):
+        aim = np.array([0.0, 12.0, -4.0]) - c
+        pan = np.degrees(np.arctan2(aim[0], aim[1]))
+        tilt = np.degrees(np.arcsin(aim[2] / np.linalg.norm(aim)))
+        out = render(scene, Pose.from_aim(c, pan, tilt), intr, sun / np.linalg.norm(sun),
+                     PhotometryParams.for_body("moon"), SensorParams(), seed=k)
+        Image.fromarray(out.image).save(folder / f"v{k:02d}.png")
+    return folder
+
+
+def test_a_small_textured_scene_registers_fully_in_seconds(scene_images, tmp_path):
+    """All nine images register in one model, the poses match the truth up to a similarity,
+    and the dense step adds points."""
+    t0 = time.perf_counter()
+    r = reconstruct(scene_images, tmp_path / "rec", ReconstructParams(dense_scale=0.5))
+    elapsed = time.perf_counter() - t0
+    assert r.models == [9] and r.n_registered == 9
+    assert all(s.reason == "" for s in r.images)
+    names = sorted(r.cameras)
+    sfm = np.array([r.cameras[n][0] for n in names])
+    true = camera_centres()[[int(n[1:3]) for n in names]]
+    sim = similarity_from_cameras(sfm, true)
+    moved = sfm @ sim[:3, :3].T + sim[:3, 3]
+    assert np.sqrt(np.mean(np.sum((moved - true) ** 2, axis=1))) < 0.1  # metres
+    assert r.dense_pairs >= 4 and r.points.shape[0] > 5 * r.sparse_points.shape[0]
+    assert elapsed < 120, f"took {elapsed:.0f} s"  # seconds on an idle machine; a loose bound
+
+
+def test_too_few_images_is_a_clear_error(tmp_path):
+    """One image is refused with a message, not a traceback from COLMAP."""
+    Image.fromarray(np.zeros((64, 64), np.uint8)).save(tmp_path / "only.png")
+    with pytest.raises(ValueError, match="at least two"):
+        reconstruct(tmp_path, tmp_path / "rec")
+
+
+def test_unrelated_images_are_reported_not_registered(tmp_path):
+    """Black and independent noise images give no model and a reason for each image."""
+    rng = np.random.default_rng(0)
+    Image.fromarray(np.zeros((200, 200), np.uint8)).save(tmp_path / "a_black.png")
+    for k in range(2):
+        Image.fromarray(rng.integers(0, 255, (200, 200), dtype=np.uint8)).save(tmp_path / f"n{k}.png")
+    r = reconstruct(tmp_path, tmp_path / "rec", ReconstructParams(dense=False))
+    assert r.models == [] and r.n_registered == 0
+    reasons = {s.name: s.reason for s in r.images}
+    assert "dark" in reasons["a_black.png"]
+    assert all(reasons.values())
