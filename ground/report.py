@@ -124,37 +124,50 @@ def cells_from_corners(corners_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return width, height
 
 
-def plot_wall(data: ReportData, path: Path) -> Path:
-    """The unrolled wall, coloured by coverage state."""
+def wall_cells(data: ReportData) -> tuple[np.ndarray, ...]:
+    """(on, azimuth, depth, width, height) of the patches drawn on the unrolled wall."""
     on = (np.ones(data.patch_state.shape, bool) if data.patch_on_wall is None
           else np.asarray(data.patch_on_wall, bool))
     az = data.patch_azimuth_deg[on] % 360.0
-    depth, state = data.patch_depth_m[on], data.patch_state[on]
-    achievable = None if data.patch_achievable is None else data.patch_achievable[on]
+    depth = data.patch_depth_m[on]
     w_all = (np.full(az.shape, _cell_size(az, 10.0)) if data.patch_width_deg is None
              else np.asarray(data.patch_width_deg)[on])
     h_all = (np.full(az.shape, _cell_size(depth, 5.0)) if data.patch_height_m is None
              else np.asarray(data.patch_height_m)[on])
-    fig, ax = plt.subplots(figsize=(11, 4.2), dpi=110)
-    colors = COVERAGE_COLORS / 255.0
+    return on, az, depth, w_all, h_all
+
+
+def draw_wall_cells(ax: Any, az: np.ndarray, depth: np.ndarray, width: np.ndarray,
+                    height: np.ndarray, facecolors: np.ndarray,
+                    hatched: np.ndarray | None = None) -> None:
+    """Draw patch cells on an unrolled-wall axes (azimuth 0-360 across, depth down)."""
     many = az.shape[0] > 600  # thin white outlines would grey out a dense wall
     for k in range(az.shape[0]):
-        hatch = None
-        if achievable is not None and not achievable[k]:
-            hatch = "///"
-        w, h = max(float(w_all[k]), 0.2), max(float(h_all[k]), 0.2)
+        hatch = "///" if hatched is not None and hatched[k] else None
+        w, h = max(float(width[k]), 0.2), max(float(height[k]), 0.2)
         ax.add_patch(Rectangle((az[k] - w / 2, depth[k] - h / 2), w, h,
-                               facecolor=colors[int(state[k])],
+                               facecolor=facecolors[k],
                                edgecolor="none" if many else "white", linewidth=0.3,
                                hatch=hatch))
     ax.set_xlim(0, 360)
-    lo = float((depth - h_all / 2).min()) if depth.size else 0.0
-    hi = float((depth + h_all / 2).max()) if depth.size else 1.0
+    lo = float((depth - height / 2).min()) if depth.size else 0.0
+    hi = float((depth + height / 2).max()) if depth.size else 1.0
     ax.set_ylim(hi, min(lo, 0.0))  # depth grows downward, rim at the top
     ax.set_xticks(np.arange(0, 361, 45))
     ax.set_xticklabels(["N", "NE", "E", "SE", "S", "SW", "W", "NW", "N"])
     ax.set_xlabel("azimuth around the pit (clockwise from north)")
     ax.set_ylabel("depth below rim (m)")
+
+
+def plot_wall(data: ReportData, path: Path) -> Path:
+    """The unrolled wall, coloured by coverage state."""
+    on, az, depth, w_all, h_all = wall_cells(data)
+    state = data.patch_state[on]
+    achievable = None if data.patch_achievable is None else data.patch_achievable[on]
+    fig, ax = plt.subplots(figsize=(11, 4.2), dpi=110)
+    colors = COVERAGE_COLORS / 255.0
+    draw_wall_cells(ax, az, depth, w_all, h_all, colors[state.astype(np.int64)],
+                    None if achievable is None else ~achievable)
     counts = np.bincount(state.astype(np.int64), minlength=3)
     legend = [Patch(facecolor=colors[i], label=f"{_STATE_NAMES[i]} ({counts[i]})")
               for i in range(3)]

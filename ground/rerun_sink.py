@@ -132,6 +132,21 @@ class RerunSink:
                                      camera_xyz=rr.ViewCoordinates.RDF,
                                      image_plane_distance=frustum_m), static=static)
 
+    def log_camera_image(self, path, position_m, site_from_camera, image, *, focal_px,
+                         static=False) -> None:
+        image = np.asarray(image)
+        h, w = image.shape[:2]
+        with self._lock:
+            if not static:
+                self._stamp()
+            rec = self.recording
+            rec.log(path, rr.Transform3D(translation=np.asarray(position_m, np.float32),
+                                         mat3x3=np.asarray(site_from_camera, np.float32)),
+                    static=static)
+            rec.log(path, rr.Pinhole(focal_length=float(focal_px), width=w, height=h,
+                                     camera_xyz=rr.ViewCoordinates.RDF), static=static)
+            rec.log(f"{path}/image", rr.Image(image), static=static)
+
     def log_scalar(self, path, value) -> None:
         self._log(path, rr.Scalars(float(value)))
 

@@ -76,6 +76,12 @@ class TelemetrySink(Protocol):
         """
         ...
 
+    def log_camera_image(self, path: str, position_m: np.ndarray, site_from_camera: np.ndarray,
+                         image: np.ndarray, *, focal_px: float, static: bool = False) -> None:
+        """An image (H, W) or (H, W, 3) uint8 seen by a pinhole camera of focal ``focal_px``
+        (principal point at the centre) at ``position_m`` with RDF axes ``site_from_camera``."""
+        ...
+
     def log_scalar(self, path: str, value: float) -> None:
         """One sample of a time series at the current time."""
         ...
@@ -161,6 +167,12 @@ class MemorySink:
                   site_from_camera=np.asarray(site_from_camera), fov_h_deg=fov_h_deg,
                   fov_v_deg=fov_v_deg, frustum_m=frustum_m)
 
+    def log_camera_image(self, path, position_m, site_from_camera, image, *, focal_px,
+                         static=False) -> None:
+        self._add("camera_image", path, static, position_m=np.asarray(position_m),
+                  site_from_camera=np.asarray(site_from_camera), image=np.asarray(image),
+                  focal_px=float(focal_px))
+
     def log_scalar(self, path, value) -> None:
         self._add("scalar", path, value=float(value))
 
@@ -193,7 +205,7 @@ class NullSink:
         pass
 
     log_mesh = log_mesh_colors = log_points = log_lines = log_arrows = _drop
-    log_camera = log_scalar = log_text = _drop
+    log_camera = log_camera_image = log_scalar = log_text = _drop
 
     def flush(self) -> None:
         pass

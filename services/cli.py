@@ -16,7 +16,7 @@ from services.errors import UserError
 # In help order. Every module listed here must exist.
 COMMANDS = (
     "demo", "prepare", "plan", "compare", "bench", "report", "render", "reconstruct",
-    "evaluate",
+    "evaluate", "model",
     "mission", "scheduler", "rover_sim", "router", "ground", "cmd", "schemas",
 )
 

@@ -141,6 +141,21 @@ def render_plan(prep: Any, msg: WirePlan, out_dir: Path, *, cache_dir: Path | No
     of the plan's images (in plan order; names keep their plan index). ``cameras.json`` also
     keeps the plan's predicted score per patch, for the evaluation.
     """
+    images = [img for v in msg.visits for img in v.images]
+    order = list(range(len(images)))[select or slice(None)]
+    if not order:
+        raise UserError("the plan has no images to render" if not images else
+                        f"the selection {select} leaves none of the plan's {len(images)} images")
+    return render_images(prep, [(k, images[k]) for k in order], predicted_scores(prep, msg),
+                         out_dir, cache_dir=cache_dir, on_progress=on_progress, seed=seed,
+                         meta={"instance_hash": msg.instance_hash, "solver": msg.solver})
+
+
+def render_images(prep: Any, images: list[tuple[int, Any]], predicted: np.ndarray,
+                  out_dir: Path, *, cache_dir: Path | None = None,
+                  on_progress: OnProgress = _noop, seed: int = 0,
+                  meta: dict[str, Any] | None = None) -> RenderSummary:
+    """Render ``(index, schemas.plan.PlannedImage)`` pairs; see :func:`render_plan`."""
     from PIL import Image
 
     from planner.model.camera import Pose
@@ -148,13 +163,8 @@ def render_plan(prep: Any, msg: WirePlan, out_dir: Path, *, cache_dir: Path | No
     from planner.model.render import RenderScene, render
 
     s, path = prep.scenario, prep.scenario_path
-    images = [img for v in msg.visits for img in v.images]
-    order = list(range(len(images)))[select or slice(None)]
-    if not order:
-        raise UserError("the plan has no images to render" if not images else
-                        f"the selection {select} leaves none of the plan's {len(images)} images")
     t0 = time.perf_counter()
-    on_progress(0, len(order), "building the true pit")
+    on_progress(0, len(images), "building the true pit")
     truth = load_truth(s, path, cache_dir)
     scene = RenderScene.from_truth(truth)
     truth_s = time.perf_counter() - t0
@@ -162,16 +172,17 @@ def render_plan(prep: Any, msg: WirePlan, out_dir: Path, *, cache_dir: Path | No
     photometry = PhotometryParams.for_body(s.body)
     sensor = SensorParams()
     sun_model = convert.sun_of(s, path)
-    t_img = np.array([images[k].t_s for k in order], dtype=float)
+    t_img = np.array([img.t_s for _, img in images], dtype=float)
     suns = np.asarray(sun_model.directions_in_site(t_img), dtype=float)
     geo = prep.geometry
     site_index = {n: i for i, n in enumerate(geo.site_names)}
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    for old in out_dir.glob("img*.png"):
+        old.unlink()  # a folder re-used for another image set must not mix the two
     records, rays, lit = [], 0, []
     t1 = time.perf_counter()
-    for n_done, (k, sun) in enumerate(zip(order, suns, strict=True)):
-        img = images[k]
+    for n_done, ((k, img), sun) in enumerate(zip(images, suns, strict=True)):
         if img.site not in site_index:
             raise UserError(f"plan image {k}: site {img.site!r} is not a site of the scenario")
         centre = np.asarray(geo.camera_xyz_m[site_index[img.site]], dtype=float)
@@ -182,29 +193,28 @@ def render_plan(prep: Any, msg: WirePlan, out_dir: Path, *, cache_dir: Path | No
         rays += out.n_rays
         hit = out.face >= 0
         lit.append(float(out.lit[hit].mean()) if hit.any() else 0.0)
+        unit = sun / np.linalg.norm(sun)
         records.append({
             "name": name, "index": k, "image": img.image, "site": img.site, "t_s": img.t_s,
             "time_utc": convert.utc_iso(img.time_utc), "pan_deg": img.pan_deg,
             "tilt_deg": img.tilt_deg, "patches": list(img.patches),
             "centre_m": centre.tolist(), "site_from_cam": pose.site_from_cam.tolist(),
-            "cam_from_site": pose.cam_from_site.tolist(),
-            "sun_in_site": (sun / np.linalg.norm(sun)).tolist(),
-            "sun_elevation_deg": float(np.degrees(np.arcsin(np.clip(sun[2] / np.linalg.norm(sun), -1, 1)))),
+            "cam_from_site": pose.cam_from_site.tolist(), "sun_in_site": unit.tolist(),
+            "sun_elevation_deg": float(np.degrees(np.arcsin(np.clip(unit[2], -1, 1)))),
             "exposure_e_per_unit": out.exposure, "lit_share": lit[-1],
             "sky_share": float((~hit).mean())})
-        on_progress(n_done + 1, len(order), name)
+        on_progress(n_done + 1, len(images), name)
     render_s = time.perf_counter() - t1
-    cameras = {"scenario": s.name, "scenario_file": str(path), "instance_hash": msg.instance_hash,
-               "solver": msg.solver, "body": s.body,
+    cameras = {"scenario": s.name, "scenario_file": str(path), **(meta or {}), "body": s.body,
                "intrinsics": {"width_px": intr.width_px, "height_px": intr.height_px,
                               "focal_px": intr.focal_px, "cx_px": intr.cx_px, "cy_px": intr.cy_px,
                               "model": "PINHOLE"},
                "frame": "site (ENU metres); camera axes x right, y down, z forward",
                "images": records,
-               "plan_patch_predicted": predicted_scores(prep, msg).tolist()}
+               "plan_patch_predicted": np.asarray(predicted, float).tolist()}
     (out_dir / CAMERAS_FILE).write_text(json.dumps(cameras, indent=1))
-    return RenderSummary(n_images=len(order), out_dir=out_dir, render_s=render_s,
-                         truth_s=truth_s, rays=rays, lit_share=float(np.mean(lit)))
+    return RenderSummary(n_images=len(images), out_dir=out_dir, render_s=render_s,
+                         truth_s=truth_s, rays=rays, lit_share=float(np.mean(lit)) if lit else 0.0)
 
 
 # ----- reconstruction ------------------------------------------------------------------------
@@ -334,6 +344,7 @@ def evaluate_model_dir(model_dir: Path, scenario_path: Path, *, cameras_path: Pa
                         f"{scenario_path} is {prep.scenario.name!r}")
     params = params or EvalParams()
     true_by_name = {c["name"]: np.asarray(c["centre_m"], float) for c in cams["images"]}
+    true_rot = {c["name"]: np.asarray(c["cam_from_site"], float)[:, :3] for c in cams["images"]}
     names = [n for n in rec["cameras_sfm"] if n in true_by_name]
     if len(names) < 3:
         raise UserError(f"{model_dir}: {len(names)} registered image(s) with a true pose in "
@@ -343,6 +354,8 @@ def evaluate_model_dir(model_dir: Path, scenario_path: Path, *, cameras_path: Pa
     points = load_points(model_dir / MODEL_FILE)
     sfm_c = np.array([rec["cameras_sfm"][n]["centre"] for n in names])
     true_c = np.array([true_by_name[n] for n in names])
+    sfm_r = np.array([np.asarray(rec["cameras_sfm"][n]["cam_from_world"])[:, :3] for n in names])
+    true_r = np.array([true_rot[n] for n in names])
     truth = load_truth(prep.scenario, prep.scenario_path, cache_dir)
     inst, geo = prep.instance, prep.geometry
     predicted = np.asarray(cams.get("plan_patch_predicted", np.zeros(inst.n_patches)), float)
@@ -353,7 +366,8 @@ def evaluate_model_dir(model_dir: Path, scenario_path: Path, *, cameras_path: Pa
     try:
         ev = evaluate_model(points, sfm_c, true_c, truth.mesh, truth.in_pit,
                             geo.patch_centre_m, predicted, inst.best_score > 0, params,
-                            patch_size_m=prep.scenario.patches.size_m)
+                            patch_size_m=prep.scenario.patches.size_m, sfm_rotations=sfm_r,
+                            true_rotations=true_r)
     except ValueError as exc:
         raise UserError(f"{model_dir}: {exc}") from None
     summary = {
@@ -371,3 +385,35 @@ def evaluate_model_dir(model_dir: Path, scenario_path: Path, *, cameras_path: Pa
         "evaluate_s": round(time.perf_counter() - t0, 3),
     }
     return summary, ev
+
+
+# ----- rerun ---------------------------------------------------------------------------------
+
+def record_model(target: str, image_dir: Path, *, truth: Any = None,
+                 aligned_m: np.ndarray | None = None, distance_m: np.ndarray | None = None,
+                 voxel_m: float = 0.2) -> int:
+    """Log the rendered images under their cameras and, when given, the truth and the aligned
+    cloud coloured by distance, to a Rerun target (``.rrd`` file, ``spawn``, ``serve``, ...).
+
+    Returns the number of images logged.
+    """
+    from ground.model_log import log_camera_images, log_model_vs_truth
+    from PIL import Image
+
+    from ground.rerun_sink import open_sink
+
+    image_dir = Path(image_dir)
+    cams = read_json(image_dir / CAMERAS_FILE, "cameras file")
+    if str(target).endswith(".rrd"):
+        Path(target).parent.mkdir(parents=True, exist_ok=True)
+    sink = open_sink(target)
+    try:
+        records = [c for c in cams["images"] if (image_dir / c["name"]).exists()]
+        images = (np.asarray(Image.open(image_dir / c["name"])) for c in records)
+        n = log_camera_images(sink, records, images, float(cams["intrinsics"]["focal_px"]))
+        if truth is not None and aligned_m is not None and distance_m is not None:
+            log_model_vs_truth(sink, np.asarray(truth.mesh.vertices), np.asarray(truth.mesh.faces),
+                               aligned_m, distance_m, voxel_m=voxel_m)
+    finally:
+        sink.close()
+    return n

@@ -4,7 +4,9 @@ Owner: model. The source judged its models against a LiDAR truth after ICP at 0.
 (coverage, and the share of model points that are not in the ground truth, its Table 1). Here:
 
 1. **Alignment.** A similarity transform (scale, rotation, translation) from the registered
-   camera centres in the SfM frame to the true ones (``trimesh.registration.procrustes``), then
+   cameras in the SfM frame to the true ones (rotation from the cameras' orientations, scale
+   and translation from their centres; or ``trimesh.registration.procrustes`` of the centres
+   alone), then
    a trimmed ICP: repeated closest-point pairing with the truth, each round keeping the pairs
    closer than ``icp_trim_voxels`` voxels and than three median residuals (the dense cloud's
    outliers would otherwise drag the fit) and refitting a rigid transform with the same
@@ -118,21 +120,46 @@ def sample_truth(mesh: trimesh.Trimesh, in_pit_faces: np.ndarray, voxel_m: float
     return TruthSamples(pts, in_pit, patch, f)
 
 
-def similarity_from_cameras(sfm_centres: np.ndarray, true_centres_m: np.ndarray) -> np.ndarray:
-    """(4, 4) similarity mapping SfM-frame camera centres onto the true ones (least squares).
+def similarity_from_cameras(sfm_centres: np.ndarray, true_centres_m: np.ndarray,
+                            sfm_cam_from_world: np.ndarray | None = None,
+                            true_cam_from_site: np.ndarray | None = None) -> np.ndarray:
+    """(4, 4) similarity mapping the SfM frame onto the site frame from registered cameras.
 
-    Raises ``ValueError`` with fewer than three cameras or when they are all in one spot.
+    With the cameras' rotations (``(C, 3, 3)`` camera-from-frame, both sides) the rotation is
+    the chordal mean of ``R_true^T R_sfm`` over the cameras, and scale and translation a least
+    squares fit of the centres: this holds when the centres are collinear or few (several images
+    from one site share a centre). Without rotations, a least-squares similarity of the centres
+    alone (``trimesh.registration.procrustes``).
+
+    Raises ``ValueError`` when the cameras cannot fix the transform (fewer than two distinct
+    centres with rotations, fewer than three without).
     """
     a = np.asarray(sfm_centres, float).reshape(-1, 3)
     b = np.asarray(true_centres_m, float).reshape(-1, 3)
-    if a.shape[0] < 3:
-        raise ValueError(f"aligning needs at least 3 registered cameras, got {a.shape[0]}")
-    if np.linalg.norm(a - a.mean(0), axis=1).max() < 1e-9 or \
-            np.linalg.norm(b - b.mean(0), axis=1).max() < 1e-9:
-        raise ValueError("aligning needs camera centres that are not all in one place")
-    matrix, _, _ = trimesh.registration.procrustes(a, b, reflection=False, translation=True,
-                                                   scale=True, return_cost=True)
-    return np.asarray(matrix, dtype=float)
+    spread_a = np.linalg.norm(a - a.mean(0), axis=1).max() if a.size else 0.0
+    spread_b = np.linalg.norm(b - b.mean(0), axis=1).max() if b.size else 0.0
+    if a.shape[0] < 2 or spread_a < 1e-9 or spread_b < 1e-9:
+        raise ValueError(f"aligning needs at least 3 registered cameras at two or more places, "
+                         f"got {a.shape[0]}")
+    if sfm_cam_from_world is None or true_cam_from_site is None:
+        if a.shape[0] < 3:
+            raise ValueError(f"aligning needs at least 3 registered cameras, got {a.shape[0]}")
+        matrix, _, _ = trimesh.registration.procrustes(a, b, reflection=False, translation=True,
+                                                       scale=True, return_cost=True)
+        return np.asarray(matrix, dtype=float)
+    rs = np.asarray(sfm_cam_from_world, float).reshape(-1, 3, 3)
+    rt = np.asarray(true_cam_from_site, float).reshape(-1, 3, 3)
+    # site_from_sfm rotation Q satisfies R_sfm = R_true Q for every camera
+    m = np.einsum("kji,kjl->il", rt, rs)  # sum of R_true^T R_sfm
+    u, _, vt = np.linalg.svd(m)
+    q = u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
+    qa = a @ q.T
+    da, db = qa - qa.mean(0), b - b.mean(0)
+    scale = float(np.sum(da * db) / np.sum(da * da))
+    out = np.eye(4)
+    out[:3, :3] = scale * q
+    out[:3, 3] = b.mean(0) - scale * qa.mean(0)
+    return out
 
 
 def apply(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -229,7 +256,9 @@ class Evaluation:
 def evaluate_model(points: np.ndarray, sfm_centres: np.ndarray, true_centres_m: np.ndarray,
                    mesh: trimesh.Trimesh, in_pit_faces: np.ndarray, patch_centre_m: np.ndarray,
                    patch_predicted: np.ndarray, patch_achievable: np.ndarray,
-                   params: EvalParams | None = None, patch_size_m: float = 5.0) -> Evaluation:
+                   params: EvalParams | None = None, patch_size_m: float = 5.0,
+                   sfm_rotations: np.ndarray | None = None,
+                   true_rotations: np.ndarray | None = None) -> Evaluation:
     """Align ``points`` (SfM frame) to the truth and measure them.
 
     Parameters
@@ -246,10 +275,12 @@ def evaluate_model(points: np.ndarray, sfm_centres: np.ndarray, true_centres_m: 
         Predicted score per patch (0, 0.5, 1).
     patch_achievable : (P,) bool
         Patches the instance can score.
+    sfm_rotations, true_rotations : (C, 3, 3) float, optional
+        The same cameras' camera-from-frame rotations (see :func:`similarity_from_cameras`).
     """
     params = params or EvalParams()
     v = params.voxel_m
-    sim = similarity_from_cameras(sfm_centres, true_centres_m)
+    sim = similarity_from_cameras(sfm_centres, true_centres_m, sfm_rotations, true_rotations)
     cam_err = apply(sim, sfm_centres) - np.asarray(true_centres_m, float)
     pts = apply(sim, points)
     # sample the truth where the model could be: the pit, and whatever the model reaches

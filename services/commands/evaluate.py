@@ -24,6 +24,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="cameras.json (default: the one beside the images)")
     p.add_argument("--voxel", type=float, default=0.2, help="voxel size, metres (default 0.2)")
     p.add_argument("--out", type=Path, default=None, metavar="FILE", help="write eval JSON here")
+    p.add_argument("--rerun", metavar="FILE.rrd|spawn|serve",
+                   help="log each image under its camera and the aligned cloud beside the truth, "
+                        "coloured by distance, to Rerun")
     p.add_argument("--cache-dir", type=Path, default=None)
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=run)
@@ -61,5 +64,14 @@ def run(args: argparse.Namespace) -> int:
         args.out.write_text(json.dumps(s, indent=1))
         np.savez_compressed(args.out.with_suffix(".points.npz"), aligned_m=ev.aligned_m.astype(np.float32),
                             distance_m=ev.distance_m.astype(np.float32))
+    if args.rerun:
+        from services.model_loop import load_truth, read_json, record_model
+        from services.prepare import prepare
+
+        prep = prepare(args.truth, cache_dir=args.cache_dir)
+        rec = read_json(args.model / "reconstruction.json", "reconstruction report")
+        record_model(args.rerun, Path(rec["image_dir"]),
+                     truth=load_truth(prep.scenario, prep.scenario_path, args.cache_dir),
+                     aligned_m=ev.aligned_m, distance_m=ev.distance_m, voxel_m=args.voxel)
     print(json.dumps(headline(s)) if args.json else format_summary(s))
     return 0

@@ -22,6 +22,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="sensor noise seed (default 0)")
     p.add_argument("--images", default=None, metavar="A:B",
                    help="render only the plan's images A to B-1 (plan order)")
+    p.add_argument("--rerun", metavar="FILE.rrd|spawn|serve",
+                   help="log each rendered image under its camera (pinhole + pose) to Rerun")
     p.add_argument("--cache-dir", type=Path, default=None)
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=run)
@@ -91,6 +93,11 @@ def run(args: argparse.Namespace) -> int:
                "per_image_s": round(r.render_s / max(r.n_images, 1), 4),
                "rays": r.rays, "rays_per_s": round(r.rays / max(r.render_s, 1e-9)),
                "lit_share": round(r.lit_share, 4)}
+    if args.rerun:
+        from services.model_loop import record_model
+
+        record_model(args.rerun, r.out_dir)
+        summary["rerun"] = args.rerun
     if args.json:
         print(json.dumps(summary))
     else:

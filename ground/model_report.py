@@ -1,0 +1,57 @@
+"""The picture of a model check: predicted score beside reconstructed coverage, wall unrolled.
+
+Owner: model. Left, the unrolled wall (:mod:`ground.report`'s cells) coloured by the plan's
+predicted score per patch (none / single view / stereo pair, the coverage colours); right, the
+same cells coloured by the share of each patch's true surface the reconstructed model covers
+(grey where the patch has no truth samples). A plan whose estimate is honest shows the same
+picture twice.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only; never a window
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
+
+from ground.report import ReportData, draw_wall_cells, wall_cells  # noqa: E402
+from ground.scene import COVERAGE_COLORS  # noqa: E402
+
+_STATE_NAMES = ("predicted 0", "predicted 0.5", "predicted 1")
+
+
+def plot_predicted_vs_coverage(data: ReportData, coverage: np.ndarray, path: Path,
+                               summary: str = "") -> Path:
+    """Two unrolled walls: ``data.patch_state`` (predicted) and ``coverage`` (P,) in [0, 1]."""
+    coverage = np.asarray(coverage, dtype=float)
+    if coverage.shape != data.patch_state.shape:
+        raise ValueError(f"coverage has shape {coverage.shape}, expected "
+                         f"{data.patch_state.shape} like patch_state")
+    on, az, depth, w, h = wall_cells(data)
+    state = data.patch_state[on].astype(np.int64)
+    cov = coverage[on]
+    hatched = None if data.patch_achievable is None else ~np.asarray(data.patch_achievable)[on]
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(16, 4.6), dpi=100, sharey=True)
+    draw_wall_cells(ax0, az, depth, w, h, (COVERAGE_COLORS / 255.0)[state], hatched)
+    counts = np.bincount(state, minlength=3)
+    ax0.legend(handles=[Patch(facecolor=COVERAGE_COLORS[i] / 255.0,
+                              label=f"{_STATE_NAMES[i]} ({counts[i]})") for i in range(3)],
+               loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=3, frameon=False)
+    ax0.set_title(f"{data.title}: predicted score")
+    cmap = plt.get_cmap("viridis")
+    colors = np.where(np.isfinite(cov)[:, None], cmap(np.nan_to_num(cov))[:, :4],
+                      np.array([0.8, 0.8, 0.8, 1.0]))
+    draw_wall_cells(ax1, az, depth, w, h, colors, hatched)
+    ax1.set_ylabel("")
+    sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(0, 100))
+    fig.colorbar(sm, ax=ax1, label="reconstructed coverage (%)", fraction=0.04, pad=0.01)
+    ax1.set_title("reconstructed coverage of the true wall" + (f" ({summary})" if summary else ""))
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path

@@ -1,0 +1,127 @@
+"""`skylight model`: the whole loop per solver and two references: Table 1 and wall pictures."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "model", help="plan, render, reconstruct and evaluate per solver: Table 1",
+        description="For each solver and two references (every image of the instance; a "
+                    "random plan with the same image count), renders the plan's images from "
+                    "the true pit, reconstructs them with pycolmap and evaluates the model "
+                    "against the truth. Prints Table 1 (images, predicted model value, "
+                    "registered images, coverage, not in truth, time of each stage) and writes "
+                    "DIR/table1.{json,md} and DIR/wall_<plan>.png (predicted score beside "
+                    "reconstructed coverage).")
+    p.add_argument("scenario", type=Path, help="scenario TOML with a [truth] table")
+    p.add_argument("--solvers", default="greedy,timewindow,routing",
+                   help="comma-separated solvers (default greedy,timewindow,routing)")
+    p.add_argument("--references", default="all,random",
+                   help="comma-separated references: all, random, or none (default all,random)")
+    p.add_argument("--all-max-images", type=int, default=0,
+                   help="the 'all' reference renders at most this many images, a seeded "
+                        "sample of whole nodes (0 = every image; say so when you sample)")
+    p.add_argument("--time-limit", type=float, default=10.0, help="solver time limit, s")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--voxel", type=float, default=0.2, help="evaluation voxel, metres")
+    p.add_argument("--no-dense", action="store_true", help="evaluate the sparse model only")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR")
+    p.add_argument("--cache-dir", type=Path, default=None)
+    p.add_argument("--json", action="store_true", help="print the table as one JSON object")
+    p.set_defaults(func=run)
+
+
+def _printer(quiet: bool):
+    t0 = time.perf_counter()
+    last: dict[str, tuple[str, str] | None] = {"key": None}
+
+    def on_step(label: str, stage: str, message: str) -> None:
+        if quiet:
+            return
+        key = (label, stage)
+        # one line per stage start, then every tenth step of the long ones
+        done, _, total = message.partition("/")
+        if key != last["key"] or not total or (done.isdigit() and total.isdigit()
+                                               and int(done) % max(1, int(total) // 10) == 0):
+            print(f"  [{time.perf_counter() - t0:6.0f} s] {label}: {stage} {message}",
+                  file=sys.stderr, flush=True)
+        last["key"] = key
+    return on_step
+
+
+def _clean(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_clean(x) for x in v]
+    return v
+
+
+def run(args: argparse.Namespace) -> int:
+    from ground.model_report import plot_predicted_vs_coverage
+    from planner.model.evaluate import EvalParams
+    from planner.model.reconstruct import ReconstructParams
+    from services.commands.prepare import progress_printer
+    from services.commands.report import _base_data
+    from services.errors import UserError
+    from services.model_table import (
+        REFERENCES,
+        format_table,
+        reference_plan,
+        run_loop,
+        solver_plan,
+    )
+    from services.prepare import prepare
+
+    solvers = [s for s in args.solvers.split(",") if s]
+    refs = [r for r in args.references.split(",") if r and r != "none"]
+    bad = [r for r in refs if r not in REFERENCES]
+    if bad:
+        raise UserError(f"--references: unknown {bad}; expected all, random or none")
+    prep = prepare(args.scenario, cache_dir=args.cache_dir, on_stage=progress_printer(quiet=True))
+    if prep.scenario.truth is None:
+        raise UserError(f"{args.scenario}: no [truth] table to render and judge against")
+    on_step = _printer(args.json)
+    plans = []
+    for name in solvers:
+        on_step(name, "plan", f"time limit {args.time_limit:g} s")
+        plans.append(solver_plan(prep, name, args.time_limit, args.seed))
+    n_images = max((len(p.images) for p in plans), default=0)
+    for ref in refs:
+        on_step(ref, "plan", "")
+        plans.append(reference_plan(prep, ref, n_images, args.seed, args.all_max_images))
+    args.out.mkdir(parents=True, exist_ok=True)
+    rparams = ReconstructParams(dense=not args.no_dense)
+    eparams = EvalParams(voxel_m=args.voxel)
+    rows = []
+    for plan in plans:
+        label = plan.label
+        row = run_loop(prep, plan, args.out, cache_dir=args.cache_dir, reconstruct_params=rparams,
+                       eval_params=eparams, on_step=on_step)
+        patch = row.pop("_patch", None)
+        if patch is not None:
+            predicted, coverage = patch
+            state = np.round(np.asarray(predicted) * 2).astype(np.int64)
+            data = _base_data(prep, f"{prep.scenario.name} / {label}", state,
+                              np.zeros((0, 2)), {}, "route")
+            row["wall_png"] = str(plot_predicted_vs_coverage(
+                data, coverage, args.out / f"wall_{label}.png",
+                summary=f"{row['coverage_achievable_pct']:.0f} % of the achievable wall"))
+        rows.append(row)
+    table = {"scenario": prep.scenario.name, "voxel_m": args.voxel, "rows": _clean(rows)}
+    (args.out / "table1.json").write_text(json.dumps(table, indent=1))
+    text = format_table(rows)
+    (args.out / "table1.md").write_text(text + "\n")
+    print(json.dumps(table) if args.json else text)
+    return 0
