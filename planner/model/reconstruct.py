@@ -3,11 +3,14 @@
 Owner: model. Steps (each reported through ``on_progress``):
 
 1. **Features**: SIFT (pycolmap, CPU), one shared SIMPLE_RADIAL camera whose focal length the
-   mapper refines (the images carry no EXIF; all come from the one mast camera).
+   mapper refines (the images carry no EXIF; all come from the one mast camera), starting from
+   the camera's calibrated focal length when given (never its poses).
 2. **Matching**: exhaustive up to ``exhaustive_max_images`` images; beyond that sequential
    matching over the image order (the plan's order: neighbouring images share a site or a
-   visit) with ``sequential_overlap`` neighbours and loop-free. Both with geometric
-   verification.
+   visit) with ``sequential_overlap`` neighbours (quadratic overlap adds the 2nd, 4th, 8th ...
+   neighbour). Both with geometric verification. Measured on the reference scenario's routing
+   plan (81 images): exhaustive registered 80, sequential with 12 neighbours 72, in about a
+   fifth of the matching time; plans of this size stay exhaustive.
 3. **Incremental mapping**: pycolmap's incremental pipeline; every model it finds is kept and
    reported, and the largest one is used.
 4. **Dense** (pycolmap's PatchMatch needs CUDA): each registered image is paired with the
@@ -71,13 +74,17 @@ class ReconstructParams:
         Fusion voxel, in pixel footprints (at the dense scale and the median sparse depth): a
         point is kept when another pair put a point in its voxel. One point per footprint is
         written.
+    focal_px : float or None
+        The mast camera's calibrated focal length, as the starting value the mapper refines;
+        None starts from COLMAP's default guess (1.2 x the image width), which wide lenses are
+        far from (a 60 degree FOV is 0.87 x) and which then converges to a wrong model.
     num_threads : int
     """
 
     max_features: int = 4096
     first_octave: int = 0
-    exhaustive_max_images: int = 40
-    sequential_overlap: int = 12
+    exhaustive_max_images: int = 100
+    sequential_overlap: int = 20
     dense: bool = True
     dense_scale: float = 0.5
     min_pair_angle_deg: float = 2.0
@@ -85,6 +92,7 @@ class ReconstructParams:
     max_axis_angle_deg: float = 40.0
     pairs_per_image: int = 1
     support_px: float = 3.0
+    focal_px: float | None = None
     num_threads: int = 2
 
     def __post_init__(self) -> None:
@@ -197,6 +205,12 @@ def reconstruct(image_dir: str | Path, work_dir: str | Path, params: Reconstruct
     ext.num_threads = params.num_threads
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = "SIMPLE_RADIAL"
+    if params.focal_px is not None:
+        from PIL import Image
+
+        with Image.open(image_dir / names[0]) as first:
+            w, h = first.size
+        reader.camera_params = f"{params.focal_px},{w / 2.0},{h / 2.0},0.0"
     pycolmap.extract_features(db_path, image_dir, image_names=names,
                               camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
                               extraction_options=ext, device=pycolmap.Device.cpu)

@@ -102,7 +102,11 @@ def run(args: argparse.Namespace) -> int:
         on_step(ref, "plan", "")
         plans.append(reference_plan(prep, ref, n_images, args.seed, args.all_max_images))
     args.out.mkdir(parents=True, exist_ok=True)
-    rparams = ReconstructParams(dense=not args.no_dense)
+    from services.model_loop import intrinsics_of
+
+    # the mast camera is calibrated: its focal length starts the mapper (poses never do)
+    rparams = ReconstructParams(dense=not args.no_dense,
+                                focal_px=intrinsics_of(prep.scenario).focal_px)
     eparams = EvalParams(voxel_m=args.voxel)
     rows = []
     for plan in plans:

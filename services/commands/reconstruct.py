@@ -19,11 +19,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("images", type=Path, help="folder of images (skylight render --out)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     p.add_argument("--max-features", type=int, default=4096, help="SIFT features per image")
-    p.add_argument("--exhaustive-max", type=int, default=40,
+    p.add_argument("--exhaustive-max", type=int, default=100,
                    help="exhaustive matching up to this many images, sequential beyond")
     p.add_argument("--no-dense", action="store_true", help="stop at the sparse model")
     p.add_argument("--dense-scale", type=float, default=0.5,
                    help="image scale of the dense matching (default 0.5)")
+    p.add_argument("--focal-px", type=float, default=None,
+                   help="calibrated focal length (pixels) to start from; the mapper refines it")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=run)
 
@@ -60,7 +62,8 @@ def run(args: argparse.Namespace) -> int:
 
     params = ReconstructParams(max_features=args.max_features,
                                exhaustive_max_images=args.exhaustive_max,
-                               dense=not args.no_dense, dense_scale=args.dense_scale)
+                               dense=not args.no_dense, dense_scale=args.dense_scale,
+                               focal_px=args.focal_px)
     s = reconstruct_images(args.images, args.out, params, on_progress=progress(args.json))
     if args.json:
         print(json.dumps({k: v for k, v in s.items() if k != "cameras_sfm"}))
