@@ -14,12 +14,19 @@ Owner: model. Steps (each reported through ``on_progress``):
 3. **Incremental mapping**: pycolmap's incremental pipeline; every model it finds is kept and
    reported, and the largest one is used.
 4. **Dense** (pycolmap's PatchMatch needs CUDA): each registered image is paired with the
-   registered image it shares most sparse points with, at a triangulation angle in
+   ``pairs_per_image`` registered images it shares most sparse points with, at a triangulation
+   angle in
    ``[min_pair_angle_deg, max_pair_angle_deg]``; each pair is undistorted and rectified
    (OpenCV), matched with semi-global block matching over the disparity range its shared sparse
    points span, and triangulated. The depth points of all pairs are fused: a point is kept when
    another pair put a point in the same voxel (``support_px`` pixel footprints at the median
    sparse depth), which removes the isolated mismatches a single pair makes.
+
+Measured on the reference routing plan (81 images, exhaustive matching, 0.2 m voxels): one
+partner per image at half resolution covered 55 % of the achievable wall (sequential
+matching's model) with 2.8 % of points not in the truth; full resolution 67 % / 1.7 % at four
+times the dense time; two partners at half resolution 78 % / 5.4 % at about the one-partner
+time (the default); three partners 73 % / 7.6 % on the sequential model.
 
 Nothing here reads the true poses: coordinates are the SfM frame's (arbitrary scale and pose);
 :mod:`planner.model.evaluate` aligns them to the truth.
@@ -90,7 +97,7 @@ class ReconstructParams:
     min_pair_angle_deg: float = 2.0
     max_pair_angle_deg: float = 40.0
     max_axis_angle_deg: float = 40.0
-    pairs_per_image: int = 1
+    pairs_per_image: int = 2
     support_px: float = 3.0
     focal_px: float | None = None
     num_threads: int = 2
