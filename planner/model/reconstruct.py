@@ -22,11 +22,11 @@ Owner: model. Steps (each reported through ``on_progress``):
    another pair put a point in the same voxel (``support_px`` pixel footprints at the median
    sparse depth), which removes the isolated mismatches a single pair makes.
 
-Measured on the reference routing plan (81 images, exhaustive matching, 0.2 m voxels): one
-partner per image at half resolution covered 55 % of the achievable wall (sequential
-matching's model) with 2.8 % of points not in the truth; full resolution 67 % / 1.7 % at four
-times the dense time; two partners at half resolution 78 % / 5.4 % at about the one-partner
-time (the default); three partners 73 % / 7.6 % on the sequential model.
+Measured on the reference routing plan (81 images, 0.2 m voxels), share of the achievable
+wall covered / share of points not in the truth: on the exhaustive-matching model, one partner
+per image at half resolution 65 % / 2.7 %, two partners 78 % / 5.4 % in about the same dense
+time (the default); on the sequential model (72 images), one partner 55 % / 2.8 %, at full
+resolution 67 % / 1.7 % in four times the dense time, three partners 73 % / 7.6 %.
 
 Nothing here reads the true poses: coordinates are the SfM frame's (arbitrary scale and pose);
 :mod:`planner.model.evaluate` aligns them to the truth.
