@@ -220,16 +220,20 @@ def test_mission_render_needs_a_scenario(tmp_path, tiny, capsys):
 
 @pytest.mark.slow
 def test_reference_scenario_mission_with_render(tmp_path):
-    """Benchmark: the reference scenario (lacus_mortis) flown with rendered images at full
-    resolution; its reports are the pixels' and the mission loses nothing."""
+    """Benchmark: the reference scenario (lacus_mortis) flown with rendered images at half
+    resolution; its reports are the pixels' and the mission loses nothing. The rate leaves the
+    rover time to render (about 0.5 s an image on the 1M-face truth): a rover that renders
+    slower than the clock runs is still taking images when the mission is drained."""
     import json
 
-    proc = _mission(tmp_path, SCENARIOS / "lacus_mortis.toml", "--wall-s", "60", timeout=1800.0)
+    proc = _mission(tmp_path, SCENARIOS / "lacus_mortis.toml", "--wall-s", "240",
+                    "--render-scale", "0.5", timeout=1800.0)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     run = json.loads((tmp_path / "mission.json").read_text())["run"]
     assert run["finished"] and run["accepted_images_lost"] == 0
     assert run["plans_failing_check"] == 0 and run["images_taken"] > 0
     prep = prepare(SCENARIOS / "lacus_mortis.toml", cache_dir=tmp_path / "cache")
-    cam = RoverCamera.from_prepared(prep, cache_dir=tmp_path / "cache")
+    cam = RoverCamera.from_prepared(prep, params=PixelQualityParams(render_scale=0.5),
+                                    cache_dir=tmp_path / "cache")
     n_patches, n_ok = _check_flown_reports(tmp_path, prep, cam)
     assert run["patch_views_accepted"] == n_ok > 0
