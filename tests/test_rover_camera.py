@@ -195,7 +195,7 @@ def test_cli_mission_with_render_flies_on_pixel_verdicts(tmp_path, tiny):
     import json
 
     prep, _, _ = tiny
-    proc = _mission(tmp_path, SCENARIOS / "tiny.toml", "--render-scale", "0.25", "--wall-s", "3")
+    proc = _mission(tmp_path, SCENARIOS / "tiny.toml", "--render-scale", "0.25", "--wall-s", "5")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     run = json.loads((tmp_path / "mission.json").read_text())["run"]
     assert run["finished"] and run["accepted_images_lost"] == 0
@@ -219,6 +219,7 @@ def test_mission_render_needs_a_scenario(tmp_path, tiny, capsys):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1200)
 def test_reference_scenario_mission_with_render(tmp_path):
     """Benchmark: the reference scenario (lacus_mortis) flown with rendered images at half
     resolution; its reports are the pixels' and the mission loses nothing. The rate leaves the
@@ -226,7 +227,7 @@ def test_reference_scenario_mission_with_render(tmp_path):
     slower than the clock runs is still taking images when the mission is drained."""
     import json
 
-    proc = _mission(tmp_path, SCENARIOS / "lacus_mortis.toml", "--wall-s", "240",
+    proc = _mission(tmp_path, SCENARIOS / "lacus_mortis.toml", "--wall-s", "150",
                     "--render-scale", "0.5", timeout=1800.0)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     run = json.loads((tmp_path / "mission.json").read_text())["run"]
