@@ -31,11 +31,11 @@ from matplotlib.patches import Patch  # noqa: E402
 
 from ground.geometry import FaultWindow, SceneGeometry  # noqa: E402
 from ground.scene import COVERAGE_COLORS, STEREO_PAIR, coverage_states  # noqa: E402
-from ground.wall import cells_from_corners, wall_raster  # noqa: E402
+from ground.wall import WallRaster, cells_from_corners, wall_raster  # noqa: E402
 from schemas.messages import Coverage, RoverState  # noqa: E402
 from schemas.plan import Plan  # noqa: E402
 
-__all__ = ["ReportData", "cells_from_corners", "plot_map", "plot_value", "plot_wall",
+__all__ = ["ReportData", "cells_from_corners", "draw_wall", "plot_map", "plot_value", "plot_wall",
            "report_from_messages", "write_report"]
 
 _STATE_NAMES = ("no view", "single view", "stereo pair")
@@ -120,8 +120,9 @@ class ReportData:
                                  f"{np.shape(v)} values")
 
 
-def plot_wall(data: ReportData, path: Path) -> Path:
-    """The unrolled wall, coloured by coverage state (one raster, so no gaps between cells)."""
+def draw_wall(ax: Any, data: ReportData, patch_rgb: np.ndarray) -> WallRaster:
+    """Draw the unrolled wall on ``ax``: each wall patch's cell in ``patch_rgb`` (P, 3) uint8,
+    one raster so cells leave no gaps, hatched where nothing is achievable; returns the raster."""
     on = (np.ones(data.patch_state.shape, bool) if data.patch_on_wall is None
           else np.asarray(data.patch_on_wall, bool))
     p = data.patch_state.shape[0]
@@ -131,9 +132,7 @@ def plot_wall(data: ReportData, path: Path) -> Path:
               if data.patch_height_m is None else np.asarray(data.patch_height_m, float))
     raster = wall_raster(data.patch_azimuth_deg, data.patch_depth_m, width, height, on,
                          width_px=720, max_height_px=400)
-    state = data.patch_state.astype(np.int64)
-    picture = raster.paint(COVERAGE_COLORS[state], background=np.array([255, 255, 255]))
-    fig, ax = plt.subplots(figsize=(11, 4.4), dpi=110)
+    picture = raster.paint(patch_rgb, background=np.array([255, 255, 255]))
     ax.imshow(picture, extent=(0.0, 360.0, raster.depth_max_m, 0.0), aspect="auto",
               interpolation="nearest")
     achievable = None if data.patch_achievable is None else np.asarray(data.patch_achievable)
@@ -149,6 +148,17 @@ def plot_wall(data: ReportData, path: Path) -> Path:
     ax.set_xticklabels(["N", "NE", "E", "SE", "S", "SW", "W", "NW", "N"])
     ax.set_xlabel("azimuth around the pit (clockwise from north)")
     ax.set_ylabel("depth below rim (m)")
+    return raster
+
+
+def plot_wall(data: ReportData, path: Path) -> Path:
+    """The unrolled wall, coloured by coverage state (one raster, so no gaps between cells)."""
+    on = (np.ones(data.patch_state.shape, bool) if data.patch_on_wall is None
+          else np.asarray(data.patch_on_wall, bool))
+    state = data.patch_state.astype(np.int64)
+    fig, ax = plt.subplots(figsize=(11, 4.4), dpi=110)
+    draw_wall(ax, data, COVERAGE_COLORS[state])
+    achievable = None if data.patch_achievable is None else np.asarray(data.patch_achievable)
     wall_state = state[on]
     counts = np.bincount(wall_state, minlength=3)
     legend = [Patch(facecolor=COVERAGE_COLORS[i] / 255.0, edgecolor="none",

@@ -19,7 +19,9 @@ instance's absolute thresholds (reason ``exposure`` for the illumination angle, 
 for a view angle), else at random with ``random_reject_rate`` (reason drawn from blur, exposure,
 occlusion), and always during a ``reject_burst`` fault. The random draws of image ``j`` of node
 ``n`` come from ``default_rng([seed, n, j])``, so a re-run gives the same verdicts whatever the
-timing.
+timing. With a camera (``--render``: :mod:`services.rover_camera`) the verdicts come from the
+pixels of the image rendered at its real time instead; its sensor noise is seeded from the
+same generator.
 """
 
 from __future__ import annotations
@@ -134,8 +136,11 @@ class RoverSimulator:
 
     def __init__(self, instance: Instance, faults: list[ResolvedFault] | None = None, *,
                  seed: int = 0, quality: QualityModel | None = None,
-                 drive: DriveModel | None = None):
+                 drive: DriveModel | None = None, camera: Any = None):
         self.inst = instance
+        # a services.rover_camera.RoverCamera renders each image and judges it by its pixels;
+        # None keeps the seeded random quality model
+        self.camera = camera
         self.faults = RoverFaults(faults or [])
         self.seed = seed
         self.quality = quality or QualityModel()
@@ -342,6 +347,12 @@ class RoverSimulator:
         rng = np.random.default_rng([self.seed, node, image - inst.images_of(node).start])
         forced = self.faults.forced_rejection(self.t_s)
         patches, n_ok = [], 0
+        if self.camera is not None:  # rendered: the verdicts come from the pixels
+            patches = self.camera.patch_results(
+                inst, views, image, self.t_s - self._image_time_s(node), forced,
+                image_seed=int(rng.integers(2**31)))
+            n_ok = sum(p["accepted"] for p in patches)
+            views = views[:0]
         for v in views:
             planned = inst.view_ratings_deg[v].astype(float)
             actual = np.rint(planned + rng.normal(0.0, q.rating_noise_deg, planned.shape))
@@ -411,6 +422,14 @@ class RoverSimSettings:
         Wall seconds between simulation steps.
     clock_sender : str
         The only sender whose ``skylight/clock`` messages are followed.
+    render : bool
+        Render each image from the scenario's true pit and judge it by its pixels
+        (``services.rover_camera``) instead of the random quality model.
+    render_scale : float
+        Rendered size relative to the scenario's camera resolution (0..1].
+    render_scenario : Path or None
+        With ``instance_path``: the scenario of that instance, whose truth and camera are
+        rendered (its prepared instance must be the same, by content hash).
     """
 
     scenario: Path | None = None
@@ -428,10 +447,16 @@ class RoverSimSettings:
     resend_after_wall_s: float = 0.25
     tick_wall_s: float = 0.01
     clock_sender: str = "mission"
+    render: bool = False
+    render_scale: float = 1.0
+    render_scenario: Path | None = None
 
     def __post_init__(self) -> None:
         if (self.scenario is None) == (self.instance_path is None):
             raise ValueError("give exactly one of scenario and instance_path")
+        if self.render and self.scenario is None and self.render_scenario is None:
+            raise ValueError("render needs a scenario (its true pit and camera): the scenario "
+                             "itself or, with an instance, render_scenario")
         if self.clock not in ("sim", "wall"):
             raise ValueError(f"clock must be 'sim' or 'wall', got {self.clock!r}")
         if not self.rate > 0:
@@ -471,6 +496,23 @@ def plan_visits(payload: bytes, inst: Instance,
         raise ValueError(str(exc)) from None
 
 
+def _camera_of(settings: RoverSimSettings, inst: Instance, say: Callable[[str], None]) -> Any:
+    """The ``services.rover_camera.RoverCamera`` of a rendering rover."""
+    from services.prepare import prepare
+    from services.rover_camera import PixelQualityParams, RoverCamera
+
+    scenario = settings.render_scenario or settings.scenario
+    assert scenario is not None
+    say("rendering images from the true pit (building it on first use)")
+    prep = prepare(scenario)
+    if prep.instance.input_hash != inst.input_hash:
+        raise ValueError(f"{scenario}: its instance ({prep.instance.input_hash}) is not the one "
+                         f"the rover flies ({inst.input_hash}); render the scenario the "
+                         "instance was prepared from")
+    return RoverCamera.from_prepared(
+        prep, params=PixelQualityParams(render_scale=settings.render_scale), seed=settings.seed)
+
+
 def main(settings: RoverSimSettings, *, on_event: Callable[[str], None] | None = None,
          stop: threading.Event | None = None) -> int:
     """Run the rover simulator until SIGINT/SIGTERM (or ``stop`` is set). Returns 0."""
@@ -488,7 +530,11 @@ def main(settings: RoverSimSettings, *, on_event: Callable[[str], None] | None =
     script, faults = load_faults(settings.faults, mission_length_s)
     seed = settings.seed
     drive = settings.drive or DriveModel(state_period_s=inst.division_length_s / 24)
-    sim = RoverSimulator(inst, faults, seed=seed, quality=settings.quality, drive=drive)
+    # a rendering rover builds its true pit before its log exists: a mission runner starts
+    # the clock only once the rover's log is there
+    camera = _camera_of(settings, inst, say) if settings.render else None
+    sim = RoverSimulator(inst, faults, seed=seed, quality=settings.quality, drive=drive,
+                         camera=camera)
     up = FaultyLink(faults, seed=(script.seed, seed, 1))    # rover -> scheduler
     down = FaultyLink(faults, seed=(script.seed, seed, 2))  # scheduler -> rover
     keys = RoverKeys(settings.rover)
