@@ -117,8 +117,7 @@ def run(args: argparse.Namespace) -> int:
         if patch is not None:
             predicted, coverage = patch
             state = np.round(np.asarray(predicted) * 2).astype(np.int64)
-            data = _base_data(prep, f"{prep.scenario.name} / {label}", state,
-                              np.zeros((0, 2)), {}, "route")
+            data = _base_data(prep, f"{prep.scenario.name} / {label}", state, [], {}, "route")
             row["wall_png"] = str(plot_predicted_vs_coverage(
                 data, coverage, args.out / f"wall_{label}.png",
                 summary=f"{row['coverage_achievable_pct']:.0f} % of the achievable wall"))
