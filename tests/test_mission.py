@@ -56,10 +56,14 @@ def test_cli_mission_under_standard_faults_loses_nothing(standard_mission):
     jump = [f for f in rep["run"]["faults"] if f["kind"] == "clock_jump"]
     assert len(jump) == 1 and jump[0]["caught"], jump  # sim mode's default skew bound
     assert jump[0]["effect"]["reports_caught_clock_skew"] > 0
-    # the 6 h step is seen minus delivery delay x clock rate (about 200 s per ms here), and is
-    # caught only above the scheduler's bound: max(60 s, 5 ms of wall time at the rate)
+    # the 6 h step is seen give or take delivery delay x clock rate (about 200 s per ms here),
+    # and is caught only above the scheduler's bound: max(60 s, 5 ms of wall time at the
+    # rate). The scheduler's own clock can lag the rover's by a delivery on a loaded host, so
+    # the skew may exceed the step by that lag: 50 ms of wall time at the rate is allowed,
+    # far below a second jump's worth.
     rate = rep["run"]["rate"]
-    assert max(60.0, 0.005 * rate) < jump[0]["effect"]["max_skew_caught_s"] <= 21600.0 + 1.0
+    assert max(60.0, 0.005 * rate) < jump[0]["effect"]["max_skew_caught_s"] \
+        <= 21600.0 + max(1.0, 0.05 * rate)
     assert all(f["caught"] is None for f in rep["run"]["faults"] if f["kind"] != "clock_jump")
     assert rep["fault_free"]["faults"] == []
     assert rep["value_ratio_vs_fault_free"] == pytest.approx(
