@@ -149,3 +149,24 @@ def test_whole_loop_on_the_reference_scenario(tmp_path, capsys):
     assert row["coverage_achievable_pct"] >= 50.0  # measured ~70 %; the target is 80 %
     means = {k: v["mean_coverage"] for k, v in row["class_mean_coverage"].items()}
     assert means["1"] > means["0.5"] > means["0"]
+
+
+def test_reference_plans(tmp_path):
+    """'all' takes every image of the instance, 'random' whole nodes up to the count, and a
+    capped 'all' is labelled a sample; predicted scores come from the scoring function."""
+    from services.model_table import reference_plan
+    from services.prepare import prepare
+
+    prep = prepare(SCENARIOS / "tiny.toml", cache_dir=tmp_path)
+    inst = prep.instance
+    every = reference_plan(prep, "all", 0)
+    assert every.label == "all" and len(every.images) == inst.n_images
+    assert sorted(img.image for _, img in every.images) == list(range(inst.n_images))
+    rnd = reference_plan(prep, "random", 5, seed=3)
+    assert 5 <= len(rnd.images) < inst.n_images
+    assert set(np.unique(rnd.predicted)) <= {0.0, 0.5, 1.0}
+    assert rnd.model_value_pct <= every.model_value_pct + 1e-9
+    capped = reference_plan(prep, "all", 0, all_max_images=5)
+    assert capped.label == "all-sample" and len(capped.images) < inst.n_images
+    with pytest.raises(Exception, match="unknown reference"):
+        reference_plan(prep, "best", 5)
