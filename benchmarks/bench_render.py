@@ -3,9 +3,9 @@
 Usage (from the repository root)::
 
     .venv/bin/python benchmarks/bench_render.py [--scenario scenarios/lacus_mortis.toml]
-        [--images 6] [--reps 3]
+        [--first 20] [--images 6] [--reps 3]
 
-Takes the first ``--images`` images of a routing plan of the scenario (the scenario's camera
+Takes ``--images`` images from the ``--first``-th on of a routing plan of the scenario (the scenario's camera
 resolution, 1024x768 by default) and, interleaved rep by rep in one process so machine noise
 hits both alike: the whole render (primary rays, shading, shadow rays, albedo texture, sensor)
 and raw Embree alone on the same primary rays and the same shadow rays (the two queries the
@@ -31,6 +31,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenario", type=Path, default=ROOT / "scenarios" / "lacus_mortis.toml")
     ap.add_argument("--images", type=int, default=6)
+    ap.add_argument("--first", type=int, default=20,
+                    help="skip the plan's first images (the first are often at sunrise, sun down)")
     ap.add_argument("--reps", type=int, default=3)
     args = ap.parse_args()
 
@@ -46,7 +48,7 @@ def main() -> int:
     prep = prepare(args.scenario)
     plan, score = solve_checked("routing", prep.instance, time_limit_s=5.0)
     msg = plan_io.plan_to_wire(prep.instance, plan, score=score)
-    images = [img for v in msg.visits for img in v.images][: args.images]
+    images = [img for v in msg.visits for img in v.images][args.first: args.first + args.images]
     truth = load_truth(prep.scenario, prep.scenario_path)
     scene = RenderScene.from_truth(truth)
     intr = intrinsics_of(prep.scenario)

@@ -104,13 +104,16 @@ def fbm(points_m: np.ndarray, wavelength_m: float, octaves: int, *, seed: int = 
     p = np.asarray(points_m, dtype=np.float32).reshape(-1, 3)
     out = np.zeros(p.shape[0], dtype=np.float32)
     amp, total = 1.0, 0.0
+    log_fp = None if footprint_m is None else np.log2(
+        np.maximum(np.asarray(footprint_m, dtype=np.float32), np.float32(1e-9)))
     for k in range(octaves):
         lam = wavelength_m / 2.0 ** k
         if footprint_m is None:
             out += np.float32(amp) * value_noise(p * np.float32(1.0 / lam), seed * 7919 + k)
         else:
             # weight 1 for lam >= 2 footprints, 0 for lam <= 1 footprint, linear in log2 between
-            w = np.clip(np.log2(lam / np.maximum(footprint_m, 1e-9)), 0.0, 1.0).astype(np.float32)
+            assert log_fp is not None
+            w = np.clip(np.float32(np.log2(lam)) - log_fp, 0.0, 1.0)
             live = np.nonzero(w > 0)[0]
             if live.size == p.shape[0]:
                 out += np.float32(amp) * w * value_noise(p * np.float32(1.0 / lam), seed * 7919 + k)

@@ -16,7 +16,8 @@ Owner: model.
     shadows too.
 
 - **Sensor** (:func:`expose`): auto-exposure puts a high percentile of the lit pixels at a set
-  share of full well; shot noise, read noise, an sRGB-like gamma, 8-bit quantisation.
+  share of full well; shot noise (Poisson, its Gaussian limit above 100 electrons), read
+  noise, an sRGB-like gamma, 8-bit quantisation.
 """
 
 from __future__ import annotations
@@ -212,9 +213,13 @@ def expose(radiance: np.ndarray, valid: np.ndarray, sensor: SensorParams,
         seen = radiance[valid]
         level = float(np.percentile(seen, sensor.auto_percentile)) if seen.size else 0.0
         gain = sensor.auto_level * sensor.full_well_e / max(level, 1e-6)
-    electrons = radiance.astype(np.float64) * gain
-    electrons = rng.poisson(np.clip(electrons, 0.0, 4.0 * sensor.full_well_e)).astype(np.float64)
-    electrons += rng.normal(0.0, sensor.read_noise_e, electrons.shape)
+    mean = np.clip(radiance.astype(np.float32) * np.float32(gain), 0.0, 4.0 * sensor.full_well_e)
+    # shot noise: Poisson where counts are low, its Gaussian limit elsewhere (the same to
+    # well under a percent above 100 electrons, and several times faster)
+    electrons = mean + np.sqrt(mean) * rng.standard_normal(mean.shape, dtype=np.float32)
+    low = mean < 100.0
+    electrons[low] = rng.poisson(mean[low])
+    electrons += rng.normal(0.0, sensor.read_noise_e, electrons.shape).astype(np.float32)
     signal = np.clip(electrons / sensor.full_well_e, 0.0, 1.0)
     out = np.round(255.0 * signal ** sensor.gamma)
     return out.astype(np.uint8), float(gain)

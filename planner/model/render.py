@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -53,6 +54,8 @@ class RenderScene:
     vertex_normals: np.ndarray
     face_normals: np.ndarray
     texture: AlbedoTexture
+    faces: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 3), np.int64))
+    embree: Any = field(repr=False, default=None)
 
     @classmethod
     def from_truth(cls, truth: Truth) -> RenderScene:
@@ -62,9 +65,12 @@ class RenderScene:
 
     @classmethod
     def from_mesh(cls, mesh: trimesh.Trimesh, texture: AlbedoTexture) -> RenderScene:
-        _ = embree_intersector(mesh)._scene  # build it now, not in the first image's time
+        # the Embree scene and plain arrays are kept here: every access through trimesh's
+        # cached properties hashes the mesh (a second per image on a million faces)
         return cls(mesh, np.asarray(mesh.vertex_normals, dtype=np.float32),
-                   np.asarray(mesh.face_normals, dtype=np.float32), texture)
+                   np.asarray(mesh.face_normals, dtype=np.float32), texture,
+                   faces=np.array(mesh.faces, dtype=np.int64),
+                   embree=embree_intersector(mesh)._scene)
 
 
 @dataclass(frozen=True, eq=False)
@@ -120,7 +126,7 @@ def _dot3(vectors: np.ndarray, d: np.ndarray) -> np.ndarray:
 def cast_primary(scene: RenderScene, origins_m: np.ndarray,
                  directions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """First hit of each ray: face (R,) int (-1 none), distance (R,) m, barycentrics (R, 2)."""
-    wrap = embree_intersector(scene.mesh)._scene
+    wrap = scene.embree
     out = wrap.run(origins_m, directions.astype(np.float32), output=1)
     face = np.asarray(out["primID"], dtype=np.int64)
     face[np.asarray(out["geomID"]) == -1] = -1
@@ -160,7 +166,7 @@ def render(scene: RenderScene, pose: Pose, intr: Intrinsics, sun_in_site: np.nda
 
     t1 = time.perf_counter()
     f = face[hit]
-    tri = scene.mesh.faces[f]
+    tri = scene.faces[f]
     bu, bv = uv[hit, 0:1], uv[hit, 1:2]
     vn = scene.vertex_normals
     normal = (1.0 - bu - bv) * vn[tri[:, 0]] + bu * vn[tri[:, 1]] + bv * vn[tri[:, 2]]
@@ -177,7 +183,7 @@ def render(scene: RenderScene, pose: Pose, intr: Intrinsics, sun_in_site: np.nda
     cand = np.nonzero((sun[2] > 0) & (mu0 > 0) & (geo_mu0 > 0))[0]
     lift = np.maximum(0.01, SHADOW_LIFT_PER_M * dist[hit[cand]])[:, None]
     origin_s = point[cand] + lift * scene.face_normals[f[cand]]
-    blocked = embree_intersector(scene.mesh)._scene.run(
+    blocked = scene.embree.run(
         origin_s, np.broadcast_to(sun.astype(np.float32), origin_s.shape), query="OCCLUDED")
     lit_hit = np.zeros(hit.size, dtype=bool)
     lit_hit[cand] = np.asarray(blocked) == -1
