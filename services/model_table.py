@@ -142,8 +142,13 @@ def run_loop(prep: Any, plan: PlanImages, out_dir: Path, *, cache_dir: Path | No
         return row
     on_step(label, "evaluate", "")
     t0 = time.perf_counter()
-    ev_summary, ev = evaluate_model_dir(model_dir, prep.scenario_path, params=eval_params,
-                                        cache_dir=cache_dir, prep=prep)
+    try:
+        ev_summary, ev = evaluate_model_dir(model_dir, prep.scenario_path, params=eval_params,
+                                            cache_dir=cache_dir, prep=prep)
+    except UserError as exc:  # one plan's bad model must not lose the other rows
+        row.update(coverage_pct=0.0, coverage_achievable_pct=0.0, not_in_truth_pct=float("nan"),
+                   problems=[*row["problems"], f"evaluation failed: {exc}"])
+        return row
     row["stage_s"]["evaluate"] = round(time.perf_counter() - t0, 3)
     (out_dir / label / "eval.json").write_text(json.dumps(ev_summary, indent=1))
     np.savez_compressed(out_dir / label / "eval.points.npz",
