@@ -108,7 +108,9 @@ def run(args: argparse.Namespace) -> int:
     rparams = ReconstructParams(dense=not args.no_dense,
                                 focal_px=intrinsics_of(prep.scenario).focal_px)
     eparams = EvalParams(voxel_m=args.voxel)
-    rows = []
+    rows: list[dict] = []
+    table: dict = {"scenario": prep.scenario.name, "voxel_m": args.voxel, "rows": []}
+    text = ""
     for plan in plans:
         label = plan.label
         row = run_loop(prep, plan, args.out, cache_dir=args.cache_dir, reconstruct_params=rparams,
@@ -123,9 +125,10 @@ def run(args: argparse.Namespace) -> int:
                 data, coverage, args.out / f"wall_{label}.png",
                 summary=f"{row['coverage_achievable_pct']:.0f} % of the achievable wall"))
         rows.append(row)
-    table = {"scenario": prep.scenario.name, "voxel_m": args.voxel, "rows": _clean(rows)}
-    (args.out / "table1.json").write_text(json.dumps(table, indent=1))
-    text = format_table(rows)
-    (args.out / "table1.md").write_text(text + "\n")
+        # written after every row: a long run stopped part way keeps the rows it finished
+        table = {"scenario": prep.scenario.name, "voxel_m": args.voxel, "rows": _clean(rows)}
+        (args.out / "table1.json").write_text(json.dumps(table, indent=1))
+        text = format_table(rows)
+        (args.out / "table1.md").write_text(text + "\n")
     print(json.dumps(table) if args.json else text)
     return 0
