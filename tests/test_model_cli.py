@@ -170,3 +170,20 @@ def test_reference_plans(tmp_path):
     assert capped.label == "all-sample" and len(capped.images) < inst.n_images
     with pytest.raises(Exception, match="unknown reference"):
         reference_plan(prep, "best", 5)
+
+
+def test_model_command_writes_table_and_wall(small_scenario, tmp_path, capsys):
+    """skylight model runs the loop for a solver and a reference and writes Table 1 and the
+    wall picture; every stage is timed."""
+    out = tmp_path / "cmp"
+    code = main(["model", str(small_scenario), "--solvers", "greedy", "--references", "random",
+                 "--time-limit", "2", "--no-dense", "--out", str(out),
+                 "--cache-dir", str(tmp_path / "cache"), "--json"])
+    assert code == 0
+    table = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert [r["plan"] for r in table["rows"]] == ["greedy", "random"]
+    for row in table["rows"]:
+        assert {"plan", "render", "features", "matching", "mapping"} <= set(row["stage_s"])
+        assert row["images"] > 0 and "registered" in row
+    assert (out / "table1.md").read_text().startswith("| plan | images | predicted %")
+    assert (out / "greedy" / "images" / "cameras.json").exists()
