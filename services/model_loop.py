@@ -375,7 +375,8 @@ def evaluate_model_dir(model_dir: Path, scenario_path: Path, *, cameras_path: Pa
         "images": rec["images"], "registered": rec["registered"],
         "coverage_pct": 100 * ev.coverage, "coverage_achievable_pct": 100 * ev.coverage_achievable,
         "not_in_truth_pct": 100 * ev.not_in_truth, "points": ev.n_points,
-        "camera_rms_m": ev.camera_rms_m, "scale_m_per_unit": ev.scale,
+        "camera_rms_m": ev.camera_rms_m, "cameras_used": ev.cameras_used,
+        "scale_m_per_unit": ev.scale,
         "icp_rms_m": ev.icp_rms_m, "spearman": ev.spearman,
         "class_mean_coverage": {f"{k:g}": {"patches": n, "mean_coverage": m}
                                 for k, (n, m) in ev.class_mean.items()},

@@ -214,7 +214,10 @@ class Evaluation:
     n_points : int
         Model points evaluated.
     camera_rms_m : float
-        RMS distance of the aligned SfM camera centres from the true ones, metres.
+        RMS distance of the aligned SfM camera centres from the true ones, metres (over the
+        cameras kept by the refit: those within three median residuals, or a metre).
+    cameras_used : int
+        Cameras the similarity was fitted to.
     scale : float
         Scale of the similarity (metres per SfM unit).
     icp_rms_m : list of float
@@ -242,6 +245,7 @@ class Evaluation:
     not_in_truth: float
     n_points: int
     camera_rms_m: float
+    cameras_used: int
     scale: float
     icp_rms_m: list[float]
     patch_coverage: np.ndarray
@@ -282,6 +286,16 @@ def evaluate_model(points: np.ndarray, sfm_centres: np.ndarray, true_centres_m: 
     v = params.voxel_m
     sim = similarity_from_cameras(sfm_centres, true_centres_m, sfm_rotations, true_rotations)
     cam_err = apply(sim, sfm_centres) - np.asarray(true_centres_m, float)
+    # one refit without the cameras the mapper placed badly (beyond three median residuals
+    # and a metre): a single misregistered image otherwise tilts the whole model
+    res = np.linalg.norm(cam_err, axis=1)
+    good = res <= max(1.0, 3.0 * float(np.median(res)))
+    if 3 <= good.sum() < res.size:
+        sim = similarity_from_cameras(
+            np.asarray(sfm_centres)[good], np.asarray(true_centres_m)[good],
+            None if sfm_rotations is None else np.asarray(sfm_rotations)[good],
+            None if true_rotations is None else np.asarray(true_rotations)[good])
+        cam_err = (apply(sim, sfm_centres) - np.asarray(true_centres_m, float))[good]
     pts = apply(sim, points)
     # sample the truth where the model could be: the pit, and whatever the model reaches
     lo, hi = pts.min(axis=0) - 5.0, pts.max(axis=0) + 5.0
@@ -329,6 +343,7 @@ def evaluate_model(points: np.ndarray, sfm_centres: np.ndarray, true_centres_m: 
     return Evaluation(coverage=coverage, coverage_achievable=cov_ach, not_in_truth=not_in,
                       n_points=int(pts.shape[0]),
                       camera_rms_m=float(np.sqrt(np.mean(np.sum(cam_err ** 2, axis=1)))),
+                      cameras_used=int(cam_err.shape[0]),
                       scale=float(np.cbrt(abs(np.linalg.det(sim[:3, :3])))), icp_rms_m=icp_rms,
                       patch_coverage=patch_cov, patch_predicted=pred, spearman=rho,
                       class_mean=classes, transform=transform, distance_m=d, aligned_m=pts)

@@ -43,7 +43,7 @@ def format_summary(s: dict) -> str:
     return "\n".join([
         f"evaluate {s['model_dir']} against {s['scenario']} at {s['voxel_m']:g} m voxels",
         f"  registered       {s['registered']} of {s['images']} images; camera RMS "
-        f"{s['camera_rms_m']:.2f} m after the similarity; ICP RMS "
+        f"{s['camera_rms_m']:.2f} m over the {s['cameras_used']} fitted; ICP RMS "
         + (f"{s['icp_rms_m'][-1]:.3f} m" if s["icp_rms_m"] else "-"),
         f"  coverage         {s['coverage_pct']:.1f} % of the pit, "
         f"{s['coverage_achievable_pct']:.1f} % of the achievable patches",
