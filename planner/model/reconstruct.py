@@ -8,9 +8,11 @@ Owner: model. Steps (each reported through ``on_progress``):
 2. **Matching**: exhaustive up to ``exhaustive_max_images`` images; beyond that sequential
    matching over the image order (the plan's order: neighbouring images share a site or a
    visit) with ``sequential_overlap`` neighbours (quadratic overlap adds the 2nd, 4th, 8th ...
-   neighbour). Both with geometric verification. Measured on the reference scenario's routing
-   plan (81 images): exhaustive registered 80, sequential with 12 neighbours 72, in about a
-   fifth of the matching time; plans of this size stay exhaustive.
+   neighbour). Both with geometric verification. Measured on the reference scenario: a
+   routing plan (81 images) registered 80 exhaustive, 72 sequential with 12 neighbours (a
+   fifth of the matching time); 128 random nodes' images, not in route order, registered 113
+   exhaustive (76 s of matching) but 14 sequential with 20 neighbours, in four models. So
+   image sets up to 200 are matched exhaustively.
 3. **Incremental mapping**: pycolmap's incremental pipeline; every model it finds is kept and
    reported, and the largest one is used.
 4. **Dense** (pycolmap's PatchMatch needs CUDA): each registered image is paired with the
@@ -90,7 +92,7 @@ class ReconstructParams:
 
     max_features: int = 4096
     first_octave: int = 0
-    exhaustive_max_images: int = 100
+    exhaustive_max_images: int = 200
     sequential_overlap: int = 20
     dense: bool = True
     dense_scale: float = 0.5

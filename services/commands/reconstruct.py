@@ -19,7 +19,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("images", type=Path, help="folder of images (skylight render --out)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     p.add_argument("--max-features", type=int, default=4096, help="SIFT features per image")
-    p.add_argument("--exhaustive-max", type=int, default=100,
+    p.add_argument("--exhaustive-max", type=int, default=200,
                    help="exhaustive matching up to this many images, sequential beyond")
     p.add_argument("--no-dense", action="store_true", help="stop at the sparse model")
     p.add_argument("--dense-scale", type=float, default=0.5,
