@@ -79,3 +79,12 @@ def test_unrelated_images_are_reported_not_registered(tmp_path):
     reasons = {s.name: s.reason for s in r.images}
     assert "dark" in reasons["a_black.png"]
     assert all(reasons.values())
+
+
+def test_sequential_matching_beyond_the_exhaustive_limit(scene_images, tmp_path):
+    """Past ``exhaustive_max_images`` the images are matched in sequence and still register
+    (the views are in route order along the rim)."""
+    r = reconstruct(scene_images, tmp_path / "rec",
+                    ReconstructParams(exhaustive_max_images=4, sequential_overlap=3, dense=False))
+    assert r.matcher == "sequential"
+    assert r.n_registered == 9
