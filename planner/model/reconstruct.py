@@ -28,7 +28,8 @@ Measured on the reference routing plan (81 images, 0.2 m voxels), share of the a
 wall covered / share of points not in the truth: on the exhaustive-matching model, one partner
 per image at half resolution 65 % / 2.7 %, two partners 78 % / 5.4 % in about the same dense
 time (the default); on the sequential model (72 images), one partner 55 % / 2.8 %, at full
-resolution 67 % / 1.7 % in four times the dense time, three partners 73 % / 7.6 %.
+resolution 67 % / 1.7 % in four times the dense time, three partners 73 % / 7.6 %. Two
+partners at full resolution: 81.5 % / 3.3 % (75 images, 160 s of dense against 35 s).
 
 Nothing here reads the true poses: coordinates are the SfM frame's (arbitrary scale and pose);
 :mod:`planner.model.evaluate` aligns them to the truth.

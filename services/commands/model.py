@@ -34,6 +34,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--voxel", type=float, default=0.2, help="evaluation voxel, metres")
     p.add_argument("--no-dense", action="store_true", help="evaluate the sparse model only")
+    p.add_argument("--dense-scale", type=float, default=0.5,
+                   help="image scale of the dense matching (default 0.5; 1.0 covers more of the "
+                        "wall in about four times the dense time)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR")
     p.add_argument("--cache-dir", type=Path, default=None)
     p.add_argument("--json", action="store_true", help="print the table as one JSON object")
@@ -105,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
     from services.model_loop import intrinsics_of
 
     # the mast camera is calibrated: its focal length starts the mapper (poses never do)
-    rparams = ReconstructParams(dense=not args.no_dense,
+    rparams = ReconstructParams(dense=not args.no_dense, dense_scale=args.dense_scale,
                                 focal_px=intrinsics_of(prep.scenario).focal_px)
     eparams = EvalParams(voxel_m=args.voxel)
     rows: list[dict] = []
