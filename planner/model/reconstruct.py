@@ -8,9 +8,11 @@ Owner: model. Steps (each reported through ``on_progress``):
 2. **Matching**: exhaustive up to ``exhaustive_max_images`` images; beyond that sequential
    matching over the image order (the plan's order: neighbouring images share a site or a
    visit) with ``sequential_overlap`` neighbours (quadratic overlap adds the 2nd, 4th, 8th ...
-   neighbour). Both with geometric verification. Measured on the reference scenario's routing
-   plan (81 images): exhaustive registered 80, sequential with 12 neighbours 72, in about a
-   fifth of the matching time; plans of this size stay exhaustive.
+   neighbour). Both with geometric verification. Measured on the reference scenario: a
+   routing plan (81 images) registered 80 exhaustive, 72 sequential with 12 neighbours (a
+   fifth of the matching time); 128 random nodes' images, not in route order, registered 113
+   exhaustive (76 s of matching) but 14 sequential with 20 neighbours, in four models. So
+   image sets up to 200 are matched exhaustively.
 3. **Incremental mapping**: pycolmap's incremental pipeline; every model it finds is kept and
    reported, and the largest one is used.
 4. **Dense** (pycolmap's PatchMatch needs CUDA): each registered image is paired with the
@@ -26,7 +28,8 @@ Measured on the reference routing plan (81 images, 0.2 m voxels), share of the a
 wall covered / share of points not in the truth: on the exhaustive-matching model, one partner
 per image at half resolution 65 % / 2.7 %, two partners 78 % / 5.4 % in about the same dense
 time (the default); on the sequential model (72 images), one partner 55 % / 2.8 %, at full
-resolution 67 % / 1.7 % in four times the dense time, three partners 73 % / 7.6 %.
+resolution 67 % / 1.7 % in four times the dense time, three partners 73 % / 7.6 %. Two
+partners at full resolution: 81.5 % / 3.3 % (75 images, 160 s of dense against 35 s).
 
 Nothing here reads the true poses: coordinates are the SfM frame's (arbitrary scale and pose);
 :mod:`planner.model.evaluate` aligns them to the truth.
@@ -90,7 +93,7 @@ class ReconstructParams:
 
     max_features: int = 4096
     first_octave: int = 0
-    exhaustive_max_images: int = 100
+    exhaustive_max_images: int = 200
     sequential_overlap: int = 20
     dense: bool = True
     dense_scale: float = 0.5
