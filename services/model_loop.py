@@ -398,9 +398,9 @@ def record_model(target: str, image_dir: Path, *, truth: Any = None,
 
     Returns the number of images logged.
     """
-    from ground.model_log import log_camera_images, log_model_vs_truth
     from PIL import Image
 
+    from ground.model_log import log_camera_images, log_model_vs_truth
     from ground.rerun_sink import open_sink
 
     image_dir = Path(image_dir)

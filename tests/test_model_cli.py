@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import tomli_w
+from PIL import Image
+
 from ground.model_log import (
     CAMERAS,
     CLOUD,
@@ -18,8 +20,6 @@ from ground.model_log import (
     log_camera_images,
     log_model_vs_truth,
 )
-from PIL import Image
-
 from ground.sink import MemorySink
 from schemas.scenario import ScenarioError, load_scenario, scenario_dict
 from services.cli import main
