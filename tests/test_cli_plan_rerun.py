@@ -28,7 +28,8 @@ def test_plan_rerun_records_scene_route_and_every_planned_image(tmp_path, capsys
     assert cam, "no planned camera entity"
     moves = [r for r in cam[0] if "Transform3D:translation" in r.components]
     assert len(moves) == n_images > 0
-    value = [r for r in ents[paths.value("r1", "achieved")] if r.components]
-    last = list(value[-1].components.values())[0]
+    # the scalar rows only: the series' style (colour, name) lives on the same entity
+    value = [r for r in ents[paths.value("r1", "achieved")] if "Scalars:scalars" in r.components]
+    last = value[-1].components["Scalars:scalars"]
     last = last[0] if isinstance(last, list) else last
     assert abs(float(last) - plan["score"]["model_value_pct"]) < 1e-6

@@ -83,3 +83,12 @@ def test_cli_plan_and_compare_take_params(tmp_path, capsys):
                  str(bad)]) == 2
     err = capsys.readouterr().err
     assert str(bad) in err and "noise" in err
+
+
+def test_the_shipped_deterministic_file_is_routing_by_counts():
+    """scenarios/params/deterministic.toml loads and stops routing by counts, not the clock."""
+    from helpers import SCENARIOS
+
+    p = SolverParams.from_file(SCENARIOS / "params" / "deterministic.toml")
+    routing = p.of("routing")
+    assert routing.ortools_solution_limit == 30 and routing.ils_iterations == 400
