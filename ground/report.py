@@ -280,9 +280,13 @@ def plot_value(data: ReportData, path: Path) -> Path:
         span = ax.axvspan(start_s / unit_s, max(end_s, start_s + min_w) / unit_s, color=color,
                           alpha=0.25, linewidth=0, zorder=0)
         seen_kinds.setdefault(kind, span)
-    for name, (t_s, pct) in data.value_series.items():
+    # a marker at every sample, so a value reached at the very end (a zero-width last step)
+    # still shows; a line style per series, so two equal series do not hide each other
+    styles = ("-", "--", ":", "-.")
+    for i, (name, (t_s, pct)) in enumerate(data.value_series.items()):
         t_u = np.asarray(t_s, dtype=float) / unit_s
-        (line,) = ax.step(t_u, pct, where="post", linewidth=1.8,
+        (line,) = ax.step(t_u, pct, where="post", linewidth=1.8, linestyle=styles[i % 4],
+                          marker="o", markersize=3.5, zorder=3 + i,
                           label=f"{name} (final {float(pct[-1]) if len(pct) else 0:.1f} %)")
         handles.append(line)
     if len(data.replan_t_s):
