@@ -29,18 +29,27 @@ class Row:
 
 
 def read_rows(path: str | Path) -> list[Row]:
-    """Every row of the first recording in ``path``, in file order."""
-    rows: list[Row] = []
+    """Every row of the first recording in ``path``, in the order it was logged.
+
+    The file's chunk order depends on when the SDK's batcher flushed, which varies from run to
+    run; each row's ``RowId`` is a TUID (nanoseconds, then a counter, big-endian), so sorting
+    by it gives the logging order exactly.
+    """
+    keyed: list[tuple[bytes, int, Row]] = []
     for chunk in RrdReader(Path(path)).stream():
         batch = chunk.to_record_batch()
         timelines = [n for n in chunk.timeline_names if n != "log_time"]
         comps = [n for n in batch.schema.names if n not in _NOT_COMPONENTS and n not in timelines]
         cols = {n: batch.column(n).to_pylist() for n in (*timelines, *comps)}
+        ids = (batch.column("rerun.controls.RowId").to_pylist()
+               if "rerun.controls.RowId" in batch.schema.names else [b""] * batch.num_rows)
         entity = chunk.entity_path.lstrip("/")
         for i in range(batch.num_rows):
-            rows.append(Row(entity, chunk.is_static, {t: cols[t][i] for t in timelines},
-                            {c: cols[c][i] for c in comps if cols[c][i] is not None}))
-    return rows
+            keyed.append((ids[i], len(keyed),
+                          Row(entity, chunk.is_static, {t: cols[t][i] for t in timelines},
+                              {c: cols[c][i] for c in comps if cols[c][i] is not None})))
+    keyed.sort(key=lambda k: (k[0], k[1]))
+    return [row for _, _, row in keyed]
 
 
 def by_entity(rows: list[Row]) -> dict[str, list[Row]]:
