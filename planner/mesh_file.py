@@ -36,6 +36,23 @@ class MeshPrior:
             raise ValueError(f"MeshPrior {self.path}: scale must be > 0, got {self.scale}")
 
 
+def read_mesh_file(path: Path, scale: float, offset_m) -> trimesh.Trimesh:
+    """The triangles of a PLY/OBJ/STL/GLB file, scaled then offset (m) into the site frame.
+
+    Shared by the prior (:func:`load_mesh_prior`) and a user's true pit
+    (:func:`planner.model.truth.load_truth_mesh`), so both refuse a bad file alike:
+    ``ValueError`` naming the file when it is unreadable or holds no triangles.
+    """
+    try:
+        mesh = trimesh.load(path, force="mesh")
+    except Exception as exc:  # trimesh raises many types for unreadable files
+        raise ValueError(f"{path}: not a readable mesh file ({exc})") from exc
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise ValueError(f"{path}: no triangles found; expected a PLY/OBJ/STL/GLB surface mesh")
+    return trimesh.Trimesh(np.asarray(mesh.vertices) * scale + np.asarray(offset_m, float),
+                           np.asarray(mesh.faces), process=True)
+
+
 def load_mesh_prior(prior: MeshPrior) -> PitModel:
     """Load a PLY/OBJ/STL/GLB mesh (site frame after ``scale`` and ``offset_m``).
 
@@ -49,14 +66,7 @@ def load_mesh_prior(prior: MeshPrior) -> PitModel:
     path = Path(prior.path)
     if not path.is_file():
         raise ValueError(f"{path}: mesh file not found")
-    try:
-        mesh = trimesh.load(path, force="mesh")
-    except Exception as exc:  # trimesh raises many types for unreadable files
-        raise ValueError(f"{path}: not a readable mesh file ({exc})") from exc
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise ValueError(f"{path}: no triangles found; expected a PLY/OBJ/STL/GLB surface mesh")
-    mesh = trimesh.Trimesh(mesh.vertices * prior.scale + np.asarray(prior.offset_m, float),
-                           mesh.faces, process=True)
+    mesh = read_mesh_file(path, prior.scale, prior.offset_m)
     mesh.update_faces(mesh.nondegenerate_faces(height=1e-9))
     mesh.remove_unreferenced_vertices()
     if not mesh.is_winding_consistent:

@@ -266,17 +266,6 @@ def image_rows(path: str | Path) -> list[tuple[int, str, float, int, int]]:
         db.close()
 
 
-def image_payloads(path: str | Path) -> list[tuple[int, float, bytes]]:
-    """(seq, true t_s, payload) of every image report in a rover log, in seq order (the
-    payload's own ``t_s`` is what the rover believed, which a clock jump moves)."""
-    db = sqlite3.connect(f"file:{Path(path)}?mode=ro", uri=True)
-    try:
-        return [(int(s), float(t), bytes(p)) for s, t, p in db.execute(
-            "SELECT seq, t_s, payload FROM report WHERE kind = 'image' ORDER BY seq")]
-    finally:
-        db.close()
-
-
 def _read_only(path: str | Path) -> sqlite3.Connection:
     path = Path(path)
     if not path.is_file():

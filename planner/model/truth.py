@@ -30,6 +30,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from planner.mesh_file import read_mesh_file
 from planner.model.noise import fbm
 from planner.terrain import PitModel
 
@@ -337,14 +338,7 @@ def _in_pit(mesh: trimesh.Trimesh, model: PitModel, rim_z_m: float) -> np.ndarra
 def load_truth_mesh(spec: TruthMeshFile, model: PitModel) -> Truth:
     """A user's truth mesh; ``ValueError`` naming the file if it is unreadable or empty."""
     path = Path(spec.path)
-    try:
-        mesh = trimesh.load(path, force="mesh")
-    except Exception as exc:  # trimesh raises many types for unreadable files
-        raise ValueError(f"{path}: not a readable mesh file ({exc})") from exc
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise ValueError(f"{path}: no triangles found; expected a PLY/OBJ/STL/GLB surface mesh")
-    mesh = trimesh.Trimesh(np.asarray(mesh.vertices) * spec.scale + np.asarray(spec.offset_m),
-                           np.asarray(mesh.faces), process=True)
+    mesh = read_mesh_file(path, spec.scale, spec.offset_m)
     rim_z = float(model.rim_z_m)
     return Truth(mesh=mesh, in_pit=_in_pit(mesh, model, rim_z), rim_z_m=rim_z,
                  floor_z_m=rim_z - float(model.depth_m), seed=spec.seed, albedo=spec.albedo,

@@ -157,12 +157,12 @@ def mission_report(args: argparse.Namespace, mission_json: Path) -> Any:
 
 def _track_from_rover_log(rover_log: Path, inst: Any) -> list[int]:
     """The sites of the rover's image reports in order (consecutive repeats dropped)."""
-    from services.rover_outbox import image_payloads
+    from services.rover_outbox import read_reports
 
     index = {name: i for i, name in enumerate(inst.site_names)}
     order = [inst.start_site]
-    for _seq, _t, payload in image_payloads(rover_log):
-        site = index.get(json.loads(payload).get("site"))
+    for report in read_reports(rover_log, kind="image"):
+        site = index.get(json.loads(report.payload).get("site"))
         if site is not None and site != order[-1]:
             order.append(site)
     return order
