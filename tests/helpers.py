@@ -151,3 +151,18 @@ def brute_force(instance: Instance, state: MissionState | None = None) -> tuple[
 #: ``speed_target`` fixture. The parameter's value is only the variant's name.
 with_timed_variant = pytest.mark.parametrize(
     "timing", ["untimed", pytest.param("timed", marks=pytest.mark.timed)])
+
+
+def scheduler_core(instance: Instance, journal_path: Path, clock=None, **journal_kw):
+    """A recovered :class:`services.scheduler_state.SchedulerCore` on a journal at
+    ``journal_path`` (instance hash "h"; ``journal_kw`` e.g. ``rover="r1"``), driven by a
+    :class:`services.clock.SimClock` (``clock``, or a new one)."""
+    from services.clock import SimClock
+    from services.journal import Journal
+    from services.scheduler_state import CoreSettings, SchedulerCore
+
+    clock = clock or SimClock()
+    j = Journal(journal_path, scenario=instance.name, instance_hash="h", **journal_kw)
+    core = SchedulerCore(instance, j, CoreSettings(), clock.now_s, observe_t=clock.observe)
+    core.recover()
+    return core

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
+from helpers import scheduler_core
 
 from planner.synthetic import random_instance
 from schemas import messages as m
@@ -20,7 +21,7 @@ from services.bus import BusSettings, RoverKeys, TlsFiles, free_tcp_endpoint, qu
 from services.certs import make_certs
 from services.clock import SimClock, clock_refusal
 from services.journal import Journal, JournalError, JournalMismatch, JournalWriteError, MessageRow
-from services.scheduler_state import CoreSettings, SchedulerCore
+from services.scheduler_state import SchedulerCore
 
 ROOT = Path(__file__).resolve().parents[1]
 R = "skylight/r1/"
@@ -42,11 +43,7 @@ def inst():
 
 
 def _core(inst, path):
-    clock = SimClock()
-    j = Journal(path, scenario=inst.name, instance_hash="h", rover="r1")
-    core = SchedulerCore(inst, j, CoreSettings(), clock.now_s, observe_t=clock.observe)
-    core.recover()
-    return core
+    return scheduler_core(inst, path, rover="r1")
 
 
 @pytest.fixture

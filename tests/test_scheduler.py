@@ -7,6 +7,7 @@ import json
 import time
 
 import pytest
+from helpers import scheduler_core
 
 from planner.feasibility import check_plan
 from planner.replan import planning_state
@@ -34,11 +35,7 @@ def inst():
 
 
 def _core(inst, path, clock=None):
-    clock = clock or SimClock()
-    j = Journal(path, scenario=inst.name, instance_hash="h")
-    core = SchedulerCore(inst, j, CoreSettings(), clock.now_s, observe_t=clock.observe)
-    core.recover()
-    return core
+    return scheduler_core(inst, path, clock)
 
 
 @pytest.fixture
