@@ -123,6 +123,12 @@ class RerunSink:
                                     vectors=np.asarray(vectors_m, np.float32),
                                     colors=colors, labels=labels), static)
 
+    def _log_pose(self, path, position_m, site_from_camera, static: bool) -> None:
+        """The camera's pose in the site frame (caller holds the lock)."""
+        self.recording.log(path, rr.Transform3D(translation=np.asarray(position_m, np.float32),
+                                                mat3x3=np.asarray(site_from_camera, np.float32)),
+                           static=static)
+
     def log_camera(self, path, position_m, site_from_camera, *, fov_h_deg, fov_v_deg,
                    frustum_m, static=False) -> None:
         aspect = math.tan(math.radians(fov_h_deg) / 2) / math.tan(math.radians(fov_v_deg) / 2)
@@ -130,9 +136,7 @@ class RerunSink:
             if not static:
                 self._stamp()
             rec = self.recording
-            rec.log(path, rr.Transform3D(translation=np.asarray(position_m, np.float32),
-                                         mat3x3=np.asarray(site_from_camera, np.float32)),
-                    static=static)
+            self._log_pose(path, position_m, site_from_camera, static)
             rec.log(path, rr.TransformAxes3D(0.0), static=static)  # a frustum, no axis arrows
             rec.log(path, rr.Pinhole(fov_y=math.radians(fov_v_deg), aspect_ratio=aspect,
                                      camera_xyz=rr.ViewCoordinates.RDF,
@@ -146,9 +150,7 @@ class RerunSink:
             if not static:
                 self._stamp()
             rec = self.recording
-            rec.log(path, rr.Transform3D(translation=np.asarray(position_m, np.float32),
-                                         mat3x3=np.asarray(site_from_camera, np.float32)),
-                    static=static)
+            self._log_pose(path, position_m, site_from_camera, static)
             rec.log(path, rr.Pinhole(focal_length=float(focal_px), width=w, height=h,
                                      camera_xyz=rr.ViewCoordinates.RDF), static=static)
             rec.log(f"{path}/image", rr.Image(image), static=static)
