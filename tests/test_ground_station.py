@@ -233,7 +233,8 @@ def test_recorder_process_starts_subscribed_and_finalises_the_rrd(router, tmp_pa
     rec = RecorderProcess(TINY, "r1", rrd, ep, message_log=tmp_path / "m.jsonl")
     rec.start(rsession, timeout_s=60)
     _publish_all(rsession, msgs)
-    assert _wait(lambda: len((tmp_path / "m.jsonl").read_text().splitlines()) == len(msgs))
+    assert _wait(lambda: len((tmp_path / "m.jsonl").read_text().splitlines()) == len(msgs),
+                 timeout_s=30.0)  # a loaded host: the recorder writes behind the publisher
     assert rec.stop() == 0
     images = sum(1 for _, k, _ in msgs if k == "image")
     ents = by_entity(read_rows(rrd))

@@ -525,12 +525,14 @@ def test_scheduler_over_tls_obeys_only_ground_and_is_one_of_a_kind(tls_router, c
         _wait(lambda: (st := status()) and st["plan_version"] >= 1, 60, "a plan", s, log)
         assert query_json(rover, k.plan_latest, 1.0)  # the rover may fetch its plan
         assert query_json(rover, k.status, 0.5) == []  # ... but not the scheduler's status
-        rover.put(k.cmd, _cmd(m.wall_us()))  # the rover's identity claiming to be ground
-        rover.put(k.clock, m.Clock(sender="mission", seq=m.wall_us(), t_s=1e6,
-                                   rate=1.0).model_dump_json())
+        _put(rover, k.cmd, _cmd(m.wall_us()))  # the rover's identity claiming to be ground
+        _put(rover, k.clock, m.Clock(sender="mission", seq=m.wall_us(), t_s=1e6,
+                                     rate=1.0).model_dump_json())
         for p in (DEEP, _state(2**64), _state(2**63 - 1), _image(random_instance(1), 7, 3e9)):
-            rover.put(k.image if b"image_id" in p else k.state, p)
-        time.sleep(1.0)
+            _put(rover, k.image if b"image_id" in p else k.state, p)
+        # a loaded host may take more than a second to refuse all four: wait for them, bounded
+        _wait(lambda: (st := status()) and st["counters"]["rejected"] >= 4, 20, "four rejections",
+              s, log)
         st = status()
         assert st["health"] != "paused" and st["t_s"] < 1e5
         assert st["counters"]["rejected"] >= 4
