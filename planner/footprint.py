@@ -7,8 +7,9 @@ the memory it is allowed, say how big it is, and name the knob to turn, before s
 
 The model counts the arrays each stage holds (bytes per view, per node, per site pair) plus
 the one quadratic structure left, OR-Tools' transit matrices in the routing solver (one entry
-per pair of candidate nodes, for the time, distance and up to ``max_division_dims``
-per-division dimensions). Constants were measured on the scale ladder
+per pair of the model's nodes, for the time, distance and division dimensions, and the
+element tables), bounded since the model holds at most
+:data:`planner.solvers.routing.ortools_model.MAX_MODEL_NODES` candidates. Constants were measured on the scale ladder
 (``scenarios/scale/``, ``skylight bench scale``) and are rounded up: the estimate is meant
 to err on the side of refusing. Checked against measured peaks: routing 60 s on r1_20m
 (2,262 candidates, OR-Tools ran) 565 MiB measured vs 851 MiB estimated; on r2_10m (6,046
@@ -53,11 +54,9 @@ _NODE_BYTES = 400
 #: RegisterTransitMatrix and OR-Tools' own copy. Measured 68 B for one bare matrix and +9 B for
 #: each further one (a 2,000-node model, peak RSS), rounded up.
 _MATRIX_ENTRY_BYTES = 100
-#: Bytes per entry of each further matrix (OR-Tools keeps every registered one).
+#: Bytes per entry of each further matrix (OR-Tools keeps every registered one), and of the
+#: element tables (the departure rule's and the division credit's, one row per node).
 _MATRIX_EXTRA_BYTES = 10
-#: The routing solver's per-division dimensions (RoutingParams' cap on matrix entries).
-_DIVISION_DIM_ENTRIES = 4_000_000
-_MAX_DIVISION_DIMS = 24
 
 
 @dataclass(frozen=True)
@@ -137,12 +136,17 @@ def estimate(sizes: Sizes, solver: str) -> Footprint:
                   + _SCORER_COPIES[solver] * (v * _SCORER_VIEW_BYTES + sizes.n_patches * 32),
     }
     if solver == "routing":
-        m = (sizes.n_nodes if sizes.n_candidates is None else sizes.n_candidates) + 2
-        entries = m * m
-        n_mats = 2 + (min(_MAX_DIVISION_DIMS, _DIVISION_DIM_ENTRIES // entries)
-                      if sizes.has_division_caps else 0)
+        from planner.solvers.routing.ortools_model import MAX_MODEL_NODES
+
+        cand = sizes.n_nodes if sizes.n_candidates is None else sizes.n_candidates
+        # the model holds at most MAX_MODEL_NODES candidates (ortools_model.model_nodes), plus
+        # the start and the end
+        entries = (min(cand, MAX_MODEL_NODES) + 2) ** 2
+        # time and distance; with division caps, one division dimension and two element
+        # tables per node (each table about as big as a matrix row)
+        n_mats = 2 + (3 if sizes.has_division_caps else 0)
         # numpy temporaries and the Python list exist for one matrix at a time; OR-Tools keeps
-        # every registered matrix
+        # every registered matrix and table
         parts["ortools matrices"] = entries * (_MATRIX_ENTRY_BYTES
                                                   + _MATRIX_EXTRA_BYTES * (n_mats - 1))
     return Footprint(solver=solver, sizes=sizes, parts=parts)
@@ -160,13 +164,8 @@ def check_fits(footprint: Footprint, limit_bytes: int, *, knob: str = "--max-mem
     """
     if footprint.total_bytes <= limit_bytes:
         return
-    hint = ""
-    if "ortools matrices" in footprint.parts and footprint.parts["ortools matrices"] > \
-            footprint.total_bytes // 2:
-        hint = (" (routing's OR-Tools matrices grow with the square of the candidate nodes: "
-                "greedy or timewindow need far less)")
     raise MemoryBudgetError(
-        f"{footprint.describe()}, over the {format_bytes(limit_bytes)} allowed{hint}. "
+        f"{footprint.describe()}, over the {format_bytes(limit_bytes)} allowed. "
         f"Raise the limit with {knob} SIZE, or plan a smaller instance: wider [sites] "
         f"spacing_m, fewer [mission] n_divisions, or larger [patches] size_m")
 

@@ -41,24 +41,42 @@ def test_scorer_memory_is_linear_in_views():
     assert t[2] - t[1] == t[1] - t[0] > 0
 
 
-def test_routing_matrices_are_quadratic_in_candidates():
-    """Routing's OR-Tools matrices grow with the square of its candidate nodes."""
+def test_routing_model_is_quadratic_in_candidates_up_to_its_cap():
+    """Routing's OR-Tools matrices grow with the square of its candidates, up to the model's
+    node cap (ortools_model.MAX_MODEL_NODES), and not at all past it."""
+    from planner.solvers.routing.ortools_model import MAX_MODEL_NODES
+
     def part(m):
         s = Sizes(n_nodes=m, n_views=10, n_patches=1, n_sites=2, n_divisions=1,
                   has_division_caps=False)
         return estimate(s, "routing").parts["ortools matrices"]
-    assert part(2000 - 2) * 4 == part(4000 - 2)  # +2: the start and end nodes
+    half = MAX_MODEL_NODES // 2
+    assert part(half - 2) * 4 == part(2 * half - 2)  # +2: the start and end nodes
+    assert part(MAX_MODEL_NODES) == part(10 * MAX_MODEL_NODES) > part(MAX_MODEL_NODES - 1)
+
+
+def test_the_target_rung_fits_four_gib():
+    """The issue's target, 10,000 nodes and a million views, is estimated under 4 GiB for
+    routing (it was about 12 GiB with a matrix entry per pair of candidates)."""
+    target = Sizes(n_nodes=10_000, n_views=1_000_000, n_patches=3_000, n_sites=250,
+                   n_divisions=140)
+    fp = estimate(target, "routing")
+    assert fp.total_bytes < 4 * 2**30
+    check_fits(fp, 4 * 2**30)
 
 
 def test_a_real_sized_instance_over_the_limit_is_refused_with_size_and_knob():
-    """30,000 nodes and 3 million views under 4 GiB: refused, saying the size and the knob."""
+    """30,000 nodes and 3 million views under a limit below the estimate: refused, saying the
+    size and the knob (sizes only: nothing is allocated)."""
     fp = estimate(BIG, "routing")
+    limit = 512 * 2**20
+    assert fp.total_bytes > limit
     with pytest.raises(MemoryBudgetError) as err:
-        check_fits(fp, 4 * 2**30)
+        check_fits(fp, limit)
     msg = str(err.value)
     assert "30,000 nodes" in msg and "3,000,000 qualifying views" in msg
-    assert "--max-memory" in msg and "4.0 GiB" in msg and "spacing_m" in msg
-    check_fits(estimate(BIG, "greedy"), 4 * 2**30)  # greedy fits in the same 4 GiB
+    assert "--max-memory" in msg and "512.0 MiB" in msg and "spacing_m" in msg
+    check_fits(fp, fp.total_bytes)  # exactly the estimate fits
 
 
 @pytest.mark.parametrize("text,expected", [("4G", 4 * 2**30), ("512M", 512 * 2**20),

@@ -267,3 +267,32 @@ def test_value_of_all_is_the_one_by_one_bound(seed, grid, monkeypatch):
         tracker.add(j)
     assert res.m > 10
     assert valuer.value_of_all() == tracker.total
+
+
+def test_model_nodes_keep_the_route_and_the_most_valuable():
+    """The round's model holds the route, then the valuable others by prize, up to the cap;
+    a node without value is left out."""
+    from planner.solvers.routing.ortools_model import model_nodes
+
+    prizes = np.array([0.0, 5.0, 1.0, 0.0, 3.0, 2.0])
+    assert model_nodes(prizes, [3, 2], 4).tolist() == [1, 2, 3, 4]
+    assert model_nodes(prizes, [], 10).tolist() == [1, 2, 4, 5]
+    assert model_nodes(prizes, [0, 3], 1).tolist() == [0, 3]  # the route is never cut
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_capped_model_round_needs_no_repair(seed):
+    """A round on a few of the candidates (max_nodes) returns a route of them that the time
+    line accepts as it is: windows, total and every per-division cap hold."""
+    from planner.feasibility import residual_of
+    from planner.feasibility.fast import timeline
+    from planner.scaling import scale_for
+    from planner.solvers.routing.ortools_model import model_nodes, ortools_round
+
+    inst = _hard(seed, n_sites=7, n_divisions=6, n_patches=14, max_distance_per_division_m=40.0)
+    res = residual_of(inst, None)
+    prizes = np.linspace(1.0, 2.0, res.m)
+    got = ortools_round(res, prizes, [], scale_for(inst), 1.0, 30, max_nodes=6)
+    assert got is not None
+    assert set(got) <= set(model_nodes(prizes, [], 6).tolist())
+    assert timeline(res, got).feasible

@@ -1,18 +1,22 @@
 """The OR-Tools routing model of one re-priced round (``ortools.constraint_solver``).
 
 One vehicle from an extra start node (the rover's site at ``state.t_s``) to an end node (the
-depot for OPTW, a dummy with zero arcs for OPTWIND's open end). A time dimension carries the
-windows with service times in the transit matrix (waiting is slack); the departure rule of
-:mod:`planner.feasibility.rules` (where each division's distance is capped, a leg that drives
-leaves once its destination's division has begun) is one element constraint per node on its
-slack: ``start + service + slack >= begin(next)``, left out where the rule does not bind. A distance dimension carries the total budget; one dimension per division with a
-finite cap charges the legs that lead into that division's nodes. Every node is optional
-through a disjunction whose penalty is its marginal value given the current route (a route
-node: the value lost without it; another node: the value it would add); the round is
-warm-started from a route (``ReadAssignmentFromRoutes`` + ``SolveFromAssignmentWithParameters``)
-under guided local search. Arc costs are distance ticks, scaled far below one unit of value,
-as a tie-break. Times and distances become integers through :mod:`planner.scaling`, rounded so
-that a tick-feasible route is feasible in real arithmetic.
+depot for OPTW, a dummy with zero arcs for OPTWIND's open end), over the candidates that carry
+value, at most :data:`MAX_MODEL_NODES` of them (:func:`model_nodes`; every matrix is square in
+the model's nodes, and at 12,000 candidates the full model needed 12-15 GB). A time dimension
+carries the windows with service times in the transit matrix (waiting is slack); the
+departure rule of :mod:`planner.feasibility.rules` (where each division's distance is capped,
+a leg that drives leaves once its destination's division has begun) is one element
+constraint per node on its slack: ``start + service + slack >= begin(next)``, left out where
+the rule does not bind. A distance dimension carries the total budget; one more dimension,
+reset (by a credit) where the route enters a new division, holds every finite per-division
+cap (:func:`_division_caps`). Every node is optional through a disjunction whose penalty is
+its marginal value given the current route (a route node: the value lost without it; another
+node: the value it would add); the round is warm-started from a route
+(``ReadAssignmentFromRoutes`` + ``SolveFromAssignmentWithParameters``) under guided local
+search. Arc costs are distance ticks, scaled far below one unit of value, as a tie-break.
+Times and distances become integers through :mod:`planner.scaling`, rounded so that a
+tick-feasible route is feasible in real arithmetic.
 """
 
 from __future__ import annotations
@@ -24,21 +28,55 @@ import numpy as np
 from planner.feasibility import TOLERANCE, Residual
 from planner.scaling import UNBOUNDED_TICKS, TickScale
 
+#: Largest number of candidate nodes one round's model holds (see :func:`model_nodes`).
+MAX_MODEL_NODES = 1500
+
+
+def model_nodes(prizes: np.ndarray, warm: list[int], max_nodes: int = MAX_MODEL_NODES
+                ) -> np.ndarray:
+    """The local candidates one round's model holds, sorted: the route's, then the others
+    that carry value (``prizes > 0``), the most valuable first, up to ``max_nodes`` in all.
+
+    A node without value is never worth a visit in the round (its disjunction costs nothing to
+    skip and travel is site to site, so no route needs it to pass through), so leaving it out
+    loses nothing. Past ``max_nodes`` the least valuable are left out too: every transit matrix
+    and the departure rule's tables grow with the square of the model's nodes (about 100 bytes
+    an entry while building), and a route of a few dozen visits draws on few of them. The ILS
+    still sees every candidate.
+    """
+    route = np.unique(np.asarray(warm, dtype=np.int64))
+    others = np.flatnonzero(np.asarray(prizes) > 1e-12)
+    others = others[~np.isin(others, route)]
+    room = max(int(max_nodes) - route.size, 0)
+    if others.size > room:
+        others = others[np.argsort(-prizes[others], kind="stable")[:room]]
+    return np.sort(np.concatenate([route, others]))
+
 
 def ortools_round(res: Residual, prizes: np.ndarray, warm: list[int], scale: TickScale,
                    time_limit_s: float, solution_limit: int,
-                   max_division_dims: int = 24) -> list[int] | None:
-    """One OR-Tools solve with node prizes ``prizes`` (value units), warm-started."""
+                   max_nodes: int = MAX_MODEL_NODES) -> list[int] | None:
+    """One OR-Tools solve with node prizes ``prizes`` (value units), warm-started.
+
+    ``prizes`` is (res.m,), ``warm`` and the result are local candidate indices in route order;
+    the model holds :func:`model_nodes` (at most ``max_nodes`` candidates).
+    """
     from ortools.constraint_solver import pywrapcp, routing_enums_pb2
 
-    m = res.m
+    keep = model_nodes(prizes, warm, max_nodes)
+    local_of = {int(c): j for j, c in enumerate(keep.tolist())}
+    m = int(keep.size)
     l_ = res.inst.n_sites
-    # node 0 = start, 1..m = candidates, m + 1 = end
-    sites = np.concatenate([[res.start_site], res.site, [res.end_site]])
-    service = np.concatenate([[0.0], res.service_s, [0.0]])
+    site, open_s, close_s = res.site[keep], res.open_s[keep], res.close_s[keep]
+    service_s, div = res.service_s[keep], res.div[keep]
+    prizes = np.asarray(prizes, dtype=float)[keep]
+    # node 0 = start, 1..m = model candidates, m + 1 = end
+    sites = np.concatenate([[res.start_site], site, [res.end_site]])
+    service = np.concatenate([[0.0], service_s, [0.0]])
     travel_t = scale.time_ticks(res.travel_s[np.ix_(sites, sites)], "up")
     service_t = scale.time_ticks(service, "up")
     time_mat = travel_t + service_t[:, None]
+    del travel_t
     dist_t = scale.distance_ticks(res.dist_m[np.ix_(sites, sites)], "up")
     for mat in (time_mat, dist_t):
         mat[:, 0] = 0  # nothing returns to the start
@@ -46,8 +84,8 @@ def ortools_round(res: Residual, prizes: np.ndarray, warm: list[int], scale: Tic
         if res.end_site == l_:
             mat[:, m + 1] = 0  # open end: the dummy end costs nothing
     finite_travel = res.travel_s[np.isfinite(res.travel_s)]
-    latest_s = (max(float(res.close_s.max(initial=res.t0_s)), res.t0_s)
-                + float(res.service_s.max(initial=0.0)) + float(finite_travel.max(initial=0.0)))
+    latest_s = (max(float(close_s.max(initial=res.t0_s)), res.t0_s)
+                + float(service_s.max(initial=0.0)) + float(finite_travel.max(initial=0.0)))
     if math.isfinite(res.end_by_s):
         latest_s = max(latest_s, res.end_by_s)
     horizon = int(min(UNBOUNDED_TICKS, int(scale.time_ticks(latest_s, "up"))))
@@ -61,8 +99,8 @@ def ortools_round(res: Residual, prizes: np.ndarray, warm: list[int], scale: Tic
     d_idx = routing.RegisterTransitMatrix(dist_t.tolist())
     routing.AddDimension(t_idx, horizon, horizon, False, "time")
     time_dim = routing.GetDimensionOrDie("time")
-    open_t = scale.time_ticks(res.open_s, "up")
-    close_t = scale.time_ticks(res.close_s, "down")
+    open_t = scale.time_ticks(open_s, "up")
+    close_t = scale.time_ticks(close_s, "down")
     too_narrow = []  # windows narrower than a tick once rounded inwards: never visited here
     for j in range(m):
         idx = manager.NodeToIndex(j + 1)
@@ -72,7 +110,7 @@ def ortools_round(res: Residual, prizes: np.ndarray, warm: list[int], scale: Tic
             continue
         time_dim.CumulVar(idx).SetRange(lo, hi)
     t0 = int(scale.time_ticks(res.t0_s, "up"))
-    _departure_rule(routing, manager, time_dim, res, scale, service_t, horizon)
+    _departure_rule(routing, manager, time_dim, res, keep, scale, service_t, horizon)
     time_dim.CumulVar(routing.Start(0)).SetRange(t0, t0)
     if math.isfinite(res.end_by_s):
         time_dim.CumulVar(routing.End(0)).SetMax(int(scale.time_ticks(res.end_by_s, "down")))
@@ -80,22 +118,7 @@ def ortools_round(res: Residual, prizes: np.ndarray, warm: list[int], scale: Tic
         cap = int(max(int(scale.distance_ticks(res.total_left_m, "down")), 0))
         routing.AddDimension(d_idx, 0, cap, True, "distance")
     if res.has_div_caps:
-        # legs into a division's nodes are charged to it; the return leg's division depends on
-        # its arrival time, which no arc can express: _timeline checks that one afterwards.
-        # Each dimension holds a full matrix, so past max_division_dims divisions the rest are
-        # left to the repair after the solve (memory, not correctness)
-        capped = [int(k) for k in np.flatnonzero(np.isfinite(res.div_cap_m))
-                  if np.any(res.div == k)]
-        # and about 4 million matrix entries in all is where building them starts to cost
-        # more than the solve
-        n_dims = min(max_division_dims, 4_000_000 // (m + 2) ** 2)
-        for k in capped[:n_dims]:
-            charge = np.zeros_like(dist_t)
-            cols = np.concatenate([[False], res.div == k, [False]])
-            charge[:, cols] = dist_t[:, cols]
-            cap = int(max(int(scale.distance_ticks(res.div_cap_m[k], "down")), 0))
-            c_idx = routing.RegisterTransitMatrix(charge.tolist())
-            routing.AddDimension(c_idx, 0, cap, True, f"distance_div{k}")
+        _division_caps(routing, manager, res, div, dist_t, scale)
     routing.SetArcCostEvaluatorOfAllVehicles(d_idx)
     # one unit of value must outweigh any route's distance ticks
     max_route_ticks = float(dist_t[dist_t < UNBOUNDED_TICKS].max(initial=0)) * (m + 1) + 1.0
@@ -119,8 +142,8 @@ def ortools_round(res: Residual, prizes: np.ndarray, warm: list[int], scale: Tic
     routing.CloseModelWithParameters(params)
     sol = None
     if warm:
-        init = routing.ReadAssignmentFromRoutes([[manager.NodeToIndex(j + 1) for j in warm]],
-                                                True)
+        init = routing.ReadAssignmentFromRoutes(
+            [[manager.NodeToIndex(local_of[int(j)] + 1) for j in warm]], True)
         if init is not None:
             sol = routing.SolveFromAssignmentWithParameters(init, params)
     if sol is None:
@@ -130,13 +153,13 @@ def ortools_round(res: Residual, prizes: np.ndarray, warm: list[int], scale: Tic
     out = []
     idx = sol.Value(routing.NextVar(routing.Start(0)))
     while not routing.IsEnd(idx):
-        out.append(manager.IndexToNode(idx) - 1)
+        out.append(int(keep[manager.IndexToNode(idx) - 1]))
         idx = sol.Value(routing.NextVar(idx))
     return out
 
 
-def _departure_rule(routing, manager, time_dim, res: Residual, scale: TickScale,
-                    service_t: np.ndarray, horizon: int) -> None:
+def _departure_rule(routing, manager, time_dim, res: Residual, keep: np.ndarray,
+                    scale: TickScale, service_t: np.ndarray, horizon: int) -> None:
     """``start + service + slack >= begin(next)`` for every node whose next leg may drive into
     a division that has not begun by the time the node's imaging can end (ticks, rounded up).
 
@@ -148,13 +171,14 @@ def _departure_rule(routing, manager, time_dim, res: Residual, scale: TickScale,
     """
     if not res.departures_bind:
         return
-    m = res.m
+    m = int(keep.size)
     solver = routing.solver()
-    sites = np.concatenate([[res.start_site], res.site, [res.end_site]])
-    begin_t = np.minimum(scale.time_ticks(np.concatenate([[0.0], res.begin_s, [0.0]]), "up"),
-                         horizon)
+    sites = np.concatenate([[res.start_site], res.site[keep], [res.end_site]])
+    begin_t = np.minimum(scale.time_ticks(np.concatenate([[0.0], res.begin_s[keep], [0.0]]),
+                                          "up"), horizon)
     ready_t = np.concatenate([[int(scale.time_ticks(res.t0_s, "up"))],
-                              scale.time_ticks(res.open_s, "up") + service_t[1:m + 1], [0]])
+                              scale.time_ticks(res.open_s[keep], "up") + service_t[1:m + 1],
+                              [0]])
     drives = res.dist_m[np.ix_(sites, sites)] > TOLERANCE
     size = routing.Size() + routing.vehicles()
     node_of = [manager.IndexToNode(i) for i in range(size)]
@@ -171,3 +195,55 @@ def _departure_rule(routing, manager, time_dim, res: Residual, scale: TickScale,
         solver.Add(solver.ElementEquality(table, routing.NextVar(idx), begins))
         solver.Add(time_dim.CumulVar(idx) + time_dim.SlackVar(idx) + int(service_t[node])
                    >= begins)
+
+
+def _division_caps(routing, manager, res: Residual, div: np.ndarray, dist_t: np.ndarray,
+                   scale: TickScale) -> None:
+    """Every finite per-division cap in one dimension whose cumul restarts at each division.
+
+    A leg into a node is charged to the node's division (the departure rule makes it drive
+    there), and a route visits a division's nodes one after another, so the distance a
+    division has used is the cumul of one dimension reset where the route enters a new
+    division. A dimension cannot reset, but it can be credited: the leg ``i -> j`` into a new
+    capped division ``div(j) != div(i)`` has transit ``d(i, j) - C`` (``C`` the largest cap),
+    and an element constraint on ``i``'s slack, ``cumul(i) + slack(i) >= C`` when ``next(i)``
+    is such a leg, so ``cumul(j) >= d(i, j)``; within a division the transit is the leg's
+    distance. Slack only ever adds, so the model is conservative (never more permissive than
+    the caps), and ``cumul(j) <= cap(div(j))`` holds every division to its own cap. One matrix
+    for all divisions, where a dimension per division held one each. Legs into uncapped
+    divisions and the end (the return leg's division depends on its arrival time, which no
+    arc can express; the time line checks that one afterwards) are not charged.
+    """
+    m = int(div.size)
+    cap_t = np.full(res.div_cap_m.shape, -1, dtype=np.int64)  # -1: uncapped
+    finite = np.isfinite(res.div_cap_m)
+    cap_t[finite] = np.maximum(scale.distance_ticks(res.div_cap_m[finite], "down"), 0)
+    node_cap = np.concatenate([[-1], cap_t[div], [-1]])  # start, candidates, end
+    if not (node_cap >= 0).any():
+        return
+    big = int(node_cap.max())  # C: no cumul exceeds it
+    node_div = np.concatenate([[-1], div, [-2]])
+    charged = node_cap >= 0
+    charge = np.where(charged[None, :], dist_t, 0)
+    cross = charged[None, :] & (node_div[:, None] != node_div[None, :])
+    cross[0, :] = False  # the start's cumul is zero: the cap left to its division is div_cap_m
+    charge = charge - big * cross
+    c_idx = routing.RegisterTransitMatrix(charge.tolist())
+    del charge
+    routing.AddDimension(c_idx, big, big, True, "division_distance")
+    dim = routing.GetDimensionOrDie("division_distance")
+    for j in range(m):
+        if node_cap[j + 1] >= 0:
+            dim.CumulVar(manager.NodeToIndex(j + 1)).SetMax(int(node_cap[j + 1]))
+    solver = routing.solver()
+    size = routing.Size() + routing.vehicles()
+    node_of = np.array([manager.IndexToNode(i) for i in range(size)], dtype=np.int64)
+    for node in range(1, m + 1):
+        row = cross[node]
+        if not row.any():
+            continue
+        idx = manager.NodeToIndex(node)
+        table = (row[node_of] * big).tolist()
+        credit = solver.IntVar(0, big, f"division_credit_{node}")
+        solver.Add(solver.ElementEquality(table, routing.NextVar(idx), credit))
+        solver.Add(dim.CumulVar(idx) + dim.SlackVar(idx) >= credit)
