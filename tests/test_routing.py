@@ -214,8 +214,8 @@ def test_refused_route_is_an_error_naming_the_violation(monkeypatch):
 
 def test_warm_start_is_the_ils_starting_route():
     """Warm-started from exact's optimum, a short counted search keeps that value; the same
-    search from cold does not reach it on this instance (seed 13: 9.5 against 10.5)."""
-    inst = _hard(13, n_sites=6, n_divisions=3, n_patches=12)
+    search from cold does not reach it on this instance (seed 22: 9.0 against 11.0)."""
+    inst = _hard(22, n_sites=6, n_divisions=3, n_patches=12)
     exact = get_solver("exact").solve(inst, time_limit_s=10.0)
     best = score_route(inst, exact.nodes).total
     warm = RoutingSolver(COUNTED).solve(inst, time_limit_s=5.0, warm_start=exact)

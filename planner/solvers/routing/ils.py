@@ -83,17 +83,19 @@ def insert_all(res: Residual, route: Route, rng: np.random.Generator | None,
         mask = np.ones(m, dtype=bool)
         mask[list(members)] = False
         js = np.flatnonzero(mask)
+        if refused:
+            js = js[~np.isin(js, list(refused))]
+        # feasibility first: the vectorised test is far cheaper than a gain, and on a dense
+        # instance whose budget is nearly spent few candidates fit anywhere (scale r3: 62 ms
+        # for the gains of 12,000 candidates, 8 ms to test them all)
+        ok, shift = insertions(res, route.tl, js)
+        fit = ok.any(axis=0)
+        js, ok, shift = js[fit], ok[:, fit], shift[:, fit]
         gains = route.tracker.gains(js)
         pos = gains > 1e-12
         if not pos.any():
             break
-        js, gains = js[pos], gains[pos]
-        if refused:
-            keep = ~np.isin(js, list(refused))
-            js, gains = js[keep], gains[keep]
-        ok, shift = insertions(res, route.tl, js)
-        if not ok.any():
-            break
+        js, gains, ok, shift = js[pos], gains[pos], ok[:, pos], shift[:, pos]
         ratio = np.where(ok, (gains[None, :] ** power) / (np.maximum(shift, 0.0) + 1e-3),
                          -np.inf)
         if rng is not None and noise > 0:
@@ -133,20 +135,21 @@ def replace_visit(res: Residual, route: Route, deadline: float, scan: int = 0) -
         tl = timeline(res, nodes)
         if not tl.feasible:
             continue
+        # feasibility first (cheaper than the gains, see insert_all)
+        ok, shift = insertions(res, tl, js)
+        feas = ok.any(axis=0)
+        if not feas.any():
+            continue
+        cand, ok, shift = js[feas], ok[:, feas], shift[:, feas]
         tr = route.tracker.copy()
         tr.remove(out)
-        cand = js
         gains = tr.gains(cand)
         better = gains > losses[i] + 1e-9
         if not better.any():
             continue
-        cand, gains = cand[better], gains[better]
-        ok, shift = insertions(res, tl, cand)
-        feas = ok.any(axis=0)
-        if not feas.any():
-            continue
+        cand, gains, ok, shift = cand[better], gains[better], ok[:, better], shift[:, better]
         # the most valuable node that fits, at its cheapest gap
-        c = int(np.argmax(np.where(feas, gains, -np.inf)))
+        c = int(np.argmax(gains))
         p = int(np.argmin(np.where(ok[:, c], shift[:, c], np.inf)))
         j = int(cand[c])
         new_nodes = nodes[:p] + [j] + nodes[p:]
