@@ -296,3 +296,21 @@ def test_a_capped_model_round_needs_no_repair(seed):
     assert got is not None
     assert set(got) <= set(model_nodes(prizes, [], 6).tolist())
     assert timeline(res, got).feasible
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_within_total_drops_only_what_insertions_refuses(seed):
+    """The per-site pre-filter keeps every candidate that fits some gap of a route."""
+    from planner.feasibility import insertions, residual_of, timeline
+    from planner.solvers.routing.ils import within_total
+
+    inst = _hard(seed, n_sites=8, n_patches=16, max_total_distance_m=120.0)
+    res = residual_of(inst, None)
+    plan = RoutingSolver(COUNTED).solve(inst, time_limit_s=2.0, seed=seed)
+    index = {int(g): j for j, g in enumerate(res.cand.tolist())}
+    tl = timeline(res, [index[n] for n in plan.nodes])
+    js = np.arange(res.m)
+    kept = within_total(res, tl, js)
+    ok, _ = insertions(res, tl, js)
+    assert set(js[ok.any(axis=0)].tolist()) <= set(kept.tolist())
+    assert kept.size < js.size  # the budget binds on these instances: the filter does work

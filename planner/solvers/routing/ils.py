@@ -71,6 +71,25 @@ def repair(res: Residual, nodes: list[int]) -> list[int]:
     return nodes
 
 
+def within_total(res: Residual, tl: Timeline, js: np.ndarray) -> np.ndarray:
+    """``js`` less the candidates whose site no gap of ``tl`` can take within the total
+    distance budget: the total-budget test of :func:`planner.feasibility.insertions`, in the
+    same arithmetic, per site instead of per node (a few hundred sites for 12,000 nodes).
+
+    A pure pre-filter: every candidate it drops, ``insertions`` refuses at every gap. Once a
+    route has spent most of its budget, few sites are left (scale r3_7m: the greedy route
+    drives 196 of 200 m).
+    """
+    if not math.isfinite(res.total_left_m) or js.size == 0:
+        return js
+    dist = res.dist_m
+    ps, ns = tl.prev_site[:, None], tl.next_site[:, None]
+    sites = np.arange(dist.shape[0])[None, :]
+    fits_site = (tl.total_m + dist[ps, sites] + (dist[sites, ns] - dist[ps, ns])
+                 <= res.total_left_m + TOLERANCE).any(axis=0)
+    return js[fits_site[res.site[js]]]
+
+
 def insert_all(res: Residual, route: Route, rng: np.random.Generator | None,
                noise: float, deadline: float, power: float = 2.0) -> Route:
     """Insert by best ratio ``gain**power / shift`` until nothing fits or adds value."""
@@ -88,6 +107,7 @@ def insert_all(res: Residual, route: Route, rng: np.random.Generator | None,
         # feasibility first: the vectorised test is far cheaper than a gain, and on a dense
         # instance whose budget is nearly spent few candidates fit anywhere (scale r3: 62 ms
         # for the gains of 12,000 candidates, 8 ms to test them all)
+        js = within_total(res, route.tl, js)
         ok, shift = insertions(res, route.tl, js)
         fit = ok.any(axis=0)
         js, ok, shift = js[fit], ok[:, fit], shift[:, fit]
@@ -136,11 +156,12 @@ def replace_visit(res: Residual, route: Route, deadline: float, scan: int = 0) -
         if not tl.feasible:
             continue
         # feasibility first (cheaper than the gains, see insert_all)
-        ok, shift = insertions(res, tl, js)
+        cand = within_total(res, tl, js)
+        ok, shift = insertions(res, tl, cand)
         feas = ok.any(axis=0)
         if not feas.any():
             continue
-        cand, ok, shift = js[feas], ok[:, feas], shift[:, feas]
+        cand, ok, shift = cand[feas], ok[:, feas], shift[:, feas]
         tr = route.tracker.copy()
         tr.remove(out)
         gains = tr.gains(cand)
