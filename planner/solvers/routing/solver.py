@@ -163,6 +163,13 @@ class RoutingSolver:
                 new = make_route(res, valuer, fixed)
                 if new is None:
                     break
+                if new.value < cur.value - 1e-9:
+                    # the prices misled the round (overlapping views: each node priced alone,
+                    # so a route of many small overlapping gains looks better than it is; on
+                    # scale r3_7m one round turned the greedy 448.0 into 237.0); more rounds
+                    # from there would only spend the ILS's time
+                    info["ortools_worse"] = new.value
+                    break
                 same = new.nodes == cur.nodes
                 cur = new
                 if cur.value > best.value + 1e-9:
