@@ -166,8 +166,8 @@ def repair(instance: Instance, plan: Plan, state: MissionState, *,
     scorer = scorer_for(instance, route, pstate)
     if params.drop_worthless:
         for n in list(route):
-            loss = scorer.copy().remove(n)
-            if loss <= 1e-12:
+            # loss() neither copies the scorer nor searches partners (remove does both)
+            if scorer.loss(n) <= 1e-12:
                 trial = [m for m in route if m != n]
                 if schedule(instance, trial, pstate) is not None:
                     scorer.remove(n)

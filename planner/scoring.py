@@ -925,6 +925,37 @@ class RouteScorer:
                 + _sum_by_item(pair_keys, inst.score_stereo, m, p_count,
                                presorted=tab.self_patch_flat.size == 0))
 
+    def loss(self, node: int) -> float:
+        """Value that removing ``node`` would lose, equal bit for bit to what :meth:`remove`
+        returns, without changing anything and without the partner search ``remove`` needs.
+
+        Removing a node takes from each of its patches its views and the pairs they are in:
+        the pairs of its view ``v`` are ``partner_count[v]``, which counts ``v``'s partners
+        among the node's own views too, so the node's own pairs (:meth:`_self_pairs`) are in
+        that sum twice and are taken off once. Only those patches are re-valued (as
+        :meth:`_refresh`), on a copy of the per-patch values.
+        """
+        if not self._visited[node]:
+            return 0.0
+        inst = self.instance
+        sl = inst.views_of(node)
+        pk = inst.view_patch[sl]
+        if pk.size == 0:
+            return 0.0
+        up, inv = np.unique(pk, return_inverse=True)
+        views_lost = np.bincount(inv, minlength=up.size)
+        pairs_lost = np.zeros(up.size, dtype=np.int64)
+        np.add.at(pairs_lost, inv, self._partner_count[sl])
+        patches, pairs = self._self_pairs(node)
+        if patches.size:
+            np.add.at(pairs_lost, np.searchsorted(up, patches), -pairs)
+        has_pair = self._n_pairs[up] - pairs_lost > 0
+        has_view = self._n_views[up] - views_lost > 0
+        value = self._value.copy()
+        value[up] = (inst.score_single[up] * (has_pair | has_view)
+                     + inst.score_stereo[up] * has_pair)
+        return self.total - float(value.sum())
+
     # ----- updates ---------------------------------------------------------------------
     def add(self, node: int) -> float:
         """Count ``node``'s views; returns the gain. Adding a counted node is a no-op (0)."""

@@ -142,7 +142,9 @@ def test_incremental_equals_from_scratch(seed, ops, with_state):
             continue
         before = sc.total
         if n in current:
+            predicted = sc.loss(n)
             loss = sc.remove(n)
+            assert predicted == loss  # bit for bit, and loss() changed nothing
             current.discard(n)
             assert loss == pytest.approx(before - sc.total)
         else:
@@ -182,7 +184,7 @@ def test_scorer_matches_on_within_node_pairs(hand):
             assert sc.total == score_route(hand, subset).total
             for n in subset:
                 copy = sc.copy()
-                copy.remove(n)
+                assert sc.loss(n) == copy.remove(n)  # within-node pairs taken off once
                 rest = [m for m in subset if m != n]
                 assert copy.total == score_route(hand, rest).total
 

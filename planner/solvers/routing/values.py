@@ -105,13 +105,9 @@ class ScorerTracker:
         return np.asarray(self.scorer.gains(self.cand[js]), dtype=float)
 
     def losses(self, js: list[int]) -> np.ndarray:
-        out = np.empty(len(js))
-        before = self.total
-        for i, j in enumerate(js):
-            self.scorer.remove(int(self.cand[j]))
-            out[i] = before - float(self.scorer.total)
-            self.scorer.add(int(self.cand[j]))
-        return out
+        # RouteScorer.loss: what remove would return, without its partner search (and the
+        # add's to undo it): 111 ms -> 0.6 ms for a 10-visit route on scale r3_7m
+        return np.array([self.scorer.loss(int(self.cand[j])) for j in js], dtype=float)
 
     def copy(self) -> ScorerTracker:
         c = ScorerTracker(self.scorer.copy(), self.cand)
