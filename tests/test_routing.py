@@ -214,8 +214,8 @@ def test_refused_route_is_an_error_naming_the_violation(monkeypatch):
 
 def test_warm_start_is_the_ils_starting_route():
     """Warm-started from exact's optimum, a short counted search keeps that value; the same
-    search from cold does not reach it on this instance (seed 22: 9.0 against 11.0)."""
-    inst = _hard(22, n_sites=6, n_divisions=3, n_patches=12)
+    search from cold does not reach it on this instance (seed 13: 9.5 against 10.5)."""
+    inst = _hard(13, n_sites=6, n_divisions=3, n_patches=12)
     exact = get_solver("exact").solve(inst, time_limit_s=10.0)
     best = score_route(inst, exact.nodes).total
     warm = RoutingSolver(COUNTED).solve(inst, time_limit_s=5.0, warm_start=exact)
@@ -314,3 +314,16 @@ def test_within_total_drops_only_what_insertions_refuses(seed):
     ok, _ = insertions(res, tl, js)
     assert set(js[ok.any(axis=0)].tolist()) <= set(kept.tolist())
     assert kept.size < js.size  # the budget binds on these instances: the filter does work
+
+
+@pytest.mark.parametrize("sites,runs", [([], []), ([4], [[0]]), ([1, 2, 3], [[0], [1], [2]]),
+                                        ([5, 5, 2, 5, 5, 5], [[0, 1], [2], [3, 4, 5]])])
+def test_site_runs_group_consecutive_visits_at_one_site(sites, runs):
+    """The shake's unit: consecutive visits at one site form a run; one visit per site (OPTW)
+    gives one run per visit, the segment removal of the source."""
+    from types import SimpleNamespace
+
+    from planner.solvers.routing.ils import site_runs
+
+    res = SimpleNamespace(lists={"site": sites})
+    assert site_runs(res, list(range(len(sites)))) == runs

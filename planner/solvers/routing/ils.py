@@ -316,12 +316,32 @@ def local_search(res: Residual, route: Route, rng: np.random.Generator | None, n
     return route
 
 
+def site_runs(res: Residual, nodes: list[int]) -> list[list[int]]:
+    """Positions of ``nodes`` grouped into runs of consecutive visits at one site."""
+    runs: list[list[int]] = []
+    site = res.lists["site"]
+    for i, j in enumerate(nodes):
+        if runs and site[nodes[runs[-1][-1]]] == site[j]:
+            runs[-1].append(i)
+        else:
+            runs.append([i])
+    return runs
+
+
 def shake(res: Residual, valuer: Valuer, route: Route, s: int, r: int) -> Route:
-    """Remove ``s`` consecutive visits starting at position ``r`` (cyclically)."""
-    n = len(route.nodes)
+    """Remove ``s`` consecutive site runs (:func:`site_runs`) starting at run ``r``
+    (cyclically).
+
+    Where every visit is at its own site (OPTW) a run is one visit: Vansteenwegen's removal
+    of ``s`` consecutive visits. Where the rover images one site in several divisions, removing
+    visits one by one seldom frees any distance (the insertion puts the same site's other
+    divisions straight back); removing whole stays lets the route go somewhere else.
+    """
+    runs = site_runs(res, route.nodes)
+    n = len(runs)
     if n == 0:
         return route
-    drop = {(r + i) % n for i in range(min(s, n))}
+    drop = {i for k in range(min(s, n)) for i in runs[(r + k) % n]}
     kept = [j for i, j in enumerate(route.nodes) if i not in drop]
     kept = repair(res, kept)
     new = make_route(res, valuer, kept)
@@ -403,7 +423,7 @@ def ils(res: Residual, valuer: Valuer, start: Route, params: RoutingParams,
             since_best += 1
             if cur.value < before.value - params.accept_drop * max(best.value, 1e-9):
                 cur = before  # too much worse: perturb the previous route again instead
-        n = max(len(cur.nodes), 1)
+        n = max(len(site_runs(res, cur.nodes)), 1)  # shake's unit: a site run
         r = (r + s) % n
         if s > max(n // 2, 1):
             s = 1
