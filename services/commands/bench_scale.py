@@ -166,6 +166,8 @@ def _fmt_stage(r: dict[str, Any]) -> str:
         return f"failed: {r['error'][:110]}"
     mem = r.get("peak_rss_bytes", 0) / 2**20
     out = f"{r['wall_s']:7.1f} s {mem:7.0f} MiB"
+    if r.get("estimate_bytes"):  # the footprint estimate beside the measured peak
+        out += f" (est. {r['estimate_bytes'] / 2**20:6.0f})"
     if "value" in r:
         out += f"  value {r['value']:8.1f}"
     if "bound" in r:
