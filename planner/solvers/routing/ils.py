@@ -6,7 +6,8 @@ test of :func:`planner.feasibility.insertions` (``power`` drawn per iteration fr
 ``RoutingParams.powers`` and the ratios jittered by a random noise level); a replace move
 (exchange a visit for a more valuable unvisited node in place, vectorised, else drop it and
 insert that node anywhere); a perturbation that removes ``S`` consecutive visits from position
-``R``. After ``ils_restart_after`` iterations without a new best the search restarts,
+``R``, counted in site runs (consecutive visits at one site, :func:`site_runs`: one visit each
+on OPTW, a whole stay where the rover images one site in several divisions). After ``ils_restart_after`` iterations without a new best the search restarts,
 alternately from the best route and from an empty one: segment removals seldom move a route
 from one cluster of customers to another (rc105 sits at 221 of 244 without the fresh starts).
 

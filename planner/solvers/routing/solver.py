@@ -9,7 +9,10 @@ Three stages, all within one total ``time_limit_s``:
 2. **OR-Tools rounds** (:mod:`planner.solvers.routing.ortools_model`): every node is
    optional at its marginal value given the current route; inter-node dependencies (stereo
    pairs) make these prices route-dependent, so the route is re-priced between rounds and
-   each round is warm-started from the previous round's route.
+   each round is warm-started from the previous round's route. The model holds the route and
+   the most valuable other candidates (at most ``ortools_model.MAX_MODEL_NODES``); the rounds
+   stop at the first whose route is worth less than the one it started from (overlapping
+   views make the prices add up to more than a route is worth).
 3. **Iterated local search** (:mod:`planner.solvers.routing.ils`) on the true objective,
    from the best route so far. Values come from :mod:`planner.solvers.routing.values`.
 
