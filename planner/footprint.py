@@ -9,13 +9,15 @@ The model counts the arrays each stage holds (bytes per view, per node, per site
 the one quadratic structure left, OR-Tools' transit matrices in the routing solver (one entry
 per pair of the model's nodes, for the time, distance and division dimensions, and the
 element tables), bounded since the model holds at most
-:data:`planner.solvers.routing.ortools_model.MAX_MODEL_NODES` candidates. Constants were measured on the scale ladder
-(``scenarios/scale/``, ``skylight bench scale``) and are rounded up: the estimate is meant
-to err on the side of refusing. Checked against measured peaks: routing 60 s on r1_20m
-(2,262 candidates, OR-Tools ran) 565 MiB measured vs 851 MiB estimated; on r2_10m (6,046
-candidates, OR-Tools ran) 3.1 GiB vs 4.1 GiB; greedy on r4_5m (1.9M views) 317 MiB vs 437 MiB.
-Routing whose OR-Tools stage gets no time (it did not on r2/r3 in 60 s) peaks far lower; the
-estimate assumes the stage runs, since a longer time limit lets it.
+:data:`planner.solvers.routing.ortools_model.MAX_MODEL_NODES` candidates. Constants were
+measured on the scale ladder (``scenarios/scale/``, ``skylight bench scale``) and are
+rounded up: the estimate is meant
+to err on the side of refusing. Checked against measured peaks (``skylight bench scale
+--max-memory 4G``, 60 s solves, benchmarks/results/scale_ladder.json): routing 188, 274, 422,
+466 and 587 MiB measured on r0-r4 (1,215 to 30,923 nodes) against 427, 617, 651, 702 and
+804 MiB estimated; routing 600 s on r3_7m 550 MiB; greedy on r4_5m (1.95M views) 383 MiB
+against 443 MiB. Before the OR-Tools model was capped (one matrix entry per pair of up to
+12,622 candidates) the estimate for r3_7m was 15.2 GiB and the solve was refused.
 """
 
 from __future__ import annotations
