@@ -270,13 +270,13 @@ def test_value_of_all_is_the_one_by_one_bound(seed, grid, monkeypatch):
 
 
 def test_model_nodes_keep_the_route_and_the_most_valuable():
-    """The round's model holds the route, then the valuable others by prize, up to the cap;
-    a node without value is left out."""
+    """The round's model holds the route, then the others by prize, up to the cap; below
+    the cap every candidate stays."""
     from planner.solvers.routing.ortools_model import model_nodes
 
     prizes = np.array([0.0, 5.0, 1.0, 0.0, 3.0, 2.0])
     assert model_nodes(prizes, [3, 2], 4).tolist() == [1, 2, 3, 4]
-    assert model_nodes(prizes, [], 10).tolist() == [1, 2, 4, 5]
+    assert model_nodes(prizes, [], 10).tolist() == [0, 1, 2, 3, 4, 5]
     assert model_nodes(prizes, [0, 3], 1).tolist() == [0, 3]  # the route is never cut
 
 

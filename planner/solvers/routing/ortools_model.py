@@ -1,9 +1,9 @@
 """The OR-Tools routing model of one re-priced round (``ortools.constraint_solver``).
 
 One vehicle from an extra start node (the rover's site at ``state.t_s``) to an end node (the
-depot for OPTW, a dummy with zero arcs for OPTWIND's open end), over the candidates that carry
-value, at most :data:`MAX_MODEL_NODES` of them (:func:`model_nodes`; every matrix is square in
-the model's nodes, and at 12,000 candidates the full model needed 12-15 GB). A time dimension
+depot for OPTW, a dummy with zero arcs for OPTWIND's open end), over the route and the most
+valuable other candidates, at most :data:`MAX_MODEL_NODES` (:func:`model_nodes`; every matrix
+is square in the model's nodes, and at 12,000 candidates the full model needed 12-15 GB). A time dimension
 carries the windows with service times in the transit matrix (waiting is slack); the
 departure rule of :mod:`planner.feasibility.rules` (where each division's distance is capped,
 a leg that drives leaves once its destination's division has begun) is one element
@@ -34,19 +34,19 @@ MAX_MODEL_NODES = 1500
 
 def model_nodes(prizes: np.ndarray, warm: list[int], max_nodes: int = MAX_MODEL_NODES
                 ) -> np.ndarray:
-    """The local candidates one round's model holds, sorted: the route's, then the others
-    that carry value (``prizes > 0``), the most valuable first, up to ``max_nodes`` in all.
+    """The local candidates one round's model holds, sorted: the route's, then the others by
+    prize, the most valuable first, up to ``max_nodes`` in all.
 
-    A node without value is never worth a visit in the round (its disjunction costs nothing to
-    skip and travel is site to site, so no route needs it to pass through), so leaving it out
-    loses nothing. Past ``max_nodes`` the least valuable are left out too: every transit matrix
-    and the departure rule's tables grow with the square of the model's nodes (about 100 bytes
-    an entry while building), and a route of a few dozen visits draws on few of them. The ILS
-    still sees every candidate.
+    Every matrix and the element tables grow with the square of the model's nodes (about
+    100 bytes an entry while building), and a route of a few dozen visits draws on few of
+    them, so past ``max_nodes`` the least valuable are left out; the ILS still sees every
+    candidate. Below the cap every candidate stays, those without value too: leaving them out
+    lost the tiny scenario's optimum (the rounds' search found 32.5 of 33.5 without them,
+    33.5 with them, on every seed).
     """
     route = np.unique(np.asarray(warm, dtype=np.int64))
-    others = np.flatnonzero(np.asarray(prizes) > 1e-12)
-    others = others[~np.isin(others, route)]
+    prizes = np.asarray(prizes, dtype=float)
+    others = np.setdiff1d(np.arange(prizes.size), route)
     room = max(int(max_nodes) - route.size, 0)
     if others.size > room:
         others = others[np.argsort(-prizes[others], kind="stable")[:room]]
