@@ -41,6 +41,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-states", type=int, default=40, help="repairs to time at most")
     ap.add_argument("--plan-limit", type=float, default=30.0,
                     help="time limit of the re-optimised first plan that is flown, s")
+    ap.add_argument("--save-situations", type=Path, default=None,
+                    help="pickle (plan, flown states) here, for bench_repair_sbs.py time")
     a = ap.parse_args(argv)
 
     from planner.plan import Plan
@@ -92,6 +94,10 @@ def main(argv: list[str] | None = None) -> int:
           "coverage zlib-compressed)")
 
     states = flown_states(inst, plan, start)[: a.max_states]
+    if a.save_situations is not None:
+        import pickle
+
+        a.save_situations.write_bytes(pickle.dumps((plan, states)))
     lat = []
     for s in states:
         t0 = time.perf_counter()

@@ -597,9 +597,13 @@ def views_with_a_partner(instance: Instance) -> np.ndarray:
 class _StateIndex:
     """What a state's accepted views contribute, for one instance (shared: never mutate)."""
 
+    patch: np.ndarray  # (W,) int64, the accepted views' patches (a private copy)
+    ratings: np.ndarray  # (W, Z) float, their ratings (a private copy)
     n_views: np.ndarray  # (P,) int64, accepted views per patch
     n_pairs: np.ndarray  # (P,) int64, stereo pairs among the accepted views of each patch
     partner_count: np.ndarray  # (V,) int64, accepted views each instance view pairs with
+    cross: np.ndarray  # (P,) bool, an accepted view of the patch pairs with an instance view
+    has_pair: np.ndarray  # (P,) bool, exact where a view is held and the answer matters
     achievable: np.ndarray  # (P,) float, achievable_per_patch(instance, state)
 
 
@@ -613,10 +617,13 @@ def _state_index(instance: Instance, s_patch: np.ndarray, s_rat: np.ndarray) -> 
     """The cached :class:`_StateIndex` of validated state views (patch (W,), ratings (W, Z)).
 
     Keyed by the views' exact bytes, not the state object: equal views give equal results,
-    and a state whose arrays were changed in place can never hit a stale entry.
+    and a state whose arrays were changed in place can never hit a stale entry. On a miss,
+    the cached entry whose views are the longest prefix of these is extended by the views
+    after it (a mission only ever appends accepted views, so each new state costs its new
+    views, not all of them); with no such entry the index is built from nothing.
     """
-    s_patch = np.ascontiguousarray(s_patch, dtype=np.int64)
-    s_rat = np.ascontiguousarray(s_rat, dtype=float)
+    s_patch = np.array(s_patch, dtype=np.int64, order="C")  # copies: kept in the entry
+    s_rat = np.array(s_rat, dtype=float, order="C")
     key = (s_rat.shape, s_patch.tobytes(), s_rat.tobytes())
     with _STATE_LOCK:
         per_inst = _STATE_CACHE.setdefault(instance, {})
@@ -624,13 +631,31 @@ def _state_index(instance: Instance, s_patch: np.ndarray, s_rat: np.ndarray) -> 
         if hit is not None:
             per_inst[key] = hit  # most recently used last
             return hit
-    built = _build_state_index(instance, s_patch, s_rat)
+        base = _longest_prefix(per_inst.values(), s_patch, s_rat)
+    if base is None:
+        built = _build_state_index(instance, s_patch, s_rat)
+    else:
+        built = _extend_state_index(instance, base, s_patch, s_rat)
     with _STATE_LOCK:
         per_inst = _STATE_CACHE.setdefault(instance, {})
         per_inst[key] = built
         while len(per_inst) > _STATE_CACHE_SIZE:
             del per_inst[next(iter(per_inst))]
     return built
+
+
+def _longest_prefix(entries: Iterable[_StateIndex], s_patch: np.ndarray,
+                    s_rat: np.ndarray) -> _StateIndex | None:
+    """The entry with the most views whose views (byte for byte) begin ``s_patch``/``s_rat``."""
+    best: _StateIndex | None = None
+    for e in entries:
+        w0 = e.patch.size
+        if (0 < w0 < s_patch.size and (best is None or w0 > best.patch.size)
+                and e.ratings.shape[1:] == s_rat.shape[1:]
+                and e.patch.tobytes() == s_patch[:w0].tobytes()
+                and e.ratings.tobytes() == s_rat[:w0].tobytes()):
+            best = e
+    return best
 
 
 def _build_state_index(instance: Instance, s_patch: np.ndarray, s_rat: np.ndarray) -> _StateIndex:
@@ -650,6 +675,49 @@ def _build_state_index(instance: Instance, s_patch: np.ndarray, s_rat: np.ndarra
     for w, v in _partners(instance, s_patch, s32):
         np.add.at(partner_count, v, 1)
         cross[s_patch[w]] = True
+    return _finish_state_index(instance, s_patch, s_rat, n_views, n_pairs, partner_count,
+                               cross, np.zeros(p_count, dtype=bool), None)
+
+
+def _extend_state_index(instance: Instance, base: _StateIndex, s_patch: np.ndarray,
+                        s_rat: np.ndarray) -> _StateIndex:
+    """:func:`_build_state_index` of views that begin with ``base``'s, from ``base``: only the
+    views after them are tested (among themselves, against ``base``'s views of their patches,
+    and against the instance's). The counters are integers and every pair test is
+    :func:`_pair_ok`'s (symmetric in its operands), so the result equals a rebuild exactly."""
+    p_count = instance.n_patches
+    w0 = base.patch.size
+    new_patch, new32 = s_patch[w0:], s_rat[w0:].astype(np.float32)
+    n_views = base.n_views + np.bincount(new_patch, minlength=p_count)
+    n_pairs = base.n_pairs.copy()
+    by_patch = np.argsort(new_patch, kind="stable")
+    for i, j in _upper_pairs(new_patch[by_patch]):
+        a, b = by_patch[i], by_patch[j]
+        ok = _pair_ok(instance, new32, a, new32, b)
+        n_pairs += np.bincount(new_patch[a[ok]], minlength=p_count)
+    # each new view against the base's views of its patch
+    old32 = base.ratings.astype(np.float32)
+    old_order = np.argsort(base.patch, kind="stable")
+    old_ptr = np.r_[0, np.cumsum(np.bincount(base.patch, minlength=p_count))].astype(np.int64)
+    first = old_ptr[new_patch]
+    for item, pos in _expand(first, old_ptr[new_patch + 1] - first):
+        ok = _pair_ok(instance, new32, item, old32, old_order[pos])
+        n_pairs += np.bincount(new_patch[item[ok]], minlength=p_count)
+    partner_count = base.partner_count.copy()
+    cross = base.cross.copy()
+    for w, v in _partners(instance, new_patch, new32):
+        np.add.at(partner_count, v, 1)
+        cross[new_patch[w]] = True
+    return _finish_state_index(instance, s_patch, s_rat, n_views, n_pairs, partner_count,
+                               cross, base.has_pair, base.n_views > 0)
+
+
+def _finish_state_index(instance: Instance, s_patch: np.ndarray, s_rat: np.ndarray,
+                        n_views: np.ndarray, n_pairs: np.ndarray, partner_count: np.ndarray,
+                        cross: np.ndarray, had_pair: np.ndarray,
+                        was_held: np.ndarray | None) -> _StateIndex:
+    """The :class:`_StateIndex` of the counters; ``had_pair``/``was_held`` are a prefix
+    index's answers (exact for the patches it held), so only newly held patches are asked."""
     held = n_views > 0  # only patches the state holds views of can change
     single, stereo = instance.score_single, instance.score_stereo
     best = np.asarray(instance.best_score, dtype=float)
@@ -657,14 +725,16 @@ def _build_state_index(instance: Instance, s_patch: np.ndarray, s_rat: np.ndarra
     # whether the instance alone has a pair changes the value only where best_score is below
     # both candidate values; elsewhere max(best, value) is best either way
     moot = (best >= single + stereo) & (best >= single + 0.0)
-    ask = np.flatnonzero(held & ~known & ~moot)
-    has_pair = known.copy()
+    asked = held & ~moot if was_held is None else (held & ~moot & ~was_held)
+    has_pair = had_pair | known
+    ask = np.flatnonzero(asked & ~has_pair)
     if ask.size:
         has_pair[ask] = _patch_has_pair(instance, ask)
     value = single + np.where(has_pair, stereo, 0.0)
     achievable = np.array(instance.best_score, dtype=float)
     achievable[held] = np.maximum(achievable[held], value[held])
-    return _StateIndex(n_views=n_views, n_pairs=n_pairs, partner_count=partner_count,
+    return _StateIndex(patch=s_patch, ratings=s_rat, n_views=n_views, n_pairs=n_pairs,
+                       partner_count=partner_count, cross=cross, has_pair=has_pair,
                        achievable=achievable)
 
 

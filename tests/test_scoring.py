@@ -234,6 +234,63 @@ def test_cached_index_equals_a_fresh_build(seed, monkeypatch):
         np.testing.assert_array_equal(a, c)
 
 
+_STATE_FIELDS = ("n_views", "n_pairs", "partner_count", "cross", "achievable")
+
+
+@pytest.mark.parametrize("seed", range(8))
+@pytest.mark.parametrize("chunk", [None, 3])
+@pytest.mark.parametrize("best_known", [True, False])
+def test_state_index_extended_by_appended_views_equals_a_rebuild(seed, chunk, best_known,
+                                                                 monkeypatch):
+    """A state whose views extend a cached state's is indexed from that entry, and every
+    counter and achievable value equals a rebuild from nothing, bit for bit (also with
+    ``best_score`` zero, where whether the instance alone has a pair must be asked)."""
+    from dataclasses import replace
+
+    from planner import scoring
+
+    if chunk is not None:
+        monkeypatch.setattr(scoring, "_CHUNK_PAIRS", chunk)
+    inst = random_instance(seed, n_sites=5, n_patches=6, view_prob=0.7)
+    if not best_known:
+        inst = replace(inst, best_score=np.zeros(inst.n_patches))
+    rng = np.random.default_rng(seed)
+    full = _random_state(inst, rng, 24)
+    scoring._STATE_CACHE.pop(inst, None)
+    builds = []
+    real_build = scoring._build_state_index
+    monkeypatch.setattr(scoring, "_build_state_index",
+                        lambda *a: builds.append(1) or real_build(*a))
+    cuts = [1, 2, 5, 6, 13, 24]
+    for w in cuts:
+        s_patch, s_rat = full.views_patch[:w], full.views_ratings_deg[:w].astype(float)
+        got = scoring._state_index(inst, s_patch, s_rat)
+        want = real_build(inst, s_patch.astype(np.int64), s_rat)
+        for name in _STATE_FIELDS:
+            np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
+        best = np.asarray(inst.best_score, dtype=float)
+        moot = best >= inst.score_single + np.maximum(inst.score_stereo, 0.0)
+        held = (want.n_views > 0) & ~moot  # where the answer can change a value
+        np.testing.assert_array_equal(got.has_pair[held], want.has_pair[held])
+        state = MissionState(views_patch=s_patch, views_ratings_deg=full.views_ratings_deg[:w])
+        route = [int(n) for n in rng.choice(inst.n_nodes, 4, replace=False)]
+        sc = scorer_for(inst, route, state)
+        assert sc.total == score_route(inst, route, state).total
+    assert len(builds) == 1  # only the first state was built from nothing
+
+
+def test_state_index_of_changed_views_is_rebuilt(hand):
+    """A state whose earlier views differ from every cached entry's is built from nothing."""
+    from planner import scoring
+
+    a = MissionState(views_patch=np.array([1]), views_ratings_deg=np.array([[20, 10]]))
+    b = MissionState(views_patch=np.array([1, 1]), views_ratings_deg=np.array([[1, 10], [20, 10]]))
+    assert achievable_per_patch(hand, a)[1] == pytest.approx(1.0)
+    np.testing.assert_array_equal(
+        achievable_per_patch(hand, b),
+        scoring._build_state_index(hand, b.views_patch, b.views_ratings_deg.astype(float)).achievable)
+
+
 def test_two_instances_never_share_a_cache_entry():
     """Two instances with the same shapes and the same state views but different pair
     thresholds keep separate entries and score differently; a dropped instance's entries go."""
