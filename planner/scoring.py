@@ -29,7 +29,8 @@ exactly (:func:`_partners`); and the pairs inside one node's own views. A node's
 is computed when the node is added or removed and kept in a bounded LRU. What depends on the
 state's accepted views (their pairs among themselves and with instance views, the achievable
 scores) is cached per instance under the exact bytes of those views, so the repair's several
-scorers and ``score_route`` calls for one state compare the state's views once. Every test
+scorers and ``score_route`` calls for one state compare the state's views once; a state whose
+views extend a cached state's (a mission appends accepted views) tests only the new ones. Every test
 uses :func:`pair_matrix`'s float32 arithmetic element for element, so the results are
 identical to it (``tests/test_scoring_oracle.py`` holds the scorer to the pair-table
 implementation it replaced). :meth:`RouteScorer.gains` scores many nodes in one vectorised
