@@ -151,3 +151,134 @@ def test_albedo_detail_fades_with_the_footprint():
     near = albedo_at(texture, pts, np.full(len(pts), 0.005))
     far = albedo_at(texture, pts, np.full(len(pts), 0.5))
     assert np.std(np.log(far)) < np.std(np.log(near))
+
+
+def _fbm_by_arrays(points, wavelength_m, octaves, seed, gain, footprint_m):
+    """fbm written out with whole arrays, octave by octave: the formula the kernel must keep."""
+    from planner.model.noise import _N, _S, _lattice
+
+    p = np.asarray(points, dtype=np.float32)
+    log_fp = np.log2(np.maximum(footprint_m.astype(np.float32), np.float32(1e-9)))
+    out = np.zeros(len(p), np.float32)
+    total = 0.0
+    for k in range(octaves):
+        lam, amp = wavelength_m / 2.0 ** k, gain ** k
+        table, rot, off = _lattice(seed * 7919 + k)
+        x, r = p * np.float32(1.0 / lam), rot.astype(np.float32)
+        # column by column, not ``x @ r``: BLAS rounds differently, which at 100 m and a 6 mm
+        # octave (about 2e4 cells, where float32 resolves 2e-3 of a cell) shows
+        q = np.stack([x[:, 0] * r[0, j] + x[:, 1] * r[1, j] + x[:, 2] * r[2, j]
+                      + np.float32(off[j]) for j in range(3)], axis=1)
+        base = np.floor(q)
+        f = q - base
+        f = f * f * f * (f * (f * 6 - 15) + 10)
+        i = (base.astype(np.int64) & (_N - 1)) @ np.array([_S * _S, _S, 1])
+        c = [table[i + o] for o in (0, 1, _S, _S + 1, _S * _S, _S * _S + 1, _S * _S + _S,
+                                    _S * _S + _S + 1)]
+        lz = [c[m] + f[:, 2] * (c[m + 1] - c[m]) for m in (0, 2, 4, 6)]
+        ly = [lz[m] + f[:, 1] * (lz[m + 1] - lz[m]) for m in (0, 2)]
+        w = np.clip(np.float32(np.log2(lam)) - log_fp, 0.0, 1.0)
+        out += np.float32(amp) * w * (ly[0] + f[:, 0] * (ly[1] - ly[0]))
+        total += amp
+    return out / np.float32(total)
+
+
+def test_compiled_albedo_noise_is_the_array_formula():
+    """The compiled fbm gives the array formula's values (float32 rounding) at every footprint."""
+    from planner.model.noise import fbm
+
+    rng = np.random.default_rng(4)
+    pts = rng.uniform(-120, 120, (20000, 3))
+    fp = np.exp(rng.uniform(np.log(0.002), np.log(1.0), len(pts)))
+    fast = fbm(pts, 4.0, 11, seed=5, gain=0.85, footprint_m=fp)
+    assert_allclose(fast, _fbm_by_arrays(pts, 4.0, 11, 5, 0.85, fp), atol=2e-6)
+    assert np.std(fast) > 0.05
+
+
+def bumpy_ground(seed: int = 2) -> trimesh.Trimesh:
+    """A 40 m square heightfield with metre-scale bumps: shading, shadows and texture all vary."""
+    n = 60
+    x, y = np.meshgrid(np.linspace(-20, 20, n), np.linspace(-20, 20, n))
+    rng = np.random.default_rng(seed)
+    z = sum(rng.uniform(0.3, 1.0) * np.sin(rng.uniform(0.2, 1.2) * x + rng.uniform(0, 6))
+            * np.cos(rng.uniform(0.2, 1.2) * y + rng.uniform(0, 6)) for _ in range(6))
+    v = np.c_[x.ravel(), y.ravel(), z.ravel()]
+    i = np.arange(n * n).reshape(n, n)
+    a, b, c, d = i[:-1, :-1].ravel(), i[:-1, 1:].ravel(), i[1:, 1:].ravel(), i[1:, :-1].ravel()
+    return trimesh.Trimesh(v, np.r_[np.c_[a, b, c], np.c_[a, c, d]], process=False)
+
+
+def test_render_matches_a_ray_by_ray_reference():
+    """Hits, shadows, albedo and radiance equal a reference built from trimesh's ray API and
+    the photometry functions, on a bumpy lit scene."""
+    from planner.lighting import occluded
+    from planner.model.render import SHADOW_LIFT_PER_M
+
+    texture = AlbedoTexture(albedo=0.15, contrast=0.4, scale_m=3.0, seed=8)
+    mesh = bumpy_ground()
+    scene = RenderScene.from_mesh(mesh, texture)
+    sun = unit([0.5, -0.3, 0.35])  # low sun: many shadows
+    pose = Pose.from_aim(np.array([0.0, -30.0, 12.0]), pan_deg=5.0, tilt_deg=-25.0)
+    law = PhotometryParams.for_body("moon")
+    out = render(scene, pose, INTR, sun, law, NO_NOISE, threads=1)
+
+    dirs = pixel_rays(INTR, pose)
+    loc, ray, tri = mesh.ray.intersects_location(np.broadcast_to(pose.centre_m, dirs.shape),
+                                                 dirs, multiple_hits=False)
+    face = np.full(len(dirs), -1)
+    face[ray] = tri
+    assert np.mean(out.face.ravel() == face) > 0.999
+    same = np.nonzero((out.face.ravel() == face) & (face >= 0))[0]
+    assert len(same) > 0.3 * len(dirs)
+    where = {r: k for k, r in enumerate(ray)}
+    p = loc[[where[r] for r in same]]
+    assert_allclose(out.point_m.reshape(-1, 3)[same], p, atol=2e-4)
+    bary = trimesh.triangles.points_to_barycentric(mesh.triangles[face[same]], p)
+    normal = np.einsum("ni,nij->nj", bary, mesh.vertex_normals[mesh.faces[face[same]]])
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    mu0, mu = normal @ sun, np.sum(normal * -dirs[same], axis=1)
+    facing = (mu0 > 0) & (mesh.face_normals[face[same]] @ sun > 0)
+    dist = np.linalg.norm(p - pose.centre_m, axis=1)
+    lift = np.maximum(0.01, SHADOW_LIFT_PER_M * dist)[:, None] * mesh.face_normals[face[same]]
+    lit = facing & ~occluded(mesh, p + lift, np.broadcast_to(sun, p.shape))
+    assert 0.1 < lit.mean() < 0.9, "the scene must have both lit and shadowed ground"
+    assert np.mean(out.lit.ravel()[same] == lit) > 0.998
+    fp = dist * INTR.pixel_angle_rad / np.maximum(np.abs(mu), 0.25)
+    alb = texture.albedo * np.exp(texture.contrast * _fbm_by_arrays(
+        p, texture.scale_m, texture.octaves, texture.seed, texture.gain, fp) * (
+        (texture.gain ** np.arange(texture.octaves)).sum()
+        / np.sqrt((texture.gain ** (2 * np.arange(texture.octaves))).sum()) / 0.40))
+    alb = np.clip(alb, 0.01, 0.95)
+    assert_allclose(out.albedo.ravel()[same], alb, rtol=2e-3)
+    ok = out.lit.ravel()[same] == lit
+    expected = alb * reflectance(law, mu0, mu, lit, normal[:, 2])
+    assert_allclose(out.radiance.ravel()[same][ok], expected[ok], rtol=2e-3)
+
+
+def test_render_does_not_depend_on_the_thread_count():
+    """Blocks of rows traced on several threads give the single-thread image exactly."""
+    texture = AlbedoTexture(albedo=0.15, contrast=0.4, scale_m=3.0, seed=8)
+    scene = RenderScene.from_mesh(bumpy_ground(), texture)
+    pose = Pose.from_aim(np.array([0.0, -30.0, 12.0]), pan_deg=5.0, tilt_deg=-25.0)
+    args = (scene, pose, INTR, unit([0.5, -0.3, 0.35]), PhotometryParams.for_body("moon"),
+            SensorParams(), 3)
+    one, three = render(*args, threads=1), render(*args, threads=3)
+    for name in ("image", "radiance", "albedo", "face", "lit", "point_m", "footprint_m"):
+        np.testing.assert_array_equal(getattr(one, name), getattr(three, name), err_msg=name)
+    assert one.n_rays == three.n_rays
+
+
+@pytest.mark.parametrize("mean_e", [30.0, 1000.0])
+def test_sensor_noise_is_shot_plus_read_noise(mean_e):
+    """A uniform scene's pixels spread by sqrt(mean + read**2) electrons, in Poisson's and in
+    Gaussian's regime alike."""
+    from planner.model.photometry import expose
+
+    sensor = SensorParams(full_well_e=2550.0, read_noise_e=8.0, exposure=mean_e / 0.1,
+                          gamma=1.0)  # 1 DN = 10 electrons, linear
+    rad = np.full((400, 500), 0.1, np.float32)
+    image, _ = expose(rad, np.ones(rad.shape, bool), sensor, np.random.default_rng(0))
+    dn = image.astype(float)
+    assert abs(dn.mean() - mean_e / 10) < 0.05
+    expected = np.sqrt((mean_e + 64.0) / 100.0 + 1 / 12)  # + rounding to whole DN
+    assert abs(dn.std() / expected - 1) < 0.03

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -100,20 +101,35 @@ class Pose:
         return np.c_[r, -r @ self.centre_m]
 
 
+@lru_cache(maxsize=8)
+def camera_rays(intr: Intrinsics) -> np.ndarray:
+    """(H * W, 3) unit ray directions in camera axes through every pixel centre, row-major.
+
+    Cached per intrinsics (read-only): every image of a camera shares them, only the pose turns
+    them (:func:`pixel_rays`).
+    """
+    u = np.arange(intr.width_px, dtype=np.float64) + 0.5
+    v = np.arange(intr.height_px, dtype=np.float64) + 0.5
+    uu, vv = np.meshgrid(u, v)
+    d = np.stack([((uu - intr.cx_px) / intr.focal_px).ravel(),
+                  ((vv - intr.cy_px) / intr.focal_px).ravel(), np.ones(uu.size)], axis=1)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    d.flags.writeable = False
+    return d
+
+
 def pixel_rays(intr: Intrinsics, pose: Pose, stride: int = 1) -> np.ndarray:
     """(H * W, 3) unit ray directions in the site frame through every pixel centre, row-major.
 
     ``stride`` > 1 takes every ``stride``-th pixel each way (for previews and tests).
     """
-    u = np.arange(0, intr.width_px, stride, dtype=np.float64) + 0.5
-    v = np.arange(0, intr.height_px, stride, dtype=np.float64) + 0.5
-    uu, vv = np.meshgrid(u, v)
-    x = ((uu - intr.cx_px) / intr.focal_px).ravel()
-    y = ((vv - intr.cy_px) / intr.focal_px).ravel()
+    c = camera_rays(intr)
+    if stride > 1:
+        c = c.reshape(intr.height_px, intr.width_px, 3)[::stride, ::stride].reshape(-1, 3)
     r = pose.site_from_cam
     # column by column: (N, 3) @ (3, 3) through a threaded BLAS is slow on a loaded machine
-    d = np.stack([r[j, 0] * x + r[j, 1] * y + r[j, 2] for j in range(3)], axis=1)
-    return d / np.linalg.norm(d, axis=1, keepdims=True)
+    return np.stack([r[j, 0] * c[:, 0] + r[j, 1] * c[:, 1] + r[j, 2] * c[:, 2]
+                     for j in range(3)], axis=1)
 
 
 def project(intr: Intrinsics, pose: Pose, points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from functools import lru_cache
 
+import numba
 import numpy as np
 
 #: Lattice cells per table side: the table (65**3 float32, 1.1 MB) stays in cache, and each
@@ -47,31 +48,93 @@ def value_noise(points: np.ndarray, seed: int = 0) -> np.ndarray:
     -------
     (N,) float32
     """
-    table, rotation, offset = _lattice(int(seed))
-    p = np.asarray(points, dtype=np.float32).reshape(-1, 3)
-    r = rotation.astype(np.float32)
-    # column by column, not ``p @ r``: a threaded BLAS call on an (N, 3) array is many times
-    # slower than three multiply-adds on a loaded machine
-    q = [p[:, 0] * r[0, j] + p[:, 1] * r[1, j] + p[:, 2] * r[2, j] + np.float32(offset[j])
-         for j in range(3)]
-    idx = np.zeros(p.shape[0], dtype=np.int32)
-    fade = []
-    for j, stride in enumerate((_S * _S, _S, 1)):
-        base = np.floor(q[j])
-        f = q[j] - base
-        idx += (base.astype(np.int32) & (_N - 1)) * np.int32(stride)
-        # quintic fade: continuous first and second derivatives, so shaded roughness is smooth
-        fade.append(f * f * f * (f * (f * np.float32(6) - np.float32(15)) + np.float32(10)))
-    fx, fy, fz = fade
-    c = [table.take(idx + o) for o in (0, 1, _S, _S + 1, _S * _S, _S * _S + 1, _S * _S + _S,
-                                        _S * _S + _S + 1)]
-    l0 = c[0] + fz * (c[1] - c[0])
-    l1 = c[2] + fz * (c[3] - c[2])
-    l2 = c[4] + fz * (c[5] - c[4])
-    l3 = c[6] + fz * (c[7] - c[6])
-    p0 = l0 + fy * (l1 - l0)
-    p1 = l2 + fy * (l3 - l2)
-    return p0 + fx * (p1 - p0)
+    p = np.ascontiguousarray(np.asarray(points, dtype=np.float32).reshape(-1, 3))
+    out = np.zeros(p.shape[0], dtype=np.float32)
+    _fbm_kernel(p, _octave_fields((int(seed),)), np.ones(1, np.float32), np.ones(1, np.float32),
+                np.zeros(1, np.float32), np.zeros(0, np.float32), out)
+    return out
+
+
+def _octave_fields(seeds: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Tables (K, S**3), rotations (K, 3, 3) and offsets (K, 3), float32, of K seeded fields."""
+    return _stacked_fields(seeds)
+
+
+@lru_cache(maxsize=8)
+def _stacked_fields(seeds: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    fields = [_lattice(s) for s in seeds]
+    return (np.stack([f[0] for f in fields]),
+            np.stack([f[1] for f in fields]).astype(np.float32),
+            np.stack([f[2] for f in fields]).astype(np.float32))
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _fbm_kernel(p: np.ndarray, fields: tuple[np.ndarray, np.ndarray, np.ndarray],
+                scale: np.ndarray, amp: np.ndarray, log2_lam: np.ndarray,
+                log2_fp: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover (compiled)
+    """Adds ``sum_k amp_k w_k noise_k(p * scale_k)`` to ``out``, point by point, in float32.
+
+    The arithmetic is the one :func:`value_noise` always did, in the same order and precision
+    (rotate, offset, floor, quintic fade, trilinear blend), fused over all octaves, so no
+    temporary arrays are made. ``w_k`` is the footprint weight ``clip(log2_lam_k - log2_fp, 0,
+    1)``, or 1 when ``log2_fp`` is empty; octaves of weight 0 are skipped.
+    """
+    tables, rot, off = fields
+    n_oct = scale.shape[0]
+    use_fp = log2_fp.shape[0] > 0
+    s1 = np.int32(_S)
+    s2 = np.int32(_S * _S)
+    mask = np.int32(_N - 1)
+    six, fifteen, ten = np.float32(6.0), np.float32(15.0), np.float32(10.0)
+    zero, one = np.float32(0.0), np.float32(1.0)
+    for i in range(p.shape[0]):
+        acc = zero
+        for k in range(n_oct):
+            w = one
+            if use_fp:
+                w = log2_lam[k] - log2_fp[i]
+                if w <= zero:
+                    continue
+                if w > one:
+                    w = one
+            x0 = p[i, 0] * scale[k]
+            x1 = p[i, 1] * scale[k]
+            x2 = p[i, 2] * scale[k]
+            idx = np.int32(0)
+            fx = zero
+            fy = zero
+            fz = zero
+            for j in range(3):
+                q = x0 * rot[k, 0, j] + x1 * rot[k, 1, j] + x2 * rot[k, 2, j] + off[k, j]
+                base = np.floor(q)
+                f = q - base
+                fade = f * f * f * (f * (f * six - fifteen) + ten)
+                if j == 0:
+                    idx += (np.int32(base) & mask) * s2
+                    fx = fade
+                elif j == 1:
+                    idx += (np.int32(base) & mask) * s1
+                    fy = fade
+                else:
+                    idx += np.int32(base) & mask
+                    fz = fade
+            t = tables[k]
+            c0 = t[idx]
+            c1 = t[idx + 1]
+            c2 = t[idx + s1]
+            c3 = t[idx + s1 + 1]
+            c4 = t[idx + s2]
+            c5 = t[idx + s2 + 1]
+            c6 = t[idx + s2 + s1]
+            c7 = t[idx + s2 + s1 + 1]
+            l0 = c0 + fz * (c1 - c0)
+            l1 = c2 + fz * (c3 - c2)
+            l2 = c4 + fz * (c5 - c4)
+            l3 = c6 + fz * (c7 - c6)
+            p0 = l0 + fy * (l1 - l0)
+            p1 = l2 + fy * (l3 - l2)
+            acc += amp[k] * w * (p0 + fx * (p1 - p0))
+        out[i] += acc
 
 
 def fbm(points_m: np.ndarray, wavelength_m: float, octaves: int, *, seed: int = 0,
@@ -101,25 +164,19 @@ def fbm(points_m: np.ndarray, wavelength_m: float, octaves: int, *, seed: int = 
     if octaves < 1 or not wavelength_m > 0:
         raise ValueError(f"fbm needs octaves >= 1 and wavelength_m > 0, got {octaves}, "
                          f"{wavelength_m}")
-    p = np.asarray(points_m, dtype=np.float32).reshape(-1, 3)
+    p = np.ascontiguousarray(np.asarray(points_m, dtype=np.float32).reshape(-1, 3))
+    lam = wavelength_m / 2.0 ** np.arange(octaves)
+    amps = gain ** np.arange(octaves)
+    if footprint_m is None:
+        log2_fp = np.zeros(0, np.float32)
+    else:
+        log2_fp = np.log2(np.maximum(np.asarray(footprint_m, dtype=np.float32).reshape(-1),
+                                     np.float32(1e-9)))
+        if log2_fp.shape[0] != p.shape[0]:
+            raise ValueError(f"fbm: {log2_fp.shape[0]} footprints for {p.shape[0]} points")
     out = np.zeros(p.shape[0], dtype=np.float32)
-    amp, total = 1.0, 0.0
-    log_fp = None if footprint_m is None else np.log2(
-        np.maximum(np.asarray(footprint_m, dtype=np.float32), np.float32(1e-9)))
-    for k in range(octaves):
-        lam = wavelength_m / 2.0 ** k
-        if footprint_m is None:
-            out += np.float32(amp) * value_noise(p * np.float32(1.0 / lam), seed * 7919 + k)
-        else:
-            # weight 1 for lam >= 2 footprints, 0 for lam <= 1 footprint, linear in log2 between
-            assert log_fp is not None
-            w = np.clip(np.float32(np.log2(lam)) - log_fp, 0.0, 1.0)
-            live = np.nonzero(w > 0)[0]
-            if live.size == p.shape[0]:
-                out += np.float32(amp) * w * value_noise(p * np.float32(1.0 / lam), seed * 7919 + k)
-            elif live.size:
-                out[live] += np.float32(amp) * w[live] * value_noise(
-                    p[live] * np.float32(1.0 / lam), seed * 7919 + k)
-        total += amp
-        amp *= gain
-    return out / np.float32(total)
+    # weight 1 for lam >= 2 footprints, 0 for lam <= 1 footprint, linear in log2 between
+    _fbm_kernel(p, _octave_fields(tuple(int(seed) * 7919 + k for k in range(octaves))),
+                (1.0 / lam).astype(np.float32), amps.astype(np.float32),
+                np.log2(lam).astype(np.float32), log2_fp, out)
+    return out / np.float32(amps.sum())

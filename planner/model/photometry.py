@@ -215,11 +215,14 @@ def expose(radiance: np.ndarray, valid: np.ndarray, sensor: SensorParams,
         gain = sensor.auto_level * sensor.full_well_e / max(level, 1e-6)
     mean = np.clip(radiance.astype(np.float32) * np.float32(gain), 0.0, 4.0 * sensor.full_well_e)
     # shot noise: Poisson where counts are low, its Gaussian limit elsewhere (the same to
-    # well under a percent above 100 electrons, and several times faster)
-    electrons = mean + np.sqrt(mean) * rng.standard_normal(mean.shape, dtype=np.float32)
+    # well under a percent above 100 electrons, and several times faster); read noise is
+    # Gaussian, so above 100 electrons shot plus read noise is one Gaussian of variance
+    # mean + read**2: one draw per pixel instead of two
+    z = rng.standard_normal(mean.shape, dtype=np.float32)
+    read = np.float32(sensor.read_noise_e)
+    electrons = mean + np.sqrt(mean + read * read) * z
     low = mean < 100.0
-    electrons[low] = rng.poisson(mean[low])
-    electrons += rng.normal(0.0, sensor.read_noise_e, electrons.shape).astype(np.float32)
+    electrons[low] = rng.poisson(mean[low]).astype(np.float32) + read * z[low]
     signal = np.clip(electrons / sensor.full_well_e, 0.0, 1.0)
     out = np.round(255.0 * signal ** sensor.gamma)
     return out.astype(np.uint8), float(gain)
