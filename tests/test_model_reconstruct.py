@@ -88,3 +88,22 @@ def test_sequential_matching_beyond_the_exhaustive_limit(scene_images, tmp_path)
                     ReconstructParams(exhaustive_max_images=4, sequential_overlap=3, dense=False))
     assert r.matcher == "sequential"
     assert r.n_registered == 9
+
+
+def test_fusion_keeps_points_two_pairs_agree_on_and_one_per_voxel():
+    """A voxel seen by two pairs keeps its points, one seen by one pair loses them; the voxel
+    key orders voxels as their (x, y, z) indices do."""
+    from planner.model.dense import _supported, _voxel_key
+
+    pts = np.array([[0.01, 0.01, 0.01], [0.02, 0.03, 0.04], [0.05, 0.05, 0.05],  # voxel 0,0,0
+                    [1.01, 0.0, 0.0], [1.02, 0.0, 0.0],                          # 1,0,0: pair 2 only
+                    [-0.5, 2.2, 0.1], [-0.6, 2.1, 0.2]])                          # -1,2,0
+    tag = np.array([0, 1, 1, 2, 2, 0, 3])
+    assert _supported(pts, tag, 1.0).tolist() == [True, True, True, False, False, True, True]
+    rng = np.random.default_rng(1)
+    many = rng.normal(0, 3, (5000, 3))
+    key = _voxel_key(many, 0.5)
+    rows = np.floor(many / 0.5).astype(np.int64)
+    _, first_rows = np.unique(rows, axis=0, return_index=True)
+    _, first_keys = np.unique(key, return_index=True)
+    np.testing.assert_array_equal(first_rows, first_keys)

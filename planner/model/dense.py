@@ -158,8 +158,7 @@ def dense_cloud(rec: Any, image_dir: Path, params: Any,
     keep = _supported(pts, tag, params.support_px * footprint)
     pts, grey = pts[keep], grey[keep]
     # one point per pixel footprint (at the median depth): the pairs overlap many times over
-    key = np.floor(pts / footprint).astype(np.int64)
-    _, first = np.unique(key, axis=0, return_index=True)
+    _, first = np.unique(_voxel_key(pts, footprint), return_index=True)
     return pts[first], grey[first].astype(np.uint8), len(clouds)
 
 
@@ -181,9 +180,23 @@ def _footprint(rec: Any, params: Any) -> float:
 
 def _supported(pts: np.ndarray, tag: np.ndarray, voxel: float) -> np.ndarray:
     """Points whose voxel holds points of at least two pairs."""
-    key = np.floor(pts / voxel).astype(np.int64)
-    _, vox = np.unique(key, axis=0, return_inverse=True)
+    _, vox = np.unique(_voxel_key(pts, voxel), return_inverse=True)
     vox = vox.ravel()
-    pair_in_vox = np.unique(np.c_[vox, tag], axis=0)
-    n_pairs = np.bincount(pair_in_vox[:, 0], minlength=int(vox.max()) + 1)
+    n_tags = int(tag.max()) + 1
+    pair_in_vox = np.unique(vox * n_tags + tag) // n_tags
+    n_pairs = np.bincount(pair_in_vox, minlength=int(vox.max()) + 1)
     return n_pairs[vox] >= 2
+
+
+def _voxel_key(pts: np.ndarray, voxel: float) -> np.ndarray:
+    """One int64 per point naming its voxel, ordered as the (x, y, z) voxel indices are.
+
+    Sorting one integer is many times faster than ``np.unique(..., axis=0)`` on rows, which
+    took most of the dense step's time on millions of points.
+    """
+    idx = np.floor(pts / voxel).astype(np.int64)
+    idx -= idx.min(axis=0)
+    span = idx.max(axis=0) + 1
+    if float(span[0]) * float(span[1]) * float(span[2]) >= 2.0 ** 62:
+        raise ValueError(f"dense fusion: {span.tolist()} voxels of {voxel:g} do not fit one key")
+    return (idx[:, 0] * span[1] + idx[:, 1]) * span[2] + idx[:, 2]
