@@ -32,6 +32,12 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+#: Model-point distances to the truth are searched up to this many voxels (inf beyond; at least
+#: the not-in-truth limit plus the unsure band).
+DISTANCE_CAP_VOXELS = 5.0
+#: Threads of the nearest-neighbour queries (the machine the budgets are set for has 2 cores).
+QUERY_WORKERS = 2
+
 
 @dataclass(frozen=True)
 class EvalParams:
@@ -235,7 +241,7 @@ class Evaluation:
         SfM frame -> site frame.
     distance_m : (N,) float
         Distance of each aligned model point to the truth (nearest sample; exact near the
-        threshold), metres.
+        threshold), metres; inf beyond ``DISTANCE_CAP_VOXELS`` voxels.
     aligned_m : (N, 3) float
         The aligned model points, site frame.
     """
@@ -303,15 +309,20 @@ def evaluate_model(points: np.ndarray, sfm_centres: np.ndarray, true_centres_m: 
     near = np.all((c >= lo) & (c <= hi), axis=1) | np.asarray(in_pit_faces, bool)
     truth = sample_truth(mesh, in_pit_faces, v, patch_centre_m, patch_size_m, keep_faces=near,
                          seed=params.seed)
-    tree = cKDTree(truth.points_m)
+    # sliding-midpoint trees (not balanced, not compacted) build several times faster on
+    # millions of points; queries are exact either way
+    tree = cKDTree(truth.points_m, balanced_tree=False, compact_nodes=False)
     icp, icp_rms = (trimmed_icp(pts, tree, truth.points_m, params) if params.icp_iterations
                     else (np.eye(4), []))
     pts = apply(icp, pts)
     transform = icp @ sim
 
-    # distance of model points to the truth; settle the unsure band against the mesh
-    d, _ = tree.query(pts)
+    # distance of model points to the truth; settle the unsure band against the mesh.
+    # Distances are only searched up to DISTANCE_CAP_VOXELS (inf beyond): what is measured is
+    # whether a point is farther than the limit, and a bounded search prunes the far points
     limit = params.not_in_truth_voxels * v
+    d, _ = tree.query(pts, distance_upper_bound=max(DISTANCE_CAP_VOXELS * v, limit + 1.5 * v),
+                      workers=QUERY_WORKERS)
     unsure = (d > limit) & (d < limit + 1.5 * v)
     if unsure.any():
         d[unsure] = np.minimum(d[unsure], _surface_distance(mesh, truth, tree, pts[unsure]))
@@ -320,7 +331,8 @@ def evaluate_model(points: np.ndarray, sfm_centres: np.ndarray, true_centres_m: 
     # coverage of truth samples by model points within one voxel
     covered = np.zeros(truth.points_m.shape[0], dtype=bool)
     if pts.shape[0]:
-        dm, _ = cKDTree(pts).query(truth.points_m, distance_upper_bound=v)
+        dm, _ = cKDTree(pts, balanced_tree=False, compact_nodes=False).query(
+            truth.points_m, distance_upper_bound=v, workers=QUERY_WORKERS)
         covered = np.isfinite(dm)
     pit = truth.in_pit
     coverage = float(covered[pit].mean()) if pit.any() else float("nan")
