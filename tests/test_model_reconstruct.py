@@ -107,3 +107,21 @@ def test_fusion_keeps_points_two_pairs_agree_on_and_one_per_voxel():
     _, first_rows = np.unique(rows, axis=0, return_index=True)
     _, first_keys = np.unique(key, return_index=True)
     np.testing.assert_array_equal(first_rows, first_keys)
+
+
+def test_disparities_at_depth_edges_and_range_ends_are_not_trusted():
+    """A smooth ramp is kept; its step edge, the rim of a hole and values at either end of
+    the search range are dropped."""
+    from planner.model.dense import RANGE_EDGE_PX, trusted_disparity
+
+    d_min, n_disp = 0, 96
+    d = np.tile(np.linspace(30.0, 60.0, 80, dtype=np.float32), (60, 1))  # smooth ramp
+    d[:, 60:] += 25.0                                                       # a depth step
+    d[20:30, 20:30] = -1.0                                                  # unmatched hole
+    d[45:50, 5:10] = n_disp - RANGE_EDGE_PX / 2                             # clamped near end
+    d[45:50, 30:35] = RANGE_EDGE_PX / 2                                     # clamped far end
+    ok = trusted_disparity(d, d_min, n_disp)
+    assert ok[5:15, 5:55].all()                  # the ramp away from everything
+    assert not ok[:, 59:61].any()                # the step
+    assert not ok[20:30, 20:30].any() and not ok[19, 25] and not ok[30, 25]  # hole and rim
+    assert not ok[46:49, 6:9].any() and not ok[46:49, 31:34].any()

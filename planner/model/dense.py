@@ -17,6 +17,14 @@ import numpy as np
 MAX_DISPARITY_SPAN_PX = 192
 #: Darker rectified pixels are not matched: shadow and sky carry only sensor noise.
 DARK_LEVEL = 12
+#: Disparities this close (pixels) to either end of a pair's search range are dropped: on the
+#: reference routing model 84 % of the points within 8 px of the near end and 35 % of those
+#: within 16 px of the far end were off the truth (against 5 % overall).
+RANGE_EDGE_PX = 16
+#: Pixels whose disparity gradient (|Sobel x| + |Sobel y|, unmatched pixels counted at the
+#: range's low end) exceeds this are dropped: depth edges and the rims of unmatched areas,
+#: where 16 % of the points were off the truth.
+MAX_DISPARITY_STEP = 16.0
 #: Fewest shared sparse points that make two images a dense pair.
 MIN_SHARED_POINTS = 20
 
@@ -121,7 +129,7 @@ def _rectified_pair(rec: Any, a: int, b: int, pids: np.ndarray, image_dir: Path,
                                  uniquenessRatio=10, speckleWindowSize=100, speckleRange=2,
                                  mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
     d = sgbm.compute(rect_a, rect_b).astype(np.float32) / 16.0
-    valid = (d > d_min) & (rect_a > DARK_LEVEL)
+    valid = trusted_disparity(d, d_min, n_disp) & (rect_a > DARK_LEVEL)
     if not valid.any():
         return None
     # triangulate in the rectified frame of view a: d = ua - ub = -f Tx / Z + (cx1 - cx2)
@@ -136,6 +144,24 @@ def _rectified_pair(rec: Any, a: int, b: int, pids: np.ndarray, image_dir: Path,
     cam_pts = pts @ r1  # rectified -> camera a (R1 maps camera a to rectified)
     world = (cam_pts - ta) @ ra  # camera a -> SfM frame: R^T (x - t)
     return world, grey
+
+
+def trusted_disparity(d: np.ndarray, d_min: int, n_disp: int) -> np.ndarray:
+    """Pixels of an SGBM disparity image (float pixels; ``<= d_min`` unmatched) to triangulate.
+
+    Dropped: unmatched pixels; depth edges and the rims of unmatched areas (the disparity's
+    Sobel gradient above ``MAX_DISPARITY_STEP``, unmatched pixels counted at the range's low
+    end); disparities within ``RANGE_EDGE_PX`` of either end of the search range, where the
+    true one often lies outside it and the match is clamped to the end.
+    """
+    import cv2
+
+    found = d > d_min
+    filled = np.where(found, d, np.float32(d_min)).astype(np.float32)
+    step = (np.abs(cv2.Sobel(filled, cv2.CV_32F, 1, 0, ksize=3))
+            + np.abs(cv2.Sobel(filled, cv2.CV_32F, 0, 1, ksize=3)))
+    return (found & (step <= MAX_DISPARITY_STEP) & (d >= d_min + RANGE_EDGE_PX)
+            & (d <= d_min + n_disp - RANGE_EDGE_PX))
 
 
 def dense_cloud(rec: Any, image_dir: Path, params: Any,

@@ -20,9 +20,12 @@ Owner: model. Steps (each reported through ``on_progress``):
    angle in
    ``[min_pair_angle_deg, max_pair_angle_deg]``; each pair is undistorted and rectified
    (OpenCV), matched with semi-global block matching over the disparity range its shared sparse
-   points span, and triangulated. The depth points of all pairs are fused: a point is kept when
-   another pair put a point in the same voxel (``support_px`` pixel footprints at the median
-   sparse depth), which removes the isolated mismatches a single pair makes.
+   points span, and triangulated, less the disparities it cannot trust (at depth edges, on the
+   rims of unmatched areas, at either end of the search range:
+   :func:`planner.model.dense.trusted_disparity`). The depth points of all pairs are fused: a
+   point is kept when another pair put a point in the same voxel (``support_px`` pixel
+   footprints at the median sparse depth), which removes the isolated mismatches a single pair
+   makes.
 
 Measured on the reference routing plan (81 images, 0.2 m voxels), share of the achievable
 wall covered / share of points not in the truth: on the exhaustive-matching model, one partner
@@ -30,6 +33,22 @@ per image at half resolution 65 % / 2.7 %, two partners 78 % / 5.4 % in about th
 time (the default); on the sequential model (72 images), one partner 55 % / 2.8 %, at full
 resolution 67 % / 1.7 % in four times the dense time, three partners 73 % / 7.6 %. Two
 partners at full resolution: 81.5 % / 3.3 % (75 images, 160 s of dense against 35 s).
+On a later routing plan (95 images, all registered; one sparse model, half resolution, the
+dense step and evaluation rerun by ``benchmarks``-style scripts on a loaded machine):
+
+| partners | untrusted disparities | pairs | achievable covered | not in truth |
+|---|---|---|---|---|
+| 2 | kept | 147 | 80.8 % | 12.3 % |
+| 3 | kept | 210 | 84.1 % | 15.6 % |
+| 2 | dropped | 147 | 77.5 % | 5.5 % |
+| 3 | dropped | 209 | 81.7 % | 7.2 % |
+| 3 | range ends only | 209 | 83.3 % | 10.0 % |
+| 4 | dropped | 267 | 85.8 % | 8.3 % |
+
+so four partners with the untrusted disparities dropped is the default: five points more of
+the wall and a third fewer points off the truth than two partners, for 1.8 times the pairs.
+Full resolution on that model (two partners, nothing dropped) gave 80.4 % / 10.8 %: no better
+than half, at four times the matching time.
 
 Nothing here reads the true poses: coordinates are the SfM frame's (arbitrary scale and pose);
 :mod:`planner.model.evaluate` aligns them to the truth.
@@ -100,7 +119,7 @@ class ReconstructParams:
     min_pair_angle_deg: float = 2.0
     max_pair_angle_deg: float = 40.0
     max_axis_angle_deg: float = 40.0
-    pairs_per_image: int = 2
+    pairs_per_image: int = 4
     support_px: float = 3.0
     focal_px: float | None = None
     num_threads: int = 2
