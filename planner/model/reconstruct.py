@@ -30,11 +30,11 @@ Owner: model. Steps (each reported through ``on_progress``):
 Measured on the reference routing plan (81 images, 0.2 m voxels), share of the achievable
 wall covered / share of points not in the truth: on the exhaustive-matching model, one partner
 per image at half resolution 65 % / 2.7 %, two partners 78 % / 5.4 % in about the same dense
-time (the default); on the sequential model (72 images), one partner 55 % / 2.8 %, at full
+time (the default then); on the sequential model (72 images), one partner 55 % / 2.8 %, at full
 resolution 67 % / 1.7 % in four times the dense time, three partners 73 % / 7.6 %. Two
 partners at full resolution: 81.5 % / 3.3 % (75 images, 160 s of dense against 35 s).
-On a later routing plan (95 images, all registered; one sparse model, half resolution, the
-dense step and evaluation rerun by ``benchmarks``-style scripts on a loaded machine):
+On a later routing plan (95 images, all registered), the dense step and the evaluation rerun
+on its one sparse model at half resolution, variant by variant:
 
 | partners | untrusted disparities | pairs | achievable covered | not in truth |
 |---|---|---|---|---|

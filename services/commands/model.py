@@ -35,8 +35,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--voxel", type=float, default=0.2, help="evaluation voxel, metres")
     p.add_argument("--no-dense", action="store_true", help="evaluate the sparse model only")
     p.add_argument("--dense-scale", type=float, default=0.5,
-                   help="image scale of the dense matching (default 0.5; 1.0 covers more of the "
-                        "wall in about four times the dense time)")
+                   help="image scale of the dense matching (default 0.5; 1.0 matches four times "
+                        "the pixels and covered no more of the reference routing model)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR")
     p.add_argument("--cache-dir", type=Path, default=None)
     p.add_argument("--json", action="store_true", help="print the table as one JSON object")
