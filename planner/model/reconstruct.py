@@ -45,10 +45,14 @@ on its one sparse model at half resolution, variant by variant:
 | 3 | range ends only | 209 | 83.3 % | 10.0 % |
 | 4 | dropped | 267 | 85.8 % | 8.3 % |
 
-so four partners with the untrusted disparities dropped is the default: five points more of
-the wall and a third fewer points off the truth than two partners, for 1.8 times the pairs.
-Full resolution on that model (two partners, nothing dropped) gave 80.4 % / 10.8 %: no better
-than half, at four times the matching time.
+(dropped: within 16 px of the range ends; on an 87-image routing model 4 partners gave 80.1 % /
+5.5 % so, 81.0 % / 5.7 % within 8 px, 5 partners 81.3 % / 6.2 %). Four partners, dropping
+disparities within 8 px of the range ends, is the default. Old against new defaults on one
+sparse model each, in one process (CPU time of the dense step): 95 images 80.8 % / 12.3 %
+in 57 s against 86.4 % / 9.1 % in 28 s; 87 images 69.3 % / 6.8 % in 41 s against 81.0 % /
+5.7 % in 23 s (the fusion's old row sort was half the old time). Full resolution on the
+95-image model (two partners, nothing dropped) gave 80.4 % / 10.8 %: no better than half, at
+four times the matching time.
 
 Nothing here reads the true poses: coordinates are the SfM frame's (arbitrary scale and pose);
 :mod:`planner.model.evaluate` aligns them to the truth.
