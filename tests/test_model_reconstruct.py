@@ -88,3 +88,40 @@ def test_sequential_matching_beyond_the_exhaustive_limit(scene_images, tmp_path)
                     ReconstructParams(exhaustive_max_images=4, sequential_overlap=3, dense=False))
     assert r.matcher == "sequential"
     assert r.n_registered == 9
+
+
+def test_fusion_keeps_points_two_pairs_agree_on_and_one_per_voxel():
+    """A voxel seen by two pairs keeps its points, one seen by one pair loses them; the voxel
+    key orders voxels as their (x, y, z) indices do."""
+    from planner.model.dense import _supported, _voxel_key
+
+    pts = np.array([[0.01, 0.01, 0.01], [0.02, 0.03, 0.04], [0.05, 0.05, 0.05],  # voxel 0,0,0
+                    [1.01, 0.0, 0.0], [1.02, 0.0, 0.0],                          # 1,0,0: pair 2 only
+                    [-0.5, 2.2, 0.1], [-0.6, 2.1, 0.2]])                          # -1,2,0
+    tag = np.array([0, 1, 1, 2, 2, 0, 3])
+    assert _supported(pts, tag, 1.0).tolist() == [True, True, True, False, False, True, True]
+    rng = np.random.default_rng(1)
+    many = rng.normal(0, 3, (5000, 3))
+    key = _voxel_key(many, 0.5)
+    rows = np.floor(many / 0.5).astype(np.int64)
+    _, first_rows = np.unique(rows, axis=0, return_index=True)
+    _, first_keys = np.unique(key, return_index=True)
+    np.testing.assert_array_equal(first_rows, first_keys)
+
+
+def test_disparities_at_depth_edges_and_range_ends_are_not_trusted():
+    """A smooth ramp is kept; its step edge, the rim of a hole and values at either end of
+    the search range are dropped."""
+    from planner.model.dense import RANGE_EDGE_PX, trusted_disparity
+
+    d_min, n_disp = 0, 96
+    d = np.tile(np.linspace(30.0, 60.0, 80, dtype=np.float32), (60, 1))  # smooth ramp
+    d[:, 60:] += 25.0                                                       # a depth step
+    d[20:30, 20:30] = -1.0                                                  # unmatched hole
+    d[45:50, 5:10] = n_disp - RANGE_EDGE_PX / 2                             # clamped near end
+    d[45:50, 30:35] = RANGE_EDGE_PX / 2                                     # clamped far end
+    ok = trusted_disparity(d, d_min, n_disp)
+    assert ok[5:15, 5:55].all()                  # the ramp away from everything
+    assert not ok[:, 59:61].any()                # the step
+    assert not ok[20:30, 20:30].any() and not ok[19, 25] and not ok[30, 25]  # hole and rim
+    assert not ok[46:49, 6:9].any() and not ok[46:49, 31:34].any()
