@@ -27,6 +27,17 @@ Kinds
 ``clock_jump``
     The rover's clock jumps by ``jump_s`` from ``at`` on: its message stamps (``stamp_utc``)
     and the mission time ``t_s`` it reports (what it actually does is unchanged).
+
+Team missions (a scenario with several ``[[rovers]]``) add two kinds, and every fault above
+takes an optional ``rover`` (the rover id it applies to; none = every rover of the team):
+
+``rover_lost``
+    At ``at`` the rover ``rover`` is lost for good: its rover simulator and its scheduler are
+    SIGKILLed and never restarted (``rover`` is required).
+``partition``
+    From ``at`` for ``duration`` the team's rovers are split into ``groups`` (lists of rover
+    ids; a rover named in no group is alone): no team message passes between groups, and each
+    group goes on alone; when it ends the groups merge (they exchange what they missed).
 """
 
 from __future__ import annotations
@@ -48,7 +59,11 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
 
 
+RoverId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.\-]+$")]
+
+
 class _At(_Strict):
+    rover: RoverId | None = None  # team missions: the rover it applies to (None = every one)
     at_s: float | None = Field(default=None, ge=0)
     at_frac: float | None = Field(default=None, ge=0, le=1)
 
@@ -156,14 +171,51 @@ class ClockJump(_At):
         return self
 
 
+class RoverLost(_At):
+    """A rover lost for good (its scheduler and rover killed, never restarted)."""
+
+    kind: Literal["rover_lost"]
+
+    @model_validator(mode="after")
+    def _names_a_rover(self):
+        if self.rover is None:
+            raise ValueError("rover_lost needs rover (the id of the rover that is lost)")
+        return self
+
+
+class Partition(_Lasting):
+    """The team split into groups that hear nothing of each other, then merged."""
+
+    kind: Literal["partition"]
+    groups: list[Annotated[list[RoverId], Field(min_length=1, max_length=64)]] = Field(
+        min_length=1, max_length=64)
+
+    @model_validator(mode="after")
+    def _disjoint(self):
+        if self.rover is not None:
+            raise ValueError("a partition is between groups of rovers: give groups, not rover")
+        seen: set[str] = set()
+        for g in self.groups:
+            for r in g:
+                if r in seen:
+                    raise ValueError(f"rover {r!r} is in two groups of the partition")
+                seen.add(r)
+        return self
+
+
 Fault = Annotated[
     SchedulerKill | RoverStuck | RoverSlow | RejectBurst | Drop | Duplicate | Reorder | Delay
-    | Malformed | Blackout | ClockJump,
+    | Malformed | Blackout | ClockJump | RoverLost | Partition,
     Field(discriminator="kind"),
 ]
 
 FAULT_KINDS = ("scheduler_kill", "rover_stuck", "rover_slow", "reject_burst", "drop",
-               "duplicate", "reorder", "delay", "malformed", "blackout", "clock_jump")
+               "duplicate", "reorder", "delay", "malformed", "blackout", "clock_jump", "rover_lost",
+               "partition")
+#: Kinds that only make sense in a team mission ...
+TEAM_FAULT_KINDS = ("rover_lost", "partition")
+#: ... and those of one rover (every one of which a team script may aim at one rover).
+ROVER_FAULT_KINDS = tuple(k for k in FAULT_KINDS if k not in TEAM_FAULT_KINDS)
 
 
 class FaultScript(_Strict):

@@ -11,6 +11,8 @@ Key expressions (``<rover>`` is the rover id) and their payloads are in :data:`K
 ``state`` RoverState, ``image`` ImageReport, ``cmd`` Command (ground -> scheduler);
 ``plan`` Plan, ``coverage`` Coverage, ``event`` Event, ``ack`` Ack (scheduler -> all);
 queryables ``plan/latest`` (Plan) and ``status`` (Status); ``skylight/clock`` Clock.
+Team missions add ``team`` TeamNews (scheduler -> its team-mates: accepted views and
+commitments) and the queryable ``team/latest`` (TeamNews from the first view: catch-up).
 
 Units and frames: times ``t_s`` are seconds since mission start; positions are site-frame
 (east-north-up) metres; angles are degrees (``pan_deg`` azimuth clockwise from north,
@@ -430,6 +432,131 @@ class Ack(Header):
         default_factory=dict, max_length=MAX_KEYS)
 
 
+# ----- scheduler -> team-mates -------------------------------------------------------------
+
+#: Most views (accepted or planned) one TeamNews carries; a whole reference mission of one
+#: rover is a few thousand, and a catch-up answer carries them all.
+MAX_TEAM_VIEWS = 50_000
+#: Most rating names (the instance's ``rating_names``: a few).
+MAX_RATINGS = 16
+
+
+class TeamView(_Strict):
+    """One accepted patch view of a team-mate's image.
+
+    Attributes
+    ----------
+    image_id : str
+        The image's id on its rover (``TeamNews.rover``).
+    t_s : float
+        Mission time the image was taken.
+    site : str
+        Site it was taken from.
+    patch : int
+        Patch index.
+    ratings_deg : list of float
+        Achieved ratings in ``TeamNews.rating_names`` order, degrees.
+    """
+
+    image_id: Name
+    t_s: MissionTime
+    site: Name
+    patch: PatchIndex
+    ratings_deg: list[Angle] = Field(max_length=MAX_RATINGS)
+
+
+class PlannedView(_Strict):
+    """A view a team-mate's current plan expects to take (a commitment, not a fact).
+
+    Attributes
+    ----------
+    patch : int
+    ratings_deg : list of float
+        Planned ratings in ``TeamNews.rating_names`` order, degrees.
+    """
+
+    patch: PatchIndex
+    ratings_deg: list[Angle] = Field(max_length=MAX_RATINGS)
+
+
+class TeamVisit(_Strict):
+    """A visit of a team-mate's current plan: where it will be and when (the keep-out rule).
+
+    Attributes
+    ----------
+    site : str
+    arrive_s, depart_s : float
+        Mission times it arrives at and leaves ``site``.
+    """
+
+    site: Name
+    arrive_s: MissionTime
+    depart_s: MissionTime
+
+    @model_validator(mode="after")
+    def _ordered(self) -> TeamVisit:
+        if self.depart_s < self.arrive_s:
+            raise ValueError(f"depart_s {self.depart_s} is before arrive_s {self.arrive_s}")
+        return self
+
+
+class TeamNews(Header):
+    """What one rover's scheduler tells its team-mates: views accepted, and its commitments.
+
+    A rover's accepted views form one append-only sequence (index 0, 1, ...); a message carries
+    the slice ``views = seq[first_view:first_view + len(views)]`` and the sequence's length
+    ``total_views``, so a receiver applies slices idempotently and sees a gap (it then asks the
+    sender's ``team/latest`` queryable for everything from view 0). ``plan_version`` with
+    ``visits`` and ``planned`` is the sender's current plan, which replaces any older one.
+
+    Attributes
+    ----------
+    rover : str
+        The rover whose news this is; the sender must be ``scheduler-<rover>``.
+    t_s : float
+        Mission time of the news.
+    rating_names : list of str
+        The order of every ``ratings_deg`` list (the instance's ``rating_names``).
+    first_view : int
+        Index of ``views[0]`` in the rover's sequence of accepted views.
+    total_views : int
+        Length of that sequence now (``>= first_view + len(views)``).
+    views : list of TeamView
+    plan_version : int
+        The sender's current plan version (0 = none yet).
+    visits : list of TeamVisit
+        Its plan's visits still to come (the one in progress first).
+    planned : list of PlannedView
+        The views those visits expect.
+    """
+
+    rover: SenderId
+    t_s: MissionTime
+    rating_names: list[Name] = Field(min_length=1, max_length=MAX_RATINGS)
+    first_view: Count
+    total_views: Count
+    views: list[TeamView] = Field(default_factory=list, max_length=MAX_TEAM_VIEWS)
+    plan_version: Seq = 0
+    visits: list[TeamVisit] = Field(default_factory=list, max_length=MAX_ITEMS)
+    planned: list[PlannedView] = Field(default_factory=list, max_length=MAX_TEAM_VIEWS)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> TeamNews:
+        if self.sender != f"scheduler-{self.rover}":
+            raise ValueError(f"team news of rover {self.rover!r} must come from "
+                             f"scheduler-{self.rover}, not {self.sender!r}")
+        if self.first_view + len(self.views) > self.total_views:
+            raise ValueError(f"views {self.first_view}..{self.first_view + len(self.views) - 1}"
+                             f" run past total_views {self.total_views}")
+        n = len(self.rating_names)
+        for what, items in (("views", self.views), ("planned", self.planned)):
+            for i, v in enumerate(items):
+                if len(v.ratings_deg) != n:
+                    raise ValueError(f"{what}.{i}.ratings_deg has {len(v.ratings_deg)} "
+                                     f"ratings, rating_names {n}")
+        return self
+
+
 # ----- mission runner -> all ---------------------------------------------------------------
 
 
@@ -460,12 +587,14 @@ MODELS: dict[str, type[BaseModel]] = {
     "status": Status,
     "ack": Ack,
     "clock": Clock,
+    "team": TeamNews,
 }
 
 #: Key expression suffix (after ``skylight/<rover>/``) -> message kind.
 KEY_KINDS: dict[str, str] = {
     "state": "state", "image": "image", "cmd": "cmd", "plan": "plan", "plan/latest": "plan",
     "coverage": "coverage", "event": "event", "ack": "ack", "status": "status",
+    "team": "team", "team/latest": "team",
 }
 
 

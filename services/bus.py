@@ -204,6 +204,13 @@ def access_control(rovers: tuple[str, ...], ground: str = "ground",
     ``scheduler-r`` may put plan, coverage, event, ack, answer ``plan/latest`` and ``status``,
     hold the liveliness token and read its rover's state and images, cmd and the clock; the
     mission runner may put the clock. Other routers (``router``) are trusted in full.
+
+    A team (several ``rovers``): ``scheduler-r`` may also put ``skylight/r/team`` and answer
+    ``skylight/r/team/latest`` (its own id only), and read its team-mates' ``team``, query
+    their ``team/latest`` and watch their liveliness tokens; nothing else of theirs (not their
+    plans to their rovers, not their acks), and no rover reads another's keys. The team news
+    must still come from ``scheduler-<q>`` on ``skylight/<q>/team`` (receivers check the
+    payload's sender against the key, as for every message).
     Ingress rules say what an identity may send, egress rules what it may receive.
     """
     rules: list[dict] = []
@@ -257,6 +264,17 @@ def access_control(rovers: tuple[str, ...], ground: str = "ground",
         grant(sched, f"{sched}-health", ["query"], "ingress", [k.status])
         grant(sched, f"{sched}-health-reply", ["reply"], "egress", [k.status])
         grant(sched, f"{sched}-discovery", _DISCOVERY, "egress", [*mine, CLOCK_KEY])
+        mates = [RoverKeys(q) for q in rovers if q != r]
+        grant(sched, f"{sched}-team-put", _PUB, "ingress", [k.team])
+        grant(sched, f"{sched}-team-serve", ["declare_queryable", "reply"], "ingress",
+              [k.team_latest])
+        grant(sched, f"{sched}-team-queries", ["query"], "egress", [k.team_latest])
+        if mates:
+            grant(sched, f"{sched}-team-read", [*_SUB, "query", "liveliness_query",
+                                                "declare_liveliness_subscriber"], "ingress",
+                  [x for q in mates for x in (q.team, q.team_latest, q.liveliness)])
+            grant(sched, f"{sched}-team-data", ["put", "reply", *_DISCOVERY], "egress",
+                  [x for q in mates for x in (q.team, q.team_latest, q.liveliness)])
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
 
@@ -325,7 +343,8 @@ def bus_settings_from_args(args: argparse.Namespace, *, mode: str | None = None,
 
 @dataclass(frozen=True)
 class RoverKeys:
-    """The key expressions of one rover (see DESIGN.md's table; ``ack`` added)."""
+    """The key expressions of one rover (see DESIGN.md's table; ``ack``, ``team`` and
+    ``team/latest`` added)."""
 
     rover: str
 
@@ -371,6 +390,16 @@ class RoverKeys:
     @property
     def status(self) -> str:
         return self._k("status")
+
+    @property
+    def team(self) -> str:
+        """Team news (``TeamNews``): this rover's scheduler to its team-mates."""
+        return self._k("team")
+
+    @property
+    def team_latest(self) -> str:
+        """Queryable: this rover's team news from its first view (a catch-up)."""
+        return self._k("team/latest")
 
     @property
     def liveliness(self) -> str:

@@ -43,6 +43,7 @@ class ResolvedFault:
     start_s: float
     end_s: float
     params: dict = field(default_factory=dict, compare=False)
+    rover: str | None = None  # team missions: the rover it applies to (None = every one)
 
     def active(self, t_s: float) -> bool:
         return self.start_s <= t_s < self.end_s
@@ -51,7 +52,12 @@ class ResolvedFault:
         extra = ", ".join(f"{k}={v}" for k, v in self.params.items() if k != "variants")
         span = (f"t={self.start_s:.0f}s" if self.end_s == self.start_s
                 else f"t={self.start_s:.0f}..{self.end_s:.0f}s")
-        return f"{self.kind} {span}" + (f" ({extra})" if extra else "")
+        who = f" on {self.rover}" if self.rover is not None else ""
+        return f"{self.kind}{who} {span}" + (f" ({extra})" if extra else "")
+
+    def applies_to(self, rover: str) -> bool:
+        """Whether this fault hits ``rover`` (a fault naming no rover hits every one)."""
+        return self.rover is None or self.rover == rover
 
 
 def resolve_faults(script: FaultScript, mission_length_s: float) -> list[ResolvedFault]:
@@ -71,6 +77,7 @@ def resolve_faults(script: FaultScript, mission_length_s: float) -> list[Resolve
         at_s, at_frac = d.pop("at_s"), d.pop("at_frac")
         at = at_s if at_s is not None else at_frac * mission_length_s
         kind = d.pop("kind")
+        rover = d.pop("rover", None)
         if d.get("images") is not None:  # a count-limited burst lasts until it is used up
             d.pop("duration_s"), d.pop("duration_frac")
             end = mission_length_s
@@ -82,7 +89,7 @@ def resolve_faults(script: FaultScript, mission_length_s: float) -> list[Resolve
             end = at + (down_s if down_s is not None else down_f * mission_length_s)
         else:
             end = at
-        out.append(ResolvedFault(i, kind, float(at), float(end), d))
+        out.append(ResolvedFault(i, kind, float(at), float(end), d, rover))
     return sorted(out, key=lambda f: (f.start_s, f.index))
 
 
@@ -92,16 +99,71 @@ def load_faults(path: str | Path | None, mission_length_s: float) -> tuple[Fault
     return script, resolve_faults(script, mission_length_s)
 
 
-def kill_schedule(faults: Iterable[ResolvedFault]) -> list[tuple[float, float]]:
-    """(kill time, restart time) of each scheduler kill, in mission seconds, sorted."""
-    return sorted((f.start_s, f.end_s) for f in faults if f.kind == "scheduler_kill")
+def kill_schedule(faults: Iterable[ResolvedFault],
+                  rover: str | None = None) -> list[tuple[float, float]]:
+    """(kill time, restart time) of each scheduler kill, in mission seconds, sorted; with
+    ``rover``, only the kills that hit that rover's scheduler."""
+    return sorted((f.start_s, f.end_s) for f in faults if f.kind == "scheduler_kill"
+                  and (rover is None or f.applies_to(rover)))
+
+
+def for_rover(faults: Iterable[ResolvedFault], rover: str) -> list[ResolvedFault]:
+    """The faults that hit ``rover`` (those naming it, and those naming no rover)."""
+    return [f for f in faults if f.applies_to(rover)]
+
+
+def loss_times(faults: Iterable[ResolvedFault]) -> dict[str, float]:
+    """Rover id -> mission time it is lost (``rover_lost``; the earliest if named twice)."""
+    out: dict[str, float] = {}
+    for f in faults:
+        if f.kind == "rover_lost" and f.rover is not None:
+            out[f.rover] = min(out.get(f.rover, f.start_s), f.start_s)
+    return out
+
+
+class TeamLink:
+    """Which team-mates a scheduler hears at mission time ``t_s`` under the team faults.
+
+    A ``partition`` splits the team into its groups (a rover in no group is alone) for its
+    duration: team messages (news, answers to catch-up queries, liveliness) between groups
+    do not pass, in either direction; the receiver applies it, so a message sent inside a
+    partition is lost to the other side, as it would be without a link. ``counts`` says how
+    many were cut, for the report.
+    """
+
+    def __init__(self, faults: Iterable[ResolvedFault]) -> None:
+        self._partitions = [f for f in faults if f.kind == "partition"]
+        self.counts = {"cut": 0, "passed": 0}
+
+    @staticmethod
+    def _group(f: ResolvedFault, rover: str) -> str:
+        for i, g in enumerate(f.params["groups"]):
+            if rover in g:
+                return f"group {i}"
+        return f"alone {rover}"  # a group of its own
+
+    def connected(self, a: str, b: str, t_s: float) -> bool:
+        """Whether rovers ``a`` and ``b`` hear each other at ``t_s``."""
+        return all(self._group(f, a) == self._group(f, b)
+                   for f in self._partitions if f.active(t_s))
+
+    def passes(self, sender: str, receiver: str, t_s: float) -> bool:
+        """:meth:`connected`, counted."""
+        ok = self.connected(sender, receiver, t_s)
+        self.counts["passed" if ok else "cut"] += 1
+        return ok
+
+    def boundaries_s(self) -> list[float]:
+        """Mission times at which who hears whom changes."""
+        return sorted({t for f in self._partitions for t in (f.start_s, f.end_s)})
 
 
 class RoverFaults:
     """What the faults do to the rover itself at mission time ``t_s``."""
 
     def __init__(self, faults: Iterable[ResolvedFault]):
-        self._faults = [f for f in faults if f.kind not in LINK_KINDS and f.kind != "scheduler_kill"]
+        self._faults = [f for f in faults if f.kind not in LINK_KINDS
+                        and f.kind not in ("scheduler_kill", "rover_lost", "partition")]
         self._malformed_sent: set[int] = set()
         # images still to reject per count-limited burst (a restarted rover starts them anew)
         self._burst_left = {f.index: int(f.params["images"]) for f in self._faults

@@ -521,13 +521,14 @@ def main(settings: RoverSimSettings, *, on_event: Callable[[str], None] | None =
     from schemas.messages import ImageReport, RoverState, decode
     from services.bus import RoverKeys, query_json
     from services.clock import SimClock, clock_refusal
-    from services.faults import load_faults
+    from services.faults import for_rover, load_faults
     from services.rover_outbox import NewReport, RoverOutbox
 
     say = on_event or (lambda _msg: None)
     inst = load_mission_instance(settings.scenario, settings.instance_path)
     mission_length_s = inst.n_divisions * inst.division_length_s
     script, faults = load_faults(settings.faults, mission_length_s)
+    faults = for_rover(faults, settings.rover)  # a team script aims some faults at one rover
     seed = settings.seed
     drive = settings.drive or DriveModel(state_period_s=inst.division_length_s / 24)
     # a rendering rover builds its true pit before its log exists: a mission runner starts

@@ -24,6 +24,16 @@ Keys (``services.bus.RoverKeys``): subscribes ``state``, ``image``, ``cmd`` and
 DESIGN table: the end-to-end acknowledgment); queryables ``plan/latest`` and ``status``; a
 liveliness token on ``status``.
 
+A team mission (``team``: every rover of the team, in priority order): the scheduler also
+shares its rover's accepted views and its plan's commitments with its team-mates on
+``skylight/<rover>/team`` (``TeamNews``: after every applied batch that added views, with
+every plan, and as a heartbeat every ``team_period_s``), answers ``skylight/<rover>/team/latest``
+with all of it (a catch-up, in chunks), subscribes to its team-mates' news (journaled and
+applied like any input: ``services.scheduler_team``), watches their liveliness tokens, and
+re-plans on their news as on its own rover's. A team-mate is in contact while its token is
+alive and no partition (``TeamLink``, from the fault script) is between them; a gap in its
+views, or its coming back into contact, makes the scheduler query its ``team/latest``.
+
 One of each: the journal is held under an exclusive lock (``services.journal``), and a
 scheduler refuses to start while another's liveliness token for its rover is alive. Trust:
 commands count only from the ground id, reports only from the rover id, clock messages only
@@ -50,7 +60,7 @@ from planner.feasibility import division_of
 from planner.problem import Instance
 from planner.replan import reoptimise
 from schemas import messages as m
-from services.bus import BusSettings, Outbox, RoverKeys
+from services.bus import BusSettings, Outbox, RoverKeys, publish_json
 from services.clock import SimClock, WallClock, clock_refusal
 from services.errors import UserError
 from services.journal import Journal, JournalWriteError
@@ -101,6 +111,15 @@ class SchedulerSettings:
     new_journal : bool
         Start a fresh journal even if ``journal`` exists (moved aside, never deleted); without
         it an existing file must be a healthy journal of this scenario and rover.
+    team : tuple of str
+        A team mission: every rover of the team in priority order, ``rover`` included.
+    keep_out_m : float
+        The team's keep-out distance between rovers, metres.
+    team_period_s : float
+        Wall seconds between two heartbeat team news.
+    faults : Path or None
+        The mission's fault script: its ``partition`` faults cut team news (a simulation of
+        the link; ``services.faults.TeamLink``).
     """
 
     journal: Path
@@ -122,6 +141,10 @@ class SchedulerSettings:
     first_plan_budget_s: float = 1.0
     new_journal: bool = False
     clock_sender: str = "mission"
+    team: tuple[str, ...] = ()
+    keep_out_m: float = 0.0
+    team_period_s: float = 0.5
+    faults: Path | None = None
 
     def __post_init__(self) -> None:
         given = [x is not None for x in (self.scenario, self.instance_path, self.synthetic_seed)]
@@ -136,6 +159,10 @@ class SchedulerSettings:
         if self.max_clock_skew_s is not None and not self.max_clock_skew_s > 0:
             raise ValueError(f"max_clock_skew_s must be > 0 s, got {self.max_clock_skew_s}")
         RoverKeys(self.rover)  # validates the id
+        if self.team and self.rover not in self.team:
+            raise ValueError(f"rover {self.rover!r} is not in its team {list(self.team)}")
+        if not self.team_period_s > 0 or self.keep_out_m < 0:
+            raise ValueError("team_period_s must be > 0 and keep_out_m >= 0")
 
 
 #: Sim-mode clock-skew bound, mission seconds: the least (one image's imaging time on the
@@ -222,17 +249,56 @@ class _Service:
         self.ingest_error: BaseException | None = None
         self._last_journal_fault = -math.inf
         self.mission_end_s = core.instance.n_divisions * core.instance.division_length_s
+        # team: what has been shared, who is alive, who is cut off
+        self.team_link: Any = None  # services.faults.TeamLink of the fault script
+        self._shared_views = 0  # own views already in a published TeamNews
+        self._last_news = -math.inf
+        self._alive_lock = threading.Lock()
+        self._alive: dict[str, bool] = {r: False for r in core.team.mates}
+        self._last_catchup: dict[str, float] = {}
+        self.team_cut = 0
+        self.team_pub: Any = None  # the publisher of our TeamNews (declared in main)
 
     # --- Zenoh callbacks: never block, never plan ---
     def enqueue(self, sample: Any) -> None:
         # stamped with the mission clock on arrival (the skew check compares with it)
         clock = self.core_clock
         t_s = clock.now_s() if clock is not None else None
+        key = str(sample.key_expr)
+        mate = self.core.team.rover_of_key(key)
+        if mate is not None and not self.hears(mate, t_s):
+            with self.dropped_lock:
+                self.team_cut += 1
+            return
         try:
-            self.inbox.put_nowait((str(sample.key_expr), sample.payload.to_bytes(), t_s))
+            self.inbox.put_nowait((key, sample.payload.to_bytes(), t_s))
         except queue.Full:
             with self.dropped_lock:
                 self.dropped += 1
+
+    def hears(self, mate: str, t_s: float | None) -> bool:
+        """Whether a team-mate's messages reach us now (no partition between us)."""
+        link = self.team_link
+        return link is None or t_s is None or link.connected(self.s.rover, mate, t_s)
+
+    def on_mate_liveliness(self, mate: str) -> Callable[[Any], None]:
+        import zenoh
+
+        def on_sample(sample: Any) -> None:
+            with self._alive_lock:
+                self._alive[mate] = sample.kind == zenoh.SampleKind.PUT
+        return on_sample
+
+    def on_team_query(self, query: Any) -> None:
+        """``team/latest``: everything from view 0, in chunks under the payload limit."""
+        for payload in self.team_news_payloads(0, chunk=TEAM_CHUNK_VIEWS):
+            query.reply(self.keys.team_latest, payload)
+
+    def on_catchup_reply(self, reply: Any) -> None:
+        ok = reply.ok
+        if ok is None:
+            return
+        self.enqueue(ok)
 
     def on_plan_query(self, query: Any) -> None:
         with self.lock:
@@ -267,15 +333,72 @@ class _Service:
             return
         with self.lock:
             self.latest_plan = payload
-        self.session.put(self.keys.plan, payload)
+        publish_json(self.session, payload, key=self.keys.plan)
         self.out.publish(self.keys.coverage, coverage)
         self._last_coverage, self._coverage_dirty = time.monotonic(), False
+        self.publish_news()  # the team hears of the new commitments at once
         self.event("replan", f"plan v{pub.version} ({pub.method}, {len(pub.plan.visits)} visits) "
                    f"after {pub.latency_s * 1e3:.1f} ms: {pub.reason}",
                    {"version": pub.version, "method": pub.method, "reason": pub.reason[:200],
                     "latency_s": pub.latency_s, "visits": len(pub.plan.visits),
                     "model_value_if_plan_completes_pct":
                         coverage.model_value_if_plan_completes_pct})
+
+    def team_news_payloads(self, first_view: int, chunk: int | None = None) -> list[bytes]:
+        """This rover's ``TeamNews`` from ``first_view`` (split into chunks of ``chunk``
+        views, each with the plan: any one of them alone is whole news)."""
+        fields = self.core.news_fields(first_view)
+        views = fields["views"]
+        step = chunk or max(1, len(views))
+        out = []
+        for i in range(0, max(1, len(views)), step):
+            part = {**fields, "views": views[i:i + step], "first_view": fields["first_view"] + i}
+            out.append(m.encode(self.out.make(m.TeamNews, **part)))
+        return out
+
+    def publish_news(self) -> None:
+        """Share what is new since the last news (views, the current plan) with the team."""
+        if not self.core.team.mates:
+            return
+        first = self._shared_views
+        for payload in self.team_news_payloads(first, chunk=TEAM_CHUNK_VIEWS):
+            publish_json(self.team_pub, payload)
+        self._shared_views = len(self.core.views_patch)
+        self._last_news = time.monotonic()
+
+    def team_tick(self) -> None:
+        """Contact with each team-mate, catch-up queries, the heartbeat news."""
+        core = self.core
+        if not core.team.mates:
+            return
+        now_t = self.core_clock.now_s() if self.core_clock is not None else None
+        with self._alive_lock:
+            alive = dict(self._alive)
+        wall = time.monotonic()
+        for mate in core.team.mates:
+            contact = alive.get(mate, False) and self.hears(mate, now_t)
+            reason = core.team.set_contact(mate, contact)
+            if reason:
+                self.event("info", reason, {"what": "team_contact", "rover": mate,
+                                            "contact": contact})
+                self.want_replan(reason)
+                if contact:
+                    self.catch_up(mate, wall, force=True)
+        for mate in core.team.gaps():
+            self.catch_up(mate, wall)
+        if len(core.views_patch) > self._shared_views or \
+                wall - self._last_news >= self.s.team_period_s:
+            self.publish_news()
+
+    def catch_up(self, mate: str, wall: float, *, force: bool = False) -> None:
+        """Ask a team-mate's ``team/latest`` for all its news (at most once a second)."""
+        if not force and wall - self._last_catchup.get(mate, -math.inf) < 1.0:
+            return
+        self._last_catchup[mate] = wall
+        try:
+            self.session.get(RoverKeys(mate).team_latest, self.on_catchup_reply, timeout=5.0)
+        except Exception as exc:  # noqa: BLE001 - the next gap check asks again
+            self.say(f"catch-up query to {mate} failed: {exc}")
 
     def publish_coverage(self) -> None:
         self.out.put(self.keys.coverage, m.Coverage, **self.core.coverage_fields())
@@ -451,8 +574,10 @@ class _Service:
             payload = wire_plan(self.core.instance, pub, self.out.sender, self.out.seq())
             with self.lock:
                 self.latest_plan = payload
-            self.session.put(self.keys.plan, payload)
+            publish_json(self.session, payload, key=self.keys.plan)
             self.publish_coverage()
+            self.publish_news()  # after a restart: everything, from view 0 (a team-mate
+            # that has it all journals it as nothing new)
             self.event("recovered", f"recovered from the journal: plan v{pub.version}, "
                        f"{self.core.counters['journal_rows']} rows",
                        {"rows": self.core.counters["journal_rows"], "version": pub.version,
@@ -465,6 +590,7 @@ class _Service:
             reason = self.core.on_tick()
             if reason:
                 self.want_replan(reason)
+            self.team_tick()
             self.maybe_replan()
             self._take_reoptimised()
             if self._coverage_dirty and \
@@ -502,6 +628,10 @@ class _Service:
             pub = self.core.offer(plan, elapsed)
             if pub is not None:
                 self.publish_plan(pub)
+
+
+#: Views per TeamNews of a catch-up answer (about 100 bytes each: well under the 1 MB limit).
+TEAM_CHUNK_VIEWS = 5_000
 
 
 def _bounded_refs(refs: dict) -> dict:
@@ -629,7 +759,8 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
         skew = float("inf")
     core = SchedulerCore(inst, journal, CoreSettings(
         rover=settings.rover, ground=settings.ground, sender=f"scheduler-{settings.rover}",
-        max_payload_bytes=settings.max_payload_bytes, max_clock_skew_s=skew), clock.now_s,
+        max_payload_bytes=settings.max_payload_bytes, max_clock_skew_s=skew,
+        team=settings.team, keep_out_m=settings.keep_out_m), clock.now_s,
         observe_t=_follow_rover(clock), skew_bound_s=skew_bound)
     t0 = time.perf_counter()
     replayed = core.recover()
@@ -652,6 +783,21 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
                     for k in (keys.state, keys.image, keys.cmd, keys.clock)]
             queryables = [session.declare_queryable(keys.plan_latest, svc.on_plan_query),
                           session.declare_queryable(keys.status, svc.on_status_query)]
+            if core.team.mates:
+                import zenoh
+
+                from services.faults import TeamLink, load_faults
+
+                svc.team_link = TeamLink(load_faults(settings.faults, svc.mission_end_s)[1])
+                svc.team_pub = session.declare_publisher(
+                    keys.team, encoding=zenoh.Encoding.APPLICATION_JSON,
+                    congestion_control=zenoh.CongestionControl.BLOCK)
+                queryables.append(session.declare_queryable(keys.team_latest,
+                                                            svc.on_team_query))
+                for mate in core.team.mates:
+                    subs.append(session.declare_subscriber(RoverKeys(mate).team, svc.enqueue))
+                    subs.append(session.liveliness().declare_subscriber(
+                        RoverKeys(mate).liveliness, svc.on_mate_liveliness(mate), history=True))
             token = session.liveliness().declare_token(keys.liveliness)
             say(f"scheduler for {settings.rover} up: {inst.name}, {inst.n_nodes} nodes")
             try:

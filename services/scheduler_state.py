@@ -56,6 +56,7 @@ from planner.state import MissionState
 from schemas import messages as m
 from services.journal import Journal, MessageRow, PlanRow, state_to_json
 from services.mission_state import build_mission_state
+from services.scheduler_team import TeamKnowledge, news_fields
 
 
 @dataclass(frozen=True)
@@ -76,6 +77,11 @@ class CoreSettings:
         A report's ``t_s`` further than this ahead of the clock is not believed (seconds).
     repair_budget_s : float
         Wall-time budget of one repair.
+    team : tuple of str
+        A team mission: every rover of the team in priority order, this one included
+        (``services.scheduler_team``); empty = a single rover.
+    keep_out_m : float
+        The team's keep-out distance between rovers, metres.
     """
 
     rover: str = "r1"
@@ -84,6 +90,8 @@ class CoreSettings:
     max_payload_bytes: int = m.MAX_PAYLOAD_BYTES
     max_clock_skew_s: float = float("inf")
     repair_budget_s: float = 0.1
+    team: tuple[str, ...] = ()
+    keep_out_m: float = 0.0
 
     def __post_init__(self) -> None:
         if self.max_payload_bytes <= 0:
@@ -150,6 +158,10 @@ def _received_us(received_utc: str) -> int | None:
         return None
 
 
+#: The kinds a scheduler takes as input (``team``: its team-mates' news, in a team mission).
+INPUT_KINDS = ("state", "image", "cmd", "team")
+
+
 def _kind_of(key: str, rover: str) -> str | None:
     prefix = f"skylight/{rover}/"
     if not key.startswith(prefix):
@@ -192,6 +204,10 @@ class SchedulerCore:
         self._rating_index = {n: i for i, n in enumerate(instance.rating_names)}
         self._rating_names = frozenset(instance.rating_names)
         self.forbidden: frozenset[int] = frozenset()
+        # team-mates' views and commitments (empty knowledge in a single-rover mission)
+        self.team = TeamKnowledge(instance, settings.rover, settings.team, settings.keep_out_m)
+        self._team_seen: dict[str, tuple[set[int], int]] = {}  # ingest thread: indices, version
+        self._state_views: tuple[tuple, np.ndarray, np.ndarray] | None = None
         self.paused = False
         # facts
         self.last_state: m.RoverState | None = None
@@ -204,6 +220,7 @@ class SchedulerCore:
         self._image_ids: set[str] = set()
         self.views_patch: list[int] = []
         self.views_ratings: list[list[int]] = []
+        self.views_meta: list[tuple[str, float, str]] = []  # (image_id, t_s, site) of each
         # the views as arrays, rebuilt only when views were added (the lists only grow), and
         # each patch's best view so far: a re-plan must not cost O(views) in Python
         self._views_arrays: tuple[int, np.ndarray, np.ndarray] | None = None
@@ -235,12 +252,12 @@ class SchedulerCore:
         for row in self.journal.messages("accepted"):
             kind = row.kind
             try:
-                if kind not in ("state", "image", "cmd"):
+                if kind not in INPUT_KINDS:
                     raise m.MessageError(kind, "<key>", f"{row.key} is not an input")
                 msg = m.decode(kind, row.payload,
                                max_bytes=max(len(row.payload), self.settings.max_payload_bytes),
                                now_us=_received_us(row.received_utc))
-                self._check_meaning(kind, msg)
+                self._check_meaning(kind, msg, row.key)
             except m.MessageError as exc:
                 assert row.id is not None  # rows read back from the journal have ids
                 quarantined.append((row.id, f"{exc.field}: {exc.reason}"))
@@ -322,7 +339,9 @@ class SchedulerCore:
         self.counters["journal_rows"] += len(stored)
         skewed: list[tuple[str, Any, float]] = []
         for row, msg in zip(stored, decoded, strict=True):
-            if row.sender is not None and row.seq is not None:
+            # team news is not acknowledged: its senders do not store and forward (a gap is
+            # filled by a catch-up query instead)
+            if row.sender is not None and row.seq is not None and row.kind != "team":
                 out.ack_seqs.setdefault(row.sender, []).append(int(row.seq))
             if row.status == "accepted":
                 self.counters["accepted"] += 1
@@ -364,14 +383,18 @@ class SchedulerCore:
     def _classify(self, key: str, payload: bytes, batch_seen: set, batch_images: set,
                   received_t_s: float | None = None) -> tuple[MessageRow, Any]:
         kind = _kind_of(key, self.settings.rover) or ("clock" if key == "skylight/clock" else None)
-        if kind not in ("state", "image", "cmd"):
+        if kind == "team":  # our own news is no input of ours; our team-mates' is
+            kind = None
+        if kind is None and self.team.rover_of_key(key) is not None:
+            kind = "team"
+        if kind not in INPUT_KINDS:
             sender, seq = m.header_of(payload)
             return MessageRow(kind=kind or "unknown", status="rejected", key=key,
                               payload=payload, sender=sender, seq=seq,
                               reason=f"<key>: {key} is not an input of this scheduler"), None
         try:
             msg = m.decode(kind, payload, max_bytes=self.settings.max_payload_bytes)
-            self._check_meaning(kind, msg)
+            self._check_meaning(kind, msg, key)
         except m.MessageError as exc:
             # best effort, so that a sender learns its bad message was seen (it is acked)
             sender, seq = m.header_of(payload) if len(payload) <= \
@@ -394,6 +417,17 @@ class SchedulerCore:
 
         if (sender, seq) in self._accepted or (sender, seq) in batch_seen:
             return row("duplicate", "same sender and seq applied"), msg
+        if kind == "team":
+            known, version = self._team_seen.get(msg.rover, (set(), 0))
+            if msg.plan_version <= version and all(
+                    i in known for i in range(msg.first_view, msg.first_view + len(msg.views))):
+                # a heartbeat or a repeated catch-up: journaled, nothing to apply
+                return row("duplicate", "team news with nothing new"), msg
+            batch_seen.add((sender, seq))
+            self._team_seen[msg.rover] = (
+                known | set(range(msg.first_view, msg.first_view + len(msg.views))),
+                max(version, msg.plan_version))
+            return row("accepted"), msg
         if image_id is not None and (image_id in self._image_ids or image_id in batch_images):
             return row("duplicate", f"image_id {image_id} already applied"), msg
         newest = self._newest_seq.get((sender, kind))
@@ -404,8 +438,11 @@ class SchedulerCore:
             batch_images.add(image_id)
         return row("accepted"), msg
 
-    def _check_meaning(self, kind: str, msg) -> None:
+    def _check_meaning(self, kind: str, msg, key: str = "") -> None:
         """What the schema cannot know: senders, site names, patch indices, rating names."""
+        if kind == "team":
+            self.team.check(key, msg)
+            return
         if kind == "cmd":
             if msg.sender != self.settings.ground:
                 raise m.MessageError(kind, "sender", f"{msg.sender!r} is not the ground id "
@@ -436,6 +473,11 @@ class SchedulerCore:
 
     def _mark_seen(self, kind: str, msg, row: MessageRow) -> None:
         self._accepted.add((msg.sender, msg.seq))
+        if kind == "team":  # at recovery: what the journal already holds is not news again
+            known, version = self._team_seen.get(msg.rover, (set(), 0))
+            self._team_seen[msg.rover] = (
+                known | set(range(msg.first_view, msg.first_view + len(msg.views))),
+                max(version, msg.plan_version))
         key = (msg.sender, kind)
         self._newest_seq[key] = max(self._newest_seq.get(key, msg.seq), msg.seq)
         if kind == "image":
@@ -469,6 +511,13 @@ class SchedulerCore:
             self._apply_image(msg, t_s, out, replaying)
         elif kind == "cmd":
             self._apply_command(msg, out, replaying)
+        elif kind == "team":
+            before = self.team.version
+            reasons = self.team.apply(msg)
+            if self.team.version != before:
+                self.facts_version += 1
+            if not replaying:
+                out.replan_reasons.extend(reasons)
 
     def _apply_state(self, msg: m.RoverState, t_s: float, out: Outputs, replaying: bool) -> None:
         prev = self.last_state
@@ -510,7 +559,7 @@ class SchedulerCore:
         committed, after = self._commit(self.mission_state())
         rest = [v.node for v in cur.plan.visits
                 if v.node not in after.visited_nodes and v.depart_s > now]
-        if rest and schedule(self.instance, rest, planning_state(after, self.forbidden)) is None:
+        if rest and schedule(self.instance, rest, planning_state(after, self.plan_forbidden())) is None:
             return "rover late beyond the plan's slack"
         return None
 
@@ -525,6 +574,7 @@ class SchedulerCore:
                 r = [int(round(p.ratings_deg[n])) for n in self.instance.rating_names]
                 self.views_patch.append(p.patch)
                 self.views_ratings.append(r)
+                self.views_meta.append((msg.image_id, float(t_s), msg.site))
                 # "best" = the view nearest the ideal (every rating 0 deg: head-on, sun
                 # overhead); the first of equals stays
                 best = self._best_view.get(p.patch)
@@ -569,8 +619,18 @@ class SchedulerCore:
                                f"{msg.sender}", "refs": {"action": msg.action, "seq": msg.seq}})
 
     # ----- planning ----------------------------------------------------------------------
-    def mission_state(self) -> MissionState:
-        """What has been done, as the planner's :class:`MissionState` at the clock's time."""
+    def plan_forbidden(self) -> frozenset[int]:
+        """Nodes no plan may visit: the ground's exclusions and, in a team, the keep-out of
+        the committed team-mates' stays (``services.scheduler_team``)."""
+        if not self.team.mates:
+            return self.forbidden
+        return self.forbidden | self.team.keep_out_nodes()
+
+    def mission_state(self, *, commitments: bool = True) -> MissionState:
+        """What has been done, as the planner's :class:`MissionState` at the clock's time.
+
+        In a team, the views include the team-mates' accepted views and, with
+        ``commitments`` (planning), the views the committed team-mates' plans expect."""
         inst = self.instance
         now = self.now_s()
         st = self.last_state
@@ -587,15 +647,29 @@ class SchedulerCore:
                 site = inst.start_site
         div = division_of(inst, now)
         in_div = max(0.0, odo - self._odo_at_division.get(div, odo))
-        views_patch, views_ratings = self._views()
+        views_patch, views_ratings = self._views(commitments)
         return build_mission_state(
             inst.n_ratings, t_s=now, site=site, distance_travelled_m=odo,
             distance_in_division_m=in_div, views_patch=views_patch,
             views_ratings_deg=views_ratings, visited_nodes=self.visited)
 
-    def _views(self) -> tuple[np.ndarray, np.ndarray]:
+    def _views(self, commitments: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """The accepted views as ``(W,)`` patch and ``(W, Z)`` ratings arrays (cached; the
-        arrays are shared, never written)."""
+        arrays are shared, never written): this rover's, then its team-mates'."""
+        own_p, own_r = self._own_views()
+        if not self.team.mates:
+            return own_p, own_r
+        key = (len(own_p), self.team.version, commitments)
+        if self._state_views is None or self._state_views[0] != key:
+            tp, tr = self.team.planning_arrays() if commitments else \
+                self.team.view_arrays(commitments=False)
+            patch, ratings = np.concatenate([own_p, tp]), np.concatenate([own_r, tr])
+            patch.flags.writeable = False
+            ratings.flags.writeable = False
+            self._state_views = (key, patch, ratings)
+        return self._state_views[1], self._state_views[2]
+
+    def _own_views(self) -> tuple[np.ndarray, np.ndarray]:
         n = len(self.views_patch)
         if self._views_arrays is None or self._views_arrays[0] != n:
             patch = np.asarray(self.views_patch, dtype=np.int64)
@@ -646,7 +720,7 @@ class SchedulerCore:
             # only inserts its top candidates and can come back empty (the first plan on
             # mars_arsia did, every time), or spend its budget warming up in a fresh process
             base = self._greedy_seed(after) or base
-        fixed = repair(self.instance, base, after, forbidden=self.forbidden,
+        fixed = repair(self.instance, base, after, forbidden=self.plan_forbidden(),
                        params=RepairParams(time_budget_s=budget_s or self.settings.repair_budget_s))
         return self._publish(fixed, after, committed, "repair", reason, t0)
 
@@ -656,13 +730,13 @@ class SchedulerCore:
         Cached per planning situation (division, facts, forbidden nodes): at the end of a
         mission, when nothing is left, it is not recomputed at every re-plan."""
         key = (division_of(self.instance, after.t_s), self.facts_version, after.site,
-               len(self.forbidden), after.visited_nodes)
+               self.plan_forbidden(), after.visited_nodes)
         if self._greedy_key == key:
             return None
         self._greedy_key = key
         from planner.solvers.greedy import greedy_route
 
-        pstate = planning_state(after, self.forbidden)
+        pstate = planning_state(after, self.plan_forbidden())
         try:
             route = greedy_route(self.instance, pstate)
         except Exception:  # noqa: BLE001 - a seed is an optimisation; repair still runs
@@ -675,7 +749,7 @@ class SchedulerCore:
 
     def _publish(self, rest: Plan, after: MissionState, committed: Visit | None, method: str,
                  reason: str, t0: float) -> PublishedPlan:
-        problems = check_plan(self.instance, rest, planning_state(after, self.forbidden))
+        problems = check_plan(self.instance, rest, planning_state(after, self.plan_forbidden()))
         if problems:
             raise RuntimeError(f"{method} plan fails the checker: " + "; ".join(problems[:3]))
         visits = ((committed,) if committed is not None else ()) + tuple(rest.visits)
@@ -683,7 +757,7 @@ class SchedulerCore:
         latency = time.perf_counter() - t0
         pub = PublishedPlan(version=version, plan=Plan(visits=visits, solver=method,
                                                        info=rest.info),
-                            state=after, committed=committed, forbidden=self.forbidden,
+                            state=after, committed=committed, forbidden=self.plan_forbidden(),
                             views_through_row=self.last_applied_row,
                             based_on_state_seq=self.last_state_seq, method=method,
                             reason=reason, latency_s=latency, t_s=self.now_s())
@@ -715,7 +789,7 @@ class SchedulerCore:
         state = self.mission_state()
         _, after = self._commit(state)
         warm = self.current.plan if self.current is not None else Plan(visits=())
-        return self.instance, after, warm, self.forbidden
+        return self.instance, after, warm, self.plan_forbidden()
 
     def offer(self, candidate: Plan, elapsed_s: float) -> PublishedPlan | None:
         """Publish a background plan if still valid now and better than the current one."""
@@ -724,7 +798,7 @@ class SchedulerCore:
         t0 = time.perf_counter() - elapsed_s
         state = self.mission_state()
         committed, after = self._commit(state)
-        pstate = planning_state(after, self.forbidden)
+        pstate = planning_state(after, self.plan_forbidden())
         # re-timed from the state now: the candidate was planned from an older snapshot
         timed = schedule(self.instance, [v.node for v in candidate.visits
                                          if v.node not in after.visited_nodes], pstate)
@@ -754,7 +828,7 @@ class SchedulerCore:
     def coverage_fields(self) -> dict:
         """The fields of a ``Coverage`` message for the current facts and plan."""
         inst = self.instance
-        state = self.mission_state()
+        state = self.mission_state(commitments=False)  # facts (a team's: every rover's)
         now_score = score_route(inst, [], state)
         planned = [v.node for v in self.current.plan.visits] if self.current else []
         plan_score = score_route(inst, planned, state)
@@ -775,6 +849,28 @@ class SchedulerCore:
                 "patches": patches,
                 "model_value_pct": min(100.0, float(now_score.model_value_pct)),
                 "model_value_if_plan_completes_pct": min(100.0, float(plan_score.model_value_pct))}
+
+    def news_fields(self, first_view: int = 0) -> dict:
+        """The fields of this rover's ``TeamNews``: its accepted views from ``first_view`` on
+        and its current plan's visits still to come, with the views they expect."""
+        inst = self.instance
+        now = self.now_s()
+        n = len(self.views_patch)
+        first_view = min(max(0, first_view), n)
+        views = [(self.views_patch[i], self.views_ratings[i], *self.views_meta[i])
+                 for i in range(first_view, n)]
+        visits, planned = [], []
+        cur = self.current
+        if cur is not None:
+            for v in cur.plan.visits:
+                if v.depart_s <= now or v.node in self.visited:
+                    continue
+                visits.append((int(inst.node_site[v.node]), v.arrive_s, v.depart_s))
+                vs = inst.views_of(v.node)
+                planned.extend(zip(inst.view_patch[vs].tolist(),
+                                   inst.view_ratings_deg[vs].tolist(), strict=True))
+        return news_fields(inst, self.settings.rover, now, views, first_view, n,
+                           cur.version if cur is not None else 0, visits, planned)
 
     def status_fields(self, queue_depth: int, *, backlog: bool = False) -> dict:
         """The fields of a ``Status`` message (``backlog``: the input queue is backing up)."""

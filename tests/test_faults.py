@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from schemas.faults import FAULT_KINDS, load_fault_script, parse_fault_script
+from schemas.faults import ROVER_FAULT_KINDS, load_fault_script, parse_fault_script
 from schemas.messages import MessageError, decode
 from services.faults import (
     FaultyLink,
@@ -27,9 +27,9 @@ def _script(*faults: dict):
 
 
 def test_standard_script_has_every_fault_kind_once():
-    """The standard script injects every kind of fault skylight knows."""
+    """The standard script injects every kind of fault one rover can have."""
     script = load_fault_script(STANDARD)
-    assert sorted(f.kind for f in script.fault) == sorted(FAULT_KINDS)
+    assert sorted(f.kind for f in script.fault) == sorted(ROVER_FAULT_KINDS)
 
 
 def test_none_script_is_empty():
@@ -217,8 +217,8 @@ def tiny(tmp_path_factory):
 
 
 def test_every_fault_kind_has_a_mission_test():
-    """No fault kind goes without its mission test."""
-    assert sorted(FAULT_CASES) == sorted(FAULT_KINDS)
+    """No single-rover fault kind goes without its mission test (team kinds: test_mission_team)."""
+    assert sorted(FAULT_CASES) == sorted(ROVER_FAULT_KINDS)
 
 
 @pytest.mark.parametrize("kind", sorted(FAULT_CASES))

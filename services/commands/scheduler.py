@@ -42,9 +42,24 @@ def register(subparsers) -> None:
                         "clock fault, clipped to the clock (default: with --clock sim, "
                         "max(60 s, 5 ms of wall time at the clock's rate); with --clock wall, off; "
                         "'inf' turns it off)")
+    p.add_argument("--team", type=_rover_list, default=(), metavar="R1,R2,...",
+                   help="a team mission: every rover of the team in priority order, --rover "
+                        "included (shares views and commitments with the others over Zenoh)")
+    p.add_argument("--keep-out", type=inputs.nonneg_float, default=0.0, metavar="M",
+                   help="team keep-out distance between rovers, metres (default 0: not at "
+                        "one site at one time)")
+    p.add_argument("--faults", type=Path,
+                   help="the mission's fault script (its partition faults cut team news)")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     add_bus_arguments(p)
     p.set_defaults(func=run)
+
+
+def _rover_list(text: str) -> tuple[str, ...]:
+    ids = tuple(x.strip() for x in text.split(",") if x.strip())
+    if not ids:
+        raise argparse.ArgumentTypeError(f"expected rover ids separated by commas, got {text!r}")
+    return ids
 
 
 def run(args: argparse.Namespace) -> int:
@@ -58,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
         bus=bus_settings_from_args(args, identity=f"scheduler-{args.rover}"), clock=args.clock, solver=args.solver,
         reoptimise_time_s=args.reoptimise_time, queue_size=args.queue_size,
         max_payload_bytes=args.max_payload, max_clock_skew_s=args.max_clock_skew,
-        new_journal=args.new)
+        new_journal=args.new, team=args.team, keep_out_m=args.keep_out, faults=args.faults)
 
     def say(msg: str) -> None:
         if not args.quiet:

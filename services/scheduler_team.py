@@ -1,0 +1,253 @@
+"""What one rover's scheduler knows of its team-mates: their accepted views and commitments.
+
+A team mission flies one scheduler per rover (DESIGN: no single point whose loss stops the
+others). Each plans its own rover's route *given its team-mates' commitments*, in a fixed
+priority order (the order of the scenario's ``[[rovers]]``): rover ``k`` counts as done what
+rovers ``0..k-1`` have planned, keeps out of their way (the keep-out rule), and ignores the
+plans of the rovers after it, which yield to it. Plans therefore settle in one pass down the
+order, with no negotiation round and no leader: a lost rover only takes its own commitments
+with it, and the next one in the order plans for what it left.
+
+Facts and commitments are kept apart:
+
+- **views** (:class:`MateViews`): every view a team-mate's scheduler accepted, by its index in
+  that rover's append-only sequence (``schemas.messages.TeamNews``). Facts are kept for good,
+  from mates in contact or not: an accepted image of a lost rover still counts (and pairs with
+  one of ours: a stereo pair across rovers scores like any other, ``planner.scoring``).
+- **commitments** (:class:`MatePlan`): a mate's current plan (visits with sites and times, the
+  views it expects). They count only while the mate is *in contact* (its liveliness token
+  alive and no partition between us) and only for mates before us in the order; a mate out of
+  contact may be gone, and we then plan for its remaining value where we can reach it.
+
+This module is pure bookkeeping (no Zenoh): :class:`TeamKnowledge` checks a decoded
+``TeamNews`` against the instance, applies it, and builds the planning arrays; the scheduler
+core (``services.scheduler_state``) journals the news first, as every input.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner.problem import Instance
+from schemas import messages as m
+
+
+@dataclass
+class MateViews:
+    """A team-mate's accepted views, by index in its sequence."""
+
+    by_index: dict[int, tuple[int, tuple[int, ...], str, float, str]] = field(default_factory=dict)
+    total: int = 0  # the length of its sequence, as it last said
+
+    def missing(self) -> bool:
+        """Whether views it has accepted are not all here (a gap: ask for a catch-up)."""
+        return len(self.by_index) < self.total
+
+
+@dataclass(frozen=True)
+class MatePlan:
+    """A team-mate's current plan as commitments."""
+
+    version: int
+    visits: tuple[tuple[int, float, float], ...]  # (site index, arrive_s, depart_s)
+    planned_patch: np.ndarray  # (P,) int64
+    planned_ratings: np.ndarray  # (P, Z) int32
+
+
+class TeamKnowledge:
+    """The team as one scheduler sees it (see the module docstring).
+
+    Parameters
+    ----------
+    instance : Instance
+        This rover's instance (sites, patches and rating names are the team's).
+    rover : str
+        This rover's id.
+    team : sequence of str
+        Every rover of the team in priority order, this one included; empty or one rover =
+        a single-rover mission (no team).
+    keep_out_m : float
+        Two rovers may not be within this distance of each other at one time (0: only not at
+        the same site).
+    """
+
+    def __init__(self, instance: Instance, rover: str, team: Sequence[str] = (),
+                 keep_out_m: float = 0.0) -> None:
+        team = tuple(team)
+        if team and rover not in team:
+            raise ValueError(f"rover {rover!r} is not in its team {list(team)}")
+        if len(set(team)) != len(team):
+            raise ValueError(f"team {list(team)} names a rover twice")
+        if keep_out_m < 0:
+            raise ValueError(f"keep_out_m must be >= 0 m, got {keep_out_m}")
+        self.instance, self.rover, self.team, self.keep_out_m = instance, rover, team, keep_out_m
+        self.mates = tuple(r for r in team if r != rover)
+        self.before = tuple(team[:team.index(rover)]) if team else ()
+        self._site_index = {n: i for i, n in enumerate(instance.site_names)}
+        self.views: dict[str, MateViews] = {r: MateViews() for r in self.mates}
+        self.plans: dict[str, MatePlan] = {}
+        self.contact: dict[str, bool] = {r: False for r in self.mates}
+        self.version = 0  # bumped whenever what planning sees changes
+        self._arrays: tuple[int, np.ndarray, np.ndarray] | None = None
+        self._forbidden: tuple[int, frozenset[int]] | None = None
+
+    # ----- news in --------------------------------------------------------------------
+    def rover_of_key(self, key: str) -> str | None:
+        """The team-mate whose team key ``key`` is (``skylight/<q>/team`` or ``.../team/latest``)."""
+        parts = key.split("/")
+        if len(parts) in (3, 4) and parts[0] == "skylight" and parts[2] == "team" \
+                and (len(parts) == 3 or parts[3] == "latest") and parts[1] in self.mates:
+            return parts[1]
+        return None
+
+    def check(self, key: str, msg: m.TeamNews) -> None:
+        """What the schema cannot know: the key's rover, the team, sites, patches, ratings.
+
+        Raises ``schemas.messages.MessageError`` naming the field."""
+        mate = self.rover_of_key(key)
+        if mate is None or msg.rover != mate:
+            raise m.MessageError("team", "rover", f"{msg.rover!r} on {key} is not the team-mate "
+                                 f"that key belongs to (team {list(self.team)})")
+        names = list(self.instance.rating_names)
+        if msg.rating_names != names:
+            raise m.MessageError("team", "rating_names",
+                                 f"expected {names}, got {msg.rating_names}")
+        n_patches = self.instance.n_patches
+        for i, v in enumerate(msg.views):
+            if v.site not in self._site_index:
+                raise m.MessageError("team", f"views.{i}.site", f"unknown site {v.site!r}")
+            if v.patch >= n_patches:
+                raise m.MessageError("team", f"views.{i}.patch", f"{v.patch} is not a patch "
+                                     f"index 0..{n_patches - 1}")
+        for i, p in enumerate(msg.planned):
+            if p.patch >= n_patches:
+                raise m.MessageError("team", f"planned.{i}.patch", f"{p.patch} is not a patch "
+                                     f"index 0..{n_patches - 1}")
+        for i, vis in enumerate(msg.visits):
+            if vis.site not in self._site_index:
+                raise m.MessageError("team", f"visits.{i}.site", f"unknown site {vis.site!r}")
+
+    def apply(self, msg: m.TeamNews) -> list[str]:
+        """Apply checked news; returns the re-plan reasons it calls for (none when replaying
+        matters not: the caller drops them)."""
+        mv = self.views[msg.rover]
+        new = 0
+        for i, v in enumerate(msg.views, start=msg.first_view):
+            if i not in mv.by_index:
+                mv.by_index[i] = (int(v.patch), tuple(int(round(x)) for x in v.ratings_deg),
+                                  v.image_id, float(v.t_s), v.site)
+                new += 1
+        mv.total = max(mv.total, msg.total_views)
+        reasons = []
+        if new:
+            self.version += 1
+            reasons.append(f"team-mate {msg.rover}: {new} new view(s)")
+        old = self.plans.get(msg.rover)
+        if msg.plan_version > (old.version if old else 0):
+            z = self.instance.n_ratings
+            self.plans[msg.rover] = MatePlan(
+                version=msg.plan_version,
+                visits=tuple((self._site_index[v.site], float(v.arrive_s), float(v.depart_s))
+                             for v in msg.visits),
+                planned_patch=np.asarray([p.patch for p in msg.planned], dtype=np.int64),
+                planned_ratings=np.rint(np.asarray([p.ratings_deg for p in msg.planned],
+                                                   dtype=float)).astype(np.int32).reshape(-1, z))
+            if msg.rover in self.before and self.contact.get(msg.rover):
+                self.version += 1
+                reasons.append(f"team-mate {msg.rover}: plan v{msg.plan_version}")
+        return reasons
+
+    def set_contact(self, mate: str, alive: bool) -> str | None:
+        """Record whether ``mate`` is in contact; a re-plan reason when that changed."""
+        if mate not in self.contact or self.contact[mate] == alive:
+            return None
+        self.contact[mate] = alive
+        if mate in self.before and mate in self.plans:
+            self.version += 1
+        return f"team-mate {mate} {'back in contact' if alive else 'out of contact'}"
+
+    # ----- what planning sees ---------------------------------------------------------
+    def committed(self) -> list[str]:
+        """The mates whose commitments count now: before us in the order and in contact."""
+        return [r for r in self.before if self.contact.get(r) and r in self.plans]
+
+    def view_arrays(self, *, commitments: bool) -> tuple[np.ndarray, np.ndarray]:
+        """Mates' accepted views (and, with ``commitments``, the views the committed mates'
+        plans expect) as ``(W,)`` patch and ``(W, Z)`` ratings arrays."""
+        z = self.instance.n_ratings
+        patch: list[int] = []
+        ratings: list[tuple[int, ...]] = []
+        for r in self.mates:
+            for _i, (p, rat, *_rest) in sorted(self.views[r].by_index.items()):
+                patch.append(p)
+                ratings.append(rat)
+        facts_p = np.asarray(patch, dtype=np.int64)
+        facts_r = np.asarray(ratings, dtype=np.int32).reshape(-1, z)
+        if not commitments:
+            return facts_p, facts_r
+        plans = [self.plans[r] for r in self.committed()]
+        return (np.concatenate([facts_p, *(p.planned_patch for p in plans)]),
+                np.concatenate([facts_r, *(p.planned_ratings for p in plans)]).reshape(-1, z))
+
+    def planning_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`view_arrays` with commitments, cached per :attr:`version`."""
+        if self._arrays is None or self._arrays[0] != self.version:
+            p, r = self.view_arrays(commitments=True)
+            p.flags.writeable = False
+            r.flags.writeable = False
+            self._arrays = (self.version, p, r)
+        return self._arrays[1], self._arrays[2]
+
+    def keep_out_nodes(self) -> frozenset[int]:
+        """Nodes of this rover's instance it must not plan: within ``keep_out_m`` of a site a
+        committed mate will be at, with windows that overlap that stay (conservative: the
+        whole window of the node, so any time in it keeps out)."""
+        if self._forbidden is not None and self._forbidden[0] == self.version:
+            return self._forbidden[1]
+        inst = self.instance
+        out: set[int] = set()
+        xyz = np.asarray(inst.site_xyz_m, dtype=float)
+        for r in self.committed():
+            for site, arrive_s, depart_s in self.plans[r].visits:
+                near = np.flatnonzero(np.linalg.norm(xyz - xyz[site], axis=1)
+                                      <= self.keep_out_m + 1e-9)
+                hit = np.isin(inst.node_site, near) & (inst.node_open_s <= depart_s) \
+                    & (inst.node_close_s >= arrive_s)
+                out.update(int(n) for n in np.flatnonzero(hit))
+        frozen = frozenset(out)
+        self._forbidden = (self.version, frozen)
+        return frozen
+
+    def views_known(self) -> dict[str, int]:
+        """Mate -> how many of its views are here (for the report and catch-up)."""
+        return {r: len(v.by_index) for r, v in self.views.items()}
+
+    def gaps(self) -> list[str]:
+        """Mates whose views are not all here."""
+        return [r for r, v in self.views.items() if v.missing()]
+
+
+def news_fields(instance: Instance, rover: str, t_s: float,
+                views: Sequence[tuple[int, Sequence[int], str, float, str]], first_view: int,
+                total_views: int, plan_version: int,
+                visits: Sequence[tuple[int, float, float]],
+                planned: Sequence[tuple[int, Sequence[float]]]) -> dict:
+    """The fields of a ``TeamNews`` (without the header) from planner-side values.
+
+    ``views`` are ``(patch, ratings, image_id, t_s, site name)``, ``visits`` ``(site index,
+    arrive_s, depart_s)``, ``planned`` ``(patch, ratings)``."""
+    names = instance.site_names
+    return {
+        "rover": rover, "t_s": max(0.0, float(t_s)), "rating_names": list(instance.rating_names),
+        "first_view": int(first_view), "total_views": int(total_views),
+        "views": [m.TeamView(image_id=iid, t_s=max(0.0, float(ts)), site=site, patch=int(p),
+                             ratings_deg=[float(x) for x in rat])
+                  for p, rat, iid, ts, site in views],
+        "plan_version": int(plan_version),
+        "visits": [m.TeamVisit(site=names[s], arrive_s=max(0.0, float(a)),
+                               depart_s=max(0.0, float(a), float(d))) for s, a, d in visits],
+        "planned": [m.PlannedView(patch=int(p), ratings_deg=[float(x) for x in rat])
+                    for p, rat in planned]}
