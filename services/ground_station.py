@@ -20,7 +20,7 @@ import queue
 import signal
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -423,13 +423,15 @@ class RecorderProcess:
     Logging happens in the child, so the runner's clock loop never waits for Rerun.
     """
 
-    def __init__(self, scenario: Path, rover: str, target: str | Path, endpoint: str, *,
-                 message_log: Path | None = None, log_path: Path | None = None,
+    def __init__(self, scenario: Path, rover: str | Sequence[str], target: str | Path,
+                 endpoint: str, *, message_log: Path | None = None, log_path: Path | None = None,
                  faults: Path | None = None) -> None:
         import sys
 
+        rovers = [rover] if isinstance(rover, str) else list(rover)
         self.argv = [sys.executable, "-m", "services.cli", "ground", str(scenario),
-                     "--rover", rover, "--mode", "client", "--connect", endpoint, "--quiet"]
+                     *(x for r in rovers for x in ("--rover", r)), "--mode", "client",
+                     "--connect", endpoint, "--quiet"]
         target = str(target)
         if target.endswith(".rrd"):
             self.argv += ["--save", target]
@@ -443,7 +445,7 @@ class RecorderProcess:
             self.argv += ["--message-log", str(message_log)]
         if faults is not None:
             self.argv += ["--faults", str(faults)]
-        self.keys = RoverKeys(rover)
+        self.keys = RoverKeys(rovers[-1])  # the probe: the last rover's subscriptions come last
         self.log_path = log_path
         self.proc: Any = None
 

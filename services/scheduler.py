@@ -377,7 +377,7 @@ class _Service:
         wall = time.monotonic()
         for mate in core.team.mates:
             contact = alive.get(mate, False) and self.hears(mate, now_t)
-            reason = core.team.set_contact(mate, contact)
+            reason = core.team.set_contact(mate, contact, now_t or 0.0)
             if reason:
                 self.event("info", reason, {"what": "team_contact", "rover": mate,
                                             "contact": contact})

@@ -419,7 +419,7 @@ class SchedulerCore:
             return row("duplicate", "same sender and seq applied"), msg
         if kind == "team":
             known, version = self._team_seen.get(msg.rover, (set(), 0))
-            if msg.plan_version <= version and all(
+            if msg.plan_version <= version and msg.total_views <= len(known) and all(
                     i in known for i in range(msg.first_view, msg.first_view + len(msg.views))):
                 # a heartbeat or a repeated catch-up: journaled, nothing to apply
                 return row("duplicate", "team news with nothing new"), msg

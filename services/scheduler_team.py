@@ -90,6 +90,7 @@ class TeamKnowledge:
         self.views: dict[str, MateViews] = {r: MateViews() for r in self.mates}
         self.plans: dict[str, MatePlan] = {}
         self.contact: dict[str, bool] = {r: False for r in self.mates}
+        self.lost_contact_s: dict[str, float] = {}  # mate -> mission time contact was lost
         self.version = 0  # bumped whenever what planning sees changes
         self._arrays: tuple[int, np.ndarray, np.ndarray] | None = None
         self._forbidden: tuple[int, frozenset[int]] | None = None
@@ -160,11 +161,16 @@ class TeamKnowledge:
                 reasons.append(f"team-mate {msg.rover}: plan v{msg.plan_version}")
         return reasons
 
-    def set_contact(self, mate: str, alive: bool) -> str | None:
-        """Record whether ``mate`` is in contact; a re-plan reason when that changed."""
+    def set_contact(self, mate: str, alive: bool, t_s: float = 0.0) -> str | None:
+        """Record whether ``mate`` is in contact (at mission time ``t_s``); a re-plan reason
+        when that changed."""
         if mate not in self.contact or self.contact[mate] == alive:
             return None
         self.contact[mate] = alive
+        if alive:
+            self.lost_contact_s.pop(mate, None)
+        else:
+            self.lost_contact_s[mate] = float(t_s)
         if mate in self.before and mate in self.plans:
             self.version += 1
         return f"team-mate {mate} {'back in contact' if alive else 'out of contact'}"
@@ -203,15 +209,25 @@ class TeamKnowledge:
 
     def keep_out_nodes(self) -> frozenset[int]:
         """Nodes of this rover's instance it must not plan: within ``keep_out_m`` of a site a
-        committed mate will be at, with windows that overlap that stay (conservative: the
-        whole window of the node, so any time in it keeps out)."""
+        mate before us will be at, with windows that overlap that stay (conservative: the
+        whole window of the node, so any time in it keeps out).
+
+        A mate out of contact may still be flying its last plan (a partition) or be gone (a
+        loss): its stays keep us out up to one division after contact was lost, no further
+        (its value is ours to take over; its far future is not its any more)."""
         if self._forbidden is not None and self._forbidden[0] == self.version:
             return self._forbidden[1]
         inst = self.instance
         out: set[int] = set()
         xyz = np.asarray(inst.site_xyz_m, dtype=float)
-        for r in self.committed():
+        for r in self.before:
+            if r not in self.plans:
+                continue
+            horizon_s = np.inf if self.contact.get(r) else \
+                self.lost_contact_s.get(r, 0.0) + float(inst.division_length_s)
             for site, arrive_s, depart_s in self.plans[r].visits:
+                if arrive_s > horizon_s:
+                    continue
                 near = np.flatnonzero(np.linalg.norm(xyz - xyz[site], axis=1)
                                       <= self.keep_out_m + 1e-9)
                 hit = np.isin(inst.node_site, near) & (inst.node_open_s <= depart_s) \

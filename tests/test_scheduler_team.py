@@ -98,16 +98,24 @@ def test_commitments_of_earlier_rovers_only_and_keep_out(inst, tmp_path):
 
 
 def test_contact_lost_drops_commitments_keeps_facts(inst, tmp_path):
-    """A team-mate out of contact: its commitments stop counting, its accepted views stay."""
+    """A team-mate out of contact: its planned views stop counting and its stays keep us out
+    for one division at most; its accepted views stay; back in contact, all of it counts."""
     r1, r2 = _core(inst, tmp_path / "a.sqlite", "r1"), _core(inst, tmp_path / "b.sqlite", "r2")
     r1.ingest([("skylight/r1/image", _image(inst, "r1", 10, _node_with_views(inst), 1.0))])
     r1.replan("start")
     r2.team.set_contact("r1", True)
     r2.ingest([("skylight/r1/team", _news(r1, 11))])
     assert r2.plan_forbidden()
-    assert r2.team.set_contact("r1", False) == "team-mate r1 out of contact"
-    assert r2.plan_forbidden() == frozenset()
+    with_r1 = r2.plan_forbidden()
+    assert r2.team.set_contact("r1", False, t_s=0.0) == "team-mate r1 out of contact"
+    # its planned views stop counting; its stays keep r2 out for one division more at most
     assert len(r2.mission_state().views_patch) == len(r1.views_patch)
+    near = {int(n) for n in with_r1 if any(
+        v.arrive_s <= inst.division_length_s for v in r1.current.plan.visits
+        if inst.node_site[v.node] == inst.node_site[n])}
+    assert r2.plan_forbidden() <= with_r1 and r2.plan_forbidden() <= frozenset(near)
+    assert r2.team.set_contact("r1", True) == "team-mate r1 back in contact"
+    assert r2.plan_forbidden() == with_r1
 
 
 def test_team_news_replayed_at_recovery(inst, tmp_path):

@@ -1,0 +1,352 @@
+"""The team mission runner: one scheduler and one rover per team member, a fault script.
+
+Like ``services.mission`` (one rover), it publishes mission time on ``skylight/clock`` and
+runs every process as a child on its own Zenoh router; here there is a scheduler and a rover
+simulator *per rover of the team*, each scheduler with its own journal and plan, sharing
+accepted views and commitments with the others (``services.scheduler_team``). Nothing central
+plans or relays: the runner only keeps time and injects faults, and the mission goes on with
+any subset of the rovers (the runner itself stands for the environment, not for a component
+of the system).
+
+Faults (``scenarios/faults/team.toml``): every single-rover fault, aimed at one rover by its
+``rover`` field (each rover simulator applies those that hit it; the runner SIGKILLs and
+restarts the scheduler named by ``scheduler_kill``); ``rover_lost`` (the runner SIGKILLs that
+rover's simulator and scheduler for good); ``partition`` (each scheduler cuts the team news
+across the partition's groups itself, ``services.faults.TeamLink``).
+
+The audit (``services.mission_team_audit``) reads what every rover left behind and reports
+the team: value over time, whose images made each patch's pair, nothing accepted lost, every
+plan checked.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from planner.problem import Instance, save_instance
+from services.faults import for_rover, kill_schedule, load_faults, loss_times
+from services.mission import _Observer, _Proc, rover_argv, scheduler_argv
+
+EventCallback = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class TeamMember:
+    """One rover of the team: its id and its own instance (start site, speed, caps)."""
+
+    rover: str
+    instance: Instance
+
+
+@dataclass(frozen=True)
+class TeamMissionSettings:
+    """Settings of a team mission run.
+
+    Attributes
+    ----------
+    scenario : Path or None
+        The team scenario (for the recording's geometry and the report's name).
+    faults : Path or None
+        TOML fault script (None = none).
+    report_dir : Path or None
+        Where ``mission.json`` and each rover's logs and databases are written.
+    rate : float or None
+        Mission seconds per wall second; None = the mission's length / ``target_wall_s``.
+    target_wall_s : float
+    solver : str
+        The schedulers' re-optimisation solver.
+    seed : int
+        Seed of the rovers' models (rover ``k`` gets ``seed + k``).
+    keep_out_m : float
+        The team's keep-out distance.
+    alone_baseline : bool
+        With a ``rover_lost`` fault: also fly the surviving rovers alone from the start (no
+        faults) and report the team's value against theirs.
+    drain_timeout_s, startup_timeout_s, clock_hz : float
+        As in ``services.mission.MissionSettings``.
+    scheduler_args, rover_args : tuple of str
+        Extra flags for every scheduler / rover simulator.
+    rerun : str or None
+        Record the faulted run (every rover) through ``skylight ground``: a ``.rrd`` path,
+        ``spawn`` or ``serve``; needs ``scenario``.
+    """
+
+    scenario: Path | None = None
+    faults: Path | None = None
+    report_dir: Path | None = None
+    rate: float | None = None
+    target_wall_s: float = 30.0
+    solver: str = "greedy"
+    seed: int = 0
+    keep_out_m: float = 0.0
+    alone_baseline: bool = True
+    drain_timeout_s: float = 30.0
+    startup_timeout_s: float = 60.0
+    clock_hz: float = 20.0
+    scheduler_args: tuple[str, ...] = ()
+    rover_args: tuple[str, ...] = ()
+    rerun: str | None = None
+    extra: dict = field(default_factory=dict, compare=False)
+
+    def __post_init__(self) -> None:
+        if self.rerun is not None and self.scenario is None:
+            raise ValueError("rerun recording needs a scenario file (an instance has no geometry)")
+        if self.rate is not None and not self.rate > 0:
+            raise ValueError(f"rate must be > 0 mission seconds per wall second, got {self.rate}")
+        if not self.target_wall_s > 0 or not self.clock_hz > 0 or not self.drain_timeout_s > 0:
+            raise ValueError("target_wall_s, clock_hz and drain_timeout_s must be > 0")
+        if self.keep_out_m < 0:
+            raise ValueError(f"keep_out_m must be >= 0 m, got {self.keep_out_m}")
+
+
+@dataclass
+class TeamRunRecord:
+    """What the runner knows of one team run when it ends (the audit reads the rest)."""
+
+    label: str
+    faults_path: Path | None
+    wall_s: float
+    rate: float
+    finished: bool
+    work: Path
+    rovers: list[str]
+    lost: dict[str, float]  # rover -> mission time it was lost
+    restarts: dict[str, int]
+    exit_codes: dict[str, dict[str, list[int]]]
+    wire_plans: dict[str, list[bytes]]
+    wire_coverage: dict[str, list[bytes]]
+    notes: list[str] = field(default_factory=list)
+
+    def journal(self, rover: str) -> Path:
+        return self.work / rover / "journal.sqlite"
+
+    def rover_log(self, rover: str) -> Path:
+        return self.work / rover / "rover.sqlite"
+
+
+def _fresh(path: Path) -> None:
+    for suffix in ("", "-wal", "-shm"):
+        Path(str(path) + suffix).unlink(missing_ok=True)
+
+
+def run_team_once(settings: TeamMissionSettings, team: Sequence[TeamMember], work: Path,
+                  faults_path: Path | None, label: str, on_event: EventCallback,
+                  record_to: str | None = None) -> TeamRunRecord:
+    """One team mission: clock, a scheduler and a rover per member, faults, drain.
+
+    Raises ``RuntimeError`` when a process that should be alive died (its log tail says why)
+    or nothing came up in time."""
+    import zenoh
+
+    from schemas.messages import Clock
+    from services.bus import BusSettings, SeqCounter, free_tcp_endpoint
+    from services.rover_outbox import read_stats
+
+    inst0 = team[0].instance
+    mission_length_s = inst0.n_divisions * inst0.division_length_s
+    rate = settings.rate or mission_length_s / settings.target_wall_s
+    _, faults = load_faults(faults_path, mission_length_s)
+    ids = [mb.rover for mb in team]
+    unknown = sorted({f.rover for f in faults if f.rover is not None} - set(ids))
+    if unknown:
+        raise ValueError(f"{faults_path}: faults name rovers {unknown}, not in the team {ids}")
+    lost_at = {r: t for r, t in loss_times(faults).items() if r in ids}
+    endpoint = free_tcp_endpoint()
+    team_arg = ",".join(ids)
+    scheds: dict[str, _Proc] = {}
+    rovers: dict[str, _Proc] = {}
+    outboxes: dict[str, Path] = {}
+    for k, mb in enumerate(team):
+        d = work / mb.rover
+        d.mkdir(parents=True, exist_ok=True)
+        journal, outbox = d / "journal.sqlite", d / "rover.sqlite"
+        _fresh(journal)
+        _fresh(outbox)
+        outboxes[mb.rover] = outbox
+        npz = save_instance(mb.instance, d / "instance.npz")
+        args = ["--instance", str(npz.resolve())]
+        extra = ("--team", team_arg, "--keep-out", str(settings.keep_out_m),
+                 *(("--faults", str(faults_path)) if faults_path else ()),
+                 *settings.scheduler_args)
+        scheds[mb.rover] = _Proc(f"scheduler-{mb.rover}", scheduler_argv(
+            args, mb.rover, journal, endpoint, settings.solver, extra), d / "scheduler.log")
+        rovers[mb.rover] = _Proc(mb.rover, rover_argv(
+            args, mb.rover, outbox, endpoint, faults_path, settings.seed + k,
+            settings.rover_args), d / "rover.log")
+    observers = {r: _Observer() for r in ids}
+    notes: list[str] = []
+    restarts = dict.fromkeys(ids, 0)
+    lost: dict[str, float] = {}
+    kills = {r: kill_schedule(for_rover(faults, r), r) for r in ids}
+    bus = BusSettings(mode="router", listen=(endpoint,))
+    seq = SeqCounter()
+    wall0 = time.monotonic()
+    finished = False
+    with zenoh.open(bus.to_config()) as session:
+        subs = []
+        for r in ids:
+            subs.append(session.declare_subscriber(f"skylight/{r}/plan", observers[r].cb("plans")))
+            subs.append(session.declare_subscriber(f"skylight/{r}/coverage",
+                                                   observers[r].cb("coverage")))
+        clock_pub = session.declare_publisher("skylight/clock")
+
+        def tick(t_s: float, r: float) -> None:
+            clock_pub.put(Clock(sender="mission", seq=seq(), t_s=t_s, rate=r).model_dump_json())
+
+        recorder = None
+        try:
+            if record_to is not None:
+                from services.ground_station import RecorderProcess
+
+                assert settings.scenario is not None  # checked in the settings
+                recorder = RecorderProcess(Path(settings.scenario), ids, record_to, endpoint,
+                                           message_log=work / "messages.jsonl",
+                                           log_path=work / "recorder.log", faults=faults_path)
+                recorder.launch()
+            for r in ids:
+                scheds[r].start()
+                rovers[r].start()
+            on_event(f"[{label}] {len(ids)} schedulers and rovers started on {endpoint}")
+            deadline = time.monotonic() + settings.startup_timeout_s
+            while time.monotonic() < deadline:
+                ready = all(observers[r].plans and outboxes[r].exists() for r in ids)
+                if ready:
+                    break
+                for r in ids:
+                    for p in (scheds[r], rovers[r]):
+                        if not p.alive():
+                            raise RuntimeError(f"{p.name} exited at start:\n" + p.tail())
+                tick(0.0, 0.0)
+                time.sleep(0.05)
+            else:
+                missing = [r for r in ids if not observers[r].plans]
+                raise RuntimeError(f"no first plan from {missing} within "
+                                   f"{settings.startup_timeout_s:.0f} s")
+            if recorder is not None:
+                recorder.wait_subscribed(session)
+                on_event(f"[{label}] recording to {record_to}")
+            on_event(f"[{label}] first plans; mission clock running at {rate:.0f}x")
+            start = time.monotonic()
+            down_until: dict[str, float] = {}
+            period = 1.0 / settings.clock_hz
+            while True:
+                t = min(mission_length_s, rate * (time.monotonic() - start))
+                tick(t, rate if t < mission_length_s else 0.0)
+                for r in ids:
+                    if r in lost:
+                        continue
+                    if r in lost_at and t >= lost_at[r]:
+                        rovers[r].kill()
+                        scheds[r].kill()
+                        lost[r] = t
+                        down_until.pop(r, None)
+                        on_event(f"[{label}] t={t:.0f}s: rover {r} lost (SIGKILL rover and "
+                                 "scheduler, for good)")
+                        continue
+                    if kills[r] and r not in down_until and t >= kills[r][0][0]:
+                        _kill_at, restart_at = kills[r].pop(0)
+                        scheds[r].kill()
+                        down_until[r] = restart_at
+                        on_event(f"[{label}] t={t:.0f}s: SIGKILL scheduler-{r} (restart at "
+                                 f"t={restart_at:.0f}s)")
+                    if r in down_until and t >= down_until[r]:
+                        scheds[r].start()
+                        restarts[r] += 1
+                        del down_until[r]
+                        on_event(f"[{label}] t={t:.0f}s: scheduler-{r} restarted")
+                    if r not in down_until and not scheds[r].alive():
+                        raise RuntimeError(f"scheduler-{r} died:\n" + scheds[r].tail())
+                    if not rovers[r].alive():
+                        raise RuntimeError(f"rover {r} died:\n" + rovers[r].tail())
+                if t >= mission_length_s:
+                    break
+                time.sleep(period)
+            for r in list(down_until):  # a kill whose restart falls after the end
+                scheds[r].start()
+                restarts[r] += 1
+            on_event(f"[{label}] mission time over; draining the rovers' logs")
+            live = [r for r in ids if r not in lost]
+            drain_end = time.monotonic() + settings.drain_timeout_s
+            time.sleep(0.3)
+            clean_polls = 0
+            while time.monotonic() < drain_end:
+                tick(mission_length_s, 0.0)
+                clean = all(read_stats(outboxes[r])["unacked"] == 0 for r in live)
+                clean_polls = clean_polls + 1 if clean else 0
+                if clean_polls >= 3:
+                    finished = True
+                    break
+                time.sleep(0.1)
+            if not finished:
+                left = {r: read_stats(outboxes[r])["unacked"] for r in live}
+                notes.append(f"reports still unacknowledged after {settings.drain_timeout_s:.0f}"
+                             f" s of draining: {left}")
+            # the team news of the last images: one heartbeat period for every scheduler to
+            # share them (they share within ms of applying; this is the slack for a loaded host)
+            time.sleep(1.0)
+        finally:
+            if recorder is not None:
+                recorder.stop()
+            on_event(f"[{label}] stopping the rovers and the schedulers")
+            for r in ids:
+                rovers[r].stop()
+                scheds[r].stop()
+            del subs
+    plans, coverage = {}, {}
+    for r in ids:
+        with observers[r].lock:
+            plans[r], coverage[r] = list(observers[r].plans), list(observers[r].coverage)
+    return TeamRunRecord(
+        label=label, faults_path=faults_path, wall_s=time.monotonic() - wall0, rate=rate,
+        finished=finished, work=work, rovers=ids, lost=lost, restarts=restarts,
+        exit_codes={r: {"scheduler": scheds[r].exit_codes, "rover": rovers[r].exit_codes}
+                    for r in ids},
+        wire_plans=plans, wire_coverage=coverage, notes=notes)
+
+
+def members_from_instance(inst: Instance, rovers: Sequence[tuple[str, int]]) -> list[TeamMember]:
+    """A team on one instance: rover ``(id, start site index)`` pairs (tests, synthetic)."""
+    return [TeamMember(r, replace(inst, start_site=int(site))) for r, site in rovers]
+
+
+def main(settings: TeamMissionSettings, team: Sequence[TeamMember],
+         on_event: EventCallback | None = None) -> dict:
+    """Fly the team mission (and, with a rover lost and ``alone_baseline``, the survivors
+    alone); write ``mission.json`` to ``report_dir`` when given. Returns the report dict."""
+    from services.mission_team_audit import audit_team_run, team_report
+
+    say = on_event or (lambda _m: None)
+    if not team:
+        raise ValueError("a team mission needs at least one rover")
+    inst0 = team[0].instance
+    mission_length_s = inst0.n_divisions * inst0.division_length_s
+    _, faults = load_faults(settings.faults, mission_length_s)  # fail early, naming the file
+    keep = settings.report_dir is not None
+    base = Path(settings.report_dir) if keep else Path(tempfile.mkdtemp(prefix="skylight-team-"))
+    base.mkdir(parents=True, exist_ok=True)
+    try:
+        rec = run_team_once(settings, team, base / "run", settings.faults,
+                            "faults" if settings.faults else "run", say,
+                            record_to=settings.rerun)
+        run = audit_team_run(team, rec, faults, settings.keep_out_m)
+        alone = None
+        lost = set(loss_times(faults)) & {mb.rover for mb in team}
+        if lost and settings.alone_baseline:
+            survivors = [mb for mb in team if mb.rover not in lost]
+            if survivors:
+                arec = run_team_once(settings, survivors, base / "survivors_alone", None,
+                                     "survivors alone", say)
+                alone = audit_team_run(survivors, arec, [], settings.keep_out_m)
+        report = team_report(settings, team, run, alone)
+        if keep:
+            (base / "mission.json").write_text(json.dumps(report, indent=2))
+        return report
+    finally:
+        if not keep:
+            shutil.rmtree(base, ignore_errors=True)
