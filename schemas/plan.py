@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from pydantic import AwareDatetime, BaseModel, ConfigDict, Field
+from pydantic import AwareDatetime, BaseModel, ConfigDict, Field, model_validator
 
 from schemas.messages import (
     MAX_ANGLE_DEG,
@@ -24,6 +24,7 @@ from schemas.messages import (
     MAX_T_S,
     Header,
 )
+from schemas.scenario import MAX_ROVERS, ROVER_ID_PATTERN
 
 Seconds = Annotated[float, Field(ge=0.0, le=MAX_T_S, allow_inf_nan=False,
                                  description="seconds since mission start")]
@@ -35,6 +36,8 @@ Rating = Annotated[int, Field(ge=-int(MAX_ANGLE_DEG), le=int(MAX_ANGLE_DEG))]
 #: Largest score figure (a plan's value is at most one per patch).
 MAX_SCORE = float(MAX_INDEX)
 Score = Annotated[float, Field(ge=0.0, le=MAX_SCORE, allow_inf_nan=False)]
+#: A rover id of a team (it names Zenoh keys), as in the scenario's ``[[rovers]]``.
+RoverId = Annotated[str, Field(min_length=1, max_length=32, pattern=ROVER_ID_PATTERN)]
 
 
 class _Strict(BaseModel):
@@ -102,3 +105,36 @@ class Plan(Header):
     solve_time_s: float = Field(0.0, ge=0.0, le=MAX_T_S, allow_inf_nan=False)
     visits: tuple[PlannedVisit, ...] = Field((), max_length=MAX_ITEMS)
     score: ScoreSummary | None = None
+    #: the rover of a team this plan is for (unset: the scenario's one rover)
+    rover: RoverId | None = None
+
+
+class TeamPlan(Header):
+    """One plan per rover of a team, and the team's value (``skylight plan`` on a team scenario).
+
+    ``plans[i]`` is rover ``rovers[i]``'s plan over its own instance (its ``instance_hash``);
+    ``score`` is the team's value by ``planner.scoring`` over every route together (the
+    per-plan scores count each route alone).
+    """
+
+    scenario: str = Field(max_length=256)
+    team_hash: str = Field(max_length=256, description="hash of the team's node space")
+    keep_out_m: float = Field(ge=0.0, le=MAX_DISTANCE_M, allow_inf_nan=False)
+    solver: str = Field("", max_length=MAX_NAME)
+    solve_time_s: float = Field(0.0, ge=0.0, le=MAX_T_S, allow_inf_nan=False)
+    rovers: tuple[RoverId, ...] = Field(min_length=1, max_length=MAX_ROVERS)
+    plans: tuple[Plan, ...] = Field(min_length=1, max_length=MAX_ROVERS)
+    score: ScoreSummary | None = None
+
+    @model_validator(mode="after")
+    def _one_plan_per_rover(self) -> TeamPlan:
+        if len(set(self.rovers)) != len(self.rovers):
+            raise ValueError(f"rovers must be unique, got {list(self.rovers)}")
+        if len(self.plans) != len(self.rovers):
+            raise ValueError(f"one plan per rover: {len(self.plans)} plans for "
+                             f"{len(self.rovers)} rovers")
+        for i, (rover, plan) in enumerate(zip(self.rovers, self.plans, strict=True)):
+            if plan.rover != rover:
+                raise ValueError(f"plans.{i}.rover is {plan.rover!r}, expected {rover!r} "
+                                 "(rovers in the same order)")
+        return self

@@ -330,6 +330,31 @@ class CameraSpec(_Strict):
         return 2.0 * self.min_range_m * math.tan(fov / 2.0)
 
 
+#: A rover id names Zenoh keys (``skylight/<rover>/...``) and files: letters, digits, ``_``, ``-``.
+ROVER_ID_PATTERN = r"^[A-Za-z0-9_\-]+$"
+#: Most rovers of a team.
+MAX_ROVERS = 16
+
+
+class TeamRoverSpec(_Strict):
+    """One rover of a team (a ``[[rovers]]`` entry). Fields left out take the ``[rover]`` table's
+    value (speed, distance caps) or the scenario's ``[camera]``."""
+
+    id: str = Field(min_length=1, max_length=32, pattern=ROVER_ID_PATTERN,
+                    description="rover id: letters, digits, '_', '-' (it names Zenoh keys)")
+    start_site: str = Field(min_length=1, description="name of the site where this rover is at the mission start")
+    speed_m_per_s: float | None = Field(None, gt=0, description="driving speed, metres per second; unset = rover.speed_m_per_s")
+    max_distance_per_division_m: float | None = Field(None, gt=0, description="metres driven within one division at most; inf = no cap; unset = the [rover] value")
+    max_total_distance_m: float | None = Field(None, gt=0, description="metres driven in the whole mission at most; inf = no cap; unset = the [rover] value")
+    camera: CameraSpec | None = Field(None, description="this rover's camera where it differs from [camera] (the whole table)")
+
+
+class TeamSpec(_Strict):
+    """Rules of a team of rovers (``[team]``)."""
+
+    keep_out_m: float = Field(10.0, ge=0, description="no two rovers at sites closer than this (horizontal metres) in one time division; one site is always too close")
+
+
 class PatchSpec(_Strict):
     size_m: float = Field(5.0, ge=0.05, description="patch edge length, metres (>= 0.05)")
     include_floor: bool = True
@@ -441,6 +466,28 @@ class Scenario(_Strict):
     thresholds: ThresholdSpec = Field(default_factory=lambda: ThresholdSpec.model_validate({}))
     scores: ScoreSpec = Field(default_factory=lambda: ScoreSpec.model_validate({}))
     truth: TruthSpec | None = Field(None, description="the true pit images are rendered from; none = no rendering")
+    rovers: tuple[TeamRoverSpec, ...] = Field((), max_length=MAX_ROVERS, description="a team of rovers ([[rovers]] entries); none = the one rover of [rover]")
+    team: TeamSpec | None = Field(None, description="team rules; only with [[rovers]] (default keep_out_m when left out)")
+
+    @field_validator("rovers")
+    @classmethod
+    def _distinct_rovers(cls, v: tuple[TeamRoverSpec, ...]) -> tuple[TeamRoverSpec, ...]:
+        ids = [r.id for r in v]
+        dup = sorted({i for i in ids if ids.count(i) > 1})
+        if dup:
+            raise ValueError(f"unique rover ids (got duplicates {dup})")
+        starts = [r.start_site for r in v]
+        dup = sorted({i for i in starts if starts.count(i) > 1})
+        if dup:
+            raise ValueError(f"one rover per start site (start_site repeats {dup}: two rovers "
+                             "at one site at the same time is forbidden)")
+        return v
+
+    @model_validator(mode="after")
+    def _team(self) -> Scenario:
+        if self.team is not None and not self.rovers:
+            raise ValueError("[team] only together with [[rovers]] entries")
+        return self
 
     @model_validator(mode="after")
     def _sizes(self) -> Scenario:
@@ -621,7 +668,17 @@ RENDER_ONLY: dict[str, Any] = {"truth": True, "camera": {"width_px", "height_px"
 def scenario_dict(scenario: Scenario) -> dict[str, Any]:
     """The normalised, JSON-able form of what decides the instance (defaults filled in), for
     hashing: every field but the rendering-only ones (:data:`RENDER_ONLY`)."""
-    return scenario.model_dump(mode="json", exclude=RENDER_ONLY)
+    data = scenario.model_dump(mode="json", exclude=RENDER_ONLY)
+    # the one-rover instance does not depend on the team tables; leaving them out when unset
+    # keeps the hash (and the cache) of every one-rover scenario what it was
+    for key in ("rovers", "team"):
+        if not data.get(key):
+            data.pop(key, None)
+    for rover in data.get("rovers", ()):
+        if rover.get("camera"):
+            for name in RENDER_ONLY["camera"]:
+                rover["camera"].pop(name, None)
+    return data
 
 
 def truth_files(scenario: Scenario) -> list[Path]:
