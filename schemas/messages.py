@@ -485,11 +485,14 @@ class TeamVisit(_Strict):
     Attributes
     ----------
     site : str
+    division : int
+        The time division of the visit (the keep-out rule holds per division).
     arrive_s, depart_s : float
         Mission times it arrives at and leaves ``site``.
     """
 
     site: Name
+    division: Count
     arrive_s: MissionTime
     depart_s: MissionTime
 
@@ -515,6 +518,8 @@ class TeamNews(Header):
         The rover whose news this is; the sender must be ``scheduler-<rover>``.
     t_s : float
         Mission time of the news.
+    site : str or None
+        Where the rover is at ``t_s`` (or will be when its current leg ends); None = unknown.
     rating_names : list of str
         The order of every ``ratings_deg`` list (the instance's ``rating_names``).
     first_view : int
@@ -532,6 +537,7 @@ class TeamNews(Header):
 
     rover: SenderId
     t_s: MissionTime
+    site: Name | None = None
     rating_names: list[Name] = Field(min_length=1, max_length=MAX_RATINGS)
     first_view: Count
     total_views: Count

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from planner.problem import Instance, save_instance
+from planner.team import TeamInstance
 from services.faults import for_rover, kill_schedule, load_faults, loss_times
 from services.mission import _Observer, _Proc, rover_argv, scheduler_argv
 
@@ -315,13 +316,38 @@ def members_from_instance(inst: Instance, rovers: Sequence[tuple[str, int]]) -> 
     return [TeamMember(r, replace(inst, start_site=int(site))) for r, site in rovers]
 
 
-def main(settings: TeamMissionSettings, team: Sequence[TeamMember],
-         on_event: EventCallback | None = None) -> dict:
+def members_of(team: TeamInstance) -> list[TeamMember]:
+    """The members of a ``planner.team.TeamInstance``: each rover with its own instance."""
+    return [TeamMember(r, inst) for r, inst in zip(team.rover_ids, team.rovers, strict=True)]
+
+
+def scenario_team(scenario: Path) -> TeamInstance:
+    """The team of a scenario with ``[[rovers]]`` (``services.team.prepare_team``, cached)."""
+    from services.team import prepare_team
+
+    return prepare_team(scenario).team
+
+
+def main(settings: TeamMissionSettings, team: Sequence[TeamMember] | None = None,
+         on_event: EventCallback | None = None, *,
+         team_instance: TeamInstance | None = None) -> dict:
     """Fly the team mission (and, with a rover lost and ``alone_baseline``, the survivors
-    alone); write ``mission.json`` to ``report_dir`` when given. Returns the report dict."""
+    alone); write ``mission.json`` to ``report_dir`` when given. Returns the report dict.
+
+    The team is ``team`` (members on instances of one node space), or ``team_instance``'s, or
+    the scenario's ``[[rovers]]``; the team's keep-out distance is ``team_instance``'s when
+    it is given or read from the scenario, else ``settings.keep_out_m``."""
     from services.mission_team_audit import audit_team_run, team_report
 
     say = on_event or (lambda _m: None)
+    if team is None:
+        if team_instance is None:
+            if settings.scenario is None:
+                raise ValueError("give a team, a team instance or a scenario with [[rovers]]")
+            team_instance = scenario_team(settings.scenario)
+        team = members_of(team_instance)
+    if team_instance is not None:
+        settings = replace(settings, keep_out_m=team_instance.keep_out_m)
     if not team:
         raise ValueError("a team mission needs at least one rover")
     inst0 = team[0].instance
@@ -334,7 +360,7 @@ def main(settings: TeamMissionSettings, team: Sequence[TeamMember],
         rec = run_team_once(settings, team, base / "run", settings.faults,
                             "faults" if settings.faults else "run", say,
                             record_to=settings.rerun)
-        run = audit_team_run(team, rec, faults, settings.keep_out_m)
+        run = audit_team_run(team, rec, faults, settings.keep_out_m, team_instance)
         alone = None
         lost = set(loss_times(faults)) & {mb.rover for mb in team}
         if lost and settings.alone_baseline:
@@ -342,7 +368,8 @@ def main(settings: TeamMissionSettings, team: Sequence[TeamMember],
             if survivors:
                 arec = run_team_once(settings, survivors, base / "survivors_alone", None,
                                      "survivors alone", say)
-                alone = audit_team_run(survivors, arec, [], settings.keep_out_m)
+                alone = audit_team_run(survivors, arec, [], settings.keep_out_m,
+                                       team_instance)
         report = team_report(settings, team, run, alone)
         if keep:
             (base / "mission.json").write_text(json.dumps(report, indent=2))

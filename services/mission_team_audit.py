@@ -14,8 +14,12 @@ keep-out nodes of the team-mates' commitments it planned around). On top, for th
   image from each of two rovers), by division end.
 - **pairs**: for every patch with a stereo pair, the first two views (in time) that make it,
   and whose images they are (``rover/image_id``): the report's "whose image made each pair".
-- **keep-out**: stays of two rovers within the keep-out distance at one time, as flown (from
-  the rover logs' states): the plans keep out, the rovers may still be late.
+- **team checker**: every plan each scheduler journaled, re-checked by
+  ``planner.team.check_team`` (the one feasibility engine under that rover's rules) against
+  the planning state journaled with it, whose visited nodes include the keep-out cells of the
+  commitments it planned around; and the keep-out rule (``planner.team.conflicts``) on the
+  routes as flown (the nodes each rover imaged), where a partition may have let two rovers
+  meet.
 - **team faults**: ``rover_lost`` (the lost rover's views held by the survivors, the
   survivors' re-plans after it) and ``partition`` (team news across the groups inside the
   window, none expected, and after it).
@@ -31,6 +35,7 @@ import numpy as np
 
 from planner.problem import Instance
 from planner.scoring import STATUS_PAIR, pair_matrix
+from planner.team import TeamInstance
 from schemas.messages import MessageError, decode
 from services.faults import ResolvedFault, for_rover
 from services.journal import read_messages, read_plans
@@ -105,45 +110,65 @@ def _arrays(views: dict[ViewKey, tuple[float, tuple[float, ...]]], z: int
     return t, patch, ratings
 
 
-def stays(log: RoverLog, inst: Instance) -> list[tuple[int, float, float]]:
-    """``(site, from_s, to_s)`` the rover stood at a site, from its state reports (true times)."""
-    names = {n: i for i, n in enumerate(inst.site_names)}
-    out: list[tuple[int, float, float]] = []
-    cur: tuple[int, float] | None = None
-    for row, st in log.states():
-        site = names.get(st.site) if st.site is not None else None
-        if cur is not None and site != cur[0]:
-            out.append((cur[0], cur[1], row.t_s))
-            cur = None
-        if site is not None and cur is None:
-            cur = (site, row.t_s)
-    if cur is not None:
-        out.append((cur[0], cur[1], float(inst.n_divisions * inst.division_length_s)))
+def flown_route(log: RoverLog) -> list[int]:
+    """The rover's own node indices it imaged, in order (image ids are ``n<node>-i<k>``)."""
+    out: list[int] = []
+    for _row, rep in log.images():
+        head = rep.image_id.split("-", 1)[0]
+        if head.startswith("n") and head[1:].isdigit() and int(head[1:]) not in out:
+            out.append(int(head[1:]))
     return out
 
 
-def keep_out_violations(inst: Instance, by_rover: dict[str, list[tuple[int, float, float]]],
-                        keep_out_m: float) -> list[str]:
-    """Stays of two rovers within ``keep_out_m`` of each other at overlapping times."""
-    xyz = np.asarray(inst.site_xyz_m, dtype=float)
-    ids = sorted(by_rover)
-    out = []
-    for a_i, a in enumerate(ids):
-        for b in ids[a_i + 1:]:
-            for sa, fa, ta in by_rover[a]:
-                for sb, fb, tb in by_rover[b]:
-                    if fa < tb - 1e-6 and fb < ta - 1e-6 and \
-                            np.linalg.norm(xyz[sa] - xyz[sb]) <= keep_out_m + 1e-9:
-                        out.append(f"{a} at {inst.site_names[sa]} and {b} at "
-                                   f"{inst.site_names[sb]} from t={max(fa, fb):.0f}s to "
-                                   f"t={min(ta, tb):.0f}s")
-    return out
+def check_team_plans(team: TeamInstance, k: int, journal_path: Any) -> tuple[int, list[str]]:
+    """``planner.team.check_team`` on every plan rover ``k``'s scheduler journaled, each with
+    its journaled planning state (the committed visit in progress is checked by
+    ``services.mission_audit.check_journal_plans``); (plans checked, problems)."""
+    from planner.plan import Plan, Visit
+    from planner.team import check_team
+    from services.journal import state_from_json
+
+    one = team.subteam([k])
+    inst = team.rovers[k]
+    problems, n = [], 0
+    for row in read_plans(journal_path):
+        if row.state is None:
+            continue
+        n += 1
+        vs = tuple(Visit(int(a), float(b), float(c), float(d)) for a, b, c, d in row.visits)
+        try:
+            state = state_from_json(row.state, inst.n_ratings)
+        except ValueError as exc:
+            problems.append(f"{team.rover_ids[k]} plan v{row.version}: {exc}")
+            continue
+        for p in check_team(one, [Plan(vs[int(row.committed):])], [state]):
+            problems.append(f"{team.rover_ids[k]} plan v{row.version}: {p}")
+    return n, problems
+
+
+def _team_instance(team: Sequence[Any], keep_out_m: float) -> TeamInstance:
+    """Members on instances of one node space (same nodes, own limits) as a team instance."""
+    base = team[0].instance
+    ident = np.arange(base.n_nodes, dtype=np.int64)
+    return TeamInstance(base, tuple(mb.rover for mb in team),
+                        tuple(mb.instance for mb in team), tuple(ident for _ in team),
+                        float(keep_out_m))
 
 
 def audit_team_run(team: Sequence[Any], rec: Any, faults: Sequence[ResolvedFault],
-                   keep_out_m: float = 0.0) -> dict:
-    """The team run's report (JSON-able): per rover and for the team (module docstring)."""
-    inst0: Instance = team[0].instance
+                   keep_out_m: float = 0.0, team_instance: TeamInstance | None = None) -> dict:
+    """The team run's report (JSON-able): per rover and for the team (module docstring).
+
+    ``team_instance`` is the team's (its node space scores the team); without it the members
+    must share one node space. Only the members of ``team`` are audited (a sub-team of it)."""
+    from planner.team import conflicts
+
+    ids_all = [mb.rover for mb in team]
+    if team_instance is None:
+        tinst = _team_instance(team, keep_out_m)
+    else:
+        tinst = team_instance.subteam([team_instance.rover_index(r) for r in ids_all])
+    inst0: Instance = tinst.instance
     names = tuple(inst0.rating_names)
     z = len(names)
     ids = [mb.rover for mb in team]
@@ -181,8 +206,13 @@ def audit_team_run(team: Sequence[Any], rec: Any, faults: Sequence[ResolvedFault
     for a, b in pairs.values():
         who = a[0] if a[0] == b[0] else "+".join(sorted((a[0], b[0])))
         by_maker[who] = by_maker.get(who, 0) + 1
-    flown = {r: stays(logs[r], team[i].instance) for i, r in enumerate(ids)}
-    violations = keep_out_violations(inst0, flown, keep_out_m)
+    flown = [flown_route(logs[r]) for r in ids]
+    violations = conflicts(tinst, flown)
+    checked, team_check_problems = 0, []
+    for k, r in enumerate(ids):
+        n, probs = check_team_plans(tinst, k, rec.journal(r))
+        checked += n
+        team_check_problems += probs
     team_faults = []
     for f in faults:
         if f.kind == "rover_lost" and f.rover in ids:
@@ -220,6 +250,8 @@ def audit_team_run(team: Sequence[Any], rec: Any, faults: Sequence[ResolvedFault
         "pairs_by_maker": by_maker, "pairs_across_rovers": cross,
         "pairs_agree_with_scoring": set(pairs) == scored_pairs,
         "plans_published": plans_published, "plans_failing_check": plans_failing,
+        "plans_team_checked": checked, "plans_failing_team_check": len(team_check_problems),
+        "team_check_problems": team_check_problems[:20],
         "keep_out_violations_flown": violations[:20],
         "n_keep_out_violations_flown": len(violations),
         "team_faults": team_faults, "per_rover": per_rover, "notes": rec.notes,

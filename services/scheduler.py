@@ -117,6 +117,8 @@ class SchedulerSettings:
         The team's keep-out distance between rovers, metres.
     team_period_s : float
         Wall seconds between two heartbeat team news.
+    team_start_wait_s : float
+        Wall seconds the first plan waits for the plans of the rovers before this one.
     faults : Path or None
         The mission's fault script: its ``partition`` faults cut team news (a simulation of
         the link; ``services.faults.TeamLink``).
@@ -143,7 +145,8 @@ class SchedulerSettings:
     clock_sender: str = "mission"
     team: tuple[str, ...] = ()
     keep_out_m: float = 0.0
-    team_period_s: float = 0.5
+    team_period_s: float = 0.2
+    team_start_wait_s: float = 10.0
     faults: Path | None = None
 
     def __post_init__(self) -> None:
@@ -390,6 +393,24 @@ class _Service:
                 wall - self._last_news >= self.s.team_period_s:
             self.publish_news()
 
+    def wait_for_team(self, stop: threading.Event) -> None:
+        """Before the first plan: hear the plans of the rovers before us in the order (so it
+        plans around them), for at most ``team_start_wait_s`` (a mate that never comes must
+        not keep us from planning: no single point whose loss stops the others)."""
+        team = self.core.team
+        if not team.before:
+            return
+        deadline = time.monotonic() + self.s.team_start_wait_s
+        while not stop.is_set() and time.monotonic() < deadline:
+            self.apply_journaled()
+            self.team_tick()
+            if all(team.contact.get(r) and r in team.plans for r in team.before):
+                return
+        waiting = [r for r in team.before if not (team.contact.get(r) and r in team.plans)]
+        if waiting:
+            self.event("warning", f"first plan without the plans of {waiting} (not heard "
+                       f"within {self.s.team_start_wait_s:.0f} s)", {"what": "team_start"})
+
     def catch_up(self, mate: str, wall: float, *, force: bool = False) -> None:
         """Ask a team-mate's ``team/latest`` for all its news (at most once a second)."""
         if not force and wall - self._last_catchup.get(mate, -math.inf) < 1.0:
@@ -584,6 +605,7 @@ class _Service:
                         "duration_s": time.perf_counter() - t_start})
             self.do_replan("restart")
         else:
+            self.wait_for_team(stop)
             self.do_replan("start", budget_s=self.s.first_plan_budget_s)
         while not stop.is_set():
             self.apply_journaled()

@@ -865,11 +865,14 @@ class SchedulerCore:
             for v in cur.plan.visits:
                 if v.depart_s <= now or v.node in self.visited:
                     continue
-                visits.append((int(inst.node_site[v.node]), v.arrive_s, v.depart_s))
+                visits.append((int(inst.node_site[v.node]), v.arrive_s, v.depart_s,
+                               int(inst.node_division[v.node])))
                 vs = inst.views_of(v.node)
                 planned.extend(zip(inst.view_patch[vs].tolist(),
                                    inst.view_ratings_deg[vs].tolist(), strict=True))
-        return news_fields(inst, self.settings.rover, now, views, first_view, n,
+        site = self.mission_state(commitments=False).site if self.last_state is not None \
+            else None
+        return news_fields(inst, self.settings.rover, now, site, views, first_view, n,
                            cur.version if cur is not None else 0, visits, planned)
 
     def status_fields(self, queue_depth: int, *, backlog: bool = False) -> dict:

@@ -31,7 +31,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner.feasibility import division_of
 from planner.problem import Instance
+from planner.team import forbidden_nodes, limits_of, team_of
 from schemas import messages as m
 
 
@@ -52,7 +54,7 @@ class MatePlan:
     """A team-mate's current plan as commitments."""
 
     version: int
-    visits: tuple[tuple[int, float, float], ...]  # (site index, arrive_s, depart_s)
+    visits: tuple[tuple[int, float, float, int], ...]  # (site index, arrive_s, depart_s, division)
     planned_patch: np.ndarray  # (P,) int64
     planned_ratings: np.ndarray  # (P, Z) int32
 
@@ -87,6 +89,11 @@ class TeamKnowledge:
         self.mates = tuple(r for r in team if r != rover)
         self.before = tuple(team[:team.index(rover)]) if team else ()
         self._site_index = {n: i for i, n in enumerate(instance.site_names)}
+        # the keep-out rule is planner.team.keepout's (one rule for planners, checker and us):
+        # a team of this rover alone holds the instance's close-site table
+        self._team1 = team_of(instance, [limits_of(instance, "self")], keep_out_m) \
+            if self.mates else None
+        self.cells: dict[str, tuple[int, int]] = {}  # mate -> (division, site) it last said
         self.views: dict[str, MateViews] = {r: MateViews() for r in self.mates}
         self.plans: dict[str, MatePlan] = {}
         self.contact: dict[str, bool] = {r: False for r in self.mates}
@@ -130,6 +137,11 @@ class TeamKnowledge:
         for i, vis in enumerate(msg.visits):
             if vis.site not in self._site_index:
                 raise m.MessageError("team", f"visits.{i}.site", f"unknown site {vis.site!r}")
+            if vis.division >= self.instance.n_divisions:
+                raise m.MessageError("team", f"visits.{i}.division", f"{vis.division} is not a "
+                                     f"division 0..{self.instance.n_divisions - 1}")
+        if msg.site is not None and msg.site not in self._site_index:
+            raise m.MessageError("team", "site", f"unknown site {msg.site!r}")
 
     def apply(self, msg: m.TeamNews) -> list[str]:
         """Apply checked news; returns the re-plan reasons it calls for (none when replaying
@@ -143,6 +155,11 @@ class TeamKnowledge:
                 new += 1
         mv.total = max(mv.total, msg.total_views)
         reasons = []
+        if msg.site is not None:
+            cell = (division_of(self.instance, msg.t_s), self._site_index[msg.site])
+            if self.cells.get(msg.rover) != cell:
+                self.cells[msg.rover] = cell
+                self.version += 1
         if new:
             self.version += 1
             reasons.append(f"team-mate {msg.rover}: {new} new view(s)")
@@ -151,14 +168,19 @@ class TeamKnowledge:
             z = self.instance.n_ratings
             self.plans[msg.rover] = MatePlan(
                 version=msg.plan_version,
-                visits=tuple((self._site_index[v.site], float(v.arrive_s), float(v.depart_s))
-                             for v in msg.visits),
+                visits=tuple((self._site_index[v.site], float(v.arrive_s), float(v.depart_s),
+                              int(v.division)) for v in msg.visits),
                 planned_patch=np.asarray([p.patch for p in msg.planned], dtype=np.int64),
                 planned_ratings=np.rint(np.asarray([p.ratings_deg for p in msg.planned],
                                                    dtype=float)).astype(np.int32).reshape(-1, z))
+            new_plan = self.plans[msg.rover]
             if msg.rover in self.before and self.contact.get(msg.rover):
                 self.version += 1
                 reasons.append(f"team-mate {msg.rover}: plan v{msg.plan_version}")
+            elif self.contact.get(msg.rover) and (old is None or old.visits[:1] != new_plan.visits[:1]):
+                # a mate after us: only where it goes next keeps us out
+                self.version += 1
+                reasons.append(f"team-mate {msg.rover}: next visit")
         return reasons
 
     def set_contact(self, mate: str, alive: bool, t_s: float = 0.0) -> str | None:
@@ -167,12 +189,11 @@ class TeamKnowledge:
         if mate not in self.contact or self.contact[mate] == alive:
             return None
         self.contact[mate] = alive
+        self.version += 1  # cells and next visits of every mate in contact count
         if alive:
             self.lost_contact_s.pop(mate, None)
         else:
             self.lost_contact_s[mate] = float(t_s)
-        if mate in self.before and mate in self.plans:
-            self.version += 1
         return f"team-mate {mate} {'back in contact' if alive else 'out of contact'}"
 
     # ----- what planning sees ---------------------------------------------------------
@@ -208,9 +229,12 @@ class TeamKnowledge:
         return self._arrays[1], self._arrays[2]
 
     def keep_out_nodes(self) -> frozenset[int]:
-        """Nodes of this rover's instance it must not plan: within ``keep_out_m`` of a site a
-        mate before us will be at, with windows that overlap that stay (conservative: the
-        whole window of the node, so any time in it keeps out).
+        """Nodes of this rover's instance it must not plan: in a division where a mate before
+        us is at (or plans to be at) a site closer than ``keep_out_m``
+        (``planner.team.keepout``: the team checker's rule, cells of division and site). A mate
+        after us in the order yields to our plans, but not from where it already is: its
+        current cell and the next visit of its plan (the one it may be driving to) keep us
+        out too, while it is in contact.
 
         A mate out of contact may still be flying its last plan (a partition) or be gone (a
         loss): its stays keep us out up to one division after contact was lost, no further
@@ -218,22 +242,28 @@ class TeamKnowledge:
         if self._forbidden is not None and self._forbidden[0] == self.version:
             return self._forbidden[1]
         inst = self.instance
-        out: set[int] = set()
-        xyz = np.asarray(inst.site_xyz_m, dtype=float)
+        cells: list[tuple[int, int]] = []
         for r in self.before:
-            if r not in self.plans:
-                continue
             horizon_s = np.inf if self.contact.get(r) else \
                 self.lost_contact_s.get(r, 0.0) + float(inst.division_length_s)
-            for site, arrive_s, depart_s in self.plans[r].visits:
-                if arrive_s > horizon_s:
-                    continue
-                near = np.flatnonzero(np.linalg.norm(xyz - xyz[site], axis=1)
-                                      <= self.keep_out_m + 1e-9)
-                hit = np.isin(inst.node_site, near) & (inst.node_open_s <= depart_s) \
-                    & (inst.node_close_s >= arrive_s)
-                out.update(int(n) for n in np.flatnonzero(hit))
-        frozen = frozenset(out)
+            if r in self.cells and (self.contact.get(r) or r in self.lost_contact_s):
+                cells.append(self.cells[r])
+            if r in self.plans:
+                cells.extend((d, site) for site, arrive_s, _dep, d in self.plans[r].visits
+                             if arrive_s <= horizon_s)
+        for r in self.mates:
+            if r in self.before or not self.contact.get(r):
+                continue
+            if r in self.cells:
+                cells.append(self.cells[r])
+            if r in self.plans and self.plans[r].visits:
+                site, _arr, _dep, d = self.plans[r].visits[0]
+                cells.append((d, site))
+        if not cells or self._team1 is None:
+            frozen: frozenset[int] = frozenset()
+        else:
+            frozen = frozenset(int(n) for n in forbidden_nodes(
+                self._team1, 0, np.asarray(cells, dtype=np.int64).reshape(-1, 2)))
         self._forbidden = (self.version, frozen)
         return frozen
 
@@ -246,24 +276,27 @@ class TeamKnowledge:
         return [r for r, v in self.views.items() if v.missing()]
 
 
-def news_fields(instance: Instance, rover: str, t_s: float,
+def news_fields(instance: Instance, rover: str, t_s: float, site: int | None,
                 views: Sequence[tuple[int, Sequence[int], str, float, str]], first_view: int,
                 total_views: int, plan_version: int,
-                visits: Sequence[tuple[int, float, float]],
+                visits: Sequence[tuple[int, float, float, int]],
                 planned: Sequence[tuple[int, Sequence[float]]]) -> dict:
     """The fields of a ``TeamNews`` (without the header) from planner-side values.
 
     ``views`` are ``(patch, ratings, image_id, t_s, site name)``, ``visits`` ``(site index,
-    arrive_s, depart_s)``, ``planned`` ``(patch, ratings)``."""
+    arrive_s, depart_s, division)``, ``planned`` ``(patch, ratings)``; ``site`` is the site
+    index the rover is at (None: unknown)."""
     names = instance.site_names
     return {
-        "rover": rover, "t_s": max(0.0, float(t_s)), "rating_names": list(instance.rating_names),
+        "rover": rover, "t_s": max(0.0, float(t_s)),
+        "site": names[site] if site is not None else None,
+        "rating_names": list(instance.rating_names),
         "first_view": int(first_view), "total_views": int(total_views),
         "views": [m.TeamView(image_id=iid, t_s=max(0.0, float(ts)), site=site, patch=int(p),
                              ratings_deg=[float(x) for x in rat])
                   for p, rat, iid, ts, site in views],
         "plan_version": int(plan_version),
-        "visits": [m.TeamVisit(site=names[s], arrive_s=max(0.0, float(a)),
-                               depart_s=max(0.0, float(a), float(d))) for s, a, d in visits],
+        "visits": [m.TeamVisit(site=names[s], division=int(k), arrive_s=max(0.0, float(a)),
+                               depart_s=max(0.0, float(a), float(d))) for s, a, d, k in visits],
         "planned": [m.PlannedView(patch=int(p), ratings_deg=[float(x) for x in rat])
                     for p, rat in planned]}
