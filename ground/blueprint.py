@@ -87,10 +87,14 @@ def default_blueprint(geom: SceneGeometry | None = None, *, rovers: Sequence[str
                                       origin=f"{paths.WALL}/coverage")
     wall_lighting = rrb.Spatial2DView(name="Wall by lighting, per division",
                                       origin=paths.WALL_LIGHTING)
+    team = len(rovers) > 1
+    wall_pairs = rrb.Spatial2DView(name="Wall by whose images made each pair",
+                                   origin=paths.WALL_PAIRS)
     value = _plot("Model value (%)", paths.VALUE, geom, y_range=(0.0, 100.0))
     pit = rrb.Vertical(
         rrb.Horizontal(rrb.Tabs(coverage_3d, lighting_3d), top_map, column_shares=[3, 2]),
-        rrb.Tabs(wall_coverage, wall_lighting), row_shares=[3, 2])
+        rrb.Horizontal(rrb.Tabs(wall_coverage, wall_lighting), wall_pairs) if team
+        else rrb.Tabs(wall_coverage, wall_lighting), row_shares=[3, 2])
     if kind == "plan":
         numbers = rrb.Vertical(value, rrb.TextLogView(name="Events", origin=paths.EVENTS),
                                row_shares=[1, 1])
@@ -105,7 +109,9 @@ def default_blueprint(geom: SceneGeometry | None = None, *, rovers: Sequence[str
                                   origin=paths.TRACKS, time_ranges=[_whole_mission()],
                                   time_view=_mission_axis(geom)),
             rrb.Tabs(rrb.TextDocumentView(name="Alerts", origin=paths.alerts(first)),
-                     rrb.TextLogView(name="Events", origin=paths.EVENTS)),
+                     rrb.TextLogView(name="Events", origin=paths.EVENTS),
+                     *((rrb.TextDocumentView(name="Pairs", origin=paths.PAIRS),) if team
+                       else ())),
             row_shares=[2, 2, 3, 2])
     speed = (geom.mission_length_s / PLAYBACK_WALL_S) if geom is not None else None
     return rrb.Blueprint(

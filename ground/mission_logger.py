@@ -41,6 +41,7 @@ from ground.scene import (
     log_coverage,
     log_coverage_mesh,
     log_fault_windows,
+    log_pairs,
     log_plan,
     log_prepared,
     map_xy,
@@ -125,6 +126,7 @@ class MissionLogger:
         self.duplicates = 0
         self._seen: dict[tuple[str, str], set[int]] = {}
         self._alerts_dirty: set[str] = set()
+        self._pairs: dict[int, tuple[str, ...]] = {}  # a team's pairs as last logged
         if log_scene:
             log_prepared(sink, geom)
 
@@ -358,6 +360,10 @@ class MissionLogger:
         log_coverage(self.sink, self.geom, rover, state, model_value_pct=msg.model_value_pct,
                      projected_value_pct=msg.model_value_if_plan_completes_pct,
                      pictures=changed)
+        pairs = {e.patch: tuple(e.pair) for e in msg.patches if e.pair}
+        if pairs and pairs != self._pairs:  # every scheduler of a team knows the team's pairs
+            self._pairs = pairs
+            log_pairs(self.sink, self.geom, pairs, list(self._rovers))
 
     def _on_event(self, rover: str, msg: Event) -> None:
         track = self._rover(rover)

@@ -22,6 +22,9 @@ Layout (``<r>`` is a rover id)::
     map/rovers/<r>/plan, map/rovers/<r>/trail, map/rovers/<r>/position
     wall/coverage/<r>             the unrolled wall (azimuth x depth) by coverage, over time
     wall/lighting                 the unrolled wall by incidence, per division
+    wall/pairs                    a team: the unrolled wall by whose images made each stereo
+                                  pair (a rover's colour, or the across-rovers colour)
+    pairs                         a team: the table of every pair's two images
     metrics/model_value_pct/<r>/achieved, metrics/model_value_pct/<r>/projected   (%)
     metrics/distance_m/<r>        distance driven (m)
     metrics/images/<r>/accepted, metrics/images/<r>/rejected                     (counts)
@@ -52,6 +55,8 @@ MAP_SUN = "map/sun"
 MAP_SUN_DIVISIONS = "map/sun_divisions"
 WALL = "wall"
 WALL_LIGHTING = "wall/lighting"
+WALL_PAIRS = "wall/pairs"
+PAIRS = "pairs"
 METRICS = "metrics"
 VALUE = "metrics/model_value_pct"
 DISTANCE = "metrics/distance_m"

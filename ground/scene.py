@@ -33,7 +33,8 @@ from schemas.plan import Plan
 __all__ = [
     "COVERAGE_COLORS", "MAST_HEIGHT_M", "FaultWindow", "SceneGeometry", "camera_axes",
     "coverage_colors", "coverage_states", "lighting_colors", "log_coverage", "log_coverage_mesh",
-    "log_plan", "log_prepared", "log_wire_plan", "patch_mesh", "set_mission_time",
+    "log_pairs", "log_plan", "log_prepared", "log_wire_plan", "pair_makers", "patch_mesh",
+    "set_mission_time",
 ]
 
 #: Coverage states of a patch and their colours (RGB).
@@ -318,6 +319,52 @@ def log_coverage(sink: TelemetrySink, geom: SceneGeometry, rover: str, state: np
         sink.log_scalar(paths.value(rover, "achieved"), model_value_pct)
     if projected_value_pct is not None:
         sink.log_scalar(paths.value(rover, "projected"), projected_value_pct)
+
+
+#: Who made a patch's stereo pair: one colour per rover (in team order), one for a pair whose
+#: two images come from two rovers; none of them a coverage state's colour.
+PAIR_ROVER_COLORS = np.array([[70, 130, 230], [230, 120, 40], [150, 90, 210], [40, 190, 200],
+                              [200, 200, 60], [230, 90, 150]], dtype=np.uint8)
+PAIR_ACROSS_COLOR = np.array([235, 40, 200], dtype=np.uint8)
+
+
+def pair_makers(pairs: dict[int, Sequence[str]]) -> dict[int, tuple[str, ...]]:
+    """Patch -> the rovers whose images made its pair (one, or two sorted), from
+    ``<rover>/<image_id>`` names."""
+    return {k: tuple(sorted({x.split("/", 1)[0] for x in v})) for k, v in pairs.items()}
+
+
+def log_pairs(sink: TelemetrySink, geom: SceneGeometry, pairs: dict[int, Sequence[str]],
+              rovers: Sequence[str]) -> None:
+    """A team's stereo pairs: the unrolled wall coloured by who made each pair
+    (``wall/pairs``) and the table of every pair's images (``pairs``)."""
+    makers = pair_makers(pairs)
+    order = {r: i for i, r in enumerate(rovers)}
+    rgb = np.repeat(COVERAGE_COLORS[NO_VIEW][None, :], geom.n_patches, axis=0)
+    for k, who in makers.items():
+        if 0 <= k < geom.n_patches:
+            rgb[k] = PAIR_ACROSS_COLOR if len(who) > 1 else \
+                PAIR_ROVER_COLORS[order.get(who[0], len(order)) % len(PAIR_ROVER_COLORS)]
+    wall = scene_wall(geom)
+    if wall is not None:
+        sink.log_image(paths.WALL_PAIRS, wall.paint(rgb))
+    counts: dict[str, int] = {}
+    for who in makers.values():
+        key = " + ".join(who)
+        counts[key] = counts.get(key, 0) + 1
+    legend = ", ".join(f"{k}: {v}" for k, v in sorted(counts.items()))
+
+    def rgb_text(c: np.ndarray) -> str:
+        return "rgb(" + ", ".join(str(int(x)) for x in c) + ")"
+
+    swatches = [f"{r} {rgb_text(PAIR_ROVER_COLORS[i % len(PAIR_ROVER_COLORS)])}"
+                for i, r in enumerate(rovers)]
+    lines = ["# Stereo pairs: whose images made them", "",
+             f"{len(pairs)} pairs ({legend}); wall colours: {', '.join(swatches)}, across "
+             f"rovers {rgb_text(PAIR_ACROSS_COLOR)}", "",
+             "| patch | first image | second image |", "|---|---|---|"]
+    lines += [f"| {k} | {v[0]} | {v[1] if len(v) > 1 else ''} |" for k, v in sorted(pairs.items())]
+    sink.log_document(paths.PAIRS, "\n".join(lines))
 
 
 #: Colours of the fault tracks' states.

@@ -291,12 +291,18 @@ class PatchCoverage(_Strict):
         Ratings of the best accepted view (empty when none), degrees.
     score : float
         Score earned so far (0, single view, single + stereo; 0 / 0.5 / 1 by default).
+    pair : list of str
+        A team mission: the two images whose views first made the patch's stereo pair, as
+        ``<rover>/<image_id>`` (one image from each of two rovers, or two of one); empty when
+        the patch has no pair or the mission has one rover.
     """
 
     patch: PatchIndex
     views: Count
     best_ratings_deg: dict[Name, Angle] = Field(default_factory=dict, max_length=64)
     score: Annotated[float, Field(ge=0.0, le=1e6, allow_inf_nan=False)]
+    pair: list[Annotated[str, Field(min_length=3, max_length=2 * MAX_NAME + 1)]] = Field(
+        default_factory=list, max_length=2)
 
 
 class Coverage(Header):

@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from planner.problem import Instance, save_instance
+from schemas.faults import TEAM_FAULT_KINDS
 from services.faults import kill_schedule, load_faults
 from services.mission_audit import MissionResult, RunRecord, RunResult, audit_run, offline_plan
 from services.rover_sim import load_mission_instance
@@ -225,7 +226,7 @@ def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], wo
     mission_length_s = inst.n_divisions * inst.division_length_s
     rate = settings.rate or mission_length_s / settings.target_wall_s
     _, faults = load_faults(faults_path, mission_length_s)
-    kills = kill_schedule(faults)
+    kills = kill_schedule(faults, settings.rover)
     work.mkdir(parents=True, exist_ok=True)
     journal, outbox = work / "journal.sqlite", work / "rover.sqlite"
     for p in (journal, outbox):
@@ -356,8 +357,14 @@ def main(settings: MissionSettings, on_event: EventCallback | None = None) -> Mi
     ``report_dir`` when given. Returns the report."""
     say = on_event or (lambda _m: None)
     inst = load_mission_instance(settings.scenario, settings.instance_path)
-    if settings.faults is not None:
-        load_faults(settings.faults, inst.n_divisions * inst.division_length_s)  # fail early
+    if settings.faults is not None:  # fail early
+        _, faults = load_faults(settings.faults, inst.n_divisions * inst.division_length_s)
+        team_only = sorted({f.kind for f in faults if f.kind in TEAM_FAULT_KINDS})
+        if team_only:
+            from services.errors import UserError
+
+            raise UserError(f"{settings.faults}: {', '.join(team_only)} faults need a team "
+                            "mission (a scenario with [[rovers]])")
     keep = settings.report_dir is not None
     base = Path(settings.report_dir) if settings.report_dir is not None \
         else Path(tempfile.mkdtemp(prefix="skylight-mission-"))

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from planner.problem import Instance
-from planner.scoring import STATUS_PAIR, pair_matrix
+from planner.scoring import STATUS_PAIR
 from planner.team import TeamInstance
 from schemas.messages import MessageError, decode
 from services.faults import ResolvedFault, for_rover
@@ -46,8 +46,7 @@ from services.mission_audit import (
     division_ends_s,
     value_of_views,
 )
-
-ViewKey = tuple[str, str, int]  # (rover, image_id, patch)
+from services.scheduler_team import ViewKey, first_pairs
 
 
 def held_views(journal_path: Any, rover: str, rating_names: Sequence[str]
@@ -76,29 +75,6 @@ def held_views(journal_path: Any, rover: str, rating_names: Sequence[str]
                 every.setdefault((msg.rover, v.image_id, int(v.patch)),
                                  (float(v.t_s), tuple(float(x) for x in v.ratings_deg)))
     return own, every
-
-
-def first_pairs(inst: Instance, views: dict[ViewKey, tuple[float, tuple[float, ...]]]
-                ) -> dict[int, tuple[ViewKey, ViewKey]]:
-    """Patch -> the first two views (by time) that form a stereo pair (eq. 11, the scorer's
-    ``pair_matrix``): the pair the model owes its stereo to, and whose images those are."""
-    by_patch: dict[int, list[tuple[float, ViewKey, tuple[float, ...]]]] = {}
-    for key, (t_s, ratings) in views.items():
-        by_patch.setdefault(key[2], []).append((t_s, key, ratings))
-    out = {}
-    for patch, items in by_patch.items():
-        if len(items) < 2:
-            continue
-        items.sort(key=lambda x: (x[0], x[1]))
-        ok = pair_matrix(inst, np.array([x[2] for x in items]), np.array([x[2] for x in items]))
-        ok = np.triu(ok, 1)
-        if not ok.any():
-            continue
-        # the pair completed first: the smallest later index j, then its earliest partner i
-        j = int(np.flatnonzero(ok.any(axis=0))[0])
-        i = int(np.flatnonzero(ok[:, j])[0])
-        out[patch] = (items[i][1], items[j][1])
-    return out
 
 
 def _arrays(views: dict[ViewKey, tuple[float, tuple[float, ...]]], z: int

@@ -56,7 +56,7 @@ from planner.state import MissionState
 from schemas import messages as m
 from services.journal import Journal, MessageRow, PlanRow, state_to_json
 from services.mission_state import build_mission_state
-from services.scheduler_team import TeamKnowledge, news_fields
+from services.scheduler_team import TeamKnowledge, first_pairs, news_fields
 
 
 @dataclass(frozen=True)
@@ -208,6 +208,7 @@ class SchedulerCore:
         self.team = TeamKnowledge(instance, settings.rover, settings.team, settings.keep_out_m)
         self._team_seen: dict[str, tuple[set[int], int]] = {}  # ingest thread: indices, version
         self._state_views: tuple[tuple, np.ndarray, np.ndarray] | None = None
+        self._pairs: tuple[tuple, dict] | None = None
         self.paused = False
         # facts
         self.last_state: m.RoverState | None = None
@@ -836,19 +837,38 @@ class SchedulerCore:
         self.last_plan_score = plan_score
         counts = np.bincount(state.views_patch, minlength=inst.n_patches)
         best = self._best_view
+        pairs = self.team_pairs()
         patches = []
         for k in map(int, np.flatnonzero((counts > 0) | (inst.best_score > 0))):
+            pair = pairs.get(k)
             patches.append(m.PatchCoverage(
                 patch=k, views=int(counts[k]),
                 best_ratings_deg={n: float(x) for n, x in
                                   zip(inst.rating_names, best.get(k, []), strict=False)},
-                score=float(now_score.per_patch[k])))
+                score=float(now_score.per_patch[k]),
+                pair=[f"{a[0]}/{a[1]}" for a in pair] if pair is not None else []))
         t_s = self.last_state_t_s if self.last_state_t_s is not None else state.t_s
         return {"t_s": max(0.0, float(t_s)),
                 "plan_version": self.current.version if self.current else 0,
                 "patches": patches,
                 "model_value_pct": min(100.0, float(now_score.model_value_pct)),
                 "model_value_if_plan_completes_pct": min(100.0, float(plan_score.model_value_pct))}
+
+    def team_pairs(self) -> dict[int, tuple]:
+        """A team mission: patch -> the two views (``(rover, image_id, patch)``) that first
+        made its stereo pair, from this rover's views and its team-mates' (cached per facts);
+        empty for a single rover."""
+        if not self.team.mates:
+            return {}
+        key = (len(self.views_patch), self.team.version)
+        if self._pairs is None or self._pairs[0] != key:
+            views = self.team.owned_views()
+            me = self.settings.rover
+            for i, (iid, ts, _site) in enumerate(self.views_meta):
+                views[(me, iid, int(self.views_patch[i]))] = (
+                    ts, tuple(float(x) for x in self.views_ratings[i]))
+            self._pairs = (key, first_pairs(self.instance, views))
+        return self._pairs[1]
 
     def news_fields(self, first_view: int = 0) -> dict:
         """The fields of this rover's ``TeamNews``: its accepted views from ``first_view`` on

@@ -33,8 +33,35 @@ import numpy as np
 
 from planner.feasibility import division_of
 from planner.problem import Instance
+from planner.scoring import pair_matrix
 from planner.team import forbidden_nodes, limits_of, team_of
 from schemas import messages as m
+
+ViewKey = tuple[str, str, int]  # (rover, image_id, patch)
+
+
+def first_pairs(inst: Instance, views: dict[ViewKey, tuple[float, tuple[float, ...]]]
+                ) -> dict[int, tuple[ViewKey, ViewKey]]:
+    """Patch -> the first two views (by time) that form a stereo pair (eq. 11, the scorer's
+    ``pair_matrix``): the pair the model owes its stereo to, and whose images those are."""
+    by_patch: dict[int, list[tuple[float, ViewKey, tuple[float, ...]]]] = {}
+    for key, (t_s, ratings) in views.items():
+        by_patch.setdefault(key[2], []).append((t_s, key, ratings))
+    out = {}
+    for patch, items in by_patch.items():
+        if len(items) < 2:
+            continue
+        items.sort(key=lambda x: (x[0], x[1]))
+        ok = pair_matrix(inst, np.array([x[2] for x in items]), np.array([x[2] for x in items]))
+        ok = np.triu(ok, 1)
+        if not ok.any():
+            continue
+        # the pair completed first: the smallest later index j, then its earliest partner i
+        j = int(np.flatnonzero(ok.any(axis=0))[0])
+        i = int(np.flatnonzero(ok[:, j])[0])
+        out[patch] = (items[i][1], items[j][1])
+    return out
+
 
 
 @dataclass
@@ -266,6 +293,11 @@ class TeamKnowledge:
                 self._team1, 0, np.asarray(cells, dtype=np.int64).reshape(-1, 2)))
         self._forbidden = (self.version, frozen)
         return frozen
+
+    def owned_views(self) -> dict[ViewKey, tuple[float, tuple[float, ...]]]:
+        """The mates' accepted views by ``(rover, image_id, patch)``: ``(t_s, ratings)``."""
+        return {(r, iid, p): (ts, tuple(float(x) for x in rat))
+                for r in self.mates for p, rat, iid, ts, _site in self.views[r].by_index.values()}
 
     def views_known(self) -> dict[str, int]:
         """Mate -> how many of its views are here (for the report and catch-up)."""

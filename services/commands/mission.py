@@ -105,6 +105,100 @@ def format_report(rep: dict) -> str:
     return "\n".join(lines)
 
 
+def format_team_report(rep: dict) -> str:
+    """The printed table of a team mission report (``services.mission_team.main``)."""
+    runs = [("run", rep["run"])]
+    if rep.get("survivors_alone"):
+        runs.append(("survivors alone", rep["survivors_alone"]))
+    lines = [f"team mission {rep['instance']}: rovers {', '.join(rep['team'])}, "
+             f"{rep['n_divisions']} divisions, {rep['mission_length_s'] / 3600:.1f} h", ""]
+    lines.append(f"{'':<16}{'rover':<7}{'value':>8}{'model %':>9}{'dist m':>9}{'images':>8}"
+                 f"{'acc.':>6}{'lost':>6}{'plans':>7}{'bad':>5}  fate")
+    for name, r in runs:
+        for rv, p in r["per_rover"].items():
+            fate = f"lost at t={p['lost_at_s']:.0f}s" if p.get("lost_at_s") is not None \
+                else "flew to the end"
+            lines.append(f"{name:<16}{rv:<7}{p['value_total']:>8.2f}{p['model_value_pct']:>9.1f}"
+                         f"{p['distance_m']:>9.0f}{p['images_taken']:>8}"
+                         f"{p['images_with_accepted']:>6}{p['accepted_images_lost']:>6}"
+                         f"{p['plans_published']:>7}{p['plans_failing_check']:>5}  {fate}")
+        lines.append(f"{name:<16}{'team':<7}{r['value_total']:>8.2f}{r['model_value_pct']:>9.1f}"
+                     f"{'':>9}{'':>8}{'':>6}{r['accepted_views_lost']:>6}"
+                     f"{r['plans_published']:>7}{r['plans_failing_team_check']:>5}  "
+                     f"views held {r['views_held']} of {r['views_accepted']} accepted")
+    if "value_ratio_vs_survivors_alone" in rep:
+        lines.append(f"\nteam value / the survivors alone from the start: "
+                     f"{rep['value_ratio_vs_survivors_alone']:.3f}")
+    r = rep["run"]
+    lines.append("\nstereo pairs by whose images made them: " + ", ".join(
+        f"{k} {v}" for k, v in sorted(r["pairs_by_maker"].items())) +
+        f" ({r['pairs_across_rovers']} across rovers)")
+    lines.append(f"every published plan re-checked by the team checker: "
+                 f"{r['plans_team_checked']} checked, {r['plans_failing_team_check']} failing; "
+                 f"keep-out conflicts as flown: {r['n_keep_out_violations_flown']}")
+    lines.append("\nteam model value % by division end:")
+    cols = [(n, x["value_over_time"]) for n, x in runs]
+    lines.append(f"{'t h':>8}" + "".join(f"{n:>18}" for n, _ in cols))
+    for i, (t, _) in enumerate(cols[0][1]):
+        lines.append(f"{t / 3600:>8.1f}" + "".join(f"{c[i][1]:>18.1f}" for _, c in cols))
+    faults = list(r["team_faults"]) + [dict(f, what=f"{rv}: {f['what']}")
+                                       for rv, p in r["per_rover"].items() for f in p["faults"]]
+    if faults:
+        lines.append("\nfaults injected:")
+        for f in faults:
+            effect = ", ".join(f"{k} {v}" for k, v in f.get("effect", {}).items())
+            verdict = "survived" if f["survived"] else "FAILED  "
+            if f["survived"] and not f.get("took_effect", True):
+                verdict = "no effect"
+            lines.append(f"  {verdict:<9} {f['what']}" + (f": {effect}" if effect else ""))
+    for note in r["notes"]:
+        lines.append(f"note: {note}")
+    for prob in r["team_check_problems"][:5]:
+        lines.append(f"team check: {prob}")
+    return "\n".join(lines)
+
+
+def _is_team(scenario: Path | None) -> bool:
+    """Whether the scenario has ``[[rovers]]`` (a team mission)."""
+    if scenario is None:
+        return False
+    from schemas.scenario import ScenarioError, load_scenario
+
+    try:
+        return bool(load_scenario(scenario).rovers)
+    except ScenarioError as exc:
+        raise UserError(str(exc)) from None
+
+
+def run_team(args: argparse.Namespace, rerun: str | None) -> int:
+    """``skylight mission`` on a scenario with ``[[rovers]]``: a scheduler and a rover each."""
+    from services.mission_team import TeamMissionSettings, main
+    from services.signals import interrupt_on_sigterm
+
+    if args.compare_fault_free or args.render:
+        raise UserError("a team mission takes neither --compare-fault-free nor --render (with "
+                        "a rover_lost fault it flies the survivors alone from the start instead)")
+    settings = TeamMissionSettings(
+        scenario=args.scenario, faults=args.faults, report_dir=args.report, rate=args.rate,
+        target_wall_s=args.wall_s, solver=args.solver, seed=args.seed, rerun=rerun)
+    try:
+        restore = interrupt_on_sigterm()
+        try:
+            rep = main(settings, on_event=lambda m: print(m, file=sys.stderr, flush=True))
+        finally:
+            restore()
+    except RuntimeError as exc:
+        print(f"skylight mission: failed: {exc}", file=sys.stderr)
+        return 1
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    print(json.dumps(rep, indent=2) if args.json else format_team_report(rep))
+    r = rep["run"]
+    ok = r["finished"] and r["accepted_views_lost"] == 0 and r["plans_failing_check"] == 0 \
+        and r["plans_failing_team_check"] == 0
+    return 0 if ok else 1
+
+
 def run(args: argparse.Namespace) -> int:
     from services.mission import MissionSettings, main
     from services.signals import interrupt_on_sigterm
@@ -116,6 +210,8 @@ def run(args: argparse.Namespace) -> int:
             raise UserError("--rerun needs a SCENARIO file (an --instance has no geometry)")
         rerun = str(Path(rerun).resolve())
         Path(rerun).parent.mkdir(parents=True, exist_ok=True)
+    if _is_team(args.scenario):
+        return run_team(args, rerun)
     if args.render and args.scenario is None:
         raise UserError("--render needs a SCENARIO file (its true pit and camera), not an "
                         "--instance")
