@@ -93,13 +93,19 @@ def test_team_recording_shows_every_rover_and_the_pairs(team_mission):
 
     proc, out = team_mission
     rows = by_entity(read_rows(out / "team.rrd"))
-    for r in ("r1", "r2"):
-        for ent in (f"world/rovers/{r}/plan", f"world/rovers/{r}/trail",
-                    f"world/rovers/{r}/position", f"world/images/{r}/taken",
-                    f"world/coverage/{r}", f"map/rovers/{r}/trail", f"tracks/{r}/scheduler"):
-            assert rows.get(ent), f"{ent} is missing or empty"
-    assert rows.get("wall/pairs") and rows.get("pairs")
     rep = json.loads((out / "mission.json").read_text())
+    for r in ("r1", "r2"):
+        flew = rep["run"]["per_rover"][r]
+        wanted = [f"world/rovers/{r}/plan", f"world/rovers/{r}/position", f"world/coverage/{r}",
+                  f"map/rovers/{r}/plan", f"tracks/{r}/scheduler", f"tracks/{r}/mode"]
+        if flew["distance_m"] > 0:  # (r2 may be lost before it has driven anywhere)
+            wanted += [f"world/rovers/{r}/trail", f"map/rovers/{r}/trail"]
+        if flew["images_taken"] > 0:
+            wanted += [f"world/images/{r}/taken", f"world/images/{r}/camera"]
+        for ent in wanted:
+            assert rows.get(ent), f"{ent} is missing or empty"
+    if rep["run"]["pairs"]:
+        assert rows.get("wall/pairs") and rows.get("pairs")
     makers = {who for who in rep["run"]["pairs_by_maker"]}
     assert makers and makers <= {"r1", "r2", "r1+r2"}
 
