@@ -692,6 +692,8 @@ class SchedulerCore:
             site = int(self.instance.node_site[v.node])
             if st.mode == "imaging" and (st.site is None or self._site_index[st.site] != site):
                 return None, state
+            if st.mode == "driving" and self.team.mates and v.node in self.team.yield_nodes():
+                return None, state  # a team-mate before us goes there then: we give way
             try:
                 after = advance_past(self.instance, state, v)
             except ValueError:

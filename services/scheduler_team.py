@@ -127,7 +127,7 @@ class TeamKnowledge:
         self.lost_contact_s: dict[str, float] = {}  # mate -> mission time contact was lost
         self.version = 0  # bumped whenever what planning sees changes
         self._arrays: tuple[int, np.ndarray, np.ndarray] | None = None
-        self._forbidden: tuple[int, frozenset[int]] | None = None
+        self._forbidden: tuple[int, frozenset[int], frozenset[int]] | None = None
 
     # ----- news in --------------------------------------------------------------------
     def rover_of_key(self, key: str) -> str | None:
@@ -267,32 +267,41 @@ class TeamKnowledge:
         loss): its stays keep us out up to one division after contact was lost, no further
         (its value is ours to take over; its far future is not its any more)."""
         if self._forbidden is not None and self._forbidden[0] == self.version:
-            return self._forbidden[1]
+            return self._forbidden[1] | self._forbidden[2]
         inst = self.instance
-        cells: list[tuple[int, int]] = []
+        before: list[tuple[int, int]] = []
         for r in self.before:
             horizon_s = np.inf if self.contact.get(r) else \
                 self.lost_contact_s.get(r, 0.0) + float(inst.division_length_s)
             if r in self.cells and (self.contact.get(r) or r in self.lost_contact_s):
-                cells.append(self.cells[r])
+                before.append(self.cells[r])
             if r in self.plans:
-                cells.extend((d, site) for site, arrive_s, _dep, d in self.plans[r].visits
-                             if arrive_s <= horizon_s)
+                before.extend((d, site) for site, arrive_s, _dep, d in self.plans[r].visits
+                              if arrive_s <= horizon_s)
+        after: list[tuple[int, int]] = []
         for r in self.mates:
             if r in self.before or not self.contact.get(r):
                 continue
             if r in self.cells:
-                cells.append(self.cells[r])
+                after.append(self.cells[r])
             if r in self.plans and self.plans[r].visits:
                 site, _arr, _dep, d = self.plans[r].visits[0]
-                cells.append((d, site))
+                after.append((d, site))
+        self._forbidden = (self.version, self._cells_nodes(before), self._cells_nodes(after))
+        return self._forbidden[1] | self._forbidden[2]
+
+    def yield_nodes(self) -> frozenset[int]:
+        """The keep-out nodes of the mates *before* us: even a visit we are already driving
+        to gives way to them (they do not yield to ours)."""
+        self.keep_out_nodes()
+        assert self._forbidden is not None
+        return self._forbidden[1]
+
+    def _cells_nodes(self, cells: list[tuple[int, int]]) -> frozenset[int]:
         if not cells or self._team1 is None:
-            frozen: frozenset[int] = frozenset()
-        else:
-            frozen = frozenset(int(n) for n in forbidden_nodes(
-                self._team1, 0, np.asarray(cells, dtype=np.int64).reshape(-1, 2)))
-        self._forbidden = (self.version, frozen)
-        return frozen
+            return frozenset()
+        return frozenset(int(n) for n in forbidden_nodes(
+            self._team1, 0, np.asarray(cells, dtype=np.int64).reshape(-1, 2)))
 
     def owned_views(self) -> dict[ViewKey, tuple[float, tuple[float, ...]]]:
         """The mates' accepted views by ``(rover, image_id, patch)``: ``(t_s, ratings)``."""
