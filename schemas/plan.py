@@ -119,7 +119,9 @@ class TeamPlan(Header):
 
     scenario: str = Field(max_length=256)
     team_hash: str = Field(max_length=256, description="hash of the team's node space")
-    keep_out_m: float = Field(ge=0.0, le=MAX_DISTANCE_M, allow_inf_nan=False)
+    keep_out_m: float | None = Field(ge=0.0, le=MAX_DISTANCE_M, allow_inf_nan=False,
+                                     description="the team's keep-out distance, metres; "
+                                                 "null: no keep-out rule (benchmark vehicles)")
     solver: str = Field("", max_length=MAX_NAME)
     solve_time_s: float = Field(0.0, ge=0.0, le=MAX_T_S, allow_inf_nan=False)
     rovers: tuple[RoverId, ...] = Field(min_length=1, max_length=MAX_ROVERS)

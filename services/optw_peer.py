@@ -1,8 +1,9 @@
-"""PyVRP 0.14 as a peer solver on OPTW instances (prize-collecting VRPTW, one vehicle).
+"""PyVRP 0.14 as a peer solver on OPTW and TOPTW instances (prize-collecting VRPTW).
 
 The OPTW instance (as read by ``planner.optw``) becomes a PyVRP model: the depot at site 0
 with window ``[0, Tmax]``, one optional client per node with its service time, window and a
-prize, and one vehicle that must be back by ``Tmax``. Distances and durations are the
+prize, and one vehicle (or ``vehicles`` of them, for the team OPTW) that must be back by
+``Tmax``. Distances and durations are the
 benchmark's truncated distances in integer ticks (``planner.scaling``: exact). PyVRP minimises
 distance minus prizes, so each prize is the score times ``Tmax + 1`` ticks, more than any
 route's length (travel time equals distance and the route ends by ``Tmax``): a unit of score always outweighs distance, which is only a tie-break.
@@ -38,11 +39,13 @@ PYVRP_REQUIREMENT = "pyvrp==0.14.*"
 class PyVRPResult:
     """PyVRP's route re-checked by our evaluator."""
 
-    nodes: list[int]
-    plan: Plan | None  # None: our schedule rejects PyVRP's route
+    nodes: list[int]  # every route's nodes, one route after the other
+    plan: Plan | None  # None: our schedule rejects PyVRP's route (the first, one vehicle)
     score: float  # our score of the route (0 when rejected)
     pyvrp_feasible: bool
     solve_time_s: float
+    routes: tuple[tuple[int, ...], ...] = ()  # the nodes of each vehicle's route
+    plans: tuple[Plan, ...] | None = None  # each route timed by our schedule (None: rejected)
 
 
 def require_pyvrp() -> None:
@@ -61,8 +64,9 @@ def require_pyvrp() -> None:
                         "column") from None
 
 
-def build_model(instance: Instance):
-    """The PyVRP ``Model`` of an OPTW ``instance`` (end site = start site, speed 1)."""
+def build_model(instance: Instance, vehicles: int = 1):
+    """The PyVRP ``Model`` of an OPTW ``instance`` (end site = start site, speed 1) with
+    ``vehicles`` identical vehicles."""
     require_pyvrp()
     from pyvrp import Model
 
@@ -87,7 +91,9 @@ def build_model(instance: Instance):
                      tw_early=int(scale.time_ticks(instance.node_open_s[n], "up")),
                      tw_late=int(scale.time_ticks(instance.node_close_s[n], "down")),
                      prize=int(round(prize * prize_per_unit)), required=False, name=str(n))
-    m.add_vehicle_type(num_available=1, start_depot=depot, end_depot=depot, tw_early=0,
+    if vehicles < 1:
+        raise ValueError(f"vehicles must be >= 1, got {vehicles}")
+    m.add_vehicle_type(num_available=vehicles, start_depot=depot, end_depot=depot, tw_early=0,
                        tw_late=t_max)
     for a, la in enumerate(locs):
         for b, lb in enumerate(locs):
@@ -97,22 +103,28 @@ def build_model(instance: Instance):
     return m
 
 
-def solve_pyvrp(instance: Instance, time_limit_s: float, seed: int = 0) -> PyVRPResult:
-    """Run PyVRP for ``time_limit_s`` seconds and re-check its route with our evaluator."""
+def solve_pyvrp(instance: Instance, time_limit_s: float, seed: int = 0,
+                vehicles: int = 1) -> PyVRPResult:
+    """Run PyVRP for ``time_limit_s`` seconds with ``vehicles`` vehicles and re-check every
+    route with our evaluator (``schedule`` each route, the score of all their nodes)."""
     from pyvrp.stop import MaxRuntime
 
     t0 = time.monotonic()
-    model = build_model(instance)
+    model = build_model(instance, vehicles)
     res = model.solve(stop=MaxRuntime(max(time_limit_s - (time.monotonic() - t0), 0.01)),
                       seed=seed, display=False, collect_stats=False)
     elapsed = time.monotonic() - t0
     sol = res.best
-    nodes: list[int] = []
+    routes: list[tuple[int, ...]] = []
     for route in sol.routes():
-        for act in route.schedule():
-            if act.is_client():
-                nodes.append(int(act.idx))  # client index = order added = our node
-    plan = schedule(instance, nodes)
-    score = score_route(instance, nodes).total if plan is not None else 0.0
-    return PyVRPResult(nodes=nodes, plan=plan, score=score, pyvrp_feasible=sol.is_feasible(),
-                       solve_time_s=elapsed)
+        # client index = order added = our node
+        routes.append(tuple(int(act.idx) for act in route.schedule() if act.is_client()))
+    nodes = [n for r in routes for n in r]
+    timed = [schedule(instance, list(r)) for r in routes]
+    ok = all(p is not None for p in timed) and len(set(nodes)) == len(nodes)
+    plans = tuple(p for p in timed if p is not None) if ok else None
+    score = score_route(instance, nodes).total if ok else 0.0
+    first = timed[0] if timed else schedule(instance, [])
+    return PyVRPResult(nodes=nodes, plan=first if ok else None, score=score,
+                       pyvrp_feasible=sol.is_feasible(), solve_time_s=elapsed,
+                       routes=tuple(routes), plans=plans)

@@ -102,10 +102,23 @@ def _too_large(what: str, n: int, limit: int) -> ValueError:
                       f"use the 'routing' solver for instances of this size")
 
 
-def build_model(instance: Instance, state: MissionState | None = None,
-                params: ExactParams | None = None) -> _Model:
-    """The CP-SAT model of the module docstring (raises ``ValueError`` when too large)."""
-    params = params or ExactParams()
+@dataclass
+class _RouteVars:
+    """One route's part of a CP-SAT model (see the module docstring): model node ``i + 1`` is
+    instance node ``nodes[i]``, visited iff ``x[i]``; ``arcs`` maps (tail, head) model indices
+    (0 = the depot) to literals; ``start`` holds the start-time variables."""
+
+    nodes: np.ndarray
+    x: list
+    arcs: dict
+    start: list
+
+
+def add_route(md: cp_model.CpModel, instance: Instance, state: MissionState | None,
+              params: ExactParams, tag: str = "") -> _RouteVars:
+    """Add one route's variables and constraints (circuit, times, departures, caps) to ``md``;
+    ``tag`` prefixes the variable names (several routes in one model). Raises ``ValueError``
+    when the route alone needs more than ``params.max_arcs`` arcs."""
     if instance.end_site >= 0 and np.isfinite(instance.max_distance_per_division_m):
         raise ValueError("the exact solver does not model a per-division distance cap together "
                          "with an end site (the return leg's division is not fixed); use "
@@ -153,14 +166,14 @@ def build_model(instance: Instance, state: MissionState | None = None,
     if n_arcs > params.max_arcs:
         raise _too_large("arcs", n_arcs, params.max_arcs)
 
-    md = cp_model.CpModel()
-    x = [md.new_bool_var(f"x{int(n)}") for n in nodes]
-    s = [md.new_constant(t0)] + [md.new_int_var(int(lo[i]), int(hi[i]), f"s{int(nodes[i - 1])}")
+    x = [md.new_bool_var(f"{tag}x{int(n)}") for n in nodes]
+    s = [md.new_constant(t0)] + [md.new_int_var(int(lo[i]), int(hi[i]),
+                                                f"{tag}s{int(nodes[i - 1])}")
                                  for i in range(1, m + 1)]
     arcs: dict = {}
     circuit: list = []
     for i, j in zip(*np.nonzero(ok), strict=True):
-        lit = md.new_bool_var(f"a{i}_{j}")
+        lit = md.new_bool_var(f"{tag}a{i}_{j}")
         arcs[(int(i), int(j))] = lit
         circuit.append((int(i), int(j), lit))
         md.add(s[j] >= s[i] + int(serv[i]) + int(travel_t[i, j])).only_enforce_if(lit)
@@ -168,13 +181,13 @@ def build_model(instance: Instance, state: MissionState | None = None,
             md.add(s[j] >= int(begin_t[j]) + int(travel_t[i, j])).only_enforce_if(lit)
     for i in range(1, m + 1):
         if end_ok[i]:
-            lit = md.new_bool_var(f"a{i}_0")
+            lit = md.new_bool_var(f"{tag}a{i}_0")
             arcs[(i, 0)] = lit
             circuit.append((i, 0, lit))
             if instance.end_site >= 0:
                 md.add(s[i] + int(serv[i]) + int(back_t[i]) <= end_by).only_enforce_if(lit)
         circuit.append((i, i, x[i - 1].Not()))
-    empty = md.new_bool_var("empty_route")
+    empty = md.new_bool_var(f"{tag}empty_route")
     circuit.append((0, 0, empty))
     if not end_ok[0]:
         md.add(empty == 0)  # the rover cannot even go straight back: it must not stay idle
@@ -198,8 +211,16 @@ def build_model(instance: Instance, state: MissionState | None = None,
             base = used_div if d == start.division else 0
             if terms:
                 md.add(sum(terms) <= max(cap_div - base, 0))
+    return _RouteVars(nodes=nodes, x=x, arcs=arcs, start=s)
 
-    # ----- objective ---------------------------------------------------------------------
+
+def add_objective(md: cp_model.CpModel, instance: Instance, state: MissionState | None,
+                  nodes: np.ndarray, x: list, params: ExactParams) -> tuple[list, float, int]:
+    """Add the objective of the module docstring over visit literals ``x[i]`` of instance
+    nodes ``nodes[i]`` (distinct) and maximise it. Returns the objective terms
+    ``(weight_units, true_weight_points, variable)``, the score the state already holds and
+    the number of pair variables."""
+    m = nodes.size
     scorer = RouteScorer(instance, state)
     have_single = scorer._n_views > 0
     have_pair = scorer._n_pairs > 0
@@ -252,8 +273,19 @@ def build_model(instance: Instance, state: MissionState | None = None,
         terms.append((int(to_score_units(instance.score_stereo[k])),
                       float(instance.score_stereo[k]), p))
     md.maximize(sum(w * var for w, _, var in terms))
-    return _Model(model=md, nodes=nodes, x=x, arcs=arcs, start=s, objective_terms=terms,
-                  constant=scorer.total, n_pair_vars=len(z))
+    return terms, scorer.total, len(z)
+
+
+def build_model(instance: Instance, state: MissionState | None = None,
+                params: ExactParams | None = None) -> _Model:
+    """The CP-SAT model of the module docstring (raises ``ValueError`` when too large)."""
+    params = params or ExactParams()
+    md = cp_model.CpModel()
+    route = add_route(md, instance, state, params)
+    terms, constant, n_pair_vars = add_objective(md, instance, state, route.nodes, route.x,
+                                                 params)
+    return _Model(model=md, nodes=route.nodes, x=route.x, arcs=route.arcs, start=route.start,
+                  objective_terms=terms, constant=constant, n_pair_vars=n_pair_vars)
 
 
 class _Progress(cp_model.CpSolverSolutionCallback):

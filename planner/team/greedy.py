@@ -118,7 +118,7 @@ def team_greedy_routes(team: TeamInstance,
         w.append(chosen, float(begin_s[chosen]), float(leg_m[chosen]))
         scorer.add(int(team.node_map[w.r][chosen]))
         for q in range(team.n_rovers):
-            if q != w.r:
+            if q != w.r and team.close_sites is not None:
                 keep_out[q][d] |= team.close_sites[s]
         if reporter is not None:
             reporter.report(scorer.total)

@@ -112,29 +112,35 @@ class TeamInstance:
         Each rover's own instance (its nodes, start site, speed, caps).
     node_map : tuple of (N_r,) int arrays
         Rover ``r``'s node ``i`` is team node ``node_map[r][i]`` (same division, site, views).
-    keep_out_m : float
+    keep_out_m : float or None
         No two rovers at sites closer than this (horizontal metres, site frame) in one time
-        division; one site is always too close (``planner.team.keepout``).
+        division; one site is always too close (``planner.team.keepout``). ``None``: no
+        keep-out rule at all (vehicles of a benchmark sharing a depot; never a scenario's).
+    close_sites : (L, L) bool or None
+        Which sites are too close to each other (derived from ``keep_out_m``).
     """
 
     instance: Instance
     rover_ids: tuple[str, ...]
     rovers: tuple[Instance, ...]
     node_map: tuple[np.ndarray, ...]
-    keep_out_m: float
-    close_sites: np.ndarray = field(init=False, repr=False)  # (L, L) bool, from keep_out_m
+    keep_out_m: float | None
+    close_sites: np.ndarray | None = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         problems = validate_team(self)
         if problems:
             raise ValueError(f"invalid team instance {self.instance.name!r}: "
                              + "; ".join(problems))
-        object.__setattr__(self, "close_sites",
-                           _horizontal_close(self.instance.site_xyz_m, self.keep_out_m))
+        if self.keep_out_m is None:
+            object.__setattr__(self, "close_sites", None)
+            return
+        close = _horizontal_close(self.instance.site_xyz_m, self.keep_out_m)
+        object.__setattr__(self, "close_sites", close)
         starts = [r.start_site for r in self.rovers]
         for a in range(len(starts)):
             for b in range(a + 1, len(starts)):
-                if self.close_sites[starts[a], starts[b]]:
+                if close[starts[a], starts[b]]:
                     raise ValueError(
                         f"invalid team instance {self.instance.name!r}: rovers "
                         f"{self.rover_ids[a]!r} and {self.rover_ids[b]!r} start at sites "
@@ -181,7 +187,8 @@ def validate_team(team: TeamInstance) -> list[str]:
     dup = sorted({i for i in team.rover_ids if team.rover_ids.count(i) > 1})
     if dup:
         p.append(f"duplicate rover ids {dup}")
-    if not team.keep_out_m >= 0 or not math.isfinite(team.keep_out_m):
+    if team.keep_out_m is not None and not (team.keep_out_m >= 0
+                                            and math.isfinite(team.keep_out_m)):
         p.append(f"keep_out_m must be a finite number >= 0, got {team.keep_out_m}")
     for rid, inst, nmap in zip(team.rover_ids, team.rovers, team.node_map, strict=True):
         who = f"rover {rid!r}"
@@ -205,12 +212,14 @@ def validate_team(team: TeamInstance) -> list[str]:
     return p
 
 
-def team_of(instance: Instance, limits: Sequence[RoverLimits], keep_out_m: float) -> TeamInstance:
+def team_of(instance: Instance, limits: Sequence[RoverLimits],
+            keep_out_m: float | None) -> TeamInstance:
     """A team whose rovers all have ``instance``'s camera: one shared node space."""
     rovers = tuple(rover_instance(instance, lim) for lim in limits)
     ident = np.arange(instance.n_nodes, dtype=np.int64)
     return TeamInstance(instance, tuple(lim.rover_id for lim in limits), rovers,
-                        tuple(ident for _ in rovers), float(keep_out_m))
+                        tuple(ident for _ in rovers),
+                        None if keep_out_m is None else float(keep_out_m))
 
 
 def concat_instances(blocks: Sequence[Instance]) -> tuple[Instance, np.ndarray]:

@@ -4,7 +4,8 @@ Where a rover is, at the division level: at its start site in the division of it
 (a state's site and time mid-mission), and at each visit's site in that visit's division. Two
 rovers *conflict* when, in one division, one is at site ``a`` and the other at site ``b`` with
 ``TeamInstance.close_sites[a, b]`` (horizontally closer than ``keep_out_m``, or one site).
-Between visits a rover drives along the traverse graph; the rule does not follow it along its
+A team without a keep-out distance (``keep_out_m = None``: benchmark vehicles sharing a
+depot) has no such rule. Between visits a rover drives along the traverse graph; the rule does not follow it along its
 legs (the divisions are the time resolution of the whole problem), and a rover parked after
 its last visit does not hold its site in later divisions.
 """
@@ -43,6 +44,8 @@ def occupancy(team: TeamInstance, rover: int, nodes: Sequence[int],
 def blocked(team: TeamInstance, occupied: Occupancy) -> np.ndarray:
     """(K, L) bool: (division, site) cells a rover may not be in, given others' ``occupied``."""
     out = np.zeros((team.instance.n_divisions, team.instance.n_sites), dtype=bool)
+    if team.close_sites is None:  # no keep-out rule
+        return out
     for d, s in np.asarray(occupied, dtype=np.int64).reshape(-1, 2):
         out[d] |= team.close_sites[s]
     return out
@@ -61,6 +64,8 @@ def conflicts(team: TeamInstance, routes: Sequence[Sequence[int]],
 
     ``routes[r]`` are rover ``r``'s own node indices; ``states[r]`` its mission state.
     """
+    if team.close_sites is None:  # no keep-out rule
+        return []
     states = list(states) if states is not None else [None] * team.n_rovers
     occ = [occupancy(team, r, routes[r], states[r]) for r in range(team.n_rovers)]
     names = team.instance.site_names

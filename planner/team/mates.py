@@ -55,13 +55,18 @@ class Mates:
                              f"{self.occupied.shape}")
 
 
+def _rows(ratings: np.ndarray, n: int, z: int) -> np.ndarray:
+    """``ratings`` as (n, z) int32 (an empty state's ratings may come as (0, 0))."""
+    return np.asarray(ratings, dtype=np.int32).reshape(n, z)
+
+
 def route_views(team: TeamInstance, rover: int, nodes: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
     """The views rover ``rover``'s route would take: patch (W,), ratings (W, Z)."""
     inst = team.rovers[rover]
     idx = [np.arange(inst.node_view_ptr[n], inst.node_view_ptr[n + 1]) for n in nodes]
     v = np.concatenate(idx) if idx else np.zeros(0, dtype=np.int64)
     return (inst.view_patch[v].astype(np.int64),
-            inst.view_ratings_deg[v].astype(np.int32).reshape(-1, inst.n_ratings))
+            inst.view_ratings_deg[v].astype(np.int32).reshape(v.size, inst.n_ratings))
 
 
 def mates_of(team: TeamInstance, rover: int, routes: Sequence[Sequence[int] | Plan | None],
@@ -87,7 +92,7 @@ def mates_of(team: TeamInstance, rover: int, routes: Sequence[Sequence[int] | Pl
         s = states[q]
         if s is not None and s.views_patch.size:
             patch.append(np.asarray(s.views_patch, dtype=np.int64))
-            ratings.append(np.asarray(s.views_ratings_deg, dtype=np.int32).reshape(-1, z))
+            ratings.append(_rows(s.views_ratings_deg, s.views_patch.size, z))
         occ.append(occupancy(team, q, nodes, s))
     return Mates(
         views_patch=np.concatenate(patch) if patch else np.zeros(0, dtype=np.int64),
@@ -105,8 +110,8 @@ def state_with_mates(team: TeamInstance, rover: int, state: MissionState | None,
     z = inst.n_ratings
     views_patch = np.concatenate([np.asarray(own.views_patch, dtype=np.int64),
                                   np.asarray(mates.views_patch, dtype=np.int64)])
-    views_ratings = np.vstack([np.asarray(own.views_ratings_deg, dtype=np.int32).reshape(-1, z),
-                               np.asarray(mates.views_ratings_deg, dtype=np.int32).reshape(-1, z)])
+    views_ratings = np.vstack([_rows(own.views_ratings_deg, own.views_patch.size, z),
+                               _rows(mates.views_ratings_deg, mates.views_patch.size, z)])
     denied = forbidden_nodes(team, rover, mates.occupied)
     return replace(own, views_patch=views_patch, views_ratings_deg=views_ratings,
                    visited_nodes=frozenset(own.visited_nodes) | frozenset(denied.tolist()))

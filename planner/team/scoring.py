@@ -41,7 +41,7 @@ def team_state(team: TeamInstance,
         raise ValueError(f"{len(states)} mission states for a team of {team.n_rovers} rovers")
     z = team.instance.n_ratings
     patch = [np.asarray(s.views_patch, dtype=np.int64) for s in states if s is not None]
-    ratings = [np.asarray(s.views_ratings_deg, dtype=np.int32).reshape(-1, z)
+    ratings = [np.asarray(s.views_ratings_deg, dtype=np.int32).reshape(s.views_patch.size, z)
                for s in states if s is not None]
     visited: set[int] = set()
     for r, s in enumerate(states):
