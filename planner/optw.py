@@ -258,3 +258,26 @@ def read_bks(path: str | Path) -> dict[str, BestKnown]:
                 raise ValueError(f"{path}:{line_no}: customers must be an integer and "
                                  f"best_known_score a number, got {row}") from None
     return out
+
+
+def read_bks_team(path: str | Path) -> dict[tuple[str, int], float]:
+    """Read ``bks_team.csv`` (``instance,vehicles,best_known_score``): the team OPTW's
+    best-known scores by (instance, number of routes)."""
+    path = Path(path)
+    out: dict[tuple[str, int], float] = {}
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        expected = {"instance", "vehicles", "best_known_score"}
+        if reader.fieldnames is None or not expected <= set(reader.fieldnames):
+            raise ValueError(f"{path}:1: header must contain {sorted(expected)}, got "
+                             f"{reader.fieldnames}")
+        for row in reader:
+            try:
+                key = (row["instance"], int(row["vehicles"]))
+                out[key] = float(row["best_known_score"])
+            except (TypeError, ValueError):
+                raise ValueError(f"{path}:{reader.line_num}: vehicles must be an integer and "
+                                 f"best_known_score a number, got {row}") from None
+            if key[1] < 1:
+                raise ValueError(f"{path}:{reader.line_num}: vehicles must be >= 1, got {row}")
+    return out

@@ -37,6 +37,12 @@ def register_bench(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=inputs.seed, default=0)
     p.add_argument("--json", action="store_true", help="print one JSON document instead")
     p.add_argument("--no-pyvrp", action="store_true", help="skip the PyVRP peer column")
+    p.add_argument("--vehicles", metavar="R,R,...", default=None,
+                   help="the team OPTW with these route counts, e.g. 2,3,4: team routing (and "
+                        "PyVRP with as many vehicles) against bks_team.csv (default DIR: the "
+                        "repository's benchmarks/optw/cordeau_pr01_10)")
+    p.add_argument("--bks-team", type=Path, default=None,
+                   help="team best-known scores CSV (default: bks_team.csv in DIR or a parent)")
     p.set_defaults(func=run)
 
 
@@ -69,11 +75,17 @@ def run(args: argparse.Namespace) -> int:
     if not 0 < args.time_limit <= inputs.MAX_WALL_S:  # NaN and inf fail this too
         raise UserError(f"--time-limit must be > 0 seconds and at most a week, got "
                         f"{args.time_limit}")
+    if getattr(args, "vehicles", None) is not None:
+        from services.commands.bench_toptw import vehicle_counts
+
+        vehicle_counts(args.vehicles)  # a bad list fails before any work
     if args.dir is None:
         try:
             directory = benchmark_dir()
         except FileNotFoundError as exc:
             raise UserError(f"{exc}; pass DIR") from None
+        if getattr(args, "vehicles", None) is not None:
+            directory = directory / "cordeau_pr01_10"
     else:
         directory = args.dir
     if not directory.is_dir():
@@ -88,9 +100,13 @@ def run(args: argparse.Namespace) -> int:
         files = [by_stem[w] for w in wanted]
     if not files:
         raise UserError(f"{directory}: no OPTW files (*.txt) found")
+    peer = None if args.no_pyvrp else _load_peer()
+    if getattr(args, "vehicles", None) is not None:
+        from services.commands.bench_toptw import run_team
+
+        return run_team(args, files, directory, peer)
     bks_path = args.bks or _find_bks(directory)
     bks = read_bks(bks_path) if bks_path is not None else {}
-    peer = None if args.no_pyvrp else _load_peer()
     solver = RoutingSolver()
 
     rows = []
