@@ -14,14 +14,16 @@ from services.commands import inputs
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "compare", help="run several solvers on one or more scenarios and compare their plans",
+        "compare", help="run several solvers on one or more scenarios and compare their plans "
+                        "(a team scenario: 1, 2, ... rovers side by side)",
         description="Prepares each scenario, runs each solver with the same time limit, "
                     "re-scores every plan with planner.scoring and verifies it with the plan "
                     "checker, and prints value, model value, distance, images, time and the gap "
                     "to the exact solver where it ran; several scenarios share one table.")
     p.add_argument("scenario", type=Path, nargs="+", help="scenario TOML file(s)")
     p.add_argument("--solvers", nargs="+", default=None, metavar="NAME",
-                   help="solvers to run (default: all of planner.solvers.SOLVER_NAMES)")
+                   help="solvers to run (default: all of planner.solvers.SOLVER_NAMES; for team "
+                        "scenarios greedy and routing, of planner.team.TEAM_SOLVER_NAMES)")
     p.add_argument("--time-limit", type=inputs.duration_s, default=10.0, help="per solver, s (default 10)")
     p.add_argument("--seed", type=inputs.seed, default=0)
     p.add_argument("--params", type=Path, metavar="FILE.toml", default=None,
@@ -123,13 +125,21 @@ def run(args: argparse.Namespace) -> int:
     from services.prepare import prepare
 
     params = load_params(args.params)
+    say = (lambda _m: None) if args.json else (lambda m: print(m, file=sys.stderr, flush=True))
+    from services.commands.plan import _is_team
+
+    teams = [p for p in args.scenario if _is_team(p)]
+    if teams:  # team scenarios: 1, 2, ... rovers side by side, one table each
+        if len(teams) != len(args.scenario):
+            raise UserError("compare: give team scenarios ([[rovers]]) and one-rover "
+                            "scenarios in separate runs")
+        return _run_teams(args, teams, params, say)
     names = args.solvers or list(SOLVER_NAMES)
     for n in names:
         try:
             get_solver(n)
         except ValueError as exc:
             raise UserError(f"--solvers: {exc}") from None
-    say = (lambda _m: None) if args.json else (lambda m: print(m, file=sys.stderr, flush=True))
     results, docs = [], []
     for path in args.scenario:
         prep = prepare(path, cache_dir=args.cache_dir, on_stage=progress_printer(quiet=True))
@@ -148,3 +158,43 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(format_table(results))
     return 1 if any(r.get("check", "ok") != "ok" for _, _, rows in results for r in rows) else 0
+
+
+def _run_teams(args: argparse.Namespace, paths: list[Path], params, say) -> int:
+    """``compare`` for team scenarios (``services.commands.compare_team``)."""
+    from planner.team import get_team_solver
+    from services.commands.compare_team import (
+        DEFAULT_TEAM_SOLVERS,
+        compare_team,
+        format_team_rows,
+    )
+    from services.commands.prepare import progress_printer
+    from services.errors import UserError
+    from services.team import prepare_team
+
+    names = args.solvers or list(DEFAULT_TEAM_SOLVERS)
+    for n in names:
+        try:
+            get_team_solver(n)
+        except ValueError as exc:
+            raise UserError(f"--solvers: {exc}") from None
+    docs, tables, bad = [], [], False
+    for path in paths:
+        team = prepare_team(path, cache_dir=args.cache_dir,
+                            on_stage=progress_printer(quiet=True)).team
+        say(f"{team.instance.name}:")
+        rows = compare_team(team, names, time_limit_s=args.time_limit, seed=args.seed,
+                            say=say, params=params)
+        bad |= any(r.get("check", "ok") != "ok" for r in rows)
+        docs.append({"scenario": team.instance.name, "team_hash": team.instance.input_hash,
+                     "rovers": list(team.rover_ids), "keep_out_m": team.keep_out_m,
+                     "max_value": team.instance.max_value, "time_limit_s": args.time_limit,
+                     "rows": rows})
+        tables.append(format_team_rows(team.instance.name, team.instance.max_value,
+                                       team.keep_out_m, rows))
+    if args.json:
+        print(json.dumps(docs[0] if len(docs) == 1 else {"scenarios": docs},
+                         default=_jsonable))
+    else:
+        print("\n\n".join(tables))
+    return 1 if bad else 0

@@ -19,13 +19,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "GeoJSON of rover positions.")
     p.add_argument("scenario", type=Path, help="scenario TOML file")
     p.add_argument("--solver", default="routing",
-                   help="greedy, timewindow, routing or exact (default routing)")
+                   help="greedy, timewindow, routing or exact (default routing); for a team "
+                        "scenario ([[rovers]]): greedy, routing, exact or sequential[-SOLVER]")
     p.add_argument("--time-limit", type=inputs.duration_s, default=10.0, help="solver time limit, s (default 10)")
     p.add_argument("--seed", type=inputs.seed, default=0)
     p.add_argument("--params", type=Path, metavar="FILE.toml", default=None,
                    help="solver parameters: tables [greedy], [timewindow], [routing], [exact] "
                         "(see planner/solvers/params.py; e.g. the deterministic routing mode)")
-    p.add_argument("--out", type=inputs.out_file, metavar="FILE", help="plan JSON file")
+    p.add_argument("--out", type=inputs.out_file, metavar="FILE",
+                   help="plan JSON file (a team scenario: one team plan file, a plan per rover)")
     p.add_argument("--csv", type=Path, metavar="FILE", help="CSV of image commands")
     p.add_argument("--geojson", type=Path, metavar="FILE", help="GeoJSON of rover positions")
     p.add_argument("--kml", type=Path, metavar="FILE",
@@ -159,6 +161,16 @@ def load_params(path: Path | None):
         raise UserError(f"--params {exc}") from None
 
 
+def _is_team(path: Path) -> bool:
+    """Whether the scenario file has ``[[rovers]]`` (read it; errors surface in prepare)."""
+    from schemas.scenario import ScenarioError, load_scenario
+
+    try:
+        return bool(load_scenario(path).rovers)
+    except ScenarioError:
+        return False  # prepare reports it, naming the file and field
+
+
 def run(args: argparse.Namespace) -> int:
     from planner.solvers import get_solver, solve_checked
     from services import plan_io
@@ -170,6 +182,10 @@ def run(args: argparse.Namespace) -> int:
     limit_bytes = memory_limit_bytes(args.max_memory)  # a bad size fails before the prepare
     if not args.bound_time_limit >= 0:  # NaN fails this too
         raise UserError(f"--bound-time-limit must be >= 0 s, got {args.bound_time_limit}")
+    if _is_team(args.scenario):
+        from services.commands.plan_team import run_team
+
+        return run_team(args, params, limit_bytes)
     prep = prepare(args.scenario, cache_dir=args.cache_dir, on_stage=progress_printer(quiet=True))
     try:
         solver = get_solver(args.solver, params)

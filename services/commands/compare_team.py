@@ -1,0 +1,79 @@
+"""`skylight compare` on a team scenario: the first 1, 2, ... rovers of the team side by side.
+
+Each row is a team of the scenario's first ``k`` rovers (each under its own ``[[rovers]]``
+limits, so the same per-rover limits throughout) planned by one team solver, its plans checked
+by the team checker and re-scored by ``planner.scoring``; ``x one`` is the value over what the
+same solver reaches with the first rover alone.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+DEFAULT_TEAM_SOLVERS = ("greedy", "routing")
+
+
+def compare_team(team, solvers: list[str], *, time_limit_s: float, seed: int,
+                 say=lambda _m: None, params=None) -> list[dict]:
+    """One row per (number of rovers, solver); a refused solve gets ``error``, plans the team
+    checker refuses get ``check`` problems and no value."""
+    from planner.feasibility import route_distance_m
+    from planner.team import check_team, get_team_solver, score_team
+
+    rows: list[dict[str, Any]] = []
+    for k in range(1, team.n_rovers + 1):
+        sub = team.subteam(range(k))
+        for name in solvers:
+            say(f"{k} rover{'s' if k > 1 else ''}, {name} ...")
+            solver = get_team_solver(name, params)
+            t0 = time.perf_counter()
+            try:
+                plans = solver.solve(sub, time_limit_s=time_limit_s, seed=seed)
+            except ValueError as exc:
+                rows.append({"rovers": k, "solver": name, "error": str(exc)})
+                continue
+            wall = time.perf_counter() - t0
+            problems = check_team(sub, plans)
+            row: dict[str, Any] = {"rovers": k, "rover_ids": list(sub.rover_ids),
+                                   "solver": name, "time_s": round(wall, 3),
+                                   "check": problems or "ok"}
+            if not problems:
+                sc = score_team(sub, plans)
+                row.update(value=sc.total, model_value_pct=sc.model_value_pct,
+                           distance_m=sum(route_distance_m(sub.rovers[r], p.nodes)
+                                          for r, p in enumerate(plans)),
+                           visits=sum(len(p.visits) for p in plans),
+                           images=int(sum(sub.rovers[r].images_of(v.node).stop
+                                          - sub.rovers[r].images_of(v.node).start
+                                          for r, p in enumerate(plans) for v in p.visits)),
+                           patches_0=sc.n_zero, patches_half=sc.n_single, patches_1=sc.n_pair)
+                if "optimal" in plans[0].info:
+                    row["optimal"] = plans[0].info["optimal"]
+            rows.append(row)
+    one = {r["solver"]: r["value"] for r in rows if r["rovers"] == 1 and "value" in r}
+    for r in rows:
+        if "value" in r and one.get(r["solver"], 0) > 0:
+            r["times_one_rover"] = r["value"] / one[r["solver"]]
+    return rows
+
+
+def format_team_rows(name: str, max_value: float, keep_out_m: float | None,
+                     rows: list[dict]) -> str:
+    out = [f"compare {name}: the first 1..{max(r['rovers'] for r in rows)} rovers, each under "
+           f"its own limits  (achievable maximum {max_value:g}, keep-out {keep_out_m:g} m)",
+           f"{'rovers':>6} {'solver':<11}{'value':>8}{'model %':>9}{'x one':>7}{'dist m':>9}"
+           f"{'visits':>7}{'images':>7}{'time s':>8}  check"]
+    for r in rows:
+        lead = f"{r['rovers']:>6} {r['solver']:<11}"
+        if "error" in r:
+            out.append(f"{lead}  not run: {r['error']}")
+        elif r["check"] != "ok":
+            out.append(f"{lead}  INVALID PLANS: {'; '.join(r['check'])}")
+        else:
+            times = f"{r['times_one_rover']:.2f}" if "times_one_rover" in r else "-"
+            note = (" (optimal)" if r.get("optimal") else "") if "optimal" in r else ""
+            out.append(f"{lead}{r['value']:>8.2f}{r['model_value_pct']:>9.1f}{times:>7}"
+                       f"{r['distance_m']:>9.1f}{r['visits']:>7}{r['images']:>7}"
+                       f"{r['time_s']:>8.2f}  ok{note}")
+    return "\n".join(out)
