@@ -23,8 +23,9 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import time
+from dataclasses import replace
 
-from planner.team import plan_rover, solve_team_checked
+from planner.team import limits_of, plan_rover, solve_team_checked, team_of
 from planner.team.mates import mates_of
 from services.team import prepare_team
 
@@ -44,11 +45,21 @@ def main() -> None:
     ap.add_argument("--time-limit", type=float, default=5.0)
     ap.add_argument("--single", default="routing", help="single-rover solver of each rover")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--cap-scale", type=float, default=1.0,
+                    help="scale every rover's distance caps (a pit with more room than the "
+                         "team can cover tells the planners apart)")
     args = ap.parse_args()
     for path in args.scenarios:
         team = prepare_team(path).team
+        if args.cap_scale != 1.0:
+            limits = [replace(limits_of(inst, r), max_total_distance_m=inst.max_total_distance_m
+                              * args.cap_scale, max_distance_per_division_m=inst
+                              .max_distance_per_division_m * args.cap_scale)
+                      for r, inst in zip(team.rover_ids, team.rovers, strict=True)]
+            team = team_of(team.instance, limits, team.keep_out_m)
         print(f"\n{path}: {team.n_rovers} rovers, {team.instance.n_nodes} team nodes, "
-              f"keep-out {team.keep_out_m} m, budget {args.time_limit} s")
+              f"keep-out {team.keep_out_m} m, caps x{args.cap_scale}, budget "
+              f"{args.time_limit} s")
         print(f"{'planner':<24}{'value':>9}{'model %':>9}{'wall s':>8}  per rover")
         plans_by = {}
         for name, solver in _solvers(args.single):
