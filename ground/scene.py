@@ -18,7 +18,7 @@ plan recording). A mission's messages go through :class:`ground.mission_logger.M
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from datetime import timedelta
 from functools import lru_cache
 
@@ -328,13 +328,13 @@ PAIR_ROVER_COLORS = np.array([[70, 130, 230], [230, 120, 40], [150, 90, 210], [4
 PAIR_ACROSS_COLOR = np.array([235, 40, 200], dtype=np.uint8)
 
 
-def pair_makers(pairs: dict[int, Sequence[str]]) -> dict[int, tuple[str, ...]]:
+def pair_makers(pairs: Mapping[int, Sequence[str]]) -> dict[int, tuple[str, ...]]:
     """Patch -> the rovers whose images made its pair (one, or two sorted), from
     ``<rover>/<image_id>`` names."""
     return {k: tuple(sorted({x.split("/", 1)[0] for x in v})) for k, v in pairs.items()}
 
 
-def log_pairs(sink: TelemetrySink, geom: SceneGeometry, pairs: dict[int, Sequence[str]],
+def log_pairs(sink: TelemetrySink, geom: SceneGeometry, pairs: Mapping[int, Sequence[str]],
               rovers: Sequence[str]) -> None:
     """A team's stereo pairs: the unrolled wall coloured by who made each pair
     (``wall/pairs``) and the table of every pair's images (``pairs``)."""

@@ -561,11 +561,11 @@ class TeamNews(Header):
             raise ValueError(f"views {self.first_view}..{self.first_view + len(self.views) - 1}"
                              f" run past total_views {self.total_views}")
         n = len(self.rating_names)
-        for what, items in (("views", self.views), ("planned", self.planned)):
-            for i, v in enumerate(items):
-                if len(v.ratings_deg) != n:
-                    raise ValueError(f"{what}.{i}.ratings_deg has {len(v.ratings_deg)} "
-                                     f"ratings, rating_names {n}")
+        counts = [("views", i, len(v.ratings_deg)) for i, v in enumerate(self.views)] + \
+            [("planned", i, len(p.ratings_deg)) for i, p in enumerate(self.planned)]
+        for what, i, k in counts:
+            if k != n:
+                raise ValueError(f"{what}.{i}.ratings_deg has {k} ratings, rating_names {n}")
         return self
 
 

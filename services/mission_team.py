@@ -346,15 +346,16 @@ def main(settings: TeamMissionSettings, team: Sequence[TeamMember] | None = None
                 raise ValueError("give a team, a team instance or a scenario with [[rovers]]")
             team_instance = scenario_team(settings.scenario)
         team = members_of(team_instance)
-    if team_instance is not None:
-        settings = replace(settings, keep_out_m=team_instance.keep_out_m)
+    if team_instance is not None and team_instance.keep_out_m is not None:
+        settings = replace(settings, keep_out_m=float(team_instance.keep_out_m))
     if not team:
         raise ValueError("a team mission needs at least one rover")
     inst0 = team[0].instance
     mission_length_s = inst0.n_divisions * inst0.division_length_s
     _, faults = load_faults(settings.faults, mission_length_s)  # fail early, naming the file
     keep = settings.report_dir is not None
-    base = Path(settings.report_dir) if keep else Path(tempfile.mkdtemp(prefix="skylight-team-"))
+    base = Path(settings.report_dir) if settings.report_dir is not None \
+        else Path(tempfile.mkdtemp(prefix="skylight-team-"))
     base.mkdir(parents=True, exist_ok=True)
     try:
         rec = run_team_once(settings, team, base / "run", settings.faults,

@@ -191,15 +191,14 @@ def audit_team_run(team: Sequence[Any], rec: Any, faults: Sequence[ResolvedFault
         team_check_problems += probs
     team_faults = []
     for f in faults:
-        if f.kind == "rover_lost" and f.rover in ids:
-            lost_own = {k for k in own[f.rover]}
-            replans_after = {s: sum(1 for p in read_plans(rec.journal(s))
-                                    if p.t_s >= f.start_s and "out of contact" in p.reason)
-                             for s in survivors}
+        if f.kind == "rover_lost" and f.rover is not None and f.rover in ids:
+            lost_own = set(own[f.rover])
+            plans_after = {s: sum(1 for p in read_plans(rec.journal(s)) if p.t_s >= f.start_s)
+                           for s in survivors}
             effect = {"lost_at_s": round(rec.lost.get(f.rover, -1.0), 1),
                       "its_accepted_views": len(lost_own),
                       "its_views_held_by_survivors": len(lost_own & set(team_held)),
-                      "survivor_replans_on_loss": sum(replans_after.values())}
+                      "survivor_plans_after_loss": sum(plans_after.values())}
             team_faults.append({"kind": f.kind, "what": f.describe(), "effect": effect,
                                 "took_effect": f.rover in rec.lost,
                                 "survived": bool(rec.finished and not lost_views)})

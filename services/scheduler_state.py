@@ -881,7 +881,8 @@ class SchedulerCore:
         first_view = min(max(0, first_view), n)
         views = [(self.views_patch[i], self.views_ratings[i], *self.views_meta[i])
                  for i in range(first_view, n)]
-        visits, planned = [], []
+        visits: list[tuple[int, float, float, int]] = []
+        planned: list[tuple[int, list[float]]] = []
         cur = self.current
         if cur is not None:
             for v in cur.plan.visits:
