@@ -172,3 +172,31 @@ def test_plan_changes_by_site(geom):
     b_moved = b.model_copy(update={"division": 2})
     change = plan_changes([a, b], [b_moved, c], geom.division_length_s)
     assert (change.added, change.dropped, change.moved) == (["C"], ["A"], ["B"])
+
+
+def test_team_pairs_paint_the_wall_by_who_made_them(geom):
+    """A team's coverage naming each pair's images paints the pairs wall a colour per rover and
+    one across rovers, and tables every pair; unchanged pairs are not logged again."""
+    from ground.scene import COVERAGE_COLORS, PAIR_ACROSS_COLOR, PAIR_ROVER_COLORS
+    from schemas.messages import Coverage, PatchCoverage
+
+    s = MemorySink()
+    logger = MissionLogger(s, geom, log_scene=False)
+    logger.add_rover("r1")
+    logger.add_rover("r2")
+    pairs = {0: ["r1/n1-i0", "r1/n2-i0"], 1: ["r1/n1-i0", "r2/n7-i1"], 2: ["r2/n7-i0", "r2/n8-i0"]}
+    entries = [PatchCoverage(patch=k, views=2, score=1.0, pair=pairs.get(k, []))
+               for k in range(4)]
+    cov = Coverage(sender="scheduler-r2", seq=5, t_s=10.0, plan_version=1, patches=entries,
+                   model_value_pct=10.0, model_value_if_plan_completes_pct=20.0)
+    logger.handle("r2", "coverage", cov)
+    logger.handle("r1", "coverage", cov.model_copy(update={"sender": "scheduler-r1"}))
+    walls = s.of("image", paths.WALL_PAIRS)
+    assert len(walls) == 1  # the second report tells the same pairs
+    img = np.asarray(walls[0].data["rgb"]).reshape(-1, 3)
+    present = {tuple(int(x) for x in c) for c in np.unique(img, axis=0)}
+    for color in (PAIR_ROVER_COLORS[0], PAIR_ROVER_COLORS[1], PAIR_ACROSS_COLOR,
+                  COVERAGE_COLORS[0]):
+        assert tuple(int(x) for x in color) in present
+    doc = s.of("document", paths.PAIRS)[-1].data["markdown"]
+    assert "| 1 | r1/n1-i0 | r2/n7-i1 |" in doc and "r1 + r2: 1" in doc
