@@ -262,7 +262,8 @@ def plot_map(data: ReportData, path: Path) -> Path:
 _FAULT_COLORS = {"blackout": "#7a3cbf", "scheduler_kill": "#d62728", "rover_stuck": "#ff7f0e",
                  "rover_slow": "#e3b505", "reject_burst": "#8c564b", "drop": "#17becf",
                  "duplicate": "#9edae5", "reorder": "#aec7e8", "delay": "#c5b0d5",
-                 "malformed": "#f7b6d2", "clock_jump": "#bcbd22"}
+                 "malformed": "#f7b6d2", "clock_jump": "#bcbd22", "partition": "#2ca02c",
+                 "rover_lost": "#000000"}
 
 
 def plot_value(data: ReportData, path: Path) -> Path:

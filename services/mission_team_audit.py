@@ -200,11 +200,13 @@ def audit_team_run(team: Sequence[Any], rec: Any, faults: Sequence[ResolvedFault
                       "its_views_held_by_survivors": len(lost_own & set(team_held)),
                       "survivor_plans_after_loss": sum(plans_after.values())}
             team_faults.append({"kind": f.kind, "what": f.describe(), "effect": effect,
+                                "start_s": f.start_s, "end_s": f.end_s,
                                 "took_effect": f.rover in rec.lost,
                                 "survived": bool(rec.finished and not lost_views)})
         elif f.kind == "partition":
             effect = _partition_effect(f, rec, ids, survivors)
             team_faults.append({"kind": f.kind, "what": f.describe(), "effect": effect,
+                                "start_s": f.start_s, "end_s": f.end_s,
                                 "took_effect": effect["news_across_after"] > 0,
                                 "survived": bool(rec.finished and not lost_views
                                                  and not any(missing.values()))})

@@ -168,6 +168,59 @@ def _track_from_rover_log(rover_log: Path, inst: Any) -> list[int]:
     return order
 
 
+def team_mission_report(args: argparse.Namespace, mission_json: Path, result: dict) -> Any:
+    """Team report data of a team mission report (``skylight mission TEAM --report DIR``)."""
+    from ground.scene import pair_makers
+    from ground.team_report import TeamReportData
+    from services.mission_team import scenario_team
+    from services.mission_team_audit import held_views
+    from services.plan_io import scene_geometry
+    from services.prepare import prepare
+
+    scenario = _scenario_for(args, result.get("scenario"))
+    prepared = prepare(scenario)
+    team = scenario_team(scenario)
+    inst = team.instance
+    run = result["run"]
+
+    def series_of(rows: list) -> tuple[np.ndarray, np.ndarray]:
+        a = np.array([[0.0, 0.0], *rows], dtype=float).reshape(-1, 2)
+        return a[:, 0], a[:, 1]
+
+    series = {"team (run)": series_of(run["value_over_time"])}
+    if result.get("survivors_alone"):
+        series["survivors alone from the start"] = series_of(
+            result["survivors_alone"]["value_over_time"])
+    work = mission_json.parent / "run"
+    held: dict = {}
+    for r in run["survivors"]:
+        if (work / r / "journal.sqlite").is_file():
+            held.update(held_views(work / r / "journal.sqlite", r, inst.rating_names)[1])
+    from services.mission_audit import value_of_views
+
+    patch = np.array([k[2] for k in held], dtype=np.int64)
+    ratings = np.array([v[1] for v in held.values()], dtype=float).reshape(-1, inst.n_ratings)
+    state = value_of_views(inst, patch, ratings).status
+    geom = scene_geometry(prepared)
+    routes = {}
+    for i, r in enumerate(team.rover_ids):
+        log = work / r / "rover.sqlite"
+        sites = _track_from_rover_log(log, team.rovers[i]) if log.is_file() \
+            else [team.rovers[i].start_site]
+        routes[r] = geom.site_xyz_m[geom.route_path(sites), :2] if len(sites) > 1 \
+            else geom.site_xyz_m[sites, :2]
+    faults = [(str(f["kind"]), float(f.get("start_s", 0.0)), float(f.get("end_s", 0.0)))
+              for f in [*run.get("team_faults", []),
+                        *(x for rv in run["per_rover"].values() for x in rv.get("faults", []))]
+              if {"kind", "start_s", "end_s"} <= set(f)]
+    base = _base_data(prepared, f"{inst.name} team mission", state, [], series,
+                      "routes", faults=faults)
+    pairs = {int(k): v for k, v in run.get("pairs", {}).items()}
+    return TeamReportData(base=base, rovers=tuple(team.rover_ids), routes_xy_m=routes,
+                          pair_makers=pair_makers(pairs),
+                          lost_at_s={r: float(t) for r, t in run.get("lost", {}).items()})
+
+
 def log_report(args: argparse.Namespace, path: Path) -> Any:
     """Report data of a ground-station message log."""
     from ground.report import report_from_messages
@@ -203,6 +256,12 @@ def run(args: argparse.Namespace) -> int:
             head = load_json(src.read_bytes(), what=str(src), max_depth=64)
         except (OSError, ValueError) as exc:
             raise UserError(f"{src}: not JSON ({exc})") from None
+        if isinstance(head, dict) and "run" in head and "team" in head:
+            from ground.team_report import write_team_report
+
+            for f in write_team_report(team_mission_report(args, src, head), args.out):
+                print(f)
+            return 0
         if isinstance(head, dict) and "run" in head and "offline" in head:
             data = mission_report(args, src)
         elif isinstance(head, dict) and "visits" in head:
