@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from schemas.faults import parse_fault_script
@@ -108,6 +109,30 @@ def test_team_recording_shows_every_rover_and_the_pairs(team_mission):
         assert rows.get("wall/pairs") and rows.get("pairs")
     makers = {who for who in rep["run"]["pairs_by_maker"]}
     assert makers and makers <= {"r1", "r2", "r1+r2"}
+
+
+def test_team_report_pictures(team_mission, tmp_path):
+    """`skylight report` on the team mission writes the team's wall, the wall by whose images
+    made each pair (coloured as the recording's), every rover's route and the value."""
+    import matplotlib.image as mpimg
+
+    from ground.scene import PAIR_ACROSS_COLOR, PAIR_ROVER_COLORS
+
+    _proc, out = team_mission
+    proc = _skylight("report", str(out), "--out", str(tmp_path / "pics"), timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    names = sorted(p.name for p in (tmp_path / "pics").glob("*.png"))
+    assert names == ["map.png", "pairs.png", "value.png", "wall.png"]
+    img = (mpimg.imread(tmp_path / "pics" / "pairs.png")[..., :3] * 255).astype(int)
+    rep = json.loads((out / "mission.json").read_text())["run"]
+
+    def share(rgb) -> float:
+        return float((abs(img - np.asarray(rgb, int)) <= 8).all(axis=-1).mean())
+
+    if rep["pairs_by_maker"].get("r1"):
+        assert share(PAIR_ROVER_COLORS[0]) > 0.001
+    if rep["pairs_across_rovers"]:
+        assert share(PAIR_ACROSS_COLOR) > 0.0005
 
 
 @pytest.mark.parametrize("fault, words", [
