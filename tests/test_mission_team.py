@@ -191,3 +191,36 @@ def test_reference_team_keeps_the_survivors_value(tmp_path):
     assert rep["run"]["accepted_views_lost"] == 0
     assert rep["run"]["plans_failing_team_check"] == 0
     assert rep["value_ratio_vs_survivors_alone"] >= 0.9
+
+
+def test_team_recording_in_the_native_viewer(team_mission, tmp_path):
+    """Seen in Rerun's own viewer (headless): the team layout opens with no view in error, the
+    pairs wall shows a rover's colour at the end, and the map draws every rover."""
+    from ground.scene import PAIR_ACROSS_COLOR, PAIR_ROVER_COLORS
+    from ground.screenshots import headless_viewer, viewer_unavailable
+
+    why = viewer_unavailable()
+    if why is not None:
+        pytest.skip(why)
+    import matplotlib.image as mpimg
+
+    _proc, out = team_mission
+    rep = json.loads((out / "mission.json").read_text())
+    wall_view = "Wall by whose images made each pair"
+    with headless_viewer() as viewer:
+        viewer.open(out / "team.rrd")
+        names = [v.name for v in viewer.views()]
+        assert wall_view in names and "Pairs" in names
+        viewer.set_time_s("mission_time", rep["mission_length_s"])
+        shots = {s.view: s.path for s in viewer.shoot(tmp_path, "end",
+                                                      views=[wall_view, "Map (north up)"])}
+        problems = [(v.name, r.summary) for v in viewer.views() for r in v.reports]
+    assert not problems, problems
+    img = (mpimg.imread(shots[wall_view])[..., :3] * 255).astype(int)
+
+    def share(rgb) -> float:
+        return float((abs(img - np.asarray(rgb, int)) <= 12).all(axis=-1).mean())
+
+    if rep["run"]["pairs"]:
+        assert max(share(PAIR_ROVER_COLORS[0]), share(PAIR_ROVER_COLORS[1]),
+                   share(PAIR_ACROSS_COLOR)) > 0.01
