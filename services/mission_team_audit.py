@@ -236,13 +236,17 @@ def audit_team_run(team: Sequence[Any], rec: Any, faults: Sequence[ResolvedFault
 
 
 def _partition_effect(f: ResolvedFault, rec: Any, ids: list[str], survivors: list[str]) -> dict:
-    """Team news accepted across the partition's groups inside its window and after it."""
+    """Team news accepted across the partition's groups inside its window (its edges less the
+    clocks' delivery lag) and after it."""
     def group(r: str) -> str:
         for i, g in enumerate(f.params["groups"]):
             if r in g:
                 return f"g{i}"
         return f"alone-{r}"
 
+    # a news stamped by its sender's clock just inside an edge may pass by the receiver's,
+    # which is ahead or behind by the clock's delivery lag: 50 ms of wall time at the rate
+    margin_s = 0.05 * float(getattr(rec, "rate", 0.0))
     inside = after = 0
     for r in survivors:
         for row in read_messages(rec.journal(r), "accepted"):
@@ -252,7 +256,7 @@ def _partition_effect(f: ResolvedFault, rec: Any, ids: list[str], survivors: lis
             if mate not in ids or group(mate) == group(r):
                 continue
             t = float(row.t_s) if row.t_s is not None else -1.0
-            if f.start_s + 1e-6 < t < f.end_s - 1e-6:
+            if f.start_s + margin_s < t < f.end_s - margin_s:
                 inside += 1
             elif t >= f.end_s:
                 after += 1
