@@ -65,6 +65,11 @@ class TeamReportData:
         return PAIR_ROVER_COLORS[i % len(PAIR_ROVER_COLORS)]
 
 
+def _rgb(c: np.ndarray) -> tuple[float, float, float]:
+    """A uint8 colour as matplotlib's 0..1 triple."""
+    return (float(c[0]) / 255.0, float(c[1]) / 255.0, float(c[2]) / 255.0)
+
+
 def plot_team_pairs(data: TeamReportData, path: Path) -> Path:
     """The unrolled wall by whose images made each stereo pair."""
     n = data.base.patch_state.shape[0]
@@ -76,12 +81,12 @@ def plot_team_pairs(data: TeamReportData, path: Path) -> Path:
             counts[who] = counts.get(who, 0) + 1
     fig, ax = plt.subplots(figsize=(11, 4.6), dpi=110)
     draw_wall(ax, data.base, rgb)
-    legend = [Patch(facecolor=data.color(r) / 255.0, edgecolor="none",
+    legend = [Patch(facecolor=_rgb(data.color(r)), edgecolor="none",
                     label=f"{r}'s two images ({counts.get((r,), 0)})") for r in data.rovers]
     across = sum(v for k, v in counts.items() if len(k) > 1)
-    legend.append(Patch(facecolor=PAIR_ACROSS_COLOR / 255.0, edgecolor="none",
+    legend.append(Patch(facecolor=_rgb(PAIR_ACROSS_COLOR), edgecolor="none",
                         label=f"one image each from two rovers ({across})"))
-    legend.append(Patch(facecolor=COVERAGE_COLORS[NO_VIEW] / 255.0, edgecolor="none",
+    legend.append(Patch(facecolor=_rgb(COVERAGE_COLORS[NO_VIEW]), edgecolor="none",
                         label="no stereo pair"))
     ax.legend(handles=legend, loc="upper center", bbox_to_anchor=(0.5, -0.2),
               ncol=min(len(legend), 5), frameon=False, fontsize=8)
@@ -111,7 +116,7 @@ def plot_team_map(data: TeamReportData, path: Path) -> Path:
     ax.scatter(xy[:, 0], xy[:, 1], s=14, color="#8890b0", zorder=2, label="candidate sites")
     for i, r in enumerate(data.rovers):
         route = np.asarray(data.routes_xy_m.get(r, np.zeros((0, 2))), dtype=float)
-        c = data.color(r) / 255.0
+        c = _rgb(data.color(r))
         if not len(route):
             continue
         # each rover a little apart, so shared legs stay visible

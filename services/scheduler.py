@@ -261,6 +261,7 @@ class _Service:
         self._last_catchup: dict[str, float] = {}
         self.team_cut = 0
         self.team_pub: Any = None  # the publisher of our TeamNews (declared in main)
+        self.team_queries: queue.Queue = queue.Queue(maxsize=64)  # team/latest, to answer
 
     # --- Zenoh callbacks: never block, never plan ---
     def enqueue(self, sample: Any) -> None:
@@ -293,9 +294,33 @@ class _Service:
         return on_sample
 
     def on_team_query(self, query: Any) -> None:
-        """``team/latest``: everything from view 0, in chunks under the payload limit."""
-        for payload in self.team_news_payloads(0, chunk=TEAM_CHUNK_VIEWS):
-            query.reply(self.keys.team_latest, payload)
+        """``team/latest``: answered by the handler thread (the core is not thread-safe), which
+        holds the query until it has replied; a full queue drops it (the asker asks again)."""
+        try:
+            self.team_queries.put_nowait(query)
+        except queue.Full:
+            pass
+
+    def answer_team_queries(self) -> None:
+        """Reply to the waiting ``team/latest`` queries: everything from view 0, in chunks
+        under the payload limit (built once for all of them)."""
+        waiting = []
+        while True:
+            try:
+                waiting.append(self.team_queries.get_nowait())
+            except queue.Empty:
+                break
+        if not waiting:
+            return
+        payloads = self.team_news_payloads(0, chunk=TEAM_CHUNK_VIEWS)
+        for q in waiting:
+            try:
+                for payload in payloads:
+                    q.reply(self.keys.team_latest, payload)
+            except Exception as exc:  # noqa: BLE001 - a querier gone away must not stop us
+                self.say(f"team/latest reply failed: {exc}")
+            finally:
+                q.drop()
 
     def on_catchup_reply(self, reply: Any) -> None:
         ok = reply.ok
@@ -374,6 +399,7 @@ class _Service:
         core = self.core
         if not core.team.mates:
             return
+        self.answer_team_queries()
         now_t = self.core_clock.now_s() if self.core_clock is not None else None
         with self._alive_lock:
             alive = dict(self._alive)
