@@ -465,8 +465,26 @@ class RoverSimSettings:
             raise ValueError("resend_after_wall_s and tick_wall_s must be > 0")
 
 
-def load_mission_instance(scenario: Path | None, instance_path: Path | None) -> Instance:
-    """The instance of a scenario (prepared, cached) or of an ``.npz`` file."""
+def scenario_team_of(scenario: Path) -> Any:
+    """The ``planner.team.TeamInstance`` of a scenario with ``[[rovers]]``, else None."""
+    from schemas.scenario import ScenarioError, load_scenario
+    from services.errors import UserError
+
+    try:
+        if not load_scenario(scenario).rovers:
+            return None
+    except ScenarioError as exc:
+        raise UserError(str(exc)) from None
+    from services.team import prepare_team
+
+    return prepare_team(scenario).team
+
+
+def load_mission_instance(scenario: Path | None, instance_path: Path | None, *,
+                          rover: str | None = None) -> Instance:
+    """The instance of a scenario (prepared, cached) or of an ``.npz`` file. With a team
+    scenario (``[[rovers]]``) and ``rover``, that rover's own instance (its start, speed, caps
+    and camera)."""
     if instance_path is not None:
         from planner.problem import load_instance
 
@@ -475,6 +493,15 @@ def load_mission_instance(scenario: Path | None, instance_path: Path | None) -> 
 
     if scenario is None:
         raise ValueError("give a scenario file or an instance .npz")
+    if rover is not None:
+        team = scenario_team_of(scenario)
+        if team is not None:
+            from services.errors import UserError
+
+            if rover not in team.rover_ids:
+                raise UserError(f"{scenario}: no rover {rover!r} in its [[rovers]] (rovers: "
+                                f"{', '.join(team.rover_ids)})")
+            return team.rovers[team.rover_index(rover)]
     return prepare(scenario).instance
 
 
@@ -525,7 +552,7 @@ def main(settings: RoverSimSettings, *, on_event: Callable[[str], None] | None =
     from services.rover_outbox import NewReport, RoverOutbox
 
     say = on_event or (lambda _msg: None)
-    inst = load_mission_instance(settings.scenario, settings.instance_path)
+    inst = load_mission_instance(settings.scenario, settings.instance_path, rover=settings.rover)
     mission_length_s = inst.n_divisions * inst.division_length_s
     script, faults = load_faults(settings.faults, mission_length_s)
     faults = for_rover(faults, settings.rover)  # a team script aims some faults at one rover

@@ -202,11 +202,27 @@ def load_instance_for(settings: SchedulerSettings) -> tuple[Instance, str]:
 
         inst = load_instance(settings.instance_path)
     else:
-        from services.prepare import prepare
+        from services.rover_sim import load_mission_instance
 
         assert settings.scenario is not None  # __post_init__: exactly one source
-        inst = prepare(settings.scenario).instance
+        inst = load_mission_instance(settings.scenario, None, rover=settings.rover)
     return inst, inst.input_hash or inst.name
+
+
+def team_of_scenario(settings: SchedulerSettings) -> SchedulerSettings:
+    """A scheduler given a team scenario (``[[rovers]]``) and no ``team``: the scenario's team
+    in its order and its keep-out distance."""
+    if settings.scenario is None or settings.team:
+        return settings
+    from dataclasses import replace
+
+    from services.rover_sim import scenario_team_of
+
+    team = scenario_team_of(settings.scenario)
+    if team is None:
+        return settings
+    return replace(settings, team=tuple(team.rover_ids),
+                   keep_out_m=float(team.keep_out_m or 0.0))
 
 
 # ----- wire forms ------------------------------------------------------------------------
@@ -785,6 +801,7 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
 
     say = on_log or (lambda _msg: None)
     say(settings.bus.security_note())
+    settings = team_of_scenario(settings)
     inst, identity = load_instance_for(settings)
     if settings.clock == "wall":  # refused past the mission's span, warned before it
         from services.clock import check_wall_clock_span
