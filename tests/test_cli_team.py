@@ -55,16 +55,20 @@ def test_plan_team_refusals_are_one_line(tmp_path, capsys, argv, message):
     assert message in err and "Traceback" not in err
 
 
-def test_compare_on_a_team_scenario_shows_one_and_two_rovers(tmp_path, capsys):
-    """compare runs the first one and two rovers, each row checked, with the ratio to one."""
+def test_compare_on_a_team_scenario_shows_each_rover_and_the_team(tmp_path, capsys):
+    """compare runs each rover alone and the two together, each row checked, with the ratios
+    to the first rover and to the best rover alone."""
     code = main(["compare", str(TEAM), "--solvers", "greedy", "--json", "--cache-dir",
                  str(tmp_path)])
     doc = json.loads(capsys.readouterr().out)
     assert code == 0
-    rows = {r["rovers"]: r for r in doc["rows"]}
-    assert set(rows) == {1, 2} and all(r["check"] == "ok" for r in rows.values())
-    assert rows[1]["times_one_rover"] == 1.0
-    assert rows[2]["times_one_rover"] == pytest.approx(rows[2]["value"] / rows[1]["value"])
+    rows = {tuple(r["rover_ids"]): r for r in doc["rows"]}
+    assert set(rows) == {("r1",), ("r2",), ("r1", "r2")}
+    assert all(r["check"] == "ok" for r in rows.values())
+    assert rows[("r1",)]["times_one_rover"] == 1.0
+    both, best = rows[("r1", "r2")], max(rows[("r1",)]["value"], rows[("r2",)]["value"])
+    assert both["times_one_rover"] == pytest.approx(both["value"] / rows[("r1",)]["value"])
+    assert both["times_best_one_rover"] == pytest.approx(both["value"] / best)
 
 
 def test_bench_optw_vehicles_as_a_user_runs_it(capsys, optw_dir):

@@ -6,6 +6,10 @@ The single-rover routing solver (``planner.solvers.routing``) for a team, in one
    rover's route cut to what still fits) when it is better.
 2. **OR-Tools rounds** (:mod:`planner.team.ortools_team`): one vehicle per rover, every node
    optional at its marginal team value given the current routes, re-priced between rounds.
+   They get a tenth of the time by default (``RoutingParams.ortools_fraction``), not the
+   single-rover solver's fifth: on TOPTW pr03/4, pr04/3, pr06/2, pr08/4, pr10/2 at 10 s the
+   mean gap was 7.3 % with a fifth and 6.1 % with none (one run each, a loaded machine), and
+   on the team scenarios the rounds rarely beat the greedy start.
 3. **Iterated local search** on the true team objective, after Vansteenwegen et al. 2009
    ("Iterated local search for the team orienteering problem with time windows"). Each
    iteration perturbs one route drawn at random (a segment of ``s`` visits removed, as the
@@ -79,13 +83,8 @@ class _FocusTracker:
         return np.where(self.closed[js], 0.0, g)
 
     def losses(self, js: list[int]) -> np.ndarray:
-        out = np.empty(len(js))
-        before = self.total
-        for i, j in enumerate(js):
-            self.scorer.remove(int(self.cand[j]))
-            out[i] = before - float(self.scorer.total)
-            self.scorer.add(int(self.cand[j]))
-        return out
+        # RouteScorer.loss: what remove would return, without changing anything
+        return np.array([self.scorer.loss(int(self.cand[j])) for j in js], dtype=float)
 
     def copy(self) -> _FocusTracker:
         return _FocusTracker(self.scorer.copy(), self.cand, self.closed, self.members)
@@ -413,9 +412,7 @@ def _ortools_stage(tm: _Team, best: _Solution, p: RoutingParams, t_start: float,
         in_route = {int(tm.team_cand[r][j]) for r in range(tm.n) for j in cur.routes[r]}
         prizes = np.asarray(scorer.gains(pool), dtype=float)
         for n in in_route:
-            lost = scorer.remove(n)
-            prizes[pos_of[n]] = lost
-            scorer.add(n)
+            prizes[pos_of[n]] = scorer.loss(n)
         warm = [[int(tm.team_cand[r][j]) for j in cur.routes[r]] for r in range(tm.n)]
         got = team_ortools_round(tm.residuals, tm.team_cand, pool, np.maximum(prizes, 0.0),
                                  close_pairs, closed, warm, scale,
@@ -498,7 +495,7 @@ def team_ils(tm: _Team, start: _Solution, p: RoutingParams, rng: np.random.Gener
 class TeamRoutingSolver:
     """Team routing: OR-Tools with one vehicle per rover, then the ILS across routes."""
 
-    params: RoutingParams = field(default_factory=RoutingParams)
+    params: RoutingParams = field(default_factory=lambda: RoutingParams(ortools_fraction=0.1))
     name: str = "routing"
 
     def solve(self, team: TeamInstance, *, states: Sequence[MissionState | None] | None = None,
