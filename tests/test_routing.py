@@ -214,8 +214,8 @@ def test_refused_route_is_an_error_naming_the_violation(monkeypatch):
 
 def test_warm_start_is_the_ils_starting_route():
     """Warm-started from exact's optimum, a short counted search keeps that value; the same
-    search from cold does not reach it on this instance (seed 13: 9.5 against 10.5)."""
-    inst = _hard(13, n_sites=6, n_divisions=3, n_patches=12)
+    search from cold does not reach it on this instance (seed 22: 9.0 against 11.0)."""
+    inst = _hard(22, n_sites=6, n_divisions=3, n_patches=12)
     exact = get_solver("exact").solve(inst, time_limit_s=10.0)
     best = score_route(inst, exact.nodes).total
     warm = RoutingSolver(COUNTED).solve(inst, time_limit_s=5.0, warm_start=exact)
@@ -267,3 +267,50 @@ def test_value_of_all_is_the_one_by_one_bound(seed, grid, monkeypatch):
         tracker.add(j)
     assert res.m > 10
     assert valuer.value_of_all() == tracker.total
+
+
+def test_model_nodes_keep_the_route_and_the_most_valuable():
+    """The round's model holds the route, then the valuable others by prize, up to the cap;
+    a node without value is left out."""
+    from planner.solvers.routing.ortools_model import model_nodes
+
+    prizes = np.array([0.0, 5.0, 1.0, 0.0, 3.0, 2.0])
+    assert model_nodes(prizes, [3, 2], 4).tolist() == [1, 2, 3, 4]
+    assert model_nodes(prizes, [], 10).tolist() == [1, 2, 4, 5]
+    assert model_nodes(prizes, [0, 3], 1).tolist() == [0, 3]  # the route is never cut
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_capped_model_round_needs_no_repair(seed):
+    """A round on a few of the candidates (max_nodes) returns a route of them that the time
+    line accepts as it is: windows, total and every per-division cap hold."""
+    from planner.feasibility import residual_of
+    from planner.feasibility.fast import timeline
+    from planner.scaling import scale_for
+    from planner.solvers.routing.ortools_model import model_nodes, ortools_round
+
+    inst = _hard(seed, n_sites=7, n_divisions=6, n_patches=14, max_distance_per_division_m=40.0)
+    res = residual_of(inst, None)
+    prizes = np.linspace(1.0, 2.0, res.m)
+    got = ortools_round(res, prizes, [], scale_for(inst), 1.0, 30, max_nodes=6)
+    assert got is not None
+    assert set(got) <= set(model_nodes(prizes, [], 6).tolist())
+    assert timeline(res, got).feasible
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_within_total_drops_only_what_insertions_refuses(seed):
+    """The per-site pre-filter keeps every candidate that fits some gap of a route."""
+    from planner.feasibility import insertions, residual_of, timeline
+    from planner.solvers.routing.ils import within_total
+
+    inst = _hard(seed, n_sites=8, n_patches=16, max_total_distance_m=120.0)
+    res = residual_of(inst, None)
+    plan = RoutingSolver(COUNTED).solve(inst, time_limit_s=2.0, seed=seed)
+    index = {int(g): j for j, g in enumerate(res.cand.tolist())}
+    tl = timeline(res, [index[n] for n in plan.nodes])
+    js = np.arange(res.m)
+    kept = within_total(res, tl, js)
+    ok, _ = insertions(res, tl, js)
+    assert set(js[ok.any(axis=0)].tolist()) <= set(kept.tolist())
+    assert kept.size < js.size  # the budget binds on these instances: the filter does work
