@@ -535,6 +535,10 @@ class TeamNews(Header):
     views : list of TeamView
     plan_version : int
         The sender's current plan version (0 = none yet).
+    has_plan : bool
+        Whether ``visits`` and ``planned`` are that plan's (False: a light heartbeat, sent
+        while the plan is one the team has heard; a receiver that lacks it asks
+        ``team/latest``).
     visits : list of TeamVisit
         Its plan's visits still to come (the one in progress first).
     planned : list of PlannedView
@@ -549,6 +553,7 @@ class TeamNews(Header):
     total_views: Count
     views: list[TeamView] = Field(default_factory=list, max_length=MAX_TEAM_VIEWS)
     plan_version: Seq = 0
+    has_plan: bool = True
     visits: list[TeamVisit] = Field(default_factory=list, max_length=MAX_ITEMS)
     planned: list[PlannedView] = Field(default_factory=list, max_length=MAX_TEAM_VIEWS)
 
@@ -557,6 +562,9 @@ class TeamNews(Header):
         if self.sender != f"scheduler-{self.rover}":
             raise ValueError(f"team news of rover {self.rover!r} must come from "
                              f"scheduler-{self.rover}, not {self.sender!r}")
+        if not self.has_plan and (self.visits or self.planned):
+            raise ValueError("a heartbeat without its plan (has_plan false) carries no visits "
+                             "or planned views")
         if self.first_view + len(self.views) > self.total_views:
             raise ValueError(f"views {self.first_view}..{self.first_view + len(self.views) - 1}"
                              f" run past total_views {self.total_views}")

@@ -115,8 +115,9 @@ class SchedulerSettings:
         A team mission: every rover of the team in priority order, ``rover`` included.
     keep_out_m : float
         The team's keep-out distance between rovers, metres.
-    team_period_s : float
-        Wall seconds between two heartbeat team news.
+    team_period_s : float or None
+        Wall seconds between two heartbeat team news (None: 0.2 s with ``clock="sim"``, where
+        a wall second is hours of mission, 10 s with ``clock="wall"``).
     team_start_wait_s : float
         Wall seconds the first plan waits for the plans of the rovers before this one.
     faults : Path or None
@@ -145,7 +146,7 @@ class SchedulerSettings:
     clock_sender: str = "mission"
     team: tuple[str, ...] = ()
     keep_out_m: float = 0.0
-    team_period_s: float = 0.2
+    team_period_s: float | None = None
     team_start_wait_s: float = 10.0
     faults: Path | None = None
 
@@ -164,7 +165,7 @@ class SchedulerSettings:
         RoverKeys(self.rover)  # validates the id
         if self.team and self.rover not in self.team:
             raise ValueError(f"rover {self.rover!r} is not in its team {list(self.team)}")
-        if not self.team_period_s > 0 or self.keep_out_m < 0:
+        if self.team_period_s is not None and not self.team_period_s > 0 or self.keep_out_m < 0:
             raise ValueError("team_period_s must be > 0 and keep_out_m >= 0")
 
 
@@ -271,6 +272,8 @@ class _Service:
         # team: what has been shared, who is alive, who is cut off
         self.team_link: Any = None  # services.faults.TeamLink of the fault script
         self._shared_views = 0  # own views already in a published TeamNews
+        self._shared_plan = -1  # the plan version last published with its visits
+        self._last_plan_news = -math.inf
         self._last_news = -math.inf
         self._alive_lock = threading.Lock()
         self._alive: dict[str, bool] = {r: False for r in core.team.mates}
@@ -278,6 +281,8 @@ class _Service:
         self.team_cut = 0
         self.team_pub: Any = None  # the publisher of our TeamNews (declared in main)
         self.team_queries: queue.Queue = queue.Queue(maxsize=64)  # team/latest, to answer
+        self.team_period_s = settings.team_period_s if settings.team_period_s is not None \
+            else (0.2 if settings.clock == "sim" else 10.0)
 
     # --- Zenoh callbacks: never block, never plan ---
     def enqueue(self, sample: Any) -> None:
@@ -388,10 +393,11 @@ class _Service:
                     "model_value_if_plan_completes_pct":
                         coverage.model_value_if_plan_completes_pct})
 
-    def team_news_payloads(self, first_view: int, chunk: int | None = None) -> list[bytes]:
+    def team_news_payloads(self, first_view: int, chunk: int | None = None, *,
+                           with_plan: bool = True) -> list[bytes]:
         """This rover's ``TeamNews`` from ``first_view`` (split into chunks of ``chunk``
-        views, each with the plan: any one of them alone is whole news)."""
-        fields = self.core.news_fields(first_view)
+        views, each with the plan unless ``with_plan`` is False: any one alone is whole news)."""
+        fields = self.core.news_fields(first_view, with_plan=with_plan)
         views = fields["views"]
         step = chunk or max(1, len(views))
         out = []
@@ -405,10 +411,18 @@ class _Service:
         if not self.core.team.mates:
             return
         first = self._shared_views
-        for payload in self.team_news_payloads(first, chunk=TEAM_CHUNK_VIEWS):
+        version = self.core.current.version if self.core.current is not None else 0
+        # the plan goes with its first news, and again now and then for whoever missed it
+        # (a receiver that hears of a version it lacks asks team/latest at once)
+        wall = time.monotonic()
+        with_plan = version != self._shared_plan or wall - self._last_plan_news >= 5.0
+        for payload in self.team_news_payloads(first, chunk=TEAM_CHUNK_VIEWS,
+                                               with_plan=with_plan):
             publish_json(self.team_pub, payload)
         self._shared_views = len(self.core.views_patch)
-        self._last_news = time.monotonic()
+        self._last_news = wall
+        if with_plan:
+            self._shared_plan, self._last_plan_news = version, wall
 
     def team_tick(self) -> None:
         """Contact with each team-mate, catch-up queries, the heartbeat news."""
@@ -432,7 +446,7 @@ class _Service:
         for mate in core.team.gaps():
             self.catch_up(mate, wall)
         if len(core.views_patch) > self._shared_views or \
-                wall - self._last_news >= self.s.team_period_s:
+                wall - self._last_news >= self.team_period_s:
             self.publish_news()
 
     def wait_for_team(self, stop: threading.Event) -> None:

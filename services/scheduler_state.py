@@ -427,7 +427,7 @@ class SchedulerCore:
             batch_seen.add((sender, seq))
             self._team_seen[msg.rover] = (
                 known | set(range(msg.first_view, msg.first_view + len(msg.views))),
-                max(version, msg.plan_version))
+                max(version, msg.plan_version) if msg.has_plan else version)
             return row("accepted"), msg
         if image_id is not None and (image_id in self._image_ids or image_id in batch_images):
             return row("duplicate", f"image_id {image_id} already applied"), msg
@@ -478,7 +478,7 @@ class SchedulerCore:
             known, version = self._team_seen.get(msg.rover, (set(), 0))
             self._team_seen[msg.rover] = (
                 known | set(range(msg.first_view, msg.first_view + len(msg.views))),
-                max(version, msg.plan_version))
+                max(version, msg.plan_version) if msg.has_plan else version)
         key = (msg.sender, kind)
         self._newest_seq[key] = max(self._newest_seq.get(key, msg.seq), msg.seq)
         if kind == "image":
@@ -872,9 +872,10 @@ class SchedulerCore:
             self._pairs = (key, first_pairs(self.instance, views))
         return self._pairs[1]
 
-    def news_fields(self, first_view: int = 0) -> dict:
+    def news_fields(self, first_view: int = 0, *, with_plan: bool = True) -> dict:
         """The fields of this rover's ``TeamNews``: its accepted views from ``first_view`` on
-        and its current plan's visits still to come, with the views they expect."""
+        and (``with_plan``) its current plan's visits still to come, with the views they
+        expect."""
         inst = self.instance
         now = self.now_s()
         n = len(self.views_patch)
@@ -884,7 +885,7 @@ class SchedulerCore:
         visits: list[tuple[int, float, float, int]] = []
         planned: list[tuple[int, list[float]]] = []
         cur = self.current
-        if cur is not None:
+        if cur is not None and with_plan:
             for v in cur.plan.visits:
                 if v.depart_s <= now or v.node in self.visited:
                     continue
@@ -896,7 +897,8 @@ class SchedulerCore:
         site = self.mission_state(commitments=False).site if self.last_state is not None \
             else None
         return news_fields(inst, self.settings.rover, now, site, views, first_view, n,
-                           cur.version if cur is not None else 0, visits, planned)
+                           cur.version if cur is not None else 0, visits, planned,
+                           has_plan=with_plan)
 
     def status_fields(self, queue_depth: int, *, backlog: bool = False) -> dict:
         """The fields of a ``Status`` message (``backlog``: the input queue is backing up)."""

@@ -125,6 +125,7 @@ class TeamKnowledge:
         self.plans: dict[str, MatePlan] = {}
         self.contact: dict[str, bool] = {r: False for r in self.mates}
         self.lost_contact_s: dict[str, float] = {}  # mate -> mission time contact was lost
+        self.plan_gap: set[str] = set()  # mates whose newer plan we heard of but lack
         self.version = 0  # bumped whenever what planning sees changes
         self._arrays: tuple[int, np.ndarray, np.ndarray] | None = None
         self._forbidden: tuple[int, frozenset[int], frozenset[int]] | None = None
@@ -191,7 +192,11 @@ class TeamKnowledge:
             self.version += 1
             reasons.append(f"team-mate {msg.rover}: {new} new view(s)")
         old = self.plans.get(msg.rover)
-        if msg.plan_version > (old.version if old else 0):
+        if not msg.has_plan:  # a heartbeat: a newer plan than ours is one we missed
+            if msg.plan_version > (old.version if old else 0):
+                self.plan_gap.add(msg.rover)
+        elif msg.plan_version > (old.version if old else 0):
+            self.plan_gap.discard(msg.rover)
             z = self.instance.n_ratings
             self.plans[msg.rover] = MatePlan(
                 version=msg.plan_version,
@@ -313,15 +318,15 @@ class TeamKnowledge:
         return {r: len(v.by_index) for r, v in self.views.items()}
 
     def gaps(self) -> list[str]:
-        """Mates whose views are not all here."""
-        return [r for r, v in self.views.items() if v.missing()]
+        """Mates whose views are not all here, or whose current plan we lack."""
+        return [r for r, v in self.views.items() if v.missing() or r in self.plan_gap]
 
 
 def news_fields(instance: Instance, rover: str, t_s: float, site: int | None,
                 views: Sequence[tuple[int, Sequence[int], str, float, str]], first_view: int,
                 total_views: int, plan_version: int,
                 visits: Sequence[tuple[int, float, float, int]],
-                planned: Sequence[tuple[int, Sequence[float]]]) -> dict:
+                planned: Sequence[tuple[int, Sequence[float]]], *, has_plan: bool = True) -> dict:
     """The fields of a ``TeamNews`` (without the header) from planner-side values.
 
     ``views`` are ``(patch, ratings, image_id, t_s, site name)``, ``visits`` ``(site index,
@@ -336,7 +341,7 @@ def news_fields(instance: Instance, rover: str, t_s: float, site: int | None,
         "views": [m.TeamView(image_id=iid, t_s=max(0.0, float(ts)), site=site, patch=int(p),
                              ratings_deg=[float(x) for x in rat])
                   for p, rat, iid, ts, site in views],
-        "plan_version": int(plan_version),
+        "plan_version": int(plan_version), "has_plan": bool(has_plan),
         "visits": [m.TeamVisit(site=names[s], division=int(k), arrive_s=max(0.0, float(a)),
                                depart_s=max(0.0, float(a), float(d))) for s, a, d, k in visits],
         "planned": [m.PlannedView(patch=int(p), ratings_deg=[float(x) for x in rat])

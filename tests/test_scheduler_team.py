@@ -193,3 +193,24 @@ def test_own_team_key_is_not_an_input(inst, tmp_path):
     r1.ingest([("skylight/r1/team", _news(r1, 5))])
     assert r1.journal.counts()["rejected"] == 1
     assert np.array_equal(r1.mission_state().views_patch, np.zeros(0))
+
+
+def test_light_heartbeat_of_a_missed_plan_asks_for_it(inst, tmp_path):
+    """A heartbeat without its plan naming a version we lack marks a gap; the catch-up with
+    the plan fills it; a heartbeat of a plan we have is nothing new."""
+    r1, r2 = _core(inst, tmp_path / "a.sqlite", "r1"), _core(inst, tmp_path / "b.sqlite", "r2")
+    r1.replan("start")
+    light = m.encode(m.TeamNews(sender="scheduler-r1", seq=40,
+                                **r1.news_fields(0, with_plan=False)))
+    r2.ingest([("skylight/r1/team", light)])
+    assert r2.team.gaps() == ["r1"] and "r1" not in r2.team.plans
+    r2.ingest([("skylight/r1/team/latest", _news(r1, 41))])
+    assert r2.team.gaps() == [] and r2.team.plans["r1"].version == r1.current.version
+    again = m.encode(m.TeamNews(sender="scheduler-r1", seq=42,
+                                **r1.news_fields(0, with_plan=False)))
+    r2.ingest([("skylight/r1/team", again)])
+    assert r2.journal.counts()["duplicate"] == 1
+    with pytest.raises(m.MessageError, match="has_plan"):
+        m.decode("team", m.TeamNews.model_construct(
+            **{**r1.news_fields(0), "sender": "scheduler-r1", "seq": 1,
+               "has_plan": False}).model_dump_json())
