@@ -28,6 +28,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 from planner.problem import Instance, save_instance
 from planner.team import TeamInstance
@@ -181,6 +182,17 @@ def run_team_once(settings: TeamMissionSettings, team: Sequence[TeamMember], wor
             args, mb.rover, outbox, endpoint, faults_path, settings.seed + k,
             settings.rover_args), d / "rover.log")
     observers = {r: _Observer() for r in ids}
+    ready: set[str] = set()  # schedulers whose first re-optimisation is done
+
+    def watch_events(rover: str) -> Callable[[Any], None]:
+        def cb(sample: Any) -> None:
+            try:
+                refs = json.loads(sample.payload.to_bytes()).get("refs", {})
+            except (ValueError, AttributeError):
+                return
+            if isinstance(refs, dict) and refs.get("what") == "first_reoptimise":
+                ready.add(rover)
+        return cb
     notes: list[str] = []
     restarts = dict.fromkeys(ids, 0)
     lost: dict[str, float] = {}
@@ -195,6 +207,7 @@ def run_team_once(settings: TeamMissionSettings, team: Sequence[TeamMember], wor
             subs.append(session.declare_subscriber(f"skylight/{r}/plan", observers[r].cb("plans")))
             subs.append(session.declare_subscriber(f"skylight/{r}/coverage",
                                                    observers[r].cb("coverage")))
+            subs.append(session.declare_subscriber(f"skylight/{r}/event", watch_events(r)))
         clock_pub = session.declare_publisher("skylight/clock")
 
         def tick(t_s: float, r: float) -> None:
@@ -215,9 +228,12 @@ def run_team_once(settings: TeamMissionSettings, team: Sequence[TeamMember], wor
                 rovers[r].start()
             on_event(f"[{label}] {len(ids)} schedulers and rovers started on {endpoint}")
             deadline = time.monotonic() + settings.startup_timeout_s
+            # the clock starts once every scheduler has planned and re-optimised once (each
+            # first plan waits for the plans of the rovers before it) and every rover's log
+            # exists
             while time.monotonic() < deadline:
-                ready = all(observers[r].plans and outboxes[r].exists() for r in ids)
-                if ready:
+                if all(observers[r].plans and outboxes[r].exists() and r in ready
+                       for r in ids):
                     break
                 for r in ids:
                     for p in (scheds[r], rovers[r]):
@@ -227,8 +243,12 @@ def run_team_once(settings: TeamMissionSettings, team: Sequence[TeamMember], wor
                 time.sleep(0.05)
             else:
                 missing = [r for r in ids if not observers[r].plans]
-                raise RuntimeError(f"no first plan from {missing} within "
-                                   f"{settings.startup_timeout_s:.0f} s")
+                if missing:
+                    raise RuntimeError(f"no first plan from {missing} within "
+                                       f"{settings.startup_timeout_s:.0f} s")
+                notes.append(f"the clock started without the first re-optimisation of "
+                             f"{sorted(set(ids) - ready)} (not within "
+                             f"{settings.startup_timeout_s:.0f} s)")
             if recorder is not None:
                 recorder.wait_subscribed(session)
                 on_event(f"[{label}] recording to {record_to}")

@@ -279,6 +279,7 @@ class _Service:
         self._alive: dict[str, bool] = {r: False for r in core.team.mates}
         self._last_catchup: dict[str, float] = {}
         self.team_cut = 0
+        self._reoptimised_once = False
         self.team_pub: Any = None  # the publisher of our TeamNews (declared in main)
         self.team_queries: queue.Queue = queue.Queue(maxsize=64)  # team/latest, to answer
         self.team_period_s = settings.team_period_s if settings.team_period_s is not None \
@@ -701,11 +702,17 @@ class _Service:
         for plan, elapsed, error in self.reoptimiser.results():
             if error:
                 self.event("warning", f"re-optimisation: {error}", {"what": "reoptimise"})
-            if plan is None:
-                continue
-            pub = self.core.offer(plan, elapsed)
-            if pub is not None:
-                self.publish_plan(pub)
+            if plan is not None:
+                pub = self.core.offer(plan, elapsed)
+                if pub is not None:
+                    self.publish_plan(pub)
+            if not self._reoptimised_once:
+                # a mission runner starts its clock on this (a first plan that is only the
+                # repair of a greedy route would send the rover off before the solver spoke)
+                self._reoptimised_once = True
+                self.event("info", f"first re-optimisation done after {elapsed:.2f} s",
+                           {"what": "first_reoptimise", "published": pub is not None
+                            if plan is not None else False})
 
 
 #: Views per TeamNews of a catch-up answer (about 100 bytes each: well under the 1 MB limit).

@@ -86,6 +86,11 @@ class MatePlan:
     planned_ratings: np.ndarray  # (P, Z) int32
 
 
+def _cells(plan: MatePlan) -> list[tuple[int, int]]:
+    """A mate's plan as the (division, site) cells it commits to, in order."""
+    return [(d, site) for site, _arrive, _depart, d in plan.visits]
+
+
 class TeamKnowledge:
     """The team as one scheduler sees it (see the module docstring).
 
@@ -206,10 +211,17 @@ class TeamKnowledge:
                 planned_ratings=np.rint(np.asarray([p.ratings_deg for p in msg.planned],
                                                    dtype=float)).astype(np.int32).reshape(-1, z))
             new_plan = self.plans[msg.rover]
-            if msg.rover in self.before and self.contact.get(msg.rover):
+            # a new version that commits to the same stays and views changes nothing here:
+            # re-planning on it would answer a re-timing with a re-timing, for ever
+            same = old is not None and _cells(old) == _cells(new_plan) and \
+                np.array_equal(old.planned_patch, new_plan.planned_patch) and \
+                np.array_equal(old.planned_ratings, new_plan.planned_ratings)
+            if same or not self.contact.get(msg.rover):
+                pass
+            elif msg.rover in self.before:
                 self.version += 1
                 reasons.append(f"team-mate {msg.rover}: plan v{msg.plan_version}")
-            elif self.contact.get(msg.rover) and (old is None or old.visits[:1] != new_plan.visits[:1]):
+            elif old is None or _cells(old)[:1] != _cells(new_plan)[:1]:
                 # a mate after us: only where it goes next keeps us out
                 self.version += 1
                 reasons.append(f"team-mate {msg.rover}: next visit")
