@@ -184,7 +184,7 @@ def test_reference_team_keeps_the_survivors_value(tmp_path):
     and every plan passes the team checker."""
     out = tmp_path / "ref"
     proc = _skylight("mission", str(REFERENCE_TEAM), "--faults", str(TEAM_LOSS), "--report",
-                     str(out), "--wall-s", "60", "--solver", "greedy", timeout=1800)
+                     str(out), "--wall-s", "60", "--solver", "routing", timeout=1800)
     assert proc.returncode == 0, proc.stdout + proc.stderr[-3000:]
     rep = json.loads((out / "mission.json").read_text())
     print(proc.stdout)
