@@ -224,3 +224,19 @@ def test_team_recording_in_the_native_viewer(team_mission, tmp_path):
     if rep["run"]["pairs"]:
         assert max(share(PAIR_ROVER_COLORS[0]), share(PAIR_ROVER_COLORS[1]),
                    share(PAIR_ACROSS_COLOR)) > 0.01
+
+
+@pytest.mark.slow
+def test_first_rover_lost_the_next_takes_over(tmp_path):
+    """Benchmark: the first rover in the order lost at 40 % of the tiny team's mission: r2
+    plans for what r1 left, keeps at least 90 % of what it reaches alone, and loses nothing."""
+    script = tmp_path / "r1_lost.toml"
+    script.write_text('schema_version = 1\n[[fault]]\nkind = "rover_lost"\nrover = "r1"\n'
+                      'at_frac = 0.4\n')
+    out = tmp_path / "r1lost"
+    proc = _skylight("mission", str(TINY_TEAM), "--faults", str(script), "--report", str(out),
+                     "--wall-s", "4", "--solver", "greedy")
+    assert proc.returncode == 0, proc.stdout + proc.stderr[-3000:]
+    rep = json.loads((out / "mission.json").read_text())
+    assert rep["run"]["lost"].keys() == {"r1"} and rep["run"]["accepted_views_lost"] == 0
+    assert rep["value_ratio_vs_survivors_alone"] >= 0.9
