@@ -214,8 +214,8 @@ def test_refused_route_is_an_error_naming_the_violation(monkeypatch):
 
 def test_warm_start_is_the_ils_starting_route():
     """Warm-started from exact's optimum, a short counted search keeps that value; the same
-    search from cold does not reach it on this instance (seed 22: 9.0 against 11.0)."""
-    inst = _hard(22, n_sites=6, n_divisions=3, n_patches=12)
+    search from cold does not reach it on this instance (seed 13: 9.5 against 10.5)."""
+    inst = _hard(13, n_sites=6, n_divisions=3, n_patches=12)
     exact = get_solver("exact").solve(inst, time_limit_s=10.0)
     best = score_route(inst, exact.nodes).total
     warm = RoutingSolver(COUNTED).solve(inst, time_limit_s=5.0, warm_start=exact)
@@ -270,13 +270,13 @@ def test_value_of_all_is_the_one_by_one_bound(seed, grid, monkeypatch):
 
 
 def test_model_nodes_keep_the_route_and_the_most_valuable():
-    """The round's model holds the route, then the valuable others by prize, up to the cap;
-    a node without value is left out."""
+    """The round's model holds the route, then the others by prize, up to the cap; below
+    the cap every candidate stays."""
     from planner.solvers.routing.ortools_model import model_nodes
 
     prizes = np.array([0.0, 5.0, 1.0, 0.0, 3.0, 2.0])
     assert model_nodes(prizes, [3, 2], 4).tolist() == [1, 2, 3, 4]
-    assert model_nodes(prizes, [], 10).tolist() == [1, 2, 4, 5]
+    assert model_nodes(prizes, [], 10).tolist() == [0, 1, 2, 3, 4, 5]
     assert model_nodes(prizes, [0, 3], 1).tolist() == [0, 3]  # the route is never cut
 
 
@@ -314,3 +314,16 @@ def test_within_total_drops_only_what_insertions_refuses(seed):
     ok, _ = insertions(res, tl, js)
     assert set(js[ok.any(axis=0)].tolist()) <= set(kept.tolist())
     assert kept.size < js.size  # the budget binds on these instances: the filter does work
+
+
+@pytest.mark.parametrize("sites,runs", [([], []), ([4], [[0]]), ([1, 2, 3], [[0], [1], [2]]),
+                                        ([5, 5, 2, 5, 5, 5], [[0, 1], [2], [3, 4, 5]])])
+def test_site_runs_group_consecutive_visits_at_one_site(sites, runs):
+    """The shake's unit: consecutive visits at one site form a run; one visit per site (OPTW)
+    gives one run per visit, the segment removal of the source."""
+    from types import SimpleNamespace
+
+    from planner.solvers.routing.ils import site_runs
+
+    res = SimpleNamespace(lists={"site": sites})
+    assert site_runs(res, list(range(len(sites)))) == runs
