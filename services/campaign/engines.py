@@ -1,0 +1,171 @@
+"""Where campaign runs execute: a local process pool (the embedded default, no server) or
+Ray (a local Ray started here, or an existing cluster by its address). Both take run specs
+and yield :class:`~services.campaign.execute.RunOutcome` as runs finish, in any order; the
+driver puts the table in point order, so the table is the same on both.
+
+A run that raises inside :func:`~services.campaign.execute.execute` is already a failure
+outcome; a worker that dies under a run (killed, out of memory) is turned into one here too.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+from services.campaign.execute import RunOutcome, execute
+from services.campaign.runspec import RunSpec
+
+#: The checkout the workers import (so a worker runs the very code the driver does).
+ROOT = str(Path(__file__).resolve().parents[2])
+
+
+class Engine(Protocol):
+    name: str
+    workers: int
+
+    def run(self, specs: list[RunSpec]) -> Iterator[RunOutcome]:
+        """Outcomes of ``specs`` as they finish."""
+        ...
+
+    def close(self) -> None:
+        ...
+
+
+def _worker_init(parent_pid: int) -> None:
+    # a pool worker ends with its driver, even one killed with SIGKILL
+    from services.signals import die_with_parent
+
+    die_with_parent(parent_pid)
+
+
+def _lost(spec: RunSpec, why: str) -> RunOutcome:
+    return RunOutcome(run_id=spec.run_id, index=spec.index, status="failed", error=why)
+
+
+@dataclass
+class LocalEngine:
+    """A pool of ``workers`` processes on this machine (spawned: nothing shared with the
+    driver but the spec). ``cache_dir`` is the prepare cache of every run."""
+
+    workers: int
+    cache_dir: str | None = None
+    name: str = "local"
+
+    def run(self, specs: list[RunSpec]) -> Iterator[RunOutcome]:
+        import multiprocessing as mp
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+        from concurrent.futures.process import BrokenProcessPool
+
+        todo = list(specs)
+        while todo:
+            with ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"),
+                                     initializer=_worker_init, initargs=(os.getpid(),)) as pool:
+                futures = {pool.submit(execute, s, self.cache_dir): s for s in todo}
+                todo = []
+                pending = set(futures)
+                broken = False
+                while pending:
+                    done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for f in done:
+                        spec = futures[f]
+                        try:
+                            yield f.result()
+                        except BrokenProcessPool:
+                            broken = True
+                            todo.append(spec)
+                if broken:
+                    # a worker died: the pool cannot tell which run killed it, so each
+                    # unfinished run is tried once more alone; the one that dies again is the
+                    # culprit and becomes a failure row
+                    for spec in todo:
+                        yield from self._alone(spec)
+                    todo = []
+
+    def _alone(self, spec: RunSpec) -> Iterator[RunOutcome]:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures.process import BrokenProcessPool
+
+        with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"),
+                                 initializer=_worker_init, initargs=(os.getpid(),)) as pool:
+            try:
+                yield pool.submit(execute, spec, self.cache_dir).result()
+            except BrokenProcessPool:
+                yield _lost(spec, "the worker process died during the run (killed, or out of "
+                                  "memory)")
+
+    def close(self) -> None:
+        pass
+
+
+@dataclass
+class RayEngine:
+    """Ray: ``address`` None starts a local Ray with ``workers`` CPUs (no dashboard);
+    ``"auto"`` or ``"ray://host:10001"`` / ``"host:6379"`` joins an existing cluster. Each
+    run is one task of one CPU, never retried (a run is a pure function: a retry would give
+    the same answer or the same crash)."""
+
+    workers: int
+    address: str | None = None
+    cache_dir: str | None = None
+    name: str = "ray"
+
+    def __post_init__(self) -> None:
+        import ray
+
+        env = {"env_vars": {"PYTHONPATH": os.pathsep.join(
+            p for p in (ROOT, os.environ.get("PYTHONPATH", "")) if p)}}
+        if self.address is None:
+            ray.init(num_cpus=self.workers, include_dashboard=False, runtime_env=env,
+                     log_to_driver=False, configure_logging=False)
+        else:
+            ray.init(address=self.address, runtime_env=env, log_to_driver=False,
+                     configure_logging=False)
+            self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
+        self._remote: Any = ray.remote(num_cpus=1, max_retries=0)(execute)
+
+    def run(self, specs: list[RunSpec]) -> Iterator[RunOutcome]:
+        import ray
+
+        # on a cluster the prepare cache is each worker's own (a local path of the driver
+        # would not exist there)
+        cache = self.cache_dir if self.address is None else None
+        refs = {self._remote.remote(s, cache): s for s in specs}
+        pending = list(refs)
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for ref in done:
+                try:
+                    yield ray.get(ref)
+                except ray.exceptions.RayError as exc:
+                    yield _lost(refs[ref], f"the Ray task failed: {type(exc).__name__}: "
+                                           f"{str(exc).splitlines()[0] if str(exc) else ''}")
+
+    def close(self) -> None:
+        import ray
+
+        ray.shutdown()
+
+
+def make_engine(name: str, workers: int | None = None, address: str | None = None,
+                cache_dir: str | None = None) -> Engine:
+    """The engine called ``name`` (local or ray)."""
+    n = workers or os.cpu_count() or 1
+    if name == "local":
+        if address is not None:
+            raise ValueError("--address is for --engine ray")
+        return LocalEngine(workers=n, cache_dir=cache_dir)
+    if name == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise ValueError("--engine ray needs the ray package (pip install 'ray==2.61.*')"
+                             ) from None
+        return RayEngine(workers=n, address=address, cache_dir=cache_dir)
+    raise ValueError(f"unknown engine {name!r}; expected local or ray")
+
+
+__all__ = ["Engine", "LocalEngine", "RayEngine", "make_engine"]
