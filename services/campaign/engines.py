@@ -116,14 +116,17 @@ class RayEngine:
     def __post_init__(self) -> None:
         import ray
 
+        # a Ray already started in this process (a test, a notebook) is used as it is
+        self._started = not ray.is_initialized()
         env = {"env_vars": {"PYTHONPATH": os.pathsep.join(
             p for p in (ROOT, os.environ.get("PYTHONPATH", "")) if p)}}
-        if self.address is None:
+        if self._started and self.address is None:
             ray.init(num_cpus=self.workers, include_dashboard=False, runtime_env=env,
                      log_to_driver=False, configure_logging=False)
-        else:
+        elif self._started:
             ray.init(address=self.address, runtime_env=env, log_to_driver=False,
                      configure_logging=False)
+        if self.address is not None or not self._started:
             self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
         self._remote: Any = ray.remote(num_cpus=1, max_retries=0)(execute)
 
@@ -147,7 +150,8 @@ class RayEngine:
     def close(self) -> None:
         import ray
 
-        ray.shutdown()
+        if self._started:
+            ray.shutdown()
 
 
 def make_engine(name: str, workers: int | None = None, address: str | None = None,

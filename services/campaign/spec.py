@@ -218,10 +218,16 @@ def _deep_copy(d: Any) -> Any:
 
 def scenario_for_point(campaign: Campaign, overrides: dict[str, Any],
                        full: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The raw scenario data of one point: the base with the scenario axes' values set.
-    ``mission.start_utc`` moves ``end_utc`` by the same offset unless it is overridden too."""
-    data = _deep_copy(campaign.scenario_data)
+    """The raw scenario data of one point: the base with the scenario axes' values set."""
     full = full if full is not None else _full_dump(campaign.scenario_path)
+    return apply_overrides(campaign.scenario_data, full, overrides)
+
+
+def apply_overrides(base_data: dict[str, Any], full: dict[str, Any],
+                    overrides: dict[str, Any]) -> dict[str, Any]:
+    """A copy of raw scenario ``base_data`` with ``{path: value}`` set; ``mission.start_utc``
+    moves ``end_utc`` by the same offset unless that is overridden too."""
+    data = _deep_copy(base_data)
     for path, value in overrides.items():
         assign(data, full, path, value)
     if "mission.start_utc" in overrides and "mission.end_utc" not in overrides:
@@ -386,27 +392,26 @@ def _check_value(c_path: Path, where: str, ax_path: str, kind: str, value: Any,
     if kind == "run":
         name = ax_path[len("run."):]
         if name in _FILE_SETTINGS and isinstance(value, str):
-            return _resolve_file(base_dir, value, f"{where} ({ax_path})", c_path)
+            return _resolve_file(base_dir, value, f"{where}: {ax_path}", c_path)
         try:
             RunSettingsSpec.model_validate({name: value})
         except ValidationError as exc:
             err = exc.errors(include_url=False)[0]
-            raise CampaignError(f"{c_path}: {where} ({ax_path}): {err['msg']} (got "
+            raise CampaignError(f"{c_path}: {where}: {ax_path}: {err['msg']} (got "
                                 f"{value!r})") from None
         return value
     if kind == "faults":
         if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-            raise CampaignError(f"{c_path}: {where} ({ax_path}): expected a whole number >= 0 "
+            raise CampaignError(f"{c_path}: {where}: {ax_path}: expected a whole number >= 0 "
                                 f"(got {value!r})")
         return value
-    data = _deep_copy(base_data)
-    assign(data, full, ax_path, value)
+    data = apply_overrides(base_data, full, {ax_path: value})
     try:
         parse_scenario(data, base_path)
     except ScenarioError as exc:
         msg = str(exc).splitlines()[0]
         msg = msg[len(str(base_path)) + 2:] if msg.startswith(f"{base_path}: ") else msg
-        raise CampaignError(f"{c_path}: {where} ({ax_path}): {msg}") from None
+        raise CampaignError(f"{c_path}: {where}: {msg}") from None
     return value
 
 
@@ -458,6 +463,14 @@ def load_campaign(path: str | Path) -> Campaign:
         if ax.path in seen:
             raise CampaignError(f"{path}: axis[{i}].path: {ax.path!r} is varied twice")
         seen.add(ax.path)
+        kind = _axis_kind(ax.path)
+        if kind == "run" and ax.path[len("run."):] in RunSettingsSpec.model_fields \
+                and ax.path[len("run."):] not in SETTINGS_READ[spec.run]:
+            reads = ", ".join("run." + s for s in SETTINGS_READ[spec.run]) or "no run setting"
+            raise CampaignError(f"{path}: axis[{i}].path: a {spec.run!r} run does not read "
+                                f"{ax.path!r}; it reads {reads}")
+        if kind == "faults" and spec.run != "mission":
+            raise CampaignError(f"{path}: axis[{i}].path: only a 'mission' run has faults")
         axes.append(_check_axis(path, i, ax, spec.sampling.method, scenario_path, base_data,
                                 full, base_dir))
     method = spec.sampling.method
@@ -475,13 +488,6 @@ def load_campaign(path: str | Path) -> Campaign:
         total = math.prod(len(a.values) for a in axes)
         if total > MAX_RUNS:
             raise CampaignError(f"{path}: axis: the grid has {total} points; at most {MAX_RUNS}")
-    for i, a in enumerate(axes):
-        if a.kind == "run" and a.path[len("run."):] not in SETTINGS_READ[spec.run]:
-            raise CampaignError(f"{path}: axis[{i}].path: a {spec.run!r} run does not read "
-                                f"{a.path!r}; it reads "
-                                f"{', '.join('run.' + s for s in SETTINGS_READ[spec.run]) or 'no run setting'}")
-        if a.kind == "faults" and spec.run != "mission":
-            raise CampaignError(f"{path}: axis[{i}].path: only a 'mission' run has faults")
     if "faults.seed" in seen and settings["faults"] is None and "run.faults" not in seen:
         raise CampaignError(f"{path}: axis: faults.seed varies the fault script's seed, but no "
                             "fault script is given (settings.faults or a run.faults axis)")

@@ -1,0 +1,151 @@
+"""Tests of running campaigns (services.campaign.driver and engines): failure rows, resume
+after a SIGKILL of the driver, and the same table from the local pool and from Ray."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import helpers
+import pytest
+
+from services.campaign import (
+    LocalEngine,
+    comparable,
+    load_campaign,
+    read_table,
+    run_campaign,
+)
+from services.errors import UserError
+
+# a start after the end (each value alone is fine with the base scenario, whose span moves
+# with its start): those points fail, the others run
+GRID = f'''schema_version = 1
+name = "small"
+scenario = "{helpers.TINY}"
+run = "plan"
+[settings]
+solver = "greedy"
+[[axis]]
+path = "mission.start_utc"
+values = [2025-06-01T00:00:00Z, 2025-06-09T00:00:00Z]
+[[axis]]
+path = "mission.end_utc"
+values = [2025-06-08T00:00:00Z, 2025-06-10T00:00:00Z]
+[[axis]]
+path = "thresholds.view_h_deg.rel_deg[1]"
+values = [40.0, 60.0]
+'''
+
+
+@pytest.fixture(scope="module")
+def campaign_file(tmp_path_factory) -> Path:
+    p = tmp_path_factory.mktemp("campaign") / "small.toml"
+    p.write_text(GRID)
+    return p
+
+
+@pytest.fixture(scope="module")
+def local_run(campaign_file, tmp_path_factory):
+    """The campaign through the local pool once (shared by the tests below)."""
+    out = tmp_path_factory.mktemp("local")
+    result = run_campaign(load_campaign(campaign_file), out,
+                          LocalEngine(workers=2, cache_dir=str(out / "cache")))
+    return out, result
+
+
+def test_failure_rows_do_not_stop_the_campaign(local_run):
+    """The point that breaks a rule is a failure row with its error; the others ran."""
+    out, result = local_run
+    t = read_table(out / "results.parquet")
+    assert result.total == 8 and result.failed == 2 and result.done == 6
+    bad = [i for i, s in enumerate(t["status"]) if s == "failed"]
+    assert [(t["mission.start_utc"][i], t["mission.end_utc"][i]) for i in bad] == \
+        [("2025-06-09T00:00:00Z", "2025-06-08T00:00:00Z")] * 2
+    for i in bad:
+        assert "mission: expected end_utc after start_utc" in t["error"][i]
+        assert t["model_value_pct"][i] is None
+    ok = [i for i, s in enumerate(t["status"]) if s == "ok"]
+    assert all(t["model_value_pct"][i] > 0 and t["error"][i] == "" for i in ok)
+    assert t["point"] == list(range(8))
+    for rid in t["run_id"]:
+        assert (out / "runs" / rid / "result.json").is_file()
+    assert all((out / "runs" / t["run_id"][i] / "plan.json").is_file() for i in ok)
+    csv_lines = (out / "results.csv").read_text().splitlines()
+    assert len(csv_lines) == 9 and csv_lines[0].startswith("point,run_id,status,error,")
+
+
+def test_a_folder_with_finished_runs_needs_resume(local_run, campaign_file):
+    """Without --resume a used folder is refused; with it nothing is run again."""
+    out, _ = local_run
+    engine = LocalEngine(workers=1)
+    with pytest.raises(UserError, match="--resume"):
+        run_campaign(load_campaign(campaign_file), out, engine)
+    again = run_campaign(load_campaign(campaign_file), out, engine, resume=True)
+    assert (again.skipped, again.done, again.failed) == (8, 0, 0)
+
+
+def test_ray_gives_the_same_table(local_run, campaign_file, tmp_path):
+    """The same campaign on Ray (started here: 2 CPUs, no dashboard) gives the same table."""
+    ray = pytest.importorskip("ray")
+    from services.campaign import RayEngine
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             configure_logging=False)
+    try:
+        result = run_campaign(load_campaign(campaign_file), tmp_path,
+                              RayEngine(workers=2, cache_dir=str(tmp_path / "cache")))
+    finally:
+        ray.shutdown()
+    assert (result.done, result.failed) == (6, 2)
+    local = comparable(read_table(local_run[0] / "results.parquet"))
+    assert comparable(read_table(tmp_path / "results.parquet")) == local
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "services.cli", "campaign", *args]
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(helpers.ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def test_resume_after_sigkill_gives_the_uninterrupted_table(tmp_path):
+    """SIGKILL the driver half way, resume: the table equals an uninterrupted run's, and no
+    run is done twice."""
+    body = GRID.replace('values = [40.0, 60.0]', 'values = [30.0, 40.0, 50.0, 60.0]')
+    cf = tmp_path / "c.toml"
+    cf.write_text(body)
+    full, cut = tmp_path / "full", tmp_path / "cut"
+    subprocess.run(_cli(str(cf), "--out", str(full), "--workers", "1", "--quiet"),
+                   env=_env(), check=False, capture_output=True, timeout=240)
+    total = len(read_table(full / "results.parquet")["run_id"])
+    assert total == 16
+    p = subprocess.Popen(_cli(str(cf), "--out", str(cut), "--workers", "1", "--quiet"),
+                         env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 180
+    while time.monotonic() < deadline and len(list(cut.glob("runs/*/result.json"))) < 4:
+        time.sleep(0.02)
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    before = {f.parent.name: f.stat().st_mtime_ns for f in cut.glob("runs/*/result.json")}
+    assert 4 <= len(before) < total, "the kill did not land half way"
+    r = subprocess.run(_cli(str(cf), "--out", str(cut), "--workers", "1", "--resume"),
+                       env=_env(), capture_output=True, text=True, timeout=240)
+    assert f"{len(before)} finished before, {total - len(before)} done now" in r.stdout \
+        or f"{len(before)} finished before, " in r.stdout, r.stdout + r.stderr
+    # a finished run was never redone: its result file is the one written before the kill
+    for rid, mtime in before.items():
+        assert (cut / "runs" / rid / "result.json").stat().st_mtime_ns == mtime
+    assert len(list(cut.glob("runs/*/result.json"))) == total
+    assert comparable(read_table(cut / "results.parquet")) == \
+        comparable(read_table(full / "results.parquet"))
+    meta = json.loads((cut / "campaign.json").read_text())
+    assert meta["run_ids"] == read_table(cut / "results.parquet")["run_id"]
