@@ -26,7 +26,7 @@ _PLAN = {
     "solve_time_s": "solver wall time, s",
 }
 _MISSION = {
-    **_PLAN,
+    **{k: v for k, v in _PLAN.items() if k not in ("patches_pair", "patches_single")},
     "mission_value": "value of the views the rover had accepted at the end, under faults",
     "mission_model_value_pct": "the same as % of the achievable value",
     "mission_value_ratio": "mission value / offline plan value",
