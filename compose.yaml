@@ -19,6 +19,20 @@
 #   ZENOH_CONNECT           routers to connect to across hosts, JSON5 list (default [])
 #   ZENOH_ROUTER_ENDPOINT   where the services reach the router (default tls/router:7447)
 #   ZENOH_PORT              host port published for the router (default 7447)
+#
+# Campaigns (profile `campaign`, off by default): a Ray head and workers from the same image,
+# so every worker runs the very skylight the driver does. See the README's campaign section:
+#
+#   docker compose --profile campaign up -d --scale ray-worker=3
+#   docker compose --profile campaign exec ray-head skylight campaign \
+#       /app/scenarios/campaigns/depth_sensitivity.toml --engine ray --address auto \
+#       --out /campaigns/depth
+#
+#   RAY_HEAD_CPUS           CPUs the head offers to runs (default 2; 0 = coordinate only)
+#   RAY_WORKER_CPUS         CPUs each worker offers (default 2)
+#   RAY_PORT                host port of the head's GCS (default 6379), for workers on other hosts
+#   RAY_CLIENT_PORT         host port of the Ray client server (default 10001): a driver
+#                           elsewhere uses --address ray://HOST:10001 (same Python and Ray)
 
 x-skylight: &skylight
   build: .
@@ -135,7 +149,57 @@ services:
       retries: 6
       start_period: 60s
 
+  ray-head:
+    <<: *skylight
+    profiles: [campaign]
+    stop_signal: SIGTERM
+    entrypoint: ["ray"]
+    command:
+      - start
+      - --head
+      - --block
+      - --port=6379
+      - --ray-client-server-port=10001
+      - --num-cpus=${RAY_HEAD_CPUS:-2}
+      - --include-dashboard=false
+      - --disable-usage-stats
+    shm_size: 2gb              # Ray's object store lives in /dev/shm
+    ports:
+      - "${RAY_PORT:-6379}:6379"
+      - "${RAY_CLIENT_PORT:-10001}:10001"
+    volumes:
+      - campaigns:/campaigns
+    healthcheck:
+      test: ["CMD", "ray", "status", "--address=127.0.0.1:6379"]
+      interval: 10s
+      timeout: 8s
+      retries: 12
+      start_period: 20s
+
+  ray-worker:
+    <<: *skylight
+    profiles: [campaign]
+    stop_signal: SIGTERM
+    entrypoint: ["ray"]
+    command:
+      - start
+      - --address=ray-head:6379
+      - --block
+      - --num-cpus=${RAY_WORKER_CPUS:-2}
+      - --disable-usage-stats
+    shm_size: 2gb
+    depends_on:
+      ray-head:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "ray", "status", "--address=ray-head:6379"]
+      interval: 10s
+      timeout: 8s
+      retries: 12
+      start_period: 20s
+
 volumes:
+  campaigns:
   scheduler-data:
   rover-data:
   recordings:

@@ -24,29 +24,55 @@ def _compose_cli() -> list[str] | None:
     return None
 
 
-def _config(env: dict[str, str] | None = None) -> str:
+def _config(env: dict[str, str] | None = None, profiles: tuple[str, ...] = ()) -> str:
     cli = _compose_cli()
     if cli is None:
         pytest.skip("neither `docker compose` nor `docker-compose` is installed")
-    done = subprocess.run([*cli, "-f", str(COMPOSE), "config"], capture_output=True, text=True,
-                          timeout=60, cwd=REPO, env={**os.environ, **(env or {})})
+    flags = [f for p in profiles for f in ("--profile", p)]
+    done = subprocess.run([*cli, "-f", str(COMPOSE), *flags, "config"], capture_output=True,
+                          text=True, timeout=60, cwd=REPO, env={**os.environ, **(env or {})})
     assert done.returncode == 0, done.stderr
     return done.stdout
+
+
+def _services(out: str) -> dict:
+    """The services of a ``config`` output that run without a profile (compose v1 lists the
+    profiled ones too; v2 leaves them out)."""
+    yaml = pytest.importorskip("yaml")
+    return {name: s for name, s in yaml.safe_load(out)["services"].items()
+            if not s.get("profiles")}
 
 
 def test_compose_config_accepts_the_file():
     """`docker compose config` accepts compose.yaml and keeps the four services."""
     out = _config()
-    for service in ("router:", "scheduler:", "rover:", "ground:"):
-        assert f"\n  {service}" in out, service
+    assert set(_services(out)) == {"router", "scheduler", "rover", "ground"}
     assert "image: eclipse/zenoh:" in out
 
 
 def test_services_wait_for_healthy_dependencies():
     """Every project service waits for a healthy dependency; all four have health checks."""
-    out = _config()
-    assert out.count("condition: service_healthy") == 3
-    assert out.count("healthcheck:") == 4
+    services = _services(_config())
+    waits = [d for s in services.values() for d in s.get("depends_on", {}).values()]
+    assert len(waits) == 3 and all(d["condition"] == "service_healthy" for d in waits)
+    assert all("healthcheck" in s for s in services.values())
+
+
+def test_campaign_profile_adds_a_ray_head_and_worker():
+    """Profile `campaign` adds a Ray head and a worker (the skylight image, health-checked,
+    the worker joining the head once it is healthy); without it neither runs."""
+    yaml = pytest.importorskip("yaml")
+    out = _config(profiles=("campaign",))
+    services = yaml.safe_load(out)["services"]
+    head, worker = services["ray-head"], services["ray-worker"]
+    for s in (head, worker):
+        assert s["profiles"] == ["campaign"] and s["image"] == "skylight:latest"
+        assert s["entrypoint"] == ["ray"] and "--block" in s["command"]
+        assert "healthcheck" in s
+    assert "--head" in head["command"] and "--port=6379" in head["command"]
+    assert "--address=ray-head:6379" in worker["command"]
+    assert worker["depends_on"]["ray-head"]["condition"] == "service_healthy"
+    assert "ray-head" not in _services(_config())
 
 
 def test_router_endpoints_come_from_the_environment():

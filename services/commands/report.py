@@ -6,7 +6,9 @@ Accepted inputs:
 - a mission report directory of ``skylight mission --report-dir`` (or its ``mission.json``):
   value over time of the run, the fault-free run and the offline plan, coverage from the
   rover's log of accepted views;
-- a ground-station message log (``skylight ground --message-log messages.jsonl``).
+- a ground-station message log (``skylight ground --message-log messages.jsonl``);
+- a campaign folder (``skylight campaign --out DIR``): the answers as pictures
+  (``ground.campaign_report``) from its results table.
 
 The scenario is found from ``--scenario``, else from the input (a mission names it; a plan
 names its instance, looked up as ``scenarios/<name>.toml``).
@@ -30,14 +32,15 @@ SCENARIOS_DIR = Path(__file__).resolve().parents[2] / "scenarios"
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "report", help="PNG pictures of a plan or a mission",
+        "report", help="PNG pictures of a plan, a mission or a campaign",
         description="Write wall.png (the wall unrolled, coloured by coverage), map.png (sites, "
                     "route, sun azimuth per division) and value.png (model value over time) "
                     "for a plan file, a mission report directory or a ground-station message "
-                    "log.")
+                    "log; for a campaign folder, the value against each varied axis, the best "
+                    "start date, the threshold heat map and the distribution under faults.")
     p.add_argument("input", type=Path, metavar="PLAN_OR_MISSION",
-                   help="plan .json, mission report directory (or its mission.json), or "
-                        "ground message log .jsonl")
+                   help="plan .json, mission report directory (or its mission.json), "
+                        "ground message log .jsonl, or campaign folder")
     p.add_argument("--out", type=inputs.out_dir, required=True, metavar="DIR", help="output directory")
     p.add_argument("--scenario", type=Path, default=None,
                    help="scenario TOML (default: found from the input)")
@@ -185,10 +188,40 @@ def log_report(args: argparse.Namespace, path: Path) -> Any:
                                 title=f"{prepared.instance.name} (ground log)")
 
 
+def campaign_report(args: argparse.Namespace, folder: Path) -> int:
+    """The pictures of a campaign folder's results table."""
+    from ground.campaign_report import CampaignTable, write_campaign_report
+    from services.campaign import read_meta, read_table
+
+    try:
+        meta = read_meta(folder)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    table = folder / "results.parquet"
+    if not table.is_file():
+        raise UserError(f"{folder}: a campaign folder without results.parquet (has the "
+                        "campaign run? `skylight campaign ... --resume` finishes it)")
+    try:
+        columns = read_table(table)
+    except (OSError, ValueError) as exc:
+        raise UserError(f"{table}: not a readable Parquet table ({exc})") from None
+    missing = [a for a in meta["axes"] if a not in columns]
+    if missing or "status" not in columns:
+        raise UserError(f"{table}: not this campaign's table (no column "
+                        f"{(missing or ['status'])[0]!r})")
+    data = CampaignTable(name=str(meta.get("name", folder.name)), kind=str(meta["run"]),
+                         axes=tuple(meta["axes"]), columns=columns)
+    for f in write_campaign_report(data, args.out):
+        print(f)
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     from ground.report import write_report
 
     src: Path = args.input
+    if src.is_dir() and (src / "campaign.json").is_file():
+        return campaign_report(args, src)
     if src.is_dir():
         src = src / "mission.json"
         if not src.is_file():
