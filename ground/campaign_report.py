@@ -39,6 +39,14 @@ HEADLINE = {
     "mission": ("mission_model_value_pct", "mission model value under faults, %"),
     "model": ("coverage_achievable_pct", "reconstructed coverage, % of achievable wall"),
 }
+#: The absolute figure of each kind: where the achievable value itself moves with an axis
+#: (start dates, thresholds), a percentage of it hides which point is really better.
+ABSOLUTE = {
+    "prepare": ("max_value", "achievable value"),
+    "plan": ("value", "plan value (sum of patch scores)"),
+    "mission": ("mission_value", "mission value under faults (sum of patch scores)"),
+    "model": ("coverage_pct", "reconstructed coverage, % of the wall"),
+}
 #: Axes that are repetitions (their spread is the answer), not questions.
 SEED_AXES = ("run.seed", "faults.seed")
 
@@ -162,8 +170,10 @@ def plot_value_vs_axis(t: CampaignTable, axis: str, path: Path) -> Path:
 
 
 def plot_launch_window(t: CampaignTable, axis: str, path: Path) -> Path:
-    """The headline figure against the start date, the best start starred and named."""
-    fig_name, label = HEADLINE[t.kind]
+    """The absolute figure against the start date (what is achievable moves with the sun,
+    so a percentage of it would not say which start is better), the best start starred and
+    named, the achievable value dashed."""
+    fig_name, label = ABSOLUTE[t.kind]
     y = t.figure(fig_name)
     ok = t.ok & np.isfinite(y)
     keys = [k for k, g in zip(t.columns[axis], ok, strict=True) if g]
@@ -175,6 +185,10 @@ def plot_launch_window(t: CampaignTable, axis: str, path: Path) -> Path:
         ax.fill_between(dates, lo, hi, color="tab:orange", alpha=0.2,
                         label="5th-95th percentile over the other axes and seeds")
     ax.plot(dates, med, "-o", color="tab:orange", ms=4, label="median by start date")
+    if t.kind in ("plan", "mission") and "max_value" in t.columns:
+        _, ach = _groups(keys, t.figure("max_value")[ok])
+        ax.plot(dates, _stats(ach)[0], "--", color="0.4", lw=1,
+                label="achievable value (every qualifying view taken)")
     if np.isfinite(med).any():
         b = int(np.nanargmax(med))
         best = dates[b]
@@ -182,7 +196,7 @@ def plot_launch_window(t: CampaignTable, axis: str, path: Path) -> Path:
         ax.scatter([best], [med[b]], marker="*", s=260, color="crimson", zorder=5,
                    label=f"best start {best:%Y-%m-%d %H:%M} UTC: {med[b]:.1f}")
         ax.annotate(f"best: {best:%Y-%m-%d}", (mdates.date2num(best), med[b]),
-                    textcoords="offset points", xytext=(8, 8), color="crimson")
+                    textcoords="offset points", xytext=(10, -16), color="crimson")
     ax.xaxis.set_major_formatter(mdates.DateFormatter("%Y-%m-%d"))
     fig.autofmt_xdate()
     ax.set_xlabel("mission start (UTC)")
@@ -195,9 +209,11 @@ def plot_launch_window(t: CampaignTable, axis: str, path: Path) -> Path:
     return path
 
 
-def plot_heatmap(t: CampaignTable, ax_x: str, ax_y: str, path: Path, what: str) -> Path:
-    """The median headline figure over the grid of two axes, each cell labelled."""
-    fig_name, label = HEADLINE[t.kind]
+def plot_heatmap(t: CampaignTable, ax_x: str, ax_y: str, path: Path, what: str,
+                 figure: tuple[str, str] | None = None) -> Path:
+    """The median of ``figure`` (default the headline) over the grid of two axes, each cell
+    labelled."""
+    fig_name, label = figure or HEADLINE[t.kind]
     y = t.figure(fig_name)
     ok = t.ok & np.isfinite(y)
     xs = sorted({v for v in t.columns[ax_x]}, key=lambda v: (_numeric([v]) is None, v))
@@ -215,7 +231,7 @@ def plot_heatmap(t: CampaignTable, ax_x: str, ax_y: str, path: Path, what: str) 
     for j in range(len(ys)):
         for i in range(len(xs)):
             v = grid[j, i]
-            text = "failed" if not np.isfinite(v) else f"{v:.1f}"
+            text = "failed" if not np.isfinite(v) else f"{v:.4g}"
             bright = np.isfinite(v) and v > np.nanmean(grid)
             ax.text(i, j, text, ha="center", va="center", fontsize=8,
                     color="k" if bright else "w")
@@ -272,6 +288,10 @@ def write_campaign_report(t: CampaignTable, out_dir: str | Path) -> list[Path]:
     if len(thresholds) >= 2:
         made.append(plot_heatmap(t, thresholds[0], thresholds[1],
                                  out / "threshold_heatmap.png", "threshold sensitivity"))
+        # the thresholds move what is achievable too: the absolute value beside the share
+        made.append(plot_heatmap(t, thresholds[0], thresholds[1],
+                                 out / "threshold_heatmap_value.png",
+                                 "threshold sensitivity (absolute value)", ABSOLUTE[t.kind]))
     elif len(numeric) >= 2:
         made.append(plot_heatmap(t, numeric[0], numeric[1], out / "heatmap.png",
                                  f"{numeric[0]} x {numeric[1]}"))
