@@ -106,14 +106,12 @@ def _groups(keys: list[Any], y: np.ndarray) -> tuple[list[Any], list[np.ndarray]
 
 def _stats(vals: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Median, 5th and 95th percentile of each group (NaN for an empty one)."""
-    med, lo, hi = [], [], []
-    for v in vals:
+    med, lo, hi = (np.full(len(vals), np.nan) for _ in range(3))
+    for i, v in enumerate(vals):
         v = v[np.isfinite(v)]
-        if v.size == 0:
-            med.append(np.nan), lo.append(np.nan), hi.append(np.nan)
-        else:
-            med.append(np.median(v)), lo.append(np.percentile(v, 5)), hi.append(np.percentile(v, 95))
-    return np.array(med), np.array(lo), np.array(hi)
+        if v.size:
+            med[i], lo[i], hi[i] = np.median(v), np.percentile(v, 5), np.percentile(v, 95)
+    return med, lo, hi
 
 
 def _title(t: CampaignTable, what: str) -> str:
@@ -134,6 +132,8 @@ def plot_value_vs_axis(t: CampaignTable, axis: str, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(8, 4.8), layout="constrained")
     order, vals = _groups([k for k, g in zip(keys, ok, strict=True) if g], y[ok])
     med, lo, hi = _stats(vals)
+    xs: list[Any]
+    run_x: list[Any]
     if is_time:
         x_of = {k: _as_time(k) for k in order}
         xs = [x_of[k] for k in order]
@@ -180,22 +180,23 @@ def plot_launch_window(t: CampaignTable, axis: str, path: Path) -> Path:
     order, vals = _groups(keys, y[ok])
     med, lo, hi = _stats(vals)
     dates = [_as_time(k) for k in order]
+    x = np.array([np.nan if d is None else mdates.date2num(d) for d in dates])
     fig, ax = plt.subplots(figsize=(9, 4.8), layout="constrained")
     if any(v.size > 1 for v in vals):
-        ax.fill_between(dates, lo, hi, color="tab:orange", alpha=0.2,
+        ax.fill_between(x, lo, hi, color="tab:orange", alpha=0.2,
                         label="5th-95th percentile over the other axes and seeds")
-    ax.plot(dates, med, "-o", color="tab:orange", ms=4, label="median by start date")
+    ax.plot(x, med, "-o", color="tab:orange", ms=4, label="median by start date")
     if t.kind in ("plan", "mission") and "max_value" in t.columns:
         _, ach = _groups(keys, t.figure("max_value")[ok])
-        ax.plot(dates, _stats(ach)[0], "--", color="0.4", lw=1,
+        ax.plot(x, _stats(ach)[0], "--", color="0.4", lw=1,
                 label="achievable value (every qualifying view taken)")
     if np.isfinite(med).any():
         b = int(np.nanargmax(med))
         best = dates[b]
         assert best is not None
-        ax.scatter([best], [med[b]], marker="*", s=260, color="crimson", zorder=5,
+        ax.scatter([x[b]], [med[b]], marker="*", s=260, color="crimson", zorder=5,
                    label=f"best start {best:%Y-%m-%d %H:%M} UTC: {med[b]:.1f}")
-        ax.annotate(f"best: {best:%Y-%m-%d}", (mdates.date2num(best), med[b]),
+        ax.annotate(f"best: {best:%Y-%m-%d}", (x[b], med[b]),
                     textcoords="offset points", xytext=(10, -16), color="crimson")
     ax.xaxis.set_major_formatter(mdates.DateFormatter("%Y-%m-%d"))
     fig.autofmt_xdate()
