@@ -30,7 +30,7 @@ import matplotlib.dates as mdates  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["HEADLINE", "CampaignTable", "write_campaign_report"]
+__all__ = ["ABSOLUTE", "HEADLINE", "CampaignTable", "best_start", "write_campaign_report"]
 
 #: The figure each run kind is judged by, and its label.
 HEADLINE = {
@@ -169,6 +169,21 @@ def plot_value_vs_axis(t: CampaignTable, axis: str, path: Path) -> Path:
     return path
 
 
+def best_start(t: CampaignTable, axis: str = "mission.start_utc") -> tuple[datetime, float] | None:
+    """The start date with the best median absolute figure, and that median (None when
+    every run failed)."""
+    fig_name, _ = ABSOLUTE[t.kind]
+    y = t.figure(fig_name)
+    ok = t.ok & np.isfinite(y)
+    order, vals = _groups([k for k, g in zip(t.columns[axis], ok, strict=True) if g], y[ok])
+    med = _stats(vals)[0]
+    if not np.isfinite(med).any():
+        return None
+    b = int(np.nanargmax(med))
+    when = _as_time(order[b])
+    return (when, float(med[b])) if when is not None else None
+
+
 def plot_launch_window(t: CampaignTable, axis: str, path: Path) -> Path:
     """The absolute figure against the start date (what is achievable moves with the sun,
     so a percentage of it would not say which start is better), the best start starred and
@@ -190,10 +205,10 @@ def plot_launch_window(t: CampaignTable, axis: str, path: Path) -> Path:
         _, ach = _groups(keys, t.figure("max_value")[ok])
         ax.plot(x, _stats(ach)[0], "--", color="0.4", lw=1,
                 label="achievable value (every qualifying view taken)")
-    if np.isfinite(med).any():
-        b = int(np.nanargmax(med))
-        best = dates[b]
-        assert best is not None
+    found = best_start(t, axis)
+    if found is not None:
+        best, _ = found
+        b = dates.index(best)
         ax.scatter([x[b]], [med[b]], marker="*", s=260, color="crimson", zorder=5,
                    label=f"best start {best:%Y-%m-%d %H:%M} UTC: {med[b]:.1f}")
         ax.annotate(f"best: {best:%Y-%m-%d}", (x[b], med[b]),
@@ -249,26 +264,35 @@ def plot_heatmap(t: CampaignTable, ax_x: str, ax_y: str, path: Path, what: str,
 
 def plot_fault_distribution(t: CampaignTable, path: Path) -> Path:
     """Histogram of the mission value under faults, its 5th percentile and median marked."""
-    y = t.figure("mission_model_value_pct")
+    return plot_distribution(t, path, "mission_model_value_pct",
+                             "mission model value under faults, % of achievable",
+                             "mission value under faults")
+
+
+def plot_distribution(t: CampaignTable, path: Path, fig_name: str, label: str,
+                      what: str) -> Path:
+    """Histogram of one figure over the runs, its 5th percentile and median marked (and,
+    for a mission, the offline plan's value without faults)."""
+    y = t.figure(fig_name)
     v = y[t.ok & np.isfinite(y)]
-    offline = t.figure("model_value_pct")
-    offline = offline[t.ok & np.isfinite(offline)]
+    offline = t.figure("model_value_pct") if t.kind == "mission" else np.zeros(0)
+    offline = offline[t.ok & np.isfinite(offline)] if offline.size else offline
     fig, ax = plt.subplots(figsize=(8, 4.8), layout="constrained")
     if v.size:
         bins = max(5, min(30, int(np.sqrt(v.size)) * 2))
         ax.hist(v, bins=bins, color="tab:green", alpha=0.7, edgecolor="k", lw=0.5,
                 label="runs")
         p5, p50 = np.percentile(v, 5), np.median(v)
-        ax.axvline(p5, color="crimson", lw=2, label=f"5th percentile {p5:.1f} %")
-        ax.axvline(p50, color="k", lw=1.5, ls="--", label=f"median {p50:.1f} %")
+        ax.axvline(p5, color="crimson", lw=2, label=f"5th percentile {p5:.4g}")
+        ax.axvline(p50, color="k", lw=1.5, ls="--", label=f"median {p50:.4g}")
         if offline.size:
             ax.axvline(float(np.median(offline)), color="tab:blue", lw=1.5, ls=":",
                        label=f"offline plan (no faults) {np.median(offline):.1f} %")
-    ax.set_xlabel("mission model value under faults, % of achievable")
+    ax.set_xlabel(label)
     ax.set_ylabel("runs")
     ax.grid(alpha=0.3)
     ax.legend(loc="upper left", fontsize=8)
-    ax.set_title(_title(t, "mission value under faults"), fontsize=10)
+    ax.set_title(_title(t, what), fontsize=10)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
@@ -280,8 +304,13 @@ def write_campaign_report(t: CampaignTable, out_dir: str | Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     made: list[Path] = []
     questions = [a for a in t.axes if a not in SEED_AXES]
-    for a in questions or list(t.axes):
+    # against a seed a line means nothing: a campaign of seeds only is a distribution
+    for a in questions:
         made.append(plot_value_vs_axis(t, a, out / f"value_vs_{_slug(a)}.png"))
+    if not questions and t.kind != "mission":
+        fig_name, label = HEADLINE[t.kind]
+        made.append(plot_distribution(t, out / "distribution.png", fig_name, label,
+                                      f"{fig_name} over seeds"))
     if "mission.start_utc" in t.axes:
         made.append(plot_launch_window(t, "mission.start_utc", out / "launch_window.png"))
     numeric = [a for a in questions if _numeric(list(t.columns[a])) is not None]
