@@ -1,16 +1,16 @@
 """Campaign engine benchmark: the local pool against the same runs one after another, Ray
 against the local pool, and a SIGKILLed-then-resumed campaign against an uninterrupted one.
 
-The campaign is 40 plan runs of the tiny scenario, each with its own stereo-angle threshold
-(so each run prepares its own instance: CPU-bound work, no wall-clock time limit) planned by
-the timewindow solver. The three sides run alternately in this one process, ``--rounds``
+The campaign is 40 plan runs of the reference scenario (``--scenario``), each with its own
+stereo-angle threshold (so each run prepares its own instance: CPU-bound work, a few seconds,
+no wall-clock time limit) planned by the timewindow solver. The three sides run alternately in this one process, ``--rounds``
 times, each side with a fresh prepare cache and output folder, and the medians are compared:
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_campaign.py --rounds 3
 
 Targets (issue 13): pool <= 0.6 x serial; Ray <= 1.15 x pool (both including their start-up:
 the pool's spawned workers, Ray's init); the resumed table equals the uninterrupted one row
-for row (wall-time figures aside). On a machine shared with other work the ratios are noisy;
+for row (wall-time figures aside; checked on the tiny scenario). On a machine shared with other work the ratios are noisy;
 rerun on a quiet one.
 """
 
@@ -42,11 +42,11 @@ from services.campaign import (  # noqa: E402
 )
 
 
-def campaign_text(n: int, solver: str) -> str:
-    values = ", ".join(f"{46.0 + i * 0.25:.2f}" for i in range(n))
+def campaign_text(n: int, solver: str, scenario: Path) -> str:
+    values = ", ".join(f"{40.0 + i * 0.25:.2f}" for i in range(n))
     return f'''schema_version = 1
 name = "bench"
-scenario = "{ROOT / 'scenarios' / 'tiny.toml'}"
+scenario = "{scenario}"
 run = "plan"
 [settings]
 solver = "{solver}"
@@ -116,11 +116,12 @@ def main() -> int:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--solver", default="timewindow")
+    ap.add_argument("--scenario", type=Path, default=ROOT / "scenarios" / "lacus_mortis.toml")
     ap.add_argument("--no-ray", action="store_true")
     args = ap.parse_args()
     base = Path(tempfile.mkdtemp(prefix="bench-campaign-"))
     cf = base / "bench.toml"
-    cf.write_text(campaign_text(args.runs, args.solver))
+    cf.write_text(campaign_text(args.runs, args.solver, args.scenario.resolve()))
     rows: list[dict[str, float]] = []
     try:
         for r in range(args.rounds):
@@ -140,7 +141,8 @@ def main() -> int:
             print(f"round {r + 1}: " + ", ".join(f"{k} {v:.1f} s" for k, v in row.items()),
                   flush=True)
         med = {k: statistics.median(x[k] for x in rows) for k in rows[0]}
-        print(f"\n{args.runs} plan runs ({args.solver}, tiny, each its own instance), "
+        print(f"\n{args.runs} plan runs ({args.solver}, {args.scenario.stem}, each its own "
+              "instance), "
               f"{args.workers} workers, {os.cpu_count()} CPUs, medians of {args.rounds} rounds:")
         for k, v in med.items():
             print(f"  {k:<9} {v:7.1f} s")
@@ -153,7 +155,10 @@ def main() -> int:
             print(f"  ray / pool (with ray.init): median {statistics.median(rr):.2f} "
                   f"(rounds {', '.join(f'{q:.2f}' for q in rr)}; target <= 1.15)")
             print(f"  ray / pool (runs only):     median {statistics.median(rn):.2f}")
-        at_kill, total, same = kill_and_resume(cf, base / "kill", args.workers)
+        # correctness, not speed: the same 40 runs on the tiny scenario (quick)
+        kf = base / "kill.toml"
+        kf.write_text(campaign_text(args.runs, args.solver, ROOT / "scenarios" / "tiny.toml"))
+        at_kill, total, same = kill_and_resume(kf, base / "kill", args.workers)
         print(f"  SIGKILL at {at_kill}/{total} runs finished, resumed: table equals the "
               f"uninterrupted one row for row (wall-time figures aside): {same}")
         return 0 if same else 1

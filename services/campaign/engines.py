@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -45,6 +46,28 @@ def _lost(spec: RunSpec, why: str) -> RunOutcome:
     return RunOutcome(run_id=spec.run_id, index=spec.index, status="failed", error=why)
 
 
+#: Thread pools of the numeric libraries, sized per worker (as Ray does for its tasks): a
+#: pool of N workers each running N-thread BLAS or OpenMP would oversubscribe the cores.
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextmanager
+def _threads_per_worker(n: int) -> Iterator[None]:
+    """The workers spawned inside get ``n`` threads per numeric library, unless the user set
+    them (the driver's own libraries are loaded already and keep theirs)."""
+    saved = {k: os.environ.get(k) for k in THREAD_VARS}
+    for k in THREAD_VARS:
+        os.environ.setdefault(k, str(n))
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 @dataclass
 class LocalEngine:
     """A pool of ``workers`` processes on this machine (spawned: nothing shared with the
@@ -54,16 +77,24 @@ class LocalEngine:
     cache_dir: str | None = None
     name: str = "local"
 
-    def run(self, specs: list[RunSpec]) -> Iterator[RunOutcome]:
+    def _pool(self, n: int) -> Any:
         import multiprocessing as mp
-        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+        from concurrent.futures import ProcessPoolExecutor
+
+        return ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn"),
+                                   initializer=_worker_init, initargs=(os.getpid(),))
+
+    def run(self, specs: list[RunSpec]) -> Iterator[RunOutcome]:
+        from concurrent.futures import FIRST_COMPLETED, wait
         from concurrent.futures.process import BrokenProcessPool
 
+        threads = max(1, (os.cpu_count() or 1) // self.workers)
         todo = list(specs)
         while todo:
-            with ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"),
-                                     initializer=_worker_init, initargs=(os.getpid(),)) as pool:
-                futures = {pool.submit(execute, s, self.cache_dir): s for s in todo}
+            pool = self._pool(self.workers)
+            try:
+                with _threads_per_worker(threads):
+                    futures = {pool.submit(execute, s, self.cache_dir): s for s in todo}
                 todo = []
                 pending = set(futures)
                 broken = False
@@ -72,30 +103,41 @@ class LocalEngine:
                     for f in done:
                         spec = futures[f]
                         try:
-                            yield f.result()
+                            outcome = f.result()
                         except BrokenProcessPool:
                             broken = True
                             todo.append(spec)
-                if broken:
-                    # a worker died: the pool cannot tell which run killed it, so each
-                    # unfinished run is tried once more alone; the one that dies again is the
-                    # culprit and becomes a failure row
-                    for spec in todo:
-                        yield from self._alone(spec)
-                    todo = []
+                            continue
+                        yield outcome
+            except BaseException:
+                # Ctrl-C, or the consumer stopped: do not wait for the runs in flight (their
+                # workers end with this process, services.signals)
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
+            pool.shutdown(wait=True)
+            if broken:
+                # a worker died: the pool cannot tell which run killed it, so each
+                # unfinished run is tried once more alone; the one that dies again is the
+                # culprit and becomes a failure row
+                for spec in todo:
+                    yield from self._alone(spec, threads)
+                todo = []
 
-    def _alone(self, spec: RunSpec) -> Iterator[RunOutcome]:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
+    def _alone(self, spec: RunSpec, threads: int) -> Iterator[RunOutcome]:
         from concurrent.futures.process import BrokenProcessPool
 
-        with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"),
-                                 initializer=_worker_init, initargs=(os.getpid(),)) as pool:
+        pool = self._pool(1)
+        try:
+            with _threads_per_worker(threads):
+                future = pool.submit(execute, spec, self.cache_dir)
             try:
-                yield pool.submit(execute, spec, self.cache_dir).result()
+                outcome = future.result()
             except BrokenProcessPool:
-                yield _lost(spec, "the worker process died during the run (killed, or out of "
-                                  "memory)")
+                outcome = _lost(spec, "the worker process died during the run (killed, or "
+                                      "out of memory)")
+        finally:
+            pool.shutdown(wait=False, cancel_futures=True)
+        yield outcome
 
     def close(self) -> None:
         pass
