@@ -11,13 +11,16 @@ times, each side with a fresh prepare cache and output folder, and the medians a
 Targets (issue 13): pool <= 0.6 x serial; Ray <= 1.15 x pool (both including their start-up:
 the pool's spawned workers, Ray's init); the resumed table equals the uninterrupted one row
 for row (wall-time figures aside; checked on the tiny scenario). On a machine shared with other work the ratios are noisy;
-rerun on a quiet one.
+rerun on a quiet one. ``serial_cores`` and ``pool_cores`` (CPU seconds over wall seconds)
+say how much of the machine each side got: a pool that gets no more cores than one process
+(a host busy with other work, Linux autogroup sharing the CPU by session) cannot be faster.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import resource
 import shutil
 import signal
 import statistics
@@ -57,21 +60,30 @@ values = [{values}]
 '''
 
 
-def serial(cf: Path, work: Path) -> float:
+def _cpu_s(who: int) -> float:
+    r = resource.getrusage(who)
+    return r.ru_utime + r.ru_stime
+
+
+def serial(cf: Path, work: Path) -> tuple[float, float]:
+    """(wall, CPU seconds) of the runs one after another in this process."""
     specs = plan_specs(load_campaign(cf))
     cache = str(work / "cache")
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _cpu_s(resource.RUSAGE_SELF)
     for s in specs:
         out = execute(s, cache)
         assert out.status == "ok", out.error
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, _cpu_s(resource.RUSAGE_SELF) - c0
 
 
-def pool(cf: Path, work: Path, workers: int) -> float:
+def pool(cf: Path, work: Path, workers: int) -> tuple[float, float]:
+    """(wall, CPU seconds of the driver and its workers) of the local pool."""
     t0 = time.perf_counter()
+    c0 = _cpu_s(resource.RUSAGE_SELF) + _cpu_s(resource.RUSAGE_CHILDREN)
     r = run_campaign(load_campaign(cf), work / "out", LocalEngine(workers, str(work / "cache")))
     assert r.failed == 0
-    return time.perf_counter() - t0
+    c1 = _cpu_s(resource.RUSAGE_SELF) + _cpu_s(resource.RUSAGE_CHILDREN)
+    return time.perf_counter() - t0, c1 - c0
 
 
 def ray_side(cf: Path, work: Path, workers: int) -> tuple[float, float]:
@@ -126,26 +138,32 @@ def main() -> int:
     try:
         for r in range(args.rounds):
             row: dict[str, float] = {}
-            for side in ("serial", "pool", "ray"):
+            # alternate the order, so a burst of load elsewhere does not always hit one side
+            order = ("serial", "pool", "ray") if r % 2 == 0 else ("ray", "pool", "serial")
+            for side in order:
                 if side == "ray" and args.no_ray:
                     continue
                 work = base / f"{side}-{r}"
                 if side == "serial":
-                    row["serial"] = serial(cf, work)
+                    row["serial"], cpu = serial(cf, work)
+                    row["serial_cores"] = cpu / row["serial"]
                 elif side == "pool":
-                    row["pool"] = pool(cf, work, args.workers)
+                    row["pool"], cpu = pool(cf, work, args.workers)
+                    row["pool_cores"] = cpu / row["pool"]
                 else:
                     row["ray"], row["ray_runs"] = ray_side(cf, work, args.workers)
                 shutil.rmtree(work, ignore_errors=True)
             rows.append(row)
-            print(f"round {r + 1}: " + ", ".join(f"{k} {v:.1f} s" for k, v in row.items()),
-                  flush=True)
+            print(f"round {r + 1}: " + ", ".join(
+                f"{k} {v:.2f}" if k.endswith("cores") else f"{k} {v:.1f} s"
+                for k, v in row.items()), flush=True)
         med = {k: statistics.median(x[k] for x in rows) for k in rows[0]}
         print(f"\n{args.runs} plan runs ({args.solver}, {args.scenario.stem}, each its own "
               "instance), "
               f"{args.workers} workers, {os.cpu_count()} CPUs, medians of {args.rounds} rounds:")
         for k, v in med.items():
-            print(f"  {k:<9} {v:7.1f} s")
+            unit = "cores busy on average (CPU s / wall s)" if k.endswith("cores") else "s"
+            print(f"  {k:<12} {v:7.2f} {unit}")
         ratios = [x["pool"] / x["serial"] for x in rows]
         print(f"  pool / serial: median {statistics.median(ratios):.2f} "
               f"(rounds {', '.join(f'{q:.2f}' for q in ratios)}; target <= 0.60)")
