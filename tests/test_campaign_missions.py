@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import helpers
+import pytest
 
 from services.campaign import LocalEngine, load_campaign, read_table, run_campaign
 
@@ -43,3 +44,26 @@ values = [50.0, 60.0]
         # the other rover's images in this scheduler's journal would outnumber this rover's
         assert run["journal_image_reports"] == run["images_taken"]
         assert run["accepted_images_lost"] == 0
+
+
+@pytest.mark.slow
+def test_model_runs_record_reconstruction_coverage(tmp_path):
+    """A `model` campaign plans, renders, reconstructs and evaluates: coverage in the row."""
+    cf = tmp_path / "m.toml"
+    cf.write_text(f'''schema_version = 1
+name = "model"
+scenario = "{helpers.TINY}"
+run = "model"
+[settings]
+solver = "greedy"
+dense = false
+[[axis]]
+path = "run.seed"
+values = [0]
+''')
+    out = tmp_path / "out"
+    run_campaign(load_campaign(cf), out, LocalEngine(workers=1, cache_dir=str(out / "cache")))
+    t = read_table(out / "results.parquet")
+    assert t["status"] == ["ok"], t["error"]
+    assert t["registered"][0] >= 3 and t["coverage_pct"][0] > 0
+    assert (out / "runs" / t["run_id"][0] / "model.json").is_file()

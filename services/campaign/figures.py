@@ -44,7 +44,8 @@ _MISSION = {
     "mission_wall_s": "mission wall time, s",
 }
 _MODEL = {
-    **_PLAN,
+    **_PREPARE,
+    **{k: _PLAN[k] for k in ("model_value_pct", "images", "solve_time_s")},
     "registered": "images registered by the reconstruction",
     "coverage_pct": "wall covered by the reconstructed model, % (0.2 m voxels)",
     "coverage_achievable_pct": "the same as % of the achievable wall",
