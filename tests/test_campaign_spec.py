@@ -153,3 +153,17 @@ def test_bad_base_scenario_is_named(tmp_path):
                  head='schema_version = 1\nname = "t"\nscenario = "nope.toml"\n')
     with pytest.raises(CampaignError, match=r"c\.toml: scenario: expected an existing file"):
         load_campaign(path)
+
+
+@pytest.mark.parametrize("name, runs, kind", [
+    ("depth_sensitivity", 21, "plan"), ("launch_window", 45, "plan"),
+    ("threshold_sensitivity", 20, "plan"), ("fault_mc_tiny", 100, "mission"),
+    ("fault_mc_reference", 100, "mission")])
+def test_built_in_campaigns_load(name, runs, kind):
+    """Every built-in campaign file is valid and has the runs its comment promises."""
+    from services.campaign import plan_specs
+
+    c = load_campaign(helpers.SCENARIOS / "campaigns" / f"{name}.toml")
+    specs = plan_specs(c)
+    assert c.run == kind and len(specs) == runs
+    assert len({s.run_id for s in specs}) == runs
