@@ -303,7 +303,9 @@ def write_campaign_report(t: CampaignTable, out_dir: str | Path) -> list[Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     made: list[Path] = []
-    questions = [a for a in t.axes if a not in SEED_AXES]
+    # an axis of one value is a setting held for every point, not a question
+    questions = [a for a in t.axes if a not in SEED_AXES
+                 and len({str(v) for v in t.columns.get(a, [])}) > 1]
     # against a seed a line means nothing: a campaign of seeds only is a distribution
     for a in questions:
         made.append(plot_value_vs_axis(t, a, out / f"value_vs_{_slug(a)}.png"))

@@ -156,7 +156,7 @@ def test_bad_base_scenario_is_named(tmp_path):
 
 
 @pytest.mark.parametrize("name, runs, kind", [
-    ("depth_sensitivity", 21, "plan"), ("launch_window", 45, "plan"),
+    ("depth_sensitivity", 24, "plan"), ("launch_window", 45, "plan"),
     ("threshold_sensitivity", 20, "plan"), ("fault_mc_tiny", 100, "mission"),
     ("fault_mc_reference", 100, "mission")])
 def test_built_in_campaigns_load(name, runs, kind):
