@@ -24,7 +24,14 @@ The single-rover routing solver (``planner.solvers.routing``) for a team, in one
    team-mates' nodes at zero), and the keep-out cells of its team-mates' visits and starts are
    closed to it (their gain is zero, so no move takes them). Perturbing one route per
    iteration rather than every route (Vansteenwegen's shake) ran about twice the iterations
-   and left smaller gaps on TOPTW pr02 (2 routes) and pr05 (3 routes) at 10 s.
+   and left smaller gaps on TOPTW pr02 (2 routes) and pr05 (3 routes) at 10 s. With a
+   non-additive objective (OPTWIND) the visits a perturbation removed may not return to their
+   route in the same iteration: without that, a small random team (``tests/test_team_routing``,
+   instance seed 7) stayed at 9.5 of the optimum 10 for 1,000 iterations, its route refilled
+   with the same two nodes each time; on TOPTW the same rule raised the mean gap from 5.6 % to
+   7.5 % (six instances, 10 s), so additive objectives go without it. On lacus_mortis_team
+   (10 s, one run each) it gave 470.5 against 470.0 (two rovers) and 491.0 against 489.0
+   (three).
 
 Every route is timed by :mod:`planner.feasibility` during the search; the result passes the
 team checker (:func:`planner.team.check.check_team`) or raises. With
@@ -236,14 +243,19 @@ def _additive_prizes(team: TeamInstance, team_cand: list[np.ndarray],
 class _Solution:
     routes: list[list[int]]  # local candidates per rover
     value: float
+    removed: list[int] = field(default_factory=list)  # what the last perturbation removed
 
     def copy(self) -> _Solution:
         return _Solution([list(r) for r in self.routes], self.value)
 
 
-def _focus(tm: _Team, sol: _Solution, r: int) -> tuple[Route, _FocusValuer | _AdditiveValuer]:
-    """Route ``r`` as a single-rover Route whose tracker counts the whole team."""
+def _focus(tm: _Team, sol: _Solution, r: int,
+           tabu: Sequence[int] = ()) -> tuple[Route, _FocusValuer | _AdditiveValuer]:
+    """Route ``r`` as a single-rover Route whose tracker counts the whole team; ``tabu``
+    candidates are closed to it too (the visits a perturbation just removed)."""
     closed = tm.closed_for(r, sol.routes)
+    if len(tabu):
+        closed[list(tabu)] = True
     valuer: _FocusValuer | _AdditiveValuer
     if tm.prize is not None:
         others = {int(tm.team_cand[q][j]) for q in range(tm.n) if q != r for j in sol.routes[q]}
@@ -282,9 +294,10 @@ RELOCATE_EVERY = 5
 
 
 def _improve_one(tm: _Team, sol: _Solution, r: int, rng: np.random.Generator | None,
-                 noise: float, deadline: float, p: RoutingParams, power: float = 2.0) -> _Solution:
-    """The single-rover local search on route ``r``, the others fixed."""
-    route, _ = _focus(tm, sol, r)
+                 noise: float, deadline: float, p: RoutingParams, power: float = 2.0,
+                 tabu: Sequence[int] = ()) -> _Solution:
+    """The single-rover local search on route ``r``, the others fixed, ``tabu`` closed."""
+    route, _ = _focus(tm, sol, r, tabu)
     route = local_search(tm.residuals[r], route, rng, noise, deadline, p.compact, power,
                          p.replace, p.eject, p.replace_scan)
     sol.routes[r] = list(route.nodes)
@@ -345,8 +358,9 @@ def _relocate(tm: _Team, sol: _Solution, rng: np.random.Generator, deadline: flo
 
 def _shake(tm: _Team, sol: _Solution, s: int, r0: int, only: int = -1) -> _Solution:
     """Remove ``s`` consecutive visits of every route (or route ``only``) from position
-    ``r0`` (cyclically)."""
+    ``r0`` (cyclically); ``removed`` of the result lists route ``only``'s removed visits."""
     out = sol.copy()
+    removed: list[int] = []
     for r in range(tm.n):
         if only >= 0 and r != only:
             continue
@@ -355,8 +369,11 @@ def _shake(tm: _Team, sol: _Solution, s: int, r0: int, only: int = -1) -> _Solut
         if n == 0:
             continue
         drop = {(r0 + i) % n for i in range(min(s, n))}
+        if r == only:
+            removed = [j for i, j in enumerate(nodes) if i in drop]
         out.routes[r] = repair(tm.residuals[r], [j for i, j in enumerate(nodes) if i not in drop])
     out.value = tm.value(out.routes)
+    out.removed = removed
     return out
 
 
@@ -454,7 +471,10 @@ def team_ils(tm: _Team, start: _Solution, p: RoutingParams, rng: np.random.Gener
         noise = p.noise * float(rng.random())
         r = int(rng.integers(tm.n))
         cur = _shake(tm, cur, s, r0, only=r)
-        cur = _improve_one(tm, cur, r, rng, noise, deadline, p, power)
+        # OPTWIND: the visits just removed may not come straight back into their route (they
+        # may go to another); TOPTW (additive prizes): they may (see the module docstring)
+        cur = _improve_one(tm, cur, r, rng, noise, deadline, p, power,
+                           cur.removed if tm.prize is None else ())
         for q in range(tm.n):
             if q != r:
                 cur = _insert_one(tm, cur, q, deadline)
