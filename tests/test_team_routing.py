@@ -51,9 +51,8 @@ def test_team_routing_equals_exact_on_small_teams(seed, cap_m, n_rovers):
     assert check_team(team, routed) == [] and check_team(team, exact) == []
 
 
-def test_exact_counts_a_pair_only_the_team_makes():
-    """The exact team optimum is at least each rover's best alone plus nothing lost: it is
-    never below what team greedy finds, and its bound covers it."""
+def test_exact_is_never_below_team_greedy():
+    """The exact team optimum is never below team greedy's value, and its bound covers it."""
     team = _small_team(0)
     plans, score = solve_team_checked("exact", team, time_limit_s=60.0)
     _, greedy = solve_team_checked("greedy", team)

@@ -53,7 +53,8 @@ class TeamExactSolver:
               time_limit_s: float = 10.0, seed: int = 0,
               on_progress: ProgressCallback | None = None,
               warm_start: Sequence[Plan | Sequence[int]] | None = None) -> tuple[Plan, ...]:
-        """The optimum (or the best found in time, never worse than team greedy)."""
+        """The optimum (or the best found in time, never worse than team greedy, its hint);
+        ``warm_start`` is accepted for the protocol and ignored."""
         reporter = Reporter(on_progress, time_limit_s)
         states = list(states) if states is not None else [None] * team.n_rovers
         md = cp_model.CpModel()

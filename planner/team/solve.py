@@ -79,8 +79,10 @@ TEAM_SOLVER_NAMES = (*_REGISTRY, "sequential")
 
 def get_team_solver(name: str, params: object | None = None) -> TeamSolver:
     """A team solver by name (``sequential`` or ``sequential-<single solver>`` plans rover by
-    rover); ``ValueError`` names the known ones. ``params`` is the solver's parameter table
-    (a ``planner.solvers.SolverParams``) or ``None`` for the defaults."""
+    rover); ``ValueError`` names the known ones. ``params`` is a
+    ``planner.solvers.SolverParams`` (its ``[routing]`` or ``[exact]`` table is used; team
+    greedy has no knobs) or ``None`` for the team solvers' own defaults (team routing gives
+    OR-Tools a tenth of the time, ``RoutingParams()`` a fifth)."""
     if name == "sequential" or name.startswith("sequential-"):
         return SequentialSolver(name.partition("-")[2] or "routing")
     try:
