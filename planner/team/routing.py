@@ -455,6 +455,14 @@ def _ortools_stage(tm: _Team, best: _Solution, p: RoutingParams, t_start: float,
     return best
 
 
+#: Non-improving ILS iterations after which an additive team objective (TOPTW) goes back to
+#: the best solution; it is never rebuilt from nothing. On TOPTW pr02, pr06, pr09 at 3 and 4
+#: routes (10 s, one run each, a loaded machine) this gave a 3.93 % mean gap against 4.33 %
+#: for the single-rover rule (every 30, best and rebuild in turn); restarting from the best
+#: every 30 gave 4.42 %, every 60 with rebuilds 4.33 %.
+ADDITIVE_RESTART_AFTER = 15
+
+
 def team_ils(tm: _Team, start: _Solution, p: RoutingParams, rng: np.random.Generator,
              deadline: float, report, bound: float) -> tuple[_Solution, int, int]:
     """The team ILS (module docstring) from ``start``; the best solution, the iterations run
@@ -462,6 +470,9 @@ def team_ils(tm: _Team, start: _Solution, p: RoutingParams, rng: np.random.Gener
     best = start.copy()
     cur = start.copy()
     s, r0, since_best, it, moved = 1, 0, 0, 0, 0
+    # additive (TOPTW): back to the best more often, never rebuilt from nothing (see
+    # ADDITIVE_RESTART_AFTER); OPTWIND: the single-rover rule, best and rebuild in turn
+    restart_after = ADDITIVE_RESTART_AFTER if tm.prize is not None else p.ils_restart_after
     while time.monotonic() < deadline and best.value < bound - 1e-9:
         if p.ils_iterations and it >= p.ils_iterations:
             break
@@ -497,8 +508,8 @@ def team_ils(tm: _Team, start: _Solution, p: RoutingParams, rng: np.random.Gener
         r0 = (r0 + s) % n
         if s > max(n // 2, 1):
             s = 1
-        if since_best and since_best % p.ils_restart_after == 0:
-            if (since_best // p.ils_restart_after) % 2 == 1:
+        if since_best and since_best % restart_after == 0:
+            if tm.prize is not None or (since_best // restart_after) % 2 == 1:
                 cur = best.copy()
             else:  # rebuild from nothing, seeded at random, so the search can move elsewhere
                 cur = _Solution([[] for _ in range(tm.n)], float(tm.empty.total))
