@@ -459,7 +459,9 @@ def _ortools_stage(tm: _Team, best: _Solution, p: RoutingParams, t_start: float,
 #: the best solution; it is never rebuilt from nothing. On TOPTW pr02, pr06, pr09 at 3 and 4
 #: routes (10 s, one run each, a loaded machine) this gave a 3.93 % mean gap against 4.33 %
 #: for the single-rover rule (every 30, best and rebuild in turn); restarting from the best
-#: every 30 gave 4.42 %, every 60 with rebuilds 4.33 %.
+#: every 30 gave 4.42 %, every 60 with rebuilds 4.33 %. Within one run's noise (a case's gap
+#: moves by several points between runs); the full benchmark after it left routing about as
+#: far behind PyVRP as before (benchmarks/results/toptw_team.md).
 ADDITIVE_RESTART_AFTER = 15
 
 
