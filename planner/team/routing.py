@@ -24,7 +24,14 @@ The single-rover routing solver (``planner.solvers.routing``) for a team, in one
    team-mates' nodes at zero), and the keep-out cells of its team-mates' visits and starts are
    closed to it (their gain is zero, so no move takes them). Perturbing one route per
    iteration rather than every route (Vansteenwegen's shake) ran about twice the iterations
-   and left smaller gaps on TOPTW pr02 (2 routes) and pr05 (3 routes) at 10 s.
+   and left smaller gaps on TOPTW pr02 (2 routes) and pr05 (3 routes) at 10 s. With a
+   non-additive objective (OPTWIND) the visits a perturbation removed may not return to their
+   route in the same iteration: without that, a small random team (``tests/test_team_routing``,
+   instance seed 7) stayed at 9.5 of the optimum 10 for 1,000 iterations, its route refilled
+   with the same two nodes each time; on TOPTW the same rule raised the mean gap from 5.6 % to
+   7.5 % (six instances, 10 s), so additive objectives go without it. On lacus_mortis_team
+   (10 s, one run each) it gave 470.5 against 470.0 (two rovers) and 491.0 against 489.0
+   (three).
 
 Every route is timed by :mod:`planner.feasibility` during the search; the result passes the
 team checker (:func:`planner.team.check.check_team`) or raises. With
@@ -236,14 +243,19 @@ def _additive_prizes(team: TeamInstance, team_cand: list[np.ndarray],
 class _Solution:
     routes: list[list[int]]  # local candidates per rover
     value: float
+    removed: list[int] = field(default_factory=list)  # what the last perturbation removed
 
     def copy(self) -> _Solution:
         return _Solution([list(r) for r in self.routes], self.value)
 
 
-def _focus(tm: _Team, sol: _Solution, r: int) -> tuple[Route, _FocusValuer | _AdditiveValuer]:
-    """Route ``r`` as a single-rover Route whose tracker counts the whole team."""
+def _focus(tm: _Team, sol: _Solution, r: int,
+           tabu: Sequence[int] = ()) -> tuple[Route, _FocusValuer | _AdditiveValuer]:
+    """Route ``r`` as a single-rover Route whose tracker counts the whole team; ``tabu``
+    candidates are closed to it too (the visits a perturbation just removed)."""
     closed = tm.closed_for(r, sol.routes)
+    if len(tabu):
+        closed[list(tabu)] = True
     valuer: _FocusValuer | _AdditiveValuer
     if tm.prize is not None:
         others = {int(tm.team_cand[q][j]) for q in range(tm.n) if q != r for j in sol.routes[q]}
@@ -282,9 +294,10 @@ RELOCATE_EVERY = 5
 
 
 def _improve_one(tm: _Team, sol: _Solution, r: int, rng: np.random.Generator | None,
-                 noise: float, deadline: float, p: RoutingParams, power: float = 2.0) -> _Solution:
-    """The single-rover local search on route ``r``, the others fixed."""
-    route, _ = _focus(tm, sol, r)
+                 noise: float, deadline: float, p: RoutingParams, power: float = 2.0,
+                 tabu: Sequence[int] = ()) -> _Solution:
+    """The single-rover local search on route ``r``, the others fixed, ``tabu`` closed."""
+    route, _ = _focus(tm, sol, r, tabu)
     route = local_search(tm.residuals[r], route, rng, noise, deadline, p.compact, power,
                          p.replace, p.eject, p.replace_scan)
     sol.routes[r] = list(route.nodes)
@@ -345,8 +358,9 @@ def _relocate(tm: _Team, sol: _Solution, rng: np.random.Generator, deadline: flo
 
 def _shake(tm: _Team, sol: _Solution, s: int, r0: int, only: int = -1) -> _Solution:
     """Remove ``s`` consecutive visits of every route (or route ``only``) from position
-    ``r0`` (cyclically)."""
+    ``r0`` (cyclically); ``removed`` of the result lists route ``only``'s removed visits."""
     out = sol.copy()
+    removed: list[int] = []
     for r in range(tm.n):
         if only >= 0 and r != only:
             continue
@@ -355,8 +369,11 @@ def _shake(tm: _Team, sol: _Solution, s: int, r0: int, only: int = -1) -> _Solut
         if n == 0:
             continue
         drop = {(r0 + i) % n for i in range(min(s, n))}
+        if r == only:
+            removed = [j for i, j in enumerate(nodes) if i in drop]
         out.routes[r] = repair(tm.residuals[r], [j for i, j in enumerate(nodes) if i not in drop])
     out.value = tm.value(out.routes)
+    out.removed = removed
     return out
 
 
@@ -438,6 +455,16 @@ def _ortools_stage(tm: _Team, best: _Solution, p: RoutingParams, t_start: float,
     return best
 
 
+#: Non-improving ILS iterations after which an additive team objective (TOPTW) goes back to
+#: the best solution; it is never rebuilt from nothing. On TOPTW pr02, pr06, pr09 at 3 and 4
+#: routes (10 s, one run each, a loaded machine) this gave a 3.93 % mean gap against 4.33 %
+#: for the single-rover rule (every 30, best and rebuild in turn); restarting from the best
+#: every 30 gave 4.42 %, every 60 with rebuilds 4.33 %. Within one run's noise (a case's gap
+#: moves by several points between runs); the full benchmark after it left routing about as
+#: far behind PyVRP as before (benchmarks/results/toptw_team.md).
+ADDITIVE_RESTART_AFTER = 15
+
+
 def team_ils(tm: _Team, start: _Solution, p: RoutingParams, rng: np.random.Generator,
              deadline: float, report, bound: float) -> tuple[_Solution, int, int]:
     """The team ILS (module docstring) from ``start``; the best solution, the iterations run
@@ -445,6 +472,9 @@ def team_ils(tm: _Team, start: _Solution, p: RoutingParams, rng: np.random.Gener
     best = start.copy()
     cur = start.copy()
     s, r0, since_best, it, moved = 1, 0, 0, 0, 0
+    # additive (TOPTW): back to the best more often, never rebuilt from nothing (see
+    # ADDITIVE_RESTART_AFTER); OPTWIND: the single-rover rule, best and rebuild in turn
+    restart_after = ADDITIVE_RESTART_AFTER if tm.prize is not None else p.ils_restart_after
     while time.monotonic() < deadline and best.value < bound - 1e-9:
         if p.ils_iterations and it >= p.ils_iterations:
             break
@@ -454,7 +484,10 @@ def team_ils(tm: _Team, start: _Solution, p: RoutingParams, rng: np.random.Gener
         noise = p.noise * float(rng.random())
         r = int(rng.integers(tm.n))
         cur = _shake(tm, cur, s, r0, only=r)
-        cur = _improve_one(tm, cur, r, rng, noise, deadline, p, power)
+        # OPTWIND: the visits just removed may not come straight back into their route (they
+        # may go to another); TOPTW (additive prizes): they may (see the module docstring)
+        cur = _improve_one(tm, cur, r, rng, noise, deadline, p, power,
+                           cur.removed if tm.prize is None else ())
         for q in range(tm.n):
             if q != r:
                 cur = _insert_one(tm, cur, q, deadline)
@@ -477,8 +510,8 @@ def team_ils(tm: _Team, start: _Solution, p: RoutingParams, rng: np.random.Gener
         r0 = (r0 + s) % n
         if s > max(n // 2, 1):
             s = 1
-        if since_best and since_best % p.ils_restart_after == 0:
-            if (since_best // p.ils_restart_after) % 2 == 1:
+        if since_best and since_best % restart_after == 0:
+            if tm.prize is not None or (since_best // restart_after) % 2 == 1:
                 cur = best.copy()
             else:  # rebuild from nothing, seeded at random, so the search can move elsewhere
                 cur = _Solution([[] for _ in range(tm.n)], float(tm.empty.total))
