@@ -160,13 +160,24 @@ class RayEngine:
 
         # a Ray already started in this process (a test, a notebook) is used as it is
         self._started = not ray.is_initialized()
-        env = {"env_vars": {"PYTHONPATH": os.pathsep.join(
-            p for p in (ROOT, os.environ.get("PYTHONPATH", "")) if p)}}
+        path = os.pathsep.join(p for p in (ROOT, os.environ.get("PYTHONPATH", "")) if p)
         if self._started and self.address is None:
-            ray.init(num_cpus=self.workers, include_dashboard=False, runtime_env=env,
-                     log_to_driver=False, configure_logging=False)
+            # a local Ray's workers are children of the raylet ray.init starts here, so they
+            # inherit this environment: no runtime_env, whose per-worker set-up showed in
+            # the wall time (benchmarks/bench_campaign.py)
+            saved = os.environ.get("PYTHONPATH")
+            os.environ["PYTHONPATH"] = path
+            try:
+                ray.init(num_cpus=self.workers, include_dashboard=False,
+                         log_to_driver=False, configure_logging=False)
+            finally:
+                if saved is None:
+                    del os.environ["PYTHONPATH"]
+                else:
+                    os.environ["PYTHONPATH"] = saved
         elif self._started:
-            ray.init(address=self.address, runtime_env=env, log_to_driver=False,
+            ray.init(address=self.address, runtime_env={"env_vars": {"PYTHONPATH": path}},
+                     log_to_driver=False,
                      configure_logging=False)
         if self.address is not None or not self._started:
             self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
