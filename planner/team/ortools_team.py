@@ -25,6 +25,7 @@ import numpy as np
 
 from planner.feasibility import TOLERANCE, Residual
 from planner.scaling import UNBOUNDED_TICKS, TickScale
+from planner.solvers.routing.ortools_model import search_parameters
 
 
 def team_ortools_round(residuals: Sequence[Residual], team_cand: Sequence[np.ndarray],
@@ -44,7 +45,7 @@ def team_ortools_round(residuals: Sequence[Residual], team_cand: Sequence[np.nda
     closed : per rover, (M,) bool: pool nodes it may not visit (keep-out of starts).
     warm : per rover, its current route as team nodes.
     """
-    from ortools.constraint_solver import pywrapcp, routing_enums_pb2
+    from ortools.constraint_solver import pywrapcp
 
     r_count = len(residuals)
     m = int(node_pool.size)
@@ -164,13 +165,7 @@ def team_ortools_round(residuals: Sequence[Residual], team_cand: Sequence[np.nda
         factor = 2**55 / max(float(prizes.max(initial=1.0)) * max(m, 1), 1.0)
     for j in range(m):
         routing.AddDisjunction([manager.NodeToIndex(j)], max(int(round(prizes[j] * factor)), 0))
-    params = pywrapcp.DefaultRoutingSearchParameters()
-    params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
-    params.local_search_metaheuristic = (
-        routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH)
-    params.time_limit.FromMilliseconds(max(int(time_limit_s * 1000), 1))
-    if solution_limit > 0:
-        params.solution_limit = solution_limit
+    params = search_parameters(time_limit_s, solution_limit)
     routing.CloseModelWithParameters(params)
     sol = None
     if any(warm):

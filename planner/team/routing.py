@@ -54,7 +54,7 @@ from planner.scoring import RouteScorer
 from planner.solvers.base import InvalidPlanError, ProgressCallback, Reporter
 from planner.solvers.routing.ils import Route, insert_all, local_search, repair, seed_route
 from planner.solvers.routing.params import RoutingParams
-from planner.solvers.routing.values import AdditiveTracker
+from planner.solvers.routing.values import AdditiveTracker, ScorerTracker
 from planner.state import MissionState
 from planner.team.check import check_team
 from planner.team.greedy import team_greedy_routes
@@ -63,35 +63,19 @@ from planner.team.keepout import occupancy
 from planner.team.scoring import team_state
 
 
-class _FocusTracker:
+class _FocusTracker(ScorerTracker):
     """The Tracker of one route inside a team: a scorer of the team's node space that counts
     every route, addressed by this route's local candidates; closed candidates gain nothing."""
 
     def __init__(self, scorer: RouteScorer, cand: np.ndarray, closed: np.ndarray,
                  members: set[int]) -> None:
-        self.scorer, self.cand, self.closed = scorer, cand, closed
+        super().__init__(scorer, cand)
+        self.closed = closed
         self.members = set(members)
-
-    @property
-    def total(self) -> float:
-        return float(self.scorer.total)
-
-    def add(self, j: int) -> None:
-        self.members.add(j)
-        self.scorer.add(int(self.cand[j]))
-
-    def remove(self, j: int) -> None:
-        self.members.discard(j)
-        self.scorer.remove(int(self.cand[j]))
 
     def gains(self, js: np.ndarray) -> np.ndarray:
         js = np.asarray(js, dtype=np.int64)
-        g = np.asarray(self.scorer.gains(self.cand[js]), dtype=float)
-        return np.where(self.closed[js], 0.0, g)
-
-    def losses(self, js: list[int]) -> np.ndarray:
-        # RouteScorer.loss: what remove would return, without changing anything
-        return np.array([self.scorer.loss(int(self.cand[j])) for j in js], dtype=float)
+        return np.where(self.closed[js], 0.0, super().gains(js))
 
     def copy(self) -> _FocusTracker:
         return _FocusTracker(self.scorer.copy(), self.cand, self.closed, self.members)

@@ -61,7 +61,7 @@ def ortools_round(res: Residual, prizes: np.ndarray, warm: list[int], scale: Tic
     ``prizes`` is (res.m,), ``warm`` and the result are local candidate indices in route order;
     the model holds :func:`model_nodes` (at most ``max_nodes`` candidates).
     """
-    from ortools.constraint_solver import pywrapcp, routing_enums_pb2
+    from ortools.constraint_solver import pywrapcp
 
     keep = model_nodes(prizes, warm, max_nodes)
     local_of = {int(c): j for j, c in enumerate(keep.tolist())}
@@ -132,13 +132,7 @@ def ortools_round(res: Residual, prizes: np.ndarray, warm: list[int], scale: Tic
         routing.AddDisjunction([manager.NodeToIndex(j + 1)], max(pen, 0))
     for idx in too_narrow:
         routing.ActiveVar(idx).SetValue(0)
-    params = pywrapcp.DefaultRoutingSearchParameters()
-    params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
-    params.local_search_metaheuristic = (
-        routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH)
-    params.time_limit.FromMilliseconds(max(int(time_limit_s * 1000), 1))
-    if solution_limit > 0:
-        params.solution_limit = solution_limit
+    params = search_parameters(time_limit_s, solution_limit)
     routing.CloseModelWithParameters(params)
     sol = None
     if warm:
@@ -156,6 +150,22 @@ def ortools_round(res: Residual, prizes: np.ndarray, warm: list[int], scale: Tic
         out.append(int(keep[manager.IndexToNode(idx) - 1]))
         idx = sol.Value(routing.NextVar(idx))
     return out
+
+
+def search_parameters(time_limit_s: float, solution_limit: int = 0):
+    """OR-Tools search parameters of every routing round (one vehicle or a team): cheapest arc
+    to start, guided local search within ``time_limit_s``, at most ``solution_limit``
+    solutions when positive."""
+    from ortools.constraint_solver import pywrapcp, routing_enums_pb2
+
+    params = pywrapcp.DefaultRoutingSearchParameters()
+    params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
+    params.local_search_metaheuristic = (
+        routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH)
+    params.time_limit.FromMilliseconds(max(int(time_limit_s * 1000), 1))
+    if solution_limit > 0:
+        params.solution_limit = solution_limit
+    return params
 
 
 def _departure_rule(routing, manager, time_dim, res: Residual, keep: np.ndarray,
