@@ -288,7 +288,9 @@ def build_model(instance: Instance, state: MissionState | None = None,
                   objective_terms=terms, constant=constant, n_pair_vars=n_pair_vars)
 
 
-class _Progress(cp_model.CpSolverSolutionCallback):
+class SolutionReporter(cp_model.CpSolverSolutionCallback):
+    """Reports each CP-SAT solution's value in points (``constant`` plus the objective)."""
+
     def __init__(self, reporter: Reporter, constant: float) -> None:
         super().__init__()
         self._reporter, self._constant = reporter, constant
@@ -361,7 +363,7 @@ class ExactSolver:
         solver.parameters.max_time_in_seconds = max(reporter.remaining_s, 0.01)
         solver.parameters.num_workers = self.params.num_workers
         solver.parameters.random_seed = int(seed)
-        status = solver.solve(built.model, _Progress(reporter, built.constant))
+        status = solver.solve(built.model, SolutionReporter(reporter, built.constant))
         if status == cp_model.MODEL_INVALID:
             raise RuntimeError(f"exact: invalid CP-SAT model: {built.model.validate()}")
         if status == cp_model.INFEASIBLE:

@@ -22,22 +22,19 @@ from ortools.sat.python import cp_model
 from planner.feasibility import schedule
 from planner.plan import Plan
 from planner.solvers.base import InvalidPlanError, ProgressCallback, Reporter
-from planner.solvers.exact import SCORE_UNITS_PER_POINT, ExactParams, add_objective, add_route
+from planner.solvers.exact import (
+    SCORE_UNITS_PER_POINT,
+    ExactParams,
+    SolutionReporter,
+    add_objective,
+    add_route,
+)
 from planner.state import MissionState
 from planner.team.check import check_team
 from planner.team.greedy import team_greedy_routes
 from planner.team.instance import TeamInstance
 from planner.team.keepout import occupancy
 from planner.team.scoring import score_team, team_state
-
-
-class _Progress(cp_model.CpSolverSolutionCallback):
-    def __init__(self, reporter: Reporter, constant: float) -> None:
-        super().__init__()
-        self._reporter, self._constant = reporter, constant
-
-    def on_solution_callback(self) -> None:
-        self._reporter.report(self._constant + self.objective_value / SCORE_UNITS_PER_POINT)
 
 
 class TeamExactSolver:
@@ -92,7 +89,7 @@ class TeamExactSolver:
         solver.parameters.max_time_in_seconds = max(reporter.remaining_s, 0.01)
         solver.parameters.num_workers = self.params.num_workers
         solver.parameters.random_seed = int(seed)
-        status = solver.solve(md, _Progress(reporter, constant))
+        status = solver.solve(md, SolutionReporter(reporter, constant))
         if status == cp_model.MODEL_INVALID:
             raise RuntimeError(f"team exact: invalid CP-SAT model: {md.validate()}")
         found = status in (cp_model.OPTIMAL, cp_model.FEASIBLE)

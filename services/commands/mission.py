@@ -49,6 +49,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def _fault_lines(faults: list[dict], *, say_caught: bool) -> list[str]:
+    """The report's "faults injected" block: a verdict and the effect per fault (and whether
+    the scheduler caught it, where the report says)."""
+    if not faults:
+        return []
+    lines = ["\nfaults injected:"]
+    for f in faults:
+        effect = ", ".join(f"{k} {v}" for k, v in f.get("effect", {}).items())
+        verdict = "survived" if f["survived"] else "FAILED  "
+        if f["survived"] and not f.get("took_effect", True):
+            verdict = "no effect"
+        if say_caught and f.get("caught") is not None:
+            effect += "; caught by the scheduler" if f["caught"] else \
+                "; NOT caught by the scheduler"
+        lines.append(f"  {verdict:<9} {f['what']}" + (f": {effect}" if effect else ""))
+    return lines
+
+
 def format_report(rep: dict) -> str:
     """The printed table of a mission report (``MissionResult.to_dict()``)."""
     runs = [("offline plan", None), ("run", rep["run"])]
@@ -85,18 +103,7 @@ def format_report(rep: dict) -> str:
     lines.append(f"{'t h':>8}" + "".join(f"{n:>12}" for n, _ in cols))
     for i, (t, _) in enumerate(off["value_over_time"]):
         lines.append(f"{t / 3600:>8.1f}" + "".join(f"{c[i][1]:>12.1f}" for _, c in cols))
-    faults = rep["run"]["faults"]
-    if faults:
-        lines.append("\nfaults injected:")
-        for f in faults:
-            effect = ", ".join(f"{k} {v}" for k, v in f.get("effect", {}).items())
-            verdict = "survived" if f["survived"] else "FAILED  "
-            if f["survived"] and not f.get("took_effect", True):
-                verdict = "no effect"
-            if f.get("caught") is not None:
-                effect += "; caught by the scheduler" if f["caught"] else \
-                    "; NOT caught by the scheduler"
-            lines.append(f"  {verdict:<9} {f['what']}" + (f": {effect}" if effect else ""))
+    lines += _fault_lines(rep["run"]["faults"], say_caught=True)
     for name, r in runs[1:]:
         for note in r["notes"]:
             lines.append(f"note ({name}): {note}")
@@ -143,14 +150,7 @@ def format_team_report(rep: dict) -> str:
         lines.append(f"{t / 3600:>8.1f}" + "".join(f"{c[i][1]:>18.1f}" for _, c in cols))
     faults = list(r["team_faults"]) + [dict(f, what=f"{rv}: {f['what']}")
                                        for rv, p in r["per_rover"].items() for f in p["faults"]]
-    if faults:
-        lines.append("\nfaults injected:")
-        for f in faults:
-            effect = ", ".join(f"{k} {v}" for k, v in f.get("effect", {}).items())
-            verdict = "survived" if f["survived"] else "FAILED  "
-            if f["survived"] and not f.get("took_effect", True):
-                verdict = "no effect"
-            lines.append(f"  {verdict:<9} {f['what']}" + (f": {effect}" if effect else ""))
+    lines += _fault_lines(faults, say_caught=False)
     for note in r["notes"]:
         lines.append(f"note: {note}")
     for prob in r["team_check_problems"][:5]:
