@@ -120,6 +120,12 @@ class GroundStation:
         self.invalid = 0
         self.handled = 0
         self._subs = []
+        # the clock is shared; give it to the first rover's stream (it only moves time). It is
+        # declared first: RecorderProcess.wait_subscribed probes the last rover's event key, so
+        # every data subscription must be declared before that one (declared after it, the
+        # clock's subscription could still be on its way when the first clock message went)
+        self._subs.append(session.declare_subscriber(RoverKeys(self.rovers[0]).clock,
+                                                     self._enqueue(self.rovers[0], "clock")))
         for rover in self.rovers:
             keys = RoverKeys(rover)
             for kind in WATCHED:
@@ -127,9 +133,6 @@ class GroundStation:
                                                              self._enqueue(rover, kind)))
             self._subs.append(session.liveliness().declare_subscriber(
                 keys.liveliness, self._on_liveliness(rover), history=True))
-        # the clock is shared; give it to the first rover's stream (it only moves time)
-        self._subs.append(session.declare_subscriber(RoverKeys(self.rovers[0]).clock,
-                                                     self._enqueue(self.rovers[0], "clock")))
 
     def _on_liveliness(self, rover: str) -> Callable[[Any], None]:
         import zenoh

@@ -108,6 +108,21 @@ def test_station_logs_two_rovers_and_a_late_joiners_plan(router):
         assert logger.images(rover) == (accepted, len(images) - accepted)
 
 
+def test_every_subscription_is_up_once_the_recorders_probe_matches(router):
+    """Once the last rover's event key matches (RecorderProcess's start-up probe), a clock put
+    at once still arrives: no subscription is declared after the probed one."""
+    ep, rsession = router
+    for _ in range(5):  # declared after the probe, the clock missed about half of such puts
+        with _client(ep) as session:
+            station = GroundStation(session, lambda *_: None, ["r1", "r2"])
+            probe = rsession.declare_publisher(RoverKeys("r2").event)
+            assert _wait(lambda p=probe: p.matching_status.matching, timeout_s=10.0)
+            probe.undeclare()
+            rsession.put(RoverKeys("r1").clock, b"{}")
+            assert _wait(lambda st=station: st.received == 1, timeout_s=5.0)
+            station.close()
+
+
 def test_station_sees_the_scheduler_die_when_it_dies(router):
     """The scheduler's liveliness token going away reaches the logger as 'lost' at once."""
     ep, rsession = router
