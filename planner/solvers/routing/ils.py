@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -92,10 +92,21 @@ def within_total(res: Residual, tl: Timeline, js: np.ndarray) -> np.ndarray:
 
 
 def insert_all(res: Residual, route: Route, rng: np.random.Generator | None,
-               noise: float, deadline: float, power: float = 2.0) -> Route:
-    """Insert by best ratio ``gain**power / shift`` until nothing fits or adds value."""
+               noise: float, deadline: float, power: float = 2.0,
+               dist_weight: float = 0.0, exclude: set[int] | None = None) -> Route:
+    """Insert by best ratio ``gain**power / shift`` until nothing fits or adds value
+    (never any of ``exclude``).
+
+    With ``dist_weight > 0`` and a finite total distance budget the denominator also prices
+    the distance an insertion adds, as shares of the two resources: ``shift / horizon +
+    dist_weight * added_m / budget_m`` (where the budget binds, not time, a detour that
+    costs little time but much of the budget is not cheap).
+    """
     m = res.m
-    refused: set[int] = set()
+    refused: set[int] = set(exclude) if exclude else set()
+    priced = dist_weight > 0 and math.isfinite(res.total_left_m) and res.total_left_m > 0
+    if priced:
+        horizon_s = max(float(res.close_s.max()) - res.t0_s, 1.0) if res.m else 1.0
     while time.monotonic() < deadline:
         members = route.tracker.members
         if len(members) == m:
@@ -117,8 +128,17 @@ def insert_all(res: Residual, route: Route, rng: np.random.Generator | None,
         if not pos.any():
             break
         js, gains, ok, shift = js[pos], gains[pos], ok[:, pos], shift[:, pos]
-        ratio = np.where(ok, (gains[None, :] ** power) / (np.maximum(shift, 0.0) + 1e-3),
-                         -np.inf)
+        if priced:
+            sj = res.site[js][None, :]
+            ps, ns = route.tl.prev_site[:, None], route.tl.next_site[:, None]
+            added_m = res.dist_m[ps, sj] + res.dist_m[sj, ns] - res.dist_m[ps, ns]
+            cost = (np.maximum(shift, 0.0) / horizon_s
+                    + dist_weight * np.maximum(added_m, 0.0) / res.total_left_m)
+            ratio = np.where(ok, (gains[None, :] ** power) / (cost + 1e-3 / horizon_s),
+                             -np.inf)
+        else:
+            ratio = np.where(ok, (gains[None, :] ** power) / (np.maximum(shift, 0.0) + 1e-3),
+                             -np.inf)
         if rng is not None and noise > 0:
             ratio = np.where(ok, ratio * (1.0 + noise * rng.random(ratio.shape)), -np.inf)
         p, c = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
@@ -298,23 +318,61 @@ def compact_route(res: Residual, route: Route, deadline: float) -> bool:
 
 def local_search(res: Residual, route: Route, rng: np.random.Generator | None, noise: float,
                  deadline: float, compact: bool = True, power: float = 2.0, replace: bool = True,
-                 eject: int = 0, replace_scan: int = 0) -> Route:
-    """Insert, then replace / eject / compact (each followed by insertion) until none helps."""
-    route = insert_all(res, route, rng, noise, deadline, power)
+                 eject: int = 0, replace_scan: int = 0, dist_weight: float = 0.0) -> Route:
+    """Insert, then replace / eject / compact (each followed by insertion) until none helps
+    (``dist_weight``: :func:`insert_all`'s, for every insertion)."""
+    route = insert_all(res, route, rng, noise, deadline, power, dist_weight)
     while time.monotonic() < deadline:
         if replace and replace_visit(res, route, deadline, replace_scan):
-            route = insert_all(res, route, None, 0.0, deadline)
+            route = insert_all(res, route, None, 0.0, deadline, dist_weight=dist_weight)
             continue
         if eject and insert_eject(res, route, eject, deadline):
-            route = insert_all(res, route, None, 0.0, deadline)
+            route = insert_all(res, route, None, 0.0, deadline, dist_weight=dist_weight)
             continue
         before = len(route.nodes)
         if compact and compact_route(res, route, deadline):
-            route = insert_all(res, route, None, 0.0, deadline)
+            route = insert_all(res, route, None, 0.0, deadline, dist_weight=dist_weight)
             if len(route.nodes) > before:
                 continue
         break
     return route
+
+
+def relocate_stay(res: Residual, route: Route, deadline: float,
+                  dist_weight: float = 0.0) -> bool:
+    """Move one stay (a site run, :func:`site_runs`) elsewhere if that raises the value.
+
+    Stays are tried least valuable first; each is removed, the route is filled by
+    :func:`insert_all` without the stay's visits (so the freed distance goes to some other
+    site or division), then by any candidate; the first such route worth more than ``route``
+    replaces it. Neither an insertion nor a replace can do this: dropping one visit of a stay
+    frees no distance while its other visits keep the rover at that site. True if it moved.
+    """
+    runs = site_runs(res, route.nodes)
+    if len(runs) < 2:
+        return False
+    base = route.value
+    trimmed: list[tuple[float, list[int], Tracker]] = []
+    for run in runs:
+        tr = route.tracker.copy()
+        for i in run:
+            tr.remove(route.nodes[i])
+        trimmed.append((base - tr.total, run, tr))
+    for _, run, tr in sorted(trimmed, key=lambda t: t[0]):
+        if time.monotonic() > deadline:
+            return False
+        out = {route.nodes[i] for i in run}
+        kept = [j for j in route.nodes if j not in out]
+        tl = timeline(res, kept)
+        if not tl.feasible:  # removals can break non-metric distances
+            continue
+        new = insert_all(res, Route(kept, tl, tr), None, 0.0, deadline,
+                         dist_weight=dist_weight, exclude=out)
+        new = insert_all(res, new, None, 0.0, deadline, dist_weight=dist_weight)
+        if new.value > base + 1e-9:
+            route.nodes, route.tl, route.tracker = new.nodes, new.tl, new.tracker
+            return True
+    return False
 
 
 def site_runs(res: Residual, nodes: list[int]) -> list[list[int]]:
@@ -398,6 +456,8 @@ def ils(res: Residual, valuer: Valuer, start: Route, params: RoutingParams,
     best = start.copy()
     cur = start
     s, r, since_best, it = 1, 0, 0, 0
+    # the current chain (since the last restart): its best value and the iterations since it
+    chain_best, since_chain, restarts = start.value, 0, 0
     while time.monotonic() < deadline and best.value < bound - 1e-9:
         if params.ils_iterations and it >= params.ils_iterations:
             break
@@ -412,7 +472,17 @@ def ils(res: Residual, valuer: Valuer, start: Route, params: RoutingParams,
         power = float(rng.choice(params.powers))
         cur = local_search(res, cur, rng, params.noise * float(rng.random()), deadline,
                             params.compact, power, params.replace, params.eject,
-                            params.replace_scan)
+                            params.replace_scan, params.dist_weight)
+        if cur.value > chain_best + 1e-9:
+            chain_best, since_chain = cur.value, 0
+        else:
+            since_chain += 1
+        if params.relocate and cur.value > best.value + 1e-9:
+            # intensify around a new best: move its stays while that pays
+            while relocate_stay(res, cur, deadline, params.dist_weight):
+                cur = local_search(res, cur, None, 0.0, deadline, params.compact, 2.0,
+                                   params.replace, params.eject, params.replace_scan,
+                                   params.dist_weight)
         if cur.value > best.value + 1e-9:
             best = cur.copy()
             s, since_best = 1, 0
@@ -420,7 +490,10 @@ def ils(res: Residual, valuer: Valuer, start: Route, params: RoutingParams,
             if best.value >= bound - 1e-9:
                 break  # every candidate's value is collected: nothing left to find
         else:
-            s += 1
+            if params.chain_restarts and since_chain == 0:
+                s = 1  # a new best of this chain: perturb gently again
+            else:
+                s += 1
             since_best += 1
             if cur.value < before.value - params.accept_drop * max(best.value, 1e-9):
                 cur = before  # too much worse: perturb the previous route again instead
@@ -428,14 +501,82 @@ def ils(res: Residual, valuer: Valuer, start: Route, params: RoutingParams,
         r = (r + s) % n
         if s > max(n // 2, 1):
             s = 1
-        if since_best and since_best % params.ils_restart_after == 0:
+        if params.chain_restarts:
+            restart = since_chain >= params.ils_restart_after
+            fresh = restart and restarts % 2 == 1
+        else:
+            restart = bool(since_best) and since_best % params.ils_restart_after == 0
+            fresh = restart and (since_best // params.ils_restart_after) % 2 == 0
+        if restart:
             # alternate: intensify around the best, or rebuild from nothing so the search can
             # move to another region (segment removals rarely cross between clusters)
-            if (since_best // params.ils_restart_after) % 2 == 1:
+            restarts += 1
+            if not fresh:
                 cur = best.copy()
             else:
                 cur = shake(res, valuer, cur, len(cur.nodes), 0)
                 cur = seed_route(res, cur, rng, params.seed_nodes)
+            chain_best, since_chain = cur.value, 0
             s, r = 1, int(rng.integers(0, max(len(cur.nodes), 1)))
     return best, it
 
+
+
+def portfolio(res: Residual, valuer: Valuer, start: Route, params: RoutingParams,
+              rng: np.random.Generator, deadline: float,
+              report: Callable[[float, int], None], bound: float = math.inf
+              ) -> tuple[Route, int, list[float]]:
+    """``params.starts`` independent ILS runs from ``start``, then the best of them continued.
+
+    Each run has its own random stream (spawned from ``rng``) and an equal part of
+    ``params.starts_share`` of the budget: of ``params.ils_iterations`` when it is set (the
+    same plan for the same seed), else of the time left until ``deadline``. The run whose
+    best route is worth most is continued by :func:`ils` for the rest of the budget. One ILS
+    tends to settle in the basin its first iterations fall into (scale r3_7m: 400 counted
+    iterations from one greedy route end anywhere between 540 and 610 by seed); several
+    short runs see several basins before the budget is committed to one.
+
+    Returns
+    -------
+    tuple
+        The best route found, the ILS iterations run in all, and each run's best value (in
+        order; the continuation is not among them).
+    """
+    k = params.starts
+    if k <= 1:
+        best, it = ils(res, valuer, start, params, rng, deadline, report, bound)
+        return best, it, []
+    counted = params.ils_iterations > 0
+    if counted:
+        each_it = max(int(params.starts_share * params.ils_iterations) // k, 1)
+        rest_it = max(params.ils_iterations - k * each_it, 0)
+    else:
+        each_s = params.starts_share * max(deadline - time.monotonic(), 0.0) / k
+    top = [start.value]
+
+    def seen(value: float, it: int) -> None:  # only the overall best goes out
+        if value > top[0] + 1e-9:
+            top[0] = value
+            report(value, it)
+
+    runs: list[Route] = []
+    total = 0
+    for stream in rng.spawn(k):
+        if counted:
+            sub = replace(params, ils_iterations=each_it)
+            sub_deadline = deadline
+        else:
+            sub, sub_deadline = params, min(time.monotonic() + each_s, deadline)
+        got, it = ils(res, valuer, start.copy(), sub, stream, sub_deadline, seen, bound)
+        runs.append(got)
+        total += it
+        if got.value >= bound - 1e-9 or time.monotonic() >= deadline:
+            break
+    values = [r.value for r in runs]
+    best = runs[int(np.argmax(values))]  # the first of equals: a stable choice
+    if best.value >= bound - 1e-9 or (counted and rest_it == 0):
+        return best, total, values
+    rest = replace(params, ils_iterations=rest_it) if counted else params
+    got, it = ils(res, valuer, best, rest, rng, deadline, seen, bound)
+    total += it
+    return (got if got.value > best.value + 1e-9 else best), total, values

@@ -46,6 +46,23 @@ class RoutingParams:
         better than 0 on pr02-pr10 and the same on Solomon).
     replace_scan : int
         If > 0, the replace move's full scan tries only this many lowest-loss visits.
+    dist_weight : float
+        If > 0 and the total distance is capped, the ILS's insertion ratio also prices the
+        distance an insertion adds (:func:`planner.solvers.routing.ils.insert_all`).
+    relocate : bool
+        Move whole stays of each new best route elsewhere while that raises its value
+        (:func:`planner.solvers.routing.ils.relocate_stay`).
+    chain_restarts : bool
+        Restart after ``ils_restart_after`` iterations without a new best of the current
+        chain (the route since the last restart) instead of without a new overall best: a
+        rebuilt route keeps its chain while it still improves.
+    starts : int
+        Independent ILS runs (a portfolio, :func:`planner.solvers.routing.ils.portfolio`)
+        from the starting route, each with its own random stream, before the best of them is
+        continued; 1 runs one ILS.
+    starts_share : float
+        Share of the ILS's time (or of ``ils_iterations``) the ``starts`` runs get together;
+        the best of them gets the rest.
     """
 
     ortools_fraction: float = 0.2
@@ -62,6 +79,11 @@ class RoutingParams:
     replace_scan: int = 0
     accept_drop: float = 1.0
     powers: tuple[float, ...] = (1.0, 2.0, 3.0)
+    dist_weight: float = 0.0
+    relocate: bool = False
+    chain_restarts: bool = False
+    starts: int = 1
+    starts_share: float = 0.5
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.ortools_fraction <= 1.0:
@@ -79,6 +101,12 @@ class RoutingParams:
         if not 0.0 <= self.scatter <= 1.0 or not 0.0 <= self.accept_drop <= 1.0:
             raise ValueError(f"scatter and accept_drop must be in [0, 1], got {self.scatter}, "
                              f"{self.accept_drop}")
+        if not 0.0 <= self.dist_weight <= 100.0:
+            raise ValueError(f"dist_weight must be in [0, 100], got {self.dist_weight}")
+        if self.starts < 1:
+            raise ValueError(f"starts must be >= 1, got {self.starts}")
+        if not 0.0 < self.starts_share <= 1.0:
+            raise ValueError(f"starts_share must be in (0, 1], got {self.starts_share}")
         if not self.powers or any(not 0.0 <= x <= 10.0 for x in self.powers):
             raise ValueError(f"powers must be a non-empty tuple of numbers in [0, 10], "
                              f"got {self.powers}")

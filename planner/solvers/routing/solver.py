@@ -43,7 +43,7 @@ from planner.plan import Plan
 from planner.problem import Instance
 from planner.scaling import scale_for
 from planner.solvers.base import InvalidPlanError, ProgressCallback, Reporter
-from planner.solvers.routing.ils import Route, ils, local_search, make_route, repair
+from planner.solvers.routing.ils import Route, local_search, make_route, portfolio, repair
 from planner.solvers.routing.ortools_model import ortools_round
 from planner.solvers.routing.params import RoutingParams
 from planner.solvers.routing.values import Valuer, prices
@@ -135,8 +135,10 @@ class RoutingSolver:
 
         best = self._ortools_rounds(res, valuer, best, bound, t_start, time_limit_s, info,
                                     report)
-        best, iters = ils(res, valuer, best, p, rng, deadline, report, bound)
+        best, iters, runs = portfolio(res, valuer, best, p, rng, deadline, report, bound)
         info["ils_iterations"] = iters
+        if runs:
+            info["ils_starts"] = runs
         nodes = [int(res.cand[j]) for j in best.nodes]
         return _finish(instance, state, nodes, self.name, time.monotonic() - t_start, info)
 
