@@ -458,6 +458,9 @@ def ils(res: Residual, valuer: Valuer, start: Route, params: RoutingParams,
     s, r, since_best, it = 1, 0, 0, 0
     # the current chain (since the last restart): its best value and the iterations since it
     chain_best, since_chain, restarts = start.value, 0, 0
+    # a stay's worth is the distance it holds: where no total budget binds (OPTW) nothing to
+    # free, and the move would only cost time
+    relocate = params.relocate and math.isfinite(res.total_left_m)
     while time.monotonic() < deadline and best.value < bound - 1e-9:
         if params.ils_iterations and it >= params.ils_iterations:
             break
@@ -477,7 +480,7 @@ def ils(res: Residual, valuer: Valuer, start: Route, params: RoutingParams,
             chain_best, since_chain = cur.value, 0
         else:
             since_chain += 1
-        if params.relocate and cur.value > best.value + 1e-9:
+        if relocate and cur.value > best.value + 1e-9:
             # intensify around a new best: move its stays while that pays
             while relocate_stay(res, cur, deadline, params.dist_weight):
                 cur = local_search(res, cur, None, 0.0, deadline, params.compact, 2.0,

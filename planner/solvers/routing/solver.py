@@ -118,14 +118,14 @@ class RoutingSolver:
         if empty is None:  # nothing at all is feasible (e.g. the end is out of reach)
             raise ValueError(f"{instance.name}: no feasible route from the start "
                              "(the end cannot be reached in time or within the caps)")
-        best = local_search(res, empty, None, 0.0, deadline)
+        best = local_search(res, empty, None, 0.0, deadline, dist_weight=p.dist_weight)
         info["greedy_value"] = best.value
         warm = _warm_nodes(warm_start)
         if warm:
             start = make_route(res, valuer, repair(res, _local(res, warm)))
             assert start is not None  # repair returns a feasible route
             info["warm_kept"] = len(start.nodes)
-            start = local_search(res, start, None, 0.0, deadline)
+            start = local_search(res, start, None, 0.0, deadline, dist_weight=p.dist_weight)
             info["warm_value"] = start.value
             if start.value > best.value + 1e-9:
                 best = start
