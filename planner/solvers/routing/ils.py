@@ -7,9 +7,17 @@ test of :func:`planner.feasibility.insertions` (``power`` drawn per iteration fr
 (exchange a visit for a more valuable unvisited node in place, vectorised, else drop it and
 insert that node anywhere); a perturbation that removes ``S`` consecutive visits from position
 ``R``, counted in site runs (consecutive visits at one site, :func:`site_runs`: one visit each
-on OPTW, a whole stay where the rover images one site in several divisions). After ``ils_restart_after`` iterations without a new best the search restarts,
-alternately from the best route and from an empty one: segment removals seldom move a route
-from one cluster of customers to another (rc105 sits at 221 of 244 without the fresh starts).
+on OPTW, a whole stay where the rover images one site in several divisions). After
+``ils_restart_after`` iterations without a new best the search restarts, alternately from the
+best route and from an empty one: segment removals seldom move a route from one cluster of
+customers to another (rc105 sits at 221 of 244 without the fresh starts).
+
+Where a total distance budget binds (OPTWIND's rover; not OPTW) the ratio's denominator also
+prices the distance an insertion adds (``RoutingParams.dist_weight``): time alone prices a
+detour that spends a tenth of the budget like a short wait. Two opt-in extras, measured and
+left off by default (``benchmarks/results/README.md``, r3_7m): :func:`relocate_stay` (move a
+whole stay on each new best) and :func:`portfolio` (several independent runs, the best one
+continued).
 
 Routes are lists of local candidate indices of a :class:`planner.feasibility.Residual`; every
 move is re-timed by :func:`planner.feasibility.timeline` before it is taken, so a route here is
@@ -456,8 +464,6 @@ def ils(res: Residual, valuer: Valuer, start: Route, params: RoutingParams,
     best = start.copy()
     cur = start
     s, r, since_best, it = 1, 0, 0, 0
-    # the current chain (since the last restart): its best value and the iterations since it
-    chain_best, since_chain, restarts = start.value, 0, 0
     # a stay's worth is the distance it holds: where no total budget binds (OPTW) nothing to
     # free, and the move would only cost time
     relocate = params.relocate and math.isfinite(res.total_left_m)
@@ -476,10 +482,6 @@ def ils(res: Residual, valuer: Valuer, start: Route, params: RoutingParams,
         cur = local_search(res, cur, rng, params.noise * float(rng.random()), deadline,
                             params.compact, power, params.replace, params.eject,
                             params.replace_scan, params.dist_weight)
-        if cur.value > chain_best + 1e-9:
-            chain_best, since_chain = cur.value, 0
-        else:
-            since_chain += 1
         if relocate and cur.value > best.value + 1e-9:
             # intensify around a new best: move its stays while that pays
             while relocate_stay(res, cur, deadline, params.dist_weight):
@@ -493,10 +495,7 @@ def ils(res: Residual, valuer: Valuer, start: Route, params: RoutingParams,
             if best.value >= bound - 1e-9:
                 break  # every candidate's value is collected: nothing left to find
         else:
-            if params.chain_restarts and since_chain == 0:
-                s = 1  # a new best of this chain: perturb gently again
-            else:
-                s += 1
+            s += 1
             since_best += 1
             if cur.value < before.value - params.accept_drop * max(best.value, 1e-9):
                 cur = before  # too much worse: perturb the previous route again instead
@@ -504,22 +503,14 @@ def ils(res: Residual, valuer: Valuer, start: Route, params: RoutingParams,
         r = (r + s) % n
         if s > max(n // 2, 1):
             s = 1
-        if params.chain_restarts:
-            restart = since_chain >= params.ils_restart_after
-            fresh = restart and restarts % 2 == 1
-        else:
-            restart = bool(since_best) and since_best % params.ils_restart_after == 0
-            fresh = restart and (since_best // params.ils_restart_after) % 2 == 0
-        if restart:
+        if since_best and since_best % params.ils_restart_after == 0:
             # alternate: intensify around the best, or rebuild from nothing so the search can
             # move to another region (segment removals rarely cross between clusters)
-            restarts += 1
-            if not fresh:
+            if (since_best // params.ils_restart_after) % 2 == 1:
                 cur = best.copy()
             else:
                 cur = shake(res, valuer, cur, len(cur.nodes), 0)
                 cur = seed_route(res, cur, rng, params.seed_nodes)
-            chain_best, since_chain = cur.value, 0
             s, r = 1, int(rng.integers(0, max(len(cur.nodes), 1)))
     return best, it
 

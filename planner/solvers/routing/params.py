@@ -56,10 +56,6 @@ class RoutingParams:
         Move whole stays of each new best route elsewhere while that raises its value
         (:func:`planner.solvers.routing.ils.relocate_stay`), where the total distance is
         capped (off: with ``dist_weight`` it did not pay on scale r3_7m).
-    chain_restarts : bool
-        Restart after ``ils_restart_after`` iterations without a new best of the current
-        chain (the route since the last restart) instead of without a new overall best: a
-        rebuilt route keeps its chain while it still improves.
     starts : int
         Independent ILS runs (a portfolio, :func:`planner.solvers.routing.ils.portfolio`)
         from the starting route, each with its own random stream, before the best of them is
@@ -85,7 +81,6 @@ class RoutingParams:
     powers: tuple[float, ...] = (1.0, 2.0, 3.0)
     dist_weight: float = 2.0
     relocate: bool = False
-    chain_restarts: bool = False
     starts: int = 1
     starts_share: float = 0.5
 

@@ -3,7 +3,7 @@
 Three stages, all within one total ``time_limit_s``:
 
 1. **A starting route.** Greedy insertion (ratio ``gain**2 / shift``, Vansteenwegen et al.
-   2009) from an empty route, and, when a warm start is given (the current plan of a
+   2009; the shift also prices distance where a total budget binds) from an empty route, and, when a warm start is given (the current plan of a
    re-plan), that route cut to what is still feasible and filled up by the same insertion;
    the better of the two starts stages 2 and 3.
 2. **OR-Tools rounds** (:mod:`planner.solvers.routing.ortools_model`): every node is
@@ -14,7 +14,8 @@ Three stages, all within one total ``time_limit_s``:
    stop at the first whose route is worth less than the one it started from (overlapping
    views make the prices add up to more than a route is worth).
 3. **Iterated local search** (:mod:`planner.solvers.routing.ils`) on the true objective,
-   from the best route so far. Values come from :mod:`planner.solvers.routing.values`.
+   from the best route so far (or ``RoutingParams.starts`` independent ones, the best of
+   them continued: :func:`planner.solvers.routing.ils.portfolio`). Values come from :mod:`planner.solvers.routing.values`.
 
 Every route is timed by :mod:`planner.feasibility` (the fast time line during the search,
 ``schedule`` and ``check_plan`` at the end); a final route the checker refuses raises
