@@ -47,8 +47,8 @@ class RoutingParams:
     replace_scan : int
         If > 0, the replace move's full scan tries only this many lowest-loss visits.
     dist_weight : float
-        If > 0 and the total distance is capped, the insertion ratio (the greedy start's and
-        the ILS's) also prices the distance an insertion adds
+        If > 0 and the total distance is capped, the ILS's insertion ratio also prices the
+        distance an insertion adds
         (:func:`planner.solvers.routing.ils.insert_all`); nothing changes where no total
         budget binds (OPTW). 2 measured better than 0 and 1 on scale r3_7m (400 counted
         iterations, seeds 0-2: medians 590.0, 592.5 and 602.5).

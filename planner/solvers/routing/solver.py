@@ -3,7 +3,7 @@
 Three stages, all within one total ``time_limit_s``:
 
 1. **A starting route.** Greedy insertion (ratio ``gain**2 / shift``, Vansteenwegen et al.
-   2009; the shift also prices distance where a total budget binds) from an empty route, and, when a warm start is given (the current plan of a
+   2009) from an empty route, and, when a warm start is given (the current plan of a
    re-plan), that route cut to what is still feasible and filled up by the same insertion;
    the better of the two starts stages 2 and 3.
 2. **OR-Tools rounds** (:mod:`planner.solvers.routing.ortools_model`): every node is
@@ -15,7 +15,8 @@ Three stages, all within one total ``time_limit_s``:
    views make the prices add up to more than a route is worth).
 3. **Iterated local search** (:mod:`planner.solvers.routing.ils`) on the true objective,
    from the best route so far (or ``RoutingParams.starts`` independent ones, the best of
-   them continued: :func:`planner.solvers.routing.ils.portfolio`). Values come from :mod:`planner.solvers.routing.values`.
+   them continued: :func:`planner.solvers.routing.ils.portfolio`); its insertions also price
+   the distance they add where a total budget binds (``RoutingParams.dist_weight``). Values come from :mod:`planner.solvers.routing.values`.
 
 Every route is timed by :mod:`planner.feasibility` (the fast time line during the search,
 ``schedule`` and ``check_plan`` at the end); a final route the checker refuses raises
@@ -119,14 +120,17 @@ class RoutingSolver:
         if empty is None:  # nothing at all is feasible (e.g. the end is out of reach)
             raise ValueError(f"{instance.name}: no feasible route from the start "
                              "(the end cannot be reached in time or within the caps)")
-        best = local_search(res, empty, None, 0.0, deadline, dist_weight=p.dist_weight)
+        # the start is priced by time alone: with the distance priced as well it is worth more
+        # on scale r3_7m (517.5 against 448.0) but leads the ILS into a worse basin (400
+        # counted iterations, seeds 0-1: 587.5 / 589.5 against 602.5 / 610.0)
+        best = local_search(res, empty, None, 0.0, deadline)
         info["greedy_value"] = best.value
         warm = _warm_nodes(warm_start)
         if warm:
             start = make_route(res, valuer, repair(res, _local(res, warm)))
             assert start is not None  # repair returns a feasible route
             info["warm_kept"] = len(start.nodes)
-            start = local_search(res, start, None, 0.0, deadline, dist_weight=p.dist_weight)
+            start = local_search(res, start, None, 0.0, deadline)
             info["warm_value"] = start.value
             if start.value > best.value + 1e-9:
                 best = start
