@@ -166,8 +166,9 @@ def test_matches_the_exact_solver_where_it_proves_optimality(seed):
         pytest.skip(f"CP-SAT did not prove optimality on seed {seed} in time")
     # counted, and long enough: with departures at division starts seed 13 (search seed 0)
     # needs between 41 and 80 ILS iterations (40 sufficed when legs could be driven in the
-    # division before)
-    params = RoutingParams(ortools_solution_limit=30, ils_iterations=150)
+    # division before); with the distance priced in the ILS's insertions (dist_weight=2)
+    # between 151 and 300 (9.5 at 150, 10.5 at 300)
+    params = RoutingParams(ortools_solution_limit=30, ils_iterations=300)
     plan = RoutingSolver(params).solve(inst, time_limit_s=20.0, seed=0)
     # exact is optimal on a conservatively rounded time line, so routing may only tie or beat it
     assert score_route(inst, plan.nodes).total >= score_route(inst, exact.nodes).total - 1e-9
@@ -329,7 +330,7 @@ def test_site_runs_group_consecutive_visits_at_one_site(sites, runs):
     assert site_runs(res, list(range(len(sites)))) == runs
 
 
-@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("seed", range(4))
 def test_a_portfolio_returns_the_best_of_its_starts(seed):
     """Three counted ILS runs with the whole budget (nothing continued): the plan is worth
     the best run's value, passes the checker, and the same seed repeats it."""
@@ -337,7 +338,9 @@ def test_a_portfolio_returns_the_best_of_its_starts(seed):
     params = RoutingParams(ortools_fraction=0.0, ils_iterations=30, starts=3, starts_share=1.0)
     plan, score = solve_checked(RoutingSolver(params), inst, time_limit_s=10.0, seed=seed)
     runs = plan.info["ils_starts"]
-    assert len(runs) == 3 and plan.info["ils_iterations"] == 30
+    # a run that collects every candidate's value ends the portfolio early
+    assert len(runs) == 3 or max(runs) >= plan.info["upper_bound"] - 1e-9
+    assert len(runs) < 3 or plan.info["ils_iterations"] == 30
     assert score.total == pytest.approx(max(runs))
     again = RoutingSolver(params).solve(inst, time_limit_s=10.0, seed=seed)
     assert again.nodes == plan.nodes

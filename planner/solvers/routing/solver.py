@@ -16,7 +16,8 @@ Three stages, all within one total ``time_limit_s``:
 3. **Iterated local search** (:mod:`planner.solvers.routing.ils`) on the true objective,
    from the best route so far (or ``RoutingParams.starts`` independent ones, the best of
    them continued: :func:`planner.solvers.routing.ils.portfolio`); its insertions also price
-   the distance they add where a total budget binds (``RoutingParams.dist_weight``). Values come from :mod:`planner.solvers.routing.values`.
+   the distance they add where a total budget binds (``RoutingParams.dist_weight``). Values
+   come from :mod:`planner.solvers.routing.values`.
 
 Every route is timed by :mod:`planner.feasibility` (the fast time line during the search,
 ``schedule`` and ``check_plan`` at the end); a final route the checker refuses raises
