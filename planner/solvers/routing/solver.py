@@ -14,7 +14,10 @@ Three stages, all within one total ``time_limit_s``:
    stop at the first whose route is worth less than the one it started from (overlapping
    views make the prices add up to more than a route is worth).
 3. **Iterated local search** (:mod:`planner.solvers.routing.ils`) on the true objective,
-   from the best route so far. Values come from :mod:`planner.solvers.routing.values`.
+   from the best route so far (or ``RoutingParams.starts`` independent ones, the best of
+   them continued: :func:`planner.solvers.routing.ils.portfolio`); its insertions also price
+   the distance they add where a total budget binds (``RoutingParams.dist_weight``). Values
+   come from :mod:`planner.solvers.routing.values`.
 
 Every route is timed by :mod:`planner.feasibility` (the fast time line during the search,
 ``schedule`` and ``check_plan`` at the end); a final route the checker refuses raises
@@ -43,7 +46,7 @@ from planner.plan import Plan
 from planner.problem import Instance
 from planner.scaling import scale_for
 from planner.solvers.base import InvalidPlanError, ProgressCallback, Reporter
-from planner.solvers.routing.ils import Route, ils, local_search, make_route, repair
+from planner.solvers.routing.ils import Route, local_search, make_route, portfolio, repair
 from planner.solvers.routing.ortools_model import ortools_round
 from planner.solvers.routing.params import RoutingParams
 from planner.solvers.routing.values import Valuer, prices
@@ -118,6 +121,9 @@ class RoutingSolver:
         if empty is None:  # nothing at all is feasible (e.g. the end is out of reach)
             raise ValueError(f"{instance.name}: no feasible route from the start "
                              "(the end cannot be reached in time or within the caps)")
+        # the start is priced by time alone: with the distance priced as well it is worth more
+        # on scale r3_7m (517.5 against 448.0) but leads the ILS into a worse basin (400
+        # counted iterations, seeds 0-1: 587.5 / 589.5 against 602.5 / 610.0)
         best = local_search(res, empty, None, 0.0, deadline)
         info["greedy_value"] = best.value
         warm = _warm_nodes(warm_start)
@@ -135,8 +141,10 @@ class RoutingSolver:
 
         best = self._ortools_rounds(res, valuer, best, bound, t_start, time_limit_s, info,
                                     report)
-        best, iters = ils(res, valuer, best, p, rng, deadline, report, bound)
+        best, iters, runs = portfolio(res, valuer, best, p, rng, deadline, report, bound)
         info["ils_iterations"] = iters
+        if runs:
+            info["ils_starts"] = runs
         nodes = [int(res.cand[j]) for j in best.nodes]
         return _finish(instance, state, nodes, self.name, time.monotonic() - t_start, info)
 
