@@ -56,6 +56,7 @@ from planner.solvers.routing.ils import Route, insert_all, local_search, repair,
 from planner.solvers.routing.params import RoutingParams
 from planner.solvers.routing.values import AdditiveTracker, ScorerTracker
 from planner.state import MissionState
+from planner.team import toptw
 from planner.team.check import check_team
 from planner.team.greedy import team_greedy_routes
 from planner.team.instance import TeamInstance
@@ -514,6 +515,7 @@ class TeamRoutingSolver:
 
     params: RoutingParams = field(default_factory=lambda: RoutingParams(ortools_fraction=0.1))
     name: str = "routing"
+    compiled: bool = True  # a plain TOPTW goes to the compiled ILS (planner.team.toptw)
 
     def solve(self, team: TeamInstance, *, states: Sequence[MissionState | None] | None = None,
               time_limit_s: float = 10.0, seed: int = 0,
@@ -560,9 +562,27 @@ class TeamRoutingSolver:
         bound = float(bound_sc.total)
         info["upper_bound"] = bound
         best = _ortools_stage(tm, best, p, t_start, time_limit_s, info, report)
-        best, iters, moved = team_ils(tm, best, p, rng, deadline, report, bound)
-        info.update(ils_iterations=iters, relocations=moved)
+        if self.compiled and toptw.applies(tm.residuals, tm.team_cand, tm.prize,
+                                           tm.team.close_sites is not None):
+            best, iters = _compiled_ils(tm, best, p, seed, deadline, report, bound)
+            info.update(ils_iterations=iters, compiled=True)
+        else:
+            best, iters, moved = team_ils(tm, best, p, rng, deadline, report, bound)
+            info.update(ils_iterations=iters, relocations=moved)
         return _finish(tm, states, best, self.name, time.monotonic() - t_start, info)
+
+
+def _compiled_ils(tm: _Team, start: _Solution, p: RoutingParams, seed: int, deadline: float,
+                  report, bound: float) -> tuple[_Solution, int]:
+    """The ILS of a plain TOPTW in compiled kernels (:mod:`planner.team.toptw`) from
+    ``start``: the best solution and the iterations run."""
+    assert tm.prize is not None
+    offset = float(tm.empty.total)
+    search = toptw.ToptwSearch(tm.residuals[0], tm.prize[tm.team_cand[0]], tm.n, p, seed)
+    routes, iters = search.run([list(r) for r in start.routes], deadline,
+                               lambda v: report(offset + v), bound - offset)
+    sol = _Solution(routes, tm.value(routes))
+    return (sol if sol.value >= start.value - 1e-9 else start), iters
 
 
 def _finish(tm: _Team, states: list[MissionState | None], sol: _Solution, solver: str,

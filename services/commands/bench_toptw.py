@@ -65,6 +65,10 @@ def run_team(args: argparse.Namespace, files: list[Path], directory: Path, peer)
     except (OSError, ValueError) as exc:
         raise UserError(f"--bks-team: {exc}") from None
     solver = TeamRoutingSolver()
+    if solver.compiled:
+        from planner.team.toptw import compile_kernels
+
+        compile_kernels()  # numba's one-time compilation, before any clock starts
     rows = []
     if not args.json:
         head = f"{'instance':<9} {'routes':>6} {'bks':>6} {'routing':>8} {'gap%':>6} {'t_s':>5}"
