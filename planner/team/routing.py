@@ -33,6 +33,13 @@ The single-rover routing solver (``planner.solvers.routing``) for a team, in one
    (10 s, one run each) it gave 470.5 against 470.0 (two rovers) and 491.0 against 489.0
    (three).
 
+A plain TOPTW (identical vehicles from one depot, one division, no caps, additive prizes, no
+keep-out: :func:`planner.team.toptw.applies`, the ``skylight bench optw --vehicles`` case)
+runs stage 3 compiled instead (:mod:`planner.team.toptw`, :mod:`planner.team.toptw_kernel`:
+the same ILS scheme with MaxShift insertion, replace, and travel-saving moves between routes:
+relocate, exchange, 2-opt*), from the same start and to the same checker;
+``TeamRoutingSolver(compiled=False)`` keeps the Python ILS for it.
+
 Every route is timed by :mod:`planner.feasibility` during the search; the result passes the
 team checker (:func:`planner.team.check.check_team`) or raises. With
 ``RoutingParams.ortools_solution_limit > 0`` and ``ils_iterations > 0`` every stage stops by

@@ -190,7 +190,8 @@ def insert_all(rt, ln, where, dep, wait, start, mshift, d, power, noise):
     and gap until nothing fits; returns the prize added.
 
     The best gap of each (route, node) is kept, and after an insertion only the changed
-    route's are recomputed (a route's gaps do not depend on the others).
+    route's are recomputed (a route's gaps do not depend on the others), only for the nodes
+    that fitted it before.
     """
     site, open_s, close_s, svc, prize, travel, s0, t0, end, end_by = d
     n = site.shape[0]
@@ -224,7 +225,9 @@ def insert_all(rt, ln, where, dep, wait, start, mshift, d, power, noise):
             _refresh(bk, rt, ln, dep, wait, start, mshift, d)
             where[bj] = -2
         for j in range(n):
-            if where[j] == -1 and num[j] > 0.0:
+            # an insertion only delays the visits after it and takes slack from those before
+            # (on metric travel times): a node that fitted nowhere in route bk still does not
+            if where[j] == -1 and rat[bk, j] >= 0.0:
                 rat[bk, j], gap[bk, j] = _best_gap(bk, j, num[j], rt, ln, dep, wait, mshift,
                                                    d, noise)
     return added
@@ -237,12 +240,16 @@ def _clear_refused(where):
             where[j] = -1
 
 
+#: Gaps on either side of a dropped visit where the replace move tries the new node.
+REACH = 2
+
+
 @numba.njit(cache=True, nogil=True)
 def replace_one(rt, ln, where, dep, wait, start, mshift, d, order, tmp_nodes, tdep, twait,
                 tstart, tmshift):
     """Drop one visit so that a more valuable unvisited node fits into that route: first the
-    exchange in place (O(1) per pair), else the visit dropped and the node inserted at any
-    gap; first improvement over the visits (routes and visits from a random place), for each
+    exchange in place (O(1) per pair), else the visit dropped and the node inserted at a gap
+    within :data:`REACH` of it; first improvement over the visits (routes and visits from a random place), for each
     the most valuable node that fits (``order``: nodes by decreasing prize). Returns the
     prize gained (0: none)."""
     site, open_s, close_s, svc, prize, travel, s0, t0, end, end_by = d
@@ -291,8 +298,8 @@ def replace_one(rt, ln, where, dep, wait, start, mshift, d, order, tmp_nodes, td
                     if _swap_ok(j, ps, ns, dep[k, i], start[k, i + 2] - wait[k, i + 2],
                                 wait[k, i + 2], mshift[k, i + 2], d):
                         bp = i
-                else:
-                    for p in range(c + 1):
+                else:  # the gaps next to the dropped visit: where its time is freed
+                    for p in range(max(i - REACH, 0), min(i + REACH, c) + 1):
                         if tdep[p] > close_s[j] + TOL:
                             break
                         pp = s0 if p == 0 else site[tmp_nodes[p - 1]]
