@@ -10,6 +10,8 @@
 - :mod:`planner.team.solve`: the team solver protocol, the registry, ``solve_team_checked``.
 - :mod:`planner.team.greedy`, :mod:`planner.team.routing`, :mod:`planner.team.exact`: the
   team solvers (routing and exact import OR-Tools, so they load lazily).
+- :mod:`planner.team.toptw` (with :mod:`planner.team.toptw_kernel`): team routing's ILS of a
+  plain TOPTW, compiled by numba.
 """
 
 from planner.team.check import check_team
