@@ -37,8 +37,7 @@ A plain TOPTW (identical vehicles from one depot, one division, no caps, additiv
 keep-out: :func:`planner.team.toptw.applies`, the ``skylight bench optw --vehicles`` case)
 runs stage 3 compiled instead (:mod:`planner.team.toptw`, :mod:`planner.team.toptw_kernel`:
 the same ILS scheme with MaxShift insertion, replace, and travel-saving moves between routes:
-relocate, exchange, 2-opt*), from the greedy start, to the same checker, and with the OR-Tools
-stage's share of the time as well;
+relocate, exchange, 2-opt*), from the same start and to the same checker;
 ``TeamRoutingSolver(compiled=False)`` keeps the Python ILS for it.
 
 Every route is timed by :mod:`planner.feasibility` during the search; the result passes the
@@ -569,13 +568,9 @@ class TeamRoutingSolver:
         bound_sc.add_many(all_nodes)
         bound = float(bound_sc.total)
         info["upper_bound"] = bound
-        plain = self.compiled and toptw.applies(tm.residuals, tm.team_cand, tm.prize,
-                                                tm.team.close_sites is not None)
-        if plain:  # the compiled ILS gets the OR-Tools stage's share too
-            info["ortools_rounds"] = 0
-        else:
-            best = _ortools_stage(tm, best, p, t_start, time_limit_s, info, report)
-        if plain:
+        best = _ortools_stage(tm, best, p, t_start, time_limit_s, info, report)
+        if self.compiled and toptw.applies(tm.residuals, tm.team_cand, tm.prize,
+                                           tm.team.close_sites is not None):
             best, iters = _compiled_ils(tm, best, p, seed, deadline, report, bound)
             info.update(ils_iterations=iters, compiled=True)
         else:
