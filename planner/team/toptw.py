@@ -33,6 +33,11 @@ S_FRACTION = 0.2
 #: Probability that a perturbation removes visits of one route only (else of every route).
 ONE_ROUTE = 0.5
 
+#: From this many routes on, a timed search is two independent searches of half the time each
+#: (different seeds), the better kept: at 4 routes one case's result moves by about 3 points
+#: between seeds.
+SPLIT_FROM = 4
+
 
 def applies(residuals: Sequence[Residual], team_cand: Sequence[np.ndarray],
             prize: np.ndarray | None, keep_out: bool) -> bool:
@@ -97,6 +102,23 @@ class ToptwSearch:
         """The ILS from ``routes`` (local candidates, feasible) until ``deadline`` (or the
         iteration count) or ``bound`` (the prize of every candidate); the best routes found
         and the iterations run. ``report(prize)`` on each new best, between kernel calls."""
+        now = time.monotonic()
+        if self.n_routes >= SPLIT_FROM and not self.params.ils_iterations and deadline > now:
+            # two independent searches of half the time each, the better kept
+            half = now + (deadline - now) / 2.0
+            a, va, ia = self._search(routes, half, report, bound, self.seed, -math.inf)
+            if va >= bound - 1e-9:
+                return a, ia
+            b, vb, ib = self._search(routes, deadline, report, bound, self.seed + 1, va)
+            return (b if vb > va + 1e-9 else a), ia + ib
+        out, _, its = self._search(routes, deadline, report, bound, self.seed, -math.inf)
+        return out, its
+
+    def _search(self, routes: list[list[int]], deadline: float,
+                report: Callable[[float], None], bound: float, seed: int,
+                known: float) -> tuple[list[list[int]], float, int]:
+        """One ILS from ``routes`` (:meth:`run`); the best routes, their prize and the
+        iterations; ``report`` only for a prize above ``known``."""
         cap = max(self.m, 1)
         rt = np.zeros((self.n_routes, cap), dtype=np.int64)
         ln = np.zeros(self.n_routes, dtype=np.int64)
@@ -108,7 +130,7 @@ class ToptwSearch:
         best = np.array([float(sum(prize[j] for r in routes for j in r))])
         counters = np.array([1, 0, 0, 0], dtype=np.int64)
         powers = np.asarray(self.params.powers, dtype=float)
-        kernel.seed_rng(self.seed)
+        kernel.seed_rng(seed)
         total = self.params.ils_iterations
         chunk = 1
         while best[0] < bound - 1e-9:
@@ -122,13 +144,14 @@ class ToptwSearch:
             t0 = time.monotonic()
             kernel.ils(rt, ln, brt, bln, self.d, chunk, counters, best, powers, self.knobs)
             took = time.monotonic() - t0
-            if best[0] > before:
+            if best[0] > before and best[0] > known:
                 report(float(best[0]))
             # calls of about 20 ms: the deadline is checked often, the call overhead is small
             left = deadline - time.monotonic()
             per = max(took / chunk, 1e-6)
             chunk = int(max(1, min(chunk * 4, 0.02 / per, left / per if not total else 1e9)))
-        return [brt[k, :bln[k]].tolist() for k in range(self.n_routes)], int(counters[3])
+        return ([brt[k, :bln[k]].tolist() for k in range(self.n_routes)], float(best[0]),
+                int(counters[3]))
 
 
 def compile_kernels() -> None:
