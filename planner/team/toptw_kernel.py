@@ -121,6 +121,20 @@ def insert_ok(j, ps, ns, dep_p, wait_n, mshift_n, site, open_s, close_s, svc, tr
 
 
 @numba.njit(cache=True, nogil=True)
+def _splice(out, rt, head, head_len, tail, tail_from, tail_len):
+    """``out[:n]`` = route ``head``'s first ``head_len`` visits, then route ``tail``'s from
+    ``tail_from`` to its end (``tail_len`` visits in all); returns ``n`` (2-opt*'s halves)."""
+    n = 0
+    for q in range(head_len):
+        out[n] = rt[head, q]
+        n += 1
+    for q in range(tail_from, tail_len):
+        out[n] = rt[tail, q]
+        n += 1
+    return n
+
+
+@numba.njit(cache=True, nogil=True)
 def _refresh(k, rt, ln, dep, wait, start, mshift, d):
     site, open_s, close_s, svc, prize, travel, s0, t0, end, end_by = d
     return forward(rt[k], ln[k], site, open_s, close_s, svc, travel, s0, t0, end, end_by,
@@ -443,23 +457,11 @@ def save_travel(rt, ln, where, dep, wait, start, mshift, d, tmp_a, tmp_b, tdep, 
                     delta = travel[pa, xb] + travel[pb, xa] - travel[pa, xa] - travel[pb, xb]
                     if delta >= -_EPS:
                         continue
-                    ca = 0
-                    for q in range(i):
-                        tmp_a[ca] = rt[a, q]
-                        ca += 1
-                    for q in range(j, ln[b]):
-                        tmp_a[ca] = rt[b, q]
-                        ca += 1
+                    ca = _splice(tmp_a, rt, a, i, b, j, ln[b])
                     if not forward(tmp_a, ca, site, open_s, close_s, svc, travel, s0, t0, end,
                                    end_by, tdep, twait, tstart, tmshift):
                         continue
-                    cb = 0
-                    for q in range(j):
-                        tmp_b[cb] = rt[b, q]
-                        cb += 1
-                    for q in range(i, ln[a]):
-                        tmp_b[cb] = rt[a, q]
-                        cb += 1
+                    cb = _splice(tmp_b, rt, b, j, a, i, ln[a])
                     if not forward(tmp_b, cb, site, open_s, close_s, svc, travel, s0, t0, end,
                                    end_by, tdep, twait, tstart, tmshift):
                         continue
