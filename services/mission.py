@@ -29,7 +29,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,6 +37,7 @@ from typing import Any
 from planner.problem import Instance, save_instance
 from schemas.faults import TEAM_FAULT_KINDS
 from services.faults import kill_schedule, load_faults
+from services.ground_station import RecorderProcess
 from services.mission_audit import MissionResult, RunRecord, RunResult, audit_run, offline_plan
 from services.rover_sim import load_mission_instance
 from services.signals import child_env
@@ -212,6 +213,17 @@ class _Observer:
         return on_sample
 
 
+def launch_recorder(scenario: Path, rovers: str | Sequence[str], record_to: str | Path,
+                    endpoint: str, work: Path, faults_path: Path | None) -> RecorderProcess:
+    """A mission's ground recorder (``skylight ground``) launched on its router, writing its
+    message log and its own log into ``work``; call ``wait_subscribed`` before the clock runs."""
+    recorder = RecorderProcess(scenario, rovers, record_to, endpoint,
+                               message_log=work / "messages.jsonl",
+                               log_path=work / "recorder.log", faults=faults_path)
+    recorder.launch()
+    return recorder
+
+
 def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], work: Path,
              faults_path: Path | None, label: str, on_event: EventCallback,
              record_to: str | None = None) -> RunResult:
@@ -257,13 +269,10 @@ def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], wo
         recorder = None
         try:
             if record_to is not None:
-                from services.ground_station import RecorderProcess
-
                 assert settings.scenario is not None  # checked in MissionSettings
-                recorder = RecorderProcess(Path(settings.scenario), settings.rover, record_to,
-                                           endpoint, message_log=work / "messages.jsonl",
-                                           log_path=work / "recorder.log", faults=faults_path)
-                recorder.launch()  # starts beside the scheduler; waited for before the clock runs
+                # starts beside the scheduler; waited for before the clock runs
+                recorder = launch_recorder(Path(settings.scenario), settings.rover, record_to,
+                                           endpoint, work, faults_path)
             sched.start()
             rover.start()
             on_event(f"[{label}] scheduler and rover started on {endpoint}; waiting for a plan")

@@ -33,7 +33,7 @@ from typing import Any
 from planner.problem import Instance, save_instance
 from planner.team import TeamInstance
 from services.faults import for_rover, kill_schedule, load_faults, loss_times
-from services.mission import _Observer, _Proc, rover_argv, scheduler_argv
+from services.mission import _Observer, _Proc, launch_recorder, rover_argv, scheduler_argv
 
 EventCallback = Callable[[str], None]
 
@@ -216,13 +216,9 @@ def run_team_once(settings: TeamMissionSettings, team: Sequence[TeamMember], wor
         recorder = None
         try:
             if record_to is not None:
-                from services.ground_station import RecorderProcess
-
                 assert settings.scenario is not None  # checked in the settings
-                recorder = RecorderProcess(Path(settings.scenario), ids, record_to, endpoint,
-                                           message_log=work / "messages.jsonl",
-                                           log_path=work / "recorder.log", faults=faults_path)
-                recorder.launch()
+                recorder = launch_recorder(Path(settings.scenario), ids, record_to, endpoint,
+                                           work, faults_path)
             for r in ids:
                 scheds[r].start()
                 rovers[r].start()
