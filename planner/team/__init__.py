@@ -11,7 +11,8 @@
 - :mod:`planner.team.greedy`, :mod:`planner.team.routing`, :mod:`planner.team.exact`: the
   team solvers (routing and exact import OR-Tools, so they load lazily).
 - :mod:`planner.team.toptw` (with :mod:`planner.team.toptw_kernel`): team routing's ILS of a
-  plain TOPTW, compiled by numba.
+  plain TOPTW, compiled by numba; :mod:`planner.team.route_pool`: the routes it has seen and
+  the best team of them (set packing).
 """
 
 from planner.team.check import check_team

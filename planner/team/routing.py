@@ -37,7 +37,8 @@ A plain TOPTW (identical vehicles from one depot, one division, no caps, additiv
 keep-out: :func:`planner.team.toptw.applies`, the ``skylight bench optw --vehicles`` case)
 runs stage 3 compiled instead (:mod:`planner.team.toptw`, :mod:`planner.team.toptw_kernel`:
 the same ILS scheme with MaxShift insertion, replace, and travel-saving moves between routes:
-relocate, exchange, 2-opt*), from the same start and to the same checker;
+relocate, exchange, 2-opt*; and the best team of the routes it has seen, by set packing:
+:mod:`planner.team.route_pool`), from the same start and to the same checker;
 ``TeamRoutingSolver(compiled=False)`` keeps the Python ILS for it.
 
 Every route is timed by :mod:`planner.feasibility` during the search; the result passes the

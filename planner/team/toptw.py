@@ -9,6 +9,12 @@ instead of the Python team ILS of :mod:`planner.team.routing` (same start, same 
 rules; the routes it returns go through the same ``schedule`` and team checker). On pr05 with
 3 routes (10 s) the Python ILS ran about 1,100 iterations; see
 ``benchmarks/results/toptw_team.md`` for what the kernel runs and reaches.
+
+Because such a team's routes are independent of each other, the search also keeps every
+local optimum's routes in a :class:`~planner.team.route_pool.RoutePool` and, every second and
+at the end, takes the most valuable team of pooled routes with no node twice when it beats
+its best (ILS with set packing). On pr01-pr10 at 10 s (seeds 0-3, side by side) that took the
+mean gap from 1.06 to 0.46 % at 2 routes and from 1.98 to 1.08 % at 4.
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ import numpy as np
 from planner.feasibility import Residual
 from planner.solvers.routing.params import RoutingParams
 from planner.team import toptw_kernel as kernel
+from planner.team.route_pool import RoutePool
 
 #: Restart from the best after this many non-improving kernel iterations (the Python team
 #: ILS restarts after 15; a kernel iteration is about a hundred times cheaper).
@@ -37,6 +44,14 @@ ONE_ROUTE = 0.5
 #: (different seeds), the better kept: at 4 routes one case's result moves by about 3 points
 #: between seeds.
 SPLIT_FROM = 4
+
+#: A timed search packs its route pool this often (s), a counted one every this many
+#: iterations (:class:`ToptwSearch`).
+PACK_EVERY_S = 1.0
+PACK_EVERY_ITERS = 500
+
+#: Rows of the buffer the kernel writes each iteration's routes to, drained after each call.
+POOL_ROWS = 4096
 
 
 def applies(residuals: Sequence[Residual], team_cand: Sequence[np.ndarray],
@@ -71,6 +86,11 @@ def kernel_data(res: Residual, prize: np.ndarray) -> tuple:
 class ToptwSearch:
     """The compiled team ILS on one plain TOPTW (local candidates of one shared residual).
 
+    Every local optimum's routes go into a :class:`~planner.team.route_pool.RoutePool`;
+    every :data:`PACK_EVERY_S` seconds (:data:`PACK_EVERY_ITERS` iterations when counted) and
+    at the end the most valuable team of pooled routes with no node twice replaces the best
+    when it is worth more, and the search goes on from it.
+
     Parameters
     ----------
     res : Residual
@@ -85,23 +105,30 @@ class ToptwSearch:
         after that many iterations, not by time) are used.
     seed : int
         Seed of the kernels' generator: the same seed and counts give the same routes.
+    pack : bool
+        Whether to pack the route pool (off: the ILS alone, to measure what packing adds).
     """
 
     def __init__(self, res: Residual, prize: np.ndarray, n_routes: int, params: RoutingParams,
-                 seed: int) -> None:
+                 seed: int, pack: bool = True) -> None:
         self.d = kernel_data(res, prize)
         self.m = res.m
         self.n_routes = n_routes
         self.params = params
         self.seed = seed
+        self.pack = pack
         self.knobs = np.array([RESTART_AFTER, ONE_ROUTE, params.noise, params.accept_drop,
                                1.0 if params.replace else 0.0, 1.0, S_FRACTION], dtype=float)
+        self.pool = RoutePool(self.d[4], seed)
+        self.packs = 0  # packings that beat the search's best
+        self._pack_s = 0.0  # the longest packing so far: kept free before the deadline
 
     def run(self, routes: list[list[int]], deadline: float,
             report: Callable[[float], None], bound: float) -> tuple[list[list[int]], int]:
         """The ILS from ``routes`` (local candidates, feasible) until ``deadline`` (or the
-        iteration count) or ``bound`` (the prize of every candidate); the best routes found
-        and the iterations run. ``report(prize)`` on each new best, between kernel calls."""
+        iteration count) or ``bound`` (the prize of every candidate), then the pool packed
+        once more; the best routes found and the iterations run. ``report(prize)`` on each
+        new best, between kernel calls."""
         now = time.monotonic()
         if self.n_routes >= SPLIT_FROM and not self.params.ils_iterations and deadline > now:
             # two independent searches of half the time each, the better kept
@@ -110,40 +137,79 @@ class ToptwSearch:
             if va >= bound - 1e-9:
                 return a, ia
             b, vb, ib = self._search(routes, deadline, report, bound, self.seed + 1, va)
-            return (b if vb > va + 1e-9 else a), ia + ib
-        out, _, its = self._search(routes, deadline, report, bound, self.seed, -math.inf)
+            out, value, its = (b, vb, ia + ib) if vb > va + 1e-9 else (a, va, ia + ib)
+        else:
+            out, value, its = self._search(routes, deadline, report, bound, self.seed,
+                                           -math.inf)
+        packed, packed_value = self._packed(value)
+        if packed is not None:
+            report(packed_value)
+            return packed, its
         return out, its
+
+    def _packed(self, value: float) -> tuple[list[list[int]] | None, float]:
+        """The pool's best team if it beats ``value`` (routes padded to ``n_routes``)."""
+        if not self.pack:
+            return None, value
+        t0 = time.monotonic()
+        team, _ = self.pool.best_team(self.n_routes, value)
+        self._pack_s = max(self._pack_s, time.monotonic() - t0)
+        if team is None:
+            return None, value
+        self.packs += 1
+        team = team + [[] for _ in range(self.n_routes - len(team))]
+        prize = self.d[4]
+        return team, float(sum(prize[j] for r in team for j in r))
 
     def _search(self, routes: list[list[int]], deadline: float,
                 report: Callable[[float], None], bound: float, seed: int,
                 known: float) -> tuple[list[list[int]], float, int]:
-        """One ILS from ``routes`` (:meth:`run`); the best routes, their prize and the
-        iterations; ``report`` only for a prize above ``known``."""
+        """One ILS from ``routes`` (:meth:`run`), the pool packed as it goes; the best
+        routes, their prize and the iterations; ``report`` only for a prize above
+        ``known``."""
         cap = max(self.m, 1)
         rt = np.zeros((self.n_routes, cap), dtype=np.int64)
         ln = np.zeros(self.n_routes, dtype=np.int64)
-        for k, route in enumerate(routes):
-            rt[k, :len(route)] = route
-            ln[k] = len(route)
+        _load(rt, ln, routes)
         brt, bln = rt.copy(), ln.copy()
         prize = self.d[4]
         best = np.array([float(sum(prize[j] for r in routes for j in r))])
         counters = np.array([1, 0, 0, 0], dtype=np.int64)
         powers = np.asarray(self.params.powers, dtype=float)
+        pool_rt = np.zeros((POOL_ROWS, cap), dtype=np.int64)
+        pool_ln = np.zeros(POOL_ROWS, dtype=np.int64)
+        pool_n = np.zeros(1, dtype=np.int64)
+        self.pool.add(rt, ln)
+        per_call = max(POOL_ROWS // self.n_routes, 1)  # iterations whose routes fit the buffer
         kernel.seed_rng(seed)
         total = self.params.ils_iterations
+        next_pack_it = PACK_EVERY_ITERS
+        next_pack_t = time.monotonic() + PACK_EVERY_S
         chunk = 1
         while best[0] < bound - 1e-9:
             if total:
                 if counters[3] >= total:
                     break
-                chunk = min(chunk, total - int(counters[3]))
-            elif time.monotonic() >= deadline:
-                break
+                chunk = min(chunk, total - int(counters[3]), next_pack_it - int(counters[3]))
+            elif time.monotonic() >= deadline - self._pack_s:
+                break  # the last packing (in run) gets the time it took before
+            chunk = min(chunk, per_call)
             before = best[0]
             t0 = time.monotonic()
-            kernel.ils(rt, ln, brt, bln, self.d, chunk, counters, best, powers, self.knobs)
+            kernel.ils(rt, ln, brt, bln, self.d, chunk, counters, best, powers, self.knobs,
+                       pool_rt, pool_ln, pool_n)
             took = time.monotonic() - t0
+            self.pool.add(pool_rt[:pool_n[0]], pool_ln[:pool_n[0]])
+            pool_n[0] = 0
+            if (counters[3] >= next_pack_it if total else time.monotonic() >= next_pack_t):
+                team, value = self._packed(float(best[0]))
+                if team is not None:
+                    _load(rt, ln, team)  # the search goes on from the packed team
+                    brt[:], bln[:] = rt, ln
+                    best[0] = value
+                    counters[0], counters[2] = 1, 0
+                next_pack_it = int(counters[3]) + PACK_EVERY_ITERS
+                next_pack_t = time.monotonic() + PACK_EVERY_S
             if best[0] > before and best[0] > known:
                 report(float(best[0]))
             # calls of about 20 ms: the deadline is checked often, the call overhead is small
@@ -152,6 +218,15 @@ class ToptwSearch:
             chunk = int(max(1, min(chunk * 4, 0.02 / per, left / per if not total else 1e9)))
         return ([brt[k, :bln[k]].tolist() for k in range(self.n_routes)], float(best[0]),
                 int(counters[3]))
+
+
+def _load(rt: np.ndarray, ln: np.ndarray, routes: Sequence[Sequence[int]]) -> None:
+    """Routes into the kernels' arrays (``rt`` zero past each route's end)."""
+    rt[:] = 0
+    ln[:] = 0
+    for k, route in enumerate(routes):
+        rt[k, :len(route)] = route
+        ln[k] = len(route)
 
 
 def compile_kernels() -> None:
@@ -169,4 +244,9 @@ def compile_kernels() -> None:
     kernel.seed_rng(0)
     kernel.ils(rt, ln, rt.copy(), ln.copy(), d, 2, np.array([1, 0, 0, 0], dtype=np.int64),
                np.zeros(1), np.array([1.0, 2.0]),
-               np.array([RESTART_AFTER, ONE_ROUTE, 0.5, 1.0, 1.0, 1.0, S_FRACTION]))
+               np.array([RESTART_AFTER, ONE_ROUTE, 0.5, 1.0, 1.0, 1.0, S_FRACTION]),
+               np.zeros((8, 3), dtype=np.int64), np.zeros(8, dtype=np.int64),
+               np.zeros(1, dtype=np.int64))
+    pool = RoutePool(d[4])
+    pool.add(np.array([[0, 1, 0], [2, 0, 0]]), np.array([2, 1]))
+    pool.best_team(2, 0.0)

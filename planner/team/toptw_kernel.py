@@ -568,9 +568,14 @@ def _restore(rt, ln, where, dep, wait, start, mshift, d, brt, bln):
 
 
 @numba.njit(cache=True, nogil=True)
-def ils(rt, ln, brt, bln, d, iters, counters, best_value, powers, knobs):
+def ils(rt, ln, brt, bln, d, iters, counters, best_value, powers, knobs, pool_rt, pool_ln,
+        pool_n):
     """``iters`` ILS iterations from the current routes ``rt``/``ln``, the best kept in
     ``brt``/``bln`` (value ``best_value[0]``).
+
+    Every route of each iteration's local optimum is written to ``pool_rt``/``pool_ln`` from
+    row ``pool_n[0]`` on (``pool_n[0]`` advanced) while rows are left: the driver drains them
+    into its :class:`planner.team.route_pool.RoutePool`.
 
     ``counters`` (int64: S, R, non-improving iterations, iterations) carry the search's
     state from one call to the next; ``knobs`` (float64): restart after this many
@@ -612,6 +617,11 @@ def ils(rt, ln, brt, bln, d, iters, counters, best_value, powers, knobs):
         local_search(rt, ln, where, dep, wait, start, mshift, d, power,
                      noise_max * np.random.random(), use_replace, use_save, scratch, order)
         cur_v = value_of(where, prize)
+        for k in range(kk):
+            if ln[k] > 0 and pool_n[0] < pool_rt.shape[0]:
+                pool_rt[pool_n[0], :ln[k]] = rt[k, :ln[k]]
+                pool_ln[pool_n[0]] = ln[k]
+                pool_n[0] += 1
         if cur_v > best_value[0] + _EPS:
             best_value[0] = cur_v
             brt[:, :] = rt
