@@ -82,6 +82,7 @@ def test_bench_optw_vehicles_as_a_user_runs_it(capsys, optw_dir):
     assert (row["instance"], row["vehicles"], row["best_known"]) == ("pr01", 2, 502)
     for solver in ("routing", "pyvrp"):
         assert row[solver]["checked"] and 0 < row[solver]["score"] <= 502
+    assert row["routing"]["ils_iterations"] > 0 and row["routing"]["packings_taken"] >= 0
     assert set(out["mean_gap_pct_by_vehicles"]["2 routes"]) == {"routing", "pyvrp"}
 
 

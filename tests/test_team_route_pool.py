@@ -114,7 +114,7 @@ def test_search_returns_the_packed_team_when_it_is_worth_more(tmp_path, monkeypa
                                seed=0)
     best_single = max(range(len(prize)), key=lambda j: prize[j])
 
-    def poor(self, routes, deadline, report, bound, seed, known):
+    def poor(self, routes, deadline, report, bound):
         # a search that found only its start while the pool holds a better team
         self.pool.add(*_rows([[best_single]]))
         return [[] for _ in range(3)], 0.0, 1

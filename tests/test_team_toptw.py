@@ -236,36 +236,9 @@ def test_applies_only_to_a_plain_toptw(tmp_path):
     assert not toptw.applies(ta.residuals, ta.team_cand, ta.prize, False)
 
 
-@pytest.mark.parametrize(("routes", "values", "calls", "kept"),
-                         [(3, [5.0], 1, 0), (4, [5.0, 7.0], 2, 1), (4, [7.0, 5.0], 2, 0),
-                          (4, [9.0], 1, 0)])
-def test_timed_search_splits_from_four_routes(tmp_path, monkeypatch, routes, values, calls, kept):
-    """From four routes a timed search is two half-time searches of two seeds, the better
-    kept (one only if the first reaches the bound); below four routes it is one search."""
-    _, team = _team(tmp_path, 6, 15, routes)
-    tm = _build(team, [None] * routes)
-    search = toptw.ToptwSearch(tm.residuals[0], tm.prize[tm.team_cand[0]], routes,
-                               RoutingParams(ils_iterations=0), seed=3)
-    seen = []
-
-    def fake(self, start, deadline, report, bound, seed, known):
-        i = len(seen)
-        seen.append((deadline, seed))
-        return [[i]] * routes, values[i], 10
-
-    monkeypatch.setattr(toptw.ToptwSearch, "_search", fake)
-    deadline = toptw.time.monotonic() + 100.0
-    out, iters = search.run([[] for _ in range(routes)], deadline, lambda v: None, 9.0)
-    assert len(seen) == calls and iters == 10 * calls
-    assert [s for _, s in seen] == [3, 4][:calls]
-    assert (seen[0][0] == deadline) == (routes < 4)
-    assert calls == 1 or seen[1][0] == deadline
-    assert out == [[kept]] * routes
-
-
 def test_timed_search_from_four_routes_passes_the_checker(tmp_path):
-    """A timed compiled search of four routes (two half-time searches) gives plans that pass
-    the team checker and are re-scored by the one scoring function."""
+    """A timed compiled search of four routes (the pool packed on the way) gives plans that
+    pass the team checker and are re-scored by the one scoring function."""
     _, team = _team(tmp_path, 7, 40, 4)
     params = RoutingParams(ortools_solution_limit=20, ortools_fraction=0.0)
     plans, score = solve_team_checked(TeamRoutingSolver(params), team, time_limit_s=1.0)

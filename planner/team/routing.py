@@ -572,8 +572,8 @@ class TeamRoutingSolver:
         best = _ortools_stage(tm, best, p, t_start, time_limit_s, info, report)
         if self.compiled and toptw.applies(tm.residuals, tm.team_cand, tm.prize,
                                            tm.team.close_sites is not None):
-            best, iters = _compiled_ils(tm, best, p, seed, deadline, report, bound)
-            info.update(ils_iterations=iters, compiled=True)
+            best, iters, packs = _compiled_ils(tm, best, p, seed, deadline, report, bound)
+            info.update(ils_iterations=iters, compiled=True, packings_taken=packs)
         else:
             best, iters, moved = team_ils(tm, best, p, rng, deadline, report, bound)
             info.update(ils_iterations=iters, relocations=moved)
@@ -581,16 +581,17 @@ class TeamRoutingSolver:
 
 
 def _compiled_ils(tm: _Team, start: _Solution, p: RoutingParams, seed: int, deadline: float,
-                  report, bound: float) -> tuple[_Solution, int]:
+                  report, bound: float) -> tuple[_Solution, int, int]:
     """The ILS of a plain TOPTW in compiled kernels (:mod:`planner.team.toptw`) from
-    ``start``: the best solution and the iterations run."""
+    ``start``: the best solution, the iterations run and how many times the pool's packing
+    beat the search's best."""
     assert tm.prize is not None
     offset = float(tm.empty.total)
     search = toptw.ToptwSearch(tm.residuals[0], tm.prize[tm.team_cand[0]], tm.n, p, seed)
     routes, iters = search.run([list(r) for r in start.routes], deadline,
                                lambda v: report(offset + v), bound - offset)
     sol = _Solution(routes, tm.value(routes))
-    return (sol if sol.value >= start.value - 1e-9 else start), iters
+    return (sol if sol.value >= start.value - 1e-9 else start), iters, search.packs
 
 
 def _finish(tm: _Team, states: list[MissionState | None], sol: _Solution, solver: str,

@@ -40,11 +40,6 @@ S_FRACTION = 0.2
 #: Probability that a perturbation removes visits of one route only (else of every route).
 ONE_ROUTE = 0.5
 
-#: From this many routes on, a timed search is two independent searches of half the time each
-#: (different seeds), the better kept: at 4 routes one case's result moves by about 3 points
-#: between seeds.
-SPLIT_FROM = 4
-
 #: A timed search packs its route pool this often (s), a counted one every this many
 #: iterations (:class:`ToptwSearch`).
 PACK_EVERY_S = 1.0
@@ -129,18 +124,10 @@ class ToptwSearch:
         iteration count) or ``bound`` (the prize of every candidate), then the pool packed
         once more; the best routes found and the iterations run. ``report(prize)`` on each
         new best, between kernel calls."""
-        now = time.monotonic()
-        if self.n_routes >= SPLIT_FROM and not self.params.ils_iterations and deadline > now:
-            # two independent searches of half the time each, the better kept
-            half = now + (deadline - now) / 2.0
-            a, va, ia = self._search(routes, half, report, bound, self.seed, -math.inf)
-            if va >= bound - 1e-9:
-                return a, ia
-            b, vb, ib = self._search(routes, deadline, report, bound, self.seed + 1, va)
-            out, value, its = (b, vb, ia + ib) if vb > va + 1e-9 else (a, va, ia + ib)
-        else:
-            out, value, its = self._search(routes, deadline, report, bound, self.seed,
-                                           -math.inf)
+        # Without the pool, two half-time searches of two seeds from 4 routes on (the better
+        # kept) gained 0.3 points at 4 routes; with it they gain nothing (1.21 against 1.20 %
+        # at 10 s, pr01-pr10 x seeds 0-3 side by side), so there is one search.
+        out, value, its = self._search(routes, deadline, report, bound)
         packed, packed_value = self._packed(value)
         if packed is not None:
             report(packed_value)
@@ -162,11 +149,10 @@ class ToptwSearch:
         return team, float(sum(prize[j] for r in team for j in r))
 
     def _search(self, routes: list[list[int]], deadline: float,
-                report: Callable[[float], None], bound: float, seed: int,
-                known: float) -> tuple[list[list[int]], float, int]:
-        """One ILS from ``routes`` (:meth:`run`), the pool packed as it goes; the best
-        routes, their prize and the iterations; ``report`` only for a prize above
-        ``known``."""
+                report: Callable[[float], None],
+                bound: float) -> tuple[list[list[int]], float, int]:
+        """The ILS from ``routes`` (:meth:`run`), the pool packed as it goes; the best routes,
+        their prize and the iterations."""
         cap = max(self.m, 1)
         rt = np.zeros((self.n_routes, cap), dtype=np.int64)
         ln = np.zeros(self.n_routes, dtype=np.int64)
@@ -181,7 +167,7 @@ class ToptwSearch:
         pool_n = np.zeros(1, dtype=np.int64)
         self.pool.add(rt, ln)
         per_call = max(POOL_ROWS // self.n_routes, 1)  # iterations whose routes fit the buffer
-        kernel.seed_rng(seed)
+        kernel.seed_rng(self.seed)
         total = self.params.ils_iterations
         next_pack_it = PACK_EVERY_ITERS
         next_pack_t = time.monotonic() + PACK_EVERY_S
@@ -210,7 +196,7 @@ class ToptwSearch:
                     counters[0], counters[2] = 1, 0
                 next_pack_it = int(counters[3]) + PACK_EVERY_ITERS
                 next_pack_t = time.monotonic() + PACK_EVERY_S
-            if best[0] > before and best[0] > known:
+            if best[0] > before:
                 report(float(best[0]))
             # calls of about 20 ms: the deadline is checked often, the call overhead is small
             left = deadline - time.monotonic()

@@ -92,7 +92,9 @@ def run_team(args: argparse.Namespace, files: list[Path], directory: Path, peer)
                    "best_known": best,
                    "routing": {"score": score, "gap_pct": _gap(score, best), "time_s": elapsed,
                                "checked": not problems,
-                               "visits": sum(len(p.visits) for p in plans)}}
+                               "visits": sum(len(p.visits) for p in plans),
+                               "ils_iterations": plans[0].info.get("ils_iterations"),
+                               "packings_taken": plans[0].info.get("packings_taken")}}
             if peer:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")  # PyVRP's penalty-bound warnings
