@@ -187,7 +187,11 @@ class ToptwSearch:
             took = time.monotonic() - t0
             self.pool.add(pool_rt[:pool_n[0]], pool_ln[:pool_n[0]])
             pool_n[0] = 0
-            if (counters[3] >= next_pack_it if total else time.monotonic() >= next_pack_t):
+            now = time.monotonic()
+            # a timed search leaves a packing due near the deadline to the last one (in run),
+            # which has the time the longest packing took kept free
+            if (counters[3] >= next_pack_it if total
+                    else next_pack_t <= now < deadline - 2.0 * self._pack_s):
                 team, value = self._packed(float(best[0]))
                 if team is not None:
                     _load(rt, ln, team)  # the search goes on from the packed team
@@ -199,7 +203,7 @@ class ToptwSearch:
             if best[0] > before:
                 report(float(best[0]))
             # calls of about 20 ms: the deadline is checked often, the call overhead is small
-            left = deadline - time.monotonic()
+            left = deadline - self._pack_s - time.monotonic()
             per = max(took / chunk, 1e-6)
             chunk = int(max(1, min(chunk * 4, 0.02 / per, left / per if not total else 1e9)))
         return ([brt[k, :bln[k]].tolist() for k in range(self.n_routes)], float(best[0]),
