@@ -5,6 +5,7 @@ on its own, and a packed team is what the search returns when it is worth more."
 from __future__ import annotations
 
 import itertools
+import json
 from pathlib import Path
 
 import numpy as np
@@ -149,3 +150,26 @@ def test_nothing_in_the_pool_beats_what_a_counted_search_returns():
     params = RoutingParams(ortools_solution_limit=10, ortools_fraction=0.0, ils_iterations=1500)
     plans = TeamRoutingSolver(params).solve(team, time_limit_s=60.0, seed=1)
     assert plans[0].info["compiled"] and check_team(team, plans) == []
+
+
+@pytest.mark.parametrize("flags", [[], ["--no-pack"]])
+def test_side_by_side_bench_runs_as_documented(capsys, flags):
+    """benchmarks/bench_toptw_pack.py (pack against no pack) prints one checked run per
+    line and the mean gap; without packing no packing is taken."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_toptw_pack.py"
+    spec = importlib.util.spec_from_file_location("bench_toptw_pack", path)
+    assert spec is not None and spec.loader is not None
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    assert bench.main(["--instances", "pr01", "--routes", "2", "--seeds", "0",
+                       "--time-limit", "0.5", *flags]) == 0
+    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    run, summary = lines
+    assert (run["instance"], run["routes"], run["seed"]) == ("pr01", 2, 0)
+    assert 0 < run["score"] <= 502 and run["gap_pct"] >= 0 and run["ils_iterations"] > 0
+    assert summary["pack"] == (not flags)
+    assert summary["mean_gap_pct_by_routes"] == {"2": run["gap_pct"]}
+    if flags:
+        assert run["packings_taken"] == 0

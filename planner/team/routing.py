@@ -524,6 +524,7 @@ class TeamRoutingSolver:
     params: RoutingParams = field(default_factory=lambda: RoutingParams(ortools_fraction=0.1))
     name: str = "routing"
     compiled: bool = True  # a plain TOPTW goes to the compiled ILS (planner.team.toptw)
+    pack: bool = True  # and there packs the routes it has seen (planner.team.route_pool)
 
     def solve(self, team: TeamInstance, *, states: Sequence[MissionState | None] | None = None,
               time_limit_s: float = 10.0, seed: int = 0,
@@ -572,7 +573,8 @@ class TeamRoutingSolver:
         best = _ortools_stage(tm, best, p, t_start, time_limit_s, info, report)
         if self.compiled and toptw.applies(tm.residuals, tm.team_cand, tm.prize,
                                            tm.team.close_sites is not None):
-            best, iters, packs = _compiled_ils(tm, best, p, seed, deadline, report, bound)
+            best, iters, packs = _compiled_ils(tm, best, p, seed, deadline, report, bound,
+                                               self.pack)
             info.update(ils_iterations=iters, compiled=True, packings_taken=packs)
         else:
             best, iters, moved = team_ils(tm, best, p, rng, deadline, report, bound)
@@ -581,13 +583,14 @@ class TeamRoutingSolver:
 
 
 def _compiled_ils(tm: _Team, start: _Solution, p: RoutingParams, seed: int, deadline: float,
-                  report, bound: float) -> tuple[_Solution, int, int]:
+                  report, bound: float, pack: bool = True) -> tuple[_Solution, int, int]:
     """The ILS of a plain TOPTW in compiled kernels (:mod:`planner.team.toptw`) from
     ``start``: the best solution, the iterations run and how many times the pool's packing
     beat the search's best."""
     assert tm.prize is not None
     offset = float(tm.empty.total)
-    search = toptw.ToptwSearch(tm.residuals[0], tm.prize[tm.team_cand[0]], tm.n, p, seed)
+    search = toptw.ToptwSearch(tm.residuals[0], tm.prize[tm.team_cand[0]], tm.n, p, seed,
+                               pack=pack)
     routes, iters = search.run([list(r) for r in start.routes], deadline,
                                lambda v: report(offset + v), bound - offset)
     sol = _Solution(routes, tm.value(routes))
