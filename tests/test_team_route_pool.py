@@ -19,7 +19,6 @@ from planner.solvers.routing import RoutingParams
 from planner.team import RoverLimits, check_team, team_of, toptw
 from planner.team.route_pool import RoutePool
 from planner.team.routing import _build
-from tests.test_team_toptw import _team
 
 OPTW = Path(__file__).resolve().parents[1] / "benchmarks" / "optw" / "cordeau_pr01_10"
 
@@ -105,10 +104,10 @@ def test_every_pooled_route_is_feasible_on_its_own():
         assert schedule(team.rovers[0], [int(res.cand[j]) for j in route], None) is not None
 
 
-def test_search_returns_the_packed_team_when_it_is_worth_more(tmp_path, monkeypatch):
+def test_search_returns_the_packed_team_when_it_is_worth_more(monkeypatch):
     """When the pool holds a better team than the search's best, run returns that team (its
     routes padded to the route count), reports its value, and the plans pass the checker."""
-    _, team = _team(tmp_path, 12, 30, 3)
+    team = _pr("pr01", 3)
     tm = _build(team, [None] * 3)
     prize = tm.prize[tm.team_cand[0]]
     search = toptw.ToptwSearch(tm.residuals[0], prize, 3, RoutingParams(ils_iterations=50),
