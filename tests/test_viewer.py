@@ -11,6 +11,8 @@ in 3-D and on the unrolled wall; every plot, the map and the tracks have data dr
 
 from __future__ import annotations
 
+import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -78,9 +80,24 @@ def _extent(mask: np.ndarray) -> tuple[float, float]:
 
 def _render(rrd: Path, out_dir: Path, last_s: float, *, everything: bool) -> dict:
     """Open ``rrd`` headless; shoot the 3-D and wall views at the start, and at ``last_s``
-    those (fast case) or every view (``everything``)."""
+    those (fast case) or every view (``everything``).
+
+    The shots are taken and read in a directory of this test process, then copied to
+    ``out_dir`` for people to look at: with ``-n 2`` both workers may build the same
+    module fixture, and shooting into one shared directory let one worker delete the
+    other's pictures while it read them (FileNotFoundError in a full run)."""
+    work = Path(tempfile.mkdtemp(prefix="viewer-shots-"))
+    out = _shoot(rrd, work, last_s, everything=everything)
+    out_dir.mkdir(parents=True, exist_ok=True)
     for old in out_dir.glob("*.png"):
-        old.unlink()
+        old.unlink(missing_ok=True)
+    for png in work.glob("*.png"):
+        shutil.copyfile(png, out_dir / png.name)
+    shutil.rmtree(work, ignore_errors=True)
+    return out
+
+
+def _shoot(rrd: Path, out_dir: Path, last_s: float, *, everything: bool) -> dict:
     with headless_viewer() as viewer:
         viewer.open(rrd)
         opened = viewer.client.get_state()
