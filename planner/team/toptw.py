@@ -145,8 +145,11 @@ class ToptwSearch:
             return None, value
         self.packs += 1
         team = team + [[] for _ in range(self.n_routes - len(team))]
+        return team, self._prize_of(team)
+
+    def _prize_of(self, routes: Sequence[Sequence[int]]) -> float:
         prize = self.d[4]
-        return team, float(sum(prize[j] for r in team for j in r))
+        return float(sum(prize[j] for r in routes for j in r))
 
     def _search(self, routes: list[list[int]], deadline: float,
                 report: Callable[[float], None],
@@ -158,8 +161,7 @@ class ToptwSearch:
         ln = np.zeros(self.n_routes, dtype=np.int64)
         _load(rt, ln, routes)
         brt, bln = rt.copy(), ln.copy()
-        prize = self.d[4]
-        best = np.array([float(sum(prize[j] for r in routes for j in r))])
+        best = np.array([self._prize_of(routes)])
         counters = np.array([1, 0, 0, 0], dtype=np.int64)
         powers = np.asarray(self.params.powers, dtype=float)
         pool_rt = np.zeros((POOL_ROWS, cap), dtype=np.int64)
