@@ -141,12 +141,11 @@ def insert_all(res: Residual, route: Route, rng: np.random.Generator | None,
             ps, ns = route.tl.prev_site[:, None], route.tl.next_site[:, None]
             added_m = res.dist_m[ps, sj] + res.dist_m[sj, ns] - res.dist_m[ps, ns]
             cost = (np.maximum(shift, 0.0) / horizon_s
-                    + dist_weight * np.maximum(added_m, 0.0) / res.total_left_m)
-            ratio = np.where(ok, (gains[None, :] ** power) / (cost + 1e-3 / horizon_s),
-                             -np.inf)
+                    + dist_weight * np.maximum(added_m, 0.0) / res.total_left_m
+                    + 1e-3 / horizon_s)
         else:
-            ratio = np.where(ok, (gains[None, :] ** power) / (np.maximum(shift, 0.0) + 1e-3),
-                             -np.inf)
+            cost = np.maximum(shift, 0.0) + 1e-3
+        ratio = np.where(ok, (gains[None, :] ** power) / cost, -np.inf)
         if rng is not None and noise > 0:
             ratio = np.where(ok, ratio * (1.0 + noise * rng.random(ratio.shape)), -np.inf)
         p, c = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
@@ -513,7 +512,6 @@ def ils(res: Residual, valuer: Valuer, start: Route, params: RoutingParams,
                 cur = seed_route(res, cur, rng, params.seed_nodes)
             s, r = 1, int(rng.integers(0, max(len(cur.nodes), 1)))
     return best, it
-
 
 
 def portfolio(res: Residual, valuer: Valuer, start: Route, params: RoutingParams,
