@@ -7,7 +7,7 @@ from collections.abc import Sequence
 from planner.feasibility import check_plan
 from planner.plan import Plan
 from planner.state import MissionState
-from planner.team.instance import TeamInstance
+from planner.team.instance import TeamInstance, rover_states
 from planner.team.keepout import conflicts
 
 
@@ -22,7 +22,7 @@ def check_team(team: TeamInstance, plans: Sequence[Plan],
     if len(plans) != team.n_rovers:
         return [f"{len(plans)} plans for a team of {team.n_rovers} rovers "
                 f"({', '.join(team.rover_ids)})"]
-    states = list(states) if states is not None else [None] * team.n_rovers
+    states = rover_states(team, states)
     if len(states) != team.n_rovers:
         return [f"{len(states)} mission states for a team of {team.n_rovers} rovers"]
     problems: list[str] = []

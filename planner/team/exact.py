@@ -32,7 +32,7 @@ from planner.solvers.exact import (
 from planner.state import MissionState
 from planner.team.check import check_team
 from planner.team.greedy import team_greedy_routes
-from planner.team.instance import TeamInstance
+from planner.team.instance import TeamInstance, rover_states
 from planner.team.keepout import occupancy
 from planner.team.scoring import score_team, team_state
 
@@ -53,7 +53,7 @@ class TeamExactSolver:
         """The optimum (or the best found in time, never worse than team greedy, its hint);
         ``warm_start`` is accepted for the protocol and ignored."""
         reporter = Reporter(on_progress, time_limit_s)
-        states = list(states) if states is not None else [None] * team.n_rovers
+        states = rover_states(team, states)
         md = cp_model.CpModel()
         routes = [add_route(md, team.rovers[r], states[r], self.params, tag=f"r{r}_")
                   for r in range(team.n_rovers)]

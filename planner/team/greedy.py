@@ -25,7 +25,7 @@ from planner.feasibility import TOLERANCE, departure_bounds_s, schedule, start_o
 from planner.plan import Plan
 from planner.solvers.base import ProgressCallback, Reporter
 from planner.state import MissionState
-from planner.team.instance import TeamInstance
+from planner.team.instance import TeamInstance, rover_states
 from planner.team.keepout import blocked, occupancy
 from planner.team.scoring import team_scorer
 
@@ -79,7 +79,7 @@ def team_greedy_routes(team: TeamInstance,
                        states: Sequence[MissionState | None] | None = None,
                        reporter: Reporter | None = None) -> list[list[int]]:
     """The team greedy routes (each rover's own node indices); see the module docstring."""
-    states = list(states) if states is not None else [None] * team.n_rovers
+    states = rover_states(team, states)
     scorer = team_scorer(team, (), states)
     walkers = [_Walker(team, r, states[r]) for r in range(team.n_rovers)]
     # cells each rover is kept out of: near where a team-mate is (starts first)
@@ -138,7 +138,7 @@ class TeamGreedySolver:
         ignored (the rule is deterministic and builds from the states alone)."""
         reporter = Reporter(on_progress, time_limit_s)
         routes = team_greedy_routes(team, states, reporter)
-        states = list(states) if states is not None else [None] * team.n_rovers
+        states = rover_states(team, states)
         plans = []
         for r, route in enumerate(routes):
             plan = schedule(team.rovers[r], route, states[r])

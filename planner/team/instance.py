@@ -30,6 +30,7 @@ import numpy as np
 
 from planner.assemble import best_from_views
 from planner.problem import Instance, content_hash
+from planner.state import MissionState
 
 
 @dataclass(frozen=True)
@@ -171,6 +172,15 @@ class TeamInstance:
         return TeamInstance(self.instance, tuple(self.rover_ids[i] for i in idx),
                             tuple(self.rovers[i] for i in idx),
                             tuple(self.node_map[i] for i in idx), self.keep_out_m)
+
+
+def rover_states(team: TeamInstance,
+                 states: Sequence[MissionState | None] | None) -> list[MissionState | None]:
+    """One mission state per rover: ``states`` as a list, or ``None`` for each rover (a fresh
+    start) when no states are given."""
+    if states is None:
+        return [None] * team.n_rovers
+    return list(states)
 
 
 def validate_team(team: TeamInstance) -> list[str]:

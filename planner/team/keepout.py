@@ -18,7 +18,7 @@ import numpy as np
 
 from planner.feasibility import division_of
 from planner.state import MissionState
-from planner.team.instance import TeamInstance
+from planner.team.instance import TeamInstance, rover_states
 
 #: (division, site) pairs, (M, 2) int.
 Occupancy = np.ndarray
@@ -66,7 +66,7 @@ def conflicts(team: TeamInstance, routes: Sequence[Sequence[int]],
     """
     if team.close_sites is None:  # no keep-out rule
         return []
-    states = list(states) if states is not None else [None] * team.n_rovers
+    states = rover_states(team, states)
     occ = [occupancy(team, r, routes[r], states[r]) for r in range(team.n_rovers)]
     names = team.instance.site_names
     out: list[str] = []

@@ -25,7 +25,7 @@ import numpy as np
 from planner.plan import Plan
 from planner.scoring import Score
 from planner.state import MissionState
-from planner.team.instance import TeamInstance
+from planner.team.instance import TeamInstance, rover_states
 from planner.team.keepout import Occupancy, forbidden_nodes, occupancy
 
 
@@ -78,7 +78,7 @@ def mates_of(team: TeamInstance, rover: int, routes: Sequence[Sequence[int] | Pl
     position holds its cell. Rover ``rover``'s own entries are ignored.
     """
     z = team.instance.n_ratings
-    states = list(states) if states is not None else [None] * team.n_rovers
+    states = rover_states(team, states)
     patch, ratings, occ = [], [], []
     for q in range(team.n_rovers):
         if q == rover:

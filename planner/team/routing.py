@@ -67,7 +67,7 @@ from planner.state import MissionState
 from planner.team import toptw
 from planner.team.check import check_team
 from planner.team.greedy import team_greedy_routes
-from planner.team.instance import TeamInstance
+from planner.team.instance import TeamInstance, rover_states
 from planner.team.keepout import occupancy
 from planner.team.scoring import team_state
 
@@ -536,7 +536,7 @@ class TeamRoutingSolver:
         t_start = time.monotonic()
         deadline = t_start + time_limit_s
         p = self.params
-        states = list(states) if states is not None else [None] * team.n_rovers
+        states = rover_states(team, states)
         tm = _build(team, states)
         rng = np.random.default_rng(seed)
         info: dict = {"candidates": [res.m for res in tm.residuals]}

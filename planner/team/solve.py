@@ -19,7 +19,7 @@ from planner.scoring import Score
 from planner.solvers.base import InvalidPlanError, ProgressCallback, Reporter
 from planner.state import MissionState
 from planner.team.check import check_team
-from planner.team.instance import TeamInstance
+from planner.team.instance import TeamInstance, rover_states
 from planner.team.mates import mates_of, plan_rover
 from planner.team.scoring import rover_alone_scores, score_team
 
@@ -53,7 +53,7 @@ class SequentialSolver:
               on_progress: ProgressCallback | None = None,
               warm_start: Sequence[Plan | Sequence[int]] | None = None) -> tuple[Plan, ...]:
         reporter = Reporter(on_progress, time_limit_s)
-        states = list(states) if states is not None else [None] * team.n_rovers
+        states = rover_states(team, states)
         routes: list[Plan | None] = [None] * team.n_rovers
         for r in range(team.n_rovers):
             share = max(reporter.remaining_s / (team.n_rovers - r), 1e-3)

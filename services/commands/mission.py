@@ -69,7 +69,7 @@ def _fault_lines(faults: list[dict], *, say_caught: bool) -> list[str]:
 
 def format_report(rep: dict) -> str:
     """The printed table of a mission report (``MissionResult.to_dict()``)."""
-    runs = [("offline plan", None), ("run", rep["run"])]
+    runs: list[tuple[str, dict]] = [("run", rep["run"])]
     if rep.get("fault_free"):
         runs.append(("fault-free", rep["fault_free"]))
     off = rep["offline"]
@@ -80,7 +80,7 @@ def format_report(rep: dict) -> str:
     lines.append(head)
     lines.append(f"{'offline plan':<14}{off['value_total']:>8.2f}{off['model_value_pct']:>9.1f}"
                  f"{off['distance_m']:>9.0f}{off['images']:>8}")
-    for name, r in runs[1:]:
+    for name, r in runs:
         p95 = r["replan_latency_s"].get("repair", {}).get("p95")
         lines.append(
             f"{name:<14}{r['value_total']:>8.2f}{r['model_value_pct']:>9.1f}"
@@ -88,7 +88,7 @@ def format_report(rep: dict) -> str:
             f"{r['images_taken'] - r['images_with_accepted']:>6}{r['accepted_images_lost']:>6}"
             f"{r['plans_published']:>7}{r['plans_failing_check']:>5}"
             f"{(f'{p95:.3f}' if p95 is not None else '-'):>14}{r['wall_s']:>8.1f}")
-    for name, r in runs[1:]:
+    for name, r in runs:
         for method, q in r["replan_latency_s"].items():
             if method != "all":
                 lines.append(f"{name} {method}: {int(q['n'])} plans, latency p50 "
@@ -99,12 +99,12 @@ def format_report(rep: dict) -> str:
         lines.append(f"value / offline plan: {rep['value_ratio_vs_offline']:.3f}")
     # model value by division end, side by side
     lines.append("\nmodel value % by division end:")
-    cols = [("offline", off["value_over_time"])] + [(n, r["value_over_time"]) for n, r in runs[1:]]
+    cols = [("offline", off["value_over_time"])] + [(n, r["value_over_time"]) for n, r in runs]
     lines.append(f"{'t h':>8}" + "".join(f"{n:>12}" for n, _ in cols))
     for i, (t, _) in enumerate(off["value_over_time"]):
         lines.append(f"{t / 3600:>8.1f}" + "".join(f"{c[i][1]:>12.1f}" for _, c in cols))
     lines += _fault_lines(rep["run"]["faults"], say_caught=True)
-    for name, r in runs[1:]:
+    for name, r in runs:
         for note in r["notes"]:
             lines.append(f"note ({name}): {note}")
         for prob in r["plan_check_problems"][:5]:
