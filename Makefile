@@ -1,16 +1,26 @@
-# The whole set-up is `make demo` then `make test`: the venv is created on first use.
+# The whole set-up is `make demo` then `make test`: the venv is created on first use and filled
+# from uv.lock, so every machine installs exactly the versions CI passed with.
 PY ?= python3.11
+UV_VERSION := 0.13.15
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# uv uses the venv made here with $(PY), never a Python it would download.
+export UV_PYTHON_DOWNLOADS := never
+export UV_PROJECT_ENVIRONMENT := $(VENV)
 
-.PHONY: demo test test-all test-timed lint bench clean
+.PHONY: demo test test-all test-timed lint lock bench clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml uv.lock
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
-	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[dev]'
+	test -x $(BIN)/uv || $(BIN)/python -m pip install -q uv==$(UV_VERSION)
+	$(BIN)/uv sync --locked --python $(BIN)/python
 	touch $(STAMP)
+
+# Upgrade every pin to today's releases within pyproject.toml's ranges; then run `make lint
+# test` and commit uv.lock with what changed.
+lock: $(STAMP)
+	$(BIN)/uv lock --upgrade --python $(BIN)/python
 
 demo: $(STAMP)
 	$(BIN)/skylight demo
