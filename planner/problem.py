@@ -25,6 +25,13 @@ Conventions
   instance could give it at all (the model value's denominator).
 - ``end_site >= 0`` adds a return leg that must arrive by ``end_by_s`` (the classic OPTW's
   depot); OPTWIND has no end site (``-1``).
+- The view geometry (``site_camera_m`` to ``image_foot_patch``) is what the predictor of
+  reconstruction (:mod:`planner.recon`) reads: camera positions, patch centres, normals and
+  areas, the sun at each node, and each image's footprint on the prior (CSR by image: the
+  patches of ``image_foot_patch[image_foot_ptr[i]:image_foot_ptr[i + 1]]``, ascending, are
+  those visible from the image's site, inside its field of view and lit at its node). An
+  instance built without it (the OPTW benchmarks, synthetic instances) holds empty arrays
+  there, and :attr:`Instance.has_view_geometry` is False.
 """
 
 from __future__ import annotations
@@ -37,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 #: Bumped whenever the saved layout changes, so stale caches are rebuilt rather than misread.
-INSTANCE_FORMAT_VERSION = 1
+INSTANCE_FORMAT_VERSION = 2
 
 
 @dataclass(frozen=True, eq=False)
@@ -91,6 +98,15 @@ class Instance:
     input_hash: str = ""
     meta: dict = field(default_factory=dict)  # JSON-able extras (stage timings, source)
 
+    # view geometry for planner.recon (empty arrays: not built; see the module docstring)
+    site_camera_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (L, 3)
+    patch_centre_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (P, 3)
+    patch_normal: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (P, 3) unit
+    patch_area_m2: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (P,)
+    node_sun_in_site: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (N, 3) unit
+    image_foot_ptr: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    image_foot_patch: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
     def __post_init__(self) -> None:
         problems = validate_instance(self)
         if problems:
@@ -116,6 +132,11 @@ class Instance:
     @property
     def n_ratings(self) -> int:
         return len(self.rating_names)
+
+    @property
+    def has_view_geometry(self) -> bool:
+        """Whether the view geometry :mod:`planner.recon` needs was built with the instance."""
+        return self.image_foot_ptr.shape[0] == self.n_images + 1 and self.patch_centre_m.size > 0
 
     @property
     def max_value(self) -> float:
@@ -181,6 +202,30 @@ def validate_instance(inst: Instance) -> list[str]:
     for name in ("abs_min_deg", "abs_max_deg", "rel_min_deg", "rel_max_deg"):
         if getattr(inst, name).shape != (z,):
             p.append(f"{name} has shape {getattr(inst, name).shape}, expected ({z},)")
+    p.extend(_view_geometry_problems(inst))
+    return p
+
+
+def _view_geometry_problems(inst: Instance) -> list[str]:
+    """The view geometry's invariants: all of it absent (empty), or all of it consistent."""
+    arrays = ("site_camera_m", "patch_centre_m", "patch_normal", "patch_area_m2",
+              "node_sun_in_site", "image_foot_ptr", "image_foot_patch")
+    if all(getattr(inst, a).size == 0 for a in arrays):
+        return []
+    p: list[str] = []
+    want = {"site_camera_m": (inst.n_sites, 3), "patch_centre_m": (inst.n_patches, 3),
+            "patch_normal": (inst.n_patches, 3), "patch_area_m2": (inst.n_patches,),
+            "node_sun_in_site": (inst.n_nodes, 3)}
+    for name, shape in want.items():
+        if getattr(inst, name).shape != shape:
+            p.append(f"{name} has shape {getattr(inst, name).shape}, expected {shape}")
+    ptr, foot = inst.image_foot_ptr, inst.image_foot_patch
+    if (ptr.shape != (inst.n_images + 1,) or (ptr.size and (ptr[0] != 0 or ptr[-1] != foot.size))
+            or np.any(np.diff(ptr) < 0)):
+        p.append(f"image_foot_ptr is not a CSR pointer of length {inst.n_images + 1} ending at "
+                 f"{foot.size}")
+    elif foot.size and (foot.min() < 0 or foot.max() >= inst.n_patches):
+        p.append("image_foot_patch out of range 0..n_patches-1")
     return p
 
 

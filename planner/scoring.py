@@ -1027,6 +1027,10 @@ class RouteScorer:
                      + inst.score_stereo[up] * has_pair)
         return self.total - float(value.sum())
 
+    def losses(self, nodes: Iterable[int]) -> np.ndarray:
+        """:meth:`loss` of each of ``nodes``, (len,) float."""
+        return np.array([self.loss(int(n)) for n in nodes], dtype=float)
+
     # ----- updates ---------------------------------------------------------------------
     def add(self, node: int) -> float:
         """Count ``node``'s views; returns the gain. Adding a counted node is a no-op (0)."""

@@ -32,6 +32,10 @@ class MissionState:
         Achieved ratings of each accepted view, in the instance's ``rating_names`` order.
     visited_nodes : frozenset[int]
         Nodes already visited (or in progress and committed); solvers do not return to them.
+    images_taken : (A,) int
+        Instance images taken and kept so far (an image whose every patch was rejected is
+        not among them): the model objective (:mod:`planner.recon`) joins them to a plan's
+        images; the OPTWIND objective reads only the views.
     """
 
     t_s: float = 0.0
@@ -41,6 +45,7 @@ class MissionState:
     views_patch: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     views_ratings_deg: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=np.int32))
     visited_nodes: frozenset[int] = frozenset()
+    images_taken: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     def __post_init__(self) -> None:
         if self.t_s < 0:
@@ -49,6 +54,8 @@ class MissionState:
             raise ValueError("MissionState distances must be >= 0")
         if self.views_patch.shape[0] != self.views_ratings_deg.shape[0]:
             raise ValueError("MissionState.views_patch and views_ratings_deg differ in length")
+        if np.asarray(self.images_taken).ndim != 1:
+            raise ValueError("MissionState.images_taken must be a 1-D array of image ids")
 
 
 def initial_state(start_site: int, n_ratings: int) -> MissionState:

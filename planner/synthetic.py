@@ -125,3 +125,67 @@ def flown_states(instance: Instance, plan: Plan, state: MissionState, *,
                             -1, instance.n_ratings))
         out.append(state)
     return out
+
+
+def wall_instance(camera_xy_m: list[tuple[float, float]], footprints: list[list[int]],
+                  sun_az_deg: list[float], *, sun_el_deg: float = 30.0, n_patches: int = 24,
+                  patch_size_m: float = 4.0, wall_depth_m: float = 10.0) -> Instance:
+    """A straight wall seen by hand-placed images, with view geometry, for the predictor.
+
+    Patch ``k`` is a square of ``patch_size_m`` centred at ``(k * patch_size_m, 0,
+    -wall_depth_m)``, facing south (normal ``-y``). Image ``i`` is the only image of node
+    ``i`` (division ``i``, site ``i``): its camera stands at ``camera_xy_m[i]`` at height 0,
+    its footprint is ``footprints[i]`` (patch indices) and the sun of its node comes from
+    azimuth ``sun_az_deg[i]`` (clockwise from north) at ``sun_el_deg``. Each footprint patch
+    is also a qualifying view of the node, rated by its horizontal view angle and incidence.
+    """
+    n = len(camera_xy_m)
+    if not (len(footprints) == len(sun_az_deg) == n):
+        raise ValueError("wall_instance needs one footprint and one sun azimuth per camera")
+    cams = np.array([[x, y, 0.0] for x, y in camera_xy_m], dtype=float).reshape(-1, 3)
+    centre = np.column_stack([np.arange(n_patches) * patch_size_m, np.zeros(n_patches),
+                              np.full(n_patches, -wall_depth_m)])
+    normal = np.tile([0.0, -1.0, 0.0], (n_patches, 1))
+    az, el = np.radians(np.asarray(sun_az_deg, dtype=float)), np.radians(sun_el_deg)
+    sun = np.column_stack([np.sin(az) * np.cos(el), np.cos(az) * np.cos(el),
+                           np.full(n, np.sin(el))])
+    div_len = 3600.0
+    vpatch, vrat, vimg, vptr, fptr, fpatch = [], [], [], [0], [0], []
+    for i, foot in enumerate(footprints):
+        ks = sorted(int(k) for k in foot)
+        for k in ks:
+            w = cams[i] - centre[k]
+            view_h = np.degrees(np.arctan2(w[0], -w[1]))
+            inc = np.degrees(np.arccos(np.clip(sun[i] @ normal[k], -1.0, 1.0)))
+            vpatch.append(k)
+            vrat.append([int(round(view_h)), int(round(inc))])
+            vimg.append(i)
+        vptr.append(len(vpatch))
+        fpatch.extend(ks)
+        fptr.append(len(fpatch))
+    dist = np.linalg.norm(cams[:, None, :2] - cams[None, :, :2], axis=-1)
+    vpatch_a = np.array(vpatch, dtype=np.int64)
+    best = np.zeros(n_patches)
+    best[np.unique(vpatch_a)] = 1.0
+    return Instance(
+        name="wall", mission_start_utc="2025-01-01T00:00:00Z", division_length_s=div_len,
+        n_divisions=n, division_sun_up=np.ones(n, dtype=bool),
+        site_names=tuple(f"S{i}" for i in range(n)), site_xyz_m=cams.copy(), distance_m=dist,
+        start_site=0, speed_m_per_s=1.0, max_total_distance_m=float("inf"),
+        max_distance_per_division_m=float("inf"),
+        node_division=np.arange(n, dtype=np.int64), node_site=np.arange(n, dtype=np.int64),
+        node_open_s=np.arange(n) * div_len, node_close_s=np.arange(n) * div_len + div_len - 60.0,
+        node_service_s=np.full(n, 60.0), node_image_ptr=np.arange(n + 1, dtype=np.int64),
+        image_pan_deg=np.zeros(n), image_tilt_deg=np.zeros(n),
+        node_view_ptr=np.array(vptr, dtype=np.int64), view_patch=vpatch_a,
+        view_ratings_deg=np.array(vrat, dtype=np.int32).reshape(-1, 2),
+        view_image=np.array(vimg, dtype=np.int64), n_patches=n_patches,
+        patch_label=np.zeros(n_patches, dtype=np.int64), patch_label_names=("wall",),
+        score_single=np.full(n_patches, 0.5), score_stereo=np.full(n_patches, 0.5),
+        best_score=best, rating_names=("view_h_deg", "incidence_deg"),
+        abs_min_deg=np.array([-90.0, 0.0]), abs_max_deg=np.array([90.0, 90.0]),
+        rel_min_deg=np.array([5.0, 0.0]), rel_max_deg=np.array([40.0, 15.0]),
+        site_camera_m=cams, patch_centre_m=centre, patch_normal=normal,
+        patch_area_m2=np.full(n_patches, patch_size_m ** 2), node_sun_in_site=sun,
+        image_foot_ptr=np.array(fptr, dtype=np.int64),
+        image_foot_patch=np.array(fpatch, dtype=np.int64))

@@ -113,7 +113,7 @@ def _noop(_: StageEvent) -> None:
 
 #: Modules whose code decides the instance: a change to any of them invalidates cached entries.
 _STAGE_MODULES = ("terrain", "patches", "sites", "kml", "dem", "sun", "kernels", "lighting",
-                  "visibility", "imaging", "image_time", "assemble", "problem")
+                  "visibility", "imaging", "image_time", "assemble", "problem", "recon/footprint")
 
 
 def code_fingerprint() -> str:
@@ -257,8 +257,12 @@ def _compute(s: Scenario, path: Path, timer: _Timer, input_hash: str,
             "lighting_rays": int(getattr(lighting, "n_rays", 0)),
             "visibility_rays": int(getattr(vis, "n_rays", 0)),
             "unreachable_sites": list(traverse.unreachable), **site_info}
-    inst = timer.run("instance", lambda: build_instance(inputs, params, input_hash=input_hash,
-                                                        meta=meta, image_time=light_rule))
+    def instance_stage() -> Instance:
+        built = build_instance(inputs, params, input_hash=input_hash, meta=meta,
+                               image_time=light_rule)
+        return _with_view_geometry(built, s, path, inputs, patches, sun_up)
+
+    inst = timer.run("instance", _guard(path, "sun", instance_stage))
     geo = Geometry(
         mesh_vertices_m=np.asarray(model.mesh.vertices, dtype=float),
         mesh_faces=np.asarray(model.mesh.faces, dtype=np.int64),
@@ -277,6 +281,34 @@ def _compute(s: Scenario, path: Path, timer: _Timer, input_hash: str,
         vis_tilt_deg=np.asarray(vis.tilt_deg, dtype=float),
         site_names=tuple(sites.names), patch_label_names=tuple(LABELS))
     return inst, geo, site_info
+
+
+def _with_view_geometry(inst: Instance, s: Scenario, path: Path, inputs: AssemblyInputs,
+                        patches: Any, sun_up: np.ndarray) -> Instance:
+    """The instance with the view geometry :mod:`planner.recon` reads: the sun at the middle
+    of each node's window and each image's footprint (:mod:`planner.recon.footprint`)."""
+    from planner import image_time
+    from planner.recon.footprint import image_footprints, lit_rows_of, with_view_geometry
+
+    middle_s = (inst.node_open_s + inst.node_close_s + inst.node_service_s) / 2.0
+    sun = (np.asarray(convert.sun_of(s, path).directions_in_site(middle_s), dtype=float)
+           if inst.n_nodes else np.zeros((0, 3)))
+    samples = inputs.sample_incidence_deg
+    times = (None if samples is None else image_time.sample_times_s(
+        inst.n_divisions, inst.division_length_s, samples.shape[1] - 1))
+    rows, node_row = lit_rows_of(inputs.incidence_deg, sun_up, samples, times,
+                                 inst.node_division, inst.node_open_s, inst.node_close_s,
+                                 inst.node_service_s)
+    ptr, foot = image_footprints(
+        node_site=inst.node_site, node_image_ptr=inst.node_image_ptr,
+        image_pan_deg=inst.image_pan_deg, image_tilt_deg=inst.image_tilt_deg,
+        camera_m=inputs.camera_xyz_m, vis_site=inputs.vis_site, vis_patch=inputs.vis_patch,
+        patch_centre_m=inputs.patch_centre_m, lit_rows=rows, node_lit_row=node_row,
+        fov_h_deg=inputs.fov_h_deg, fov_v_deg=inputs.fov_v_deg)
+    return with_view_geometry(inst, camera_m=inputs.camera_xyz_m,
+                              patch_centre_m=patches.centre_m, patch_normal=patches.normal,
+                              patch_area_m2=patches.area_m2, node_sun_in_site=sun,
+                              foot_ptr=ptr, foot_patch=foot)
 
 
 def summarize(inst: Instance, geo: Geometry, stage_s: dict[str, float], *, from_cache: bool,

@@ -5,7 +5,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from planner.problem import Instance, content_hash, load_instance, save_instance
+from planner.problem import (
+    INSTANCE_FORMAT_VERSION,
+    Instance,
+    content_hash,
+    load_instance,
+    save_instance,
+)
 from planner.synthetic import random_instance
 
 
@@ -43,7 +49,8 @@ def test_load_of_another_npz_names_the_file_and_what_is_missing(tmp_path):
     import json
 
     other = tmp_path / "scene.geometry.npz"
-    header = np.frombuffer(json.dumps({"format_version": 1}).encode(), np.uint8)
+    header = np.frombuffer(json.dumps({"format_version": INSTANCE_FORMAT_VERSION}).encode(),
+                           np.uint8)
     np.savez(other, __header__=header, vertices=np.zeros((3, 3)))
     with pytest.raises(ValueError, match=r"scene.geometry.npz.*missing .*rating_names"):
         load_instance(other)

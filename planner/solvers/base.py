@@ -11,12 +11,12 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 from planner.feasibility import check_plan
+from planner.objective import OPTWIND, Objective
 from planner.plan import Plan
 from planner.problem import Instance
-from planner.scoring import Score, score_plan
 from planner.state import MissionState
 
 
@@ -25,7 +25,7 @@ class Progress:
     """What a solver reports through ``on_progress``: a new best or a phase change."""
 
     elapsed_s: float  # wall time since the solve began
-    best_value: float  # objective (planner.scoring total) of the best plan so far
+    best_value: float  # the objective's total (planner.objective) of the best plan so far
     message: str = ""
 
 
@@ -41,11 +41,13 @@ class Solver(Protocol):
     def solve(self, instance: Instance, *, state: MissionState | None = None,
               time_limit_s: float = 10.0, seed: int = 0,
               on_progress: ProgressCallback | None = None,
-              warm_start: Plan | Sequence[int] | None = None) -> Plan:
+              warm_start: Plan | Sequence[int] | None = None,
+              objective: Objective | None = None) -> Plan:
         """A feasible plan (possibly empty), within ``time_limit_s`` of wall time.
 
         ``warm_start`` is a route to start from (a plan, or global node ids in order), such
         as the current plan when re-planning; a solver may drop what no longer fits.
+        ``objective`` is what to maximise (:mod:`planner.objective`; None: OPTWIND).
         """
         ...
 
@@ -93,15 +95,19 @@ class Reporter:
 def solve_checked(solver: Solver | str, instance: Instance, *,
                   state: MissionState | None = None, time_limit_s: float = 10.0, seed: int = 0,
                   on_progress: ProgressCallback | None = None,
-                  warm_start: Plan | Sequence[int] | None = None) -> tuple[Plan, Score]:
+                  warm_start: Plan | Sequence[int] | None = None,
+                  objective: Objective | None = None) -> tuple[Plan, Any]:
     """Run a solver (an object or a name for :func:`planner.solvers.get_solver`), then re-score
-    and check its plan. ``warm_start`` is passed on to the solver when given.
+    and check its plan. ``warm_start`` and ``objective`` are passed on to the solver when
+    given (a solver without them still runs with the defaults).
 
     Returns
     -------
     (Plan, Score)
-        The plan (``solver`` and ``solve_time_s`` filled in, ``info["score"]`` the summary)
-        and its score by :func:`planner.scoring.score_plan`.
+        The plan (``solver`` and ``solve_time_s`` filled in, ``info["score"]`` the summary,
+        ``info["objective"]`` its name) and its score by the objective's one judge
+        (:func:`planner.scoring.score_plan` for OPTWIND, :func:`planner.recon.score.score_model`
+        for the model).
 
     Raises
     ------
@@ -113,8 +119,10 @@ def solve_checked(solver: Solver | str, instance: Instance, *,
 
         solver = get_solver(solver)
     t0 = time.perf_counter()
-    # warm_start only when given, so a solver without one still runs
-    extra = {} if warm_start is None else {"warm_start": warm_start}
+    # warm_start and objective only when given, so a solver without them still runs
+    extra: dict[str, Any] = {} if warm_start is None else {"warm_start": warm_start}
+    if objective is not None:
+        extra["objective"] = objective
     plan = solver.solve(instance, state=state, time_limit_s=time_limit_s, seed=seed,
                         on_progress=on_progress, **extra)
     elapsed = time.perf_counter() - t0
@@ -122,9 +130,11 @@ def solve_checked(solver: Solver | str, instance: Instance, *,
     if problems:
         raise InvalidPlanError(f"solver {solver.name!r} returned an invalid plan for "
                                f"{instance.name!r}: " + "; ".join(problems))
-    score = score_plan(instance, plan, state)
+    judge = objective if objective is not None else OPTWIND
+    score = judge.score(instance, plan.nodes, state)
     info = dict(plan.info)
     info["score"] = score.summary()
+    info["objective"] = judge.name
     plan = replace(plan, solver=plan.solver or solver.name,
                    solve_time_s=plan.solve_time_s or elapsed, info=info)
     return plan, score

@@ -40,6 +40,11 @@ repeats its search; a run stopped by the wall-clock limit can still end at a dif
 
 A size guard refuses instances with too many arcs or pair variables (``ValueError`` naming the
 numbers and suggesting the ``routing`` solver) instead of building a model that would not solve.
+
+Another objective than OPTWIND (``objective=``, :mod:`planner.objective`: the model objective
+has no linear model) is solved by exhaustive search instead (:mod:`planner.solvers.enumerate`),
+with the same warm start as the incumbent, on instances of at most
+``ExactParams.max_enumerated_nodes`` candidate nodes.
 """
 
 from __future__ import annotations
@@ -52,6 +57,7 @@ import numpy as np
 from ortools.sat.python import cp_model
 
 from planner.feasibility import TOLERANCE, departure_bounds_s, schedule, start_of
+from planner.objective import OPTWIND, Objective
 from planner.plan import Plan
 from planner.problem import Instance
 from planner.scaling import UNBOUNDED_TICKS, scale_for
@@ -78,9 +84,10 @@ class ExactParams:
     max_pair_vars: int = 50_000
     num_workers: int = 1  # 1 = deterministic search order for a given seed
     warm_start: bool = True  # hint CP-SAT with the better of the greedy and timewindow routes
+    max_enumerated_nodes: int = 40  # candidate nodes at most for the exhaustive search
 
     def __post_init__(self) -> None:
-        for name in ("max_arcs", "max_pair_vars", "num_workers"):
+        for name in ("max_arcs", "max_pair_vars", "num_workers", "max_enumerated_nodes"):
             if getattr(self, name) < 1:
                 raise ValueError(f"ExactParams.{name} must be >= 1, got {getattr(self, name)}")
 
@@ -323,31 +330,35 @@ class ExactSolver:
 
     @staticmethod
     def _warm_start(instance: Instance, state: MissionState | None, reporter: Reporter,
-                    given: Sequence[int] = ()) -> list[int]:
+                    given: Sequence[int] = (), objective: Objective = OPTWIND) -> list[int]:
         """The best of the greedy and timewindow routes (within a tenth of the time limit)
         and of ``given`` cut to its longest feasible in-order part."""
         budget = Reporter(None, max(0.1 * reporter.time_limit_s, 1e-3))
-        routes = [greedy_route(instance, state, budget)]
+        routes = [greedy_route(instance, state, budget, objective=objective)]
         if not budget.out_of_time:
-            routes.append(timewindow_route(instance, state, budget)[0])
+            routes.append(timewindow_route(instance, state, budget, objective=objective)[0])
         if given:
             kept: list[int] = []
             for n in given:
                 if schedule(instance, [*kept, int(n)], state) is not None:
                     kept.append(int(n))
             routes.append(kept)
-        return max(routes, key=lambda r: score_route(instance, r, state).total)
+        return max(routes, key=lambda r: objective.score(instance, r, state).total)
 
     def solve(self, instance: Instance, *, state: MissionState | None = None,
               time_limit_s: float = 10.0, seed: int = 0,
               on_progress: ProgressCallback | None = None,
-              warm_start: Plan | Sequence[int] | None = None) -> Plan:
+              warm_start: Plan | Sequence[int] | None = None,
+              objective: Objective | None = None) -> Plan:
         """The CP-SAT optimum (or the best found in time); ``warm_start`` (a plan or node ids)
-        joins the greedy and timewindow routes as a candidate hint."""
+        joins the greedy and timewindow routes as a candidate hint. Another objective than
+        OPTWIND is solved by exhaustive search (see the module docstring)."""
         reporter = Reporter(on_progress, time_limit_s)
-        built = build_model(instance, state, self.params)
         given = (warm_start.nodes if isinstance(warm_start, Plan)
                  else list(warm_start or ()))
+        if objective is not None and objective.name != OPTWIND.name:
+            return self._enumerate(instance, state, reporter, given, objective)
+        built = build_model(instance, state, self.params)
         hint = (self._warm_start(instance, state, reporter, given) if self.params.warm_start
                 else [])
         if hint:
@@ -390,6 +401,26 @@ class ExactSolver:
                           if np.isfinite(bound) else None,
                           "status": solver.status_name(status), "n_arcs": len(built.arcs),
                           "n_pair_vars": built.n_pair_vars})
+
+
+    def _enumerate(self, instance: Instance, state: MissionState | None, reporter: Reporter,
+                   given: list[int], objective: Objective) -> Plan:
+        """The exhaustive search of :mod:`planner.solvers.enumerate`."""
+        from planner.solvers.enumerate import enumerate_best
+
+        hint = (self._warm_start(instance, state, reporter, given, objective)
+                if self.params.warm_start else [])
+        route, optimal, routes = enumerate_best(instance, state, objective, reporter,
+                                                self.params.max_enumerated_nodes, hint)
+        plan = schedule(instance, route, state)
+        if plan is None:  # every recorded route passed schedule(): a bug
+            raise RuntimeError(f"exact: enumerated route {route} is infeasible")
+        value = float(objective.score(instance, route, state).total)
+        reporter.report(value, "optimal" if optimal else "time limit")
+        return Plan(visits=plan.visits, solver=self.name, solve_time_s=reporter.elapsed_s,
+                    info={"optimal": optimal, "upper_bound": value if optimal else None,
+                          "status": "OPTIMAL" if optimal else "FEASIBLE",
+                          "search": "exhaustive", "routes_visited": routes})
 
 
 def solve(instance: Instance, **kw) -> Plan:

@@ -5,8 +5,8 @@ a node *reachable* when it is not on the route, not visited before (state), of t
 division or a later one, and appending it keeps the whole route feasible
 (:func:`planner.feasibility.schedule`: its window, the total and per-division distance caps,
 and the return to the end site if the instance has one). Among the reachable nodes whose
-marginal value ``g`` (:meth:`planner.scoring.RouteScorer.gain`: new single views plus new
-stereo pairs, with the state's views counted) is positive, append the one with the largest
+marginal value ``g`` (the objective's scorer, :mod:`planner.objective`: for OPTWIND new single
+views plus new stereo pairs, with the state's views counted) is positive, append the one with the largest
 
 ``g / (travel_s + wait_s + service_s)``
 
@@ -36,9 +36,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.feasibility import TOLERANCE, departure_bounds_s, division_of, schedule, start_of
+from planner.objective import OPTWIND, Objective
 from planner.plan import Plan
 from planner.problem import Instance
-from planner.scoring import RouteScorer
 from planner.solvers.base import ProgressCallback, Reporter
 from planner.state import MissionState
 
@@ -57,11 +57,12 @@ class GreedyParams:
 
 def greedy_route(instance: Instance, state: MissionState | None = None,
                  reporter: Reporter | None = None,
-                 params: GreedyParams | None = None) -> list[int]:
+                 params: GreedyParams | None = None,
+                 objective: Objective = OPTWIND) -> list[int]:
     """The greedy route (node indices in visiting order); see the module docstring."""
     params = params or GreedyParams()
     start = start_of(instance, state)
-    scorer = RouteScorer(instance, state)
+    scorer = objective.scorer(instance, state)
     speed = instance.speed_m_per_s
     site = instance.node_site
     allowed = np.ones(instance.n_nodes, dtype=bool)
@@ -133,11 +134,12 @@ class GreedySolver:
     def solve(self, instance: Instance, *, state: MissionState | None = None,
               time_limit_s: float = 10.0, seed: int = 0,
               on_progress: ProgressCallback | None = None,
-              warm_start: Plan | Sequence[int] | None = None) -> Plan:
+              warm_start: Plan | Sequence[int] | None = None,
+              objective: Objective | None = None) -> Plan:
         """The rule's route; ``warm_start`` is accepted for the protocol and ignored (the
         rule constructs its route from the state alone)."""
         reporter = Reporter(on_progress, time_limit_s)
-        route = greedy_route(instance, state, reporter, self.params)
+        route = greedy_route(instance, state, reporter, self.params, objective or OPTWIND)
         plan = schedule(instance, route, state)
         if plan is None:  # every append was checked by schedule(); this is a bug
             raise RuntimeError("greedy built an infeasible route")

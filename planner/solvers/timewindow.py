@@ -32,9 +32,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.feasibility import TOLERANCE, division_of, route_distance_m, schedule, start_of
+from planner.objective import OPTWIND, Objective
 from planner.plan import Plan
 from planner.problem import Instance
-from planner.scoring import RouteScorer, achievable_per_patch
 from planner.solvers.base import ProgressCallback, Reporter
 from planner.state import MissionState
 
@@ -53,19 +53,21 @@ class TimewindowParams:
             raise ValueError(f"max_rounds must be >= 1, got {self.max_rounds}")
 
 
-def node_values(instance: Instance, state: MissionState | None = None) -> np.ndarray:
+def node_values(instance: Instance, state: MissionState | None = None,
+                objective: Objective = OPTWIND) -> np.ndarray:
     """Step 1: each node's value, (N,): sum over its distinct patches of potential / availability.
 
     The availability of patch ``k`` is ``division_length_s`` times the number of divisions in
-    which some node has a (qualifying) view of ``k``, in seconds.
+    which some node has a (qualifying) view of ``k``, in seconds. The potential is what the
+    objective can still give the patch: its achievable value less what the state holds.
     """
     view_node = np.repeat(np.arange(instance.n_nodes), np.diff(instance.node_view_ptr))
     pairs = np.unique(np.column_stack([view_node, instance.view_patch]), axis=0)  # (node, patch)
     div_patch = np.unique(np.column_stack([instance.node_division[pairs[:, 0]], pairs[:, 1]]),
                           axis=0)
     avail_s = np.bincount(div_patch[:, 1], minlength=instance.n_patches) * instance.division_length_s
-    already = RouteScorer(instance, state).score().per_patch
-    potential = np.maximum(achievable_per_patch(instance, state) - already, 0.0)
+    already = objective.scorer(instance, state).score().per_patch
+    potential = np.maximum(objective.achievable(instance, state) - already, 0.0)
     weight = np.divide(potential, avail_s, out=np.zeros_like(potential), where=avail_s > 0)
     return np.bincount(pairs[:, 0], weights=weight[pairs[:, 1]], minlength=instance.n_nodes)
 
@@ -73,10 +75,11 @@ def node_values(instance: Instance, state: MissionState | None = None) -> np.nda
 class _Search:
     """The trajectory under construction: the route, its scorer, feasibility by schedule()."""
 
-    def __init__(self, instance: Instance, state: MissionState | None, reporter: Reporter):
+    def __init__(self, instance: Instance, state: MissionState | None, reporter: Reporter,
+                 objective: Objective = OPTWIND):
         self.inst, self.state, self.reporter = instance, state, reporter
         self.route: list[int] = []
-        self.scorer = RouteScorer(instance, state)
+        self.scorer = objective.scorer(instance, state)
         start = start_of(instance, state)
         self.first_division = division_of(instance, start.t_s)
         self.available = np.ones(instance.n_nodes, dtype=bool)
@@ -192,12 +195,13 @@ class _Search:
 
 def timewindow_route(instance: Instance, state: MissionState | None = None,
                      reporter: Reporter | None = None,
-                     params: TimewindowParams | None = None) -> tuple[list[int], int]:
+                     params: TimewindowParams | None = None,
+                     objective: Objective = OPTWIND) -> tuple[list[int], int]:
     """The timewindow route and the number of rounds of steps 3-5 it ran."""
     params = params or TimewindowParams()
     reporter = reporter or Reporter(None, float("inf"))
-    search = _Search(instance, state, reporter)
-    search.initial_trajectory(node_values(instance, state))  # steps 1-2
+    search = _Search(instance, state, reporter, objective)
+    search.initial_trajectory(node_values(instance, state, objective))  # steps 1-2
     rounds = 0
     while rounds < params.max_rounds and not reporter.out_of_time:  # step 6
         before = search.scorer.total
@@ -222,11 +226,13 @@ class TimewindowSolver:
     def solve(self, instance: Instance, *, state: MissionState | None = None,
               time_limit_s: float = 10.0, seed: int = 0,
               on_progress: ProgressCallback | None = None,
-              warm_start: Plan | Sequence[int] | None = None) -> Plan:
+              warm_start: Plan | Sequence[int] | None = None,
+              objective: Objective | None = None) -> Plan:
         """The rule's route; ``warm_start`` is accepted for the protocol and ignored (the
         rule constructs its route from the state alone)."""
         reporter = Reporter(on_progress, time_limit_s)
-        route, rounds = timewindow_route(instance, state, reporter, self.params)
+        route, rounds = timewindow_route(instance, state, reporter, self.params,
+                                         objective or OPTWIND)
         plan = schedule(instance, route, state)
         if plan is None:  # every change was checked by schedule(); this is a bug
             raise RuntimeError("timewindow built an infeasible route")

@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planner.feasibility import Residual, check_plan, residual_of, schedule, why_infeasible
+from planner.objective import OPTWIND, Objective
 from planner.plan import Plan
 from planner.problem import Instance
 from planner.scaling import scale_for
@@ -82,7 +83,8 @@ class RoutingSolver:
     def solve(self, instance: Instance, *, state: MissionState | None = None,
               time_limit_s: float = 10.0, seed: int = 0,
               on_progress: ProgressCallback | None = None,
-              warm_start: Plan | Sequence[int] | None = None) -> Plan:
+              warm_start: Plan | Sequence[int] | None = None,
+              objective: Objective | None = None) -> Plan:
         """Plan one route for ``instance`` from ``state`` within ``time_limit_s`` seconds.
 
         Parameters
@@ -90,6 +92,9 @@ class RoutingSolver:
         warm_start : Plan or sequence of int, optional
             A route to start from (global node ids in order, e.g. the current plan); the
             visits that are no longer possible are dropped.
+        objective : Objective, optional
+            What to maximise (:mod:`planner.objective`; default OPTWIND). The searches only
+            see it through the trackers of :mod:`planner.solvers.routing.values`.
 
         Returns
         -------
@@ -110,7 +115,7 @@ class RoutingSolver:
         deadline = t_start + time_limit_s
         p = self.params
         res = residual_of(instance, state)
-        valuer = Valuer(res, state)
+        valuer = Valuer(res, state, objective or OPTWIND)
         rng = np.random.default_rng(seed)
         info: dict = {"candidates": res.m, "additive": valuer.additive}
 

@@ -14,7 +14,7 @@ from typing import Protocol
 import numpy as np
 
 from planner.feasibility import Residual
-from planner.scoring import RouteScorer
+from planner.objective import OPTWIND, Objective, Scorer
 from planner.state import MissionState
 
 
@@ -82,9 +82,10 @@ class AdditiveTracker:
 
 
 class ScorerTracker:
-    """A :class:`planner.scoring.RouteScorer` over global node ids, addressed by candidate."""
+    """The objective's scorer (:mod:`planner.objective`) over global node ids, addressed by
+    candidate."""
 
-    def __init__(self, scorer: RouteScorer, cand: np.ndarray) -> None:
+    def __init__(self, scorer: Scorer, cand: np.ndarray) -> None:
         self.scorer = scorer
         self.cand = cand
         self.members: set[int] = set()
@@ -105,9 +106,9 @@ class ScorerTracker:
         return np.asarray(self.scorer.gains(self.cand[js]), dtype=float)
 
     def losses(self, js: list[int]) -> np.ndarray:
-        # RouteScorer.loss: what remove would return, without its partner search (and the
-        # add's to undo it): 111 ms -> 0.6 ms for a 10-visit route on scale r3_7m
-        return np.array([self.scorer.loss(int(self.cand[j])) for j in js], dtype=float)
+        # the scorer's losses: what remove would return, without its partner search (and
+        # the add's to undo it): 111 ms -> 0.6 ms for a 10-visit route on scale r3_7m
+        return np.asarray(self.scorer.losses(self.cand[js] if js else []), dtype=float)
 
     def copy(self) -> ScorerTracker:
         c = ScorerTracker(self.scorer.copy(), self.cand)
@@ -118,42 +119,44 @@ class ScorerTracker:
 class Valuer:
     """Makes trackers for one residual instance: additive prizes when that is exact."""
 
-    def __init__(self, res: Residual, state: MissionState | None) -> None:
+    def __init__(self, res: Residual, state: MissionState | None,
+                 objective: Objective = OPTWIND) -> None:
         inst = res.inst
         self.res = res
         self.state = state
+        self.objective = objective
         m = res.m
         patches_of = [inst.view_patch[inst.views_of(int(g))] for g in res.cand]
         allp = np.concatenate(patches_of) if m else np.zeros(0, dtype=np.int64)
         seen_by_state = (np.zeros(0, dtype=np.int64) if state is None
                          else np.asarray(state.views_patch, dtype=np.int64))
         counts = np.bincount(allp, minlength=inst.n_patches)
-        self.additive = bool(np.all(counts <= 1) and np.all(inst.score_stereo[allp] == 0)
+        self.additive = bool(objective.name == "optwind" and np.all(counts <= 1)
+                             and np.all(inst.score_stereo[allp] == 0)
                              and not np.isin(allp, seen_by_state).any())
         self.prize = (np.array([float(inst.score_single[np.unique(p)].sum())
                                 for p in patches_of]) if self.additive else np.zeros(m))
 
     def value_of_all(self) -> float:
-        """The value of visiting every candidate: no route beats it (the value is monotone).
+        """No route beats it: the value of visiting every candidate (the objectives are
+        monotone), or the objective's own cheaper bound (:meth:`planner.objective.Objective.bound`).
 
-        The same number as adding every candidate to a :meth:`new_tracker` one by one (the
-        prizes summed in the same order; :meth:`planner.scoring.RouteScorer.add_many`, which
-        leaves the counters exactly as sequential adds do), without one search per view: on a
-        6,000-candidate instance one by one took most of a routing time limit.
+        For OPTWIND it is the same number as adding every candidate to a :meth:`new_tracker`
+        one by one (the prizes summed in the same order; :meth:`planner.scoring.RouteScorer.add_many`,
+        which leaves the counters exactly as sequential adds do), without one search per view:
+        on a 6,000-candidate instance one by one took most of a routing time limit.
         """
         if self.additive:
             total = 0.0
             for prize in self.prize.tolist():  # in order, as AdditiveTracker.add sums them
                 total += prize
             return total
-        scorer = RouteScorer(self.res.inst, self.state)
-        scorer.add_many(self.res.cand)
-        return float(scorer.total)
+        return self.objective.bound(self.res.inst, self.state, self.res.cand)
 
     def new_tracker(self) -> Tracker:
         if self.additive:
             return AdditiveTracker(self.prize)
-        return ScorerTracker(RouteScorer(self.res.inst, self.state), self.res.cand)
+        return ScorerTracker(self.objective.scorer(self.res.inst, self.state), self.res.cand)
 
 
 def prices(tracker: Tracker, nodes: list[int], m: int) -> np.ndarray:

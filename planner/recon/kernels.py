@@ -1,0 +1,136 @@
+"""Compiled inner loop of the incremental scorer: new images against the counted ones.
+
+For each new image, every footprint entry is paired with the counted entries of its patch
+(the per-patch lists :class:`planner.recon.scorer.ModelScorer` keeps); the shared area and
+the area-weighted sums of view angle and log range ratio are gathered per counted image,
+and each counted image the rule of :class:`planner.recon.params.MatchParams` accepts is an
+edge. In the same pass each new entry gathers the rate
+(:class:`planner.recon.params.DenseParams`) its pairs with images of one given model would
+add. The arithmetic is that of :mod:`planner.recon.pairs`, in a different order of summation.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True, nogil=True)
+def scan_new_images(ents: np.ndarray, img_ptr: np.ndarray, new_imgs: np.ndarray,
+                    plist: np.ndarray, pcnt: np.ndarray, entry_image: np.ndarray,
+                    entry_patch: np.ndarray, entry_ray: np.ndarray, entry_range: np.ndarray,
+                    entry_area: np.ndarray, image_area: np.ndarray, sun_az: np.ndarray,
+                    sun_el: np.ndarray, comp: np.ndarray, target: int, quality: np.ndarray,
+                    match: np.ndarray, dense: np.ndarray):
+    """Edges of new images to counted ones, and each new entry's rate with model ``target``.
+
+    ``ents[img_ptr[x]:img_ptr[x + 1]]`` are the entries of new image ``new_imgs[x]``.
+    ``match`` = (intercept, overlap_weight, min_overlap, view_angle_scale_deg,
+    range_ratio_scale, sun_azimuth_scale_deg, sun_elevation_scale_deg, log-odds limit);
+    ``dense`` = (pair_rate, min_angle_deg, max_angle_deg, sun_azimuth_scale_deg,
+    sun_elevation_scale_deg).
+
+    Returns (edge_new (M,), edge_old (M,), rate (E,)): the new and counted image of each
+    edge, and per entry of ``ents`` the rate of its pairs with counted images of ``target``.
+    """
+    n_img = image_area.shape[0]
+    acc_w = np.zeros(n_img)
+    acc_t = np.zeros(n_img)
+    acc_r = np.zeros(n_img)
+    touched = np.empty(n_img, dtype=np.int64)
+    cap = 64 + 8 * new_imgs.shape[0]
+    e_new = np.empty(cap, dtype=np.int64)
+    e_old = np.empty(cap, dtype=np.int64)
+    m = 0
+    rate = np.zeros(ents.shape[0])
+    to_deg = 180.0 / math.pi
+    for x in range(new_imgs.shape[0]):
+        j = new_imgs[x]
+        n_t = 0
+        for p in range(img_ptr[x], img_ptr[x + 1]):
+            e = ents[p]
+            k = entry_patch[e]
+            w = entry_area[e]
+            for q in range(pcnt[k]):
+                f = plist[k, q]
+                i = entry_image[f]
+                if i == j:
+                    continue
+                dot = (entry_ray[e, 0] * entry_ray[f, 0] + entry_ray[e, 1] * entry_ray[f, 1]
+                       + entry_ray[e, 2] * entry_ray[f, 2])
+                dot = min(1.0, max(-1.0, dot))
+                ang = math.acos(dot) * to_deg
+                rr = abs(math.log(max(entry_range[e], 1e-9) / max(entry_range[f], 1e-9)))
+                if acc_w[i] == 0.0:
+                    touched[n_t] = i
+                    n_t += 1
+                acc_w[i] += w
+                acc_t[i] += w * ang
+                acc_r[i] += w * rr
+                if comp[i] == target and dense[1] <= ang <= dense[2]:
+                    daz = abs(sun_az[j] - sun_az[i]) % 360.0
+                    daz = min(daz, 360.0 - daz)
+                    dele = abs(sun_el[j] - sun_el[i])
+                    light = math.exp(-(daz / dense[3]) ** 2 - (dele / dense[4]) ** 2)
+                    rate[p] += dense[0] * quality[e] * quality[f] * light
+        for y in range(n_t):
+            i = touched[y]
+            sw = acc_w[i]
+            overlap = sw / max(min(image_area[j], image_area[i]), 1e-300)
+            daz = abs(sun_az[j] - sun_az[i]) % 360.0
+            daz = min(daz, 360.0 - daz)
+            dele = abs(sun_el[j] - sun_el[i])
+            z = (match[0] + match[1] * math.log(overlap)
+                 - (acc_t[i] / sw / match[3]) ** 2 - (acc_r[i] / sw / match[4]) ** 2
+                 - (daz / match[5]) ** 2 - (dele / match[6]) ** 2)
+            if z >= match[7] and overlap >= match[2]:
+                if m == cap:
+                    cap *= 2
+                    grown_n = np.empty(cap, dtype=np.int64)
+                    grown_o = np.empty(cap, dtype=np.int64)
+                    grown_n[:m] = e_new[:m]
+                    grown_o[:m] = e_old[:m]
+                    e_new, e_old = grown_n, grown_o
+                e_new[m] = j
+                e_old[m] = i
+                m += 1
+            acc_w[i] = 0.0
+            acc_t[i] = 0.0
+            acc_r[i] = 0.0
+    return e_new[:m].copy(), e_old[:m].copy(), rate
+
+
+@numba.njit(cache=True, nogil=True)
+def stays_connected(ptr: np.ndarray, nbr: np.ndarray, removed: np.ndarray) -> bool:
+    """Whether the graph of CSR adjacency (``ptr``, ``nbr``; vertices ``0..V-1``) stays
+    connected once the vertices with ``removed`` True are taken out (an empty rest counts as
+    connected)."""
+    n = ptr.shape[0] - 1
+    seen = np.zeros(n, dtype=np.bool_)
+    stack = np.empty(n, dtype=np.int64)
+    left = 0
+    start = -1
+    for v in range(n):
+        if not removed[v]:
+            left += 1
+            if start < 0:
+                start = v
+    if left == 0:
+        return True
+    top = 0
+    stack[0] = start
+    seen[start] = True
+    reached = 1
+    while top >= 0:
+        v = stack[top]
+        top -= 1
+        for q in range(ptr[v], ptr[v + 1]):
+            u = nbr[q]
+            if not seen[u] and not removed[u]:
+                seen[u] = True
+                reached += 1
+                top += 1
+                stack[top] = u
+    return reached == left

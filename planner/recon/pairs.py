@@ -1,0 +1,136 @@
+"""Two images: do they match (an edge of the view graph), and what stereo do they give a patch.
+
+The rules are :class:`planner.recon.params.MatchParams` and
+:class:`planner.recon.params.DenseParams`. Everything here works on *entry pairs*: two
+footprint entries (:mod:`planner.recon.table`) of one patch from two different images. The
+pairs of a set of images are enumerated patch by patch (their number is the sum over patches
+of the squared number of images showing it), never over all image pairs of an instance.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from planner.recon.params import DenseParams, MatchParams
+from planner.recon.table import ViewTable, sun_difference_deg
+
+
+def entries_of_images(table: ViewTable, images: np.ndarray) -> np.ndarray:
+    """Every footprint entry of ``images`` (distinct image ids), (E,) int64."""
+    images = np.asarray(images, dtype=np.int64)
+    if images.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    lo, hi = table.foot_ptr[images], table.foot_ptr[images + 1]
+    counts = hi - lo
+    return np.repeat(lo - np.cumsum(counts) + counts, counts) + np.arange(int(counts.sum()))
+
+
+def entry_pairs(table: ViewTable, entries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every two of ``entries`` on one patch, (M,), (M,) entry ids, the first of the lower
+    image. Entries of one image never share a patch, so both images always differ."""
+    entries = np.asarray(entries, dtype=np.int64)
+    if entries.size < 2:
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty
+    order = np.lexsort((table.entry_image[entries], table.entry_patch[entries]))
+    e = entries[order]
+    patch = table.entry_patch[e]
+    cuts = np.flatnonzero(np.diff(patch)) + 1
+    end = np.repeat(np.r_[cuts, e.size], np.diff(np.r_[0, cuts, e.size]))
+    pos = np.arange(e.size)
+    count = end - pos - 1
+    a = np.repeat(pos, count)
+    b = a + 1 + (np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count))
+    return e[a], e[b]
+
+
+def ray_angle_deg(table: ViewTable, ea: np.ndarray, eb: np.ndarray) -> np.ndarray:
+    """Angle between the two entries' viewing rays to their patch, degrees."""
+    dot = np.einsum("ij,ij->i", table.entry_ray[ea], table.entry_ray[eb])
+    return np.degrees(np.arccos(np.clip(dot, -1.0, 1.0)))
+
+
+def match_log_odds(overlap: np.ndarray, view_angle_deg: np.ndarray, ln_range_ratio: np.ndarray,
+                   sun_az_deg: np.ndarray, sun_el_deg: np.ndarray, p: MatchParams) -> np.ndarray:
+    """The log-odds of :class:`MatchParams`; ``-inf`` where nothing is shared."""
+    with np.errstate(divide="ignore"):
+        lo = np.log(np.asarray(overlap, dtype=float))
+    return (p.intercept + p.overlap_weight * lo
+            - (np.asarray(view_angle_deg) / p.view_angle_scale_deg) ** 2
+            - (np.asarray(ln_range_ratio) / p.range_ratio_scale) ** 2
+            - (np.asarray(sun_az_deg) / p.sun_azimuth_scale_deg) ** 2
+            - (np.asarray(sun_el_deg) / p.sun_elevation_scale_deg) ** 2)
+
+
+def match_probability(log_odds: np.ndarray) -> np.ndarray:
+    """The logistic function of ``log_odds``."""
+    return 1.0 / (1.0 + np.exp(-np.asarray(log_odds, dtype=float)))
+
+
+def edge_log_odds_limit(p: MatchParams) -> float:
+    """The log-odds an edge needs: ``logit(edge_probability)``."""
+    return float(np.log(p.edge_probability / (1.0 - p.edge_probability)))
+
+
+def pair_features(table: ViewTable, ea: np.ndarray, eb: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """Per image pair among the entry pairs: (image a, image b, features).
+
+    Features (each (Q,)): ``overlap`` (shared area over the smaller footprint's area),
+    ``view_angle_deg`` and ``ln_range_ratio`` (area-weighted means over the shared patches),
+    ``sun_az_deg``, ``sun_el_deg`` (differences), ``shared_m2``.
+    """
+    ia, ib = table.entry_image[ea], table.entry_image[eb]
+    lo, hi = np.minimum(ia, ib), np.maximum(ia, ib)
+    key = lo * table.n_images + hi
+    uk, inv = np.unique(key, return_inverse=True)
+    w = table.entry_area_m2[ea]
+    shared = np.bincount(inv, weights=w, minlength=uk.size)
+    ang = np.bincount(inv, weights=w * ray_angle_deg(table, ea, eb), minlength=uk.size)
+    rr = np.abs(np.log(np.maximum(table.entry_range_m[ea], 1e-9)
+                       / np.maximum(table.entry_range_m[eb], 1e-9)))
+    rho = np.bincount(inv, weights=w * rr, minlength=uk.size)
+    a, b = uk // table.n_images, uk % table.n_images
+    smaller = np.minimum(table.image_area_m2[a], table.image_area_m2[b])
+    daz, dele = sun_difference_deg(table, a, b)
+    safe = np.maximum(shared, 1e-300)
+    return a, b, {"overlap": shared / np.maximum(smaller, 1e-300),
+                  "view_angle_deg": ang / safe, "ln_range_ratio": rho / safe,
+                  "sun_az_deg": daz, "sun_el_deg": dele, "shared_m2": shared}
+
+
+def edges_of(table: ViewTable, ea: np.ndarray, eb: np.ndarray, p: MatchParams
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The view-graph edges among the entry pairs: (image a, image b, match probability)."""
+    a, b, f = pair_features(table, ea, eb)
+    z = match_log_odds(f["overlap"], f["view_angle_deg"], f["ln_range_ratio"],
+                       f["sun_az_deg"], f["sun_el_deg"], p)
+    ok = (z >= edge_log_odds_limit(p)) & (f["overlap"] >= p.min_overlap)
+    return a[ok], b[ok], match_probability(z[ok])
+
+
+def light_factor(table: ViewTable, ia: np.ndarray, ib: np.ndarray, p: DenseParams) -> np.ndarray:
+    """``light_ij`` of :class:`DenseParams` for image pairs (ia, ib)."""
+    daz, dele = sun_difference_deg(table, ia, ib)
+    return np.exp(-(daz / p.sun_azimuth_scale_deg) ** 2 - (dele / p.sun_elevation_scale_deg) ** 2)
+
+
+def pair_rates(table: ViewTable, quality: np.ndarray, ea: np.ndarray, eb: np.ndarray,
+               p: DenseParams) -> np.ndarray:
+    """(M,) each entry pair's addition to its patch's rate ``lambda`` (0 outside the angles)."""
+    ang = ray_angle_deg(table, ea, eb)
+    ok = (ang >= p.min_angle_deg) & (ang <= p.max_angle_deg)
+    ia, ib = table.entry_image[ea], table.entry_image[eb]
+    return np.where(ok, p.pair_rate * quality[ea] * quality[eb] * light_factor(table, ia, ib, p),
+                    0.0)
+
+
+def support_probability(rate: np.ndarray, p: DenseParams) -> np.ndarray:
+    """``max_coverage * P(Poisson(rate) >= support_pairs)``, elementwise."""
+    lam = np.maximum(np.asarray(rate, dtype=float), 0.0)
+    term = np.exp(-lam)
+    below = term.copy()
+    for m in range(1, p.support_pairs):
+        term = term * lam / m
+        below = below + term
+    return p.max_coverage * np.clip(1.0 - below, 0.0, 1.0)

@@ -1,0 +1,221 @@
+"""The predictor's parameters: three small tables, each a dataclass that checks itself.
+
+They live in a TOML file (the repository's fitted ones in
+``scenarios/params/reconstructability.toml``, written by ``skylight calibrate``), never in
+code: the dataclasses have no defaults. A file holds the tables ``[match]``, ``[dense]`` and
+``[objective]``, each with every key of its dataclass, plus an optional ``[fit]`` table of
+facts about the fit (free text and numbers, kept for people and ignored here).
+
+Angles are degrees, ranges metres; "log-odds" are natural logarithms of odds.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+
+def _finite(owner: str, **values: float) -> None:
+    for name, v in values.items():
+        if not (isinstance(v, int | float) and math.isfinite(v)):
+            raise ValueError(f"{owner}.{name} must be a finite number, got {v!r}")
+
+
+def _positive(owner: str, **values: float) -> None:
+    _finite(owner, **values)
+    for name, v in values.items():
+        if not v > 0:
+            raise ValueError(f"{owner}.{name} must be > 0, got {v!r}")
+
+
+@dataclass(frozen=True)
+class MatchParams:
+    """Whether two images match well enough to join one model (an edge of the view graph).
+
+    The log-odds of a match are ``intercept + overlap_weight * ln(overlap)
+    - (view_angle / view_angle_scale_deg) ** 2 - (ln_range_ratio / range_ratio_scale) ** 2
+    - (sun_azimuth_difference / sun_azimuth_scale_deg) ** 2
+    - (sun_elevation_difference / sun_elevation_scale_deg) ** 2``, where ``overlap`` is the
+    area of wall both footprints hold over the smaller footprint's area, and ``view_angle``
+    and ``ln_range_ratio`` are area-weighted means over that shared wall of the angle between
+    the two viewing rays and of ``|ln(range_a / range_b)|``. Two images are joined when the
+    probability reaches ``edge_probability`` and they share at least ``min_overlap``.
+    """
+
+    intercept: float
+    overlap_weight: float
+    min_overlap: float
+    view_angle_scale_deg: float
+    range_ratio_scale: float
+    sun_azimuth_scale_deg: float
+    sun_elevation_scale_deg: float
+    edge_probability: float
+
+    def __post_init__(self) -> None:
+        _finite("MatchParams", intercept=self.intercept, overlap_weight=self.overlap_weight)
+        _positive("MatchParams", view_angle_scale_deg=self.view_angle_scale_deg,
+                  range_ratio_scale=self.range_ratio_scale,
+                  sun_azimuth_scale_deg=self.sun_azimuth_scale_deg,
+                  sun_elevation_scale_deg=self.sun_elevation_scale_deg)
+        if self.overlap_weight < 0:
+            raise ValueError("MatchParams.overlap_weight must be >= 0 (more shared wall never "
+                             f"matches worse), got {self.overlap_weight}")
+        if not 0 < self.min_overlap < 1:
+            raise ValueError(f"MatchParams.min_overlap must be in (0, 1), got {self.min_overlap}")
+        if not 0 < self.edge_probability < 1:
+            raise ValueError("MatchParams.edge_probability must be in (0, 1), got "
+                             f"{self.edge_probability}")
+
+
+@dataclass(frozen=True)
+class DenseParams:
+    """How likely a patch is reconstructed, from the images of the model that show it.
+
+    Each two images ``i``, ``j`` of the model whose footprints hold patch ``k`` and whose
+    rays to it are ``min_angle_deg`` to ``max_angle_deg`` apart add
+    ``pair_rate * quality_ik * quality_jk * light_ij`` to the patch's rate ``lambda_k``, where
+    ``quality = cos(view) ** view_exponent * cos(incidence) ** incidence_exponent
+    / (1 + (range / half_quality_range_m) ** 2)`` and ``light_ij = exp(-(sun azimuth
+    difference / sun_azimuth_scale_deg) ** 2 - (sun elevation difference /
+    sun_elevation_scale_deg) ** 2)``. The patch is reconstructed with probability
+    ``max_coverage * P(at least support_pairs events of a Poisson(lambda_k))``: the dense
+    step keeps a point only where ``support_pairs`` pairs agree.
+    """
+
+    pair_rate: float
+    min_angle_deg: float
+    max_angle_deg: float
+    view_exponent: float
+    incidence_exponent: float
+    half_quality_range_m: float
+    sun_azimuth_scale_deg: float
+    sun_elevation_scale_deg: float
+    max_coverage: float
+    support_pairs: int
+
+    def __post_init__(self) -> None:
+        _positive("DenseParams", pair_rate=self.pair_rate,
+                  half_quality_range_m=self.half_quality_range_m,
+                  sun_azimuth_scale_deg=self.sun_azimuth_scale_deg,
+                  sun_elevation_scale_deg=self.sun_elevation_scale_deg)
+        _finite("DenseParams", view_exponent=self.view_exponent,
+                incidence_exponent=self.incidence_exponent)
+        if not 0 <= self.min_angle_deg < self.max_angle_deg <= 180:
+            raise ValueError("DenseParams needs 0 <= min_angle_deg < max_angle_deg <= 180, got "
+                             f"{self.min_angle_deg} and {self.max_angle_deg}")
+        if self.view_exponent < 0 or self.incidence_exponent < 0:
+            raise ValueError("DenseParams.view_exponent and incidence_exponent must be >= 0")
+        if not 0 < self.max_coverage <= 1:
+            raise ValueError(f"DenseParams.max_coverage must be in (0, 1], got {self.max_coverage}")
+        if not (isinstance(self.support_pairs, int) and 1 <= self.support_pairs <= 4):
+            raise ValueError(f"DenseParams.support_pairs must be an integer 1..4, got "
+                             f"{self.support_pairs!r}")
+
+
+@dataclass(frozen=True)
+class ObjectiveParams:
+    """What a search maximises besides the prediction.
+
+    ``first_view_weight``: each achievable patch that an image of the main model shows adds
+    this share of its area, so that a search has a first step worth taking (one image alone
+    reconstructs nothing); it is not part of any predicted coverage. Must be small against 1.
+    """
+
+    first_view_weight: float
+
+    def __post_init__(self) -> None:
+        _finite("ObjectiveParams", first_view_weight=self.first_view_weight)
+        if not 0 <= self.first_view_weight < 0.5:
+            raise ValueError("ObjectiveParams.first_view_weight must be in [0, 0.5), got "
+                             f"{self.first_view_weight}")
+
+
+@dataclass(frozen=True)
+class ReconParams:
+    """Every parameter of the predictor (see the module docstring)."""
+
+    match: MatchParams
+    dense: DenseParams
+    objective: ObjectiveParams
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], source: str = "<dict>") -> ReconParams:
+        """From the tables of a parsed file; every mistake is a ``ValueError`` naming
+        ``source``, the table and the key."""
+        tables = {"match": MatchParams, "dense": DenseParams, "objective": ObjectiveParams}
+        unknown = sorted(set(data) - set(tables) - {"fit"})
+        if unknown:
+            raise ValueError(f"{source}: unknown table [{unknown[0]}]; expected [match], "
+                             "[dense], [objective] (and optionally [fit])")
+        built: dict[str, Any] = {}
+        for name, kind in tables.items():
+            table = data.get(name)
+            if not isinstance(table, Mapping):
+                raise ValueError(f"{source}: missing table [{name}]")
+            keys = {f.name: f.type for f in fields(kind)}
+            extra = sorted(set(table) - set(keys))
+            if extra:
+                raise ValueError(f"{source} [{name}]: unknown key {extra[0]!r}; expected "
+                                 f"{', '.join(keys)}")
+            missing = [k for k in keys if k not in table]
+            if missing:
+                raise ValueError(f"{source} [{name}]: missing key {missing[0]!r}")
+            kw: dict[str, Any] = {}
+            for key, hint in keys.items():
+                v = table[key]
+                if hint == "int":
+                    if not isinstance(v, int) or isinstance(v, bool):
+                        raise ValueError(f"{source} [{name}] {key}: expected an integer, got {v!r}")
+                elif not isinstance(v, int | float) or isinstance(v, bool):
+                    raise ValueError(f"{source} [{name}] {key}: expected a number, got {v!r}")
+                kw[key] = v if hint == "int" else float(v)
+            try:
+                built[name] = kind(**kw)
+            except ValueError as exc:
+                raise ValueError(f"{source} [{name}]: {exc}") from None
+        return cls(**built)
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> ReconParams:
+        """Read a file of the module docstring's shape."""
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+        except OSError as exc:
+            raise ValueError(f"{path}: cannot read the predictor's parameters: "
+                             f"{exc.strerror}") from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise ValueError(f"{path}: not valid TOML: {exc}") from None
+        return cls.from_dict(data, str(path))
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        """The three tables, as a file holds them."""
+        return {"match": asdict(self.match), "dense": asdict(self.dense),
+                "objective": asdict(self.objective)}
+
+
+def to_toml(tables: Mapping[str, Mapping[str, Any]], header: str = "") -> str:
+    """Tables of numbers and strings as TOML text (what ``skylight calibrate`` writes)."""
+    lines = [f"# {line}".rstrip() for line in header.splitlines()]
+    for name, table in tables.items():
+        lines += ["", f"[{name}]"]
+        for key, v in table.items():
+            if isinstance(v, bool):
+                text = "true" if v else "false"
+            elif isinstance(v, int):
+                text = str(v)
+            elif isinstance(v, float):
+                text = repr(v) if math.isfinite(v) else ('"nan"' if math.isnan(v) else '"inf"')
+            elif isinstance(v, str):
+                text = '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+            elif isinstance(v, list | tuple):
+                text = "[" + ", ".join(repr(float(x)) if isinstance(x, float) else repr(x)
+                                       for x in v) + "]"
+            else:
+                raise ValueError(f"to_toml: {name}.{key} has an unsupported value {v!r}")
+            lines.append(f"{key} = {text}")
+    return "\n".join(lines).lstrip("\n") + "\n"

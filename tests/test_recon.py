@@ -1,0 +1,226 @@
+"""The predictor of reconstruction (planner.recon) on small fixtures: its checks, and the
+incremental scorer against the from-scratch prediction."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import helpers
+import numpy as np
+import pytest
+
+from planner.objective import objective_of
+from planner.recon.pairs import entries_of_images, entry_pairs, match_log_odds, pair_features
+from planner.recon.params import ReconParams
+from planner.recon.predict import images_of_nodes, predict
+from planner.recon.score import score_model
+from planner.recon.scorer import ModelScorer
+from planner.recon.table import view_table
+from planner.state import MissionState
+from planner.synthetic import wall_instance
+
+PARAMS_FILE = helpers.SCENARIOS / "params" / "reconstructability.toml"
+
+
+@pytest.fixture(scope="module")
+def params() -> ReconParams:
+    """The repository's fitted parameters."""
+    return ReconParams.from_file(PARAMS_FILE)
+
+
+def _chain(n: int, step: int, width: int, sun_az: list[float] | None = None):
+    """``n`` cameras along a wall, each seeing ``width`` patches, ``step`` patches apart."""
+    return wall_instance([(4.0 * step * i + 2.0 * width, -30.0) for i in range(n)],
+                         [list(range(step * i, step * i + width)) for i in range(n)],
+                         sun_az or [180.0] * n, n_patches=step * (n - 1) + width)
+
+
+def test_two_images_of_disjoint_wall_never_join(params):
+    """Images that share no patch of their footprints have no edge and are two models."""
+    inst = wall_instance([(0.0, -30.0), (60.0, -30.0)], [list(range(0, 8)), list(range(14, 22))],
+                         [180.0, 180.0])
+    pred = predict(inst, [0, 1], params)
+    assert pred.edges.shape[0] == 0
+    assert pred.component[0] != pred.component[1]
+    assert pred.model_sizes == [1, 1]
+    assert pred.n_registered == 1
+
+
+def test_a_chain_of_overlapping_images_joins(params):
+    """Each image overlaps the next only: all join one model through the chain."""
+    inst = _chain(6, 3, 6)
+    pred = predict(inst, range(6), params)
+    assert pred.model_sizes == [6]
+    assert pred.n_registered == 6
+    # the first and last share nothing: they join through the others
+    assert not np.any((pred.edges[:, 0] == 0) & (pred.edges[:, 1] == 5))
+    assert pred.coverage_pct > 0
+
+
+def test_a_broken_chain_splits_into_two_models(params):
+    """Take out the middle image of the chain and the two halves are separate models."""
+    inst = _chain(5, 3, 6)
+    pred = predict(inst, [0, 1, 3, 4], params)
+    assert pred.model_sizes == [2, 2]
+
+
+def test_a_pair_under_suns_120_degrees_apart_scores_lower(params):
+    """The same two images under one sun match and reconstruct better than under two suns
+    whose azimuths differ by 120 degrees."""
+    cams, feet = [(10.0, -30.0), (24.0, -30.0)], [list(range(0, 8)), list(range(2, 10))]
+    same = wall_instance(cams, feet, [180.0, 180.0])
+    apart = wall_instance(cams, feet, [120.0, 240.0])
+    z = {}
+    for name, inst in (("same", same), ("apart", apart)):
+        t = view_table(inst)
+        ea, eb = entry_pairs(t, entries_of_images(t, np.array([0, 1])))
+        _, _, f = pair_features(t, ea, eb)
+        z[name] = float(match_log_odds(f["overlap"], f["view_angle_deg"], f["ln_range_ratio"],
+                                       f["sun_az_deg"], f["sun_el_deg"], params.match)[0])
+        assert f["sun_az_deg"][0] == pytest.approx(0.0 if name == "same" else 120.0)
+    assert z["apart"] < z["same"]
+    assert predict(apart, [0, 1], params).value < predict(same, [0, 1], params).value
+
+
+def test_stereo_needs_two_viewpoints(params):
+    """Two images from one camera position reconstruct nothing (no triangulation angle)."""
+    inst = wall_instance([(10.0, -30.0), (10.0, -30.0)], [list(range(0, 8)), list(range(2, 10))],
+                         [180.0, 180.0])
+    pred = predict(inst, [0, 1], params)
+    assert pred.model_sizes == [2]
+    assert pred.predicted_m2 == 0.0
+
+
+def _random_routes(inst, rng, n_routes: int, size: int):
+    for _ in range(n_routes):
+        yield rng.choice(inst.n_nodes, size=min(size, inst.n_nodes), replace=False)
+
+
+@pytest.mark.parametrize("which", ["tiny", "chain"])
+def test_incremental_scorer_agrees_with_the_prediction(which, tiny_instance, params):
+    """Adding and removing nodes one by one, and all at once, gives the from-scratch value."""
+    inst = tiny_instance if which == "tiny" else _chain(12, 2, 5)
+    rng = np.random.default_rng(3)
+    for nodes in _random_routes(inst, rng, 6, 9):
+        sc = ModelScorer(inst, params)
+        for n in nodes:
+            expect = sc.gain(int(n))
+            np.testing.assert_allclose(sc.add(int(n)), expect, atol=1e-9)
+        want = predict(inst, images_of_nodes(inst, nodes), params).value
+        np.testing.assert_allclose(sc.total, want, rtol=1e-9, atol=1e-9)
+        for n in nodes[::3]:
+            expect = sc.loss(int(n))
+            np.testing.assert_allclose(sc.remove(int(n)), expect, atol=1e-9)
+        rest = [int(n) for i, n in enumerate(nodes) if i % 3]
+        want = predict(inst, images_of_nodes(inst, rest), params).value
+        np.testing.assert_allclose(sc.total, want, rtol=1e-9, atol=1e-9)
+        bulk = ModelScorer(inst, params)
+        bulk.add_many(rest)
+        np.testing.assert_allclose(bulk.total, want, rtol=1e-9, atol=1e-9)
+
+
+def test_many_gains_and_losses_equal_one_at_a_time(tiny_instance, params):
+    """``gains`` and ``losses`` answer what ``gain`` and ``loss`` answer, node by node."""
+    inst = tiny_instance
+    sc = ModelScorer(inst, params)
+    every = np.arange(inst.n_nodes)
+    rng = np.random.default_rng(5)
+    for step in range(8):
+        np.testing.assert_allclose(sc.gains(every), [sc.gain(int(n)) for n in every], atol=1e-9)
+        if sc.nodes:
+            np.testing.assert_allclose(sc.losses(sc.nodes), [sc.loss(n) for n in sc.nodes],
+                                       atol=1e-9)
+        open_ = [int(n) for n in every if n not in sc]
+        if step % 3 == 2 and sc.nodes:
+            sc.remove(int(rng.choice(sc.nodes)))
+        elif open_:
+            sc.add(int(rng.choice(open_)))
+
+
+def test_a_copy_is_independent(tiny_instance, params):
+    """Changing a copy leaves the original's value and gains as they were."""
+    sc = ModelScorer(tiny_instance, params)
+    sc.add_many([0, 3, 5])
+    before, gains = sc.total, sc.gains(np.arange(tiny_instance.n_nodes))
+    other = sc.copy()
+    other.add(7)
+    other.remove(0)
+    assert sc.total == before
+    np.testing.assert_array_equal(sc.gains(np.arange(tiny_instance.n_nodes)), gains)
+
+
+def test_the_state_images_count_and_rejected_ones_do_not(tiny_instance, params):
+    """Images taken (the state's) count as a plan's own; an image left out of them (rejected)
+    removes its edges and its share of the value."""
+    inst = tiny_instance
+    nodes = [0, 3, 5, 9]
+    imgs = images_of_nodes(inst, nodes)
+    full = score_model(inst, nodes, params)
+    taken = MissionState(site=int(inst.node_site[9]), t_s=float(inst.node_open_s[9]),
+                         visited_nodes=frozenset(nodes), images_taken=imgs,
+                         views_ratings_deg=np.zeros((0, 2), dtype=np.int32))
+    np.testing.assert_allclose(score_model(inst, [], params, taken).total, full.total)
+    assert ModelScorer(inst, params, taken).total == pytest.approx(full.total)
+    rejected = replace(taken, images_taken=imgs[1:])
+    assert score_model(inst, [], params, rejected).total < full.total
+    assert ModelScorer(inst, params, rejected).total == pytest.approx(
+        predict(inst, imgs[1:], params).value)
+
+
+def test_footprints_hold_every_qualifying_view(tiny_instance):
+    """An image's footprint on the prior holds the patches it is rated for, and more."""
+    inst = tiny_instance
+    assert inst.has_view_geometry
+    foot = [set(inst.image_foot_patch[inst.image_foot_ptr[i]:inst.image_foot_ptr[i + 1]])
+            for i in range(inst.n_images)]
+    for v in range(inst.n_views):
+        assert int(inst.view_patch[v]) in foot[int(inst.view_image[v])]
+    assert sum(map(len, foot)) > inst.n_views
+
+
+def test_the_model_objective_needs_view_geometry(hand_instance, params):
+    """An instance without view geometry is refused with a message that says why."""
+    with pytest.raises(ValueError, match="no view geometry"):
+        ModelScorer(hand_instance, params)
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda t: t.replace("[objective]", "[objectives]"), r"unknown table \[objectives\]"),
+    (lambda t: t.replace("edge_probability = 0.5\n", ""), r"\[match\]: missing key 'edge_probability'"),
+    (lambda t: t.replace("support_pairs = 2", "support_pairs = 2.5"), r"support_pairs: expected an integer"),
+    (lambda t: t.replace("max_coverage = ", "max_coverage = 1.5 #"), r"max_coverage must be in"),
+    (lambda t: t + "\n[dense]\n", r"not valid TOML"),
+])
+def test_bad_parameter_files_name_the_file_table_and_key(tmp_path, change, message):
+    """A wrong parameter file is one ValueError naming the file and what is wrong."""
+    bad = tmp_path / "bad.toml"
+    bad.write_text(change(PARAMS_FILE.read_text()))
+    with pytest.raises(ValueError, match=message) as err:
+        ReconParams.from_file(bad)
+    assert str(bad) in str(err.value)
+
+
+def test_the_parameters_round_trip_through_toml(tmp_path, params):
+    """What ``to_toml`` writes, ``from_file`` reads back equal."""
+    from planner.recon.params import to_toml
+
+    path = Path(tmp_path / "p.toml")
+    path.write_text(to_toml({**params.to_dict(), "fit": {"note": "a test"}}, "header"))
+    assert ReconParams.from_file(path) == params
+
+
+def test_every_solver_plans_under_the_model_objective(tiny_instance, params):
+    """greedy, timewindow, routing and exact take the model objective; exact's exhaustive
+    search is the best of them, and every plan is judged by the model objective's judge."""
+    from planner.solvers import solve_checked
+
+    obj = objective_of("model", params)
+    got = {}
+    for name in ("greedy", "timewindow", "routing", "exact"):
+        plan, score = solve_checked(name, tiny_instance, time_limit_s=5, objective=obj)
+        assert plan.info["objective"] == "model"
+        np.testing.assert_allclose(score.total, score_model(tiny_instance, plan.nodes, params).total)
+        got[name] = score.total
+    assert got["exact"] >= max(got.values()) - 1e-9
+    assert got["exact"] > 0
