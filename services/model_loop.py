@@ -24,7 +24,7 @@ from services import convert
 from services.errors import UserError
 
 #: Bumped when the cached truth layout or its generator changes meaning.
-TRUTH_FORMAT_VERSION = 1
+TRUTH_FORMAT_VERSION = 2
 CAMERAS_FILE = "cameras.json"
 
 #: Called with (done, total, message) as a long step advances.
@@ -238,14 +238,39 @@ def write_ply(path: Path, points: np.ndarray, grey: np.ndarray | None = None,
     return path
 
 
+def footprint_pairs(prep: Any, images: list[tuple[int, Any]],
+                    pair_params: Any = None) -> list[tuple[str, str]]:
+    """The image pairs worth matching: footprints overlapping on the prior, from the plan.
+
+    ``images`` are ``(plan index, schemas.plan.PlannedImage)``; the names are
+    :func:`image_name`'s. See :mod:`planner.model.pairs` (nothing true is read).
+    """
+    from planner.model.pairs import image_footprints, overlapping_pairs
+
+    geo = prep.geometry
+    site_index = {n: i for i, n in enumerate(geo.site_names)}
+    sites = np.array([site_index.get(img.site, -1) for _, img in images], dtype=np.int64)
+    centres = np.array([geo.camera_xyz_m[s] if s >= 0 else np.zeros(3) for s in sites])
+    feet = image_footprints(centres, np.array([img.pan_deg for _, img in images]),
+                            np.array([img.tilt_deg for _, img in images]), sites,
+                            intrinsics_of(prep.scenario), geo.patch_centre_m, geo.patch_normal,
+                            geo.vis_site, geo.vis_patch, prep.scenario.camera.max_range_m,
+                            **({} if pair_params is None else
+                               {"margin_px": pair_params.margin_px}))
+    names = [image_name(k, img) for k, img in images]
+    return [(names[i], names[j]) for i, j in overlapping_pairs(feet, sites, pair_params)]
+
+
 def reconstruct_images(image_dir: Path, out_dir: Path, params: Any = None,
-                       on_progress: Callable[[str, int, int], None] | None = None) -> dict[str, Any]:
+                       on_progress: Callable[[str, int, int], None] | None = None,
+                       pairs: list[tuple[str, str]] | None = None) -> dict[str, Any]:
     """Run :func:`planner.model.reconstruct.reconstruct` and write its outputs.
 
     Writes ``out_dir/model.ply`` (the fused dense cloud, SfM frame), ``sparse.ply``,
     ``reconstruction.json`` (per-image status and reasons, SfM camera centres, timing) and the
     COLMAP workspace under ``out_dir/colmap``. Returns the JSON-able summary. A reconstruction
-    that finds no model still writes the report (and no PLY); it is not an error.
+    that finds no model still writes the report (and no PLY); it is not an error. ``pairs``
+    restricts matching to those image pairs (:func:`footprint_pairs`).
     """
     from planner.model.reconstruct import reconstruct
 
@@ -256,7 +281,7 @@ def reconstruct_images(image_dir: Path, out_dir: Path, params: Any = None,
     t0 = time.perf_counter()
     try:
         r = reconstruct(image_dir, out_dir / "colmap", params,
-                        on_progress=on_progress or (lambda s, d, n: None))
+                        on_progress=on_progress or (lambda s, d, n: None), pairs=pairs)
     except ValueError as exc:
         raise UserError(str(exc)) from None
     total_s = time.perf_counter() - t0
@@ -269,7 +294,8 @@ def reconstruct_images(image_dir: Path, out_dir: Path, params: Any = None,
     summary = {
         "image_dir": str(image_dir.resolve()), "images": n, "registered": r.n_registered,
         "registered_share": r.n_registered / n if n else 0.0, "models": r.models,
-        "matcher": r.matcher, "focal_px": r.focal_px, "dense_pairs": r.dense_pairs,
+        "matcher": r.matcher, "matched_pairs": None if pairs is None else len(pairs),
+        "focal_px": r.focal_px, "dense_pairs": r.dense_pairs,
         "points": int(r.points.shape[0]), "sparse_points": int(r.sparse_points.shape[0]),
         "timing_s": {k: round(v, 3) for k, v in r.timing_s.items()},
         "total_s": round(total_s, 3),
@@ -326,12 +352,17 @@ def load_points(path: Path) -> np.ndarray:
 
 def evaluate_model_dir(model_dir: Path, scenario_path: Path, *, cameras_path: Path | None = None,
                        params: Any = None, cache_dir: Path | None = None,
-                       prep: Any = None) -> tuple[dict[str, Any], Any]:
+                       prep: Any = None, pose_error: Any = None) -> tuple[dict[str, Any], Any]:
     """Evaluate ``model_dir`` (``skylight reconstruct --out``) against the scenario's truth.
 
-    Returns (JSON-able summary, ``planner.model.evaluate.Evaluation``).
+    The headline alignment starts from the rover's own pose estimates (the true poses of
+    ``cameras.json`` with the seeded error of ``pose_error``, a
+    ``planner.model.pose_estimate.PoseErrorParams``; default its defaults); the alignment from
+    the true poses is reported beside it as ``upper_bound``. Returns (JSON-able summary,
+    ``planner.model.evaluate.Evaluation``).
     """
-    from planner.model.evaluate import EvalParams, evaluate_model
+    from planner.model.evaluate import EvalParams, evaluate_model, lit_share_under_views
+    from planner.model.pose_estimate import PoseErrorParams, estimated_poses
     from services.prepare import prepare
 
     model_dir = Path(model_dir)
@@ -343,9 +374,9 @@ def evaluate_model_dir(model_dir: Path, scenario_path: Path, *, cameras_path: Pa
         raise UserError(f"{cams_file}: images of scenario {cams.get('scenario')!r}, but "
                         f"{scenario_path} is {prep.scenario.name!r}")
     params = params or EvalParams()
-    true_by_name = {c["name"]: np.asarray(c["centre_m"], float) for c in cams["images"]}
-    true_rot = {c["name"]: np.asarray(c["cam_from_site"], float)[:, :3] for c in cams["images"]}
-    names = [n for n in rec["cameras_sfm"] if n in true_by_name]
+    pose_error = pose_error or PoseErrorParams()
+    records = {c["name"]: c for c in cams["images"]}
+    names = [n for n in rec["cameras_sfm"] if n in records]
     if len(names) < 3:
         raise UserError(f"{model_dir}: {len(names)} registered image(s) with a true pose in "
                         f"{cams_file}; aligning needs at least 3 (see {RECONSTRUCTION_FILE})")
@@ -353,9 +384,19 @@ def evaluate_model_dir(model_dir: Path, scenario_path: Path, *, cameras_path: Pa
         raise UserError(f"{model_dir}: no {MODEL_FILE} (the reconstruction found no model)")
     points = load_points(model_dir / MODEL_FILE)
     sfm_c = np.array([rec["cameras_sfm"][n]["centre"] for n in names])
-    true_c = np.array([true_by_name[n] for n in names])
+    true_c = np.array([records[n]["centre_m"] for n in names], dtype=float)
     sfm_r = np.array([np.asarray(rec["cameras_sfm"][n]["cam_from_world"])[:, :3] for n in names])
-    true_r = np.array([true_rot[n] for n in names])
+    true_r = np.array([np.asarray(records[n]["cam_from_site"], float)[:, :3] for n in names])
+    # the rover's estimates: every image of the plan, so an image's error does not depend on
+    # which others registered
+    all_names = list(records)
+    est_c_all, est_r_all = estimated_poses(
+        np.array([records[n]["centre_m"] for n in all_names], dtype=float),
+        np.array([np.asarray(records[n]["cam_from_site"], float)[:, :3] for n in all_names]),
+        np.array([records[n]["site"] for n in all_names]), pose_error)
+    pos = {n: i for i, n in enumerate(all_names)}
+    est_c = est_c_all[[pos[n] for n in names]]
+    est_r = est_r_all[[pos[n] for n in names]]
     truth = load_truth(prep.scenario, prep.scenario_path, cache_dir)
     inst, geo = prep.instance, prep.geometry
     predicted = np.asarray(cams.get("plan_patch_predicted", np.zeros(inst.n_patches)), float)
@@ -367,14 +408,51 @@ def evaluate_model_dir(model_dir: Path, scenario_path: Path, *, cameras_path: Pa
         ev = evaluate_model(points, sfm_c, true_c, truth.mesh, truth.in_pit,
                             geo.patch_centre_m, predicted, inst.best_score > 0, params,
                             patch_size_m=prep.scenario.patches.size_m, sfm_rotations=sfm_r,
-                            true_rotations=true_r)
+                            true_rotations=true_r, estimated_centres_m=est_c,
+                            estimated_rotations=est_r)
     except ValueError as exc:
         raise UserError(f"{model_dir}: {exc}") from None
+    assert ev.samples is not None
+    lit, lit_per_image = lit_share_under_views(
+        truth.mesh, ev.samples, [np.asarray(c["patches"], np.int64) for c in cams["images"]],
+        np.array([c["sun_in_site"] for c in cams["images"]], dtype=float))
+
+    def pct(x: float) -> float:
+        return 100.0 * x
+
+    by_voxel = {f"{v:g}": {"coverage_pct": pct(f.coverage), "wall_coverage_pct": pct(f.wall_coverage),
+                           "coverage_achievable_pct": pct(f.coverage_achievable),
+                           "not_in_truth_pct": pct(f.not_in_truth)}
+                for v, f in ev.by_voxel.items()}
+    upper = None
+    if ev.upper_bound is not None:
+        upper = {"camera_rms_m": ev.upper_bound.camera_rms_m,
+                 **{f"{v:g}": {"coverage_pct": pct(f.coverage),
+                               "wall_coverage_pct": pct(f.wall_coverage),
+                               "coverage_achievable_pct": pct(f.coverage_achievable),
+                               "not_in_truth_pct": pct(f.not_in_truth)}
+                    for v, f in ev.upper_bound.figures.items()}}
+    head = ev.upper_bound.figures[params.voxel_m] if ev.upper_bound is not None else None
     summary = {
         "scenario": prep.scenario.name, "model_dir": str(model_dir), "voxel_m": params.voxel_m,
         "images": rec["images"], "registered": rec["registered"],
-        "coverage_pct": 100 * ev.coverage, "coverage_achievable_pct": 100 * ev.coverage_achievable,
-        "not_in_truth_pct": 100 * ev.not_in_truth, "points": ev.n_points,
+        "wall_coverage_pct": pct(ev.wall_coverage), "coverage_pct": pct(ev.coverage),
+        "coverage_achievable_pct": pct(ev.coverage_achievable),
+        "not_in_truth_pct": pct(ev.not_in_truth), "by_voxel": by_voxel,
+        "aligned_from": ev.aligned_from,
+        "pose_error": {"position_error_m": pose_error.position_error_m,
+                       "vertical_error_m": pose_error.vertical_error_m,
+                       "heading_error_deg": pose_error.heading_error_deg,
+                       "tilt_error_deg": pose_error.tilt_error_deg,
+                       "pointing_error_deg": pose_error.pointing_error_deg,
+                       "seed": pose_error.seed},
+        "upper_bound": upper,
+        "upper_bound_wall_coverage_pct": None if head is None else pct(head.wall_coverage),
+        "upper_bound_coverage_achievable_pct": (None if head is None
+                                                else pct(head.coverage_achievable)),
+        "lit_share_under_views_pct": pct(lit),
+        "lit_share_per_image": [None if not np.isfinite(x) else float(x) for x in lit_per_image],
+        "points": ev.n_points,
         "camera_rms_m": ev.camera_rms_m, "cameras_used": ev.cameras_used,
         "scale_m_per_unit": ev.scale,
         "icp_rms_m": ev.icp_rms_m, "spearman": ev.spearman,

@@ -110,19 +110,44 @@ def solver_plan(prep: Any, solver: str, time_limit_s: float, seed: int = 0) -> P
                       float(score.model_value_pct), time.perf_counter() - t0)
 
 
+#: How image pairs are chosen for matching: footprints overlapping on the prior (from the
+#: plan: :func:`services.model_loop.footprint_pairs`), or every pair (sequential beyond
+#: ``ReconstructParams.exhaustive_max_images``).
+MATCHING = ("footprint", "exhaustive")
+
+
 def run_loop(prep: Any, plan: PlanImages, out_dir: Path, *, cache_dir: Path | None = None,
              reconstruct_params: Any = None, eval_params: Any = None,
-             on_step: OnStep = _noop) -> dict[str, Any]:
-    """Render, reconstruct and evaluate one plan's images; the Table 1 row (JSON-able)."""
-    from services.model_loop import evaluate_model_dir, reconstruct_images, render_images
+             on_step: OnStep = _noop, matching: str = "footprint",
+             pose_error: Any = None) -> dict[str, Any]:
+    """Render, reconstruct and evaluate one plan's images; the Table 1 row (JSON-able).
+
+    ``matching`` is one of :data:`MATCHING`; ``pose_error`` the rover's localisation error
+    the headline alignment starts from (``planner.model.pose_estimate.PoseErrorParams``).
+    The row's headline is ``wall_coverage_pct`` (the whole pit's wall, under any overhang),
+    beside ``coverage_achievable_pct``, the same from the true poses
+    (``upper_bound_wall_coverage_pct``), both again at 0.4 m (``by_voxel``), and
+    ``lit_share_under_views_pct``. The row also keeps ``_patch`` (predicted, coverage) and
+    ``_eval`` (the evaluation summary) for callers that want more; pop them before storing.
+    """
+    from services.model_loop import (
+        evaluate_model_dir,
+        footprint_pairs,
+        reconstruct_images,
+        render_images,
+    )
+
+    if matching not in MATCHING:
+        raise UserError(f"matching: unknown {matching!r}; expected one of {', '.join(MATCHING)}")
 
     label = plan.label
     row: dict[str, Any] = {"plan": label, "images": len(plan.images),
                            "model_value_pct": plan.model_value_pct,
                            "stage_s": {"plan": round(plan.plan_s, 3)}}
     if not plan.images:
-        row.update(registered=0, coverage_pct=0.0, coverage_achievable_pct=0.0,
-                   not_in_truth_pct=float("nan"), problems=["the plan has no images"])
+        row.update(registered=0, coverage_pct=0.0, wall_coverage_pct=0.0,
+                   coverage_achievable_pct=0.0, not_in_truth_pct=float("nan"),
+                   problems=["the plan has no images"])
         return row
     img_dir, model_dir = out_dir / label / "images", out_dir / label / "model"
     on_step(label, "render", f"{len(plan.images)} images")
@@ -131,22 +156,28 @@ def run_loop(prep: Any, plan: PlanImages, out_dir: Path, *, cache_dir: Path | No
                       meta={"solver": label})
     row["stage_s"]["render"] = round(r.render_s + r.truth_s, 3)
     on_step(label, "reconstruct", "")
+    pairs = footprint_pairs(prep, plan.images) if matching == "footprint" else None
     rec = reconstruct_images(img_dir, model_dir, reconstruct_params,
-                             on_progress=lambda st, d, n: on_step(label, st, f"{d}/{n}"))
+                             on_progress=lambda st, d, n: on_step(label, st, f"{d}/{n}"),
+                             pairs=pairs)
     for k, v in rec["timing_s"].items():
         row["stage_s"][k] = v
     row.update(registered=rec["registered"], models=rec["models"], matcher=rec["matcher"],
-               problems=rec["problems"])
+               matched_pairs=rec.get("matched_pairs"), problems=rec["problems"])
+    row["_reconstruction"] = rec
     if rec["registered"] < 3 or rec["model_file"] is None:
-        row.update(coverage_pct=0.0, coverage_achievable_pct=0.0, not_in_truth_pct=float("nan"))
+        row.update(coverage_pct=0.0, wall_coverage_pct=0.0, coverage_achievable_pct=0.0,
+                   not_in_truth_pct=float("nan"))
         return row
     on_step(label, "evaluate", "")
     t0 = time.perf_counter()
     try:
         ev_summary, ev = evaluate_model_dir(model_dir, prep.scenario_path, params=eval_params,
-                                            cache_dir=cache_dir, prep=prep)
+                                            cache_dir=cache_dir, prep=prep,
+                                            pose_error=pose_error)
     except UserError as exc:  # one plan's bad model must not lose the other rows
-        row.update(coverage_pct=0.0, coverage_achievable_pct=0.0, not_in_truth_pct=float("nan"),
+        row.update(coverage_pct=0.0, wall_coverage_pct=0.0, coverage_achievable_pct=0.0,
+                   not_in_truth_pct=float("nan"),
                    problems=[*row["problems"], f"evaluation failed: {exc}"])
         return row
     row["stage_s"]["evaluate"] = round(time.perf_counter() - t0, 3)
@@ -154,31 +185,47 @@ def run_loop(prep: Any, plan: PlanImages, out_dir: Path, *, cache_dir: Path | No
     np.savez_compressed(out_dir / label / "eval.points.npz",
                         aligned_m=ev.aligned_m.astype(np.float32),
                         distance_m=ev.distance_m.astype(np.float32))
-    row.update(coverage_pct=ev_summary["coverage_pct"],
-               coverage_achievable_pct=ev_summary["coverage_achievable_pct"],
-               not_in_truth_pct=ev_summary["not_in_truth_pct"], spearman=ev_summary["spearman"],
-               class_mean_coverage=ev_summary["class_mean_coverage"],
-               camera_rms_m=ev_summary["camera_rms_m"])
+    keys = ("wall_coverage_pct", "coverage_pct", "coverage_achievable_pct", "not_in_truth_pct",
+            "by_voxel", "aligned_from", "upper_bound_wall_coverage_pct",
+            "upper_bound_coverage_achievable_pct", "lit_share_under_views_pct", "spearman",
+            "class_mean_coverage", "camera_rms_m")
+    row.update({k: ev_summary[k] for k in keys})
     row["_patch"] = (plan.predicted, ev.patch_coverage)
+    row["_eval"] = ev_summary
     return row
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:
-    """Table 1 as Markdown."""
+    """Table 1 as Markdown: the whole pit's wall coverage first (from the rover's pose
+    estimates), the achievable wall beside it, the true-pose upper bound, both figures again
+    at the coarser voxel, not in truth at the same voxels, and the light under the views."""
     stages = []
     for r in rows:
         for k in r["stage_s"]:
             if k not in stages:
                 stages.append(k)
-    head = ["plan", "images", "predicted %", "registered", "coverage %", "achievable cov. %",
-            "not in truth %", "Spearman"] + [f"{s} s" for s in stages]
+    extra = sorted({v for r in rows for v in (r.get("by_voxel") or {}) if v != "0.2"})
+    head = ["plan", "images", "predicted %", "registered", "wall cov. %", "achievable cov. %",
+            "wall cov. % (true poses)", "not in truth %"]
+    for v in extra:
+        head += [f"wall cov. % @{v} m", f"achievable % @{v} m", f"not in truth % @{v} m"]
+    head += ["lit under views %", "Spearman"] + [f"{s} s" for s in stages]
+    nan = float("nan")
+
+    def f1(x: Any) -> str:
+        return "-" if x is None else f"{x:.1f}"
+
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = [r["plan"], str(r["images"]), f"{r['model_value_pct']:.1f}",
-                 f"{r.get('registered', 0)}", f"{r.get('coverage_pct', 0.0):.1f}",
-                 f"{r.get('coverage_achievable_pct', 0.0):.1f}",
-                 f"{r.get('not_in_truth_pct', float('nan')):.1f}",
-                 f"{r.get('spearman', float('nan')):.2f}"]
+                 f"{r.get('registered', 0)}", f1(r.get("wall_coverage_pct", 0.0)),
+                 f1(r.get("coverage_achievable_pct", 0.0)),
+                 f1(r.get("upper_bound_wall_coverage_pct")), f1(r.get("not_in_truth_pct", nan))]
+        for v in extra:
+            bv = (r.get("by_voxel") or {}).get(v, {})
+            cells += [f1(bv.get("wall_coverage_pct")), f1(bv.get("coverage_achievable_pct")),
+                      f1(bv.get("not_in_truth_pct"))]
+        cells += [f1(r.get("lit_share_under_views_pct")), f"{r.get('spearman', nan):.2f}"]
         cells += [f"{r['stage_s'][s]:.1f}" if s in r["stage_s"] else "-" for s in stages]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)

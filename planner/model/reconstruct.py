@@ -62,7 +62,7 @@ from __future__ import annotations
 
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -179,7 +179,7 @@ class SfmResult:
     focal_px : float
         Refined focal length of the shared camera (NaN with no model).
     matcher : str
-        "exhaustive" or "sequential".
+        "exhaustive", "sequential" or "pairs" (a given pair list).
     timing_s : dict
         Seconds per stage.
     dense_pairs : int
@@ -207,11 +207,15 @@ def _image_names(image_dir: Path) -> list[str]:
 
 
 def reconstruct(image_dir: str | Path, work_dir: str | Path, params: ReconstructParams | None = None,
-                on_progress: OnProgress = _noop) -> SfmResult:
+                on_progress: OnProgress = _noop,
+                pairs: Sequence[tuple[str, str]] | None = None) -> SfmResult:
     """Structure from motion and a dense step from the images in ``image_dir`` alone.
 
     ``work_dir`` receives the COLMAP database and sparse models (replaced if present).
-    Raises ``ValueError`` when the folder holds fewer than two images.
+    ``pairs`` (image file names) restricts matching to those pairs (``pycolmap.
+    match_image_pairs``, e.g. the footprint overlaps of :mod:`planner.model.pairs`); None
+    matches exhaustively or sequentially (see the module docstring). Raises ``ValueError``
+    when the folder holds fewer than two images or a pair names an image not in it.
     """
     import pycolmap
 
@@ -253,7 +257,21 @@ def reconstruct(image_dir: str | Path, work_dir: str | Path, params: Reconstruct
     t1 = time.perf_counter()
     matching = pycolmap.FeatureMatchingOptions()
     matching.num_threads = params.num_threads
-    if len(names) <= params.exhaustive_max_images:
+    if pairs is not None:
+        known = set(names)
+        bad = sorted({n for p in pairs for n in p if n not in known})
+        if bad:
+            raise ValueError(f"{image_dir}: the pair list names images not in the folder: "
+                             f"{bad[:5]}")
+        matcher = "pairs"
+        pair_file = work_dir / "pairs.txt"
+        pair_file.write_text("".join(f"{a} {b}\n" for a, b in pairs if a != b))
+        on_progress("matching (pairs)", 0, 1)
+        imported = pycolmap.ImportedPairingOptions()
+        imported.match_list_path = str(pair_file)
+        pycolmap.match_image_pairs(db_path, matching_options=matching, pairing_options=imported,
+                                   device=pycolmap.Device.cpu)
+    elif len(names) <= params.exhaustive_max_images:
         matcher = "exhaustive"
         on_progress("matching (exhaustive)", 0, 1)
         pycolmap.match_exhaustive(db_path, matching_options=matching, device=pycolmap.Device.cpu)

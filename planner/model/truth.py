@@ -36,6 +36,10 @@ from planner.terrain import PitModel
 
 #: Vertices whose normal is within this of horizontal (|n_z| below it) count as wall.
 WALL_MAX_NZ = 0.7
+#: The pit's surface reaches at most this far outside the rim outline (overhangs, metres).
+IN_PIT_REACH_M = 40.0
+#: ... and at most this far below the prior's floor (scree and boulders only raise it).
+IN_PIT_BELOW_FLOOR_M = 2.0
 
 
 @dataclass(frozen=True)
@@ -140,8 +144,9 @@ class Truth:
     mesh : trimesh.Trimesh
         Site frame, metres; face normals out of the rock.
     in_pit : (F,) bool
-        Faces inside the pit (below the rim level, inside the rim outline grown by a metre):
-        the surface coverage is measured on.
+        The pit's own surface, wherever it is (below the rim level and joined to the pit's
+        opening: the shaft wall under an overhanging lip too; see :func:`_in_pit`): the
+        surface coverage is measured on.
     rim_z_m, floor_z_m : float
         Rim level and the prior's floor level, metres.
     seed, albedo, albedo_contrast, albedo_scale_m
@@ -325,14 +330,40 @@ def perturb_prior(model: PitModel, params: TruthParams) -> Truth:
                  albedo_scale_m=params.albedo_scale_m)
 
 
-def _in_pit(mesh: trimesh.Trimesh, model: PitModel, rim_z_m: float) -> np.ndarray:
-    """Faces below the rim level and inside the rim outline grown by a metre."""
-    import shapely
+def _in_pit(mesh: trimesh.Trimesh, model: PitModel, rim_z_m: float,
+            reach_m: float = IN_PIT_REACH_M) -> np.ndarray:
+    """The pit's own surface: faces below the rim level connected to the pit's opening.
 
-    poly = shapely.buffer(shapely.Polygon(model.rim_xy_m), 1.0)
+    Only faces between the rim level and ``IN_PIT_BELOW_FLOOR_M`` below the prior's floor are
+    considered (the prior is a closed solid whose bottom lies under the floor). Seeds are the
+    faces among them inside the rim outline grown by a metre (the shaft seen from above:
+    floor, the walls a straight shaft has); every face below the rim that is
+    joined to a seed through shared edges of faces below the rim belongs to the pit too (the
+    wall under an overhanging lip, which lies outside the rim outline; the lip's underside).
+    The solid's outer skirt and bottom meet the pit only at rim level, so they stay out; a
+    face farther than ``reach_m`` outside the rim outline never counts (a leak through a
+    user's mesh). Whole separate parts (boulders) count when one of their faces is a seed.
+    """
+    import shapely
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    outline = shapely.Polygon(model.rim_xy_m)
     c = np.asarray(mesh.triangles_center)
-    inside = shapely.contains_xy(poly, c[:, 0], c[:, 1])
-    return inside & (c[:, 2] < rim_z_m - 0.05)
+    floor_z = rim_z_m - float(model.depth_m)
+    below = (c[:, 2] < rim_z_m - 0.05) & (c[:, 2] > floor_z - IN_PIT_BELOW_FLOOR_M)
+    seed = below & shapely.contains_xy(shapely.buffer(outline, 1.0), c[:, 0], c[:, 1])
+    near = below & shapely.contains_xy(shapely.buffer(outline, reach_m), c[:, 0], c[:, 1])
+    adj = np.asarray(mesh.face_adjacency, dtype=np.int64).reshape(-1, 2)
+    keep = near[adj[:, 0]] & near[adj[:, 1]]
+    adj = adj[keep]
+    n = len(mesh.faces)
+    graph = coo_matrix((np.ones(adj.shape[0], dtype=np.int8), (adj[:, 0], adj[:, 1])),
+                       shape=(n, n))
+    _, label = connected_components(graph, directed=False)
+    seeded = np.zeros(int(label.max(initial=-1)) + 1, dtype=bool)
+    seeded[label[seed]] = True
+    return near & seeded[label]
 
 
 def load_truth_mesh(spec: TruthMeshFile, model: PitModel) -> Truth:

@@ -139,6 +139,8 @@ def _model(spec: RunSpec, prep: Any, work: Path, cache_dir: Path | None
                        dense=st["dense"], focal_px=intrinsics_of(prep.scenario).focal_px),
                    eval_params=EvalParams(voxel_m=st["voxel_m"]))
     row.pop("_patch", None)
+    row.pop("_eval", None)
+    row.pop("_reconstruction", None)
     nit = row.get("not_in_truth_pct")
     figs = {"model_value_pct": float(plan.model_value_pct), "images": len(plan.images),
             "solve_time_s": round(plan.plan_s, 4), "registered": int(row.get("registered", 0)),

@@ -19,7 +19,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "random plan with the same image count), renders the plan's images from "
                     "the true pit, reconstructs them with pycolmap and evaluates the model "
                     "against the truth. Prints Table 1 (images, predicted model value, "
-                    "registered images, coverage, not in truth, time of each stage) and writes "
+                    "registered images, whole-wall and achievable-wall coverage aligned from "
+                    "the rover's pose estimates and from the true poses, at 0.2 and 0.4 m "
+                    "voxels, not in truth, the lit share under the credited views, time of "
+                    "each stage) and writes "
                     "DIR/table1.{json,md} and DIR/wall_<plan>.png (predicted score beside "
                     "reconstructed coverage).")
     p.add_argument("scenario", type=Path, help="scenario TOML with a [truth] table")
@@ -37,6 +40,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--dense-scale", type=float, default=0.5,
                    help="image scale of the dense matching (default 0.5; 1.0 matches four times "
                         "the pixels and covered no more of the reference routing model)")
+    p.add_argument("--matching", choices=("footprint", "exhaustive"), default="footprint",
+                   help="image pairs to match: those whose planned footprints overlap on the "
+                        "prior (default), or every pair")
+    p.add_argument("--pose-error-m", type=float, default=1.0,
+                   help="the rover's horizontal position error per site (RMS per axis, m) the "
+                        "headline alignment starts from (default 1.0; the true-pose alignment "
+                        "is printed beside it)")
+    p.add_argument("--pose-error-deg", type=float, default=1.5,
+                   help="the rover's heading error per site (RMS, degrees; default 1.5)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR")
     p.add_argument("--cache-dir", type=Path, default=None)
     p.add_argument("--json", action="store_true", help="print the table as one JSON object")
@@ -110,14 +122,25 @@ def run(args: argparse.Namespace) -> int:
     # the mast camera is calibrated: its focal length starts the mapper (poses never do)
     rparams = ReconstructParams(dense=not args.no_dense, dense_scale=args.dense_scale,
                                 focal_px=intrinsics_of(prep.scenario).focal_px)
-    eparams = EvalParams(voxel_m=args.voxel)
+    from planner.model.pose_estimate import PoseErrorParams
+
+    try:
+        eparams = EvalParams(voxel_m=args.voxel,
+                             extra_voxels_m=(0.4,) if args.voxel != 0.4 else (0.2,))
+        pose_error = PoseErrorParams(position_error_m=args.pose_error_m,
+                                     heading_error_deg=args.pose_error_deg, seed=args.seed)
+    except ValueError as exc:
+        raise UserError(f"--voxel / --pose-error-*: {exc}") from None
     rows: list[dict] = []
     table: dict = {"scenario": prep.scenario.name, "voxel_m": args.voxel, "rows": []}
     text = ""
     for plan in plans:
         label = plan.label
         row = run_loop(prep, plan, args.out, cache_dir=args.cache_dir, reconstruct_params=rparams,
-                       eval_params=eparams, on_step=on_step)
+                       eval_params=eparams, on_step=on_step, matching=args.matching,
+                       pose_error=pose_error)
+        row.pop("_eval", None)
+        row.pop("_reconstruction", None)
         patch = row.pop("_patch", None)
         if patch is not None:
             predicted, coverage = patch
@@ -125,7 +148,8 @@ def run(args: argparse.Namespace) -> int:
             data = _base_data(prep, f"{prep.scenario.name} / {label}", state, [], {}, "route")
             row["wall_png"] = str(plot_predicted_vs_coverage(
                 data, coverage, args.out / f"wall_{label}.png",
-                summary=f"{row['coverage_achievable_pct']:.0f} % of the achievable wall"))
+                summary=f"{row['wall_coverage_pct']:.0f} % of the whole wall, "
+                        f"{row['coverage_achievable_pct']:.0f} % of the achievable wall"))
         rows.append(row)
         # written after every row: a long run stopped part way keeps the rows it finished
         table = {"scenario": prep.scenario.name, "voxel_m": args.voxel, "rows": _clean(rows)}
