@@ -292,7 +292,8 @@ def reconstruct_images(image_dir: Path, out_dir: Path, params: Any = None,
         write_ply(out_dir / SPARSE_FILE, r.sparse_points)
     n = len(r.images)
     summary = {
-        "image_dir": str(image_dir.resolve()), "images": n, "registered": r.n_registered,
+        "image_dir": str(image_dir.resolve()), "colmap_dir": str(out_dir / "colmap"),
+        "images": n, "registered": r.n_registered,
         "registered_share": r.n_registered / n if n else 0.0, "models": r.models,
         "matcher": r.matcher, "matched_pairs": None if pairs is None else len(pairs),
         "focal_px": r.focal_px, "dense_pairs": r.dense_pairs,

@@ -124,31 +124,154 @@ def _mission(spec: RunSpec, prep: Any, work: Path) -> tuple[dict[str, Any], dict
     return figs, {"mission.json": json.dumps(rep, indent=1).encode()}
 
 
+def _node_of(instance: Any, image: int) -> int:
+    """The node an instance image belongs to."""
+    import numpy as np
+
+    return int(np.searchsorted(instance.node_image_ptr, image, side="right") - 1)
+
+
+def _loop_plan(prep: Any, st: dict[str, Any]) -> Any:
+    """The plan a model run renders (``settings.plan``): the solver's, a random one with the
+    greedy plan's image count, or the solver's with a share of its visits left out."""
+    from services.model_table import node_images, reference_plan, solver_plan
+
+    kind = st.get("plan", "solver")
+    if kind == "solver":
+        return solver_plan(prep, st["solver"], st["time_limit_s"], st["seed"])
+    if kind == "random":
+        n = len(solver_plan(prep, "greedy", st["time_limit_s"], 0).images)
+        return reference_plan(prep, "random", n, st["seed"])
+    import numpy as np
+
+    from planner.scoring import score_route
+    from services.model_table import PlanImages
+
+    base = solver_plan(prep, st["solver"], st["time_limit_s"], st["seed"])
+    nodes = sorted({_node_of(prep.instance, img.image) for _, img in base.images})
+    rng = np.random.default_rng([st["seed"], 7])
+    keep = sorted(int(n) for n in nodes if rng.random() >= st.get("thin_share", 0.3)) or nodes[:1]
+    sc = score_route(prep.instance, keep)
+    return PlanImages(f"{st['solver']}-thinned", node_images(prep, keep),
+                      np.asarray(sc.status, float) / 2, float(sc.model_value_pct), base.plan_s)
+
+
+def loop_record(prep: Any, plan: Any, row: dict[str, Any]) -> dict[str, Any]:
+    """What a predictor of reconstruction is fitted against, for one loop (JSON-able).
+
+    ``images``: per planned image, in plan order: its plan index, instance image and node,
+    site, time, pan and tilt, credited patches, footprint on the prior
+    (:func:`services.model_loop.footprint_pairs`' footprints), sun direction at its time,
+    whether it registered in the largest model, the model (component) index that holds it
+    (-1: none; 0 the largest), keypoints, verified pairs, best inliers, the reason it is out,
+    and the lit share of the true surface under its credited patches. ``patches``: per prior
+    patch, the plan's predicted score (0 / 0.5 / 1), the reconstructed coverage in the largest
+    model (None where no sample), achievable, and how many of the plan's images hold it in
+    their footprint per component (``footprint_images_by_model``: {model index: count},
+    ``-1`` for unregistered images). ``models``: registered images per model. ``pairs``: the
+    image pairs matched (plan indices).
+    """
+    import numpy as np
+
+    from planner.model.pairs import image_footprints
+    from services.model_loop import image_name, intrinsics_of
+
+    inst, geo = prep.instance, prep.geometry
+    rec = row.get("_reconstruction") or {}
+    ev = row.get("_eval") or {}
+    status = {s["name"]: s for s in rec.get("image_status", [])}
+    site_index = {n: i for i, n in enumerate(geo.site_names)}
+    images = plan.images
+    sites = np.array([site_index.get(img.site, -1) for _, img in images], dtype=np.int64)
+    centres = np.array([geo.camera_xyz_m[s] if s >= 0 else np.zeros(3) for s in sites])
+    feet = image_footprints(centres, np.array([img.pan_deg for _, img in images]),
+                            np.array([img.tilt_deg for _, img in images]), sites,
+                            intrinsics_of(prep.scenario), geo.patch_centre_m, geo.patch_normal,
+                            geo.vis_site, geo.vis_patch, prep.scenario.camera.max_range_m)
+    from services import convert
+
+    suns = np.asarray(convert.sun_of(prep.scenario, prep.scenario_path).directions_in_site(
+        np.array([img.t_s for _, img in images], dtype=float)), dtype=float)
+    lit = ev.get("lit_share_per_image") or [None] * len(images)
+    out_images = []
+    by_patch: list[dict[int, int]] = [dict() for _ in range(inst.n_patches)]
+    for j, ((k, img), foot) in enumerate(zip(images, feet, strict=True)):
+        st = status.get(image_name(k, img), {})
+        model = int(st.get("model", -1))
+        for p in foot.tolist():
+            by_patch[p][model] = by_patch[p].get(model, 0) + 1
+        out_images.append({
+            "index": int(k), "image": int(img.image), "node": _node_of(inst, img.image),
+            "site": img.site, "t_s": float(img.t_s), "pan_deg": float(img.pan_deg),
+            "tilt_deg": float(img.tilt_deg), "patches": [int(p) for p in img.patches],
+            "footprint": foot.tolist(), "sun_in_site": suns[j].tolist(),
+            "registered": model == 0, "model": model,
+            "keypoints": int(st.get("keypoints", 0)),
+            "verified_pairs": int(st.get("verified_pairs", 0)),
+            "best_inliers": int(st.get("best_inliers", 0)), "reason": st.get("reason", ""),
+            "lit_share": lit[j] if j < len(lit) else None})
+    coverage = ev.get("patch_coverage") or [None] * inst.n_patches
+    patches = {
+        "predicted": np.asarray(plan.predicted, float).tolist(),
+        "coverage": coverage,
+        "achievable": (np.asarray(inst.best_score) > 0).tolist(),
+        "footprint_images_by_model": [{str(m): c for m, c in sorted(d.items())}
+                                      for d in by_patch],
+    }
+    names = {image_name(k, img): int(k) for k, img in images}
+    pair_file = Path(rec.get("colmap_dir", "")) / "pairs.txt" if rec.get("colmap_dir") else None
+    pairs = None
+    if pair_file is not None and pair_file.exists():
+        pairs = [[names[a], names[b]] for a, b in (ln.split() for ln in
+                                                   pair_file.read_text().splitlines() if ln)]
+    return {"scenario": prep.scenario.name, "plan": plan.label,
+            "model_value_pct": plan.model_value_pct, "models": rec.get("models", []),
+            "matched_pairs": pairs, "images": out_images, "patches": patches,
+            "figures": {k: row.get(k) for k in (
+                "registered", "wall_coverage_pct", "coverage_pct", "coverage_achievable_pct",
+                "upper_bound_wall_coverage_pct", "not_in_truth_pct", "by_voxel",
+                "lit_share_under_views_pct", "spearman")}}
+
+
 def _model(spec: RunSpec, prep: Any, work: Path, cache_dir: Path | None
            ) -> tuple[dict[str, Any], dict[str, bytes]]:
     from planner.model.evaluate import EvalParams
+    from planner.model.pose_estimate import PoseErrorParams
     from planner.model.reconstruct import ReconstructParams
     from services.model_loop import intrinsics_of
-    from services.model_table import run_loop, solver_plan
+    from services.model_table import run_loop
 
     st = spec.settings
-    plan = solver_plan(prep, st["solver"], st["time_limit_s"], st["seed"])
+    plan = _loop_plan(prep, st)
     t0 = time.perf_counter()
     row = run_loop(prep, plan, work, cache_dir=cache_dir,
                    reconstruct_params=ReconstructParams(
                        dense=st["dense"], focal_px=intrinsics_of(prep.scenario).focal_px),
-                   eval_params=EvalParams(voxel_m=st["voxel_m"]))
+                   eval_params=EvalParams(voxel_m=st["voxel_m"]),
+                   matching=st.get("matching", "footprint"),
+                   pose_error=PoseErrorParams(position_error_m=st.get("pose_error_m", 1.0),
+                                              heading_error_deg=st.get("pose_error_deg", 1.5),
+                                              seed=st["seed"]))
+    wall_s = time.perf_counter() - t0
+    record = loop_record(prep, plan, row)
     row.pop("_patch", None)
     row.pop("_eval", None)
     row.pop("_reconstruction", None)
     nit = row.get("not_in_truth_pct")
+    by04 = (row.get("by_voxel") or {}).get("0.4", {})
     figs = {"model_value_pct": float(plan.model_value_pct), "images": len(plan.images),
             "solve_time_s": round(plan.plan_s, 4), "registered": int(row.get("registered", 0)),
+            "models": len(row.get("models") or []),
+            "wall_coverage_pct": float(row.get("wall_coverage_pct", 0.0)),
             "coverage_pct": float(row.get("coverage_pct", 0.0)),
             "coverage_achievable_pct": float(row.get("coverage_achievable_pct", 0.0)),
+            "upper_bound_wall_coverage_pct": row.get("upper_bound_wall_coverage_pct"),
+            "wall_coverage_04_pct": by04.get("wall_coverage_pct"),
             "not_in_truth_pct": None if nit is None or nit != nit else float(nit),
-            "model_wall_s": round(time.perf_counter() - t0, 3)}
-    return figs, {"model.json": json.dumps(row, indent=1, default=str).encode()}
+            "lit_share_under_views_pct": row.get("lit_share_under_views_pct"),
+            "model_wall_s": round(wall_s, 3)}
+    return figs, {"model.json": json.dumps(row, indent=1, default=str).encode(),
+                  "loop.json": json.dumps(record, default=str).encode()}
 
 
 def execute(spec: RunSpec, cache_dir: str | None = None) -> RunOutcome:

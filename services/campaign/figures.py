@@ -46,10 +46,16 @@ _MISSION = {
 _MODEL = {
     **_PREPARE,
     **{k: _PLAN[k] for k in ("model_value_pct", "images", "solve_time_s")},
-    "registered": "images registered by the reconstruction",
-    "coverage_pct": "wall covered by the reconstructed model, % (0.2 m voxels)",
-    "coverage_achievable_pct": "the same as % of the achievable wall",
-    "not_in_truth_pct": "model points not on the true pit, %",
+    "registered": "images registered by the reconstruction (in its largest model)",
+    "models": "models (components) the reconstruction found",
+    "wall_coverage_pct": "the pit's whole wall covered by the model, % (0.2 m voxels; aligned "
+                         "from the rover's pose estimates)",
+    "coverage_pct": "the pit's whole surface covered, %",
+    "coverage_achievable_pct": "the achievable wall covered, %",
+    "upper_bound_wall_coverage_pct": "whole wall covered when aligned from the true poses, %",
+    "wall_coverage_04_pct": "whole wall covered at 0.4 m voxels, %",
+    "not_in_truth_pct": "model points farther than a voxel from the true pit, %",
+    "lit_share_under_views_pct": "true surface under credited views lit at image time, %",
     "model_wall_s": "render + reconstruct + evaluate wall time, s",
 }
 
@@ -71,5 +77,6 @@ SETTINGS_READ: dict[str, tuple[str, ...]] = {
     "prepare": (),
     "plan": ("solver", "time_limit_s", "seed", "params"),
     "mission": ("solver", "time_limit_s", "seed", "faults", "wall_s", "compare_fault_free"),
-    "model": ("solver", "time_limit_s", "seed", "voxel_m", "dense"),
+    "model": ("solver", "time_limit_s", "seed", "voxel_m", "dense", "plan", "thin_share",
+              "matching", "pose_error_m", "pose_error_deg"),
 }

@@ -18,8 +18,15 @@ from datetime import date, datetime, time
 from pathlib import Path
 from typing import Any
 
+from schemas.scenario import parse_scenario
 from services.campaign.figures import SETTINGS_READ
-from services.campaign.spec import Campaign, scenario_for_point
+from services.campaign.spec import (
+    PIT_AXIS,
+    Campaign,
+    apply_overrides,
+    pit_scenario,
+    scenario_for_point,
+)
 
 #: Part of every run id: bump it when a run's meaning changes for the same spec.
 SPEC_VERSION = 1
@@ -96,8 +103,17 @@ def build_specs(campaign: Campaign, pts: list[dict[str, Any]]) -> list[RunSpec]:
 
     specs = []
     for i, pt in enumerate(pts):
-        scen = {k: v for k, v in pt.items() if not k.startswith(("run.", "faults."))}
-        data = jsonable(scenario_for_point(campaign, scen))
+        scen = {k: v for k, v in pt.items()
+                if not k.startswith(("run.", "faults.")) and k != PIT_AXIS}
+        scenario_path = str(campaign.scenario_path)
+        if PIT_AXIS in pt:
+            pit_data, pit_file = pit_scenario(pt[PIT_AXIS])
+            if pit_file is not None:
+                scenario_path = str(pit_file)
+            full = parse_scenario(pit_data, Path(scenario_path)).model_dump(mode="python")
+            data = jsonable(apply_overrides(pit_data, full, scen))
+        else:
+            data = jsonable(scenario_for_point(campaign, scen))
         settings = dict(campaign.settings)
         settings.update({k[len("run."):]: v for k, v in pt.items() if k.startswith("run.")})
         settings = {k: settings[k] for k in read}
@@ -107,7 +123,7 @@ def build_specs(campaign: Campaign, pts: list[dict[str, Any]]) -> list[RunSpec]:
         if "faults.seed" in pt and settings.get("faults") is not None:
             settings["faults"]["seed"] = int(pt["faults.seed"])
         spec = RunSpec(index=i, point=jsonable(pt), kind=campaign.run,
-                       scenario_path=str(campaign.scenario_path), scenario=data,
+                       scenario_path=scenario_path, scenario=data,
                        settings=settings, record=campaign.record)
         specs.append(_with_id(spec))
     return specs

@@ -56,6 +56,11 @@ CAMPAIGN_SCHEMA_VERSION = 1
 #: Most runs one campaign file may ask for (a grid's product is checked before any work).
 MAX_RUNS = 100_000
 
+#: The axis that swaps the whole pit: each value is a generated pit (``"generated:<seed>"``,
+#: :mod:`planner.pit_generator`) or a scenario file (relative to the campaign file); the
+#: other scenario axes then apply to that pit.
+PIT_AXIS = "pit"
+
 
 class CampaignError(ValueError):
     """A campaign file that cannot be used; the message names the file and the field."""
@@ -78,6 +83,18 @@ class RunSettingsSpec(_Strict):
     compare_fault_free: bool = Field(False, description="mission: also fly it without faults")
     voxel_m: float = Field(0.2, gt=0, description="model: evaluation voxel, metres")
     dense: bool = Field(True, description="model: dense matching after the sparse model")
+    plan: Literal["solver", "random", "thinned"] = Field(
+        "solver", description="model: the solver's plan; a random plan of whole nodes with as "
+        "many images as the greedy plan (seeded by run.seed); or the solver's plan with a "
+        "random share thin_share of its visits left out (seeded)")
+    thin_share: float = Field(0.3, ge=0, lt=1, description="model: share of visits a thinned "
+                                                           "plan leaves out")
+    matching: Literal["footprint", "exhaustive"] = Field(
+        "footprint", description="model: match image pairs whose footprints overlap on the "
+        "prior, or every pair")
+    pose_error_m: float = Field(1.0, ge=0, description="model: the rover's position error per "
+                                                       "site the alignment starts from, m")
+    pose_error_deg: float = Field(1.5, ge=0, description="model: its heading error, degrees")
 
 
 class RangeSpec(_Strict):
@@ -122,7 +139,7 @@ class Axis:
     uniform range (random)."""
 
     path: str
-    kind: Literal["scenario", "run", "faults"]
+    kind: Literal["scenario", "run", "faults", "pit"]
     values: tuple[Any, ...] = ()
     low: float | None = None
     high: float | None = None
@@ -312,7 +329,9 @@ def _range_values(r: RangeSpec, where: str, path: Path) -> tuple[Any, ...]:
     return tuple(int(a) + i * int(s) if integer else round(a + i * s, 12) for i in range(n))
 
 
-def _axis_kind(ax_path: str) -> Literal["scenario", "run", "faults"]:
+def _axis_kind(ax_path: str) -> Literal["scenario", "run", "faults", "pit"]:
+    if ax_path == PIT_AXIS:
+        return "pit"
     if ax_path.startswith("run."):
         return "run"
     if ax_path.startswith("faults."):
@@ -335,6 +354,12 @@ def _check_axis(c_path: Path, i: int, ax: AxisSpec, method: str, base_path: Path
         if name not in RunSettingsSpec.model_fields or index is not None:
             raise CampaignError(f"{c_path}: {where}.path: unknown run setting {ax.path!r}; "
                                 f"expected run.<one of {', '.join(RunSettingsSpec.model_fields)}>")
+    elif kind == "pit":
+        if ax.values is None or not ax.values:
+            raise CampaignError(f"{c_path}: {where}: the pit axis takes values (\"generated:<seed>\" "
+                                "or scenario files), not a range or low/high")
+        return Axis(ax.path, kind, tuple(_check_pit(c_path, f"{where}.values[{j}]", v, base_dir)
+                                         for j, v in enumerate(ax.values)))
     elif kind == "faults":
         if ax.path != "faults.seed":
             raise CampaignError(f"{c_path}: {where}.path: unknown fault-script field "
@@ -382,6 +407,43 @@ def _check_axis(c_path: Path, i: int, ax: AxisSpec, method: str, base_path: Path
                                  ax.path, kind, v, base_path, base_data, full, base_dir)
                     for j, v in enumerate(values))
     return Axis(ax.path, kind, checked)
+
+
+def _check_pit(c_path: Path, where: str, value: Any, base_dir: Path) -> str:
+    """A pit axis value, checked: ``generated:<seed>`` (its scenario validated) or an
+    existing scenario file (made absolute)."""
+    from services.errors import UserError
+    from services.generated_pits import GENERATED_PREFIX, generated_scenario
+
+    if not isinstance(value, str):
+        raise CampaignError(f"{c_path}: {where}: expected \"generated:<seed>\" or a scenario "
+                            f"file (got {value!r})")
+    if value.startswith(GENERATED_PREFIX):
+        seed = value[len(GENERATED_PREFIX):]
+        if not seed.isdigit():
+            raise CampaignError(f"{c_path}: {where}: expected generated:<whole number> (got "
+                                f"{value!r})")
+        try:
+            generated_scenario(int(seed))
+        except UserError as exc:
+            raise CampaignError(f"{c_path}: {where}: {exc}") from None
+        return f"{GENERATED_PREFIX}{int(seed)}"
+    path = _resolve_file(base_dir, value, where, c_path)
+    try:
+        load_scenario(path)
+    except ScenarioError as exc:
+        raise CampaignError(f"{c_path}: {where}: not a usable scenario:\n{exc}") from None
+    return path
+
+
+def pit_scenario(value: str) -> tuple[dict[str, Any], Path | None]:
+    """The raw scenario data of a checked pit axis value, and its file (None if generated)."""
+    from services.generated_pits import GENERATED_PREFIX, generated_scenario
+
+    if value.startswith(GENERATED_PREFIX):
+        return generated_scenario(int(value[len(GENERATED_PREFIX):])), None
+    path = Path(value)
+    return tomllib.loads(read_toml_text(path, "scenario file")), path
 
 
 def _check_value(c_path: Path, where: str, ax_path: str, kind: str, value: Any,
