@@ -26,12 +26,28 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 DEFAULT_BASELINE = "da3fd1a^"
 
+
+
+@dataclass(frozen=True)
+class _ModuleObjective:
+    """OPTWIND scored by one scoring module (the baseline's or the current one)."""
+
+    mod: Any
+    name: str = "optwind"
+
+    def scorer(self, inst, state=None):
+        return self.mod.RouteScorer(inst, state)
+
+    def score(self, inst, nodes, state=None):
+        return self.mod.score_route(inst, nodes, state)
 
 def load_baseline(rev: str):
     """``planner/scoring.py`` at ``rev`` as a module named ``scoring_baseline``."""
@@ -149,17 +165,13 @@ def main(argv: list[str] | None = None) -> int:
     tw = get_solver("timewindow").solve(inst, time_limit_s=10.0)
     rest = Plan(visits=tw.visits[len(tw.visits) // 2:])
     values: dict[str, list[float]] = {}
-    saved = replan.score_route, replan.scorer_for
-    try:
-        for r in range(args.reps):
-            for label, mod in (("baseline", base), ("current", cur)):
-                replan.score_route, replan.scorer_for = mod.score_route, mod.scorer_for
-                out: list = []
-                timed("repair (default budget), fresh state", label,
-                      lambda s=states[1 + r], o=out: o.append(replan.repair(inst, rest, s)))
-                values.setdefault(label, []).append(out[0].info["score"]["total"])
-    finally:
-        replan.score_route, replan.scorer_for = saved
+    for r in range(args.reps):
+        for label, mod in (("baseline", base), ("current", cur)):
+            out: list = []
+            timed("repair (default budget), fresh state", label,
+                  lambda s=states[1 + r], o=out, m=mod: o.append(
+                      replan.repair(inst, rest, s, objective=_ModuleObjective(m))))
+            values.setdefault(label, []).append(out[0].info["score"]["total"])
 
     width = max(len(k) for k in rows)
     print(f"{'':{width}}  {'baseline':>9}  {'current':>9}  {'speed-up':>8}")

@@ -158,5 +158,8 @@ def objective_of(name: str, params: Any = None) -> Objective:
         if params is None:
             raise ValueError("the model objective needs the predictor's parameters "
                              "(a reconstructability file)")
+        from planner.recon.kernels import warm_up
+
+        warm_up()  # numba's start-up here, not inside the first search's time limit
         return ModelObjective(params)
     raise ValueError(f"unknown objective {name!r}; expected one of {', '.join(OBJECTIVE_NAMES)}")

@@ -7,8 +7,11 @@ plan, a command, a new time division), it needs a valid plan *now* and a better 
 - :func:`repair` (fast, tens of milliseconds): keep the plan's remaining visits in order,
   re-time them from where the rover is, drop the ones that became infeasible or worthless,
   then insert the cheapest valuable nodes (largest marginal value per second of added travel
-  and imaging) while the route stays feasible. Marginal values come from
-  :class:`planner.scoring.RouteScorer`, so a rejected image's patch regains its value.
+  and imaging) while the route stays feasible. Marginal values come from the objective's
+  scorer (:mod:`planner.objective`: OPTWIND's :class:`planner.scoring.RouteScorer`, or the
+  model objective's), so a rejected image's patch regains its value (and, for the model
+  objective, a rejected image, absent from the state's ``images_taken``, takes its edges of
+  the view graph with it).
 - :func:`reoptimise` (bounded by ``time_limit_s``): run a full solver from the state
   (``planner.solvers``; ``routing`` by default), warm-started from the repaired plan, and
   return the best-scoring of its plan and the repaired plan, so a re-optimisation never does
@@ -31,9 +34,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from planner.feasibility import TOLERANCE, Tail, check_plan, division_of, schedule
+from planner.objective import OPTWIND, Objective
 from planner.plan import Plan, Visit
 from planner.problem import Instance
-from planner.scoring import score_route, scorer_for
 from planner.state import MissionState
 
 if TYPE_CHECKING:
@@ -138,7 +141,8 @@ def _feasible_subsequence(instance: Instance, nodes: list[int],
 
 
 def repair(instance: Instance, plan: Plan, state: MissionState, *,
-           forbidden: Iterable[int] = (), params: RepairParams | None = None) -> Plan:
+           forbidden: Iterable[int] = (), params: RepairParams | None = None,
+           objective: Objective = OPTWIND) -> Plan:
     """A valid plan from ``state``, as close to ``plan`` as the new situation allows.
 
     Parameters
@@ -151,6 +155,8 @@ def repair(instance: Instance, plan: Plan, state: MissionState, *,
     forbidden : iterable of int
         Nodes no longer allowed (excluded sites).
     params : RepairParams, optional
+    objective : Objective
+        What the marginal values are of (default OPTWIND).
 
     Returns
     -------
@@ -163,7 +169,8 @@ def repair(instance: Instance, plan: Plan, state: MissionState, *,
     deadline = t0 + params.time_budget_s
     pstate = planning_state(state, forbidden)
     route, dropped = _feasible_subsequence(instance, _remaining(instance, plan, pstate), pstate)
-    scorer = scorer_for(instance, route, pstate)
+    scorer = objective.scorer(instance, pstate)
+    scorer.add_many(route)
     if params.drop_worthless:
         for n in list(route):
             # loss() neither copies the scorer nor searches partners (remove does both)
@@ -241,7 +248,7 @@ def reoptimise(instance: Instance, state: MissionState, warm_start: Plan | None 
                time_limit_s: float = 2.0, solver: str = "routing", seed: int = 0,
                forbidden: Iterable[int] = (),
                on_progress: Callable[..., None] | None = None, warm: bool = True,
-               params: SolverParams | None = None) -> Plan:
+               params: SolverParams | None = None, objective: Objective = OPTWIND) -> Plan:
     """A fully re-optimised plan from ``state``, never worse than repairing ``warm_start``.
 
     Parameters
@@ -268,6 +275,8 @@ def reoptimise(instance: Instance, state: MissionState, warm_start: Plan | None 
     params : SolverParams, optional
         The solver's parameters (its table) and the repair's (``[repair]``; the repair's time
         budget is capped at a quarter of ``time_limit_s`` and 0.2 s).
+    objective : Objective
+        What the repair, the solver and the choice between them maximise (default OPTWIND).
 
     Returns
     -------
@@ -285,27 +294,29 @@ def reoptimise(instance: Instance, state: MissionState, warm_start: Plan | None 
     repair_params = params.of("repair") if params is not None else RepairParams()
     base = repair(instance, warm_start or Plan(visits=()), pstate,
                   params=replace(repair_params, time_budget_s=min(
-                      repair_params.time_budget_s, 0.2, time_limit_s / 4)))
+                      repair_params.time_budget_s, 0.2, time_limit_s / 4)),
+                  objective=objective)
     candidates: list[tuple[float, int, Plan]] = [
-        (score_route(instance, base.nodes, pstate).total, 1, base)]
+        (objective.score(instance, base.nodes, pstate).total, 1, base)]
     info: dict = {}
     left = time_limit_s - (time.perf_counter() - t0)
     if left > 0.05:
         try:
             s = get_solver(solver, params)
             # the solver's own set-up and check run past its limit: keep a margin
+            extra = {} if objective.name == OPTWIND.name else {"objective": objective}
             got = s.solve(instance, state=pstate, time_limit_s=max(0.05, 0.85 * (left - 0.05)),
                           seed=seed, on_progress=on_progress,
-                          warm_start=base if warm else None)
+                          warm_start=base if warm else None, **extra)
             problems = check_plan(instance, got, pstate)
             if problems:
                 info["solver_error"] = f"{solver} plan invalid: " + "; ".join(problems[:3])
             else:
-                candidates.append((score_route(instance, got.nodes, pstate).total, 0, got))
+                candidates.append((objective.score(instance, got.nodes, pstate).total, 0, got))
         except Exception as exc:  # a solver bug must not leave the rover without a plan
             info["solver_error"] = f"{solver}: {type(exc).__name__}: {exc}"
     _, _, best = max(candidates, key=lambda c: (round(c[0], 9), c[1]))
     info["candidates"] = {c[2].solver or solver: c[0] for c in candidates}
-    info["score"] = score_route(instance, best.nodes, pstate).summary()
+    info["score"] = objective.score(instance, best.nodes, pstate).summary()
     return Plan(visits=best.visits, solver=f"reoptimise:{best.solver or solver}",
                 solve_time_s=time.perf_counter() - t0, info={**best.info, **info})

@@ -10,7 +10,7 @@ state it was made from.
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import AwareDatetime, BaseModel, ConfigDict, Field, model_validator
 
@@ -76,8 +76,14 @@ class PlannedVisit(_Strict):
 
 
 class ScoreSummary(_Strict):
-    """The plan's value by ``planner.scoring`` and its headline figures."""
+    """The plan's value by its objective's judge and its headline figures.
 
+    ``objective`` ``optwind``: ``planner.scoring`` (eqs. 8-12, points); ``model``: the predictor
+    of reconstruction (``planner.recon``: ``total`` in m^2 of predicted wall,
+    ``model_value_pct`` the predicted coverage of the achievable wall).
+    """
+
+    objective: Literal["optwind", "model"] = "optwind"
     total: Score
     max_value: Score
     model_value_pct: float = Field(ge=0.0, le=100.0 + 1e-9, allow_inf_nan=False)

@@ -17,7 +17,7 @@ from services.signals import die_with_parent_from_env
 # In help order. Every module listed here must exist.
 COMMANDS = (
     "demo", "prepare", "plan", "compare", "bench", "report", "render", "reconstruct",
-    "evaluate", "model", "generate", "campaign",
+    "evaluate", "model", "generate", "calibrate", "campaign",
     "mission", "scheduler", "rover_sim", "router", "ground", "cmd", "certs", "schemas",
 )
 

@@ -75,6 +75,9 @@ class MissionSettings:
         Wall seconds to wait for the scheduler's first plan before the clock starts.
     clock_hz : float
         Clock messages per wall second.
+    objective : str
+        What the offline plan and the scheduler's repairs maximise (``services.objectives``;
+        the mission's figures are OPTWIND's either way).
     scheduler_args : tuple of str
         Extra flags for ``skylight scheduler``.
     rover_args : tuple of str
@@ -99,6 +102,7 @@ class MissionSettings:
     drain_timeout_s: float = 30.0
     startup_timeout_s: float = 30.0
     clock_hz: float = 20.0
+    objective: str = "optwind"
     scheduler_args: tuple[str, ...] = ()
     rover_args: tuple[str, ...] = ()
     rerun: str | None = None
@@ -246,7 +250,9 @@ def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], wo
             Path(str(p) + suffix).unlink(missing_ok=True)
     endpoint = free_tcp_endpoint()
     sched = _Proc("scheduler", scheduler_argv(inst_args, settings.rover, journal, endpoint,
-                                              settings.solver, settings.scheduler_args),
+                                              settings.solver,
+                                              ("--objective", settings.objective,
+                                               *settings.scheduler_args)),
                   work / "scheduler.log")
     rover = _Proc("rover", rover_argv(inst_args, settings.rover, outbox, endpoint, faults_path,
                                       settings.seed, settings.rover_args), work / "rover.log")
@@ -383,7 +389,11 @@ def main(settings: MissionSettings, on_event: EventCallback | None = None) -> Mi
         npz = save_instance(inst, base / "instance.npz")
         inst_args = ["--instance", str(npz.resolve())]
         say(f"offline plan with {settings.solver}")
-        offline = offline_plan(inst, settings.solver, settings.solver_time_limit_s, settings.seed)
+        from services.objectives import objective
+
+        offline = offline_plan(inst, settings.solver, settings.solver_time_limit_s, settings.seed,
+                               objective(settings.objective) if settings.objective != "optwind"
+                               else None)
         run = run_once(settings, inst, inst_args, base / "run", settings.faults,
                        "faults" if settings.faults else "run", say, record_to=settings.rerun)
         free = None

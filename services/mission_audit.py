@@ -23,6 +23,7 @@ import json
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -123,13 +124,17 @@ class RunRecord:
 # ----- offline plan ------------------------------------------------------------------------
 
 
-def offline_plan(inst: Instance, solver: str, time_limit_s: float, seed: int) -> dict:
-    """Plan once up front; its value, distance, images and value by each division end."""
+def offline_plan(inst: Instance, solver: str, time_limit_s: float, seed: int,
+                 objective: Any = None) -> dict:
+    """Plan once up front (for ``objective``, default OPTWIND); its value, distance, images
+    and, by OPTWIND's judge as every mission figure, value by each division end."""
     from planner.feasibility import route_distance_m
     from planner.scoring import score_route
     from planner.solvers import solve_checked
 
-    plan, score = solve_checked(solver, inst, time_limit_s=time_limit_s, seed=seed)
+    plan, score = solve_checked(solver, inst, time_limit_s=time_limit_s, seed=seed,
+                                objective=objective)
+    score = score_route(inst, plan.nodes)
     ends = division_ends_s(inst)
     over_time = [(t, score_route(inst, [v.node for v in plan.visits if v.depart_s <= t + 1e-6])
                   .model_value_pct) for t in ends]

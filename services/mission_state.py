@@ -22,7 +22,8 @@ from planner.state import MissionState
 def build_mission_state(n_ratings: int, *, site: int, t_s: float = 0.0,
                         distance_travelled_m: float = 0.0, distance_in_division_m: float = 0.0,
                         views_patch: ArrayLike = (), views_ratings_deg: ArrayLike = (),
-                        visited_nodes: Iterable[int] = ()) -> MissionState:
+                        visited_nodes: Iterable[int] = (),
+                        images_taken: ArrayLike = ()) -> MissionState:
     """A ``MissionState`` from service-side values.
 
     Parameters
@@ -42,6 +43,8 @@ def build_mission_state(n_ratings: int, *, site: int, t_s: float = 0.0,
         they are (no copy: the scheduler's cached, read-only arrays stay shared).
     visited_nodes : iterable of int
         Nodes visited (or excluded) so far.
+    images_taken : array-like of int
+        Instance images taken and kept (the model objective's), in order.
 
     Raises
     ------
@@ -60,4 +63,5 @@ def build_mission_state(n_ratings: int, *, site: int, t_s: float = 0.0,
                         distance_travelled_m=float(distance_travelled_m),
                         distance_in_division_m=float(distance_in_division_m),
                         views_patch=patch, views_ratings_deg=ratings,
-                        visited_nodes=frozenset(int(n) for n in visited_nodes))
+                        visited_nodes=frozenset(int(n) for n in visited_nodes),
+                        images_taken=np.asarray(images_taken, dtype=np.int64).reshape(-1))

@@ -44,6 +44,28 @@ class PlanImages:
     predicted: np.ndarray  # (P,) 0 / 0.5 / 1
     model_value_pct: float
     plan_s: float
+    objective: str = "optwind"  # what the plan was made for ("-" for a reference)
+
+
+@dataclass(frozen=True)
+class ModelPrediction:
+    """What the predictor of reconstruction (``planner.recon``) says about a plan's images."""
+
+    coverage_pct: float  # predicted coverage of the achievable wall
+    value: float  # the model objective's value, m^2
+    registered: int
+    models: list[int]  # images per predicted model, largest first
+    patch_probability: np.ndarray  # (P,)
+
+
+def predict_plan(prep: Any, plan: PlanImages, params: Any) -> ModelPrediction:
+    """The predictor's view of ``plan``'s images (whatever objective made the plan)."""
+    from planner.recon.predict import predict
+
+    pred = predict(prep.instance, [int(img.image) for _, img in plan.images], params)
+    return ModelPrediction(coverage_pct=pred.coverage_pct, value=pred.value,
+                           registered=pred.n_registered, models=pred.model_sizes,
+                           patch_probability=pred.patch_probability)
 
 
 def node_images(prep: Any, nodes: list[int]) -> list[tuple[int, Any]]:
@@ -94,20 +116,30 @@ def reference_plan(prep: Any, which: str, n_images: int, seed: int = 0,
         raise UserError(f"unknown reference {which!r}; expected one of {', '.join(REFERENCES)}")
     sc = score_route(inst, nodes)
     return PlanImages(label, node_images(prep, sorted(nodes)), np.asarray(sc.status, float) / 2,
-                      float(sc.model_value_pct), time.perf_counter() - t0)
+                      float(sc.model_value_pct), time.perf_counter() - t0, "-")
 
 
-def solver_plan(prep: Any, solver: str, time_limit_s: float, seed: int = 0) -> PlanImages:
-    """A solver's checked plan and its images."""
+def solver_plan(prep: Any, solver: str, time_limit_s: float, seed: int = 0,
+                objective: Any = None) -> PlanImages:
+    """A solver's checked plan and its images; ``objective`` (``planner.objective``; None:
+    OPTWIND, labelled by the solver alone) is what it maximises, and labels the plan
+    ``SOLVER-OBJECTIVE``. ``predicted`` and ``model_value_pct`` are OPTWIND's either way
+    (the model objective's figures: :func:`predict_plan`)."""
+    from planner.scoring import score_route
     from planner.solvers import solve_checked
     from services import plan_io
 
     t0 = time.perf_counter()
-    plan, score = solve_checked(solver, prep.instance, time_limit_s=time_limit_s, seed=seed)
+    plan, score = solve_checked(solver, prep.instance, time_limit_s=time_limit_s, seed=seed,
+                                objective=objective)
+    plan_s = time.perf_counter() - t0
     msg = plan_io.plan_to_wire(prep.instance, plan, score=score)
     images = [img for v in msg.visits for img in v.images]
-    return PlanImages(solver, list(enumerate(images)), np.asarray(score.status, float) / 2,
-                      float(score.model_value_pct), time.perf_counter() - t0)
+    name = "optwind" if objective is None else objective.name
+    label = solver if objective is None else f"{solver}-{name}"
+    ow = score_route(prep.instance, plan.nodes)
+    return PlanImages(label, list(enumerate(images)), np.asarray(ow.status, float) / 2,
+                      float(ow.model_value_pct), plan_s, name)
 
 
 #: How image pairs are chosen for matching: footprints overlapping on the prior (from the
@@ -195,6 +227,14 @@ def run_loop(prep: Any, plan: PlanImages, out_dir: Path, *, cache_dir: Path | No
     return row
 
 
+def _sizes(models: Any) -> str:
+    """Images per model, largest first, as ``72+3`` (at most four)."""
+    if not models:
+        return "0"
+    got = [str(int(m)) for m in list(models)[:4]]
+    return "+".join(got) + ("+..." if len(models) > 4 else "")
+
+
 def format_table(rows: list[dict[str, Any]]) -> str:
     """Table 1 as Markdown: the whole pit's wall coverage first (from the rover's pose
     estimates), the achievable wall beside it, the true-pose upper bound, both figures again
@@ -205,8 +245,12 @@ def format_table(rows: list[dict[str, Any]]) -> str:
             if k not in stages:
                 stages.append(k)
     extra = sorted({v for r in rows for v in (r.get("by_voxel") or {}) if v != "0.2"})
+    both = any("model_predicted_pct" in r for r in rows)
     head = ["plan", "images", "predicted %", "registered", "wall cov. %", "achievable cov. %",
             "wall cov. % (true poses)", "not in truth %"]
+    if both:
+        head[2:3] = ["objective", "OPTWIND %", "predicted vs reconstructed %",
+                     "models (predicted / built)"]
     for v in extra:
         head += [f"wall cov. % @{v} m", f"achievable % @{v} m", f"not in truth % @{v} m"]
     head += ["lit under views %", "Spearman"] + [f"{s} s" for s in stages]
@@ -217,8 +261,14 @@ def format_table(rows: list[dict[str, Any]]) -> str:
 
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        cells = [r["plan"], str(r["images"]), f"{r['model_value_pct']:.1f}",
-                 f"{r.get('registered', 0)}", f1(r.get("wall_coverage_pct", 0.0)),
+        cells = [r["plan"], str(r["images"]), f"{r['model_value_pct']:.1f}"]
+        if both:
+            pred = r.get("model_predicted_pct")
+            got = r.get("coverage_achievable_pct", 0.0)
+            cells[2:3] = [r.get("objective", "-"), f"{r['model_value_pct']:.1f}",
+                          "-" if pred is None else f"{pred:.1f} vs {got:.1f} ({pred - got:+.1f})",
+                          f"{_sizes(r.get('model_predicted_models'))} / {_sizes(r.get('models'))}"]
+        cells += [f"{r.get('registered', 0)}", f1(r.get("wall_coverage_pct", 0.0)),
                  f1(r.get("coverage_achievable_pct", 0.0)),
                  f1(r.get("upper_bound_wall_coverage_pct")), f1(r.get("not_in_truth_pct", nan))]
         for v in extra:

@@ -80,6 +80,7 @@ def plan_to_wire(instance: Instance, plan: Plan, *, version: int = 0,
     sc = score if score is not None else score_plan(instance, plan, state)
     n_images = sum(len(v.images) for v in visits)
     summary = wire.ScoreSummary(
+        objective=sc.summary().get("objective", "optwind"),
         total=float(sc.total), max_value=float(sc.max_value),
         model_value_pct=float(sc.model_value_pct), n_zero=sc.n_zero, n_single=sc.n_single,
         n_pair=sc.n_pair, distance_m=float(route_distance_m(instance, plan.nodes, state)),

@@ -90,6 +90,11 @@ class SchedulerSettings:
         ``sim`` (follow ``skylight/clock``) or ``wall`` (UTC since the mission start).
     solver : str
         Re-optimisation solver (``planner.solvers``).
+    objective : str
+        What repairs and re-optimisations maximise: ``optwind`` or ``model``
+        (``services.objectives``; the model objective reads ``recon_params``).
+    recon_params : Path or None
+        The predictor's parameters (None: the repository's fitted file).
     reoptimise_time_s : float
         Wall-time budget of one background re-optimisation.
     queue_size, batch_max : int
@@ -134,6 +139,8 @@ class SchedulerSettings:
     bus: BusSettings = field(default_factory=BusSettings)
     clock: str = "sim"
     solver: str = "routing"
+    objective: str = "optwind"
+    recon_params: Path | None = None
     reoptimise_time_s: float = 2.0
     queue_size: int = 50_000
     batch_max: int = 2_000
@@ -258,7 +265,7 @@ class _Service:
         self.status_cache: dict = core.status_fields(0)
         self.dropped_lock = threading.Lock()
         self.dropped = 0
-        self.reoptimiser = _Reoptimiser(core.base_instance)
+        self.reoptimiser = _Reoptimiser(core.base_instance, core.objective)
         self._last_coverage = 0.0
         self._coverage_dirty = False
         self._high: dict[str, int] = core.journal.highest_seq()
@@ -736,12 +743,20 @@ def _bounded_refs(refs: dict) -> dict:
 
 # ----- the re-optimisation process ---------------------------------------------------------
 
-def _worker_main(instance: Instance, requests: Any, results: Any, parent_pid: int) -> None:
+def _worker_main(instance: Instance, requests: Any, results: Any, parent_pid: int,
+                 objective: Any = None) -> None:
     """The re-optimisation process: one request at a time, results back; exits with the parent."""
     from dataclasses import replace
 
+    from planner.objective import OPTWIND
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
     die_with_parent(parent_pid)  # a SIGKILLed scheduler must not leave an orphan solving forever
+    objective = objective or OPTWIND
+    if objective.name == "model":
+        from planner.recon.kernels import warm_up
+
+        warm_up()  # numba's start-up before the first request, not inside its budget
     while True:
         job = requests.get()
         if job is None:
@@ -753,7 +768,7 @@ def _worker_main(instance: Instance, requests: Any, results: Any, parent_pid: in
         t0 = time.perf_counter()
         try:
             plan = reoptimise(inst, state, warm, time_limit_s=budget_s, solver=solver,
-                              forbidden=forbidden)
+                              forbidden=forbidden, objective=objective)
             results.put((plan, time.perf_counter() - t0, plan.info.get("solver_error")))
         except Exception as exc:  # a planning bug must not kill the service
             results.put((None, time.perf_counter() - t0, f"{type(exc).__name__}: {exc}"))
@@ -763,7 +778,7 @@ class _Reoptimiser:
     """A spawned worker process with at most one job in flight; a newer request replaces a
     waiting one (only the latest state is worth solving for)."""
 
-    def __init__(self, instance: Instance) -> None:
+    def __init__(self, instance: Instance, objective: Any = None) -> None:
         import multiprocessing as mp
         import os
 
@@ -772,7 +787,8 @@ class _Reoptimiser:
         self._requests = ctx.Queue()
         self._results = ctx.Queue()
         self._proc = ctx.Process(target=_worker_main, name="skylight-reoptimise", daemon=True,
-                                 args=(instance, self._requests, self._results, os.getpid()))
+                                 args=(instance, self._requests, self._results, os.getpid(),
+                                       objective))
         self._proc.start()
         self._busy = False
         self._waiting: tuple | None = None
@@ -843,10 +859,13 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
         else None
     if skew is None or not math.isfinite(skew):
         skew = float("inf")
+    from services.objectives import objective as objective_of
+
     core = SchedulerCore(inst, journal, CoreSettings(
         rover=settings.rover, ground=settings.ground, sender=f"scheduler-{settings.rover}",
         max_payload_bytes=settings.max_payload_bytes, max_clock_skew_s=skew,
-        team=settings.team, keep_out_m=settings.keep_out_m), clock.now_s,
+        team=settings.team, keep_out_m=settings.keep_out_m,
+        objective=objective_of(settings.objective, settings.recon_params)), clock.now_s,
         observe_t=_follow_rover(clock), skew_bound_s=skew_bound)
     t0 = time.perf_counter()
     replayed = core.recover()

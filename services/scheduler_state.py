@@ -82,6 +82,8 @@ class CoreSettings:
         (``services.scheduler_team``); empty = a single rover.
     keep_out_m : float
         The team's keep-out distance between rovers, metres.
+    objective : planner.objective.Objective or None
+        What repairs and the choice of plans maximise (None: OPTWIND).
     """
 
     rover: str = "r1"
@@ -92,6 +94,7 @@ class CoreSettings:
     repair_budget_s: float = 0.1
     team: tuple[str, ...] = ()
     keep_out_m: float = 0.0
+    objective: Any = None
 
     def __post_init__(self) -> None:
         if self.max_payload_bytes <= 0:
@@ -199,6 +202,9 @@ class SchedulerCore:
         self.instance = instance
         self.journal = journal
         self.settings = settings
+        from planner.objective import OPTWIND
+
+        self.objective = settings.objective or OPTWIND
         self.now_s = now_s
         self._site_index = {n: i for i, n in enumerate(instance.site_names)}
         self._rating_index = {n: i for i, n in enumerate(instance.rating_names)}
@@ -227,6 +233,9 @@ class SchedulerCore:
         self._views_arrays: tuple[int, np.ndarray, np.ndarray] | None = None
         self._best_view: dict[int, list[int]] = {}
         self.visited: set[int] = set()
+        # instance images taken with at least one accepted patch, in order (the model
+        # objective's view graph; an image whose every patch was rejected is not among them)
+        self.images_taken: list[int] = []
         self._odo_at_division: dict[int, float] = {}
         self.counters = {"accepted": 0, "rejected": 0, "duplicates": 0, "stale": 0,
                          "replans": 0, "journal_rows": 0, "dropped": 0}
@@ -569,6 +578,9 @@ class SchedulerCore:
         node = self.instance.node_index(division_of(self.instance, t_s), site)
         if node >= 0:
             self.visited.add(node)
+            image = self._image_of(node, msg.pan_deg, msg.tilt_deg)
+            if image >= 0 and any(p.accepted for p in msg.patches):
+                self.images_taken.append(image)
         rejected = []
         for p in msg.patches:
             if p.accepted:
@@ -588,6 +600,17 @@ class SchedulerCore:
             out.replan_reasons.append(
                 f"image {msg.image_id}: {len(rejected)} patch(es) rejected "
                 f"({', '.join(sorted({p.reason or 'other' for p in rejected}))})")
+
+    def _image_of(self, node: int, pan_deg: float, tilt_deg: float) -> int:
+        """The instance image of ``node`` aimed nearest (pan, tilt), within 1 degree; -1 if
+        none (an image the plan did not hold)."""
+        sl = self.instance.images_of(node)
+        if sl.stop == sl.start:
+            return -1
+        dpan = np.abs((self.instance.image_pan_deg[sl] - pan_deg + 180.0) % 360.0 - 180.0)
+        d = np.maximum(dpan, np.abs(self.instance.image_tilt_deg[sl] - tilt_deg))
+        k = int(np.argmin(d))
+        return sl.start + k if d[k] <= 1.0 else -1
 
     def _apply_command(self, msg: m.Command, out: Outputs, replaying: bool) -> None:
         if msg.action == "pause":
@@ -652,7 +675,8 @@ class SchedulerCore:
         return build_mission_state(
             inst.n_ratings, t_s=now, site=site, distance_travelled_m=odo,
             distance_in_division_m=in_div, views_patch=views_patch,
-            views_ratings_deg=views_ratings, visited_nodes=self.visited)
+            views_ratings_deg=views_ratings, visited_nodes=self.visited,
+            images_taken=self.images_taken)
 
     def _views(self, commitments: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """The accepted views as ``(W,)`` patch and ``(W, Z)`` ratings arrays (cached; the
@@ -724,7 +748,8 @@ class SchedulerCore:
             # mars_arsia did, every time), or spend its budget warming up in a fresh process
             base = self._greedy_seed(after) or base
         fixed = repair(self.instance, base, after, forbidden=self.plan_forbidden(),
-                       params=RepairParams(time_budget_s=budget_s or self.settings.repair_budget_s))
+                       params=RepairParams(time_budget_s=budget_s or self.settings.repair_budget_s),
+                       objective=self.objective)
         return self._publish(fixed, after, committed, "repair", reason, t0)
 
     def _greedy_seed(self, after: MissionState) -> Plan | None:
@@ -741,7 +766,7 @@ class SchedulerCore:
 
         pstate = planning_state(after, self.plan_forbidden())
         try:
-            route = greedy_route(self.instance, pstate)
+            route = greedy_route(self.instance, pstate, objective=self.objective)
         except Exception:  # noqa: BLE001 - a seed is an optimisation; repair still runs
             return None
         timed = schedule(self.instance, route, pstate) if route else None
@@ -811,9 +836,10 @@ class SchedulerCore:
         cur_rest = [v.node for v in self.current.plan.visits
                     if v.node not in after.visited_nodes and v.depart_s > after.t_s]
         cur_timed = schedule(self.instance, cur_rest, pstate)
-        cur_value = score_route(self.instance, cur_timed.nodes, pstate).total \
+        judge = self.objective
+        cur_value = judge.score(self.instance, cur_timed.nodes, pstate).total \
             if cur_timed is not None else -math.inf
-        if score_route(self.instance, rest.nodes, pstate).total <= cur_value + 1e-9:
+        if judge.score(self.instance, rest.nodes, pstate).total <= cur_value + 1e-9:
             return None
         return self._publish(rest, after, committed, "reoptimise", "background re-optimisation",
                              t0)
@@ -834,7 +860,7 @@ class SchedulerCore:
         state = self.mission_state(commitments=False)  # facts (a team's: every rover's)
         now_score = score_route(inst, [], state)
         planned = [v.node for v in self.current.plan.visits] if self.current else []
-        plan_score = score_route(inst, planned, state)
+        plan_score = self.objective.score(inst, planned, state)
         # kept for the wire plan's score summary (the same judge, not computed twice)
         self.last_plan_score = plan_score
         counts = np.bincount(state.views_patch, minlength=inst.n_patches)
@@ -853,7 +879,9 @@ class SchedulerCore:
         return {"t_s": max(0.0, float(t_s)),
                 "plan_version": self.current.version if self.current else 0,
                 "patches": patches,
-                "model_value_pct": min(100.0, float(now_score.model_value_pct)),
+                "model_value_pct": min(100.0, float(
+                    now_score.model_value_pct if self.objective.name == "optwind"
+                    else self.objective.score(inst, [], state).model_value_pct)),
                 "model_value_if_plan_completes_pct": min(100.0, float(plan_score.model_value_pct))}
 
     def team_pairs(self) -> dict[int, tuple]:

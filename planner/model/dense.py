@@ -184,6 +184,8 @@ def dense_cloud(rec: Any, image_dir: Path, params: Any,
     footprint = _footprint(rec, params)
     keep = _supported(pts, tag, params.support_px * footprint)
     pts, grey = pts[keep], grey[keep]
+    if pts.shape[0] == 0:  # one pair alone (or none agreeing) supports no point
+        return np.zeros((0, 3)), np.zeros(0, np.uint8), len(clouds)
     # one point per pixel footprint (at the median depth): the pairs overlap many times over
     _, first = np.unique(_voxel_key(pts, footprint), return_index=True)
     return pts[first], grey[first].astype(np.uint8), len(clouds)

@@ -134,3 +134,14 @@ def stays_connected(ptr: np.ndarray, nbr: np.ndarray, removed: np.ndarray) -> bo
                 top += 1
                 stack[top] = u
     return reached == left
+
+
+def warm_up() -> None:
+    """Load (or compile) the kernels now, so the first search that uses them does not pay
+    numba's start-up inside its time limit (seconds on a loaded machine)."""
+    z1 = np.zeros(1, dtype=np.int64)
+    f1 = np.zeros(1)
+    scan_new_images(z1[:0], np.zeros(2, dtype=np.int64), z1, np.zeros((1, 1), dtype=np.int64),
+                    z1, z1, z1, np.zeros((1, 3)), f1, f1, f1, f1, f1, z1, 0, f1,
+                    np.ones(8), np.ones(5))
+    stays_connected(np.zeros(2, dtype=np.int64), z1[:0], np.zeros(1, dtype=np.bool_))

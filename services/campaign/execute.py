@@ -74,7 +74,7 @@ def _plan(prep: Any, settings: dict[str, Any]) -> tuple[dict[str, Any], bytes]:
         params = SolverParams.from_dict(settings["params"], "settings.params")
     solver = get_solver(settings["solver"], params)
     plan, score = solve_checked(solver, prep.instance, time_limit_s=settings["time_limit_s"],
-                                seed=settings["seed"])
+                                seed=settings["seed"], objective=_objective(settings))
     msg = plan_io.plan_to_wire(prep.instance, plan, score=score)
     sc = msg.score
     assert sc is not None  # plan_to_wire scores every plan
@@ -124,6 +124,14 @@ def _mission(spec: RunSpec, prep: Any, work: Path) -> tuple[dict[str, Any], dict
     return figs, {"mission.json": json.dumps(rep, indent=1).encode()}
 
 
+def _objective(settings: dict[str, Any]) -> Any:
+    """The run's objective (``run.objective``; absent: OPTWIND, None)."""
+    from services.objectives import objective
+
+    name = settings.get("objective", "optwind")
+    return None if name == "optwind" else objective(name)
+
+
 def _node_of(instance: Any, image: int) -> int:
     """The node an instance image belongs to."""
     import numpy as np
@@ -137,8 +145,9 @@ def _loop_plan(prep: Any, st: dict[str, Any]) -> Any:
     from services.model_table import node_images, reference_plan, solver_plan
 
     kind = st.get("plan", "solver")
+    obj = _objective(st)
     if kind == "solver":
-        return solver_plan(prep, st["solver"], st["time_limit_s"], st["seed"])
+        return solver_plan(prep, st["solver"], st["time_limit_s"], st["seed"], objective=obj)
     if kind == "random":
         n = len(solver_plan(prep, "greedy", st["time_limit_s"], 0).images)
         return reference_plan(prep, "random", n, st["seed"])
@@ -147,12 +156,12 @@ def _loop_plan(prep: Any, st: dict[str, Any]) -> Any:
     from planner.scoring import score_route
     from services.model_table import PlanImages
 
-    base = solver_plan(prep, st["solver"], st["time_limit_s"], st["seed"])
+    base = solver_plan(prep, st["solver"], st["time_limit_s"], st["seed"], objective=obj)
     nodes = sorted({_node_of(prep.instance, img.image) for _, img in base.images})
     rng = np.random.default_rng([st["seed"], 7])
     keep = sorted(int(n) for n in nodes if rng.random() >= st.get("thin_share", 0.3)) or nodes[:1]
     sc = score_route(prep.instance, keep)
-    return PlanImages(f"{st['solver']}-thinned", node_images(prep, keep),
+    return PlanImages(f"{base.label}-thinned", node_images(prep, keep),
                       np.asarray(sc.status, float) / 2, float(sc.model_value_pct), base.plan_s)
 
 

@@ -75,8 +75,8 @@ WALL_TIME_FIGURES = frozenset({
 #: that a kind ignores does not change its run ids).
 SETTINGS_READ: dict[str, tuple[str, ...]] = {
     "prepare": (),
-    "plan": ("solver", "time_limit_s", "seed", "params"),
+    "plan": ("solver", "time_limit_s", "seed", "params", "objective"),
     "mission": ("solver", "time_limit_s", "seed", "faults", "wall_s", "compare_fault_free"),
     "model": ("solver", "time_limit_s", "seed", "voxel_m", "dense", "plan", "thin_share",
-              "matching", "pose_error_m", "pose_error_deg"),
+              "matching", "pose_error_m", "pose_error_deg", "objective"),
 }

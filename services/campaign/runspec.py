@@ -117,6 +117,8 @@ def build_specs(campaign: Campaign, pts: list[dict[str, Any]]) -> list[RunSpec]:
         settings = dict(campaign.settings)
         settings.update({k[len("run."):]: v for k, v in pt.items() if k.startswith("run.")})
         settings = {k: settings[k] for k in read}
+        if settings.get("objective") == "optwind":
+            del settings["objective"]  # the default: runs from before it existed keep their ids
         for name in ("params", "faults"):
             if name in settings:
                 settings[name] = file_data(settings[name])

@@ -95,6 +95,9 @@ class RunSettingsSpec(_Strict):
     pose_error_m: float = Field(1.0, ge=0, description="model: the rover's position error per "
                                                        "site the alignment starts from, m")
     pose_error_deg: float = Field(1.5, ge=0, description="model: its heading error, degrees")
+    objective: Literal["optwind", "model"] = Field(
+        "optwind", description="plan, model: what the solver maximises (planner.objective); "
+        "the model objective reads the repository's scenarios/params/reconstructability.toml")
 
 
 class RangeSpec(_Strict):

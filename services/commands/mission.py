@@ -36,6 +36,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="solver of the offline plan and of the scheduler's re-optimisation "
                         "(default routing)")
     p.add_argument("--time-limit", type=inputs.duration_s, default=5.0, help="offline solver time limit, s")
+    p.add_argument("--objective", choices=("optwind", "model"), default="optwind",
+                   help="what the offline plan and the scheduler's repairs maximise (the "
+                        "mission's figures are OPTWIND's either way; default optwind)")
     p.add_argument("--seed", type=inputs.seed, default=0)
     p.add_argument("--rerun", metavar="FILE.rrd|spawn|serve",
                    help="record the mission for review in Rerun (a .rrd file, or 'spawn' a "
@@ -227,6 +230,7 @@ def run(args: argparse.Namespace) -> int:
         report_dir=args.report, rate=args.rate, target_wall_s=args.wall_s,
         compare_fault_free=args.compare_fault_free, solver=args.solver,
         solver_time_limit_s=args.time_limit, seed=args.seed, rerun=rerun,
+        objective=args.objective,
         rover_args=(("--render", "--render-scale", str(args.render_scale),
                      "--render-scenario", str(Path(args.scenario).resolve())) if args.render
                     else ()))

@@ -24,10 +24,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "voxels, not in truth, the lit share under the credited views, time of "
                     "each stage) and writes "
                     "DIR/table1.{json,md} and DIR/wall_<plan>.png (predicted score beside "
-                    "reconstructed coverage).")
+                    "reconstructed coverage). With --objective optwind,model every solver plans "
+                    "under both objectives, each plan's predicted coverage (the predictor of "
+                    "reconstruction) is set beside its reconstructed one, and "
+                    "DIR/ranking.png ranks the plans both ways.")
     p.add_argument("scenario", type=Path, help="scenario TOML with a [truth] table")
     p.add_argument("--solvers", default="greedy,timewindow,routing",
                    help="comma-separated solvers (default greedy,timewindow,routing)")
+    from services.objectives import add_arguments
+
+    add_arguments(p, several=True)
     p.add_argument("--references", default="all,random",
                    help="comma-separated references: all, random, or none (default all,random)")
     p.add_argument("--all-max-images", type=int, default=0,
@@ -87,12 +93,14 @@ def run(args: argparse.Namespace) -> int:
     from ground.model_report import plot_predicted_vs_coverage
     from planner.model.evaluate import EvalParams
     from planner.model.reconstruct import ReconstructParams
+    from services import objectives
     from services.commands.prepare import progress_printer
     from services.commands.report import _base_data
     from services.errors import UserError
     from services.model_table import (
         REFERENCES,
         format_table,
+        predict_plan,
         reference_plan,
         run_loop,
         solver_plan,
@@ -108,10 +116,19 @@ def run(args: argparse.Namespace) -> int:
     if prep.scenario.truth is None:
         raise UserError(f"{args.scenario}: no [truth] table to render and judge against")
     on_step = _printer(args.json)
+    objs = objectives.objectives(args.objective, args.recon_params)
+    recon = objectives.recon_params(args.recon_params)
+    both = len(objs) > 1 or objs[0].name != "optwind"
     plans = []
     for name in solvers:
-        on_step(name, "plan", f"time limit {args.time_limit:g} s")
-        plans.append(solver_plan(prep, name, args.time_limit, args.seed))
+        for obj in objs:
+            label = name if not both else f"{name}-{obj.name}"
+            on_step(label, "plan", f"time limit {args.time_limit:g} s")
+            try:
+                plans.append(solver_plan(prep, name, args.time_limit, args.seed,
+                                         objective=obj if both else None))
+            except ValueError as exc:
+                raise UserError(f"{args.scenario}: {name}: {exc}") from None
     n_images = max((len(p.images) for p in plans), default=0)
     for ref in refs:
         on_step(ref, "plan", "")
@@ -139,6 +156,12 @@ def run(args: argparse.Namespace) -> int:
         row = run_loop(prep, plan, args.out, cache_dir=args.cache_dir, reconstruct_params=rparams,
                        eval_params=eparams, on_step=on_step, matching=args.matching,
                        pose_error=pose_error)
+        if both:
+            mp = predict_plan(prep, plan, recon)
+            row.update(objective=plan.objective, model_predicted_pct=mp.coverage_pct,
+                       model_predicted_value_m2=mp.value,
+                       model_predicted_registered=mp.registered,
+                       model_predicted_models=mp.models)
         row.pop("_eval", None)
         row.pop("_reconstruction", None)
         patch = row.pop("_patch", None)
@@ -156,5 +179,32 @@ def run(args: argparse.Namespace) -> int:
         (args.out / "table1.json").write_text(json.dumps(table, indent=1))
         text = format_table(rows)
         (args.out / "table1.md").write_text(text + "\n")
+    if both and rows:
+        text += "\n\n" + _ranking(rows, args.out, prep.scenario.name, table)
+        (args.out / "table1.json").write_text(json.dumps(table, indent=1))
+        (args.out / "table1.md").write_text(text + "\n")
     print(json.dumps(table) if args.json else text)
     return 0
+
+
+def _ranking(rows: list[dict], out: Path, scenario: str, table: dict) -> str:
+    """DIR/ranking.png and the rank correlations of each estimate with the reconstruction."""
+    from ground.ranking import plot_ranking
+    from planner.recon.calibrate import rank_correlation
+
+    labels = [r["plan"] for r in rows]
+    got = [float(r.get("coverage_achievable_pct", 0.0)) for r in rows]
+    pred = [float(r["model_predicted_pct"]) for r in rows]
+    optw = [float(r["model_value_pct"]) for r in rows]
+    rho_model, rho_optw = rank_correlation(pred, got), rank_correlation(optw, got)
+    path = plot_ranking(labels, pred, got, out / "ranking.png",
+                        title=f"{scenario}: predicted against reconstructed achievable coverage, "
+                              f"Spearman {rho_model:.2f} over {len(rows)} plans")
+    err = [abs(p - g) for p, g in zip(pred, got, strict=True)]
+    table["ranking"] = {"png": str(path), "spearman_model": _clean(rho_model),
+                        "spearman_optwind": _clean(rho_optw), "max_abs_error_pct": max(err),
+                        "mean_abs_error_pct": float(np.mean(err))}
+    return (f"across {len(rows)} plans, rank correlation with the reconstructed achievable "
+            f"coverage: predicted (model) {rho_model:.2f}, OPTWIND value {rho_optw:.2f}; "
+            f"predicted minus reconstructed within {max(err):.1f} points (mean "
+            f"{np.mean(err):.1f}); {path}")

@@ -23,6 +23,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "scenario ([[rovers]]): greedy, routing, exact or sequential[-SOLVER]")
     p.add_argument("--time-limit", type=inputs.duration_s, default=10.0, help="solver time limit, s (default 10)")
     p.add_argument("--seed", type=inputs.seed, default=0)
+    from services.objectives import add_arguments
+
+    add_arguments(p)
     p.add_argument("--params", type=Path, metavar="FILE.toml", default=None,
                    help="solver parameters: tables [greedy], [timewindow], [routing], [exact] "
                         "(see planner/solvers/params.py; e.g. the deterministic routing mode)")
@@ -106,6 +109,7 @@ def plan_summary(msg, solver: str, solve_time_s: float, bound=None) -> dict:
     extra = {} if bound is None else {"upper_bound": bound.value, "bound_method": bound.method,
                                       "gap_to_bound_pct": bound.gap_pct(sc.total)}
     return {"scenario": msg.scenario, "instance_hash": msg.instance_hash, "solver": solver,
+            "objective": sc.objective,
             "value": sc.total, "max_value": sc.max_value, "model_value_pct": sc.model_value_pct,
             "patches_0": sc.n_zero, "patches_half": sc.n_single, "patches_1": sc.n_pair,
             "distance_m": sc.distance_m, "visits": len(msg.visits), "images": sc.n_images,
@@ -135,11 +139,21 @@ def format_plan_summary(s: dict) -> str:
 
 
 def _summary_lines(s: dict) -> list[str]:
-    return [
-        f"plan {s['scenario']} with {s['solver']}  (instance {s['instance_hash']})",
-        f"  model value     {s['model_value_pct']:.1f} %  ({s['value']:g} of {s['max_value']:g})",
-        f"  patches         {s['patches_1']} with a pair (1), {s['patches_half']} single (0.5), "
-        f"{s['patches_0']} none (0)",
+    if s.get("objective", "optwind") == "model":
+        head = [f"plan {s['scenario']} with {s['solver']} for the model objective  "
+                f"(instance {s['instance_hash']})",
+                f"  predicted       {s['model_value_pct']:.1f} % of the achievable wall "
+                f"reconstructed in one model (objective {s['value']:.1f} of "
+                f"{s['max_value']:.1f} m2)",
+                f"  patches         {s['patches_1']} predicted reconstructed, "
+                f"{s['patches_half']} shown only, {s['patches_0']} not in the model"]
+    else:
+        head = [f"plan {s['scenario']} with {s['solver']}  (instance {s['instance_hash']})",
+                f"  model value     {s['model_value_pct']:.1f} %  ({s['value']:g} of "
+                f"{s['max_value']:g})",
+                f"  patches         {s['patches_1']} with a pair (1), {s['patches_half']} single "
+                f"(0.5), {s['patches_0']} none (0)"]
+    return head + [
         f"  distance        {s['distance_m']:.1f} m over {s['visits']} visits",
         f"  images          {s['images']}",
         f"  solver time     {s['solve_time_s']:.2f} s",
@@ -173,18 +187,21 @@ def _is_team(path: Path) -> bool:
 
 def run(args: argparse.Namespace) -> int:
     from planner.solvers import get_solver, solve_checked
-    from services import plan_io
+    from services import objectives, plan_io
     from services.commands.prepare import progress_printer
     from services.errors import UserError
     from services.prepare import prepare
 
     params = load_params(args.params)
+    objective = objectives.objective(args.objective, args.recon_params)
     limit_bytes = memory_limit_bytes(args.max_memory)  # a bad size fails before the prepare
     if not args.bound_time_limit >= 0:  # NaN fails this too
         raise UserError(f"--bound-time-limit must be >= 0 s, got {args.bound_time_limit}")
     if _is_team(args.scenario):
         from services.commands.plan_team import run_team
 
+        if objective.name != "optwind":
+            raise UserError("--objective model: team plans maximise the OPTWIND objective only")
         return run_team(args, params, limit_bytes)
     prep = prepare(args.scenario, cache_dir=args.cache_dir, on_stage=progress_printer(quiet=True))
     try:
@@ -194,13 +211,19 @@ def run(args: argparse.Namespace) -> int:
     check_memory(prep.instance, solver.name, limit_bytes)
     if not args.json:
         print(f"solving with {args.solver} (time limit {args.time_limit:g} s) ...", file=sys.stderr)
-    plan, score = solve_checked(solver, prep.instance, time_limit_s=args.time_limit, seed=args.seed)
+    try:
+        plan, score = solve_checked(solver, prep.instance, time_limit_s=args.time_limit,
+                                    seed=args.seed, objective=objective)
+    except ValueError as exc:  # e.g. an instance without view geometry, too large for exact
+        raise UserError(f"{args.scenario}: {exc}") from None
     from dataclasses import replace
 
     from planner.bound import upper_bound
 
-    bound = upper_bound(prep.instance, time_limit_s=args.bound_time_limit)
-    plan = replace(plan, info={**plan.info, "upper_bound": bound.summary()})
+    bound = None
+    if objective.name == "optwind":  # planner.bound relaxes eqs. 8-12
+        bound = upper_bound(prep.instance, time_limit_s=args.bound_time_limit)
+        plan = replace(plan, info={**plan.info, "upper_bound": bound.summary()})
     msg = plan_io.plan_to_wire(prep.instance, plan, score=score)
     s = prep.scenario
     if args.out:

@@ -32,6 +32,9 @@ def register(subparsers) -> None:
     p.add_argument("--clock", choices=("sim", "wall"), default="sim",
                    help="sim: follow skylight/clock (default); wall: UTC since mission start")
     p.add_argument("--solver", default="routing", help="re-optimisation solver (default: routing)")
+    from services.objectives import add_arguments
+
+    add_arguments(p)
     p.add_argument("--reoptimise-time", type=inputs.duration_s, default=2.0, metavar="S",
                    help="wall seconds per background re-optimisation (default: 2)")
     p.add_argument("--queue-size", type=inputs.int_in(1, 10_000_000), default=50_000, help="bounded input queue length")
@@ -71,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
         journal=args.journal, scenario=args.scenario, instance_path=args.instance,
         synthetic_seed=args.synthetic, rover=args.rover, ground=args.ground,
         bus=bus_settings_from_args(args, identity=f"scheduler-{args.rover}"), clock=args.clock, solver=args.solver,
+        objective=args.objective or "optwind", recon_params=args.recon_params,
         reoptimise_time_s=args.reoptimise_time, queue_size=args.queue_size,
         max_payload_bytes=args.max_payload, max_clock_skew_s=args.max_clock_skew,
         new_journal=args.new, team=args.team, keep_out_m=args.keep_out, faults=args.faults)

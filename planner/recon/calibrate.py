@@ -1,0 +1,326 @@
+"""Fit the predictor's parameters to model-loop outcomes, and judge it on pits held out.
+
+One :class:`Outcome` is one loop: a plan's images on one pit, which of them the structure
+from motion put in its largest model (and which model each went to), and the reconstructed
+coverage of each patch. The fit has three stages, each on the outcomes it is given:
+
+1. **Dense** (:class:`planner.recon.params.DenseParams`): given the images that really
+   registered, the per-patch probability of :func:`planner.recon.pairs.support_probability`
+   against each achievable patch's reconstructed coverage, by weighted least squares
+   (``scipy.optimize.least_squares``, weights the patches' areas), for each
+   ``support_pairs`` in 1..3, the best kept. The triangulation angles are the dense step's
+   own settings and are not fitted.
+2. **Match** (:class:`planner.recon.params.MatchParams`): every two images of one loop whose
+   footprints share wall are an example, positive when structure from motion put both in one
+   model; a logistic regression on the log overlap and the squared view angle, log range
+   ratio and sun differences (their weights bounded to the signs the rule needs) gives the
+   intercept, the overlap weight and the scales.
+3. **Edges**: the edge probability (and a shift of the intercept) that make the whole
+   predictor's registered images and predicted coverage agree best with the loops
+   (a grid search: the view graph's components make the objective piecewise constant).
+
+:func:`evaluate` runs the whole predictor on other outcomes and reports, per outcome and per
+pit, predicted against reconstructed coverage, registration agreement and rank correlations.
+Nothing here reads files: :mod:`services.commands.calibrate` gathers the outcomes.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from planner.problem import Instance
+from planner.recon.pairs import (
+    entries_of_images,
+    entry_pairs,
+    pair_features,
+    ray_angle_deg,
+)
+from planner.recon.params import DenseParams, MatchParams, ReconParams
+from planner.recon.predict import predict
+from planner.recon.table import sun_difference_deg, view_table
+
+
+@dataclass(frozen=True, eq=False)
+class Outcome:
+    """One loop's outcome.
+
+    Attributes
+    ----------
+    pit : str
+        The pit's name: outcomes of one pit are held out together.
+    label : str
+        The plan's name (for reports).
+    instance : Instance
+        With view geometry.
+    images : (A,) int
+        The plan's instance images.
+    model : (A,) int
+        The model structure from motion put each in (0 the largest, -1 none).
+    coverage : (P,) float
+        Reconstructed coverage of each patch in [0, 1], NaN where unknown.
+    coverage_achievable_pct : float
+        The loop's coverage of the achievable wall, percent.
+    """
+
+    pit: str
+    label: str
+    instance: Instance
+    images: np.ndarray
+    model: np.ndarray
+    coverage: np.ndarray
+    coverage_achievable_pct: float
+
+    @property
+    def registered(self) -> np.ndarray:
+        return self.images[self.model == 0]
+
+
+# ----- stage 1: dense ----------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class _DenseData:
+    """The entry pairs among one outcome's registered images, and what the fit reads."""
+
+    patch: np.ndarray  # (M,) patch of each pair
+    angle_deg: np.ndarray
+    cos_view: np.ndarray  # (M, 2)
+    cos_inc: np.ndarray  # (M, 2)
+    range_m: np.ndarray  # (M, 2)
+    sun_az_deg: np.ndarray
+    sun_el_deg: np.ndarray
+    target: np.ndarray  # (K,) patches fitted
+    coverage: np.ndarray  # (K,)
+    weight: np.ndarray  # (K,)
+    n_patches: int
+
+
+def _dense_data(o: Outcome, dense: DenseParams) -> _DenseData:
+    t = view_table(o.instance)
+    ents = entries_of_images(t, np.unique(o.registered))
+    ea, eb = entry_pairs(t, ents)
+    ang = ray_angle_deg(t, ea, eb)
+    keep = (ang >= dense.min_angle_deg) & (ang <= dense.max_angle_deg)
+    ea, eb, ang = ea[keep], eb[keep], ang[keep]
+    daz, dele = sun_difference_deg(t, t.entry_image[ea], t.entry_image[eb])
+    w = t.patch_weight_m2
+    target = np.flatnonzero((w > 0) & np.isfinite(o.coverage))
+    return _DenseData(patch=t.entry_patch[ea], angle_deg=ang,
+                      cos_view=np.column_stack([t.entry_cos_view[ea], t.entry_cos_view[eb]]),
+                      cos_inc=np.column_stack([t.entry_cos_incidence[ea],
+                                               t.entry_cos_incidence[eb]]),
+                      range_m=np.column_stack([t.entry_range_m[ea], t.entry_range_m[eb]]),
+                      sun_az_deg=daz, sun_el_deg=dele, target=target,
+                      coverage=np.clip(o.coverage[target], 0.0, 1.0), weight=w[target],
+                      n_patches=t.n_patches)
+
+
+_DENSE_FREE = ("pair_rate", "view_exponent", "incidence_exponent", "half_quality_range_m",
+               "sun_azimuth_scale_deg", "sun_elevation_scale_deg", "max_coverage")
+_DENSE_LO = np.array([math.log(1e-3), 0.0, 0.0, math.log(10.0), math.log(5.0), math.log(2.0),
+                      0.05])
+_DENSE_HI = np.array([math.log(1e3), 4.0, 4.0, math.log(2000.0), math.log(720.0),
+                      math.log(360.0), 1.0])
+
+
+def _dense_vector(d: DenseParams) -> np.ndarray:
+    return np.array([math.log(d.pair_rate), d.view_exponent, d.incidence_exponent,
+                     math.log(d.half_quality_range_m), math.log(d.sun_azimuth_scale_deg),
+                     math.log(d.sun_elevation_scale_deg), d.max_coverage])
+
+
+def _dense_of(x: np.ndarray, base: DenseParams, support: int) -> DenseParams:
+    return replace(base, pair_rate=float(math.exp(x[0])), view_exponent=float(x[1]),
+                   incidence_exponent=float(x[2]), half_quality_range_m=float(math.exp(x[3])),
+                   sun_azimuth_scale_deg=float(math.exp(x[4])),
+                   sun_elevation_scale_deg=float(math.exp(x[5])),
+                   max_coverage=float(min(max(x[6], 1e-6), 1.0)), support_pairs=support)
+
+
+def _support(lam: np.ndarray, support: int) -> np.ndarray:
+    term = np.exp(-lam)
+    below = term.copy()
+    for m in range(1, support):
+        term = term * lam / m
+        below = below + term
+    return np.clip(1.0 - below, 0.0, 1.0)
+
+
+def _dense_residuals(x: np.ndarray, data: list[_DenseData], base: DenseParams,
+                     support: int) -> np.ndarray:
+    d = _dense_of(x, base, support)
+    out = []
+    for dd in data:
+        q = (dd.cos_view ** d.view_exponent * dd.cos_inc ** d.incidence_exponent
+             / (1.0 + (dd.range_m / d.half_quality_range_m) ** 2))
+        light = np.exp(-(dd.sun_az_deg / d.sun_azimuth_scale_deg) ** 2
+                       - (dd.sun_el_deg / d.sun_elevation_scale_deg) ** 2)
+        rate = d.pair_rate * q[:, 0] * q[:, 1] * light
+        lam = np.bincount(dd.patch, weights=rate, minlength=dd.n_patches)[dd.target]
+        prob = d.max_coverage * _support(lam, support)
+        out.append(np.sqrt(dd.weight / dd.weight.sum()) * (prob - dd.coverage))
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def fit_dense(outcomes: Sequence[Outcome], start: DenseParams) -> tuple[DenseParams, dict]:
+    """Stage 1 of the module docstring; returns the parameters and the fit's figures."""
+    from scipy.optimize import least_squares
+
+    data = [_dense_data(o, start) for o in outcomes if o.registered.size >= 2]
+    if not data:
+        raise ValueError("no outcome with two registered images to fit the dense step to")
+    best: tuple[float, DenseParams, Any] | None = None
+    for support in (1, 2, 3):
+        x0 = np.clip(_dense_vector(start), _DENSE_LO + 1e-9, _DENSE_HI - 1e-9)
+        res = least_squares(_dense_residuals, x0, bounds=(_DENSE_LO, _DENSE_HI),
+                            args=(data, start, support), max_nfev=400)
+        cost = float(np.sum(res.fun ** 2))
+        if best is None or cost < best[0]:
+            best = (cost, _dense_of(res.x, start, support), res)
+    assert best is not None
+    return best[1], {"dense_weighted_rms": math.sqrt(best[0] / len(data)),
+                     "dense_outcomes": len(data)}
+
+
+# ----- stage 2: match ----------------------------------------------------------------------
+
+def _match_examples(o: Outcome) -> tuple[np.ndarray, np.ndarray]:
+    """(features (Q, 5), same model (Q,)) of every two images of ``o`` sharing footprint."""
+    t = view_table(o.instance)
+    imgs = np.unique(o.images)
+    model_of = np.full(t.n_images, -1, dtype=np.int64)
+    model_of[o.images] = o.model
+    ents = entries_of_images(t, imgs)
+    ea, eb = entry_pairs(t, ents)
+    if ea.size == 0:
+        return np.zeros((0, 5)), np.zeros(0, dtype=bool)
+    a, b, f = pair_features(t, ea, eb)
+    x = np.column_stack([np.log(np.maximum(f["overlap"], 1e-6)), f["view_angle_deg"] ** 2,
+                         f["ln_range_ratio"] ** 2, f["sun_az_deg"] ** 2, f["sun_el_deg"] ** 2])
+    same = (model_of[a] >= 0) & (model_of[a] == model_of[b])
+    return x, same
+
+
+def fit_match(outcomes: Sequence[Outcome], start: MatchParams) -> tuple[MatchParams, dict]:
+    """Stage 2 of the module docstring."""
+    from scipy.optimize import minimize
+
+    xs, ys = zip(*(_match_examples(o) for o in outcomes), strict=True)
+    x, y = np.vstack(xs), np.concatenate(ys).astype(float)
+    if x.shape[0] < 10 or y.min() == y.max():
+        raise ValueError(f"too few image pairs to fit the match rule ({x.shape[0]}, "
+                         f"{int(y.sum())} in one model)")
+    scale = np.maximum(np.abs(x).max(axis=0), 1e-9)
+    xn = x / scale
+    pos = max(float(y.mean()), 1e-6)
+    w = np.where(y > 0, 0.5 / pos, 0.5 / max(1.0 - pos, 1e-6))  # balanced classes
+
+    def nll(c: np.ndarray) -> tuple[float, np.ndarray]:
+        z = c[0] + xn @ c[1:]
+        p = 1.0 / (1.0 + np.exp(-z))
+        loss = np.sum(w * (np.logaddexp(0.0, z) - y * z))
+        g = (w * (p - y))
+        return float(loss), np.r_[g.sum(), xn.T @ g]
+
+    # signs the rule needs: more overlap helps, every difference hurts
+    bounds = [(None, None), (0.0, None)] + [(None, -1e-6)] * 4
+    c0 = np.array([1.0, 1.0, -1.0, -1.0, -1.0, -1.0])
+    res = minimize(nll, c0, jac=True, method="L-BFGS-B", bounds=bounds)
+    c = res.x
+    coef = c[1:] / scale
+
+    def scale_of(k: int, cap: float) -> float:
+        return float(min(1.0 / math.sqrt(max(-coef[k], 1e-12)), cap))
+
+    got = replace(start, intercept=float(c[0]), overlap_weight=float(coef[0]),
+                  view_angle_scale_deg=scale_of(1, 180.0), range_ratio_scale=scale_of(2, 10.0),
+                  sun_azimuth_scale_deg=scale_of(3, 720.0),
+                  sun_elevation_scale_deg=scale_of(4, 360.0))
+    return got, {"match_pairs": int(x.shape[0]), "match_pairs_same_model": int(y.sum())}
+
+
+# ----- stage 3 and the judge ---------------------------------------------------------------
+
+def _registration_agreement(o: Outcome, params: ReconParams) -> tuple[float, float, Any]:
+    pred = predict(o.instance, o.images, params)
+    reg_true = np.isin(pred.images, o.registered)
+    agree = float(np.mean(pred.registered == reg_true)) if pred.images.size else 1.0
+    return agree, pred.coverage_pct, pred
+
+
+def fit_edges(outcomes: Sequence[Outcome], params: ReconParams) -> tuple[ReconParams, dict]:
+    """Stage 3 of the module docstring: the edge probability and an intercept shift."""
+    best: tuple[float, ReconParams, float, float] | None = None
+    for shift in (-2.0, -1.0, 0.0, 1.0, 2.0):
+        for prob in (0.2, 0.35, 0.5, 0.65, 0.8):
+            m = replace(params.match, intercept=params.match.intercept + shift,
+                        edge_probability=prob)
+            p = replace(params, match=m)
+            agree, err = [], []
+            for o in outcomes:
+                a, cov, _ = _registration_agreement(o, p)
+                agree.append(a)
+                err.append(abs(cov - o.coverage_achievable_pct))
+            loss = (1.0 - float(np.mean(agree))) * 100.0 + float(np.mean(err))
+            if best is None or loss < best[0]:
+                best = (loss, p, float(np.mean(agree)), float(np.mean(err)))
+    assert best is not None
+    return best[1], {"fit_registration_agreement": best[2], "fit_mean_abs_error_pct": best[3]}
+
+
+def fit(outcomes: Sequence[Outcome], start: ReconParams) -> tuple[ReconParams, dict]:
+    """All three stages on ``outcomes``; returns the parameters and the fit's figures."""
+    dense, f1 = fit_dense(outcomes, start.dense)
+    match, f2 = fit_match(outcomes, start.match)
+    params, f3 = fit_edges(outcomes, replace(start, dense=dense, match=match))
+    return params, {**f1, **f2, **f3, "outcomes": len(outcomes),
+                    "pits": sorted({o.pit for o in outcomes})}
+
+
+def rank_correlation(a: Sequence[float], b: Sequence[float]) -> float:
+    """Spearman's rank correlation (mean ranks for ties; NaN under 3 values or constant)."""
+    x, y = np.asarray(a, float), np.asarray(b, float)
+    if x.size < 3:
+        return float("nan")
+
+    def ranks(v: np.ndarray) -> np.ndarray:
+        r = np.empty(v.size)
+        r[np.argsort(v, kind="stable")] = np.arange(v.size, dtype=float)
+        for u in np.unique(v):
+            r[v == u] = r[v == u].mean()
+        return r
+
+    rx, ry = ranks(x), ranks(y)
+    if rx.std() == 0 or ry.std() == 0:
+        return float("nan")
+    return float(np.corrcoef(rx, ry)[0, 1])
+
+
+def evaluate(outcomes: Sequence[Outcome], params: ReconParams) -> dict:
+    """The whole predictor against each outcome (see the module docstring)."""
+    rows = []
+    for o in outcomes:
+        agree, cov, pred = _registration_agreement(o, params)
+        rows.append({"pit": o.pit, "plan": o.label, "images": int(o.images.size),
+                     "registered": int(o.registered.size),
+                     "predicted_registered": pred.n_registered,
+                     "registration_agreement": agree, "predicted_pct": cov,
+                     "reconstructed_pct": o.coverage_achievable_pct,
+                     "error_pct": cov - o.coverage_achievable_pct})
+    pits: dict[str, Any] = {}
+    for pit in sorted({r["pit"] for r in rows}):
+        mine = [r for r in rows if r["pit"] == pit]
+        pits[pit] = {"plans": len(mine),
+                     "spearman": rank_correlation([r["predicted_pct"] for r in mine],
+                                                  [r["reconstructed_pct"] for r in mine]),
+                     "max_abs_error_pct": max(abs(r["error_pct"]) for r in mine)}
+    return {"rows": rows, "pits": pits,
+            "spearman_all": rank_correlation([r["predicted_pct"] for r in rows],
+                                             [r["reconstructed_pct"] for r in rows]),
+            "mean_abs_error_pct": float(np.mean([abs(r["error_pct"]) for r in rows]))
+            if rows else float("nan"),
+            "within_10_points": int(sum(abs(r["error_pct"]) <= 10.0 for r in rows))}

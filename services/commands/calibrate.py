@@ -1,0 +1,109 @@
+"""`skylight calibrate`: fit the predictor of reconstruction to model-loop runs, judge it on
+pits held out of the fit, and write its parameter file."""
+
+from __future__ import annotations
+
+import argparse
+import fnmatch
+import json
+import math
+import sys
+from pathlib import Path
+
+from services.commands import inputs
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "calibrate", help="fit the predictor of reconstruction to model-loop runs",
+        description="Reads the outcomes of whole model loops (a 'model' campaign folder, or a "
+                    "skylight model --out folder), fits the predictor's parameters "
+                    "(planner.recon.calibrate: the dense step, the match rule, the edges) on "
+                    "the pits not held out, and reports the fit on the held-out pits only: "
+                    "predicted against reconstructed achievable coverage per plan, rank "
+                    "correlation across each pit's plans, registration agreement. Writes the "
+                    "parameter file with the report in its [fit] table.")
+    p.add_argument("runs", type=Path, nargs="+", metavar="CAMPAIGN_OUT",
+                   help="campaign output folders (runs/<id>/loop.json) or skylight model "
+                        "folders (table1.json)")
+    p.add_argument("--out", type=inputs.out_file, required=True, metavar="FILE.toml",
+                   help="the parameter file to write (e.g. params/reconstructability.toml)")
+    p.add_argument("--hold-out", default="generated-1??,generated-2??", metavar="PITS",
+                   help="comma-separated pit names or patterns held out of the fit and judged "
+                        "(default generated-1??,generated-2??: generated pits 100-299)")
+    p.add_argument("--start", type=Path, default=None, metavar="FILE.toml",
+                   help="starting parameters (default the repository's fitted file)")
+    p.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    p.set_defaults(func=run)
+
+
+def _held(pit: str, patterns: list[str]) -> bool:
+    return any(fnmatch.fnmatchcase(pit, p) for p in patterns)
+
+
+def format_report(report: dict) -> str:
+    lines = [f"{'pit':<24} {'plan':<26} {'images':>6} {'reg':>7} {'pred reg':>8} "
+             f"{'predicted %':>11} {'reconstructed %':>15} {'error':>6}"]
+    for r in report["rows"]:
+        lines.append(f"{r['pit']:<24} {r['plan']:<26} {r['images']:>6} {r['registered']:>7} "
+                     f"{r['predicted_registered']:>8} {r['predicted_pct']:>11.1f} "
+                     f"{r['reconstructed_pct']:>15.1f} {r['error_pct']:>+6.1f}")
+    lines.append("")
+    for pit, p in report["pits"].items():
+        rho = p["spearman"]
+        lines.append(f"{pit:<24} {p['plans']} plans, Spearman "
+                     f"{'-' if not math.isfinite(rho) else f'{rho:.2f}'}, largest error "
+                     f"{p['max_abs_error_pct']:.1f} points")
+    lines.append(f"all held-out plans: Spearman {report['spearman_all']:.2f}, mean absolute "
+                 f"error {report['mean_abs_error_pct']:.1f} points, "
+                 f"{report['within_10_points']} of {len(report['rows'])} within 10 points")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from planner.recon.calibrate import evaluate, fit
+    from planner.recon.params import to_toml
+    from services.errors import UserError
+    from services.loop_outcomes import read_outcomes
+    from services.objectives import recon_params
+
+    skipped: list[str] = []
+    outcomes = read_outcomes(args.runs, on_skip=skipped.append)
+    patterns = [p.strip() for p in args.hold_out.split(",") if p.strip()]
+    fit_on = [o for o in outcomes if not _held(o.pit, patterns)]
+    held = [o for o in outcomes if _held(o.pit, patterns)]
+    if not fit_on:
+        raise UserError(f"no outcome left to fit on: every pit of {len(outcomes)} runs is held "
+                        f"out by --hold-out {args.hold_out!r}")
+    if not held:
+        raise UserError(f"no outcome held out by --hold-out {args.hold_out!r} (pits: "
+                        f"{', '.join(sorted({o.pit for o in outcomes}))}): the fit can only be "
+                        "judged on pits it was not fitted to")
+    for s in skipped:
+        print(f"skipped: {s}", file=sys.stderr)
+    start = recon_params(args.start)
+    try:
+        params, figures = fit(fit_on, start)
+    except ValueError as exc:
+        raise UserError(f"calibrate: {exc}") from None
+    report = evaluate(held, params)
+    fit_table = {"fitted_on_pits": ", ".join(figures.pop("pits")),
+                 "held_out_pits": ", ".join(sorted({o.pit for o in held})),
+                 "fitted_outcomes": len(fit_on), "held_out_outcomes": len(held),
+                 "held_out_spearman": report["spearman_all"],
+                 "held_out_mean_abs_error_pct": report["mean_abs_error_pct"],
+                 "held_out_within_10_points": report["within_10_points"],
+                 **{k: v for k, v in figures.items() if isinstance(v, int | float)},
+                 "sources": ", ".join(str(r) for r in args.runs)}
+    header = ("The predictor of reconstruction (planner.recon): parameters fitted by "
+              "skylight calibrate\nto whole model loops; [fit] says on what, and how it did "
+              "on pits held out of the fit.")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(to_toml({**params.to_dict(), "fit": fit_table}, header))
+    if args.json:
+        print(json.dumps({"params": params.to_dict(), "fit": fit_table, "held_out": report},
+                         default=float))
+    else:
+        print(format_report(report))
+        print(f"  parameters     {args.out}")
+    return 0

@@ -1,0 +1,146 @@
+"""Model-loop outcomes read back for the predictor's calibration: campaign runs and Table 1s.
+
+Two sources, both written by this repository's own loop:
+
+- a campaign folder of the ``model`` kind (``skylight campaign``): each finished run's
+  ``spec.json`` (the pit's scenario data) and ``loop.json``
+  (:func:`services.campaign.execute.loop_record`: per image its instance image and model,
+  per patch its reconstructed coverage);
+- a ``skylight model --out DIR`` folder: ``table1.json`` and, per plan, ``images/cameras.json``,
+  ``model/reconstruction.json`` and ``eval.json``.
+
+Each becomes a :class:`planner.recon.calibrate.Outcome` over an instance prepared by this
+version of the pipeline; a run whose images do not belong to it (another site for the same
+image id) is skipped with a reason, never silently used.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from services.errors import UserError
+
+
+def _coverage(values: list[Any], n: int) -> np.ndarray:
+    out = np.full(n, np.nan)
+    for k, v in enumerate(values[:n]):
+        if v is not None:
+            out[k] = float(v)
+    return out
+
+
+def _check_images(prep: Any, images: list[int], sites: list[str], where: str) -> str:
+    inst = prep.instance
+    node_of = np.searchsorted(inst.node_image_ptr, np.asarray(images), side="right") - 1
+    for img, node, site in zip(images, node_of.tolist(), sites, strict=True):
+        if not 0 <= img < inst.n_images:
+            return f"{where}: image {img} is not an image of the instance"
+        if inst.site_names[int(inst.node_site[node])] != site:
+            return (f"{where}: image {img} is at site {site!r} in the run but at "
+                    f"{inst.site_names[int(inst.node_site[node])]!r} in this instance")
+    return ""
+
+
+def campaign_outcomes(out_dir: Path, *, on_skip: Callable[[str], None]) -> list[Any]:
+    """The outcomes of a ``model`` campaign folder's finished runs."""
+    from planner.recon.calibrate import Outcome
+    from schemas.scenario import ScenarioError, parse_scenario
+    from services.prepare import prepare
+
+    runs = Path(out_dir) / "runs"
+    if not runs.is_dir():
+        raise UserError(f"{out_dir}: not a campaign folder (no runs/)")
+    got = []
+    cache = Path(out_dir) / "cache"
+    for run in sorted(p for p in runs.iterdir() if p.is_dir()):
+        loop_file, spec_file = run / "loop.json", run / "spec.json"
+        if not loop_file.exists() or not spec_file.exists():
+            continue
+        try:
+            spec = json.loads(spec_file.read_text())
+            loop = json.loads(loop_file.read_text())
+        except ValueError as exc:
+            on_skip(f"{run}: unreadable ({exc})")
+            continue
+        base = Path(spec["scenario_path"])
+        try:
+            scenario = parse_scenario(spec["scenario"], base)
+        except ScenarioError as exc:
+            on_skip(f"{run}: its scenario does not parse ({exc})")
+            continue
+        prep = prepare(base, cache_dir=cache, scenario=scenario)
+        imgs = [int(r["image"]) for r in loop["images"]]
+        why = _check_images(prep, imgs, [r["site"] for r in loop["images"]], str(run))
+        if why:
+            on_skip(why)
+            continue
+        fig = loop.get("figures") or {}
+        got.append(Outcome(pit=prep.scenario.name, label=str(loop.get("plan", run.name)),
+                           instance=prep.instance, images=np.asarray(imgs, dtype=np.int64),
+                           model=np.asarray([int(r["model"]) for r in loop["images"]],
+                                            dtype=np.int64),
+                           coverage=_coverage(loop["patches"]["coverage"],
+                                              prep.instance.n_patches),
+                           coverage_achievable_pct=float(fig.get("coverage_achievable_pct")
+                                                         or 0.0)))
+    return got
+
+
+def table_outcomes(out_dir: Path, *, on_skip: Callable[[str], None]) -> list[Any]:
+    """The outcomes of a ``skylight model --out DIR`` folder (one per plan row)."""
+    from planner.recon.calibrate import Outcome
+    from services.prepare import prepare
+
+    table = json.loads((Path(out_dir) / "table1.json").read_text())
+    got = []
+    preps: dict[str, Any] = {}
+    for row in table.get("rows", []):
+        label = row["plan"]
+        d = Path(out_dir) / label
+        cams_file, rec_file = d / "images" / "cameras.json", d / "model" / "reconstruction.json"
+        if not cams_file.exists() or not rec_file.exists():
+            on_skip(f"{d}: no images or reconstruction")
+            continue
+        cams = json.loads(cams_file.read_text())
+        rec = json.loads(rec_file.read_text())
+        scen = cams["scenario_file"]
+        if scen not in preps:
+            preps[scen] = prepare(Path(scen))
+        prep = preps[scen]
+        status = {s["name"]: s for s in rec.get("image_status", [])}
+        imgs = [int(c["image"]) for c in cams["images"]]
+        why = _check_images(prep, imgs, [c["site"] for c in cams["images"]], str(d))
+        if why:
+            on_skip(why)
+            continue
+        model = [int(status.get(c["name"], {}).get("model", -1)) for c in cams["images"]]
+        ev_file = d / "eval.json"
+        cov = (_coverage(json.loads(ev_file.read_text()).get("patch_coverage", []),
+                         prep.instance.n_patches) if ev_file.exists()
+               else np.zeros(prep.instance.n_patches))
+        got.append(Outcome(pit=prep.scenario.name, label=label, instance=prep.instance,
+                           images=np.asarray(imgs, dtype=np.int64),
+                           model=np.asarray(model, dtype=np.int64), coverage=cov,
+                           coverage_achievable_pct=float(row.get("coverage_achievable_pct")
+                                                         or 0.0)))
+    return got
+
+
+def read_outcomes(folders: list[Path], *, on_skip: Callable[[str], None]) -> list[Any]:
+    """Every outcome of the given campaign or Table 1 folders."""
+    got = []
+    for f in folders:
+        f = Path(f)
+        if (f / "table1.json").exists():
+            got += table_outcomes(f, on_skip=on_skip)
+        elif (f / "runs").is_dir():
+            got += campaign_outcomes(f, on_skip=on_skip)
+        else:
+            raise UserError(f"{f}: neither a campaign folder (runs/) nor a skylight model "
+                            "folder (table1.json)")
+    return got
