@@ -35,10 +35,11 @@ import numpy as np
 
 from planner.problem import Instance
 from planner.recon.pairs import (
+    angle_window,
     entries_of_images,
     entry_pairs,
     pair_features,
-    ray_angle_deg,
+    ray_cosine,
 )
 from planner.recon.params import DenseParams, MatchParams, ReconParams
 from planner.recon.predict import predict
@@ -103,9 +104,10 @@ def _dense_data(o: Outcome, dense: DenseParams) -> _DenseData:
     t = view_table(o.instance)
     ents = entries_of_images(t, np.unique(o.registered))
     ea, eb = entry_pairs(t, ents)
-    ang = ray_angle_deg(t, ea, eb)
-    keep = (ang >= dense.min_angle_deg) & (ang <= dense.max_angle_deg)
-    ea, eb, ang = ea[keep], eb[keep], ang[keep]
+    lo, hi = angle_window(dense)
+    dot = ray_cosine(t, ea, eb)
+    keep = (dot >= lo) & (dot <= hi)
+    ea, eb, ang = ea[keep], eb[keep], np.degrees(np.arccos(np.clip(dot[keep], -1.0, 1.0)))
     daz, dele = sun_difference_deg(t, t.entry_image[ea], t.entry_image[eb])
     w = t.patch_weight_m2
     target = np.flatnonzero((w > 0) & np.isfinite(o.coverage))

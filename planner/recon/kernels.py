@@ -2,7 +2,8 @@
 
 For each new image, every footprint entry is paired with the counted entries of its patch
 (the per-patch lists :class:`planner.recon.scorer.ModelScorer` keeps); the shared area and
-the area-weighted sums of view angle and log range ratio are gathered per counted image,
+the area-weighted sums of the rays' cosine and of the log range ratio are gathered per
+counted image,
 and each counted image the rule of :class:`planner.recon.params.MatchParams` accepts is an
 edge. In the same pass each new entry gathers the rate
 (:class:`planner.recon.params.DenseParams`) its pairs with images of one given model would
@@ -20,7 +21,7 @@ import numpy as np
 @numba.njit(cache=True, nogil=True)
 def scan_new_images(ents: np.ndarray, img_ptr: np.ndarray, new_imgs: np.ndarray,
                     plist: np.ndarray, pcnt: np.ndarray, entry_image: np.ndarray,
-                    entry_patch: np.ndarray, entry_ray: np.ndarray, entry_range: np.ndarray,
+                    entry_patch: np.ndarray, entry_ray: np.ndarray, entry_log_range: np.ndarray,
                     entry_area: np.ndarray, image_area: np.ndarray, sun_az: np.ndarray,
                     sun_el: np.ndarray, comp: np.ndarray, target: int, quality: np.ndarray,
                     match: np.ndarray, dense: np.ndarray):
@@ -29,16 +30,17 @@ def scan_new_images(ents: np.ndarray, img_ptr: np.ndarray, new_imgs: np.ndarray,
     ``ents[img_ptr[x]:img_ptr[x + 1]]`` are the entries of new image ``new_imgs[x]``.
     ``match`` = (intercept, overlap_weight, min_overlap, view_angle_scale_deg,
     range_ratio_scale, sun_azimuth_scale_deg, sun_elevation_scale_deg, log-odds limit);
-    ``dense`` = (pair_rate, min_angle_deg, max_angle_deg, sun_azimuth_scale_deg,
-    sun_elevation_scale_deg).
+    ``dense`` = (pair_rate, cosine of max_angle_deg, cosine of min_angle_deg,
+    sun_azimuth_scale_deg, sun_elevation_scale_deg).
 
     Returns (edge_new (M,), edge_old (M,), rate (E,)): the new and counted image of each
     edge, and per entry of ``ents`` the rate of its pairs with counted images of ``target``.
     """
     n_img = image_area.shape[0]
     acc_w = np.zeros(n_img)
-    acc_t = np.zeros(n_img)
+    acc_d = np.zeros(n_img)
     acc_r = np.zeros(n_img)
+    light = np.full(n_img, -1.0)
     touched = np.empty(n_img, dtype=np.int64)
     cap = 64 + 8 * new_imgs.shape[0]
     e_new = np.empty(cap, dtype=np.int64)
@@ -53,28 +55,27 @@ def scan_new_images(ents: np.ndarray, img_ptr: np.ndarray, new_imgs: np.ndarray,
             e = ents[p]
             k = entry_patch[e]
             w = entry_area[e]
+            rx, ry, rz = entry_ray[e, 0], entry_ray[e, 1], entry_ray[e, 2]
+            lr = entry_log_range[e]
             for q in range(pcnt[k]):
                 f = plist[k, q]
                 i = entry_image[f]
                 if i == j:
                     continue
-                dot = (entry_ray[e, 0] * entry_ray[f, 0] + entry_ray[e, 1] * entry_ray[f, 1]
-                       + entry_ray[e, 2] * entry_ray[f, 2])
-                dot = min(1.0, max(-1.0, dot))
-                ang = math.acos(dot) * to_deg
-                rr = abs(math.log(max(entry_range[e], 1e-9) / max(entry_range[f], 1e-9)))
+                dot = rx * entry_ray[f, 0] + ry * entry_ray[f, 1] + rz * entry_ray[f, 2]
                 if acc_w[i] == 0.0:
                     touched[n_t] = i
                     n_t += 1
                 acc_w[i] += w
-                acc_t[i] += w * ang
-                acc_r[i] += w * rr
-                if comp[i] == target and dense[1] <= ang <= dense[2]:
-                    daz = abs(sun_az[j] - sun_az[i]) % 360.0
-                    daz = min(daz, 360.0 - daz)
-                    dele = abs(sun_el[j] - sun_el[i])
-                    light = math.exp(-(daz / dense[3]) ** 2 - (dele / dense[4]) ** 2)
-                    rate[p] += dense[0] * quality[e] * quality[f] * light
+                acc_d[i] += w * dot
+                acc_r[i] += w * abs(lr - entry_log_range[f])
+                if comp[i] == target and dense[1] <= dot <= dense[2]:
+                    if light[i] < 0.0:
+                        daz = abs(sun_az[j] - sun_az[i]) % 360.0
+                        daz = min(daz, 360.0 - daz)
+                        dele = abs(sun_el[j] - sun_el[i])
+                        light[i] = math.exp(-(daz / dense[3]) ** 2 - (dele / dense[4]) ** 2)
+                    rate[p] += dense[0] * quality[e] * quality[f] * light[i]
         for y in range(n_t):
             i = touched[y]
             sw = acc_w[i]
@@ -82,8 +83,9 @@ def scan_new_images(ents: np.ndarray, img_ptr: np.ndarray, new_imgs: np.ndarray,
             daz = abs(sun_az[j] - sun_az[i]) % 360.0
             daz = min(daz, 360.0 - daz)
             dele = abs(sun_el[j] - sun_el[i])
+            ang = math.acos(min(1.0, max(-1.0, acc_d[i] / sw))) * to_deg
             z = (match[0] + match[1] * math.log(overlap)
-                 - (acc_t[i] / sw / match[3]) ** 2 - (acc_r[i] / sw / match[4]) ** 2
+                 - (ang / match[3]) ** 2 - (acc_r[i] / sw / match[4]) ** 2
                  - (daz / match[5]) ** 2 - (dele / match[6]) ** 2)
             if z >= match[7] and overlap >= match[2]:
                 if m == cap:
@@ -97,8 +99,9 @@ def scan_new_images(ents: np.ndarray, img_ptr: np.ndarray, new_imgs: np.ndarray,
                 e_old[m] = i
                 m += 1
             acc_w[i] = 0.0
-            acc_t[i] = 0.0
+            acc_d[i] = 0.0
             acc_r[i] = 0.0
+            light[i] = -1.0
     return e_new[:m].copy(), e_old[:m].copy(), rate
 
 

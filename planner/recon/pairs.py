@@ -9,6 +9,8 @@ of the squared number of images showing it), never over all image pairs of an in
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from planner.recon.params import DenseParams, MatchParams
@@ -44,10 +46,20 @@ def entry_pairs(table: ViewTable, entries: np.ndarray) -> tuple[np.ndarray, np.n
     return e[a], e[b]
 
 
+def ray_cosine(table: ViewTable, ea: np.ndarray, eb: np.ndarray) -> np.ndarray:
+    """Cosine of the angle between the two entries' viewing rays to their patch."""
+    return np.einsum("ij,ij->i", table.entry_ray[ea], table.entry_ray[eb])
+
+
 def ray_angle_deg(table: ViewTable, ea: np.ndarray, eb: np.ndarray) -> np.ndarray:
     """Angle between the two entries' viewing rays to their patch, degrees."""
-    dot = np.einsum("ij,ij->i", table.entry_ray[ea], table.entry_ray[eb])
-    return np.degrees(np.arccos(np.clip(dot, -1.0, 1.0)))
+    return np.degrees(np.arccos(np.clip(ray_cosine(table, ea, eb), -1.0, 1.0)))
+
+
+def angle_window(p: DenseParams) -> tuple[float, float]:
+    """The ray cosines of ``p``'s triangulation angles: a pair counts when its cosine lies
+    in ``[cos(max_angle_deg), cos(min_angle_deg)]``."""
+    return math.cos(math.radians(p.max_angle_deg)), math.cos(math.radians(p.min_angle_deg))
 
 
 def match_log_odds(overlap: np.ndarray, view_angle_deg: np.ndarray, ln_range_ratio: np.ndarray,
@@ -77,8 +89,9 @@ def pair_features(table: ViewTable, ea: np.ndarray, eb: np.ndarray
     """Per image pair among the entry pairs: (image a, image b, features).
 
     Features (each (Q,)): ``overlap`` (shared area over the smaller footprint's area),
-    ``view_angle_deg`` and ``ln_range_ratio`` (area-weighted means over the shared patches),
-    ``sun_az_deg``, ``sun_el_deg`` (differences), ``shared_m2``.
+    ``view_angle_deg`` (the angle whose cosine is the area-weighted mean cosine between the
+    two rays over the shared patches), ``ln_range_ratio`` (the area-weighted mean of
+    ``|ln(range_a / range_b)|``), ``sun_az_deg``, ``sun_el_deg`` (differences), ``shared_m2``.
     """
     ia, ib = table.entry_image[ea], table.entry_image[eb]
     lo, hi = np.minimum(ia, ib), np.maximum(ia, ib)
@@ -86,16 +99,16 @@ def pair_features(table: ViewTable, ea: np.ndarray, eb: np.ndarray
     uk, inv = np.unique(key, return_inverse=True)
     w = table.entry_area_m2[ea]
     shared = np.bincount(inv, weights=w, minlength=uk.size)
-    ang = np.bincount(inv, weights=w * ray_angle_deg(table, ea, eb), minlength=uk.size)
-    rr = np.abs(np.log(np.maximum(table.entry_range_m[ea], 1e-9)
-                       / np.maximum(table.entry_range_m[eb], 1e-9)))
+    dot = np.bincount(inv, weights=w * ray_cosine(table, ea, eb), minlength=uk.size)
+    rr = np.abs(table.entry_log_range[ea] - table.entry_log_range[eb])
     rho = np.bincount(inv, weights=w * rr, minlength=uk.size)
     a, b = uk // table.n_images, uk % table.n_images
     smaller = np.minimum(table.image_area_m2[a], table.image_area_m2[b])
     daz, dele = sun_difference_deg(table, a, b)
     safe = np.maximum(shared, 1e-300)
     return a, b, {"overlap": shared / np.maximum(smaller, 1e-300),
-                  "view_angle_deg": ang / safe, "ln_range_ratio": rho / safe,
+                  "view_angle_deg": np.degrees(np.arccos(np.clip(dot / safe, -1.0, 1.0))),
+                  "ln_range_ratio": rho / safe,
                   "sun_az_deg": daz, "sun_el_deg": dele, "shared_m2": shared}
 
 
@@ -118,8 +131,9 @@ def light_factor(table: ViewTable, ia: np.ndarray, ib: np.ndarray, p: DenseParam
 def pair_rates(table: ViewTable, quality: np.ndarray, ea: np.ndarray, eb: np.ndarray,
                p: DenseParams) -> np.ndarray:
     """(M,) each entry pair's addition to its patch's rate ``lambda`` (0 outside the angles)."""
-    ang = ray_angle_deg(table, ea, eb)
-    ok = (ang >= p.min_angle_deg) & (ang <= p.max_angle_deg)
+    lo, hi = angle_window(p)
+    dot = ray_cosine(table, ea, eb)
+    ok = (dot >= lo) & (dot <= hi)
     ia, ib = table.entry_image[ea], table.entry_image[eb]
     return np.where(ok, p.pair_rate * quality[ea] * quality[eb] * light_factor(table, ia, ib, p),
                     0.0)

@@ -40,9 +40,10 @@ class MatchParams:
     - (view_angle / view_angle_scale_deg) ** 2 - (ln_range_ratio / range_ratio_scale) ** 2
     - (sun_azimuth_difference / sun_azimuth_scale_deg) ** 2
     - (sun_elevation_difference / sun_elevation_scale_deg) ** 2``, where ``overlap`` is the
-    area of wall both footprints hold over the smaller footprint's area, and ``view_angle``
-    and ``ln_range_ratio`` are area-weighted means over that shared wall of the angle between
-    the two viewing rays and of ``|ln(range_a / range_b)|``. Two images are joined when the
+    area of wall both footprints hold over the smaller footprint's area, ``view_angle`` the
+    angle whose cosine is the area-weighted mean, over that shared wall, of the cosine
+    between the two viewing rays, and ``ln_range_ratio`` the area-weighted mean of
+    ``|ln(range_a / range_b)|``. Two images are joined when the
     probability reaches ``edge_probability`` and they share at least ``min_overlap``.
     """
 

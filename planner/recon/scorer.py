@@ -31,9 +31,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.problem import Instance
+from planner.recon.arrays import distinct, union
 from planner.recon.graph import components, connected_pieces
 from planner.recon.kernels import scan_new_images, stays_connected
 from planner.recon.pairs import (
+    angle_window,
     edge_log_odds_limit,
     entries_of_images,
     entry_pairs,
@@ -132,11 +134,11 @@ class ModelScorer:
                                      mp.view_angle_scale_deg, mp.range_ratio_scale,
                                      mp.sun_azimuth_scale_deg, mp.sun_elevation_scale_deg,
                                      edge_log_odds_limit(mp)], dtype=float)
-        self._dense_args = np.array([dp.pair_rate, dp.min_angle_deg, dp.max_angle_deg,
-                                     dp.sun_azimuth_scale_deg, dp.sun_elevation_scale_deg],
-                                    dtype=float)
+        cos_lo, cos_hi = angle_window(dp)
+        self._dense_args = np.array([dp.pair_rate, cos_lo, cos_hi, dp.sun_azimuth_scale_deg,
+                                     dp.sun_elevation_scale_deg], dtype=float)
         taken = (np.zeros(0, dtype=np.int64) if state is None
-                 else np.unique(np.asarray(state.images_taken, dtype=np.int64)))
+                 else distinct(np.asarray(state.images_taken, dtype=np.int64)))
         if taken.size and (taken[0] < 0 or taken[-1] >= t.n_images):
             raise ValueError(f"MissionState.images_taken holds an image outside "
                              f"0..{t.n_images - 1}")
@@ -322,7 +324,7 @@ class ModelScorer:
             lost_shown = np.bincount(inv, minlength=keys.size)
             # pairs among a node's own images were met from both sides: add one back
             iptr, inner_a, inner_b = node_inner_pairs(t)
-            nodes_f = arr[np.unique(f_owner)]
+            nodes_f = arr[distinct(f_owner)]
             sel = entries_of_images_range(iptr[nodes_f], iptr[nodes_f + 1])
             ia, ib = inner_a[sel], inner_b[sel]
             both = (own[t.entry_image[ia]] >= 0) & (own[t.entry_image[ib]] >= 0)
@@ -392,7 +394,7 @@ class ModelScorer:
         ptr = self.instance.node_image_ptr
         new = np.concatenate([np.arange(ptr[n], ptr[n + 1]) for n in arr]).astype(np.int64)
         new = new[self._comp[new] < 0]
-        self._rebuild(np.union1d(self.counted_images, new))
+        self._rebuild(union(self.counted_images, new))
         return self.total - before
 
     def remove(self, node: int) -> float:
@@ -444,7 +446,7 @@ class ModelScorer:
         img_ptr = np.r_[0, np.cumsum(counts)].astype(np.int64)
         e_new, e_old, rate = scan_new_images(
             ents, img_ptr, imgs.astype(np.int64), self._plist, self._pcnt, t.entry_image,
-            t.entry_patch, t.entry_ray, t.entry_range_m, t.entry_area_m2, t.image_area_m2,
+            t.entry_patch, t.entry_ray, t.entry_log_range, t.entry_area_m2, t.image_area_m2,
             t.image_sun_az_deg, t.image_sun_el_deg, self._comp, int(target), self.quality,
             self._match_args, self._dense_args)
         return e_new, e_old, ents, rate
@@ -528,7 +530,7 @@ class ModelScorer:
         n_new = imgs.size
         local = np.full(t.n_images, -1, dtype=np.int64)
         local[imgs] = np.arange(n_new)
-        touched = np.unique(self._comp[old_e])
+        touched = distinct(self._comp[old_e])
         tok = n_new + np.searchsorted(touched, self._comp[old_e])
         lab = components(n_new + touched.size, np.r_[local[new_e], local[ja]],
                          np.r_[tok, local[jb]])
@@ -537,7 +539,7 @@ class ModelScorer:
         inner_ok = inner_lab == lab[local[t.entry_image[ib]]]
         touched_lab = lab[n_new:]
         groups: list[_Group] = []
-        for g in np.unique(lab[:n_new]).tolist():
+        for g in distinct(lab[:n_new]).tolist():
             g_imgs = imgs[lab[:n_new] == g]
             absorbed = touched[touched_lab == g].tolist()
             inner = inner_ok & (inner_lab == g)
@@ -710,7 +712,7 @@ class ModelScorer:
         lab = components(images.size, local[a], local[b])
         self._comp[:] = -1
         self._models = {}
-        for g in np.unique(lab).tolist():
+        for g in distinct(lab).tolist():
             members = images[lab == g]
             rate, shown = self._scratch(members)
             label = self._next_label
@@ -804,7 +806,7 @@ class ModelScorer:
         key_rate = owner_of_img[t.entry_image[pa]] * p_count + t.entry_patch[pa]
         key_shown = (owner_of_img[t.entry_image[ents[ok_ent]]] * p_count
                      + t.entry_patch[ents[ok_ent]])
-        keys = np.union1d(key_rate, key_shown)
+        keys = union(key_rate, key_shown)
         if keys.size:
             add_rate = np.zeros(keys.size)
             np.add.at(add_rate, np.searchsorted(keys, key_rate), rates)
@@ -850,18 +852,22 @@ class ModelScorer:
         # each image's group: the connected pieces of its node's images under their edges
         group = np.full(t.n_images, -1, dtype=np.int64)
         group[imgs] = imgs  # no edge: every image alone
-        with_edges = np.unique(owner_of_img[ja])
-        for x in with_edges.tolist():
-            mine = owner_of_img[ja] == x
-            own = imgs[owner == x]
-            local = np.asarray(np.searchsorted(own, np.r_[ja[mine], jb[mine]]), dtype=np.int64)
-            n_e = int(mine.sum())
-            lab = components(own.size, local[:n_e], local[n_e:])
-            group[own] = own[lab]
+        if ja.size:  # the edges join images of one node only: components of them all at once
+            from scipy.sparse import coo_matrix
+            from scipy.sparse.csgraph import connected_components
+
+            local = np.full(t.n_images, -1, dtype=np.int64)
+            local[imgs] = np.arange(imgs.size)
+            graph = coo_matrix((np.ones(ja.size), (local[ja], local[jb])),
+                               shape=(imgs.size, imgs.size))
+            _, lab = connected_components(graph, directed=False)
+            first = np.full(int(lab.max()) + 1, np.iinfo(np.int64).max, dtype=np.int64)
+            np.minimum.at(first, lab, imgs)
+            group[imgs] = first[lab]
         ents = entries_of_images(t, imgs)
         eps = self.params.objective.first_view_weight
         g_ent = group[t.entry_image[ents]]
-        keys = np.unique(g_ent * t.n_patches + t.entry_patch[ents])
+        keys = distinct(g_ent * t.n_patches + t.entry_patch[ents])
         same = group[t.entry_image[ia]] == group[t.entry_image[ib]]
         rates = pair_rates(t, self.quality, ia[same], ib[same], self.params.dense)
         r = np.zeros(keys.size)

@@ -30,6 +30,7 @@ class ViewTable:
     entry_image: np.ndarray  # (F,) int64
     entry_ray: np.ndarray  # (F, 3) float64, unit, patch centre -> camera
     entry_range_m: np.ndarray  # (F,) float64
+    entry_log_range: np.ndarray  # (F,) float64, ln(range / 1 m)
     entry_area_m2: np.ndarray  # (F,) float64
     entry_cos_view: np.ndarray  # (F,) float64, normal . ray, clipped to [0, 1]
     entry_cos_incidence: np.ndarray  # (F,) float64, normal . sun, clipped to [0, 1]
@@ -83,7 +84,8 @@ def _build(inst: Instance) -> ViewTable:
     weight = np.where(inst.best_score > 0, inst.patch_area_m2, 0.0).astype(float)
     return ViewTable(n_images=inst.n_images, n_patches=inst.n_patches, foot_ptr=ptr,
                      entry_patch=patch, entry_image=image, entry_ray=np.ascontiguousarray(ray),
-                     entry_range_m=rng, entry_area_m2=area, entry_cos_view=cos_view,
+                     entry_range_m=rng, entry_log_range=np.log(np.maximum(rng, 1e-9)),
+                     entry_area_m2=area, entry_cos_view=cos_view,
                      entry_cos_incidence=cos_inc, image_node=image_node,
                      image_area_m2=np.bincount(image, weights=area, minlength=inst.n_images),
                      image_sun_az_deg=az, image_sun_el_deg=el, patch_weight_m2=weight)

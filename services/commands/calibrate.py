@@ -28,9 +28,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "folders (table1.json)")
     p.add_argument("--out", type=inputs.out_file, required=True, metavar="FILE.toml",
                    help="the parameter file to write (e.g. params/reconstructability.toml)")
-    p.add_argument("--hold-out", default="generated-1??,generated-2??", metavar="PITS",
+    p.add_argument("--hold-out", default="gen1??_*,gen2??_*", metavar="PITS",
                    help="comma-separated pit names or patterns held out of the fit and judged "
-                        "(default generated-1??,generated-2??: generated pits 100-299)")
+                        "(default gen1??_*,gen2??_*: generated pits 100-299)")
     p.add_argument("--start", type=Path, default=None, metavar="FILE.toml",
                    help="starting parameters (default the repository's fitted file)")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
