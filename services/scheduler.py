@@ -174,6 +174,11 @@ class SchedulerSettings:
             raise ValueError(f"rover {self.rover!r} is not in its team {list(self.team)}")
         if self.team_period_s is not None and not self.team_period_s > 0 or self.keep_out_m < 0:
             raise ValueError("team_period_s must be > 0 and keep_out_m >= 0")
+        if self.objective not in ("optwind", "model"):
+            raise ValueError(f"objective must be optwind or model, got {self.objective!r}")
+        if self.objective == "model" and self.team:
+            raise ValueError("the model objective plans one rover's images; a team's "
+                             "schedulers maximise the OPTWIND objective")
 
 
 #: Sim-mode clock-skew bound, mission seconds: the least (one image's imaging time on the

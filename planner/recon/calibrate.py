@@ -213,9 +213,10 @@ def fit_match(outcomes: Sequence[Outcome], start: MatchParams) -> tuple[MatchPar
 
     xs, ys = zip(*(_match_examples(o) for o in outcomes), strict=True)
     x, y = np.vstack(xs), np.concatenate(ys).astype(float)
+    figures = {"match_pairs": int(x.shape[0]), "match_pairs_same_model": int(y.sum())}
     if x.shape[0] < 10 or y.min() == y.max():
-        raise ValueError(f"too few image pairs to fit the match rule ({x.shape[0]}, "
-                         f"{int(y.sum())} in one model)")
+        # every pair in one model (or none): nothing tells a match from a miss; keep start
+        return start, {**figures, "match_fitted": 0}
     scale = np.maximum(np.abs(x).max(axis=0), 1e-9)
     xn = x / scale
     pos = max(float(y.mean()), 1e-6)
@@ -242,7 +243,7 @@ def fit_match(outcomes: Sequence[Outcome], start: MatchParams) -> tuple[MatchPar
                   view_angle_scale_deg=scale_of(1, 180.0), range_ratio_scale=scale_of(2, 10.0),
                   sun_azimuth_scale_deg=scale_of(3, 720.0),
                   sun_elevation_scale_deg=scale_of(4, 360.0))
-    return got, {"match_pairs": int(x.shape[0]), "match_pairs_same_model": int(y.sum())}
+    return got, {**figures, "match_fitted": 1}
 
 
 # ----- stage 3 and the judge ---------------------------------------------------------------

@@ -1,0 +1,98 @@
+"""The scheduler under the model objective: the images it counts, and repairs that use it."""
+
+from __future__ import annotations
+
+import helpers
+import numpy as np
+import pytest
+
+from planner.feasibility import check_plan
+from planner.objective import objective_of
+from planner.recon.params import ReconParams
+from planner.replan import planning_state, reoptimise, repair
+from schemas import messages as m
+from services.clock import SimClock
+from services.journal import Journal
+from services.scheduler_state import CoreSettings, SchedulerCore
+
+R = "skylight/r1/"
+
+
+@pytest.fixture(scope="module")
+def model():
+    return objective_of("model", ReconParams.from_file(
+        helpers.SCENARIOS / "params" / "reconstructability.toml"))
+
+
+@pytest.fixture
+def core(tiny_instance, tmp_path, model):
+    clock = SimClock()
+    j = Journal(tmp_path / "j.sqlite", scenario=tiny_instance.name, instance_hash="h")
+    c = SchedulerCore(tiny_instance, j, CoreSettings(objective=model), clock.now_s,
+                      observe_t=clock.observe)
+    c.recover()
+    assert c.replan("start") is not None
+    yield c
+    j.close()
+
+
+def _image_msg(inst, seq, node, image, t_s, *, accept: bool):
+    """The report of instance image ``image`` of ``node``: every patch accepted or rejected."""
+    views = np.flatnonzero(inst.view_image == image)
+    patches = [m.PatchResult(patch=int(inst.view_patch[v]), accepted=accept,
+                             reason=None if accept else "blur",
+                             ratings_deg=dict(zip(inst.rating_names,
+                                                  map(float, inst.view_ratings_deg[v]),
+                                                  strict=True)) if accept else {})
+               for v in views]
+    site = inst.site_names[int(inst.node_site[node])]
+    return m.encode(m.ImageReport(sender="r1", seq=seq, image_id=f"img-{seq}", t_s=t_s,
+                                  site=site, pan_deg=float(inst.image_pan_deg[image]),
+                                  tilt_deg=float(inst.image_tilt_deg[image]), patches=patches))
+
+
+def test_the_first_plan_is_made_for_the_model_objective(core, tiny_instance):
+    """The scheduler's plans are repaired under its objective and pass the checker."""
+    assert core.current.plan.info["score"]["objective"] == "model"
+    assert check_plan(tiny_instance, core.current.plan, core.mission_state()) == []
+
+
+def test_taken_images_count_and_a_rejected_image_does_not(core, tiny_instance, model):
+    """An image with an accepted patch joins the state's images; one whose every patch was
+    rejected does not: it adds no edge to the view graph and nothing to the value."""
+    inst = tiny_instance
+    v = core.current.plan.visits[0]
+    imgs = list(range(*inst.images_of(v.node).indices(inst.n_images)))
+    out = core.ingest([(R + "image", _image_msg(inst, 30 + i, v.node, img, v.start_s + 1,
+                                                accept=True))
+                       for i, img in enumerate(imgs)])
+    assert out is not None
+    assert core.images_taken == imgs
+    state = core.mission_state()
+    np.testing.assert_array_equal(state.images_taken, imgs)
+    kept = model.score(inst, [], state).total
+    w = core.current.plan.visits[1]
+    other = list(range(*inst.images_of(w.node).indices(inst.n_images)))
+    core.ingest([(R + "image", _image_msg(inst, 60, w.node, other[0], w.start_s + 1,
+                                          accept=False))])
+    assert core.images_taken == imgs  # the rejected image is not counted
+    assert model.score(inst, [], core.mission_state()).total == pytest.approx(kept)
+    scorer = model.scorer(inst, core.mission_state())
+    assert other[0] not in scorer._adj and scorer._comp[other[0]] < 0
+    pub = core.replan("image rejected")
+    assert check_plan(inst, pub.plan, planning_state(core.mission_state(), core.forbidden)) == []
+
+
+def test_repair_and_reoptimise_take_the_objective(tiny_instance, model):
+    """repair and reoptimise return checked plans whose value is the model objective's."""
+    from planner.plan import Plan
+    from planner.state import initial_state
+
+    inst = tiny_instance
+    state = initial_state(inst.start_site, inst.n_ratings)
+    fixed = repair(inst, Plan(visits=()), state, objective=model)
+    assert fixed.info["score"]["objective"] == "model"
+    best = reoptimise(inst, state, fixed, time_limit_s=2.0, objective=model)
+    assert check_plan(inst, best, state) == []
+    assert best.info["score"]["objective"] == "model"
+    assert best.info["score"]["total"] >= fixed.info["score"]["total"] - 1e-9
