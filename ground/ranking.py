@@ -49,7 +49,9 @@ def plot_ranking(labels: Sequence[str], predicted: Sequence[float],
                     va="center", fontsize=8)
         ax.set_yticks([])
         ax.set_ylim(n - 0.5, -0.5)
-        ax.set_xlim(0, top * 1.45)
+        ax.set_xlim(0, top * 1.45)  # room for the labels right of the bars
+        ax.set_xticks(np.linspace(0.0, 100.0, 6) if top <= 100.0 else ax.get_xticks())
+        ax.spines[["top", "right"]].set_visible(False)
         ax.set_xlabel(f"{name}, % of the achievable wall")
         ax.set_title(f"ranked by {name}")
     for i in range(n):

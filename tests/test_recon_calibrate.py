@@ -1,0 +1,76 @@
+"""The predictor's calibration on outcomes it made itself: the fit finds parameters that
+predict them again, and the judge reports what it is given."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import helpers
+import numpy as np
+import pytest
+
+from ground.ranking import plot_ranking
+from planner.recon.calibrate import Outcome, evaluate, fit, fit_dense, rank_correlation
+from planner.recon.params import ReconParams
+from planner.recon.predict import images_of_nodes, predict
+
+
+@pytest.fixture(scope="module")
+def truth() -> ReconParams:
+    return ReconParams.from_file(helpers.SCENARIOS / "params" / "reconstructability.toml")
+
+
+def _outcomes(inst, params, n: int, seed: int, pit: str) -> list[Outcome]:
+    """Loops "run" by the predictor itself: its registered images and patch probabilities."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        nodes = rng.choice(inst.n_nodes, size=8, replace=False)
+        imgs = images_of_nodes(inst, nodes)
+        pred = predict(inst, imgs, params)
+        model = np.where(pred.registered, 0, -1)
+        out.append(Outcome(pit=pit, label=f"plan{i}", instance=inst, images=pred.images,
+                           model=model, coverage=pred.patch_probability.copy(),
+                           coverage_achievable_pct=pred.coverage_pct))
+    return out
+
+
+def test_the_dense_fit_recovers_what_made_the_coverage(tiny_instance, truth):
+    """Coverage made by known dense parameters is fitted back to a small residual from a start
+    far from them."""
+    data = _outcomes(tiny_instance, truth, 6, 0, "tiny")
+    start = replace(truth.dense, pair_rate=truth.dense.pair_rate * 8.0, max_coverage=0.5)
+    got, figures = fit_dense(data, start)
+    assert figures["dense_weighted_rms"] < 0.02
+    assert got.max_coverage == pytest.approx(truth.dense.max_coverage, abs=0.05)
+
+
+def test_the_judge_reports_held_out_pits(tiny_instance, truth):
+    """evaluate gives per-plan errors and per-pit rank correlations; the same parameters that
+    made the outcomes predict them exactly."""
+    held = _outcomes(tiny_instance, truth, 4, 1, "tiny")
+    rep = evaluate(held, truth)
+    assert len(rep["rows"]) == 4 and set(rep["pits"]) == {"tiny"}
+    assert rep["mean_abs_error_pct"] < 1e-9
+    assert rep["within_10_points"] == 4
+    params, figures = fit(_outcomes(tiny_instance, truth, 6, 2, "tiny-fit"), truth)
+    assert figures["outcomes"] == 6 and figures["pits"] == ["tiny-fit"]
+    assert evaluate(held, params)["mean_abs_error_pct"] < 5.0
+
+
+def test_rank_correlation():
+    """Spearman's rank correlation: +1, -1, ties, and too few values."""
+    assert rank_correlation([1, 2, 3, 4], [10, 20, 30, 40]) == pytest.approx(1.0)
+    assert rank_correlation([1, 2, 3, 4], [4, 3, 2, 1]) == pytest.approx(-1.0)
+    assert rank_correlation([1, 2, 2, 3], [1, 2, 3, 4]) > 0.9
+    assert np.isnan(rank_correlation([1, 2], [1, 2]))
+    assert np.isnan(rank_correlation([1, 1, 1], [1, 2, 3]))
+
+
+def test_the_ranking_picture(tmp_path):
+    """ranking.png is written; mismatched inputs are refused."""
+    path = plot_ranking(["a", "b", "c"], [10.0, 20.0, 30.0], [12.0, 25.0, 28.0],
+                        tmp_path / "r.png", title="test")
+    assert path.stat().st_size > 1000
+    with pytest.raises(ValueError, match="one predicted and one reconstructed"):
+        plot_ranking(["a"], [1.0, 2.0], [1.0], tmp_path / "x.png")
