@@ -35,9 +35,9 @@ def generator_params(path: Path | None) -> Any:
     unknown = sorted(set(raw) - set(fields))
     if unknown:
         raise UserError(f"{path}: unknown key(s) {unknown}; expected any of {sorted(fields)}")
+    values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()}
     try:
-        return PitGeneratorParams(**{k: tuple(v) if isinstance(v, list) else v
-                                     for k, v in raw.items()})
+        return PitGeneratorParams(**values)
     except (TypeError, ValueError) as exc:
         raise UserError(f"{path}: {exc}") from None
 

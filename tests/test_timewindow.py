@@ -82,3 +82,23 @@ def test_params_validate():
     with pytest.raises(ValueError, match="value_threshold"):
         TimewindowParams(value_threshold=-1.0)
     assert TimewindowSolver(TimewindowParams(max_rounds=1)).params.max_rounds == 1
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason=(
+    "the departure rule (a driving leg leaves once the division it is charged to has begun; "
+    "feasibility, 30e1bc8) meets the clipped lighting windows (image_time, 2214b80), which sit "
+    "at division edges on Mars (most lit views at one sample, 66-400 s long): a node whose "
+    "window opens its division is reachable only without driving, and the source's forward "
+    "rules strand the rover (88.7 % with the rule off, 79.8 % on; routing 95.0 / 94.0 %)"))
+def test_timewindow_holds_its_share_on_the_martian_skylight():
+    """On mars_skylight (48 divisions of 2.05 h, a 10 m overhang all round) timewindow
+    reaches at least 85 % of the achievable value, as it did before the departure rule met
+    the clipped windows (the merge 753d222)."""
+    from helpers import SCENARIOS
+
+    from services.prepare import prepare
+
+    inst = prepare(SCENARIOS / "mars_skylight.toml").instance
+    _, score = solve_checked("timewindow", inst, time_limit_s=30.0, seed=0)
+    assert score.model_value_pct >= 85.0

@@ -366,7 +366,7 @@ def _align(points: np.ndarray, sfm_centres: np.ndarray, ref_centres: np.ndarray,
             None if ref_rotations is None else np.asarray(ref_rotations)[good])
     else:
         good = np.ones(res.size, dtype=bool)
-    icp, icp_rms = np.eye(4), []
+    icp, icp_rms = np.eye(4), list[float]()
     if truth is not None and params.icp_iterations:
         v = params.voxel_m
         icp, icp_rms = trimmed_icp(apply(sim, points), truth.trees[v], truth.samples[v].points_m,

@@ -69,6 +69,15 @@ from typing import Any
 
 import numpy as np
 
+#: Incremental mapper options of ``mapping = "fast"``: a global bundle adjustment only after
+#: the model grew by 40 % (pycolmap: 10 %), at most two refinements of at most 30 iterations,
+#: local adjustments of at most 15. On the reference routing plan's 84 images (one database,
+#: mapped alternately) both registered 83 images in one model with the same number of points
+#: and the same mean reprojection error, in 0.54 of the time.
+FAST_MAPPING = {"ba_global_frames_ratio": 1.4, "ba_global_points_ratio": 1.4,
+                "ba_global_max_refinements": 2, "ba_global_max_num_iterations": 30,
+                "ba_local_max_num_iterations": 15}
+
 #: Called with (stage, done, total) as a long step advances.
 OnProgress = Callable[[str, int, int], None]
 
@@ -111,6 +120,9 @@ class ReconstructParams:
         The mast camera's calibrated focal length, as the starting value the mapper refines;
         None starts from COLMAP's default guess (1.2 x the image width), which wide lenses are
         far from (a 60 degree FOV is 0.87 x) and which then converges to a wrong model.
+    mapping : str
+        "fast" (:data:`FAST_MAPPING`: fewer and shorter global bundle adjustments) or
+        "default" (pycolmap's incremental mapper as it comes).
     num_threads : int
     """
 
@@ -126,6 +138,7 @@ class ReconstructParams:
     pairs_per_image: int = 4
     support_px: float = 3.0
     focal_px: float | None = None
+    mapping: str = "fast"
     num_threads: int = 2
 
     def __post_init__(self) -> None:
@@ -140,6 +153,9 @@ class ReconstructParams:
         if not 0 < self.min_pair_angle_deg < self.max_pair_angle_deg < 90:
             raise ValueError("ReconstructParams: need 0 < min_pair_angle_deg < "
                              "max_pair_angle_deg < 90")
+        if self.mapping not in ("fast", "default"):
+            raise ValueError(f"ReconstructParams.mapping must be 'fast' or 'default', got "
+                             f"{self.mapping!r}")
         if self.sequential_overlap < 1 or self.exhaustive_max_images < 2 or self.pairs_per_image < 1:
             raise ValueError("ReconstructParams: sequential_overlap >= 1, exhaustive_max_images "
                              ">= 2 and pairs_per_image >= 1 needed")
@@ -289,6 +305,9 @@ def reconstruct(image_dir: str | Path, work_dir: str | Path, params: Reconstruct
     t2 = time.perf_counter()
     opts = pycolmap.IncrementalPipelineOptions()
     opts.num_threads = params.num_threads
+    if params.mapping == "fast":
+        for name, value in FAST_MAPPING.items():
+            setattr(opts, name, value)
     done = [0]
 
     def next_image() -> None:

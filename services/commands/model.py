@@ -43,6 +43,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--matching", choices=("footprint", "exhaustive"), default="footprint",
                    help="image pairs to match: those whose planned footprints overlap on the "
                         "prior (default), or every pair")
+    p.add_argument("--mapping", choices=("fast", "default"), default="fast",
+                   help="incremental mapper: fewer, shorter global bundle adjustments (default) "
+                        "or pycolmap's defaults")
     p.add_argument("--pose-error-m", type=float, default=1.0,
                    help="the rover's horizontal position error per site (RMS per axis, m) the "
                         "headline alignment starts from (default 1.0; the true-pose alignment "
@@ -121,6 +124,7 @@ def run(args: argparse.Namespace) -> int:
 
     # the mast camera is calibrated: its focal length starts the mapper (poses never do)
     rparams = ReconstructParams(dense=not args.no_dense, dense_scale=args.dense_scale,
+                                mapping=args.mapping,
                                 focal_px=intrinsics_of(prep.scenario).focal_px)
     from planner.model.pose_estimate import PoseErrorParams
 
