@@ -54,7 +54,7 @@ def test_a_moved_truth_sample_is_recovered_by_the_alignment(pit):
     ev = run(truth, patches, apply(sfm_from_site, pts), apply(sfm_from_site, cameras()))
     assert_allclose(ev.transform @ sfm_from_site, np.eye(4), atol=0.01)  # 1 cm, 0.6 degree
     assert ev.camera_rms_m < 0.01  # after ICP against the samples
-    assert_allclose(ev.scale, 1 / 0.37, rtol=1e-6)
+    assert_allclose(ev.scale, 1 / 0.37, rtol=1e-3)  # ICP refits the scale too
     assert ev.coverage > 0.97
     assert ev.not_in_truth < 0.005
 

@@ -12,7 +12,7 @@ Owner: model. The source judged its models against a LiDAR truth after ICP at 0.
    ICP against the truth: repeated closest-point pairing, each round keeping the pairs closer
    than its trim (from ``icp_coarse_trim_m`` halving down to ``icp_trim_voxels`` voxels) and
    than three median residuals (the dense cloud's outliers would otherwise drag the fit), and
-   refitting a rigid transform with the same procrustes. The same alignment started from the
+   refitting a similarity (``icp_scale``; rigid without it) with the same procrustes. The same alignment started from the
    true poses is reported beside it as an upper bound (``Evaluation.upper_bound``).
 2. **Truth samples.** The pit's own surface (``in_pit_faces``: wherever it is, the shaft wall
    under an overhanging lip too, :func:`planner.model.truth._in_pit`) is sampled uniformly by
@@ -71,6 +71,10 @@ class EvalParams:
         voxels: an alignment from the rover's estimated poses starts metres off.
     icp_max_points : int
         Model points used by ICP at most (a random subset).
+    icp_scale : bool
+        ICP refits the scale too: a similarity from the rover's estimated camera centres,
+        a metre or so off each, gets the scale wrong by a percent or two, which no rigid
+        refinement can undo (half a metre across a 60 m pit).
     seed : int
     """
 
@@ -81,6 +85,7 @@ class EvalParams:
     icp_trim_voxels: float = 5.0
     icp_coarse_trim_m: float = 4.0
     icp_max_points: int = 50_000
+    icp_scale: bool = True
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -209,7 +214,8 @@ def apply(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 def trimmed_icp(points_m: np.ndarray, target: cKDTree, target_points: np.ndarray,
                 params: EvalParams) -> tuple[np.ndarray, list[float]]:
-    """(4, 4) rigid refinement of already roughly aligned points, and the RMS per round.
+    """(4, 4) refinement of already roughly aligned points (a similarity with ``icp_scale``,
+    else rigid), and the RMS per round.
 
     Round ``k`` pairs points with targets closer than ``max(icp_coarse_trim_m / 2**k,
     icp_trim_voxels * voxel_m)`` (coarse to fine: a start metres off still finds pairs).
@@ -234,7 +240,7 @@ def trimmed_icp(points_m: np.ndarray, target: cKDTree, target_points: np.ndarray
         rms.append(float(np.sqrt(np.mean(d[ok] ** 2))))
         step, _, _ = trimesh.registration.procrustes(moved[ok], target_points[j[ok]],
                                                      reflection=False, translation=True,
-                                                     scale=False, return_cost=True)
+                                                     scale=params.icp_scale, return_cost=True)
         total = np.asarray(step) @ total
         if trim <= fine and np.linalg.norm(np.asarray(step)[:3, 3]) < 1e-4 * params.voxel_m:
             break
