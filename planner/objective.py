@@ -9,8 +9,10 @@ objective-agnostic:
   the predicted reconstructed area of the achievable wall in the main model the plan's images
   build, plus a small first-view term (:class:`planner.recon.params.ObjectiveParams`).
 
-Both scorers answer the same questions (:class:`Scorer`); both objectives are monotone (a node
-more never lowers the value), which the searches' bounds rely on.
+Both scorers answer the same questions (:class:`Scorer`). OPTWIND is monotone (a node more never
+lowers the value); the model objective is too before the cost of its images
+(:class:`planner.recon.params.ObjectiveParams`), and :meth:`Objective.bound` leaves that cost
+out, so the searches' bounds hold.
 """
 
 from __future__ import annotations

@@ -107,13 +107,13 @@ def test_incremental_scorer_agrees_with_the_prediction(which, tiny_instance, par
         for n in nodes:
             expect = sc.gain(int(n))
             np.testing.assert_allclose(sc.add(int(n)), expect, atol=1e-9)
-        want = predict(inst, images_of_nodes(inst, nodes), params).value
+        want = score_model(inst, nodes, params).total
         np.testing.assert_allclose(sc.total, want, rtol=1e-9, atol=1e-9)
         for n in nodes[::3]:
             expect = sc.loss(int(n))
             np.testing.assert_allclose(sc.remove(int(n)), expect, atol=1e-9)
         rest = [int(n) for i, n in enumerate(nodes) if i % 3]
-        want = predict(inst, images_of_nodes(inst, rest), params).value
+        want = score_model(inst, rest, params).total
         np.testing.assert_allclose(sc.total, want, rtol=1e-9, atol=1e-9)
         bulk = ModelScorer(inst, params)
         bulk.add_many(rest)
@@ -156,16 +156,17 @@ def test_the_state_images_count_and_rejected_ones_do_not(tiny_instance, params):
     inst = tiny_instance
     nodes = [0, 3, 5, 9]
     imgs = images_of_nodes(inst, nodes)
-    full = score_model(inst, nodes, params)
+    full = predict(inst, imgs, params).value  # the images' value, none of them charged
+    assert score_model(inst, nodes, params).total < full or params.objective.image_cost_share == 0
     taken = MissionState(site=int(inst.node_site[9]), t_s=float(inst.node_open_s[9]),
                          visited_nodes=frozenset(nodes), images_taken=imgs,
                          views_ratings_deg=np.zeros((0, 2), dtype=np.int32))
-    np.testing.assert_allclose(score_model(inst, [], params, taken).total, full.total)
-    assert ModelScorer(inst, params, taken).total == pytest.approx(full.total)
+    np.testing.assert_allclose(score_model(inst, [], params, taken).total, full)
+    assert ModelScorer(inst, params, taken).total == pytest.approx(full)
     rejected = replace(taken, images_taken=imgs[1:])
-    assert score_model(inst, [], params, rejected).total < full.total
+    assert score_model(inst, [], params, rejected).total < full
     assert ModelScorer(inst, params, rejected).total == pytest.approx(
-        predict(inst, imgs[1:], params).value)
+        predict(inst, imgs[1:], params).value)  # the state's images cost nothing more
 
 
 def test_footprints_hold_every_qualifying_view(tiny_instance):

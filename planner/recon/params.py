@@ -124,15 +124,25 @@ class ObjectiveParams:
     ``first_view_weight``: each achievable patch that an image of the main model shows adds
     this share of its area, so that a search has a first step worth taking (one image alone
     reconstructs nothing); it is not part of any predicted coverage. Must be small against 1.
+
+    ``image_cost_share``: each image a plan adds costs this share of the achievable wall's
+    area (images are downlinked and processed: one that adds less predicted wall than that is
+    not worth taking); the images a mission state already holds cost nothing more. 0 makes
+    the objective monotone in the images; not part of any predicted coverage either.
     """
 
     first_view_weight: float
+    image_cost_share: float
 
     def __post_init__(self) -> None:
-        _finite("ObjectiveParams", first_view_weight=self.first_view_weight)
+        _finite("ObjectiveParams", first_view_weight=self.first_view_weight,
+                image_cost_share=self.image_cost_share)
         if not 0 <= self.first_view_weight < 0.5:
             raise ValueError("ObjectiveParams.first_view_weight must be in [0, 0.5), got "
                              f"{self.first_view_weight}")
+        if not 0 <= self.image_cost_share < 0.05:
+            raise ValueError("ObjectiveParams.image_cost_share must be in [0, 0.05), got "
+                             f"{self.image_cost_share}")
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,8 @@ prints or logs a score takes either. Here:
 - ``per_patch``: the predicted reconstructed area of each patch, m^2 (``w_k P_k``);
 - ``status``: 2 where ``P_k >= 0.5`` (predicted reconstructed), 1 where the main model only
   shows the patch, 0 elsewhere;
-- ``total``: the objective (the main model's value, first views included), m^2;
+- ``total``: the objective (the main model's value, first views included, less the cost of
+  the plan's own images), m^2;
 - ``max_value``: what the objective could be at most, ``sum_k w_k (1 + first_view_weight)``;
 - ``model_value_pct``: the predicted coverage of the achievable wall, percent (first views
   not included): the number to set beside a reconstruction's achievable coverage.
@@ -102,14 +103,20 @@ def plan_images(instance: Instance, nodes: Sequence[int],
 def score_model(instance: Instance, nodes: Sequence[int], params: ReconParams,
                 state: MissionState | None = None) -> ModelScore:
     """The model objective's score of the visited ``nodes`` (and the state), from scratch
-    (:func:`planner.recon.predict.predict`)."""
-    pred = predict(instance, plan_images(instance, nodes, state), params)
-    return prediction_score(instance, pred, params)
+    (:func:`planner.recon.predict.predict`); the images the state holds cost nothing."""
+    images = plan_images(instance, nodes, state)
+    pred = predict(instance, images, params)
+    held = 0 if state is None else int(np.isin(images, state.images_taken).sum())
+    return prediction_score(instance, pred, params, n_plan_images=int(images.size) - held)
 
 
-def prediction_score(instance: Instance, pred: Prediction, params: ReconParams) -> ModelScore:
-    """The :class:`ModelScore` of a :class:`planner.recon.predict.Prediction`."""
-    return make_model_score(view_table(instance), params, rate=pred.patch_rate,
-                            shown=pred.patch_shown, value=pred.value,
+def prediction_score(instance: Instance, pred: Prediction, params: ReconParams,
+                     n_plan_images: int = 0) -> ModelScore:
+    """The :class:`ModelScore` of a :class:`planner.recon.predict.Prediction`, charged the cost
+    of ``n_plan_images`` images (:class:`planner.recon.params.ObjectiveParams`)."""
+    table = view_table(instance)
+    cost = params.objective.image_cost_share * float(table.patch_weight_m2.sum())
+    return make_model_score(table, params, rate=pred.patch_rate,
+                            shown=pred.patch_shown, value=pred.value - cost * n_plan_images,
                             n_images=int(pred.images.size), n_registered=pred.n_registered,
                             model_sizes=pred.model_sizes)

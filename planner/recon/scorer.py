@@ -121,6 +121,9 @@ class ModelScorer:
         self._pcnt = np.zeros(t.n_patches, dtype=np.int64)
         self._ppos = np.full(t.entry_patch.size, -1, dtype=np.int64)
         self._main: int = -1
+        self._image_cost = (params.objective.image_cost_share
+                            * float(self.table.patch_weight_m2.sum()))
+        self._n_plan_images = 0
         # gains kept between calls: node n's entry is valid while no patch of its footprint
         # (and not the main model as a whole) changed since it was computed
         self._version = 0
@@ -156,8 +159,21 @@ class ModelScorer:
         return bool(self._visited[node])
 
     @property
-    def total(self) -> float:
+    def gross_total(self) -> float:
+        """The main model's value, before the plan's image cost."""
         return self._models[self._main].value if self._main >= 0 else 0.0
+
+    @property
+    def total(self) -> float:
+        """The objective: the main model's value less the cost of the plan's own images."""
+        return self.gross_total - self._image_cost * self._n_plan_images
+
+    def _cost_of(self, imgs: np.ndarray) -> float:
+        """What ``imgs`` (images of one node) cost the plan (the state's images: nothing)."""
+        if self._image_cost == 0.0:
+            return 0.0
+        n = sum(1 for i in imgs.tolist() if i not in self._fixed)
+        return self._image_cost * n
 
     @property
     def counted_images(self) -> np.ndarray:
@@ -197,7 +213,7 @@ class ModelScorer:
         imgs = imgs[self._comp[imgs] < 0]
         if imgs.size == 0:
             return 0.0
-        return self._value_after(self._plan_add(imgs)[0]) - self.total
+        return self._value_after(self._plan_add(imgs)[0]) - self.gross_total - self._cost_of(imgs)
 
     def gains(self, nodes: Iterable[int]) -> np.ndarray:
         """:meth:`gain` of each of ``nodes``, (len,) float (to rounding)."""
@@ -206,6 +222,15 @@ class ModelScorer:
         if arr.size == 0:
             return np.zeros(0, dtype=float)
         uniq, back = np.unique(arr, return_inverse=True)
+        out = self._gross_gains(uniq)
+        if self._image_cost:
+            ptr = self.instance.node_image_ptr
+            open_ = ~(self._visited[uniq] | self._excluded_mask[uniq])
+            out -= np.where(open_, self._image_cost * (ptr[uniq + 1] - ptr[uniq]), 0.0)
+        return out[back]
+
+    def _gross_gains(self, uniq: np.ndarray) -> np.ndarray:
+        """The main model's gain of each of the distinct ``uniq`` (image cost left out)."""
         out = np.zeros(uniq.size)
         main = self._models.get(self._main)
         fresh = self._cache_valid(uniq) if main is not None else np.zeros(uniq.size, bool)
@@ -218,8 +243,9 @@ class ModelScorer:
             fast, slow = self._gains_fast(uniq[todo])
             out[todo] = fast
             for i in todo[slow].tolist():
-                out[i] = self.gain(int(uniq[i]))
-        return out[back]
+                imgs = self.images_of(int(uniq[i]))
+                out[i] = self.gain(int(uniq[i])) + self._cost_of(imgs[self._comp[imgs] < 0])
+        return out
 
     def _cache_valid(self, nodes: np.ndarray) -> np.ndarray:
         """(len,) bool: the cached gain parts of ``nodes`` still hold."""
@@ -272,7 +298,8 @@ class ModelScorer:
             return 0.0
         imgs = self.images_of(node)
         pieces = self._plan_remove(imgs)
-        return self.total - self._value_after_remove(pieces)
+        return (self.gross_total - self._value_after_remove(pieces)
+                - self._cost_of(imgs[self._comp[imgs] >= 0]))
 
     def losses(self, nodes: Iterable[int]) -> np.ndarray:
         """:meth:`loss` of each of ``nodes``, (len,) float (to rounding), in one pass where a
@@ -344,7 +371,11 @@ class ModelScorer:
             delta = np.bincount(keys // p_count, weights=d, minlength=arr.size)
             others = max((m.value for c, m in self._models.items() if c != self._main),
                          default=0.0)
-            out[fast] = self.total - np.maximum(main.value + delta[fast], others)
+            out[fast] = self.gross_total - np.maximum(main.value + delta[fast], others)
+        if self._image_cost:  # a node removed saves its images' cost
+            for x in np.flatnonzero(visited & ~slow).tolist():
+                imgs = self.images_of(int(arr[x]))
+                out[x] -= self._cost_of(imgs[self._comp[imgs] >= 0])
         for x in np.flatnonzero(slow).tolist():
             out[x] = self.loss(int(arr[x]))
         return out
@@ -371,6 +402,7 @@ class ModelScorer:
         imgs = imgs[self._comp[imgs] < 0]
         if imgs.size:
             self._commit(self._plan_add(imgs), imgs)
+        self._n_plan_images += sum(1 for i in imgs.tolist() if i not in self._fixed)
         return self.total - before
 
     def add_many(self, nodes: Iterable[int]) -> float:
@@ -395,6 +427,7 @@ class ModelScorer:
         new = np.concatenate([np.arange(ptr[n], ptr[n + 1]) for n in arr]).astype(np.int64)
         new = new[self._comp[new] < 0]
         self._rebuild(union(self.counted_images, new))
+        self._n_plan_images += sum(1 for i in new.tolist() if i not in self._fixed)
         return self.total - before
 
     def remove(self, node: int) -> float:
@@ -405,6 +438,8 @@ class ModelScorer:
         imgs = self.images_of(node)
         pieces = self._plan_remove(imgs)
         self._visited[node] = False
+        self._n_plan_images -= sum(1 for i in imgs.tolist()
+                                   if self._comp[i] >= 0 and i not in self._fixed)
         self._commit_remove(imgs, pieces)
         return before - self.total
 

@@ -10,8 +10,9 @@ has no such model. On small instances the optimum of any objective of
   :func:`planner.feasibility.schedule` accepts it too, which adds the return to an end site);
 - two partial routes with the same visited set ending at the same site, the second neither
   earlier nor shorter, reach nothing the first cannot: the second is pruned;
-- the objective is monotone, so the value of a route with every node still reachable added
-  bounds every extension: a branch whose bound does not beat the best route is pruned.
+- the objective's value before any image cost is monotone, so the value of a route with every
+  node still reachable added, its added images free, bounds every extension: a branch whose
+  bound does not beat the best route is pruned.
 
 The search proves optimality when it ends within the time limit (``optimal`` in the plan's
 info); a size guard refuses instances with more candidate nodes than
@@ -83,7 +84,10 @@ def _dfs(s: _Search, route: list[int], tail: Tail, scorer) -> None:
         return
     bound = scorer.copy()
     bound.add_many([n for n, _ in nexts])
-    if float(bound.total) <= s.best_value + 1e-9:
+    # images cost value (the model objective): the extension's own images are not charged
+    top = float(getattr(bound, "gross_total", bound.total)) - (
+        float(getattr(scorer, "gross_total", scorer.total)) - float(scorer.total))
+    if top <= s.best_value + 1e-9:
         return
     for n, t in nexts:
         key = (frozenset(route) | {n}, t.site)
