@@ -25,8 +25,10 @@ otherwise.
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -794,7 +796,7 @@ class ModelScorer:
         ia, ib = inner_a[sel], inner_b[sel]
         fresh_pair = (self._comp[t.entry_image[ia]] < 0) & (self._comp[t.entry_image[ib]] < 0)
         ia, ib = ia[fresh_pair], ib[fresh_pair]
-        ja, jb = self._edges(ia, ib)
+        ja, jb = self._inner_edges(nodes[cand], self._comp < 0)
         other = self._comp[old_e] != self._main
         linked = np.zeros(t.n_images, dtype=bool)
         linked[new_e[~other]] = True
@@ -861,6 +863,19 @@ class ModelScorer:
         out[slow | ~is_open] = 0.0
         return out, slow
 
+    def _inner_edges(self, nodes: np.ndarray, keep: np.ndarray | None
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """The edges among each of ``nodes``' own images (both images with ``keep``), from
+        the instance's list of them (:func:`inner_edges`): an edge depends on its two images
+        alone."""
+        ptr, a, b = inner_edges(self.table, self.params.match)
+        sel = entries_of_images_range(ptr[nodes], ptr[nodes + 1])
+        a, b = a[sel], b[sel]
+        if keep is not None:
+            ok = keep[a] & keep[b]
+            a, b = a[ok], b[ok]
+        return a, b
+
     def _gains_from_nothing(self, nodes: np.ndarray, cand: np.ndarray,
                             keep: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The best model each node's images make alone (the pieces their own edges join),
@@ -881,7 +896,7 @@ class ModelScorer:
             owner, imgs = owner[keep[imgs]], imgs[keep[imgs]]
             both = keep[t.entry_image[ia]] & keep[t.entry_image[ib]]
             ia, ib = ia[both], ib[both]
-        ja, jb = self._edges(ia, ib)
+        ja, jb = self._inner_edges(nodes[cand], keep)
         owner_of_img = np.full(t.n_images, -1, dtype=np.int64)
         owner_of_img[imgs] = owner
         # each image's group: the connected pieces of its node's images under their edges
@@ -915,6 +930,30 @@ class ModelScorer:
         g_val = np.bincount(inv, weights=val, minlength=ug.size)
         np.maximum.at(out, owner_of_img[ug], g_val)
         return out, slow
+
+
+_INNER_EDGES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def inner_edges(table: ViewTable, match: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every edge of the view graph between two images of one node, grouped by node
+    (cached per table and match parameters): ``ptr`` (N + 1,), image ``a``, image ``b``."""
+    per = _INNER_EDGES.setdefault(table, {})
+    got = per.get(match)
+    if got is None:
+        iptr, ia, ib = node_inner_pairs(table)
+        a, b, f = pair_features(table, ia, ib)
+        z = match_log_odds(f["overlap"], f["view_angle_deg"], f["ln_range_ratio"],
+                           f["sun_az_deg"], f["sun_el_deg"], match)
+        ok = (z >= edge_log_odds_limit(match)) & (f["overlap"] >= match.min_overlap)
+        a, b = a[ok], b[ok]
+        node = table.image_node[a]
+        order = np.argsort(node, kind="stable")
+        a, b = a[order], b[order]
+        n_nodes = int(table.image_node.max(initial=-1)) + 1
+        ptr = np.searchsorted(node[order], np.arange(n_nodes + 1)).astype(np.int64)
+        got = per[match] = (ptr, a, b)
+    return got
 
 
 def entries_of_images_range(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
