@@ -87,7 +87,8 @@ def campaign_outcomes(out_dir: Path, *, on_skip: Callable[[str], None]) -> list[
                            coverage=_coverage(loop["patches"]["coverage"],
                                               prep.instance.n_patches),
                            coverage_achievable_pct=float(fig.get("coverage_achievable_pct")
-                                                         or 0.0)))
+                                                         or 0.0),
+                           optwind_pct=float(loop.get("model_value_pct", np.nan))))
     return got
 
 
@@ -127,7 +128,8 @@ def table_outcomes(out_dir: Path, *, on_skip: Callable[[str], None]) -> list[Any
                            images=np.asarray(imgs, dtype=np.int64),
                            model=np.asarray(model, dtype=np.int64), coverage=cov,
                            coverage_achievable_pct=float(row.get("coverage_achievable_pct")
-                                                         or 0.0)))
+                                                         or 0.0),
+                           optwind_pct=float(row.get("model_value_pct", np.nan))))
     return got
 
 

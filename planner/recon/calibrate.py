@@ -66,6 +66,8 @@ class Outcome:
         Reconstructed coverage of each patch in [0, 1], NaN where unknown.
     coverage_achievable_pct : float
         The loop's coverage of the achievable wall, percent.
+    optwind_pct : float
+        The plan's OPTWIND model value, percent (NaN: unknown), for comparison.
     """
 
     pit: str
@@ -75,6 +77,7 @@ class Outcome:
     model: np.ndarray
     coverage: np.ndarray
     coverage_achievable_pct: float
+    optwind_pct: float = float("nan")
 
     @property
     def registered(self) -> np.ndarray:
@@ -285,9 +288,10 @@ def fit(outcomes: Sequence[Outcome], start: ReconParams) -> tuple[ReconParams, d
 
 
 def rank_correlation(a: Sequence[float], b: Sequence[float]) -> float:
-    """Spearman's rank correlation (mean ranks for ties; NaN under 3 values or constant)."""
+    """Spearman's rank correlation (mean ranks for ties; NaN under 3 values, with a value
+    not finite, or constant)."""
     x, y = np.asarray(a, float), np.asarray(b, float)
-    if x.size < 3:
+    if x.size < 3 or not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
         return float("nan")
 
     def ranks(v: np.ndarray) -> np.ndarray:
@@ -313,13 +317,16 @@ def evaluate(outcomes: Sequence[Outcome], params: ReconParams) -> dict:
                      "predicted_registered": pred.n_registered,
                      "registration_agreement": agree, "predicted_pct": cov,
                      "reconstructed_pct": o.coverage_achievable_pct,
-                     "error_pct": cov - o.coverage_achievable_pct})
+                     "error_pct": cov - o.coverage_achievable_pct,
+                     "optwind_pct": o.optwind_pct})
     pits: dict[str, Any] = {}
     for pit in sorted({r["pit"] for r in rows}):
         mine = [r for r in rows if r["pit"] == pit]
         pits[pit] = {"plans": len(mine),
                      "spearman": rank_correlation([r["predicted_pct"] for r in mine],
                                                   [r["reconstructed_pct"] for r in mine]),
+                     "spearman_optwind": rank_correlation([r["optwind_pct"] for r in mine],
+                                                          [r["reconstructed_pct"] for r in mine]),
                      "max_abs_error_pct": max(abs(r["error_pct"]) for r in mine)}
     return {"rows": rows, "pits": pits,
             "spearman_all": rank_correlation([r["predicted_pct"] for r in rows],

@@ -49,10 +49,12 @@ def format_report(report: dict) -> str:
                      f"{r['predicted_registered']:>8} {r['predicted_pct']:>11.1f} "
                      f"{r['reconstructed_pct']:>15.1f} {r['error_pct']:>+6.1f}")
     lines.append("")
+    def f2(x: float) -> str:
+        return "-" if not math.isfinite(x) else f"{x:.2f}"
+
     for pit, p in report["pits"].items():
-        rho = p["spearman"]
-        lines.append(f"{pit:<24} {p['plans']} plans, Spearman "
-                     f"{'-' if not math.isfinite(rho) else f'{rho:.2f}'}, largest error "
+        lines.append(f"{pit:<24} {p['plans']} plans, Spearman {f2(p['spearman'])} "
+                     f"(OPTWIND's value: {f2(p['spearman_optwind'])}), largest error "
                      f"{p['max_abs_error_pct']:.1f} points")
     lines.append(f"all held-out plans: Spearman {report['spearman_all']:.2f}, mean absolute "
                  f"error {report['mean_abs_error_pct']:.1f} points, "
