@@ -287,6 +287,23 @@ def fit(outcomes: Sequence[Outcome], start: ReconParams) -> tuple[ReconParams, d
                     "pits": sorted({o.pit for o in outcomes})}
 
 
+def cross_validate(outcomes: Sequence[Outcome], start: ReconParams) -> dict:
+    """Leave one pit out: each pit of ``outcomes`` judged by a fit on the others (to choose
+    between variants of the predictor without looking at the pits held out of the fit)."""
+    rows: list[dict] = []
+    for pit in sorted({o.pit for o in outcomes}):
+        rest = [o for o in outcomes if o.pit != pit]
+        if not rest:
+            continue
+        params, _ = fit(rest, start)
+        rows += evaluate([o for o in outcomes if o.pit == pit], params)["rows"]
+    errors = [abs(r["error_pct"]) for r in rows]
+    return {"rows": rows, "mean_abs_error_pct": float(np.mean(errors)) if rows else float("nan"),
+            "within_10_points": int(sum(e <= 10.0 for e in errors)),
+            "registration_agreement": float(np.mean([r["registration_agreement"]
+                                                     for r in rows])) if rows else float("nan")}
+
+
 def rank_correlation(a: Sequence[float], b: Sequence[float]) -> float:
     """Spearman's rank correlation (mean ranks for ties; NaN under 3 values, with a value
     not finite, or constant)."""

@@ -33,6 +33,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "(default gen1??_*,gen2??_*: generated pits 100-299)")
     p.add_argument("--start", type=Path, default=None, metavar="FILE.toml",
                    help="starting parameters (default the repository's fitted file)")
+    p.add_argument("--cross-validate", action="store_true",
+                   help="also judge each fitted pit by a fit on the other fitted pits (leave "
+                        "one pit out; the held-out pits stay out of it)")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     p.set_defaults(func=run)
 
@@ -89,6 +92,16 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise UserError(f"calibrate: {exc}") from None
     report = evaluate(held, params)
+    if args.cross_validate:
+        from planner.recon.calibrate import cross_validate
+
+        cv = cross_validate(fit_on, start)
+        figures.update(cv_mean_abs_error_pct=cv["mean_abs_error_pct"],
+                       cv_within_10_points=cv["within_10_points"],
+                       cv_registration_agreement=cv["registration_agreement"])
+        print(f"leave one fitted pit out: mean absolute error {cv['mean_abs_error_pct']:.1f} "
+              f"points, {cv['within_10_points']} of {len(cv['rows'])} within 10, registration "
+              f"agreement {cv['registration_agreement']:.2f}", file=sys.stderr)
     fit_table = {"fitted_on_pits": ", ".join(figures.pop("pits")),
                  "held_out_pits": ", ".join(sorted({o.pit for o in held})),
                  "fitted_outcomes": len(fit_on), "held_out_outcomes": len(held),
