@@ -34,7 +34,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def headline(s: dict) -> dict:
     return {k: v for k, v in s.items() if k not in ("patch_predicted", "patch_coverage",
-                                                     "transform_site_from_sfm")}
+                                                     "transform_site_from_sfm",
+                                                     "lit_share_per_image")}
 
 
 def format_summary(s: dict) -> str:
@@ -45,9 +46,18 @@ def format_summary(s: dict) -> str:
         f"  registered       {s['registered']} of {s['images']} images; camera RMS "
         f"{s['camera_rms_m']:.2f} m over the {s['cameras_used']} fitted; ICP RMS "
         + (f"{s['icp_rms_m'][-1]:.3f} m" if s["icp_rms_m"] else "-"),
-        f"  coverage         {s['coverage_pct']:.1f} % of the pit, "
+        f"  aligned from     {s['aligned_from']} (then ICP)",
+        f"  coverage         {s['wall_coverage_pct']:.1f} % of the whole wall, "
+        f"{s['coverage_pct']:.1f} % of the pit, "
         f"{s['coverage_achievable_pct']:.1f} % of the achievable patches",
+        *([f"  from true poses  {s['upper_bound_wall_coverage_pct']:.1f} % of the whole wall, "
+           f"{s['upper_bound_coverage_achievable_pct']:.1f} % of the achievable (upper bound)"]
+          if s.get("upper_bound_wall_coverage_pct") is not None else []),
+        *[f"  at {v} m voxels   {b['wall_coverage_pct']:.1f} % of the wall, "
+          f"{b['not_in_truth_pct']:.1f} % not in truth" for v, b in s["by_voxel"].items()],
         f"  not in truth     {s['not_in_truth_pct']:.1f} % of {s['points']} points",
+        f"  lit under views  {s['lit_share_under_views_pct']:.1f} % of the true surface "
+        "under the credited views",
         f"  predicted vs reconstructed: Spearman {s['spearman']:.2f}; mean coverage by "
         f"predicted score {classes}",
     ])
