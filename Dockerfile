@@ -16,7 +16,7 @@ COPY schemas schemas
 COPY services services
 COPY ground ground
 COPY scenarios scenarios
-# editable, so the code keeps finding scenarios/ next to it (services.mission.SCENARIOS_DIR)
+# editable, so the code keeps finding scenarios/ next to it (services.missions.mission.SCENARIOS_DIR)
 RUN pip install -e . \
     && mkdir -p /data /recordings \
     && chown skylight:skylight /data /recordings

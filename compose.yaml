@@ -91,7 +91,7 @@ services:
         - -c
         - >-
           import sys, zenoh; from pathlib import Path;
-          from services.bus import BusSettings, TlsFiles, query_json;
+          from services.onboard.bus import BusSettings, TlsFiles, query_json;
           s = zenoh.open(BusSettings(mode='client',
           connect=('${ZENOH_ROUTER_ENDPOINT:-tls/router:7447}',),
           tls=TlsFiles.from_dir(Path('/certs'), 'scheduler-${SKYLIGHT_ROVER:-r1}')).to_config());

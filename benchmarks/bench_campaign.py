@@ -103,7 +103,7 @@ def ray_side(cf: Path, work: Path, workers: int) -> tuple[float, float]:
 def kill_and_resume(cf: Path, work: Path, workers: int) -> tuple[int, int, bool]:
     """(runs finished at the kill, total, resumed table == uninterrupted table)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    cli = [sys.executable, "-m", "services.cli", "campaign", str(cf), "--workers",
+    cli = [sys.executable, "-m", "services.commands.cli", "campaign", str(cf), "--workers",
            str(workers), "--quiet"]
     full, cut = work / "full", work / "cut"
     subprocess.run([*cli, "--out", str(full)], env=env, check=True, capture_output=True)

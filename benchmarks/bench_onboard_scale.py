@@ -6,7 +6,7 @@ Usage (from the repository root)::
     PYTHONPATH=$PWD .venv/bin/python benchmarks/bench_onboard_scale.py \
         [--scenario scenarios/scale/r2_10m.toml] [--reoptimise-limit 10] [--max-states 40]
 
-Builds ``services.scheduler_state.SchedulerCore`` on the scenario's instance with a
+Builds ``services.onboard.scheduler_state.SchedulerCore`` on the scenario's instance with a
 temporary journal, as the scheduler service does, and publishes the first plan: its latency
 (``replan("start")`` with the scheduler's first-plan budget), the bytes of the wire plan and
 of the ``Coverage`` message against the 1 MB payload limit (``schemas.messages
@@ -50,10 +50,10 @@ def main(argv: list[str] | None = None) -> int:
     from planner.state import initial_state
     from planner.synthetic import flown_states
     from schemas import messages as m
-    from services.journal import Journal, PlanRow, state_to_json
-    from services.plan_io import plan_to_wire
-    from services.prepare import prepare
-    from services.scheduler_state import CoreSettings, SchedulerCore
+    from services.onboard.journal import Journal, PlanRow, state_to_json
+    from services.onboard.scheduler_state import CoreSettings, SchedulerCore
+    from services.pipeline.plan_io import plan_to_wire
+    from services.pipeline.prepare import prepare
 
     inst = prepare(Path(a.scenario)).instance
     print(f"{inst.name}: {inst.n_nodes:,} nodes, {inst.n_views:,} views, "

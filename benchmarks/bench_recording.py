@@ -36,9 +36,9 @@ def main() -> None:
     from ground.mission_logger import MissionLogger
     from ground.rerun_sink import open_sink
     from ground.sink import NullSink
-    from services.ground_station import read_message_log
-    from services.plan_io import fault_windows, scene_geometry
-    from services.prepare import prepare
+    from services.onboard.ground_station import read_message_log
+    from services.pipeline.plan_io import fault_windows, scene_geometry
+    from services.pipeline.prepare import prepare
 
     geom = scene_geometry(prepare(args.scenario))
     faults = fault_windows(args.faults, geom.mission_length_s)

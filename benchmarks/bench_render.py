@@ -77,9 +77,9 @@ def main() -> int:
     from planner.model.photometry import PhotometryParams, SensorParams
     from planner.model.render import SHADOW_LIFT_PER_M, RenderScene, render
     from planner.solvers import solve_checked
-    from services import convert, plan_io
-    from services.model_loop import intrinsics_of, load_truth
-    from services.prepare import prepare
+    from services.pipeline import convert, plan_io
+    from services.pipeline.model_loop import intrinsics_of, load_truth
+    from services.pipeline.prepare import prepare
 
     render_mod = importlib.import_module("planner.model.render")
     tmp = tempfile.TemporaryDirectory()

@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import planner
     from planner.replan import repair
-    from services.prepare import prepare
+    from services.pipeline.prepare import prepare
 
     inst = prepare(Path(a.scenario)).instance
     if a.mode == "make":

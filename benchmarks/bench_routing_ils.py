@@ -38,7 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     from planner.solvers.routing.ils import local_search, make_route, portfolio
     from planner.solvers.routing.params import RoutingParams
     from planner.solvers.routing.values import Valuer
-    from services.prepare import prepare
+    from services.pipeline.prepare import prepare
 
     inst = prepare(args.scenario, cache_dir=args.cache_dir).instance
     res = residual_of(inst, None)

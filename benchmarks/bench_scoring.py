@@ -81,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     from planner import scoring as cur
-    from services.prepare import prepare
+    from services.pipeline.prepare import prepare
 
     base = load_baseline(args.baseline)
     inst = prepare(args.scenario).instance

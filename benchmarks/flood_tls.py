@@ -7,7 +7,7 @@ Usage (from the repository root)::
 Each round runs ``skylight scheduler --synthetic 1`` twice, both times as a client of a router
 in this process with the rover's session a client too (the flood of
 ``tests/test_scheduler_service.py::test_flood_of_image_reports``): once on plain TCP with no
-access control, once over mutual TLS with the access rules of ``services.bus`` (``--tls-dir``,
+access control, once over mutual TLS with the access rules of ``services.onboard.bus`` (``--tls-dir``,
 the rover's own certificate publishing), alternating which goes first. It sends
 the same number of image reports as fast as the bus takes them and times until every one is
 acknowledged, then prints reports per second per run and the median of each.
@@ -33,7 +33,7 @@ import zenoh  # noqa: E402
 
 from planner.synthetic import random_instance  # noqa: E402
 from schemas import messages as m  # noqa: E402
-from services.bus import (  # noqa: E402
+from services.onboard.bus import (  # noqa: E402
     BusSettings,
     Outbox,
     RoverKeys,
@@ -42,7 +42,7 @@ from services.bus import (  # noqa: E402
     publish_json,
     query_json,
 )
-from services.certs import make_certs  # noqa: E402
+from services.onboard.certs import make_certs  # noqa: E402
 
 KEYS = RoverKeys("r1")
 
@@ -87,7 +87,7 @@ def run(tls: bool, n: int, work: Path, certs: Path) -> float:
             acked.update(seqs)
     sub = session.declare_subscriber(KEYS.ack, on_ack)
     log = open(work / "scheduler.log", "ab")
-    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "scheduler", "--synthetic",
+    proc = subprocess.Popen([sys.executable, "-m", "services.commands.cli", "scheduler", "--synthetic",
                              "1", "--journal", str(journal), "--reoptimise-time", "0.5",
                              "--quiet", *extra], stdout=log, stderr=subprocess.STDOUT,
                             cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})

@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 from planner.image_time import RULES, judge_plan  # noqa: E402
 from planner.solvers import get_solver, solve_checked  # noqa: E402
 from schemas.scenario import load_scenario  # noqa: E402
-from services.prepare import light_scene, prepare  # noqa: E402
+from services.pipeline.prepare import light_scene, prepare  # noqa: E402
 
 
 def _variants(rules: list[str]) -> list[tuple[str, dict]]:

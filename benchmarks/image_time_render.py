@@ -10,7 +10,7 @@ For each scenario (default: every built-in one) and rule, one plan is made and u
 times (``planner.model.render``: the sun at the image's own time), twice: on the prior mesh the
 plan was made on, and on the scenario's true pit. For every credited view in those images it
 reads the renderer's per-pixel shadow state at the patch's centre pixel and over the patch's
-footprint (``services.rover_camera``), beside ``planner.image_time.judge_plan``'s verdict.
+footprint (``services.onboard.rover_camera``), beside ``planner.image_time.judge_plan``'s verdict.
 
 Columns: views sampled; the judge's valid share (lit and within thresholds) and lit share; the
 share whose centre pixel is lit in the prior render (the judge's lighting question asked of the
@@ -37,8 +37,8 @@ from planner.model.photometry import AlbedoTexture  # noqa: E402
 from planner.model.render import RenderScene  # noqa: E402
 from planner.solvers import get_solver, solve_checked  # noqa: E402
 from schemas.scenario import load_scenario  # noqa: E402
-from services.prepare import light_scene, prepare  # noqa: E402
-from services.rover_camera import PixelQualityParams, RoverCamera, footprint_mask  # noqa: E402
+from services.onboard.rover_camera import PixelQualityParams, RoverCamera, footprint_mask  # noqa: E402
+from services.pipeline.prepare import light_scene, prepare  # noqa: E402
 
 
 def look(cam: RoverCamera, inst, views: np.ndarray, image: int, t_s: float

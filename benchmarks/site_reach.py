@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from services.prepare import prepare
+from services.pipeline.prepare import prepare
 
 
 def site_reach(instance) -> np.ndarray:

@@ -27,7 +27,7 @@ from dataclasses import replace
 
 from planner.team import limits_of, plan_rover, solve_team_checked, team_of
 from planner.team.mates import mates_of
-from services.team import prepare_team
+from services.pipeline.team import prepare_team
 
 
 def _solvers(single: str) -> list[tuple[str, str]]:

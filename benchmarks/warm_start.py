@@ -29,7 +29,7 @@ from planner.plan import Plan  # noqa: E402
 from planner.replan import RepairParams, reoptimise, repair  # noqa: E402
 from planner.state import initial_state  # noqa: E402
 from planner.synthetic import flown_states  # noqa: E402
-from services.prepare import prepare  # noqa: E402
+from services.pipeline.prepare import prepare  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> None:

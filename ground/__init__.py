@@ -5,7 +5,7 @@ and ``ground.mission_logger`` (a mission's messages) import no viewer library;
 ``ground.rerun_sink.open_sink`` is the Rerun entry point and ``ground.report`` the matplotlib
 one. Ground's inputs are typed: :class:`SceneGeometry` (built by the services from their
 prepared scenario) and the ``schemas`` models. The ground station process is
-``services.ground_station``.
+``services.onboard.ground_station``.
 """
 
 from ground.geometry import FaultWindow, SceneGeometry

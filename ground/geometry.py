@@ -1,7 +1,7 @@
 """What ground draws, as typed plain arrays: the scene of a prepared scenario and its faults.
 
 :class:`SceneGeometry` is ground's input: the services build it from their prepared scenario
-(``services.plan_io.scene_geometry``); ground never reads the services' or the planner's
+(``services.pipeline.plan_io.scene_geometry``); ground never reads the services' or the planner's
 types. The traverse graph comes as a predecessor matrix (the services run the shortest
 paths), so a route between two sites is drawn along the drivable path, not as a chord.
 """

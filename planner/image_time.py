@@ -13,7 +13,7 @@ is often in shadow when its image is taken. Two things live here.
 - **The judge** (:func:`judge_plan`): for a plan, each credited view (every view of every
   visited node: what the scorer counts) is re-lit with the sun at its image's scheduled time
   (image ``j`` of a visit starts at ``start_s + j * service_s / n_images``, as
-  ``services.plan_io`` and the rover stamp it), with the same shadow rule as
+  ``services.pipeline.plan_io`` and the rover stamp it), with the same shadow rule as
   :mod:`planner.lighting` (:func:`planner.lighting.incidence_of_pairs`) and the same integer
   rounding and thresholds as the assembly. It reports the share valid, why the rest are not,
   and the value the plan really earns when every view's illumination rating is the one at its

@@ -55,7 +55,7 @@ MAX_JSON_DEPTH = 16
 #: Seqs start at the wall clock in microseconds (1.8e15 in 2027, 2^53 in 2255).
 MAX_SEQ = 2**53 - 1
 #: How far a seq may run ahead of the receiver's wall clock in microseconds (one day): a
-#: ``services.bus.SeqCounter`` never runs ahead unless it issues more than a million numbers
+#: ``services.onboard.bus.SeqCounter`` never runs ahead unless it issues more than a million numbers
 #: a second for a day, so a seq beyond this is forged and refused (one forged seq of 2^63 - 1
 #: would otherwise make every real message look stale, for ever).
 SEQ_AHEAD_US = 86_400 * 10**6
@@ -109,7 +109,7 @@ class Header(_Strict):
         Id of the sending process (rover id, ``scheduler-<rover>``, ground id, ``mission``).
     seq : int
         Strictly increasing per sender, across restarts of the sender (use
-        ``services.bus.SeqCounter``): a receiver treats ``seq`` it has seen as a duplicate and
+        ``services.onboard.bus.SeqCounter``): a receiver treats ``seq`` it has seen as a duplicate and
         a lower one as stale.
     stamp_utc : datetime
         When the message was made (ISO-8601 with a timezone on the wire).

@@ -2,7 +2,7 @@
 
 A plan names its instance (``instance_hash``) and refers to sites by name and to time divisions
 by index, so a reader can check it against the instance it belongs to
-(``services.plan_io.plan_from_wire``). Times are given twice: seconds since the mission start
+(``services.pipeline.plan_io.plan_from_wire``). Times are given twice: seconds since the mission start
 (``*_s``, what the planner uses) and UTC (``*_utc``, what people read). ``version`` and
 ``based_on_state_seq`` let the onboard scheduler say which plan replaces which and what rover
 state it was made from.

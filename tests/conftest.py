@@ -30,7 +30,7 @@ def tiny_prepared(tmp_path_factory):
 
     Shared by every test that asks for it: treat it as read-only.
     """
-    from services.prepare import prepare
+    from services.pipeline.prepare import prepare
 
     return prepare(helpers.TINY, cache_dir=tmp_path_factory.mktemp("tiny-cache"))
 

@@ -154,12 +154,12 @@ with_timed_variant = pytest.mark.parametrize(
 
 
 def scheduler_core(instance: Instance, journal_path: Path, clock=None, **journal_kw):
-    """A recovered :class:`services.scheduler_state.SchedulerCore` on a journal at
+    """A recovered :class:`services.onboard.scheduler_state.SchedulerCore` on a journal at
     ``journal_path`` (instance hash "h"; ``journal_kw`` e.g. ``rover="r1"``), driven by a
-    :class:`services.clock.SimClock` (``clock``, or a new one)."""
-    from services.clock import SimClock
-    from services.journal import Journal
-    from services.scheduler_state import CoreSettings, SchedulerCore
+    :class:`services.onboard.clock.SimClock` (``clock``, or a new one)."""
+    from services.onboard.clock import SimClock
+    from services.onboard.journal import Journal
+    from services.onboard.scheduler_state import CoreSettings, SchedulerCore
 
     clock = clock or SimClock()
     j = Journal(journal_path, scenario=instance.name, instance_hash="h", **journal_kw)

@@ -27,3 +27,17 @@ def test_planner_sources_name_no_forbidden_module():
         text = path.read_text()
         for needle in forbidden:
             assert needle not in text, f"{path.relative_to(ROOT)} contains {needle!r}"
+
+
+def test_zenoh_keys_are_spelled_only_in_the_bus():
+    """No module but ``services.onboard.bus`` builds a key of the bus from a string literal."""
+    import re
+
+    literal = re.compile(r"""f?["']skylight/(?!<)""")  # skylight/<rover>/... in help text is prose
+    bus = ROOT / "services" / "onboard" / "bus.py"
+    for top in ("planner", "schemas", "services", "ground"):
+        for path in (ROOT / top).rglob("*.py"):
+            if path == bus:
+                continue
+            for n, line in enumerate(path.read_text().splitlines(), 1):
+                assert not literal.search(line), f"{path.relative_to(ROOT)}:{n}: {line.strip()}"

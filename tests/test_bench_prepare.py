@@ -3,7 +3,7 @@
 import json
 from pathlib import Path
 
-from services.cli import main
+from services.commands.cli import main
 
 TINY = Path(__file__).resolve().parents[1] / "scenarios" / "tiny.toml"
 

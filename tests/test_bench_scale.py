@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from services.cli import main
+from services.commands.cli import main
 
 LADDER = Path(__file__).resolve().parents[1] / "scenarios" / "scale"
 

@@ -21,7 +21,7 @@ TINY = [ROOT / "scenarios" / "tiny.toml", *sorted((ROOT / "scenarios" / "variant
 def test_bound_is_at_least_exacts_optimum(path, tmp_path):
     """On the tiny scenario and its variants the bound is >= exact's proven optimum and
     <= the achievable maximum."""
-    from services.prepare import prepare
+    from services.pipeline.prepare import prepare
 
     inst = prepare(path, cache_dir=tmp_path).instance
     plan = get_solver("exact").solve(inst, time_limit_s=60.0)
@@ -65,7 +65,7 @@ def test_plan_reports_the_bound_and_the_gap(tmp_path, capsys):
     """`skylight plan` prints the bound beside the plan, never below the plan's value."""
     import json
 
-    from services.cli import main
+    from services.commands.cli import main
 
     code = main(["plan", str(TINY[0]), "--solver", "greedy", "--time-limit", "2", "--json",
                  "--bound-time-limit", "2", "--cache-dir", str(tmp_path)])

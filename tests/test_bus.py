@@ -10,7 +10,7 @@ import time
 import pytest
 
 from schemas.messages import Event, decode
-from services import bus
+from services.onboard import bus
 
 
 def test_defaults_are_loopback_peer_without_multicast():
@@ -116,7 +116,7 @@ def test_router_command_relays_between_clients(tmp_path):
     root = Path(__file__).resolve().parents[1]
     ep = bus.free_tcp_endpoint()
     env = {**os.environ, "PYTHONPATH": str(root)}
-    p = subprocess.Popen([sys.executable, "-m", "services.cli", "router", "--listen", ep],
+    p = subprocess.Popen([sys.executable, "-m", "services.commands.cli", "router", "--listen", ep],
                          cwd=root, env=env, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 20

@@ -21,7 +21,7 @@ from services.campaign import (
     read_table,
     run_campaign,
 )
-from services.errors import UserError
+from services.pipeline.errors import UserError
 
 # a start after the end (each value alone is fine with the base scenario, whose span moves
 # with its start): those points fail, the others run
@@ -108,7 +108,7 @@ def test_ray_gives_the_same_table(local_run, campaign_file, tmp_path):
 
 
 def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "services.cli", "campaign", *args]
+    return [sys.executable, "-m", "services.commands.cli", "campaign", *args]
 
 
 def _env() -> dict[str, str]:

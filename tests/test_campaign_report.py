@@ -68,7 +68,7 @@ def test_pictures_of_each_kind_of_campaign(tmp_path):
 def test_report_command_on_a_campaign_folder(tmp_path):
     """`skylight report OUT --out PICS` reads a campaign folder's table and draws it."""
     from services.campaign import write_table
-    from services.cli import main
+    from services.commands.cli import main
 
     t = launch_table()
     rows = [dict(zip(t.columns, vals, strict=True)) for vals in zip(*t.columns.values(),

@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-from services.cli import COMMANDS, build_parser, main
+from services.commands.cli import COMMANDS, build_parser, main
 
 
 @pytest.mark.parametrize("name", list(COMMANDS))
@@ -20,7 +20,7 @@ def test_every_subcommand_has_help(name, capsys):
 def test_building_the_parser_imports_no_heavy_library():
     """Subcommands import their heavy dependencies when they run, so `skylight prepare` from
     the cache is not paying for trimesh, OR-Tools, Zenoh or Rerun at start-up."""
-    code = ("import sys, services.cli as c; c.build_parser(); "
+    code = ("import sys, services.commands.cli as c; c.build_parser(); "
             "print(','.join(m for m in ('trimesh', 'ortools', 'zenoh', 'rerun', 'scipy', "
             "'spiceypy', 'matplotlib', 'pyvrp', 'embreex') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

@@ -6,7 +6,7 @@ from __future__ import annotations
 import helpers
 
 from services.campaign import Progress, read_table
-from services.cli import main
+from services.commands.cli import main
 
 
 def _file(tmp_path, body: str):

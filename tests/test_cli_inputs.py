@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from schemas.scenario import ScenarioError, load_scenario
-from services.cli import main
+from services.commands.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = (ROOT / "scenarios" / "tiny.toml").read_text()

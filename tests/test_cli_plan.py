@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from services.cli import main
-from services.plan_io import read_plan_file
+from services.commands.cli import main
+from services.pipeline.plan_io import read_plan_file
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 TINY = SCENARIOS / "tiny.toml"

@@ -11,9 +11,9 @@ from fastkml.features import Placemark
 from fastkml.utils import find_all
 
 from planner.kml import body_radius_m, latlon_to_local_m, read_kml
-from services.cli import main
-from services.plan_io import read_plan_file
-from services.prepare import prepare
+from services.commands.cli import main
+from services.pipeline.plan_io import read_plan_file
+from services.pipeline.prepare import prepare
 
 TINY = Path(__file__).resolve().parents[1] / "scenarios" / "tiny.toml"
 

@@ -5,7 +5,7 @@ from pathlib import Path
 
 from ground import paths
 from ground.readback import by_entity, read_rows
-from services.cli import main
+from services.commands.cli import main
 
 TINY = Path(__file__).resolve().parents[1] / "scenarios" / "tiny.toml"
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import tomli_w
 
-from services.cli import main
+from services.commands.cli import main
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 

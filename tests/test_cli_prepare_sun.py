@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import tomli_w
 
-from services.cli import main
+from services.commands.cli import main
 from services.commands.prepare import local_solar_time_h
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"

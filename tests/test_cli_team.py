@@ -9,15 +9,15 @@ import json
 import helpers
 import pytest
 
-from services.cli import main
+from services.commands.cli import main
 
 TEAM = helpers.SCENARIOS / "tiny_team.toml"
 
 
 def test_plan_on_a_team_scenario_writes_a_plan_per_rover(tmp_path, capsys):
     """A team plan file holds one checked plan per rover and its CSVs one file per rover."""
-    from services.team import prepare_team
-    from services.team_io import read_team_plan_file
+    from services.pipeline.team import prepare_team
+    from services.pipeline.team_io import read_team_plan_file
 
     out, img = tmp_path / "team.json", tmp_path / "img.csv"
     code = main(["plan", str(TEAM), "--solver", "greedy", "--cache-dir", str(tmp_path / "c"),

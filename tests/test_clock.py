@@ -1,4 +1,4 @@
-"""Tests for services.clock: the wall clock's mission span, and the scheduler refusing one past."""
+"""Tests for services.onboard.clock: the wall clock's mission span, and the scheduler refusing one past."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from services.clock import SimClock, WallClock, check_wall_clock_span
-from services.errors import UserError
+from services.onboard.clock import SimClock, WallClock, check_wall_clock_span
+from services.pipeline.errors import UserError
 
 ROOT = Path(__file__).resolve().parents[1]
 START = "2025-06-01T00:00:00Z"
@@ -70,7 +70,7 @@ def test_scheduler_on_the_wall_clock_refuses_a_mission_already_over(tmp_path):
     2, before opening a journal or Zenoh; with --clock sim the same instance is fine."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     env.pop("SKYLIGHT_DEBUG", None)
-    proc = subprocess.run([sys.executable, "-m", "services.cli", "scheduler", "--synthetic", "1",
+    proc = subprocess.run([sys.executable, "-m", "services.commands.cli", "scheduler", "--synthetic", "1",
                            "--journal", str(tmp_path / "j.sqlite"), "--clock", "wall"],
                           cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2, proc.stderr

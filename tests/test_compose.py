@@ -113,7 +113,7 @@ def test_zenohd_config_of_skylight_certs_has_tls_and_deny_by_default(tmp_path):
     """`skylight certs` writes a router configuration with mutual TLS and deny-by-default rules."""
     import json
 
-    from services.cli import main
+    from services.commands.cli import main
 
     assert main(["certs", "--out", str(tmp_path / "c"), "--rover", "r1"]) == 0
     conf = json.loads((tmp_path / "c" / "zenohd.json5").read_text())

@@ -11,7 +11,7 @@ import pytest
 
 from planner.feasibility import check_plan
 from planner.solvers import SOLVER_NAMES, get_solver
-from services.prepare import prepare
+from services.pipeline.prepare import prepare
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 TINY = sorted([SCENARIOS / "tiny.toml", *(SCENARIOS / "variants").glob("*.toml")])

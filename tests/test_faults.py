@@ -8,7 +8,7 @@ import pytest
 
 from schemas.faults import ROVER_FAULT_KINDS, load_fault_script, parse_fault_script
 from schemas.messages import MessageError, decode
-from services.faults import (
+from services.onboard.faults import (
     FaultyLink,
     RoverFaults,
     kill_schedule,
@@ -182,8 +182,8 @@ def test_load_faults_none_is_empty():
 
 import tomli_w  # noqa: E402
 
-from services.mission import MissionSettings, run_once  # noqa: E402
-from services.rover_sim import load_mission_instance  # noqa: E402
+from services.missions.mission import MissionSettings, run_once  # noqa: E402
+from services.pipeline.team import load_mission_instance  # noqa: E402
 
 TINY = ROOT / "scenarios" / "tiny.toml"
 

@@ -112,7 +112,7 @@ def test_negative_sizes_are_errors():
 def test_plan_refuses_before_solving(tmp_path, capsys):
     """`skylight plan --max-memory` below the estimate exits 2 with the size and the knob, and
     writes no plan; a bad size is refused before anything is prepared."""
-    from services.cli import main
+    from services.commands.cli import main
 
     out = tmp_path / "plan.json"
     code = main(["plan", str(TINY), "--solver", "greedy", "--max-memory", "1M", "--out",

@@ -20,9 +20,9 @@ from ground.readback import by_entity, read_rows
 from ground.sink import MemorySink
 from ground.synthetic import cylinder_geometry, synthetic_mission
 from schemas.messages import Event, decode
-from services.bus import BusSettings, RoverKeys, free_tcp_endpoint, publish_json
-from services.ground_station import GroundStation, read_message_log, send_command
-from services.plan_io import scene_geometry
+from services.onboard.bus import BusSettings, RoverKeys, free_tcp_endpoint, publish_json
+from services.onboard.ground_station import GroundStation, read_message_log, send_command
+from services.pipeline.plan_io import scene_geometry
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = REPO / "scenarios" / "tiny.toml"
@@ -153,7 +153,7 @@ def test_ground_cli_records_and_stops_cleanly_on_sigint(router, tmp_path, tiny_p
     rrd, log = tmp_path / "live.rrd", tmp_path / "messages.jsonl"
     env = {**os.environ, "RERUN": "on"}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "services.cli", "ground", str(TINY), "--rover", "r1",
+        [sys.executable, "-m", "services.commands.cli", "ground", str(TINY), "--rover", "r1",
          "--save", str(rrd), "--message-log", str(log), "--mode", "client", "--connect", ep],
         cwd=REPO, env=env, stderr=subprocess.PIPE, text=True)
     try:
@@ -225,7 +225,7 @@ def test_cmd_cli_exit_codes(router):
     """`skylight cmd` exits 0 when acknowledged and 2 with a clear message on a timeout."""
     ep, rsession = router
     sub, pub = _fake_scheduler(rsession, "r1", "command")
-    base = [sys.executable, "-m", "services.cli", "cmd", "--mode", "client", "--connect", ep]
+    base = [sys.executable, "-m", "services.commands.cli", "cmd", "--mode", "client", "--connect", ep]
     ok = subprocess.run([*base, "resume", "--rover", "r1"], cwd=REPO, capture_output=True,
                         text=True, timeout=30)
     assert ok.returncode == 0, ok.stderr
@@ -239,7 +239,7 @@ def test_cmd_cli_exit_codes(router):
 def test_recorder_process_starts_subscribed_and_finalises_the_rrd(router, tmp_path,
                                                                    tiny_prepared):
     """RecorderProcess: start() returns once subscribed; stop() exits 0 with a valid .rrd."""
-    from services.ground_station import RecorderProcess
+    from services.onboard.ground_station import RecorderProcess
 
     ep, rsession = router
     geom = scene_geometry(tiny_prepared)
@@ -259,7 +259,7 @@ def test_recorder_process_starts_subscribed_and_finalises_the_rrd(router, tmp_pa
 
 def test_ground_cli_refuses_a_bad_fault_script(tmp_path, capsys):
     """A fault script that does not parse is a one-line error naming it, exit code 2."""
-    from services.cli import main
+    from services.commands.cli import main
 
     bad = tmp_path / "bad.toml"
     bad.write_text("[[fault]]\nkind = 'nonsense'\n")

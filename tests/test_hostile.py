@@ -17,11 +17,17 @@ from helpers import scheduler_core
 
 from planner.synthetic import random_instance
 from schemas import messages as m
-from services.bus import BusSettings, RoverKeys, TlsFiles, free_tcp_endpoint, query_json
-from services.certs import make_certs
-from services.clock import SimClock, clock_refusal
-from services.journal import Journal, JournalError, JournalMismatch, JournalWriteError, MessageRow
-from services.scheduler_state import SchedulerCore
+from services.onboard.bus import BusSettings, RoverKeys, TlsFiles, free_tcp_endpoint, query_json
+from services.onboard.certs import make_certs
+from services.onboard.clock import SimClock, clock_refusal
+from services.onboard.journal import (
+    Journal,
+    JournalError,
+    JournalMismatch,
+    JournalWriteError,
+    MessageRow,
+)
+from services.onboard.scheduler_state import SchedulerCore
 
 ROOT = Path(__file__).resolve().parents[1]
 R = "skylight/r1/"
@@ -221,7 +227,7 @@ def test_clock_jump_and_future_refused():
 @pytest.mark.parametrize("kind", ["plan", "ack"])
 def test_rover_inputs_bounded(inst, kind):
     """The rover's plan and ack decoding refuses forged versions and deep payloads cleanly."""
-    from services.rover_sim import plan_visits
+    from services.onboard.rover_sim import plan_visits
 
     with pytest.raises(ValueError, match="nested deeper"):
         if kind == "plan":
@@ -237,8 +243,8 @@ def test_rover_inputs_bounded(inst, kind):
 def test_forged_plan_sender_refused_by_rover(inst):
     """A plan not from the rover's own scheduler is refused by ``plan_visits``."""
     from planner.plan import Plan
-    from services.plan_io import plan_to_wire
-    from services.rover_sim import plan_visits
+    from services.onboard.rover_sim import plan_visits
+    from services.pipeline.plan_io import plan_to_wire
 
     wire = plan_to_wire(inst, Plan(visits=()), version=2**40, based_on_state_seq=None,
                         sender="mallory", seq=1, made_at_s=0.0).model_dump_json().encode()
@@ -318,7 +324,7 @@ def test_second_user_and_other_rover_refused(tmp_path):
 def test_second_process_refused(tmp_path):
     """Another process opening a journal in use gets the clear refusal."""
     path = tmp_path / "j.sqlite"
-    code = ("import sys; from services.journal import Journal\n"
+    code = ("import sys; from services.onboard.journal import Journal\n"
             "try:\n Journal(sys.argv[1], scenario='s', instance_hash='h')\n"
             "except ValueError as e:\n print(e); sys.exit(3)\n")
     with _journal(path):
@@ -486,7 +492,7 @@ def _env():
 
 
 def _scheduler(journal, ep, log, *extra):
-    argv = [sys.executable, "-m", "services.cli", "scheduler", "--synthetic", "1", "--journal",
+    argv = [sys.executable, "-m", "services.commands.cli", "scheduler", "--synthetic", "1", "--journal",
             str(journal), "--connect", ep, "--reoptimise-time", "0.3", *extra]
     with open(log, "ab") as out:
         return subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, env=_env(), cwd=ROOT)
@@ -576,7 +582,7 @@ def test_rover_survives_poison_and_ignores_forged_acks_and_plans(tmp_path):
 
     from planner.plan import Plan
     from planner.problem import save_instance
-    from services.plan_io import plan_to_wire
+    from services.pipeline.plan_io import plan_to_wire
 
     inst = random_instance(1)
     npz = save_instance(inst, tmp_path / "i.npz")
@@ -589,7 +595,7 @@ def test_rover_survives_poison_and_ignores_forged_acks_and_plans(tmp_path):
             json.loads(s.payload.to_bytes())["seq"]))
         with open(log, "wb") as out:
             rover = subprocess.Popen(
-                [sys.executable, "-m", "services.cli", "rover-sim", "--instance", str(npz),
+                [sys.executable, "-m", "services.commands.cli", "rover-sim", "--instance", str(npz),
                  "--outbox", str(outbox), "--clock", "wall", "--rate", "20000", "--mode",
                  "client", "--connect", ep], cwd=ROOT, env=_env(), stdout=out,
                 stderr=subprocess.STDOUT)
@@ -747,7 +753,7 @@ def test_cmd_counts_only_its_schedulers_answer(forger, counted):
     bus the name can still be forged; with TLS the access rules stop that)."""
     import zenoh
 
-    from services.ground_station import send_command
+    from services.onboard.ground_station import send_command
 
     ep = free_tcp_endpoint()
     k = RoverKeys("r1")

@@ -27,7 +27,7 @@ from planner.scoring import score_plan
 from planner.solvers import get_solver, solve_checked
 from planner.sun import AnalyticSun
 from schemas.scenario import load_scenario
-from services.prepare import light_scene, prepare
+from services.pipeline.prepare import light_scene, prepare
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 

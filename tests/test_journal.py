@@ -6,7 +6,7 @@ import sqlite3
 
 import pytest
 
-from services.journal import Journal, JournalMismatch, MessageRow, PlanRow
+from services.onboard.journal import Journal, JournalMismatch, MessageRow, PlanRow
 
 
 def _row(seq, status="accepted", sender="r1", **kw):
@@ -95,7 +95,7 @@ def test_plan_state_round_trips(tmp_path):
     import numpy as np
 
     from planner.state import MissionState
-    from services.journal import state_from_json, state_to_json
+    from services.onboard.journal import state_from_json, state_to_json
 
     st = MissionState(t_s=12.5, site=2, distance_travelled_m=30.0, distance_in_division_m=7.5,
                       views_patch=np.array([1, 4]),
@@ -203,7 +203,7 @@ def test_concurrent_writers_do_not_interleave_transactions(tmp_path):
 
 def test_readers_give_what_the_journal_holds_without_opening_it(tmp_path):
     """read_messages and read_plans see every row as the Journal does, and write nothing."""
-    from services.journal import read_messages, read_plans
+    from services.onboard.journal import read_messages, read_plans
 
     path = tmp_path / "j.sqlite"
     with Journal(path, scenario="s", instance_hash="h") as j:
@@ -221,7 +221,7 @@ def test_readers_give_what_the_journal_holds_without_opening_it(tmp_path):
 
 def test_readers_read_a_format_1_journal_unmigrated(tmp_path):
     """An old journal reads as it is (no state), and is left at format 1."""
-    from services.journal import read_plans
+    from services.onboard.journal import read_plans
 
     path = tmp_path / "old.sqlite"
     _format_1_journal(path)
@@ -234,7 +234,7 @@ def test_readers_read_a_format_1_journal_unmigrated(tmp_path):
 
 def test_readers_name_a_missing_journal(tmp_path):
     """A journal that is not there is a FileNotFoundError naming the path, not a new file."""
-    from services.journal import read_messages, read_plans
+    from services.onboard.journal import read_messages, read_plans
 
     for read in (read_messages, read_plans):
         with pytest.raises(FileNotFoundError, match="none.sqlite"):

@@ -141,7 +141,7 @@ def test_json_schemas_cover_every_model():
 
 def test_schemas_command_writes_every_kind(tmp_path):
     """``skylight schemas --out DIR`` writes a valid JSON Schema per message kind."""
-    from services.cli import main
+    from services.commands.cli import main
 
     assert main(["schemas", "--out", str(tmp_path)]) == 0
     names = sorted(p.name for p in tmp_path.iterdir())

@@ -14,7 +14,7 @@ import pytest
 
 from planner.feasibility import division_of
 from planner.synthetic import random_instance
-from services.mission import MissionSettings, demo_settings
+from services.missions.mission import MissionSettings, demo_settings
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "scenarios" / "tiny.toml"
@@ -24,7 +24,7 @@ STANDARD = ROOT / "scenarios" / "faults" / "standard.toml"
 def _skylight(*args: str, timeout: float = 240.0) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     env.pop("SKYLIGHT_DEBUG", None)
-    return subprocess.run([sys.executable, "-m", "services.cli", *args], cwd=ROOT, env=env,
+    return subprocess.run([sys.executable, "-m", "services.commands.cli", *args], cwd=ROOT, env=env,
                           capture_output=True, text=True, timeout=timeout)
 
 
@@ -192,7 +192,7 @@ def _with_nights(inst, night: set[int]):
 def test_multi_sol_mission_sleeps_through_the_nights(tmp_path):
     """Over several sols with night gaps the rover sleeps in place at night and images by day."""
     from planner.problem import save_instance
-    from services.mission import run_once
+    from services.missions.mission import run_once
 
     inst = _with_nights(random_instance(8, n_sites=5, n_divisions=6, n_patches=12,
                                         view_prob=0.6), night={1, 3, 5})
@@ -217,7 +217,7 @@ def test_multi_sol_mission_sleeps_through_the_nights(tmp_path):
 def test_mars_scenario_over_three_sols_sleeps_at_night(tmp_path):
     """The built-in Mars scenario (SPICE sun, three sols, nights between the days): the mission
     finishes, loses nothing, the rover sleeps in night divisions and images only by daylight."""
-    from services.mission import load_mission_instance, run_once
+    from services.missions.mission import load_mission_instance, run_once
 
     mars = ROOT / "scenarios" / "mars_arsia.toml"
     inst = load_mission_instance(mars, None)
@@ -241,7 +241,7 @@ def test_mars_scenario_over_three_sols_sleeps_at_night(tmp_path):
     # images only with the sun up when they are taken: under the clipped lighting rule
     # (planner.image_time) a division whose centre is at night may hold a dawn or dusk window
     from schemas.scenario import load_scenario
-    from services.convert import sun_of
+    from services.pipeline.convert import sun_of
 
     image_t = np.array([p["t_s"] for k, _t, p in rows if k == "image"])
     assert image_t.size

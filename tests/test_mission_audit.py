@@ -1,4 +1,4 @@
-"""Tests for services.mission_audit: the report of a run, from its rover log, journal and wire."""
+"""Tests for services.missions.mission_audit: the report of a run, from its rover log, journal and wire."""
 
 from __future__ import annotations
 
@@ -10,8 +10,7 @@ import pytest
 
 from planner.feasibility import schedule
 from planner.synthetic import random_instance
-from services.journal import Journal, MessageRow, PlanRow, read_messages
-from services.mission_audit import (
+from services.missions.mission_audit import (
     JournalRecord,
     RoverLog,
     RunRecord,
@@ -23,7 +22,8 @@ from services.mission_audit import (
     offline_plan,
     value_of_views,
 )
-from services.rover_outbox import RoverOutbox, read_reports
+from services.onboard.journal import Journal, MessageRow, PlanRow, read_messages
+from services.onboard.rover_outbox import RoverOutbox, read_reports
 
 
 def test_check_journal_plans_accepts_good_and_flags_bad_plans():
@@ -43,7 +43,7 @@ def test_check_journal_plans_accepts_good_and_flags_bad_plans():
 
 
 def _journaled(inst, version, plan, state, committed=0, **kw):
-    from services.journal import state_to_json
+    from services.onboard.journal import state_to_json
 
     return PlanRow(version, state.t_s, "repair", "r", 0.01,
                    [[v.node, v.arrive_s, v.start_s, v.depart_s] for v in plan.visits],
@@ -132,7 +132,7 @@ def test_offline_plan_value_over_time_ends_at_its_value():
 
 def test_wire_plans_are_checked_and_foreign_ones_flagged():
     """A published plan of this instance passes; one made for another instance is flagged."""
-    from services.plan_io import plan_to_wire
+    from services.pipeline.plan_io import plan_to_wire
 
     inst = random_instance(2, n_sites=4, n_divisions=3)
     other = random_instance(3, n_sites=4, n_divisions=3)
@@ -201,7 +201,7 @@ def hand_run(tmp_path):
 
 def test_audit_of_a_hand_made_run(hand_run):
     """Counts, the lost image, distance, value over time and each fault's evidence, by hand."""
-    from services.faults import ResolvedFault
+    from services.onboard.faults import ResolvedFault
 
     inst, d, seqs = hand_run
     day = inst.division_length_s
@@ -256,7 +256,7 @@ def test_journal_record_of_a_missing_file_is_empty(tmp_path):
 
 def test_accepted_views_by_time_and_rounded_like_the_scheduler(hand_run):
     """Views taken by ``until_s`` only; the state built from them holds whole degrees."""
-    from services.mission_state import build_mission_state
+    from services.onboard.mission_state import build_mission_state
 
     inst, d, _ = hand_run
     patch, ratings = accepted_views(d / "rover.sqlite", inst.rating_names, until_s=30.0)
@@ -271,7 +271,7 @@ def test_accepted_views_by_time_and_rounded_like_the_scheduler(hand_run):
                                         ("link_counts", '{"up": {"dropped": "x"}}')])
 def test_malformed_simulator_meta_names_the_log(tmp_path, key, value):
     """A simulator entry that is not what the simulator writes is an error naming the log."""
-    from services.mission_audit import RoverEnd
+    from services.missions.mission_audit import RoverEnd
 
     with RoverOutbox(tmp_path / "rover.sqlite", "r1") as box:
         box.set_meta(key, value)
@@ -281,7 +281,7 @@ def test_malformed_simulator_meta_names_the_log(tmp_path, key, value):
 
 def test_a_rover_that_saved_nothing_drove_nothing(tmp_path):
     """No snapshot and no link counters: zero distance and no counters, not an error."""
-    from services.mission_audit import RoverEnd
+    from services.missions.mission_audit import RoverEnd
 
     with RoverOutbox(tmp_path / "rover.sqlite", "r1"):
         pass

@@ -1,11 +1,11 @@
-"""Tests for services.mission_state: the one builder of planner MissionStates in services."""
+"""Tests for services.onboard.mission_state: the one builder of planner MissionStates in services."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from services.mission_state import build_mission_state
+from services.onboard.mission_state import build_mission_state
 
 
 def test_empty_state_has_the_instance_rating_columns():

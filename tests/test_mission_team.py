@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from schemas.faults import parse_fault_script
-from services.faults import TeamLink, for_rover, kill_schedule, loss_times, resolve_faults
+from services.onboard.faults import TeamLink, for_rover, kill_schedule, loss_times, resolve_faults
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY_TEAM = ROOT / "scenarios" / "tiny_team.toml"
@@ -25,7 +25,7 @@ REFERENCE_TEAM = ROOT / "scenarios" / "lacus_mortis_team.toml"
 def _skylight(*args: str, timeout: float = 400.0) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     env.pop("SKYLIGHT_DEBUG", None)
-    return subprocess.run([sys.executable, "-m", "services.cli", *args], cwd=ROOT, env=env,
+    return subprocess.run([sys.executable, "-m", "services.commands.cli", *args], cwd=ROOT, env=env,
                           capture_output=True, text=True, timeout=timeout)
 
 

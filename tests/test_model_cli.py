@@ -22,7 +22,7 @@ from ground.model_log import (
 )
 from ground.sink import MemorySink
 from schemas.scenario import ScenarioError, load_scenario, scenario_dict
-from services.cli import main
+from services.commands.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"
@@ -154,8 +154,8 @@ def test_whole_loop_on_the_reference_scenario(tmp_path, capsys):
 def test_reference_plans(tmp_path):
     """'all' takes every image of the instance, 'random' whole nodes up to the count, and a
     capped 'all' is labelled a sample; predicted scores come from the scoring function."""
-    from services.model_table import reference_plan
-    from services.prepare import prepare
+    from services.pipeline.model_table import reference_plan
+    from services.pipeline.prepare import prepare
 
     prep = prepare(SCENARIOS / "tiny.toml", cache_dir=tmp_path)
     inst = prep.instance

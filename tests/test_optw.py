@@ -107,7 +107,7 @@ def test_bench_optw_command_as_a_user_runs_it(capsys, optw_dir):
     """`skylight bench optw` prints per-instance scores, gaps and PyVRP's re-checked column."""
     import json
 
-    from services.cli import main
+    from services.commands.cli import main
 
     pytest.importorskip("pyvrp")  # a dev dependency: the peer column needs it
     code = main(["bench", "optw", str(optw_dir), "--instances", "pr01", "--time-limit", "0.5",
@@ -130,7 +130,7 @@ def test_bench_optw_command_as_a_user_runs_it(capsys, optw_dir):
 ])
 def test_bench_optw_bad_input_is_one_line(capsys, argv, message):
     """User mistakes exit with code 2 and a one-line message, no traceback."""
-    from services.cli import main
+    from services.commands.cli import main
 
     assert main(["bench", "optw", *argv, "--no-pyvrp"]) == 2
     err = capsys.readouterr().err
@@ -165,7 +165,7 @@ def test_bench_optw_defaults_to_the_repository_data_and_splits_held_out(capsys):
     """Without DIR the command reads benchmarks/optw; tuned-on and held-out gaps come apart."""
     import json
 
-    from services.cli import main
+    from services.commands.cli import main
 
     code = main(["bench", "optw", "--instances", "pr01,pr02", "--time-limit", "0.3", "--json",
                  "--no-pyvrp", "--seed", "1"])
@@ -184,7 +184,7 @@ def test_bench_optw_defaults_to_the_repository_data_and_splits_held_out(capsys):
 
 def test_bench_optw_help_names_the_in_repository_path(capsys):
     """`skylight bench optw --help` points at benchmarks/optw, never outside the checkout."""
-    from services.cli import main
+    from services.commands.cli import main
 
     with pytest.raises(SystemExit):
         main(["bench", "optw", "--help"])
@@ -196,8 +196,8 @@ def test_missing_pyvrp_is_one_clear_message(monkeypatch):
     """Without PyVRP the peer raises a UserError naming the package and --no-pyvrp."""
     import sys
 
-    from services.errors import UserError
-    from services.optw_peer import require_pyvrp
+    from services.pipeline.errors import UserError
+    from services.pipeline.optw_peer import require_pyvrp
 
     monkeypatch.setitem(sys.modules, "pyvrp", None)  # import pyvrp now raises ImportError
     with pytest.raises(UserError, match=r"pyvrp==0\.14.*--no-pyvrp"):

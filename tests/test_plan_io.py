@@ -1,4 +1,4 @@
-"""Tests for services.plan_io and schemas.plan: round trips, refusals, CSV and GeoJSON."""
+"""Tests for services.pipeline.plan_io and schemas.plan: round trips, refusals, CSV and GeoJSON."""
 
 import csv
 import json
@@ -12,8 +12,8 @@ from planner.feasibility import schedule
 from planner.synthetic import random_instance
 from schemas.messages import decode
 from schemas.plan import Plan as WirePlan
-from services import plan_io
-from services.errors import UserError
+from services.pipeline import plan_io
+from services.pipeline.errors import UserError
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Tests for services.prepare: stages, cache, content hash, geometry, unreachable sites."""
+"""Tests for services.pipeline.prepare: stages, cache, content hash, geometry, unreachable sites."""
 
 import time
 import tomllib
@@ -9,8 +9,8 @@ import pytest
 import tomli_w
 
 from schemas.scenario import load_scenario
-from services.errors import UserError
-from services.prepare import STAGES, prepare, scenario_hash
+from services.pipeline.errors import UserError
+from services.pipeline.prepare import STAGES, prepare, scenario_hash
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 

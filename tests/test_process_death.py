@@ -58,7 +58,7 @@ def test_sigkill_of_the_mission_takes_its_children_with_it(tmp_path):
     """SIGKILL `skylight mission` mid-run: its scheduler, rover, the scheduler's re-optimisation
     process and multiprocessing's resource tracker all end within seconds."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "mission", str(TINY),
+    proc = subprocess.Popen([sys.executable, "-m", "services.commands.cli", "mission", str(TINY),
                              "--wall-s", "60", "--solver", "greedy", "--time-limit", "1",
                              "--report", str(tmp_path)], cwd=ROOT, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -96,7 +96,7 @@ def test_sigkill_of_the_scheduler_takes_its_worker_and_tracker_with_it(tmp_path)
     """SIGKILL a scheduler on its own: its re-optimisation process and multiprocessing's
     resource tracker end within seconds (the worker is told by the kernel, not by polling)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "scheduler", "--synthetic",
+    proc = subprocess.Popen([sys.executable, "-m", "services.commands.cli", "scheduler", "--synthetic",
                              "1", "--journal", str(tmp_path / "j.sqlite"), "--listen",
                              "tcp/127.0.0.1:0"], cwd=ROOT, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -128,7 +128,7 @@ def test_sigterm_stops_the_mission_as_ctrl_c_does(tmp_path):
     """SIGTERM to `skylight mission`: exit 130 like Ctrl-C, the scheduler and the rover
     stopped cleanly (exit 0, their logs say so), nothing left running."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "mission", str(TINY),
+    proc = subprocess.Popen([sys.executable, "-m", "services.commands.cli", "mission", str(TINY),
                              "--wall-s", "60", "--solver", "greedy", "--time-limit", "1",
                              "--report", str(tmp_path)], cwd=ROOT, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)

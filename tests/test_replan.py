@@ -169,7 +169,7 @@ def test_reference_scenario_replan_latency():
     """On the reference scenario (Lacus Mortis) repair stays under 200 ms at p95 through a
     simulated mission (half of every visit's views rejected, random delays), every repair is
     valid, and a 2 s re-optimisation is valid and no worse. Prints the figures."""
-    from services.prepare import prepare
+    from services.pipeline.prepare import prepare
 
     inst = prepare(Path(__file__).resolve().parents[1] / "scenarios" / "lacus_mortis.toml").instance
     st = _start(inst)

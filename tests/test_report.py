@@ -97,7 +97,7 @@ def test_report_data_rejects_mismatched_arrays():
 
 def test_report_command_on_a_plan_file(tmp_path):
     """`skylight report PLAN --out DIR` writes the three pictures for a greedy plan of tiny."""
-    from services.cli import main
+    from services.commands.cli import main
 
     plan = tmp_path / "plan.json"
     tiny = Path(__file__).resolve().parents[1] / "scenarios" / "tiny.toml"
@@ -110,7 +110,7 @@ def test_report_command_on_a_plan_file(tmp_path):
 
 def test_report_command_refuses_unknown_input(tmp_path, capsys):
     """A JSON file that is neither plan nor mission is a one-line error, exit code 2."""
-    from services.cli import main
+    from services.commands.cli import main
 
     bad = tmp_path / "x.json"
     bad.write_text('{"hello": 1}')

@@ -142,9 +142,9 @@ def test_reference_mission_recording_is_small_and_complete(tmp_path, monkeypatch
     (~45 s)."""
     import signal
 
-    import services.bus as bus
-    import services.mission as mission
-    from services.ground_station import read_message_log
+    import services.missions.mission as mission
+    import services.onboard.bus as bus
+    from services.onboard.ground_station import read_message_log
 
     repo = Path(__file__).resolve().parents[1]
     scenario = repo / "scenarios" / "lacus_mortis.toml"
@@ -161,7 +161,7 @@ def test_reference_mission_recording_is_small_and_complete(tmp_path, monkeypatch
     def start_with_ground(self):  # the recorder joins before the scheduler's first plan
         if self.name == "scheduler" and "ground" not in where:
             g = subprocess.Popen(
-                [sys.executable, "-m", "services.cli", "ground", str(scenario), "--rover", "r1",
+                [sys.executable, "-m", "services.commands.cli", "ground", str(scenario), "--rover", "r1",
                  "--save", str(rrd), "--message-log", str(log), "--mode", "client",
                  "--connect", where["ep"]], cwd=repo, stderr=subprocess.PIPE, text=True)
             for line in g.stderr:
@@ -198,7 +198,7 @@ def test_mission_rerun_records_from_the_start(tmp_path):
     """`skylight mission --rerun` (tiny, standard faults): the recorder, launched beside the
     scheduler, is listening before the clock runs, so the track starts at mission time ~0 and
     the scheduler's kill is on its track (~25 s)."""
-    import services.mission as mission
+    import services.missions.mission as mission
 
     repo = Path(__file__).resolve().parents[1]
     rrd = tmp_path / "mission.rrd"

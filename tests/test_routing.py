@@ -230,7 +230,7 @@ def test_warm_start_is_the_ils_starting_route():
 def test_counted_search_quality_on_the_reference_scenario(tmp_path):
     """A short counted search on lacus_mortis reaches at least 556 of 558 on each of four
     seeds (the insertion ratio's time measure decides this: see planner.feasibility.fast)."""
-    from services.prepare import prepare
+    from services.pipeline.prepare import prepare
 
     inst = prepare(SCENARIOS / "lacus_mortis.toml",
                    cache_dir=tmp_path).instance

@@ -1,4 +1,4 @@
-"""The rover's camera: rendered images judged by their pixels (services.rover_camera)."""
+"""The rover's camera: rendered images judged by their pixels (services.onboard.rover_camera)."""
 
 from __future__ import annotations
 
@@ -12,15 +12,15 @@ from planner.image_time import judge_plan
 from planner.model.photometry import SensorParams, expose
 from planner.solvers import get_solver, solve_checked
 from schemas.messages import ImageReport
-from services.prepare import light_scene, prepare
-from services.rover_camera import (
+from services.onboard.rover_camera import (
     PatchMeasure,
     PixelQualityParams,
     RoverCamera,
     footprint_mask,
     linear_radiance,
 )
-from services.rover_sim import DriveModel, RoverSimulator
+from services.onboard.rover_sim import DriveModel, RoverSimulator
+from services.pipeline.prepare import light_scene, prepare
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 
@@ -157,7 +157,7 @@ def _mission(out: Path, scenario: Path, *extra: str, timeout: float = 300.0):
     root = Path(__file__).resolve().parents[1]
     env = {**os.environ, "PYTHONPATH": str(root)}
     env.pop("SKYLIGHT_DEBUG", None)
-    return subprocess.run([sys.executable, "-m", "services.cli", "mission", str(scenario),
+    return subprocess.run([sys.executable, "-m", "services.commands.cli", "mission", str(scenario),
                            "--render", "--report", str(out), "--solver", "greedy", *extra],
                           cwd=root, env=env, capture_output=True, text=True, timeout=timeout)
 
@@ -211,7 +211,7 @@ def test_cli_mission_with_render_flies_on_pixel_verdicts(tmp_path, tiny):
 def test_mission_render_needs_a_scenario(tmp_path, tiny, capsys):
     """--render with an --instance is refused with a clear message, not a traceback."""
     from planner.problem import save_instance
-    from services.cli import main
+    from services.commands.cli import main
 
     npz = save_instance(tiny[0].instance, tmp_path / "x.npz")
     assert main(["mission", "--instance", str(npz), "--render"]) == 2

@@ -1,10 +1,10 @@
-"""Tests for services.rover_outbox's read-only readers: the rover log as the audit reads it."""
+"""Tests for services.onboard.rover_outbox's read-only readers: the rover log as the audit reads it."""
 
 from __future__ import annotations
 
 import pytest
 
-from services.rover_outbox import RoverOutbox, read_meta, read_reports, read_stats
+from services.onboard.rover_outbox import RoverOutbox, read_meta, read_reports, read_stats
 
 
 @pytest.fixture

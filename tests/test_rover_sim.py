@@ -9,9 +9,9 @@ from planner.feasibility import route_distance_m, schedule
 from planner.synthetic import random_instance
 from schemas.faults import parse_fault_script
 from schemas.messages import ImageReport, RoverState
-from services.faults import resolve_faults
-from services.rover_outbox import RoverOutbox, image_rows, read_stats
-from services.rover_sim import (
+from services.onboard.faults import resolve_faults
+from services.onboard.rover_outbox import RoverOutbox, image_rows, read_stats
+from services.onboard.rover_sim import (
     RANDOM_REASONS,
     DriveModel,
     QualityModel,
@@ -305,7 +305,7 @@ def test_outbox_backs_off_and_resets_after_a_silence(tmp_path):
 
 def test_outbox_batch_stores_reports_and_snapshot_together(tmp_path):
     """A batch of reports and the simulator snapshot they lead to commit as one."""
-    from services.rover_outbox import NewReport
+    from services.onboard.rover_outbox import NewReport
 
     with RoverOutbox(tmp_path / "o.sqlite", "r1") as box:
         seqs = box.add_batch([NewReport("state", "k", 1.0, lambda s: b"a"),
@@ -334,7 +334,7 @@ def _rover_proc(npz, outbox, endpoint):
 
     root = Path(__file__).resolve().parents[1]
     return subprocess.Popen(
-        [sys.executable, "-m", "services.cli", "rover_sim", "--instance", str(npz), "--outbox",
+        [sys.executable, "-m", "services.commands.cli", "rover_sim", "--instance", str(npz), "--outbox",
          str(outbox), "--clock", "wall", "--rate", "20000", "--mode", "client", "--connect",
          endpoint, "--quiet"], cwd=root, env={**os.environ, "PYTHONPATH": str(root)},
         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
@@ -353,7 +353,7 @@ def test_rover_process_keeps_reports_across_sigkill_and_resends_them(tmp_path):
 
     from planner.problem import save_instance
     from schemas.messages import Ack, decode
-    from services.bus import BusSettings, free_tcp_endpoint
+    from services.onboard.bus import BusSettings, free_tcp_endpoint
 
     npz = save_instance(random_instance(1), tmp_path / "i.npz")
     outbox, endpoint = tmp_path / "rover.sqlite", free_tcp_endpoint()

@@ -13,9 +13,9 @@ from planner.feasibility import check_plan
 from planner.replan import planning_state
 from planner.synthetic import random_instance
 from schemas import messages as m
-from services.clock import SimClock, WallClock, parse_utc
-from services.journal import Journal
-from services.scheduler_state import CoreSettings, SchedulerCore
+from services.onboard.clock import SimClock, WallClock, parse_utc
+from services.onboard.journal import Journal
+from services.onboard.scheduler_state import CoreSettings, SchedulerCore
 
 R = "skylight/r1/"
 
@@ -329,7 +329,7 @@ def test_a_message_that_breaks_apply_does_not_poison_the_journal(core, inst, mon
 
 def test_sim_mode_skew_bound_follows_the_rate():
     """Sim mode's default bound: 60 s at rest, 5 ms of wall time at speed; wall mode none."""
-    from services.scheduler import SchedulerSettings, sim_skew_bound_s
+    from services.onboard.scheduler import SchedulerSettings, sim_skew_bound_s
 
     assert sim_skew_bound_s(0.0) == 60.0
     assert sim_skew_bound_s(201_600.0) == pytest.approx(1008.0)  # tiny in 3 wall s
@@ -370,7 +370,7 @@ def test_first_plan_is_not_empty_on_mars_arsia(tmp_path):
 
     from planner.scoring import score_route
     from planner.solvers.greedy import greedy_route
-    from services.rover_sim import load_mission_instance
+    from services.pipeline.team import load_mission_instance
 
     inst = load_mission_instance(Path(__file__).resolve().parents[1] / "scenarios" /
                                  "mars_arsia.toml", None)

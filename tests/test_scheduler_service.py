@@ -18,7 +18,7 @@ from helpers import with_timed_variant
 
 from planner.synthetic import random_instance
 from schemas import messages as m
-from services.bus import (
+from services.onboard.bus import (
     BusSettings,
     Outbox,
     RoverKeys,
@@ -43,7 +43,7 @@ class Scheduler:
     """``skylight scheduler`` in a subprocess, connecting to the test's listening peer."""
 
     def __init__(self, journal: Path, endpoint: str, log: Path, *extra: str):
-        self.argv = [sys.executable, "-m", "services.cli", "scheduler", "--synthetic",
+        self.argv = [sys.executable, "-m", "services.commands.cli", "scheduler", "--synthetic",
                      str(SEED), "--journal", str(journal), "--connect", endpoint,
                      "--listen", "tcp/127.0.0.1:0", "--reoptimise-time", "0.5", *extra]
         self.log = log
@@ -302,14 +302,14 @@ def test_clock_division_boundary_and_ground_commands(bus, tmp_path):
 
 
 def _cli(*args, timeout=60):
-    return subprocess.run([sys.executable, "-m", "services.cli", "scheduler", *args],
+    return subprocess.run([sys.executable, "-m", "services.commands.cli", "scheduler", *args],
                           capture_output=True, text=True, env=_env(), cwd=ROOT, timeout=timeout)
 
 
 def test_journal_of_another_scenario_refused_at_start(tmp_path):
     """Started on a journal made for another instance, the scheduler exits 2 with a message
     naming both, and no traceback."""
-    from services.journal import Journal
+    from services.onboard.journal import Journal
 
     journal = tmp_path / "j.sqlite"
     Journal(journal, scenario="lacus_mortis", instance_hash="abc").close()
@@ -407,9 +407,9 @@ def test_ack_is_not_held_up_by_a_repair(tmp_path, monkeypatch, inst):
     image caused), not after it: Ack means journaled, not applied. Each repair is held at a
     gate until the test has seen the Ack, so the check is about order, not wall time; the
     measured delays (a few ms, against the rover's 0.25 s re-send time) are printed with ``-s``."""
-    from services import scheduler as sched
-    from services.journal import Journal
-    from services.scheduler_state import CoreSettings, SchedulerCore
+    from services.onboard import scheduler as sched
+    from services.onboard.journal import Journal
+    from services.onboard.scheduler_state import CoreSettings, SchedulerCore
 
     monkeypatch.setattr(sched, "_Reoptimiser", _NoReoptimiser)
     settings = sched.SchedulerSettings(journal=tmp_path / "j.sqlite", synthetic_seed=SEED)

@@ -10,9 +10,9 @@ from planner.feasibility import check_plan
 from planner.replan import planning_state
 from planner.synthetic import random_instance
 from schemas import messages as m
-from services.clock import SimClock
-from services.journal import Journal
-from services.scheduler_state import CoreSettings, SchedulerCore
+from services.onboard.clock import SimClock
+from services.onboard.journal import Journal
+from services.onboard.scheduler_state import CoreSettings, SchedulerCore
 
 TEAM = ("r1", "r2")
 

@@ -66,7 +66,7 @@ def _assert_same(inst, route, state) -> None:
 def test_built_in_scenarios_score_as_before(path, grid, tmp_path, monkeypatch):
     """Random routes, with and without a mid-mission state, on every built-in scenario (batch
     adds as the cost rule picks them, and all on the occupancy grid)."""
-    from services.prepare import prepare
+    from services.pipeline.prepare import prepare
 
     if grid:
         monkeypatch.setattr(cur, "_grid_pays", lambda inst, views: True)
@@ -178,7 +178,7 @@ def test_add_many_with_pairs_inside_nodes(monkeypatch):
 
 def test_grid_is_chosen_for_many_nodes_and_not_for_a_few(tmp_path):
     """The cost rule sends a whole instance to the grid and a short route to the search."""
-    from services.prepare import prepare
+    from services.pipeline.prepare import prepare
 
     inst = prepare(ROOT / "scenarios" / "lacus_mortis.toml", cache_dir=tmp_path).instance
     ptr = inst.node_view_ptr

@@ -1,4 +1,4 @@
-"""Tests for services.signals: stop handlers, and children that die with their parent."""
+"""Tests for services.onboard.signals: stop handlers, and children that die with their parent."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from services.signals import (
+from services.onboard.signals import (
     PARENT_PID_ENV,
     child_env,
     die_with_parent_from_env,
@@ -57,14 +57,14 @@ def test_child_env_marks_this_process_and_the_mark_is_consumed(monkeypatch):
 
 _GRANDCHILD = """
 import sys, time
-from services.signals import die_with_parent_from_env
+from services.onboard.signals import die_with_parent_from_env
 print(die_with_parent_from_env(), flush=True)
 time.sleep(60)
 """
 # the middle process starts the marked grandchild, reports its pid, and waits to be SIGKILLed
 _MIDDLE = """
 import subprocess, sys, time
-from services.signals import child_env
+from services.onboard.signals import child_env
 p = subprocess.Popen([sys.executable, "-c", sys.argv[1]], env=child_env(),
                      stdout=subprocess.PIPE, text=True)
 print(p.pid, p.stdout.readline().strip(), flush=True)
@@ -100,7 +100,7 @@ def test_a_marked_child_dies_when_its_parent_is_sigkilled():
 
 def test_sigterm_interrupts_like_ctrl_c_and_is_restored():
     """SIGTERM raises KeyboardInterrupt while installed; the old handler is back afterwards."""
-    from services.signals import interrupt_on_sigterm
+    from services.onboard.signals import interrupt_on_sigterm
 
     before = signal.getsignal(signal.SIGTERM)
     restore = interrupt_on_sigterm()

@@ -66,7 +66,7 @@ def test_bad_files_name_the_file_and_key(tmp_path, text, needle):
 def test_cli_plan_and_compare_take_params(tmp_path, capsys):
     """``skylight plan --params`` and ``compare --params`` use the file; a bad one is one
     error line naming it, exit code 2."""
-    from services.cli import main
+    from services.commands.cli import main
 
     good = _write(tmp_path, DETERMINISTIC)
     args = ["--time-limit", "20", "--cache-dir", str(tmp_path / "c"), "--params", str(good)]

@@ -50,7 +50,7 @@ def _line_team(sites_x_m=(0.0, 5.0, 20.0, 40.0), starts=(0, 3), keep_out_m=10.0)
 @pytest.fixture(scope="module")
 def tiny_team(tmp_path_factory):
     """``scenarios/tiny_team.toml`` prepared once (own cache)."""
-    from services.team import prepare_team
+    from services.pipeline.team import prepare_team
 
     return prepare_team(helpers.SCENARIOS / "tiny_team.toml",
                         cache_dir=tmp_path_factory.mktemp("tiny-team-cache")).team

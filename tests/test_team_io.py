@@ -1,4 +1,4 @@
-"""Tests of services.team_io: team plan files round-trip and are checked against their team."""
+"""Tests of services.pipeline.team_io: team plan files round-trip and are checked against their team."""
 
 from __future__ import annotations
 
@@ -8,14 +8,14 @@ import helpers
 import pytest
 
 from planner.team import solve_team_checked
-from services import team_io
-from services.errors import UserError
+from services.pipeline import team_io
+from services.pipeline.errors import UserError
 
 
 @pytest.fixture(scope="module")
 def planned(tmp_path_factory):
     """The tiny team planned by team greedy, and its plan file."""
-    from services.team import prepare_team
+    from services.pipeline.team import prepare_team
 
     team = prepare_team(helpers.SCENARIOS / "tiny_team.toml",
                         cache_dir=tmp_path_factory.mktemp("c")).team

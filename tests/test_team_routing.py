@@ -74,7 +74,7 @@ def test_team_routing_keeps_out_and_beats_greedy(tmp_path):
     team greedy's."""
     import helpers
 
-    from services.team import prepare_team
+    from services.pipeline.team import prepare_team
 
     team = prepare_team(helpers.SCENARIOS / "tiny_team.toml", cache_dir=tmp_path).team
     plans, score = solve_team_checked(TeamRoutingSolver(DETERMINISTIC), team, time_limit_s=60.0)

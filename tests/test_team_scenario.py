@@ -1,5 +1,5 @@
 """Tests of the scenario's team tables (schemas.scenario ``[[rovers]]``, ``[team]``) and of
-services.team, which turns them into a planner.team.TeamInstance: strict, clear errors."""
+services.pipeline.team, which turns them into a planner.team.TeamInstance: strict, clear errors."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import pytest
 import tomli_w
 
 from schemas.scenario import ScenarioError, load_scenario, scenario_dict
-from services.errors import UserError
-from services.team import SOLO_ROVER_ID, prepare_team
+from services.pipeline.errors import UserError
+from services.pipeline.team import SOLO_ROVER_ID, prepare_team
 
 TEAM = helpers.SCENARIOS / "tiny_team.toml"
 

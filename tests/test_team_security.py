@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from services.bus import (
+from services.onboard.bus import (
     BusSettings,
     RoverKeys,
     TlsFiles,
@@ -16,7 +16,7 @@ from services.bus import (
     publish_json,
     query_json,
 )
-from services.certs import make_certs
+from services.onboard.certs import make_certs
 
 TEAM = ("r1", "r2")
 

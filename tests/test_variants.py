@@ -8,7 +8,7 @@ from planner.feasibility import check_plan
 from planner.scoring import score_route
 from planner.solvers import solve_checked
 from planner.solvers.routing import RoutingParams, RoutingSolver
-from services.prepare import prepare
+from services.pipeline.prepare import prepare
 
 VARIANTS = sorted((SCENARIOS / "variants").glob("*.toml"))
 #: Every stage stopped by counts, so the result does not depend on machine load.

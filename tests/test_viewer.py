@@ -145,7 +145,7 @@ def shots(tmp_path_factory):
     work = tmp_path_factory.mktemp("mission")
     rrd = work / "mission.rrd"
     done = subprocess.run(
-        [sys.executable, "-m", "services.cli", "mission", str(repo / "scenarios" / "tiny.toml"),
+        [sys.executable, "-m", "services.commands.cli", "mission", str(repo / "scenarios" / "tiny.toml"),
          "--faults", str(repo / "scenarios" / "faults" / "standard.toml"), "--wall-s", "6",
          "--time-limit", "2", "--report", str(work / "report"), "--rerun", str(rrd)],
         cwd=work, capture_output=True, text=True, timeout=600)

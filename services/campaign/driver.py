@@ -21,7 +21,7 @@ from services.campaign.sampling import points
 from services.campaign.spec import Campaign
 from services.campaign.store import CampaignStore
 from services.campaign.table import build_rows, write_table
-from services.errors import UserError
+from services.pipeline.errors import UserError
 
 
 @dataclass

@@ -37,7 +37,7 @@ class Engine(Protocol):
 
 def _worker_init(parent_pid: int) -> None:
     # a pool worker ends with its driver, even one killed with SIGKILL
-    from services.signals import die_with_parent
+    from services.onboard.signals import die_with_parent
 
     die_with_parent(parent_pid)
 
@@ -111,7 +111,7 @@ class LocalEngine:
                         yield outcome
             except BaseException:
                 # Ctrl-C, or the consumer stopped: do not wait for the runs in flight (their
-                # workers end with this process, services.signals)
+                # workers end with this process, services.onboard.signals)
                 pool.shutdown(wait=False, cancel_futures=True)
                 raise
             pool.shutdown(wait=True)

@@ -3,8 +3,8 @@
 :func:`execute` validates the point's scenario, prepares it (from the shared cache when the
 instance is unchanged), and then, by kind, stops there (``prepare``), plans it with the
 solver and re-scores and checks the plan (``plan``), flies a whole simulated mission with the
-fault script (``mission``, :mod:`services.mission`), or plans, renders, reconstructs and
-evaluates (``model``, :mod:`services.model_table`). It never raises: anything that goes wrong
+fault script (``mission``, :mod:`services.missions.mission`), or plans, renders, reconstructs and
+evaluates (``model``, :mod:`services.pipeline.model_table`). It never raises: anything that goes wrong
 is a failure outcome carrying the error, so one bad point does not stop a campaign.
 
 Artefacts (the plan JSON, the mission report) come back as bytes in the outcome; the driver
@@ -12,7 +12,7 @@ writes them under the output folder, so a worker on another host needs no shared
 
 Concurrent missions on one host never hear each other: each mission runner opens its own
 Zenoh router on a free loopback port, its scheduler and rover are clients of that router
-only, and multicast scouting is off (:mod:`services.mission`, :mod:`services.bus`).
+only, and multicast scouting is off (:mod:`services.missions.mission`, :mod:`services.onboard.bus`).
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ class RunOutcome:
 
 def _prepared(spec: RunSpec, cache_dir: Path | None) -> Any:
     from schemas.scenario import parse_scenario
-    from services.prepare import prepare
+    from services.pipeline.prepare import prepare
 
     base = Path(spec.scenario_path)
     scenario = parse_scenario(spec.scenario, base)
@@ -67,8 +67,7 @@ def _prepare_figures(prep: Any, prepare_s: float) -> dict[str, Any]:
 
 def _plan(prep: Any, settings: dict[str, Any]) -> tuple[dict[str, Any], bytes]:
     from planner.solvers import SolverParams, get_solver, solve_checked
-    from services import plan_io
-
+    from services.pipeline import plan_io
     params = None
     if settings.get("params") is not None:
         params = SolverParams.from_dict(settings["params"], "settings.params")
@@ -89,7 +88,7 @@ def _mission(spec: RunSpec, prep: Any, work: Path) -> tuple[dict[str, Any], dict
     import tomli_w
 
     from planner.problem import save_instance
-    from services.mission import MissionSettings, main
+    from services.missions.mission import MissionSettings, main
 
     st = spec.settings
     npz = save_instance(prep.instance, work / "instance.npz")
@@ -128,8 +127,8 @@ def _model(spec: RunSpec, prep: Any, work: Path, cache_dir: Path | None
            ) -> tuple[dict[str, Any], dict[str, bytes]]:
     from planner.model.evaluate import EvalParams
     from planner.model.reconstruct import ReconstructParams
-    from services.model_loop import intrinsics_of
-    from services.model_table import run_loop, solver_plan
+    from services.pipeline.model_loop import intrinsics_of
+    from services.pipeline.model_table import run_loop, solver_plan
 
     st = spec.settings
     plan = solver_plan(prep, st["solver"], st["time_limit_s"], st["seed"])
@@ -187,7 +186,7 @@ def execute(spec: RunSpec, cache_dir: str | None = None) -> RunOutcome:
 def _describe(exc: BaseException) -> str:
     """One line (or a few) saying what went wrong."""
     text = str(exc).strip() or type(exc).__name__
-    from services.errors import UserError
+    from services.pipeline.errors import UserError
 
     if isinstance(exc, UserError | ValueError) and type(exc).__name__ in (
             "UserError", "ScenarioError", "ValueError"):

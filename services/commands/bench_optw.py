@@ -20,7 +20,7 @@ import warnings
 from pathlib import Path
 
 from services.commands import inputs
-from services.errors import UserError
+from services.pipeline.errors import UserError
 
 
 def register_bench(sub: argparse._SubParsersAction) -> None:
@@ -54,8 +54,7 @@ def _find_bks(directory: Path) -> Path | None:
 
 
 def _load_peer():
-    from services import optw_peer
-
+    from services.pipeline import optw_peer
     optw_peer.require_pyvrp()
     return optw_peer
 

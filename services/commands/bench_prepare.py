@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from services.commands import inputs
-from services.errors import UserError
+from services.pipeline.errors import UserError
 
 DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "lacus_mortis.toml"
 RAY_STAGES = (("lighting", "lighting_rays"), ("visibility", "visibility_rays"))
@@ -71,7 +71,7 @@ def _raw_embree(vertices: np.ndarray, faces: np.ndarray, n_rays: int, seed: int,
 
 def measure(scenario: Path, repeat: int, seed: int) -> dict[str, Any]:
     """The benchmark's figures as a JSON-able dict (see the module docstring)."""
-    from services.prepare import STAGES, prepare
+    from services.pipeline.prepare import STAGES, prepare
 
     if repeat < 1:
         raise UserError(f"--repeat must be >= 1, got {repeat}")

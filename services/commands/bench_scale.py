@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from services.errors import UserError
+from services.pipeline.errors import UserError
 
 LADDER = Path(__file__).resolve().parents[2] / "scenarios" / "scale"
 SOLVERS = ("greedy", "timewindow", "routing")
@@ -62,7 +62,7 @@ def _peak_rss_bytes() -> int:
 def _worker(stage: str, scenario: Path, cache: Path, time_limit_s: float,
             bound_time_limit_s: float, limit_bytes: int) -> dict[str, Any]:
     """Run one stage and return its figures (the child prints them as JSON)."""
-    from services.prepare import prepare
+    from services.pipeline.prepare import prepare
 
     if stage == "prepare":
         t0 = time.perf_counter()
@@ -101,7 +101,7 @@ def _worker(stage: str, scenario: Path, cache: Path, time_limit_s: float,
 def _run_stage(stage: str, scenario: Path, cache: Path, args: argparse.Namespace,
                limit_bytes: int) -> dict[str, Any]:
     """One stage in a child process under an address-space limit; its JSON, or the error."""
-    cmd = [sys.executable, "-m", "services.cli", "bench", "scale", "--worker", stage,
+    cmd = [sys.executable, "-m", "services.commands.cli", "bench", "scale", "--worker", stage,
            str(scenario), str(cache), "--time-limit", str(args.time_limit),
            "--bound-time-limit", str(args.bound_time_limit), "--max-memory", str(limit_bytes)]
 

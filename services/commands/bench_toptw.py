@@ -19,7 +19,7 @@ import time
 import warnings
 from pathlib import Path
 
-from services.errors import UserError
+from services.pipeline.errors import UserError
 
 
 def vehicle_counts(text: str) -> list[int]:

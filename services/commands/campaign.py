@@ -61,7 +61,7 @@ def _bar(quiet: bool):
 def run(args: argparse.Namespace) -> int:
     from services.campaign import load_campaign, make_engine, plan_specs, run_campaign
     from services.campaign.spec import CampaignError
-    from services.errors import UserError
+    from services.pipeline.errors import UserError
 
     if args.address is not None and args.engine != "ray":
         raise UserError("--address is for --engine ray")

@@ -7,7 +7,7 @@ import json
 import sys
 
 from services.commands import inputs
-from services.errors import UserError
+from services.pipeline.errors import UserError
 
 
 def register(subparsers) -> None:
@@ -28,8 +28,8 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.bus import RoverKeys, zenohd_config
-    from services.certs import make_certs
+    from services.onboard.bus import RoverKeys, zenohd_config
+    from services.onboard.certs import make_certs
 
     rovers = tuple(args.rover or ["r1"])
     for r in rovers:

@@ -7,14 +7,14 @@ import os
 import sys
 
 from services.commands import inputs
-from services.errors import UserError
+from services.pipeline.errors import UserError
 
 #: Sender id the scheduler obeys by default (its configured ground id must match).
 DEFAULT_GROUND_ID = "ground"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from services.bus import add_bus_arguments
+    from services.onboard.bus import add_bus_arguments
 
     p = subparsers.add_parser(
         "cmd", help="send pause / resume / replan / constraints to a rover's scheduler",
@@ -38,8 +38,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.bus import bus_settings_from_args
-    from services.ground_station import send_command
+    from services.onboard.bus import bus_settings_from_args
+    from services.onboard.ground_station import send_command
 
     wants = (args.max_total_distance_m is not None or args.max_distance_per_division_m is not None
              or args.exclude_site)

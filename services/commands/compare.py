@@ -121,8 +121,8 @@ def run(args: argparse.Namespace) -> int:
     from planner.solvers import SOLVER_NAMES, get_solver
     from services.commands.plan import load_params
     from services.commands.prepare import progress_printer
-    from services.errors import UserError
-    from services.prepare import prepare
+    from services.pipeline.errors import UserError
+    from services.pipeline.prepare import prepare
 
     params = load_params(args.params)
     say = (lambda _m: None) if args.json else (lambda m: print(m, file=sys.stderr, flush=True))
@@ -169,8 +169,8 @@ def _run_teams(args: argparse.Namespace, paths: list[Path], params, say) -> int:
         format_team_rows,
     )
     from services.commands.prepare import progress_printer
-    from services.errors import UserError
-    from services.team import prepare_team
+    from services.pipeline.errors import UserError
+    from services.pipeline.team import prepare_team
 
     names = args.solvers or list(DEFAULT_TEAM_SOLVERS)
     for n in names:

@@ -40,7 +40,6 @@ def _step(text: str) -> None:
 def run(args: argparse.Namespace) -> int:
     from ground.report import write_report
     from planner.solvers import solve_checked
-    from services import plan_io
     from services.commands.plan import format_plan_summary, plan_summary, record_plan
     from services.commands.prepare import (
         format_summary,
@@ -49,7 +48,8 @@ def run(args: argparse.Namespace) -> int:
         sun_table,
     )
     from services.commands.report import mission_report, plan_report
-    from services.prepare import prepare
+    from services.pipeline import plan_io
+    from services.pipeline.prepare import prepare
 
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -83,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
         from dataclasses import replace
 
         from services.commands.mission import format_report
-        from services.mission import demo_settings, main
+        from services.missions.mission import demo_settings, main
 
         _step("simulated mission: scheduler + rover over loopback Zenoh, standard faults, "
               "recorded by the ground station")

@@ -55,7 +55,7 @@ def format_summary(s: dict) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from planner.model.evaluate import EvalParams
-    from services.model_loop import evaluate_model_dir
+    from services.pipeline.model_loop import evaluate_model_dir
 
     s, ev = evaluate_model_dir(args.model, args.truth, cameras_path=args.cameras,
                                params=EvalParams(voxel_m=args.voxel), cache_dir=args.cache_dir)
@@ -65,8 +65,8 @@ def run(args: argparse.Namespace) -> int:
         np.savez_compressed(args.out.with_suffix(".points.npz"), aligned_m=ev.aligned_m.astype(np.float32),
                             distance_m=ev.distance_m.astype(np.float32))
     if args.rerun:
-        from services.model_loop import load_truth, read_json, record_model
-        from services.prepare import prepare
+        from services.pipeline.model_loop import load_truth, read_json, record_model
+        from services.pipeline.prepare import prepare
 
         prep = prepare(args.truth, cache_dir=args.cache_dir)
         rec = read_json(args.model / "reconstruction.json", "reconstruction report")

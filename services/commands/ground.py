@@ -7,11 +7,11 @@ import sys
 from pathlib import Path
 
 from services.commands import inputs
-from services.errors import UserError
+from services.pipeline.errors import UserError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from services.bus import add_bus_arguments
+    from services.onboard.bus import add_bus_arguments
 
     p = subparsers.add_parser(
         "ground", help="ground station: watch rovers over Zenoh and show or record them in Rerun",
@@ -47,8 +47,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.bus import bus_settings_from_args
-    from services.ground_station import GroundSettings, main
+    from services.onboard.bus import bus_settings_from_args
+    from services.onboard.ground_station import GroundSettings, main
 
     if not args.scenario.is_file():
         raise UserError(f"{args.scenario}: no such scenario file")

@@ -6,7 +6,7 @@ import argparse
 import math
 from pathlib import Path
 
-from services.errors import UserError
+from services.pipeline.errors import UserError
 
 
 def require_scenario_or_instance(args: argparse.Namespace, *files: str) -> None:

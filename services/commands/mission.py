@@ -9,7 +9,7 @@ from pathlib import Path
 
 from services.commands import inputs
 from services.commands.inputs import require_scenario_or_instance
-from services.errors import UserError
+from services.pipeline.errors import UserError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -113,7 +113,7 @@ def format_report(rep: dict) -> str:
 
 
 def format_team_report(rep: dict) -> str:
-    """The printed table of a team mission report (``services.mission_team.main``)."""
+    """The printed table of a team mission report (``services.missions.mission_team.main``)."""
     runs = [("run", rep["run"])]
     if rep.get("survivors_alone"):
         runs.append(("survivors alone", rep["survivors_alone"]))
@@ -172,8 +172,8 @@ def _is_team(scenario: Path | None) -> bool:
 
 def run_team(args: argparse.Namespace, rerun: str | None) -> int:
     """``skylight mission`` on a scenario with ``[[rovers]]``: a scheduler and a rover each."""
-    from services.mission_team import TeamMissionSettings, main
-    from services.signals import interrupt_on_sigterm
+    from services.missions.mission_team import TeamMissionSettings, main
+    from services.onboard.signals import interrupt_on_sigterm
 
     if args.compare_fault_free or args.render:
         raise UserError("a team mission takes neither --compare-fault-free nor --render (with "
@@ -200,8 +200,8 @@ def run_team(args: argparse.Namespace, rerun: str | None) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.mission import MissionSettings, main
-    from services.signals import interrupt_on_sigterm
+    from services.missions.mission import MissionSettings, main
+    from services.onboard.signals import interrupt_on_sigterm
 
     require_scenario_or_instance(args, "faults")
     rerun = args.rerun
@@ -217,7 +217,7 @@ def run(args: argparse.Namespace) -> int:
                         "--instance")
     if args.render:  # build (or load) the true pit once, before the rover's start-up clock
         from schemas.scenario import load_scenario
-        from services.model_loop import load_truth
+        from services.pipeline.model_loop import load_truth
 
         print("the rover's camera: building the true pit (cached) ...", file=sys.stderr,
               flush=True)
@@ -232,7 +232,7 @@ def run(args: argparse.Namespace) -> int:
                     else ()))
     try:
         # SIGTERM stops the mission as Ctrl-C does: children stopped cleanly, scratch removed
-        # (SIGKILL cannot be caught; the children then end by themselves, services.signals)
+        # (SIGKILL cannot be caught; the children then end by themselves, services.onboard.signals)
         restore = interrupt_on_sigterm()
         try:
             result = main(settings, on_event=lambda m: print(m, file=sys.stderr, flush=True))

@@ -77,15 +77,15 @@ def run(args: argparse.Namespace) -> int:
     from planner.model.reconstruct import ReconstructParams
     from services.commands.prepare import progress_printer
     from services.commands.report import _base_data
-    from services.errors import UserError
-    from services.model_table import (
+    from services.pipeline.errors import UserError
+    from services.pipeline.model_table import (
         REFERENCES,
         format_table,
         reference_plan,
         run_loop,
         solver_plan,
     )
-    from services.prepare import prepare
+    from services.pipeline.prepare import prepare
 
     solvers = [s for s in args.solvers.split(",") if s]
     refs = [r for r in args.references.split(",") if r and r != "none"]
@@ -105,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
         on_step(ref, "plan", "")
         plans.append(reference_plan(prep, ref, n_images, args.seed, args.all_max_images))
     args.out.mkdir(parents=True, exist_ok=True)
-    from services.model_loop import intrinsics_of
+    from services.pipeline.model_loop import intrinsics_of
 
     # the mast camera is calibrated: its focal length starts the mapper (poses never do)
     rparams = ReconstructParams(dense=not args.no_dense, dense_scale=args.dense_scale,

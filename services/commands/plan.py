@@ -52,7 +52,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def memory_limit_bytes(text: str | None) -> int:
     """``--max-memory`` as bytes (the default share of the machine when unset)."""
     from planner.footprint import default_limit_bytes, parse_bytes
-    from services.errors import UserError
+    from services.pipeline.errors import UserError
 
     if text is None:
         return default_limit_bytes()
@@ -66,7 +66,7 @@ def check_memory(instance, solver_name: str, limit_bytes: int, knob: str = "--ma
     """Refuse (UserError) a solve whose estimated footprint exceeds ``limit_bytes``; returns
     the :class:`planner.footprint.Footprint` (None for a solver the estimate does not know)."""
     from planner.footprint import MemoryBudgetError, Sizes, check_fits, estimate
-    from services.errors import UserError
+    from services.pipeline.errors import UserError
 
     try:
         fp = estimate(Sizes.of(instance), solver_name)
@@ -85,7 +85,7 @@ def record_plan(target: str, prep, plan, msg) -> None:
     from ground.rerun_sink import open_sink
     from ground.scene import log_prepared, log_wire_plan
     from planner.scoring import score_route
-    from services.plan_io import scene_geometry
+    from services.pipeline.plan_io import scene_geometry
 
     inst = prep.instance
     geom = scene_geometry(prep)
@@ -115,7 +115,7 @@ def plan_summary(msg, solver: str, solve_time_s: float, bound=None) -> dict:
 def image_time_summary(prep, plan) -> dict:
     """The plan's credited views re-lit at their images' own times (planner.image_time)."""
     from planner.image_time import judge_plan
-    from services.prepare import light_scene
+    from services.pipeline.prepare import light_scene
 
     j = judge_plan(prep.instance, plan, light_scene(prep)).summary()
     return {"rule": prep.instance.meta.get("image_time_rule", "centre"),
@@ -151,7 +151,7 @@ def load_params(path: Path | None):
     """The ``--params`` file as :class:`planner.solvers.SolverParams` (None: defaults); a bad
     file is a :class:`UserError` naming the file and the key."""
     from planner.solvers import SolverParams
-    from services.errors import UserError
+    from services.pipeline.errors import UserError
 
     if path is None:
         return None
@@ -173,10 +173,10 @@ def _is_team(path: Path) -> bool:
 
 def run(args: argparse.Namespace) -> int:
     from planner.solvers import get_solver, solve_checked
-    from services import plan_io
     from services.commands.prepare import progress_printer
-    from services.errors import UserError
-    from services.prepare import prepare
+    from services.pipeline import plan_io
+    from services.pipeline.errors import UserError
+    from services.pipeline.prepare import prepare
 
     params = load_params(args.params)
     limit_bytes = memory_limit_bytes(args.max_memory)  # a bad size fails before the prepare

@@ -14,7 +14,7 @@ import json
 import sys
 from pathlib import Path
 
-from services.errors import UserError
+from services.pipeline.errors import UserError
 
 
 def rover_path(path: Path, rover_id: str) -> Path:
@@ -63,10 +63,10 @@ def format_team_summary(s: dict) -> str:
 def run_team(args: argparse.Namespace, params, limit_bytes: int) -> int:
     """``skylight plan`` for a team scenario (``args`` as ``services.commands.plan`` parses)."""
     from planner.team import get_team_solver, solve_team_checked
-    from services import plan_io, team_io
     from services.commands.plan import check_memory
     from services.commands.prepare import progress_printer
-    from services.team import prepare_team
+    from services.pipeline import plan_io, team_io
+    from services.pipeline.team import prepare_team
 
     for flag in ("kml", "rerun"):
         if getattr(args, flag, None):

@@ -13,7 +13,7 @@ import numpy as np
 from services.commands import inputs
 
 if TYPE_CHECKING:  # the pipeline loads only when the command runs (fast CLI start-up)
-    from services.prepare import Prepared, StageEvent
+    from services.pipeline.prepare import Prepared, StageEvent
 
 
 #: Stages announced on stderr when they start (those that can take more than a moment).
@@ -102,8 +102,7 @@ def sun_table(prep: Prepared, *, samples: int = 4000) -> dict:
     sun model and refined by bisection to a second."""
     from datetime import datetime, timedelta
 
-    from services import convert
-
+    from services.pipeline import convert
     s = prep.scenario
     inst = prep.instance
     start = datetime.fromisoformat(str(inst.mission_start_utc).replace("Z", "+00:00"))
@@ -158,7 +157,7 @@ def format_sun_table(table: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.prepare import prepare
+    from services.pipeline.prepare import prepare
 
     prep = prepare(args.scenario, cache_dir=args.cache_dir, use_cache=not args.no_cache,
                    on_stage=progress_printer(quiet=args.json))

@@ -58,7 +58,7 @@ def format_summary(s: dict) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from planner.model.reconstruct import ReconstructParams
-    from services.model_loop import reconstruct_images
+    from services.pipeline.model_loop import reconstruct_images
 
     params = ReconstructParams(max_features=args.max_features,
                                exhaustive_max_images=args.exhaustive_max,

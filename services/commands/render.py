@@ -40,11 +40,11 @@ def progress(quiet: bool):
 def load_plan_and_scenario(plan_path: Path, scenario: Path | None, cache_dir: Path | None):
     """(Prepared, wire plan) of a plan file, checked against the scenario's instance."""
     from schemas.plan import Plan as WirePlan
-    from services import plan_io
     from services.commands.prepare import progress_printer
     from services.commands.report import SCENARIOS_DIR
-    from services.errors import UserError
-    from services.prepare import prepare
+    from services.pipeline import plan_io
+    from services.pipeline.errors import UserError
+    from services.pipeline.prepare import prepare
 
     try:
         named = WirePlan.model_validate_json(plan_path.read_text()).scenario
@@ -67,7 +67,7 @@ def load_plan_and_scenario(plan_path: Path, scenario: Path | None, cache_dir: Pa
 
 def parse_slice(text: str | None) -> slice | None:
     """``"A:B"`` -> slice(A, B); None -> None; anything else is a UserError."""
-    from services.errors import UserError
+    from services.pipeline.errors import UserError
 
     if text is None:
         return None
@@ -79,7 +79,7 @@ def parse_slice(text: str | None) -> slice | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.model_loop import render_plan
+    from services.pipeline.model_loop import render_plan
 
     prep, msg = load_plan_and_scenario(args.plan, args.scenario, args.cache_dir)
     if not args.json:
@@ -94,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
                "rays": r.rays, "rays_per_s": round(r.rays / max(r.render_s, 1e-9)),
                "lit_share": round(r.lit_share, 4)}
     if args.rerun:
-        from services.model_loop import record_model
+        from services.pipeline.model_loop import record_model
 
         record_model(args.rerun, r.out_dir)
         summary["rerun"] = args.rerun

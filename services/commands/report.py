@@ -25,7 +25,7 @@ import numpy as np
 
 from schemas.messages import load_json
 from services.commands import inputs
-from services.errors import UserError
+from services.pipeline.errors import UserError
 
 SCENARIOS_DIR = Path(__file__).resolve().parents[2] / "scenarios"
 
@@ -67,7 +67,7 @@ def _base_data(prepared: Any, title: str, state: np.ndarray, route_sites: list[i
     """Report data with the route through ``route_sites`` along the traverse graph."""
     from ground.report import ReportData, cells_from_corners
     from planner.scoring import achievable_per_patch
-    from services.plan_io import scene_geometry
+    from services.pipeline.plan_io import scene_geometry
 
     g = prepared.geometry
     geom = scene_geometry(prepared)
@@ -93,8 +93,8 @@ def plan_report(args: argparse.Namespace, path: Path) -> Any:
     """Report data of a plan file."""
     from planner.scoring import score_route
     from schemas.plan import Plan as WirePlan
-    from services.plan_io import read_plan_file
-    from services.prepare import prepare
+    from services.pipeline.plan_io import read_plan_file
+    from services.pipeline.prepare import prepare
 
     try:
         named = WirePlan.model_validate_json(path.read_text()).scenario
@@ -118,9 +118,9 @@ def plan_report(args: argparse.Namespace, path: Path) -> Any:
 
 def mission_report(args: argparse.Namespace, mission_json: Path) -> Any:
     """Report data of a mission report directory."""
-    from services.journal import read_plans
-    from services.mission_audit import accepted_views, value_of_views
-    from services.prepare import prepare
+    from services.missions.mission_audit import accepted_views, value_of_views
+    from services.onboard.journal import read_plans
+    from services.pipeline.prepare import prepare
 
     try:
         result = load_json(mission_json.read_bytes(), what=str(mission_json), max_depth=64)
@@ -160,7 +160,7 @@ def mission_report(args: argparse.Namespace, mission_json: Path) -> Any:
 
 def _track_from_rover_log(rover_log: Path, inst: Any) -> list[int]:
     """The sites of the rover's image reports in order (consecutive repeats dropped)."""
-    from services.rover_outbox import read_reports
+    from services.onboard.rover_outbox import read_reports
 
     index = {name: i for i, name in enumerate(inst.site_names)}
     order = [inst.start_site]
@@ -175,10 +175,10 @@ def team_mission_report(args: argparse.Namespace, mission_json: Path, result: di
     """Team report data of a team mission report (``skylight mission TEAM --report DIR``)."""
     from ground.scene import pair_makers
     from ground.team_report import TeamReportData
-    from services.mission_team import scenario_team
-    from services.mission_team_audit import held_views
-    from services.plan_io import scene_geometry
-    from services.prepare import prepare
+    from services.missions.mission_team import scenario_team
+    from services.missions.mission_team_audit import held_views
+    from services.pipeline.plan_io import scene_geometry
+    from services.pipeline.prepare import prepare
 
     scenario = _scenario_for(args, result.get("scenario"))
     prepared = prepare(scenario)
@@ -199,7 +199,7 @@ def team_mission_report(args: argparse.Namespace, mission_json: Path, result: di
     for r in run["survivors"]:
         if (work / r / "journal.sqlite").is_file():
             held.update(held_views(work / r / "journal.sqlite", r, inst.rating_names)[1])
-    from services.mission_audit import value_of_views
+    from services.missions.mission_audit import value_of_views
 
     patch = np.array([k[2] for k in held], dtype=np.int64)
     ratings = np.array([v[1] for v in held.values()], dtype=float).reshape(-1, inst.n_ratings)
@@ -227,9 +227,9 @@ def team_mission_report(args: argparse.Namespace, mission_json: Path, result: di
 def log_report(args: argparse.Namespace, path: Path) -> Any:
     """Report data of a ground-station message log."""
     from ground.report import report_from_messages
-    from services.ground_station import read_message_log
-    from services.plan_io import scene_geometry
-    from services.prepare import prepare
+    from services.onboard.ground_station import read_message_log
+    from services.pipeline.plan_io import scene_geometry
+    from services.pipeline.prepare import prepare
 
     prepared = prepare(_scenario_for(args, None))
     geom = scene_geometry(prepared)

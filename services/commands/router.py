@@ -10,9 +10,9 @@ import argparse
 import sys
 import threading
 
-from services.bus import DEFAULT_ROUTER, add_bus_arguments, bus_settings_from_args
-from services.errors import UserError
-from services.signals import install_stop_handlers
+from services.onboard.bus import DEFAULT_ROUTER, add_bus_arguments, bus_settings_from_args
+from services.onboard.signals import install_stop_handlers
+from services.pipeline.errors import UserError
 
 
 def register(subparsers) -> None:

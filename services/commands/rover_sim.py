@@ -11,7 +11,7 @@ from services.commands.inputs import require_scenario_or_instance
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from services.bus import add_bus_arguments
+    from services.onboard.bus import add_bus_arguments
 
     p = subparsers.add_parser(
         "rover-sim", aliases=["rover_sim"],
@@ -52,8 +52,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.bus import bus_settings_from_args
-    from services.rover_sim import QualityModel, RoverSimSettings, main
+    from services.onboard.bus import bus_settings_from_args
+    from services.onboard.rover_sim import QualityModel, RoverSimSettings, main
 
     require_scenario_or_instance(args, "faults")
     settings = RoverSimSettings(

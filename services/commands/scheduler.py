@@ -1,4 +1,4 @@
-"""``skylight scheduler``: the onboard scheduler service (see ``services.scheduler``)."""
+"""``skylight scheduler``: the onboard scheduler service (see ``services.onboard.scheduler``)."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from services.bus import add_bus_arguments, bus_settings_from_args
 from services.commands import inputs
-from services.errors import UserError
+from services.onboard.bus import add_bus_arguments, bus_settings_from_args
+from services.pipeline.errors import UserError
 
 
 def register(subparsers) -> None:
@@ -63,7 +63,7 @@ def _rover_list(text: str) -> tuple[str, ...]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.scheduler import SchedulerSettings, main
+    from services.onboard.scheduler import SchedulerSettings, main
 
     if args.max_clock_skew is not None and not args.max_clock_skew > 0:
         raise UserError(f"--max-clock-skew must be > 0 seconds, got {args.max_clock_skew}")

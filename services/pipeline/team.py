@@ -1,6 +1,6 @@
 """A scenario's team of rovers: ``[[rovers]]`` and ``[team]`` -> ``planner.team.TeamInstance``.
 
-The scenario's own instance (``services.prepare``: its ``[rover]`` and ``[camera]``) is the
+The scenario's own instance (``services.pipeline.prepare``: its ``[rover]`` and ``[camera]``) is the
 team's node space. Each ``[[rovers]]`` entry becomes a :class:`planner.team.RoverLimits`
 (fields left out take ``[rover]``'s values); an entry with a ``camera`` of its own gets the
 instance prepared with that camera (cached like any other), joined into the team's node space
@@ -18,11 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.problem import Instance
+from planner.problem import Instance, load_instance
 from planner.team import RoverLimits, TeamInstance, team_with_cameras
 from schemas.scenario import Scenario, ScenarioError, load_scenario
-from services.errors import UserError
-from services.prepare import OnStage, Prepared, prepare
+from services.pipeline.errors import UserError
+from services.pipeline.prepare import OnStage, Prepared, prepare
 
 #: The rover id of a scenario without ``[[rovers]]``.
 SOLO_ROVER_ID = "rover"
@@ -130,3 +130,32 @@ def prepare_team(scenario_path: str | Path, *, cache_dir: str | Path | None = No
     except ValueError as exc:
         raise UserError(f"{path}: rovers: {exc}") from None
     return PreparedTeam(prep, team)
+
+
+def scenario_team_of(scenario: Path) -> TeamInstance | None:
+    """The ``planner.team.TeamInstance`` of a scenario with ``[[rovers]]``, else None."""
+    try:
+        if not load_scenario(scenario).rovers:
+            return None
+    except ScenarioError as exc:
+        raise UserError(str(exc)) from None
+    return prepare_team(scenario).team
+
+
+def load_mission_instance(scenario: Path | None, instance_path: Path | None, *,
+                          rover: str | None = None) -> Instance:
+    """The instance of a scenario (prepared, cached) or of an ``.npz`` file. With a team
+    scenario (``[[rovers]]``) and ``rover``, that rover's own instance (its start, speed, caps
+    and camera)."""
+    if instance_path is not None:
+        return load_instance(instance_path)
+    if scenario is None:
+        raise ValueError("give a scenario file or an instance .npz")
+    if rover is not None:
+        team = scenario_team_of(scenario)
+        if team is not None:
+            if rover not in team.rover_ids:
+                raise UserError(f"{scenario}: no rover {rover!r} in its [[rovers]] (rovers: "
+                                f"{', '.join(team.rover_ids)})")
+            return team.rovers[team.rover_index(rover)]
+    return prepare(scenario).instance

@@ -270,7 +270,7 @@ def state_from_json(d: dict, n_ratings: int) -> Any:
     ValueError
         A field is missing or has the wrong type (names it).
     """
-    from services.mission_state import build_mission_state
+    from services.onboard.mission_state import build_mission_state
 
     try:
         visited = frozenset(int(n) for n in d["visited_nodes"]) | \

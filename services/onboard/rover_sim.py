@@ -9,8 +9,8 @@ Two layers:
   images, sleeps through night divisions and stands still while ``rover_stuck``. ``advance(t_s)`` runs it up to mission time ``t_s`` and returns
   the reports (:class:`Report`) it produced on the way.
 - :func:`main`, the service: follows the mission clock (``skylight/clock``), receives plans and
-  acks over Zenoh, puts every report in the durable outbox (``services.rover_outbox``) and sends
-  it through the faulty link (``services.faults``) until the scheduler acknowledges it.
+  acks over Zenoh, puts every report in the durable outbox (``services.onboard.rover_outbox``) and sends
+  it through the faulty link (``services.onboard.faults``) until the scheduler acknowledges it.
 
 Quality model (explicit and seeded). For each patch an image was meant to cover, the achieved
 ratings are the planned ones plus Gaussian noise (``rating_noise_deg``), rounded to whole
@@ -19,7 +19,7 @@ instance's absolute thresholds (reason ``exposure`` for the illumination angle, 
 for a view angle), else at random with ``random_reject_rate`` (reason drawn from blur, exposure,
 occlusion), and always during a ``reject_burst`` fault. The random draws of image ``j`` of node
 ``n`` come from ``default_rng([seed, n, j])``, so a re-run gives the same verdicts whatever the
-timing. With a camera (``--render``: :mod:`services.rover_camera`) the verdicts come from the
+timing. With a camera (``--render``: :mod:`services.onboard.rover_camera`) the verdicts come from the
 pixels of the image rendered at its real time instead; its sensor noise is seeded from the
 same generator.
 """
@@ -42,9 +42,9 @@ import numpy as np
 from planner.feasibility import division_of
 from planner.plan import Visit
 from planner.problem import Instance
-from services.bus import BusSettings
-from services.faults import FaultyLink, ResolvedFault, RoverFaults, malformed_payloads
-from services.signals import install_stop_handlers
+from services.onboard.bus import BusSettings
+from services.onboard.faults import FaultyLink, ResolvedFault, RoverFaults, malformed_payloads
+from services.onboard.signals import install_stop_handlers
 
 RANDOM_REASONS = ("blur", "exposure", "occlusion")
 _TOL_S = 1e-6
@@ -138,7 +138,7 @@ class RoverSimulator:
                  seed: int = 0, quality: QualityModel | None = None,
                  drive: DriveModel | None = None, camera: Any = None):
         self.inst = instance
-        # a services.rover_camera.RoverCamera renders each image and judges it by its pixels;
+        # a services.onboard.rover_camera.RoverCamera renders each image and judges it by its pixels;
         # None keeps the seeded random quality model
         self.camera = camera
         self.faults = RoverFaults(faults or [])
@@ -397,7 +397,7 @@ class RoverSimSettings:
     Attributes
     ----------
     scenario : Path or None
-        Scenario file; the instance comes from ``services.prepare.prepare`` (cached).
+        Scenario file; the instance comes from ``services.pipeline.prepare.prepare`` (cached).
     instance_path : Path or None
         An instance ``.npz`` instead of a scenario (tests, synthetic instances).
     rover : str
@@ -415,7 +415,7 @@ class RoverSimSettings:
     rate : float
         Mission seconds per wall second for ``clock="wall"``.
     window : int
-        Reports unacknowledged on the wire at once (``services.rover_outbox``).
+        Reports unacknowledged on the wire at once (``services.onboard.rover_outbox``).
     resend_after_wall_s : float
         Re-send an unacknowledged report after this many wall seconds.
     tick_wall_s : float
@@ -424,7 +424,7 @@ class RoverSimSettings:
         The only sender whose ``skylight/clock`` messages are followed.
     render : bool
         Render each image from the scenario's true pit and judge it by its pixels
-        (``services.rover_camera``) instead of the random quality model.
+        (``services.onboard.rover_camera``) instead of the random quality model.
     render_scale : float
         Rendered size relative to the scenario's camera resolution (0..1].
     render_scenario : Path or None
@@ -436,7 +436,7 @@ class RoverSimSettings:
     instance_path: Path | None = None
     rover: str = "r1"
     outbox: Path = Path("rover-r1.sqlite")
-    bus: BusSettings | None = None  # None: loopback peer (services.bus defaults)
+    bus: BusSettings | None = None  # None: loopback peer (services.onboard.bus defaults)
     faults: Path | None = None
     seed: int = 0
     quality: QualityModel = field(default_factory=QualityModel)
@@ -465,54 +465,14 @@ class RoverSimSettings:
             raise ValueError("resend_after_wall_s and tick_wall_s must be > 0")
 
 
-def scenario_team_of(scenario: Path) -> Any:
-    """The ``planner.team.TeamInstance`` of a scenario with ``[[rovers]]``, else None."""
-    from schemas.scenario import ScenarioError, load_scenario
-    from services.errors import UserError
-
-    try:
-        if not load_scenario(scenario).rovers:
-            return None
-    except ScenarioError as exc:
-        raise UserError(str(exc)) from None
-    from services.team import prepare_team
-
-    return prepare_team(scenario).team
-
-
-def load_mission_instance(scenario: Path | None, instance_path: Path | None, *,
-                          rover: str | None = None) -> Instance:
-    """The instance of a scenario (prepared, cached) or of an ``.npz`` file. With a team
-    scenario (``[[rovers]]``) and ``rover``, that rover's own instance (its start, speed, caps
-    and camera)."""
-    if instance_path is not None:
-        from planner.problem import load_instance
-
-        return load_instance(instance_path)
-    from services.prepare import prepare  # the pipeline engineer's; cached on disk
-
-    if scenario is None:
-        raise ValueError("give a scenario file or an instance .npz")
-    if rover is not None:
-        team = scenario_team_of(scenario)
-        if team is not None:
-            from services.errors import UserError
-
-            if rover not in team.rover_ids:
-                raise UserError(f"{scenario}: no rover {rover!r} in its [[rovers]] (rovers: "
-                                f"{', '.join(team.rover_ids)})")
-            return team.rovers[team.rover_index(rover)]
-    return prepare(scenario).instance
-
-
 def plan_visits(payload: bytes, inst: Instance,
                 sender: str | None = None) -> tuple[int, tuple[Visit, ...]]:
-    """(version, planner visits) of a wire plan (``schemas.plan.Plan`` via ``services.plan_io``);
+    """(version, planner visits) of a wire plan (``schemas.plan.Plan`` via ``services.pipeline.plan_io``);
     ``ValueError`` naming the field when it is not a plan of this instance or, with
     ``sender``, not from that sender (the rover follows only its own scheduler)."""
     from schemas.messages import decode
-    from services.errors import UserError
-    from services.plan_io import plan_from_wire
+    from services.pipeline.errors import UserError
+    from services.pipeline.plan_io import plan_from_wire
 
     msg = decode("plan", payload)
     if sender is not None and msg.sender != sender:
@@ -524,9 +484,9 @@ def plan_visits(payload: bytes, inst: Instance,
 
 
 def _camera_of(settings: RoverSimSettings, inst: Instance, say: Callable[[str], None]) -> Any:
-    """The ``services.rover_camera.RoverCamera`` of a rendering rover."""
-    from services.prepare import prepare
-    from services.rover_camera import PixelQualityParams, RoverCamera
+    """The ``services.onboard.rover_camera.RoverCamera`` of a rendering rover."""
+    from services.onboard.rover_camera import PixelQualityParams, RoverCamera
+    from services.pipeline.prepare import prepare
 
     scenario = settings.render_scenario or settings.scenario
     assert scenario is not None
@@ -546,10 +506,11 @@ def main(settings: RoverSimSettings, *, on_event: Callable[[str], None] | None =
     import zenoh
 
     from schemas.messages import ImageReport, RoverState, decode
-    from services.bus import RoverKeys, query_json
-    from services.clock import SimClock, clock_refusal
-    from services.faults import for_rover, load_faults
-    from services.rover_outbox import NewReport, RoverOutbox
+    from services.onboard.bus import RoverKeys, query_json
+    from services.onboard.clock import SimClock, clock_refusal
+    from services.onboard.faults import for_rover, load_faults
+    from services.onboard.rover_outbox import NewReport, RoverOutbox
+    from services.pipeline.team import load_mission_instance
 
     say = on_event or (lambda _msg: None)
     inst = load_mission_instance(settings.scenario, settings.instance_path, rover=settings.rover)

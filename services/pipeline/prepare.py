@@ -29,8 +29,8 @@ from planner.problem import (
     save_instance,
 )
 from schemas.scenario import Scenario, ScenarioError, load_scenario, scenario_dict
-from services import convert
-from services.errors import UserError
+from services.pipeline import convert
+from services.pipeline.errors import UserError
 
 STAGES = ("terrain", "patches", "sun", "lighting", "lighting_samples", "sites", "visibility",
           "instance")

@@ -20,11 +20,14 @@ import json
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from schemas.faults import FaultScript, load_fault_script
+
+if TYPE_CHECKING:
+    from ground.geometry import FaultWindow
 
 LINK_KINDS = ("drop", "duplicate", "reorder", "delay", "blackout")
 
@@ -316,3 +319,13 @@ def malformed_payloads(variant: str, good: dict, *, huge_bytes: int = 2_000_000)
         return json.dumps({**good, "padding": "x" * huge_bytes}).encode()
     raise ValueError(f"unknown malformed variant {variant!r}; expected not_json, "
                      "wrong_version, wrong_types or huge")
+
+
+def fault_windows(path: Path | None, mission_length_s: float) -> list[FaultWindow]:
+    """The fault script at ``path`` as :class:`ground.geometry.FaultWindow` (none for None)."""
+    from ground.geometry import FaultWindow
+
+    if path is None:
+        return []
+    _, faults = load_faults(path, mission_length_s)
+    return [FaultWindow(f.kind, f.start_s, f.end_s, f.describe()) for f in faults]

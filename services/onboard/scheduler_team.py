@@ -21,7 +21,7 @@ Facts and commitments are kept apart:
 
 This module is pure bookkeeping (no Zenoh): :class:`TeamKnowledge` checks a decoded
 ``TeamNews`` against the instance, applies it, and builds the planning arrays; the scheduler
-core (``services.scheduler_state``) journals the news first, as every input.
+core (``services.onboard.scheduler_state``) journals the news first, as every input.
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ from planner.problem import Instance
 from planner.scoring import pair_matrix
 from planner.team import forbidden_nodes, limits_of, team_of
 from schemas import messages as m
+from services.onboard.bus import parse_key
 
 ViewKey = tuple[str, str, int]  # (rover, image_id, patch)
 
@@ -138,11 +139,10 @@ class TeamKnowledge:
     # ----- news in --------------------------------------------------------------------
     def rover_of_key(self, key: str) -> str | None:
         """The team-mate whose team key ``key`` is (``skylight/<q>/team`` or ``.../team/latest``)."""
-        parts = key.split("/")
-        if len(parts) in (3, 4) and parts[0] == "skylight" and parts[2] == "team" \
-                and (len(parts) == 3 or parts[3] == "latest") and parts[1] in self.mates:
-            return parts[1]
-        return None
+        parsed = parse_key(key)
+        if parsed is None or parsed[1] != "team" or parsed[0] not in self.mates:
+            return None
+        return parsed[0]
 
     def check(self, key: str, msg: m.TeamNews) -> None:
         """What the schema cannot know: the key's rover, the team, sites, patches, ratings.

@@ -1,6 +1,6 @@
 """The team mission audit: what a team run did, from what every rover left behind.
 
-Per rover, :func:`services.mission_audit.audit_run` tallies its rover log and journal as for a
+Per rover, :func:`services.missions.mission_audit.audit_run` tallies its rover log and journal as for a
 single rover (images, lost reports, every published plan re-checked by
 ``planner.feasibility`` against the planning state journaled with it, which holds the
 keep-out nodes of the team-mates' commitments it planned around). On top, for the team:
@@ -37,16 +37,16 @@ from planner.problem import Instance
 from planner.scoring import STATUS_PAIR
 from planner.team import TeamInstance
 from schemas.messages import MessageError, decode
-from services.faults import ResolvedFault, for_rover
-from services.journal import read_messages, read_plans
-from services.mission_audit import (
+from services.missions.mission_audit import (
     RoverLog,
     RunRecord,
     audit_run,
     division_ends_s,
     value_of_views,
 )
-from services.scheduler_team import ViewKey, first_pairs
+from services.onboard.faults import ResolvedFault, for_rover
+from services.onboard.journal import read_messages, read_plans
+from services.onboard.scheduler_team import ViewKey, first_pairs
 
 
 def held_views(journal_path: Any, rover: str, rating_names: Sequence[str]
@@ -99,10 +99,10 @@ def flown_route(log: RoverLog) -> list[int]:
 def check_team_plans(team: TeamInstance, k: int, journal_path: Any) -> tuple[int, list[str]]:
     """``planner.team.check_team`` on every plan rover ``k``'s scheduler journaled, each with
     its journaled planning state (the committed visit in progress is checked by
-    ``services.mission_audit.check_journal_plans``); (plans checked, problems)."""
+    ``services.missions.mission_audit.check_journal_plans``); (plans checked, problems)."""
     from planner.plan import Plan, Visit
     from planner.team import check_team
-    from services.journal import state_from_json
+    from services.onboard.journal import state_from_json
 
     one = team.subteam([k])
     inst = team.rovers[k]

@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from services.bus import BusSettings, RoverKeys, query_json
-from services.signals import child_env, install_stop_handlers
+from services.onboard.bus import BusSettings, RoverKeys, query_json
+from services.onboard.signals import child_env, install_stop_handlers
 
 #: Message kinds the ground station subscribes to, per rover.
 WATCHED = ("plan", "coverage", "state", "image", "event")
@@ -244,8 +244,9 @@ def main(settings: GroundSettings, *, on_event: EventCallback | None = None,
     from ground.blueprint import default_blueprint
     from ground.mission_logger import MissionLogger
     from ground.rerun_sink import open_sink
-    from services.plan_io import fault_windows, scene_geometry
-    from services.prepare import prepare
+    from services.onboard.faults import fault_windows
+    from services.pipeline.plan_io import scene_geometry
+    from services.pipeline.prepare import prepare
 
     say = on_event or (lambda _msg: None)
     stop = stop or threading.Event()
@@ -254,7 +255,7 @@ def main(settings: GroundSettings, *, on_event: EventCallback | None = None,
     try:
         faults = fault_windows(settings.faults, geom.mission_length_s)
     except ValueError as exc:  # a bad script is the user's to fix, not a traceback
-        from services.errors import UserError
+        from services.pipeline.errors import UserError
 
         raise UserError(f"--faults {settings.faults}: {exc}") from None
     sink = open_sink(settings.target, grpc_port=settings.grpc_port, web_port=settings.web_port,
@@ -351,7 +352,7 @@ def send_command(bus: BusSettings, rover: str, action: str, *, ground_id: str,
     from pydantic import ValidationError
 
     from schemas.messages import Command, Constraints, MessageError, decode
-    from services.bus import SeqCounter
+    from services.onboard.bus import SeqCounter
 
     keys = RoverKeys(rover)
     try:
@@ -432,7 +433,7 @@ class RecorderProcess:
         import sys
 
         rovers = [rover] if isinstance(rover, str) else list(rover)
-        self.argv = [sys.executable, "-m", "services.cli", "ground", str(scenario),
+        self.argv = [sys.executable, "-m", "services.commands.cli", "ground", str(scenario),
                      *(x for r in rovers for x in ("--rover", r)), "--mode", "client",
                      "--connect", endpoint, "--quiet"]
         target = str(target)

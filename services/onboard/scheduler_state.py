@@ -1,6 +1,6 @@
 """The onboard scheduler's state machine, without Zenoh: messages in, journal, plans out.
 
-:class:`SchedulerCore` is what ``services.scheduler`` wraps. It is driven by three calls:
+:class:`SchedulerCore` is what ``services.onboard.scheduler`` wraps. It is driven by three calls:
 
 - :meth:`SchedulerCore.journal_batch` takes a batch of raw ``(key, payload)`` messages:
   decodes each (a failure is *rejected* with the field and reason), refuses commands from
@@ -54,9 +54,10 @@ from planner.replan import RepairParams, advance_past, planning_state, repair
 from planner.scoring import score_route
 from planner.state import MissionState
 from schemas import messages as m
-from services.journal import Journal, MessageRow, PlanRow, state_to_json
-from services.mission_state import build_mission_state
-from services.scheduler_team import TeamKnowledge, first_pairs, news_fields
+from services.onboard.bus import parse_key
+from services.onboard.journal import Journal, MessageRow, PlanRow, state_to_json
+from services.onboard.mission_state import build_mission_state
+from services.onboard.scheduler_team import TeamKnowledge, first_pairs, news_fields
 
 
 @dataclass(frozen=True)
@@ -79,7 +80,7 @@ class CoreSettings:
         Wall-time budget of one repair.
     team : tuple of str
         A team mission: every rover of the team in priority order, this one included
-        (``services.scheduler_team``); empty = a single rover.
+        (``services.onboard.scheduler_team``); empty = a single rover.
     keep_out_m : float
         The team's keep-out distance between rovers, metres.
     """
@@ -163,10 +164,11 @@ INPUT_KINDS = ("state", "image", "cmd", "team")
 
 
 def _kind_of(key: str, rover: str) -> str | None:
-    prefix = f"skylight/{rover}/"
-    if not key.startswith(prefix):
+    """The payload kind of ``key`` when it is this rover's key or the clock's, else None."""
+    parsed = parse_key(key)
+    if parsed is None or parsed[0] not in ("", rover):
         return None
-    return m.KEY_KINDS.get(key[len(prefix):])
+    return parsed[1]
 
 
 class SchedulerCore:
@@ -383,7 +385,7 @@ class SchedulerCore:
 
     def _classify(self, key: str, payload: bytes, batch_seen: set, batch_images: set,
                   received_t_s: float | None = None) -> tuple[MessageRow, Any]:
-        kind = _kind_of(key, self.settings.rover) or ("clock" if key == "skylight/clock" else None)
+        kind = _kind_of(key, self.settings.rover)
         if kind == "team":  # our own news is no input of ours; our team-mates' is
             kind = None
         if kind is None and self.team.rover_of_key(key) is not None:
@@ -622,7 +624,7 @@ class SchedulerCore:
     # ----- planning ----------------------------------------------------------------------
     def plan_forbidden(self) -> frozenset[int]:
         """Nodes no plan may visit: the ground's exclusions and, in a team, the keep-out of
-        the committed team-mates' stays (``services.scheduler_team``)."""
+        the committed team-mates' stays (``services.onboard.scheduler_team``)."""
         if not self.team.mates:
             return self.forbidden
         return self.forbidden | self.team.keep_out_nodes()

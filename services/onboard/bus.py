@@ -341,6 +341,21 @@ def bus_settings_from_args(args: argparse.Namespace, *, mode: str | None = None,
                        tls=tls, acl_rovers=acl_rovers)
 
 
+def parse_key(key: str) -> tuple[str, str] | None:
+    """``(rover, kind)`` of a key of this bus: a per-rover key's rover id and its payload kind
+    (``schemas.messages.KEY_KINDS``: ``skylight/r1/plan/latest`` is ``("r1", "plan")``), or
+    ``("", "clock")`` for the clock key; None for any other key."""
+    from schemas.messages import KEY_KINDS
+
+    if key == CLOCK_KEY:
+        return "", "clock"
+    head, _, rest = key.partition("/")
+    rover, _, suffix = rest.partition("/")
+    if head != "skylight" or not rover or suffix not in KEY_KINDS:
+        return None
+    return rover, KEY_KINDS[suffix]
+
+
 @dataclass(frozen=True)
 class RoverKeys:
     """The key expressions of one rover (see DESIGN.md's table; ``ack``, ``team`` and

@@ -20,11 +20,11 @@ from planner.feasibility import route_distance_m
 from planner.plan import Plan, Visit
 from planner.problem import Instance
 from schemas import plan as wire
-from services.errors import UserError
+from services.pipeline.errors import UserError
 
 if TYPE_CHECKING:
-    from ground.geometry import FaultWindow, SceneGeometry
-    from services.prepare import Prepared
+    from ground.geometry import SceneGeometry
+    from services.pipeline.prepare import Prepared
 
 
 def _start_utc(instance: Instance) -> datetime:
@@ -257,7 +257,7 @@ def traverse_predecessors(site_xyz_m: np.ndarray, edges: np.ndarray,
 
 
 def scene_geometry(prepared: Prepared) -> SceneGeometry:
-    """The :class:`ground.geometry.SceneGeometry` of a ``services.prepare.Prepared``.
+    """The :class:`ground.geometry.SceneGeometry` of a ``services.pipeline.prepare.Prepared``.
 
     This is where the pipeline's layouts become ground's: incidence (K, P) -> (P, K), the
     traverse graph -> path predecessors, floor patches -> ``patch_on_wall``.
@@ -288,17 +288,6 @@ def scene_geometry(prepared: Prepared) -> SceneGeometry:
         traverse_edges=np.asarray(g.traverse_edges, dtype=np.int64).reshape(-1, 2),
         traverse_predecessor=traverse_predecessors(np.asarray(g.site_xyz_m, dtype=float),
                                                    g.traverse_edges, inst.distance_m))
-
-
-def fault_windows(path: Path | None, mission_length_s: float) -> list[FaultWindow]:
-    """The fault script at ``path`` as :class:`ground.geometry.FaultWindow` (none for None)."""
-    from ground.geometry import FaultWindow
-    from services.faults import load_faults
-
-    if path is None:
-        return []
-    _, faults = load_faults(path, mission_length_s)
-    return [FaultWindow(f.kind, f.start_s, f.end_s, f.describe()) for f in faults]
 
 
 # ----- KML out ---------------------------------------------------------------------------------

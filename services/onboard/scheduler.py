@@ -6,7 +6,7 @@ Threads and queues (zenoh-python's ``z_sub.py``/``z_queryable.py`` shapes):
   never blocks or plans). A message that finds the queue full is *dropped and not
   acknowledged*; the rover's store-and-forward re-sends it (``Ack.seqs`` is selective).
 - The ingest thread drains that queue in batches, applies clock messages, journals each
-  batch in one committed transaction (``services.journal``) and publishes the Ack of exactly
+  batch in one committed transaction (``services.onboard.journal``) and publishes the Ack of exactly
   the journaled seqs at once: an Ack means *journaled* (DESIGN's end-to-end guarantee), so no
   repair, coverage or plan encoding ever stands between a report and its Ack (the rover
   re-sends after 0.25 s without one). It hands the journaled batch to the handler.
@@ -19,7 +19,7 @@ Threads and queues (zenoh-python's ``z_sub.py``/``z_queryable.py`` shapes):
   terminated at stop; its plan is published only if it is still valid for the state when it
   finishes and worth more (:meth:`SchedulerCore.offer`).
 
-Keys (``services.bus.RoverKeys``): subscribes ``state``, ``image``, ``cmd`` and
+Keys (``services.onboard.bus.RoverKeys``): subscribes ``state``, ``image``, ``cmd`` and
 ``skylight/clock``; publishes ``plan``, ``coverage``, ``event`` and ``ack`` (added to the
 DESIGN table: the end-to-end acknowledgment); queryables ``plan/latest`` and ``status``; a
 liveliness token on ``status``.
@@ -29,17 +29,17 @@ shares its rover's accepted views and its plan's commitments with its team-mates
 ``skylight/<rover>/team`` (``TeamNews``: after every applied batch that added views, with
 every plan, and as a heartbeat every ``team_period_s``), answers ``skylight/<rover>/team/latest``
 with all of it (a catch-up, in chunks), subscribes to its team-mates' news (journaled and
-applied like any input: ``services.scheduler_team``), watches their liveliness tokens, and
+applied like any input: ``services.onboard.scheduler_team``), watches their liveliness tokens, and
 re-plans on their news as on its own rover's. A team-mate is in contact while its token is
 alive and no partition (``TeamLink``, from the fault script) is between them; a gap in its
 views, or its coming back into contact, makes the scheduler query its ``team/latest``.
 
-One of each: the journal is held under an exclusive lock (``services.journal``), and a
+One of each: the journal is held under an exclusive lock (``services.onboard.journal``), and a
 scheduler refuses to start while another's liveliness token for its rover is alive. Trust:
 commands count only from the ground id, reports only from the rover id, clock messages only
 from the mission runner (``clock_sender``) and only within the mission's span and a bounded
-jump (``services.clock.clock_refusal``); with ``--tls-dir`` the router's access rules make
-those identities real (``services.bus.access_control``). A journal write that fails (a full
+jump (``services.onboard.clock.clock_refusal``); with ``--tls-dir`` the router's access rules make
+those identities real (``services.onboard.bus.access_control``). A journal write that fails (a full
 disk) is reported as a fault event and not acknowledged; the service stays up and catches up
 from the rover's re-sends.
 """
@@ -60,12 +60,12 @@ from planner.feasibility import division_of
 from planner.problem import Instance
 from planner.replan import reoptimise
 from schemas import messages as m
-from services.bus import BusSettings, Outbox, RoverKeys, publish_json
-from services.clock import SimClock, WallClock, clock_refusal
-from services.errors import UserError
-from services.journal import Journal, JournalWriteError
-from services.scheduler_state import CoreSettings, PublishedPlan, SchedulerCore
-from services.signals import die_with_parent, install_stop_handlers
+from services.onboard.bus import BusSettings, Outbox, RoverKeys, publish_json
+from services.onboard.clock import SimClock, WallClock, clock_refusal
+from services.onboard.journal import Journal, JournalWriteError
+from services.onboard.scheduler_state import CoreSettings, PublishedPlan, SchedulerCore
+from services.onboard.signals import die_with_parent, install_stop_handlers
+from services.pipeline.errors import UserError
 
 
 @dataclass(frozen=True)
@@ -77,7 +77,7 @@ class SchedulerSettings:
     journal : Path
         SQLite journal (created if missing; refused if it belongs to another scenario).
     scenario : Path or None
-        Scenario file (prepared and cached by ``services.prepare``). Exactly one of
+        Scenario file (prepared and cached by ``services.pipeline.prepare``). Exactly one of
         ``scenario``, ``instance_path`` and ``synthetic_seed``.
     instance_path : Path or None
         A saved instance ``.npz``.
@@ -122,7 +122,7 @@ class SchedulerSettings:
         Wall seconds the first plan waits for the plans of the rovers before this one.
     faults : Path or None
         The mission's fault script: its ``partition`` faults cut team news (a simulation of
-        the link; ``services.faults.TeamLink``).
+        the link; ``services.onboard.faults.TeamLink``).
     """
 
     journal: Path
@@ -203,7 +203,7 @@ def load_instance_for(settings: SchedulerSettings) -> tuple[Instance, str]:
 
         inst = load_instance(settings.instance_path)
     else:
-        from services.rover_sim import load_mission_instance
+        from services.pipeline.team import load_mission_instance
 
         assert settings.scenario is not None  # __post_init__: exactly one source
         inst = load_mission_instance(settings.scenario, None, rover=settings.rover)
@@ -217,7 +217,7 @@ def team_of_scenario(settings: SchedulerSettings) -> SchedulerSettings:
         return settings
     from dataclasses import replace
 
-    from services.rover_sim import scenario_team_of
+    from services.pipeline.team import scenario_team_of
 
     team = scenario_team_of(settings.scenario)
     if team is None:
@@ -230,11 +230,11 @@ def team_of_scenario(settings: SchedulerSettings) -> SchedulerSettings:
 
 def wire_plan(instance: Instance, pub: PublishedPlan, sender: str, seq: int,
               score: Any = None) -> bytes:
-    """The ``schemas.plan.Plan`` JSON of a plan version (``services.plan_io`` converts).
+    """The ``schemas.plan.Plan`` JSON of a plan version (``services.pipeline.plan_io`` converts).
 
     ``score`` is the plan's ``planner.scoring.Score`` with the committed visit counted
     (computed from ``pub.state`` when not given)."""
-    from services.plan_io import plan_to_wire
+    from services.pipeline.plan_io import plan_to_wire
 
     return plan_to_wire(instance, pub.plan, version=pub.version,
                         based_on_state_seq=pub.based_on_state_seq, sender=sender, seq=seq,
@@ -270,7 +270,7 @@ class _Service:
         self._last_journal_fault = -math.inf
         self.mission_end_s = core.instance.n_divisions * core.instance.division_length_s
         # team: what has been shared, who is alive, who is cut off
-        self.team_link: Any = None  # services.faults.TeamLink of the fault script
+        self.team_link: Any = None  # services.onboard.faults.TeamLink of the fault script
         self._shared_views = 0  # own views already in a published TeamNews
         self._shared_plan = -1  # the plan version last published with its visits
         self._last_plan_news = -math.inf
@@ -825,7 +825,7 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
     settings = team_of_scenario(settings)
     inst, identity = load_instance_for(settings)
     if settings.clock == "wall":  # refused past the mission's span, warned before it
-        from services.clock import check_wall_clock_span
+        from services.onboard.clock import check_wall_clock_span
 
         note = check_wall_clock_span(inst.mission_start_utc,
                                      inst.n_divisions * inst.division_length_s)
@@ -872,7 +872,7 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
             if core.team.mates:
                 import zenoh
 
-                from services.faults import TeamLink, load_faults
+                from services.onboard.faults import TeamLink, load_faults
 
                 svc.team_link = TeamLink(load_faults(settings.faults, svc.mission_end_s)[1])
                 svc.team_pub = session.declare_publisher(

@@ -9,8 +9,8 @@ subprocesses that meet through the runner's own Zenoh router on a free loopback 
 the rover's log is fully acknowledged, stops both with SIGINT.
 
 What the run left behind (the rover's log, the scheduler's journal, the plans and coverage
-seen on the wire) goes to ``services.mission_audit``, which tallies the report
-(:class:`~services.mission_audit.MissionResult`): model value over time against the offline
+seen on the wire) goes to ``services.missions.mission_audit``, which tallies the report
+(:class:`~services.missions.mission_audit.MissionResult`): model value over time against the offline
 plan, images, lost reports, plan checks, replan latencies and each fault's evidence. This
 module only runs processes; it reads no table and decodes no payload of its own.
 
@@ -36,11 +36,17 @@ from typing import Any
 
 from planner.problem import Instance, save_instance
 from schemas.faults import TEAM_FAULT_KINDS
-from services.faults import kill_schedule, load_faults
-from services.ground_station import RecorderProcess
-from services.mission_audit import MissionResult, RunRecord, RunResult, audit_run, offline_plan
-from services.rover_sim import load_mission_instance
-from services.signals import child_env
+from services.missions.mission_audit import (
+    MissionResult,
+    RunRecord,
+    RunResult,
+    audit_run,
+    offline_plan,
+)
+from services.onboard.faults import kill_schedule, load_faults
+from services.onboard.ground_station import RecorderProcess
+from services.onboard.signals import child_env
+from services.pipeline.team import load_mission_instance
 
 EventCallback = Callable[[str], None]
 
@@ -120,7 +126,7 @@ class MissionSettings:
 
 
 def _python() -> list[str]:
-    return [sys.executable, "-m", "services.cli"]
+    return [sys.executable, "-m", "services.commands.cli"]
 
 
 def _child_env() -> dict[str, str]:
@@ -233,7 +239,13 @@ def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], wo
     import zenoh
 
     from schemas.messages import Clock
-    from services.bus import BusSettings, SeqCounter, free_tcp_endpoint
+    from services.onboard.bus import (
+        CLOCK_KEY,
+        BusSettings,
+        RoverKeys,
+        SeqCounter,
+        free_tcp_endpoint,
+    )
 
     mission_length_s = inst.n_divisions * inst.division_length_s
     rate = settings.rate or mission_length_s / settings.target_wall_s
@@ -252,16 +264,16 @@ def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], wo
                                       settings.seed, settings.rover_args), work / "rover.log")
     obs = _Observer()
     notes: list[str] = []
-    keys_root = f"skylight/{settings.rover}"
+    keys = RoverKeys(settings.rover)
     bus = BusSettings(mode="router", listen=(endpoint,))
     seq = SeqCounter()
     wall0 = time.monotonic()
     finished = False
     restarts = 0
     with zenoh.open(bus.to_config()) as session:
-        subs = [session.declare_subscriber(f"{keys_root}/plan", obs.cb("plans")),
-                session.declare_subscriber(f"{keys_root}/coverage", obs.cb("coverage"))]
-        clock_pub = session.declare_publisher("skylight/clock")
+        subs = [session.declare_subscriber(keys.plan, obs.cb("plans")),
+                session.declare_subscriber(keys.coverage, obs.cb("coverage"))]
+        clock_pub = session.declare_publisher(CLOCK_KEY)
 
         def tick(t_s: float, r: float) -> None:
             clock_pub.put(Clock(sender="mission", seq=seq(), t_s=t_s, rate=r).model_dump_json())
@@ -326,7 +338,7 @@ def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], wo
                 sched.start()
                 restarts += 1
             on_event(f"[{label}] mission time over; draining the rover's log")
-            from services.rover_outbox import read_stats
+            from services.onboard.rover_outbox import read_stats
 
             drain_end = time.monotonic() + settings.drain_timeout_s
             time.sleep(0.3)  # the rover's last steps (it ticks every 10 ms) and its reports
@@ -370,7 +382,7 @@ def main(settings: MissionSettings, on_event: EventCallback | None = None) -> Mi
         _, faults = load_faults(settings.faults, inst.n_divisions * inst.division_length_s)
         team_only = sorted({f.kind for f in faults if f.kind in TEAM_FAULT_KINDS})
         if team_only:
-            from services.errors import UserError
+            from services.pipeline.errors import UserError
 
             raise UserError(f"{settings.faults}: {', '.join(team_only)} faults need a team "
                             "mission (a scenario with [[rovers]])")

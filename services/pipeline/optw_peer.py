@@ -13,7 +13,7 @@ re-scored by ``planner.scoring.score_route`` (:func:`solve_pyvrp` returns ``None
 plan when our evaluator rejects it).
 
 PyVRP is a dev extra (``pip install -e '.[dev]'``), imported only when a model is built:
-:func:`require_pyvrp` raises :class:`~services.errors.UserError` with the install line when it
+:func:`require_pyvrp` raises :class:`~services.pipeline.errors.UserError` with the install line when it
 is absent, so ``skylight bench optw`` says so in one line (or runs with ``--no-pyvrp``).
 """
 
@@ -29,7 +29,7 @@ from planner.plan import Plan
 from planner.problem import Instance
 from planner.scaling import scale_for
 from planner.scoring import score_route
-from services.errors import UserError
+from services.pipeline.errors import UserError
 
 #: What to install for the peer column (the dev extra pins the same minor version).
 PYVRP_REQUIREMENT = "pyvrp==0.14.*"

@@ -181,7 +181,7 @@ def check_wall_clock_span(mission_start_utc: str, mission_length_s: float, *, ra
     UserError
         The span is already over: the message gives the start, the end and now.
     """
-    from services.errors import UserError
+    from services.pipeline.errors import UserError
 
     start = parse_utc(mission_start_utc)
     now = (now_utc or datetime.now(UTC)).astimezone(UTC).replace(microsecond=0)

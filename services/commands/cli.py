@@ -11,8 +11,8 @@ import importlib
 import os
 import sys
 
-from services.errors import UserError
-from services.signals import die_with_parent_from_env
+from services.onboard.signals import die_with_parent_from_env
+from services.pipeline.errors import UserError
 
 # In help order. Every module listed here must exist.
 COMMANDS = (

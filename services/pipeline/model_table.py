@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from services.errors import UserError
+from services.pipeline.errors import UserError
 
 REFERENCES = ("all", "random")
 
@@ -49,8 +49,7 @@ class PlanImages:
 def node_images(prep: Any, nodes: list[int]) -> list[tuple[int, Any]]:
     """The planned images of ``nodes``, each visited at the start of its window."""
     from planner.plan import Visit
-    from services import plan_io
-
+    from services.pipeline import plan_io
     inst = prep.instance
     start = plan_io._start_utc(inst)
     out: list[Any] = []
@@ -100,8 +99,7 @@ def reference_plan(prep: Any, which: str, n_images: int, seed: int = 0,
 def solver_plan(prep: Any, solver: str, time_limit_s: float, seed: int = 0) -> PlanImages:
     """A solver's checked plan and its images."""
     from planner.solvers import solve_checked
-    from services import plan_io
-
+    from services.pipeline import plan_io
     t0 = time.perf_counter()
     plan, score = solve_checked(solver, prep.instance, time_limit_s=time_limit_s, seed=seed)
     msg = plan_io.plan_to_wire(prep.instance, plan, score=score)
@@ -114,7 +112,7 @@ def run_loop(prep: Any, plan: PlanImages, out_dir: Path, *, cache_dir: Path | No
              reconstruct_params: Any = None, eval_params: Any = None,
              on_step: OnStep = _noop) -> dict[str, Any]:
     """Render, reconstruct and evaluate one plan's images; the Table 1 row (JSON-able)."""
-    from services.model_loop import evaluate_model_dir, reconstruct_images, render_images
+    from services.pipeline.model_loop import evaluate_model_dir, reconstruct_images, render_images
 
     label = plan.label
     row: dict[str, Any] = {"plan": label, "images": len(plan.images),

@@ -99,7 +99,7 @@ class RoverOutbox:
                                  f"not {sender!r}; use another --outbox file")
             row = self._db.execute("SELECT MAX(seq) FROM report").fetchone()
             last = self._meta_get("last_seq")
-            # first seq from the wall clock (like services.bus.SeqCounter), so a rover whose
+            # first seq from the wall clock (like services.onboard.bus.SeqCounter), so a rover whose
             # log was wiped still never reuses a seq the scheduler has already journaled
             floor = int(last) if last is not None else int(time.time() * 1e6)
             self._next_seq = max(floor, (row[0] or 0)) + 1

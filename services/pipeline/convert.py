@@ -22,7 +22,7 @@ from schemas.scenario import (
     ParametricPriorSpec,
     Scenario,
 )
-from services.errors import UserError
+from services.pipeline.errors import UserError
 
 if TYPE_CHECKING:  # trimesh loads with these; a cached prepare never needs it
     from planner import terrain

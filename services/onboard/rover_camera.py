@@ -1,6 +1,6 @@
 """The simulated rover's camera: render each image it takes and judge its patches by the pixels.
 
-With ``--render`` the rover simulator (``services.rover_sim``) does not draw its image-quality
+With ``--render`` the rover simulator (``services.onboard.rover_sim``) does not draw its image-quality
 verdicts at random: it renders the image (``planner.model.render``: the true pit, the sun at
 the image's own time, the scenario's camera at the site's mast, pan and tilt) and measures
 each patch the image was meant to cover over the patch's footprint in the image:
@@ -242,8 +242,8 @@ class RoverCamera:
         from planner.model.camera import Intrinsics
         from planner.model.photometry import PhotometryParams, SensorParams
         from planner.model.render import RenderScene
-        from services import convert
-        from services.model_loop import intrinsics_of, load_truth
+        from services.pipeline import convert
+        from services.pipeline.model_loop import intrinsics_of, load_truth
 
         params = params or PixelQualityParams()
         s, path = prep.scenario, prep.scenario_path

@@ -20,8 +20,8 @@ import numpy as np
 
 from schemas.plan import Plan as WirePlan
 from schemas.scenario import MeshTruthSpec, PerturbedTruthSpec, Scenario, truth_files
-from services import convert
-from services.errors import UserError
+from services.pipeline import convert
+from services.pipeline.errors import UserError
 
 #: Bumped when the cached truth layout or its generator changes meaning.
 TRUTH_FORMAT_VERSION = 1
@@ -64,7 +64,7 @@ def load_truth(s: Scenario, path: Path, cache_dir: Path | None = None) -> Any:
     from planner.model.truth import Truth, build_truth
     from planner.problem import content_hash
     from planner.terrain import build_pit_model
-    from services.prepare import DEFAULT_CACHE_DIR
+    from services.pipeline.prepare import DEFAULT_CACHE_DIR
 
     spec = truth_params_of(s, path)
     key = content_hash(s.model_dump(mode="json", include={"prior", "truth"}),
@@ -125,8 +125,7 @@ def predicted_scores(prep: Any, msg: WirePlan) -> np.ndarray:
     From the one scoring function (``planner.scoring.score_route``) on the plan's nodes.
     """
     from planner.scoring import score_route
-    from services import plan_io
-
+    from services.pipeline import plan_io
     plan = plan_io.plan_from_wire(prep.instance, msg)
     return np.asarray(score_route(prep.instance, plan.nodes).status, dtype=float) / 2.0
 
@@ -332,7 +331,7 @@ def evaluate_model_dir(model_dir: Path, scenario_path: Path, *, cameras_path: Pa
     Returns (JSON-able summary, ``planner.model.evaluate.Evaluation``).
     """
     from planner.model.evaluate import EvalParams, evaluate_model
-    from services.prepare import prepare
+    from services.pipeline.prepare import prepare
 
     model_dir = Path(model_dir)
     rec = read_json(model_dir / RECONSTRUCTION_FILE, "reconstruction report")

@@ -1,10 +1,10 @@
 """Team plans in and out: planner plans of a team <-> ``schemas.plan.TeamPlan``, team plan files.
 
 A team plan holds one ``schemas.plan.Plan`` per rover, each the exchanged form of that rover's
-plan over its own instance (``services.plan_io.plan_to_wire``), so a rover's plan is published
+plan over its own instance (``services.pipeline.plan_io.plan_to_wire``), so a rover's plan is published
 and read back exactly like a one-rover plan. Read back, a team plan is checked against the
 team it claims to be for: its team hash, its rovers, every rover's plan
-(``services.plan_io.plan_from_wire``), then the team checker. Every refusal is a
+(``services.pipeline.plan_io.plan_from_wire``), then the team checker. Every refusal is a
 ``UserError`` naming the file and the field.
 """
 
@@ -20,8 +20,8 @@ from planner.scoring import Score
 from planner.state import MissionState
 from planner.team import TeamInstance, check_team, score_team
 from schemas import plan as wire
-from services import plan_io
-from services.errors import UserError
+from services.pipeline import plan_io
+from services.pipeline.errors import UserError
 
 
 def team_plan_to_wire(team: TeamInstance, plans: Sequence[Plan], *, score: Score | None = None,

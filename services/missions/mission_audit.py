@@ -1,7 +1,7 @@
 """The mission audit: what one run of the mission runner did, from what it left behind.
 
-:func:`audit_run` reads the rover's log (``services.rover_outbox``'s typed readers), the
-scheduler's journal (``services.journal``'s) and the plans and coverage seen on the wire,
+:func:`audit_run` reads the rover's log (``services.onboard.rover_outbox``'s typed readers), the
+scheduler's journal (``services.onboard.journal``'s) and the plans and coverage seen on the wire,
 decodes every payload through its ``schemas`` model, and tallies a :class:`RunResult`: the
 model value over time (from the views the rover had accepted by each division end, scored by
 ``planner.scoring``), the distance, images taken / accepted / rejected, lost reports (rover
@@ -14,7 +14,7 @@ report times).
 :class:`MissionResult` is the whole report (JSON-able through :meth:`MissionResult.to_dict`):
 the run under faults, the offline plan (:func:`offline_plan`, the same solver planned once up
 front), and optionally the fault-free run. The runner that produces the files is
-``services.mission``.
+``services.missions.mission``.
 """
 
 from __future__ import annotations
@@ -29,10 +29,10 @@ import numpy as np
 from planner.problem import Instance
 from planner.scoring import Score
 from schemas.messages import Coverage, ImageReport, MessageError, RoverState, decode
-from services.faults import ResolvedFault
-from services.journal import MessageRow, PlanRow, read_messages, read_plans
-from services.mission_state import build_mission_state
-from services.rover_outbox import ReportRow, read_meta, read_reports, read_stats
+from services.onboard.faults import ResolvedFault
+from services.onboard.journal import MessageRow, PlanRow, read_messages, read_plans
+from services.onboard.mission_state import build_mission_state
+from services.onboard.rover_outbox import ReportRow, read_meta, read_reports, read_stats
 
 
 @dataclass
@@ -225,7 +225,7 @@ class RoverEnd:
         Distance driven over the whole run (``sim_snapshot``; 0 if the rover never saved one).
     link_counts : dict
         ``{"up": {...}, "down": {...}}``: the fault link's counters per direction
-        (``services.faults.FaultyLink.counts``); empty if the rover never saved them.
+        (``services.onboard.faults.FaultyLink.counts``); empty if the rover never saved them.
     link_counts_text : str or None
         The same as stored, for the report's note.
     """
@@ -258,7 +258,7 @@ def odometer_by_seq(log: RoverLog) -> dict[int, float]:
 
 @dataclass(frozen=True)
 class JournalRecord:
-    """The scheduler journal's messages and plans (``services.journal``'s typed readers).
+    """The scheduler journal's messages and plans (``services.onboard.journal``'s typed readers).
 
     ``clipped`` holds ``(kind, rover_t_s, believed_t_s)`` of the accepted reports whose rover
     time the scheduler did not believe (more than its skew bound ahead of its clock: it
@@ -314,7 +314,7 @@ def check_journal_plans(inst: Instance, plans: Sequence[PlanRow],
     """
     from planner.feasibility import check_plan
     from planner.plan import Plan, Visit
-    from services.journal import state_from_json
+    from services.onboard.journal import state_from_json
 
     problems = []
     for row in plans:
@@ -357,14 +357,14 @@ def check_wire_plans(inst: Instance, payloads: Sequence[bytes],
                      odometer_by_seq: dict[int, float],
                      journaled: Sequence[PlanRow] | None = None) -> list[str]:
     """The same check on every plan seen on ``skylight/<rover>/plan`` (decoded through
-    ``services.plan_io``, so a plan that does not belong to the instance is a problem too).
+    ``services.pipeline.plan_io``, so a plan that does not belong to the instance is a problem too).
 
     A published version is checked against the planning state journaled with that version
     (``journaled``: the journal's plan rows), and must be the route journaled; a version the
     journal does not hold is checked from its first visit only, and says so.
     """
-    from services.errors import UserError
-    from services.plan_io import plan_from_wire
+    from services.pipeline.errors import UserError
+    from services.pipeline.plan_io import plan_from_wire
 
     by_version = {row.version: row for row in journaled or []}
     problems, rows = [], []

@@ -1,9 +1,9 @@
 """The team mission runner: one scheduler and one rover per team member, a fault script.
 
-Like ``services.mission`` (one rover), it publishes mission time on ``skylight/clock`` and
+Like ``services.missions.mission`` (one rover), it publishes mission time on ``skylight/clock`` and
 runs every process as a child on its own Zenoh router; here there is a scheduler and a rover
 simulator *per rover of the team*, each scheduler with its own journal and plan, sharing
-accepted views and commitments with the others (``services.scheduler_team``). Nothing central
+accepted views and commitments with the others (``services.onboard.scheduler_team``). Nothing central
 plans or relays: the runner only keeps time and injects faults, and the mission goes on with
 any subset of the rovers (the runner itself stands for the environment, not for a component
 of the system).
@@ -12,9 +12,9 @@ Faults (``scenarios/faults/team.toml``): every single-rover fault, aimed at one 
 ``rover`` field (each rover simulator applies those that hit it; the runner SIGKILLs and
 restarts the scheduler named by ``scheduler_kill``); ``rover_lost`` (the runner SIGKILLs that
 rover's simulator and scheduler for good); ``partition`` (each scheduler cuts the team news
-across the partition's groups itself, ``services.faults.TeamLink``).
+across the partition's groups itself, ``services.onboard.faults.TeamLink``).
 
-The audit (``services.mission_team_audit``) reads what every rover left behind and reports
+The audit (``services.missions.mission_team_audit``) reads what every rover left behind and reports
 the team: value over time, whose images made each patch's pair, nothing accepted lost, every
 plan checked.
 """
@@ -32,8 +32,8 @@ from typing import Any
 
 from planner.problem import Instance, save_instance
 from planner.team import TeamInstance
-from services.faults import for_rover, kill_schedule, load_faults, loss_times
-from services.mission import _Observer, _Proc, launch_recorder, rover_argv, scheduler_argv
+from services.missions.mission import _Observer, _Proc, launch_recorder, rover_argv, scheduler_argv
+from services.onboard.faults import for_rover, kill_schedule, load_faults, loss_times
 
 EventCallback = Callable[[str], None]
 
@@ -71,7 +71,7 @@ class TeamMissionSettings:
         With a ``rover_lost`` fault: also fly the surviving rovers alone from the start (no
         faults) and report the team's value against theirs.
     drain_timeout_s, startup_timeout_s, clock_hz : float
-        As in ``services.mission.MissionSettings``.
+        As in ``services.missions.mission.MissionSettings``.
     scheduler_args, rover_args : tuple of str
         Extra flags for every scheduler / rover simulator.
     rerun : str or None
@@ -147,8 +147,14 @@ def run_team_once(settings: TeamMissionSettings, team: Sequence[TeamMember], wor
     import zenoh
 
     from schemas.messages import Clock
-    from services.bus import BusSettings, SeqCounter, free_tcp_endpoint
-    from services.rover_outbox import read_stats
+    from services.onboard.bus import (
+        CLOCK_KEY,
+        BusSettings,
+        RoverKeys,
+        SeqCounter,
+        free_tcp_endpoint,
+    )
+    from services.onboard.rover_outbox import read_stats
 
     inst0 = team[0].instance
     mission_length_s = inst0.n_divisions * inst0.division_length_s
@@ -204,11 +210,11 @@ def run_team_once(settings: TeamMissionSettings, team: Sequence[TeamMember], wor
     with zenoh.open(bus.to_config()) as session:
         subs = []
         for r in ids:
-            subs.append(session.declare_subscriber(f"skylight/{r}/plan", observers[r].cb("plans")))
-            subs.append(session.declare_subscriber(f"skylight/{r}/coverage",
-                                                   observers[r].cb("coverage")))
-            subs.append(session.declare_subscriber(f"skylight/{r}/event", watch_events(r)))
-        clock_pub = session.declare_publisher("skylight/clock")
+            keys = RoverKeys(r)
+            subs.append(session.declare_subscriber(keys.plan, observers[r].cb("plans")))
+            subs.append(session.declare_subscriber(keys.coverage, observers[r].cb("coverage")))
+            subs.append(session.declare_subscriber(keys.event, watch_events(r)))
+        clock_pub = session.declare_publisher(CLOCK_KEY)
 
         def tick(t_s: float, r: float) -> None:
             clock_pub.put(Clock(sender="mission", seq=seq(), t_s=t_s, rate=r).model_dump_json())
@@ -338,8 +344,8 @@ def members_of(team: TeamInstance) -> list[TeamMember]:
 
 
 def scenario_team(scenario: Path) -> TeamInstance:
-    """The team of a scenario with ``[[rovers]]`` (``services.team.prepare_team``, cached)."""
-    from services.team import prepare_team
+    """The team of a scenario with ``[[rovers]]`` (``services.pipeline.team.prepare_team``, cached)."""
+    from services.pipeline.team import prepare_team
 
     return prepare_team(scenario).team
 
@@ -353,7 +359,7 @@ def main(settings: TeamMissionSettings, team: Sequence[TeamMember] | None = None
     The team is ``team`` (members on instances of one node space), or ``team_instance``'s, or
     the scenario's ``[[rovers]]``; the team's keep-out distance is ``team_instance``'s when
     it is given or read from the scenario, else ``settings.keep_out_m``."""
-    from services.mission_team_audit import audit_team_run, team_report
+    from services.missions.mission_team_audit import audit_team_run, team_report
 
     say = on_event or (lambda _m: None)
     if team is None:
