@@ -6,7 +6,7 @@ Usage (from the repository root)::
 
 Each round runs ``skylight scheduler --synthetic 1`` twice, both times as a client of a router
 in this process with the rover's session a client too (the flood of
-``tests/test_scheduler_service.py::test_flood_of_image_reports``): once on plain TCP with no
+``tests/services/onboard/test_scheduler_service.py::test_flood_of_image_reports``): once on plain TCP with no
 access control, once over mutual TLS with the access rules of ``services.onboard.bus`` (``--tls-dir``,
 the rover's own certificate publishing), alternating which goes first. It sends
 the same number of image reports as fast as the bus takes them and times until every one is

@@ -5,7 +5,7 @@ Usage (from the repository root)::
     .venv/bin/python benchmarks/profile_replan.py [--scenario scenarios/lacus_mortis.toml]
         [--limit 2.0] [--top 15]
 
-The situations are those of ``tests/test_replan.py::test_reference_scenario_replan_latency``
+The situations are those of ``tests/planner/test_replan.py::test_reference_scenario_replan_latency``
 (``planner.synthetic.flown_states``): a 10 s plan is flown visit by visit with half of every visit's views accepted (seeded) and a
 random delay of 0, 10 or 60 minutes after each, and the plan is repaired in every situation.
 One mid-mission situation is then re-optimised with the given time limit. It prints the

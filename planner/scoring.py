@@ -32,7 +32,7 @@ scores) is cached per instance under the exact bytes of those views, so the repa
 scorers and ``score_route`` calls for one state compare the state's views once; a state whose
 views extend a cached state's (a mission appends accepted views) tests only the new ones. Every test
 uses :func:`pair_matrix`'s float32 arithmetic element for element, so the results are
-identical to it (``tests/test_scoring_oracle.py`` holds the scorer to the pair-table
+identical to it (``tests/planner/test_scoring_oracle.py`` holds the scorer to the pair-table
 implementation it replaced). :meth:`RouteScorer.gains` scores many nodes in one vectorised
 pass.
 """

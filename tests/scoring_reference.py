@@ -1,5 +1,5 @@
 """FROZEN REFERENCE (test oracle only): planner/scoring.py as of ebbdf3e, the pair-table
-scorer, kept verbatim so tests/test_scoring_oracle.py can hold the current scorer to its bits.
+scorer, kept verbatim so tests/planner/test_scoring_oracle.py can hold the current scorer to its bits.
 Do not import it outside tests; do not edit it.
 
 The OPTWIND objective (eqs. 8, 10-12) and the model-value estimate: the one judge.

@@ -10,7 +10,7 @@ ROOT = Path(__file__).resolve().parents[1]
 #: What the tests and the commands run: code, tests, scripts and the build and CI files.
 CHECKED = sorted({*ROOT.glob("planner/**/*.py"), *ROOT.glob("schemas/**/*.py"),
                   *ROOT.glob("services/**/*.py"), *ROOT.glob("ground/**/*.py"),
-                  *ROOT.glob("tests/*.py"), *ROOT.glob("benchmarks/*.py"),
+                  *ROOT.glob("tests/**/*.py"), *ROOT.glob("benchmarks/*.py"),
                   ROOT / "Makefile", ROOT / ".ci" / "run", ROOT / "pyproject.toml",
                   ROOT / "compose.yaml", ROOT / "Dockerfile"})
 #: Spelled in pieces so that this file does not match itself.
@@ -27,8 +27,8 @@ def test_no_path_outside_the_checkout(path):
 
 def test_test_modules_do_not_import_each_other():
     """Shared test code is in helpers.py and conftest.py, never in another test module."""
-    modules = {p.stem for p in (ROOT / "tests").glob("test_*.py")}
-    for path in (ROOT / "tests").glob("*.py"):
+    modules = {p.stem for p in (ROOT / "tests").rglob("test_*.py")}
+    for path in (ROOT / "tests").rglob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
             names = ([a.name for a in node.names] if isinstance(node, ast.Import)
                      else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
@@ -42,3 +42,19 @@ def test_timed_and_slow_are_registered_and_out_of_the_default_run():
     declared = {m.split(":")[0] for m in opts["markers"]}
     assert {"slow", "timed"} <= declared
     assert "-m 'not slow and not timed'" in opts["addopts"]
+
+
+def test_test_modules_mirror_the_packages():
+    """Every test module but the repository-wide ones lives in the folder of the package it
+    tests (``tests/planner/team/`` for ``planner/team/``), and test file names are unique."""
+    repo_wide = {"test_architecture", "test_checkout", "test_compose"}
+    seen: dict[str, Path] = {}
+    for path in (ROOT / "tests").rglob("test_*.py"):
+        assert path.stem not in seen, f"{path} and {seen[path.stem]} share a name"
+        seen[path.stem] = path
+        folder = path.parent.relative_to(ROOT / "tests")
+        if folder == Path("."):
+            assert path.stem in repo_wide, f"{path.name} belongs in the folder of its package"
+        else:
+            assert (ROOT / folder / "__init__.py").is_file(), \
+                f"tests/{folder} mirrors no package (no {folder}/__init__.py)"

@@ -13,7 +13,7 @@ so that a local search can ask "does node ``j`` fit into gap ``p``?" for every p
   arrival, not the wait, is what propagates).
 - :func:`insertions` tests and prices inserting each of a set of candidates into each gap.
 
-``tests/test_feasibility.py`` property-tests :func:`timeline` against ``schedule`` on random
+``tests/planner/feasibility/test_feasibility.py`` property-tests :func:`timeline` against ``schedule`` on random
 routes, instances and states (caps exceeded included). The insertion test is exact for the
 windows and caps of the legs it changes; the departure of a return leg that would cross a
 division boundary is left to the full :func:`timeline`, which a search re-runs on every move
@@ -338,7 +338,7 @@ def insertions(res: Residual, tl: Timeline, js: np.ndarray) -> tuple[np.ndarray,
     # nets out a wait for the next leg's division and so prices visits inserted before a
     # division boundary as nearly free; on lacus_mortis (25 ILS iterations, 4 seeds) that
     # measure found 552.5 three times where this one finds 556-558, as before the move
-    # (tests/test_routing.py::test_counted_search_quality_on_the_reference_scenario)
+    # (tests/planner/solvers/routing/test_routing.py::test_counted_search_quality_on_the_reference_scenario)
     shift = done + t_out - (ready + travel[ps, ns])
     if several:
         nb = tl.next_begin_s[:, None]

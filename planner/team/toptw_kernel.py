@@ -25,7 +25,7 @@ time windows") that free time:
 Positions of route ``k``: 0 is the start, ``1..n`` the visits ``rt[k, :n]``, ``n + 1`` the
 end. The schedule follows :func:`planner.feasibility.schedule` for such a route (leave when
 the previous imaging ends, ``start = max(arrive, open)``, ``start <= close + TOLERANCE``, the
-end reached by ``end_by + TOLERANCE``); ``tests/test_team_toptw.py`` property-tests it against
+end reached by ``end_by + TOLERANCE``); ``tests/planner/team/test_team_toptw.py`` property-tests it against
 ``schedule``, and every route the search returns is re-timed by ``schedule`` and the plans
 verified by the team checker (:func:`planner.team.routing._finish`).
 """

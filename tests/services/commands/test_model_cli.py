@@ -1,0 +1,189 @@
+"""The model loop's commands as a user runs them: render, reconstruct, evaluate, model; the
+[truth] table; the Rerun logging of images and clouds."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+import tomli_w
+from PIL import Image
+
+from ground.model_log import (
+    CAMERAS,
+    CLOUD,
+    TRUTH,
+    distance_colors,
+    log_camera_images,
+    log_model_vs_truth,
+)
+from ground.sink import MemorySink
+from schemas.scenario import ScenarioError, load_scenario, scenario_dict
+from services.commands.cli import main
+
+ROOT = Path(__file__).resolve().parents[3]
+SCENARIOS = ROOT / "scenarios"
+BUILTIN = sorted([*SCENARIOS.glob("*.toml"), *(SCENARIOS / "variants").glob("*.toml")])
+
+
+@pytest.mark.parametrize("path", BUILTIN, ids=[p.stem for p in BUILTIN])
+def test_every_builtin_scenario_has_a_truth(path):
+    """Each built-in scenario and variant carries a [truth] table."""
+    assert load_scenario(path).truth is not None
+
+
+def test_truth_is_strict_and_left_out_of_the_instance_hash(tmp_path):
+    """An unknown [truth] key is an error naming it; the truth and image size do not change
+    the normalised scenario the instance hash is made from."""
+    data = tomllib.loads((SCENARIOS / "tiny.toml").read_text())
+    base = scenario_dict(load_scenario(SCENARIOS / "tiny.toml"))
+    data["truth"]["roughnes_m"] = 1.0
+    bad = tmp_path / "bad.toml"
+    bad.write_text(tomli_w.dumps(data))
+    with pytest.raises(ScenarioError, match=r"truth\.roughnes_m: unknown key"):
+        load_scenario(bad)
+    del data["truth"]["roughnes_m"]
+    data["truth"]["seed"] = 12345
+    data["camera"]["width_px"] = 640
+    other = tmp_path / "other.toml"
+    other.write_text(tomli_w.dumps(data))
+    s = load_scenario(other)
+    assert s.camera.width_px == 640 and s.truth.seed == 12345
+    assert scenario_dict(s) == base
+    data["truth"]["layer_thickness_m"] = [5.0, 1.0]
+    other.write_text(tomli_w.dumps(data))
+    with pytest.raises(ScenarioError, match="layer_thickness_m"):
+        load_scenario(other)
+
+
+@pytest.fixture(scope="module")
+def small_scenario(tmp_path_factory):
+    """tiny.toml at 256x192 pixels with a coarse truth, so a render takes a fraction of a second."""
+    data = tomllib.loads((SCENARIOS / "tiny.toml").read_text())
+    data["camera"].update(width_px=256, height_px=192)
+    data["truth"]["mesh_step_m"] = 1.5
+    folder = tmp_path_factory.mktemp("scn")
+    path = folder / "tiny_small.toml"
+    path.write_text(tomli_w.dumps(data))
+    return path
+
+
+def test_render_writes_images_and_cameras(small_scenario, tmp_path, capsys):
+    """skylight render writes one PNG per selected image and cameras.json with poses and sun."""
+    cache = tmp_path / "cache"
+    plan = tmp_path / "plan.json"
+    assert main(["plan", str(small_scenario), "--solver", "greedy", "--out", str(plan),
+                 "--cache-dir", str(cache), "--json"]) == 0
+    capsys.readouterr()
+    out = tmp_path / "img"
+    assert main(["render", str(plan), "--scenario", str(small_scenario), "--out", str(out),
+                 "--images", "0:2", "--cache-dir", str(cache), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["images"] == 2
+    cams = json.loads((out / "cameras.json").read_text())
+    assert len(cams["images"]) == 2 and cams["intrinsics"]["width_px"] == 256
+    for rec in cams["images"]:
+        img = np.asarray(Image.open(out / rec["name"]))
+        assert img.shape == (192, 256) and img.dtype == np.uint8
+        assert np.isclose(np.linalg.norm(rec["sun_in_site"]), 1.0)
+        r = np.asarray(rec["site_from_cam"])
+        np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-9)
+    assert len(cams["plan_patch_predicted"]) > 0
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["render", "missing.json", "--out", "x"], "no such plan file"),
+    (["reconstruct", "no_such_folder", "--out", "x"], "no such folder"),
+    (["evaluate", "no_such_model", "--truth", str(SCENARIOS / "tiny.toml")],
+     "no such reconstruction report"),
+])
+def test_bad_inputs_are_clear_errors(argv, needle, tmp_path, capsys, monkeypatch):
+    """Missing inputs end with exit code 2 and a message naming them, not a traceback."""
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    assert needle in capsys.readouterr().err
+
+
+def test_reconstruct_of_unrelated_images_reports_why(tmp_path, capsys):
+    """Images that do not belong together give a report per image and exit code 1."""
+    rng = np.random.default_rng(1)
+    for k in range(3):
+        Image.fromarray(rng.integers(0, 255, (160, 160), dtype=np.uint8)).save(tmp_path / f"n{k}.png")
+    assert main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "rec"), "--no-dense"]) == 1
+    out = capsys.readouterr().out
+    assert "registered 0 of 3" in out and "not in the model: n0.png" in out
+    report = json.loads((tmp_path / "rec" / "reconstruction.json").read_text())
+    assert report["problems"] and all(s["reason"] for s in report["image_status"])
+
+
+def test_images_are_logged_under_their_cameras_and_cloud_by_distance():
+    """Each image goes under its camera with its pose; the cloud is coloured by distance."""
+    sink = MemorySink()
+    cams = [{"name": "img0001_R1_01_i3.png", "t_s": 12.0, "centre_m": [1.0, 2.0, 3.0],
+             "site_from_cam": np.eye(3).tolist()}]
+    n = log_camera_images(sink, cams, [np.zeros((4, 6), np.uint8)], focal_px=100.0)
+    assert n == 1
+    (rec,) = sink.of("camera_image", CAMERAS)
+    assert rec.mission_s == 12.0 and rec.data["image"].shape == (4, 6)
+    np.testing.assert_allclose(rec.data["position_m"], [1, 2, 3])
+    log_model_vs_truth(sink, np.zeros((3, 3)), np.array([[0, 1, 2]]), np.zeros((3, 3)),
+                       np.array([0.0, 0.2, 5.0]), voxel_m=0.2)
+    assert sink.of("mesh", TRUTH)
+    colors = sink.of("points", CLOUD)[0].data["colors"]
+    np.testing.assert_array_equal(colors[0], [0, 255, 0])  # on the surface: green
+    np.testing.assert_array_equal(colors[2], [255, 0, 0])  # far: red
+    np.testing.assert_array_equal(distance_colors(np.array([0.2]), 0.4)[0], [255, 255, 0])
+
+
+@pytest.mark.slow
+def test_whole_loop_on_the_reference_scenario(tmp_path, capsys):
+    """The benchmark: routing on lacus_mortis, rendered, reconstructed and evaluated (minutes)."""
+    out = tmp_path / "model"
+    assert main(["model", str(SCENARIOS / "lacus_mortis.toml"), "--solvers", "routing",
+                 "--references", "none", "--time-limit", "10", "--out", str(out), "--json"]) == 0
+    row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["rows"][0]
+    assert row["registered"] >= 0.9 * row["images"]
+    assert row["coverage_achievable_pct"] >= 50.0  # measured ~70 %; the target is 80 %
+    means = {k: v["mean_coverage"] for k, v in row["class_mean_coverage"].items()}
+    assert means["1"] > means["0.5"] > means["0"]
+
+
+def test_reference_plans(tmp_path):
+    """'all' takes every image of the instance, 'random' whole nodes up to the count, and a
+    capped 'all' is labelled a sample; predicted scores come from the scoring function."""
+    from services.pipeline.model_table import reference_plan
+    from services.pipeline.prepare import prepare
+
+    prep = prepare(SCENARIOS / "tiny.toml", cache_dir=tmp_path)
+    inst = prep.instance
+    every = reference_plan(prep, "all", 0)
+    assert every.label == "all" and len(every.images) == inst.n_images
+    assert sorted(img.image for _, img in every.images) == list(range(inst.n_images))
+    rnd = reference_plan(prep, "random", 5, seed=3)
+    assert 5 <= len(rnd.images) < inst.n_images
+    assert set(np.unique(rnd.predicted)) <= {0.0, 0.5, 1.0}
+    assert rnd.model_value_pct <= every.model_value_pct + 1e-9
+    capped = reference_plan(prep, "all", 0, all_max_images=5)
+    assert capped.label == "all-sample" and len(capped.images) < inst.n_images
+    with pytest.raises(Exception, match="unknown reference"):
+        reference_plan(prep, "best", 5)
+
+
+def test_model_command_writes_table_and_wall(small_scenario, tmp_path, capsys):
+    """skylight model runs the loop for a solver and a reference and writes Table 1 and the
+    wall picture; every stage is timed."""
+    out = tmp_path / "cmp"
+    code = main(["model", str(small_scenario), "--solvers", "greedy", "--references", "random",
+                 "--time-limit", "2", "--no-dense", "--out", str(out),
+                 "--cache-dir", str(tmp_path / "cache"), "--json"])
+    assert code == 0
+    table = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert [r["plan"] for r in table["rows"]] == ["greedy", "random"]
+    for row in table["rows"]:
+        assert {"plan", "render", "features", "matching", "mapping"} <= set(row["stage_s"])
+        assert row["images"] > 0 and "registered" in row
+    assert (out / "table1.md").read_text().startswith("| plan | images | predicted %")
+    assert (out / "greedy" / "images" / "cameras.json").exists()

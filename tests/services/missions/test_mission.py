@@ -1,0 +1,249 @@
+"""The mission runner: `skylight mission` as a user runs it, its report, and its own checks."""
+
+from __future__ import annotations
+
+import json
+import os
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner.feasibility import division_of
+from planner.synthetic import random_instance
+from services.missions.mission import MissionSettings, demo_settings
+
+ROOT = Path(__file__).resolve().parents[3]
+TINY = ROOT / "scenarios" / "tiny.toml"
+STANDARD = ROOT / "scenarios" / "faults" / "standard.toml"
+
+
+def _skylight(*args: str, timeout: float = 240.0) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env.pop("SKYLIGHT_DEBUG", None)
+    return subprocess.run([sys.executable, "-m", "services.commands.cli", *args], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def standard_mission(tmp_path_factory):
+    """`skylight mission tiny --faults standard --compare-fault-free`, run once for this module."""
+    out = tmp_path_factory.mktemp("mission")
+    proc = _skylight("mission", str(TINY), "--faults", str(STANDARD), "--compare-fault-free",
+                     "--report", str(out), "--wall-s", "3", "--solver", "greedy")
+    return proc, out
+
+
+def test_cli_mission_under_standard_faults_loses_nothing(standard_mission):
+    """The standard script's mission exits 0, loses no accepted image, every plan checks out."""
+    proc, out = standard_mission
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    rep = json.loads((out / "mission.json").read_text())
+    for run in (rep["run"], rep["fault_free"]):
+        assert run["finished"] and run["unacked_at_end"] == 0
+        assert run["accepted_images_lost"] == 0
+        assert run["plans_failing_check"] == 0 and run["plans_published"] >= 1
+        assert run["images_taken"] > 0 and run["distance_m"] > 0
+        assert run["exit_codes"]["rover"] == [0]
+    assert rep["run"]["exit_codes"]["scheduler"] == [-9, 0]  # killed once, then stopped
+    assert rep["run"]["scheduler_restarts"] == 1
+    assert len(rep["run"]["faults"]) == 11 and all(f["survived"] for f in rep["run"]["faults"])
+    idle = [f["what"] for f in rep["run"]["faults"] if not f["took_effect"]]
+    assert not idle, f"faults of the standard script that changed nothing: {idle}"
+    jump = [f for f in rep["run"]["faults"] if f["kind"] == "clock_jump"]
+    assert len(jump) == 1 and jump[0]["caught"], jump  # sim mode's default skew bound
+    assert jump[0]["effect"]["reports_caught_clock_skew"] > 0
+    # the 6 h step is seen give or take delivery delay x clock rate (about 200 s per ms here),
+    # and is caught only above the scheduler's bound: max(60 s, 5 ms of wall time at the
+    # rate). The scheduler's own clock can lag the rover's by a delivery on a loaded host, so
+    # the skew may exceed the step by that lag: 50 ms of wall time at the rate is allowed,
+    # far below a second jump's worth.
+    rate = rep["run"]["rate"]
+    assert max(60.0, 0.005 * rate) < jump[0]["effect"]["max_skew_caught_s"] \
+        <= 21600.0 + max(1.0, 0.05 * rate)
+    assert all(f["caught"] is None for f in rep["run"]["faults"] if f["kind"] != "clock_jump")
+    assert rep["fault_free"]["faults"] == []
+    assert rep["value_ratio_vs_fault_free"] == pytest.approx(
+        rep["run"]["value_total"] / rep["fault_free"]["value_total"])
+    for run in (rep["run"], rep["fault_free"]):
+        # the first plan (made at start, from nothing) is counted apart from the repairs; the
+        # restart after the kill recovers the journaled plan and makes no new start plan
+        lat = run["replan_latency_s"]
+        assert lat["start"]["n"] == 1
+        assert lat["all"]["n"] == sum(int(q["n"]) for k, q in lat.items() if k != "all")
+
+
+def test_cli_mission_prints_the_table(standard_mission):
+    """The printed report has the three rows, the ratio, the value over time and the faults."""
+    proc, _ = standard_mission
+    text = proc.stdout
+    for needle in ("offline plan", "fault-free", "value under faults / fault-free",
+                   "model value % by division end", "faults injected", "scheduler_kill",
+                   "caught by the scheduler"):
+        assert needle in text, text
+
+
+def test_report_value_over_time_never_decreases(standard_mission):
+    """Accepted views only accumulate: the model value by division end never drops."""
+    _, out = standard_mission
+    rep = json.loads((out / "mission.json").read_text())
+    for series in (rep["offline"]["value_over_time"], rep["run"]["value_over_time"],
+                   rep["fault_free"]["value_over_time"]):
+        values = [v for _t, v in series]
+        assert len(values) == rep["n_divisions"]
+        assert values == sorted(values)
+    assert rep["run"]["value_over_time"][-1][1] == pytest.approx(rep["run"]["model_value_pct"])
+
+
+def test_journal_and_rover_log_agree_on_accepted_images(standard_mission):
+    """Counted directly from both SQLite files: every accepted image of the rover is journaled."""
+    _, out = standard_mission
+    for run in ("run", "fault_free"):
+        rover = sqlite3.connect(out / run / "rover.sqlite")
+        mine = {s for (s,) in rover.execute(
+            "SELECT seq FROM report WHERE kind = 'image' AND n_accepted > 0")}
+        journal = sqlite3.connect(out / run / "journal.sqlite")
+        theirs = {s for (s,) in journal.execute(
+            "SELECT seq FROM messages WHERE kind = 'image' AND status = 'accepted' "
+            "AND sender = 'r1'")}
+        assert mine and mine <= theirs
+
+
+@pytest.mark.parametrize("args, message", [
+    (["mission"], "SCENARIO"),
+    (["mission", "no/such.toml"], "no such file"),
+    (["mission", str(TINY), "--faults", "no/such.toml"], "no such file"),
+])
+def test_cli_bad_input_is_a_clear_error(args, message):
+    """Bad arguments end with exit code 2 and one line, no traceback."""
+    proc = _skylight(*args, timeout=60)
+    assert proc.returncode == 2
+    assert message in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_cli_bad_fault_script_names_file_and_field(tmp_path):
+    """A fault script with a bad field is refused before anything starts."""
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[[fault]]\nkind = "drop"\nat_s = 10.0\nduration_s = 5.0\nprobability = 7\n')
+    proc = _skylight("mission", str(TINY), "--faults", str(bad), timeout=60)
+    assert proc.returncode == 2
+    assert "bad.toml" in proc.stderr and "probability" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("kw, message", [
+    ({}, "exactly one"), ({"scenario": TINY, "rate": 0.0}, "rate"),
+    ({"scenario": TINY, "target_wall_s": -1.0}, "target_wall_s"),
+])
+def test_settings_refuse_bad_values(kw, message):
+    """Mission settings refuse what cannot work, saying which setting."""
+    with pytest.raises(ValueError, match=message):
+        MissionSettings(**kw)
+
+
+def test_demo_settings_point_at_built_in_files():
+    """The demo mission uses the shipped tiny scenario and standard fault script."""
+    s = demo_settings()
+    assert s.scenario.is_file() and s.faults.is_file() and s.compare_fault_free
+
+
+@pytest.mark.slow
+def test_soak_reference_scenario_under_standard_faults(tmp_path):
+    """The reference scenario (one lunar daylight) under every fault: nothing lost, plans valid."""
+    proc = _skylight("mission", str(ROOT / "scenarios" / "lacus_mortis.toml"), "--faults",
+                     str(STANDARD), "--compare-fault-free", "--report", str(tmp_path),
+                     "--wall-s", "60", timeout=900)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    rep = json.loads((tmp_path / "mission.json").read_text())
+    assert rep["run"]["accepted_images_lost"] == 0 and rep["run"]["plans_failing_check"] == 0
+    assert rep["fault_free"]["accepted_images_lost"] == 0
+
+
+def _with_nights(inst, night: set[int]):
+    """``inst`` with the given divisions turned to night: sun down, their nodes removed."""
+    import dataclasses
+
+    keep = [n for n in range(inst.n_nodes) if int(inst.node_division[n]) not in night]
+    vptr, iptr, vsel, isel, vimg = [0], [0], [], [], []
+    for n in keep:
+        vs, im = inst.views_of(n), inst.images_of(n)
+        remap = {old: len(isel) + j for j, old in enumerate(range(im.start, im.stop))}
+        isel.extend(range(im.start, im.stop))
+        vsel.extend(range(vs.start, vs.stop))
+        vimg.extend(remap[int(i)] for i in inst.view_image[vs])
+        vptr.append(len(vsel))
+        iptr.append(len(isel))
+    keep_a, vsel_a, isel_a = (np.array(x, dtype=np.int64) for x in (keep, vsel, isel))
+    sun_up = np.array([k not in night for k in range(inst.n_divisions)])
+    return dataclasses.replace(
+        inst, name=inst.name + "-sols", division_sun_up=sun_up,
+        node_division=inst.node_division[keep_a], node_site=inst.node_site[keep_a],
+        node_open_s=inst.node_open_s[keep_a], node_close_s=inst.node_close_s[keep_a],
+        node_service_s=inst.node_service_s[keep_a], node_view_ptr=np.array(vptr),
+        node_image_ptr=np.array(iptr), view_patch=inst.view_patch[vsel_a],
+        view_ratings_deg=inst.view_ratings_deg[vsel_a], view_image=np.array(vimg, dtype=np.int64),
+        image_pan_deg=inst.image_pan_deg[isel_a], image_tilt_deg=inst.image_tilt_deg[isel_a],
+        input_hash="sols-test")
+
+
+def test_multi_sol_mission_sleeps_through_the_nights(tmp_path):
+    """Over several sols with night gaps the rover sleeps in place at night and images by day."""
+    from planner.problem import save_instance
+    from services.missions.mission import run_once
+
+    inst = _with_nights(random_instance(8, n_sites=5, n_divisions=6, n_patches=12,
+                                        view_prob=0.6), night={1, 3, 5})
+    npz = save_instance(inst, tmp_path / "sols.npz")
+    settings = MissionSettings(instance_path=npz, target_wall_s=3.0, solver="greedy")
+    run = run_once(settings, inst, ["--instance", str(npz)], tmp_path / "run", None, "sols",
+                   lambda _m: None)
+    assert run.finished and run.accepted_images_lost == 0 and run.plans_failing_check == 0
+    assert run.images_taken > 0
+    db = sqlite3.connect(tmp_path / "run" / "rover.sqlite")
+    rows = [(kind, t, json.loads(p)) for kind, t, p in
+            db.execute("SELECT kind, t_s, payload FROM report")]
+    division = [division_of(inst, t) for _k, t, _p in rows]
+    sleeping = [d for (k, _t, p), d in zip(rows, division, strict=True)
+                if k == "state" and p["mode"] == "sleeping"]
+    assert sleeping and set(sleeping) <= {1, 3, 5}
+    assert all(d not in {1, 3, 5} for (k, _t, _p), d in zip(rows, division, strict=True)
+               if k == "image")
+
+
+@pytest.mark.slow  # ~10 s: a built-in SPICE scenario; the synthetic multi-sol test is the fast one
+def test_mars_scenario_over_three_sols_sleeps_at_night(tmp_path):
+    """The built-in Mars scenario (SPICE sun, three sols, nights between the days): the mission
+    finishes, loses nothing, the rover sleeps in night divisions and images only by daylight."""
+    from services.missions.mission import load_mission_instance, run_once
+
+    mars = ROOT / "scenarios" / "mars_arsia.toml"
+    inst = load_mission_instance(mars, None)
+    night = {t for t in range(inst.n_divisions) if not inst.division_sun_up[t]}
+    assert night and len(night) < inst.n_divisions  # days and nights both
+    settings = MissionSettings(scenario=mars, target_wall_s=6.0, solver="greedy")
+    run = run_once(settings, inst, [str(mars)], tmp_path / "run", None, "mars", lambda _m: None)
+    assert run.finished and run.accepted_images_lost == 0 and run.plans_failing_check == 0
+    db = sqlite3.connect(tmp_path / "run" / "rover.sqlite")
+    rows = [(kind, t, json.loads(p)) for kind, t, p in
+            db.execute("SELECT kind, t_s, payload FROM report")]
+    division = [division_of(inst, t) for _k, t, _p in rows]
+    # the rover looks at the sun once per step (10 ms of wall time, ~100 mission seconds at
+    # this rate), so a sleeping report may fall one step into a morning division
+    step_s = 0.02 * run.rate
+    sleeping = [(d, t - d * inst.division_length_s) for (k, t, p), d in
+                zip(rows, division, strict=True) if k == "state" and p["mode"] == "sleeping"]
+    assert sleeping
+    for d, into_s in sleeping:
+        assert d in night or (d - 1 in night and into_s < step_s), (d, into_s)
+    # images only with the sun up when they are taken: under the clipped lighting rule
+    # (planner.image_time) a division whose centre is at night may hold a dawn or dusk window
+    from schemas.scenario import load_scenario
+    from services.pipeline.convert import sun_of
+
+    image_t = np.array([p["t_s"] for k, _t, p in rows if k == "image"])
+    assert image_t.size
+    assert (sun_of(load_scenario(mars), mars).directions_in_site(image_t)[:, 2] > 0).all()
+

@@ -1,0 +1,113 @@
+"""Tests for services.onboard.signals: stop handlers, and children that die with their parent."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from services.onboard.signals import (
+    PARENT_PID_ENV,
+    child_env,
+    die_with_parent_from_env,
+    install_stop_handlers,
+)
+
+ROOT = Path(__file__).resolve().parents[3]
+
+
+def test_stop_handlers_set_the_event_and_restore_the_old_ones():
+    """SIGTERM sets the stop event while installed; the previous handler is back afterwards."""
+    before = signal.getsignal(signal.SIGTERM)
+    stop = threading.Event()
+    restore = install_stop_handlers(stop)
+    try:
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert stop.wait(5)
+    finally:
+        restore()
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_stop_handlers_off_the_main_thread_do_nothing():
+    """From another thread nothing is installed (Python allows handlers only in the main one)."""
+    before = signal.getsignal(signal.SIGINT)
+    out: list = []
+    t = threading.Thread(target=lambda: out.append(install_stop_handlers(threading.Event())))
+    t.start()
+    t.join()
+    out[0]()
+    assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_child_env_marks_this_process_and_the_mark_is_consumed(monkeypatch):
+    """The child's mark is this pid; reading it removes it, so grandchildren are not bound."""
+    assert child_env({})[PARENT_PID_ENV] == str(os.getpid())
+    monkeypatch.delenv(PARENT_PID_ENV, raising=False)
+    assert die_with_parent_from_env() is None
+    monkeypatch.setenv(PARENT_PID_ENV, "not a pid")
+    assert die_with_parent_from_env() is None and PARENT_PID_ENV not in os.environ
+
+
+_GRANDCHILD = """
+import sys, time
+from services.onboard.signals import die_with_parent_from_env
+print(die_with_parent_from_env(), flush=True)
+time.sleep(60)
+"""
+# the middle process starts the marked grandchild, reports its pid, and waits to be SIGKILLed
+_MIDDLE = """
+import subprocess, sys, time
+from services.onboard.signals import child_env
+p = subprocess.Popen([sys.executable, "-c", sys.argv[1]], env=child_env(),
+                     stdout=subprocess.PIPE, text=True)
+print(p.pid, p.stdout.readline().strip(), flush=True)
+time.sleep(60)
+"""
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+def test_a_marked_child_dies_when_its_parent_is_sigkilled():
+    """A child started with child_env() ends within seconds of its parent's SIGKILL."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    middle = subprocess.Popen([sys.executable, "-c", _MIDDLE, _GRANDCHILD], env=env,
+                              stdout=subprocess.PIPE, text=True)
+    assert middle.stdout is not None
+    pid_text, how = middle.stdout.readline().split()
+    child = int(pid_text)
+    assert how == "prctl"
+    middle.kill()
+    middle.wait()
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline:
+        try:
+            state = Path(f"/proc/{child}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            break
+        if state == "Z":
+            break
+        time.sleep(0.05)
+    else:
+        os.kill(child, signal.SIGKILL)
+        pytest.fail("the child outlived its SIGKILLed parent")
+
+
+def test_sigterm_interrupts_like_ctrl_c_and_is_restored():
+    """SIGTERM raises KeyboardInterrupt while installed; the old handler is back afterwards."""
+    from services.onboard.signals import interrupt_on_sigterm
+
+    before = signal.getsignal(signal.SIGTERM)
+    restore = interrupt_on_sigterm()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(5)  # the handler runs at the next bytecode; never reached
+    finally:
+        restore()
+    assert signal.getsignal(signal.SIGTERM) is before
