@@ -2,7 +2,7 @@
 
 The classic Orienteering Problem with Time Windows (one route, return to the depot by
 ``Tmax``) is OPTWIND with one patch per node, no stereo value and a depot return leg. The
-format and the distance convention are those of ``benchmarks/optw/README.md`` (Righini &
+format and the distance convention are those of ``scenarios/optw/README.md`` (Righini &
 Salani's instances from Solomon's and Cordeau's VRPTW sets):
 
 - the header is the first 6 whitespace-separated tokens (only the third, ``N``, matters);
@@ -31,11 +31,6 @@ from planner.problem import Instance
 SOLOMON_DECIMALS = 1
 CORDEAU_DECIMALS = 2
 
-#: The OPTW data kept in this repository: the instance folders, ``bks.csv``, ``bks_team.csv``,
-#: ``optimal_routes_solomon100.csv`` and the README that says where they come from. Found
-#: relative to the checkout, so tests and ``skylight bench optw`` never read outside it.
-BENCHMARK_DIR = Path(__file__).resolve().parents[1] / "benchmarks" / "optw"
-
 #: Instances whose runs chose the routing solver's defaults (``RoutingParams``), from the git
 #: history of ``planner/solvers/routing.py``: the fresh-restart seeding was measured "on
 #: pr02-pr10 and the same on Solomon" (commit 504fed5), the alternating restarts on rc105
@@ -58,21 +53,6 @@ class BestKnown:
     customers: int
     best_known_score: float
     proven_optimal: bool
-
-
-def benchmark_dir() -> Path:
-    """The repository's OPTW folder (:data:`BENCHMARK_DIR`), checked to be there.
-
-    Raises
-    ------
-    FileNotFoundError
-        When the checkout has no ``benchmarks/optw/bks.csv`` (an installed wheel, not a
-        checkout: pass the folder explicitly).
-    """
-    if not (BENCHMARK_DIR / "bks.csv").is_file():
-        raise FileNotFoundError(f"{BENCHMARK_DIR}: no OPTW benchmark data (bks.csv) here; it is "
-                                "part of the repository checkout (benchmarks/optw/)")
-    return BENCHMARK_DIR
 
 
 def used_for_tuning(name: str) -> bool:

@@ -19,7 +19,7 @@ from planner.state import MissionState
 
 @pytest.fixture(scope="session")
 def optw_dir() -> Path:
-    """The OPTW benchmark folder inside the checkout (``benchmarks/optw/``)."""
+    """The OPTW benchmark folder inside the checkout (``scenarios/optw/``)."""
     assert (helpers.OPTW / "bks.csv").is_file(), f"{helpers.OPTW}: the OPTW data is missing"
     return helpers.OPTW
 

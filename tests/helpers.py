@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 from planner.feasibility import check_plan, schedule
-from planner.optw import BENCHMARK_DIR
 from planner.problem import Instance
 from planner.scoring import RouteScorer
 from planner.state import MissionState
@@ -22,8 +21,8 @@ from planner.state import MissionState
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"
 TINY = SCENARIOS / "tiny.toml"
-#: The OPTW benchmark data kept in the repository (``benchmarks/optw/``).
-OPTW = BENCHMARK_DIR
+#: The OPTW benchmark data kept in the repository (``scenarios/optw/``).
+OPTW = SCENARIOS / "optw"
 
 
 def build_instance(site_x_m, nodes, *, n_patches, division_length_s=100.0, n_divisions=2,

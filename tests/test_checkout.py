@@ -47,7 +47,7 @@ def test_timed_and_slow_are_registered_and_out_of_the_default_run():
 def test_test_modules_mirror_the_packages():
     """Every test module but the repository-wide ones lives in the folder of the package it
     tests (``tests/planner/team/`` for ``planner/team/``), and test file names are unique."""
-    repo_wide = {"test_architecture", "test_checkout", "test_compose"}
+    repo_wide = {"test_architecture", "test_checkout", "test_compose", "test_install"}
     seen: dict[str, Path] = {}
     for path in (ROOT / "tests").rglob("test_*.py"):
         assert path.stem not in seen, f"{path} and {seen[path.stem]} share a name"

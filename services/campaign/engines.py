@@ -13,14 +13,21 @@ import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Protocol
 
 from services.campaign.execute import RunOutcome, execute
 from services.campaign.runspec import RunSpec
 
-#: The checkout the workers import (so a worker runs the very code the driver does).
-ROOT = str(Path(__file__).resolve().parents[2])
+
+def _code_modules() -> list[Any]:
+    """The packages a cluster's workers import, as module objects for Ray's ``py_modules``."""
+    import ground
+    import planner
+    import scenarios
+    import schemas
+    import services
+
+    return [planner, schemas, services, ground, scenarios]
 
 
 class Engine(Protocol):
@@ -160,25 +167,17 @@ class RayEngine:
 
         # a Ray already started in this process (a test, a notebook) is used as it is
         self._started = not ray.is_initialized()
-        path = os.pathsep.join(p for p in (ROOT, os.environ.get("PYTHONPATH", "")) if p)
         if self._started and self.address is None:
-            # a local Ray's workers are children of the raylet ray.init starts here, so they
-            # inherit this environment: no runtime_env, whose per-worker set-up showed in
-            # the wall time (benchmarks/bench_campaign.py)
-            saved = os.environ.get("PYTHONPATH")
-            os.environ["PYTHONPATH"] = path
-            try:
-                ray.init(num_cpus=self.workers, include_dashboard=False,
-                         log_to_driver=False, configure_logging=False)
-            finally:
-                if saved is None:
-                    del os.environ["PYTHONPATH"]
-                else:
-                    os.environ["PYTHONPATH"] = saved
+            # a local Ray's workers are children of the raylet ray.init starts here: they run
+            # this interpreter and import the package as the driver does, with no runtime_env
+            # (whose per-worker set-up showed in the wall time: benchmarks/bench_campaign.py)
+            ray.init(num_cpus=self.workers, include_dashboard=False,
+                     log_to_driver=False, configure_logging=False)
         elif self._started:
-            ray.init(address=self.address, runtime_env={"env_vars": {"PYTHONPATH": path}},
-                     log_to_driver=False,
-                     configure_logging=False)
+            # a cluster's workers get the driver's very code, uploaded by Ray, whatever is
+            # installed on the nodes (they need the dependencies: the README's cluster section)
+            ray.init(address=self.address, runtime_env={"py_modules": _code_modules()},
+                     log_to_driver=False, configure_logging=False)
         if self.address is not None or not self._started:
             self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
         self._remote: Any = ray.remote(num_cpus=1, max_retries=0)(execute)

@@ -5,7 +5,7 @@ Per instance: our score (re-scored by ``planner.scoring`` and checked by
 per set (the folder a file is in), and the same figures apart for the instances that tuned
 routing's defaults (``planner.optw.TUNING_INSTANCES``: in-sample) and for the rest (held out).
 PyVRP runs in the same process, one instance after the other, with the same time limit, and
-its route is re-scored by our evaluator. DIR defaults to the repository's ``benchmarks/optw``.
+its route is re-scored by our evaluator. DIR defaults to the repository's ``scenarios/optw``.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ def register_bench(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("optw", help="OPTW benchmark: routing solver vs best-known (and PyVRP)")
     p.add_argument("dir", metavar="DIR", type=Path, nargs="?", default=None,
                    help="a folder of OPTW files (searched recursively), e.g. one set inside "
-                        "benchmarks/optw (default: the repository's benchmarks/optw, all sets)")
+                        "scenarios/optw (default: the repository's scenarios/optw, all sets)")
     p.add_argument("--time-limit", type=float, default=10.0, metavar="S",
                    help="seconds per instance and solver (default 10)")
     p.add_argument("--instances", default="",
@@ -40,7 +40,7 @@ def register_bench(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--vehicles", metavar="R,R,...", default=None,
                    help="the team OPTW with these route counts, e.g. 2,3,4: team routing (and "
                         "PyVRP with as many vehicles) against bks_team.csv (default DIR: the "
-                        "repository's benchmarks/optw/cordeau_pr01_10)")
+                        "repository's scenarios/optw/cordeau_pr01_10)")
     p.add_argument("--bks-team", type=Path, default=None,
                    help="team best-known scores CSV (default: bks_team.csv in DIR or a parent)")
     p.set_defaults(func=run)
@@ -67,9 +67,10 @@ def _gap(score: float, best: float | None) -> float | None:
 
 def run(args: argparse.Namespace) -> int:
     from planner.feasibility import check_plan
-    from planner.optw import benchmark_dir, read_bks, read_optw, used_for_tuning
+    from planner.optw import read_bks, read_optw, used_for_tuning
     from planner.scoring import score_route
     from planner.solvers.routing import RoutingSolver
+    from scenarios import builtin
 
     if not 0 < args.time_limit <= inputs.MAX_WALL_S:  # NaN and inf fail this too
         raise UserError(f"--time-limit must be > 0 seconds and at most a week, got "
@@ -80,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
         vehicle_counts(args.vehicles)  # a bad list fails before any work
     if args.dir is None:
         try:
-            directory = benchmark_dir()
+            directory = builtin("optw")
         except FileNotFoundError as exc:
             raise UserError(f"{exc}; pass DIR") from None
         if getattr(args, "vehicles", None) is not None:

@@ -23,10 +23,11 @@ from typing import Any
 
 import numpy as np
 
+from scenarios import builtin
 from services.commands import inputs
 from services.pipeline.errors import UserError
 
-DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "lacus_mortis.toml"
+DEFAULT_SCENARIO = builtin("lacus_mortis.toml")
 RAY_STAGES = (("lighting", "lighting_rays"), ("visibility", "visibility_rays"))
 
 

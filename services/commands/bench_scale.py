@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import resource
 import subprocess
 import sys
@@ -24,9 +23,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+from scenarios import builtin
 from services.pipeline.errors import UserError
 
-LADDER = Path(__file__).resolve().parents[2] / "scenarios" / "scale"
+LADDER = builtin("scale")
 SOLVERS = ("greedy", "timewindow", "routing")
 
 
@@ -109,8 +109,7 @@ def _run_stage(stage: str, scenario: Path, cache: Path, args: argparse.Namespace
         resource.setrlimit(resource.RLIMIT_AS, (limit_bytes, limit_bytes))
 
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, preexec_fn=cap,
-                          env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    proc = subprocess.run(cmd, capture_output=True, text=True, preexec_fn=cap)
     wall = time.perf_counter() - t0
     lines = proc.stdout.strip().splitlines()
     if proc.returncode == 0 and lines:

@@ -19,9 +19,10 @@ import argparse
 import sys
 from pathlib import Path
 
+from scenarios import builtin
 from services.commands import inputs
 
-REFERENCE = Path(__file__).resolve().parents[2] / "scenarios" / "lacus_mortis.toml"
+REFERENCE = builtin("lacus_mortis.toml")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -23,11 +23,12 @@ from typing import Any
 
 import numpy as np
 
+from scenarios import path_of_builtins
 from schemas.messages import load_json
 from services.commands import inputs
 from services.pipeline.errors import UserError
 
-SCENARIOS_DIR = Path(__file__).resolve().parents[2] / "scenarios"
+SCENARIOS_DIR = path_of_builtins()
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

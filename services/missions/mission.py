@@ -21,7 +21,6 @@ mission seconds per wall second; a Mars scenario's night divisions pass with the
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import signal
 import subprocess
@@ -35,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from planner.problem import Instance, save_instance
+from scenarios import builtin
 from schemas.faults import TEAM_FAULT_KINDS
 from services.missions.mission_audit import (
     MissionResult,
@@ -131,9 +131,6 @@ def _python() -> list[str]:
 
 def _child_env() -> dict[str, str]:
     env = child_env()  # bound to this process: they die with it, SIGKILL included
-    # the children must import this very tree, whatever the caller's working directory
-    root = str(Path(__file__).resolve().parents[1])
-    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     env.setdefault("PYTHONUNBUFFERED", "1")
     return env
 
@@ -414,16 +411,12 @@ def main(settings: MissionSettings, on_event: EventCallback | None = None) -> Mi
             shutil.rmtree(base, ignore_errors=True)
 
 
-#: The built-in scenarios and fault scripts (package data next to the code).
-SCENARIOS_DIR = Path(__file__).resolve().parents[1] / "scenarios"
-
-
 def demo_settings(report_dir: Path | None = None, *, wall_s: float = 4.0,
                   compare_fault_free: bool = True) -> MissionSettings:
     """A short, representative mission for ``make demo``: the tiny scenario (three divisions
     of a lunar morning) under the standard fault script (every fault once), ``wall_s`` wall
     seconds per run, plus the fault-free run to compare with. About 20 s in all on 2 cores."""
-    return MissionSettings(scenario=SCENARIOS_DIR / "tiny.toml",
-                           faults=SCENARIOS_DIR / "faults" / "standard.toml",
+    return MissionSettings(scenario=builtin("tiny.toml"),
+                           faults=builtin("faults", "standard.toml"),
                            report_dir=report_dir, target_wall_s=wall_s,
                            compare_fault_free=compare_fault_free, solver_time_limit_s=2.0)

@@ -462,13 +462,9 @@ class RecorderProcess:
         """Start the child without waiting (it takes seconds to import and load the scene);
         call :meth:`wait_subscribed` before anything it must not miss. A plan published in
         between reaches it all the same: it asks ``plan/latest`` once subscribed."""
-        import os
         import subprocess
 
-        root = str(Path(__file__).resolve().parents[1])
         env = child_env()  # the recorder dies with the runner, however the runner ends
-        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH")
-                                    else "")
         out = self.log_path.open("w") if self.log_path is not None else subprocess.DEVNULL
         self.proc = subprocess.Popen(self.argv, stdout=out, stderr=subprocess.STDOUT, env=env)
 

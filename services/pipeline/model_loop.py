@@ -61,6 +61,7 @@ def load_truth(s: Scenario, path: Path, cache_dir: Path | None = None) -> Any:
     """The scenario's true pit (``planner.model.truth.Truth``), from the cache when unchanged."""
     import trimesh
 
+    import planner.model as model_pkg
     from planner.model.truth import Truth, build_truth
     from planner.problem import content_hash
     from planner.terrain import build_pit_model
@@ -69,8 +70,7 @@ def load_truth(s: Scenario, path: Path, cache_dir: Path | None = None) -> Any:
     spec = truth_params_of(s, path)
     key = content_hash(s.model_dump(mode="json", include={"prior", "truth"}),
                        *convert.referenced_files(s), *truth_files(s), TRUTH_FORMAT_VERSION,
-                       *(Path(__file__).resolve().parents[1] / "planner" / "model" / f
-                         for f in ("truth.py", "noise.py")))
+                       *(Path(model_pkg.__file__).parent / f for f in ("truth.py", "noise.py")))
     cache = Path(cache_dir) if cache_dir is not None else DEFAULT_CACHE_DIR
     file = cache / f"{s.name}-truth-{key}.npz"
     if file.exists():

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+import planner
 from planner.assemble import AssemblyInputs, build_instance
 from planner.problem import (
     INSTANCE_FORMAT_VERSION,
@@ -118,9 +119,12 @@ _STAGE_MODULES = ("terrain", "patches", "sites", "kml", "dem", "sun", "kernels",
 
 def code_fingerprint() -> str:
     """A hash of the stage modules' source, so a cache never outlives the code that made it."""
-    root = Path(__file__).resolve().parents[1] / "planner"
+    root = Path(planner.__file__).parent
     files = [root / f"{m}.py" for m in _STAGE_MODULES]
-    return content_hash(*(f for f in files if f.exists()), Path(convert.__file__))
+    missing = [f for f in files if not f.is_file()]
+    if missing:  # a stage module renamed without this list: the cache would outlive its code
+        raise RuntimeError(f"code_fingerprint: no stage module {', '.join(map(str, missing))}")
+    return content_hash(*files, Path(convert.__file__))
 
 
 def scenario_hash(s: Scenario) -> str:

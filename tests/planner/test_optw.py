@@ -139,10 +139,10 @@ def test_bench_optw_bad_input_is_one_line(capsys, argv, message):
 
 def test_data_is_inside_the_checkout():
     """The OPTW folder the tests and the command use is the repository's, with its provenance."""
-    from planner.optw import BENCHMARK_DIR, benchmark_dir
+    from scenarios import builtin
 
     root = Path(__file__).resolve().parents[2]
-    assert benchmark_dir() == BENCHMARK_DIR == root / "benchmarks" / "optw"
+    assert builtin("optw") == OPTW == root / "scenarios" / "optw"
     for name in ("README.md", "bks.csv", "bks_team.csv", "optimal_routes_solomon100.csv"):
         assert (OPTW / name).is_file(), name
     counts = {d: len(list((OPTW / d).glob("*.txt")))
@@ -162,7 +162,7 @@ def test_tuning_instances_name_files_and_leave_some_out():
 
 
 def test_bench_optw_defaults_to_the_repository_data_and_splits_held_out(capsys):
-    """Without DIR the command reads benchmarks/optw; tuned-on and held-out gaps come apart."""
+    """Without DIR the command reads scenarios/optw; tuned-on and held-out gaps come apart."""
     import json
 
     from services.commands.cli import main
@@ -183,13 +183,13 @@ def test_bench_optw_defaults_to_the_repository_data_and_splits_held_out(capsys):
 
 
 def test_bench_optw_help_names_the_in_repository_path(capsys):
-    """`skylight bench optw --help` points at benchmarks/optw, never outside the checkout."""
+    """`skylight bench optw --help` points at scenarios/optw, never outside the checkout."""
     from services.commands.cli import main
 
     with pytest.raises(SystemExit):
         main(["bench", "optw", "--help"])
     text = capsys.readouterr().out
-    assert "benchmarks/optw" in text and "shared" not in text
+    assert "scenarios/optw" in text and "shared" not in text
 
 
 def test_missing_pyvrp_is_one_clear_message(monkeypatch):
