@@ -10,14 +10,18 @@ ENV PYTHONUNBUFFERED=1 \
 RUN useradd --create-home --uid 1000 skylight
 
 WORKDIR /app
-COPY pyproject.toml README.md ./
+COPY pyproject.toml uv.lock README.md ./
 COPY planner planner
 COPY schemas schemas
 COPY services services
 COPY ground ground
 COPY scenarios scenarios
-# editable, so the code keeps finding scenarios/ next to it (services.missions.mission.SCENARIOS_DIR)
-RUN pip install -e . \
+# the locked versions (uv.lock, as `make` installs them), then the package itself, not
+# editable: the built-in scenarios are package data (scenarios.builtin)
+RUN pip install uv==0.13.15 \
+    && uv export --frozen --no-dev --no-emit-project --format requirements-txt -o /tmp/req.txt \
+    && uv pip install --system -r /tmp/req.txt . \
+    && rm -rf /app/build /tmp/req.txt \
     && mkdir -p /data /recordings \
     && chown skylight:skylight /data /recordings
 

@@ -93,9 +93,11 @@ def test_recorder_saves_to_a_volume():
 
 
 def test_dockerfile_installs_the_project_and_runs_skylight():
-    """The image installs this project and its entry point is the skylight command."""
+    """The image installs this project with the locked versions (uv.lock), not editable, and its
+    entry point is the skylight command."""
     text = (REPO / "Dockerfile").read_text()
-    assert "pip install" in text and 'ENTRYPOINT ["skylight"]' in text
+    assert "uv.lock" in text and "--frozen" in text and 'ENTRYPOINT ["skylight"]' in text
+    assert "install -e" not in text
     ignored = (REPO / ".dockerignore").read_text().split()
     assert ".venv" in ignored and ".git" in ignored
 
