@@ -14,7 +14,7 @@ export UV_PROJECT_ENVIRONMENT := $(VENV)
 $(STAMP): pyproject.toml uv.lock
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	test -x $(BIN)/uv || $(BIN)/python -m pip install -q uv==$(UV_VERSION)
-	$(BIN)/uv sync --locked --python $(BIN)/python
+	$(BIN)/uv sync --locked --all-extras --python $(BIN)/python
 	touch $(STAMP)
 
 # Upgrade every pin to today's releases within pyproject.toml's ranges; then run `make lint

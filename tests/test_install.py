@@ -71,3 +71,13 @@ def test_the_installed_demo_runs_outside_the_checkout(wheel, tmp_path):
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     for name in ("plan.json", "plan.rrd", "mission.rrd", "mission/mission.json"):
         assert (run / "out" / "demo" / name).is_file(), name
+    # the commands it prints at the end work as printed (here with --print-command, no screen)
+    views = [line.split("Rerun", 1)[1].split() for line in proc.stdout.splitlines()
+             if " in Rerun " in line]
+    assert len(views) == 2, proc.stdout[-2000:]
+    for argv in views:
+        assert argv[-2] == "view", argv
+        shown = subprocess.run([*argv[:-1], "--print-command", argv[-1]], cwd=run, env=env,
+                               capture_output=True, text=True, timeout=120)
+        assert shown.returncode == 0, shown.stderr
+        assert shown.stdout.split()[:3] == [str(py), "-m", "rerun_cli"], shown.stdout

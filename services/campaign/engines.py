@@ -19,15 +19,17 @@ from services.campaign.execute import RunOutcome, execute
 from services.campaign.runspec import RunSpec
 
 
-def _code_modules() -> list[Any]:
-    """The packages a cluster's workers import, as module objects for Ray's ``py_modules``."""
+def _code_modules() -> list[str]:
+    """The folders of the packages a cluster's workers import, for Ray's ``py_modules`` (as
+    paths: through the Ray Client, module objects fail to pickle in Ray 2.61's uv hook)."""
     import ground
     import planner
     import scenarios
     import schemas
     import services
 
-    return [planner, schemas, services, ground, scenarios]
+    return [os.path.dirname(str(m.__file__)) for m in (planner, schemas, services, ground,
+                                                      scenarios)]
 
 
 class Engine(Protocol):

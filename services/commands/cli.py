@@ -18,7 +18,7 @@ from services.pipeline.errors import UserError
 COMMANDS = (
     "demo", "prepare", "plan", "compare", "bench", "report", "render", "reconstruct",
     "evaluate", "model", "campaign",
-    "mission", "scheduler", "rover_sim", "router", "ground", "cmd", "certs", "schemas",
+    "mission", "scheduler", "rover_sim", "router", "ground", "cmd", "certs", "schemas", "view",
 )
 
 

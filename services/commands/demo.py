@@ -49,6 +49,7 @@ def run(args: argparse.Namespace) -> int:
         sun_table,
     )
     from services.commands.report import mission_report, plan_report
+    from services.commands.view import invocation
     from services.pipeline import plan_io
     from services.pipeline.prepare import prepare
 
@@ -76,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
                             out / "report" / "plan")
     print(f"  written         {out / 'plan.json'}, {out / 'images.csv'}, {out / 'plan.kml'}, "
           f"{out / 'plan.rrd'}")
-    opened = [("the plan in Rerun", f"rerun {out / 'plan.rrd'}"),
+    me = invocation()
+    opened = [("the plan in Rerun", f"{me} view {out / 'plan.rrd'}"),
               ("the plan's pictures", str(pictures[0].parent))]
 
     ok = True
@@ -99,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
         mission_pictures = write_report(
             mission_report(_report_args(Path(str(settings.scenario))),
                            out / "mission" / "mission.json"), out / "report" / "mission")
-        opened = [("the mission in Rerun", f"rerun {out / 'mission.rrd'}"), *opened,
+        opened = [("the mission in Rerun", f"{me} view {out / 'mission.rrd'}"), *opened,
                   ("the mission's pictures", str(mission_pictures[0].parent))]
 
     _step("to look at")

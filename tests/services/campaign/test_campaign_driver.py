@@ -149,3 +149,56 @@ def test_resume_after_sigkill_gives_the_uninterrupted_table(tmp_path):
         comparable(read_table(full / "results.parquet"))
     meta = json.loads((cut / "campaign.json").read_text())
     assert meta["run_ids"] == read_table(cut / "results.parquet")["run_id"]
+
+
+def test_a_cluster_through_the_ray_client_gives_the_same_table(local_run, campaign_file,
+                                                                tmp_path):
+    """A Ray head started apart (`ray start --head`, as on a cluster) reached through the Ray
+    Client (`--address ray://HOST:PORT`, the `cluster` extra) runs the campaign with the
+    driver's code uploaded, and gives the local pool's table."""
+    pytest.importorskip("ray.util.client")
+    import socket
+
+    from services.campaign import RayEngine
+
+    def free_port() -> int:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            return s.getsockname()[1]
+
+    import shutil
+    import tempfile
+
+    gcs, client = free_port(), free_port()
+    ray_exe = str(Path(sys.executable).parent / "ray")
+    # Ray's unix sockets live under --temp-dir: a pytest tmp_path is too long for them
+    ray_tmp = tempfile.mkdtemp(prefix="ray", dir="/tmp")
+    log = (tmp_path / "head.log").open("w")
+    head = subprocess.Popen([ray_exe, "start", "--head", "--block", f"--port={gcs}",
+                             f"--ray-client-server-port={client}", "--num-cpus=2",
+                             "--include-dashboard=false", "--disable-usage-stats",
+                             f"--temp-dir={ray_tmp}"],
+                            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while True:  # the client server takes a while to listen
+            try:
+                socket.create_connection(("127.0.0.1", client), timeout=1).close()
+                break
+            except OSError:
+                assert head.poll() is None, (tmp_path / "head.log").read_text()[-2000:]
+                assert time.monotonic() < deadline, "no Ray client server within 120 s"
+                time.sleep(0.5)
+        out = tmp_path / "out"
+        result = run_campaign(load_campaign(campaign_file), out,
+                              RayEngine(workers=2, address=f"ray://127.0.0.1:{client}",
+                                        cache_dir=str(tmp_path / "cache")))
+    finally:
+        if head.poll() is None:  # --block: its SIGTERM stops every Ray process it started
+            os.killpg(head.pid, signal.SIGTERM)
+            head.wait(timeout=60)
+        log.close()
+        shutil.rmtree(ray_tmp, ignore_errors=True)
+    assert (result.done, result.failed) == (6, 2)
+    local = comparable(read_table(local_run[0] / "results.parquet"))
+    assert comparable(read_table(out / "results.parquet")) == local
