@@ -1,10 +1,11 @@
 # skylight deployment: a Zenoh router (the official image), the onboard scheduler, the rover
 # simulator and a ground recorder that saves a Rerun .rrd (and a message log) to a volume.
 #
-# Every link is mutual TLS against one CA and the router enforces who may say what (DESIGN.md),
+# Every link is mutual TLS against one CA and the router enforces who may say what
+# (docs/architecture.md),
 # deny by default. Make development certificates (and the router's zenohd.json5) first:
 #
-#   skylight certs --out certs      # or a site's own CA: see the README's security section
+#   skylight certs --out certs      # or a site's own CA: see docs/operations.md
 #   chown -R 1000 certs             # the services run as uid 1000 and keys are mode 600
 #   docker compose up -d            # start; `docker compose logs -f` to watch
 #   docker compose down             # stop (the recorder finalises the .rrd on SIGTERM)
@@ -14,7 +15,8 @@
 #   SKYLIGHT_ROVER          rover id (default r1)
 #   SKYLIGHT_MISSION_RATE   simulated mission seconds per wall second (default 1000)
 #   ZENOH_VERSION           eclipse/zenoh image tag (default 1.10.2, matches eclipse-zenoh)
-#   SKYLIGHT_CERTS          folder of `skylight certs` (default ./certs), mounted at /certs
+#   SKYLIGHT_CERTS          folder of `skylight certs` (default ./certs); each service mounts
+#                           its own identity's subfolder at /certs (router: certs/router)
 #   ZENOH_LISTEN            router listen endpoints, JSON5 list (default ["tls/0.0.0.0:7447"])
 #   ZENOH_CONNECT           routers to connect to across hosts, JSON5 list (default [])
 #   ZENOH_ROUTER_ENDPOINT   where the services reach the router (default tls/router:7447)
@@ -42,8 +44,8 @@ x-skylight: &skylight
   stop_grace_period: 30s
   environment:
     PYTHONUNBUFFERED: "1"
-  # each service mounts ${SKYLIGHT_CERTS:-./certs} at /certs (one folder for the development
-  # compose; on real hosts give each only ca.pem and its own certificate and key)
+  # each service mounts only its own identity's folder of `skylight certs` at /certs: the CA
+  # certificate and its own certificate and key; ca.key (in certs/ca/) is never mounted
 
 services:
   router:
@@ -56,7 +58,7 @@ services:
       - '--cfg=scouting/multicast/enabled:false'
       - '--rest-http-port=127.0.0.1:8000'     # health check only: not reachable from outside
     volumes:
-      - ${SKYLIGHT_CERTS:-./certs}:/certs:ro
+      - ${SKYLIGHT_CERTS:-./certs}/router:/certs:ro
     ports:
       - "${ZENOH_PORT:-7447}:7447"
     healthcheck:
@@ -78,7 +80,7 @@ services:
       - --tls-dir=/certs
       - --connect=${ZENOH_ROUTER_ENDPOINT:-tls/router:7447}
     volumes:
-      - ${SKYLIGHT_CERTS:-./certs}:/certs:ro
+      - ${SKYLIGHT_CERTS:-./certs}/scheduler-${SKYLIGHT_ROVER:-r1}:/certs:ro
       - scheduler-data:/data
     depends_on:
       router:
@@ -113,7 +115,7 @@ services:
       - --tls-dir=/certs
       - --connect=${ZENOH_ROUTER_ENDPOINT:-tls/router:7447}
     volumes:
-      - ${SKYLIGHT_CERTS:-./certs}:/certs:ro
+      - ${SKYLIGHT_CERTS:-./certs}/${SKYLIGHT_ROVER:-r1}:/certs:ro
       - rover-data:/data
     depends_on:
       scheduler:
@@ -137,7 +139,7 @@ services:
       - --tls-dir=/certs
       - --connect=${ZENOH_ROUTER_ENDPOINT:-tls/router:7447}
     volumes:
-      - ${SKYLIGHT_CERTS:-./certs}:/certs:ro
+      - ${SKYLIGHT_CERTS:-./certs}/ground:/certs:ro
       - recordings:/recordings
     depends_on:
       router:

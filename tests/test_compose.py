@@ -118,8 +118,9 @@ def test_zenohd_config_of_skylight_certs_has_tls_and_deny_by_default(tmp_path):
     from services.commands.cli import main
 
     assert main(["certs", "--out", str(tmp_path / "c"), "--rover", "r1"]) == 0
-    conf = json.loads((tmp_path / "c" / "zenohd.json5").read_text())
+    conf = json.loads((tmp_path / "c" / "router" / "zenohd.json5").read_text())
     tls = conf["transport"]["link"]["tls"]
+    assert conf["transport"]["link"]["rx"]["max_message_size"] < 2_000_000  # not Zenoh's 1 GiB
     assert tls["enable_mtls"] is True and tls["root_ca_certificate"] == "/certs/ca.pem"
     acl = conf["access_control"]
     assert acl["enabled"] is True and acl["default_permission"] == "deny"

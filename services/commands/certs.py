@@ -7,23 +7,29 @@ import json
 import sys
 
 from services.commands import inputs
+from services.onboard.certs import DEFAULT_DAYS
 from services.pipeline.errors import UserError
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "certs", help="make a development CA and TLS certificates for every identity",
-        description="Write ca.pem (and ca.key) and, per identity, <identity>.pem and "
-                    "<identity>.key into --out: router, ground, mission (the mission runner) "
-                    "and, per --rover, the rover and scheduler-<rover>. Also writes "
-                    "zenohd.json5, the official Zenoh router's configuration with TLS and the "
-                    "access rules, for compose.yaml (certificates mounted at /certs). For "
-                    "development and tests; see the README for a site's own CA.")
+        description="Write into --out a folder ca/ (ca.pem and ca.key: keep it on this "
+                    "machine) and one folder per identity to deploy to its host (ca.pem, "
+                    "<identity>.pem, <identity>.key): router, ground, mission (the mission "
+                    "runner) and, per --rover, the rover and scheduler-<rover>. Only the "
+                    "router's certificate may act as a server. router/ also gets zenohd.json5, "
+                    "the official Zenoh router's configuration with TLS and the access rules, "
+                    "for compose.yaml (certificates mounted at /certs). For development and "
+                    "tests; see docs/operations.md for a site's own CA.")
     p.add_argument("--out", type=inputs.out_dir, required=True, metavar="DIR",
                    help="new or empty folder to write into (never overwritten)")
     p.add_argument("--rover", action="append", default=[], metavar="ID",
                    help="rover id, repeatable (default r1)")
-    p.add_argument("--days", type=inputs.int_in(1, 3650), default=365, help="validity in days (default 365)")
+    p.add_argument("--days", type=inputs.positive_float, default=DEFAULT_DAYS,
+                   help=f"validity in days (default {DEFAULT_DAYS:g}; fractions allowed)")
+    p.add_argument("--router-name", action="append", default=[], metavar="HOST",
+                   help="another DNS name or IP the router is reached by, repeatable")
     p.set_defaults(func=run)
 
 
@@ -38,11 +44,13 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise UserError(f"--rover: {exc}") from None
     try:
-        files = make_certs(args.out, rovers, days=args.days)
+        certs = make_certs(args.out, rovers, days=args.days,
+                           router_names=tuple(args.router_name))
     except ValueError as exc:
         raise UserError(str(exc)) from None
-    conf = args.out / "zenohd.json5"
+    conf = certs.identity_dirs["router"] / "zenohd.json5"
     conf.write_text(json.dumps(zenohd_config(rovers), indent=2) + "\n")
-    print(f"wrote {len(files) + 1} files to {args.out} (CA, {len(files) // 2 - 1} identities, "
-          f"zenohd.json5); keep ca.key off the rovers", file=sys.stderr)
+    print(f"wrote {args.out}: ca/ (the CA's key: keep it here) and a folder per identity to "
+          f"deploy ({', '.join(certs.identity_dirs)}); valid until "
+          f"{certs.not_after:%Y-%m-%d %H:%M} UTC", file=sys.stderr)
     return 0

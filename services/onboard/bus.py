@@ -33,6 +33,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from schemas.messages import KEY_KINDS, MAX_PAYLOAD_BYTES
+
 #: Where ``skylight router`` listens by default and where peers and clients look for it.
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 #: A peer's own listener when none is given: loopback, any free port.
@@ -41,6 +43,12 @@ DEFAULT_PEER_LISTEN = "tcp/127.0.0.1:0"
 CLOCK_KEY = "skylight/clock"
 
 _MODES = ("peer", "client", "router")
+
+#: The largest message Zenoh reassembles on any link, bytes: the largest payload a receiver
+#: decodes (``schemas.messages.MAX_PAYLOAD_BYTES``) plus room for the key and the header. A
+#: larger message is dropped fragment by fragment as it arrives, never held whole (Zenoh's
+#: default is 1 GiB).
+DEFAULT_MAX_MESSAGE_BYTES = MAX_PAYLOAD_BYTES + 65_536
 
 
 @dataclass(frozen=True)
@@ -65,7 +73,11 @@ class TlsFiles:
 
     @classmethod
     def from_dir(cls, folder: Path, identity: str) -> TlsFiles:
-        """``ca.pem``, ``<identity>.pem`` and ``<identity>.key`` in ``folder``."""
+        """``ca.pem``, ``<identity>.pem`` and ``<identity>.key`` in ``folder/<identity>/``
+        (the layout of ``skylight certs``) when that folder exists, else in ``folder`` (one
+        host's own folder, as deployed)."""
+        if (folder / identity).is_dir():
+            folder = folder / identity
         return cls(ca=folder / "ca.pem", cert=folder / f"{identity}.pem",
                    key=folder / f"{identity}.key", identity=identity)
 
@@ -96,8 +108,12 @@ class BusSettings:
     multicast_scouting: bool = False
     tls: TlsFiles | None = None
     acl_rovers: tuple[str, ...] = ()
+    max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES
 
     def __post_init__(self) -> None:
+        if not 65_536 <= self.max_message_bytes <= 2**30:
+            raise ValueError(f"max_message_bytes must be 64 KiB..1 GiB, got "
+                             f"{self.max_message_bytes}")
         if self.mode not in _MODES:
             raise ValueError(f"bus mode must be one of {_MODES}, got {self.mode!r}")
         if self.tls is not None:
@@ -158,6 +174,7 @@ class BusSettings:
         conf.insert_json5("connect/endpoints", json.dumps(list(self.effective_connect)))
         conf.insert_json5("listen/endpoints", json.dumps(list(self.effective_listen)))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+        conf.insert_json5("transport/link/rx/max_message_size", json.dumps(self.max_message_bytes))
         if self.tls is not None:
             t = self.tls
             conf.insert_json5("transport/link/tls", json.dumps({
@@ -176,7 +193,8 @@ def zenohd_config(rovers: tuple[str, ...], cert_dir: str = "/certs",
     with the ``router`` certificate in ``cert_dir``, and :func:`access_control`."""
     return {"mode": "router", "listen": {"endpoints": [listen]},
             "scouting": {"multicast": {"enabled": False}},
-            "transport": {"link": {"tls": {
+            "transport": {"link": {"rx": {"max_message_size": DEFAULT_MAX_MESSAGE_BYTES},
+                                   "tls": {
                 "root_ca_certificate": f"{cert_dir}/ca.pem", "enable_mtls": True,
                 "listen_certificate": f"{cert_dir}/router.pem",
                 "listen_private_key": f"{cert_dir}/router.key",
@@ -345,8 +363,6 @@ def parse_key(key: str) -> tuple[str, str] | None:
     """``(rover, kind)`` of a key of this bus: a per-rover key's rover id and its payload kind
     (``schemas.messages.KEY_KINDS``: ``skylight/r1/plan/latest`` is ``("r1", "plan")``), or
     ``("", "clock")`` for the clock key; None for any other key."""
-    from schemas.messages import KEY_KINDS
-
     if key == CLOCK_KEY:
         return "", "clock"
     head, _, rest = key.partition("/")

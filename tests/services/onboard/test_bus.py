@@ -141,3 +141,31 @@ def test_router_command_relays_between_clients(tmp_path):
         p.send_signal(signal.SIGINT)
         assert p.wait(20) == 0
         assert b"stopped" in p.stderr.read()
+
+
+def test_the_transport_delivers_the_largest_payload_and_drops_what_is_larger():
+    """A payload of schemas' MAX_PAYLOAD_BYTES crosses a link whole; one a byte over the
+    link's limit never arrives (dropped by Zenoh as it is reassembled, not held)."""
+    import zenoh
+
+    from schemas.messages import MAX_PAYLOAD_BYTES
+
+    assert bus.DEFAULT_MAX_MESSAGE_BYTES > MAX_PAYLOAD_BYTES
+    ep = bus.free_tcp_endpoint()
+    got: list[int] = []
+    with zenoh.open(bus.BusSettings(listen=(ep,)).to_config()) as a, \
+            zenoh.open(bus.BusSettings(connect=(ep,)).to_config()) as b:
+        a.declare_subscriber("skylight/r1/state", lambda s: got.append(len(s.payload.to_bytes())))
+        time.sleep(1.0)
+        for size in (MAX_PAYLOAD_BYTES, bus.DEFAULT_MAX_MESSAGE_BYTES + 1, 1000):
+            b.put("skylight/r1/state", b"x" * size)
+        deadline = time.monotonic() + 10
+        while 1000 not in got and time.monotonic() < deadline:
+            time.sleep(0.05)
+    assert got == [MAX_PAYLOAD_BYTES, 1000]
+
+
+def test_bad_message_limit_is_refused():
+    """A transport limit outside 64 KiB..1 GiB is refused by name."""
+    with pytest.raises(ValueError, match="max_message_bytes"):
+        bus.BusSettings(max_message_bytes=10)

@@ -435,7 +435,7 @@ def test_unauthenticated_connect_refused(tls_router, certs):
     conf = zenoh.Config()
     conf.insert_json5("mode", '"client"')
     conf.insert_json5("connect/endpoints", json.dumps([tls_router]))
-    conf.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(certs[0] / "ca.pem")))
+    conf.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(certs[0] / "ca" / "ca.pem")))
     with pytest.raises(zenoh.ZError):
         zenoh.open(conf)  # no client certificate
     with pytest.raises(zenoh.ZError):

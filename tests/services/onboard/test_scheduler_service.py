@@ -475,3 +475,36 @@ def test_ack_is_not_held_up_by_a_repair(tmp_path, monkeypatch, inst):
         runner.join(10)
         journal.close()
     print(f"ack delays while a repair runs: {[round(d, 4) for d in delays]} s")
+
+
+def _rss_kib(pid: int) -> tuple[int, int]:
+    """(VmRSS, VmHWM) of a process, KiB (Linux /proc)."""
+    fields = dict(line.split(":", 1) for line in Path(f"/proc/{pid}/status").read_text()
+                  .splitlines() if ":" in line)
+    return int(fields["VmRSS"].split()[0]), int(fields["VmHWM"].split()[0])
+
+
+def test_a_flood_of_oversize_messages_leaves_the_schedulers_memory_flat(tmp_path):
+    """30 messages of 30 MB on the scheduler's inputs: Zenoh drops each as its fragments pass
+    the link's limit (services.onboard.bus.DEFAULT_MAX_MESSAGE_BYTES), so the scheduler's peak
+    memory grows by far less than one of them, and it goes on answering."""
+    bus = Bus()
+    sched = Scheduler(tmp_path / "j.sqlite", bus.endpoint, tmp_path / "s.log")
+    sched.start()
+    try:
+        wait_for(bus.latest_plan, 120, "a first plan", sched)
+        time.sleep(2.0)  # let start-up allocations settle
+        _, peak_before = _rss_kib(sched.p.pid)
+        blob = b"x" * 30_000_000
+        for key in (KEYS.state, KEYS.image, KEYS.cmd) * 10:
+            bus.session.put(key, blob)
+        time.sleep(5.0)
+        rss_after, peak_after = _rss_kib(sched.p.pid)
+        print(f"scheduler peak RSS {peak_before / 1024:.0f} -> {peak_after / 1024:.0f} MiB "
+              f"(RSS now {rss_after / 1024:.0f} MiB) after 30 x 30 MB")
+        assert sched.p.poll() is None, sched.tail()
+        assert peak_after - peak_before < 15 * 1024, (peak_before, peak_after)  # < half of one
+        assert wait_for(bus.status, 30, "its status after the flood", sched)
+    finally:
+        sched.signal(signal.SIGINT)
+        bus.close()
