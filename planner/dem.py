@@ -1,6 +1,6 @@
 """DEM GeoTIFF -> heightfield mesh in the site frame.
 
-Owner: geometry. GeoTIFFs are read with tifffile (no GDAL): the first page's elevations, the
+GeoTIFFs are read with tifffile (no GDAL): the first page's elevations, the
 ModelPixelScale tag (33550: metres per pixel in x and y) and, when present, ModelTiepoint
 (33922) and GDAL_NODATA (42113). Projected (metric) DEMs only: a DEM in degrees must be
 reprojected first. The pit centre is the lowest cell unless given; the site frame puts it at

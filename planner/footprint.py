@@ -9,15 +9,10 @@ The model counts the arrays each stage holds (bytes per view, per node, per site
 the one quadratic structure left, OR-Tools' transit matrices in the routing solver (one entry
 per pair of the model's nodes, for the time, distance and division dimensions, and the
 element tables), bounded since the model holds at most
-:data:`planner.solvers.routing.ortools_model.MAX_MODEL_NODES` candidates. Constants were
-measured on the scale ladder (``scenarios/scale/``, ``skylight bench scale``) and are
-rounded up: the estimate is meant
-to err on the side of refusing. Checked against measured peaks (``skylight bench scale
---max-memory 4G``, 60 s solves, benchmarks/results/scale_ladder.json): routing 249, 391, 420,
-465 and 586 MiB measured on r0-r4 (1,215 to 30,923 nodes) against 427, 617, 651, 702 and
-804 MiB estimated; routing 600 s on r3_7m 550 MiB; greedy on r4_5m (1.95M views) 383 MiB
-against 443 MiB. Before the OR-Tools model was capped (one matrix entry per pair of up to
-12,622 candidates) the estimate for r3_7m was 15.2 GiB and the solve was refused.
+:data:`planner.solvers.routing.ortools_model.MAX_MODEL_NODES` candidates. The constants were
+measured on the scale ladder (``scenarios/scale/``, ``skylight bench scale``) and rounded up,
+so the estimate errs on the side of refusing; the estimates beside the measured peaks are in
+the docs' scale results (docs/results/scale.md).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The SPICE kernel pool for :class:`planner.sun.SpiceSun`: offline defaults, loaded once.
 
-Owner: rays. Everything SPICE-specific (ephemeris time, kilometres, J2000 and body-fixed
+Everything SPICE-specific (ephemeris time, kilometres, J2000 and body-fixed
 frames) stays in this module and :mod:`planner.sun`.
 
 Default kernels, all shipped by PyPI packages (no download at run time):

@@ -1,6 +1,6 @@
 """KML files -> rim outlines and named rover positions in site-frame metres.
 
-Owner: geometry. Reads with fastkml 1.x (``KML.parse`` and ``utils.find_all`` over
+Reads with fastkml 1.x (``KML.parse`` and ``utils.find_all`` over
 ``Placemark`` features; each placemark's ``geometry`` is a pygeoif shape with (lon, lat[, alt])
 coordinates). Latitude/longitude become local east/north metres about the scenario's site
 (the pit centre) on a sphere of the body's mean radius: the points are placed on the sphere

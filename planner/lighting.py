@@ -1,7 +1,5 @@
 """Patches x divisions -> incidence angle and lit/shadowed (Embree ray casts).
 
-Owner: rays.
-
 A patch is lit in a division when all three hold:
 
 1. the sun is above the local horizon (elevation > 0; the site frame's horizontal plane),

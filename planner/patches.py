@@ -1,7 +1,5 @@
 """Mesh -> surface patches: centre, plane-fit normal, corners, area, label.
 
-Owner: geometry.
-
 One method for every prior: the wall is parametrised by azimuth around the pit axis (the
 vertical line through the site origin) and depth below the rim. For each row of depth, a fan of
 horizontal rays cast outward from the axis finds the wall; the row is cut into cells of equal

@@ -1,7 +1,5 @@
 """Candidate rover sites, the traverse graph, and all-pairs shortest path lengths.
 
-Owner: geometry.
-
 Sites come from any mix of sources (:class:`RingSites` round the rim at given standoffs,
 :class:`ExplicitSites` named x/y, :class:`KmlSites` named placemarks). Every site keeps at
 least ``min_standoff_m`` outside the rim outline (closer ones are dropped and reported) and

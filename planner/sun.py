@@ -1,6 +1,6 @@
 """Sun directions per time division, in the site frame (unit ENU vectors).
 
-Owner: rays. Two models behind one protocol: ``AnalyticSun`` (the seed's model) and ``SpiceSun``
+Two models behind one protocol: ``AnalyticSun`` (the seed's model) and ``SpiceSun``
 (real ephemeris, offline kernels from PyPI; a user meta-kernel overrides them). Both take mission
 times ``t_s`` (seconds since mission start) and return ``(K, 3)`` unit vectors toward the sun in
 the site frame (x east, y north, z up). SPICE ephemeris time, kilometres and inertial frames stay

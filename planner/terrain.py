@@ -1,7 +1,7 @@
 """Prior pit models -> a triangle mesh in the site frame (ENU metres, origin at the pit centre
 on the surrounding surface, z up; the surface around the pit is at z = 0 for analytic priors).
 
-Owner: geometry. The mesh includes the surrounding surface out to ``surround_radius_m`` so
+The mesh includes the surrounding surface out to ``surround_radius_m`` so
 that rims cast shadows and block views.
 
 Analytic priors (cylinder, parametric, outline) are built the same way: a stack of closed

@@ -1,7 +1,5 @@
 """Sites x patches -> visible?, range, view angles, camera pan/tilt (Embree ray casts).
 
-Owner: rays.
-
 The camera sits ``mast_height_m`` above each site's ground point and is aimed at the patch
 centre with no roll (its horizontal axis stays horizontal). A (site, patch) pair is **valid**
 when, in this order (cheap tests first, rays last):
