@@ -93,9 +93,11 @@ def test_recorder_saves_to_a_volume():
 
 
 def test_dockerfile_installs_the_project_and_runs_skylight():
-    """The image installs this project and its entry point is the skylight command."""
+    """The image installs this project with the locked versions (uv.lock), not editable, and its
+    entry point is the skylight command."""
     text = (REPO / "Dockerfile").read_text()
-    assert "pip install" in text and 'ENTRYPOINT ["skylight"]' in text
+    assert "uv.lock" in text and "--frozen" in text and 'ENTRYPOINT ["skylight"]' in text
+    assert "install -e" not in text
     ignored = (REPO / ".dockerignore").read_text().split()
     assert ".venv" in ignored and ".git" in ignored
 
@@ -113,11 +115,12 @@ def test_zenohd_config_of_skylight_certs_has_tls_and_deny_by_default(tmp_path):
     """`skylight certs` writes a router configuration with mutual TLS and deny-by-default rules."""
     import json
 
-    from services.cli import main
+    from services.commands.cli import main
 
     assert main(["certs", "--out", str(tmp_path / "c"), "--rover", "r1"]) == 0
-    conf = json.loads((tmp_path / "c" / "zenohd.json5").read_text())
+    conf = json.loads((tmp_path / "c" / "router" / "zenohd.json5").read_text())
     tls = conf["transport"]["link"]["tls"]
+    assert conf["transport"]["link"]["rx"]["max_message_size"] < 2_000_000  # not Zenoh's 1 GiB
     assert tls["enable_mtls"] is True and tls["root_ca_certificate"] == "/certs/ca.pem"
     acl = conf["access_control"]
     assert acl["enabled"] is True and acl["default_permission"] == "deny"

@@ -412,8 +412,8 @@ def _check_axis(c_path: Path, i: int, ax: AxisSpec, method: str, base_path: Path
 def _check_pit(c_path: Path, where: str, value: Any, base_dir: Path) -> str:
     """A pit axis value, checked: ``generated:<seed>`` (its scenario validated) or an
     existing scenario file (made absolute)."""
-    from services.errors import UserError
-    from services.generated_pits import GENERATED_PREFIX, generated_scenario
+    from services.pipeline.errors import UserError
+    from services.pipeline.generated_pits import GENERATED_PREFIX, generated_scenario
 
     if not isinstance(value, str):
         raise CampaignError(f"{c_path}: {where}: expected \"generated:<seed>\" or a scenario "
@@ -438,7 +438,7 @@ def _check_pit(c_path: Path, where: str, value: Any, base_dir: Path) -> str:
 
 def pit_scenario(value: str) -> tuple[dict[str, Any], Path | None]:
     """The raw scenario data of a checked pit axis value, and its file (None if generated)."""
-    from services.generated_pits import GENERATED_PREFIX, generated_scenario
+    from services.pipeline.generated_pits import GENERATED_PREFIX, generated_scenario
 
     if value.startswith(GENERATED_PREFIX):
         return generated_scenario(int(value[len(GENERATED_PREFIX):])), None

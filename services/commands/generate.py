@@ -27,8 +27,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.errors import UserError
-    from services.generated_pits import generated_scenario, generator_params, write_scenario
+    from services.pipeline.errors import UserError
+    from services.pipeline.generated_pits import (
+        generated_scenario,
+        generator_params,
+        write_scenario,
+    )
 
     if args.count < 1:
         raise UserError(f"--count: expected at least 1, got {args.count}")
