@@ -63,7 +63,10 @@ class EvalParams:
         Model points farther than this many voxels from the truth count as not in it (1: the
         same voxel as coverage).
     icp_iterations : int
-        ICP rounds after the camera-centre similarity (0 = none).
+        ICP rounds after the camera-centre similarity at most (0 = none). From the rover's
+        estimates (1 m, 1.5 degrees per site) a reference routing model needed them: 15 rounds
+        left it at 60.2 % of the achievable wall against 81.2 % from the true poses, 40 rounds
+        81.1 %; a converged fit stops early.
     icp_trim_voxels : float
         Pairs farther than this many voxels apart are left out of the last ICP fits.
     icp_coarse_trim_m : float
@@ -81,7 +84,7 @@ class EvalParams:
     voxel_m: float = 0.2
     extra_voxels_m: tuple[float, ...] = (0.4,)
     not_in_truth_voxels: float = 1.0
-    icp_iterations: int = 15
+    icp_iterations: int = 40
     icp_trim_voxels: float = 5.0
     icp_coarse_trim_m: float = 4.0
     icp_max_points: int = 50_000

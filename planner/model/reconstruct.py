@@ -71,9 +71,12 @@ import numpy as np
 
 #: Incremental mapper options of ``mapping = "fast"``: a global bundle adjustment only after
 #: the model grew by 40 % (pycolmap: 10 %), at most two refinements of at most 30 iterations,
-#: local adjustments of at most 15. On the reference routing plan's 84 images (one database,
-#: mapped alternately) both registered 83 images in one model with the same number of points
-#: and the same mean reprojection error, in 0.54 of the time.
+#: local adjustments of at most 15. On the reference routing plan's 84 images (one matched
+#: database) both registered 83 images in one model with the same points (16,029-16,047) and
+#: mean reprojection error (0.272-0.273 px). Wall times on a machine whose load rose from about
+#: 7 to 25 while they ran, mapped alternately: 282 / 153 / 611 / 762 s (default / fast / default
+#: / fast); the whole reconstruction of those images run side by side, footprint pairs and fast
+#: mapping against exhaustive matching and the default mapper: mapping 718 against 923 s.
 FAST_MAPPING = {"ba_global_frames_ratio": 1.4, "ba_global_points_ratio": 1.4,
                 "ba_global_max_refinements": 2, "ba_global_max_num_iterations": 30,
                 "ba_local_max_num_iterations": 15}
