@@ -30,8 +30,8 @@ def main() -> int:
     from planner.objective import objective_of
     from planner.recon.params import ReconParams
     from planner.solvers import solve_checked
-    from services.objectives import DEFAULT_RECON_PARAMS
-    from services.prepare import prepare
+    from services.pipeline.objectives import DEFAULT_RECON_PARAMS
+    from services.pipeline.prepare import prepare
 
     model = objective_of("model", ReconParams.from_file(DEFAULT_RECON_PARAMS))
     optw = objective_of("optwind")

@@ -19,7 +19,7 @@ from planner.state import MissionState
 
 @pytest.fixture(scope="session")
 def optw_dir() -> Path:
-    """The OPTW benchmark folder inside the checkout (``benchmarks/optw/``)."""
+    """The OPTW benchmark folder inside the checkout (``scenarios/optw/``)."""
     assert (helpers.OPTW / "bks.csv").is_file(), f"{helpers.OPTW}: the OPTW data is missing"
     return helpers.OPTW
 
@@ -30,7 +30,7 @@ def tiny_prepared(tmp_path_factory):
 
     Shared by every test that asks for it: treat it as read-only.
     """
-    from services.prepare import prepare
+    from services.pipeline.prepare import prepare
 
     return prepare(helpers.TINY, cache_dir=tmp_path_factory.mktemp("tiny-cache"))
 

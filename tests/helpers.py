@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 from planner.feasibility import check_plan, schedule
-from planner.optw import BENCHMARK_DIR
 from planner.problem import Instance
 from planner.scoring import RouteScorer
 from planner.state import MissionState
@@ -22,8 +21,8 @@ from planner.state import MissionState
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"
 TINY = SCENARIOS / "tiny.toml"
-#: The OPTW benchmark data kept in the repository (``benchmarks/optw/``).
-OPTW = BENCHMARK_DIR
+#: The OPTW benchmark data kept in the repository (``scenarios/optw/``).
+OPTW = SCENARIOS / "optw"
 
 
 def build_instance(site_x_m, nodes, *, n_patches, division_length_s=100.0, n_divisions=2,
@@ -154,12 +153,12 @@ with_timed_variant = pytest.mark.parametrize(
 
 
 def scheduler_core(instance: Instance, journal_path: Path, clock=None, **journal_kw):
-    """A recovered :class:`services.scheduler_state.SchedulerCore` on a journal at
+    """A recovered :class:`services.onboard.scheduler_state.SchedulerCore` on a journal at
     ``journal_path`` (instance hash "h"; ``journal_kw`` e.g. ``rover="r1"``), driven by a
-    :class:`services.clock.SimClock` (``clock``, or a new one)."""
-    from services.clock import SimClock
-    from services.journal import Journal
-    from services.scheduler_state import CoreSettings, SchedulerCore
+    :class:`services.onboard.clock.SimClock` (``clock``, or a new one)."""
+    from services.onboard.clock import SimClock
+    from services.onboard.journal import Journal
+    from services.onboard.scheduler_state import CoreSettings, SchedulerCore
 
     clock = clock or SimClock()
     j = Journal(journal_path, scenario=instance.name, instance_hash="h", **journal_kw)

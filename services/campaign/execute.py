@@ -3,8 +3,8 @@
 :func:`execute` validates the point's scenario, prepares it (from the shared cache when the
 instance is unchanged), and then, by kind, stops there (``prepare``), plans it with the
 solver and re-scores and checks the plan (``plan``), flies a whole simulated mission with the
-fault script (``mission``, :mod:`services.mission`), or plans, renders, reconstructs and
-evaluates (``model``, :mod:`services.model_table`). It never raises: anything that goes wrong
+fault script (``mission``, :mod:`services.missions.mission`), or plans, renders, reconstructs and
+evaluates (``model``, :mod:`services.pipeline.model_table`). It never raises: anything that goes wrong
 is a failure outcome carrying the error, so one bad point does not stop a campaign.
 
 Artefacts (the plan JSON, the mission report) come back as bytes in the outcome; the driver
@@ -12,7 +12,7 @@ writes them under the output folder, so a worker on another host needs no shared
 
 Concurrent missions on one host never hear each other: each mission runner opens its own
 Zenoh router on a free loopback port, its scheduler and rover are clients of that router
-only, and multicast scouting is off (:mod:`services.mission`, :mod:`services.bus`).
+only, and multicast scouting is off (:mod:`services.missions.mission`, :mod:`services.onboard.bus`).
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ class RunOutcome:
 
 def _prepared(spec: RunSpec, cache_dir: Path | None) -> Any:
     from schemas.scenario import parse_scenario
-    from services.prepare import prepare
+    from services.pipeline.prepare import prepare
 
     base = Path(spec.scenario_path)
     scenario = parse_scenario(spec.scenario, base)
@@ -67,8 +67,7 @@ def _prepare_figures(prep: Any, prepare_s: float) -> dict[str, Any]:
 
 def _plan(prep: Any, settings: dict[str, Any]) -> tuple[dict[str, Any], bytes]:
     from planner.solvers import SolverParams, get_solver, solve_checked
-    from services import plan_io
-
+    from services.pipeline import plan_io
     params = None
     if settings.get("params") is not None:
         params = SolverParams.from_dict(settings["params"], "settings.params")
@@ -89,7 +88,7 @@ def _mission(spec: RunSpec, prep: Any, work: Path) -> tuple[dict[str, Any], dict
     import tomli_w
 
     from planner.problem import save_instance
-    from services.mission import MissionSettings, main
+    from services.missions.mission import MissionSettings, main
 
     st = spec.settings
     npz = save_instance(prep.instance, work / "instance.npz")
@@ -126,7 +125,7 @@ def _mission(spec: RunSpec, prep: Any, work: Path) -> tuple[dict[str, Any], dict
 
 def _objective(settings: dict[str, Any]) -> Any:
     """The run's objective (``run.objective``; absent: OPTWIND, None)."""
-    from services.objectives import objective
+    from services.pipeline.objectives import objective
 
     name = settings.get("objective", "optwind")
     return None if name == "optwind" else objective(name)
@@ -142,7 +141,7 @@ def _node_of(instance: Any, image: int) -> int:
 def _loop_plan(prep: Any, st: dict[str, Any]) -> Any:
     """The plan a model run renders (``settings.plan``): the solver's, a random one with the
     greedy plan's image count, or the solver's with a share of its visits left out."""
-    from services.model_table import node_images, reference_plan, solver_plan
+    from services.pipeline.model_table import node_images, reference_plan, solver_plan
 
     kind = st.get("plan", "solver")
     obj = _objective(st)
@@ -154,7 +153,7 @@ def _loop_plan(prep: Any, st: dict[str, Any]) -> Any:
     import numpy as np
 
     from planner.scoring import score_route
-    from services.model_table import PlanImages
+    from services.pipeline.model_table import PlanImages
 
     base = solver_plan(prep, st["solver"], st["time_limit_s"], st["seed"], objective=obj)
     nodes = sorted({_node_of(prep.instance, img.image) for _, img in base.images})
@@ -170,7 +169,7 @@ def loop_record(prep: Any, plan: Any, row: dict[str, Any]) -> dict[str, Any]:
 
     ``images``: per planned image, in plan order: its plan index, instance image and node,
     site, time, pan and tilt, credited patches, footprint on the prior
-    (:func:`services.model_loop.footprint_pairs`' footprints), sun direction at its time,
+    (:func:`services.pipeline.model_loop.footprint_pairs`' footprints), sun direction at its time,
     whether it registered in the largest model, the model (component) index that holds it
     (-1: none; 0 the largest), keypoints, verified pairs, best inliers, the reason it is out,
     and the lit share of the true surface under its credited patches. ``patches``: per prior
@@ -183,7 +182,7 @@ def loop_record(prep: Any, plan: Any, row: dict[str, Any]) -> dict[str, Any]:
     import numpy as np
 
     from planner.model.pairs import image_footprints
-    from services.model_loop import image_name, intrinsics_of
+    from services.pipeline.model_loop import image_name, intrinsics_of
 
     inst, geo = prep.instance, prep.geometry
     rec = row.get("_reconstruction") or {}
@@ -197,7 +196,7 @@ def loop_record(prep: Any, plan: Any, row: dict[str, Any]) -> dict[str, Any]:
                             np.array([img.tilt_deg for _, img in images]), sites,
                             intrinsics_of(prep.scenario), geo.patch_centre_m, geo.patch_normal,
                             geo.vis_site, geo.vis_patch, prep.scenario.camera.max_range_m)
-    from services import convert
+    from services.pipeline import convert
 
     suns = np.asarray(convert.sun_of(prep.scenario, prep.scenario_path).directions_in_site(
         np.array([img.t_s for _, img in images], dtype=float)), dtype=float)
@@ -247,8 +246,8 @@ def _model(spec: RunSpec, prep: Any, work: Path, cache_dir: Path | None
     from planner.model.evaluate import EvalParams
     from planner.model.pose_estimate import PoseErrorParams
     from planner.model.reconstruct import ReconstructParams
-    from services.model_loop import intrinsics_of
-    from services.model_table import run_loop
+    from services.pipeline.model_loop import intrinsics_of
+    from services.pipeline.model_table import run_loop
 
     st = spec.settings
     plan = _loop_plan(prep, st)
@@ -321,7 +320,7 @@ def execute(spec: RunSpec, cache_dir: str | None = None) -> RunOutcome:
 def _describe(exc: BaseException) -> str:
     """One line (or a few) saying what went wrong."""
     text = str(exc).strip() or type(exc).__name__
-    from services.errors import UserError
+    from services.pipeline.errors import UserError
 
     if isinstance(exc, UserError | ValueError) and type(exc).__name__ in (
             "UserError", "ScenarioError", "ValueError"):

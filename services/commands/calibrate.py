@@ -68,9 +68,9 @@ def format_report(report: dict) -> str:
 def run(args: argparse.Namespace) -> int:
     from planner.recon.calibrate import evaluate, fit
     from planner.recon.params import to_toml
-    from services.errors import UserError
-    from services.loop_outcomes import read_outcomes
-    from services.objectives import recon_params
+    from services.pipeline.errors import UserError
+    from services.pipeline.loop_outcomes import read_outcomes
+    from services.pipeline.objectives import recon_params
 
     skipped: list[str] = []
     outcomes = read_outcomes(args.runs, on_skip=skipped.append)

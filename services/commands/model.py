@@ -31,7 +31,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("scenario", type=Path, help="scenario TOML with a [truth] table")
     p.add_argument("--solvers", default="greedy,timewindow,routing",
                    help="comma-separated solvers (default greedy,timewindow,routing)")
-    from services.objectives import add_arguments
+    from services.pipeline.objectives import add_arguments
 
     add_arguments(p, several=True)
     p.add_argument("--references", default="all,random",
@@ -96,11 +96,11 @@ def run(args: argparse.Namespace) -> int:
     from ground.model_report import plot_predicted_vs_coverage
     from planner.model.evaluate import EvalParams
     from planner.model.reconstruct import ReconstructParams
-    from services import objectives
     from services.commands.prepare import progress_printer
     from services.commands.report import _base_data
-    from services.errors import UserError
-    from services.model_table import (
+    from services.pipeline import objectives
+    from services.pipeline.errors import UserError
+    from services.pipeline.model_table import (
         REFERENCES,
         format_table,
         predict_plan,
@@ -108,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
         run_loop,
         solver_plan,
     )
-    from services.prepare import prepare
+    from services.pipeline.prepare import prepare
 
     solvers = [s for s in args.solvers.split(",") if s]
     refs = [r for r in args.references.split(",") if r and r != "none"]
@@ -137,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
         on_step(ref, "plan", "")
         plans.append(reference_plan(prep, ref, n_images, args.seed, args.all_max_images))
     args.out.mkdir(parents=True, exist_ok=True)
-    from services.model_loop import intrinsics_of
+    from services.pipeline.model_loop import intrinsics_of
 
     # the mast camera is calibrated: its focal length starts the mapper (poses never do)
     rparams = ReconstructParams(dense=not args.no_dense, dense_scale=args.dense_scale,

@@ -1,4 +1,4 @@
-"""``skylight scheduler``: the onboard scheduler service (see ``services.scheduler``)."""
+"""``skylight scheduler``: the onboard scheduler service (see ``services.onboard.scheduler``)."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from services.bus import add_bus_arguments, bus_settings_from_args
 from services.commands import inputs
-from services.errors import UserError
+from services.onboard.bus import add_bus_arguments, bus_settings_from_args
+from services.pipeline.errors import UserError
 
 
 def register(subparsers) -> None:
@@ -32,7 +32,7 @@ def register(subparsers) -> None:
     p.add_argument("--clock", choices=("sim", "wall"), default="sim",
                    help="sim: follow skylight/clock (default); wall: UTC since mission start")
     p.add_argument("--solver", default="routing", help="re-optimisation solver (default: routing)")
-    from services.objectives import add_arguments
+    from services.pipeline.objectives import add_arguments
 
     add_arguments(p)
     p.add_argument("--reoptimise-time", type=inputs.duration_s, default=2.0, metavar="S",
@@ -66,7 +66,7 @@ def _rover_list(text: str) -> tuple[str, ...]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.scheduler import SchedulerSettings, main
+    from services.onboard.scheduler import SchedulerSettings, main
 
     if args.max_clock_skew is not None and not args.max_clock_skew > 0:
         raise UserError(f"--max-clock-skew must be > 0 seconds, got {args.max_clock_skew}")
