@@ -78,7 +78,7 @@ def test_taken_images_count_and_a_rejected_image_does_not(core, tiny_instance, m
     assert core.images_taken == imgs  # the rejected image is not counted
     assert model.score(inst, [], core.mission_state()).total == pytest.approx(kept)
     scorer = model.scorer(inst, core.mission_state())
-    assert other[0] not in scorer._adj and scorer._comp[other[0]] < 0
+    assert other[0] not in scorer.g.adj and scorer.g.comp[other[0]] < 0
     pub = core.replan("image rejected")
     assert check_plan(inst, pub.plan, planning_state(core.mission_state(), core.forbidden)) == []
 
