@@ -1,10 +1,11 @@
 # skylight deployment: a Zenoh router (the official image), the onboard scheduler, the rover
 # simulator and a ground recorder that saves a Rerun .rrd (and a message log) to a volume.
 #
-# Every link is mutual TLS against one CA and the router enforces who may say what (DESIGN.md),
-# deny by default. Make development certificates (and the router's zenohd.json5) first:
+# Every link is mutual TLS against one CA and the router enforces who may say what
+# (docs/architecture.md), deny by default. Make development certificates (and the router's
+# zenohd.json5) first:
 #
-#   skylight certs --out certs      # or a site's own CA: see the README's security section
+#   skylight certs --out certs      # or a site's own CA: see docs/operations.md
 #   chown -R 1000 certs             # the services run as uid 1000 and keys are mode 600
 #   docker compose up -d            # start; `docker compose logs -f` to watch
 #   docker compose down             # stop (the recorder finalises the .rrd on SIGTERM)
@@ -21,7 +22,7 @@
 #   ZENOH_PORT              host port published for the router (default 7447)
 #
 # Campaigns (profile `campaign`, off by default): a Ray head and workers from the same image,
-# so every worker runs the very skylight the driver does. See the README's campaign section:
+# so every worker runs the very skylight the driver does. See docs/operations.md:
 #
 #   docker compose --profile campaign up -d --scale ray-worker=3
 #   docker compose --profile campaign exec ray-head skylight campaign \

@@ -1,7 +1,7 @@
 """Assemble the OPTWIND instance from the geometry stages' arrays.
 
 Inputs are plain arrays (what ``planner.lighting`` and ``planner.visibility`` compute), so this
-step is testable without any geometry. Definitions follow ``notes/optwind.md``:
+step is testable without any geometry. Definitions follow docs/formulation.md:
 
 - a node ``(t, l)`` exists for every division ``t`` with the sun up and every site ``l``
   reachable from the start that has at least one qualifying view at ``t``;

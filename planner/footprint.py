@@ -13,7 +13,7 @@ element tables), bounded since the model holds at most
 measured on the scale ladder (``scenarios/scale/``, ``skylight bench scale``) and are
 rounded up: the estimate is meant
 to err on the side of refusing. Checked against measured peaks (``skylight bench scale
---max-memory 4G``, 60 s solves, benchmarks/results/scale_ladder.json): routing 249, 391, 420,
+--max-memory 4G``, 60 s solves, docs/results/scale_ladder.json): routing 249, 391, 420,
 465 and 586 MiB measured on r0-r4 (1,215 to 30,923 nodes) against 427, 617, 651, 702 and
 804 MiB estimated; routing 600 s on r3_7m 550 MiB; greedy on r4_5m (1.95M views) 383 MiB
 against 443 MiB. Before the OR-Tools model was capped (one matrix entry per pair of up to

@@ -2,7 +2,7 @@
 
 This is the one data structure every solver, the scorer, the checker, the scheduler and the
 ground tools read. It holds arrays only (no geometry, no meshes) so that it saves to one
-compact ``.npz`` and loads in milliseconds. Definitions follow ``notes/optwind.md``.
+compact ``.npz`` and loads in milliseconds. Definitions follow docs/formulation.md.
 
 Conventions
 -----------

@@ -9,7 +9,7 @@ The score of a route is a *set function* of the views it collects (order does no
 
 where the counted views are the views of the visited nodes plus the views already accepted in
 ``MissionState.views_*``. Every view stored in an ``Instance`` is qualifying (eq. 10 applied at
-assembly), so eq. 11 is checked between qualifying views only, as ``notes/optwind.md`` asks.
+assembly), so eq. 11 is checked between qualifying views only, as docs/formulation.md asks.
 Two distinct views ``v``, ``w`` of patch ``k`` form a pair iff for every rating ``z``
 ``rel_min_deg[z] <= |r_vz - r_wz| <= rel_max_deg[z]``; the two views may come from the same
 node (two images of one visit) or from a state view and a node view.

@@ -1,4 +1,5 @@
-"""The layering of DESIGN.md holds: planner is pure, schemas stand alone, ground skips services."""
+"""The layering of docs/architecture.md holds: planner is pure, schemas stand alone, ground
+skips services, services keep their layers."""
 
 import shutil
 import subprocess

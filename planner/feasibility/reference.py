@@ -1,7 +1,7 @@
 """The reference time line of a route and the plan checker (eqs. 4-7, the distance caps and
 the departure rule).
 
-Rules (``notes/optwind.md``, ``planner/problem.py``, :mod:`planner.feasibility.rules`):
+Rules (docs/formulation.md, eqs. 2-7; ``planner/problem.py``, :mod:`planner.feasibility.rules`):
 
 - The rover starts at ``state.site`` at ``state.t_s`` (default: ``start_site`` at 0).
 - For each visit, in order: the leg leaves when the previous visit's imaging ends (the first

@@ -1,6 +1,6 @@
 """The exact OPTWIND solver: one CP-SAT model (``ortools.sat.python.cp_model``), the oracle.
 
-Model (``notes/optwind.md``; eqs. 2-13 of the source):
+Model (docs/formulation.md, eqs. 2-13):
 
 - ``x_n``: node ``n`` is visited. Nodes already visited (state) or whose window cannot hold a
   start are left out.

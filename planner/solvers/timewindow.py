@@ -1,4 +1,4 @@
-"""The source's *timewindow* baseline (``notes/optwind.md``, steps 1-6), implemented faithfully.
+"""The source's *timewindow* baseline (docs/formulation.md, steps 1-6), implemented faithfully.
 
 1. The divisions are the coarse time split. Each node (site at a division) gets a value: the
    sum over the patches it sees of their potential value (what the patch can still earn:

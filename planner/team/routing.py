@@ -454,7 +454,7 @@ def _ortools_stage(tm: _Team, best: _Solution, p: RoutingParams, t_start: float,
 #: for the single-rover rule (every 30, best and rebuild in turn); restarting from the best
 #: every 30 gave 4.42 %, every 60 with rebuilds 4.33 %. Within one run's noise (a case's gap
 #: moves by several points between runs); the full benchmark after it left routing about as
-#: far behind PyVRP as before (benchmarks/results/toptw_team.md).
+#: far behind PyVRP as before (docs/results/toptw.md).
 ADDITIVE_RESTART_AFTER = 15
 
 

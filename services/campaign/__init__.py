@@ -1,5 +1,5 @@
 """Campaigns: many plans, missions and reconstructions of one scenario's variations, on a
-local process pool or on Ray, into one table (see the README's campaign section).
+local process pool or on Ray, into one table (docs/guide/campaigns.md).
 
 ``spec`` reads the campaign file, ``sampling`` makes its points, ``runspec`` turns each into a
 hashed run spec, ``execute`` runs one, ``engines`` run many, ``store`` keeps the output

@@ -177,7 +177,7 @@ class RayEngine:
                      log_to_driver=False, configure_logging=False)
         elif self._started:
             # a cluster's workers get the driver's very code, uploaded by Ray, whatever is
-            # installed on the nodes (they need the dependencies: the README's cluster section)
+            # installed on the nodes (they need the dependencies: docs/operations.md)
             ray.init(address=self.address, runtime_env={"py_modules": _code_modules()},
                      log_to_driver=False, configure_logging=False)
         if self.address is not None or not self._started:

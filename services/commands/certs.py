@@ -18,7 +18,7 @@ def register(subparsers) -> None:
                     "and, per --rover, the rover and scheduler-<rover>. Also writes "
                     "zenohd.json5, the official Zenoh router's configuration with TLS and the "
                     "access rules, for compose.yaml (certificates mounted at /certs). For "
-                    "development and tests; see the README for a site's own CA.")
+                    "development and tests; see docs/operations.md for a site's own CA.")
     p.add_argument("--out", type=inputs.out_dir, required=True, metavar="DIR",
                    help="new or empty folder to write into (never overwritten)")
     p.add_argument("--rover", action="append", default=[], metavar="ID",

@@ -11,10 +11,10 @@ on the same terms:
 - ``router`` mode for ``skylight router``.
 - **Authenticated** (``--tls-dir DIR``, a real deployment): every link is TLS with mutual
   authentication against one CA (``skylight certs``), services are clients of a router, and
-  the router enforces DESIGN.md's "Who may say what" table as Zenoh access-control rules on
-  the certificates' common names, deny by default (:func:`access_control`). Without it the
-  bus is open (fine for loopback demos and tests), and :meth:`BusSettings.security_note` says
-  so once at start-up.
+  the router enforces the "Who may say what" table (docs/architecture.md) as Zenoh
+  access-control rules on the certificates' common names, deny by default
+  (:func:`access_control`). Without it the bus is open (fine for loopback demos and tests),
+  and :meth:`BusSettings.security_note` says so once at start-up.
 
 Usage in a service::
 
@@ -140,7 +140,7 @@ class BusSettings:
         if self.tls is None:
             return ("Zenoh is open: no TLS, no access control; anyone who reaches these "
                     "endpoints can read and forge every message (fine on loopback; for a "
-                    "deployment give --tls-dir, see the README's security section)")
+                    "deployment give --tls-dir, see docs/operations.md)")
         rules = (f", access rules for rovers {', '.join(self.acl_rovers)}, deny by default"
                  if self.acl_rovers else "")
         return f"Zenoh over mutual TLS as {self.tls.identity!r} (CA {self.tls.ca}){rules}"
@@ -196,7 +196,8 @@ _DISCOVERY = ["declare_subscriber", "declare_queryable", "liveliness_token",
 
 def access_control(rovers: tuple[str, ...], ground: str = "ground",
                    runner: str = "mission", router: str = "router") -> dict:
-    """The router's Zenoh ``access_control`` section for DESIGN.md's "Who may say what" table.
+    """The router's Zenoh ``access_control`` section: the "Who may say what" table of
+    docs/architecture.md.
 
     Deny by default; subjects are certificate common names (mutual TLS). Per rover ``r``:
     the ground may put ``skylight/r/cmd`` and read everything of ``r`` and the clock; rover ``r`` may put
@@ -298,7 +299,7 @@ def add_bus_arguments(parser: argparse.ArgumentParser, *, with_mode: bool = True
                    help="enable UDP multicast scouting (off by default)")
     t = parser.add_argument_group(
         "Zenoh security", "mutual TLS against one CA; the router enforces who may say what "
-        "(see `skylight certs` and the README's security section)")
+        "(see `skylight certs` and docs/operations.md)")
     t.add_argument("--tls-dir", type=Path, metavar="DIR",
                    help="folder of ca.pem, <identity>.pem and <identity>.key "
                         "(`skylight certs --out DIR` makes development ones)")
@@ -358,8 +359,8 @@ def parse_key(key: str) -> tuple[str, str] | None:
 
 @dataclass(frozen=True)
 class RoverKeys:
-    """The key expressions of one rover (see DESIGN.md's table; ``ack``, ``team`` and
-    ``team/latest`` added)."""
+    """The key expressions of one rover (the key table of docs/architecture.md, ``ack``,
+    ``team`` and ``team/latest`` included)."""
 
     rover: str
 
@@ -418,8 +419,8 @@ class RoverKeys:
 
     @property
     def liveliness(self) -> str:
-        """The scheduler's liveliness token, on the status key as DESIGN.md's table has it
-        (liveliness tokens live apart from queryables, so the two do not collide)."""
+        """The scheduler's liveliness token, on the status key as docs/architecture.md's key
+        table has it (liveliness tokens live apart from queryables, so the two do not collide)."""
         return self._k("status")
 
     @property

@@ -11,7 +11,7 @@
 Every certificate names ``localhost``, ``127.0.0.1`` and its identity as subject alternative
 names (a router reached as ``tls/router:7447`` in ``compose.yaml`` matches its own name).
 Keys are ECDSA P-256 in PKCS#8 (what rustls, Zenoh's TLS, reads). These are for development
-and tests; a site uses its own CA (see the README's security section): any PEM CA and
+and tests; a site uses its own CA (docs/operations.md, "A site's own CA"): any PEM CA and
 certificates whose common names are the identities above do.
 """
 

@@ -7,9 +7,10 @@ Threads and queues (zenoh-python's ``z_sub.py``/``z_queryable.py`` shapes):
   acknowledged*; the rover's store-and-forward re-sends it (``Ack.seqs`` is selective).
 - The ingest thread drains that queue in batches, applies clock messages, journals each
   batch in one committed transaction (``services.onboard.journal``) and publishes the Ack of exactly
-  the journaled seqs at once: an Ack means *journaled* (DESIGN's end-to-end guarantee), so no
-  repair, coverage or plan encoding ever stands between a report and its Ack (the rover
-  re-sends after 0.25 s without one). It hands the journaled batch to the handler.
+  the journaled seqs at once: an Ack means *journaled* (the end-to-end guarantee of
+  docs/architecture.md), so no repair, coverage or plan encoding ever stands between a report
+  and its Ack (the rover re-sends after 0.25 s without one). It hands the journaled batch to
+  the handler.
 - The handler thread (the caller of :func:`main`) applies journaled batches in order, publishes
   events, and re-plans (``planner.replan.repair``) when something calls for it: a rejected
   image, the rover late beyond the plan's slack or off the plan, a command, a new time
@@ -20,9 +21,9 @@ Threads and queues (zenoh-python's ``z_sub.py``/``z_queryable.py`` shapes):
   finishes and worth more (:meth:`SchedulerCore.offer`).
 
 Keys (``services.onboard.bus.RoverKeys``): subscribes ``state``, ``image``, ``cmd`` and
-``skylight/clock``; publishes ``plan``, ``coverage``, ``event`` and ``ack`` (added to the
-DESIGN table: the end-to-end acknowledgment); queryables ``plan/latest`` and ``status``; a
-liveliness token on ``status``.
+``skylight/clock``; publishes ``plan``, ``coverage``, ``event`` and ``ack`` (the end-to-end
+acknowledgment); queryables ``plan/latest`` and ``status``; a liveliness token on ``status``
+(the key table of docs/architecture.md).
 
 A team mission (``team``: every rover of the team, in priority order): the scheduler also
 shares its rover's accepted views and its plan's commitments with its team-mates on
@@ -911,8 +912,8 @@ LIVELINESS_GRACE_S = 3.0
 def _refuse_if_live(session: Any, keys: RoverKeys, timeout_s: float = 1.0,
                     grace_s: float = LIVELINESS_GRACE_S) -> None:
     """Refuse to start while another scheduler's liveliness token for this rover is alive:
-    two would publish versions 1, 1, 2, 2 under one sender id (DESIGN: one scheduler per
-    rover id)."""
+    two would publish versions 1, 1, 2, 2 under one sender id (one scheduler per rover id:
+    docs/architecture.md, "The processes")."""
     deadline = time.monotonic() + grace_s
     while True:
         alive = any(reply.ok is not None for reply in

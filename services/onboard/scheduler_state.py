@@ -6,7 +6,8 @@
   decodes each (a failure is *rejected* with the field and reason), refuses commands from
   anyone but the ground id, classifies duplicates and stale messages, journals the whole batch
   in one committed transaction and returns the Ack of exactly those seqs (an Ack means
-  *journaled*: DESIGN's end-to-end guarantee) with the events about the messages themselves.
+  *journaled*: the end-to-end guarantee of docs/architecture.md) with the events about the
+  messages themselves.
   :meth:`SchedulerCore.apply_journaled` then applies the accepted ones and says whether
   something calls for a re-plan. The service runs the two on different threads, so no repair
   ever delays an Ack; :meth:`SchedulerCore.ingest` is both in one call.
@@ -17,7 +18,7 @@
 - :meth:`SchedulerCore.offer` considers a re-optimised plan made in the background: it is
   published only if it is valid for the state *now* and worth more than the current plan.
 
-Message rules (``DESIGN.md``; where it is silent):
+Message rules (docs/architecture.md, "Message rules"):
 
 - A (sender, seq) is applied once; a later copy is a duplicate (journaled, acknowledged,
   ignored). An image report whose ``image_id`` was already applied is a duplicate too.

@@ -1,8 +1,8 @@
 """What one rover's scheduler knows of its team-mates: their accepted views and commitments.
 
-A team mission flies one scheduler per rover (DESIGN: no single point whose loss stops the
-others). Each plans its own rover's route *given its team-mates' commitments*, in a fixed
-priority order (the order of the scenario's ``[[rovers]]``): rover ``k`` counts as done what
+A team mission flies one scheduler per rover (no single point whose loss stops the others:
+docs/guide/teams.md). Each plans its own rover's route *given its team-mates' commitments*, in
+a fixed priority order (the order of the scenario's ``[[rovers]]``): rover ``k`` counts as done what
 rovers ``0..k-1`` have planned, keeps out of their way (the keep-out rule), and ignores the
 plans of the rovers after it, which yield to it. Plans therefore settle in one pass down the
 order, with no negotiation round and no leader: a lost rover only takes its own commitments

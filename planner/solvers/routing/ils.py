@@ -15,7 +15,7 @@ customers to another (rc105 sits at 221 of 244 without the fresh starts).
 Where a total distance budget binds (OPTWIND's rover; not OPTW) the ratio's denominator also
 prices the distance an insertion adds (``RoutingParams.dist_weight``): time alone prices a
 detour that spends a tenth of the budget like a short wait. Two opt-in extras, measured and
-left off by default (``benchmarks/results/README.md``, r3_7m): :func:`relocate_stay` (move a
+left off by default (docs/results/scale.md, r3_7m): :func:`relocate_stay` (move a
 whole stay on each new best) and :func:`portfolio` (several independent runs, the best one
 continued).
 

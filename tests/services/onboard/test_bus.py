@@ -53,7 +53,7 @@ def test_flags_round_trip():
 
 
 def test_keys():
-    """Rover keys follow the DESIGN table; bad rover ids are refused."""
+    """Rover keys follow the key table of docs/architecture.md; bad rover ids are refused."""
     k = bus.RoverKeys("r1")
     assert (k.state, k.plan_latest, k.ack, k.clock) == (
         "skylight/r1/state", "skylight/r1/plan/latest", "skylight/r1/ack", "skylight/clock")
