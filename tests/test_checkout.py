@@ -7,10 +7,12 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-#: What the tests and the commands run: code, tests, scripts and the build and CI files.
+#: What the tests and the commands run, and what people read: code, tests, scripts, the build
+#: and CI files, the README and the docs.
 CHECKED = sorted({*ROOT.glob("planner/**/*.py"), *ROOT.glob("schemas/**/*.py"),
                   *ROOT.glob("services/**/*.py"), *ROOT.glob("ground/**/*.py"),
                   *ROOT.glob("tests/**/*.py"), *ROOT.glob("benchmarks/*.py"),
+                  *ROOT.glob("docs/**/*.md"), ROOT / "README.md", ROOT / "mkdocs.yml",
                   ROOT / "Makefile", ROOT / ".ci" / "run", ROOT / "pyproject.toml",
                   ROOT / "compose.yaml", ROOT / "Dockerfile"})
 #: Spelled in pieces so that this file does not match itself.
@@ -47,7 +49,8 @@ def test_timed_and_slow_are_registered_and_out_of_the_default_run():
 def test_test_modules_mirror_the_packages():
     """Every test module but the repository-wide ones lives in the folder of the package it
     tests (``tests/planner/team/`` for ``planner/team/``), and test file names are unique."""
-    repo_wide = {"test_architecture", "test_checkout", "test_compose", "test_install"}
+    repo_wide = {"test_architecture", "test_checkout", "test_compose", "test_docs",
+                 "test_install"}
     seen: dict[str, Path] = {}
     for path in (ROOT / "tests").rglob("test_*.py"):
         assert path.stem not in seen, f"{path} and {seen[path.stem]} share a name"
