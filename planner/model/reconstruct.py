@@ -75,8 +75,10 @@ import numpy as np
 #: database) both registered 83 images in one model with the same points (16,029-16,047) and
 #: mean reprojection error (0.272-0.273 px). Wall times on a machine whose load rose from about
 #: 7 to 25 while they ran, mapped alternately: 282 / 153 / 611 / 762 s (default / fast / default
-#: / fast); the whole reconstruction of those images run side by side, footprint pairs and fast
-#: mapping against exhaustive matching and the default mapper: mapping 718 against 923 s.
+#: / fast); the mapper's CPU time (both threads), the two run at once: 57.5 s fast against
+#: 100.0 s default (0.58); the whole reconstruction of those images run side by side, footprint
+#: pairs and fast mapping against exhaustive matching and the default mapper: mapping 718
+#: against 923 s of wall time.
 FAST_MAPPING = {"ba_global_frames_ratio": 1.4, "ba_global_points_ratio": 1.4,
                 "ba_global_max_refinements": 2, "ba_global_max_num_iterations": 30,
                 "ba_local_max_num_iterations": 15}
