@@ -62,12 +62,26 @@ from __future__ import annotations
 
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+#: Incremental mapper options of ``mapping = "fast"``: a global bundle adjustment only after
+#: the model grew by 40 % (pycolmap: 10 %), at most two refinements of at most 30 iterations,
+#: local adjustments of at most 15. On the reference routing plan's 84 images (one matched
+#: database) both registered 83 images in one model with the same points (16,029-16,047) and
+#: mean reprojection error (0.272-0.273 px). Wall times on a machine whose load rose from about
+#: 7 to 25 while they ran, mapped alternately: 282 / 153 / 611 / 762 s (default / fast / default
+#: / fast); the mapper's CPU time (both threads), the two run at once: 57.5 s fast against
+#: 100.0 s default (0.58); the whole reconstruction of those images run side by side, footprint
+#: pairs and fast mapping against exhaustive matching and the default mapper: mapping 718
+#: against 923 s of wall time.
+FAST_MAPPING = {"ba_global_frames_ratio": 1.4, "ba_global_points_ratio": 1.4,
+                "ba_global_max_refinements": 2, "ba_global_max_num_iterations": 30,
+                "ba_local_max_num_iterations": 15}
 
 #: Called with (stage, done, total) as a long step advances.
 OnProgress = Callable[[str, int, int], None]
@@ -111,6 +125,9 @@ class ReconstructParams:
         The mast camera's calibrated focal length, as the starting value the mapper refines;
         None starts from COLMAP's default guess (1.2 x the image width), which wide lenses are
         far from (a 60 degree FOV is 0.87 x) and which then converges to a wrong model.
+    mapping : str
+        "fast" (:data:`FAST_MAPPING`: fewer and shorter global bundle adjustments) or
+        "default" (pycolmap's incremental mapper as it comes).
     num_threads : int
     """
 
@@ -126,6 +143,7 @@ class ReconstructParams:
     pairs_per_image: int = 4
     support_px: float = 3.0
     focal_px: float | None = None
+    mapping: str = "fast"
     num_threads: int = 2
 
     def __post_init__(self) -> None:
@@ -140,6 +158,9 @@ class ReconstructParams:
         if not 0 < self.min_pair_angle_deg < self.max_pair_angle_deg < 90:
             raise ValueError("ReconstructParams: need 0 < min_pair_angle_deg < "
                              "max_pair_angle_deg < 90")
+        if self.mapping not in ("fast", "default"):
+            raise ValueError(f"ReconstructParams.mapping must be 'fast' or 'default', got "
+                             f"{self.mapping!r}")
         if self.sequential_overlap < 1 or self.exhaustive_max_images < 2 or self.pairs_per_image < 1:
             raise ValueError("ReconstructParams: sequential_overlap >= 1, exhaustive_max_images "
                              ">= 2 and pairs_per_image >= 1 needed")
@@ -179,7 +200,7 @@ class SfmResult:
     focal_px : float
         Refined focal length of the shared camera (NaN with no model).
     matcher : str
-        "exhaustive" or "sequential".
+        "exhaustive", "sequential" or "pairs" (a given pair list).
     timing_s : dict
         Seconds per stage.
     dense_pairs : int
@@ -207,11 +228,15 @@ def _image_names(image_dir: Path) -> list[str]:
 
 
 def reconstruct(image_dir: str | Path, work_dir: str | Path, params: ReconstructParams | None = None,
-                on_progress: OnProgress = _noop) -> SfmResult:
+                on_progress: OnProgress = _noop,
+                pairs: Sequence[tuple[str, str]] | None = None) -> SfmResult:
     """Structure from motion and a dense step from the images in ``image_dir`` alone.
 
     ``work_dir`` receives the COLMAP database and sparse models (replaced if present).
-    Raises ``ValueError`` when the folder holds fewer than two images.
+    ``pairs`` (image file names) restricts matching to those pairs (``pycolmap.
+    match_image_pairs``, e.g. the footprint overlaps of :mod:`planner.model.pairs`); None
+    matches exhaustively or sequentially (see the module docstring). Raises ``ValueError``
+    when the folder holds fewer than two images or a pair names an image not in it.
     """
     import pycolmap
 
@@ -253,7 +278,21 @@ def reconstruct(image_dir: str | Path, work_dir: str | Path, params: Reconstruct
     t1 = time.perf_counter()
     matching = pycolmap.FeatureMatchingOptions()
     matching.num_threads = params.num_threads
-    if len(names) <= params.exhaustive_max_images:
+    if pairs is not None:
+        known = set(names)
+        bad = sorted({n for p in pairs for n in p if n not in known})
+        if bad:
+            raise ValueError(f"{image_dir}: the pair list names images not in the folder: "
+                             f"{bad[:5]}")
+        matcher = "pairs"
+        pair_file = work_dir / "pairs.txt"
+        pair_file.write_text("".join(f"{a} {b}\n" for a, b in pairs if a != b))
+        on_progress("matching (pairs)", 0, 1)
+        imported = pycolmap.ImportedPairingOptions()
+        imported.match_list_path = str(pair_file)
+        pycolmap.match_image_pairs(db_path, matching_options=matching, pairing_options=imported,
+                                   device=pycolmap.Device.cpu)
+    elif len(names) <= params.exhaustive_max_images:
         matcher = "exhaustive"
         on_progress("matching (exhaustive)", 0, 1)
         pycolmap.match_exhaustive(db_path, matching_options=matching, device=pycolmap.Device.cpu)
@@ -271,6 +310,9 @@ def reconstruct(image_dir: str | Path, work_dir: str | Path, params: Reconstruct
     t2 = time.perf_counter()
     opts = pycolmap.IncrementalPipelineOptions()
     opts.num_threads = params.num_threads
+    if params.mapping == "fast":
+        for name, value in FAST_MAPPING.items():
+            setattr(opts, name, value)
     done = [0]
 
     def next_image() -> None:
