@@ -12,8 +12,7 @@ the greedy route and is dropped, so the ILS starts from the greedy route, and on
 400 iterations take about the ILS's share of 60 s (400 counted iterations of main's code
 gave the three 60 s plans' values exactly). Counted runs are deterministic, so variants can
 be compared without the machine's load in the figures. Each line is JSON: the seed, the
-value, the wall time, the iterations, each new best as ``[seconds, iteration, value]`` and,
-for a portfolio (``starts > 1``), each start's value.
+value, the wall time, the iterations and each new best as ``[seconds, iteration, value]``.
 """
 
 from __future__ import annotations
@@ -32,10 +31,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--params", default="{}", help="RoutingParams fields as a JSON object")
     args = ap.parse_args(argv)
 
+    from dataclasses import replace
+
     import numpy as np
 
     from planner.feasibility import residual_of
-    from planner.solvers.routing.ils import local_search, make_route, portfolio
+    from planner.solvers.routing.ils import ils, local_search, make_route
     from planner.solvers.routing.params import RoutingParams
     from planner.solvers.routing.values import Valuer
     from services.prepare import prepare
@@ -48,17 +49,18 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.monotonic()
         empty = make_route(res, valuer, [])
         assert empty is not None
-        start = local_search(res, empty, None, 0.0, float("inf"))  # as RoutingSolver starts
+        # as RoutingSolver starts: priced by time alone
+        start = local_search(res, empty, None, 0.0, float("inf"), replace(params, dist_weight=0.0))
         hist: list[tuple[float, int, float]] = []
 
         def seen(value: float, it: int, t0: float = t0, hist: list = hist) -> None:
             hist.append((round(time.monotonic() - t0, 1), it, value))
 
-        best, iters, runs = portfolio(res, valuer, start, params, np.random.default_rng(seed),
-                                      float("inf"), seen)
+        best, iters = ils(res, valuer, start, params, np.random.default_rng(seed), float("inf"),
+                          seen)
         print(json.dumps({"seed": seed, "start": start.value, "value": best.value,
                           "wall_s": round(time.monotonic() - t0, 1), "iterations": iters,
-                          "starts": runs, "bests": hist}), flush=True)
+                          "bests": hist}), flush=True)
     return 0
 
 

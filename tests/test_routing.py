@@ -200,15 +200,15 @@ def test_refused_route_is_an_error_naming_the_violation(monkeypatch):
     from planner.solvers.routing import solver as routing_solver
 
     inst = _hard(0)
-    real = routing_solver.portfolio
+    real = routing_solver.ils
 
     def broken(res, valuer, start, *args, **kw):  # a bug: a visit twice
-        best, it, runs = real(res, valuer, start, *args, **kw)
+        best, it = real(res, valuer, start, *args, **kw)
         if best.nodes:
             best.nodes = best.nodes + best.nodes[:1]
-        return best, it, runs
+        return best, it
 
-    monkeypatch.setattr(routing_solver, "portfolio", broken)
+    monkeypatch.setattr(routing_solver, "ils", broken)
     with pytest.raises(InvalidPlanError, match="visited twice"):
         RoutingSolver(COUNTED).solve(inst, time_limit_s=1.0)
 
@@ -331,72 +331,6 @@ def test_site_runs_group_consecutive_visits_at_one_site(sites, runs):
 
 
 @pytest.mark.parametrize("seed", range(4))
-def test_a_portfolio_returns_the_best_of_its_starts(seed):
-    """Three counted ILS runs with the whole budget (nothing continued): the plan is worth
-    the best run's value, passes the checker, and the same seed repeats it."""
-    inst = _hard(seed, n_sites=8, n_divisions=4, n_patches=16)
-    params = RoutingParams(ortools_fraction=0.0, ils_iterations=30, starts=3, starts_share=1.0)
-    plan, score = solve_checked(RoutingSolver(params), inst, time_limit_s=10.0, seed=seed)
-    runs = plan.info["ils_starts"]
-    # a run that collects every candidate's value ends the portfolio early
-    assert len(runs) == 3 or max(runs) >= plan.info["upper_bound"] - 1e-9
-    assert len(runs) < 3 or plan.info["ils_iterations"] == 30
-    assert score.total == pytest.approx(max(runs))
-    again = RoutingSolver(params).solve(inst, time_limit_s=10.0, seed=seed)
-    assert again.nodes == plan.nodes
-
-
-@pytest.mark.parametrize("seed", range(3))
-def test_a_continued_portfolio_is_no_worse_than_its_best_start(seed):
-    """With half the iterations for the starts, the best of them is continued: the plan is
-    worth at least the best start, and every iteration is counted."""
-    from planner.feasibility import residual_of
-    from planner.solvers.routing.ils import local_search, make_route, portfolio
-    from planner.solvers.routing.values import Valuer
-
-    inst = _hard(seed, n_sites=8, n_divisions=4, n_patches=16)
-    res = residual_of(inst, None)
-    valuer = Valuer(res, None)
-    start = local_search(res, make_route(res, valuer, []), None, 0.0, float("inf"))
-    params = RoutingParams(ils_iterations=41, starts=4, starts_share=0.5)
-    best, iters, runs = portfolio(res, valuer, start, params, np.random.default_rng(seed),
-                                  float("inf"), lambda v, i: None)
-    assert len(runs) == 4 and iters == 41  # 4 x 5 for the starts, 21 for the best of them
-    assert best.value >= max(runs) - 1e-9 and max(runs) >= start.value - 1e-9
-    nodes = [int(res.cand[j]) for j in best.nodes]
-    assert best.value == pytest.approx(score_route(inst, nodes).total)
-
-
-@pytest.mark.parametrize("seed", range(5))
-def test_relocating_a_stay_keeps_the_route_feasible_and_raises_its_value(seed):
-    """relocate_stay either leaves the route as it was or returns one the checker accepts,
-    worth more, whose value the scorer confirms."""
-    from planner.feasibility import residual_of, schedule
-    from planner.solvers.routing.ils import local_search, make_route, relocate_stay
-    from planner.solvers.routing.values import Valuer
-
-    inst = _hard(seed, n_sites=8, n_divisions=5, n_patches=16, max_total_distance_m=120.0)
-    res = residual_of(inst, None)
-    valuer = Valuer(res, None)
-    moved_any = False
-    for k in range(4):  # a few routes per instance: greedy ones with noise
-        route = local_search(res, make_route(res, valuer, []), np.random.default_rng(k), 0.9,
-                             float("inf"), power=float(k % 3 + 1))
-        before, value = list(route.nodes), route.value
-        moved = relocate_stay(res, route, float("inf"))
-        moved_any |= moved
-        nodes = [int(res.cand[j]) for j in route.nodes]
-        plan = schedule(inst, nodes)
-        assert plan is not None and check_plan(inst, plan) == []
-        assert route.value == pytest.approx(score_route(inst, nodes).total)
-        if moved:
-            assert route.value > value + 1e-9
-        else:
-            assert route.nodes == before and route.value == value
-    assert moved_any  # the move does fire on these instances (seeds 0-4: 1-3 of 4 routes)
-
-
-@pytest.mark.parametrize("seed", range(4))
 def test_a_distance_priced_insertion_keeps_routes_feasible(seed):
     """insert_all with dist_weight (the budget priced in the ratio) builds routes the checker
     accepts, on instances whose total distance binds."""
@@ -416,10 +350,10 @@ def test_a_distance_priced_insertion_keeps_routes_feasible(seed):
         assert route.value == pytest.approx(score_route(inst, nodes).total)
 
 
-@pytest.mark.parametrize("kw, needle", [({"starts": 0}, "starts"),
-                                        ({"starts_share": 0.0}, "starts_share"),
-                                        ({"dist_weight": -1.0}, "dist_weight")])
-def test_bad_portfolio_and_pricing_knobs_are_refused(kw, needle):
-    """The new knobs are checked when the parameters are made."""
+@pytest.mark.parametrize("kw, needle", [({"dist_weight": -1.0}, "dist_weight"),
+                                        ({"seed_nodes": -1}, "seed_nodes"),
+                                        ({"accept_drop": 1.5}, "accept_drop")])
+def test_bad_routing_knobs_are_refused(kw, needle):
+    """The knobs are checked when the parameters are made."""
     with pytest.raises(ValueError, match=needle):
         RoutingParams(**kw)

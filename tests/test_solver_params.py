@@ -49,7 +49,7 @@ def test_deterministic_mode_from_a_file_repeats(tmp_path):
     ("[routing]\nils_iterations = -5\n", "[routing]: ils_iterations must be >= 0"),
     ("[routing]\nnoise = 'x'\n", "[routing] noise: expected float"),
     ("[routing]\nils_iterations = 2.5\n", "[routing] ils_iterations: expected int"),
-    ("[routing]\ncompact = 1\n", "[routing] compact: expected bool"),
+    ("[routing]\nreplace = 1\n", "[routing] replace: expected bool"),
     ("[routing]\npowers = ['a']\n", "[routing] powers[0]: expected float"),
     ("[rooting]\n", "unknown table [rooting]"),
     ("routing = 3\n", "routing must be a table"),

@@ -14,7 +14,7 @@ The single-rover routing solver (``planner.solvers.routing``) for a team, in one
    ("Iterated local search for the team orienteering problem with time windows"). Each
    iteration perturbs one route drawn at random (a segment of ``s`` visits removed, as the
    single-rover ILS does), improves it with the single-rover moves
-   (``planner.solvers.routing.ils``: insertion, replace, eject) while the other routes stay
+   (``planner.solvers.routing.ils``: insertion and replace) while the other routes stay
    fixed, then lets every other route insert what that freed. Every
    :data:`RELOCATE_EVERY` non-improving iterations come the **moves between routes**: a visit
    relocated from one route to another where it fits, after which the route it left is
@@ -51,7 +51,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -275,8 +275,7 @@ def _improve_each(tm: _Team, sol: _Solution, rng: np.random.Generator | None, no
         if time.monotonic() >= deadline:
             break
         route, _ = _focus(tm, sol, r)
-        route = local_search(tm.residuals[r], route, rng, noise, deadline, p.compact, power,
-                             p.replace, p.eject, p.replace_scan)
+        route = local_search(tm.residuals[r], route, rng, noise, deadline, p, power)
         sol.routes[r] = list(route.nodes)
         sol.value = route.value
     return sol
@@ -291,8 +290,7 @@ def _improve_one(tm: _Team, sol: _Solution, r: int, rng: np.random.Generator | N
                  tabu: Sequence[int] = ()) -> _Solution:
     """The single-rover local search on route ``r``, the others fixed, ``tabu`` closed."""
     route, _ = _focus(tm, sol, r, tabu)
-    route = local_search(tm.residuals[r], route, rng, noise, deadline, p.compact, power,
-                         p.replace, p.eject, p.replace_scan)
+    route = local_search(tm.residuals[r], route, rng, noise, deadline, p, power)
     sol.routes[r] = list(route.nodes)
     sol.value = route.value
     return sol
@@ -535,7 +533,9 @@ class TeamRoutingSolver:
         reporter = Reporter(on_progress, time_limit_s)
         t_start = time.monotonic()
         deadline = t_start + time_limit_s
-        p = self.params
+        # the team's insertions are priced by time alone (RoutingParams.dist_weight is the
+        # single rover's: measured on scale r3_7m, never on a team)
+        p = replace(self.params, dist_weight=0.0)
         states = rover_states(team, states)
         tm = _build(team, states)
         rng = np.random.default_rng(seed)

@@ -14,10 +14,8 @@ customers to another (rc105 sits at 221 of 244 without the fresh starts).
 
 Where a total distance budget binds (OPTWIND's rover; not OPTW) the ratio's denominator also
 prices the distance an insertion adds (``RoutingParams.dist_weight``): time alone prices a
-detour that spends a tenth of the budget like a short wait. Two opt-in extras, measured and
-left off by default (``benchmarks/results/README.md``, r3_7m): :func:`relocate_stay` (move a
-whole stay on each new best) and :func:`portfolio` (several independent runs, the best one
-continued).
+detour that spends a tenth of the budget like a short wait. Moves and perturbations measured
+not to pay are not here; ``benchmarks/results/routing_knobs.md`` keeps their measurements.
 
 Routes are lists of local candidate indices of a :class:`planner.feasibility.Residual`; every
 move is re-timed by :func:`planner.feasibility.timeline` before it is taken, so a route here is
@@ -30,7 +28,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -100,10 +98,9 @@ def within_total(res: Residual, tl: Timeline, js: np.ndarray) -> np.ndarray:
 
 
 def insert_all(res: Residual, route: Route, rng: np.random.Generator | None,
-               noise: float, deadline: float, power: float = 2.0,
-               dist_weight: float = 0.0, exclude: set[int] | None = None) -> Route:
-    """Insert by best ratio ``gain**power / shift`` until nothing fits or adds value
-    (never any of ``exclude``).
+               noise: float, deadline: float, *, power: float = 2.0,
+               dist_weight: float = 0.0) -> Route:
+    """Insert by best ratio ``gain**power / shift`` until nothing fits or adds value.
 
     With ``dist_weight > 0`` and a finite total distance budget the denominator also prices
     the distance an insertion adds, as shares of the two resources: ``shift / horizon +
@@ -111,7 +108,7 @@ def insert_all(res: Residual, route: Route, rng: np.random.Generator | None,
     costs little time but much of the budget is not cheap).
     """
     m = res.m
-    refused: set[int] = set(exclude) if exclude else set()
+    refused: set[int] = set()
     priced = dist_weight > 0 and math.isfinite(res.total_left_m) and res.total_left_m > 0
     if priced:
         horizon_s = max(float(res.close_s.max()) - res.t0_s, 1.0) if res.m else 1.0
@@ -160,7 +157,7 @@ def insert_all(res: Residual, route: Route, rng: np.random.Generator | None,
     return route
 
 
-def replace_visit(res: Residual, route: Route, deadline: float, scan: int = 0) -> bool:
+def replace_visit(res: Residual, route: Route, deadline: float) -> bool:
     """Try dropping one visit so that a more valuable unvisited node fits; first improvement."""
     m = res.m
     members = route.tracker.members
@@ -172,10 +169,7 @@ def replace_visit(res: Residual, route: Route, deadline: float, scan: int = 0) -
     losses = route.tracker.losses(route.nodes)
     if isinstance(route.tracker, AdditiveTracker) and swap_in_place(res, route, js, losses):
         return True
-    order = np.argsort(losses, kind="stable")
-    if scan > 0:
-        order = order[:scan]
-    for i in order:
+    for i in np.argsort(losses, kind="stable"):
         if time.monotonic() > deadline:
             return False
         out = route.nodes[i]
@@ -243,143 +237,17 @@ def swap_in_place(res: Residual, route: Route, js: np.ndarray, losses: np.ndarra
     return False
 
 
-def insert_eject(res: Residual, route: Route, top: int, deadline: float) -> bool:
-    """Force one of the ``top`` most valuable unvisited nodes in; eject cheap visits to fit.
-
-    For each such node, at its window-feasible gap with the least shift, the visits after it
-    are ejected lowest loss first until the route is feasible again; the move is taken if the
-    value rises. First improvement.
-    """
-    m = res.m
-    members = route.tracker.members
-    if len(members) == m:
-        return False
-    mask = np.ones(m, dtype=bool)
-    mask[list(members)] = False
-    js = np.flatnonzero(mask)
-    gains = route.tracker.gains(js)
-    order = np.argsort(-gains, kind="stable")[:top]
-    tl = route.tl
-    for c in order:
-        if gains[c] <= 1e-9 or time.monotonic() > deadline:
-            return False
-        j = int(js[c])
-        _, st, _ = fits(res, tl, None, None, np.array([j]))
-        ok = st[:, 0] <= res.close_s[j] + TOLERANCE  # its own window; the rest may be ejected
-        if not ok.any():
-            continue
-        # the time added at each gap, as planner.feasibility.insertions prices it
-        shift = (st[:, 0] + res.service_s[j] + res.travel_s[res.site[j], tl.next_site]
-                 - (tl.ready_s + res.travel_s[tl.prev_site, tl.next_site]))
-        p = int(np.argmin(np.where(ok, shift, np.inf)))
-        nodes = route.nodes[:p] + [j] + route.nodes[p:]
-        tr = route.tracker.copy()
-        tr.add(j)
-        base = route.value
-        while True:
-            new_tl = timeline(res, nodes)
-            if new_tl.feasible:
-                break
-            after = nodes[p + 1:]
-            if not after or tr.total <= base + 1e-9:
-                break
-            loss = tr.losses(after)
-            out = after[int(np.argmin(loss))]
-            nodes.remove(out)
-            tr.remove(out)
-        if new_tl.feasible and tr.total > base + 1e-9:
-            route.nodes, route.tl, route.tracker = nodes, new_tl, tr
-            return True
-    return False
-
-
-def compact_route(res: Residual, route: Route, deadline: float) -> bool:
-    """Relocate visits (same set) while that ends the route earlier; True if it moved any.
-
-    An earlier end and more slack make room for insertions the time windows blocked.
-    """
-    moved = False
-    improved = True
-    while improved and time.monotonic() < deadline:
-        improved = False
-        end = route.tl.end_s
-        for i in range(len(route.nodes)):
-            j = route.nodes[i]
-            rest = route.nodes[:i] + route.nodes[i + 1:]
-            tl = timeline(res, rest)
-            if not tl.feasible:
-                continue
-            ok, shift = insertions(res, tl, np.array([j]))
-            ok[min(i, len(rest)), 0] = False  # its own place: no move
-            if not ok.any():
-                continue
-            p = int(np.argmin(np.where(ok[:, 0], shift[:, 0], np.inf)))
-            nodes = rest[:p] + [j] + rest[p:]
-            new_tl = timeline(res, nodes)
-            if new_tl.feasible and new_tl.end_s < end - 1e-6:
-                route.nodes, route.tl = nodes, new_tl
-                moved = improved = True
-                break
-    return moved
-
-
 def local_search(res: Residual, route: Route, rng: np.random.Generator | None, noise: float,
-                 deadline: float, compact: bool = True, power: float = 2.0, replace: bool = True,
-                 eject: int = 0, replace_scan: int = 0, dist_weight: float = 0.0) -> Route:
-    """Insert, then replace / eject / compact (each followed by insertion) until none helps
-    (``dist_weight``: :func:`insert_all`'s, for every insertion)."""
-    route = insert_all(res, route, rng, noise, deadline, power, dist_weight)
-    while time.monotonic() < deadline:
-        if replace and replace_visit(res, route, deadline, replace_scan):
-            route = insert_all(res, route, None, 0.0, deadline, dist_weight=dist_weight)
-            continue
-        if eject and insert_eject(res, route, eject, deadline):
-            route = insert_all(res, route, None, 0.0, deadline, dist_weight=dist_weight)
-            continue
-        before = len(route.nodes)
-        if compact and compact_route(res, route, deadline):
-            route = insert_all(res, route, None, 0.0, deadline, dist_weight=dist_weight)
-            if len(route.nodes) > before:
-                continue
-        break
+                 deadline: float, params: RoutingParams, power: float = 2.0) -> Route:
+    """Insert (ratio exponent ``power``, the ratios jittered up to ``noise``), then replace
+    (``params.replace``), each followed by insertion, until it helps no more; every insertion
+    prices distance by ``params.dist_weight`` (:func:`insert_all`)."""
+    dist_weight = params.dist_weight
+    route = insert_all(res, route, rng, noise, deadline, power=power, dist_weight=dist_weight)
+    while (params.replace and time.monotonic() < deadline
+           and replace_visit(res, route, deadline)):
+        route = insert_all(res, route, None, 0.0, deadline, dist_weight=dist_weight)
     return route
-
-
-def relocate_stay(res: Residual, route: Route, deadline: float,
-                  dist_weight: float = 0.0) -> bool:
-    """Move one stay (a site run, :func:`site_runs`) elsewhere if that raises the value.
-
-    Stays are tried least valuable first; each is removed, the route is filled by
-    :func:`insert_all` without the stay's visits (so the freed distance goes to some other
-    site or division), then by any candidate; the first such route worth more than ``route``
-    replaces it. Neither an insertion nor a replace can do this: dropping one visit of a stay
-    frees no distance while its other visits keep the rover at that site. True if it moved.
-    """
-    runs = site_runs(res, route.nodes)
-    if len(runs) < 2:
-        return False
-    base = route.value
-    trimmed: list[tuple[float, list[int], Tracker]] = []
-    for run in runs:
-        tr = route.tracker.copy()
-        for i in run:
-            tr.remove(route.nodes[i])
-        trimmed.append((base - tr.total, run, tr))
-    for _, run, tr in sorted(trimmed, key=lambda t: t[0]):
-        if time.monotonic() > deadline:
-            return False
-        out = {route.nodes[i] for i in run}
-        kept = [j for j in route.nodes if j not in out]
-        tl = timeline(res, kept)
-        if not tl.feasible:  # removals can break non-metric distances
-            continue
-        new = insert_all(res, Route(kept, tl, tr), None, 0.0, deadline,
-                         dist_weight=dist_weight, exclude=out)
-        new = insert_all(res, new, None, 0.0, deadline, dist_weight=dist_weight)
-        if new.value > base + 1e-9:
-            route.nodes, route.tl, route.tracker = new.nodes, new.tl, new.tracker
-            return True
-    return False
 
 
 def site_runs(res: Residual, nodes: list[int]) -> list[list[int]]:
@@ -412,17 +280,6 @@ def shake(res: Residual, valuer: Valuer, route: Route, s: int, r: int) -> Route:
     kept = repair(res, kept)
     new = make_route(res, valuer, kept)
     assert new is not None  # repair returns a feasible route
-    return new
-
-
-def shake_scattered(res: Residual, valuer: Valuer, route: Route, s: int,
-                    rng: np.random.Generator) -> Route:
-    """Remove ``s`` visits at random positions."""
-    n = len(route.nodes)
-    drop = set(rng.choice(n, size=min(s, n), replace=False).tolist())
-    kept = repair(res, [j for i, j in enumerate(route.nodes) if i not in drop])
-    new = make_route(res, valuer, kept)
-    assert new is not None
     return new
 
 
@@ -463,30 +320,17 @@ def ils(res: Residual, valuer: Valuer, start: Route, params: RoutingParams,
     best = start.copy()
     cur = start
     s, r, since_best, it = 1, 0, 0, 0
-    # a stay's worth is the distance it holds: where no total budget binds (OPTW) nothing to
-    # free, and the move would only cost time
-    relocate = params.relocate and math.isfinite(res.total_left_m)
     while time.monotonic() < deadline and best.value < bound - 1e-9:
         if params.ils_iterations and it >= params.ils_iterations:
             break
         it += 1
         before = cur
-        if params.scatter > 0 and rng.random() < params.scatter and cur.nodes:
-            cur = shake_scattered(res, valuer, cur, s, rng)
-        else:
-            cur = shake(res, valuer, cur, s, r)
+        cur = shake(res, valuer, cur, s, r)
         # a fresh noise level each iteration: sometimes greedy, sometimes far from it
         # the ratio gain**power / shift: power 1 favours short detours, 3 high prizes
         power = float(rng.choice(params.powers))
         cur = local_search(res, cur, rng, params.noise * float(rng.random()), deadline,
-                            params.compact, power, params.replace, params.eject,
-                            params.replace_scan, params.dist_weight)
-        if relocate and cur.value > best.value + 1e-9:
-            # intensify around a new best: move its stays while that pays
-            while relocate_stay(res, cur, deadline, params.dist_weight):
-                cur = local_search(res, cur, None, 0.0, deadline, params.compact, 2.0,
-                                   params.replace, params.eject, params.replace_scan,
-                                   params.dist_weight)
+                           params, power)
         if cur.value > best.value + 1e-9:
             best = cur.copy()
             s, since_best = 1, 0
@@ -512,63 +356,3 @@ def ils(res: Residual, valuer: Valuer, start: Route, params: RoutingParams,
                 cur = seed_route(res, cur, rng, params.seed_nodes)
             s, r = 1, int(rng.integers(0, max(len(cur.nodes), 1)))
     return best, it
-
-
-def portfolio(res: Residual, valuer: Valuer, start: Route, params: RoutingParams,
-              rng: np.random.Generator, deadline: float,
-              report: Callable[[float, int], None], bound: float = math.inf
-              ) -> tuple[Route, int, list[float]]:
-    """``params.starts`` independent ILS runs from ``start``, then the best of them continued.
-
-    Each run has its own random stream (spawned from ``rng``) and an equal part of
-    ``params.starts_share`` of the budget: of ``params.ils_iterations`` when it is set (the
-    same plan for the same seed), else of the time left until ``deadline``. The run whose
-    best route is worth most is continued by :func:`ils` for the rest of the budget. One ILS
-    tends to settle in the basin its first iterations fall into (scale r3_7m: 400 counted
-    iterations from one greedy route end anywhere between 540 and 610 by seed); several
-    short runs see several basins before the budget is committed to one.
-
-    Returns
-    -------
-    tuple
-        The best route found, the ILS iterations run in all, and each run's best value (in
-        order; the continuation is not among them).
-    """
-    k = params.starts
-    if k <= 1:
-        best, it = ils(res, valuer, start, params, rng, deadline, report, bound)
-        return best, it, []
-    counted = params.ils_iterations > 0
-    if counted:
-        each_it = max(int(params.starts_share * params.ils_iterations) // k, 1)
-        rest_it = max(params.ils_iterations - k * each_it, 0)
-    else:
-        each_s = params.starts_share * max(deadline - time.monotonic(), 0.0) / k
-    top = [start.value]
-
-    def seen(value: float, it: int) -> None:  # only the overall best goes out
-        if value > top[0] + 1e-9:
-            top[0] = value
-            report(value, it)
-
-    runs: list[Route] = []
-    total = 0
-    for stream in rng.spawn(k):
-        if counted:
-            sub = replace(params, ils_iterations=each_it)
-            sub_deadline = deadline
-        else:
-            sub, sub_deadline = params, min(time.monotonic() + each_s, deadline)
-        got, it = ils(res, valuer, start.copy(), sub, stream, sub_deadline, seen, bound)
-        runs.append(got)
-        total += it
-        if got.value >= bound - 1e-9 or time.monotonic() >= deadline:
-            break
-    values = [r.value for r in runs]
-    best = runs[int(np.argmax(values))]  # the first of equals: a stable choice
-    if best.value >= bound - 1e-9 or (counted and rest_it == 0):
-        return best, total, values
-    rest = replace(params, ils_iterations=rest_it) if counted else params
-    got, it = ils(res, valuer, best, rest, rng, deadline, seen, bound)
-    total += it
-    return (got if got.value > best.value + 1e-9 else best), total, values

@@ -14,10 +14,9 @@ Three stages, all within one total ``time_limit_s``:
    stop at the first whose route is worth less than the one it started from (overlapping
    views make the prices add up to more than a route is worth).
 3. **Iterated local search** (:mod:`planner.solvers.routing.ils`) on the true objective,
-   from the best route so far (or ``RoutingParams.starts`` independent ones, the best of
-   them continued: :func:`planner.solvers.routing.ils.portfolio`); its insertions also price
-   the distance they add where a total budget binds (``RoutingParams.dist_weight``). Values
-   come from :mod:`planner.solvers.routing.values`.
+   from the best route so far; its insertions also price the distance they add where a total
+   budget binds (``RoutingParams.dist_weight``). Values come from
+   :mod:`planner.solvers.routing.values`.
 
 Every route is timed by :mod:`planner.feasibility` (the fast time line during the search,
 ``schedule`` and ``check_plan`` at the end); a final route the checker refuses raises
@@ -37,7 +36,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -46,7 +45,7 @@ from planner.plan import Plan
 from planner.problem import Instance
 from planner.scaling import scale_for
 from planner.solvers.base import InvalidPlanError, ProgressCallback, Reporter
-from planner.solvers.routing.ils import Route, local_search, make_route, portfolio, repair
+from planner.solvers.routing.ils import Route, ils, local_search, make_route, repair
 from planner.solvers.routing.ortools_model import ortools_round
 from planner.solvers.routing.params import RoutingParams
 from planner.solvers.routing.values import Valuer, prices
@@ -124,14 +123,15 @@ class RoutingSolver:
         # the start is priced by time alone: with the distance priced as well it is worth more
         # on scale r3_7m (517.5 against 448.0) but leads the ILS into a worse basin (400
         # counted iterations, seeds 0-1: 587.5 / 589.5 against 602.5 / 610.0)
-        best = local_search(res, empty, None, 0.0, deadline)
+        start_params = replace(p, dist_weight=0.0)
+        best = local_search(res, empty, None, 0.0, deadline, start_params)
         info["greedy_value"] = best.value
         warm = _warm_nodes(warm_start)
         if warm:
             start = make_route(res, valuer, repair(res, _local(res, warm)))
             assert start is not None  # repair returns a feasible route
             info["warm_kept"] = len(start.nodes)
-            start = local_search(res, start, None, 0.0, deadline)
+            start = local_search(res, start, None, 0.0, deadline, start_params)
             info["warm_value"] = start.value
             if start.value > best.value + 1e-9:
                 best = start
@@ -141,10 +141,8 @@ class RoutingSolver:
 
         best = self._ortools_rounds(res, valuer, best, bound, t_start, time_limit_s, info,
                                     report)
-        best, iters, runs = portfolio(res, valuer, best, p, rng, deadline, report, bound)
+        best, iters = ils(res, valuer, best, p, rng, deadline, report, bound)
         info["ils_iterations"] = iters
-        if runs:
-            info["ils_starts"] = runs
         nodes = [int(res.cand[j]) for j in best.nodes]
         return _finish(instance, state, nodes, self.name, time.monotonic() - t_start, info)
 
