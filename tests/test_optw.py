@@ -121,6 +121,7 @@ def test_bench_optw_command_as_a_user_runs_it(capsys, optw_dir):
         assert 0 < row[solver]["score"] <= 308
         assert row[solver]["gap_pct"] == pytest.approx(100 * (308 - row[solver]["score"]) / 308)
     assert set(out["mean_gap_pct_by_set"]["cordeau_pr01_10"]) == {"routing", "pyvrp"}
+    assert row["routing"]["search"] == "compiled" and row["routing"]["ils_iterations"] > 0
 
 
 @pytest.mark.parametrize("argv, message", [

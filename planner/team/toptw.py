@@ -102,18 +102,26 @@ class ToptwSearch:
         Seed of the kernels' generator: the same seed and counts give the same routes.
     pack : bool
         Whether to pack the route pool (off: the ILS alone, to measure what packing adds).
+    rebuild : bool
+        Every second restart rebuilds from empty routes seeded with ``params.seed_nodes``
+        random nodes (as the single-route Python ILS does), else every restart goes back to
+        the best.
+    restart_after : int
+        Non-improving kernel iterations before a restart.
     """
 
     def __init__(self, res: Residual, prize: np.ndarray, n_routes: int, params: RoutingParams,
-                 seed: int, pack: bool = True) -> None:
+                 seed: int, pack: bool = True, rebuild: bool = False,
+                 restart_after: int = RESTART_AFTER) -> None:
         self.d = kernel_data(res, prize)
         self.m = res.m
         self.n_routes = n_routes
         self.params = params
         self.seed = seed
         self.pack = pack
-        self.knobs = np.array([RESTART_AFTER, ONE_ROUTE, params.noise, params.accept_drop,
-                               1.0 if params.replace else 0.0, 1.0, S_FRACTION], dtype=float)
+        self.knobs = np.array([restart_after, ONE_ROUTE, params.noise, params.accept_drop,
+                               1.0 if params.replace else 0.0, 1.0, S_FRACTION,
+                               float(params.seed_nodes) if rebuild else 0.0], dtype=float)
         self.pool = RoutePool(self.d[4], seed)
         self.packs = 0  # packings that beat the search's best
         self._pack_s = 0.0  # the longest packing so far: kept free before the deadline
@@ -236,7 +244,7 @@ def compile_kernels() -> None:
     kernel.seed_rng(0)
     kernel.ils(rt, ln, rt.copy(), ln.copy(), d, 2, np.array([1, 0, 0, 0], dtype=np.int64),
                np.zeros(1), np.array([1.0, 2.0]),
-               np.array([RESTART_AFTER, ONE_ROUTE, 0.5, 1.0, 1.0, 1.0, S_FRACTION]),
+               np.array([RESTART_AFTER, ONE_ROUTE, 0.5, 1.0, 1.0, 1.0, S_FRACTION, 1.0]),
                np.zeros((8, 3), dtype=np.int64), np.zeros(8, dtype=np.int64),
                np.zeros(1, dtype=np.int64))
     pool = RoutePool(d[4])

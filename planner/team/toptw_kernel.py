@@ -556,6 +556,47 @@ def seed_rng(seed):
 
 
 @numba.njit(cache=True, nogil=True)
+def seed_random(rt, ln, where, dep, wait, start, mshift, d, count):
+    """Put up to ``count`` unvisited nodes, each drawn with probability proportional to its
+    prize, at their cheapest feasible gap over every route (none where a drawn node fits
+    nowhere): the start of a rebuilt solution, sent to other parts of the map than the ratio
+    alone would go (:func:`planner.solvers.routing.ils.seed_route`'s rule)."""
+    site, open_s, close_s, svc, prize, travel, s0, t0, end, end_by = d
+    n = site.shape[0]
+    kk = rt.shape[0]
+    for _ in range(count):
+        total = 0.0
+        for j in range(n):
+            if where[j] == -1 and prize[j] > 0.0:
+                total += prize[j]
+        if total <= 0.0:
+            return
+        x = np.random.random() * total
+        pick = -1
+        for j in range(n):
+            if where[j] == -1 and prize[j] > 0.0:
+                pick = j
+                x -= prize[j]
+                if x < 0.0:
+                    break
+        best, bk, bp = np.inf, -1, -1
+        for k in range(kk):
+            for p in range(ln[k] + 1):
+                ps = s0 if p == 0 else site[rt[k, p - 1]]
+                ns = end if p == ln[k] else site[rt[k, p]]
+                ok, shift = insert_ok(pick, ps, ns, dep[k, p], wait[k, p + 1],
+                                      mshift[k, p + 1], site, open_s, close_s, svc, travel)
+                if ok and shift < best:
+                    best, bk, bp = shift, k, p
+        if bk < 0:
+            continue
+        _insert_at(bk, bp, pick, rt, ln, where)
+        if not _refresh(bk, rt, ln, dep, wait, start, mshift, d):  # rounding: undo
+            _remove_at(bk, bp, rt, ln, where)
+            _refresh(bk, rt, ln, dep, wait, start, mshift, d)
+
+
+@numba.njit(cache=True, nogil=True)
 def _restore(rt, ln, where, dep, wait, start, mshift, d, brt, bln):
     kk = rt.shape[0]
     where[:] = -1
@@ -582,7 +623,9 @@ def ils(rt, ln, brt, bln, d, iters, counters, best_value, powers, knobs, pool_rt
     non-improving iterations, the probability of perturbing one route (else all), the
     largest insertion noise, the acceptance drop (as ``RoutingParams.accept_drop``), use the
     replace move (> 0), use the travel-saving moves (> 0), the largest ``S`` as a fraction
-    of the longest route.
+    of the longest route, and the random nodes of a rebuilt solution (> 0: every second
+    restart rebuilds from empty routes seeded by :func:`seed_random`, else every restart goes
+    back to the best).
     """
     site, open_s, close_s, svc, prize, travel, s0, t0, end, end_by = d
     n = site.shape[0]
@@ -602,6 +645,7 @@ def ils(rt, ln, brt, bln, d, iters, counters, best_value, powers, knobs, pool_rt
     one_route, noise_max, accept_drop = knobs[1], knobs[2], knobs[3]
     use_replace, use_save = knobs[4] > 0.0, knobs[5] > 0.0
     s_frac = knobs[6]
+    rebuild = int(knobs[7])
     s, r, since, it = counters[0], counters[1], counters[2], counters[3]
     cur_v = value_of(where, prize)
     for _ in range(iters):
@@ -646,7 +690,17 @@ def ils(rt, ln, brt, bln, d, iters, counters, best_value, powers, knobs, pool_rt
         if s > max(int(large * s_frac), 1):
             s = 1
         if since > 0 and since % restart_after == 0:
-            _restore(rt, ln, where, dep, wait, start, mshift, d, brt, bln)
-            cur_v = best_value[0]
+            if rebuild > 0 and (since // restart_after) % 2 == 0:
+                # alternately a rebuild: segment removals seldom move a route from one
+                # cluster of customers to another
+                ln[:] = 0
+                where[:] = -1
+                for k in range(kk):
+                    _refresh(k, rt, ln, dep, wait, start, mshift, d)
+                seed_random(rt, ln, where, dep, wait, start, mshift, d, rebuild)
+                cur_v = value_of(where, prize)
+            else:
+                _restore(rt, ln, where, dep, wait, start, mshift, d, brt, bln)
+                cur_v = best_value[0]
             s, r = 1, np.random.randint(max(large, 1))
     counters[0], counters[1], counters[2], counters[3] = s, r, since, it

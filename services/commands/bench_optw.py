@@ -1,7 +1,8 @@
 """`skylight bench optw [DIR]`: the routing solver (and PyVRP as a peer) on OPTW benchmark files.
 
 Per instance: our score (re-scored by ``planner.scoring`` and checked by
-``planner.feasibility``), the best-known score, the gap in percent, the time; then the mean gap
+``planner.feasibility``), the best-known score, the gap in percent, the time and which search
+ran (``compiled``: the numba ILS of a plain OPTW, ``python``: the Python ILS); then the mean gap
 per set (the folder a file is in), and the same figures apart for the instances that tuned
 routing's defaults (``planner.optw.TUNING_INSTANCES``: in-sample) and for the rest (held out).
 PyVRP runs in the same process, one instance after the other, with the same time limit, and
@@ -108,10 +109,15 @@ def run(args: argparse.Namespace) -> int:
     bks_path = args.bks or _find_bks(directory)
     bks = read_bks(bks_path) if bks_path is not None else {}
     solver = RoutingSolver()
+    if solver.compiled:
+        from planner.team.toptw import compile_kernels
+
+        compile_kernels()  # numba's one-time compilation, before any clock starts
 
     rows = []
     if not args.json:
-        head = f"{'set':<20} {'instance':<9} {'bks':>6} {'routing':>8} {'gap%':>6} {'t_s':>5}"
+        head = (f"{'set':<20} {'instance':<9} {'bks':>6} {'routing':>8} {'gap%':>6} {'t_s':>5} "
+                f"{'search':<8}")
         if peer:
             head += f" {'pyvrp':>7} {'gap%':>6} {'t_s':>5}"
         print(head, flush=True)
@@ -126,7 +132,9 @@ def run(args: argparse.Namespace) -> int:
         row = {"set": path.parent.name, "instance": path.stem, "best_known": best,
                "used_for_tuning": used_for_tuning(path.stem),
                "routing": {"score": score, "gap_pct": _gap(score, best), "time_s": t_routing,
-                           "checked": not problems, "visits": len(plan.visits)}}
+                           "checked": not problems, "visits": len(plan.visits),
+                           "search": plan.info.get("search"),
+                           "ils_iterations": plan.info.get("ils_iterations")}}
         if peer:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # PyVRP's penalty-bound warnings
@@ -146,6 +154,7 @@ def run(args: argparse.Namespace) -> int:
         print()
     else:
         print()
+        print(_searches(rows))
         for set_name, per in summary.items():
             print(f"{set_name:<20} {_cells(per)}")
         print()
@@ -160,6 +169,17 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _searches(rows: list[dict]) -> str:
+    """Which routing search ran: the compiled ILS of a plain OPTW or the Python ILS."""
+    counts: dict[str, int] = {}
+    for r in rows:
+        key = r["routing"]["search"] or "unknown"
+        counts[key] = counts.get(key, 0) + 1
+    names = {"compiled": "the compiled ILS (numba)", "python": "the Python ILS"}
+    return "routing search: " + ", ".join(f"{names.get(k, k)} on {n} of {len(rows)}"
+                                          for k, n in sorted(counts.items()))
+
+
 def _cells(per: dict) -> str:
     return "  ".join(f"{s}: mean gap {v['mean_gap_pct']:.2f}% "
                      f"(median {v['median_gap_pct']:.2f}%, n={v['n']})" for s, v in per.items())
@@ -172,7 +192,8 @@ def _fmt(x: float | None, spec: str) -> str:
 def _format_row(row: dict, with_peer: bool) -> str:
     r = row["routing"]
     s = (f"{row['set']:<20} {row['instance']:<9} {_fmt(row['best_known'], '6.0f'):>6} "
-         f"{r['score']:>8.0f} {_fmt(r['gap_pct'], '6.2f'):>6} {r['time_s']:>5.1f}")
+         f"{r['score']:>8.0f} {_fmt(r['gap_pct'], '6.2f'):>6} {r['time_s']:>5.1f} "
+         f"{r['search'] or '-':<8}")
     if not r["checked"]:
         s += " (routing plan REJECTED by check_plan)"
     if with_peer:

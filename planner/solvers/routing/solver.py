@@ -16,7 +16,12 @@ Three stages, all within one total ``time_limit_s``:
 3. **Iterated local search** (:mod:`planner.solvers.routing.ils`) on the true objective,
    from the best route so far; its insertions also price the distance they add where a total
    budget binds (``RoutingParams.dist_weight``). Values come from
-   :mod:`planner.solvers.routing.values`.
+   :mod:`planner.solvers.routing.values`. A plain OPTW (additive prizes, one division, no
+   distance caps, no departure rule: :func:`plain_optw`, the ``skylight bench optw`` case)
+   runs this stage compiled instead: the ILS of :mod:`planner.team.toptw_kernel` with one
+   route (MaxShift insertion, replace, relocation within the route), from the same start and
+   to the same checker; ``info["search"]`` says which ran (``compiled`` or ``python``) and
+   ``RoutingSolver(compiled=False)`` keeps the Python ILS for it.
 
 Every route is timed by :mod:`planner.feasibility` (the fast time line during the search,
 ``schedule`` and ``check_plan`` at the end); a final route the checker refuses raises
@@ -77,6 +82,7 @@ class RoutingSolver:
 
     params: RoutingParams = field(default_factory=RoutingParams)
     name: str = "routing"
+    compiled: bool = True  # a plain OPTW goes to the compiled ILS (module docstring)
 
     def solve(self, instance: Instance, *, state: MissionState | None = None,
               time_limit_s: float = 10.0, seed: int = 0,
@@ -141,7 +147,12 @@ class RoutingSolver:
 
         best = self._ortools_rounds(res, valuer, best, bound, t_start, time_limit_s, info,
                                     report)
-        best, iters = ils(res, valuer, best, p, rng, deadline, report, bound)
+        if self.compiled and plain_optw(res, valuer):
+            best, iters = _compiled_ils(res, valuer, best, p, seed, deadline, report, bound)
+            info["search"] = "compiled"
+        else:
+            best, iters = ils(res, valuer, best, p, rng, deadline, report, bound)
+            info["search"] = "python"
         info["ils_iterations"] = iters
         nodes = [int(res.cand[j]) for j in best.nodes]
         return _finish(instance, state, nodes, self.name, time.monotonic() - t_start, info)
@@ -189,6 +200,42 @@ class RoutingSolver:
             info["ortools_value"] = cur.value
         info["ortools_rounds"] = rounds
         return best
+
+
+def plain_optw(res: Residual, valuer: Valuer) -> bool:
+    """Whether the problem from ``res`` is a plain OPTW, the compiled ILS's case: additive
+    prizes (:class:`~planner.solvers.routing.values.Valuer`) and a plain TOPTW of one route
+    (:func:`planner.team.toptw.applies`: one division, no distance caps, no departure rule)."""
+    if not valuer.additive or res.m == 0:
+        return False
+    from planner.team import toptw  # numba loads only where the compiled search runs
+
+    return toptw.applies([res], [res.cand], valuer.prize, keep_out=False)
+
+
+#: Non-improving iterations before the compiled single-route search restarts, alternately
+#: from its best and from an empty route seeded with ``RoutingParams.seed_nodes`` random
+#: nodes. Tuned by 5,000 counted iterations on the tuning instances
+#: (``planner.optw.TUNING_INSTANCES`` with a best-known score: pr02-pr10 and 27 of
+#: solomon_100), seeds 0-1: mean gap 0.09 % at 50, 0.18 % at 30, 0.19 % at 100, 0.24 % at
+#: 200; without the rebuilds (every restart from the best, the team's rule) 1.69 % at 100.
+COMPILED_RESTART_AFTER = 50
+
+
+def _compiled_ils(res: Residual, valuer: Valuer, start: Route, p: RoutingParams, seed: int,
+                  deadline: float, report, bound: float) -> tuple[Route, int]:
+    """Stage 3 of a plain OPTW in the compiled kernels (:class:`planner.team.toptw.ToptwSearch`
+    with one route, no packing: one route's pool holds nothing its best does not); the best
+    route (never worse than ``start``) and the iterations run."""
+    from planner.team import toptw
+
+    search = toptw.ToptwSearch(res, valuer.prize, 1, p, seed, pack=False, rebuild=True,
+                               restart_after=COMPILED_RESTART_AFTER)
+    routes, iters = search.run([list(start.nodes)], deadline, lambda v: report(v, 0), bound)
+    got = make_route(res, valuer, routes[0])
+    if got is None or got.value < start.value - 1e-9:
+        return start, iters
+    return got, iters
 
 
 def _finish(instance: Instance, state: MissionState | None, nodes: list[int], solver: str,
