@@ -8,7 +8,10 @@ keep-out rule closes anything (:func:`applies`): the TOPTW benchmark (``skylight
 instead of the Python team ILS of :mod:`planner.team.routing` (same start, same stopping
 rules; the routes it returns go through the same ``schedule`` and team checker). On pr05 with
 3 routes (10 s) the Python ILS ran about 1,100 iterations; see
-``benchmarks/results/toptw_team.md`` for what the kernel runs and reaches.
+``benchmarks/results/toptw_team.md`` for what the kernel runs and reaches. The single-route
+routing solver runs the same search with one route on a plain OPTW
+(:func:`planner.solvers.routing.solver.plain_optw`), with restarts that alternately rebuild
+from an empty route (``ToptwSearch(rebuild=True)``).
 
 Because such a team's routes are independent of each other, the search also keeps every
 local optimum's routes in a :class:`~planner.team.route_pool.RoutePool` and, every second and

@@ -205,7 +205,12 @@ class RoutingSolver:
 def plain_optw(res: Residual, valuer: Valuer) -> bool:
     """Whether the problem from ``res`` is a plain OPTW, the compiled ILS's case: additive
     prizes (:class:`~planner.solvers.routing.values.Valuer`) and a plain TOPTW of one route
-    (:func:`planner.team.toptw.applies`: one division, no distance caps, no departure rule)."""
+    (:func:`planner.team.toptw.applies`: one division, no distance caps, no departure rule).
+
+    The kernels value a route as the sum of ``valuer.prize``, so they run only where the
+    valuer says that sum is the objective (``Valuer.additive``); any other value (stereo
+    pairs, shared patches, an objective that is not a sum of node prizes) keeps the Python
+    ILS, whose values come from the one scorer."""
     if not valuer.additive or res.m == 0:
         return False
     from planner.team import toptw  # numba loads only where the compiled search runs
@@ -215,10 +220,9 @@ def plain_optw(res: Residual, valuer: Valuer) -> bool:
 
 #: Non-improving iterations before the compiled single-route search restarts, alternately
 #: from its best and from an empty route seeded with ``RoutingParams.seed_nodes`` random
-#: nodes. Tuned by 5,000 counted iterations on the tuning instances
-#: (``planner.optw.TUNING_INSTANCES`` with a best-known score: pr02-pr10 and 27 of
-#: solomon_100), seeds 0-1: mean gap 0.09 % at 50, 0.18 % at 30, 0.19 % at 100, 0.24 % at
-#: 200; without the rebuilds (every restart from the best, the team's rule) 1.69 % at 100.
+#: nodes: segment removals seldom move one route between clusters of customers. Chosen on
+#: the tuning instances (``planner.optw.TUNING_INSTANCES``; the runs are in
+#: ``benchmarks/results/optw_single.md``).
 COMPILED_RESTART_AFTER = 50
 
 
