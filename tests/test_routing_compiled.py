@@ -90,3 +90,22 @@ def test_a_rebuilt_start_is_feasible_and_holds_at_most_its_count(seed):
     for r in range(k):
         route = [int(res.cand[j]) for j in rt[r, :ln[r]]]
         assert schedule(inst, route) is not None
+
+
+def test_a_short_solve_in_a_process_without_the_kernels_keeps_to_python(monkeypatch):
+    """Loading the kernels costs about a second (numba's import and cache), tens of seconds
+    when numba compiles them: a solve with less than KERNEL_LOAD_S left and the kernels not
+    loaded runs the Python ILS instead, so its time limit holds; with them loaded it runs
+    compiled whatever the limit."""
+    import sys
+    import time
+
+    from planner.solvers.routing import solver as routing_solver
+
+    toptw.compile_kernels()
+    assert routing_solver._kernels_ready(time.monotonic() + 0.5)
+    monkeypatch.delitem(sys.modules, "planner.team.toptw_kernel")
+    assert not routing_solver._kernels_ready(time.monotonic() + 0.5)
+    inst = read_optw(OPTW / "solomon_100_first50" / "50_r101.txt")
+    plan = RoutingSolver().solve(inst, time_limit_s=0.5)
+    assert plan.info["search"] == "python"

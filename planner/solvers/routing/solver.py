@@ -39,6 +39,8 @@ time. The defaults (``RoutingParams``) were tuned on the OPTW instances the benc
 
 from __future__ import annotations
 
+import math
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -147,7 +149,7 @@ class RoutingSolver:
 
         best = self._ortools_rounds(res, valuer, best, bound, t_start, time_limit_s, info,
                                     report)
-        if self.compiled and plain_optw(res, valuer):
+        if self.compiled and plain_optw(res, valuer) and _kernels_ready(deadline):
             best, iters = _compiled_ils(res, valuer, best, p, seed, deadline, report, bound)
             info["search"] = "compiled"
         else:
@@ -205,17 +207,37 @@ class RoutingSolver:
 def plain_optw(res: Residual, valuer: Valuer) -> bool:
     """Whether the problem from ``res`` is a plain OPTW, the compiled ILS's case: additive
     prizes (:class:`~planner.solvers.routing.values.Valuer`) and a plain TOPTW of one route
-    (:func:`planner.team.toptw.applies`: one division, no distance caps, no departure rule).
+    (the one-route case of :func:`planner.team.toptw.applies`: one division, or no end to
+    return to; no distance caps, no departure rule).
 
     The kernels value a route as the sum of ``valuer.prize``, so they run only where the
     valuer says that sum is the objective (``Valuer.additive``); any other value (stereo
     pairs, shared patches, an objective that is not a sum of node prizes) keeps the Python
     ILS, whose values come from the one scorer."""
-    if not valuer.additive or res.m == 0:
-        return False
-    from planner.team import toptw  # numba loads only where the compiled search runs
+    return (valuer.additive and res.m > 0 and not res.departures_bind and not res.has_div_caps
+            and not math.isfinite(res.total_left_m)
+            and (res.inst.n_divisions == 1 or not res.has_end))
 
-    return toptw.applies([res], [res.cand], valuer.prize, keep_out=False)
+
+#: Time left (s) a solve needs to load the compiled kernels itself: importing numba and
+#: reading its cache take about a second on a free core (tens of seconds the first time
+#: after an install, when numba compiles them). With less time left and the kernels not
+#: loaded in this process, a plain OPTW runs the Python ILS, so the time limit holds; a
+#: benchmark loads them before its clock (:func:`planner.team.toptw.compile_kernels`).
+KERNEL_LOAD_S = 3.0
+
+
+def _kernels_ready(deadline: float) -> bool:
+    """Whether the compiled kernels are loaded, loading them when :data:`KERNEL_LOAD_S` is
+    left before ``deadline``; False if they are not, or if loading used up the time."""
+    kernel = sys.modules.get("planner.team.toptw_kernel")
+    if kernel is None or not kernel.ils.signatures:
+        if deadline - time.monotonic() < KERNEL_LOAD_S:
+            return False
+        from planner.team.toptw import compile_kernels
+
+        compile_kernels()
+    return time.monotonic() < deadline
 
 
 #: Non-improving iterations before the compiled single-route search restarts, alternately
