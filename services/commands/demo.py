@@ -19,9 +19,10 @@ import argparse
 import sys
 from pathlib import Path
 
+from scenarios import builtin
 from services.commands import inputs
 
-REFERENCE = Path(__file__).resolve().parents[2] / "scenarios" / "lacus_mortis.toml"
+REFERENCE = builtin("lacus_mortis.toml")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -40,7 +41,6 @@ def _step(text: str) -> None:
 def run(args: argparse.Namespace) -> int:
     from ground.report import write_report
     from planner.solvers import solve_checked
-    from services import plan_io
     from services.commands.plan import format_plan_summary, plan_summary, record_plan
     from services.commands.prepare import (
         format_summary,
@@ -49,7 +49,9 @@ def run(args: argparse.Namespace) -> int:
         sun_table,
     )
     from services.commands.report import mission_report, plan_report
-    from services.prepare import prepare
+    from services.commands.view import invocation
+    from services.pipeline import plan_io
+    from services.pipeline.prepare import prepare
 
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -75,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
                             out / "report" / "plan")
     print(f"  written         {out / 'plan.json'}, {out / 'images.csv'}, {out / 'plan.kml'}, "
           f"{out / 'plan.rrd'}")
-    opened = [("the plan in Rerun", f"rerun {out / 'plan.rrd'}"),
+    me = invocation()
+    opened = [("the plan in Rerun", f"{me} view {out / 'plan.rrd'}"),
               ("the plan's pictures", str(pictures[0].parent))]
 
     ok = True
@@ -83,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
         from dataclasses import replace
 
         from services.commands.mission import format_report
-        from services.mission import demo_settings, main
+        from services.missions.mission import demo_settings, main
 
         _step("simulated mission: scheduler + rover over loopback Zenoh, standard faults, "
               "recorded by the ground station")
@@ -98,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
         mission_pictures = write_report(
             mission_report(_report_args(Path(str(settings.scenario))),
                            out / "mission" / "mission.json"), out / "report" / "mission")
-        opened = [("the mission in Rerun", f"rerun {out / 'mission.rrd'}"), *opened,
+        opened = [("the mission in Rerun", f"{me} view {out / 'mission.rrd'}"), *opened,
                   ("the mission's pictures", str(mission_pictures[0].parent))]
 
     _step("to look at")

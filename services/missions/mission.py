@@ -1,0 +1,422 @@
+"""The mission runner: a whole simulated mission, faster than real time, with a fault script.
+
+It plays the part ROS's ``/clock`` plays in a simulation: it publishes mission time on
+``skylight/clock`` (``schemas.messages.Clock``, ``clock_hz`` times a wall second) and every
+process follows it. It starts the onboard scheduler and the rover simulator as two
+subprocesses that meet through the runner's own Zenoh router on a free loopback port
+(multicast scouting off), kills and restarts the scheduler for each ``scheduler_kill`` fault
+(the rover applies the other faults itself), and, once mission time has reached the end and
+the rover's log is fully acknowledged, stops both with SIGINT.
+
+What the run left behind (the rover's log, the scheduler's journal, the plans and coverage
+seen on the wire) goes to ``services.missions.mission_audit``, which tallies the report
+(:class:`~services.missions.mission_audit.MissionResult`): model value over time against the offline
+plan, images, lost reports, plan checks, replan latencies and each fault's evidence. This
+module only runs processes; it reads no table and decodes no payload of its own.
+
+One lunar daylight (~1.28e6 s) at the default target of 30 wall seconds runs at ~43,000
+mission seconds per wall second; a Mars scenario's night divisions pass with the rover asleep.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from planner.problem import Instance, save_instance
+from scenarios import builtin
+from schemas.faults import TEAM_FAULT_KINDS
+from services.missions.mission_audit import (
+    MissionResult,
+    RunRecord,
+    RunResult,
+    audit_run,
+    offline_plan,
+)
+from services.onboard.faults import kill_schedule, load_faults
+from services.onboard.ground_station import RecorderProcess
+from services.onboard.signals import child_env
+from services.pipeline.team import load_mission_instance
+
+EventCallback = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class MissionSettings:
+    """Settings of one mission run (see the module docstring).
+
+    Attributes
+    ----------
+    scenario, instance_path : Path or None
+        Exactly one: a scenario file (prepared and cached) or an instance ``.npz``.
+    faults : Path or None
+        TOML fault script (None = none).
+    report_dir : Path or None
+        Where ``mission.json`` (and the runs' logs and databases) are written.
+    rate : float or None
+        Mission seconds per wall second; None = the mission's length / ``target_wall_s``.
+    target_wall_s : float
+        Wall time the mission should take when ``rate`` is None.
+    compare_fault_free : bool
+        Also run the same mission without faults and report the ratio.
+    solver : str
+        Solver of the offline plan (and named to the scheduler).
+    solver_time_limit_s : float
+    seed : int
+        Seed of the rover's models and of the link faults.
+    rover : str
+    drain_timeout_s : float
+        Wall seconds to wait after the end for every report to be acknowledged.
+    startup_timeout_s : float
+        Wall seconds to wait for the scheduler's first plan before the clock starts.
+    clock_hz : float
+        Clock messages per wall second.
+    scheduler_args : tuple of str
+        Extra flags for ``skylight scheduler``.
+    rover_args : tuple of str
+        Extra flags for ``skylight rover-sim`` (``--render``: images judged by their pixels).
+    rerun : str or None
+        Record the (faulted) run for review in Rerun: a ``.rrd`` path, ``spawn`` or ``serve``.
+        The recorder is ``skylight ground`` as a third process on the mission's router, so
+        logging never slows the mission clock; it needs ``scenario`` (for the geometry).
+    """
+
+    scenario: Path | None = None
+    instance_path: Path | None = None
+    faults: Path | None = None
+    report_dir: Path | None = None
+    rate: float | None = None
+    target_wall_s: float = 30.0
+    compare_fault_free: bool = False
+    solver: str = "routing"
+    solver_time_limit_s: float = 5.0
+    seed: int = 0
+    rover: str = "r1"
+    drain_timeout_s: float = 30.0
+    startup_timeout_s: float = 30.0
+    clock_hz: float = 20.0
+    scheduler_args: tuple[str, ...] = ()
+    rover_args: tuple[str, ...] = ()
+    rerun: str | None = None
+
+    def __post_init__(self) -> None:
+        if (self.scenario is None) == (self.instance_path is None):
+            raise ValueError("give exactly one of scenario and instance_path")
+        if self.rerun is not None and self.scenario is None:
+            raise ValueError("rerun recording needs a scenario file (an instance has no geometry)")
+        if self.rate is not None and not self.rate > 0:
+            raise ValueError(f"rate must be > 0 mission seconds per wall second, got {self.rate}")
+        if not self.target_wall_s > 0:
+            raise ValueError(f"target_wall_s must be > 0, got {self.target_wall_s}")
+        if not self.clock_hz > 0 or not self.drain_timeout_s > 0:
+            raise ValueError("clock_hz and drain_timeout_s must be > 0")
+
+
+# ----- processes ---------------------------------------------------------------------------
+
+
+def _python() -> list[str]:
+    return [sys.executable, "-m", "services.commands.cli"]
+
+
+def _child_env() -> dict[str, str]:
+    env = child_env()  # bound to this process: they die with it, SIGKILL included
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
+
+
+class _Proc:
+    """A child process with its output in a log file."""
+
+    def __init__(self, name: str, argv: list[str], log_path: Path):
+        self.name, self.argv, self.log_path = name, argv, log_path
+        self.exit_codes: list[int] = []
+        self.p: subprocess.Popen | None = None
+
+    def start(self) -> None:
+        log = open(self.log_path, "ab")  # noqa: SIM115 - handed to the child, closed below
+        try:
+            self.p = subprocess.Popen(self.argv, stdout=log, stderr=subprocess.STDOUT,
+                                      stdin=subprocess.DEVNULL, env=_child_env())
+        finally:
+            log.close()
+
+    def alive(self) -> bool:
+        return self.p is not None and self.p.poll() is None
+
+    def kill(self) -> None:
+        if self.p is not None:
+            self.p.send_signal(signal.SIGKILL)
+            self.exit_codes.append(self.p.wait())
+            self.p = None
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        """SIGINT, then SIGKILL if it does not exit within ``timeout_s``."""
+        if self.p is None:
+            return
+        if self.p.poll() is None:
+            self.p.send_signal(signal.SIGINT)
+            try:
+                self.p.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.p.send_signal(signal.SIGKILL)
+                self.p.wait()
+        self.exit_codes.append(self.p.returncode)
+        self.p = None
+
+    def tail(self, n: int = 20) -> str:
+        try:
+            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-n:])
+        except OSError:
+            return ""
+
+
+def scheduler_argv(inst_args: list[str], rover: str, journal: Path, endpoint: str,
+                   solver: str, extra: tuple[str, ...]) -> list[str]:
+    """The ``skylight scheduler`` command line of a mission's scheduler."""
+    return [*_python(), "scheduler", *inst_args, "--rover", rover, "--journal", str(journal),
+            "--clock", "sim", "--solver", solver, "--mode", "client", "--connect", endpoint,
+            *extra]
+
+
+def rover_argv(inst_args: list[str], rover: str, outbox: Path, endpoint: str,
+               faults: Path | None, seed: int, extra: tuple[str, ...] = ()) -> list[str]:
+    """The ``skylight rover_sim`` command line of a mission's rover."""
+    argv = [*_python(), "rover-sim", *inst_args, "--rover", rover, "--outbox", str(outbox),
+            "--seed", str(seed), "--clock", "sim", "--mode", "client", "--connect", endpoint]
+    if faults is not None:
+        argv += ["--faults", str(faults)]
+    return argv + list(extra)
+
+
+class _Observer:
+    """The runner's subscriptions: plans and coverage as they are published."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.plans: list[bytes] = []
+        self.coverage: list[bytes] = []
+
+    def cb(self, which: str) -> Callable[[Any], None]:
+        store = getattr(self, which)
+
+        def on_sample(sample: Any) -> None:
+            with self.lock:
+                store.append(sample.payload.to_bytes())
+        return on_sample
+
+
+def launch_recorder(scenario: Path, rovers: str | Sequence[str], record_to: str | Path,
+                    endpoint: str, work: Path, faults_path: Path | None) -> RecorderProcess:
+    """A mission's ground recorder (``skylight ground``) launched on its router, writing its
+    message log and its own log into ``work``; call ``wait_subscribed`` before the clock runs."""
+    recorder = RecorderProcess(scenario, rovers, record_to, endpoint,
+                               message_log=work / "messages.jsonl",
+                               log_path=work / "recorder.log", faults=faults_path)
+    recorder.launch()
+    return recorder
+
+
+def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], work: Path,
+             faults_path: Path | None, label: str, on_event: EventCallback,
+             record_to: str | None = None) -> RunResult:
+    """One mission: clock, scheduler and rover processes, faults, drain, then the tallies.
+    With ``record_to``, a ground recorder (``skylight ground``) joins the mission's router
+    before the scheduler starts and is stopped after the drain."""
+    import zenoh
+
+    from schemas.messages import Clock
+    from services.onboard.bus import (
+        CLOCK_KEY,
+        BusSettings,
+        RoverKeys,
+        SeqCounter,
+        free_tcp_endpoint,
+    )
+
+    mission_length_s = inst.n_divisions * inst.division_length_s
+    rate = settings.rate or mission_length_s / settings.target_wall_s
+    _, faults = load_faults(faults_path, mission_length_s)
+    kills = kill_schedule(faults, settings.rover)
+    work.mkdir(parents=True, exist_ok=True)
+    journal, outbox = work / "journal.sqlite", work / "rover.sqlite"
+    for p in (journal, outbox):
+        for suffix in ("", "-wal", "-shm"):
+            Path(str(p) + suffix).unlink(missing_ok=True)
+    endpoint = free_tcp_endpoint()
+    sched = _Proc("scheduler", scheduler_argv(inst_args, settings.rover, journal, endpoint,
+                                              settings.solver, settings.scheduler_args),
+                  work / "scheduler.log")
+    rover = _Proc("rover", rover_argv(inst_args, settings.rover, outbox, endpoint, faults_path,
+                                      settings.seed, settings.rover_args), work / "rover.log")
+    obs = _Observer()
+    notes: list[str] = []
+    keys = RoverKeys(settings.rover)
+    bus = BusSettings(mode="router", listen=(endpoint,))
+    seq = SeqCounter()
+    wall0 = time.monotonic()
+    finished = False
+    restarts = 0
+    with zenoh.open(bus.to_config()) as session:
+        subs = [session.declare_subscriber(keys.plan, obs.cb("plans")),
+                session.declare_subscriber(keys.coverage, obs.cb("coverage"))]
+        clock_pub = session.declare_publisher(CLOCK_KEY)
+
+        def tick(t_s: float, r: float) -> None:
+            clock_pub.put(Clock(sender="mission", seq=seq(), t_s=t_s, rate=r).model_dump_json())
+
+        recorder = None
+        try:
+            if record_to is not None:
+                assert settings.scenario is not None  # checked in MissionSettings
+                # starts beside the scheduler; waited for before the clock runs
+                recorder = launch_recorder(Path(settings.scenario), settings.rover, record_to,
+                                           endpoint, work, faults_path)
+            sched.start()
+            rover.start()
+            on_event(f"[{label}] scheduler and rover started on {endpoint}; waiting for a plan")
+            deadline = time.monotonic() + settings.startup_timeout_s
+            # the clock starts once the scheduler has planned and the rover's log exists (a
+            # rendering rover first builds its true pit)
+            while not (obs.plans and outbox.exists()) and time.monotonic() < deadline:
+                if not sched.alive():
+                    raise RuntimeError("the scheduler exited at start:\n" + sched.tail())
+                if not rover.alive():
+                    raise RuntimeError("the rover simulator exited at start:\n" + rover.tail())
+                tick(0.0, 0.0)
+                time.sleep(0.05)
+            if not obs.plans:
+                raise RuntimeError(f"no plan from the scheduler within "
+                                   f"{settings.startup_timeout_s:.0f} s:\n" + sched.tail())
+            if not outbox.exists():
+                raise RuntimeError(f"no rover log from the rover within "
+                                   f"{settings.startup_timeout_s:.0f} s:\n" + rover.tail())
+            if recorder is not None:
+                recorder.wait_subscribed(session)
+                on_event(f"[{label}] recording to {record_to}")
+            on_event(f"[{label}] first plan; mission clock running at {rate:.0f}x")
+            start = time.monotonic()
+            pending_kills = list(kills)
+            down_until: float | None = None
+            period = 1.0 / settings.clock_hz
+            while True:
+                t = min(mission_length_s, rate * (time.monotonic() - start))
+                tick(t, rate if t < mission_length_s else 0.0)
+                if pending_kills and down_until is None and t >= pending_kills[0][0]:
+                    kill_at, restart_at = pending_kills.pop(0)
+                    sched.kill()
+                    down_until = restart_at
+                    on_event(f"[{label}] t={t:.0f}s: SIGKILL scheduler (restart at "
+                             f"t={restart_at:.0f}s)")
+                if down_until is not None and t >= down_until:
+                    sched.start()
+                    restarts += 1
+                    down_until = None
+                    on_event(f"[{label}] t={t:.0f}s: scheduler restarted")
+                if down_until is None and not sched.alive():
+                    notes.append(f"scheduler exited unexpectedly at t={t:.0f}s")
+                    raise RuntimeError("the scheduler died:\n" + sched.tail())
+                if not rover.alive():
+                    raise RuntimeError("the rover simulator died:\n" + rover.tail())
+                if t >= mission_length_s:
+                    break
+                time.sleep(period)
+            if down_until is not None:  # a kill whose restart falls after the end
+                sched.start()
+                restarts += 1
+            on_event(f"[{label}] mission time over; draining the rover's log")
+            from services.onboard.rover_outbox import read_stats
+
+            drain_end = time.monotonic() + settings.drain_timeout_s
+            time.sleep(0.3)  # the rover's last steps (it ticks every 10 ms) and its reports
+            clean_polls = 0
+            while time.monotonic() < drain_end:
+                tick(mission_length_s, 0.0)
+                clean_polls = clean_polls + 1 if read_stats(outbox)["unacked"] == 0 else 0
+                if clean_polls >= 3:
+                    finished = True
+                    break
+                time.sleep(0.1)
+            if not finished:
+                notes.append(f"{read_stats(outbox)['unacked']} reports still unacknowledged "
+                             f"after {settings.drain_timeout_s:.0f} s of draining")
+        finally:
+            if recorder is not None:
+                recorder.stop()
+            on_event(f"[{label}] stopping the rover and the scheduler")
+            rover.stop()
+            sched.stop()
+            del subs
+    with obs.lock:
+        wire_plans, wire_coverage = list(obs.plans), list(obs.coverage)
+    return audit_run(inst, RunRecord(
+        label=label, faults_path=faults_path, faults=faults,
+        wall_s=time.monotonic() - wall0, rate=rate, finished=finished, rover_log=outbox,
+        journal=journal, rover=settings.rover, wire_plans=wire_plans,
+        wire_coverage=wire_coverage, restarts=restarts,
+        exit_codes={"scheduler": sched.exit_codes, "rover": rover.exit_codes}, notes=notes))
+
+
+# ----- the whole mission -------------------------------------------------------------------
+
+
+def main(settings: MissionSettings, on_event: EventCallback | None = None) -> MissionResult:
+    """Run the mission (and the fault-free one if asked); write ``mission.json`` to
+    ``report_dir`` when given. Returns the report."""
+    say = on_event or (lambda _m: None)
+    inst = load_mission_instance(settings.scenario, settings.instance_path)
+    if settings.faults is not None:  # fail early
+        _, faults = load_faults(settings.faults, inst.n_divisions * inst.division_length_s)
+        team_only = sorted({f.kind for f in faults if f.kind in TEAM_FAULT_KINDS})
+        if team_only:
+            from services.pipeline.errors import UserError
+
+            raise UserError(f"{settings.faults}: {', '.join(team_only)} faults need a team "
+                            "mission (a scenario with [[rovers]])")
+    keep = settings.report_dir is not None
+    base = Path(settings.report_dir) if settings.report_dir is not None \
+        else Path(tempfile.mkdtemp(prefix="skylight-mission-"))
+    base.mkdir(parents=True, exist_ok=True)
+    try:
+        # both children load the instance the runner has (no second prepare, same hash)
+        npz = save_instance(inst, base / "instance.npz")
+        inst_args = ["--instance", str(npz.resolve())]
+        say(f"offline plan with {settings.solver}")
+        offline = offline_plan(inst, settings.solver, settings.solver_time_limit_s, settings.seed)
+        run = run_once(settings, inst, inst_args, base / "run", settings.faults,
+                       "faults" if settings.faults else "run", say, record_to=settings.rerun)
+        free = None
+        if settings.compare_fault_free:
+            free = run_once(settings, inst, inst_args, base / "fault_free", None, "fault-free",
+                            say)
+        result = MissionResult(
+            scenario=str(settings.scenario or settings.instance_path), instance=inst.name,
+            mission_length_s=inst.n_divisions * inst.division_length_s,
+            n_divisions=inst.n_divisions, offline=offline, run=run, fault_free=free)
+        if keep:
+            (base / "mission.json").write_text(json.dumps(result.to_dict(), indent=2))
+        return result
+    finally:
+        if not keep:
+            shutil.rmtree(base, ignore_errors=True)
+
+
+def demo_settings(report_dir: Path | None = None, *, wall_s: float = 4.0,
+                  compare_fault_free: bool = True) -> MissionSettings:
+    """A short, representative mission for ``make demo``: the tiny scenario (three divisions
+    of a lunar morning) under the standard fault script (every fault once), ``wall_s`` wall
+    seconds per run, plus the fault-free run to compare with. About 20 s in all on 2 cores."""
+    return MissionSettings(scenario=builtin("tiny.toml"),
+                           faults=builtin("faults", "standard.toml"),
+                           report_dir=report_dir, target_wall_s=wall_s,
+                           compare_fault_free=compare_fault_free, solver_time_limit_s=2.0)

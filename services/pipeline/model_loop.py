@@ -1,0 +1,419 @@
+"""The loop that checks the model-value estimate: scenario -> truth, plan -> rendered images.
+
+Owner: model. The scenario's ``[truth]`` becomes planner types here (the one place they meet
+for this loop); the truth mesh is cached on disk under the hash of its spec and the prior, so
+the second render of a scenario starts at once. Rendering writes one PNG per planned image and
+``cameras.json`` with the true pose, intrinsics, time and sun of each, for evaluation only:
+the reconstruction step never reads it.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from schemas.plan import Plan as WirePlan
+from schemas.scenario import MeshTruthSpec, PerturbedTruthSpec, Scenario, truth_files
+from services.pipeline import convert
+from services.pipeline.errors import UserError
+
+#: Bumped when the cached truth layout or its generator changes meaning.
+TRUTH_FORMAT_VERSION = 1
+CAMERAS_FILE = "cameras.json"
+
+#: Called with (done, total, message) as a long step advances.
+OnProgress = Callable[[int, int, str], None]
+
+
+def _noop(done: int, total: int, message: str) -> None:
+    pass
+
+
+def truth_params_of(s: Scenario, path: Path) -> Any:
+    """The planner spec (``TruthParams`` or ``TruthMeshFile``) of ``[truth]``."""
+    from planner.model.truth import TruthMeshFile, TruthParams
+
+    t = s.truth
+    if t is None:
+        raise UserError(f"{path}: no [truth] table: the scenario has no true pit to render or "
+                        "judge against; add one (kind = \"perturbed\" or \"mesh\")")
+    common = {"seed": t.seed, "albedo": t.albedo, "albedo_contrast": t.albedo_contrast,
+              "albedo_scale_m": t.albedo_scale_m}
+    if isinstance(t, MeshTruthSpec):
+        return convert._wrap(path, "truth", TruthMeshFile, path=t.file, scale=t.scale,
+                             offset_m=tuple(t.offset_m), **common)
+    assert isinstance(t, PerturbedTruthSpec)
+    return convert._wrap(path, "truth", TruthParams, roughness_m=t.roughness_m,
+                         roughness_scale_m=t.roughness_scale_m,
+                         layer_thickness_m=tuple(t.layer_thickness_m), ledge_m=t.ledge_m,
+                         talus_height_m=t.talus_height_m, talus_slope_deg=t.talus_slope_deg,
+                         boulders=t.boulders, boulder_radius_m=tuple(t.boulder_radius_m),
+                         mesh_step_m=t.mesh_step_m, **common)
+
+
+def load_truth(s: Scenario, path: Path, cache_dir: Path | None = None) -> Any:
+    """The scenario's true pit (``planner.model.truth.Truth``), from the cache when unchanged."""
+    import trimesh
+
+    import planner.model as model_pkg
+    from planner.model.truth import Truth, build_truth
+    from planner.problem import content_hash
+    from planner.terrain import build_pit_model
+    from services.pipeline.prepare import DEFAULT_CACHE_DIR
+
+    spec = truth_params_of(s, path)
+    key = content_hash(s.model_dump(mode="json", include={"prior", "truth"}),
+                       *convert.referenced_files(s), *truth_files(s), TRUTH_FORMAT_VERSION,
+                       *(Path(model_pkg.__file__).parent / f for f in ("truth.py", "noise.py")))
+    cache = Path(cache_dir) if cache_dir is not None else DEFAULT_CACHE_DIR
+    file = cache / f"{s.name}-truth-{key}.npz"
+    if file.exists():
+        try:
+            with np.load(file, allow_pickle=False) as d:
+                head = json.loads(bytes(d["header"]).decode())
+                return Truth(mesh=trimesh.Trimesh(d["vertices"], d["faces"], process=False),
+                             in_pit=d["in_pit"], **head)
+        except (OSError, ValueError, KeyError):
+            pass  # a damaged entry is rebuilt
+    try:
+        model = build_pit_model(convert.prior_of(s, path))
+        truth = build_truth(model, spec)
+    except ValueError as exc:
+        raise UserError(f"{path}: truth: {exc}") from None
+    cache.mkdir(parents=True, exist_ok=True)
+    head = {"rim_z_m": truth.rim_z_m, "floor_z_m": truth.floor_z_m, "seed": truth.seed,
+            "albedo": truth.albedo, "albedo_contrast": truth.albedo_contrast,
+            "albedo_scale_m": truth.albedo_scale_m}
+    tmp = file.with_name(file.name + ".tmp.npz")
+    np.savez(tmp, vertices=np.asarray(truth.mesh.vertices), faces=np.asarray(truth.mesh.faces),
+             in_pit=truth.in_pit, header=np.frombuffer(json.dumps(head).encode(), np.uint8))
+    tmp.replace(file)
+    return truth
+
+
+def intrinsics_of(s: Scenario) -> Any:
+    from planner.model.camera import Intrinsics
+
+    c = s.camera
+    return Intrinsics.from_fov(c.fov_h_deg, c.fov_v_deg, c.width_px, c.height_px)
+
+
+def image_name(index: int, img: Any) -> str:
+    """The file name of the ``index``-th planned image: order, site, instance image id."""
+    return f"img{index:04d}_{img.site}_i{img.image}.png"
+
+
+@dataclass(frozen=True)
+class RenderSummary:
+    n_images: int
+    out_dir: Path
+    render_s: float
+    truth_s: float
+    rays: int
+    lit_share: float
+
+
+def predicted_scores(prep: Any, msg: WirePlan) -> np.ndarray:
+    """(P,) the plan's predicted score per patch: 0, 0.5 (one view) or 1 (a stereo pair).
+
+    From the one scoring function (``planner.scoring.score_route``) on the plan's nodes.
+    """
+    from planner.scoring import score_route
+    from services.pipeline import plan_io
+    plan = plan_io.plan_from_wire(prep.instance, msg)
+    return np.asarray(score_route(prep.instance, plan.nodes).status, dtype=float) / 2.0
+
+
+def render_plan(prep: Any, msg: WirePlan, out_dir: Path, *, cache_dir: Path | None = None,
+                on_progress: OnProgress = _noop, seed: int = 0,
+                select: slice | None = None) -> RenderSummary:
+    """Render every planned image of ``msg`` from the truth of ``prep``'s scenario.
+
+    Writes ``out_dir/<image_name>.png`` and ``out_dir/cameras.json``. The sun of each image is
+    the scenario's sun model at the image's own time ``t_s``. ``select`` renders only a slice
+    of the plan's images (in plan order; names keep their plan index). ``cameras.json`` also
+    keeps the plan's predicted score per patch, for the evaluation.
+    """
+    images = [img for v in msg.visits for img in v.images]
+    order = list(range(len(images)))[select or slice(None)]
+    if not order:
+        raise UserError("the plan has no images to render" if not images else
+                        f"the selection {select} leaves none of the plan's {len(images)} images")
+    return render_images(prep, [(k, images[k]) for k in order], predicted_scores(prep, msg),
+                         out_dir, cache_dir=cache_dir, on_progress=on_progress, seed=seed,
+                         meta={"instance_hash": msg.instance_hash, "solver": msg.solver})
+
+
+def render_images(prep: Any, images: list[tuple[int, Any]], predicted: np.ndarray,
+                  out_dir: Path, *, cache_dir: Path | None = None,
+                  on_progress: OnProgress = _noop, seed: int = 0,
+                  meta: dict[str, Any] | None = None) -> RenderSummary:
+    """Render ``(index, schemas.plan.PlannedImage)`` pairs; see :func:`render_plan`."""
+    from PIL import Image
+
+    from planner.model.camera import Pose
+    from planner.model.photometry import PhotometryParams, SensorParams
+    from planner.model.render import RenderScene, render
+
+    s, path = prep.scenario, prep.scenario_path
+    t0 = time.perf_counter()
+    on_progress(0, len(images), "building the true pit")
+    truth = load_truth(s, path, cache_dir)
+    scene = RenderScene.from_truth(truth)
+    truth_s = time.perf_counter() - t0
+    intr = intrinsics_of(s)
+    photometry = PhotometryParams.for_body(s.body)
+    sensor = SensorParams()
+    sun_model = convert.sun_of(s, path)
+    t_img = np.array([img.t_s for _, img in images], dtype=float)
+    suns = np.asarray(sun_model.directions_in_site(t_img), dtype=float)
+    geo = prep.geometry
+    site_index = {n: i for i, n in enumerate(geo.site_names)}
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for old in out_dir.glob("img*.png"):
+        old.unlink()  # a folder re-used for another image set must not mix the two
+    records, rays, lit = [], 0, []
+    t1 = time.perf_counter()
+    for n_done, ((k, img), sun) in enumerate(zip(images, suns, strict=True)):
+        if img.site not in site_index:
+            raise UserError(f"plan image {k}: site {img.site!r} is not a site of the scenario")
+        centre = np.asarray(geo.camera_xyz_m[site_index[img.site]], dtype=float)
+        pose = Pose.from_aim(centre, img.pan_deg, img.tilt_deg)
+        out = render(scene, pose, intr, sun, photometry, sensor, seed=seed * 100003 + k)
+        name = image_name(k, img)
+        Image.fromarray(out.image).save(out_dir / name)
+        rays += out.n_rays
+        hit = out.face >= 0
+        lit.append(float(out.lit[hit].mean()) if hit.any() else 0.0)
+        unit = sun / np.linalg.norm(sun)
+        records.append({
+            "name": name, "index": k, "image": img.image, "site": img.site, "t_s": img.t_s,
+            "time_utc": convert.utc_iso(img.time_utc), "pan_deg": img.pan_deg,
+            "tilt_deg": img.tilt_deg, "patches": list(img.patches),
+            "centre_m": centre.tolist(), "site_from_cam": pose.site_from_cam.tolist(),
+            "cam_from_site": pose.cam_from_site.tolist(), "sun_in_site": unit.tolist(),
+            "sun_elevation_deg": float(np.degrees(np.arcsin(np.clip(unit[2], -1, 1)))),
+            "exposure_e_per_unit": out.exposure, "lit_share": lit[-1],
+            "sky_share": float((~hit).mean())})
+        on_progress(n_done + 1, len(images), name)
+    render_s = time.perf_counter() - t1
+    cameras = {"scenario": s.name, "scenario_file": str(path), **(meta or {}), "body": s.body,
+               "intrinsics": {"width_px": intr.width_px, "height_px": intr.height_px,
+                              "focal_px": intr.focal_px, "cx_px": intr.cx_px, "cy_px": intr.cy_px,
+                              "model": "PINHOLE"},
+               "frame": "site (ENU metres); camera axes x right, y down, z forward",
+               "images": records,
+               "plan_patch_predicted": np.asarray(predicted, float).tolist()}
+    (out_dir / CAMERAS_FILE).write_text(json.dumps(cameras, indent=1))
+    return RenderSummary(n_images=len(images), out_dir=out_dir, render_s=render_s,
+                         truth_s=truth_s, rays=rays, lit_share=float(np.mean(lit)) if lit else 0.0)
+
+
+# ----- reconstruction ------------------------------------------------------------------------
+
+RECONSTRUCTION_FILE = "reconstruction.json"
+MODEL_FILE = "model.ply"
+SPARSE_FILE = "sparse.ply"
+
+
+def write_ply(path: Path, points: np.ndarray, grey: np.ndarray | None = None,
+              rgb: np.ndarray | None = None) -> Path:
+    import trimesh
+
+    colors = None
+    if rgb is not None:
+        colors = np.c_[rgb, np.full(len(rgb), 255)].astype(np.uint8)
+    elif grey is not None and len(grey) == len(points):
+        g = np.asarray(grey, dtype=np.uint8)
+        colors = np.c_[g, g, g, np.full(g.size, 255, np.uint8)]
+    trimesh.PointCloud(np.asarray(points, float).reshape(-1, 3), colors=colors).export(path)
+    return path
+
+
+def reconstruct_images(image_dir: Path, out_dir: Path, params: Any = None,
+                       on_progress: Callable[[str, int, int], None] | None = None) -> dict[str, Any]:
+    """Run :func:`planner.model.reconstruct.reconstruct` and write its outputs.
+
+    Writes ``out_dir/model.ply`` (the fused dense cloud, SfM frame), ``sparse.ply``,
+    ``reconstruction.json`` (per-image status and reasons, SfM camera centres, timing) and the
+    COLMAP workspace under ``out_dir/colmap``. Returns the JSON-able summary. A reconstruction
+    that finds no model still writes the report (and no PLY); it is not an error.
+    """
+    from planner.model.reconstruct import reconstruct
+
+    image_dir, out_dir = Path(image_dir), Path(out_dir)
+    if not image_dir.is_dir():
+        raise UserError(f"{image_dir}: no such folder of images")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    try:
+        r = reconstruct(image_dir, out_dir / "colmap", params,
+                        on_progress=on_progress or (lambda s, d, n: None))
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    total_s = time.perf_counter() - t0
+    for f in (MODEL_FILE, SPARSE_FILE):
+        (out_dir / f).unlink(missing_ok=True)
+    if r.points.shape[0]:
+        write_ply(out_dir / MODEL_FILE, r.points, r.colors)
+        write_ply(out_dir / SPARSE_FILE, r.sparse_points)
+    n = len(r.images)
+    summary = {
+        "image_dir": str(image_dir.resolve()), "images": n, "registered": r.n_registered,
+        "registered_share": r.n_registered / n if n else 0.0, "models": r.models,
+        "matcher": r.matcher, "focal_px": r.focal_px, "dense_pairs": r.dense_pairs,
+        "points": int(r.points.shape[0]), "sparse_points": int(r.sparse_points.shape[0]),
+        "timing_s": {k: round(v, 3) for k, v in r.timing_s.items()},
+        "total_s": round(total_s, 3),
+        "model_file": str(out_dir / MODEL_FILE) if r.points.shape[0] else None,
+        "cameras_sfm": {name: {"centre": c.tolist(), "cam_from_world": m.tolist()}
+                        for name, (c, m) in r.cameras.items()},
+        "image_status": [{"name": s.name, "keypoints": s.keypoints,
+                          "verified_pairs": s.verified_pairs, "best_inliers": s.best_inliers,
+                          "model": s.model, "reason": s.reason} for s in r.images],
+        "problems": reconstruction_problems(r),
+    }
+    (out_dir / RECONSTRUCTION_FILE).write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def reconstruction_problems(r: Any) -> list[str]:
+    """Plain sentences for a bad image set (too few registered, several models)."""
+    out = []
+    n = len(r.images)
+    if not r.models:
+        out.append(f"no model: none of the {n} images could be put together (too few "
+                   "matches between them)")
+        return out
+    if r.n_registered < 0.9 * n:
+        out.append(f"only {r.n_registered} of {n} images registered in the main model")
+    if len(r.models) > 1:
+        out.append(f"{len(r.models)} disconnected models ({', '.join(map(str, r.models))} "
+                   "images): the image set falls apart into groups that share too few features")
+    if r.n_registered < 3:
+        out.append("fewer than 3 registered images: the model cannot be aligned to the truth")
+    return out
+
+
+# ----- evaluation ----------------------------------------------------------------------------
+
+def read_json(path: Path, what: str) -> Any:
+    try:
+        return json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise UserError(f"{path}: no such {what}") from None
+    except ValueError as exc:
+        raise UserError(f"{path}: not a valid {what} ({exc})") from None
+
+
+def load_points(path: Path) -> np.ndarray:
+    import trimesh
+
+    try:
+        cloud = trimesh.load(path)
+    except Exception as exc:  # trimesh raises many types for unreadable files
+        raise UserError(f"{path}: not a readable point cloud ({exc})") from None
+    return np.asarray(getattr(cloud, "vertices", np.zeros((0, 3))), dtype=float).reshape(-1, 3)
+
+
+def evaluate_model_dir(model_dir: Path, scenario_path: Path, *, cameras_path: Path | None = None,
+                       params: Any = None, cache_dir: Path | None = None,
+                       prep: Any = None) -> tuple[dict[str, Any], Any]:
+    """Evaluate ``model_dir`` (``skylight reconstruct --out``) against the scenario's truth.
+
+    Returns (JSON-able summary, ``planner.model.evaluate.Evaluation``).
+    """
+    from planner.model.evaluate import EvalParams, evaluate_model
+    from services.pipeline.prepare import prepare
+
+    model_dir = Path(model_dir)
+    rec = read_json(model_dir / RECONSTRUCTION_FILE, "reconstruction report")
+    cams_file = Path(cameras_path) if cameras_path else Path(rec["image_dir"]) / CAMERAS_FILE
+    cams = read_json(cams_file, "cameras file")
+    prep = prep or prepare(scenario_path, cache_dir=cache_dir)
+    if cams.get("scenario") != prep.scenario.name:
+        raise UserError(f"{cams_file}: images of scenario {cams.get('scenario')!r}, but "
+                        f"{scenario_path} is {prep.scenario.name!r}")
+    params = params or EvalParams()
+    true_by_name = {c["name"]: np.asarray(c["centre_m"], float) for c in cams["images"]}
+    true_rot = {c["name"]: np.asarray(c["cam_from_site"], float)[:, :3] for c in cams["images"]}
+    names = [n for n in rec["cameras_sfm"] if n in true_by_name]
+    if len(names) < 3:
+        raise UserError(f"{model_dir}: {len(names)} registered image(s) with a true pose in "
+                        f"{cams_file}; aligning needs at least 3 (see {RECONSTRUCTION_FILE})")
+    if rec.get("model_file") is None or not (model_dir / MODEL_FILE).exists():
+        raise UserError(f"{model_dir}: no {MODEL_FILE} (the reconstruction found no model)")
+    points = load_points(model_dir / MODEL_FILE)
+    sfm_c = np.array([rec["cameras_sfm"][n]["centre"] for n in names])
+    true_c = np.array([true_by_name[n] for n in names])
+    sfm_r = np.array([np.asarray(rec["cameras_sfm"][n]["cam_from_world"])[:, :3] for n in names])
+    true_r = np.array([true_rot[n] for n in names])
+    truth = load_truth(prep.scenario, prep.scenario_path, cache_dir)
+    inst, geo = prep.instance, prep.geometry
+    predicted = np.asarray(cams.get("plan_patch_predicted", np.zeros(inst.n_patches)), float)
+    if predicted.shape[0] != inst.n_patches:
+        raise UserError(f"{cams_file}: plan_patch_predicted has {predicted.shape[0]} patches, "
+                        f"the instance {inst.n_patches}")
+    t0 = time.perf_counter()
+    try:
+        ev = evaluate_model(points, sfm_c, true_c, truth.mesh, truth.in_pit,
+                            geo.patch_centre_m, predicted, inst.best_score > 0, params,
+                            patch_size_m=prep.scenario.patches.size_m, sfm_rotations=sfm_r,
+                            true_rotations=true_r)
+    except ValueError as exc:
+        raise UserError(f"{model_dir}: {exc}") from None
+    summary = {
+        "scenario": prep.scenario.name, "model_dir": str(model_dir), "voxel_m": params.voxel_m,
+        "images": rec["images"], "registered": rec["registered"],
+        "coverage_pct": 100 * ev.coverage, "coverage_achievable_pct": 100 * ev.coverage_achievable,
+        "not_in_truth_pct": 100 * ev.not_in_truth, "points": ev.n_points,
+        "camera_rms_m": ev.camera_rms_m, "cameras_used": ev.cameras_used,
+        "scale_m_per_unit": ev.scale,
+        "icp_rms_m": ev.icp_rms_m, "spearman": ev.spearman,
+        "class_mean_coverage": {f"{k:g}": {"patches": n, "mean_coverage": m}
+                                for k, (n, m) in ev.class_mean.items()},
+        "patch_predicted": ev.patch_predicted.tolist(),
+        "patch_coverage": [None if not np.isfinite(x) else float(x) for x in ev.patch_coverage],
+        "transform_site_from_sfm": ev.transform.tolist(),
+        "evaluate_s": round(time.perf_counter() - t0, 3),
+    }
+    return summary, ev
+
+
+# ----- rerun ---------------------------------------------------------------------------------
+
+def record_model(target: str, image_dir: Path, *, truth: Any = None,
+                 aligned_m: np.ndarray | None = None, distance_m: np.ndarray | None = None,
+                 voxel_m: float = 0.2) -> int:
+    """Log the rendered images under their cameras and, when given, the truth and the aligned
+    cloud coloured by distance, to a Rerun target (``.rrd`` file, ``spawn``, ``serve``, ...).
+
+    Returns the number of images logged.
+    """
+    from PIL import Image
+
+    from ground.model_log import log_camera_images, log_model_vs_truth
+    from ground.rerun_sink import open_sink
+
+    image_dir = Path(image_dir)
+    cams = read_json(image_dir / CAMERAS_FILE, "cameras file")
+    if str(target).endswith(".rrd"):
+        Path(target).parent.mkdir(parents=True, exist_ok=True)
+    sink = open_sink(target)
+    try:
+        records = [c for c in cams["images"] if (image_dir / c["name"]).exists()]
+        images = (np.asarray(Image.open(image_dir / c["name"])) for c in records)
+        n = log_camera_images(sink, records, images, float(cams["intrinsics"]["focal_px"]))
+        if truth is not None and aligned_m is not None and distance_m is not None:
+            log_model_vs_truth(sink, np.asarray(truth.mesh.vertices), np.asarray(truth.mesh.faces),
+                               aligned_m, distance_m, voxel_m=voxel_m)
+    finally:
+        sink.close()
+    return n
