@@ -21,7 +21,7 @@ import statistics
 import time
 from pathlib import Path
 
-OPTW = Path(__file__).resolve().parent / "optw"
+OPTW = Path(__file__).resolve().parents[1] / "scenarios" / "optw"
 
 
 def main(argv: list[str] | None = None) -> int:

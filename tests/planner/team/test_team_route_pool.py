@@ -20,7 +20,7 @@ from planner.team import RoverLimits, check_team, team_of, toptw
 from planner.team.route_pool import RoutePool
 from planner.team.routing import _build
 
-OPTW = Path(__file__).resolve().parents[3] / "benchmarks" / "optw" / "cordeau_pr01_10"
+OPTW = Path(__file__).resolve().parents[3] / "scenarios" / "optw" / "cordeau_pr01_10"
 
 
 def _brute(routes, prize, k):

@@ -26,6 +26,13 @@ OPTIMA = {r["instance"]: float(r["prize"])
           for r in csv.DictReader((OPTW / "optimal_routes_solomon100.csv").open())}
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _kernels_loaded():
+    """The kernels loaded before any solve (as the bench does): a first compilation takes
+    tens of seconds and a solve that loads them itself counts that against its limit."""
+    toptw.compile_kernels()
+
+
 def test_a_plain_optw_runs_the_compiled_search_and_nothing_else_does():
     """pr01 (one route, one division, additive prizes) goes to the compiled ILS, unless it is
     turned off; an OPTWIND instance (stereo values, several divisions) keeps the Python ILS."""
