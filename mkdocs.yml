@@ -42,6 +42,8 @@ nav:
   - Results:
       - Overview: results/index.md
       - OPTW and the routing solver: results/optw.md
+      - The single-route OPTW, compiled: results/optw_single.md
+      - Routing knobs measured not to pay: results/routing_knobs.md
       - Team OPTW (TOPTW): results/toptw.md
       - The scale ladder: results/scale.md
       - The model loop: results/model.md

@@ -14,10 +14,14 @@ Three stages, all within one total ``time_limit_s``:
    stop at the first whose route is worth less than the one it started from (overlapping
    views make the prices add up to more than a route is worth).
 3. **Iterated local search** (:mod:`planner.solvers.routing.ils`) on the true objective,
-   from the best route so far (or ``RoutingParams.starts`` independent ones, the best of
-   them continued: :func:`planner.solvers.routing.ils.portfolio`); its insertions also price
-   the distance they add where a total budget binds (``RoutingParams.dist_weight``). Values
-   come from :mod:`planner.solvers.routing.values`.
+   from the best route so far; its insertions also price the distance they add where a total
+   budget binds (``RoutingParams.dist_weight``). Values come from
+   :mod:`planner.solvers.routing.values`. A plain OPTW (additive prizes, one division, no
+   distance caps, no departure rule: :func:`plain_optw`, the ``skylight bench optw`` case)
+   runs this stage compiled instead: the ILS of :mod:`planner.team.toptw_kernel` with one
+   route (MaxShift insertion, replace, relocation within the route), from the same start and
+   to the same checker; ``info["search"]`` says which ran (``compiled`` or ``python``) and
+   ``RoutingSolver(compiled=False)`` keeps the Python ILS for it.
 
 Every route is timed by :mod:`planner.feasibility` (the fast time line during the search,
 ``schedule`` and ``check_plan`` at the end); a final route the checker refuses raises
@@ -35,9 +39,11 @@ time. The defaults (``RoutingParams``) were tuned on the OPTW instances the benc
 
 from __future__ import annotations
 
+import math
+import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -46,7 +52,7 @@ from planner.plan import Plan
 from planner.problem import Instance
 from planner.scaling import scale_for
 from planner.solvers.base import InvalidPlanError, ProgressCallback, Reporter
-from planner.solvers.routing.ils import Route, local_search, make_route, portfolio, repair
+from planner.solvers.routing.ils import Route, ils, local_search, make_route, repair
 from planner.solvers.routing.ortools_model import ortools_round
 from planner.solvers.routing.params import RoutingParams
 from planner.solvers.routing.values import Valuer, prices
@@ -78,6 +84,7 @@ class RoutingSolver:
 
     params: RoutingParams = field(default_factory=RoutingParams)
     name: str = "routing"
+    compiled: bool = True  # a plain OPTW goes to the compiled ILS (module docstring)
 
     def solve(self, instance: Instance, *, state: MissionState | None = None,
               time_limit_s: float = 10.0, seed: int = 0,
@@ -124,14 +131,15 @@ class RoutingSolver:
         # the start is priced by time alone: with the distance priced as well it is worth more
         # on scale r3_7m (517.5 against 448.0) but leads the ILS into a worse basin (400
         # counted iterations, seeds 0-1: 587.5 / 589.5 against 602.5 / 610.0)
-        best = local_search(res, empty, None, 0.0, deadline)
+        start_params = replace(p, dist_weight=0.0)
+        best = local_search(res, empty, None, 0.0, deadline, start_params)
         info["greedy_value"] = best.value
         warm = _warm_nodes(warm_start)
         if warm:
             start = make_route(res, valuer, repair(res, _local(res, warm)))
             assert start is not None  # repair returns a feasible route
             info["warm_kept"] = len(start.nodes)
-            start = local_search(res, start, None, 0.0, deadline)
+            start = local_search(res, start, None, 0.0, deadline, start_params)
             info["warm_value"] = start.value
             if start.value > best.value + 1e-9:
                 best = start
@@ -141,10 +149,13 @@ class RoutingSolver:
 
         best = self._ortools_rounds(res, valuer, best, bound, t_start, time_limit_s, info,
                                     report)
-        best, iters, runs = portfolio(res, valuer, best, p, rng, deadline, report, bound)
+        if self.compiled and plain_optw(res, valuer) and _kernels_ready(deadline):
+            best, iters = _compiled_ils(res, valuer, best, p, seed, deadline, report, bound)
+            info["search"] = "compiled"
+        else:
+            best, iters = ils(res, valuer, best, p, rng, deadline, report, bound)
+            info["search"] = "python"
         info["ils_iterations"] = iters
-        if runs:
-            info["ils_starts"] = runs
         nodes = [int(res.cand[j]) for j in best.nodes]
         return _finish(instance, state, nodes, self.name, time.monotonic() - t_start, info)
 
@@ -191,6 +202,66 @@ class RoutingSolver:
             info["ortools_value"] = cur.value
         info["ortools_rounds"] = rounds
         return best
+
+
+def plain_optw(res: Residual, valuer: Valuer) -> bool:
+    """Whether the problem from ``res`` is a plain OPTW, the compiled ILS's case: additive
+    prizes (:class:`~planner.solvers.routing.values.Valuer`) and a plain TOPTW of one route
+    (the one-route case of :func:`planner.team.toptw.applies`: one division, or no end to
+    return to; no distance caps, no departure rule).
+
+    The kernels value a route as the sum of ``valuer.prize``, so they run only where the
+    valuer says that sum is the objective (``Valuer.additive``); any other value (stereo
+    pairs, shared patches, an objective that is not a sum of node prizes) keeps the Python
+    ILS, whose values come from the one scorer."""
+    return (valuer.additive and res.m > 0 and not res.departures_bind and not res.has_div_caps
+            and not math.isfinite(res.total_left_m)
+            and (res.inst.n_divisions == 1 or not res.has_end))
+
+
+#: Time left (s) a solve needs to load the compiled kernels itself: importing numba and
+#: reading its cache take about a second on a free core (tens of seconds the first time
+#: after an install, when numba compiles them). With less time left and the kernels not
+#: loaded in this process, a plain OPTW runs the Python ILS, so the time limit holds; a
+#: benchmark loads them before its clock (:func:`planner.team.toptw.compile_kernels`).
+KERNEL_LOAD_S = 3.0
+
+
+def _kernels_ready(deadline: float) -> bool:
+    """Whether the compiled kernels are loaded, loading them when :data:`KERNEL_LOAD_S` is
+    left before ``deadline``; False if they are not, or if loading used up the time."""
+    kernel = sys.modules.get("planner.team.toptw_kernel")
+    if kernel is None or not kernel.ils.signatures:
+        if deadline - time.monotonic() < KERNEL_LOAD_S:
+            return False
+        from planner.team.toptw import compile_kernels
+
+        compile_kernels()
+    return time.monotonic() < deadline
+
+
+#: Non-improving iterations before the compiled single-route search restarts, alternately
+#: from its best and from an empty route seeded with ``RoutingParams.seed_nodes`` random
+#: nodes: segment removals seldom move one route between clusters of customers. Chosen on
+#: the tuning instances (``planner.optw.TUNING_INSTANCES``; the runs are in
+#: docs/results/optw_single.md).
+COMPILED_RESTART_AFTER = 50
+
+
+def _compiled_ils(res: Residual, valuer: Valuer, start: Route, p: RoutingParams, seed: int,
+                  deadline: float, report, bound: float) -> tuple[Route, int]:
+    """Stage 3 of a plain OPTW in the compiled kernels (:class:`planner.team.toptw.ToptwSearch`
+    with one route, no packing: one route's pool holds nothing its best does not); the best
+    route (never worse than ``start``) and the iterations run."""
+    from planner.team import toptw
+
+    search = toptw.ToptwSearch(res, valuer.prize, 1, p, seed, pack=False, rebuild=True,
+                               restart_after=COMPILED_RESTART_AFTER)
+    routes, iters = search.run([list(start.nodes)], deadline, lambda v: report(v, 0), bound)
+    got = make_route(res, valuer, routes[0])
+    if got is None or got.value < start.value - 1e-9:
+        return start, iters
+    return got, iters
 
 
 def _finish(instance: Instance, state: MissionState | None, nodes: list[int], solver: str,
