@@ -9,7 +9,8 @@ kinds that last).
 Kinds
 -----
 ``scheduler_kill``
-    SIGKILL the scheduler process at ``at``; restart it after ``down`` (``down_s``/``down_frac``).
+    SIGKILL the scheduler process at ``at``; restart it after ``down`` (``down_s``/``down_frac``);
+    it is back ``restart_delay_s`` mission seconds later (its boot, default 60 s).
 ``rover_stuck``
     The rover makes no progress (no driving, no imaging) for ``duration``.
 ``rover_slow``
@@ -91,6 +92,10 @@ class SchedulerKill(_At):
     kind: Literal["scheduler_kill"]
     down_s: float | None = Field(default=None, ge=0)
     down_frac: float | None = Field(default=None, ge=0, le=1)
+    #: mission seconds the restarted scheduler takes to boot (process start, loading,
+    #: journal recovery) before it is back: charged as mission time in lockstep, where the
+    #: wall time of a restart costs none
+    restart_delay_s: float = Field(default=60.0, ge=0, le=1e7)
 
     @model_validator(mode="after")
     def _one_down(self):

@@ -13,6 +13,8 @@ Key expressions (``<rover>`` is the rover id) and their payloads are in :data:`K
 queryables ``plan/latest`` (Plan) and ``status`` (Status); ``skylight/clock`` Clock.
 Team missions add ``team`` TeamNews (scheduler -> its team-mates: accepted views and
 commitments) and the queryable ``team/latest`` (TeamNews from the first view: catch-up).
+A lockstep mission adds ``done/rover`` and ``done/scheduler`` StepDone (each participant ->
+the mission runner: the barrier of ``services.onboard.lockstep``).
 
 Units and frames: times ``t_s`` are seconds since mission start; positions are site-frame
 (east-north-up) metres; angles are degrees (``pan_deg`` azimuth clockwise from north,
@@ -80,6 +82,8 @@ Name = Annotated[str, Field(min_length=1, max_length=MAX_NAME)]
 NonNegFloat = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 MissionTime = Annotated[float, Field(ge=0.0, le=MAX_T_S, allow_inf_nan=False)]
+Count = Annotated[int, Field(ge=0, le=MAX_SEQ)]
+KeyName = Annotated[str, Field(min_length=1, max_length=MAX_NAME, pattern=r"^[A-Za-z0-9_.\-/]+$")]
 Angle = Annotated[float, Field(ge=-MAX_ANGLE_DEG, le=MAX_ANGLE_DEG, allow_inf_nan=False)]
 Tilt = Annotated[float, Field(ge=-90.0, le=90.0, allow_inf_nan=False)]
 Coordinate = Annotated[float, Field(ge=-MAX_DISTANCE_M, le=MAX_DISTANCE_M, allow_inf_nan=False)]
@@ -131,6 +135,7 @@ class Header(_Strict):
 # ----- rover -> scheduler ------------------------------------------------------------------
 
 RoverMode = Literal["driving", "imaging", "idle", "sleeping", "stuck"]
+HoldReason = Literal["distance_budget", "division_cap", "stale_plan"]
 
 
 class RoverState(Header):
@@ -154,6 +159,11 @@ class RoverState(Header):
         Battery state of charge, 0..1.
     plan_version : int or None
         Version of the plan the rover is executing (None before it has one).
+    held : str or None
+        Why the rover last refused to start a leg its plan asked for: ``distance_budget`` (the
+        leg would take the odometer past the total drive budget), ``division_cap`` (past the
+        division's distance cap) or ``stale_plan`` (no word from its scheduler for longer than
+        its bound); None when it has refused none since its previous report.
     """
 
     t_s: MissionTime
@@ -164,6 +174,7 @@ class RoverState(Header):
     mode: RoverMode
     battery_soc: float = Field(ge=0.0, le=1.0)
     plan_version: Seq | None = None
+    held: HoldReason | None = None
 
     @model_validator(mode="after")
     def _somewhere(self) -> RoverState:
@@ -588,11 +599,50 @@ class Clock(Header):
     t_s : float
         Mission time now, seconds since mission start.
     rate : float
-        Simulated seconds per wall second (0 = paused).
+        Simulated seconds per wall second (0 = paused; always 0 in lockstep).
+    step : int or None
+        Lockstep: the step number; the time stands at ``t_s`` until the next step, which the
+        runner publishes only once every participant has sent its ``StepDone`` of this one.
+        None: a free-running clock (time runs on at ``rate``).
+    expect : dict[str, dict[str, int]]
+        Lockstep: per participant (sender id), per key expression it listens to, how many
+        messages it must have taken in when it does this step's work: exactly those sent
+        before this step, whatever the order the bus delivered them in.
     """
 
     t_s: MissionTime
     rate: float = Field(ge=0.0, le=MAX_CLOCK_RATE, allow_inf_nan=False)
+    step: int | None = Field(default=None, ge=0, le=MAX_SEQ)
+    expect: dict[SenderId, dict[KeyName, Count]] = Field(default_factory=dict,
+                                                        max_length=MAX_KEYS)
+
+
+class StepDone(Header):
+    """A lockstep participant's word to the mission runner: done with every piece of work due
+    up to ``t_s`` (``step`` of the runner's ``Clock``), or, with ``step = -1``, ready to join.
+
+    Attributes
+    ----------
+    step : int
+        The ``Clock.step`` finished; -1 = joined (subscriptions declared, start-up done).
+    t_s : float
+        Mission time of that step.
+    sent : dict[str, int]
+        Messages this process has published per key expression since it started (cumulative:
+        a repeated message is harmless).
+    listens : list of str
+        The key expressions whose messages it takes in step order (the runner tells it in each
+        ``Clock.expect`` how many of each it must have taken by then).
+    next_due_s : float or None
+        The earliest mission time at which it has work of its own due (None: only when a
+        message comes); the runner does not step past it.
+    """
+
+    step: int = Field(ge=-1, le=MAX_SEQ)
+    t_s: MissionTime
+    sent: dict[KeyName, Count] = Field(default_factory=dict, max_length=MAX_KEYS)
+    listens: list[KeyName] = Field(default_factory=list, max_length=MAX_KEYS)
+    next_due_s: MissionTime | None = None
 
 
 # ----- decoding ----------------------------------------------------------------------------
@@ -608,6 +658,7 @@ MODELS: dict[str, type[BaseModel]] = {
     "ack": Ack,
     "clock": Clock,
     "team": TeamNews,
+    "done": StepDone,
 }
 
 #: Key expression suffix (after ``skylight/<rover>/``) -> message kind.
@@ -615,6 +666,7 @@ KEY_KINDS: dict[str, str] = {
     "state": "state", "image": "image", "cmd": "cmd", "plan": "plan", "plan/latest": "plan",
     "coverage": "coverage", "event": "event", "ack": "ack", "status": "status",
     "team": "team", "team/latest": "team",
+    "done/rover": "done", "done/scheduler": "done",
 }
 
 

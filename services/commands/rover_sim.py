@@ -26,8 +26,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--outbox", type=inputs.out_file, help="rover log SQLite file (default rover-<id>.sqlite)")
     p.add_argument("--faults", type=Path, help="TOML fault script (default: none)")
     p.add_argument("--seed", type=inputs.seed, default=0, help="seed of the drive and image models")
-    p.add_argument("--clock", choices=("sim", "wall"), default="sim",
-                   help="sim: follow skylight/clock (default); wall: rate x wall time")
+    p.add_argument("--clock", choices=("sim", "lockstep", "wall"), default="sim",
+                   help="sim: follow a free-running skylight/clock (default); lockstep: take "
+                        "part in a mission runner's stepped clock; wall: rate x wall time")
+    p.add_argument("--stale-plan", type=inputs.duration_s, default=None, metavar="S",
+                   help="mission seconds without word from the scheduler after which the "
+                        "rover starts no new leg (default: two division lengths)")
     p.add_argument("--rate", type=inputs.positive_float, default=1.0,
                    help="mission seconds per wall second with --clock wall (default 1)")
     p.add_argument("--rating-noise-deg", type=inputs.nonneg_float, default=2.0,
@@ -63,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
         quality=QualityModel(rating_noise_deg=args.rating_noise_deg,
                              random_reject_rate=args.reject_rate),
         clock=args.clock, rate=args.rate, window=args.window, render=args.render,
+        stale_plan_s=args.stale_plan,
         render_scale=args.render_scale, render_scenario=args.render_scenario)
 
     def say(msg: str) -> None:

@@ -29,11 +29,19 @@ def register(subparsers) -> None:
     p.add_argument("--rover", default="r1", help="rover id (default: r1)")
     p.add_argument("--ground", default="ground",
                    help="the only sender whose commands are obeyed (default: ground)")
-    p.add_argument("--clock", choices=("sim", "wall"), default="sim",
-                   help="sim: follow skylight/clock (default); wall: UTC since mission start")
+    p.add_argument("--clock", choices=("sim", "lockstep", "wall"), default="sim",
+                   help="sim: follow a free-running skylight/clock (default); lockstep: take "
+                        "part in a mission runner's stepped clock (the same mission on any "
+                        "machine); wall: UTC since mission start")
     p.add_argument("--solver", default="routing", help="re-optimisation solver (default: routing)")
     p.add_argument("--reoptimise-time", type=inputs.duration_s, default=2.0, metavar="S",
-                   help="wall seconds per background re-optimisation (default: 2)")
+                   help="wall seconds per background re-optimisation (default: 2; not in "
+                        "lockstep)")
+    p.add_argument("--reoptimise-iterations", type=inputs.int_in(1, 1_000_000), default=20,
+                   metavar="N", help="lockstep: search iterations per re-optimisation "
+                                     "(default 20)")
+    p.add_argument("--reoptimise-charge", type=inputs.duration_s, default=600.0, metavar="S",
+                   help="lockstep: mission seconds a re-optimisation takes (default 600)")
     p.add_argument("--queue-size", type=inputs.int_in(1, 10_000_000), default=50_000, help="bounded input queue length")
     p.add_argument("--max-payload", type=inputs.int_in(1_000, 100_000_000), default=1_000_000, metavar="BYTES",
                    help="largest accepted message (default: 1000000)")
@@ -72,6 +80,8 @@ def run(args: argparse.Namespace) -> int:
         synthetic_seed=args.synthetic, rover=args.rover, ground=args.ground,
         bus=bus_settings_from_args(args, identity=f"scheduler-{args.rover}"), clock=args.clock, solver=args.solver,
         reoptimise_time_s=args.reoptimise_time, queue_size=args.queue_size,
+        reoptimise_iterations=args.reoptimise_iterations,
+        reoptimise_charge_s=args.reoptimise_charge,
         max_payload_bytes=args.max_payload, max_clock_skew_s=args.max_clock_skew,
         new_journal=args.new, team=args.team, keep_out_m=args.keep_out, faults=args.faults)
 

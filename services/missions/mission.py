@@ -29,7 +29,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +45,7 @@ from services.missions.mission_audit import (
 )
 from services.onboard.faults import kill_schedule, load_faults
 from services.onboard.ground_station import RecorderProcess
+from services.onboard.lockstep import Conductor, LockstepParams
 from services.onboard.signals import child_env
 from services.pipeline.team import load_mission_instance
 
@@ -75,12 +76,21 @@ class MissionSettings:
     seed : int
         Seed of the rover's models and of the link faults.
     rover : str
+    clock : str
+        ``lockstep`` (default): the runner steps mission time and waits at each step for the
+        scheduler and the rover to have done everything due (``services.onboard.lockstep``),
+        so the mission is the same on any machine and under any load; ``wall``: a clock that
+        runs at ``rate`` times wall time, as a hardware-in-the-loop run needs.
+    lockstep : LockstepParams
+        The steps: a message's hop, the longest step, the hang guard.
     drain_timeout_s : float
-        Wall seconds to wait after the end for every report to be acknowledged.
+        After the end, how long to wait for every report to be acknowledged: mission seconds
+        in lockstep (the clock runs on past the end for it), wall seconds with ``wall``.
     startup_timeout_s : float
-        Wall seconds to wait for the scheduler's first plan before the clock starts.
+        The scheduler's first plan must come within this: mission seconds from the start in
+        lockstep, wall seconds before the clock starts with ``wall``.
     clock_hz : float
-        Clock messages per wall second.
+        Clock messages per wall second (``wall``).
     scheduler_args : tuple of str
         Extra flags for ``skylight scheduler``.
     rover_args : tuple of str
@@ -102,6 +112,8 @@ class MissionSettings:
     solver_time_limit_s: float = 5.0
     seed: int = 0
     rover: str = "r1"
+    clock: str = "lockstep"
+    lockstep: LockstepParams = field(default_factory=LockstepParams)
     drain_timeout_s: float = 30.0
     startup_timeout_s: float = 30.0
     clock_hz: float = 20.0
@@ -120,6 +132,10 @@ class MissionSettings:
             raise ValueError(f"target_wall_s must be > 0, got {self.target_wall_s}")
         if not self.clock_hz > 0 or not self.drain_timeout_s > 0:
             raise ValueError("clock_hz and drain_timeout_s must be > 0")
+        if self.clock not in ("lockstep", "wall"):
+            raise ValueError(f"clock must be 'lockstep' or 'wall', got {self.clock!r}")
+        if not self.startup_timeout_s > 0:
+            raise ValueError(f"startup_timeout_s must be > 0, got {self.startup_timeout_s}")
 
 
 # ----- processes ---------------------------------------------------------------------------
@@ -181,19 +197,26 @@ class _Proc:
             return ""
 
 
+def _service_clock(clock: str) -> str:
+    """The ``--clock`` of a mission's services for the runner's clock."""
+    return "lockstep" if clock == "lockstep" else "sim"
+
+
 def scheduler_argv(inst_args: list[str], rover: str, journal: Path, endpoint: str,
-                   solver: str, extra: tuple[str, ...]) -> list[str]:
+                   solver: str, extra: tuple[str, ...], clock: str = "lockstep") -> list[str]:
     """The ``skylight scheduler`` command line of a mission's scheduler."""
     return [*_python(), "scheduler", *inst_args, "--rover", rover, "--journal", str(journal),
-            "--clock", "sim", "--solver", solver, "--mode", "client", "--connect", endpoint,
-            *extra]
+            "--clock", _service_clock(clock), "--solver", solver, "--mode", "client",
+            "--connect", endpoint, *extra]
 
 
 def rover_argv(inst_args: list[str], rover: str, outbox: Path, endpoint: str,
-               faults: Path | None, seed: int, extra: tuple[str, ...] = ()) -> list[str]:
+               faults: Path | None, seed: int, extra: tuple[str, ...] = (),
+               clock: str = "lockstep") -> list[str]:
     """The ``skylight rover_sim`` command line of a mission's rover."""
     argv = [*_python(), "rover-sim", *inst_args, "--rover", rover, "--outbox", str(outbox),
-            "--seed", str(seed), "--clock", "sim", "--mode", "client", "--connect", endpoint]
+            "--seed", str(seed), "--clock", _service_clock(clock), "--mode", "client",
+            "--connect", endpoint]
     if faults is not None:
         argv += ["--faults", str(faults)]
     return argv + list(extra)
@@ -206,6 +229,13 @@ class _Observer:
         self.lock = threading.Lock()
         self.plans: list[bytes] = []
         self.coverage: list[bytes] = []
+        self.startup: list[bytes] = []  # the scheduler's start-up timing events
+
+    def on_event(self, sample: Any) -> None:
+        payload = sample.payload.to_bytes()
+        if b'"what":"startup"' in payload:
+            with self.lock:
+                self.startup.append(payload)
 
     def cb(self, which: str) -> Callable[[Any], None]:
         store = getattr(self, which)
@@ -255,10 +285,12 @@ def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], wo
             Path(str(p) + suffix).unlink(missing_ok=True)
     endpoint = free_tcp_endpoint()
     sched = _Proc("scheduler", scheduler_argv(inst_args, settings.rover, journal, endpoint,
-                                              settings.solver, settings.scheduler_args),
+                                              settings.solver, settings.scheduler_args,
+                                              settings.clock),
                   work / "scheduler.log")
     rover = _Proc("rover", rover_argv(inst_args, settings.rover, outbox, endpoint, faults_path,
-                                      settings.seed, settings.rover_args), work / "rover.log")
+                                      settings.seed, settings.rover_args, settings.clock),
+                  work / "rover.log")
     obs = _Observer()
     notes: list[str] = []
     keys = RoverKeys(settings.rover)
@@ -269,7 +301,8 @@ def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], wo
     restarts = 0
     with zenoh.open(bus.to_config()) as session:
         subs = [session.declare_subscriber(keys.plan, obs.cb("plans")),
-                session.declare_subscriber(keys.coverage, obs.cb("coverage"))]
+                session.declare_subscriber(keys.coverage, obs.cb("coverage")),
+                session.declare_subscriber(keys.event, obs.on_event)]
         clock_pub = session.declare_publisher(CLOCK_KEY)
 
         def tick(t_s: float, r: float) -> None:
@@ -282,74 +315,79 @@ def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], wo
                 # starts beside the scheduler; waited for before the clock runs
                 recorder = launch_recorder(Path(settings.scenario), settings.rover, record_to,
                                            endpoint, work, faults_path)
-            sched.start()
-            rover.start()
-            on_event(f"[{label}] scheduler and rover started on {endpoint}; waiting for a plan")
-            deadline = time.monotonic() + settings.startup_timeout_s
-            # the clock starts once the scheduler has planned and the rover's log exists (a
-            # rendering rover first builds its true pit)
-            while not (obs.plans and outbox.exists()) and time.monotonic() < deadline:
-                if not sched.alive():
-                    raise RuntimeError("the scheduler exited at start:\n" + sched.tail())
-                if not rover.alive():
-                    raise RuntimeError("the rover simulator exited at start:\n" + rover.tail())
-                tick(0.0, 0.0)
-                time.sleep(0.05)
-            if not obs.plans:
-                raise RuntimeError(f"no plan from the scheduler within "
-                                   f"{settings.startup_timeout_s:.0f} s:\n" + sched.tail())
-            if not outbox.exists():
-                raise RuntimeError(f"no rover log from the rover within "
-                                   f"{settings.startup_timeout_s:.0f} s:\n" + rover.tail())
-            if recorder is not None:
-                recorder.wait_subscribed(session)
-                on_event(f"[{label}] recording to {record_to}")
-            on_event(f"[{label}] first plan; mission clock running at {rate:.0f}x")
-            start = time.monotonic()
-            pending_kills = list(kills)
-            down_until: float | None = None
-            period = 1.0 / settings.clock_hz
-            while True:
-                t = min(mission_length_s, rate * (time.monotonic() - start))
-                tick(t, rate if t < mission_length_s else 0.0)
-                if pending_kills and down_until is None and t >= pending_kills[0][0]:
-                    kill_at, restart_at = pending_kills.pop(0)
-                    sched.kill()
-                    down_until = restart_at
-                    on_event(f"[{label}] t={t:.0f}s: SIGKILL scheduler (restart at "
-                             f"t={restart_at:.0f}s)")
-                if down_until is not None and t >= down_until:
+            if settings.clock == "lockstep":
+                finished, restarts = _fly_lockstep(
+                    settings, session, sched, rover, obs, outbox, kills, mission_length_s,
+                    label, on_event, recorder, notes, endpoint)
+            else:
+                sched.start()
+                rover.start()
+                on_event(f"[{label}] scheduler and rover started on {endpoint}; waiting for a plan")
+                deadline = time.monotonic() + settings.startup_timeout_s
+                # the clock starts once the scheduler has planned and the rover's log exists (a
+                # rendering rover first builds its true pit)
+                while not (obs.plans and outbox.exists()) and time.monotonic() < deadline:
+                    if not sched.alive():
+                        raise RuntimeError("the scheduler exited at start:\n" + sched.tail())
+                    if not rover.alive():
+                        raise RuntimeError("the rover simulator exited at start:\n" + rover.tail())
+                    tick(0.0, 0.0)
+                    time.sleep(0.05)
+                if not obs.plans:
+                    raise RuntimeError(f"no plan from the scheduler within "
+                                       f"{settings.startup_timeout_s:.0f} s:\n" + sched.tail())
+                if not outbox.exists():
+                    raise RuntimeError(f"no rover log from the rover within "
+                                       f"{settings.startup_timeout_s:.0f} s:\n" + rover.tail())
+                if recorder is not None:
+                    recorder.wait_subscribed(session)
+                    on_event(f"[{label}] recording to {record_to}")
+                on_event(f"[{label}] first plan; mission clock running at {rate:.0f}x")
+                start = time.monotonic()
+                pending_kills = list(kills)
+                down_until: float | None = None
+                period = 1.0 / settings.clock_hz
+                while True:
+                    t = min(mission_length_s, rate * (time.monotonic() - start))
+                    tick(t, rate if t < mission_length_s else 0.0)
+                    if pending_kills and down_until is None and t >= pending_kills[0][0]:
+                        kill_at, restart_at = pending_kills.pop(0)
+                        sched.kill()
+                        down_until = restart_at
+                        on_event(f"[{label}] t={t:.0f}s: SIGKILL scheduler (restart at "
+                                 f"t={restart_at:.0f}s)")
+                    if down_until is not None and t >= down_until:
+                        sched.start()
+                        restarts += 1
+                        down_until = None
+                        on_event(f"[{label}] t={t:.0f}s: scheduler restarted")
+                    if down_until is None and not sched.alive():
+                        notes.append(f"scheduler exited unexpectedly at t={t:.0f}s")
+                        raise RuntimeError("the scheduler died:\n" + sched.tail())
+                    if not rover.alive():
+                        raise RuntimeError("the rover simulator died:\n" + rover.tail())
+                    if t >= mission_length_s:
+                        break
+                    time.sleep(period)
+                if down_until is not None:  # a kill whose restart falls after the end
                     sched.start()
                     restarts += 1
-                    down_until = None
-                    on_event(f"[{label}] t={t:.0f}s: scheduler restarted")
-                if down_until is None and not sched.alive():
-                    notes.append(f"scheduler exited unexpectedly at t={t:.0f}s")
-                    raise RuntimeError("the scheduler died:\n" + sched.tail())
-                if not rover.alive():
-                    raise RuntimeError("the rover simulator died:\n" + rover.tail())
-                if t >= mission_length_s:
-                    break
-                time.sleep(period)
-            if down_until is not None:  # a kill whose restart falls after the end
-                sched.start()
-                restarts += 1
-            on_event(f"[{label}] mission time over; draining the rover's log")
-            from services.onboard.rover_outbox import read_stats
+                on_event(f"[{label}] mission time over; draining the rover's log")
+                from services.onboard.rover_outbox import read_stats
 
-            drain_end = time.monotonic() + settings.drain_timeout_s
-            time.sleep(0.3)  # the rover's last steps (it ticks every 10 ms) and its reports
-            clean_polls = 0
-            while time.monotonic() < drain_end:
-                tick(mission_length_s, 0.0)
-                clean_polls = clean_polls + 1 if read_stats(outbox)["unacked"] == 0 else 0
-                if clean_polls >= 3:
-                    finished = True
-                    break
-                time.sleep(0.1)
-            if not finished:
-                notes.append(f"{read_stats(outbox)['unacked']} reports still unacknowledged "
-                             f"after {settings.drain_timeout_s:.0f} s of draining")
+                drain_end = time.monotonic() + settings.drain_timeout_s
+                time.sleep(0.3)  # the rover's last steps (it ticks every 10 ms) and its reports
+                clean_polls = 0
+                while time.monotonic() < drain_end:
+                    tick(mission_length_s, 0.0)
+                    clean_polls = clean_polls + 1 if read_stats(outbox)["unacked"] == 0 else 0
+                    if clean_polls >= 3:
+                        finished = True
+                        break
+                    time.sleep(0.1)
+                if not finished:
+                    notes.append(f"{read_stats(outbox)['unacked']} reports still unacknowledged "
+                                 f"after {settings.drain_timeout_s:.0f} s of draining")
         finally:
             if recorder is not None:
                 recorder.stop()
@@ -359,12 +397,97 @@ def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], wo
             del subs
     with obs.lock:
         wire_plans, wire_coverage = list(obs.plans), list(obs.coverage)
+        startup = list(obs.startup)
     return audit_run(inst, RunRecord(
         label=label, faults_path=faults_path, faults=faults,
         wall_s=time.monotonic() - wall0, rate=rate, finished=finished, rover_log=outbox,
         journal=journal, rover=settings.rover, wire_plans=wire_plans,
         wire_coverage=wire_coverage, restarts=restarts,
-        exit_codes={"scheduler": sched.exit_codes, "rover": rover.exit_codes}, notes=notes))
+        exit_codes={"scheduler": sched.exit_codes, "rover": rover.exit_codes}, notes=notes,
+        clock=settings.clock, startup_events=startup))
+
+
+def _fly_lockstep(settings: MissionSettings, session: Any, sched: _Proc, rover: _Proc,
+                  obs: _Observer, outbox: Path, kills: list[tuple[float, float]],
+                  mission_length_s: float, label: str, on_event: EventCallback,
+                  recorder: RecorderProcess | None, notes: list[str],
+                  endpoint: str) -> tuple[bool, int]:
+    """The mission in lockstep (``services.onboard.lockstep``): steps mission time, kills and
+    restarts the scheduler at step boundaries, runs on past the end until every report is
+    acknowledged (at most ``drain_timeout_s`` mission seconds). Returns (drained, restarts)."""
+    from services.onboard.bus import RoverKeys
+    from services.onboard.rover_outbox import read_stats
+
+    keys = RoverKeys(settings.rover)
+    sid = f"scheduler-{settings.rover}"
+    params = settings.lockstep
+    conductor = Conductor(session, {keys.rover_done: settings.rover, keys.scheduler_done: sid},
+                          params)
+    down_until: float | None = None
+
+    def check() -> None:
+        if down_until is None and not sched.alive():
+            notes.append(f"scheduler exited unexpectedly at t={conductor.t_s:.0f}s")
+            raise RuntimeError("the scheduler died:\n" + sched.tail())
+        if not rover.alive():
+            raise RuntimeError("the rover simulator died:\n" + rover.tail())
+
+    try:
+        sched.start()
+        rover.start()
+        on_event(f"[{label}] scheduler and rover started on {endpoint}; lockstep clock")
+        conductor.wait_joined([settings.rover, sid], check, params.hang_wall_s)
+        if recorder is not None:
+            recorder.wait_subscribed(session)
+        pending = list(kills)
+        restarts, t, drain_end = 0, 0.0, mission_length_s + settings.drain_timeout_s
+        finished = False
+        wall0 = time.monotonic()
+        while True:
+            due, in_flight = conductor.run_step(t, check)
+            if not obs.plans and t >= settings.startup_timeout_s:
+                raise RuntimeError(f"no plan from the scheduler within "
+                                   f"{settings.startup_timeout_s:.0f} mission s:\n"
+                                   + sched.tail())
+            if pending and down_until is None and t >= pending[0][0] - 1e-9:
+                _kill_at, down_until = pending.pop(0)
+                sched.kill()
+                conductor.leave(sid)
+                on_event(f"[{label}] t={t:.0f}s: SIGKILL scheduler (restart at "
+                         f"t={down_until:.0f}s)")
+            elif down_until is not None and t >= down_until - 1e-9:
+                sched.start()
+                conductor.wait_joined([sid], check, params.hang_wall_s)
+                restarts += 1
+                down_until = None
+                on_event(f"[{label}] t={t:.0f}s: scheduler restarted")
+            if t >= mission_length_s:
+                if down_until is not None:  # a kill whose restart falls after the end
+                    sched.start()
+                    conductor.wait_joined([sid], check, params.hang_wall_s)
+                    restarts += 1
+                    down_until = None
+                if read_stats(outbox)["unacked"] == 0:
+                    finished = True
+                    break
+                if t >= drain_end:
+                    notes.append(f"{read_stats(outbox)['unacked']} reports still "
+                                 f"unacknowledged {settings.drain_timeout_s:.0f} mission s "
+                                 "after the end")
+                    break
+                t = min(drain_end, t + max(params.hop_s, due - t if due is not None
+                                           else params.hop_s))
+                continue
+            events = [k for k, _r in pending[:1]] + ([down_until] if down_until else [])
+            t = conductor.next_time(t, due, in_flight, events, mission_length_s)
+        causes = ", ".join(f"{k} {v}" for k, v in sorted(conductor.steps_by_cause.items()))
+        notes.append(f"lockstep: {conductor.step} steps in {time.monotonic() - wall0:.1f} wall s "
+                     f"({causes})")
+        if conductor.rejected:
+            notes.append(f"lockstep: {conductor.rejected} step acknowledgments refused")
+        return finished, restarts
+    finally:
+        conductor.close()
 
 
 # ----- the whole mission -------------------------------------------------------------------

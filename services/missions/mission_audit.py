@@ -29,6 +29,7 @@ import numpy as np
 from planner.problem import Instance
 from planner.scoring import Score
 from schemas.messages import Coverage, ImageReport, MessageError, RoverState, decode
+from services.missions.flown_limits import hard_limit_breaches
 from services.onboard.faults import ResolvedFault
 from services.onboard.journal import MessageRow, PlanRow, read_messages, read_plans
 from services.onboard.mission_state import build_mission_state
@@ -66,6 +67,15 @@ class RunResult:
     faults: list[dict]
     exit_codes: dict[str, list[int]]
     notes: list[str] = field(default_factory=list)
+    hard_limit_breaches: list[str] = field(default_factory=list)
+    clock: str = "lockstep"
+    startup_s: dict[str, float] = field(default_factory=dict)  # the scheduler's, wall s
+
+    @property
+    def ok(self) -> bool:
+        """Finished, nothing accepted lost, every plan valid, no hard limit passed."""
+        return self.finished and self.accepted_images_lost == 0 \
+            and self.plans_failing_check == 0 and not self.hard_limit_breaches
 
 
 @dataclass
@@ -118,6 +128,22 @@ class RunRecord:
     restarts: int = 0
     exit_codes: dict[str, list[int]] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    clock: str = "lockstep"
+    startup_events: list[bytes] = field(default_factory=list)  # the scheduler's, on the wire
+
+
+def startup_times(events: list[bytes]) -> dict[str, float]:
+    """The scheduler's start-up times (wall s: loading, journal, bus, first plan, first
+    re-optimisation) from its ``startup`` events; the last start (a restart) wins."""
+    out: dict[str, float] = {}
+    for payload in events:
+        try:
+            ev = decode("event", payload)
+        except (MessageError, ValueError):
+            continue
+        out = {k: float(v) for k, v in ev.refs.items()
+               if k != "what" and isinstance(v, int | float) and not isinstance(v, bool)}
+    return out
 
 
 # ----- offline plan ------------------------------------------------------------------------
@@ -228,11 +254,14 @@ class RoverEnd:
         (``services.onboard.faults.FaultyLink.counts``); empty if the rover never saved them.
     link_counts_text : str or None
         The same as stored, for the report's note.
+    holds : dict
+        Legs the rover refused to start, by reason, and stale plans it dropped (``holds``).
     """
 
     odometer_m: float = 0.0
     link_counts: dict[str, dict[str, int]] = field(default_factory=dict)
     link_counts_text: str | None = None
+    holds: dict[str, int] = field(default_factory=dict)
 
     @classmethod
     def read(cls, path: Path) -> RoverEnd:
@@ -243,7 +272,9 @@ class RoverEnd:
             text = meta.get("link_counts")
             counts = json.loads(text) if text is not None else {}
             link = {str(d): {str(k): int(v) for k, v in c.items()} for d, c in counts.items()}
-            return cls(float(snap.get("odometer_m", 0.0)), link, text)
+            holds = {str(k): int(v) for k, v in json.loads(meta.get("holds") or "{}").items()
+                     if int(v)}
+            return cls(float(snap.get("odometer_m", 0.0)), link, text, holds)
         except (ValueError, TypeError, AttributeError) as exc:
             raise ValueError(f"rover log {path}: malformed simulator meta ({exc})") from None
 
@@ -434,8 +465,14 @@ def fault_effects(faults: Sequence[ResolvedFault], log: RoverLog, journal: Journ
         elif f.kind == "malformed":
             e = {"journal_rejected": statuses.get("rejected", 0)}
         elif f.kind == "scheduler_kill":
-            e = {"restarts": restarts, "plans_after_restart": sum(
-                1 for p in journal.plans if p.t_s >= f.end_s - 1e-6)}
+            # the outage as it was: from the kill to the restarted scheduler's first plan
+            # (plans of the killed one are all made before the kill)
+            after = sorted((p for p in journal.plans if p.t_s > f.start_s + 1e-6),
+                           key=lambda p: p.version)
+            e = {"restarts": restarts, "plans_after_restart": len(after),
+                 "window_asked_s": int(round(f.end_s - f.start_s)),
+                 "outage_s": int(round(after[0].t_s - f.start_s)) if after else -1,
+                 "first_plan_visits": len(after[0].visits) if after else 0}
         elif f.kind in ("rover_stuck", "rover_slow"):
             mode, name = ("stuck", "stuck_states") if f.kind == "rover_stuck" \
                 else ("driving", "driving_states")
@@ -506,8 +543,13 @@ def audit_run(inst: Instance, rec: RunRecord) -> RunResult:
     if end.link_counts:
         notes.append(f"link counters: {end.link_counts_text}")
     effects = fault_effects(rec.faults, log, j, end.link_counts, rec.restarts)
+    breaches = hard_limit_breaches(inst, log.reports, end.odometer_m)
+    holds = end.holds
+    if holds:
+        notes.append("the rover held: " + ", ".join(f"{k} {v}" for k, v in sorted(holds.items())))
     fault_rows = [{"kind": f.kind, "start_s": f.start_s, "end_s": f.end_s,
-                   "survived": bool(rec.finished and not lost and not problems),
+                   "survived": bool(rec.finished and not lost and not problems
+                                    and not breaches),
                    # a fault that hit nothing (a reject burst while no image was taken) was
                    # survived trivially: say so rather than count it as exercised
                    "took_effect": any(v > 0 for v in effects[i].values()),
@@ -529,4 +571,6 @@ def audit_run(inst: Instance, rec: RunRecord) -> RunResult:
         plan_check_problems=problems[:20], replans=max(0, len(j.plans) - 1),
         replan_latency_s={m: _percentiles(v) for m, v in latency.items() if v},
         scheduler_restarts=rec.restarts,
-        faults=fault_rows, exit_codes=rec.exit_codes, notes=notes)
+        faults=fault_rows, exit_codes=rec.exit_codes, notes=notes,
+        hard_limit_breaches=breaches[:50], clock=rec.clock,
+        startup_s=startup_times(rec.startup_events))

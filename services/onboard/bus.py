@@ -203,7 +203,9 @@ def access_control(rovers: tuple[str, ...], ground: str = "ground",
     ``state`` and ``image`` and read its plan, ack, cmd, the clock and ``plan/latest``;
     ``scheduler-r`` may put plan, coverage, event, ack, answer ``plan/latest`` and ``status``,
     hold the liveliness token and read its rover's state and images, cmd and the clock; the
-    mission runner may put the clock. Other routers (``router``) are trusted in full.
+    mission runner may put the clock. Lockstep: rover ``r`` may put ``skylight/r/done/rover``
+    and ``scheduler-r`` ``skylight/r/done/scheduler`` (each its own "done up to t"), which
+    only the mission runner may read. Other routers (``router``) are trusted in full.
 
     A team (several ``rovers``): ``scheduler-r`` may also put ``skylight/r/team`` and answer
     ``skylight/r/team/latest`` (its own id only), and read its team-mates' ``team``, query
@@ -236,6 +238,10 @@ def access_control(rovers: tuple[str, ...], ground: str = "ground",
     grant(ground, "ground-clock", [*_SUB, "declare_liveliness_subscriber"], "ingress", [CLOCK_KEY])
     grant(ground, "ground-clock-data", ["put", *_DISCOVERY], "egress", [CLOCK_KEY])
     grant(runner, "runner-discovery", _DISCOVERY, "egress", [CLOCK_KEY])
+    if rovers:  # lockstep: the runner hears every participant's "done up to t", nothing else
+        dones = [x for r in rovers for x in (RoverKeys(r).rover_done, RoverKeys(r).scheduler_done)]
+        grant(runner, "runner-done", _SUB, "ingress", dones)
+        grant(runner, "runner-done-data", ["put", *_DISCOVERY], "egress", dones)
     for r in rovers:
         k = RoverKeys(r)
         sched = f"scheduler-{r}"
@@ -246,13 +252,14 @@ def access_control(rovers: tuple[str, ...], ground: str = "ground",
         grant(ground, f"ground-{r}-read", [*_SUB, "query", "liveliness_query",
                                            "declare_liveliness_subscriber"], "ingress", mine)
         grant(ground, f"ground-{r}-data", ["put", "reply", *_DISCOVERY], "egress", mine)
-        grant(r, f"{r}-put", _PUB, "ingress", [k.state, k.image])
+        grant(r, f"{r}-put", _PUB, "ingress", [k.state, k.image, k.rover_done])
         grant(r, f"{r}-read", [*_SUB, "query"], "ingress",
               [k.plan, k.ack, k.cmd, CLOCK_KEY, k.plan_latest])
         grant(r, f"{r}-data", ["put"], "egress", [k.plan, k.ack, k.cmd, CLOCK_KEY])
         grant(r, f"{r}-replies", ["reply"], "egress", [k.plan_latest])
         grant(r, f"{r}-discovery", _DISCOVERY, "egress", [*mine, CLOCK_KEY])
-        grant(sched, f"{sched}-put", _PUB, "ingress", [k.plan, k.coverage, k.event, k.ack])
+        grant(sched, f"{sched}-put", _PUB, "ingress",
+              [k.plan, k.coverage, k.event, k.ack, k.scheduler_done])
         grant(sched, f"{sched}-serve", ["declare_queryable", "reply"], "ingress",
               [k.plan_latest, k.status])
         grant(sched, f"{sched}-alive", ["liveliness_token", "liveliness_query"], "ingress",
@@ -426,6 +433,16 @@ class RoverKeys:
     def clock(self) -> str:
         return CLOCK_KEY
 
+    @property
+    def rover_done(self) -> str:
+        """Lockstep: the rover simulator's ``StepDone`` to the mission runner."""
+        return self._k("done/rover")
+
+    @property
+    def scheduler_done(self) -> str:
+        """Lockstep: the scheduler's ``StepDone`` to the mission runner."""
+        return self._k("done/scheduler")
+
 
 class SeqCounter:
     """Strictly increasing sequence numbers that stay increasing across process restarts.
@@ -464,11 +481,15 @@ class Outbox:
         Sender id put in every header.
     seq : SeqCounter, optional
         Shared counter (default: a new wall-clock-started one).
+    on_publish : callable, optional
+        Told the key of every message published (a lockstep participant counts them).
     """
 
-    def __init__(self, session: Any, sender: str, seq: SeqCounter | None = None) -> None:
+    def __init__(self, session: Any, sender: str, seq: SeqCounter | None = None,
+                 on_publish: Any = None) -> None:
         self.session, self.sender = session, sender
         self.seq = seq or SeqCounter()
+        self.on_publish = on_publish
         self._publishers: dict[str, Any] = {}
         self._lock = threading.Lock()
 
@@ -485,6 +506,8 @@ class Outbox:
     def publish(self, key: str, msg: Any) -> None:
         """Publish an already made message (pydantic model) on ``key``."""
         publish_json(self._publisher(key), msg.model_dump_json())
+        if self.on_publish is not None:
+            self.on_publish(key)
 
     def _publisher(self, key: str) -> Any:
         import zenoh

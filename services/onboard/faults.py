@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import heapq
 import json
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -105,8 +106,10 @@ def load_faults(path: str | Path | None, mission_length_s: float) -> tuple[Fault
 def kill_schedule(faults: Iterable[ResolvedFault],
                   rover: str | None = None) -> list[tuple[float, float]]:
     """(kill time, restart time) of each scheduler kill, in mission seconds, sorted; with
-    ``rover``, only the kills that hit that rover's scheduler."""
-    return sorted((f.start_s, f.end_s) for f in faults if f.kind == "scheduler_kill"
+    ``rover``, only the kills that hit that rover's scheduler. The restart is the end of the
+    fault's ``down`` plus its ``restart_delay_s`` (the boot)."""
+    return sorted((f.start_s, f.end_s + float(f.params.get("restart_delay_s", 0.0)))
+                  for f in faults if f.kind == "scheduler_kill"
                   and (rover is None or f.applies_to(rover)))
 
 
@@ -291,6 +294,11 @@ class FaultyLink:
         if self._held and not self._active("reorder", t_s):
             out += self._release_held()
         return out
+
+    def next_release_s(self) -> float:
+        """When the next delayed item arrives (``inf``: none is delayed; held, reordered items
+        go when their fault ends, one of the rover's fault boundaries)."""
+        return self._delayed[0][0] if self._delayed else math.inf
 
     @property
     def in_flight(self) -> int:

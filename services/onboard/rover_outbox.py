@@ -13,10 +13,19 @@ later one overtook. The scheduler applies an image report whatever its seq (repo
 and records an older state as stale, so a window above one costs nothing in correctness;
 ``window=1`` gives strict stop-and-wait. Seqs are persisted, so they keep increasing across
 restarts.
+
+One process per log: the file is held under an exclusive ``flock`` for the outbox's lifetime
+(as the scheduler's journal is), so a second rover simulator on the same file is refused with
+the path instead of racing the first one's seqs; a file that is not a rover log (not SQLite,
+or a SQLite file of something else) is refused with its path too.
 """
 
 from __future__ import annotations
 
+import errno
+import fcntl
+import math
+import os
 import sqlite3
 import threading
 import time
@@ -85,24 +94,47 @@ class RoverOutbox:
             raise ValueError(f"outbox window must be >= 1, got {window}")
         self.path, self.sender, self.window = Path(path), sender, window
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._lock_fd = _take_lock(self.path)
+        try:
+            self._open(sender)
+        except BaseException:
+            os.close(self._lock_fd)  # closing the descriptor releases the flock
+            raise
+
+    def _open(self, sender: str) -> None:
         self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
         self._lock = threading.Lock()
-        with self._lock:
-            self._db.execute("PRAGMA journal_mode=WAL")
-            self._db.execute("PRAGMA synchronous=NORMAL")
-            self._db.executescript(_SCHEMA)
-            owner = self._meta_get("sender")
-            if owner is None:
-                self._meta_set("sender", sender)
-            elif owner != sender:
-                raise ValueError(f"{self.path}: rover log belongs to sender {owner!r}, "
-                                 f"not {sender!r}; use another --outbox file")
-            row = self._db.execute("SELECT MAX(seq) FROM report").fetchone()
-            last = self._meta_get("last_seq")
-            # first seq from the wall clock (like services.onboard.bus.SeqCounter), so a rover whose
-            # log was wiped still never reuses a seq the scheduler has already journaled
-            floor = int(last) if last is not None else int(time.time() * 1e6)
-            self._next_seq = max(floor, (row[0] or 0)) + 1
+        try:
+            with self._lock:
+                self._db.execute("PRAGMA journal_mode=WAL")
+                self._db.execute("PRAGMA synchronous=NORMAL")
+                tables = {r[0] for r in self._db.execute(
+                    "SELECT name FROM sqlite_master WHERE type = 'table'")}
+                if tables and not {"meta", "report"} <= tables:
+                    raise ValueError(f"{self.path} is a SQLite file but not a rover log (its "
+                                     f"tables: {', '.join(sorted(tables))}); give the rover "
+                                     "its own --outbox file")
+                self._db.executescript(_SCHEMA)
+                owner = self._meta_get("sender")
+                if owner is None:
+                    self._meta_set("sender", sender)
+                elif owner != sender:
+                    raise ValueError(f"{self.path}: rover log belongs to sender {owner!r}, "
+                                     f"not {sender!r}; use another --outbox file")
+                row = self._db.execute("SELECT MAX(seq) FROM report").fetchone()
+                last = self._meta_get("last_seq")
+                # first seq from the wall clock (like services.onboard.bus.SeqCounter), so a
+                # rover whose log was wiped still never reuses a seq the scheduler has already
+                # journaled
+                floor = int(last) if last is not None else int(time.time() * 1e6)
+                self._next_seq = max(floor, (row[0] or 0)) + 1
+        except sqlite3.DatabaseError as exc:
+            self._db.close()
+            raise ValueError(f"{self.path} is not a rover log ({exc}); give the rover its "
+                             "own --outbox file (a new path starts a new log)") from None
+        except BaseException:
+            self._db.close()
+            raise
 
     # ----- meta (also used by the simulator to persist its own state) ---------------------
     def _meta_get(self, key: str) -> str | None:
@@ -189,6 +221,19 @@ class RoverOutbox:
                 if last is None
                 or now_wall_s - last >= resend_after_s * min(2 ** max(sends - 1, 0), max_backoff)]
 
+    def next_due(self, resend_after_s: float, max_backoff: int = 8) -> float:
+        """When :meth:`due` next has a report to (re-)send, in the units of the times given to
+        :meth:`mark_sent` (``inf`` when every report is acknowledged; ``-inf`` when one in
+        the window was never sent)."""
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT sends, last_sent_wall FROM report WHERE acked = 0 ORDER BY seq LIMIT ?",
+                (self.window,)).fetchall()
+        if any(last is None for _sends, last in rows):
+            return -math.inf
+        return min((last + resend_after_s * min(2 ** max(sends - 1, 0), max_backoff)
+                    for sends, last in rows), default=math.inf)
+
     def mark_sent(self, seqs: list[int], now_wall_s: float) -> None:
         """Record that ``seqs`` went on the wire at ``now_wall_s`` (not durable-critical)."""
         if not seqs:
@@ -221,12 +266,35 @@ class RoverOutbox:
     def close(self) -> None:
         with self._lock:
             self._db.close()
+            if self._lock_fd is not None:
+                os.close(self._lock_fd)  # releases the flock
+                self._lock_fd = None
 
     def __enter__(self) -> RoverOutbox:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _take_lock(path: Path) -> int:
+    """An exclusive ``flock`` on the rover log, returned as its descriptor (held until
+    :meth:`RoverOutbox.close`); ``ValueError`` naming the path when another process holds it
+    or the file cannot be opened."""
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        if exc.errno == errno.EISDIR:
+            raise ValueError(f"rover log {path} is a directory; give a file path") from None
+        raise ValueError(f"rover log {path}: cannot open: {exc.strerror}") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        raise ValueError(f"rover log {path} is in use by another process (a rover simulator "
+                         "already running on it?); one process per rover log: stop that one, "
+                         "or give another --outbox") from None
+    return fd
 
 
 def _stats(db: sqlite3.Connection) -> dict[str, int]:

@@ -47,6 +47,10 @@ from services.onboard.faults import FaultyLink, ResolvedFault, RoverFaults, malf
 from services.onboard.signals import install_stop_handlers
 
 RANDOM_REASONS = ("blur", "exposure", "occlusion")
+#: A plan with no word from the scheduler for this many division lengths is stale: the rover
+#: starts no new leg on it (a scheduler down or out of contact that long has lost the mission's
+#: thread; the rover keeps what it has and waits).
+STALE_PLAN_DIVISIONS = 2.0
 _TOL_S = 1e-6
 
 
@@ -96,6 +100,25 @@ class DriveModel:
 
 
 @dataclass(frozen=True)
+class RoverLimits:
+    """The rover's own limits, kept whatever plan it holds (the instance's drive budget and
+    division cap are kept too).
+
+    Attributes
+    ----------
+    stale_plan_s : float
+        Mission seconds without a plan or an ack from its scheduler after which the rover
+        starts no new leg (it stays at its site, imaging what is there, until word comes).
+    """
+
+    stale_plan_s: float = math.inf
+
+    def __post_init__(self) -> None:
+        if not self.stale_plan_s > 0:
+            raise ValueError(f"stale_plan_s must be > 0 mission seconds, got {self.stale_plan_s}")
+
+
+@dataclass(frozen=True)
 class Report:
     """Something the rover reports: ``kind`` ``state`` or ``image``, the message fields
     without the header (``schemas.messages.RoverState`` / ``ImageReport``)."""
@@ -136,8 +159,10 @@ class RoverSimulator:
 
     def __init__(self, instance: Instance, faults: list[ResolvedFault] | None = None, *,
                  seed: int = 0, quality: QualityModel | None = None,
-                 drive: DriveModel | None = None, camera: Any = None):
+                 drive: DriveModel | None = None, camera: Any = None,
+                 limits: RoverLimits | None = None):
         self.inst = instance
+        self.limits = limits or RoverLimits()
         # a services.onboard.rover_camera.RoverCamera renders each image and judges it by its pixels;
         # None keeps the seeded random quality model
         self.camera = camera
@@ -160,6 +185,12 @@ class RoverSimulator:
         self._boundaries = sorted({b for f in (faults or []) for b in (f.start_s, f.end_s)})
         self._heading_deg = 0.0
         self.images_taken = 0
+        # the rover's own hard limits (a flight executive's, whatever plan it holds)
+        self._odo_at_division: dict[int, float] = {}
+        self.last_word_s = 0.0  # mission time of the last plan or ack from its scheduler
+        self.held: str | None = None  # the last refusal, reported with the next state
+        self.holds: dict[str, int] = {}  # refusals by reason, for the log
+        self._wait_until_s = 0.0  # when _choose next has something to do (next_event_s)
 
     # ----- commands --------------------------------------------------------------------
     def set_plan(self, visits: tuple[Visit, ...] | list[Visit], version: int) -> bool:
@@ -171,7 +202,61 @@ class RoverSimulator:
         if self.plan_version is not None and version <= self.plan_version:
             return False
         self.plan, self.plan_version = tuple(visits), int(version)
+        self._wait_until_s = self.t_s  # a new plan: choose again now
         return True
+
+    def heard_scheduler(self, t_s: float) -> None:
+        """A plan or an ack from the rover's scheduler arrived at mission time ``t_s``."""
+        if t_s > self.last_word_s:
+            self.last_word_s = t_s
+            self._wait_until_s = min(self._wait_until_s, t_s)
+
+    def _refuse(self, reason: str, out: list[Report]) -> None:
+        self.held = reason
+        self.holds[reason] = self.holds.get(reason, 0) + 1
+        self._set_mode("idle" if self._sun_up(self.t_s) else "sleeping", out)
+        out.append(self._state_report())
+        self._next_heartbeat_s = self.t_s + self.drive.state_period_s
+
+    def leg_refusal(self, from_site: int, to_site: int) -> str | None:
+        """Why a leg from ``from_site`` to ``to_site`` started now must not be driven (a
+        :data:`schemas.messages.HoldReason`), or None: past the total drive budget or the
+        current division's cap, or a plan stale beyond the bound."""
+        inst, lim = self.inst, self.limits
+        leg_m = float(inst.distance_m[from_site, to_site])
+        tol = 1e-6 * max(1.0, leg_m)
+        if self.odometer_m + leg_m > float(inst.max_total_distance_m) + tol:
+            return "distance_budget"
+        cap = float(inst.max_distance_per_division_m)
+        if math.isfinite(cap):
+            div = division_of(inst, self.t_s)
+            in_div = self.odometer_m - self._odo_at_division.get(div, self.odometer_m)
+            if in_div + leg_m > cap + tol:
+                return "division_cap"
+        if self.t_s - self.last_word_s > lim.stale_plan_s:
+            return "stale_plan"
+        return None
+
+    def next_event_s(self) -> float:
+        """The earliest mission time at which the rover does something on its own (ends a
+        leg or an image, leaves, a window opens, a heartbeat, a fault begins or ends); a
+        lockstep runner need not step before it (messages aside)."""
+        t = self.t_s
+        cands = [self._next_heartbeat_s, self._next_boundary(t)]
+        stuck_until = self.faults.stuck_until_s(t)
+        if stuck_until is not None:
+            cands.append(stuck_until)
+        elif self._imaging is not None:
+            cands.append(self._imaging.ends_s)
+        elif self._leg is not None:
+            leg = self._leg
+            speed = self.inst.speed_m_per_s * leg.noise * self.faults.speed_factor(t)
+            cands.append(t + (leg.length_m - leg.done_m) / speed)
+        else:
+            cands.append(self._wait_until_s)
+            if self.plan:  # a plan that is going stale stops the rover at its bound
+                cands.append(self.last_word_s + self.limits.stale_plan_s + _TOL_S)
+        return max(t, min(cands))
 
     # ----- snapshot (survives a restart of the rover process) --------------------------
     def snapshot(self) -> dict:
@@ -221,6 +306,7 @@ class RoverSimulator:
         return math.inf
 
     def _pass_time(self, until_s: float) -> None:
+        self._odo_at_division.setdefault(division_of(self.inst, self.t_s), self.odometer_m)
         dt = max(0.0, until_s - self.t_s)
         if self._sun_up(self.t_s):
             self.battery_soc = min(1.0, self.battery_soc + 0.02 * dt / 3600.0)
@@ -256,6 +342,7 @@ class RoverSimulator:
             "mode": self.mode,
             "battery_soc": round(self.battery_soc, 4),
             "plan_version": self.plan_version,
+            "held": self.held,
         })
 
     def _choose(self, horizon_s: float, out: list[Report]) -> None:
@@ -277,8 +364,24 @@ class RoverSimulator:
                 leave_s = self.plan[i - 1].depart_s if i else v.arrive_s - travel_s
                 if self.t_s < leave_s - _TOL_S:
                     self._set_mode("idle" if self._sun_up(self.t_s) else "sleeping", out)
+                    self._wait_until_s = leave_s
                     self._pass_time(min(horizon_s, leave_s))
                     return
+                self._odo_at_division.setdefault(division_of(inst, self.t_s), self.odometer_m)
+                refused = self.leg_refusal(self.site, site)
+                if refused is not None:
+                    # a flight executive's hard limit: hold here, whatever the plan says; a
+                    # stale plan waits for word from the scheduler, a budget skips the visit
+                    if refused != "stale_plan":
+                        self.missed_nodes.add(n)
+                        self._refuse(refused, out)
+                        continue
+                    if self.held != refused:
+                        self._refuse(refused, out)
+                    self._wait_until_s = math.inf
+                    self._pass_time(horizon_s)
+                    return
+                self.held = None
                 a, b = inst.site_xyz_m[self.site], inst.site_xyz_m[site]
                 self._heading_deg = float(np.degrees(np.arctan2(b[0] - a[0], b[1] - a[1])) % 360)
                 rng = np.random.default_rng([self.seed, 1, n, len(self.done_nodes)])
@@ -288,6 +391,7 @@ class RoverSimulator:
                 return
             if self.t_s < inst.node_open_s[n] - _TOL_S:
                 self._set_mode("idle" if self._sun_up(self.t_s) else "sleeping", out)
+                self._wait_until_s = float(inst.node_open_s[n])
                 self._pass_time(min(horizon_s, float(inst.node_open_s[n])))
                 return
             sl = inst.images_of(n)
@@ -298,6 +402,7 @@ class RoverSimulator:
             self._set_mode("imaging", out)
             return
         self._set_mode("idle" if self._sun_up(self.t_s) else "sleeping", out)
+        self._wait_until_s = math.inf  # nothing left to do until a new plan
         self._pass_time(horizon_s)
 
     def _image_time_s(self, node: int) -> float:
@@ -410,14 +515,21 @@ class RoverSimSettings:
     seed : int
     quality, drive : QualityModel, DriveModel
     clock : str
-        ``sim``: follow ``skylight/clock`` (mission runner); ``wall``: mission time is
-        ``rate`` times the wall seconds since this process started.
+        ``lockstep``: take part in the mission runner's stepped clock
+        (``services.onboard.lockstep``: mission time moves only when this rover has done
+        everything due); ``sim``: follow a free-running ``skylight/clock``; ``wall``: mission
+        time is ``rate`` times the wall seconds since this process started.
     rate : float
         Mission seconds per wall second for ``clock="wall"``.
     window : int
         Reports unacknowledged on the wire at once (``services.onboard.rover_outbox``).
     resend_after_wall_s : float
-        Re-send an unacknowledged report after this many wall seconds.
+        Re-send an unacknowledged report after this many wall seconds (``sim``, ``wall``).
+    resend_after_s : float
+        Lockstep: re-send after this many mission seconds.
+    stale_plan_s : float or None
+        Mission seconds without a plan or an ack from its scheduler after which the rover
+        starts no new leg (None: :data:`STALE_PLAN_DIVISIONS` division lengths).
     tick_wall_s : float
         Wall seconds between simulation steps.
     clock_sender : str
@@ -445,6 +557,8 @@ class RoverSimSettings:
     rate: float = 1.0
     window: int = 16
     resend_after_wall_s: float = 0.25
+    resend_after_s: float = 30.0
+    stale_plan_s: float | None = None
     tick_wall_s: float = 0.01
     clock_sender: str = "mission"
     render: bool = False
@@ -457,8 +571,11 @@ class RoverSimSettings:
         if self.render and self.scenario is None and self.render_scenario is None:
             raise ValueError("render needs a scenario (its true pit and camera): the scenario "
                              "itself or, with an instance, render_scenario")
-        if self.clock not in ("sim", "wall"):
-            raise ValueError(f"clock must be 'sim' or 'wall', got {self.clock!r}")
+        if self.clock not in ("lockstep", "sim", "wall"):
+            raise ValueError(f"clock must be 'lockstep', 'sim' or 'wall', got {self.clock!r}")
+        if not self.resend_after_s > 0 or (self.stale_plan_s is not None
+                                           and not self.stale_plan_s > 0):
+            raise ValueError("resend_after_s and stale_plan_s must be > 0 mission seconds")
         if not self.rate > 0:
             raise ValueError(f"rate must be > 0, got {self.rate}")
         if not self.resend_after_wall_s > 0 or not self.tick_wall_s > 0:
@@ -522,8 +639,10 @@ def main(settings: RoverSimSettings, *, on_event: Callable[[str], None] | None =
     # a rendering rover builds its true pit before its log exists: a mission runner starts
     # the clock only once the rover's log is there
     camera = _camera_of(settings, inst, say) if settings.render else None
+    stale_s = settings.stale_plan_s if settings.stale_plan_s is not None \
+        else STALE_PLAN_DIVISIONS * inst.division_length_s
     sim = RoverSimulator(inst, faults, seed=seed, quality=settings.quality, drive=drive,
-                         camera=camera)
+                         camera=camera, limits=RoverLimits(stale_plan_s=stale_s))
     up = FaultyLink(faults, seed=(script.seed, seed, 1))    # rover -> scheduler
     down = FaultyLink(faults, seed=(script.seed, seed, 2))  # scheduler -> rover
     keys = RoverKeys(settings.rover)
@@ -577,30 +696,55 @@ def main(settings: RoverSimSettings, *, on_event: Callable[[str], None] | None =
         pubs = {k: session.declare_publisher(k, encoding=zenoh.Encoding.APPLICATION_JSON,
                                              congestion_control=zenoh.CongestionControl.BLOCK)
                 for k in (keys.state, keys.image)}
-        subs = [session.declare_subscriber(keys.plan, enqueue("plan")),
-                session.declare_subscriber(keys.ack, enqueue("ack")),
-                session.declare_subscriber(keys.clock, on_clock)]
+        part = None
+        if settings.clock == "lockstep":
+            from services.onboard.lockstep import Participant
+
+            part = Participant(session, me=settings.rover, done_key=keys.rover_done,
+                               listens=(keys.plan, keys.ack), clock_sender=settings.clock_sender,
+                               say=say)
+
+            def via_barrier(kind: str, key: str) -> Callable[[Any], None]:
+                def cb(sample: Any) -> None:
+                    part.offer(key, (kind, sample.payload.to_bytes()))
+                return cb
+
+            subs = [session.declare_subscriber(keys.plan, via_barrier("plan", keys.plan)),
+                    session.declare_subscriber(keys.ack, via_barrier("ack", keys.ack))]
+        else:
+            subs = [session.declare_subscriber(keys.plan, enqueue("plan")),
+                    session.declare_subscriber(keys.ack, enqueue("ack")),
+                    session.declare_subscriber(keys.clock, on_clock)]
         models = {"state": RoverState, "image": ImageReport}
         last_good: dict[str, dict] = {}
 
         def stamp(t_s: float) -> datetime:
             return datetime.now(UTC) + timedelta(seconds=sim.faults.clock_offset_s(t_s))
 
-        last_ack_wall = [time.monotonic()]
+        last_ack_wall = [0.0 if settings.clock == "lockstep" else time.monotonic()]
+        stale_plans = [0]
 
-        def deliver(kind: str, payload: bytes) -> None:
+        def deliver(kind: str, payload: bytes, t: float) -> None:
             try:
                 if kind == "plan":
                     version, visits = plan_visits(payload, inst, sender=scheduler_id)
+                    sim.heard_scheduler(t)
                     if sim.set_plan(visits, version):
                         say(f"plan version {version}: {len(visits)} visits")
+                    else:  # an older plan than the newest seen (reordered, re-sent): dropped
+                        stale_plans[0] += 1
+                        say(f"dropped plan version {version}: not newer than "
+                            f"v{sim.plan_version}")
                 else:
                     ack = decode("ack", payload)
                     if ack.sender != scheduler_id:  # a forged Ack would delete unjournaled reports
                         raise ValueError(f"ack from {ack.sender!r}, not {scheduler_id!r}")
                     outbox.ack(ack.seqs.get(settings.rover, []))
-                    now_wall = time.monotonic()
-                    if now_wall - last_ack_wall[0] > settings.resend_after_wall_s * 4:
+                    sim.heard_scheduler(t)
+                    now_wall = t if settings.clock == "lockstep" else time.monotonic()
+                    after = settings.resend_after_s if settings.clock == "lockstep" \
+                        else settings.resend_after_wall_s
+                    if now_wall - last_ack_wall[0] > after * 4:
                         # the scheduler is back after a silence (restart, blackout): send
                         # everything still unacknowledged now, not when each back-off ends
                         outbox.reset_send_times(retried_only=True)
@@ -608,26 +752,23 @@ def main(settings: RoverSimSettings, *, on_event: Callable[[str], None] | None =
             except Exception as exc:  # noqa: BLE001 - no message may stop the rover
                 say(f"ignored a bad {kind} message: {type(exc).__name__}: {exc}")
 
-        last_query = -math.inf
-        while not stop.is_set():
-            if sim.plan_version is None and time.monotonic() - last_query > 1.0:
-                # a late joiner (or a rover restarted mid-mission) asks for the current plan
-                last_query = time.monotonic()
-                for payload in query_json(session, keys.plan_latest, timeout_s=0.5):
-                    inbox.put(("plan", payload))
-            t = now_s()
-            if t is None:
-                stop.wait(settings.tick_wall_s)
-                continue
-            while True:
-                try:
-                    kind, payload = inbox.get_nowait()
-                except queue.Empty:
-                    break
-                for k, p in down.offer(t, (kind, payload)):
-                    deliver(k, p)
+        lockstep = settings.clock == "lockstep"
+        # resends and the silence that resets them: mission seconds in lockstep (the same on
+        # any machine), wall seconds otherwise
+        resend_after = settings.resend_after_s if lockstep else settings.resend_after_wall_s
+        sent_on = part.count_sent if part is not None else (lambda _k, _n=1: None)
+
+        def put(key: str, payload: bytes) -> None:
+            pubs[key].put(payload)
+            sent_on(key)
+
+        def work(t: float, items: list[tuple[str, bytes]], send_now: float) -> None:
+            """Everything due up to mission time ``t``: deliveries, driving, reports, sends."""
+            for item in items:
+                for k, p in down.offer(t, item):
+                    deliver(k, p, t)
             for k, p in down.pump(t):
-                deliver(k, p)
+                deliver(k, p, t)
             reports = sim.advance(t)
             batch = []
             for r in reports:
@@ -656,18 +797,50 @@ def main(settings: RoverSimSettings, *, on_event: Callable[[str], None] | None =
                         bad = malformed_payloads(variant, good, huge_bytes=f.params["huge_bytes"])
                         for _ in range(f.params["count"]):
                             for key, p in up.offer(t, (keys.state if kind == "state" else keys.image, bad)):
-                                pubs[key].put(p)
+                                put(key, p)
                 say(f"sent malformed payloads {f.params['variants']} at t={t:.0f}s")
-            wall = time.monotonic()
-            due = outbox.due(wall, settings.resend_after_wall_s)
+            due = outbox.due(send_now, resend_after)
             for rep in due:
                 for key, p in up.offer(t, (rep.key, rep.payload)):
-                    pubs[key].put(p)
-            outbox.mark_sent([rep.seq for rep in due], wall)
+                    put(key, p)
+            outbox.mark_sent([rep.seq for rep in due], send_now)
             for key, p in up.pump(t):
-                pubs[key].put(p)
+                put(key, p)
+
+        if lockstep:
+            assert part is not None
+            part.ready()
+            while not stop.is_set():
+                tick = part.next_tick(stop)
+                if tick is None:
+                    break
+                # past the end the runner steps on only to drain the log: the rover stays put
+                t = min(tick.t_s, mission_length_s)
+                work(t, part.take(tick, stop), tick.t_s)
+                part.done(tick, min(sim.next_event_s(), up.next_release_s(),
+                                    down.next_release_s(), outbox.next_due(resend_after)))
+            part.close()
+        last_query = -math.inf
+        while not lockstep and not stop.is_set():
+            if sim.plan_version is None and time.monotonic() - last_query > 1.0:
+                # a late joiner (or a rover restarted mid-mission) asks for the current plan
+                last_query = time.monotonic()
+                for payload in query_json(session, keys.plan_latest, timeout_s=0.5):
+                    inbox.put(("plan", payload))
+            t = now_s()
+            if t is None:
+                stop.wait(settings.tick_wall_s)
+                continue
+            items = []
+            while True:
+                try:
+                    items.append(inbox.get_nowait())
+                except queue.Empty:
+                    break
+            work(t, items, time.monotonic())
             stop.wait(settings.tick_wall_s)
         del subs
         outbox.set_meta("sim_snapshot", json.dumps(sim.snapshot()))
         outbox.set_meta("link_counts", json.dumps({"up": up.counts, "down": down.counts}))
+        outbox.set_meta("holds", json.dumps({**sim.holds, "stale_plans_dropped": stale_plans[0]}))
     return 0

@@ -58,7 +58,7 @@ from typing import Any
 
 from planner.feasibility import division_of
 from planner.problem import Instance
-from planner.replan import reoptimise
+from planner.replan import reoptimise, repair
 from schemas import messages as m
 from services.onboard.bus import BusSettings, Outbox, RoverKeys, publish_json
 from services.onboard.clock import SimClock, WallClock, clock_refusal
@@ -87,11 +87,20 @@ class SchedulerSettings:
         Rover id; sender id whose commands are obeyed.
     bus : BusSettings
     clock : str
-        ``sim`` (follow ``skylight/clock``) or ``wall`` (UTC since the mission start).
+        ``lockstep`` (take part in the mission runner's stepped clock,
+        ``services.onboard.lockstep``: the same mission on any machine), ``sim`` (follow a
+        free-running ``skylight/clock``) or ``wall`` (UTC since the mission start).
     solver : str
         Re-optimisation solver (``planner.solvers``).
     reoptimise_time_s : float
-        Wall-time budget of one background re-optimisation.
+        Wall-time budget of one background re-optimisation (``sim``, ``wall``).
+    reoptimise_iterations : int
+        Lockstep: the re-optimisation's budget in counted search iterations (the routing
+        solver's ``ils_iterations``, OR-Tools rounds off), so its plan does not depend on how
+        fast the CPU is.
+    reoptimise_charge_s : float
+        Lockstep: mission seconds a re-optimisation takes (the rover computer's time for it);
+        its plan is offered that long after it was asked for, and the clock waits for it.
     queue_size, batch_max : int
         Bounded input queue length; most messages journaled in one transaction.
     max_payload_bytes : int
@@ -135,6 +144,8 @@ class SchedulerSettings:
     clock: str = "sim"
     solver: str = "routing"
     reoptimise_time_s: float = 2.0
+    reoptimise_iterations: int = 20
+    reoptimise_charge_s: float = 600.0
     queue_size: int = 50_000
     batch_max: int = 2_000
     max_payload_bytes: int = m.MAX_PAYLOAD_BYTES
@@ -154,10 +165,14 @@ class SchedulerSettings:
         given = [x is not None for x in (self.scenario, self.instance_path, self.synthetic_seed)]
         if sum(given) != 1:
             raise ValueError("give exactly one of a scenario, --instance or --synthetic")
-        if self.clock not in ("sim", "wall"):
-            raise ValueError(f"clock must be sim or wall, got {self.clock!r}")
+        if self.clock not in ("lockstep", "sim", "wall"):
+            raise ValueError(f"clock must be lockstep, sim or wall, got {self.clock!r}")
         if not self.reoptimise_time_s > 0:
             raise ValueError(f"reoptimise_time_s must be > 0, got {self.reoptimise_time_s}")
+        if self.reoptimise_iterations < 1 or not self.reoptimise_charge_s > 0:
+            raise ValueError("reoptimise_iterations must be >= 1 and reoptimise_charge_s > 0 "
+                             f"mission seconds, got {self.reoptimise_iterations} and "
+                             f"{self.reoptimise_charge_s}")
         if self.queue_size < 1 or self.batch_max < 1:
             raise ValueError("queue_size and batch_max must be >= 1")
         if self.max_clock_skew_s is not None and not self.max_clock_skew_s > 0:
@@ -251,7 +266,12 @@ class _Service:
                  say: Callable[[str], None]) -> None:
         self.s, self.session, self.core, self.say = settings, session, core, say
         self.keys = RoverKeys(settings.rover)
-        self.out = Outbox(session, sender=core.settings.sender)
+        self.part: Any = None  # the lockstep Participant (services.onboard.lockstep), if any
+        self.out = Outbox(session, sender=core.settings.sender, on_publish=self._count_sent)
+        self._reopt_due: float | None = None  # lockstep: when the solve in flight lands
+        self._reopt_waiting: tuple | None = None
+        self._want_reopt = False
+        self.startup: dict[str, float] = {}  # where start-up time went, wall seconds
         self.inbox: queue.Queue = queue.Queue(maxsize=settings.queue_size)
         self.lock = threading.Lock()  # guards what the query callbacks read
         self.latest_plan: bytes | None = None
@@ -285,12 +305,27 @@ class _Service:
         self.team_period_s = settings.team_period_s if settings.team_period_s is not None \
             else (0.2 if settings.clock == "sim" else 10.0)
 
+    def _count_sent(self, key: str, n: int = 1) -> None:
+        if self.part is not None:
+            self.part.count_sent(key, n)
+
+    def put_json(self, key: str, payload: bytes, target: Any = None) -> None:
+        """Publish a payload made elsewhere (a plan, team news) on ``key``, counted."""
+        if target is None:
+            publish_json(self.session, payload, key=key)
+        else:
+            publish_json(target, payload)
+        self._count_sent(key)
+
     # --- Zenoh callbacks: never block, never plan ---
     def enqueue(self, sample: Any) -> None:
         # stamped with the mission clock on arrival (the skew check compares with it)
         clock = self.core_clock
         t_s = clock.now_s() if clock is not None else None
         key = str(sample.key_expr)
+        if self.part is not None:  # lockstep: taken in step order, stamped when taken
+            self.part.offer(key, (key, sample.payload.to_bytes()))
+            return
         mate = self.core.team.rover_of_key(key)
         if mate is not None and not self.hears(mate, t_s):
             with self.dropped_lock:
@@ -383,7 +418,7 @@ class _Service:
             return
         with self.lock:
             self.latest_plan = payload
-        publish_json(self.session, payload, key=self.keys.plan)
+        self.put_json(self.keys.plan, payload)
         self.out.publish(self.keys.coverage, coverage)
         self._last_coverage, self._coverage_dirty = time.monotonic(), False
         self.publish_news()  # the team hears of the new commitments at once
@@ -415,15 +450,22 @@ class _Service:
         version = self.core.current.version if self.core.current is not None else 0
         # the plan goes with its first news, and again now and then for whoever missed it
         # (a receiver that hears of a version it lacks asks team/latest at once)
-        wall = time.monotonic()
-        with_plan = version != self._shared_plan or wall - self._last_plan_news >= 5.0
+        wall = self._now_for_period()
+        with_plan = version != self._shared_plan or \
+            wall - self._last_plan_news >= (5.0 if self.part is None else self.team_period_s)
         for payload in self.team_news_payloads(first, chunk=TEAM_CHUNK_VIEWS,
                                                with_plan=with_plan):
-            publish_json(self.team_pub, payload)
+            self.put_json(self.keys.team, payload, target=self.team_pub)
         self._shared_views = len(self.core.views_patch)
         self._last_news = wall
         if with_plan:
             self._shared_plan, self._last_plan_news = version, wall
+
+    def _now_for_period(self) -> float:
+        """The clock of periodic work: mission time in lockstep, wall time otherwise."""
+        if self.part is not None and self.core_clock is not None:
+            return self.core_clock.now_s()
+        return time.monotonic()
 
     def team_tick(self) -> None:
         """Contact with each team-mate, catch-up queries, the heartbeat news."""
@@ -447,7 +489,7 @@ class _Service:
         for mate in core.team.gaps():
             self.catch_up(mate, wall)
         if len(core.views_patch) > self._shared_views or \
-                wall - self._last_news >= self.team_period_s:
+                self._now_for_period() - self._last_news >= self.team_period_s:
             self.publish_news()
 
     def wait_for_team(self, stop: threading.Event) -> None:
@@ -496,14 +538,44 @@ class _Service:
         inst, state, warm, forbidden = self.core.reoptimise_inputs()
         caps = {"max_total_distance_m": inst.max_total_distance_m,
                 "max_distance_per_division_m": inst.max_distance_per_division_m}
+        if self.part is not None:  # lockstep: a counted budget, charged as mission time
+            job = (caps, state, warm, forbidden, LOCKSTEP_SOLVE_CAP_WALL_S, self.s.solver,
+                   self.s.reoptimise_iterations)
+            if self._reopt_due is None:
+                self.reoptimiser.request(job)
+                self._reopt_due = self.core.now_s() + self.s.reoptimise_charge_s
+            else:
+                self._reopt_waiting = job  # only the latest state is worth solving for
+            return
         self.reoptimiser.request((caps, state, warm, forbidden, self.reoptimise_budget_s(),
-                                  self.s.solver))
+                                  self.s.solver, None))
+
+    def lockstep_reoptimised(self, t_s: float, stop: threading.Event) -> None:
+        """Lockstep: once the solve in flight is due, wait for it (the clock waits too),
+        offer its plan, and start the one waiting."""
+        if self._reopt_due is None or t_s < self._reopt_due - 1e-9:
+            return
+        deadline = time.monotonic() + LOCKSTEP_SOLVE_CAP_WALL_S + 60.0
+        got: list[tuple] = []
+        while not got and not stop.is_set() and time.monotonic() < deadline:
+            got = self.reoptimiser.results(block_s=0.05)
+        if not got:
+            self.event("warning", "re-optimisation gave no result in time; the plan stands",
+                       {"what": "reoptimise"})
+        self._reopt_due = None
+        self._offer_reoptimised(got)
+        if self._reopt_waiting is not None:
+            job, self._reopt_waiting = self._reopt_waiting, None
+            self.reoptimiser.request(job)
+            self._reopt_due = t_s + self.s.reoptimise_charge_s
 
     # --- the handler ---
     def want_replan(self, reason: str) -> None:
         """Ask for a re-plan; reasons arriving within ``min_replan_interval_s`` of the last
         re-plan are merged into one (a burst of rejections must not starve the handler)."""
         self._pending.append(reason)
+        if reason.startswith(("division", "replan commanded", "constraints set")):
+            self._want_reopt = True
 
     def maybe_replan(self) -> None:
         if self._pending and \
@@ -513,6 +585,8 @@ class _Service:
 
     def do_replan(self, reason: str, *, budget_s: float | None = None) -> None:
         self._last_replan = time.monotonic()
+        if self.part is not None:
+            budget_s = LOCKSTEP_REPAIR_BUDGET_S  # a guard: the repair stops by its own counts
         try:
             pub = self.core.replan(reason, budget_s)
         except Exception as exc:  # a planning bug must not stop the service: keep the plan
@@ -522,7 +596,11 @@ class _Service:
         if pub is None:
             return
         self.publish_plan(pub)
-        self.request_reoptimise()
+        # in lockstep a re-optimisation costs mission time and its counted budget real CPU:
+        # asked for at start, after a restart, when a division begins and on command
+        if self.part is None or self._want_reopt or reason in ("start", "restart"):
+            self._want_reopt = False
+            self.request_reoptimise()
 
     def ingest_batch(self, batch: list[tuple]) -> None:
         """The ingest thread's step: clocks, journal, Ack, message events; apply is queued."""
@@ -644,15 +722,89 @@ class _Service:
         if self.ingest_error is not None:
             raise self.ingest_error
 
-    def _handle(self, stop: threading.Event, t_start: float) -> None:
+    def run_lockstep(self, stop: threading.Event) -> None:
+        """Lockstep: one step at a time, every piece of work on this thread (see
+        ``services.onboard.lockstep``): take the step's messages, journal and acknowledge
+        them, apply them, re-plan, land a re-optimisation that is due, publish, say done."""
+        part, clock = self.part, self.core_clock
+        assert part is not None and isinstance(clock, SimClock)
+        part.ready()
+        started = False
+        t_start = time.perf_counter()
+        while not stop.is_set():
+            tick = part.next_tick(stop)
+            if tick is None:
+                break
+            t = min(tick.t_s, self.mission_end_s)
+            clock.set(t, 0.0)
+            items = []
+            for key, payload in part.take(tick, stop):
+                mate = self.core.team.rover_of_key(key)
+                if mate is not None and not self.hears(mate, t):
+                    self.team_cut += 1  # a partition: the news never reached us
+                    continue
+                items.append((key, payload, t))
+            if items:
+                self.ingest_batch(items)
+                while not self.journaled.empty():
+                    self.apply_journaled()
+            if not started:
+                started = self._lockstep_start(t, t_start)
+            if started:
+                reason = self.core.on_tick()
+                if reason:
+                    self.want_replan(reason)
+                self.team_tick()
+                if self._pending:
+                    reasons, self._pending = self._pending, []
+                    self.do_replan("; ".join(dict.fromkeys(reasons)))
+                self.lockstep_reoptimised(t, stop)
+                if self._coverage_dirty:
+                    self.publish_coverage()
+            else:
+                self.team_tick()
+            self.refresh_status()
+            part.done(tick, self._next_due_s(t) if started else t)
+            if self.ingest_error is not None:
+                raise self.ingest_error
+
+    def _lockstep_start(self, t_s: float, t_start: float) -> bool:
+        """The start-up planning of a lockstep scheduler at its first step (True once done):
+        the recovered plan, or the first plan once the team-mates before it have been heard
+        (at most ``team_start_wait_s`` mission seconds)."""
+        team = self.core.team
+        if self.core.current is None and team.before and t_s < self.s.team_start_wait_s:
+            if not all(team.contact.get(r) and r in team.plans for r in team.before):
+                return False
+        self.core.on_tick()  # the division it starts in begins no re-plan
+        self._start(t_start, wait_team=False)
+        return True
+
+    def _next_due_s(self, t_s: float) -> float | None:
+        """Lockstep: when this scheduler next has work of its own (a division begins, a
+        re-optimisation lands, team news is due)."""
+        inst = self.core.instance
+        cands = [(division_of(inst, t_s) + 1) * inst.division_length_s]
+        if self._reopt_due is not None:
+            cands.append(self._reopt_due)
+        if self.core.team.mates:
+            cands.append(self._last_news + self.team_period_s)
+        due = min(cands)
+        return due if due < self.mission_end_s else None
+
+    def _start(self, t_start: float, *, wait_team: bool = True,
+               stop: threading.Event | None = None) -> None:
+        """Start-up: quarantined rows said, then the recovered plan republished and repaired
+        (a restart) or the first plan made."""
         for ev in self.core.recovery_events:  # rows quarantined at recovery, said once
             self.event(ev["kind"], ev["text"], ev["refs"])
+        t0 = time.perf_counter()
         if self.core.current is not None:  # restarted: the same plan and coverage at once
             pub = self.core.current
             payload = wire_plan(self.core.instance, pub, self.out.sender, self.out.seq())
             with self.lock:
                 self.latest_plan = payload
-            publish_json(self.session, payload, key=self.keys.plan)
+            self.put_json(self.keys.plan, payload)
             self.publish_coverage()
             self.publish_news()  # after a restart: everything, from view 0 (a team-mate
             # that has it all journals it as nothing new)
@@ -662,8 +814,17 @@ class _Service:
                         "duration_s": time.perf_counter() - t_start})
             self.do_replan("restart")
         else:
-            self.wait_for_team(stop)
+            if wait_team and stop is not None:
+                self.wait_for_team(stop)
             self.do_replan("start", budget_s=self.s.first_plan_budget_s)
+        self.startup["first_plan_s"] = time.perf_counter() - t0
+        self.say("start-up: " + ", ".join(f"{k} {v:.3f} s" for k, v in self.startup.items()))
+        self.event("info", "start-up times (wall s): " + ", ".join(
+            f"{k} {v:.3f}" for k, v in self.startup.items()),
+            {"what": "startup", **{k: round(v, 4) for k, v in self.startup.items()}})
+
+    def _handle(self, stop: threading.Event, t_start: float) -> None:
+        self._start(t_start, stop=stop)
         while not stop.is_set():
             self.apply_journaled()
             reason = self.core.on_tick()
@@ -699,7 +860,10 @@ class _Service:
         return batch
 
     def _take_reoptimised(self) -> None:
-        for plan, elapsed, error in self.reoptimiser.results():
+        self._offer_reoptimised(self.reoptimiser.results())
+
+    def _offer_reoptimised(self, results: list[tuple]) -> None:
+        for plan, elapsed, error in results:
             if error:
                 self.event("warning", f"re-optimisation: {error}", {"what": "reoptimise"})
             if plan is not None:
@@ -710,6 +874,7 @@ class _Service:
                 # a mission runner starts its clock on this (a first plan that is only the
                 # repair of a greedy route would send the rover off before the solver spoke)
                 self._reoptimised_once = True
+                self.startup["first_reoptimise_s"] = elapsed
                 self.event("info", f"first re-optimisation done after {elapsed:.2f} s",
                            {"what": "first_reoptimise", "published": pub is not None
                             if plan is not None else False})
@@ -736,6 +901,26 @@ def _bounded_refs(refs: dict) -> dict:
 
 # ----- the re-optimisation process ---------------------------------------------------------
 
+#: Lockstep: wall seconds a repair or a counted re-optimisation may take before it is cut (a
+#: guard against a hung solver; both stop by their own counts long before, and a cut one is
+#: reported, since its plan would then depend on the machine).
+LOCKSTEP_REPAIR_BUDGET_S = 60.0
+#: Lockstep: mission seconds between two heartbeat team news.
+LOCKSTEP_TEAM_PERIOD_S = 600.0
+LOCKSTEP_SOLVE_CAP_WALL_S = 300.0
+
+
+def lockstep_solver_params(iterations: int) -> Any:
+    """The re-optimisation's parameters in lockstep: the routing solver's iterated local search
+    stopped by ``iterations`` (OR-Tools rounds off: they stop by time), the repair by its own
+    candidate counts."""
+    from planner.solvers.params import SolverParams
+
+    return SolverParams.from_dict({"routing": {"ortools_fraction": 0.0,
+                                               "ils_iterations": int(iterations)},
+                                   "repair": {"time_budget_s": LOCKSTEP_REPAIR_BUDGET_S}},
+                                  source="lockstep")
+
 def _worker_main(instance: Instance, requests: Any, results: Any, parent_pid: int) -> None:
     """The re-optimisation process: one request at a time, results back; exits with the parent."""
     from dataclasses import replace
@@ -746,14 +931,22 @@ def _worker_main(instance: Instance, requests: Any, results: Any, parent_pid: in
         job = requests.get()
         if job is None:
             return
-        caps, state, warm, forbidden, budget_s, solver = job
+        caps, state, warm, forbidden, budget_s, solver, iterations = job
         inst = instance
         if any(getattr(instance, k) != v for k, v in caps.items()):
             inst = replace(instance, **caps)
         t0 = time.perf_counter()
         try:
+            params = None
+            if iterations is not None:
+                # counted, not timed: the same plan on a fast or a loaded CPU. The repair that
+                # reoptimise starts with is capped in wall time, so the warm start is repaired
+                # to its end first (a second repair of it inserts nothing and needs no time)
+                params = lockstep_solver_params(iterations)
+                warm = repair(inst, warm, state, forbidden=forbidden,
+                              params=params.of("repair"))
             plan = reoptimise(inst, state, warm, time_limit_s=budget_s, solver=solver,
-                              forbidden=forbidden)
+                              forbidden=forbidden, params=params)
             results.put((plan, time.perf_counter() - t0, plan.info.get("solver_error")))
         except Exception as exc:  # a planning bug must not kill the service
             results.put((None, time.perf_counter() - t0, f"{type(exc).__name__}: {exc}"))
@@ -784,11 +977,12 @@ class _Reoptimiser:
             self._requests.put(job)
             self._busy = True
 
-    def results(self) -> list[tuple]:
+    def results(self, block_s: float = 0.0) -> list[tuple]:
         out = []
         while True:
             try:
-                out.append(self._results.get_nowait())
+                out.append(self._results.get(timeout=block_s) if block_s > 0 and not out
+                           else self._results.get_nowait())
             except queue.Empty:
                 break
             self._busy = False
@@ -823,7 +1017,9 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
     say = on_log or (lambda _msg: None)
     say(settings.bus.security_note())
     settings = team_of_scenario(settings)
+    t_load = time.perf_counter()
     inst, identity = load_instance_for(settings)
+    load_s = time.perf_counter() - t_load
     if settings.clock == "wall":  # refused past the mission's span, warned before it
         from services.onboard.clock import check_wall_clock_span
 
@@ -836,22 +1032,28 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
                           rover=settings.rover, new=settings.new_journal)
     except ValueError as exc:
         raise UserError(str(exc)) from None
-    clock: SimClock | WallClock = SimClock() if settings.clock == "sim" \
+    lockstep = settings.clock == "lockstep"
+    clock: SimClock | WallClock = SimClock() if settings.clock in ("sim", "lockstep") \
         else WallClock(inst.mission_start_utc)
     skew = settings.max_clock_skew_s
     skew_bound = _rate_skew_bound(clock) if skew is None and isinstance(clock, SimClock) \
-        else None
+        and not lockstep else None
+    if skew is None and lockstep:
+        skew = SIM_SKEW_FLOOR_S  # lockstep: every process is at the step's time exactly
     if skew is None or not math.isfinite(skew):
         skew = float("inf")
     core = SchedulerCore(inst, journal, CoreSettings(
         rover=settings.rover, ground=settings.ground, sender=f"scheduler-{settings.rover}",
         max_payload_bytes=settings.max_payload_bytes, max_clock_skew_s=skew,
-        team=settings.team, keep_out_m=settings.keep_out_m), clock.now_s,
+        team=settings.team, keep_out_m=settings.keep_out_m,
+        repair_budget_s=LOCKSTEP_REPAIR_BUDGET_S if lockstep else CoreSettings.repair_budget_s),
+        clock.now_s,
         observe_t=_follow_rover(clock), skew_bound_s=skew_bound)
     t0 = time.perf_counter()
     replayed = core.recover()
+    recover_s = time.perf_counter() - t0
     say(f"journal {settings.journal}: {replayed} accepted messages replayed in "
-        f"{time.perf_counter() - t0:.3f} s")
+        f"{recover_s:.3f} s")
     stop = stop or threading.Event()
     restore = install_stop_handlers(stop)
     try:
@@ -863,10 +1065,23 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
         with session_cm as session:
             _refuse_if_live(session, RoverKeys(settings.rover))
             svc = _Service(settings, session, core, say)
+            svc.startup.update(load_s=load_s, recover_s=recover_s,
+                               bus_s=time.perf_counter() - t0 - recover_s)
             svc.core_clock = clock
             keys = svc.keys
+            if lockstep:
+                from services.onboard.lockstep import Participant
+
+                svc.part = Participant(
+                    session, me=core.settings.sender, done_key=keys.scheduler_done,
+                    listens=(keys.state, keys.image,
+                             *(RoverKeys(q).team for q in core.team.mates)),
+                    clock_sender=settings.clock_sender, say=say)
+                if settings.team_period_s is None:
+                    svc.team_period_s = LOCKSTEP_TEAM_PERIOD_S
             subs = [session.declare_subscriber(k, svc.enqueue)
-                    for k in (keys.state, keys.image, keys.cmd, keys.clock)]
+                    for k in (keys.state, keys.image, keys.cmd,
+                              *(() if lockstep else (keys.clock,)))]
             queryables = [session.declare_queryable(keys.plan_latest, svc.on_plan_query),
                           session.declare_queryable(keys.status, svc.on_status_query)]
             if core.team.mates:
@@ -887,9 +1102,14 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
             token = session.liveliness().declare_token(keys.liveliness)
             say(f"scheduler for {settings.rover} up: {inst.name}, {inst.n_nodes} nodes")
             try:
-                svc.run(stop)
+                if lockstep:
+                    svc.run_lockstep(stop)
+                else:
+                    svc.run(stop)
             finally:
                 svc.reoptimiser.close()
+                if svc.part is not None:
+                    svc.part.close()
             token.undeclare()
             for q in queryables:
                 q.undeclare()

@@ -1,0 +1,400 @@
+"""Lockstep simulated time: the barrier between the mission runner and the processes it runs.
+
+A simulated mission must not depend on how fast the machine is. In lockstep the mission runner
+(the :class:`Conductor`) owns mission time and moves it in steps; each process that takes part
+(a scheduler, a rover simulator: a :class:`Participant`) does all the work due up to the
+step's time and says so before the clock moves on, as co-simulations do with a published
+simulation time and per-participant acknowledgments. Wall time then only stretches a mission:
+the same scenario, fault script and seeds give the same messages, plans and report.
+
+The protocol, over the bus (``services.onboard.bus``: the keys, and the access rules that let
+only the runner read the acknowledgments):
+
+1. A participant declares its subscriptions, then publishes ``StepDone(step=-1)`` ("ready")
+   on its own done key (``skylight/<rover>/done/rover`` or ``.../done/scheduler``), with the
+   key expressions it ``listens`` to, and repeats it until the runner's steps include it.
+2. The runner publishes ``Clock(step=k, t_s, rate=0, expect)`` on ``skylight/clock``. For each
+   participant, ``expect`` says how many messages of each key it listens to were published
+   before this step since it joined; the participant takes in exactly those (whatever order
+   the bus delivered them in, and even when a faster peer's messages of step ``k`` are
+   already in), applies them, does its work due up to ``t_s``, publishes its outputs and
+   then ``StepDone(step=k, sent=..., next_due_s=...)``, where ``sent`` counts every message
+   it has published per key since it started.
+3. When every participant has sent its ``StepDone`` of step ``k``, the runner picks the next
+   time: the earliest ``next_due_s`` of any participant or event of its own (a scheduler kill
+   or restart), at most ``max_step_s`` ahead, and, when a message is on its way to a
+   participant, one hop (``hop_s``, the mission-time latency of a message on the link) ahead.
+   Every step is at least one hop long, so a message always arrives a hop after it was sent.
+
+A participant that joins late (a restarted scheduler) sends "ready" between two steps, while
+every other participant waits for the next one, so nothing it could have half-received is in
+flight; its ``expect`` counts from its join.
+
+Participants that hear nothing for ``hang_wall_s`` wall seconds, or a runner whose
+participants do not answer, say so instead of hanging without a word.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import threading
+import time
+from collections import Counter, deque
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from services.onboard.bus import CLOCK_KEY, SeqCounter
+
+#: Wall seconds between two "ready" messages of a participant not yet included in the steps.
+READY_EVERY_WALL_S = 0.5
+
+
+@dataclass(frozen=True)
+class LockstepParams:
+    """How the runner steps mission time.
+
+    Attributes
+    ----------
+    hop_s : float
+        Mission seconds a message takes from one process to another (the least step).
+    max_step_s : float
+        Longest step, mission seconds, however idle every participant says it is.
+    hang_wall_s : float
+        Wall seconds the runner waits for the acknowledgments of one step before it gives up
+        (a guard against a hung process, not a time limit of the mission).
+    """
+
+    hop_s: float = 1.0
+    max_step_s: float = 3600.0
+    hang_wall_s: float = 600.0
+
+    def __post_init__(self) -> None:
+        if not (self.hop_s > 0 and math.isfinite(self.hop_s)):
+            raise ValueError(f"hop_s must be a positive number of mission seconds, got {self.hop_s}")
+        if not self.max_step_s >= self.hop_s:
+            raise ValueError(f"max_step_s ({self.max_step_s}) must be >= hop_s ({self.hop_s})")
+        if not self.hang_wall_s > 0:
+            raise ValueError(f"hang_wall_s must be > 0 wall seconds, got {self.hang_wall_s}")
+
+
+@dataclass(frozen=True)
+class Tick:
+    """One step as a participant sees it: the step number, its mission time, and how many
+    messages of each key it listens to it must have taken in (since it joined)."""
+
+    step: int
+    t_s: float
+    expect: dict[str, int]
+
+
+class Participant:
+    """A process's side of the barrier (see the module docstring).
+
+    Parameters
+    ----------
+    session : zenoh.Session
+    me : str
+        This process's sender id (the key of its ``Clock.expect`` entry).
+    done_key : str
+        Its ``StepDone`` key (``RoverKeys.rover_done`` / ``scheduler_done``).
+    listens : sequence of str
+        Key expressions whose messages it takes in step order (:meth:`offer` them).
+    clock_sender : str
+        The only sender whose ``Clock`` messages count (the mission runner).
+    say : callable
+        Log lines (a refused clock message, a wait past ``hang_wall_s``).
+    hang_wall_s : float
+        Wall seconds to wait for the messages a step expects before going on with a warning.
+    """
+
+    def __init__(self, session: Any, *, me: str, done_key: str, listens: Sequence[str],
+                 clock_sender: str = "mission", say: Callable[[str], None] | None = None,
+                 hang_wall_s: float = 600.0) -> None:
+        import zenoh
+
+        self.me, self.listens = me, tuple(listens)
+        self.clock_sender = clock_sender
+        self.say = say or (lambda _m: None)
+        self.hang_wall_s = hang_wall_s
+        self._cond = threading.Condition()
+        self._fifo: dict[str, deque] = {k: deque() for k in self.listens}
+        self._arrived: Counter[str] = Counter()  # since ready, per listened key
+        self._taken: Counter[str] = Counter()
+        self._other: deque = deque()  # messages of keys not in the barrier (ground commands)
+        self._order = itertools.count()
+        self._ticks: deque = deque()
+        self._ready = False
+        self.joined = False
+        self.last_step = -1
+        self.sent: Counter[str] = Counter()
+        self.shortfalls = 0  # steps that went on without every expected message
+        self._seq = SeqCounter()
+        self._pub = session.declare_publisher(done_key, encoding=zenoh.Encoding.APPLICATION_JSON,
+                                              congestion_control=zenoh.CongestionControl.BLOCK)
+        self._sub = session.declare_subscriber(CLOCK_KEY, self._on_clock)
+
+    # --- inputs (Zenoh callback threads) ---
+    def offer(self, key: str, item: Any) -> None:
+        """A message that arrived on ``key`` (``item``: whatever the service keeps of it)."""
+        with self._cond:
+            if not self._ready:
+                return  # before "ready": published before this process joined, never expected
+            if key in self._fifo:
+                self._fifo[key].append((next(self._order), item))
+                self._arrived[key] += 1
+            else:
+                self._other.append((next(self._order), item))
+            self._cond.notify_all()
+
+    def _on_clock(self, sample: Any) -> None:
+        from schemas.messages import decode
+
+        try:
+            msg = decode("clock", sample.payload.to_bytes())
+        except ValueError as exc:
+            self.say(f"ignored a bad clock message: {exc}")
+            return
+        if msg.sender != self.clock_sender or msg.step is None:
+            self.say(f"ignored a clock message from {msg.sender!r}: "
+                     + ("not a lockstep step" if msg.step is None else "not the mission runner"))
+            return
+        with self._cond:
+            self._ticks.append(msg)
+            self._cond.notify_all()
+
+    def count_sent(self, key: str, n: int = 1) -> None:
+        """Count ``n`` messages this process published on ``key`` (every publish must)."""
+        with self._cond:
+            self.sent[key] += n
+
+    # --- the step loop ---
+    def ready(self, t_s: float = 0.0) -> None:
+        """Say "ready" (again): subscriptions are declared, start-up is done."""
+        with self._cond:
+            self._ready = True
+        self._publish(-1, t_s, None)
+
+    def next_tick(self, stop: threading.Event) -> Tick | None:
+        """The next step that includes this process (None once ``stop`` is set); re-sends
+        "ready" until the runner includes it."""
+        last_ready = time.monotonic()
+        while not stop.is_set():
+            with self._cond:
+                while self._ticks:
+                    msg = self._ticks.popleft()
+                    if self.me in msg.expect and msg.step > self.last_step:
+                        self.joined = True
+                        return Tick(msg.step, float(msg.t_s), dict(msg.expect[self.me]))
+                self._cond.wait(0.05)
+            if not self.joined and time.monotonic() - last_ready >= READY_EVERY_WALL_S:
+                self.ready()
+                last_ready = time.monotonic()
+        return None
+
+    def take(self, tick: Tick, stop: threading.Event | None = None) -> list[Any]:
+        """Exactly the messages published before this step on the listened keys, and every
+        other message that has arrived, in the order they arrived."""
+        deadline = time.monotonic() + self.hang_wall_s
+        with self._cond:
+            while True:
+                short = {k: n - self._taken[k] - len(self._fifo[k])
+                         for k, n in tick.expect.items() if k in self._fifo}
+                short = {k: v for k, v in short.items() if v > 0}
+                if not short or (stop is not None and stop.is_set()):
+                    break
+                if time.monotonic() >= deadline:
+                    self.shortfalls += 1
+                    self.say(f"lockstep step {tick.step} (t={tick.t_s:.0f}s): still missing "
+                             f"{short} after {self.hang_wall_s:.0f} wall s; going on without")
+                    break
+                self._cond.wait(0.05)
+            got: list[tuple[int, Any]] = []
+            for k, n in tick.expect.items():
+                fifo = self._fifo.get(k)
+                while fifo and self._taken[k] < n:
+                    got.append(fifo.popleft())
+                    self._taken[k] += 1
+            got.extend(self._other)
+            self._other.clear()
+        got.sort(key=lambda x: x[0])
+        return [item for _, item in got]
+
+    def done(self, tick: Tick, next_due_s: float | None) -> None:
+        """Say that every piece of work due up to ``tick.t_s`` is done."""
+        self.last_step = tick.step
+        self._publish(tick.step, tick.t_s, next_due_s)
+
+    def _publish(self, step: int, t_s: float, next_due_s: float | None) -> None:
+        from schemas.messages import StepDone
+
+        with self._cond:
+            sent = dict(self.sent)
+        due = None if next_due_s is None or not math.isfinite(next_due_s) \
+            else max(0.0, float(next_due_s))
+        msg = StepDone(sender=self.me, seq=self._seq(), step=step, t_s=max(0.0, t_s),
+                       sent=sent, listens=list(self.listens), next_due_s=due)
+        self._pub.put(msg.model_dump_json())
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self._pub.undeclare()
+
+
+@dataclass
+class _Member:
+    listens: tuple[str, ...]
+    sent: dict[str, int] = field(default_factory=dict)  # this incarnation's cumulative counts
+    baseline: dict[str, int] = field(default_factory=dict)  # totals when it joined
+    done_step: int = -2
+    next_due_s: float | None = None
+
+
+class Conductor:
+    """The runner's side of the barrier: publishes steps, collects acknowledgments.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+    done_keys : mapping of str to str
+        Each participant's done key -> the sender id that alone may use it.
+    params : LockstepParams
+    sender : str
+        The runner's sender id on ``skylight/clock``.
+    """
+
+    def __init__(self, session: Any, done_keys: dict[str, str], params: LockstepParams,
+                 sender: str = "mission") -> None:
+        import queue
+
+        self.params, self.sender = params, sender
+        self._done_keys = dict(done_keys)
+        self._inbox: queue.Queue = queue.Queue()
+        self._members: dict[str, _Member] = {}
+        self._total: Counter[str] = Counter()
+        self._seq = SeqCounter()
+        self.step = 0
+        self.t_s = 0.0
+        self.steps_by_cause: Counter[str] = Counter()
+        self.rejected = 0
+        self._clock = session.declare_publisher(CLOCK_KEY)
+        self._subs = [session.declare_subscriber(k, self._on_done) for k in self._done_keys]
+
+    def _on_done(self, sample: Any) -> None:
+        from schemas.messages import decode
+
+        key = str(sample.key_expr)
+        try:
+            msg = decode("done", sample.payload.to_bytes())
+        except ValueError:
+            self.rejected += 1
+            return
+        if self._done_keys.get(key) != msg.sender:
+            self.rejected += 1  # a StepDone must come from the participant its key names
+            return
+        self._inbox.put(msg)
+
+    @property
+    def members(self) -> tuple[str, ...]:
+        return tuple(self._members)
+
+    def leave(self, pid: str) -> None:
+        """``pid`` is gone (killed): the steps no longer wait for it."""
+        self._members.pop(pid, None)
+
+    def _apply(self, msg: Any) -> None:
+        pid = msg.sender
+        mem = self._members.get(pid)
+        if mem is None:
+            if msg.step != -1:
+                return  # a late word of a process that has left
+            mem = _Member(listens=tuple(msg.listens))
+            mem.baseline = {k: self._total[k] for k in mem.listens}
+            self._members[pid] = mem
+        for k, n in msg.sent.items():
+            self._total[k] += max(0, n - mem.sent.get(k, 0))
+        mem.sent = dict(msg.sent)
+        if msg.step >= 0 and msg.step > mem.done_step:
+            mem.done_step = msg.step
+            mem.next_due_s = msg.next_due_s
+
+    def _drain(self, block_s: float) -> None:
+        import queue
+
+        try:
+            self._apply(self._inbox.get(timeout=block_s))
+        except queue.Empty:
+            return
+        while True:
+            try:
+                self._apply(self._inbox.get_nowait())
+            except queue.Empty:
+                return
+
+    def wait_joined(self, pids: Iterable[str], check: Callable[[], None],
+                    timeout_wall_s: float) -> None:
+        """Wait until every one of ``pids`` has said "ready" (``check`` raises if a process
+        died); ``RuntimeError`` naming the missing ones after ``timeout_wall_s``."""
+        want = set(pids)
+        deadline = time.monotonic() + timeout_wall_s
+        while not want <= set(self._members):
+            check()
+            if time.monotonic() >= deadline:
+                missing = sorted(want - set(self._members))
+                raise RuntimeError(f"{', '.join(missing)} did not join the lockstep clock "
+                                   f"within {timeout_wall_s:.0f} wall s")
+            self._drain(0.05)
+
+    def expect(self) -> dict[str, dict[str, int]]:
+        return {pid: {k: self._total[k] - mem.baseline.get(k, 0) for k in mem.listens}
+                for pid, mem in self._members.items()}
+
+    def run_step(self, t_s: float, check: Callable[[], None]) -> tuple[float | None, bool]:
+        """Publish the step at ``t_s`` and wait for every member's acknowledgment.
+
+        Returns the earliest ``next_due_s`` of the members (None: none has any) and whether a
+        message is on its way to a member (published in this step on a key it listens to).
+        """
+        from schemas.messages import Clock
+
+        before = dict(self._total)
+        self.t_s = t_s
+        msg = Clock(sender=self.sender, seq=self._seq(), t_s=t_s, rate=0.0, step=self.step,
+                    expect=self.expect())
+        self._clock.put(msg.model_dump_json())
+        deadline = time.monotonic() + self.params.hang_wall_s
+        while any(m.done_step < self.step for m in self._members.values()):
+            check()
+            if time.monotonic() >= deadline:
+                late = sorted(p for p, m in self._members.items() if m.done_step < self.step)
+                raise RuntimeError(f"lockstep step {self.step} at t={t_s:.0f}s: no word from "
+                                   f"{', '.join(late)} within {self.params.hang_wall_s:.0f} "
+                                   "wall s")
+            self._drain(0.05)
+        self.step += 1
+        listened = {k for m in self._members.values() for k in m.listens}
+        in_flight = any(self._total[k] > before.get(k, 0) for k in listened)
+        dues = [m.next_due_s for m in self._members.values() if m.next_due_s is not None]
+        return (min(dues) if dues else None), in_flight
+
+    def next_time(self, t_s: float, next_due_s: float | None, in_flight: bool,
+                  events_s: Iterable[float], end_s: float) -> float:
+        """The time of the next step after one at ``t_s`` (see the module docstring)."""
+        p = self.params
+        cands = [(t_s + p.max_step_s, "max_step"), (end_s, "end")]
+        if next_due_s is not None:
+            cands.append((next_due_s, "due"))
+        cands += [(e, "event") for e in events_s if e > t_s]
+        if in_flight:
+            cands.append((t_s + p.hop_s, "message"))
+        t_next, cause = min(cands)
+        if t_next < t_s + p.hop_s:
+            t_next, cause = t_s + p.hop_s, cause
+        self.steps_by_cause[cause] += 1
+        return min(t_next, end_s)
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+        self._clock.undeclare()
