@@ -99,7 +99,8 @@ def _mission(spec: RunSpec, prep: Any, work: Path) -> tuple[dict[str, Any], dict
     settings = MissionSettings(
         instance_path=npz, faults=faults, report_dir=work / "mission",
         target_wall_s=st["wall_s"], compare_fault_free=st["compare_fault_free"],
-        solver=st["solver"], solver_time_limit_s=st["time_limit_s"], seed=st["seed"])
+        solver=st["solver"], solver_time_limit_s=st["time_limit_s"], seed=st["seed"],
+        clock=st.get("clock", "lockstep"))
     rep = main(settings).to_dict()
     off, run = rep["offline"], rep["run"]
     latency = run["replan_latency_s"].get("all", {})
@@ -117,6 +118,7 @@ def _mission(spec: RunSpec, prep: Any, work: Path) -> tuple[dict[str, Any], dict
             "images_lost": int(run["accepted_images_lost"]),
             "plans_published": int(run["plans_published"]),
             "plans_failing_check": int(run["plans_failing_check"]),
+            "hard_limit_breaches": len(run.get("hard_limit_breaches", [])),
             "replans": int(run["replans"]),
             "replan_p50_s": latency.get("p50"), "replan_p95_s": latency.get("p95"),
             "finished": bool(run["finished"]), "mission_wall_s": round(float(run["wall_s"]), 3)}

@@ -37,6 +37,7 @@ _MISSION = {
     "images_lost": "accepted images the scheduler never journaled",
     "plans_published": "plan versions published",
     "plans_failing_check": "published plans failing planner.feasibility",
+    "hard_limit_breaches": "breaches of a hard limit as flown (distance, division cap, windows, night)",
     "replans": "replans",
     "replan_p50_s": "replan latency p50, wall s",
     "replan_p95_s": "replan latency p95, wall s",
@@ -58,9 +59,8 @@ FIGURES: dict[str, dict[str, str]] = {
     "prepare": _PREPARE, "plan": _PLAN, "mission": _MISSION, "model": _MODEL}
 
 #: Figures that depend on wall time (or on how loaded the machine was): left out when two
-#: tables of the same campaign are compared. A mission's value depends on the wall clock too
-#: (the simulated clock runs at a fixed rate of wall time), so only plans and preparations
-#: are reproducible figure for figure.
+#: tables of the same campaign are compared. A lockstep mission's figures are reproducible
+#: too; one on the wall clock (``clock = "wall"``) depends on the machine's load throughout.
 WALL_TIME_FIGURES = frozenset({
     "prepare_s", "solve_time_s", "replan_p50_s", "replan_p95_s", "mission_wall_s",
     "model_wall_s"})
@@ -70,6 +70,7 @@ WALL_TIME_FIGURES = frozenset({
 SETTINGS_READ: dict[str, tuple[str, ...]] = {
     "prepare": (),
     "plan": ("solver", "time_limit_s", "seed", "params"),
-    "mission": ("solver", "time_limit_s", "seed", "faults", "wall_s", "compare_fault_free"),
+    "mission": ("solver", "time_limit_s", "seed", "faults", "wall_s", "compare_fault_free",
+                "clock"),
     "model": ("solver", "time_limit_s", "seed", "voxel_m", "dense"),
 }

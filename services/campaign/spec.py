@@ -74,7 +74,10 @@ class RunSettingsSpec(_Strict):
                                            "and the link faults")
     params: str | None = Field(None, description="solver parameters TOML (planner/solvers/params.py)")
     faults: str | None = Field(None, description="mission: fault script TOML (none: no faults)")
-    wall_s: float = Field(10.0, gt=0, description="mission: wall seconds a mission should take")
+    wall_s: float = Field(10.0, gt=0, description="mission, clock wall: wall seconds a mission "
+                                                  "should take")
+    clock: Literal["lockstep", "wall"] = Field(
+        "lockstep", description="mission: lockstep (the same mission on any machine) or wall")
     compare_fault_free: bool = Field(False, description="mission: also fly it without faults")
     voxel_m: float = Field(0.2, gt=0, description="model: evaluation voxel, metres")
     dense: bool = Field(True, description="model: dense matching after the sparse model")

@@ -25,11 +25,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--faults", type=Path, help="TOML fault script (default: none)")
     p.add_argument("--report", type=inputs.out_dir, metavar="DIR",
                    help="write mission.json and the runs' logs and databases here")
+    p.add_argument("--clock", choices=("lockstep", "wall"), default="lockstep",
+                   help="lockstep (default): mission time moves in steps, each once the "
+                        "scheduler and the rover have done all that was due, so the same "
+                        "mission gives the same report on any machine; wall: a clock that runs "
+                        "at --rate times wall time (hardware in the loop)")
+    p.add_argument("--start-timeout", type=inputs.duration_s, default=None, metavar="S",
+                   help="the scheduler's first plan must come within S: mission seconds in "
+                        "lockstep (default 3600), wall seconds with --clock wall (default 30)")
     p.add_argument("--rate", type=inputs.positive_float,
-                   help="mission seconds per wall second (default: fit --wall-s)")
+                   help="--clock wall: mission seconds per wall second (default: fit --wall-s)")
     p.add_argument("--wall-s", type=inputs.duration_s, default=30.0,
-                   help="wall seconds the mission should take when --rate is not given "
-                        "(default 30)")
+                   help="--clock wall: wall seconds the mission should take when --rate is not "
+                        "given (default 30)")
     p.add_argument("--compare-fault-free", action="store_true",
                    help="also run the mission without faults and report the value ratio")
     p.add_argument("--solver", default="routing",
@@ -104,6 +112,12 @@ def format_report(rep: dict) -> str:
     for i, (t, _) in enumerate(off["value_over_time"]):
         lines.append(f"{t / 3600:>8.1f}" + "".join(f"{c[i][1]:>12.1f}" for _, c in cols))
     lines += _fault_lines(rep["run"]["faults"], say_caught=True)
+    for name, r in runs:
+        for breach in r.get("hard_limit_breaches", [])[:10]:
+            lines.append(f"HARD LIMIT ({name}): {breach}")
+        if r.get("startup_s"):
+            lines.append(f"scheduler start-up ({name}), wall s: " + ", ".join(
+                f"{k.removesuffix('_s')} {v:.2f}" for k, v in r["startup_s"].items()))
     for name, r in runs:
         for note in r["notes"]:
             lines.append(f"note ({name}): {note}")
@@ -180,7 +194,8 @@ def run_team(args: argparse.Namespace, rerun: str | None) -> int:
                         "a rover_lost fault it flies the survivors alone from the start instead)")
     settings = TeamMissionSettings(
         scenario=args.scenario, faults=args.faults, report_dir=args.report, rate=args.rate,
-        target_wall_s=args.wall_s, solver=args.solver, seed=args.seed, rerun=rerun)
+        target_wall_s=args.wall_s, solver=args.solver, seed=args.seed, rerun=rerun,
+        clock=args.clock, startup_timeout_s=args.start_timeout)
     try:
         restore = interrupt_on_sigterm()
         try:
@@ -195,7 +210,7 @@ def run_team(args: argparse.Namespace, rerun: str | None) -> int:
     print(json.dumps(rep, indent=2) if args.json else format_team_report(rep))
     r = rep["run"]
     ok = r["finished"] and r["accepted_views_lost"] == 0 and r["plans_failing_check"] == 0 \
-        and r["plans_failing_team_check"] == 0
+        and r["plans_failing_team_check"] == 0 and not r.get("hard_limit_breaches")
     return 0 if ok else 1
 
 
@@ -225,6 +240,7 @@ def run(args: argparse.Namespace) -> int:
     settings = MissionSettings(
         scenario=args.scenario, instance_path=args.instance, faults=args.faults,
         report_dir=args.report, rate=args.rate, target_wall_s=args.wall_s,
+        clock=args.clock, startup_timeout_s=args.start_timeout,
         compare_fault_free=args.compare_fault_free, solver=args.solver,
         solver_time_limit_s=args.time_limit, seed=args.seed, rerun=rerun,
         rover_args=(("--render", "--render-scale", str(args.render_scale),
@@ -243,6 +259,5 @@ def run(args: argparse.Namespace) -> int:
         return 1
     rep = result.to_dict()
     print(json.dumps(rep, indent=2) if args.json else format_report(rep))
-    ok = rep["run"]["finished"] and rep["run"]["accepted_images_lost"] == 0 \
-        and rep["run"]["plans_failing_check"] == 0
-    return 0 if ok else 1
+    return 0 if result.run.ok else 1
+

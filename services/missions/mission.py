@@ -50,6 +50,9 @@ from services.onboard.signals import child_env
 from services.pipeline.team import load_mission_instance
 
 EventCallback = Callable[[str], None]
+#: Lockstep: wall seconds after which a counted offline solve is cut (a guard: it stops by
+#: its count long before).
+LOCKSTEP_OFFLINE_CAP_WALL_S = 600.0
 
 
 @dataclass(frozen=True)
@@ -73,6 +76,11 @@ class MissionSettings:
     solver : str
         Solver of the offline plan (and named to the scheduler).
     solver_time_limit_s : float
+        Wall-time limit of the offline plan (``wall``).
+    offline_iterations : int
+        Lockstep: the offline plan's budget in search iterations (``ils_iterations`` of the
+        routing solver, OR-Tools rounds off), so the report's reference is the same on any
+        machine.
     seed : int
         Seed of the rover's models and of the link faults.
     rover : str
@@ -110,16 +118,31 @@ class MissionSettings:
     compare_fault_free: bool = False
     solver: str = "routing"
     solver_time_limit_s: float = 5.0
+    offline_iterations: int = 60
     seed: int = 0
     rover: str = "r1"
     clock: str = "lockstep"
     lockstep: LockstepParams = field(default_factory=LockstepParams)
-    drain_timeout_s: float = 30.0
-    startup_timeout_s: float = 30.0
+    drain_timeout_s: float | None = None
+    startup_timeout_s: float | None = None
     clock_hz: float = 20.0
     scheduler_args: tuple[str, ...] = ()
     rover_args: tuple[str, ...] = ()
     rerun: str | None = None
+
+    @property
+    def drain_s(self) -> float:
+        """``drain_timeout_s`` or its default: 7200 mission s in lockstep, 30 wall s."""
+        if self.drain_timeout_s is not None:
+            return self.drain_timeout_s
+        return 7200.0 if self.clock == "lockstep" else 30.0
+
+    @property
+    def start_s(self) -> float:
+        """``startup_timeout_s`` or its default: 3600 mission s in lockstep, 30 wall s."""
+        if self.startup_timeout_s is not None:
+            return self.startup_timeout_s
+        return 3600.0 if self.clock == "lockstep" else 30.0
 
     def __post_init__(self) -> None:
         if (self.scenario is None) == (self.instance_path is None):
@@ -130,11 +153,11 @@ class MissionSettings:
             raise ValueError(f"rate must be > 0 mission seconds per wall second, got {self.rate}")
         if not self.target_wall_s > 0:
             raise ValueError(f"target_wall_s must be > 0, got {self.target_wall_s}")
-        if not self.clock_hz > 0 or not self.drain_timeout_s > 0:
+        if not self.clock_hz > 0 or not (self.drain_timeout_s is None or self.drain_timeout_s > 0):
             raise ValueError("clock_hz and drain_timeout_s must be > 0")
         if self.clock not in ("lockstep", "wall"):
             raise ValueError(f"clock must be 'lockstep' or 'wall', got {self.clock!r}")
-        if not self.startup_timeout_s > 0:
+        if self.startup_timeout_s is not None and not self.startup_timeout_s > 0:
             raise ValueError(f"startup_timeout_s must be > 0, got {self.startup_timeout_s}")
 
 
@@ -323,7 +346,7 @@ def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], wo
                 sched.start()
                 rover.start()
                 on_event(f"[{label}] scheduler and rover started on {endpoint}; waiting for a plan")
-                deadline = time.monotonic() + settings.startup_timeout_s
+                deadline = time.monotonic() + settings.start_s
                 # the clock starts once the scheduler has planned and the rover's log exists (a
                 # rendering rover first builds its true pit)
                 while not (obs.plans and outbox.exists()) and time.monotonic() < deadline:
@@ -335,10 +358,10 @@ def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], wo
                     time.sleep(0.05)
                 if not obs.plans:
                     raise RuntimeError(f"no plan from the scheduler within "
-                                       f"{settings.startup_timeout_s:.0f} s:\n" + sched.tail())
+                                       f"{settings.start_s:.0f} s:\n" + sched.tail())
                 if not outbox.exists():
                     raise RuntimeError(f"no rover log from the rover within "
-                                       f"{settings.startup_timeout_s:.0f} s:\n" + rover.tail())
+                                       f"{settings.start_s:.0f} s:\n" + rover.tail())
                 if recorder is not None:
                     recorder.wait_subscribed(session)
                     on_event(f"[{label}] recording to {record_to}")
@@ -375,7 +398,7 @@ def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], wo
                 on_event(f"[{label}] mission time over; draining the rover's log")
                 from services.onboard.rover_outbox import read_stats
 
-                drain_end = time.monotonic() + settings.drain_timeout_s
+                drain_end = time.monotonic() + settings.drain_s
                 time.sleep(0.3)  # the rover's last steps (it ticks every 10 ms) and its reports
                 clean_polls = 0
                 while time.monotonic() < drain_end:
@@ -387,7 +410,7 @@ def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], wo
                     time.sleep(0.1)
                 if not finished:
                     notes.append(f"{read_stats(outbox)['unacked']} reports still unacknowledged "
-                                 f"after {settings.drain_timeout_s:.0f} s of draining")
+                                 f"after {settings.drain_s:.0f} s of draining")
         finally:
             if recorder is not None:
                 recorder.stop()
@@ -440,14 +463,14 @@ def _fly_lockstep(settings: MissionSettings, session: Any, sched: _Proc, rover: 
         if recorder is not None:
             recorder.wait_subscribed(session)
         pending = list(kills)
-        restarts, t, drain_end = 0, 0.0, mission_length_s + settings.drain_timeout_s
+        restarts, t, drain_end = 0, 0.0, mission_length_s + settings.drain_s
         finished = False
         wall0 = time.monotonic()
         while True:
             due, in_flight = conductor.run_step(t, check)
-            if not obs.plans and t >= settings.startup_timeout_s:
+            if not obs.plans and t >= settings.start_s:
                 raise RuntimeError(f"no plan from the scheduler within "
-                                   f"{settings.startup_timeout_s:.0f} mission s:\n"
+                                   f"{settings.start_s:.0f} mission s:\n"
                                    + sched.tail())
             if pending and down_until is None and t >= pending[0][0] - 1e-9:
                 _kill_at, down_until = pending.pop(0)
@@ -472,7 +495,7 @@ def _fly_lockstep(settings: MissionSettings, session: Any, sched: _Proc, rover: 
                     break
                 if t >= drain_end:
                     notes.append(f"{read_stats(outbox)['unacked']} reports still "
-                                 f"unacknowledged {settings.drain_timeout_s:.0f} mission s "
+                                 f"unacknowledged {settings.drain_s:.0f} mission s "
                                  "after the end")
                     break
                 t = min(drain_end, t + max(params.hop_s, due - t if due is not None
@@ -515,7 +538,14 @@ def main(settings: MissionSettings, on_event: EventCallback | None = None) -> Mi
         npz = save_instance(inst, base / "instance.npz")
         inst_args = ["--instance", str(npz.resolve())]
         say(f"offline plan with {settings.solver}")
-        offline = offline_plan(inst, settings.solver, settings.solver_time_limit_s, settings.seed)
+        params = None
+        if settings.clock == "lockstep":  # counted, not timed: the same plan on any machine
+            from services.onboard.scheduler import lockstep_solver_params
+
+            params = lockstep_solver_params(settings.offline_iterations)
+        offline = offline_plan(inst, settings.solver, settings.solver_time_limit_s
+                               if params is None else LOCKSTEP_OFFLINE_CAP_WALL_S,
+                               settings.seed, params)
         run = run_once(settings, inst, inst_args, base / "run", settings.faults,
                        "faults" if settings.faults else "run", say, record_to=settings.rerun)
         free = None

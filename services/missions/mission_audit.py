@@ -23,6 +23,7 @@ import json
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -149,13 +150,17 @@ def startup_times(events: list[bytes]) -> dict[str, float]:
 # ----- offline plan ------------------------------------------------------------------------
 
 
-def offline_plan(inst: Instance, solver: str, time_limit_s: float, seed: int) -> dict:
-    """Plan once up front; its value, distance, images and value by each division end."""
+def offline_plan(inst: Instance, solver: str, time_limit_s: float, seed: int,
+                 params: Any = None) -> dict:
+    """Plan once up front; its value, distance, images and value by each division end.
+    ``params`` (``planner.solvers.params.SolverParams``): the solver's, e.g. a counted budget
+    so that the plan does not depend on the machine."""
     from planner.feasibility import route_distance_m
     from planner.scoring import score_route
-    from planner.solvers import solve_checked
+    from planner.solvers import get_solver, solve_checked
 
-    plan, score = solve_checked(solver, inst, time_limit_s=time_limit_s, seed=seed)
+    plan, score = solve_checked(get_solver(solver, params), inst, time_limit_s=time_limit_s,
+                                seed=seed)
     ends = division_ends_s(inst)
     over_time = [(t, score_route(inst, [v.node for v in plan.visits if v.depart_s <= t + 1e-6])
                   .model_value_pct) for t in ends]

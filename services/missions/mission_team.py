@@ -34,6 +34,7 @@ from planner.problem import Instance, save_instance
 from planner.team import TeamInstance
 from services.missions.mission import _Observer, _Proc, launch_recorder, rover_argv, scheduler_argv
 from services.onboard.faults import for_rover, kill_schedule, load_faults, loss_times
+from services.onboard.lockstep import Conductor, LockstepParams
 
 EventCallback = Callable[[str], None]
 
@@ -70,8 +71,11 @@ class TeamMissionSettings:
     alone_baseline : bool
         With a ``rover_lost`` fault: also fly the surviving rovers alone from the start (no
         faults) and report the team's value against theirs.
+    clock : str
+        ``lockstep`` (default) or ``wall``, as in ``services.missions.mission.MissionSettings``.
+    lockstep : LockstepParams
     drain_timeout_s, startup_timeout_s, clock_hz : float
-        As in ``services.missions.mission.MissionSettings``.
+        As in ``services.missions.mission.MissionSettings`` (mission seconds in lockstep).
     scheduler_args, rover_args : tuple of str
         Extra flags for every scheduler / rover simulator.
     rerun : str or None
@@ -88,23 +92,41 @@ class TeamMissionSettings:
     seed: int = 0
     keep_out_m: float = 0.0
     alone_baseline: bool = True
-    drain_timeout_s: float = 30.0
-    startup_timeout_s: float = 60.0
+    clock: str = "lockstep"
+    lockstep: LockstepParams = field(default_factory=LockstepParams)
+    drain_timeout_s: float | None = None
+    startup_timeout_s: float | None = None
     clock_hz: float = 20.0
     scheduler_args: tuple[str, ...] = ()
     rover_args: tuple[str, ...] = ()
     rerun: str | None = None
     extra: dict = field(default_factory=dict, compare=False)
 
+    @property
+    def drain_s(self) -> float:
+        """``drain_timeout_s`` or its default: 7200 mission s in lockstep, 30 wall s."""
+        if self.drain_timeout_s is not None:
+            return self.drain_timeout_s
+        return 7200.0 if self.clock == "lockstep" else 30.0
+
+    @property
+    def start_s(self) -> float:
+        """``startup_timeout_s`` or its default: 3600 mission s in lockstep, 60 wall s."""
+        if self.startup_timeout_s is not None:
+            return self.startup_timeout_s
+        return 3600.0 if self.clock == "lockstep" else 60.0
+
     def __post_init__(self) -> None:
         if self.rerun is not None and self.scenario is None:
             raise ValueError("rerun recording needs a scenario file (an instance has no geometry)")
         if self.rate is not None and not self.rate > 0:
             raise ValueError(f"rate must be > 0 mission seconds per wall second, got {self.rate}")
-        if not self.target_wall_s > 0 or not self.clock_hz > 0 or not self.drain_timeout_s > 0:
+        if not self.target_wall_s > 0 or not self.clock_hz > 0 or not (self.drain_timeout_s is None or self.drain_timeout_s > 0):
             raise ValueError("target_wall_s, clock_hz and drain_timeout_s must be > 0")
         if self.keep_out_m < 0:
             raise ValueError(f"keep_out_m must be >= 0 m, got {self.keep_out_m}")
+        if self.clock not in ("lockstep", "wall"):
+            raise ValueError(f"clock must be 'lockstep' or 'wall', got {self.clock!r}")
 
 
 @dataclass
@@ -183,10 +205,11 @@ def run_team_once(settings: TeamMissionSettings, team: Sequence[TeamMember], wor
                  *(("--faults", str(faults_path)) if faults_path else ()),
                  *settings.scheduler_args)
         scheds[mb.rover] = _Proc(f"scheduler-{mb.rover}", scheduler_argv(
-            args, mb.rover, journal, endpoint, settings.solver, extra), d / "scheduler.log")
+            args, mb.rover, journal, endpoint, settings.solver, extra, settings.clock),
+            d / "scheduler.log")
         rovers[mb.rover] = _Proc(mb.rover, rover_argv(
             args, mb.rover, outbox, endpoint, faults_path, settings.seed + k,
-            settings.rover_args), d / "rover.log")
+            settings.rover_args, settings.clock), d / "rover.log")
     observers = {r: _Observer() for r in ids}
     ready: set[str] = set()  # schedulers whose first re-optimisation is done
 
@@ -225,94 +248,100 @@ def run_team_once(settings: TeamMissionSettings, team: Sequence[TeamMember], wor
                 assert settings.scenario is not None  # checked in the settings
                 recorder = launch_recorder(Path(settings.scenario), ids, record_to, endpoint,
                                            work, faults_path)
-            for r in ids:
-                scheds[r].start()
-                rovers[r].start()
-            on_event(f"[{label}] {len(ids)} schedulers and rovers started on {endpoint}")
-            deadline = time.monotonic() + settings.startup_timeout_s
-            # the clock starts once every scheduler has planned and re-optimised once (each
-            # first plan waits for the plans of the rovers before it) and every rover's log
-            # exists
-            while time.monotonic() < deadline:
-                if all(observers[r].plans and outboxes[r].exists() and r in ready
-                       for r in ids):
-                    break
-                for r in ids:
-                    for p in (scheds[r], rovers[r]):
-                        if not p.alive():
-                            raise RuntimeError(f"{p.name} exited at start:\n" + p.tail())
-                tick(0.0, 0.0)
-                time.sleep(0.05)
+            if settings.clock == "lockstep":
+                finished = _fly_team_lockstep(
+                    settings, session, ids, scheds, rovers, observers, outboxes, kills,
+                    lost_at, lost, restarts, mission_length_s, label, on_event, recorder,
+                    notes)
             else:
-                missing = [r for r in ids if not observers[r].plans]
-                if missing:
-                    raise RuntimeError(f"no first plan from {missing} within "
-                                       f"{settings.startup_timeout_s:.0f} s")
-                notes.append(f"the clock started without the first re-optimisation of "
-                             f"{sorted(set(ids) - ready)} (not within "
-                             f"{settings.startup_timeout_s:.0f} s)")
-            if recorder is not None:
-                recorder.wait_subscribed(session)
-                on_event(f"[{label}] recording to {record_to}")
-            on_event(f"[{label}] first plans; mission clock running at {rate:.0f}x")
-            start = time.monotonic()
-            down_until: dict[str, float] = {}
-            period = 1.0 / settings.clock_hz
-            while True:
-                t = min(mission_length_s, rate * (time.monotonic() - start))
-                tick(t, rate if t < mission_length_s else 0.0)
                 for r in ids:
-                    if r in lost:
-                        continue
-                    if r in lost_at and t >= lost_at[r]:
-                        rovers[r].kill()
-                        scheds[r].kill()
-                        lost[r] = t
-                        down_until.pop(r, None)
-                        on_event(f"[{label}] t={t:.0f}s: rover {r} lost (SIGKILL rover and "
-                                 "scheduler, for good)")
-                        continue
-                    if kills[r] and r not in down_until and t >= kills[r][0][0]:
-                        _kill_at, restart_at = kills[r].pop(0)
-                        scheds[r].kill()
-                        down_until[r] = restart_at
-                        on_event(f"[{label}] t={t:.0f}s: SIGKILL scheduler-{r} (restart at "
-                                 f"t={restart_at:.0f}s)")
-                    if r in down_until and t >= down_until[r]:
-                        scheds[r].start()
-                        restarts[r] += 1
-                        del down_until[r]
-                        on_event(f"[{label}] t={t:.0f}s: scheduler-{r} restarted")
-                    if r not in down_until and not scheds[r].alive():
-                        raise RuntimeError(f"scheduler-{r} died:\n" + scheds[r].tail())
-                    if not rovers[r].alive():
-                        raise RuntimeError(f"rover {r} died:\n" + rovers[r].tail())
-                if t >= mission_length_s:
-                    break
-                time.sleep(period)
-            for r in list(down_until):  # a kill whose restart falls after the end
-                scheds[r].start()
-                restarts[r] += 1
-            on_event(f"[{label}] mission time over; draining the rovers' logs")
-            live = [r for r in ids if r not in lost]
-            drain_end = time.monotonic() + settings.drain_timeout_s
-            time.sleep(0.3)
-            clean_polls = 0
-            while time.monotonic() < drain_end:
-                tick(mission_length_s, 0.0)
-                clean = all(read_stats(outboxes[r])["unacked"] == 0 for r in live)
-                clean_polls = clean_polls + 1 if clean else 0
-                if clean_polls >= 3:
-                    finished = True
-                    break
-                time.sleep(0.1)
-            if not finished:
-                left = {r: read_stats(outboxes[r])["unacked"] for r in live}
-                notes.append(f"reports still unacknowledged after {settings.drain_timeout_s:.0f}"
-                             f" s of draining: {left}")
-            # the team news of the last images: one heartbeat period for every scheduler to
-            # share them (they share within ms of applying; this is the slack for a loaded host)
-            time.sleep(1.0)
+                    scheds[r].start()
+                    rovers[r].start()
+                on_event(f"[{label}] {len(ids)} schedulers and rovers started on {endpoint}")
+                deadline = time.monotonic() + settings.start_s
+                # the clock starts once every scheduler has planned and re-optimised once (each
+                # first plan waits for the plans of the rovers before it) and every rover's log
+                # exists
+                while time.monotonic() < deadline:
+                    if all(observers[r].plans and outboxes[r].exists() and r in ready
+                           for r in ids):
+                        break
+                    for r in ids:
+                        for p in (scheds[r], rovers[r]):
+                            if not p.alive():
+                                raise RuntimeError(f"{p.name} exited at start:\n" + p.tail())
+                    tick(0.0, 0.0)
+                    time.sleep(0.05)
+                else:
+                    missing = [r for r in ids if not observers[r].plans]
+                    if missing:
+                        raise RuntimeError(f"no first plan from {missing} within "
+                                           f"{settings.start_s:.0f} s")
+                    notes.append(f"the clock started without the first re-optimisation of "
+                                 f"{sorted(set(ids) - ready)} (not within "
+                                 f"{settings.start_s:.0f} s)")
+                if recorder is not None:
+                    recorder.wait_subscribed(session)
+                    on_event(f"[{label}] recording to {record_to}")
+                on_event(f"[{label}] first plans; mission clock running at {rate:.0f}x")
+                start = time.monotonic()
+                down_until: dict[str, float] = {}
+                period = 1.0 / settings.clock_hz
+                while True:
+                    t = min(mission_length_s, rate * (time.monotonic() - start))
+                    tick(t, rate if t < mission_length_s else 0.0)
+                    for r in ids:
+                        if r in lost:
+                            continue
+                        if r in lost_at and t >= lost_at[r]:
+                            rovers[r].kill()
+                            scheds[r].kill()
+                            lost[r] = t
+                            down_until.pop(r, None)
+                            on_event(f"[{label}] t={t:.0f}s: rover {r} lost (SIGKILL rover and "
+                                     "scheduler, for good)")
+                            continue
+                        if kills[r] and r not in down_until and t >= kills[r][0][0]:
+                            _kill_at, restart_at = kills[r].pop(0)
+                            scheds[r].kill()
+                            down_until[r] = restart_at
+                            on_event(f"[{label}] t={t:.0f}s: SIGKILL scheduler-{r} (restart at "
+                                     f"t={restart_at:.0f}s)")
+                        if r in down_until and t >= down_until[r]:
+                            scheds[r].start()
+                            restarts[r] += 1
+                            del down_until[r]
+                            on_event(f"[{label}] t={t:.0f}s: scheduler-{r} restarted")
+                        if r not in down_until and not scheds[r].alive():
+                            raise RuntimeError(f"scheduler-{r} died:\n" + scheds[r].tail())
+                        if not rovers[r].alive():
+                            raise RuntimeError(f"rover {r} died:\n" + rovers[r].tail())
+                    if t >= mission_length_s:
+                        break
+                    time.sleep(period)
+                for r in list(down_until):  # a kill whose restart falls after the end
+                    scheds[r].start()
+                    restarts[r] += 1
+                on_event(f"[{label}] mission time over; draining the rovers' logs")
+                live = [r for r in ids if r not in lost]
+                drain_end = time.monotonic() + settings.drain_s
+                time.sleep(0.3)
+                clean_polls = 0
+                while time.monotonic() < drain_end:
+                    tick(mission_length_s, 0.0)
+                    clean = all(read_stats(outboxes[r])["unacked"] == 0 for r in live)
+                    clean_polls = clean_polls + 1 if clean else 0
+                    if clean_polls >= 3:
+                        finished = True
+                        break
+                    time.sleep(0.1)
+                if not finished:
+                    left = {r: read_stats(outboxes[r])["unacked"] for r in live}
+                    notes.append(f"reports still unacknowledged after {settings.drain_s:.0f}"
+                                 f" s of draining: {left}")
+                # the team news of the last images: one heartbeat period for every scheduler to
+                # share them (they share within ms of applying; this is the slack for a loaded host)
+                time.sleep(1.0)
         finally:
             if recorder is not None:
                 recorder.stop()
@@ -331,6 +360,105 @@ def run_team_once(settings: TeamMissionSettings, team: Sequence[TeamMember], wor
         exit_codes={r: {"scheduler": scheds[r].exit_codes, "rover": rovers[r].exit_codes}
                     for r in ids},
         wire_plans=plans, wire_coverage=coverage, notes=notes)
+
+
+def _fly_team_lockstep(settings: TeamMissionSettings, session: Any, ids: list[str],
+                       scheds: dict[str, _Proc], rovers: dict[str, _Proc],
+                       observers: dict[str, _Observer], outboxes: dict[str, Path],
+                       kills: dict[str, list[tuple[float, float]]], lost_at: dict[str, float],
+                       lost: dict[str, float], restarts: dict[str, int],
+                       mission_length_s: float, label: str, on_event: EventCallback,
+                       recorder: Any, notes: list[str]) -> bool:
+    """The team mission in lockstep (``services.onboard.lockstep``); kills, restarts and
+    losses at step boundaries; after the end, steps on until every live rover's log is
+    acknowledged and the schedulers have shared their last news. Returns whether it drained."""
+    from services.onboard.bus import RoverKeys
+    from services.onboard.rover_outbox import read_stats
+
+    params = settings.lockstep
+    done_keys = {}
+    for r in ids:
+        done_keys[RoverKeys(r).rover_done] = r
+        done_keys[RoverKeys(r).scheduler_done] = f"scheduler-{r}"
+    conductor = Conductor(session, done_keys, params)
+    down_until: dict[str, float] = {}
+
+    def check() -> None:
+        for r in ids:
+            if r in lost:
+                continue
+            if r not in down_until and not scheds[r].alive():
+                raise RuntimeError(f"scheduler-{r} died:\n" + scheds[r].tail())
+            if not rovers[r].alive():
+                raise RuntimeError(f"rover {r} died:\n" + rovers[r].tail())
+
+    try:
+        for r in ids:
+            scheds[r].start()
+            rovers[r].start()
+        on_event(f"[{label}] {len(ids)} schedulers and rovers started; lockstep clock")
+        conductor.wait_joined([*ids, *(f"scheduler-{r}" for r in ids)], check,
+                              params.hang_wall_s)
+        if recorder is not None:
+            recorder.wait_subscribed(session)
+        t, drain_end, quiet = 0.0, mission_length_s + settings.drain_s, 0
+        wall0 = time.monotonic()
+        finished = False
+        while True:
+            due, in_flight = conductor.run_step(t, check)
+            missing = [r for r in ids if r not in lost and not observers[r].plans]
+            if missing and t >= settings.start_s:
+                raise RuntimeError(f"no first plan from {missing} within "
+                                   f"{settings.start_s:.0f} mission s")
+            for r in ids:
+                if r in lost:
+                    continue
+                if r in lost_at and t >= lost_at[r] - 1e-9:
+                    rovers[r].kill()
+                    scheds[r].kill()
+                    conductor.leave(r)
+                    conductor.leave(f"scheduler-{r}")
+                    lost[r] = t
+                    down_until.pop(r, None)
+                    on_event(f"[{label}] t={t:.0f}s: rover {r} lost (SIGKILL rover and "
+                             "scheduler, for good)")
+                elif kills[r] and r not in down_until and t >= kills[r][0][0] - 1e-9:
+                    _kill_at, down_until[r] = kills[r].pop(0)
+                    scheds[r].kill()
+                    conductor.leave(f"scheduler-{r}")
+                    on_event(f"[{label}] t={t:.0f}s: SIGKILL scheduler-{r} (restart at "
+                             f"t={down_until[r]:.0f}s)")
+                elif r in down_until and (t >= down_until[r] - 1e-9 or t >= mission_length_s):
+                    scheds[r].start()
+                    conductor.wait_joined([f"scheduler-{r}"], check, params.hang_wall_s)
+                    restarts[r] += 1
+                    del down_until[r]
+                    on_event(f"[{label}] t={t:.0f}s: scheduler-{r} restarted")
+            if t >= mission_length_s:
+                live = [r for r in ids if r not in lost]
+                clean = not down_until and all(read_stats(outboxes[r])["unacked"] == 0
+                                               for r in live)
+                # two more steps once clean: the last news shared, then journaled by the mates
+                quiet = quiet + 1 if clean else 0
+                if quiet >= 3:
+                    finished = True
+                    break
+                if t >= drain_end:
+                    left = {r: read_stats(outboxes[r])["unacked"] for r in live}
+                    notes.append(f"reports still unacknowledged {settings.drain_s:.0f} "
+                                 f"mission s after the end: {left}")
+                    break
+                t = min(drain_end, t + params.hop_s)
+                continue
+            events = [ks[0][0] for r, ks in kills.items() if ks and r not in lost] + \
+                list(down_until.values()) + [v for r, v in lost_at.items() if r not in lost]
+            t = conductor.next_time(t, due, in_flight, events, mission_length_s)
+        causes = ", ".join(f"{k} {v}" for k, v in sorted(conductor.steps_by_cause.items()))
+        notes.append(f"lockstep: {conductor.step} steps in {time.monotonic() - wall0:.1f} wall s "
+                     f"({causes})")
+        return finished
+    finally:
+        conductor.close()
 
 
 def members_from_instance(inst: Instance, rovers: Sequence[tuple[str, int]]) -> list[TeamMember]:

@@ -23,8 +23,10 @@ only the runner read the acknowledgments):
 3. When every participant has sent its ``StepDone`` of step ``k``, the runner picks the next
    time: the earliest ``next_due_s`` of any participant or event of its own (a scheduler kill
    or restart), at most ``max_step_s`` ahead, and, when a message is on its way to a
-   participant, one hop (``hop_s``, the mission-time latency of a message on the link) ahead.
-   Every step is at least one hop long, so a message always arrives a hop after it was sent.
+   participant, one hop (``hop_s``, the mission-time latency of a message on the link) ahead
+   (an ``ack`` excepted: it only stops re-sends, so it is taken in at the receiver's next
+   step, whenever that is). Every step is at least one hop long, so a message arrives at
+   least a hop after it was sent.
 
 A participant that joins late (a restarted scheduler) sends "ready" between two steps, while
 every other participant waits for the next one, so nothing it could have half-received is in
@@ -49,6 +51,10 @@ from services.onboard.bus import CLOCK_KEY, SeqCounter
 
 #: Wall seconds between two "ready" messages of a participant not yet included in the steps.
 READY_EVERY_WALL_S = 0.5
+#: Key suffixes of messages that need not reach their receiver before its next step of its
+#: own: an ``ack`` only stops re-sends, and the re-send is itself a step of the sender's, by
+#: which time the ack is taken in. Every other message makes the next step one hop away.
+LAZY_SUFFIXES = ("/ack",)
 
 
 @dataclass(frozen=True)
@@ -67,7 +73,7 @@ class LockstepParams:
     """
 
     hop_s: float = 1.0
-    max_step_s: float = 3600.0
+    max_step_s: float = 21600.0
     hang_wall_s: float = 600.0
 
     def __post_init__(self) -> None:
@@ -130,6 +136,8 @@ class Participant:
         self.last_step = -1
         self.sent: Counter[str] = Counter()
         self.shortfalls = 0  # steps that went on without every expected message
+        self.busy_wall_s = 0.0  # wall time spent on steps (from the tick to the done)
+        self._tick_wall = 0.0
         self._seq = SeqCounter()
         self._pub = session.declare_publisher(done_key, encoding=zenoh.Encoding.APPLICATION_JSON,
                                               congestion_control=zenoh.CongestionControl.BLOCK)
@@ -186,6 +194,7 @@ class Participant:
                     msg = self._ticks.popleft()
                     if self.me in msg.expect and msg.step > self.last_step:
                         self.joined = True
+                        self._tick_wall = time.perf_counter()
                         return Tick(msg.step, float(msg.t_s), dict(msg.expect[self.me]))
                 self._cond.wait(0.05)
             if not self.joined and time.monotonic() - last_ready >= READY_EVERY_WALL_S:
@@ -225,6 +234,7 @@ class Participant:
         """Say that every piece of work due up to ``tick.t_s`` is done."""
         self.last_step = tick.step
         self._publish(tick.step, tick.t_s, next_due_s)
+        self.busy_wall_s += time.perf_counter() - self._tick_wall
 
     def _publish(self, step: int, t_s: float, next_due_s: float | None) -> None:
         from schemas.messages import StepDone
@@ -238,6 +248,9 @@ class Participant:
         self._pub.put(msg.model_dump_json())
 
     def close(self) -> None:
+        self.say(f"lockstep: {self.last_step + 1} steps, {self.busy_wall_s:.1f} wall s busy "
+                 f"on them" + (f", {self.shortfalls} with messages missing"
+                               if self.shortfalls else ""))
         self._sub.undeclare()
         self._pub.undeclare()
 
@@ -373,9 +386,14 @@ class Conductor:
                                    "wall s")
             self._drain(0.05)
         self.step += 1
-        listened = {k for m in self._members.values() for k in m.listens}
+        listened = {k for m in self._members.values() for k in m.listens
+                    if not k.endswith(LAZY_SUFFIXES)}
         in_flight = any(self._total[k] > before.get(k, 0) for k in listened)
         dues = [m.next_due_s for m in self._members.values() if m.next_due_s is not None]
+        import os
+        if os.environ.get("LS_TRACE"):
+            with open(os.environ["LS_TRACE"], "a") as fh:
+                fh.write(f"{self.step} {t_s:.3f} {in_flight} " + " ".join(f"{p}={m.next_due_s}" for p, m in self._members.items()) + "\n")
         return (min(dues) if dues else None), in_flight
 
     def next_time(self, t_s: float, next_due_s: float | None, in_flight: bool,

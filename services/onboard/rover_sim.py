@@ -297,6 +297,14 @@ class RoverSimulator:
                 self._step_leg(horizon, out)
             else:
                 self._choose(horizon, out)
+        # what is due exactly now is done now, not at the next call: a departure or a window
+        # opening at t_now_s, a heartbeat
+        if self._leg is None and self._imaging is None and \
+                self.faults.stuck_until_s(self.t_s) is None:
+            self._choose(self.t_s, out)
+        if self.t_s >= self._next_heartbeat_s - _TOL_S:
+            out.append(self._state_report())
+            self._next_heartbeat_s = self.t_s + self.drive.state_period_s
         return out
 
     def _next_boundary(self, t_s: float) -> float:
@@ -526,7 +534,8 @@ class RoverSimSettings:
     resend_after_wall_s : float
         Re-send an unacknowledged report after this many wall seconds (``sim``, ``wall``).
     resend_after_s : float
-        Lockstep: re-send after this many mission seconds.
+        Lockstep: re-send after this many mission seconds (an ack takes two hops; a longer
+        wait costs nothing while the link works, and spares the clock a step per report).
     stale_plan_s : float or None
         Mission seconds without a plan or an ack from its scheduler after which the rover
         starts no new leg (None: :data:`STALE_PLAN_DIVISIONS` division lengths).
@@ -557,7 +566,7 @@ class RoverSimSettings:
     rate: float = 1.0
     window: int = 16
     resend_after_wall_s: float = 0.25
-    resend_after_s: float = 30.0
+    resend_after_s: float = 600.0
     stale_plan_s: float | None = None
     tick_wall_s: float = 0.01
     clock_sender: str = "mission"

@@ -263,7 +263,7 @@ class _Service:
     """The running service: session, queues, worker; see the module docstring."""
 
     def __init__(self, settings: SchedulerSettings, session: Any, core: SchedulerCore,
-                 say: Callable[[str], None]) -> None:
+                 say: Callable[[str], None], reoptimiser: _Reoptimiser | None = None) -> None:
         self.s, self.session, self.core, self.say = settings, session, core, say
         self.keys = RoverKeys(settings.rover)
         self.part: Any = None  # the lockstep Participant (services.onboard.lockstep), if any
@@ -278,7 +278,7 @@ class _Service:
         self.status_cache: dict = core.status_fields(0)
         self.dropped_lock = threading.Lock()
         self.dropped = 0
-        self.reoptimiser = _Reoptimiser(core.base_instance)
+        self.reoptimiser = reoptimiser or _Reoptimiser(core.base_instance)
         self._last_coverage = 0.0
         self._coverage_dirty = False
         self._high: dict[str, int] = core.journal.highest_seq()
@@ -927,6 +927,8 @@ def _worker_main(instance: Instance, requests: Any, results: Any, parent_pid: in
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
     die_with_parent(parent_pid)  # a SIGKILLed scheduler must not leave an orphan solving forever
+    import planner.solvers  # noqa: F401 - loaded now, while the scheduler starts, not at a solve
+    import planner.solvers.routing  # noqa: F401
     while True:
         job = requests.get()
         if job is None:
@@ -967,6 +969,7 @@ class _Reoptimiser:
         self._proc = ctx.Process(target=_worker_main, name="skylight-reoptimise", daemon=True,
                                  args=(instance, self._requests, self._results, os.getpid()))
         self._proc.start()
+        self._closed = False
         self._busy = False
         self._waiting: tuple | None = None
 
@@ -995,6 +998,9 @@ class _Reoptimiser:
         return out
 
     def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
         if self._proc.is_alive():
             self._proc.terminate()  # a solve in progress is abandoned, not awaited
         self._proc.join(5)
@@ -1056,6 +1062,8 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
         f"{recover_s:.3f} s")
     stop = stop or threading.Event()
     restore = install_stop_handlers(stop)
+    # started before the bus, so its imports (the solvers, OR-Tools) overlap the bus's set-up
+    reoptimiser = _Reoptimiser(core.base_instance)
     try:
         try:
             session_cm = zenoh.open(settings.bus.to_config())
@@ -1064,7 +1072,7 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
                             f"{list(settings.bus.effective_connect)}): {exc}") from None
         with session_cm as session:
             _refuse_if_live(session, RoverKeys(settings.rover))
-            svc = _Service(settings, session, core, say)
+            svc = _Service(settings, session, core, say, reoptimiser)
             svc.startup.update(load_s=load_s, recover_s=recover_s,
                                bus_s=time.perf_counter() - t0 - recover_s)
             svc.core_clock = clock
@@ -1107,7 +1115,7 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
                 else:
                     svc.run(stop)
             finally:
-                svc.reoptimiser.close()
+                reoptimiser.close()
                 if svc.part is not None:
                     svc.part.close()
             token.undeclare()
@@ -1116,6 +1124,7 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
             for s in subs:
                 s.undeclare()
     finally:
+        reoptimiser.close()  # again if the bus never opened: the worker must not outlive us
         restore()
         journal.close()
     say("scheduler stopped")

@@ -51,3 +51,41 @@ def test_readers_name_a_missing_log(tmp_path):
         with pytest.raises(FileNotFoundError, match="rover log .*none.sqlite"):
             read(tmp_path / "none.sqlite")
     assert not (tmp_path / "none.sqlite").exists()
+
+
+def test_a_second_process_on_one_outbox_is_refused(tmp_path):
+    """One process per rover log: a second opener is refused with the path (a lock)."""
+    import subprocess
+    import sys
+
+    path = tmp_path / "rover.sqlite"
+    with RoverOutbox(path, "r1"):
+        code = ("import sys\nfrom services.onboard.rover_outbox import RoverOutbox\n"
+                f"try:\n    RoverOutbox({str(path)!r}, 'r1')\nexcept ValueError as e:\n"
+                "    print(e); sys.exit(3)\n")
+        proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                              timeout=60)
+        assert proc.returncode == 3, proc.stderr
+        assert str(path) in proc.stdout and "in use by another process" in proc.stdout
+    RoverOutbox(path, "r1").close()  # free again once the first one closed
+
+
+@pytest.mark.parametrize("content, says", [
+    (b"this is not a database at all" * 100, "is not a rover log"),
+    (None, "is a SQLite file but not a rover log"),
+])
+def test_a_file_that_is_not_an_outbox_is_refused_with_its_path(tmp_path, content, says):
+    """Not SQLite, or SQLite of something else: a clear error naming the file."""
+    import sqlite3
+
+    path = tmp_path / "other.sqlite"
+    if content is None:
+        db = sqlite3.connect(path)
+        db.execute("CREATE TABLE journal (x)")
+        db.commit()
+        db.close()
+    else:
+        path.write_bytes(content)
+    with pytest.raises(ValueError, match=says) as err:
+        RoverOutbox(path, "r1")
+    assert str(path) in str(err.value)

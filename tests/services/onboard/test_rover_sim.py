@@ -409,3 +409,80 @@ def test_rover_process_keeps_reports_across_sigkill_and_resends_them(tmp_path):
     seqs = [r[0] for r in image_rows(outbox)]
     assert seqs == []  # no plan, no images: only states
     assert logged_before <= got  # every report from before the kill arrived after the restart
+
+
+def _far_plan(inst):
+    """A hand-made plan of two nodes at other sites, as the scheduler would time it."""
+    plan = _route(inst)
+    return plan, route_distance_m(inst, plan.nodes)
+
+
+def test_rover_refuses_a_leg_past_the_drive_budget_whatever_the_plan(inst):
+    """A plan that drives past the total budget: the rover stops short and says it held."""
+    import dataclasses
+
+    plan, dist = _far_plan(inst)
+    first_leg = float(inst.distance_m[inst.start_site, inst.node_site[plan.nodes[0]]])
+    tight = dataclasses.replace(inst, max_total_distance_m=first_leg + 1e-3)
+    sim, reports = _run(tight, plan, quality=QualityModel(0.0, 0.0))
+    assert dist > first_leg  # the plan really asks for more than the budget
+    assert sim.odometer_m <= tight.max_total_distance_m + 1e-6
+    assert sim.holds.get("distance_budget", 0) >= 1
+    held = [r for r in reports if r.kind == "state" and r.fields["held"] == "distance_budget"]
+    assert held and RoverState(sender="r1", seq=1, **held[0].fields).held == "distance_budget"
+    assert plan.nodes[0] in sim.done_nodes and plan.nodes[1] not in sim.done_nodes
+
+
+def test_rover_refuses_a_leg_past_the_division_cap(inst):
+    """The division's distance cap holds the rover too (a plan with a leg longer than it)."""
+    import dataclasses
+
+    plan, _ = _far_plan(inst)
+    legs = [float(inst.distance_m[a, b]) for a, b in zip(
+        [inst.start_site, *inst.node_site[plan.nodes[:-1]]], inst.node_site[plan.nodes],
+        strict=True)]
+    capped = dataclasses.replace(inst, max_distance_per_division_m=min(legs) - 1.0)
+    sim, _reports = _run(capped, plan, quality=QualityModel(0.0, 0.0))
+    assert sim.odometer_m == 0.0 and sim.holds.get("division_cap", 0) >= 1
+
+
+def test_rover_holds_on_a_stale_plan_until_its_scheduler_speaks(inst):
+    """No word from the scheduler for longer than the bound: no new leg; word: it drives."""
+    from services.onboard.rover_sim import RoverLimits
+
+    plan, _ = _far_plan(inst)
+    sim = RoverSimulator(inst, [], seed=0, quality=QualityModel(0.0, 0.0),
+                         drive=DriveModel(state_period_s=600.0),
+                         limits=RoverLimits(stale_plan_s=60.0))
+    sim.set_plan(plan.visits, 1)
+    sim.advance(plan.visits[1].arrive_s)  # the second leg leaves long after the bound
+    assert sim.holds == {"stale_plan": 1} and plan.nodes[1] not in sim.done_nodes
+    held_at = sim.odometer_m
+    sim.heard_scheduler(sim.t_s)  # an ack: the plan is current again
+    sim.advance(inst.n_divisions * inst.division_length_s)
+    assert sim.odometer_m > held_at
+
+
+def test_older_plan_after_a_newer_one_is_dropped(inst):
+    """A stale plan (lower version) arriving after a newer one changes nothing."""
+    plan, _ = _far_plan(inst)
+    sim = RoverSimulator(inst, [], seed=0)
+    assert sim.set_plan(plan.visits, 5)
+    assert not sim.set_plan(plan.visits[:1], 4) and not sim.set_plan((), 5)
+    assert sim.plan == tuple(plan.visits) and sim.plan_version == 5
+
+
+def test_next_event_is_where_the_rover_next_acts(inst):
+    """Stepping the rover only to its announced next events gives the same reports as small
+    steps (a lockstep runner may skip the time in between)."""
+    plan = _route(inst)
+    _sim, small = _run(inst, plan, step_s=5.0)
+    sim = RoverSimulator(inst, [], seed=0, quality=QualityModel(),
+                         drive=DriveModel(state_period_s=600.0))
+    sim.set_plan(plan.visits, 1)
+    end = inst.n_divisions * inst.division_length_s
+    big = []
+    while sim.t_s < end - 1e-6:
+        big += sim.advance(min(end, max(sim.next_event_s(), sim.t_s + 1.0)))
+    assert [(r.kind, round(r.t_s, 3)) for r in big if r.kind == "image"] == \
+        [(r.kind, round(r.t_s, 3)) for r in small if r.kind == "image"]
