@@ -205,7 +205,7 @@ def access_control(rovers: tuple[str, ...], ground: str = "ground",
     hold the liveliness token and read its rover's state and images, cmd and the clock; the
     mission runner may put the clock. Lockstep: rover ``r`` may put ``skylight/r/done/rover``
     and ``scheduler-r`` ``skylight/r/done/scheduler`` (each its own "done up to t"), which
-    only the mission runner may read. Other routers (``router``) are trusted in full.
+    the mission runner reads (and the ground, which reads everything of its rovers). Other routers (``router``) are trusted in full.
 
     A team (several ``rovers``): ``scheduler-r`` may also put ``skylight/r/team`` and answer
     ``skylight/r/team/latest`` (its own id only), and read its team-mates' ``team``, query

@@ -33,8 +33,94 @@ def standard_mission(tmp_path_factory):
     """`skylight mission tiny --faults standard --compare-fault-free`, run once for this module."""
     out = tmp_path_factory.mktemp("mission")
     proc = _skylight("mission", str(TINY), "--faults", str(STANDARD), "--compare-fault-free",
-                     "--report", str(out), "--wall-s", "3", "--solver", "greedy")
+                     "--report", str(out), "--solver", "greedy")
     return proc, out
+
+
+#: Report fields measured in wall time (or from it): the only ones two runs of one lockstep
+#: mission may differ in.
+WALL_FIELDS = {"wall_s", "rate", "replan_latency_s", "startup_s", "solve_time_s", "notes",
+               "plan_check_problems"}
+
+
+def _without_wall(d):
+    if isinstance(d, dict):
+        return {k: _without_wall(v) for k, v in d.items() if k not in WALL_FIELDS}
+    if isinstance(d, list):
+        return [_without_wall(x) for x in d]
+    return d
+
+
+def _hog(n: int):
+    """``n`` busy processes (a loaded rover computer); stop them with ``.terminate()``."""
+    import multiprocessing as mp
+
+    procs = [mp.get_context("spawn").Process(target=_spin, daemon=True) for _ in range(n)]
+    for p in procs:
+        p.start()
+    return procs
+
+
+def _spin() -> None:
+    while True:
+        pass
+
+
+def test_lockstep_mission_is_the_same_beside_a_cpu_hog(standard_mission, tmp_path):
+    """Determinism: the standard faults' mission again, beside six busy processes, gives the
+    same report field for field (wall-time columns aside)."""
+    proc, out = standard_mission
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    hogs = _hog(6)
+    try:
+        again = _skylight("mission", str(TINY), "--faults", str(STANDARD), "--report",
+                          str(tmp_path), "--solver", "greedy", "--json")
+    finally:
+        for h in hogs:
+            h.terminate()
+    assert again.returncode == 0, again.stdout + again.stderr
+    first = json.loads((out / "mission.json").read_text())
+    second = json.loads((tmp_path / "mission.json").read_text())
+    a, b = _without_wall(first["run"]), _without_wall(second["run"])
+    assert a.keys() == b.keys()
+    for key in a:
+        assert a[key] == b[key], key
+    assert _without_wall(first["offline"]) == _without_wall(second["offline"])
+    assert first["run"]["plans_published"] > 5 and first["run"]["scheduler_restarts"] == 1
+
+
+def test_audit_fails_a_rover_log_whose_odometer_passes_the_budget(standard_mission, tmp_path):
+    """A doctored rover log (the last state's odometer past the drive budget) fails the audit:
+    a hard-limit breach, and the run is not ok."""
+    import shutil
+
+    from planner.problem import load_instance
+    from services.missions.mission_audit import RunRecord, audit_run
+
+    _, out = standard_mission
+    inst = load_instance(out / "instance.npz")
+    for name in ("rover.sqlite", "journal.sqlite"):
+        shutil.copy(out / "fault_free" / name, tmp_path / name)
+    db = sqlite3.connect(tmp_path / "rover.sqlite")
+    seq, payload = db.execute("SELECT seq, payload FROM report WHERE kind = 'state' "
+                              "ORDER BY seq DESC LIMIT 1").fetchone()
+    msg = json.loads(payload)
+    msg["odometer_m"] = float(inst.max_total_distance_m) + 25.0
+    db.execute("UPDATE report SET payload = ? WHERE seq = ?", (json.dumps(msg).encode(), seq))
+    db.commit()
+    db.close()
+    rec = RunRecord(label="doctored", faults_path=None, faults=[], wall_s=0.0, rate=0.0,
+                    finished=True, rover_log=tmp_path / "rover.sqlite",
+                    journal=tmp_path / "journal.sqlite", rover="r1")
+    run = audit_run(inst, rec)
+    assert not run.ok
+    assert any(b.startswith("distance:") for b in run.hard_limit_breaches), \
+        run.hard_limit_breaches
+    honest = audit_run(inst, RunRecord(
+        label="as flown", faults_path=None, faults=[], wall_s=0.0, rate=0.0, finished=True,
+        rover_log=out / "fault_free" / "rover.sqlite",
+        journal=out / "fault_free" / "journal.sqlite", rover="r1"))
+    assert honest.hard_limit_breaches == []
 
 
 def test_cli_mission_under_standard_faults_loses_nothing(standard_mission):
@@ -50,20 +136,21 @@ def test_cli_mission_under_standard_faults_loses_nothing(standard_mission):
         assert run["exit_codes"]["rover"] == [0]
     assert rep["run"]["exit_codes"]["scheduler"] == [-9, 0]  # killed once, then stopped
     assert rep["run"]["scheduler_restarts"] == 1
+    # the outage as it was: from the kill to the restarted scheduler's first plan, which has
+    # visits (not the empty plans a restart used to send)
+    kill = next(f for f in rep["run"]["faults"] if f["kind"] == "scheduler_kill")["effect"]
+    assert kill["outage_s"] >= kill["window_asked_s"] > 0 and kill["first_plan_visits"] > 0
+    assert rep["run"]["hard_limit_breaches"] == [] and rep["run"]["clock"] == "lockstep"
+    assert {"load_s", "first_plan_s"} <= set(rep["run"]["startup_s"])
     assert len(rep["run"]["faults"]) == 11 and all(f["survived"] for f in rep["run"]["faults"])
     idle = [f["what"] for f in rep["run"]["faults"] if not f["took_effect"]]
     assert not idle, f"faults of the standard script that changed nothing: {idle}"
     jump = [f for f in rep["run"]["faults"] if f["kind"] == "clock_jump"]
     assert len(jump) == 1 and jump[0]["caught"], jump  # sim mode's default skew bound
     assert jump[0]["effect"]["reports_caught_clock_skew"] > 0
-    # the 6 h step is seen give or take delivery delay x clock rate (about 200 s per ms here),
-    # and is caught only above the scheduler's bound: max(60 s, 5 ms of wall time at the
-    # rate). The scheduler's own clock can lag the rover's by a delivery on a loaded host, so
-    # the skew may exceed the step by that lag: 50 ms of wall time at the rate is allowed,
-    # far below a second jump's worth.
-    rate = rep["run"]["rate"]
-    assert max(60.0, 0.005 * rate) < jump[0]["effect"]["max_skew_caught_s"] \
-        <= 21600.0 + max(1.0, 0.05 * rate)
+    # in lockstep every process is at the step's time: the 6 h step is seen less the hops
+    # and steps between the report and its journaling, and caught above the 60 s bound
+    assert 60.0 < jump[0]["effect"]["max_skew_caught_s"] <= 21600.0
     assert all(f["caught"] is None for f in rep["run"]["faults"] if f["kind"] != "clock_jump")
     assert rep["fault_free"]["faults"] == []
     assert rep["value_ratio_vs_fault_free"] == pytest.approx(

@@ -94,3 +94,33 @@ def test_team_news_over_tls_follows_the_rules(certs):
     finally:
         for s in (s1, s2, r1, r2, ground, router):
             s.close()
+
+
+def test_lockstep_done_keys_reach_only_the_runner_from_their_owner(certs):
+    """Each participant may put only its own "done up to t" key, which the mission runner (and
+    the ground, which reads all of its rovers) hears and the others do not: a rover forging
+    its scheduler's done, or another rover's, reaches no one."""
+    ep = free_tcp_endpoint().replace("tcp/", "tls/")
+    router = _open(ep, certs, "router", mode="router")
+    runner, s1, r1, r2, ground = (_open(ep, certs, i) for i in
+                                  ("mission", "scheduler-r1", "r1", "r2", "ground"))
+    try:
+        k1 = RoverKeys("r1")
+        at_runner = _collect(runner, k1.rover_done)
+        runner.declare_subscriber(k1.scheduler_done,
+                                  lambda s: at_runner.append(s.payload.to_bytes()))
+        at_ground = _collect(ground, k1.rover_done)
+        at_s1 = _collect(s1, k1.rover_done)
+        assert _until(lambda: publish_json(r1, b"r1 done", key=k1.rover_done)
+                      or b"r1 done" in at_runner)
+        for who, key, what in [(r1, k1.scheduler_done, b"r1 forging its scheduler"),
+                               (r2, k1.rover_done, b"r2 forging r1"),
+                               (ground, k1.scheduler_done, b"ground forging")]:
+            publish_json(who, what, key=key)
+        publish_json(s1, b"s1 done", key=k1.scheduler_done)
+        assert _until(lambda: b"s1 done" in at_runner)
+        assert set(at_runner) == {b"r1 done", b"s1 done"}
+        assert set(at_ground) <= {b"r1 done"} and at_s1 == []
+    finally:
+        for s in (s1, r1, r2, ground, runner, router):
+            s.close()
