@@ -163,7 +163,7 @@ class RoverState(Header):
         Why the rover last refused to start a leg its plan asked for: ``distance_budget`` (the
         leg would take the odometer past the total drive budget), ``division_cap`` (past the
         division's distance cap) or ``stale_plan`` (no word from its scheduler for longer than
-        its bound); None when it has refused none since its previous report.
+        its bound); None once it has started a leg since (or never refused one).
     """
 
     t_s: MissionTime

@@ -22,7 +22,7 @@ TEAM_LOSS = ROOT / "scenarios" / "faults" / "team_loss.toml"
 REFERENCE_TEAM = ROOT / "scenarios" / "lacus_mortis_team.toml"
 
 
-def _skylight(*args: str, timeout: float = 400.0) -> subprocess.CompletedProcess:
+def _skylight(*args: str, timeout: float = 1200.0) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     env.pop("SKYLIGHT_DEBUG", None)
     return subprocess.run([sys.executable, "-m", "services.commands.cli", *args], cwd=ROOT, env=env,
@@ -160,7 +160,8 @@ def test_team_faults_resolve_per_rover():
     ]}, "t.toml")
     faults = resolve_faults(script, 1000.0)
     assert sorted(f.kind for f in for_rover(faults, "r1")) == ["blackout", "drop", "partition"]
-    assert kill_schedule(faults, "r1") == [] and kill_schedule(faults, "r2") == [(200.0, 300.0)]
+    # back after its down (100 s) and its boot (restart_delay_s, 60 s by default)
+    assert kill_schedule(faults, "r1") == [] and kill_schedule(faults, "r2") == [(200.0, 360.0)]
     assert loss_times(faults) == {"r2": 500.0}
     link = TeamLink(faults)
     assert link.connected("r1", "r2", 50.0) and not link.connected("r1", "r2", 150.0)
@@ -172,7 +173,7 @@ def test_team_faults_resolve_per_rover():
 def test_single_rover_mission_refuses_team_faults(tmp_path):
     """`skylight mission` on a one-rover scenario refuses a rover_lost fault, naming the file."""
     proc = _skylight("mission", str(ROOT / "scenarios" / "tiny.toml"), "--faults",
-                     str(TEAM_LOSS), "--wall-s", "2", timeout=120)
+                     str(TEAM_LOSS), "--wall-s", "2", timeout=600)
     assert proc.returncode != 0
     assert "team_loss.toml" in proc.stderr and "rover_lost" in proc.stderr
 

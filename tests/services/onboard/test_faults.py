@@ -70,13 +70,14 @@ def test_unreadable_and_non_toml_files(tmp_path):
 def test_resolve_scales_fractions_and_sorts():
     """Fractions of the mission become seconds; faults come out sorted by start."""
     script = _script({"kind": "blackout", "at_frac": 0.5, "duration_frac": 0.1},
-                     {"kind": "scheduler_kill", "at_s": 100.0, "down_s": 50.0},
+                     {"kind": "scheduler_kill", "at_s": 100.0, "down_s": 50.0,
+                      "restart_delay_s": 5.0},
                      {"kind": "clock_jump", "at_frac": 0.25, "jump_s": -60.0})
     faults = resolve_faults(script, 1000.0)
     assert [f.kind for f in faults] == ["scheduler_kill", "clock_jump", "blackout"]
     assert (faults[2].start_s, faults[2].end_s) == pytest.approx((500.0, 600.0))
     assert faults[1].start_s == faults[1].end_s == pytest.approx(250.0)
-    assert kill_schedule(faults) == [(100.0, 150.0)]
+    assert kill_schedule(faults) == [(100.0, 155.0)]  # down, then the boot
     with pytest.raises(ValueError, match="mission_length_s"):
         resolve_faults(script, 0.0)
 
