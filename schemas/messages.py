@@ -89,7 +89,6 @@ Tilt = Annotated[float, Field(ge=-90.0, le=90.0, allow_inf_nan=False)]
 Coordinate = Annotated[float, Field(ge=-MAX_DISTANCE_M, le=MAX_DISTANCE_M, allow_inf_nan=False)]
 Distance = Annotated[float, Field(ge=0.0, le=MAX_DISTANCE_M, allow_inf_nan=False)]
 Seq = Annotated[int, Field(ge=0, le=MAX_SEQ)]
-Count = Annotated[int, Field(ge=0, le=MAX_SEQ)]
 PatchIndex = Annotated[int, Field(ge=0, le=MAX_INDEX)]
 
 

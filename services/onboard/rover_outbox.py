@@ -94,11 +94,12 @@ class RoverOutbox:
             raise ValueError(f"outbox window must be >= 1, got {window}")
         self.path, self.sender, self.window = Path(path), sender, window
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._lock_fd = _take_lock(self.path)
+        self._lock_fd: int | None = _take_lock(self.path)
         try:
             self._open(sender)
         except BaseException:
             os.close(self._lock_fd)  # closing the descriptor releases the flock
+            self._lock_fd = None
             raise
 
     def _open(self, sender: str) -> None:
