@@ -462,6 +462,7 @@ def _fly_lockstep(settings: MissionSettings, session: Any, sched: _Proc, rover: 
         conductor.wait_joined([settings.rover, sid], check, params.hang_wall_s)
         if recorder is not None:
             recorder.wait_subscribed(session)
+        on_event(f"[{label}] scheduler and rover joined; mission clock running in lockstep")
         pending = list(kills)
         restarts, t, drain_end = 0, 0.0, mission_length_s + settings.drain_s
         finished = False

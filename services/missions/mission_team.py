@@ -401,6 +401,7 @@ def _fly_team_lockstep(settings: TeamMissionSettings, session: Any, ids: list[st
                               params.hang_wall_s)
         if recorder is not None:
             recorder.wait_subscribed(session)
+        on_event(f"[{label}] every process joined; mission clock running in lockstep")
         t, drain_end, quiet = 0.0, mission_length_s + settings.drain_s, 0
         wall0 = time.monotonic()
         finished = False

@@ -16,6 +16,10 @@ from planner.feasibility import division_of
 from planner.synthetic import random_instance
 from services.missions.mission import MissionSettings, demo_settings
 
+#: A lockstep mission takes as long as the machine needs: on a host shared at a load of 25
+#: the module's missions took over 5 minutes (the suite's default bound).
+pytestmark = pytest.mark.timeout(1800)
+
 ROOT = Path(__file__).resolve().parents[3]
 TINY = ROOT / "scenarios" / "tiny.toml"
 STANDARD = ROOT / "scenarios" / "faults" / "standard.toml"

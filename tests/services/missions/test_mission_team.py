@@ -15,6 +15,10 @@ import pytest
 from schemas.faults import parse_fault_script
 from services.onboard.faults import TeamLink, for_rover, kill_schedule, loss_times, resolve_faults
 
+#: A lockstep mission takes as long as the machine needs: on a host shared at a load of 25
+#: the module's missions took over 5 minutes (the suite's default bound).
+pytestmark = pytest.mark.timeout(1800)
+
 ROOT = Path(__file__).resolve().parents[3]
 TINY_TEAM = ROOT / "scenarios" / "tiny_team.toml"
 TEAM_FAULTS = ROOT / "scenarios" / "faults" / "team.toml"
