@@ -836,8 +836,8 @@ def main(settings: RoverSimSettings, *, on_event: Callable[[str], None] | None =
                 last_query = time.monotonic()
                 for payload in query_json(session, keys.plan_latest, timeout_s=0.5):
                     inbox.put(("plan", payload))
-            t = now_s()
-            if t is None:
+            now = now_s()
+            if now is None:
                 stop.wait(settings.tick_wall_s)
                 continue
             items = []
@@ -846,7 +846,7 @@ def main(settings: RoverSimSettings, *, on_event: Callable[[str], None] | None =
                     items.append(inbox.get_nowait())
                 except queue.Empty:
                     break
-            work(t, items, time.monotonic())
+            work(now, items, time.monotonic())
             stop.wait(settings.tick_wall_s)
         del subs
         outbox.set_meta("sim_snapshot", json.dumps(sim.snapshot()))

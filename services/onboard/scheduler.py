@@ -981,7 +981,7 @@ class _Reoptimiser:
             self._busy = True
 
     def results(self, block_s: float = 0.0) -> list[tuple]:
-        out = []
+        out: list[tuple] = []
         while True:
             try:
                 out.append(self._results.get(timeout=block_s) if block_s > 0 and not out
