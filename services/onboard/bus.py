@@ -49,6 +49,16 @@ _MODES = ("peer", "client", "router")
 #: larger message is dropped fragment by fragment as it arrives, never held whole (Zenoh's
 #: default is 1 GiB).
 DEFAULT_MAX_MESSAGE_BYTES = MAX_PAYLOAD_BYTES + 65_536
+#: Bytes a message's key and framing take on the link besides its payload, at most (a bound
+#: for :func:`fits_link`, far above what a key and a Zenoh header need).
+LINK_OVERHEAD_BYTES = 4_096
+
+
+def fits_link(payload: bytes | str, max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES) -> bool:
+    """Whether a payload passes a link whose receivers drop messages over
+    ``max_message_bytes`` (a larger one is put, and dropped on the way: a lockstep sender
+    must not count it as sent)."""
+    return len(payload) + LINK_OVERHEAD_BYTES <= max_message_bytes
 
 
 @dataclass(frozen=True)

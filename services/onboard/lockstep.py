@@ -112,12 +112,14 @@ class Participant:
     say : callable
         Log lines (a refused clock message, a wait past ``hang_wall_s``).
     hang_wall_s : float
-        Wall seconds to wait for the messages a step expects before going on with a warning.
+        Wall seconds to wait for the messages a step expects before going on with a warning
+        (a message lost on the way; shorter than the runner's own guard, so a loss is said
+        and counted in ``shortfalls`` rather than stopping the mission).
     """
 
     def __init__(self, session: Any, *, me: str, done_key: str, listens: Sequence[str],
                  clock_sender: str = "mission", say: Callable[[str], None] | None = None,
-                 hang_wall_s: float = 600.0) -> None:
+                 hang_wall_s: float = 120.0) -> None:
         import zenoh
 
         self.me, self.listens = me, tuple(listens)

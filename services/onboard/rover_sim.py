@@ -632,7 +632,7 @@ def main(settings: RoverSimSettings, *, on_event: Callable[[str], None] | None =
     import zenoh
 
     from schemas.messages import ImageReport, RoverState, decode
-    from services.onboard.bus import RoverKeys, query_json
+    from services.onboard.bus import RoverKeys, fits_link, query_json
     from services.onboard.clock import SimClock, clock_refusal
     from services.onboard.faults import for_rover, load_faults
     from services.onboard.rover_outbox import NewReport, RoverOutbox
@@ -769,7 +769,8 @@ def main(settings: RoverSimSettings, *, on_event: Callable[[str], None] | None =
 
         def put(key: str, payload: bytes) -> None:
             pubs[key].put(payload)
-            sent_on(key)
+            if fits_link(payload, bus.max_message_bytes):  # an oversize one never arrives
+                sent_on(key)
 
         def work(t: float, items: list[tuple[str, bytes]], send_now: float) -> None:
             """Everything due up to mission time ``t``: deliveries, driving, reports, sends."""

@@ -60,7 +60,7 @@ from planner.feasibility import division_of
 from planner.problem import Instance
 from planner.replan import reoptimise, repair
 from schemas import messages as m
-from services.onboard.bus import BusSettings, Outbox, RoverKeys, publish_json
+from services.onboard.bus import BusSettings, Outbox, RoverKeys, fits_link, publish_json
 from services.onboard.clock import SimClock, WallClock, clock_refusal
 from services.onboard.journal import Journal, JournalWriteError
 from services.onboard.scheduler_state import CoreSettings, PublishedPlan, SchedulerCore
@@ -315,7 +315,8 @@ class _Service:
             publish_json(self.session, payload, key=key)
         else:
             publish_json(target, payload)
-        self._count_sent(key)
+        if fits_link(payload, self.s.bus.max_message_bytes):  # an oversize one never arrives
+            self._count_sent(key)
 
     # --- Zenoh callbacks: never block, never plan ---
     def enqueue(self, sample: Any) -> None:
