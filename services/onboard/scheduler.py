@@ -48,7 +48,6 @@ from __future__ import annotations
 
 import math
 import queue
-import signal
 import threading
 import time
 from collections.abc import Callable
@@ -64,7 +63,7 @@ from services.onboard.bus import BusSettings, Outbox, RoverKeys, fits_link, publ
 from services.onboard.clock import SimClock, WallClock, clock_refusal
 from services.onboard.journal import Journal, JournalWriteError
 from services.onboard.scheduler_state import CoreSettings, PublishedPlan, SchedulerCore
-from services.onboard.signals import die_with_parent, install_stop_handlers
+from services.onboard.signals import install_stop_handlers
 from services.pipeline.errors import UserError
 
 
@@ -922,12 +921,11 @@ def lockstep_solver_params(iterations: int) -> Any:
                                    "repair": {"time_budget_s": LOCKSTEP_REPAIR_BUDGET_S}},
                                   source="lockstep")
 
-def _worker_main(instance: Instance, requests: Any, results: Any, parent_pid: int) -> None:
-    """The re-optimisation process: one request at a time, results back; exits with the parent."""
+def worker_loop(instance: Instance, requests: Any, results: Any) -> None:
+    """The re-optimisation process's loop (``services.onboard.reoptimise_worker`` starts it):
+    one request at a time, results back, until a None request."""
     from dataclasses import replace
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
-    die_with_parent(parent_pid)  # a SIGKILLed scheduler must not leave an orphan solving forever
     import planner.solvers  # noqa: F401 - loaded now, while the scheduler starts, not at a solve
     import planner.solvers.routing  # noqa: F401
     while True:
@@ -967,8 +965,14 @@ class _Reoptimiser:
         ctx = mp.get_context("spawn")
         self._requests = ctx.Queue()
         self._results = ctx.Queue()
-        self._proc = ctx.Process(target=_worker_main, name="skylight-reoptimise", daemon=True,
-                                 args=(instance, self._requests, self._results, os.getpid()))
+        import pickle
+
+        from services.onboard.reoptimise_worker import worker_entry
+
+        # the instance goes pickled, so the worker is tied to this process before it loads it
+        self._proc = ctx.Process(target=worker_entry, name="skylight-reoptimise", daemon=True,
+                                 args=(pickle.dumps(instance), self._requests, self._results,
+                                       os.getpid()))
         self._proc.start()
         self._closed = False
         self._busy = False

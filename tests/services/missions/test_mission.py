@@ -101,15 +101,20 @@ def test_audit_fails_a_rover_log_whose_odometer_passes_the_budget(standard_missi
     from planner.problem import load_instance
     from services.missions.mission_audit import RunRecord, audit_run
 
+    import dataclasses
+
     _, out = standard_mission
-    inst = load_instance(out / "instance.npz")
+    flown = json.loads((out / "mission.json").read_text())["fault_free"]["distance_m"]
+    # a budget the honest run keeps (the tiny scenario's own is generous)
+    inst = dataclasses.replace(load_instance(out / "instance.npz"),
+                               max_total_distance_m=flown + 10.0)
     for name in ("rover.sqlite", "journal.sqlite"):
         shutil.copy(out / "fault_free" / name, tmp_path / name)
     db = sqlite3.connect(tmp_path / "rover.sqlite")
     seq, payload = db.execute("SELECT seq, payload FROM report WHERE kind = 'state' "
                               "ORDER BY seq DESC LIMIT 1").fetchone()
     msg = json.loads(payload)
-    msg["odometer_m"] = float(inst.max_total_distance_m) + 25.0
+    msg["odometer_m"] = flown + 25.0
     db.execute("UPDATE report SET payload = ? WHERE seq = ?", (json.dumps(msg).encode(), seq))
     db.commit()
     db.close()
