@@ -1,6 +1,6 @@
 """Rerun logging of a model check: what each camera saw, and the model beside the truth.
 
-Owner: model. Inputs are plain arrays (the caller reads ``cameras.json``, the images and the
+Inputs are plain arrays (the caller reads ``cameras.json``, the images and the
 evaluation's aligned points); everything goes through a :class:`ground.sink.TelemetrySink`.
 
 - ``world/model/cameras/<name>``: each rendered image under its camera (pinhole + transform,

@@ -31,13 +31,10 @@ from planner.problem import Instance
 SOLOMON_DECIMALS = 1
 CORDEAU_DECIMALS = 2
 
-#: Instances whose runs chose the routing solver's defaults (``RoutingParams``), from the git
-#: history of ``planner/solvers/routing.py``: the fresh-restart seeding was measured "on
-#: pr02-pr10 and the same on Solomon" (commit 504fed5), the alternating restarts on rc105
-#: (6bee0b9), compaction, scattered removal and the acceptance bound left off for "no gain on
-#: the pr sample" (2674b3c, f74d862), the OR-Tools share on pr02, pr05 and rc105 (6a2aaa3).
-#: The history does not list which Solomon instances were run, so all 29 count as tuning.
-#: Gaps on these are in-sample; ``skylight bench optw`` reports the rest apart, as held out.
+#: Instances whose runs chose the routing solver's defaults (``RoutingParams``, and the compiled
+#: search's restart rule): Cordeau's pr02-pr10 and the Solomon 100-customer set (which of those
+#: were run is not recorded, so all 29 count as tuning). Gaps on these are in-sample;
+#: ``skylight bench optw`` reports the rest apart, as held out (docs/results/optw.md).
 TUNING_INSTANCES: frozenset[str] = frozenset(
     [f"pr{i:02d}" for i in range(2, 11)]
     + [f"c1{i:02d}" for i in range(1, 10)]

@@ -1,6 +1,6 @@
 """The mast camera as a pinhole: pose from site, pan and tilt; intrinsics from FOV and size.
 
-Owner: model. Camera axes follow OpenCV and COLMAP: x right, y down, z forward (the optical
+Camera axes follow OpenCV and COLMAP: x right, y down, z forward (the optical
 axis). The aim has no roll: ``pan_deg`` is its azimuth clockwise from north, ``tilt_deg`` its
 elevation (negative down), the same angles :mod:`planner.visibility` gives each image. Pixels
 are square; the focal length is the larger of the two that fit the scenario's horizontal and

@@ -1,6 +1,6 @@
 """A reconstructed model against the true pit: alignment, coverage, points not in the truth.
 
-Owner: model. The source judged its models against a LiDAR truth after ICP at 0.2 m voxels
+The source judged its models against a LiDAR truth after ICP at 0.2 m voxels
 (coverage, and the share of model points that are not in the ground truth, its Table 1). Here:
 
 1. **Alignment, as a mission could do it.** A similarity transform (scale, rotation,

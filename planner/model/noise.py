@@ -1,6 +1,6 @@
 """Seeded 3D value noise fixed to space: the truth's roughness and the surface's albedo.
 
-Owner: model. One lattice function, seeded random corner values blended trilinearly with a smooth
+One lattice function, seeded random corner values blended trilinearly with a smooth
 (quintic) fade; octaves sum it at halving wavelengths. Because it is a function of the site-frame
 position only, the same surface point gets the same value from every view, which is what lets
 features match across images (the renderer's albedo) and what keeps the truth deterministic

@@ -1,6 +1,6 @@
 """Which images to match: pairs whose footprints overlap on the prior, from the plan alone.
 
-Owner: model. Exhaustive matching compares every pair of images, ``n (n - 1) / 2`` of them, and
+Exhaustive matching compares every pair of images, ``n (n - 1) / 2`` of them, and
 was most of the loop's time; most of those pairs see disjoint wall and cannot match. The rover
 knows roughly where each image was taken and where it pointed (the planned site, pan and tilt),
 and the ground has the prior model, so the pairs worth matching are known before any feature

@@ -1,7 +1,5 @@
 """How bright a surface point looks: albedo texture, reflectance law, sensor.
 
-Owner: model.
-
 - **Albedo** (:func:`albedo_at`): the truth's mean albedo times ``exp(contrast * noise)``, with
   the noise a fractal sum fixed to the site-frame position (:func:`planner.model.noise.fbm`) and
   band-limited to each pixel's footprint, so every view sees the same surface and none aliases.

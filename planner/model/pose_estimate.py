@@ -1,6 +1,6 @@
 """What the rover believes its camera poses were: the true poses with a localisation error.
 
-Owner: model. A mission aligns its model with what it has: the rover's own estimate of where
+A mission aligns its model with what it has: the rover's own estimate of where
 each image was taken (wheel odometry, visual odometry, sun sensing, corrected against orbital
 images), never the true poses. Errors of such estimates are per stop: every image taken at
 one site shares the rover's position and heading error, and the mast's pan/tilt encoders add

@@ -1,6 +1,6 @@
 """Images alone -> a 3D model: pycolmap structure from motion, then a CPU dense step.
 
-Owner: model. Steps (each reported through ``on_progress``):
+Steps (each reported through ``on_progress``):
 
 1. **Features**: SIFT (pycolmap, CPU), one shared SIMPLE_RADIAL camera whose focal length the
    mapper refines (the images carry no EXIF; all come from the one mast camera), starting from
@@ -8,11 +8,11 @@ Owner: model. Steps (each reported through ``on_progress``):
 2. **Matching**: exhaustive up to ``exhaustive_max_images`` images; beyond that sequential
    matching over the image order (the plan's order: neighbouring images share a site or a
    visit) with ``sequential_overlap`` neighbours (quadratic overlap adds the 2nd, 4th, 8th ...
-   neighbour). Both with geometric verification. Measured on the reference scenario: a
-   routing plan (81 images) registered 80 exhaustive, 72 sequential with 12 neighbours (a
-   fifth of the matching time); 128 random nodes' images, not in route order, registered 113
-   exhaustive (76 s of matching) but 14 sequential with 20 neighbours, in four models. So
-   image sets up to 200 are matched exhaustively.
+   neighbour). Both with geometric verification. Sequential matching loses images whose
+   neighbours in that order are not their neighbours on the wall (a reference plan not in
+   route order falls apart into several models), so image sets up to 200 are matched
+   exhaustively. ``skylight model --matching footprint`` (:mod:`planner.model.pairs`) matches
+   only the pairs whose planned footprints overlap.
 3. **Incremental mapping**: pycolmap's incremental pipeline; every model it finds is kept and
    reported, and the largest one is used.
 4. **Dense** (pycolmap's PatchMatch needs CUDA): each registered image is paired with the
@@ -27,32 +27,10 @@ Owner: model. Steps (each reported through ``on_progress``):
    footprints at the median sparse depth), which removes the isolated mismatches a single pair
    makes.
 
-Measured on the reference routing plan (81 images, 0.2 m voxels), share of the achievable
-wall covered / share of points not in the truth: on the exhaustive-matching model, one partner
-per image at half resolution 65 % / 2.7 %, two partners 78 % / 5.4 % in about the same dense
-time (the default then); on the sequential model (72 images), one partner 55 % / 2.8 %, at full
-resolution 67 % / 1.7 % in four times the dense time, three partners 73 % / 7.6 %. Two
-partners at full resolution: 81.5 % / 3.3 % (75 images, 160 s of dense against 35 s).
-On a later routing plan (95 images, all registered), the dense step and the evaluation rerun
-on its one sparse model at half resolution, variant by variant:
-
-| partners | untrusted disparities | pairs | achievable covered | not in truth |
-|---|---|---|---|---|
-| 2 | kept | 147 | 80.8 % | 12.3 % |
-| 3 | kept | 210 | 84.1 % | 15.6 % |
-| 2 | dropped | 147 | 77.5 % | 5.5 % |
-| 3 | dropped | 209 | 81.7 % | 7.2 % |
-| 3 | range ends only | 209 | 83.3 % | 10.0 % |
-| 4 | dropped | 267 | 85.8 % | 8.3 % |
-
-(dropped: within 16 px of the range ends; on an 87-image routing model 4 partners gave 80.1 % /
-5.5 % so, 81.0 % / 5.7 % within 8 px, 5 partners 81.3 % / 6.2 %). Four partners, dropping
-disparities within 8 px of the range ends, is the default. Old against new defaults on one
-sparse model each, in one process (CPU time of the dense step): 95 images 80.8 % / 12.3 %
-in 57 s against 86.4 % / 9.1 % in 28 s; 87 images 69.3 % / 6.8 % in 41 s against 81.0 % /
-5.7 % in 23 s (the fusion's old row sort was half the old time). Full resolution on the
-95-image model (two partners, nothing dropped) gave 80.4 % / 10.8 %: no better than half, at
-four times the matching time.
+Four partners per image, dropping disparities within 8 px of the range ends, is the default:
+of the variants measured on the reference plans it covered the most of the achievable wall
+for the fewest points not in the truth (the measurements: docs/results/model.md, "Dense step
+variants").
 
 Nothing here reads the true poses: coordinates are the SfM frame's (arbitrary scale and pose);
 :mod:`planner.model.evaluate` aligns them to the truth.
@@ -71,14 +49,8 @@ import numpy as np
 
 #: Incremental mapper options of ``mapping = "fast"``: a global bundle adjustment only after
 #: the model grew by 40 % (pycolmap: 10 %), at most two refinements of at most 30 iterations,
-#: local adjustments of at most 15. On the reference routing plan's 84 images (one matched
-#: database) both registered 83 images in one model with the same points (16,029-16,047) and
-#: mean reprojection error (0.272-0.273 px). Wall times on a machine whose load rose from about
-#: 7 to 25 while they ran, mapped alternately: 282 / 153 / 611 / 762 s (default / fast / default
-#: / fast); the mapper's CPU time (both threads), the two run at once: 57.5 s fast against
-#: 100.0 s default (0.58); the whole reconstruction of those images run side by side, footprint
-#: pairs and fast mapping against exhaustive matching and the default mapper: mapping 718
-#: against 923 s of wall time.
+#: local adjustments of at most 15: about 0.6 of the default mapper's CPU time for the same
+#: registered images and points on the reference plans (docs/results/model.md, "Fast mapping").
 FAST_MAPPING = {"ba_global_frames_ratio": 1.4, "ba_global_points_ratio": 1.4,
                 "ba_global_max_refinements": 2, "ba_global_max_num_iterations": 30,
                 "ba_local_max_num_iterations": 15}

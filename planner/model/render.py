@@ -1,6 +1,6 @@
 """The renderer: what the mast camera sees of the true pit at a given sun.
 
-Owner: model. Per image, two batched Embree queries: every pixel's primary ray (first hit,
+Per image, two batched Embree queries: every pixel's primary ray (first hit,
 distance, barycentrics), then one shadow ray per lit-facing hit toward the sun (an occlusion
 query). The pixel's radiance factor is the albedo texture at the hit point (band-limited to the
 pixel footprint) times the body's reflectance law (:mod:`planner.model.photometry`) with the

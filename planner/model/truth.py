@@ -1,6 +1,6 @@
 """The true pit: a seeded perturbation of the prior at the scales a satellite prior misses.
 
-Owner: model. Plans are made on the prior; images are rendered from the truth and models are
+Plans are made on the prior; images are rendered from the truth and models are
 judged against it, as the source did with an orbital prior and a LiDAR truth. The truth adds,
 in this order, to a copy of the prior's mesh refined to ``mesh_step_m``:
 

@@ -1,6 +1,6 @@
 """The loop that checks the model-value estimate: scenario -> truth, plan -> rendered images.
 
-Owner: model. The scenario's ``[truth]`` becomes planner types here (the one place they meet
+The scenario's ``[truth]`` becomes planner types here (the one place they meet
 for this loop); the truth mesh is cached on disk under the hash of its spec and the prior, so
 the second render of a scenario starts at once. Rendering writes one PNG per planned image and
 ``cameras.json`` with the true pose, intrinsics, time and sun of each, for evaluation only:
