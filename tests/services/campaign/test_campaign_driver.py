@@ -169,26 +169,46 @@ def test_a_cluster_through_the_ray_client_gives_the_same_table(local_run, campai
     import shutil
     import tempfile
 
-    gcs, client = free_port(), free_port()
     ray_exe = str(Path(sys.executable).parent / "ray")
-    # Ray's unix sockets live under --temp-dir: a pytest tmp_path is too long for them
-    ray_tmp = tempfile.mkdtemp(prefix="ray", dir="/tmp")
-    log = (tmp_path / "head.log").open("w")
-    head = subprocess.Popen([ray_exe, "start", "--head", "--block", f"--port={gcs}",
-                             f"--ray-client-server-port={client}", "--num-cpus=2",
-                             "--include-dashboard=false", "--disable-usage-stats",
-                             f"--temp-dir={ray_tmp}"],
-                            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
-    try:
+
+    def start_head() -> tuple[subprocess.Popen, int, str] | None:
+        """One `ray start --head`, or None when it exits before its client server listens:
+        Ray gives its raylet a fixed 30 s to register, which a loaded 2-core machine can miss."""
+        gcs, client = free_port(), free_port()
+        # Ray's unix sockets live under --temp-dir: a pytest tmp_path is too long for them
+        ray_tmp = tempfile.mkdtemp(prefix="ray", dir="/tmp")
+        # the loopback address: Ray would otherwise pick the address of the default route
+        head = subprocess.Popen([ray_exe, "start", "--head", "--block", f"--port={gcs}",
+                                 f"--ray-client-server-port={client}", "--num-cpus=2",
+                                 "--node-ip-address=127.0.0.1", "--include-dashboard=false",
+                                 "--disable-usage-stats", f"--temp-dir={ray_tmp}"],
+                                stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
         deadline = time.monotonic() + 120
         while True:  # the client server takes a while to listen
             try:
                 socket.create_connection(("127.0.0.1", client), timeout=1).close()
-                break
+                return head, client, ray_tmp
             except OSError:
-                assert head.poll() is None, (tmp_path / "head.log").read_text()[-2000:]
+                if head.poll() is not None:
+                    try:  # what it started before giving up (a GCS server) goes with it
+                        os.killpg(head.pid, signal.SIGKILL)
+                    except ProcessLookupError:
+                        pass
+                    shutil.rmtree(ray_tmp, ignore_errors=True)
+                    return None
                 assert time.monotonic() < deadline, "no Ray client server within 120 s"
                 time.sleep(0.5)
+
+    log = (tmp_path / "head.log").open("w")
+    started = None
+    for _attempt in range(3):
+        started = start_head()
+        if started is not None:
+            break
+    assert started is not None, (
+        "ray start --head failed 3 times: " + (tmp_path / "head.log").read_text()[-2000:])
+    head, client, ray_tmp = started
+    try:
         out = tmp_path / "out"
         result = run_campaign(load_campaign(campaign_file), out,
                               RayEngine(workers=2, address=f"ray://127.0.0.1:{client}",
