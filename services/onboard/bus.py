@@ -11,10 +11,10 @@ on the same terms:
 - ``router`` mode for ``skylight router``.
 - **Authenticated** (``--tls-dir DIR``, a real deployment): every link is TLS with mutual
   authentication against one CA (``skylight certs``), services are clients of a router, and
-  the router enforces DESIGN.md's "Who may say what" table as Zenoh access-control rules on
-  the certificates' common names, deny by default (:func:`access_control`). Without it the
-  bus is open (fine for loopback demos and tests), and :meth:`BusSettings.security_note` says
-  so once at start-up.
+  the router enforces the "Who may say what" table (docs/architecture.md) as Zenoh
+  access-control rules on the certificates' common names, deny by default
+  (:func:`access_control`). Without it the bus is open (fine for loopback demos and tests),
+  and :meth:`BusSettings.security_note` says so once at start-up.
 
 Usage in a service::
 
@@ -49,6 +49,16 @@ _MODES = ("peer", "client", "router")
 #: larger message is dropped fragment by fragment as it arrives, never held whole (Zenoh's
 #: default is 1 GiB).
 DEFAULT_MAX_MESSAGE_BYTES = MAX_PAYLOAD_BYTES + 65_536
+#: Bytes a message's key and framing take on the link besides its payload, at most (a bound
+#: for :func:`fits_link`, far above what a key and a Zenoh header need).
+LINK_OVERHEAD_BYTES = 4_096
+
+
+def fits_link(payload: bytes | str, max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES) -> bool:
+    """Whether a payload passes a link whose receivers drop messages over
+    ``max_message_bytes`` (a larger one is put, and dropped on the way: a lockstep sender
+    must not count it as sent)."""
+    return len(payload) + LINK_OVERHEAD_BYTES <= max_message_bytes
 
 
 @dataclass(frozen=True)
@@ -156,7 +166,7 @@ class BusSettings:
         if self.tls is None:
             return ("Zenoh is open: no TLS, no access control; anyone who reaches these "
                     "endpoints can read and forge every message (fine on loopback; for a "
-                    "deployment give --tls-dir, see the README's security section)")
+                    "deployment give --tls-dir, see docs/operations.md)")
         rules = (f", access rules for rovers {', '.join(self.acl_rovers)}, deny by default"
                  if self.acl_rovers else "")
         return f"Zenoh over mutual TLS as {self.tls.identity!r} (CA {self.tls.ca}){rules}"
@@ -214,14 +224,17 @@ _DISCOVERY = ["declare_subscriber", "declare_queryable", "liveliness_token",
 
 def access_control(rovers: tuple[str, ...], ground: str = "ground",
                    runner: str = "mission", router: str = "router") -> dict:
-    """The router's Zenoh ``access_control`` section for DESIGN.md's "Who may say what" table.
+    """The router's Zenoh ``access_control`` section: the "Who may say what" table of
+    docs/architecture.md.
 
     Deny by default; subjects are certificate common names (mutual TLS). Per rover ``r``:
     the ground may put ``skylight/r/cmd`` and read everything of ``r`` and the clock; rover ``r`` may put
     ``state`` and ``image`` and read its plan, ack, cmd, the clock and ``plan/latest``;
     ``scheduler-r`` may put plan, coverage, event, ack, answer ``plan/latest`` and ``status``,
     hold the liveliness token and read its rover's state and images, cmd and the clock; the
-    mission runner may put the clock. Other routers (``router``) are trusted in full.
+    mission runner may put the clock. Lockstep: rover ``r`` may put ``skylight/r/done/rover``
+    and ``scheduler-r`` ``skylight/r/done/scheduler`` (each its own "done up to t"), which
+    the mission runner reads (and the ground, which reads everything of its rovers). Other routers (``router``) are trusted in full.
 
     A team (several ``rovers``): ``scheduler-r`` may also put ``skylight/r/team`` and answer
     ``skylight/r/team/latest`` (its own id only), and read its team-mates' ``team``, query
@@ -254,6 +267,10 @@ def access_control(rovers: tuple[str, ...], ground: str = "ground",
     grant(ground, "ground-clock", [*_SUB, "declare_liveliness_subscriber"], "ingress", [CLOCK_KEY])
     grant(ground, "ground-clock-data", ["put", *_DISCOVERY], "egress", [CLOCK_KEY])
     grant(runner, "runner-discovery", _DISCOVERY, "egress", [CLOCK_KEY])
+    if rovers:  # lockstep: the runner hears every participant's "done up to t", nothing else
+        dones = [x for r in rovers for x in (RoverKeys(r).rover_done, RoverKeys(r).scheduler_done)]
+        grant(runner, "runner-done", _SUB, "ingress", dones)
+        grant(runner, "runner-done-data", ["put", *_DISCOVERY], "egress", dones)
     for r in rovers:
         k = RoverKeys(r)
         sched = f"scheduler-{r}"
@@ -264,13 +281,14 @@ def access_control(rovers: tuple[str, ...], ground: str = "ground",
         grant(ground, f"ground-{r}-read", [*_SUB, "query", "liveliness_query",
                                            "declare_liveliness_subscriber"], "ingress", mine)
         grant(ground, f"ground-{r}-data", ["put", "reply", *_DISCOVERY], "egress", mine)
-        grant(r, f"{r}-put", _PUB, "ingress", [k.state, k.image])
+        grant(r, f"{r}-put", _PUB, "ingress", [k.state, k.image, k.rover_done])
         grant(r, f"{r}-read", [*_SUB, "query"], "ingress",
               [k.plan, k.ack, k.cmd, CLOCK_KEY, k.plan_latest])
         grant(r, f"{r}-data", ["put"], "egress", [k.plan, k.ack, k.cmd, CLOCK_KEY])
         grant(r, f"{r}-replies", ["reply"], "egress", [k.plan_latest])
         grant(r, f"{r}-discovery", _DISCOVERY, "egress", [*mine, CLOCK_KEY])
-        grant(sched, f"{sched}-put", _PUB, "ingress", [k.plan, k.coverage, k.event, k.ack])
+        grant(sched, f"{sched}-put", _PUB, "ingress",
+              [k.plan, k.coverage, k.event, k.ack, k.scheduler_done])
         grant(sched, f"{sched}-serve", ["declare_queryable", "reply"], "ingress",
               [k.plan_latest, k.status])
         grant(sched, f"{sched}-alive", ["liveliness_token", "liveliness_query"], "ingress",
@@ -316,7 +334,7 @@ def add_bus_arguments(parser: argparse.ArgumentParser, *, with_mode: bool = True
                    help="enable UDP multicast scouting (off by default)")
     t = parser.add_argument_group(
         "Zenoh security", "mutual TLS against one CA; the router enforces who may say what "
-        "(see `skylight certs` and the README's security section)")
+        "(see `skylight certs` and docs/operations.md)")
     t.add_argument("--tls-dir", type=Path, metavar="DIR",
                    help="folder of ca.pem, <identity>.pem and <identity>.key "
                         "(`skylight certs --out DIR` makes development ones)")
@@ -374,8 +392,8 @@ def parse_key(key: str) -> tuple[str, str] | None:
 
 @dataclass(frozen=True)
 class RoverKeys:
-    """The key expressions of one rover (see DESIGN.md's table; ``ack``, ``team`` and
-    ``team/latest`` added)."""
+    """The key expressions of one rover (the key table of docs/architecture.md, ``ack``,
+    ``team`` and ``team/latest`` included)."""
 
     rover: str
 
@@ -434,13 +452,23 @@ class RoverKeys:
 
     @property
     def liveliness(self) -> str:
-        """The scheduler's liveliness token, on the status key as DESIGN.md's table has it
-        (liveliness tokens live apart from queryables, so the two do not collide)."""
+        """The scheduler's liveliness token, on the status key as docs/architecture.md's key
+        table has it (liveliness tokens live apart from queryables, so the two do not collide)."""
         return self._k("status")
 
     @property
     def clock(self) -> str:
         return CLOCK_KEY
+
+    @property
+    def rover_done(self) -> str:
+        """Lockstep: the rover simulator's ``StepDone`` to the mission runner."""
+        return self._k("done/rover")
+
+    @property
+    def scheduler_done(self) -> str:
+        """Lockstep: the scheduler's ``StepDone`` to the mission runner."""
+        return self._k("done/scheduler")
 
 
 class SeqCounter:
@@ -480,11 +508,15 @@ class Outbox:
         Sender id put in every header.
     seq : SeqCounter, optional
         Shared counter (default: a new wall-clock-started one).
+    on_publish : callable, optional
+        Told the key of every message published (a lockstep participant counts them).
     """
 
-    def __init__(self, session: Any, sender: str, seq: SeqCounter | None = None) -> None:
+    def __init__(self, session: Any, sender: str, seq: SeqCounter | None = None,
+                 on_publish: Any = None) -> None:
         self.session, self.sender = session, sender
         self.seq = seq or SeqCounter()
+        self.on_publish = on_publish
         self._publishers: dict[str, Any] = {}
         self._lock = threading.Lock()
 
@@ -501,6 +533,8 @@ class Outbox:
     def publish(self, key: str, msg: Any) -> None:
         """Publish an already made message (pydantic model) on ``key``."""
         publish_json(self._publisher(key), msg.model_dump_json())
+        if self.on_publish is not None:
+            self.on_publish(key)
 
     def _publisher(self, key: str) -> Any:
         import zenoh
