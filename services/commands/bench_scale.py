@@ -105,11 +105,10 @@ def _run_stage(stage: str, scenario: Path, cache: Path, args: argparse.Namespace
            str(scenario), str(cache), "--time-limit", str(args.time_limit),
            "--bound-time-limit", str(args.bound_time_limit), "--max-memory", str(limit_bytes)]
 
-    def cap() -> None:  # in the child: MemoryError, not the kernel's OOM killer
-        resource.setrlimit(resource.RLIMIT_AS, (limit_bytes, limit_bytes))
-
+    # the child caps its own address space (run's --worker branch): a preexec_fn would run
+    # Python in a forked copy of this process, which aborts when gRPC (Ray's client) is loaded
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, preexec_fn=cap)
+    proc = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     lines = proc.stdout.strip().splitlines()
     if proc.returncode == 0 and lines:
@@ -245,6 +244,8 @@ def run(args: argparse.Namespace) -> int:
 
     limit_bytes = memory_limit_bytes(args.max_memory)
     if args.worker:
+        # MemoryError past the limit, not the kernel's OOM killer
+        resource.setrlimit(resource.RLIMIT_AS, (limit_bytes, limit_bytes))
         stage, scenario, cache = args.worker
         out = _worker(stage, Path(scenario), Path(cache), args.time_limit,
                       args.bound_time_limit, limit_bytes)
