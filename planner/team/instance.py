@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -266,6 +267,19 @@ def concat_instances(blocks: Sequence[Instance]) -> tuple[Instance, np.ndarray]:
     has_view, has_pair = best_from_views(first.n_patches, view_patch.astype(np.int64), ratings,
                                          first.rel_min_deg, first.rel_max_deg)
     best = first.score_single * has_view + first.score_stereo * has_pair
+    # the view geometry (planner.recon) per node and per image, when the blocks carry it; the
+    # sites and patches are the blocks' common ones
+    geometry: dict[str, Any] = {}
+    if all(b.image_foot_ptr.size for b in blocks):
+        geometry = {"node_sun_in_site": cat("node_sun_in_site"),
+                    "image_foot_ptr": ptr("image_foot_ptr", "image_foot_patch"),
+                    "image_foot_patch": cat("image_foot_patch")}
+    else:  # not every block has it: the merged instance has none (all of it empty)
+        geometry = {"site_camera_m": np.zeros((0, 3)), "patch_centre_m": np.zeros((0, 3)),
+                    "patch_normal": np.zeros((0, 3)), "patch_area_m2": np.zeros(0),
+                    "node_sun_in_site": np.zeros((0, 3)),
+                    "image_foot_ptr": np.zeros(0, dtype=np.int64),
+                    "image_foot_patch": np.zeros(0, dtype=np.int64)}
     merged = replace(
         first, node_division=cat("node_division"), node_site=cat("node_site"),
         node_open_s=cat("node_open_s"), node_close_s=cat("node_close_s"),
@@ -275,7 +289,7 @@ def concat_instances(blocks: Sequence[Instance]) -> tuple[Instance, np.ndarray]:
         node_view_ptr=ptr("node_view_ptr", "view_patch"), view_patch=view_patch,
         view_ratings_deg=ratings, view_image=view_image, best_score=best,
         input_hash=content_hash(*(b.input_hash for b in blocks)),
-        meta={**first.meta, "camera_blocks": len(blocks)})
+        meta={**first.meta, "camera_blocks": len(blocks)}, **geometry)
     return merged, offsets
 
 

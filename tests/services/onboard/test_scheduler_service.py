@@ -389,7 +389,7 @@ class _FakeSession:
 
 
 class _NoReoptimiser:
-    def __init__(self, _instance):
+    def __init__(self, _instance, _objective=None):
         pass
 
     def request(self, _job):

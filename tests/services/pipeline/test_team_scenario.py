@@ -115,3 +115,10 @@ def test_a_rover_with_its_own_camera_gets_its_own_nodes(tmp_path):
     assert team.instance.n_nodes == n0 + team.rovers[1].n_nodes
     assert int(team.node_map[1][0]) == n0
     assert team.rovers[1].n_images != team.rovers[0].n_images  # a narrower view: more images
+    # each image keeps its own footprint (the predictor of reconstruction reads them)
+    r1 = team.rovers[1]
+    first = int(team.instance.node_image_ptr[n0])
+    foot = team.instance.image_foot_ptr
+    assert foot.shape == (team.instance.n_images + 1,)
+    assert team.instance.image_foot_patch[foot[first]:foot[first + r1.n_images]].tolist() == \
+        r1.image_foot_patch[: r1.image_foot_ptr[r1.n_images]].tolist()
