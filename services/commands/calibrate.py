@@ -32,7 +32,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="comma-separated pit names or patterns held out of the fit and judged "
                         "(default gen1??_*,gen2??_*: generated pits 100-299)")
     p.add_argument("--start", type=Path, default=None, metavar="FILE.toml",
-                   help="starting parameters (default the repository's fitted file)")
+                   help="starting parameters (default the repository's file)")
     p.add_argument("--cross-validate", action="store_true",
                    help="also judge each fitted pit by a fit on the other fitted pits (leave "
                         "one pit out; the held-out pits stay out of it)")

@@ -96,7 +96,7 @@ class SchedulerSettings:
         What repairs and re-optimisations maximise: ``optwind`` or ``model``
         (``services.pipeline.objectives``; the model objective reads ``recon_params``).
     recon_params : Path or None
-        The predictor's parameters (None: the repository's fitted file).
+        The predictor's parameters (None: the repository's file).
     reoptimise_time_s : float
         Wall-time budget of one background re-optimisation (``sim``, ``wall``).
     reoptimise_iterations : int

@@ -2,9 +2,9 @@
 
 ``--objective optwind`` is the source's formulation (eqs. 8-12); ``--objective model`` the
 predictor of reconstruction (``planner.recon``) with the parameters of ``--recon-params``
-(default: the repository's fitted ``scenarios/params/reconstructability.toml``). A pit
-scenario without ``--objective`` plans for :data:`DEFAULT_OBJECTIVE`, the objective whose value
-ranks plans by the model they build (measured: ``benchmarks/results/objective.md``).
+(default: the repository's ``scenarios/params/reconstructability.toml``, which ``skylight
+calibrate`` writes). A pit scenario without ``--objective`` plans for
+:data:`DEFAULT_OBJECTIVE` (the measurements behind the choice: ``docs/results/objective.md``).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from typing import Any
 from scenarios import builtin
 from services.pipeline.errors import UserError
 
-#: The repository's fitted predictor parameters (``skylight calibrate`` writes them).
+#: The repository's predictor parameters (``skylight calibrate`` writes them).
 DEFAULT_RECON_PARAMS = builtin("params", "reconstructability.toml")
 
 #: What a pit scenario plans for when no ``--objective`` is given.
@@ -68,5 +68,5 @@ def add_arguments(parser: Any, *, several: bool = False) -> None:
                                  f"default {DEFAULT_OBJECTIVE}")
     parser.add_argument("--recon-params", type=Path, default=None, metavar="FILE.toml",
                         help="the predictor's parameters (default "
-                             "scenarios/params/reconstructability.toml, fitted by skylight "
-                             "calibrate)")
+                             "scenarios/params/reconstructability.toml, written by "
+                             "skylight calibrate)")
