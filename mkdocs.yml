@@ -35,6 +35,7 @@ nav:
       - Scenarios and plans: guide/scenarios.md
       - Teams of rovers: guide/teams.md
       - The model loop: guide/model.md
+      - An objective that predicts the model: guide/objective.md
       - Missions and faults: guide/missions.md
       - Campaigns: guide/campaigns.md
       - Ground review: guide/ground.md

@@ -34,6 +34,9 @@ def register(subparsers) -> None:
                         "part in a mission runner's stepped clock (the same mission on any "
                         "machine); wall: UTC since mission start")
     p.add_argument("--solver", default="routing", help="re-optimisation solver (default: routing)")
+    from services.pipeline.objectives import add_arguments
+
+    add_arguments(p)
     p.add_argument("--reoptimise-time", type=inputs.duration_s, default=2.0, metavar="S",
                    help="wall seconds per background re-optimisation (default: 2; not in "
                         "lockstep)")
@@ -79,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
         journal=args.journal, scenario=args.scenario, instance_path=args.instance,
         synthetic_seed=args.synthetic, rover=args.rover, ground=args.ground,
         bus=bus_settings_from_args(args, identity=f"scheduler-{args.rover}"), clock=args.clock, solver=args.solver,
+        objective=args.objective or "optwind", recon_params=args.recon_params,
         reoptimise_time_s=args.reoptimise_time, queue_size=args.queue_size,
         reoptimise_iterations=args.reoptimise_iterations,
         reoptimise_charge_s=args.reoptimise_charge,

@@ -99,6 +99,9 @@ class MissionSettings:
         lockstep, wall seconds before the clock starts with ``wall``.
     clock_hz : float
         Clock messages per wall second (``wall``).
+    objective : str
+        What the offline plan and the scheduler's repairs maximise (``services.pipeline.objectives``;
+        the mission's figures are OPTWIND's either way).
     scheduler_args : tuple of str
         Extra flags for ``skylight scheduler``.
     rover_args : tuple of str
@@ -126,6 +129,7 @@ class MissionSettings:
     drain_timeout_s: float | None = None
     startup_timeout_s: float | None = None
     clock_hz: float = 20.0
+    objective: str = "optwind"
     scheduler_args: tuple[str, ...] = ()
     rover_args: tuple[str, ...] = ()
     rerun: str | None = None
@@ -308,7 +312,9 @@ def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], wo
             Path(str(p) + suffix).unlink(missing_ok=True)
     endpoint = free_tcp_endpoint()
     sched = _Proc("scheduler", scheduler_argv(inst_args, settings.rover, journal, endpoint,
-                                              settings.solver, settings.scheduler_args,
+                                              settings.solver,
+                                              ("--objective", settings.objective,
+                                               *settings.scheduler_args),
                                               settings.clock),
                   work / "scheduler.log")
     rover = _Proc("rover", rover_argv(inst_args, settings.rover, outbox, endpoint, faults_path,
@@ -544,9 +550,13 @@ def main(settings: MissionSettings, on_event: EventCallback | None = None) -> Mi
             from services.onboard.scheduler import lockstep_solver_params
 
             params = lockstep_solver_params(settings.offline_iterations)
+        from services.pipeline.objectives import objective
+
         offline = offline_plan(inst, settings.solver, settings.solver_time_limit_s
                                if params is None else LOCKSTEP_OFFLINE_CAP_WALL_S,
-                               settings.seed, params)
+                               settings.seed, params,
+                               objective(settings.objective) if settings.objective != "optwind"
+                               else None)
         run = run_once(settings, inst, inst_args, base / "run", settings.faults,
                        "faults" if settings.faults else "run", say, record_to=settings.rerun)
         free = None

@@ -92,6 +92,11 @@ class SchedulerSettings:
         free-running ``skylight/clock``) or ``wall`` (UTC since the mission start).
     solver : str
         Re-optimisation solver (``planner.solvers``).
+    objective : str
+        What repairs and re-optimisations maximise: ``optwind`` or ``model``
+        (``services.pipeline.objectives``; the model objective reads ``recon_params``).
+    recon_params : Path or None
+        The predictor's parameters (None: the repository's file).
     reoptimise_time_s : float
         Wall-time budget of one background re-optimisation (``sim``, ``wall``).
     reoptimise_iterations : int
@@ -143,6 +148,8 @@ class SchedulerSettings:
     bus: BusSettings = field(default_factory=BusSettings)
     clock: str = "sim"
     solver: str = "routing"
+    objective: str = "optwind"
+    recon_params: Path | None = None
     reoptimise_time_s: float = 2.0
     reoptimise_iterations: int = 20
     reoptimise_charge_s: float = 600.0
@@ -182,6 +189,11 @@ class SchedulerSettings:
             raise ValueError(f"rover {self.rover!r} is not in its team {list(self.team)}")
         if self.team_period_s is not None and not self.team_period_s > 0 or self.keep_out_m < 0:
             raise ValueError("team_period_s must be > 0 and keep_out_m >= 0")
+        if self.objective not in ("optwind", "model"):
+            raise ValueError(f"objective must be optwind or model, got {self.objective!r}")
+        if self.objective == "model" and self.team:
+            raise ValueError("the model objective plans one rover's images; a team's "
+                             "schedulers maximise the OPTWIND objective")
 
 
 #: Sim-mode clock-skew bound, mission seconds: the least (one image's imaging time on the
@@ -278,7 +290,7 @@ class _Service:
         self.status_cache: dict = core.status_fields(0)
         self.dropped_lock = threading.Lock()
         self.dropped = 0
-        self.reoptimiser = reoptimiser or _Reoptimiser(core.base_instance)
+        self.reoptimiser = reoptimiser or _Reoptimiser(core.base_instance, core.objective)
         self._last_coverage = 0.0
         self._coverage_dirty = False
         self._high: dict[str, int] = core.journal.highest_seq()
@@ -922,13 +934,21 @@ def lockstep_solver_params(iterations: int) -> Any:
                                    "repair": {"time_budget_s": LOCKSTEP_REPAIR_BUDGET_S}},
                                   source="lockstep")
 
-def worker_loop(instance: Instance, requests: Any, results: Any) -> None:
+
+def worker_loop(instance: Instance, requests: Any, results: Any, objective: Any = None) -> None:
     """The re-optimisation process's loop (``services.onboard.reoptimise_worker`` starts it):
     one request at a time, results back, until a None request."""
     from dataclasses import replace
 
     import planner.solvers  # noqa: F401 - loaded now, while the scheduler starts, not at a solve
     import planner.solvers.routing  # noqa: F401
+    from planner.objective import OPTWIND
+
+    objective = objective or OPTWIND
+    if objective.name == "model":
+        from planner.recon.kernels import warm_up
+
+        warm_up()  # numba's start-up before the first request, not inside its budget
     while True:
         job = requests.get()
         if job is None:
@@ -946,9 +966,9 @@ def worker_loop(instance: Instance, requests: Any, results: Any) -> None:
                 # to its end first (a second repair of it inserts nothing and needs no time)
                 params = lockstep_solver_params(iterations)
                 warm = repair(inst, warm, state, forbidden=forbidden,
-                              params=params.of("repair"))
+                              params=params.of("repair"), objective=objective)
             plan = reoptimise(inst, state, warm, time_limit_s=budget_s, solver=solver,
-                              forbidden=forbidden, params=params)
+                              forbidden=forbidden, params=params, objective=objective)
             results.put((plan, time.perf_counter() - t0, plan.info.get("solver_error")))
         except Exception as exc:  # a planning bug must not kill the service
             results.put((None, time.perf_counter() - t0, f"{type(exc).__name__}: {exc}"))
@@ -958,7 +978,7 @@ class _Reoptimiser:
     """A spawned worker process with at most one job in flight; a newer request replaces a
     waiting one (only the latest state is worth solving for)."""
 
-    def __init__(self, instance: Instance) -> None:
+    def __init__(self, instance: Instance, objective: Any = None) -> None:
         import multiprocessing as mp
         import os
 
@@ -970,10 +990,11 @@ class _Reoptimiser:
 
         from services.onboard.reoptimise_worker import worker_entry
 
-        # the instance goes pickled, so the worker is tied to this process before it loads it
+        # the instance and objective go pickled, so the worker is tied to this process before
+        # it loads them
         self._proc = ctx.Process(target=worker_entry, name="skylight-reoptimise", daemon=True,
-                                 args=(pickle.dumps(instance), self._requests, self._results,
-                                       os.getpid()))
+                                 args=(pickle.dumps((instance, objective)), self._requests,
+                                       self._results, os.getpid()))
         self._proc.start()
         self._closed = False
         self._busy = False
@@ -1054,10 +1075,13 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
         skew = SIM_SKEW_FLOOR_S  # lockstep: every process is at the step's time exactly
     if skew is None or not math.isfinite(skew):
         skew = float("inf")
+    from services.pipeline.objectives import objective as objective_of
+
     core = SchedulerCore(inst, journal, CoreSettings(
         rover=settings.rover, ground=settings.ground, sender=f"scheduler-{settings.rover}",
         max_payload_bytes=settings.max_payload_bytes, max_clock_skew_s=skew,
         team=settings.team, keep_out_m=settings.keep_out_m,
+        objective=objective_of(settings.objective, settings.recon_params),
         repair_budget_s=LOCKSTEP_REPAIR_BUDGET_S if lockstep else CoreSettings.repair_budget_s),
         clock.now_s,
         observe_t=_follow_rover(clock), skew_bound_s=skew_bound)
@@ -1069,7 +1093,7 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
     stop = stop or threading.Event()
     restore = install_stop_handlers(stop)
     # started before the bus, so its imports (the solvers, OR-Tools) overlap the bus's set-up
-    reoptimiser = _Reoptimiser(core.base_instance)
+    reoptimiser = _Reoptimiser(core.base_instance, core.objective)
     try:
         try:
             session_cm = zenoh.open(settings.bus.to_config())
