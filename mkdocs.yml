@@ -48,6 +48,7 @@ nav:
       - Team OPTW (TOPTW): results/toptw.md
       - The scale ladder: results/scale.md
       - The model loop: results/model.md
+      - The model objective against OPTWIND: results/objective.md
       - A loop calibration run, as stored: results/loop_calibration_sample/README.md
       - Teams against one rover: results/teams.md
       - Campaign engines: results/campaign.md
