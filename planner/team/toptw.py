@@ -6,9 +6,9 @@ no distance caps and no departure rule, the objective is additive (node prizes) 
 keep-out rule closes anything (:func:`applies`): the TOPTW benchmark (``skylight bench optw
 --vehicles``). There :class:`ToptwSearch` runs the ILS of :mod:`planner.team.toptw_kernel`
 instead of the Python team ILS of :mod:`planner.team.routing` (same start, same stopping
-rules; the routes it returns go through the same ``schedule`` and team checker). On pr05 with
-3 routes (10 s) the Python ILS ran about 1,100 iterations; see
-docs/results/toptw.md for what the kernel runs and reaches. The single-route
+rules; the routes it returns go through the same ``schedule`` and team checker), because the
+Python ILS runs too few iterations in a 10 s limit on the larger instances
+(docs/results/toptw.md has what each runs and reaches). The single-route
 routing solver runs the same search with one route on a plain OPTW
 (:func:`planner.solvers.routing.solver.plain_optw`), with restarts that alternately rebuild
 from an empty route (``ToptwSearch(rebuild=True)``).

@@ -32,9 +32,10 @@ Determinism: guided local search stopped by a time limit depends on machine load
 by counts, not time, and the same seed gives the same plan (``time_limit_s`` then only acts
 as a safety net). The ILS draws all its randomness from ``numpy.random.default_rng(seed)``.
 
-On the OPTW benchmark OR-Tools alone is weak (about 14.5 % mean gap measured before this
-work); the ILS does nearly all the work there and OR-Tools gets ``ortools_fraction`` of the
-time. The defaults (``RoutingParams``) were tuned on the OPTW instances the benchmark reports.
+On the OPTW benchmark OR-Tools alone is far from the best-known scores, so the ILS does
+nearly all the work there and OR-Tools gets ``ortools_fraction`` of the time. The defaults
+(``RoutingParams``) were tuned on the OPTW instances the benchmark reports
+(``planner.optw.TUNING_INSTANCES``; docs/results/optw.md).
 """
 
 from __future__ import annotations
