@@ -4,7 +4,7 @@
    what the OPTWIND instance holds;
 2. plans it with the routing solver and prints the plan's summary (re-scored and checked);
 3. flies a short simulated mission (the onboard scheduler and a simulated rover as two
-   processes over loopback Zenoh, under the standard fault script, against the fault-free run)
+   processes over loopback Zenoh, mutual TLS with certificates made for the run, under the standard fault script, against the fault-free run)
    recorded by the ground station to ``mission.rrd``, and prints its report;
 4. writes the report pictures (``report/plan`` for the reference plan, ``report/mission`` for
    the mission) and a Rerun recording of the plan (``plan.rrd``), and ends by saying how to
@@ -31,6 +31,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--time-limit", type=inputs.duration_s, default=10.0,
                    help="planning time limit for the reference scenario, s (default 10)")
     p.add_argument("--skip-mission", action="store_true", help="stop after planning")
+    p.add_argument("--insecure", action="store_true",
+                   help="fly the mission on an open bus (no TLS, no access rules) instead of "
+                        "mutual TLS with certificates made for the run")
     p.set_defaults(func=run)
 
 
@@ -90,7 +93,8 @@ def run(args: argparse.Namespace) -> int:
 
         _step("simulated mission: scheduler + rover over loopback Zenoh, standard faults, "
               "recorded by the ground station")
-        settings = replace(demo_settings(out / "mission"), rerun=str(out / "mission.rrd"))
+        settings = replace(demo_settings(out / "mission"), rerun=str(out / "mission.rrd"),
+                           insecure=args.insecure)
         result = main(settings, on_event=lambda m: print(f"  {m}", file=sys.stderr, flush=True))
         rep = result.to_dict()
         print(format_report(rep))

@@ -16,7 +16,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "mission", help="run a simulated mission with a fault script and report on it",
         description="Runs the onboard scheduler and the rover simulator as two processes over "
-                    "loopback Zenoh, on a shared simulated clock faster than real time, "
+                    "loopback Zenoh (mutual TLS with certificates made for the run, "
+                    "unless --insecure), on a shared simulated clock faster than real time, "
                     "injects the faults of a fault script, and reports the model value over "
                     "time against the offline plan (and the fault-free run with "
                     "--compare-fault-free).")
@@ -53,6 +54,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "it by its pixels (needs SCENARIO with a [truth] table)")
     p.add_argument("--render-scale", type=float, default=1.0,
                    help="with --render: rendered size relative to the camera's resolution")
+    p.add_argument("--insecure", action="store_true",
+                   help="run the processes on an open bus (plain TCP, no access rules: any "
+                        "local process can read and forge every message) instead of mutual "
+                        "TLS with certificates made for the run")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=run)
 
@@ -195,7 +200,7 @@ def run_team(args: argparse.Namespace, rerun: str | None) -> int:
     settings = TeamMissionSettings(
         scenario=args.scenario, faults=args.faults, report_dir=args.report, rate=args.rate,
         target_wall_s=args.wall_s, solver=args.solver, seed=args.seed, rerun=rerun,
-        clock=args.clock, startup_timeout_s=args.start_timeout)
+        clock=args.clock, startup_timeout_s=args.start_timeout, insecure=args.insecure)
     try:
         restore = interrupt_on_sigterm()
         try:
@@ -243,7 +248,7 @@ def run(args: argparse.Namespace) -> int:
         clock=args.clock, startup_timeout_s=args.start_timeout,
         compare_fault_free=args.compare_fault_free, solver=args.solver,
         solver_time_limit_s=args.time_limit, seed=args.seed, rerun=rerun,
-        rover_args=(("--render", "--render-scale", str(args.render_scale),
+        insecure=args.insecure, rover_args=(("--render", "--render-scale", str(args.render_scale),
                      "--render-scenario", str(Path(args.scenario).resolve())) if args.render
                     else ()))
     try:

@@ -18,11 +18,13 @@ from services.pipeline.errors import UserError
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "router", help="run a Zenoh router (where local services meet) until Ctrl-C",
-        description=f"Open a Zenoh session in router mode listening on --listen (default "
-                    f"{DEFAULT_ROUTER}) with multicast scouting off, until SIGINT/SIGTERM.")
+        description="Open a Zenoh session in router mode listening on --listen (default "
+                    "tls/127.0.0.1:7447 with mutual TLS and the access rules; "
+                    f"{DEFAULT_ROUTER} with --insecure) with multicast scouting off, until "
+                    "SIGINT/SIGTERM.")
     p.add_argument("--rover", action="append", default=[], metavar="ID",
-                   help="with --tls-dir: a rover whose keys the access rules cover, repeatable "
-                        "(default r1)")
+                   help="a rover whose keys the access rules cover, repeatable (default r1; "
+                        "not with --insecure, which has no access rules)")
     add_bus_arguments(p, with_mode=False)
     p.set_defaults(func=run)
 
@@ -30,10 +32,10 @@ def register(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     import zenoh
 
-    tls = args.tls_dir is not None or args.tls_ca is not None
-    if args.rover and not tls:
-        raise UserError("--rover names the rovers of the access rules, which need --tls-dir")
-    rovers = tuple(args.rover or ["r1"]) if tls else ()
+    if args.rover and args.insecure:
+        raise UserError("--rover names the rovers of the access rules, which --insecure has "
+                        "none of")
+    rovers = () if args.insecure else tuple(args.rover or ["r1"])
     settings = bus_settings_from_args(args, mode="router", identity="router", acl_rovers=rovers)
     print(f"skylight router: {settings.security_note()}", file=sys.stderr, flush=True)
     stop = threading.Event()

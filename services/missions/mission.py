@@ -4,7 +4,8 @@ It plays the part ROS's ``/clock`` plays in a simulation: it publishes mission t
 ``skylight/clock`` (``schemas.messages.Clock``, ``clock_hz`` times a wall second) and every
 process follows it. It starts the onboard scheduler and the rover simulator as two
 subprocesses that meet through the runner's own Zenoh router on a free loopback port
-(multicast scouting off), kills and restarts the scheduler for each ``scheduler_kill`` fault
+(multicast scouting off; mutual TLS with the access rules and certificates made for the run,
+unless ``insecure``: ``services.missions.run_bus``), kills and restarts the scheduler for each ``scheduler_kill`` fault
 (the rover applies the other faults itself), and, once mission time has reached the end and
 the rover's log is fully acknowledged, stops both with SIGINT.
 
@@ -43,6 +44,7 @@ from services.missions.mission_audit import (
     audit_run,
     offline_plan,
 )
+from services.missions.run_bus import RunBus, cert_days, run_bus, run_security_note
 from services.onboard.faults import kill_schedule, load_faults
 from services.onboard.ground_station import RecorderProcess
 from services.onboard.lockstep import Conductor, LockstepParams
@@ -107,6 +109,9 @@ class MissionSettings:
         Record the (faulted) run for review in Rerun: a ``.rrd`` path, ``spawn`` or ``serve``.
         The recorder is ``skylight ground`` as a third process on the mission's router, so
         logging never slows the mission clock; it needs ``scenario`` (for the geometry).
+    insecure : bool
+        An open bus (plain TCP, no access rules) instead of mutual TLS with certificates made
+        for the run.
     """
 
     scenario: Path | None = None
@@ -129,6 +134,7 @@ class MissionSettings:
     scheduler_args: tuple[str, ...] = ()
     rover_args: tuple[str, ...] = ()
     rerun: str | None = None
+    insecure: bool = False
 
     @property
     def drain_s(self) -> float:
@@ -270,12 +276,15 @@ class _Observer:
 
 
 def launch_recorder(scenario: Path, rovers: str | Sequence[str], record_to: str | Path,
-                    endpoint: str, work: Path, faults_path: Path | None) -> RecorderProcess:
+                    endpoint: str, work: Path, faults_path: Path | None,
+                    bus_args: Sequence[str] = ()) -> RecorderProcess:
     """A mission's ground recorder (``skylight ground``) launched on its router, writing its
-    message log and its own log into ``work``; call ``wait_subscribed`` before the clock runs."""
+    message log and its own log into ``work``, with ``bus_args`` (its TLS flags,
+    ``RunBus.child_args("ground")``); call ``wait_subscribed`` before the clock runs."""
     recorder = RecorderProcess(scenario, rovers, record_to, endpoint,
                                message_log=work / "messages.jsonl",
-                               log_path=work / "recorder.log", faults=faults_path)
+                               log_path=work / "recorder.log", faults=faults_path,
+                               bus_args=bus_args)
     recorder.launch()
     return recorder
 
@@ -285,18 +294,8 @@ def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], wo
              record_to: str | None = None) -> RunResult:
     """One mission: clock, scheduler and rover processes, faults, drain, then the tallies.
     With ``record_to``, a ground recorder (``skylight ground``) joins the mission's router
-    before the scheduler starts and is stopped after the drain."""
-    import zenoh
-
-    from schemas.messages import Clock
-    from services.onboard.bus import (
-        CLOCK_KEY,
-        BusSettings,
-        RoverKeys,
-        SeqCounter,
-        free_tcp_endpoint,
-    )
-
+    before the scheduler starts and is stopped after the drain. The run's bus is mutual TLS
+    with certificates of its own unless ``settings.insecure`` (``services.missions.run_bus``)."""
     mission_length_s = inst.n_divisions * inst.division_length_s
     rate = settings.rate or mission_length_s / settings.target_wall_s
     _, faults = load_faults(faults_path, mission_length_s)
@@ -306,23 +305,42 @@ def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], wo
     for p in (journal, outbox):
         for suffix in ("", "-wal", "-shm"):
             Path(str(p) + suffix).unlink(missing_ok=True)
-    endpoint = free_tcp_endpoint()
-    sched = _Proc("scheduler", scheduler_argv(inst_args, settings.rover, journal, endpoint,
-                                              settings.solver, settings.scheduler_args,
-                                              settings.clock),
-                  work / "scheduler.log")
+    planned_wall_s = mission_length_s / rate + settings.start_s + settings.drain_s
+    with run_bus((settings.rover,), insecure=settings.insecure,
+                 min_days=cert_days(settings.clock, planned_wall_s)) as net:
+        return _run_on(settings, inst, inst_args, work, faults_path, label, on_event,
+                       record_to, net, journal, outbox, faults, kills, rate)
+
+
+def _run_on(settings: MissionSettings, inst: Instance, inst_args: list[str], work: Path,
+            faults_path: Path | None, label: str, on_event: EventCallback,
+            record_to: str | None, net: RunBus, journal: Path, outbox: Path, faults: Any,
+            kills: list[tuple[float, float]], rate: float) -> RunResult:
+    """:func:`run_once` on its bus ``net``."""
+    import zenoh
+
+    from schemas.messages import Clock
+    from services.onboard.bus import CLOCK_KEY, RoverKeys, SeqCounter
+
+    mission_length_s = inst.n_divisions * inst.division_length_s
+    endpoint = net.endpoint
+    sched = _Proc("scheduler", scheduler_argv(
+        inst_args, settings.rover, journal, endpoint, settings.solver,
+        (*settings.scheduler_args, *net.child_args(f"scheduler-{settings.rover}")),
+        settings.clock), work / "scheduler.log")
     rover = _Proc("rover", rover_argv(inst_args, settings.rover, outbox, endpoint, faults_path,
-                                      settings.seed, settings.rover_args, settings.clock),
+                                      settings.seed, (*settings.rover_args,
+                                                      *net.child_args(settings.rover)),
+                                      settings.clock),
                   work / "rover.log")
     obs = _Observer()
     notes: list[str] = []
     keys = RoverKeys(settings.rover)
-    bus = BusSettings(mode="router", listen=(endpoint,))
     seq = SeqCounter()
     wall0 = time.monotonic()
     finished = False
     restarts = 0
-    with zenoh.open(bus.to_config()) as session:
+    with zenoh.open(net.router.to_config()) as session:
         subs = [session.declare_subscriber(keys.plan, obs.cb("plans")),
                 session.declare_subscriber(keys.coverage, obs.cb("coverage")),
                 session.declare_subscriber(keys.event, obs.on_event)]
@@ -337,7 +355,8 @@ def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], wo
                 assert settings.scenario is not None  # checked in MissionSettings
                 # starts beside the scheduler; waited for before the clock runs
                 recorder = launch_recorder(Path(settings.scenario), settings.rover, record_to,
-                                           endpoint, work, faults_path)
+                                           endpoint, work, faults_path,
+                                           net.child_args("ground"))
             if settings.clock == "lockstep":
                 finished, restarts = _fly_lockstep(
                     settings, session, sched, rover, obs, outbox, kills, mission_length_s,
@@ -521,6 +540,7 @@ def main(settings: MissionSettings, on_event: EventCallback | None = None) -> Mi
     """Run the mission (and the fault-free one if asked); write ``mission.json`` to
     ``report_dir`` when given. Returns the report."""
     say = on_event or (lambda _m: None)
+    say(run_security_note(settings.insecure))
     inst = load_mission_instance(settings.scenario, settings.instance_path)
     if settings.faults is not None:  # fail early
         _, faults = load_faults(settings.faults, inst.n_divisions * inst.division_length_s)

@@ -33,6 +33,7 @@ from typing import Any
 from planner.problem import Instance, save_instance
 from planner.team import TeamInstance
 from services.missions.mission import _Observer, _Proc, launch_recorder, rover_argv, scheduler_argv
+from services.missions.run_bus import RunBus, cert_days, run_bus, run_security_note
 from services.onboard.faults import for_rover, kill_schedule, load_faults, loss_times
 from services.onboard.lockstep import Conductor, LockstepParams
 
@@ -81,6 +82,8 @@ class TeamMissionSettings:
     rerun : str or None
         Record the faulted run (every rover) through ``skylight ground``: a ``.rrd`` path,
         ``spawn`` or ``serve``; needs ``scenario``.
+    insecure : bool
+        An open bus instead of mutual TLS with certificates made for the run.
     """
 
     scenario: Path | None = None
@@ -100,6 +103,7 @@ class TeamMissionSettings:
     scheduler_args: tuple[str, ...] = ()
     rover_args: tuple[str, ...] = ()
     rerun: str | None = None
+    insecure: bool = False
     extra: dict = field(default_factory=dict, compare=False)
 
     @property
@@ -165,17 +169,24 @@ def run_team_once(settings: TeamMissionSettings, team: Sequence[TeamMember], wor
     """One team mission: clock, a scheduler and a rover per member, faults, drain.
 
     Raises ``RuntimeError`` when a process that should be alive died (its log tail says why)
-    or nothing came up in time."""
+    or nothing came up in time. The run's bus is mutual TLS with certificates of its own
+    unless ``settings.insecure`` (``services.missions.run_bus``)."""
+    length_s = team[0].instance.n_divisions * team[0].instance.division_length_s
+    planned_wall_s = length_s / (settings.rate or length_s / settings.target_wall_s) \
+        + settings.start_s + settings.drain_s
+    with run_bus(tuple(mb.rover for mb in team), insecure=settings.insecure,
+                 min_days=cert_days(settings.clock, planned_wall_s)) as net:
+        return _run_team_on(settings, team, work, faults_path, label, on_event, record_to, net)
+
+
+def _run_team_on(settings: TeamMissionSettings, team: Sequence[TeamMember], work: Path,
+                 faults_path: Path | None, label: str, on_event: EventCallback,
+                 record_to: str | None, net: RunBus) -> TeamRunRecord:
+    """:func:`run_team_once` on its bus ``net``."""
     import zenoh
 
     from schemas.messages import Clock
-    from services.onboard.bus import (
-        CLOCK_KEY,
-        BusSettings,
-        RoverKeys,
-        SeqCounter,
-        free_tcp_endpoint,
-    )
+    from services.onboard.bus import CLOCK_KEY, RoverKeys, SeqCounter
     from services.onboard.rover_outbox import read_stats
 
     inst0 = team[0].instance
@@ -187,7 +198,7 @@ def run_team_once(settings: TeamMissionSettings, team: Sequence[TeamMember], wor
     if unknown:
         raise ValueError(f"{faults_path}: faults name rovers {unknown}, not in the team {ids}")
     lost_at = {r: t for r, t in loss_times(faults).items() if r in ids}
-    endpoint = free_tcp_endpoint()
+    endpoint = net.endpoint
     team_arg = ",".join(ids)
     scheds: dict[str, _Proc] = {}
     rovers: dict[str, _Proc] = {}
@@ -203,13 +214,14 @@ def run_team_once(settings: TeamMissionSettings, team: Sequence[TeamMember], wor
         args = ["--instance", str(npz.resolve())]
         extra = ("--team", team_arg, "--keep-out", str(settings.keep_out_m),
                  *(("--faults", str(faults_path)) if faults_path else ()),
-                 *settings.scheduler_args)
+                 *settings.scheduler_args, *net.child_args(f"scheduler-{mb.rover}"))
         scheds[mb.rover] = _Proc(f"scheduler-{mb.rover}", scheduler_argv(
             args, mb.rover, journal, endpoint, settings.solver, extra, settings.clock),
             d / "scheduler.log")
         rovers[mb.rover] = _Proc(mb.rover, rover_argv(
             args, mb.rover, outbox, endpoint, faults_path, settings.seed + k,
-            settings.rover_args, settings.clock), d / "rover.log")
+            (*settings.rover_args, *net.child_args(mb.rover)), settings.clock),
+            d / "rover.log")
     observers = {r: _Observer() for r in ids}
     ready: set[str] = set()  # schedulers whose first re-optimisation is done
 
@@ -226,11 +238,10 @@ def run_team_once(settings: TeamMissionSettings, team: Sequence[TeamMember], wor
     restarts = dict.fromkeys(ids, 0)
     lost: dict[str, float] = {}
     kills = {r: kill_schedule(for_rover(faults, r), r) for r in ids}
-    bus = BusSettings(mode="router", listen=(endpoint,))
     seq = SeqCounter()
     wall0 = time.monotonic()
     finished = False
-    with zenoh.open(bus.to_config()) as session:
+    with zenoh.open(net.router.to_config()) as session:
         subs = []
         for r in ids:
             keys = RoverKeys(r)
@@ -247,7 +258,7 @@ def run_team_once(settings: TeamMissionSettings, team: Sequence[TeamMember], wor
             if record_to is not None:
                 assert settings.scenario is not None  # checked in the settings
                 recorder = launch_recorder(Path(settings.scenario), ids, record_to, endpoint,
-                                           work, faults_path)
+                                           work, faults_path, net.child_args("ground"))
             if settings.clock == "lockstep":
                 finished = _fly_team_lockstep(
                     settings, session, ids, scheds, rovers, observers, outboxes, kills,
@@ -491,6 +502,7 @@ def main(settings: TeamMissionSettings, team: Sequence[TeamMember] | None = None
     from services.missions.mission_team_audit import audit_team_run, team_report
 
     say = on_event or (lambda _m: None)
+    say(run_security_note(settings.insecure))
     if team is None:
         if team_instance is None:
             if settings.scenario is None:

@@ -9,12 +9,16 @@ on the same terms:
   through the router, or through one peer that was given ``--listen`` on a known port.
 - ``client`` mode to a router (``--mode client --connect tcp/host:7447``) for real deployments.
 - ``router`` mode for ``skylight router``.
-- **Authenticated** (``--tls-dir DIR``, a real deployment): every link is TLS with mutual
-  authentication against one CA (``skylight certs``), services are clients of a router, and
-  the router enforces the "Who may say what" table (docs/architecture.md) as Zenoh
-  access-control rules on the certificates' common names, deny by default
-  (:func:`access_control`). Without it the bus is open (fine for loopback demos and tests),
-  and :meth:`BusSettings.security_note` says so once at start-up.
+- **Authenticated**, the default: every link is TLS with mutual authentication against one
+  CA (``skylight certs``), services are clients of a router, and the router enforces the "Who
+  may say what" table (docs/architecture.md) as Zenoh access-control rules on the
+  certificates' common names, deny by default (:func:`access_control`). A service's
+  certificates come from ``--tls-dir DIR``, else from :func:`default_cert_dir`
+  (``$SKYLIGHT_CERTS``, else ``~/.config/skylight/certs``); with neither it refuses to start
+  (:func:`bus_settings_from_args`). The mission runners make short-lived certificates of their
+  own for each run (``services.missions.run_bus``).
+- **Open** only with ``--insecure``: no TLS, no access control, and
+  :meth:`BusSettings.security_note` says so once, loudly, at start-up.
 
 Usage in a service::
 
@@ -27,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import threading
 import time
 from dataclasses import dataclass
@@ -41,6 +46,9 @@ DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 DEFAULT_PEER_LISTEN = "tcp/127.0.0.1:0"
 #: The simulated-clock key (not per rover: one mission runner drives every process).
 CLOCK_KEY = "skylight/clock"
+#: The environment variable naming the certificate folder a standalone service uses when no
+#: ``--tls-dir`` is given.
+CERTS_ENV = "SKYLIGHT_CERTS"
 
 _MODES = ("peer", "client", "router")
 
@@ -164,9 +172,9 @@ class BusSettings:
     def security_note(self) -> str:
         """One line for the start-up log: who can reach this bus and what they may do."""
         if self.tls is None:
-            return ("Zenoh is open: no TLS, no access control; anyone who reaches these "
-                    "endpoints can read and forge every message (fine on loopback; for a "
-                    "deployment give --tls-dir, see docs/operations.md)")
+            return ("WARNING: INSECURE: Zenoh is open: no TLS, no access control; any process "
+                    "that reaches these endpoints can read and forge every message (asked for "
+                    "with --insecure; see docs/operations.md)")
         rules = (f", access rules for rovers {', '.join(self.acl_rovers)}, deny by default"
                  if self.acl_rovers else "")
         return f"Zenoh over mutual TLS as {self.tls.identity!r} (CA {self.tls.ca}){rules}"
@@ -324,10 +332,11 @@ def add_bus_arguments(parser: argparse.ArgumentParser, *, with_mode: bool = True
     g = parser.add_argument_group("Zenoh")
     if with_mode:
         g.add_argument("--mode", choices=_MODES, default=None,
-                       help="Zenoh mode (default: peer on loopback; client with --tls-dir)")
+                       help="Zenoh mode (default: client of a router over TLS; peer on "
+                            "loopback with --insecure)")
     g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help=f"endpoint to connect to, repeatable (default: {DEFAULT_ROUTER}; "
-                        "tls/127.0.0.1:7447 with --tls-dir)")
+                   help="endpoint to connect to, repeatable (default: tls/127.0.0.1:7447; "
+                        f"{DEFAULT_ROUTER} with --insecure)")
     g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help=f"endpoint to listen on, repeatable (peer default: {DEFAULT_PEER_LISTEN})")
     g.add_argument("--multicast", action="store_true",
@@ -344,16 +353,48 @@ def add_bus_arguments(parser: argparse.ArgumentParser, *, with_mode: bool = True
     t.add_argument("--tls-ca", type=Path, metavar="PEM", help="CA certificate (overrides DIR)")
     t.add_argument("--tls-cert", type=Path, metavar="PEM", help="certificate (overrides DIR)")
     t.add_argument("--tls-key", type=Path, metavar="PEM", help="private key (overrides DIR)")
+    t.add_argument("--insecure", action="store_true",
+                   help="an open bus: no TLS, no access control, anyone who reaches the "
+                        "endpoints can read and forge every message (without it, and without "
+                        f"--tls-dir, the certificates are taken from ${CERTS_ENV} or "
+                        "~/.config/skylight/certs)")
+
+
+def default_cert_dir() -> Path:
+    """Where a standalone service looks for its certificates when no ``--tls-dir`` is given:
+    ``$SKYLIGHT_CERTS`` if set, else ``~/.config/skylight/certs`` (a ``skylight certs --out``
+    folder, or one identity's own folder as deployed)."""
+    env = os.environ.get(CERTS_ENV)
+    return Path(env).expanduser() if env else Path.home() / ".config" / "skylight" / "certs"
 
 
 def tls_from_args(args: argparse.Namespace, identity: str) -> TlsFiles | None:
-    """The :class:`TlsFiles` of parsed TLS flags (None when none is given); ``identity`` is the
-    service's own, used unless ``--tls-identity`` names another."""
+    """The :class:`TlsFiles` of parsed TLS flags; ``identity`` is the service's own, used
+    unless ``--tls-identity`` names another.
+
+    None only with ``--insecure``. Without any TLS flag the certificates come from
+    :func:`default_cert_dir`; a ``UserError`` names the folder looked at when they are not
+    there (a service never falls back to an open bus by itself).
+    """
+    from services.pipeline.errors import UserError
+
     folder = getattr(args, "tls_dir", None)
     files = [getattr(args, f"tls_{k}", None) for k in ("ca", "cert", "key")]
-    if folder is None and not any(files):
-        return None
     ident = getattr(args, "tls_identity", None) or identity
+    if getattr(args, "insecure", False):
+        if folder is not None or any(files) or getattr(args, "tls_identity", None):
+            raise UserError("--insecure means no TLS: drop it, or drop the --tls-* flags")
+        return None
+    if folder is None and not any(files):
+        folder = default_cert_dir()
+        try:
+            return TlsFiles.from_dir(folder, ident)
+        except ValueError:
+            raise UserError(
+                f"no certificates for {ident!r} in {folder} (looked for ca.pem, {ident}.pem "
+                f"and {ident}.key there and in {folder / ident}); make them with `skylight "
+                f"certs --out {folder}`, give --tls-dir DIR (or set ${CERTS_ENV}), or run on "
+                "an open bus with --insecure") from None
     if folder is None and not all(files):
         raise ValueError("give --tls-dir, or all of --tls-ca, --tls-cert and --tls-key")
     base = TlsFiles.from_dir(folder, ident) if folder is not None else None
@@ -367,8 +408,8 @@ def bus_settings_from_args(args: argparse.Namespace, *, mode: str | None = None,
                            acl_rovers: tuple[str, ...] = ()) -> BusSettings:
     """The :class:`BusSettings` of parsed :func:`add_bus_arguments` flags.
 
-    ``identity`` is the TLS identity of the calling service (its sender id); with TLS and no
-    ``--mode``, the mode is ``client``.
+    ``identity`` is the TLS identity of the calling service (its sender id); with TLS (the
+    default: :func:`tls_from_args`) and no ``--mode``, the mode is ``client``.
     """
     tls = tls_from_args(args, identity)
     chosen: str = mode or getattr(args, "mode", None) or ("client" if tls else "peer")

@@ -429,13 +429,14 @@ class RecorderProcess:
 
     def __init__(self, scenario: Path, rover: str | Sequence[str], target: str | Path,
                  endpoint: str, *, message_log: Path | None = None, log_path: Path | None = None,
-                 faults: Path | None = None) -> None:
+                 faults: Path | None = None, bus_args: Sequence[str] = ()) -> None:
         import sys
 
         rovers = [rover] if isinstance(rover, str) else list(rover)
+        # bus_args: its TLS flags (--tls-dir ...), or --insecure on an open run
         self.argv = [sys.executable, "-m", "services.commands.cli", "ground", str(scenario),
                      *(x for r in rovers for x in ("--rover", r)), "--mode", "client",
-                     "--connect", endpoint, "--quiet"]
+                     "--connect", endpoint, *bus_args, "--quiet"]
         target = str(target)
         if target.endswith(".rrd"):
             self.argv += ["--save", target]
