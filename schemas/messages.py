@@ -10,7 +10,8 @@ field and the reason.
 Key expressions (``<rover>`` is the rover id) and their payloads are in :data:`KEY_KINDS`:
 ``state`` RoverState, ``image`` ImageReport, ``cmd`` Command (ground -> scheduler);
 ``plan`` Plan, ``coverage`` Coverage, ``event`` Event, ``ack`` Ack (scheduler -> all);
-queryables ``plan/latest`` (Plan) and ``status`` (Status); ``skylight/clock`` Clock.
+queryables ``plan/latest`` (Plan), ``status`` (Status) and ``journaled`` (JournalCheck: the
+rover asks which of its acknowledged reports the journal holds); ``skylight/clock`` Clock.
 Team missions add ``team`` TeamNews (scheduler -> its team-mates: accepted views and
 commitments) and the queryable ``team/latest`` (TeamNews from the first view: catch-up).
 A lockstep mission adds ``done/rover`` and ``done/scheduler`` StepDone (each participant ->
@@ -448,6 +449,19 @@ class Ack(Header):
         default_factory=dict, max_length=MAX_KEYS)
 
 
+class JournalCheck(Header):
+    """A question to the scheduler's ``journaled`` queryable and its answer: which of these
+    seqs its journal holds, per sender.
+
+    The rover asks before it takes an :class:`Ack` as final (an ack alone can be forged on an
+    open bus, and a forged one would make the rover stop re-sending reports that were never
+    journaled); the scheduler answers with the subset it holds, nothing else.
+    """
+
+    seqs: dict[SenderId, Annotated[list[Seq], Field(max_length=MAX_ITEMS)]] = Field(
+        max_length=MAX_KEYS)
+
+
 # ----- scheduler -> team-mates -------------------------------------------------------------
 
 #: Most views (accepted or planned) one TeamNews carries; a whole reference mission of one
@@ -655,6 +669,7 @@ MODELS: dict[str, type[BaseModel]] = {
     "event": Event,
     "status": Status,
     "ack": Ack,
+    "journaled": JournalCheck,
     "clock": Clock,
     "team": TeamNews,
     "done": StepDone,
@@ -664,6 +679,7 @@ MODELS: dict[str, type[BaseModel]] = {
 KEY_KINDS: dict[str, str] = {
     "state": "state", "image": "image", "cmd": "cmd", "plan": "plan", "plan/latest": "plan",
     "coverage": "coverage", "event": "event", "ack": "ack", "status": "status",
+    "journaled": "journaled",
     "team": "team", "team/latest": "team",
     "done/rover": "done", "done/scheduler": "done",
 }

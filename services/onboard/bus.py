@@ -237,8 +237,9 @@ def access_control(rovers: tuple[str, ...], ground: str = "ground",
 
     Deny by default; subjects are certificate common names (mutual TLS). Per rover ``r``:
     the ground may put ``skylight/r/cmd`` and read everything of ``r`` and the clock; rover ``r`` may put
-    ``state`` and ``image`` and read its plan, ack, cmd, the clock and ``plan/latest``;
-    ``scheduler-r`` may put plan, coverage, event, ack, answer ``plan/latest`` and ``status``,
+    ``state`` and ``image`` and read its plan, ack, cmd, the clock, ``plan/latest`` and
+    ``journaled``; ``scheduler-r`` may put plan, coverage, event, ack, answer ``plan/latest``,
+    ``status`` and ``journaled``,
     hold the liveliness token and read its rover's state and images, cmd and the clock; the
     mission runner may put the clock. Lockstep: rover ``r`` may put ``skylight/r/done/rover``
     and ``scheduler-r`` ``skylight/r/done/scheduler`` (each its own "done up to t"), which
@@ -291,19 +292,20 @@ def access_control(rovers: tuple[str, ...], ground: str = "ground",
         grant(ground, f"ground-{r}-data", ["put", "reply", *_DISCOVERY], "egress", mine)
         grant(r, f"{r}-put", _PUB, "ingress", [k.state, k.image, k.rover_done])
         grant(r, f"{r}-read", [*_SUB, "query"], "ingress",
-              [k.plan, k.ack, k.cmd, CLOCK_KEY, k.plan_latest])
+              [k.plan, k.ack, k.cmd, CLOCK_KEY, k.plan_latest, k.journaled])
         grant(r, f"{r}-data", ["put"], "egress", [k.plan, k.ack, k.cmd, CLOCK_KEY])
-        grant(r, f"{r}-replies", ["reply"], "egress", [k.plan_latest])
+        grant(r, f"{r}-replies", ["reply"], "egress", [k.plan_latest, k.journaled])
         grant(r, f"{r}-discovery", _DISCOVERY, "egress", [*mine, CLOCK_KEY])
         grant(sched, f"{sched}-put", _PUB, "ingress",
               [k.plan, k.coverage, k.event, k.ack, k.scheduler_done])
         grant(sched, f"{sched}-serve", ["declare_queryable", "reply"], "ingress",
-              [k.plan_latest, k.status])
+              [k.plan_latest, k.status, k.journaled])
         grant(sched, f"{sched}-alive", ["liveliness_token", "liveliness_query"], "ingress",
               [k.liveliness])
         grant(sched, f"{sched}-read", _SUB, "ingress", [k.state, k.image, k.cmd, CLOCK_KEY])
         grant(sched, f"{sched}-data", ["put"], "egress", [k.state, k.image, k.cmd, CLOCK_KEY])
-        grant(sched, f"{sched}-queries", ["query"], "egress", [k.plan_latest, k.status])
+        grant(sched, f"{sched}-queries", ["query"], "egress",
+              [k.plan_latest, k.status, k.journaled])
         # its own health check (compose.yaml) asks its status under its own identity
         grant(sched, f"{sched}-health", ["query"], "ingress", [k.status])
         grant(sched, f"{sched}-health-reply", ["reply"], "egress", [k.status])
@@ -482,6 +484,12 @@ class RoverKeys:
         return self._k("status")
 
     @property
+    def journaled(self) -> str:
+        """Queryable of the scheduler: which of the asked seqs its journal holds
+        (``JournalCheck``); the rover asks before it takes an ack as final."""
+        return self._k("journaled")
+
+    @property
     def team(self) -> str:
         """Team news (``TeamNews``): this rover's scheduler to its team-mates."""
         return self._k("team")
@@ -606,6 +614,22 @@ def query_json(session: Any, key: str, timeout_s: float = 2.0) -> list[bytes]:
     """Payloads of every successful reply to a ``get`` on ``key`` (a queryable's answer)."""
     out = []
     for reply in session.get(key, timeout=timeout_s):
+        ok = reply.ok
+        if ok is not None:
+            out.append(ok.payload.to_bytes())
+    return out
+
+
+def query_all(session: Any, key: str, payload: bytes | None = None,
+              timeout_s: float = 2.0) -> list[bytes]:
+    """Payloads of every successful reply to a ``get`` on ``key`` (with ``payload``), each
+    replier's own: no consolidation, so a second answerer (an impostor on an open bus) is seen
+    beside the real one rather than merged with it."""
+    import zenoh
+
+    out = []
+    for reply in session.get(key, payload=payload, timeout=timeout_s,
+                             consolidation=zenoh.ConsolidationMode.NONE):
         ok = reply.ok
         if ok is not None:
             out.append(ok.payload.to_bytes())

@@ -643,6 +643,19 @@ class Journal:
         with self._lock:
             return int(self._db.execute("SELECT COUNT(*) FROM plans").fetchone()[0])
 
+    def holds(self, sender: str, seqs: Sequence[int]) -> list[int]:
+        """Which of ``seqs`` of ``sender`` the journal holds (any status), sorted: the
+        ``journaled`` queryable's answer (thread-safe, like every method here)."""
+        wanted = sorted({int(q) for q in seqs})
+        held: list[int] = []
+        with self._lock:
+            for i in range(0, len(wanted), 500):  # SQLite's bound on host parameters
+                part = wanted[i:i + 500]
+                held += [int(q) for (q,) in self._db.execute(
+                    f"SELECT DISTINCT seq FROM messages WHERE sender = ? AND seq IN "
+                    f"({','.join('?' * len(part))})", (sender, *part))]
+        return sorted(held)
+
     def highest_seq(self) -> dict[str, int]:
         """Highest journaled seq per sender (any status)."""
         with self._lock:

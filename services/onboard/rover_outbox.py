@@ -207,6 +207,18 @@ class RoverOutbox:
             self._db.execute("COMMIT")
             return n
 
+    def unacked_among(self, seqs: list[int]) -> list[int]:
+        """Those of ``seqs`` that are reports of this log not yet acknowledged, sorted."""
+        wanted = sorted({int(q) for q in seqs})
+        out: list[int] = []
+        with self._lock:
+            for i in range(0, len(wanted), 500):
+                part = wanted[i:i + 500]
+                out += [int(q) for (q,) in self._db.execute(
+                    f"SELECT seq FROM report WHERE acked = 0 AND seq IN "
+                    f"({','.join('?' * len(part))})", part)]
+        return sorted(out)
+
     # ----- sending -------------------------------------------------------------------------
     def due(self, now_wall_s: float, resend_after_s: float,
             max_backoff: int = 8) -> list[OutgoingReport]:

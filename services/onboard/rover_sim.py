@@ -12,6 +12,13 @@ Two layers:
   acks over Zenoh, puts every report in the durable outbox (``services.onboard.rover_outbox``) and sends
   it through the faulty link (``services.onboard.faults``) until the scheduler acknowledges it.
 
+Trust, with or without TLS (on an open bus anyone can claim to be the scheduler): plans and
+acks count only from ``scheduler-<rover>``; a plan whose version jumps more than
+:data:`MAX_PLAN_VERSION_STEP` past the one held (and the first plan) is taken only as the
+scheduler's ``plan/latest`` queryable confirms it; an ack counts only for the seqs the
+scheduler's ``journaled`` queryable says its journal holds. Where the queryables give no
+answer, or answers that disagree, the rover keeps its plan and keeps re-sending: the safe side.
+
 Quality model (explicit and seeded). For each patch an image was meant to cover, the achieved
 ratings are the planned ones plus Gaussian noise (``rating_noise_deg``), rounded to whole
 degrees as the instance's ratings are. The patch is rejected when an achieved rating leaves the
@@ -47,6 +54,12 @@ from services.onboard.faults import FaultyLink, ResolvedFault, RoverFaults, malf
 from services.onboard.signals import install_stop_handlers
 
 RANDOM_REASONS = ("blur", "exposure", "occlusion")
+#: The largest step of plan version the rover takes without asking the scheduler's
+#: ``plan/latest`` (the scheduler publishes every version; a link that loses a few is far
+#: below this, a forged plan of version 10^6 far above).
+MAX_PLAN_VERSION_STEP = 64
+#: Wall seconds the rover waits for the scheduler's queryables to confirm a plan or an ack.
+CONFIRM_TIMEOUT_WALL_S = 2.0
 #: A plan with no word from the scheduler for this many division lengths is stale: the rover
 #: starts no new leg on it (a scheduler down or out of contact that long has lost the mission's
 #: thread; the rover keeps what it has and waits).
@@ -631,8 +644,8 @@ def main(settings: RoverSimSettings, *, on_event: Callable[[str], None] | None =
     """Run the rover simulator until SIGINT/SIGTERM (or ``stop`` is set). Returns 0."""
     import zenoh
 
-    from schemas.messages import ImageReport, RoverState, decode
-    from services.onboard.bus import RoverKeys, fits_link, query_json
+    from schemas.messages import ImageReport, JournalCheck, RoverState, decode, wall_us
+    from services.onboard.bus import RoverKeys, fits_link, query_all, query_json
     from services.onboard.clock import SimClock, clock_refusal
     from services.onboard.faults import for_rover, load_faults
     from services.onboard.rover_outbox import NewReport, RoverOutbox
@@ -733,10 +746,56 @@ def main(settings: RoverSimSettings, *, on_event: Callable[[str], None] | None =
         last_ack_wall = [0.0 if settings.clock == "lockstep" else time.monotonic()]
         stale_plans = [0]
 
+        refused = {"plan_jumps": 0, "acks_unconfirmed": 0}
+
+        def confirmed_plan(offered: int) -> tuple[int, tuple[Visit, ...]]:
+            """The plan the scheduler's ``plan/latest`` holds, when every answer agrees: a
+            first plan, or one far ahead of the held one, is taken only from there."""
+            answers = set(query_all(session, keys.plan_latest, timeout_s=CONFIRM_TIMEOUT_WALL_S))
+            if len(answers) != 1:
+                refused["plan_jumps"] += 1
+                raise ValueError(f"plan version {offered} (holding v{sim.plan_version}) not "
+                                 f"confirmed: {len(answers)} different answers on "
+                                 f"{keys.plan_latest}")
+            version, visits = plan_visits(answers.pop(), inst, sender=scheduler_id)
+            if version < offered:
+                refused["plan_jumps"] += 1
+                say(f"plan version {offered} not confirmed: {keys.plan_latest} holds "
+                    f"v{version}")
+            return version, visits
+
+        def confirmed_seqs(seqs: list[int]) -> list[int]:
+            """Those of ``seqs`` still unacknowledged that the scheduler's ``journaled``
+            queryable says its journal holds (all answers must agree)."""
+            open_ = outbox.unacked_among(seqs)
+            if not open_:
+                return []
+            ask = JournalCheck(sender=settings.rover, seq=wall_us(),
+                               seqs={settings.rover: open_}).model_dump_json().encode()
+            answers: set[tuple[int, ...] | None] = set()
+            for raw in query_all(session, keys.journaled, ask, CONFIRM_TIMEOUT_WALL_S):
+                try:
+                    got = decode("journaled", raw)
+                except ValueError:
+                    answers.add(None)
+                    continue
+                answers.add(tuple(got.seqs.get(settings.rover, []))
+                            if got.sender == scheduler_id else None)
+            held = answers.pop() if len(answers) == 1 else None
+            ok = sorted(set(open_) & set(held or ()))
+            if len(ok) < len(open_):
+                refused["acks_unconfirmed"] += len(open_) - len(ok)
+                say(f"an ack of {len(open_)} reports: {len(open_) - len(ok)} not confirmed by "
+                    f"{keys.journaled}; kept for re-sending")
+            return ok
+
         def deliver(kind: str, payload: bytes, t: float) -> None:
             try:
                 if kind == "plan":
                     version, visits = plan_visits(payload, inst, sender=scheduler_id)
+                    held = sim.plan_version
+                    if held is None or version > held + MAX_PLAN_VERSION_STEP:
+                        version, visits = confirmed_plan(version)
                     sim.heard_scheduler(t)
                     if sim.set_plan(visits, version):
                         say(f"plan version {version}: {len(visits)} visits")
@@ -748,7 +807,11 @@ def main(settings: RoverSimSettings, *, on_event: Callable[[str], None] | None =
                     ack = decode("ack", payload)
                     if ack.sender != scheduler_id:  # a forged Ack would delete unjournaled reports
                         raise ValueError(f"ack from {ack.sender!r}, not {scheduler_id!r}")
-                    outbox.ack(ack.seqs.get(settings.rover, []))
+                    # taken as final only for what the journal holds: asked of the scheduler
+                    acked = confirmed_seqs(ack.seqs.get(settings.rover, []))
+                    if not acked:
+                        return
+                    outbox.ack(acked)
                     sim.heard_scheduler(t)
                     now_wall = t if settings.clock == "lockstep" else time.monotonic()
                     after = settings.resend_after_s if settings.clock == "lockstep" \
@@ -852,5 +915,6 @@ def main(settings: RoverSimSettings, *, on_event: Callable[[str], None] | None =
         del subs
         outbox.set_meta("sim_snapshot", json.dumps(sim.snapshot()))
         outbox.set_meta("link_counts", json.dumps({"up": up.counts, "down": down.counts}))
-        outbox.set_meta("holds", json.dumps({**sim.holds, "stale_plans_dropped": stale_plans[0]}))
+        outbox.set_meta("holds", json.dumps({**sim.holds, "stale_plans_dropped": stale_plans[0],
+                                             **{k: v for k, v in refused.items() if v}}))
     return 0

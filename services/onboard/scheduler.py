@@ -22,8 +22,9 @@ Threads and queues (zenoh-python's ``z_sub.py``/``z_queryable.py`` shapes):
 
 Keys (``services.onboard.bus.RoverKeys``): subscribes ``state``, ``image``, ``cmd`` and
 ``skylight/clock``; publishes ``plan``, ``coverage``, ``event`` and ``ack`` (the end-to-end
-acknowledgment); queryables ``plan/latest`` and ``status``; a liveliness token on ``status``
-(the key table of docs/architecture.md).
+acknowledgment); queryables ``plan/latest``, ``status`` and ``journaled`` (which of the asked
+seqs the journal holds: the rover confirms an Ack there before it stops re-sending); a
+liveliness token on ``status`` (the key table of docs/architecture.md).
 
 A team mission (``team``: every rover of the team, in priority order): the scheduler also
 shares its rover's accepted views and its plan's commitments with its team-mates on
@@ -393,6 +394,19 @@ class _Service:
             query.reply_err(b'{"error": "no plan yet"}')
         else:
             query.reply(self.keys.plan_latest, payload)
+
+    def on_journaled_query(self, query: Any) -> None:
+        """``journaled``: which of the asked seqs the journal holds (the rover asks before it
+        takes an Ack as final; an Ack is published only after its rows are committed)."""
+        payload = query.payload
+        try:
+            asked = m.decode("journaled", payload.to_bytes() if payload is not None else b"")
+            held = {s: self.core.journal.holds(s, q) for s, q in asked.seqs.items()}
+        except Exception as exc:  # noqa: BLE001 - no question may stop the service
+            query.reply_err(str(exc)[:m.MAX_TEXT].encode())
+            return
+        msg = self.out.make(m.JournalCheck, seqs=held)
+        query.reply(self.keys.journaled, msg.model_dump_json().encode())
 
     def on_status_query(self, query: Any) -> None:
         with self.lock:
@@ -1097,7 +1111,8 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
                     for k in (keys.state, keys.image, keys.cmd,
                               *(() if lockstep else (keys.clock,)))]
             queryables = [session.declare_queryable(keys.plan_latest, svc.on_plan_query),
-                          session.declare_queryable(keys.status, svc.on_status_query)]
+                          session.declare_queryable(keys.status, svc.on_status_query),
+                          session.declare_queryable(keys.journaled, svc.on_journaled_query)]
             if core.team.mates:
                 import zenoh
 

@@ -42,14 +42,50 @@ def test_bad_settings(kw, words):
         bus.BusSettings(**kw)
 
 
-def test_flags_round_trip():
-    """The shared flags parse into BusSettings."""
+def _flags(*argv):
     p = argparse.ArgumentParser()
     bus.add_bus_arguments(p)
-    args = p.parse_args(["--mode", "client", "--connect", "tcp/10.0.0.1:7447",
-                         "--connect", "tcp/10.0.0.2:7447"])
+    return p.parse_args(list(argv))
+
+
+def test_flags_round_trip():
+    """The shared flags parse into BusSettings."""
+    args = _flags("--mode", "client", "--connect", "tcp/10.0.0.1:7447",
+                  "--connect", "tcp/10.0.0.2:7447", "--insecure")
     s = bus.bus_settings_from_args(args)
     assert s == bus.BusSettings(mode="client", connect=("tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"))
+
+
+def test_a_service_without_certificates_refuses_to_start_open(tmp_path, monkeypatch):
+    """No --tls-dir and nothing in the default folder: a UserError naming the folder looked
+    at and --insecure; never an open bus by itself."""
+    from services.pipeline.errors import UserError
+
+    empty = tmp_path / "nothing-here"
+    monkeypatch.setenv(bus.CERTS_ENV, str(empty))
+    assert bus.default_cert_dir() == empty
+    with pytest.raises(UserError, match=f"no certificates for 'scheduler-r1' in {empty}.*--insecure"):
+        bus.bus_settings_from_args(_flags(), identity="scheduler-r1")
+    monkeypatch.delenv(bus.CERTS_ENV)
+    monkeypatch.setenv("HOME", str(tmp_path))
+    assert bus.default_cert_dir() == tmp_path / ".config" / "skylight" / "certs"
+    with pytest.raises(UserError, match=r"\.config/skylight/certs"):
+        bus.bus_settings_from_args(_flags(), identity="r1")
+    with pytest.raises(UserError, match="--insecure means no TLS"):
+        bus.bus_settings_from_args(_flags("--insecure", "--tls-dir", str(empty)))
+
+
+def test_the_default_certificate_folder_makes_a_tls_client(tmp_path, monkeypatch):
+    """With ``skylight certs`` output in $SKYLIGHT_CERTS, a service without TLS flags is a
+    client over TLS to tls/127.0.0.1:7447 with its own identity's files."""
+    from services.onboard.certs import make_certs
+
+    make_certs(tmp_path / "certs", ("r1",))
+    monkeypatch.setenv(bus.CERTS_ENV, str(tmp_path / "certs"))
+    s = bus.bus_settings_from_args(_flags(), identity="r1")
+    assert s.mode == "client" and s.effective_connect == ("tls/127.0.0.1:7447",)
+    assert s.tls is not None and s.tls.cert == tmp_path / "certs" / "r1" / "r1.pem"
+    assert "mutual TLS as 'r1'" in s.security_note()
 
 
 def test_keys():
@@ -116,7 +152,8 @@ def test_router_command_relays_between_clients(tmp_path):
     root = Path(__file__).resolve().parents[3]
     ep = bus.free_tcp_endpoint()
     env = {**os.environ, "PYTHONPATH": str(root)}
-    p = subprocess.Popen([sys.executable, "-m", "services.commands.cli", "router", "--listen", ep],
+    p = subprocess.Popen([sys.executable, "-m", "services.commands.cli", "router", "--listen", ep,
+                          "--insecure"],
                          cwd=root, env=env, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 20

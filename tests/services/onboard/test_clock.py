@@ -71,7 +71,7 @@ def test_scheduler_on_the_wall_clock_refuses_a_mission_already_over(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     env.pop("SKYLIGHT_DEBUG", None)
     proc = subprocess.run([sys.executable, "-m", "services.commands.cli", "scheduler", "--synthetic", "1",
-                           "--journal", str(tmp_path / "j.sqlite"), "--clock", "wall"],
+                           "--journal", str(tmp_path / "j.sqlite"), "--clock", "wall", "--insecure"],
                           cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2, proc.stderr
     assert "2025-01-01T00:00:00+00:00" in proc.stderr and "after its end" in proc.stderr

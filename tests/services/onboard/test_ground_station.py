@@ -154,7 +154,8 @@ def test_ground_cli_records_and_stops_cleanly_on_sigint(router, tmp_path, tiny_p
     env = {**os.environ, "RERUN": "on"}
     proc = subprocess.Popen(
         [sys.executable, "-m", "services.commands.cli", "ground", str(TINY), "--rover", "r1",
-         "--save", str(rrd), "--message-log", str(log), "--mode", "client", "--connect", ep],
+         "--save", str(rrd), "--message-log", str(log), "--mode", "client", "--connect", ep,
+         "--insecure"],
         cwd=REPO, env=env, stderr=subprocess.PIPE, text=True)
     try:
         # publish once the station says it is watching (subscribed and caught up)
@@ -225,7 +226,8 @@ def test_cmd_cli_exit_codes(router):
     """`skylight cmd` exits 0 when acknowledged and 2 with a clear message on a timeout."""
     ep, rsession = router
     sub, pub = _fake_scheduler(rsession, "r1", "command")
-    base = [sys.executable, "-m", "services.commands.cli", "cmd", "--mode", "client", "--connect", ep]
+    base = [sys.executable, "-m", "services.commands.cli", "cmd", "--mode", "client", "--connect", ep,
+            "--insecure"]
     ok = subprocess.run([*base, "resume", "--rover", "r1"], cwd=REPO, capture_output=True,
                         text=True, timeout=30)
     assert ok.returncode == 0, ok.stderr
@@ -245,7 +247,8 @@ def test_recorder_process_starts_subscribed_and_finalises_the_rrd(router, tmp_pa
     geom = scene_geometry(tiny_prepared)
     msgs = synthetic_mission(geom, n_visits=3, reject_prob=0.0, faults=False, seed=9)
     rrd = tmp_path / "m.rrd"
-    rec = RecorderProcess(TINY, "r1", rrd, ep, message_log=tmp_path / "m.jsonl")
+    rec = RecorderProcess(TINY, "r1", rrd, ep, message_log=tmp_path / "m.jsonl",
+                          bus_args=("--insecure",))
     rec.start(rsession, timeout_s=60)
     _publish_all(rsession, msgs)
     assert _wait(lambda: len((tmp_path / "m.jsonl").read_text().splitlines()) == len(msgs),
@@ -264,6 +267,6 @@ def test_ground_cli_refuses_a_bad_fault_script(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text("[[fault]]\nkind = 'nonsense'\n")
     code = main(["ground", str(TINY), "--save", str(tmp_path / "x.rrd"), "--faults", str(bad),
-                 "--duration", "0.1"])
+                 "--duration", "0.1", "--insecure"])
     err = capsys.readouterr().err
     assert code == 2 and "bad.toml" in err and "Traceback" not in err

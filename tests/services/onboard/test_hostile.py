@@ -493,7 +493,8 @@ def _env():
 
 def _scheduler(journal, ep, log, *extra):
     argv = [sys.executable, "-m", "services.commands.cli", "scheduler", "--synthetic", "1", "--journal",
-            str(journal), "--connect", ep, "--reoptimise-time", "0.3", *extra]
+            str(journal), "--connect", ep, "--reoptimise-time", "0.3",
+            *extra, *(() if "--tls-dir" in extra else ("--insecure",))]
     with open(log, "ab") as out:
         return subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, env=_env(), cwd=ROOT)
 
@@ -558,6 +559,26 @@ def test_scheduler_over_tls_obeys_only_ground_and_is_one_of_a_kind(tls_router, c
     del zenoh
 
 
+def test_liveliness_squatting_by_another_identity_does_not_stop_the_scheduler(tls_router,
+                                                                             certs, tmp_path):
+    """Over TLS the rover's (or the ground's) certificate cannot hold the scheduler's
+    liveliness token, so a squatter does not stop the real scheduler from starting."""
+    d = certs[0]
+    squatters = [_open(tls_router, d, i) for i in ("r1", "ground")]
+    tokens = [s.liveliness().declare_token(RoverKeys("r1").liveliness) for s in squatters]
+    log = tmp_path / "s.log"
+    s = _scheduler(tmp_path / "j.sqlite", tls_router, log, "--tls-dir", str(d))
+    try:
+        _wait(lambda: "up:" in log.read_text(), 60, "start-up", s, log)
+        assert s.poll() is None and "already running" not in log.read_text()
+    finally:
+        s.send_signal(2)
+        s.wait(30)
+        del tokens
+        for x in squatters:
+            x.close()
+
+
 def test_open_bus_says_so_once(tmp_path):
     """Without TLS the scheduler says at start-up, once, that the bus is open."""
     ep = free_tcp_endpoint()
@@ -576,8 +597,9 @@ def test_open_bus_says_so_once(tmp_path):
 
 def test_rover_survives_poison_and_ignores_forged_acks_and_plans(tmp_path):
     """The rover simulator keeps running through 200,000-deep plans, acks and clocks; a forged
-    Ack (another sender) deletes nothing and a forged plan of version 2^62 is not adopted;
-    its own scheduler's Ack is honoured."""
+    Ack (another sender, or the scheduler's name with no journal to show for it) deletes
+    nothing and a forged plan of version 2^62 is not adopted; its own scheduler's Ack counts
+    for exactly the reports its ``journaled`` queryable says it holds."""
     import zenoh
 
     from planner.plan import Plan
@@ -597,7 +619,7 @@ def test_rover_survives_poison_and_ignores_forged_acks_and_plans(tmp_path):
             rover = subprocess.Popen(
                 [sys.executable, "-m", "services.commands.cli", "rover-sim", "--instance", str(npz),
                  "--outbox", str(outbox), "--clock", "wall", "--rate", "20000", "--mode",
-                 "client", "--connect", ep], cwd=ROOT, env=_env(), stdout=out,
+                 "client", "--connect", ep, "--insecure"], cwd=ROOT, env=_env(), stdout=out,
                 stderr=subprocess.STDOUT)
         try:
             _wait(lambda: len(seen) >= 3, 30, "rover reports", rover, log)
@@ -618,18 +640,38 @@ def test_rover_survives_poison_and_ignores_forged_acks_and_plans(tmp_path):
             assert rover.poll() is None, log.read_text()
             db = sqlite3.connect(outbox)
             assert db.execute("SELECT COUNT(*) FROM report WHERE acked = 1").fetchone()[0] == 0
-            first = seen[0]
+            first, second = seen[0], seen[1]
+            # an ack claiming the scheduler, with no journal to show for it (the scheduler
+            # down): not taken
             session.put(k.ack, m.Ack(sender="scheduler-r1", seq=m.wall_us(),
-                                     highest_seq={"r1": first}, seqs={"r1": [first]})
+                                     highest_seq={"r1": second}, seqs={"r1": [first, second]})
+                        .model_dump_json())
+            time.sleep(1.0)
+            assert db.execute("SELECT COUNT(*) FROM report WHERE acked = 1").fetchone()[0] == 0
+            journal = {first}  # the scheduler's journal holds the first report only
+
+            def journaled(query):
+                asked = m.decode("journaled", query.payload.to_bytes())
+                held = [q for q in asked.seqs["r1"] if q in journal]
+                query.reply(k.journaled, m.JournalCheck(sender="scheduler-r1", seq=m.wall_us(),
+                                                        seqs={"r1": held}).model_dump_json())
+            q = session.declare_queryable(k.journaled, journaled)
+            session.put(k.ack, m.Ack(sender="scheduler-r1", seq=m.wall_us(),
+                                     highest_seq={"r1": second}, seqs={"r1": [first, second]})
                         .model_dump_json())
             _wait(lambda: sqlite3.connect(outbox).execute(
                 "SELECT acked FROM report WHERE seq = ?", (first,)).fetchone() == (1,), 10,
                 "the real ack", rover, log)
+            assert sqlite3.connect(outbox).execute(
+                "SELECT acked FROM report WHERE seq = ?", (second,)).fetchone() == (0,)
+            q.undeclare()
         finally:
             rover.send_signal(2)
             assert rover.wait(30) == 0
     text = log.read_text()
-    assert "Zenoh is open" in text and "not 'scheduler-r1'" in text and "plan version" not in text
+    assert "Zenoh is open" in text and "not 'scheduler-r1'" in text
+    assert f"plan version {2**62} (holding vNone) not confirmed" in text
+    assert f"plan version {2**62}:" not in text and "plan version 5:" not in text
 
 
 def test_scheduler_on_a_full_disk_keeps_running_and_acks_nothing_unjournaled(tmp_path):

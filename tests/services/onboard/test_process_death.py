@@ -98,7 +98,7 @@ def test_sigkill_of_the_scheduler_takes_its_worker_and_tracker_with_it(tmp_path)
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen([sys.executable, "-m", "services.commands.cli", "scheduler", "--synthetic",
                              "1", "--journal", str(tmp_path / "j.sqlite"), "--listen",
-                             "tcp/127.0.0.1:0"], cwd=ROOT, env=env,
+                             "tcp/127.0.0.1:0", "--insecure"], cwd=ROOT, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     kids: dict[int, str] = {}
     try:

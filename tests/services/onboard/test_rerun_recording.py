@@ -163,7 +163,7 @@ def test_reference_mission_recording_is_small_and_complete(tmp_path, monkeypatch
             g = subprocess.Popen(
                 [sys.executable, "-m", "services.commands.cli", "ground", str(scenario), "--rover", "r1",
                  "--save", str(rrd), "--message-log", str(log), "--mode", "client",
-                 "--connect", where["ep"]], cwd=repo, stderr=subprocess.PIPE, text=True)
+                 "--connect", where["ep"], "--insecure"], cwd=repo, stderr=subprocess.PIPE, text=True)
             for line in g.stderr:
                 if "watching" in line:
                     break

@@ -45,7 +45,8 @@ class Scheduler:
     def __init__(self, journal: Path, endpoint: str, log: Path, *extra: str):
         self.argv = [sys.executable, "-m", "services.commands.cli", "scheduler", "--synthetic",
                      str(SEED), "--journal", str(journal), "--connect", endpoint,
-                     "--listen", "tcp/127.0.0.1:0", "--reoptimise-time", "0.5", *extra]
+                     "--listen", "tcp/127.0.0.1:0", "--reoptimise-time", "0.5", "--insecure",
+                     *extra]
         self.log = log
         self.p: subprocess.Popen | None = None
 
@@ -302,7 +303,8 @@ def test_clock_division_boundary_and_ground_commands(bus, tmp_path):
 
 
 def _cli(*args, timeout=60):
-    return subprocess.run([sys.executable, "-m", "services.commands.cli", "scheduler", *args],
+    return subprocess.run([sys.executable, "-m", "services.commands.cli", "scheduler", *args,
+                           "--insecure"],
                           capture_output=True, text=True, env=_env(), cwd=ROOT, timeout=timeout)
 
 
