@@ -145,7 +145,8 @@ def test_scheduler_refuses_an_empty_journal_and_takes_new(tmp_path, capsys):
     """``skylight scheduler`` on an empty journal file says what to do (--new) and exits 2."""
     journal = tmp_path / "j.sqlite"
     journal.write_bytes(b"")
-    code, err = _cli(capsys, "scheduler", "--synthetic", "1", "--journal", journal, "--quiet")
+    code, err = _cli(capsys, "scheduler", "--synthetic", "1", "--journal", journal, "--quiet",
+                     "--insecure")
     assert code == 2 and str(journal) in err and "--new" in err
 
 

@@ -598,7 +598,8 @@ def test_open_bus_says_so_once(tmp_path):
 def test_rover_survives_poison_and_ignores_forged_acks_and_plans(tmp_path):
     """The rover simulator keeps running through 200,000-deep plans, acks and clocks; a forged
     Ack (another sender, or the scheduler's name with no journal to show for it) deletes
-    nothing and a forged plan of version 2^62 is not adopted; its own scheduler's Ack counts
+    nothing and forged plans (version 2^62, or 10^6 with no plan/latest to confirm it) are
+    not adopted; its own scheduler's Ack counts
     for exactly the reports its ``journaled`` queryable says it holds."""
     import zenoh
 
@@ -635,7 +636,9 @@ def test_rover_survives_poison_and_ignores_forged_acks_and_plans(tmp_path):
                                 sender="mallory", seq=m.wall_us(), made_at_s=0.0).model_dump()
             session.put(k.plan, json.dumps(plan, default=str))  # a forged sender
             plan["version"], plan["sender"] = 2**62, "scheduler-r1"
-            session.put(k.plan, json.dumps(plan, default=str))  # a forged version
+            session.put(k.plan, json.dumps(plan, default=str))  # a version out of range
+            plan["version"] = 10**6
+            session.put(k.plan, json.dumps(plan, default=str))  # a forged version jump
             time.sleep(1.0)
             assert rover.poll() is None, log.read_text()
             db = sqlite3.connect(outbox)
@@ -670,8 +673,8 @@ def test_rover_survives_poison_and_ignores_forged_acks_and_plans(tmp_path):
             assert rover.wait(30) == 0
     text = log.read_text()
     assert "Zenoh is open" in text and "not 'scheduler-r1'" in text
-    assert f"plan version {2**62} (holding vNone) not confirmed" in text
-    assert f"plan version {2**62}:" not in text and "plan version 5:" not in text
+    assert "plan version 1000000 (holding vNone) not confirmed" in text
+    assert "plan version 1000000:" not in text and "plan version 5:" not in text
 
 
 def test_scheduler_on_a_full_disk_keeps_running_and_acks_nothing_unjournaled(tmp_path):
