@@ -336,7 +336,7 @@ def _rover_proc(npz, outbox, endpoint):
     return subprocess.Popen(
         [sys.executable, "-m", "services.commands.cli", "rover_sim", "--instance", str(npz), "--outbox",
          str(outbox), "--clock", "wall", "--rate", "20000", "--mode", "client", "--connect",
-         endpoint, "--quiet"], cwd=root, env={**os.environ, "PYTHONPATH": str(root)},
+         endpoint, "--quiet", "--insecure"], cwd=root, env={**os.environ, "PYTHONPATH": str(root)},
         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
 
@@ -352,7 +352,7 @@ def test_rover_process_keeps_reports_across_sigkill_and_resends_them(tmp_path):
     import zenoh
 
     from planner.problem import save_instance
-    from schemas.messages import Ack, decode
+    from schemas.messages import Ack, JournalCheck, decode, wall_us
     from services.onboard.bus import BusSettings, free_tcp_endpoint
 
     npz = save_instance(random_instance(1), tmp_path / "i.npz")
@@ -386,7 +386,15 @@ def test_rover_process_keeps_reports_across_sigkill_and_resends_them(tmp_path):
             ack_pub.put(Ack(sender="scheduler-r1", seq=msg.seq, highest_seq={"r1": msg.seq},
                             seqs={"r1": [msg.seq]}).model_dump_json())
 
+        def on_journaled(query):  # the listener "journals" what it got: it says so when asked
+            asked = decode("journaled", query.payload.to_bytes())
+            with lock:
+                held = [q for q in asked.seqs.get("r1", []) if q in got]
+            query.reply("skylight/r1/journaled", JournalCheck(
+                sender="scheduler-r1", seq=wall_us(), seqs={"r1": held}).model_dump_json())
+
         sub = session.declare_subscriber("skylight/r1/state", on_report)
+        journaled = session.declare_queryable("skylight/r1/journaled", on_journaled)
         second = _rover_proc(npz, outbox, endpoint)
         try:
             deadline = time.monotonic() + 30
@@ -402,7 +410,7 @@ def test_rover_process_keeps_reports_across_sigkill_and_resends_them(tmp_path):
         finally:
             second.send_signal(signal.SIGINT)
             assert second.wait(20) == 0, second.stderr.read()
-        del sub
+        del sub, journaled
     snap = json.loads(sqlite3.connect(outbox).execute(
         "SELECT value FROM meta WHERE key = 'sim_snapshot'").fetchone()[0])
     assert snap["t_s"] > before_t_s  # the wall-clock rover resumed, it did not start over
