@@ -17,7 +17,7 @@ from services.pipeline.errors import UserError
 # In help order. Every module listed here must exist.
 COMMANDS = (
     "demo", "prepare", "plan", "compare", "bench", "report", "render", "reconstruct",
-    "evaluate", "model", "generate", "campaign",
+    "evaluate", "model", "generate", "calibrate", "campaign",
     "mission", "scheduler", "rover_sim", "router", "ground", "cmd", "certs", "schemas", "view",
 )
 

@@ -101,6 +101,9 @@ class MissionSettings:
         lockstep, wall seconds before the clock starts with ``wall``.
     clock_hz : float
         Clock messages per wall second (``wall``).
+    objective : str
+        What the offline plan and the scheduler's repairs maximise (``services.pipeline.objectives``;
+        the mission's figures are OPTWIND's either way).
     scheduler_args : tuple of str
         Extra flags for ``skylight scheduler``.
     rover_args : tuple of str
@@ -131,6 +134,7 @@ class MissionSettings:
     drain_timeout_s: float | None = None
     startup_timeout_s: float | None = None
     clock_hz: float = 20.0
+    objective: str = "optwind"
     scheduler_args: tuple[str, ...] = ()
     rover_args: tuple[str, ...] = ()
     rerun: str | None = None
@@ -326,7 +330,8 @@ def _run_on(settings: MissionSettings, inst: Instance, inst_args: list[str], wor
     endpoint = net.endpoint
     sched = _Proc("scheduler", scheduler_argv(
         inst_args, settings.rover, journal, endpoint, settings.solver,
-        (*settings.scheduler_args, *net.child_args(f"scheduler-{settings.rover}")),
+        ("--objective", settings.objective, *settings.scheduler_args,
+         *net.child_args(f"scheduler-{settings.rover}")),
         settings.clock), work / "scheduler.log")
     rover = _Proc("rover", rover_argv(inst_args, settings.rover, outbox, endpoint, faults_path,
                                       settings.seed, (*settings.rover_args,
@@ -564,9 +569,13 @@ def main(settings: MissionSettings, on_event: EventCallback | None = None) -> Mi
             from services.onboard.scheduler import lockstep_solver_params
 
             params = lockstep_solver_params(settings.offline_iterations)
+        from services.pipeline.objectives import objective
+
         offline = offline_plan(inst, settings.solver, settings.solver_time_limit_s
                                if params is None else LOCKSTEP_OFFLINE_CAP_WALL_S,
-                               settings.seed, params)
+                               settings.seed, params,
+                               objective(settings.objective) if settings.objective != "optwind"
+                               else None)
         run = run_once(settings, inst, inst_args, base / "run", settings.faults,
                        "faults" if settings.faults else "run", say, record_to=settings.rerun)
         free = None

@@ -151,16 +151,18 @@ def startup_times(events: list[bytes]) -> dict[str, float]:
 
 
 def offline_plan(inst: Instance, solver: str, time_limit_s: float, seed: int,
-                 params: Any = None) -> dict:
-    """Plan once up front; its value, distance, images and value by each division end.
-    ``params`` (``planner.solvers.params.SolverParams``): the solver's, e.g. a counted budget
-    so that the plan does not depend on the machine."""
+                 params: Any = None, objective: Any = None) -> dict:
+    """Plan once up front (for ``objective``, default OPTWIND); its value, distance, images
+    and, by OPTWIND's judge as every mission figure, value by each division end. ``params``
+    (``planner.solvers.params.SolverParams``): the solver's, e.g. a counted budget so that the
+    plan does not depend on the machine."""
     from planner.feasibility import route_distance_m
     from planner.scoring import score_route
     from planner.solvers import get_solver, solve_checked
 
     plan, score = solve_checked(get_solver(solver, params), inst, time_limit_s=time_limit_s,
-                                seed=seed)
+                                seed=seed, objective=objective)
+    score = score_route(inst, plan.nodes)
     ends = division_ends_s(inst)
     over_time = [(t, score_route(inst, [v.node for v in plan.visits if v.depart_s <= t + 1e-6])
                   .model_value_pct) for t in ends]

@@ -32,9 +32,10 @@ Determinism: guided local search stopped by a time limit depends on machine load
 by counts, not time, and the same seed gives the same plan (``time_limit_s`` then only acts
 as a safety net). The ILS draws all its randomness from ``numpy.random.default_rng(seed)``.
 
-On the OPTW benchmark OR-Tools alone is weak (about 14.5 % mean gap measured before this
-work); the ILS does nearly all the work there and OR-Tools gets ``ortools_fraction`` of the
-time. The defaults (``RoutingParams``) were tuned on the OPTW instances the benchmark reports.
+On the OPTW benchmark OR-Tools alone is far from the best-known scores, so the ILS does
+nearly all the work there and OR-Tools gets ``ortools_fraction`` of the time. The defaults
+(``RoutingParams``) were tuned on the OPTW instances the benchmark reports
+(``planner.optw.TUNING_INSTANCES``; docs/results/optw.md).
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from planner.feasibility import Residual, check_plan, residual_of, schedule, why_infeasible
+from planner.objective import OPTWIND, Objective
 from planner.plan import Plan
 from planner.problem import Instance
 from planner.scaling import scale_for
@@ -89,7 +91,8 @@ class RoutingSolver:
     def solve(self, instance: Instance, *, state: MissionState | None = None,
               time_limit_s: float = 10.0, seed: int = 0,
               on_progress: ProgressCallback | None = None,
-              warm_start: Plan | Sequence[int] | None = None) -> Plan:
+              warm_start: Plan | Sequence[int] | None = None,
+              objective: Objective | None = None) -> Plan:
         """Plan one route for ``instance`` from ``state`` within ``time_limit_s`` seconds.
 
         Parameters
@@ -97,6 +100,9 @@ class RoutingSolver:
         warm_start : Plan or sequence of int, optional
             A route to start from (global node ids in order, e.g. the current plan); the
             visits that are no longer possible are dropped.
+        objective : Objective, optional
+            What to maximise (:mod:`planner.objective`; default OPTWIND). The searches only
+            see it through the trackers of :mod:`planner.solvers.routing.values`.
 
         Returns
         -------
@@ -117,7 +123,7 @@ class RoutingSolver:
         deadline = t_start + time_limit_s
         p = self.params
         res = residual_of(instance, state)
-        valuer = Valuer(res, state)
+        valuer = Valuer(res, state, objective or OPTWIND)
         rng = np.random.default_rng(seed)
         info: dict = {"candidates": res.m, "additive": valuer.additive}
 
