@@ -103,6 +103,9 @@ def test_default_mission_keeps_a_hostile_local_process_out(tmp_path):
     assert "mutual TLS as 'r1'" in rover_log and "plan version 1000000:" not in rover_log
 
 
+# slow: a second whole mission of ~2 min; the rover's checks themselves are in the default run
+# (tests/services/onboard/test_hostile.py)
+@pytest.mark.slow
 def test_insecure_mission_still_refuses_the_forged_plan_and_acks(tmp_path):
     """With --insecure the hostile process joins, puts a plan of version 10^6 claiming the
     scheduler, and in the scheduler's outage a burst of such plans and of acks of every report
