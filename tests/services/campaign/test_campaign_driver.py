@@ -182,7 +182,11 @@ def test_a_cluster_through_the_ray_client_gives_the_same_table(local_run, campai
                                  f"--ray-client-server-port={client}", "--num-cpus=2",
                                  "--node-ip-address=127.0.0.1", "--include-dashboard=false",
                                  "--disable-usage-stats", f"--temp-dir={ray_tmp}"],
-                                stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+                                stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                                # the client server a connection starts gets 30 s to answer by
+                                # default, which a loaded 2-core machine can miss
+                                env={**os.environ,
+                                     "RAY_CLIENT_SERVER_CHECK_CHANNEL_TIMEOUT_S": "180"})
         deadline = time.monotonic() + 120
         while True:  # the client server takes a while to listen
             try:

@@ -488,7 +488,7 @@ def test_access_rules_follow_who_may_say_what(tls_router, certs):
 
 
 def _env():
-    return {**os.environ, "PYTHONPATH": str(ROOT)}
+    return {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONUNBUFFERED": "1"}
 
 
 def _scheduler(journal, ep, log, *extra):
@@ -635,11 +635,16 @@ def test_rover_survives_poison_and_ignores_forged_acks_and_plans(tmp_path):
             plan = plan_to_wire(inst, Plan(visits=()), version=5, based_on_state_seq=None,
                                 sender="mallory", seq=m.wall_us(), made_at_s=0.0).model_dump()
             session.put(k.plan, json.dumps(plan, default=str))  # a forged sender
+            # each forged plan seen before the next (under load a later one could otherwise
+            # stand in for it while the rover is still parsing the poison)
+            _wait(lambda: "not 'scheduler-r1'" in log.read_text(), 30,
+                  "the forged sender refused", rover, log)
             plan["version"], plan["sender"] = 2**62, "scheduler-r1"
             session.put(k.plan, json.dumps(plan, default=str))  # a version out of range
             plan["version"] = 10**6
             session.put(k.plan, json.dumps(plan, default=str))  # a forged version jump
-            time.sleep(1.0)
+            _wait(lambda: "plan version 1000000 (holding vNone) not confirmed"
+                  in log.read_text(), 30, "the version jump unconfirmed", rover, log)
             assert rover.poll() is None, log.read_text()
             db = sqlite3.connect(outbox)
             assert db.execute("SELECT COUNT(*) FROM report WHERE acked = 1").fetchone()[0] == 0
