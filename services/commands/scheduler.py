@@ -58,6 +58,10 @@ def register(subparsers) -> None:
                         "one site at one time)")
     p.add_argument("--faults", type=Path,
                    help="the mission's fault script (its partition faults cut team news)")
+    p.add_argument("--join-on-stdin", action="store_true",
+                   help="load, recover the journal and start the solver process, then wait "
+                        "for a line on standard input before joining the bus (a mission "
+                        "runner restarting a killed scheduler at a mission time)")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     add_bus_arguments(p)
     p.set_defaults(func=run)
@@ -83,7 +87,8 @@ def run(args: argparse.Namespace) -> int:
         reoptimise_iterations=args.reoptimise_iterations,
         reoptimise_charge_s=args.reoptimise_charge,
         max_payload_bytes=args.max_payload, max_clock_skew_s=args.max_clock_skew,
-        new_journal=args.new, team=args.team, keep_out_m=args.keep_out, faults=args.faults)
+        new_journal=args.new, team=args.team, keep_out_m=args.keep_out, faults=args.faults,
+        join_on_stdin=args.join_on_stdin)
 
     def say(msg: str) -> None:
         if not args.quiet:

@@ -182,13 +182,26 @@ class _Proc:
         self.exit_codes: list[int] = []
         self.p: subprocess.Popen | None = None
 
-    def start(self) -> None:
+    def start(self, *, held: bool = False) -> None:
+        """Start the process; ``held``: a scheduler that waits, loaded, for :meth:`release`
+        (``--join-on-stdin``)."""
         log = open(self.log_path, "ab")  # noqa: SIM115 - handed to the child, closed below
         try:
-            self.p = subprocess.Popen(self.argv, stdout=log, stderr=subprocess.STDOUT,
-                                      stdin=subprocess.DEVNULL, env=_child_env())
+            self.p = subprocess.Popen(self.argv + (["--join-on-stdin"] if held else []),
+                                      stdout=log, stderr=subprocess.STDOUT,
+                                      stdin=subprocess.PIPE if held else subprocess.DEVNULL,
+                                      env=_child_env())
         finally:
             log.close()
+
+    def release(self) -> None:
+        """Let a process started ``held`` go on (a no-op for one that was not)."""
+        if self.p is not None and self.p.stdin is not None:
+            try:
+                self.p.stdin.write(b"go\n")
+                self.p.stdin.close()
+            except OSError:  # it has died: the caller's liveness check says so
+                pass
 
     def alive(self) -> bool:
         return self.p is not None and self.p.poll() is None
@@ -477,20 +490,24 @@ def _fly_lockstep(settings: MissionSettings, session: Any, sched: _Proc, rover: 
                 _kill_at, down_until = pending.pop(0)
                 sched.kill()
                 conductor.leave(sid)
+                # its successor starts now and waits, loaded, for its mission time: the
+                # restart then costs no process start in wall time (the journal is not
+                # written while the scheduler is down)
+                sched.start(held=True)
                 on_event(f"[{label}] t={t:.0f}s: SIGKILL scheduler (restart at "
                          f"t={down_until:.0f}s)")
             elif down_until is not None and t >= down_until - 1e-9:
-                sched.start()
+                sched.release()
+                down_until = None  # from here a dead scheduler is an error of the run
                 conductor.wait_joined([sid], check, params.hang_wall_s)
                 restarts += 1
-                down_until = None
                 on_event(f"[{label}] t={t:.0f}s: scheduler restarted")
             if t >= mission_length_s:
                 if down_until is not None:  # a kill whose restart falls after the end
-                    sched.start()
+                    sched.release()
+                    down_until = None
                     conductor.wait_joined([sid], check, params.hang_wall_s)
                     restarts += 1
-                    down_until = None
                 if read_stats(outbox)["unacked"] == 0:
                     finished = True
                     break
@@ -505,8 +522,9 @@ def _fly_lockstep(settings: MissionSettings, session: Any, sched: _Proc, rover: 
             events = [k for k, _r in pending[:1]] + ([down_until] if down_until else [])
             t = conductor.next_time(t, due, in_flight, events, mission_length_s)
         causes = ", ".join(f"{k} {v}" for k, v in sorted(conductor.steps_by_cause.items()))
+        waited = ", ".join(f"{p} {s:.1f} s" for p, s in sorted(conductor.waited_wall_s.items()))
         notes.append(f"lockstep: {conductor.step} steps in {time.monotonic() - wall0:.1f} wall s "
-                     f"({causes})")
+                     f"({causes}; waiting last on {waited})")
         if conductor.rejected:
             notes.append(f"lockstep: {conductor.rejected} step acknowledgments refused")
         return finished, restarts

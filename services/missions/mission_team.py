@@ -427,13 +427,14 @@ def _fly_team_lockstep(settings: TeamMissionSettings, session: Any, ids: list[st
                     _kill_at, down_until[r] = kills[r].pop(0)
                     scheds[r].kill()
                     conductor.leave(f"scheduler-{r}")
+                    scheds[r].start(held=True)  # loaded by its restart (as in mission.py)
                     on_event(f"[{label}] t={t:.0f}s: SIGKILL scheduler-{r} (restart at "
                              f"t={down_until[r]:.0f}s)")
                 elif r in down_until and (t >= down_until[r] - 1e-9 or t >= mission_length_s):
-                    scheds[r].start()
+                    scheds[r].release()
+                    del down_until[r]
                     conductor.wait_joined([f"scheduler-{r}"], check, params.hang_wall_s)
                     restarts[r] += 1
-                    del down_until[r]
                     on_event(f"[{label}] t={t:.0f}s: scheduler-{r} restarted")
             if t >= mission_length_s:
                 live = [r for r in ids if r not in lost]
@@ -455,8 +456,9 @@ def _fly_team_lockstep(settings: TeamMissionSettings, session: Any, ids: list[st
                 list(down_until.values()) + [v for r, v in lost_at.items() if r not in lost]
             t = conductor.next_time(t, due, in_flight, events, mission_length_s)
         causes = ", ".join(f"{k} {v}" for k, v in sorted(conductor.steps_by_cause.items()))
+        waited = ", ".join(f"{p} {s:.1f} s" for p, s in sorted(conductor.waited_wall_s.items()))
         notes.append(f"lockstep: {conductor.step} steps in {time.monotonic() - wall0:.1f} wall s "
-                     f"({causes})")
+                     f"({causes}; waiting last on {waited})")
         return finished
     finally:
         conductor.close()

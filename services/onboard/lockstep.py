@@ -264,6 +264,7 @@ class _Member:
     baseline: dict[str, int] = field(default_factory=dict)  # totals when it joined
     done_step: int = -2
     next_due_s: float | None = None
+    done_wall: float = 0.0  # perf_counter when its last acknowledgment was taken in
 
 
 class Conductor:
@@ -292,6 +293,8 @@ class Conductor:
         self.step = 0
         self.t_s = 0.0
         self.steps_by_cause: Counter[str] = Counter()
+        #: wall seconds of steps, each charged to the member whose acknowledgment came last
+        self.waited_wall_s: Counter[str] = Counter()
         self.rejected = 0
         self._clock = session.declare_publisher(CLOCK_KEY)
         self._subs = [session.declare_subscriber(k, self._on_done) for k in self._done_keys]
@@ -333,6 +336,7 @@ class Conductor:
         if msg.step >= 0 and msg.step > mem.done_step:
             mem.done_step = msg.step
             mem.next_due_s = msg.next_due_s
+            mem.done_wall = time.perf_counter()
 
     def _drain(self, block_s: float) -> None:
         import queue
@@ -377,6 +381,7 @@ class Conductor:
         self.t_s = t_s
         msg = Clock(sender=self.sender, seq=self._seq(), t_s=t_s, rate=0.0, step=self.step,
                     expect=self.expect())
+        wall0 = time.perf_counter()
         self._clock.put(msg.model_dump_json())
         deadline = time.monotonic() + self.params.hang_wall_s
         while any(m.done_step < self.step for m in self._members.values()):
@@ -392,10 +397,9 @@ class Conductor:
                     if not k.endswith(LAZY_SUFFIXES)}
         in_flight = any(self._total[k] > before.get(k, 0) for k in listened)
         dues = [m.next_due_s for m in self._members.values() if m.next_due_s is not None]
-        import os
-        if os.environ.get("LS_TRACE"):
-            with open(os.environ["LS_TRACE"], "a") as fh:
-                fh.write(f"{self.step} {t_s:.3f} {in_flight} " + " ".join(f"{p}={m.next_due_s}" for p, m in self._members.items()) + "\n")
+        if self._members:  # the step's wall time, charged to the member that answered last
+            last = max(self._members.items(), key=lambda pm: pm[1].done_wall)[0]
+            self.waited_wall_s[last] += time.perf_counter() - wall0
         return (min(dues) if dues else None), in_flight
 
     def next_time(self, t_s: float, next_due_s: float | None, in_flight: bool,

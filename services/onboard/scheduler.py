@@ -132,6 +132,13 @@ class SchedulerSettings:
     faults : Path or None
         The mission's fault script: its ``partition`` faults cut team news (a simulation of
         the link; ``services.onboard.faults.TeamLink``).
+    join_on_stdin : bool
+        Load the instance, recover the journal and start the re-optimisation process, then
+        wait for a line (or the end) on standard input before joining the bus: a lockstep
+        mission runner starts a killed scheduler's successor at the kill, so the restart it
+        releases at its mission time costs no imports and no process start in wall time
+        (nobody writes the journal while its scheduler is down, so recovering early reads
+        what recovering at the restart would).
     """
 
     journal: Path
@@ -160,6 +167,7 @@ class SchedulerSettings:
     team_period_s: float | None = None
     team_start_wait_s: float = 10.0
     faults: Path | None = None
+    join_on_stdin: bool = False
 
     def __post_init__(self) -> None:
         given = [x is not None for x in (self.scenario, self.instance_path, self.synthetic_seed)]
@@ -280,6 +288,7 @@ class _Service:
         self.dropped = 0
         self.reoptimiser = reoptimiser or _Reoptimiser(core.base_instance)
         self._last_coverage = 0.0
+        self._last_coverage_t_s = -math.inf  # mission time of the last coverage message
         self._coverage_dirty = False
         self._high: dict[str, int] = core.journal.highest_seq()
         self._pending: list[str] = []
@@ -422,6 +431,7 @@ class _Service:
         self.put_json(self.keys.plan, payload)
         self.out.publish(self.keys.coverage, coverage)
         self._last_coverage, self._coverage_dirty = time.monotonic(), False
+        self._last_coverage_t_s = self.core.now_s()
         self.publish_news()  # the team hears of the new commitments at once
         self.event("replan", f"plan v{pub.version} ({pub.method}, {len(pub.plan.visits)} visits) "
                    f"after {pub.latency_s * 1e3:.1f} ms: {pub.reason}",
@@ -524,6 +534,7 @@ class _Service:
     def publish_coverage(self) -> None:
         self.out.put(self.keys.coverage, m.Coverage, **self.core.coverage_fields())
         self._last_coverage, self._coverage_dirty = time.monotonic(), False
+        self._last_coverage_t_s = self.core.now_s()
 
     def reoptimise_budget_s(self) -> float:
         """Wall seconds for a re-optimisation: the setting, capped to half the wall time left
@@ -760,7 +771,9 @@ class _Service:
                     reasons, self._pending = self._pending, []
                     self.do_replan("; ".join(dict.fromkeys(reasons)))
                 self.lockstep_reoptimised(t, stop)
-                if self._coverage_dirty:
+                if self._coverage_dirty and (
+                        t - self._last_coverage_t_s >= LOCKSTEP_COVERAGE_PERIOD_S
+                        or t >= self.mission_end_s):
                     self.publish_coverage()
             else:
                 self.team_tick()
@@ -908,6 +921,11 @@ def _bounded_refs(refs: dict) -> dict:
 LOCKSTEP_REPAIR_BUDGET_S = 60.0
 #: Lockstep: mission seconds between two heartbeat team news.
 LOCKSTEP_TEAM_PERIOD_S = 600.0
+#: Lockstep: least mission time between two coverage messages caused by reports alone (a plan
+#: carries its own). Building one costs tens of milliseconds on the step's critical path, and
+#: most reports (a heartbeat) change only its ``t_s``; from the mission's end on every change
+#: is published, so the last coverage message is the final one.
+LOCKSTEP_COVERAGE_PERIOD_S = 21600.0
 LOCKSTEP_SOLVE_CAP_WALL_S = 300.0
 
 
@@ -1014,6 +1032,24 @@ class _Reoptimiser:
         self._results.close()
 
 
+def _wait_for_release(stop: threading.Event, say: Callable[[str], None]) -> float:
+    """Block until a line or the end of standard input (or ``stop``); the wall seconds held."""
+    import sys
+
+    t0 = time.perf_counter()
+    released = threading.Event()
+
+    def read() -> None:
+        sys.stdin.readline()
+        released.set()
+
+    threading.Thread(target=read, name="skylight-release", daemon=True).start()
+    say("ready to join; held until released on standard input")
+    while not (released.is_set() or stop.is_set()):
+        released.wait(0.1)
+    return time.perf_counter() - t0
+
+
 def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
          on_log: Callable[[str], None] | None = None) -> int:
     """Run the scheduler until SIGINT/SIGTERM (or ``stop`` is set). Returns 0.
@@ -1071,6 +1107,7 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
     # started before the bus, so its imports (the solvers, OR-Tools) overlap the bus's set-up
     reoptimiser = _Reoptimiser(core.base_instance)
     try:
+        held_s = _wait_for_release(stop, say) if settings.join_on_stdin else 0.0
         try:
             session_cm = zenoh.open(settings.bus.to_config())
         except zenoh.ZError as exc:
@@ -1080,7 +1117,7 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
             _refuse_if_live(session, RoverKeys(settings.rover))
             svc = _Service(settings, session, core, say, reoptimiser)
             svc.startup.update(load_s=load_s, recover_s=recover_s,
-                               bus_s=time.perf_counter() - t0 - recover_s)
+                               bus_s=time.perf_counter() - t0 - recover_s - held_s)
             svc.core_clock = clock
             keys = svc.keys
             if lockstep:
