@@ -457,8 +457,10 @@ def _fly_lockstep(settings: MissionSettings, session: Any, sched: _Proc, rover: 
     keys = RoverKeys(settings.rover)
     sid = f"scheduler-{settings.rover}"
     params = settings.lockstep
+    # the scheduler steps only when it has work (a report, something due): most steps are the
+    # rover's alone; from the mission's end on everyone steps (the last coverage goes out)
     conductor = Conductor(session, {keys.rover_done: settings.rover, keys.scheduler_done: sid},
-                          params)
+                          params, on_demand=(sid,))
     down_until: float | None = None
 
     def check() -> None:
@@ -481,7 +483,7 @@ def _fly_lockstep(settings: MissionSettings, session: Any, sched: _Proc, rover: 
         finished = False
         wall0 = time.monotonic()
         while True:
-            due, in_flight = conductor.run_step(t, check)
+            due, in_flight = conductor.run_step(t, check, everyone=t >= mission_length_s)
             if not obs.plans and t >= settings.start_s:
                 raise RuntimeError(f"no plan from the scheduler within "
                                    f"{settings.start_s:.0f} mission s:\n"

@@ -136,6 +136,7 @@ class Participant:
         self._ready = False
         self.joined = False
         self.last_step = -1
+        self.steps = 0  # steps this process took part in
         self.sent: Counter[str] = Counter()
         self.shortfalls = 0  # steps that went on without every expected message
         self.busy_wall_s = 0.0  # wall time spent on steps (from the tick to the done)
@@ -235,6 +236,7 @@ class Participant:
     def done(self, tick: Tick, next_due_s: float | None) -> None:
         """Say that every piece of work due up to ``tick.t_s`` is done."""
         self.last_step = tick.step
+        self.steps += 1
         self._publish(tick.step, tick.t_s, next_due_s)
         self.busy_wall_s += time.perf_counter() - self._tick_wall
 
@@ -250,7 +252,8 @@ class Participant:
         self._pub.put(msg.model_dump_json())
 
     def close(self) -> None:
-        self.say(f"lockstep: {self.last_step + 1} steps, {self.busy_wall_s:.1f} wall s busy "
+        self.say(f"lockstep: {self.steps} steps (to step {self.last_step}), "
+                 f"{self.busy_wall_s:.1f} wall s busy "
                  f"on them" + (f", {self.shortfalls} with messages missing"
                                if self.shortfalls else ""))
         self._sub.undeclare()
@@ -265,6 +268,7 @@ class _Member:
     done_step: int = -2
     next_due_s: float | None = None
     done_wall: float = 0.0  # perf_counter when its last acknowledgment was taken in
+    told: dict[str, int] = field(default_factory=dict)  # its expect at its last step
 
 
 class Conductor:
@@ -278,13 +282,21 @@ class Conductor:
     params : LockstepParams
     sender : str
         The runner's sender id on ``skylight/clock``.
+    on_demand : iterable of str
+        Participants stepped only when they have something to do: their first step, a step
+        at or past the ``next_due_s`` they gave, a message on a key they listen to (an ``ack``
+        excepted) sent since their last step, or a step the runner gives to everyone. The
+        rest take part in every step. A participant whose step with nothing to take in and
+        nothing due changes nothing but its clock (a scheduler) can be on demand; a rover
+        simulator, whose state moves with every step, cannot without changing the mission.
     """
 
     def __init__(self, session: Any, done_keys: dict[str, str], params: LockstepParams,
-                 sender: str = "mission") -> None:
+                 sender: str = "mission", on_demand: Iterable[str] = ()) -> None:
         import queue
 
         self.params, self.sender = params, sender
+        self._on_demand = frozenset(on_demand)
         self._done_keys = dict(done_keys)
         self._inbox: queue.Queue = queue.Queue()
         self._members: dict[str, _Member] = {}
@@ -369,8 +381,19 @@ class Conductor:
         return {pid: {k: self._total[k] - mem.baseline.get(k, 0) for k in mem.listens}
                 for pid, mem in self._members.items()}
 
-    def run_step(self, t_s: float, check: Callable[[], None]) -> tuple[float | None, bool]:
-        """Publish the step at ``t_s`` and wait for every member's acknowledgment.
+    def _wanted(self, pid: str, mem: _Member, t_s: float, expect: dict[str, int]) -> bool:
+        """Whether ``pid`` takes part in the step at ``t_s`` (see ``on_demand``)."""
+        if pid not in self._on_demand or mem.done_step < 0:
+            return True
+        if mem.next_due_s is not None and mem.next_due_s <= t_s + 1e-9:
+            return True
+        return any(n > mem.told.get(k, 0) for k, n in expect.items()
+                   if not k.endswith(LAZY_SUFFIXES))
+
+    def run_step(self, t_s: float, check: Callable[[], None], *,
+                 everyone: bool = False) -> tuple[float | None, bool]:
+        """Publish the step at ``t_s`` and wait for the acknowledgment of every member that
+        takes part in it (all of them with ``everyone``; see ``on_demand``).
 
         Returns the earliest ``next_due_s`` of the members (None: none has any) and whether a
         message is on its way to a member (published in this step on a key it listens to).
@@ -379,26 +402,31 @@ class Conductor:
 
         before = dict(self._total)
         self.t_s = t_s
+        expect = {pid: exp for pid, exp in self.expect().items()
+                  if everyone or self._wanted(pid, self._members[pid], t_s, exp)}
+        stepping = [self._members[pid] for pid in expect]
         msg = Clock(sender=self.sender, seq=self._seq(), t_s=t_s, rate=0.0, step=self.step,
-                    expect=self.expect())
+                    expect=expect)
         wall0 = time.perf_counter()
         self._clock.put(msg.model_dump_json())
         deadline = time.monotonic() + self.params.hang_wall_s
-        while any(m.done_step < self.step for m in self._members.values()):
+        while any(m.done_step < self.step for m in stepping):
             check()
             if time.monotonic() >= deadline:
-                late = sorted(p for p, m in self._members.items() if m.done_step < self.step)
+                late = sorted(p for p in expect if self._members[p].done_step < self.step)
                 raise RuntimeError(f"lockstep step {self.step} at t={t_s:.0f}s: no word from "
                                    f"{', '.join(late)} within {self.params.hang_wall_s:.0f} "
                                    "wall s")
             self._drain(0.05)
+        for pid, exp in expect.items():
+            self._members[pid].told = exp
         self.step += 1
         listened = {k for m in self._members.values() for k in m.listens
                     if not k.endswith(LAZY_SUFFIXES)}
         in_flight = any(self._total[k] > before.get(k, 0) for k in listened)
         dues = [m.next_due_s for m in self._members.values() if m.next_due_s is not None]
-        if self._members:  # the step's wall time, charged to the member that answered last
-            last = max(self._members.items(), key=lambda pm: pm[1].done_wall)[0]
+        if expect:  # the step's wall time, charged to the member that answered last
+            last = max(expect, key=lambda pid: self._members[pid].done_wall)
             self.waited_wall_s[last] += time.perf_counter() - wall0
         return (min(dues) if dues else None), in_flight
 
