@@ -97,3 +97,63 @@ def test_params_refuse_bad_values(kw):
     """Lockstep parameters check themselves."""
     with pytest.raises(ValueError):
         LockstepParams(**kw)
+
+
+class _Sample:
+    def __init__(self, key: str, payload: str) -> None:
+        self.key_expr, self._payload = key, payload.encode()
+
+    @property
+    def payload(self):
+        return self
+
+    def to_bytes(self) -> bytes:
+        return self._payload
+
+
+def test_an_on_demand_participant_steps_only_when_it_has_work():
+    """The scheduler is in a step when it is due, when a report was sent to it since its
+    last step (an ack never wakes it) or when everyone steps; the rover is in every step,
+    and the runner waits only for those in the step."""
+    from schemas.messages import StepDone, decode
+
+    session = _Session()
+    keys = {"skylight/r1/done/rover": "r1", "skylight/r1/done/scheduler": "scheduler-r1"}
+    c = Conductor(session, keys, LockstepParams(hang_wall_s=5.0), on_demand=("scheduler-r1",))
+    listens = {"r1": ["skylight/r1/plan", "skylight/r1/ack"],
+               "scheduler-r1": ["skylight/r1/state", "skylight/r1/x/ack"]}
+    sent = {"r1": {}, "scheduler-r1": {}}
+
+    def done(pid: str, step: int, due: float | None, **more: int) -> None:
+        sent[pid].update(more)
+        key = next(k for k, v in keys.items() if v == pid)
+        c._on_done(_Sample(key, StepDone(sender=pid, seq=step + 2, step=step, t_s=0.0,
+                                         sent=dict(sent[pid]), listens=listens[pid],
+                                         next_due_s=due).model_dump_json()))
+
+    def stepped() -> set[str]:
+        return set(decode("clock", session.pubs["skylight/clock"].sent[-1]).expect)
+
+    for pid in keys.values():
+        done(pid, -1, None)
+    c.wait_joined(keys.values(), lambda: None, 5.0)
+    plan = []
+    for t, rover_sends, sched_due, want in [
+            (0.0, {"skylight/r1/state": 1}, 5000.0, {"r1", "scheduler-r1"}),  # first step
+            (1.0, {}, 5000.0, {"r1", "scheduler-r1"}),       # the report sent at t=0
+            (100.0, {"skylight/r1/x/ack": 1}, None, {"r1"}),  # the rover's own work
+            (101.0, {}, None, {"r1"}),                        # an ack wakes nobody
+            (5000.0, {}, 9000.0, {"r1", "scheduler-r1"}),     # the scheduler's due
+            (6000.0, {}, None, {"r1"})]:
+        plan.append((t, want))
+        done("r1", c.step, 200.0, **rover_sends)
+        if "scheduler-r1" in want:
+            done("scheduler-r1", c.step, sched_due)
+        c.run_step(t, lambda: None)
+        assert stepped() == want, t
+    done("r1", c.step, None)
+    done("scheduler-r1", c.step, None)
+    c.run_step(7000.0, lambda: None, everyone=True)
+    assert stepped() == {"r1", "scheduler-r1"}
+    assert decode("clock", session.pubs["skylight/clock"].sent[-1]).expect["scheduler-r1"] \
+        == {"skylight/r1/state": 1, "skylight/r1/x/ack": 1}
