@@ -35,6 +35,7 @@ nav:
       - Scenarios and plans: guide/scenarios.md
       - Teams of rovers: guide/teams.md
       - The model loop: guide/model.md
+      - An objective that predicts the model: guide/objective.md
       - Missions and faults: guide/missions.md
       - Campaigns: guide/campaigns.md
       - Ground review: guide/ground.md
@@ -47,6 +48,7 @@ nav:
       - Team OPTW (TOPTW): results/toptw.md
       - The scale ladder: results/scale.md
       - The model loop: results/model.md
+      - The model objective against OPTWIND: results/objective.md
       - A loop calibration run, as stored: results/loop_calibration_sample/README.md
       - Teams against one rover: results/teams.md
       - Campaign engines: results/campaign.md
