@@ -47,7 +47,12 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from services.onboard.bus import CLOCK_KEY, SeqCounter
+from services.onboard.bus import (
+    CLOCK_KEY,
+    DEFAULT_MAX_MESSAGE_BYTES,
+    LINK_OVERHEAD_BYTES,
+    SeqCounter,
+)
 
 #: Wall seconds between two "ready" messages of a participant not yet included in the steps.
 READY_EVERY_WALL_S = 0.5
@@ -115,14 +120,22 @@ class Participant:
         Wall seconds to wait for the messages a step expects before going on with a warning
         (a message lost on the way; shorter than the runner's own guard, so a loss is said
         and counted in ``shortfalls`` rather than stopping the mission).
+    max_message_bytes : int
+        The link's largest message (``BusSettings.max_message_bytes``). A sender counts no
+        larger message as sent (``services.onboard.bus.fits_link``: the link drops it), so
+        one that the bus delivers all the same is dropped here: taken in, it would stand in
+        the place of a counted message, and which one depends on when each arrived.
     """
 
     def __init__(self, session: Any, *, me: str, done_key: str, listens: Sequence[str],
                  clock_sender: str = "mission", say: Callable[[str], None] | None = None,
-                 hang_wall_s: float = 120.0) -> None:
+                 hang_wall_s: float = 120.0,
+                 max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES) -> None:
         import zenoh
 
         self.me, self.listens = me, tuple(listens)
+        self.max_message_bytes = max_message_bytes
+        self.oversize = 0  # messages dropped as the link would have
         self.clock_sender = clock_sender
         self.say = say or (lambda _m: None)
         self.hang_wall_s = hang_wall_s
@@ -147,11 +160,15 @@ class Participant:
         self._sub = session.declare_subscriber(CLOCK_KEY, self._on_clock)
 
     # --- inputs (Zenoh callback threads) ---
-    def offer(self, key: str, item: Any) -> None:
-        """A message that arrived on ``key`` (``item``: whatever the service keeps of it)."""
+    def offer(self, key: str, item: Any, size_bytes: int = 0) -> None:
+        """A message of ``size_bytes`` that arrived on ``key`` (``item``: whatever the service
+        keeps of it)."""
         with self._cond:
             if not self._ready:
                 return  # before "ready": published before this process joined, never expected
+            if size_bytes + LINK_OVERHEAD_BYTES > self.max_message_bytes:
+                self.oversize += 1  # never counted by its sender (see max_message_bytes)
+                return
             if key in self._fifo:
                 self._fifo[key].append((next(self._order), item))
                 self._arrived[key] += 1
@@ -255,7 +272,8 @@ class Participant:
         self.say(f"lockstep: {self.steps} steps (to step {self.last_step}), "
                  f"{self.busy_wall_s:.1f} wall s busy "
                  f"on them" + (f", {self.shortfalls} with messages missing"
-                               if self.shortfalls else ""))
+                               if self.shortfalls else "")
+                 + (f", {self.oversize} oversize messages dropped" if self.oversize else ""))
         self._sub.undeclare()
         self._pub.undeclare()
 

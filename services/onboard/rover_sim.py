@@ -711,11 +711,12 @@ def main(settings: RoverSimSettings, *, on_event: Callable[[str], None] | None =
 
             part = Participant(session, me=settings.rover, done_key=keys.rover_done,
                                listens=(keys.plan, keys.ack), clock_sender=settings.clock_sender,
-                               say=say)
+                               say=say, max_message_bytes=bus.max_message_bytes)
 
             def via_barrier(kind: str, key: str) -> Callable[[Any], None]:
                 def cb(sample: Any) -> None:
-                    part.offer(key, (kind, sample.payload.to_bytes()))
+                    payload = sample.payload.to_bytes()
+                    part.offer(key, (kind, payload), len(payload))
                 return cb
 
             subs = [session.declare_subscriber(keys.plan, via_barrier("plan", keys.plan)),

@@ -346,7 +346,8 @@ class _Service:
         t_s = clock.now_s() if clock is not None else None
         key = str(sample.key_expr)
         if self.part is not None:  # lockstep: taken in step order, stamped when taken
-            self.part.offer(key, (key, sample.payload.to_bytes()))
+            payload = sample.payload.to_bytes()
+            self.part.offer(key, (key, payload), len(payload))
             return
         mate = self.core.team.rover_of_key(key)
         if mate is not None and not self.hears(mate, t_s):
@@ -1151,7 +1152,8 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
                     session, me=core.settings.sender, done_key=keys.scheduler_done,
                     listens=(keys.state, keys.image,
                              *(RoverKeys(q).team for q in core.team.mates)),
-                    clock_sender=settings.clock_sender, say=say)
+                    clock_sender=settings.clock_sender, say=say,
+                    max_message_bytes=settings.bus.max_message_bytes)
                 if settings.team_period_s is None:
                     svc.team_period_s = LOCKSTEP_TEAM_PERIOD_S
             subs = [session.declare_subscriber(k, svc.enqueue)

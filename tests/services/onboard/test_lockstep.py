@@ -157,3 +157,15 @@ def test_an_on_demand_participant_steps_only_when_it_has_work():
     assert stepped() == {"r1", "scheduler-r1"}
     assert decode("clock", session.pubs["skylight/clock"].sent[-1]).expect["scheduler-r1"] \
         == {"skylight/r1/state": 1, "skylight/r1/x/ack": 1}
+
+
+def test_participant_drops_a_message_its_sender_did_not_count():
+    """A message over the link's limit is not counted by its sender (the link drops it); one
+    that the bus delivers all the same is dropped, not taken in the place of a counted one."""
+    part = Participant(_Session(), me="scheduler-r1", done_key="skylight/r1/done/scheduler",
+                       listens=("skylight/r1/state",), max_message_bytes=70_000)
+    part.ready()
+    part.offer("skylight/r1/state", "huge", 2_000_000)
+    part.offer("skylight/r1/state", "s1", 300)
+    assert part.take(Tick(1, 1.0, {"skylight/r1/state": 1})) == ["s1"]
+    assert part.oversize == 1
