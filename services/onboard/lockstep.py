@@ -42,7 +42,7 @@ import itertools
 import math
 import threading
 import time
-from collections import Counter, deque
+from collections import Counter, defaultdict, deque
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -324,7 +324,7 @@ class Conductor:
         self.t_s = 0.0
         self.steps_by_cause: Counter[str] = Counter()
         #: wall seconds of steps, each charged to the member whose acknowledgment came last
-        self.waited_wall_s: Counter[str] = Counter()
+        self.waited_wall_s: defaultdict[str, float] = defaultdict(float)
         self.rejected = 0
         self._clock = session.declare_publisher(CLOCK_KEY)
         self._subs = [session.declare_subscriber(k, self._on_done) for k in self._done_keys]
