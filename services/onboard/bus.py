@@ -9,12 +9,16 @@ on the same terms:
   through the router, or through one peer that was given ``--listen`` on a known port.
 - ``client`` mode to a router (``--mode client --connect tcp/host:7447``) for real deployments.
 - ``router`` mode for ``skylight router``.
-- **Authenticated** (``--tls-dir DIR``, a real deployment): every link is TLS with mutual
-  authentication against one CA (``skylight certs``), services are clients of a router, and
-  the router enforces the "Who may say what" table (docs/architecture.md) as Zenoh
-  access-control rules on the certificates' common names, deny by default
-  (:func:`access_control`). Without it the bus is open (fine for loopback demos and tests),
-  and :meth:`BusSettings.security_note` says so once at start-up.
+- **Authenticated**, the default: every link is TLS with mutual authentication against one
+  CA (``skylight certs``), services are clients of a router, and the router enforces the "Who
+  may say what" table (docs/architecture.md) as Zenoh access-control rules on the
+  certificates' common names, deny by default (:func:`access_control`). A service's
+  certificates come from ``--tls-dir DIR``, else from :func:`default_cert_dir`
+  (``$SKYLIGHT_CERTS``, else ``~/.config/skylight/certs``); with neither it refuses to start
+  (:func:`bus_settings_from_args`). The mission runners make short-lived certificates of their
+  own for each run (``services.missions.run_bus``).
+- **Open** only with ``--insecure``: no TLS, no access control, and
+  :meth:`BusSettings.security_note` says so once, loudly, at start-up.
 
 Usage in a service::
 
@@ -27,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import threading
 import time
 from dataclasses import dataclass
@@ -41,6 +46,9 @@ DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 DEFAULT_PEER_LISTEN = "tcp/127.0.0.1:0"
 #: The simulated-clock key (not per rover: one mission runner drives every process).
 CLOCK_KEY = "skylight/clock"
+#: The environment variable naming the certificate folder a standalone service uses when no
+#: ``--tls-dir`` is given.
+CERTS_ENV = "SKYLIGHT_CERTS"
 
 _MODES = ("peer", "client", "router")
 
@@ -164,9 +172,9 @@ class BusSettings:
     def security_note(self) -> str:
         """One line for the start-up log: who can reach this bus and what they may do."""
         if self.tls is None:
-            return ("Zenoh is open: no TLS, no access control; anyone who reaches these "
-                    "endpoints can read and forge every message (fine on loopback; for a "
-                    "deployment give --tls-dir, see docs/operations.md)")
+            return ("WARNING: INSECURE: Zenoh is open: no TLS, no access control; any process "
+                    "that reaches these endpoints can read and forge every message (asked for "
+                    "with --insecure; see docs/operations.md)")
         rules = (f", access rules for rovers {', '.join(self.acl_rovers)}, deny by default"
                  if self.acl_rovers else "")
         return f"Zenoh over mutual TLS as {self.tls.identity!r} (CA {self.tls.ca}){rules}"
@@ -229,8 +237,9 @@ def access_control(rovers: tuple[str, ...], ground: str = "ground",
 
     Deny by default; subjects are certificate common names (mutual TLS). Per rover ``r``:
     the ground may put ``skylight/r/cmd`` and read everything of ``r`` and the clock; rover ``r`` may put
-    ``state`` and ``image`` and read its plan, ack, cmd, the clock and ``plan/latest``;
-    ``scheduler-r`` may put plan, coverage, event, ack, answer ``plan/latest`` and ``status``,
+    ``state`` and ``image`` and read its plan, ack, cmd, the clock, ``plan/latest`` and
+    ``journaled``; ``scheduler-r`` may put plan, coverage, event, ack, answer ``plan/latest``,
+    ``status`` and ``journaled``,
     hold the liveliness token and read its rover's state and images, cmd and the clock; the
     mission runner may put the clock. Lockstep: rover ``r`` may put ``skylight/r/done/rover``
     and ``scheduler-r`` ``skylight/r/done/scheduler`` (each its own "done up to t"), which
@@ -283,19 +292,20 @@ def access_control(rovers: tuple[str, ...], ground: str = "ground",
         grant(ground, f"ground-{r}-data", ["put", "reply", *_DISCOVERY], "egress", mine)
         grant(r, f"{r}-put", _PUB, "ingress", [k.state, k.image, k.rover_done])
         grant(r, f"{r}-read", [*_SUB, "query"], "ingress",
-              [k.plan, k.ack, k.cmd, CLOCK_KEY, k.plan_latest])
+              [k.plan, k.ack, k.cmd, CLOCK_KEY, k.plan_latest, k.journaled])
         grant(r, f"{r}-data", ["put"], "egress", [k.plan, k.ack, k.cmd, CLOCK_KEY])
-        grant(r, f"{r}-replies", ["reply"], "egress", [k.plan_latest])
+        grant(r, f"{r}-replies", ["reply"], "egress", [k.plan_latest, k.journaled])
         grant(r, f"{r}-discovery", _DISCOVERY, "egress", [*mine, CLOCK_KEY])
         grant(sched, f"{sched}-put", _PUB, "ingress",
               [k.plan, k.coverage, k.event, k.ack, k.scheduler_done])
         grant(sched, f"{sched}-serve", ["declare_queryable", "reply"], "ingress",
-              [k.plan_latest, k.status])
+              [k.plan_latest, k.status, k.journaled])
         grant(sched, f"{sched}-alive", ["liveliness_token", "liveliness_query"], "ingress",
               [k.liveliness])
         grant(sched, f"{sched}-read", _SUB, "ingress", [k.state, k.image, k.cmd, CLOCK_KEY])
         grant(sched, f"{sched}-data", ["put"], "egress", [k.state, k.image, k.cmd, CLOCK_KEY])
-        grant(sched, f"{sched}-queries", ["query"], "egress", [k.plan_latest, k.status])
+        grant(sched, f"{sched}-queries", ["query"], "egress",
+              [k.plan_latest, k.status, k.journaled])
         # its own health check (compose.yaml) asks its status under its own identity
         grant(sched, f"{sched}-health", ["query"], "ingress", [k.status])
         grant(sched, f"{sched}-health-reply", ["reply"], "egress", [k.status])
@@ -324,10 +334,11 @@ def add_bus_arguments(parser: argparse.ArgumentParser, *, with_mode: bool = True
     g = parser.add_argument_group("Zenoh")
     if with_mode:
         g.add_argument("--mode", choices=_MODES, default=None,
-                       help="Zenoh mode (default: peer on loopback; client with --tls-dir)")
+                       help="Zenoh mode (default: client of a router over TLS; peer on "
+                            "loopback with --insecure)")
     g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help=f"endpoint to connect to, repeatable (default: {DEFAULT_ROUTER}; "
-                        "tls/127.0.0.1:7447 with --tls-dir)")
+                   help="endpoint to connect to, repeatable (default: tls/127.0.0.1:7447; "
+                        f"{DEFAULT_ROUTER} with --insecure)")
     g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help=f"endpoint to listen on, repeatable (peer default: {DEFAULT_PEER_LISTEN})")
     g.add_argument("--multicast", action="store_true",
@@ -344,16 +355,48 @@ def add_bus_arguments(parser: argparse.ArgumentParser, *, with_mode: bool = True
     t.add_argument("--tls-ca", type=Path, metavar="PEM", help="CA certificate (overrides DIR)")
     t.add_argument("--tls-cert", type=Path, metavar="PEM", help="certificate (overrides DIR)")
     t.add_argument("--tls-key", type=Path, metavar="PEM", help="private key (overrides DIR)")
+    t.add_argument("--insecure", action="store_true",
+                   help="an open bus: no TLS, no access control, anyone who reaches the "
+                        "endpoints can read and forge every message (without it, and without "
+                        f"--tls-dir, the certificates are taken from ${CERTS_ENV} or "
+                        "~/.config/skylight/certs)")
+
+
+def default_cert_dir() -> Path:
+    """Where a standalone service looks for its certificates when no ``--tls-dir`` is given:
+    ``$SKYLIGHT_CERTS`` if set, else ``~/.config/skylight/certs`` (a ``skylight certs --out``
+    folder, or one identity's own folder as deployed)."""
+    env = os.environ.get(CERTS_ENV)
+    return Path(env).expanduser() if env else Path.home() / ".config" / "skylight" / "certs"
 
 
 def tls_from_args(args: argparse.Namespace, identity: str) -> TlsFiles | None:
-    """The :class:`TlsFiles` of parsed TLS flags (None when none is given); ``identity`` is the
-    service's own, used unless ``--tls-identity`` names another."""
+    """The :class:`TlsFiles` of parsed TLS flags; ``identity`` is the service's own, used
+    unless ``--tls-identity`` names another.
+
+    None only with ``--insecure``. Without any TLS flag the certificates come from
+    :func:`default_cert_dir`; a ``UserError`` names the folder looked at when they are not
+    there (a service never falls back to an open bus by itself).
+    """
+    from services.pipeline.errors import UserError
+
     folder = getattr(args, "tls_dir", None)
     files = [getattr(args, f"tls_{k}", None) for k in ("ca", "cert", "key")]
-    if folder is None and not any(files):
-        return None
     ident = getattr(args, "tls_identity", None) or identity
+    if getattr(args, "insecure", False):
+        if folder is not None or any(files) or getattr(args, "tls_identity", None):
+            raise UserError("--insecure means no TLS: drop it, or drop the --tls-* flags")
+        return None
+    if folder is None and not any(files):
+        folder = default_cert_dir()
+        try:
+            return TlsFiles.from_dir(folder, ident)
+        except ValueError:
+            raise UserError(
+                f"no certificates for {ident!r} in {folder} (looked for ca.pem, {ident}.pem "
+                f"and {ident}.key there and in {folder / ident}); make them with `skylight "
+                f"certs --out {folder}`, give --tls-dir DIR (or set ${CERTS_ENV}), or run on "
+                "an open bus with --insecure") from None
     if folder is None and not all(files):
         raise ValueError("give --tls-dir, or all of --tls-ca, --tls-cert and --tls-key")
     base = TlsFiles.from_dir(folder, ident) if folder is not None else None
@@ -367,8 +410,8 @@ def bus_settings_from_args(args: argparse.Namespace, *, mode: str | None = None,
                            acl_rovers: tuple[str, ...] = ()) -> BusSettings:
     """The :class:`BusSettings` of parsed :func:`add_bus_arguments` flags.
 
-    ``identity`` is the TLS identity of the calling service (its sender id); with TLS and no
-    ``--mode``, the mode is ``client``.
+    ``identity`` is the TLS identity of the calling service (its sender id); with TLS (the
+    default: :func:`tls_from_args`) and no ``--mode``, the mode is ``client``.
     """
     tls = tls_from_args(args, identity)
     chosen: str = mode or getattr(args, "mode", None) or ("client" if tls else "peer")
@@ -439,6 +482,12 @@ class RoverKeys:
     @property
     def status(self) -> str:
         return self._k("status")
+
+    @property
+    def journaled(self) -> str:
+        """Queryable of the scheduler: which of the asked seqs its journal holds
+        (``JournalCheck``); the rover asks before it takes an ack as final."""
+        return self._k("journaled")
 
     @property
     def team(self) -> str:
@@ -565,6 +614,22 @@ def query_json(session: Any, key: str, timeout_s: float = 2.0) -> list[bytes]:
     """Payloads of every successful reply to a ``get`` on ``key`` (a queryable's answer)."""
     out = []
     for reply in session.get(key, timeout=timeout_s):
+        ok = reply.ok
+        if ok is not None:
+            out.append(ok.payload.to_bytes())
+    return out
+
+
+def query_all(session: Any, key: str, payload: bytes | None = None,
+              timeout_s: float = 2.0) -> list[bytes]:
+    """Payloads of every successful reply to a ``get`` on ``key`` (with ``payload``), each
+    replier's own: no consolidation, so a second answerer (an impostor on an open bus) is seen
+    beside the real one rather than merged with it."""
+    import zenoh
+
+    out = []
+    for reply in session.get(key, payload=payload, timeout=timeout_s,
+                             consolidation=zenoh.ConsolidationMode.NONE):
         ok = reply.ok
         if ok is not None:
             out.append(ok.payload.to_bytes())
