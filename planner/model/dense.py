@@ -1,6 +1,6 @@
 """The CPU dense step: rectified image pairs, semi-global matching, fused depth points.
 
-Owner: model. See :mod:`planner.model.reconstruct` (step 4) for the method and why: pycolmap's
+See :mod:`planner.model.reconstruct` (step 4) for the method and why: pycolmap's
 PatchMatch stereo needs CUDA, and OpenCV's StereoSGBM on rectified pairs is the standard CPU
 alternative. Frames: everything is in the SfM frame of the pycolmap reconstruction.
 """

@@ -1,6 +1,6 @@
 """Table 1: the whole loop (plan, render, reconstruct, evaluate) for several plans of one scenario.
 
-Owner: model. For each solver, plus two references, the table gives images, predicted model
+For each solver, plus two references, the table gives images, predicted model
 value %, registered images, coverage %, % not in truth and the time of each stage, as the
 source's Table 1 did:
 
