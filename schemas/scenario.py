@@ -388,6 +388,25 @@ class ThresholdSpec(_Strict):
     view_v_deg: RatingLimits | None = None
 
 
+class FullViewSetSpec(_Strict):
+    """The full view set, the source's baseline (``skylight model --references fullview``):
+    stations along the rim, at each every pan from the left-most to the right-most view of
+    wall, every tilt at each pan."""
+
+    station_spacing_m: float = Field(gt=0, le=10_000, description="distance between two stations along the rim ring, metres")
+    stations: tuple[str, ...] = Field((), max_length=MAX_SITES, description="site names to use as the stations, in order (a published layout); none = evenly spaced along the rim ring")
+    pan_step_deg: float | None = Field(None, gt=0, le=180, description="largest step between two pans, degrees; unset = half the horizontal field of view")
+    tilts_deg: tuple[float, ...] = Field((0.0, -22.5, -45.0), min_length=1, max_length=16, description="tilts taken at every pan, degrees (negative = down)")
+
+    @field_validator("tilts_deg")
+    @classmethod
+    def _tilts(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        bad = [t for t in v if not -90 <= t <= 90]
+        if bad:
+            raise ValueError(f"tilts in [-90, 90] degrees (got {bad})")
+        return v
+
+
 class ScoreSpec(_Strict):
     single: float = Field(0.5, ge=0, description="score of a patch's first qualifying view")
     pair_total: float = Field(1.0, ge=0, description="total score of a patch with a stereo pair (>= single)")
@@ -468,6 +487,7 @@ class Scenario(_Strict):
     truth: TruthSpec | None = Field(None, description="the true pit images are rendered from; none = no rendering")
     rovers: tuple[TeamRoverSpec, ...] = Field((), max_length=MAX_ROVERS, description="a team of rovers ([[rovers]] entries); none = the one rover of [rover]")
     team: TeamSpec | None = Field(None, description="team rules; only with [[rovers]] (default keep_out_m when left out)")
+    full_view_set: FullViewSetSpec | None = Field(None, description="the full view set reference; none = no fullview reference")
 
     @field_validator("rovers")
     @classmethod
@@ -660,9 +680,11 @@ def load_scenario(path: str | Path) -> Scenario:
     return parse_scenario(data, path)
 
 
-#: Fields that only rendering and evaluation read: a plan never depends on them, so they are
-#: left out of :func:`scenario_dict` and a plan stays valid when the truth or image size changes.
-RENDER_ONLY: dict[str, Any] = {"truth": True, "camera": {"width_px", "height_px"}}
+#: Fields that only rendering, evaluation and the model loop's references read: a plan never
+#: depends on them, so they are left out of :func:`scenario_dict` and a plan stays valid when
+#: the truth, the image size or the full view set changes.
+RENDER_ONLY: dict[str, Any] = {"truth": True, "camera": {"width_px", "height_px"},
+                               "full_view_set": True}
 
 
 def scenario_dict(scenario: Scenario) -> dict[str, Any]:

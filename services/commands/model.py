@@ -1,4 +1,4 @@
-"""`skylight model`: the whole loop per solver and two references: Table 1 and wall pictures."""
+"""`skylight model`: the whole loop per solver and the references: Table 1 and wall pictures."""
 
 from __future__ import annotations
 
@@ -15,8 +15,9 @@ import numpy as np
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "model", help="plan, render, reconstruct and evaluate per solver: Table 1",
-        description="For each solver and two references (every image of the instance; a "
-                    "random plan with the same image count), renders the plan's images from "
+        description="For each solver and the references (every image of the instance; a "
+                    "random plan with the same image count; with --references fullview, the "
+                    "full view set of the scenario's [full_view_set]), renders the plan's images from "
                     "the true pit, reconstructs them with pycolmap and evaluates the model "
                     "against the truth. Prints Table 1 (images, predicted model value, "
                     "registered images, whole-wall and achievable-wall coverage aligned from "
@@ -35,7 +36,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     add_arguments(p, several=True)
     p.add_argument("--references", default="all,random",
-                   help="comma-separated references: all, random, or none (default all,random)")
+                   help="comma-separated references: all, random, fullview (the scenario's "
+                        "[full_view_set]: stations along the rim, every pan and tilt), or "
+                        "none (default all,random)")
     p.add_argument("--all-max-images", type=int, default=0,
                    help="the 'all' reference renders at most this many images, a seeded "
                         "sample of whole nodes (0 = every image; say so when you sample)")
@@ -103,6 +106,7 @@ def run(args: argparse.Namespace) -> int:
     from services.pipeline.model_table import (
         REFERENCES,
         format_table,
+        full_view_plan,
         predict_plan,
         reference_plan,
         run_loop,
@@ -114,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
     refs = [r for r in args.references.split(",") if r and r != "none"]
     bad = [r for r in refs if r not in REFERENCES]
     if bad:
-        raise UserError(f"--references: unknown {bad}; expected all, random or none")
+        raise UserError(f"--references: unknown {bad}; expected all, random, fullview or none")
     prep = prepare(args.scenario, cache_dir=args.cache_dir, on_stage=progress_printer(quiet=True))
     if prep.scenario.truth is None:
         raise UserError(f"{args.scenario}: no [truth] table to render and judge against")
@@ -135,7 +139,8 @@ def run(args: argparse.Namespace) -> int:
     n_images = max((len(p.images) for p in plans), default=0)
     for ref in refs:
         on_step(ref, "plan", "")
-        plans.append(reference_plan(prep, ref, n_images, args.seed, args.all_max_images))
+        plans.append(full_view_plan(prep) if ref == "fullview" else
+                     reference_plan(prep, ref, n_images, args.seed, args.all_max_images))
     args.out.mkdir(parents=True, exist_ok=True)
     from services.pipeline.model_loop import intrinsics_of
 
@@ -160,7 +165,7 @@ def run(args: argparse.Namespace) -> int:
         row = run_loop(prep, plan, args.out, cache_dir=args.cache_dir, reconstruct_params=rparams,
                        eval_params=eparams, on_step=on_step, matching=args.matching,
                        pose_error=pose_error)
-        if both:
+        if both and plan.label != "fullview":  # its images are not the instance's
             mp = predict_plan(prep, plan, recon)
             row.update(objective=plan.objective, model_predicted_pct=mp.coverage_pct,
                        model_predicted_value_m2=mp.value,

@@ -8,6 +8,10 @@ source's Table 1 did:
   not a route any rover could drive): what imaging everything would give.
 - ``random``: whole nodes drawn at random (seeded) until the image count of the largest solver
   plan is reached: the same number of images, no planning.
+- ``fullview``: the source's full view set (:mod:`planner.full_view_set`, the scenario's
+  ``[full_view_set]``): stations along the rim, every pan and tilt, taken one after another
+  from the start of the division whose sun lights most of what the stations see. Its images
+  are no instance images, so it has no OPTWIND value or prediction.
 
 Each plan's images, model and evaluation go under ``DIR/<label>/``; ``DIR/table1.json`` and
 ``DIR/table1.md`` hold the table, ``DIR/wall_<label>.png`` the unrolled wall of predicted score
@@ -27,7 +31,7 @@ import numpy as np
 
 from services.pipeline.errors import UserError
 
-REFERENCES = ("all", "random")
+REFERENCES = ("all", "random", "fullview")
 
 #: Called with (plan label, stage, message) as the loop advances.
 OnStep = Callable[[str, str, str], None]
@@ -118,6 +122,58 @@ def reference_plan(prep: Any, which: str, n_images: int, seed: int = 0,
                       float(sc.model_value_pct), time.perf_counter() - t0, "-")
 
 
+def full_view_plan(prep: Any) -> PlanImages:
+    """The ``fullview`` reference (see the module docstring). Its images are numbered in the
+    set's own order (``PlannedImage.image``), not the instance's, and serve no patch."""
+    from shapely.geometry import Point, Polygon
+
+    from planner.full_view_set import FullViewSetParams, full_view_set, rim_ring, stations_along
+    from schemas.plan import PlannedImage
+    from services.pipeline import plan_io
+
+    t0 = time.perf_counter()
+    s, geo, inst = prep.scenario, prep.geometry, prep.instance
+    spec = s.full_view_set
+    if spec is None:
+        raise UserError(f"{prep.scenario_path}: no [full_view_set] table (station_spacing_m, "
+                        "optionally stations, pan_step_deg, tilts_deg): the fullview reference "
+                        "needs one")
+    params = FullViewSetParams(station_spacing_m=spec.station_spacing_m,
+                               pan_step_deg=spec.pan_step_deg, tilts_deg=tuple(spec.tilts_deg))
+    names = list(geo.site_names)
+    if spec.stations:
+        unknown = [n for n in spec.stations if n not in names]
+        if unknown:
+            raise UserError(f"{prep.scenario_path}: full_view_set.stations: {unknown} are not "
+                            f"sites of the scenario (it has {', '.join(names[:10])}"
+                            f"{', ...' if len(names) > 10 else ''})")
+        stations = np.array([names.index(n) for n in spec.stations], dtype=np.int64)
+    else:
+        rim = Polygon(np.asarray(geo.rim_xy_m, dtype=float))
+        site_xy = np.asarray(geo.site_xyz_m, dtype=float)[:, :2]
+        dist = np.array([rim.exterior.distance(Point(xy)) for xy in site_xy])
+        centre = np.asarray(rim.centroid.coords[0], dtype=float)
+        ring = rim_ring(site_xy, dist, centre, params.ring_tolerance_m)
+        stations = ring[stations_along(site_xy[ring], params.station_spacing_m)]
+    fvs = full_view_set(stations, geo.vis_site, geo.vis_pan_deg, s.camera.fov_h_deg, params)
+    # one imaging session: the division whose sun lights most of what the stations see
+    seen = np.isin(np.asarray(geo.vis_site), stations)
+    lit = np.isfinite(np.asarray(geo.incidence_deg)[:, np.asarray(geo.vis_patch)[seen]]).sum(axis=1)
+    k = int(np.argmax(lit))
+    t_first = float(geo.division_t_s[k]) - inst.division_length_s / 2.0
+    t_last = float(inst.node_close_s.max()) if inst.n_nodes else t_first
+    start = plan_io._start_utc(inst)
+    images = []
+    for i in range(len(fvs)):
+        t_s = min(t_first + i * s.camera.imaging_time_s, t_last)
+        images.append((i, PlannedImage(
+            image=i, t_s=t_s, time_utc=plan_io._utc(start, t_s),
+            site=names[int(fvs.image_site[i])], pan_deg=float(fvs.image_pan_deg[i]),
+            tilt_deg=float(fvs.image_tilt_deg[i]), patches=(), ratings_deg=())))
+    return PlanImages("fullview", images, np.zeros(inst.n_patches), float("nan"),
+                      time.perf_counter() - t0, "-")
+
+
 def solver_plan(prep: Any, solver: str, time_limit_s: float, seed: int = 0,
                 objective: Any = None) -> PlanImages:
     """A solver's checked plan and its images; ``objective`` (``planner.objective``; None:
@@ -185,6 +241,8 @@ def run_loop(prep: Any, plan: PlanImages, out_dir: Path, *, cache_dir: Path | No
                       on_progress=lambda d, n, m: on_step(label, "render", f"{d}/{n}"),
                       meta={"solver": label})
     row["stage_s"]["render"] = round(r.render_s + r.truth_s, 3)
+    # what the images weigh as rendered (PNG, lossless): the plan's data volume, measured
+    row["image_bytes"] = sum(f.stat().st_size for f in img_dir.glob("img*.png"))
     on_step(label, "reconstruct", "")
     pairs = footprint_pairs(prep, plan.images) if matching == "footprint" else None
     rec = reconstruct_images(img_dir, model_dir, reconstruct_params,
@@ -225,6 +283,11 @@ def run_loop(prep: Any, plan: PlanImages, out_dir: Path, *, cache_dir: Path | No
     return row
 
 
+def _finite(x: Any) -> float | None:
+    """``x``, or None where it is missing or not a number (a reference with no estimate)."""
+    return None if x is None or not np.isfinite(x) else float(x)
+
+
 def _sizes(models: Any) -> str:
     """Images per model, largest first, as ``72+3`` (at most four)."""
     if not models:
@@ -251,7 +314,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
                      "models (predicted / built)"]
     for v in extra:
         head += [f"wall cov. % @{v} m", f"achievable % @{v} m", f"not in truth % @{v} m"]
-    head += ["lit under views %", "Spearman"] + [f"{s} s" for s in stages]
+    head += ["images MB", "lit under views %", "Spearman"] + [f"{s} s" for s in stages]
     nan = float("nan")
 
     def f1(x: Any) -> str:
@@ -259,11 +322,11 @@ def format_table(rows: list[dict[str, Any]]) -> str:
 
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        cells = [r["plan"], str(r["images"]), f"{r['model_value_pct']:.1f}"]
+        cells = [r["plan"], str(r["images"]), f1(_finite(r["model_value_pct"]))]
         if both:
             pred = r.get("model_predicted_pct")
             got = r.get("coverage_achievable_pct", 0.0)
-            cells[2:3] = [r.get("objective", "-"), f"{r['model_value_pct']:.1f}",
+            cells[2:3] = [r.get("objective", "-"), f1(_finite(r["model_value_pct"])),
                           "-" if pred is None else f"{pred:.1f} vs {got:.1f} ({pred - got:+.1f})",
                           f"{_sizes(r.get('model_predicted_models'))} / {_sizes(r.get('models'))}"]
         cells += [f"{r.get('registered', 0)}", f1(r.get("wall_coverage_pct", 0.0)),
@@ -273,7 +336,9 @@ def format_table(rows: list[dict[str, Any]]) -> str:
             bv = (r.get("by_voxel") or {}).get(v, {})
             cells += [f1(bv.get("wall_coverage_pct")), f1(bv.get("coverage_achievable_pct")),
                       f1(bv.get("not_in_truth_pct"))]
-        cells += [f1(r.get("lit_share_under_views_pct")), f"{r.get('spearman', nan):.2f}"]
+        mb = r.get("image_bytes")
+        cells += ["-" if mb is None else f"{mb / 1e6:.1f}", f1(r.get("lit_share_under_views_pct")),
+                  f"{r.get('spearman', nan):.2f}"]
         cells += [f"{r['stage_s'][s]:.1f}" if s in r["stage_s"] else "-" for s in stages]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import tomllib
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -187,3 +188,100 @@ def test_model_command_writes_table_and_wall(small_scenario, tmp_path, capsys):
         assert row["images"] > 0 and "registered" in row
     assert (out / "table1.md").read_text().startswith("| plan | images | predicted %")
     assert (out / "greedy" / "images" / "cameras.json").exists()
+
+
+def _with_full_view_set(src: Path, folder: Path, **spec: Any) -> Path:
+    data = tomllib.loads(src.read_text())
+    data["full_view_set"] = spec
+    path = folder / f"{src.stem}_fullview.toml"
+    path.write_text(tomli_w.dumps(data))
+    return path
+
+
+def test_the_full_view_reference_follows_the_protocol(small_scenario, tmp_path):
+    """fullview: stations evenly spaced along the rim ring (every other one of tiny's six rim
+    sites at 60 m), each station's pans from its left-most to its right-most view of wall in
+    half-FOV steps, all three tilts at every pan; its images are the set's own and credit no
+    patch, so it has no OPTWIND value."""
+    from planner.full_view_set import pan_sweep
+    from services.pipeline.model_table import full_view_plan
+    from services.pipeline.prepare import prepare
+
+    path = _with_full_view_set(small_scenario, tmp_path, station_spacing_m=60.0)
+    prep = prepare(path, cache_dir=tmp_path / "cache")
+    geo = prep.geometry
+    plan = full_view_plan(prep)
+    assert plan.label == "fullview" and not np.isfinite(plan.model_value_pct)
+    sites = list(dict.fromkeys(img.site for _, img in plan.images))
+    assert len(sites) == 3 and len(geo.site_names) == 6
+    fov = prep.scenario.camera.fov_h_deg
+    for name in sites:
+        k = list(geo.site_names).index(name)
+        mine = [img for _, img in plan.images if img.site == name]
+        pans = pan_sweep(np.asarray(geo.vis_pan_deg)[np.asarray(geo.vis_site) == k], fov, fov / 2)
+        assert len(pans) >= 2  # a rim station sees more wall than one image holds
+        assert len(mine) == 3 * len(pans)
+        assert sorted({img.tilt_deg for img in mine}) == [-45.0, -22.5, 0.0]
+    assert [img.image for _, img in plan.images] == list(range(len(plan.images)))
+    assert all(img.patches == () for _, img in plan.images)
+    times = [img.t_s for _, img in plan.images]
+    assert times == sorted(times)  # one session, one image after another
+
+    (tmp_path / "named").mkdir(exist_ok=True)
+    named = _with_full_view_set(small_scenario, tmp_path / "named", station_spacing_m=5.0,
+                                stations=list(geo.site_names[:2]), tilts_deg=[-30.0])
+    plan = full_view_plan(prepare(named, cache_dir=tmp_path / "cache"))
+    assert list(dict.fromkeys(img.site for _, img in plan.images)) == list(geo.site_names[:2])
+    assert {img.tilt_deg for _, img in plan.images} == {-30.0}
+
+
+def test_the_full_view_reference_runs_the_loop_and_weighs_its_images(small_scenario, tmp_path,
+                                                                     capsys):
+    path = _with_full_view_set(small_scenario, tmp_path, station_spacing_m=60.0)
+    out = tmp_path / "cmp"
+    assert main(["model", str(path), "--solvers", "greedy", "--references", "fullview",
+                 "--time-limit", "2", "--no-dense", "--out", str(out),
+                 "--cache-dir", str(tmp_path / "cache"), "--json"]) == 0
+    table = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    rows = {r["plan"]: r for r in table["rows"]}
+    assert set(rows) == {"greedy", "fullview"}
+    for r in rows.values():  # the rendered images' bytes, as written
+        pngs = sorted((out / r["plan"] / "images").glob("img*.png"))
+        assert len(pngs) == r["images"] > 0
+        assert r["image_bytes"] == sum(p.stat().st_size for p in pngs)
+    assert rows["fullview"]["images"] > rows["greedy"]["images"]
+    line = [ln for ln in (out / "table1.md").read_text().splitlines()
+            if ln.startswith("| fullview |")][0]
+    assert line.split("|")[3].strip() == "-"  # no OPTWIND value for images of its own
+
+
+@pytest.mark.parametrize("spec, needle", [
+    (None, "no [full_view_set] table"),
+    ({"station_spacing_m": 10.0, "stations": ["NOPE"]}, "full_view_set.stations"),
+])
+def test_a_full_view_reference_it_cannot_make_is_a_clear_error(spec, needle, small_scenario,
+                                                                tmp_path, capsys):
+    path = small_scenario if spec is None else _with_full_view_set(small_scenario, tmp_path,
+                                                                    **spec)
+    code = main(["model", str(path), "--solvers", "greedy", "--references", "fullview",
+                 "--time-limit", "1", "--out", str(tmp_path / "o"),
+                 "--cache-dir", str(tmp_path / "cache")])
+    assert code != 0
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err
+
+
+def test_bad_full_view_set_tables_are_refused_by_field(tmp_path):
+    for spec, field in [({"station_spacing_m": 0}, "station_spacing_m"),
+                        ({"station_spacing_m": 5, "tilts_deg": [-120.0]}, "tilts_deg"),
+                        ({"station_spacing_m": 5, "pan_step": 10}, "pan_step")]:
+        path = _with_full_view_set(SCENARIOS / "tiny.toml", tmp_path, **spec)
+        with pytest.raises(ScenarioError, match=field):
+            load_scenario(path)
+
+
+def test_the_full_view_set_is_left_out_of_the_instance_hash(tmp_path):
+    """A [full_view_set] table changes no plan: the instance hash stays the scenario's own."""
+    path = _with_full_view_set(SCENARIOS / "tiny.toml", tmp_path, station_spacing_m=20.0)
+    assert scenario_dict(load_scenario(path)) == scenario_dict(load_scenario(SCENARIOS /
+                                                                             "tiny.toml"))
