@@ -100,6 +100,22 @@ class MissionResult:
         return d
 
 
+#: Report fields measured in wall time (or from it): the only ones in which two lockstep runs of
+#: one mission (same scenario, fault script and seeds) may differ, on any machine at any load.
+WALL_FIELDS = frozenset({"wall_s", "rate", "replan_latency_s", "startup_s", "solve_time_s",
+                         "notes", "plan_check_problems"})
+
+
+def without_wall_fields(report: Any) -> Any:
+    """``report`` (a :meth:`MissionResult.to_dict`, or any part of one) without
+    :data:`WALL_FIELDS` at any depth: what two lockstep runs of one mission must agree on."""
+    if isinstance(report, dict):
+        return {k: without_wall_fields(v) for k, v in report.items() if k not in WALL_FIELDS}
+    if isinstance(report, list):
+        return [without_wall_fields(x) for x in report]
+    return report
+
+
 @dataclass
 class RunRecord:
     """What the runner itself knows of a run when it ends; the audit reads the rest from the

@@ -15,6 +15,7 @@ import pytest
 from planner.feasibility import division_of
 from planner.synthetic import random_instance
 from services.missions.mission import MissionSettings, demo_settings
+from services.missions.mission_audit import without_wall_fields
 
 #: A lockstep mission takes as long as the machine needs: on a host shared at a load of 25
 #: the module's missions took over 5 minutes (the suite's default bound).
@@ -39,20 +40,6 @@ def standard_mission(tmp_path_factory):
     proc = _skylight("mission", str(TINY), "--faults", str(STANDARD), "--compare-fault-free",
                      "--report", str(out), "--solver", "greedy")
     return proc, out
-
-
-#: Report fields measured in wall time (or from it): the only ones two runs of one lockstep
-#: mission may differ in.
-WALL_FIELDS = {"wall_s", "rate", "replan_latency_s", "startup_s", "solve_time_s", "notes",
-               "plan_check_problems"}
-
-
-def _without_wall(d):
-    if isinstance(d, dict):
-        return {k: _without_wall(v) for k, v in d.items() if k not in WALL_FIELDS}
-    if isinstance(d, list):
-        return [_without_wall(x) for x in d]
-    return d
 
 
 def _hog(n: int):
@@ -85,11 +72,11 @@ def test_lockstep_mission_is_the_same_beside_a_cpu_hog(standard_mission, tmp_pat
     assert again.returncode == 0, again.stdout + again.stderr
     first = json.loads((out / "mission.json").read_text())
     second = json.loads((tmp_path / "mission.json").read_text())
-    a, b = _without_wall(first["run"]), _without_wall(second["run"])
+    a, b = without_wall_fields(first["run"]), without_wall_fields(second["run"])
     assert a.keys() == b.keys()
     for key in a:
         assert a[key] == b[key], key
-    assert _without_wall(first["offline"]) == _without_wall(second["offline"])
+    assert without_wall_fields(first["offline"]) == without_wall_fields(second["offline"])
     assert first["run"]["plans_published"] > 5 and first["run"]["scheduler_restarts"] == 1
 
 
