@@ -29,8 +29,8 @@ from planner.problem import Instance
 #: Fraction of the machine's physical memory a solve may use when the user sets no limit.
 DEFAULT_MEMORY_SHARE = 0.5
 
-#: Resident memory of the interpreter with the planner imported (measured ~110 MiB for
-#: `skylight plan` with greedy on a 347k-view pit, all of it counted), rounded up.
+#: Resident memory of the interpreter with the planner imported, measured and rounded up
+#: (docs/results/scale.md, "Timings and sizes from the code's comments").
 BASE_BYTES = 150 * 2**20
 
 #: Bytes per qualifying view held by the instance: patch (8), image (8), ratings (4 Z).

@@ -14,9 +14,9 @@ cap rule.
   through the night before a dawn window). A zero-length leg (staying at a site into the next
   division) drives nothing and waits for nothing. Without a per-division cap no division has
   a budget to keep, so the rule protects nothing and does not bind: waiting at the origin for
-  a division to begin would only make legs miss their windows (a repair from scratch of
-  ``random_instance(7, n_sites=30, n_divisions=12, n_patches=200)``, rover at 0.05 m/s, found
-  2 visits, value 91, with the rule binding and 9, value 187.5, without).
+  a division to begin would only make legs miss their windows (a repair from scratch of a
+  random instance found far fewer visits and less value with the rule binding there:
+  docs/results/onboard.md, "The departure rule without a per-division cap").
   :func:`departure_bound_s` (and :func:`departure_bounds_s`, its array form) is the one place
   that decides; every time line, the checker and every solver model take the bound from
   there, and :func:`departure_rule_binds` is its shortcut for hot loops.

@@ -17,14 +17,13 @@ import numpy as np
 MAX_DISPARITY_SPAN_PX = 192
 #: Darker rectified pixels are not matched: shadow and sky carry only sensor noise.
 DARK_LEVEL = 12
-#: Disparities this close (pixels) to either end of a pair's search range are dropped: on the
-#: reference routing model 84 % of the points within 8 px of the near end and 46 % of those
-#: within 8 px of the far end were off the truth (against 5 % overall; 33 % and 25 % between
-#: 8 and 16 px, where dropping them as well cost a point of coverage for a fifth less off it).
+#: Disparities this close (pixels) to either end of a pair's search range are dropped: most
+#: of the points there are off the truth, many times the share overall; dropping a wider band
+#: as well cost coverage (docs/results/model.md, "Untrusted disparities").
 RANGE_EDGE_PX = 8
 #: Pixels whose disparity gradient (|Sobel x| + |Sobel y|, unmatched pixels counted at the
 #: range's low end) exceeds this are dropped: depth edges and the rims of unmatched areas,
-#: where 16 % of the points were off the truth.
+#: where a larger share of the points is off the truth than overall (the same page).
 MAX_DISPARITY_STEP = 16.0
 #: Fewest shared sparse points that make two images a dense pair.
 MIN_SHARED_POINTS = 20

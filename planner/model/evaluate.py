@@ -63,10 +63,10 @@ class EvalParams:
         Model points farther than this many voxels from the truth count as not in it (1: the
         same voxel as coverage).
     icp_iterations : int
-        ICP rounds after the camera-centre similarity at most (0 = none). From the rover's
-        estimates (1 m, 1.5 degrees per site) a reference routing model needed them: 15 rounds
-        left it at 60.2 % of the achievable wall against 81.2 % from the true poses, 40 rounds
-        81.1 %; a converged fit stops early.
+        ICP rounds after the camera-centre similarity at most (0 = none); a converged fit
+        stops early. From the rover's estimated poses a fit needs many rounds: with too few a
+        reference routing model fell far short of its coverage from the true poses
+        (docs/results/model.md, "ICP rounds from the rover's estimated poses").
     icp_trim_voxels : float
         Pairs farther than this many voxels apart are left out of the last ICP fits.
     icp_coarse_trim_m : float

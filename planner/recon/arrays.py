@@ -1,5 +1,6 @@
-"""Distinct values by sorting: ``numpy.unique`` of plain integers (numpy 2.4 hashes them)
-took 5 s on 1.3 million footprint keys where a sort takes 0.08 s."""
+"""Distinct values by sorting: ``numpy.unique`` of plain integers (numpy 2.4 hashes them) is
+far slower than a sort on a large instance's footprint keys (docs/results/objective.md,
+"Distinct footprint keys by sorting")."""
 
 from __future__ import annotations
 

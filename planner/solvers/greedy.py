@@ -18,10 +18,9 @@ reachable node adds value, or at the time limit.
 The source (docs/formulation.md, the baselines) gives "value per unit of travel plus imaging
 time" as an example and leaves waiting open. Charging waiting is the default because with
 waiting free the rule jumps to a late division whose node has a large gain and gives up
-everything before it (on the reference scenario, ``scenarios/lacus_mortis.toml``: 38.6 %
-model value with waiting free against 60.8 % with waiting charged, measured with
-``GreedySolver(GreedyParams(charge_waiting=...))``), which makes a poor baseline and flatters
-every other solver.
+everything before it (on the reference scenario, ``scenarios/lacus_mortis.toml``, it reaches
+far less model value: docs/results/model.md, "The greedy baseline: waiting charged or free"),
+which makes a poor baseline and flatters every other solver.
 ``GreedyParams(charge_waiting=False)`` is the literal "travel plus imaging" variant. Waiting
 includes the wait at the origin for the next leg's division to begin where the departure rule
 of :mod:`planner.feasibility.rules` binds (instances with a per-division cap).

@@ -7,9 +7,9 @@ The single-rover routing solver (``planner.solvers.routing``) for a team, in one
 2. **OR-Tools rounds** (:mod:`planner.team.ortools_team`): one vehicle per rover, every node
    optional at its marginal team value given the current routes, re-priced between rounds.
    They get a tenth of the time by default (``RoutingParams.ortools_fraction``), not the
-   single-rover solver's fifth: on TOPTW pr03/4, pr04/3, pr06/2, pr08/4, pr10/2 at 10 s the
-   mean gap was 7.3 % with a fifth and 6.1 % with none (one run each, a loaded machine), and
-   on the team scenarios the rounds rarely beat the greedy start.
+   single-rover solver's fifth: on TOPTW a fifth did not pay against none, and on the team
+   scenarios the rounds rarely beat the greedy start (docs/results/toptw.md, "The Python team
+   ILS's rules").
 3. **Iterated local search** on the true team objective, after Vansteenwegen et al. 2009
    ("Iterated local search for the team orienteering problem with time windows"). Each
    iteration perturbs one route drawn at random (a segment of ``s`` visits removed, as the
@@ -22,16 +22,15 @@ The single-rover routing solver (``planner.solvers.routing``) for a team, in one
    improved *given* its team-mates' routes: its value is the team's (one scorer of the team's
    node space counts every route; an additive objective, the TOPTW's, uses prizes with the
    team-mates' nodes at zero), and the keep-out cells of its team-mates' visits and starts are
-   closed to it (their gain is zero, so no move takes them). Perturbing one route per
-   iteration rather than every route (Vansteenwegen's shake) ran about twice the iterations
-   and left smaller gaps on TOPTW pr02 (2 routes) and pr05 (3 routes) at 10 s. With a
-   non-additive objective (OPTWIND) the visits a perturbation removed may not return to their
-   route in the same iteration: without that, a small random team (``tests/test_team_routing``,
-   instance seed 7) stayed at 9.5 of the optimum 10 for 1,000 iterations, its route refilled
-   with the same two nodes each time; on TOPTW the same rule raised the mean gap from 5.6 % to
-   7.5 % (six instances, 10 s), so additive objectives go without it. On lacus_mortis_team
-   (10 s, one run each) it gave 470.5 against 470.0 (two rovers) and 491.0 against 489.0
-   (three).
+   closed to it (their gain is zero, so no move takes them). One route is perturbed per
+   iteration rather than every route (Vansteenwegen's shake): an iteration is cheaper, so the
+   search runs more of them, and it did better on TOPTW. With a non-additive objective
+   (OPTWIND) the visits a perturbation removed may not return to their route in the same
+   iteration: without that rule the route can be refilled with the very nodes just removed,
+   iteration after iteration, and the search never leaves that local optimum (a small random
+   team of ``tests/planner/team/test_team_routing.py`` stalled that way). Additive objectives go
+   without it: it did not pay on TOPTW (the figures of these rules: docs/results/toptw.md,
+   "The Python team ILS's rules"; on lacus_mortis_team: docs/results/teams.md).
 
 A plain TOPTW (identical vehicles from one depot, one division, no caps, additive prizes, no
 keep-out: :func:`planner.team.toptw.applies`, the ``skylight bench optw --vehicles`` case)
@@ -447,12 +446,9 @@ def _ortools_stage(tm: _Team, best: _Solution, p: RoutingParams, t_start: float,
 
 
 #: Non-improving ILS iterations after which an additive team objective (TOPTW) goes back to
-#: the best solution; it is never rebuilt from nothing. On TOPTW pr02, pr06, pr09 at 3 and 4
-#: routes (10 s, one run each, a loaded machine) this gave a 3.93 % mean gap against 4.33 %
-#: for the single-rover rule (every 30, best and rebuild in turn); restarting from the best
-#: every 30 gave 4.42 %, every 60 with rebuilds 4.33 %. Within one run's noise (a case's gap
-#: moves by several points between runs); the full benchmark after it left routing about as
-#: far behind PyVRP as before (docs/results/toptw.md).
+#: the best solution; it is never rebuilt from nothing. On TOPTW it did no worse than the
+#: single-rover rule (every 30, best and rebuild in turn) or other restart periods, within
+#: one run's noise (docs/results/toptw.md, "The Python team ILS's rules").
 ADDITIVE_RESTART_AFTER = 15
 
 
@@ -534,7 +530,7 @@ class TeamRoutingSolver:
         t_start = time.monotonic()
         deadline = t_start + time_limit_s
         # the team's insertions are priced by time alone (RoutingParams.dist_weight is the
-        # single rover's: measured on scale r3_7m, never on a team)
+        # single rover's: tuned on scale r3_7m, docs/results/scale.md, never on a team)
         p = replace(self.params, dist_weight=0.0)
         states = rover_states(team, states)
         tm = _build(team, states)

@@ -16,8 +16,8 @@ from an empty route (``ToptwSearch(rebuild=True)``).
 Because such a team's routes are independent of each other, the search also keeps every
 local optimum's routes in a :class:`~planner.team.route_pool.RoutePool` and, every second and
 at the end, takes the most valuable team of pooled routes with no node twice when it beats
-its best (ILS with set packing). On pr01-pr10 at 10 s (seeds 0-3, side by side) that took the
-mean gap from 1.06 to 0.46 % at 2 routes and from 1.98 to 1.08 % at 4.
+its best (ILS with set packing). That lowers the mean gap at every route count
+(docs/results/toptw.md, "ILS with set packing of the route pool").
 """
 
 from __future__ import annotations
@@ -135,9 +135,9 @@ class ToptwSearch:
         iteration count) or ``bound`` (the prize of every candidate), then the pool packed
         once more; the best routes found and the iterations run. ``report(prize)`` on each
         new best, between kernel calls."""
-        # Without the pool, two half-time searches of two seeds from 4 routes on (the better
-        # kept) gained 0.3 points at 4 routes; with it they gain nothing (1.21 against 1.20 %
-        # at 10 s, pr01-pr10 x seeds 0-3 side by side), so there is one search.
+        # One search, not two half-time searches of two seeds kept best: that split paid at 4
+        # routes without the pool, and gains nothing with it (docs/results/toptw.md, "ILS
+        # with set packing of the route pool").
         out, value, its = self._search(routes, deadline, report, bound)
         packed, packed_value = self._packed(value)
         if packed is not None:

@@ -1,7 +1,8 @@
 """Compiled moves of the pure TOPTW: identical vehicles, additive prizes, windows on the start.
 
 The team ILS (:mod:`planner.team.routing`) spends most of its time in Python and numpy calls
-of a few microseconds each; on TOPTW pr05 with 3 routes it ran about 1,100 iterations in 9 s.
+of a few microseconds each, so it runs few iterations in a time limit (docs/results/toptw.md,
+"The Python team ILS's rules").
 Where a team's problem is the plain team orienteering problem with time windows (every
 vehicle alike: one start, one end, one speed, one division, no distance caps and no departure
 rule; additive prizes; no keep-out; :func:`planner.team.toptw.applies` decides) this module

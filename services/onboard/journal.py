@@ -13,10 +13,11 @@ What must survive a crash (SIGKILL, power loss) lives here, on the rover's own s
   planned from that state), so ``planner.feasibility.check_plan`` can be re-run on any version
   from outside with the scheduler's own state (first leg and per-division charge included).
   The two published documents (``wire``, ``coverage``) are stored zlib-compressed: they are
-  JSON that repeats itself (per-patch coverage is mostly zeros), about 75 KB a plan on the
-  reference scenario, and a plan is journaled at every repair. Compression takes them to about
-  a sixth for about half a millisecond a plan. Rows written raw (before compression was added)
-  still read: a JSON document starts with ``{``, a zlib stream never does.
+  JSON that repeats itself (per-patch coverage is mostly zeros), and a plan is journaled at
+  every repair; compression makes them several times smaller for a small part of a repair's
+  time (docs/results/onboard.md, "The journal's compression"). Rows written raw (by journals
+  that did not compress) still read: a JSON document starts with ``{``, a zlib stream never
+  does.
 - ``meta``: the scenario's identity (name and instance hash) and the rover id. A journal from
   another scenario or rover is refused at open with a message saying both.
 
@@ -65,8 +66,8 @@ _MIGRATE_1_TO_2 = ("ALTER TABLE plans ADD COLUMN state TEXT",
 MAX_STORED_REJECT_BYTES = 65_536
 
 STATUSES = ("accepted", "rejected", "duplicate", "stale")
-#: zlib level of the plan documents: level 1 gets most of the size (6x on the reference
-#: mission's plans, against 7x at level 6) at a third of the time, inside the repair budget.
+#: zlib level of the plan documents: level 1 gets most of level 6's compression in less of
+#: its time, inside the repair budget (docs/results/onboard.md, "The journal's compression").
 _BLOB_LEVEL = 1
 
 _SCHEMA = """

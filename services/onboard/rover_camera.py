@@ -12,10 +12,10 @@ each patch the image was meant to cover over the patch's footprint in the image:
   through the camera's own exposure and response, is above a level ``lit_split`` of the way
   (in log radiance) from the radiance expected for the patch in shadow to that expected for it
   lit (the body's photometric law at the patch's prior normal, the sun at the image's time,
-  the regolith's mean albedo). ``0.3`` was measured against the renderer's own shadow mask
-  over the footprints of greedy plans' images: 99.9 % of pixels agree on tiny (Moon), 97.7 %
-  on mars_arsia, where grazing sun over the true pit's rough wall is ambiguous (0.5, the
-  geometric mean, gave 99.8 % and 95.1 %).
+  the regolith's mean albedo). ``0.3`` was chosen against the renderer's own shadow mask over
+  the footprints of greedy plans' images: it agrees with the mask better than 0.5 (the
+  geometric mean), most where grazing sun over a rough wall is ambiguous
+  (docs/results/onboard.md, "The rover camera's lit split").
 - **contrast**: RMS contrast (standard deviation over mean) of the lit pixels' radiance.
 - **features**: SIFT keypoints (OpenCV, once per image, COLMAP's detection threshold) found in
   the visible footprint: what the reconstruction's matcher will have to work with.

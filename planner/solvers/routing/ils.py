@@ -10,7 +10,8 @@ insert that node anywhere); a perturbation that removes ``S`` consecutive visits
 on OPTW, a whole stay where the rover images one site in several divisions). After
 ``ils_restart_after`` iterations without a new best the search restarts, alternately from the
 best route and from an empty one: segment removals seldom move a route from one cluster of
-customers to another (rc105 sits at 221 of 244 without the fresh starts).
+customers to another (a clustered Solomon instance stalls without the fresh starts:
+docs/results/optw.md, "Fresh starts in the Python search").
 
 Where a total distance budget binds (OPTWIND's rover; not OPTW) the ratio's denominator also
 prices the distance an insertion adds (``RoutingParams.dist_weight``): time alone prices a
@@ -122,8 +123,8 @@ def insert_all(res: Residual, route: Route, rng: np.random.Generator | None,
         if refused:
             js = js[~np.isin(js, list(refused))]
         # feasibility first: the vectorised test is far cheaper than a gain, and on a dense
-        # instance whose budget is nearly spent few candidates fit anywhere (scale r3: 62 ms
-        # for the gains of 12,000 candidates, 8 ms to test them all)
+        # instance whose budget is nearly spent few candidates fit anywhere (timed on scale
+        # r3: docs/results/scale.md, "Timings and sizes from the code's comments")
         js = within_total(res, route.tl, js)
         ok, shift = insertions(res, route.tl, js)
         fit = ok.any(axis=0)

@@ -41,8 +41,8 @@ def model_nodes(prizes: np.ndarray, warm: list[int], max_nodes: int = MAX_MODEL_
     100 bytes an entry while building), and a route of a few dozen visits draws on few of
     them, so past ``max_nodes`` the least valuable are left out; the ILS still sees every
     candidate. Below the cap every candidate stays, those without value too: leaving them out
-    lost the tiny scenario's optimum (the rounds' search found 32.5 of 33.5 without them,
-    33.5 with them, on every seed).
+    lost the tiny scenario's optimum (docs/results/routing_knobs.md, "Candidates without
+    value in the OR-Tools model").
     """
     route = np.unique(np.asarray(warm, dtype=np.int64))
     prizes = np.asarray(prizes, dtype=float)

@@ -41,8 +41,8 @@ class RoutingParams:
         If > 0 and the total distance is capped, the ILS's insertion ratio also prices the
         distance an insertion adds
         (:func:`planner.solvers.routing.ils.insert_all`); nothing changes where no total
-        budget binds (OPTW). 2 measured better than 0 and 1 on scale r3_7m (400 counted
-        iterations, seeds 0-2: medians 590.0, 592.5 and 602.5).
+        budget binds (OPTW). 2 measured better than 0 and 1 on scale r3_7m
+        (docs/results/scale.md, "Routing on the target rung").
     """
 
     ortools_fraction: float = 0.2

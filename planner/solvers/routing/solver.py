@@ -135,8 +135,8 @@ class RoutingSolver:
             raise ValueError(f"{instance.name}: no feasible route from the start "
                              "(the end cannot be reached in time or within the caps)")
         # the start is priced by time alone: with the distance priced as well it is worth more
-        # on scale r3_7m (517.5 against 448.0) but leads the ILS into a worse basin (400
-        # counted iterations, seeds 0-1: 587.5 / 589.5 against 602.5 / 610.0)
+        # on scale r3_7m but leads the ILS into a worse basin (docs/results/scale.md,
+        # "Routing on the target rung")
         start_params = replace(p, dist_weight=0.0)
         best = local_search(res, empty, None, 0.0, deadline, start_params)
         info["greedy_value"] = best.value

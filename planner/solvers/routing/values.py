@@ -107,7 +107,8 @@ class ScorerTracker:
 
     def losses(self, js: list[int]) -> np.ndarray:
         # the scorer's losses: what remove would return, without its partner search (and
-        # the add's to undo it): 111 ms -> 0.6 ms for a 10-visit route on scale r3_7m
+        # the add's to undo it), far cheaper than removing and adding back each visit
+        # (docs/results/scale.md, "Timings and sizes from the code's comments")
         return np.asarray(self.scorer.losses(self.cand[js] if js else []), dtype=float)
 
     def copy(self) -> ScorerTracker:
