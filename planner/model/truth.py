@@ -12,7 +12,8 @@ in this order, to a copy of the prior's mesh refined to ``mesh_step_m``:
    ``roughness_m`` with its coarsest wavelength ``roughness_scale_m``, along the surface normal.
 3. **Talus apron** (wall foot): a scree slope at ``talus_slope_deg`` (the angle of repose) up
    to ``talus_height_m`` on the wall; floor points are raised to the slope and wall points below
-   it are pushed out onto it.
+   it are pushed out onto it. The slope is measured from the floor: ground higher up (a funnel
+   under the rim, a ramp) is never raised above it.
 4. **Boulders** (floor): ``boulders`` irregular blocks, radii between the two
    ``boulder_radius_m`` bounds with a power-law (many small, few large), half sunk.
 
@@ -295,8 +296,13 @@ def perturb_prior(model: PitModel, params: TruthParams) -> Truth:
             # floor within the apron's reach: up to the slope from the wall foot
             d, _ = tree.query(verts[ground, :2], distance_upper_bound=params.talus_height_m
                               / tan_slope + 1.0)
-            rise = np.where(np.isfinite(d), np.maximum(0.0, params.talus_height_m
-                                                        - np.nan_to_num(d, posinf=1e9) * tan_slope), 0.0)
+            # the apron's surface stands at most talus_height_m above the floor: ground that is
+            # already higher (a funnel or a ramp above the wall foot, which a horizontal
+            # distance alone puts "near" it) is raised only to that surface, if at all
+            above_floor = np.maximum(0.0, verts[ground, 2] - floor_z)
+            rise = np.where(np.isfinite(d), np.maximum(
+                0.0, params.talus_height_m - np.nan_to_num(d, posinf=1e9) * tan_slope
+                - above_floor), 0.0)
             lumps = 0.15 * params.talus_height_m * fbm(verts[ground], 3.0, 3, seed=params.seed + 202)
             verts[ground, 2] += np.where(rise > 0, np.maximum(rise + lumps * (rise > 0.5), 0.0), 0.0)
 

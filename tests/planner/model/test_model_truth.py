@@ -8,7 +8,7 @@ import trimesh
 from numpy.testing import assert_allclose
 
 from planner.model.truth import TruthParams, build_truth, refine
-from planner.terrain import CylinderPrior, build_pit_model
+from planner.terrain import CylinderPrior, ParametricPrior, build_pit_model
 
 PARAMS = TruthParams(seed=4, roughness_m=0.3, roughness_scale_m=3.0, layer_thickness_m=(1.0, 2.0),
                      ledge_m=0.4, talus_height_m=1.5, talus_slope_deg=34.0, boulders=6,
@@ -73,6 +73,29 @@ def test_talus_raises_the_floor_at_the_wall_foot(truth):
     centre = floor & (r < 3.0) & (v[:, 2] < -4.5)
     assert v[foot, 2].mean() > v[centre, 2].mean() + 0.3
     assert v[floor, 2].max() <= -5.0 + PARAMS.talus_height_m + PARAMS.ledge_m + 1.5
+
+
+def test_the_apron_never_raises_ground_high_above_the_floor():
+    """A funnel under the rim lies, seen from above, within the apron's reach of the wall foot
+    (the shaft is vertical); the apron stands on the floor, so the funnel keeps the prior's
+    height and nothing of the truth rises above the rim plane (a berm there hid the whole pit
+    from the rim sites of generated pits with funnels)."""
+    prior = build_pit_model(ParametricPrior(semi_major_m=12.0, semi_minor_m=10.0, depth_m=20.0,
+                                            funnel_width_m=4.0, funnel_depth_m=3.0))
+    params = TruthParams(**{**PARAMS.__dict__, "talus_height_m": 4.0, "roughness_m": 0.0,
+                            "ledge_m": 0.0})
+    truth = build_truth(prior, params)
+    v = truth.mesh.vertices
+    assert v[:, 2].max() <= prior.rim_z_m + 1e-6
+    # the funnel's ground (between the shaft lip and the surface) against the prior's cone
+    r = np.hypot(v[:, 0] / 12.0, v[:, 1] / 10.0)
+    funnel = (v[:, 2] > -3.0 + 0.2) & (v[:, 2] < -0.2) & (r > 1.0)
+    assert funnel.any()
+    assert v[funnel, 2].max() < -0.2 and v[funnel, 2].min() > -3.0
+    # and the floor at the wall foot is still raised by the apron
+    assert truth.floor_z_m == pytest.approx(-20.0)
+    floor = (v[:, 2] > -20.0 - 1e-6) & (v[:, 2] < -20.0 + params.talus_height_m + 0.5) & (r < 1.0)
+    assert v[floor, 2].max() > -20.0 + 1.0
 
 
 def test_boulders_sit_on_the_floor_in_the_pit(truth):
