@@ -317,8 +317,8 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     head += ["images MB", "lit under views %", "Spearman"] + [f"{s} s" for s in stages]
     nan = float("nan")
 
-    def f1(x: Any) -> str:
-        return "-" if x is None else f"{x:.1f}"
+    def f1(x: Any, fmt: str = ".1f") -> str:  # a figure a row does not have (None, NaN): "-"
+        return "-" if _finite(x) is None else format(x, fmt)
 
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
@@ -338,7 +338,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
                       f1(bv.get("not_in_truth_pct"))]
         mb = r.get("image_bytes")
         cells += ["-" if mb is None else f"{mb / 1e6:.1f}", f1(r.get("lit_share_under_views_pct")),
-                  f"{r.get('spearman', nan):.2f}"]
+                  f1(r.get("spearman"), ".2f")]
         cells += [f"{r['stage_s'][s]:.1f}" if s in r["stage_s"] else "-" for s in stages]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -253,6 +253,7 @@ def test_the_full_view_reference_runs_the_loop_and_weighs_its_images(small_scena
     line = [ln for ln in (out / "table1.md").read_text().splitlines()
             if ln.startswith("| fullview |")][0]
     assert line.split("|")[3].strip() == "-"  # no OPTWIND value for images of its own
+    assert "nan" not in line  # nor a light share or rank correlation under planned views
 
 
 @pytest.mark.parametrize("spec, needle", [
