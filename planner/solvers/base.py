@@ -132,9 +132,13 @@ def solve_checked(solver: Solver | str, instance: Instance, *,
                                f"{instance.name!r}: " + "; ".join(problems))
     judge = objective if objective is not None else OPTWIND
     score = judge.score(instance, plan.nodes, state)
-    info = dict(plan.info)
-    info["score"] = score.summary()
-    info["objective"] = judge.name
-    plan = replace(plan, solver=plan.solver or solver.name,
-                   solve_time_s=plan.solve_time_s or elapsed, info=info)
-    return plan, score
+    return stamped(plan, solver.name, elapsed, score=score.summary(), objective=judge.name), score
+
+
+def stamped(plan: Plan, solver_name: str, elapsed_s: float, **info: Any) -> Plan:
+    """``plan`` as a checked solve hands it out (one rover's, or each of a team's,
+    :func:`planner.team.solve_team_checked`): ``info`` added to the solver's own, and the
+    solver's name and the solve's wall time ``elapsed_s`` where the solver left them empty (a
+    solver that times itself, or plans under another solver's name, keeps its own)."""
+    return replace(plan, solver=plan.solver or solver_name,
+                   solve_time_s=plan.solve_time_s or elapsed_s, info={**plan.info, **info})

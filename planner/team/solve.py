@@ -16,7 +16,7 @@ from typing import Protocol, runtime_checkable
 
 from planner.plan import Plan
 from planner.scoring import Score
-from planner.solvers.base import InvalidPlanError, ProgressCallback, Reporter
+from planner.solvers.base import InvalidPlanError, ProgressCallback, Reporter, stamped
 from planner.state import MissionState
 from planner.team.check import check_team
 from planner.team.instance import TeamInstance, rover_states
@@ -129,10 +129,6 @@ def solve_team_checked(solver: TeamSolver | str, team: TeamInstance, *,
                                f"{team.instance.name!r}: " + "; ".join(problems))
     score = score_team(team, plans, states)
     alone = rover_alone_scores(team, plans)
-    out = []
-    for plan, own in zip(plans, alone, strict=True):
-        info = dict(plan.info)
-        info.update(score=own.summary(), team_score=score.summary())
-        out.append(replace(plan, solver=plan.solver or solver.name,
-                           solve_time_s=plan.solve_time_s or elapsed, info=info))
-    return tuple(out), score
+    return tuple(stamped(plan, solver.name, elapsed, score=own.summary(),
+                         team_score=score.summary())
+                 for plan, own in zip(plans, alone, strict=True)), score

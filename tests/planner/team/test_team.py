@@ -139,6 +139,34 @@ def test_check_team_checks_every_route_and_the_keep_out():
     assert check_team(team, [plans[0]]) == ["1 plans for a team of 2 rovers (r0, r1)"]
 
 
+def test_checked_plans_are_stamped_alike_for_one_rover_and_a_team():
+    """One rover's checked plan and each of a team's leave through the same stamp
+    (``planner.solvers.base.stamped``): the solver's name and the solve's time where the solver
+    left them empty, a solver's own kept, and the checked solve's info added to the solver's."""
+    from dataclasses import replace
+
+    from planner.plan import Plan
+    from planner.solvers import solve_checked
+    from planner.solvers.base import stamped
+
+    bare = Plan(visits=(), info={"mine": 1})
+    out = stamped(bare, "greedy", 0.5, score={"total": 0.0})
+    assert (out.solver, out.solve_time_s) == ("greedy", 0.5)
+    assert out.info == {"mine": 1, "score": {"total": 0.0}}
+    own = stamped(replace(bare, solver="routing", solve_time_s=2.0), "greedy", 0.5)
+    assert (own.solver, own.solve_time_s, own.info) == ("routing", 2.0, {"mine": 1})
+
+    team = _line_team()
+    plan, score = solve_checked("greedy", team.rovers[0])
+    assert plan.solver == "greedy" and plan.solve_time_s > 0
+    assert plan.info["score"] == score.summary() and plan.info["objective"] == "optwind"
+    plans, team_score = solve_team_checked("greedy", team)
+    assert len(plans) == team.n_rovers
+    for p in plans:
+        assert p.solver == "greedy" and p.solve_time_s > 0
+        assert p.info["team_score"] == team_score.summary() and "score" in p.info
+
+
 def test_team_instance_refuses_starts_closer_than_the_keep_out():
     """Rovers starting at sites closer than the keep-out distance are refused, named."""
     with pytest.raises(ValueError, match="'r0' and 'r1' start at sites"):
