@@ -25,7 +25,7 @@ import numpy as np
 
 from planner.feasibility import TOLERANCE, Residual
 from planner.scaling import UNBOUNDED_TICKS, TickScale
-from planner.solvers.routing.ortools_model import search_parameters
+from planner.solvers.routing.ortools_model import search_parameters, solve_routes
 
 
 def team_ortools_round(residuals: Sequence[Residual], team_cand: Sequence[np.ndarray],
@@ -165,28 +165,12 @@ def team_ortools_round(residuals: Sequence[Residual], team_cand: Sequence[np.nda
         factor = 2**55 / max(float(prizes.max(initial=1.0)) * max(m, 1), 1.0)
     for j in range(m):
         routing.AddDisjunction([manager.NodeToIndex(j)], max(int(round(prizes[j] * factor)), 0))
-    params = search_parameters(time_limit_s, solution_limit)
-    routing.CloseModelWithParameters(params)
-    sol = None
-    if any(warm):
-        init = routing.ReadAssignmentFromRoutes(
-            [[manager.NodeToIndex(pos_of[int(n)]) for n in route if int(n) in pos_of]
-             for route in warm], True)
-        if init is not None:
-            sol = routing.SolveFromAssignmentWithParameters(init, params)
-    if sol is None:
-        sol = routing.SolveWithParameters(params)
-    if sol is None:
+    routes = solve_routes(routing, manager, search_parameters(time_limit_s, solution_limit),
+                          [[manager.NodeToIndex(pos_of[int(n)]) for n in route if int(n) in pos_of]
+                           for route in warm])
+    if routes is None:
         return None
-    out = []
-    for r in range(r_count):
-        route = []
-        idx = sol.Value(routing.NextVar(routing.Start(r)))
-        while not routing.IsEnd(idx):
-            route.append(int(node_pool[manager.IndexToNode(idx)]))
-            idx = sol.Value(routing.NextVar(idx))
-        out.append(route)
-    return out
+    return [[int(node_pool[node]) for node in route] for route in routes]
 
 
 def _departure_rule(routing, manager, time_dim, residuals: Sequence[Residual],

@@ -60,6 +60,7 @@ from planner.scaling import scale_for
 from planner.scoring import RouteScorer
 from planner.solvers.base import InvalidPlanError, ProgressCallback, Reporter
 from planner.solvers.routing.ils import Route, insert_all, local_search, repair, seed_route
+from planner.solvers.routing.ortools_model import round_budgets_s
 from planner.solvers.routing.params import RoutingParams
 from planner.solvers.routing.values import AdditiveTracker, ScorerTracker
 from planner.state import MissionState
@@ -408,13 +409,9 @@ def _ortools_stage(tm: _Team, best: _Solution, p: RoutingParams, t_start: float,
         p_r = np.array([pos_of[int(n)] for n in tm.team_cand[r].tolist()], dtype=np.int64)
         mask[p_r] = tm.start_closed[r]
         closed.append(mask)
-    or_deadline = t_start + p.ortools_fraction * time_limit_s
     cur = best.copy()
-    for rounds in range(1, p.ortools_rounds + 1):
-        left = or_deadline - time.monotonic()
-        if left <= 0.05:
-            rounds -= 1
-            break
+    for k, round_s in round_budgets_s(p, t_start, time_limit_s):
+        rounds = k  # the rounds begun, for info
         scorer = tm.scorer_of(cur.routes)
         in_route = {int(tm.team_cand[r][j]) for r in range(tm.n) for j in cur.routes[r]}
         prizes = np.asarray(scorer.gains(pool), dtype=float)
@@ -422,8 +419,7 @@ def _ortools_stage(tm: _Team, best: _Solution, p: RoutingParams, t_start: float,
             prizes[pos_of[n]] = scorer.loss(n)
         warm = [[int(tm.team_cand[r][j]) for j in cur.routes[r]] for r in range(tm.n)]
         got = team_ortools_round(tm.residuals, tm.team_cand, pool, np.maximum(prizes, 0.0),
-                                 close_pairs, closed, warm, scale,
-                                 left / (p.ortools_rounds - rounds + 1),
+                                 close_pairs, closed, warm, scale, round_s,
                                  p.ortools_solution_limit)
         if got is None:
             break

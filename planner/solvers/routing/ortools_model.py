@@ -22,11 +22,14 @@ tick-feasible route is feasible in real arithmetic.
 from __future__ import annotations
 
 import math
+import time
+from collections.abc import Iterator
 
 import numpy as np
 
 from planner.feasibility import TOLERANCE, Residual
 from planner.scaling import UNBOUNDED_TICKS, TickScale
+from planner.solvers.routing.params import RoutingParams
 
 #: Largest number of candidate nodes one round's model holds (see :func:`model_nodes`).
 MAX_MODEL_NODES = 1500
@@ -132,24 +135,53 @@ def ortools_round(res: Residual, prizes: np.ndarray, warm: list[int], scale: Tic
         routing.AddDisjunction([manager.NodeToIndex(j + 1)], max(pen, 0))
     for idx in too_narrow:
         routing.ActiveVar(idx).SetValue(0)
-    params = search_parameters(time_limit_s, solution_limit)
+    routes = solve_routes(routing, manager, search_parameters(time_limit_s, solution_limit),
+                          [[manager.NodeToIndex(local_of[int(j)] + 1) for j in warm]])
+    if routes is None:
+        return None
+    return [int(keep[node - 1]) for node in routes[0]]
+
+
+def solve_routes(routing, manager, params, warm: list[list[int]]) -> list[list[int]] | None:
+    """Close and solve a routing model of one vehicle or a team: from the ``warm`` routes (per
+    vehicle, the model's variable indices in order) when any holds a visit and OR-Tools
+    accepts them, else from nothing. Each vehicle's route as model nodes in order, or None
+    when OR-Tools finds no solution."""
     routing.CloseModelWithParameters(params)
     sol = None
-    if warm:
-        init = routing.ReadAssignmentFromRoutes(
-            [[manager.NodeToIndex(local_of[int(j)] + 1) for j in warm]], True)
+    if any(warm):
+        init = routing.ReadAssignmentFromRoutes(warm, True)
         if init is not None:
             sol = routing.SolveFromAssignmentWithParameters(init, params)
     if sol is None:
         sol = routing.SolveWithParameters(params)
     if sol is None:
         return None
-    out = []
-    idx = sol.Value(routing.NextVar(routing.Start(0)))
-    while not routing.IsEnd(idx):
-        out.append(int(keep[manager.IndexToNode(idx) - 1]))
-        idx = sol.Value(routing.NextVar(idx))
-    return out
+    routes = []
+    for vehicle in range(routing.vehicles()):
+        route = []
+        idx = sol.Value(routing.NextVar(routing.Start(vehicle)))
+        while not routing.IsEnd(idx):
+            route.append(manager.IndexToNode(idx))
+            idx = sol.Value(routing.NextVar(idx))
+        routes.append(route)
+    return routes
+
+
+def round_budgets_s(params: RoutingParams, t_start: float, time_limit_s: float
+                    ) -> Iterator[tuple[int, float]]:
+    """The OR-Tools rounds of one solve (one rover or a team) and the seconds each may use:
+    ``(round, seconds)`` from round 1, the OR-Tools share of the time limit
+    (``ortools_fraction`` of ``time_limit_s`` from ``t_start``, ``time.monotonic``) spread
+    evenly over the rounds still to come, so a round that ends early leaves its time to the
+    next. Stops after ``ortools_rounds``, or once 0.05 s or less of the share is left (too
+    little for OR-Tools to build a model)."""
+    deadline = t_start + params.ortools_fraction * time_limit_s
+    for k in range(1, params.ortools_rounds + 1):
+        left_s = deadline - time.monotonic()
+        if left_s <= 0.05:
+            return
+        yield k, left_s / (params.ortools_rounds - k + 1)
 
 
 def search_parameters(time_limit_s: float, solution_limit: int = 0):

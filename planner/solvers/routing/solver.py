@@ -55,7 +55,7 @@ from planner.problem import Instance
 from planner.scaling import scale_for
 from planner.solvers.base import InvalidPlanError, ProgressCallback, Reporter
 from planner.solvers.routing.ils import Route, ils, local_search, make_route, repair
-from planner.solvers.routing.ortools_model import ortools_round
+from planner.solvers.routing.ortools_model import ortools_round, round_budgets_s
 from planner.solvers.routing.params import RoutingParams
 from planner.solvers.routing.values import Valuer, prices
 from planner.state import MissionState
@@ -173,16 +173,11 @@ class RoutingSolver:
         if (p.ortools_fraction > 0 and p.ortools_rounds > 0 and res.m
                 and best.value < bound - 1e-9):
             scale = scale_for(res.inst)
-            or_deadline = t_start + p.ortools_fraction * time_limit_s
             cur = best.copy()
-            for rounds in range(1, p.ortools_rounds + 1):
-                left = or_deadline - time.monotonic()
-                if left <= 0.05:
-                    rounds -= 1
-                    break
+            for k, round_s in round_budgets_s(p, t_start, time_limit_s):
+                rounds = k  # the rounds begun, for info
                 got = ortools_round(res, prices(cur.tracker, cur.nodes, res.m), cur.nodes,
-                                    scale, left / (p.ortools_rounds - rounds + 1),
-                                    p.ortools_solution_limit)
+                                    scale, round_s, p.ortools_solution_limit)
                 if got is None:
                     break
                 fixed = repair(res, got)

@@ -299,6 +299,62 @@ def test_a_capped_model_round_needs_no_repair(seed):
     assert timeline(res, got).feasible
 
 
+def test_round_budgets_spread_the_ortools_share_over_the_rounds(monkeypatch):
+    """The OR-Tools rounds of one rover and of a team get their time from one rule
+    (``round_budgets_s``): the share ``ortools_fraction`` of the limit, spread evenly over the
+    rounds still to come, none once 0.05 s or less is left."""
+    from types import SimpleNamespace
+
+    from planner.solvers.routing import ortools_model
+
+    now = [100.0]
+    monkeypatch.setattr(ortools_model, "time", SimpleNamespace(monotonic=lambda: now[0]))
+    p = RoutingParams(ortools_fraction=0.5, ortools_rounds=3)
+    budgets = ortools_model.round_budgets_s(p, 100.0, 12.0)  # a share of 6 s
+    assert next(budgets) == (1, 2.0)
+    now[0] = 101.0  # round 1 took 1 s of its 2: rounds 2 and 3 share the 5 s left
+    assert next(budgets) == (2, 2.5)
+    now[0] = 105.96  # 0.04 s left: no round 3
+    assert list(budgets) == []
+    assert list(ortools_model.round_budgets_s(RoutingParams(ortools_rounds=0), 100.0, 12.0)) == []
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_a_warm_started_round_and_a_team_round_read_their_routes(seed):
+    """One solve of a routing model (``solve_routes``) serves one vehicle and a team: a round
+    warm-started from a feasible route returns a feasible route of the instance's candidates,
+    and a team round one route per rover, each of its own candidates."""
+    from planner.feasibility import residual_of
+    from planner.feasibility.fast import timeline
+    from planner.scaling import scale_for
+    from planner.solvers.greedy import greedy_route
+    from planner.solvers.routing.ortools_model import ortools_round
+    from planner.team import RoverLimits, team_of
+    from planner.team.ortools_team import team_ortools_round
+
+    inst = _hard(seed)
+    res = residual_of(inst, None)
+    local = {int(c): j for j, c in enumerate(res.cand.tolist())}
+    warm = [local[n] for n in greedy_route(inst) if n in local]
+    prizes = np.linspace(1.0, 2.0, res.m)
+    got = ortools_round(res, prizes, warm, scale_for(inst), 1.0, 30)
+    assert got is not None and set(got) <= set(range(res.m))
+    assert timeline(res, got).feasible
+
+    team = team_of(inst, [RoverLimits(f"r{i}", s, inst.speed_m_per_s)
+                          for i, s in enumerate((0, inst.n_sites - 1))], None)
+    residuals = [residual_of(team.rovers[r], None) for r in range(team.n_rovers)]
+    team_cand = [team.node_map[r][rs.cand] for r, rs in enumerate(residuals)]
+    pool = np.unique(np.concatenate(team_cand))
+    routes = team_ortools_round(residuals, team_cand, pool, np.ones(pool.size),
+                                np.zeros((0, 2), dtype=np.int64),
+                                [np.zeros(pool.size, dtype=bool)] * team.n_rovers,
+                                [[], []], scale_for(team.rovers[0]), 1.0, 30)
+    assert routes is not None and len(routes) == team.n_rovers
+    for r, route in enumerate(routes):
+        assert set(route) <= set(team_cand[r].tolist())
+
+
 @pytest.mark.parametrize("seed", range(4))
 def test_within_total_drops_only_what_insertions_refuses(seed):
     """The per-site pre-filter keeps every candidate that fits some gap of a route."""
