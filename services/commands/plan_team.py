@@ -90,7 +90,7 @@ def run_team(args: argparse.Namespace, params, limit_bytes: int) -> int:
                                     solve_time_s=solve_s)
     s = pt.scenario
     if args.out:
-        team_io.write_team_plan_file(args.out, msg)
+        plan_io.write_plan_file(args.out, msg)
     for r, rover_msg in enumerate(msg.plans):
         rid = team.rover_ids[r]
         if args.csv:

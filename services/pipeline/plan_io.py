@@ -11,10 +11,10 @@ import csv
 import json
 from datetime import datetime, timedelta
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from planner.feasibility import route_distance_m
 from planner.plan import Plan, Visit
@@ -78,13 +78,8 @@ def plan_to_wire(instance: Instance, plan: Plan, *, version: int = 0,
             arrive_utc=_utc(start, v.arrive_s), start_utc=_utc(start, v.start_s),
             depart_utc=_utc(start, v.depart_s), images=visit_images(instance, v, start)))
     sc = score if score is not None else score_plan(instance, plan, state)
-    n_images = sum(len(v.images) for v in visits)
-    summary = wire.ScoreSummary(
-        objective=sc.summary().get("objective", "optwind"),
-        total=float(sc.total), max_value=float(sc.max_value),
-        model_value_pct=float(sc.model_value_pct), n_zero=sc.n_zero, n_single=sc.n_single,
-        n_pair=sc.n_pair, distance_m=float(route_distance_m(instance, plan.nodes, state)),
-        n_images=n_images)
+    summary = score_summary(sc, route_distance_m(instance, plan.nodes, state),
+                            sum(len(v.images) for v in visits))
     return wire.Plan(
         sender=sender, seq=seq, scenario=instance.name, instance_hash=instance.input_hash,
         solver=plan.solver, version=version, based_on_state_seq=based_on_state_seq,
@@ -92,6 +87,18 @@ def plan_to_wire(instance: Instance, plan: Plan, *, version: int = 0,
         division_length_s=float(instance.division_length_s),
         rating_names=tuple(instance.rating_names), solve_time_s=float(plan.solve_time_s),
         visits=tuple(visits), score=summary)
+
+
+def score_summary(score: Any, distance_m: float, n_images: int) -> wire.ScoreSummary:
+    """The exchanged headline figures of one rover's plan or a team's
+    (``services.pipeline.team_io``): ``score`` (a ``planner.scoring.Score`` or the model
+    objective's) with the distance driven ``distance_m`` and the images taken ``n_images``."""
+    return wire.ScoreSummary(
+        objective=score.summary().get("objective", "optwind"),
+        total=float(score.total), max_value=float(score.max_value),
+        model_value_pct=float(score.model_value_pct), n_zero=score.n_zero,
+        n_single=score.n_single, n_pair=score.n_pair, distance_m=float(distance_m),
+        n_images=n_images)
 
 
 def plan_from_wire(instance: Instance, msg: wire.Plan, *, source: str = "plan") -> Plan:
@@ -150,27 +157,41 @@ def plan_from_wire(instance: Instance, msg: wire.Plan, *, source: str = "plan") 
 
 # ----- files -------------------------------------------------------------------------------
 
-def write_plan_file(path: Path, msg: wire.Plan) -> Path:
+def write_plan_file(path: Path, msg: wire.Plan | wire.TeamPlan) -> Path:
+    """Write one rover's plan or a team's (``services.pipeline.team_io``) as its JSON."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(msg.model_dump_json(indent=1))
     return path
 
 
-def read_plan_file(path: Path, instance: Instance) -> tuple[wire.Plan, Plan]:
-    """Read a plan file and check it against ``instance`` (errors name the file and field)."""
+_Message = TypeVar("_Message", bound=BaseModel)
+
+
+def read_message_file(path: Path, model: type[_Message], what: str) -> _Message:
+    """The ``model`` message (``wire.Plan``, ``wire.TeamPlan``) in a file, not yet checked
+    against any instance; a file that is missing, unreadable or not such a message is a
+    ``UserError`` naming the file (``what`` it should be, e.g. ``plan file``) and the first
+    field at fault."""
     path = Path(path)
     try:
         text = path.read_text()
     except FileNotFoundError:
-        raise UserError(f"{path}: no such plan file") from None
+        raise UserError(f"{path}: no such {what}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UserError(f"{path}: cannot read the {what} ({exc})") from None
     try:
-        msg = wire.Plan.model_validate_json(text)
+        return model.model_validate_json(text)
     except ValidationError as exc:
         err = exc.errors(include_url=False)[0]
         loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
         raise UserError(f"{path}: {loc}: {err['msg']}" + (f" ({len(exc.errors())} problems)"
                                                           if len(exc.errors()) > 1 else "")) from None
+
+
+def read_plan_file(path: Path, instance: Instance) -> tuple[wire.Plan, Plan]:
+    """Read a plan file and check it against ``instance`` (errors name the file and field)."""
+    msg = read_message_file(path, wire.Plan, "plan file")
     return msg, plan_from_wire(instance, msg, source=str(path))
 
 

@@ -13,8 +13,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-from pydantic import ValidationError
-
 from planner.plan import Plan
 from planner.scoring import Score
 from planner.state import MissionState
@@ -35,12 +33,9 @@ def team_plan_to_wire(team: TeamInstance, plans: Sequence[Plan], *, score: Score
     for r, plan in enumerate(plans):
         msg = plan_io.plan_to_wire(team.rovers[r], plan, sender=sender, seq=seq, state=states[r])
         msgs.append(msg.model_copy(update={"rover": team.rover_ids[r]}))
-    distance = sum(m.score.distance_m for m in msgs if m.score is not None)
-    images = sum(m.score.n_images for m in msgs if m.score is not None)
-    summary = wire.ScoreSummary(
-        total=float(sc.total), max_value=float(sc.max_value),
-        model_value_pct=float(sc.model_value_pct), n_zero=sc.n_zero, n_single=sc.n_single,
-        n_pair=sc.n_pair, distance_m=float(distance), n_images=images)
+    summary = plan_io.score_summary(
+        sc, sum(m.score.distance_m for m in msgs if m.score is not None),
+        sum(m.score.n_images for m in msgs if m.score is not None))
     return wire.TeamPlan(sender=sender, seq=seq, scenario=team.instance.name,
                          team_hash=team.instance.input_hash, keep_out_m=team.keep_out_m,
                          solver=solver, solve_time_s=float(solve_time_s),
@@ -68,27 +63,8 @@ def team_plan_from_wire(team: TeamInstance, msg: wire.TeamPlan, *,
     return plans
 
 
-def write_team_plan_file(path: Path, msg: wire.TeamPlan) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(msg.model_dump_json(indent=1))
-    return path
-
-
 def read_team_plan_file(path: Path, team: TeamInstance) -> tuple[wire.TeamPlan, tuple[Plan, ...]]:
-    """Read a team plan file and check it against ``team`` (errors name the file and field)."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise UserError(f"{path}: no such team plan file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UserError(f"{path}: cannot read the team plan file ({exc})") from None
-    try:
-        msg = wire.TeamPlan.model_validate_json(text)
-    except ValidationError as exc:
-        err = exc.errors(include_url=False)[0]
-        loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
-        raise UserError(f"{path}: {loc}: {err['msg']}" + (f" ({len(exc.errors())} problems)"
-                                                          if len(exc.errors()) > 1 else "")) from None
+    """Read a team plan file (written by ``services.pipeline.plan_io.write_plan_file``, as
+    one rover's plan is) and check it against ``team`` (errors name the file and field)."""
+    msg = plan_io.read_message_file(path, wire.TeamPlan, "team plan file")
     return msg, team_plan_from_wire(team, msg, source=str(path))

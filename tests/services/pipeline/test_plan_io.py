@@ -126,6 +126,29 @@ def test_plan_file_errors_name_file(tmp_path, inst, plan):
         plan_io.read_plan_file(path, inst)
 
 
+@pytest.mark.parametrize(("model", "what"), [("Plan", "plan file"),
+                                             ("TeamPlan", "team plan file")])
+def test_unreadable_plan_files_are_one_error_naming_the_file(tmp_path, model, what):
+    """One reader (``read_message_file``) serves one rover's plan files and a team's: a missing
+    file, one that is not text, a folder, and JSON that is not the message are each a
+    ``UserError`` naming the file and what it should have been."""
+    from schemas import plan as wire
+
+    cls = getattr(wire, model)
+    with pytest.raises(UserError, match=f"nope.json: no such {what}"):
+        plan_io.read_message_file(tmp_path / "nope.json", cls, what)
+    binary = tmp_path / "binary.json"
+    binary.write_bytes(b"\xff\xfe\x00")
+    with pytest.raises(UserError, match=f"binary.json: cannot read the {what}"):
+        plan_io.read_message_file(binary, cls, what)
+    with pytest.raises(UserError, match=f"cannot read the {what}"):
+        plan_io.read_message_file(tmp_path, cls, what)
+    empty = tmp_path / "empty.json"
+    empty.write_text("{}")
+    with pytest.raises(UserError, match="empty.json: .*problems"):
+        plan_io.read_message_file(empty, cls, what)
+
+
 def test_csv_of_image_commands(tmp_path, inst, plan):
     """One CSV row per image with time, site, pan, tilt and its patch ids."""
     msg = plan_io.plan_to_wire(inst, plan)

@@ -8,7 +8,7 @@ import helpers
 import pytest
 
 from planner.team import solve_team_checked
-from services.pipeline import team_io
+from services.pipeline import plan_io, team_io
 from services.pipeline.errors import UserError
 
 
@@ -21,7 +21,7 @@ def planned(tmp_path_factory):
                         cache_dir=tmp_path_factory.mktemp("c")).team
     plans, score = solve_team_checked("greedy", team)
     msg = team_io.team_plan_to_wire(team, plans, score=score, solver="greedy")
-    path = team_io.write_team_plan_file(tmp_path_factory.mktemp("p") / "team.json", msg)
+    path = plan_io.write_plan_file(tmp_path_factory.mktemp("p") / "team.json", msg)
     return team, plans, score, path
 
 
@@ -59,6 +59,6 @@ def test_a_team_plan_breaking_the_keep_out_is_refused(planned, tmp_path):
     """Two rovers given one route (one cell each division) are refused on reading."""
     team, plans, _, _ = planned
     msg = team_io.team_plan_to_wire(team, [plans[0], plans[0]])
-    bad = team_io.write_team_plan_file(tmp_path / "same.json", msg)
+    bad = plan_io.write_plan_file(tmp_path / "same.json", msg)
     with pytest.raises(UserError, match="keep-out"):
         team_io.read_team_plan_file(bad, team)
