@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -39,7 +40,7 @@ def compare(instance, solvers: list[str], *, time_limit_s: float, seed: int,
             say=lambda _m: None, params=None) -> list[dict]:
     """One row per solver. A solver that refuses the instance (e.g. exact: too large) gets a row
     with ``error``; a plan failing the checker is reported as ``check`` problems, never scored."""
-    from planner.feasibility import check_plan, route_distance_m
+    from planner.feasibility import check_plan
     from planner.scoring import score_plan
     from planner.solvers import get_solver
 
@@ -57,13 +58,8 @@ def compare(instance, solvers: list[str], *, time_limit_s: float, seed: int,
         problems = check_plan(instance, plan)
         row: dict[str, Any] = {"solver": name, "time_s": round(wall, 3), "check": problems or "ok"}
         if not problems:
-            sc = score_plan(instance, plan)  # the one judge, whatever the solver claims
-            n_img = int(sum(int(instance.node_image_ptr[n + 1] - instance.node_image_ptr[n])
-                            for n in plan.nodes))
-            row.update(value=sc.total, model_value_pct=sc.model_value_pct,
-                       distance_m=route_distance_m(instance, plan.nodes), visits=len(plan.visits),
-                       images=n_img, patches_0=sc.n_zero, patches_half=sc.n_single,
-                       patches_1=sc.n_pair)
+            # the one judge, whatever the solver claims
+            row.update(plan_figures([instance], [plan], score_plan(instance, plan)))
             for key in ("optimal", "upper_bound"):
                 if key in plan.info:
                     row[key] = plan.info[key]
@@ -73,6 +69,23 @@ def compare(instance, solvers: list[str], *, time_limit_s: float, seed: int,
         if exact is not None and "value" in r and exact["value"] > 0:
             r["gap_to_exact_pct"] = 100.0 * (exact["value"] - r["value"]) / exact["value"]
     return rows
+
+
+def plan_figures(instances: Sequence[Any], plans: Sequence[Any], score: Any) -> dict[str, Any]:
+    """A row's figures of checked plans: one rover's plan (a team of one) or a team's
+    (``services.commands.compare_team``), ``plans[r]`` over ``instances[r]``, all of them scored
+    together as ``score`` (a ``planner.scoring.Score``): value, model value, the distance
+    driven and the visits and images of every route, and the patches by state."""
+    from planner.feasibility import route_distance_m
+
+    pairs = list(zip(instances, plans, strict=True))
+    return {"value": score.total, "model_value_pct": score.model_value_pct,
+            "distance_m": sum(route_distance_m(inst, plan.nodes) for inst, plan in pairs),
+            "visits": sum(len(plan.visits) for plan in plans),
+            "images": int(sum(inst.images_of(v.node).stop - inst.images_of(v.node).start
+                              for inst, plan in pairs for v in plan.visits)),
+            "patches_0": score.n_zero, "patches_half": score.n_single,
+            "patches_1": score.n_pair}
 
 
 _COLUMNS = (f"{'value':>8}{'model %':>9}{'dist m':>9}{'visits':>7}{'images':>7}"

@@ -19,8 +19,8 @@ def compare_team(team, solvers: list[str], *, time_limit_s: float, seed: int,
                  say=lambda _m: None, params=None) -> list[dict]:
     """One row per (number of rovers, solver); a refused solve gets ``error``, plans the team
     checker refuses get ``check`` problems and no value."""
-    from planner.feasibility import route_distance_m
     from planner.team import check_team, get_team_solver, score_team
+    from services.commands.compare import plan_figures
 
     rows: list[dict[str, Any]] = []
     subsets = [[r] for r in range(team.n_rovers)] + [list(range(k))
@@ -44,15 +44,7 @@ def compare_team(team, solvers: list[str], *, time_limit_s: float, seed: int,
                                    "solver": name, "time_s": round(wall, 3),
                                    "check": problems or "ok"}
             if not problems:
-                sc = score_team(sub, plans)
-                row.update(value=sc.total, model_value_pct=sc.model_value_pct,
-                           distance_m=sum(route_distance_m(sub.rovers[r], p.nodes)
-                                          for r, p in enumerate(plans)),
-                           visits=sum(len(p.visits) for p in plans),
-                           images=int(sum(sub.rovers[r].images_of(v.node).stop
-                                          - sub.rovers[r].images_of(v.node).start
-                                          for r, p in enumerate(plans) for v in p.visits)),
-                           patches_0=sc.n_zero, patches_half=sc.n_single, patches_1=sc.n_pair)
+                row.update(plan_figures(sub.rovers, plans, score_team(sub, plans)))
                 if "optimal" in plans[0].info:
                     row["optimal"] = plans[0].info["optimal"]
             rows.append(row)

@@ -71,6 +71,28 @@ def test_compare_on_a_team_scenario_shows_each_rover_and_the_team(tmp_path, caps
     assert both["times_best_one_rover"] == pytest.approx(both["value"] / best)
 
 
+def test_a_rover_alone_in_compare_is_a_team_of_one(tmp_path):
+    """The one-rover compare and a team's rover-alone row take their figures from one
+    function (``compare.plan_figures``): greedy on rover r1's instance and team greedy on r1
+    alone (the same rule) give the same value, distance, visits, images and patches."""
+    from types import SimpleNamespace
+
+    from services.commands.compare import compare, plan_figures
+    from services.commands.compare_team import compare_team
+    from services.pipeline.team import prepare_team
+
+    team = prepare_team(TEAM, cache_dir=tmp_path).team
+    (one,) = compare(team.rovers[0], ["greedy"], time_limit_s=5.0, seed=0)
+    alone = next(r for r in compare_team(team, ["greedy"], time_limit_s=5.0, seed=0)
+                 if r["rover_ids"] == ["r1"])
+    nothing = SimpleNamespace(total=0.0, model_value_pct=0.0, n_zero=0, n_single=0, n_pair=0)
+    figures = set(plan_figures([], [], nothing))  # the figures of no plan: their names
+    assert figures == {"value", "model_value_pct", "distance_m", "visits", "images",
+                       "patches_0", "patches_half", "patches_1"}
+    assert one["check"] == alone["check"] == "ok"
+    assert {k: one[k] for k in figures} == {k: alone[k] for k in figures}
+
+
 def test_bench_optw_vehicles_as_a_user_runs_it(capsys, optw_dir):
     """`bench optw --vehicles 2` scores team routing and PyVRP against bks_team.csv."""
     pytest.importorskip("pyvrp")
