@@ -47,10 +47,12 @@ def register_bench(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _find_bks(directory: Path) -> Path | None:
+def find_bks(directory: Path, name: str = "bks.csv") -> Path | None:
+    """The best-known scores file ``name`` (``bks.csv``; the team OPTW's ``bks_team.csv``) in
+    ``directory`` or one of its two parents (a set's folder or the benchmark root)."""
     for d in [directory, *directory.parents][:3]:
-        if (d / "bks.csv").is_file():
-            return d / "bks.csv"
+        if (d / name).is_file():
+            return d / name
     return None
 
 
@@ -60,10 +62,24 @@ def _load_peer():
     return optw_peer
 
 
-def _gap(score: float, best: float | None) -> float | None:
+def gap_pct(score: float, best: float | None) -> float | None:
+    """How far ``score`` is below the best-known ``best``, in percent of it (None without one)."""
     if best is None or best <= 0:
         return None
     return 100.0 * (best - score) / best
+
+
+def peer_column(res, best: float | None, checked: bool) -> dict:
+    """The PyVRP column of a row (one route or a team's): its score by our evaluator, the gap
+    to ``best``, its time, whether our schedule accepted its route(s) (``checked``)."""
+    return {"score": res.score, "gap_pct": gap_pct(res.score, best), "time_s": res.solve_time_s,
+            "checked": checked, "pyvrp_feasible": res.pyvrp_feasible, "visits": len(res.nodes)}
+
+
+def peer_cells(p: dict, routes: str) -> str:
+    """The PyVRP column's cells of a printed row (``routes``: "route" or "routes")."""
+    s = f" {p['score']:>7.0f} {fmt(p['gap_pct'], '6.2f'):>6} {p['time_s']:>5.1f}"
+    return s + (f" (pyvrp {routes} REJECTED by our schedule)" if not p["checked"] else "")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -106,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
         from services.commands.bench_toptw import run_team
 
         return run_team(args, files, directory, peer)
-    bks_path = args.bks or _find_bks(directory)
+    bks_path = args.bks or find_bks(directory)
     bks = read_bks(bks_path) if bks_path is not None else {}
     solver = RoutingSolver()
     if solver.compiled:
@@ -131,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
         score = score_route(inst, plan.nodes).total if not problems else 0.0
         row = {"set": path.parent.name, "instance": path.stem, "best_known": best,
                "used_for_tuning": used_for_tuning(path.stem),
-               "routing": {"score": score, "gap_pct": _gap(score, best), "time_s": t_routing,
+               "routing": {"score": score, "gap_pct": gap_pct(score, best), "time_s": t_routing,
                            "checked": not problems, "visits": len(plan.visits),
                            "search": plan.info.get("search"),
                            "ils_iterations": plan.info.get("ils_iterations")}}
@@ -139,9 +155,7 @@ def run(args: argparse.Namespace) -> int:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # PyVRP's penalty-bound warnings
                 res = peer.solve_pyvrp(inst, args.time_limit, seed=args.seed)
-            row["pyvrp"] = {"score": res.score, "gap_pct": _gap(res.score, best),
-                            "time_s": res.solve_time_s, "checked": res.plan is not None,
-                            "pyvrp_feasible": res.pyvrp_feasible, "visits": len(res.nodes)}
+            row["pyvrp"] = peer_column(res, best, res.plan is not None)
         rows.append(row)
         if not args.json:
             print(_format_row(row, peer is not None), flush=True)
@@ -185,26 +199,24 @@ def _cells(per: dict) -> str:
                      f"(median {v['median_gap_pct']:.2f}%, n={v['n']})" for s, v in per.items())
 
 
-def _fmt(x: float | None, spec: str) -> str:
+def fmt(x: float | None, spec: str) -> str:
+    """``x`` formatted by ``spec``; ``-`` for a figure that is missing (None, NaN)."""
     return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
 
 
 def _format_row(row: dict, with_peer: bool) -> str:
     r = row["routing"]
-    s = (f"{row['set']:<20} {row['instance']:<9} {_fmt(row['best_known'], '6.0f'):>6} "
-         f"{r['score']:>8.0f} {_fmt(r['gap_pct'], '6.2f'):>6} {r['time_s']:>5.1f} "
+    s = (f"{row['set']:<20} {row['instance']:<9} {fmt(row['best_known'], '6.0f'):>6} "
+         f"{r['score']:>8.0f} {fmt(r['gap_pct'], '6.2f'):>6} {r['time_s']:>5.1f} "
          f"{r['search'] or '-':<8}")
     if not r["checked"]:
         s += " (routing plan REJECTED by check_plan)"
-    if with_peer:
-        p = row["pyvrp"]
-        s += f" {p['score']:>7.0f} {_fmt(p['gap_pct'], '6.2f'):>6} {p['time_s']:>5.1f}"
-        if not p["checked"]:
-            s += " (pyvrp route REJECTED by our schedule)"
-    return s
+    return s + (peer_cells(row["pyvrp"], "route") if with_peer else "")
 
 
-def _gap_stats(rows: list[dict], solvers: list[str]) -> dict:
+def gap_stats(rows: list[dict], solvers: list[str]) -> dict:
+    """Per solver of ``solvers``, the mean and median gap over the ``rows`` with a best-known
+    score, and how many those are; a solver without any is left out."""
     per = {}
     for s in solvers:
         gaps = [r[s]["gap_pct"] for r in rows if r[s]["gap_pct"] is not None]
@@ -227,7 +239,7 @@ def _tuning_split(rows: list[dict], solvers: list[str]) -> dict:
             continue
         g: dict = {"instances": [r["instance"] for r in members], "n_instances": len(members),
                    "n_without_best_known": sum(r["best_known"] is None for r in members),
-                   "by_solver": _gap_stats(members, solvers)}
+                   "by_solver": gap_stats(members, solvers)}
         ratios = [r["routing"]["score"] / r["pyvrp"]["score"] for r in members
                   if "pyvrp" in r and r["pyvrp"]["score"] > 0]
         if "pyvrp" in solvers and len(ratios) == len(members):
@@ -239,7 +251,7 @@ def _tuning_split(rows: list[dict], solvers: list[str]) -> dict:
 def _summary(rows: list[dict], solvers: list[str]) -> dict:
     out: dict = {}
     for set_name in sorted({r["set"] for r in rows}):
-        per = _gap_stats([r for r in rows if r["set"] == set_name], solvers)
+        per = gap_stats([r for r in rows if r["set"] == set_name], solvers)
         if per:
             out[set_name] = per
     return out

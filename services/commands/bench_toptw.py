@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import sys
 import time
 import warnings
 from pathlib import Path
 
+from services.commands.bench_optw import find_bks, fmt, gap_pct, gap_stats, peer_cells, peer_column
 from services.pipeline.errors import UserError
 
 
@@ -40,18 +40,6 @@ def vehicle_counts(text: str) -> list[int]:
     return sorted(set(out))
 
 
-def find_bks_team(directory: Path) -> Path | None:
-    """``bks_team.csv`` in ``directory`` or one of its two parents."""
-    for d in [directory, *directory.parents][:3]:
-        if (d / "bks_team.csv").is_file():
-            return d / "bks_team.csv"
-    return None
-
-
-def _gap(score: float, best: float | None) -> float | None:
-    return None if best is None or best <= 0 else 100.0 * (best - score) / best
-
-
 def run_team(args: argparse.Namespace, files: list[Path], directory: Path, peer) -> int:
     """The team benchmark over ``files`` for each of ``args.vehicles`` (see the docstring)."""
     from planner.optw import read_bks_team, read_optw
@@ -59,7 +47,7 @@ def run_team(args: argparse.Namespace, files: list[Path], directory: Path, peer)
     from planner.team.routing import TeamRoutingSolver
 
     counts = vehicle_counts(args.vehicles)
-    bks_path = args.bks_team or find_bks_team(directory)
+    bks_path = args.bks_team or find_bks(directory, "bks_team.csv")
     try:
         bks = read_bks_team(bks_path) if bks_path is not None else {}
     except (OSError, ValueError) as exc:
@@ -90,7 +78,7 @@ def run_team(args: argparse.Namespace, files: list[Path], directory: Path, peer)
             score = score_team(team, plans).total if not problems else 0.0
             row = {"set": path.parent.name, "instance": path.stem, "vehicles": r_count,
                    "best_known": best,
-                   "routing": {"score": score, "gap_pct": _gap(score, best), "time_s": elapsed,
+                   "routing": {"score": score, "gap_pct": gap_pct(score, best), "time_s": elapsed,
                                "checked": not problems,
                                "visits": sum(len(p.visits) for p in plans),
                                "ils_iterations": plans[0].info.get("ils_iterations"),
@@ -100,9 +88,7 @@ def run_team(args: argparse.Namespace, files: list[Path], directory: Path, peer)
                     warnings.simplefilter("ignore")  # PyVRP's penalty-bound warnings
                     res = peer.solve_pyvrp(inst, args.time_limit, seed=args.seed,
                                            vehicles=r_count)
-                row["pyvrp"] = {"score": res.score, "gap_pct": _gap(res.score, best),
-                                "time_s": res.solve_time_s, "checked": res.plans is not None,
-                                "pyvrp_feasible": res.pyvrp_feasible, "visits": len(res.nodes)}
+                row["pyvrp"] = peer_column(res, best, res.plans is not None)
             rows.append(row)
             if not args.json:
                 print(_format_row(row, peer is not None), flush=True)
@@ -126,30 +112,16 @@ def _by_vehicles(rows: list[dict], solvers: list[str], counts: list[int]) -> dic
     out: dict = {}
     for key, members in [(f"{c} routes", [r for r in rows if r["vehicles"] == c])
                          for c in counts] + [("all", rows)]:
-        per = {}
-        for s in solvers:
-            gaps = [r[s]["gap_pct"] for r in members if r[s]["gap_pct"] is not None]
-            if gaps:
-                per[s] = {"mean_gap_pct": statistics.fmean(gaps),
-                          "median_gap_pct": statistics.median(gaps), "n": len(gaps)}
+        per = gap_stats(members, solvers)
         if per:
             out[key] = per
     return out
 
 
-def _fmt(x: float | None, spec: str) -> str:
-    return "-" if x is None else format(x, spec)
-
-
 def _format_row(row: dict, with_peer: bool) -> str:
     r = row["routing"]
-    s = (f"{row['instance']:<9} {row['vehicles']:>6} {_fmt(row['best_known'], '6.0f'):>6} "
-         f"{r['score']:>8.0f} {_fmt(r['gap_pct'], '6.2f'):>6} {r['time_s']:>5.1f}")
+    s = (f"{row['instance']:<9} {row['vehicles']:>6} {fmt(row['best_known'], '6.0f'):>6} "
+         f"{r['score']:>8.0f} {fmt(r['gap_pct'], '6.2f'):>6} {r['time_s']:>5.1f}")
     if not r["checked"]:
         s += " (routing plans REJECTED by the team checker)"
-    if with_peer:
-        p = row["pyvrp"]
-        s += f" {p['score']:>7.0f} {_fmt(p['gap_pct'], '6.2f'):>6} {p['time_s']:>5.1f}"
-        if not p["checked"]:
-            s += " (pyvrp routes REJECTED by our schedule)"
-    return s
+    return s + (peer_cells(row["pyvrp"], "routes") if with_peer else "")

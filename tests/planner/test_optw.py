@@ -124,6 +124,37 @@ def test_bench_optw_command_as_a_user_runs_it(capsys, optw_dir):
     assert row["routing"]["search"] == "compiled" and row["routing"]["ils_iterations"] > 0
 
 
+def test_one_route_and_team_benchmarks_share_their_figures(optw_dir):
+    """The OPTW benchmark and its team form (``--vehicles``) find their best-known files,
+    compute gaps, sum them up and print PyVRP's column with the same functions."""
+    from types import SimpleNamespace
+
+    from services.commands.bench_optw import (
+        find_bks,
+        fmt,
+        gap_pct,
+        gap_stats,
+        peer_cells,
+        peer_column,
+    )
+
+    one_set = optw_dir / "cordeau_pr01_10"
+    assert find_bks(one_set) == optw_dir / "bks.csv"
+    assert find_bks(one_set, "bks_team.csv").name == "bks_team.csv"
+    assert gap_pct(75.0, 100.0) == 25.0 and gap_pct(75.0, None) is None
+    rows = [{"routing": {"gap_pct": 10.0}}, {"routing": {"gap_pct": 20.0}},
+            {"routing": {"gap_pct": None}}]
+    assert gap_stats(rows, ["routing"]) == {"routing": {"mean_gap_pct": 15.0,
+                                                        "median_gap_pct": 15.0, "n": 2}}
+    assert fmt(None, "6.2f") == fmt(float("nan"), "6.2f") == "-"
+    res = SimpleNamespace(score=75.0, solve_time_s=0.5, pyvrp_feasible=True, nodes=[1, 2])
+    col = peer_column(res, 100.0, checked=False)
+    assert col == {"score": 75.0, "gap_pct": 25.0, "time_s": 0.5, "checked": False,
+                   "pyvrp_feasible": True, "visits": 2}
+    assert peer_cells(col, "routes").endswith("(pyvrp routes REJECTED by our schedule)")
+    assert "REJECTED" not in peer_cells({**col, "checked": True}, "route")
+
+
 @pytest.mark.parametrize("argv, message", [
     (["/nonexistent/optw"], "not a folder"),
     ([str(OPTW), "--instances", "nope"], "no file for nope"),
