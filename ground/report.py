@@ -35,8 +35,8 @@ from ground.wall import WallRaster, cells_from_corners, wall_raster  # noqa: E40
 from schemas.messages import Coverage, RoverState  # noqa: E402
 from schemas.plan import Plan  # noqa: E402
 
-__all__ = ["ReportData", "cells_from_corners", "draw_wall", "plot_map", "plot_value", "plot_wall",
-           "report_from_messages", "write_report"]
+__all__ = ["ReportData", "cells_from_corners", "draw_ground", "draw_wall", "finish_map", "plot_map",
+           "plot_value", "plot_wall", "report_from_messages", "save_figure", "write_report"]
 
 _STATE_NAMES = ("no view", "single view", "stereo pair")
 
@@ -172,10 +172,7 @@ def plot_wall(data: ReportData, path: Path) -> Path:
     ax.set_title(f"{data.title}: wall coverage, {counts[STEREO_PAIR]} of {wall_state.size} "
                  "wall patches with a stereo pair" + (f" ({hidden} floor patches not shown)"
                                                       if hidden else ""))
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def _map_box_m(data: ReportData) -> tuple[np.ndarray, np.ndarray]:
@@ -200,16 +197,8 @@ def plot_map(data: ReportData, path: Path) -> Path:
     lim = half + 1.3 * spoke_m
     aspect = float(np.clip(lim[1] / lim[0], 0.5, 1.6))
     fig, ax = plt.subplots(figsize=(8.5, 8.5 * aspect + 1.6), dpi=110)
-    if data.rim_xy_m is not None and len(data.rim_xy_m):
-        rim = np.vstack([data.rim_xy_m, data.rim_xy_m[:1]])
-        ax.fill(rim[:, 0], rim[:, 1], color="#3a3a44", alpha=0.35, label="pit")
-        ax.plot(rim[:, 0], rim[:, 1], color="#3a3a44", linewidth=1.2)
+    draw_ground(ax, data)
     xy = data.site_xy_m
-    if data.traverse_edges is not None and len(data.traverse_edges):
-        for k, (a, b) in enumerate(np.asarray(data.traverse_edges, dtype=np.int64)):
-            ax.plot(xy[[a, b], 0], xy[[a, b], 1], color="#b8b8c8", linewidth=0.6, zorder=1,
-                    label="traverse graph" if k == 0 else None)
-    ax.scatter(xy[:, 0], xy[:, 1], s=22, color="#5a6acf", zorder=3, label="candidate sites")
     route = data.route_xy_m
     on_route = (np.linalg.norm(xy[:, None, :] - route[None, :, :], axis=-1) < 0.5).any(axis=1) \
         if len(route) else np.zeros(len(xy), bool)
@@ -241,17 +230,54 @@ def plot_map(data: ReportData, path: Path) -> Path:
             tip = start + u * (length + 0.15 * spoke_m)
             ax.text(tip[0], tip[1], str(k), fontsize=7, ha="center", va="center",
                     color=cmap(k / k_n))
-    ax.set_aspect("equal")
     ax.set_xlim(centre[0] - lim[0], centre[0] + lim[0])
     ax.set_ylim(centre[1] - lim[1], centre[1] + lim[1])
+    return finish_map(fig, ax, path, f"{data.title}: sites, route and sun azimuth per "
+                      "division\n(spokes toward the sun, numbered by division, longer = higher; "
+                      "dotted = below the horizon)", legend_below=0.1, legend_columns=3)
+
+
+#: The map's ground (traverse graph colour, site marker size and colour, the sites' layer):
+#: plain under one rover's route; fainter under a team's routes, so the rovers' colours
+#: stand out (``ground.team_report``).
+_GROUND_STYLE = {False: ("#b8b8c8", 22, "#5a6acf", 3), True: ("#c8c8d4", 14, "#8890b0", 2)}
+
+
+def draw_ground(ax: Any, data: ReportData, *, faint: bool = False) -> None:
+    """Draw the map's ground on ``ax``, under the route(s): the pit (filled, and outlined
+    unless ``faint``), the traverse graph and the candidate sites, in site-frame metres."""
+    edge_color, site_size, site_color, site_layer = _GROUND_STYLE[faint]
+    if data.rim_xy_m is not None and len(data.rim_xy_m):
+        rim = np.vstack([data.rim_xy_m, data.rim_xy_m[:1]])
+        ax.fill(rim[:, 0], rim[:, 1], color="#3a3a44", alpha=0.35, label="pit")
+        if not faint:
+            ax.plot(rim[:, 0], rim[:, 1], color="#3a3a44", linewidth=1.2)
+    xy = data.site_xy_m
+    if data.traverse_edges is not None and len(data.traverse_edges):
+        for k, (a, b) in enumerate(np.asarray(data.traverse_edges, dtype=np.int64)):
+            ax.plot(xy[[a, b], 0], xy[[a, b], 1], color=edge_color, linewidth=0.6, zorder=1,
+                    label="traverse graph" if k == 0 else None)
+    ax.scatter(xy[:, 0], xy[:, 1], s=site_size, color=site_color, zorder=site_layer,
+               label="candidate sites")
+
+
+def finish_map(fig: Any, ax: Any, path: Path, title: str, *, legend_below: float,
+               legend_columns: int) -> Path:
+    """A map's frame: one scale on both axes (east and north, m), ``title``, the legend
+    ``legend_below`` (a fraction of the axes' height) under them in ``legend_columns``
+    columns and a faint grid; saved to ``path``."""
+    ax.set_aspect("equal")
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
-    ax.set_title(f"{data.title}: sites, route and sun azimuth per division\n"
-                 "(spokes toward the sun, numbered by division, longer = higher; "
-                 "dotted = below the horizon)", fontsize=10)
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3, fontsize=8,
-              frameon=False)
+    ax.set_title(title, fontsize=10)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -legend_below), ncol=legend_columns,
+              fontsize=8, frameon=False)
     ax.grid(alpha=0.2)
+    return save_figure(fig, path)
+
+
+def save_figure(fig: Any, path: Path) -> Path:
+    """Lay ``fig`` out, write it to ``path`` and free it (a report makes many); ``path``."""
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -311,10 +337,7 @@ def plot_value(data: ReportData, path: Path) -> Path:
                   frameon=False)
     else:
         ax.text(0.5, 0.5, "no value series", ha="center", transform=ax.transAxes)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def write_report(data: ReportData, out_dir: str | Path) -> list[Path]:

@@ -24,7 +24,15 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
-from ground.report import ReportData, draw_wall, plot_value, plot_wall  # noqa: E402
+from ground.report import (  # noqa: E402
+    ReportData,
+    draw_ground,
+    draw_wall,
+    finish_map,
+    plot_value,
+    plot_wall,
+    save_figure,
+)
 from ground.scene import (  # noqa: E402
     COVERAGE_COLORS,
     NO_VIEW,
@@ -92,10 +100,7 @@ def plot_team_pairs(data: TeamReportData, path: Path) -> Path:
               ncol=min(len(legend), 5), frameon=False, fontsize=8)
     ax.set_title(f"{data.base.title}: whose images made each stereo pair "
                  f"({sum(counts.values())} pairs, {across} across rovers)")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_team_map(data: TeamReportData, path: Path) -> Path:
@@ -105,15 +110,8 @@ def plot_team_map(data: TeamReportData, path: Path) -> Path:
                   axis=0)
     aspect = float(np.clip(span[1] / max(span[0], 1e-9), 0.4, 1.6))
     fig, ax = plt.subplots(figsize=(8.5, 8.5 * aspect + 2.2), dpi=110)
-    if b.rim_xy_m is not None and len(b.rim_xy_m):
-        rim = np.vstack([b.rim_xy_m, b.rim_xy_m[:1]])
-        ax.fill(rim[:, 0], rim[:, 1], color="#3a3a44", alpha=0.35, label="pit")
+    draw_ground(ax, b, faint=True)
     xy = b.site_xy_m
-    if b.traverse_edges is not None and len(b.traverse_edges):
-        for k, (s, t) in enumerate(np.asarray(b.traverse_edges, dtype=np.int64)):
-            ax.plot(xy[[s, t], 0], xy[[s, t], 1], color="#c8c8d4", linewidth=0.6, zorder=1,
-                    label="traverse graph" if k == 0 else None)
-    ax.scatter(xy[:, 0], xy[:, 1], s=14, color="#8890b0", zorder=2, label="candidate sites")
     for i, r in enumerate(data.rovers):
         route = np.asarray(data.routes_xy_m.get(r, np.zeros((0, 2))), dtype=float)
         c = _rgb(data.color(r))
@@ -129,18 +127,9 @@ def plot_team_map(data: TeamReportData, path: Path) -> Path:
         if r in data.lost_at_s:
             ax.scatter(route[-1:, 0], route[-1:, 1], marker="X", s=160, color=c, zorder=6,
                        edgecolors="black", linewidths=0.8)
-    ax.set_aspect("equal")
-    ax.set_xlabel("east (m)")
-    ax.set_ylabel("north (m)")
-    ax.set_title(f"{b.title}: every rover's route (the sites it imaged from; star = start, "
-                 "X = where it was lost)", fontsize=10)
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=2, fontsize=8,
-              frameon=False)
-    ax.grid(alpha=0.2)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return finish_map(fig, ax, path, f"{b.title}: every rover's route (the sites it imaged "
+                      "from; star = start, X = where it was lost)", legend_below=0.08,
+                      legend_columns=2)
 
 
 def write_team_report(data: TeamReportData, out_dir: str | Path) -> list[Path]:

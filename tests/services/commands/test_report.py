@@ -87,6 +87,34 @@ def test_route_follows_the_traverse_graph(pictures):
     assert all((b - a) % n in (1, n - 1) for a, b in zip(sites, sites[1:], strict=False))
 
 
+def test_one_rover_and_a_team_map_draw_the_same_ground(pictures, tmp_path):
+    """One rover's map and a team's draw the pit, the traverse graph and the sites with one
+    function (``ground.report.draw_ground``): the same three legend entries, the team's
+    fainter (smaller sites, no rim outline); the team report writes its four pictures."""
+    import matplotlib.pyplot as plt
+
+    from ground.report import draw_ground
+    from ground.team_report import TeamReportData, write_team_report
+
+    data, _ = pictures
+    drawn = {}
+    for faint in (False, True):
+        fig, ax = plt.subplots()
+        draw_ground(ax, data, faint=faint)
+        drawn[faint] = (set(ax.get_legend_handles_labels()[1]), len(ax.lines),
+                        float(ax.collections[-1].get_sizes()[0]))
+        plt.close(fig)
+    assert drawn[False][0] == drawn[True][0] == {"pit", "traverse graph", "candidate sites"}
+    assert drawn[False][1] == drawn[True][1] + 1  # the rim's outline
+    assert drawn[False][2] > drawn[True][2]
+    team = TeamReportData(base=data, rovers=("r1", "r2"),
+                          routes_xy_m={"r1": data.route_xy_m, "r2": data.route_xy_m[::-1]},
+                          pair_makers={0: ("r1",), 1: ("r1", "r2")}, lost_at_s={"r2": 3600.0})
+    files = write_team_report(team, tmp_path)
+    assert [f.name for f in files] == ["wall.png", "pairs.png", "map.png", "value.png"]
+    assert all(10_000 < f.stat().st_size < 2_000_000 for f in files)
+
+
 def test_report_data_rejects_mismatched_arrays():
     """Arrays of different lengths are refused with the field named."""
     with pytest.raises(ValueError, match="patch_state"):
