@@ -32,7 +32,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from planner.problem import Instance, save_instance
 from scenarios import builtin
@@ -57,8 +57,56 @@ EventCallback = Callable[[str], None]
 LOCKSTEP_OFFLINE_CAP_WALL_S = 600.0
 
 
+class RunClock:
+    """The clock settings one rover's mission (:class:`MissionSettings`) and a team's
+    (``services.missions.mission_team.TeamMissionSettings``) share: the waits for the first
+    plan and for the drain, their defaults, and the checks. Each is a frozen dataclass
+    holding the fields below; the values mean the same in both."""
+
+    scenario: Path | None
+    rate: float | None
+    target_wall_s: float
+    clock: str
+    drain_timeout_s: float | None
+    startup_timeout_s: float | None
+    clock_hz: float
+    rerun: str | None
+    #: With the ``wall`` clock, how long the first plan may take by default (wall s).
+    WALL_START_S: ClassVar[float] = 30.0
+
+    @property
+    def drain_s(self) -> float:
+        """``drain_timeout_s`` or its default: 7200 mission s in lockstep, 30 wall s."""
+        if self.drain_timeout_s is not None:
+            return self.drain_timeout_s
+        return 7200.0 if self.clock == "lockstep" else 30.0
+
+    @property
+    def start_s(self) -> float:
+        """``startup_timeout_s`` or its default: 3600 mission s in lockstep,
+        :attr:`WALL_START_S` wall s."""
+        if self.startup_timeout_s is not None:
+            return self.startup_timeout_s
+        return 3600.0 if self.clock == "lockstep" else self.WALL_START_S
+
+    def check_clock(self) -> None:
+        """Raise ``ValueError`` naming the first clock setting that cannot work."""
+        if self.rerun is not None and self.scenario is None:
+            raise ValueError("rerun recording needs a scenario file (an instance has no geometry)")
+        if self.rate is not None and not self.rate > 0:
+            raise ValueError(f"rate must be > 0 mission seconds per wall second, got {self.rate}")
+        if not self.target_wall_s > 0:
+            raise ValueError(f"target_wall_s must be > 0, got {self.target_wall_s}")
+        if not self.clock_hz > 0 or not (self.drain_timeout_s is None or self.drain_timeout_s > 0):
+            raise ValueError("clock_hz and drain_timeout_s must be > 0")
+        if self.clock not in ("lockstep", "wall"):
+            raise ValueError(f"clock must be 'lockstep' or 'wall', got {self.clock!r}")
+        if self.startup_timeout_s is not None and not self.startup_timeout_s > 0:
+            raise ValueError(f"startup_timeout_s must be > 0, got {self.startup_timeout_s}")
+
+
 @dataclass(frozen=True)
-class MissionSettings:
+class MissionSettings(RunClock):
     """Settings of one mission run (see the module docstring).
 
     Attributes
@@ -140,35 +188,10 @@ class MissionSettings:
     rerun: str | None = None
     insecure: bool = False
 
-    @property
-    def drain_s(self) -> float:
-        """``drain_timeout_s`` or its default: 7200 mission s in lockstep, 30 wall s."""
-        if self.drain_timeout_s is not None:
-            return self.drain_timeout_s
-        return 7200.0 if self.clock == "lockstep" else 30.0
-
-    @property
-    def start_s(self) -> float:
-        """``startup_timeout_s`` or its default: 3600 mission s in lockstep, 30 wall s."""
-        if self.startup_timeout_s is not None:
-            return self.startup_timeout_s
-        return 3600.0 if self.clock == "lockstep" else 30.0
-
     def __post_init__(self) -> None:
         if (self.scenario is None) == (self.instance_path is None):
             raise ValueError("give exactly one of scenario and instance_path")
-        if self.rerun is not None and self.scenario is None:
-            raise ValueError("rerun recording needs a scenario file (an instance has no geometry)")
-        if self.rate is not None and not self.rate > 0:
-            raise ValueError(f"rate must be > 0 mission seconds per wall second, got {self.rate}")
-        if not self.target_wall_s > 0:
-            raise ValueError(f"target_wall_s must be > 0, got {self.target_wall_s}")
-        if not self.clock_hz > 0 or not (self.drain_timeout_s is None or self.drain_timeout_s > 0):
-            raise ValueError("clock_hz and drain_timeout_s must be > 0")
-        if self.clock not in ("lockstep", "wall"):
-            raise ValueError(f"clock must be 'lockstep' or 'wall', got {self.clock!r}")
-        if self.startup_timeout_s is not None and not self.startup_timeout_s > 0:
-            raise ValueError(f"startup_timeout_s must be > 0, got {self.startup_timeout_s}")
+        self.check_clock()
 
 
 # ----- processes ---------------------------------------------------------------------------
@@ -241,6 +264,13 @@ class _Proc:
             return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-n:])
         except OSError:
             return ""
+
+
+def remove_database(path: Path) -> None:
+    """Remove a run's SQLite database (a journal, a rover's log) with its write-ahead files,
+    so a run in a used folder starts from nothing."""
+    for suffix in ("", "-wal", "-shm"):
+        Path(str(path) + suffix).unlink(missing_ok=True)
 
 
 def _service_clock(clock: str) -> str:
@@ -319,9 +349,8 @@ def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], wo
     kills = kill_schedule(faults, settings.rover)
     work.mkdir(parents=True, exist_ok=True)
     journal, outbox = work / "journal.sqlite", work / "rover.sqlite"
-    for p in (journal, outbox):
-        for suffix in ("", "-wal", "-shm"):
-            Path(str(p) + suffix).unlink(missing_ok=True)
+    remove_database(journal)
+    remove_database(outbox)
     planned_wall_s = mission_length_s / rate + settings.start_s + settings.drain_s
     with run_bus((settings.rover,), insecure=settings.insecure,
                  min_days=cert_days(settings.clock, planned_wall_s)) as net:

@@ -28,11 +28,19 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from planner.problem import Instance, save_instance
 from planner.team import TeamInstance
-from services.missions.mission import _Observer, _Proc, launch_recorder, rover_argv, scheduler_argv
+from services.missions.mission import (
+    RunClock,
+    _Observer,
+    _Proc,
+    launch_recorder,
+    remove_database,
+    rover_argv,
+    scheduler_argv,
+)
 from services.missions.run_bus import RunBus, cert_days, run_bus, run_security_note
 from services.onboard.faults import for_rover, kill_schedule, load_faults, loss_times
 from services.onboard.lockstep import Conductor, LockstepParams
@@ -49,7 +57,7 @@ class TeamMember:
 
 
 @dataclass(frozen=True)
-class TeamMissionSettings:
+class TeamMissionSettings(RunClock):
     """Settings of a team mission run.
 
     Attributes
@@ -106,31 +114,14 @@ class TeamMissionSettings:
     insecure: bool = False
     extra: dict = field(default_factory=dict, compare=False)
 
-    @property
-    def drain_s(self) -> float:
-        """``drain_timeout_s`` or its default: 7200 mission s in lockstep, 30 wall s."""
-        if self.drain_timeout_s is not None:
-            return self.drain_timeout_s
-        return 7200.0 if self.clock == "lockstep" else 30.0
-
-    @property
-    def start_s(self) -> float:
-        """``startup_timeout_s`` or its default: 3600 mission s in lockstep, 60 wall s."""
-        if self.startup_timeout_s is not None:
-            return self.startup_timeout_s
-        return 3600.0 if self.clock == "lockstep" else 60.0
+    #: With the ``wall`` clock the first plans may take twice one rover's wait by default:
+    #: every scheduler's first plan waits for the plans of the rovers before it.
+    WALL_START_S: ClassVar[float] = 60.0
 
     def __post_init__(self) -> None:
-        if self.rerun is not None and self.scenario is None:
-            raise ValueError("rerun recording needs a scenario file (an instance has no geometry)")
-        if self.rate is not None and not self.rate > 0:
-            raise ValueError(f"rate must be > 0 mission seconds per wall second, got {self.rate}")
-        if not self.target_wall_s > 0 or not self.clock_hz > 0 or not (self.drain_timeout_s is None or self.drain_timeout_s > 0):
-            raise ValueError("target_wall_s, clock_hz and drain_timeout_s must be > 0")
+        self.check_clock()
         if self.keep_out_m < 0:
             raise ValueError(f"keep_out_m must be >= 0 m, got {self.keep_out_m}")
-        if self.clock not in ("lockstep", "wall"):
-            raise ValueError(f"clock must be 'lockstep' or 'wall', got {self.clock!r}")
 
 
 @dataclass
@@ -156,11 +147,6 @@ class TeamRunRecord:
 
     def rover_log(self, rover: str) -> Path:
         return self.work / rover / "rover.sqlite"
-
-
-def _fresh(path: Path) -> None:
-    for suffix in ("", "-wal", "-shm"):
-        Path(str(path) + suffix).unlink(missing_ok=True)
 
 
 def run_team_once(settings: TeamMissionSettings, team: Sequence[TeamMember], work: Path,
@@ -207,8 +193,8 @@ def _run_team_on(settings: TeamMissionSettings, team: Sequence[TeamMember], work
         d = work / mb.rover
         d.mkdir(parents=True, exist_ok=True)
         journal, outbox = d / "journal.sqlite", d / "rover.sqlite"
-        _fresh(journal)
-        _fresh(outbox)
+        remove_database(journal)
+        remove_database(outbox)
         outboxes[mb.rover] = outbox
         npz = save_instance(mb.instance, d / "instance.npz")
         args = ["--instance", str(npz.resolve())]

@@ -226,6 +226,29 @@ def test_settings_refuse_bad_values(kw, message):
         MissionSettings(**kw)
 
 
+def test_one_rover_and_team_settings_share_the_clock_rules():
+    """One rover's mission settings and a team's take their waits and clock checks from one
+    place (``mission.RunClock``): the same defaults and the same refusals, but for the wall
+    clock's start-up wait (a team's first plans wait for each other)."""
+    from services.missions.mission_team import TeamMissionSettings
+
+    for clock, drain_s, one_start_s, team_start_s in (("lockstep", 7200.0, 3600.0, 3600.0),
+                                                       ("wall", 30.0, 30.0, 60.0)):
+        one = MissionSettings(scenario=TINY, clock=clock)
+        team = TeamMissionSettings(scenario=TINY, clock=clock)
+        assert (one.drain_s, one.start_s) == (drain_s, one_start_s)
+        assert (team.drain_s, team.start_s) == (drain_s, team_start_s)
+    given = {"drain_timeout_s": 5.0, "startup_timeout_s": 7.0}
+    assert MissionSettings(scenario=TINY, **given).start_s == 7.0
+    assert TeamMissionSettings(scenario=TINY, **given).drain_s == 5.0
+    for kw, message in [({"rate": 0.0}, "rate"), ({"target_wall_s": -1.0}, "target_wall_s"),
+                        ({"clock_hz": 0.0}, "clock_hz"), ({"clock": "sun"}, "clock"),
+                        ({"startup_timeout_s": 0.0}, "startup_timeout_s")]:
+        for settings in (MissionSettings, TeamMissionSettings):
+            with pytest.raises(ValueError, match=message):
+                settings(scenario=TINY, **kw)
+
+
 def test_demo_settings_point_at_built_in_files():
     """The demo mission uses the shipped tiny scenario and standard fault script."""
     s = demo_settings()
