@@ -7,6 +7,9 @@ Test modules never import each other; they get these through the fixtures of ``c
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +26,17 @@ SCENARIOS = ROOT / "scenarios"
 TINY = SCENARIOS / "tiny.toml"
 #: The OPTW benchmark data kept in the repository (``scenarios/optw/``).
 OPTW = SCENARIOS / "optw"
+
+
+def run_skylight(*args: str, timeout: float = 1200.0) -> subprocess.CompletedProcess:
+    """``skylight ARGS`` as a user runs it, in a child process of this checkout (its code
+    first on the path, debug tracebacks off), from the checkout's root; the finished process
+    with its text output. ``timeout`` (s) is generous: a lockstep mission takes as long as
+    a loaded machine needs."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env.pop("SKYLIGHT_DEBUG", None)
+    return subprocess.run([sys.executable, "-m", "services.commands.cli", *args], cwd=ROOT,
+                          env=env, capture_output=True, text=True, timeout=timeout)
 
 
 def build_instance(site_x_m, nodes, *, n_patches, division_length_s=100.0, n_divisions=2,

@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import json
-import os
 import sqlite3
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import run_skylight
 
 from planner.feasibility import division_of
 from planner.synthetic import random_instance
@@ -26,18 +24,11 @@ TINY = ROOT / "scenarios" / "tiny.toml"
 STANDARD = ROOT / "scenarios" / "faults" / "standard.toml"
 
 
-def _skylight(*args: str, timeout: float = 1200.0) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    env.pop("SKYLIGHT_DEBUG", None)
-    return subprocess.run([sys.executable, "-m", "services.commands.cli", *args], cwd=ROOT, env=env,
-                          capture_output=True, text=True, timeout=timeout)
-
-
 @pytest.fixture(scope="module")
 def standard_mission(tmp_path_factory):
     """`skylight mission tiny --faults standard --compare-fault-free`, run once for this module."""
     out = tmp_path_factory.mktemp("mission")
-    proc = _skylight("mission", str(TINY), "--faults", str(STANDARD), "--compare-fault-free",
+    proc = run_skylight("mission", str(TINY), "--faults", str(STANDARD), "--compare-fault-free",
                      "--report", str(out), "--solver", "greedy")
     return proc, out
 
@@ -64,7 +55,7 @@ def test_lockstep_mission_is_the_same_beside_a_cpu_hog(standard_mission, tmp_pat
     assert proc.returncode == 0, proc.stdout + proc.stderr
     hogs = _hog(3)
     try:
-        again = _skylight("mission", str(TINY), "--faults", str(STANDARD), "--report",
+        again = run_skylight("mission", str(TINY), "--faults", str(STANDARD), "--report",
                           str(tmp_path), "--solver", "greedy", "--json")
     finally:
         for h in hogs:
@@ -201,7 +192,7 @@ def test_journal_and_rover_log_agree_on_accepted_images(standard_mission):
 ])
 def test_cli_bad_input_is_a_clear_error(args, message):
     """Bad arguments end with exit code 2 and one line, no traceback."""
-    proc = _skylight(*args, timeout=60)
+    proc = run_skylight(*args, timeout=60)
     assert proc.returncode == 2
     assert message in proc.stderr and "Traceback" not in proc.stderr
 
@@ -210,7 +201,7 @@ def test_cli_bad_fault_script_names_file_and_field(tmp_path):
     """A fault script with a bad field is refused before anything starts."""
     bad = tmp_path / "bad.toml"
     bad.write_text('[[fault]]\nkind = "drop"\nat_s = 10.0\nduration_s = 5.0\nprobability = 7\n')
-    proc = _skylight("mission", str(TINY), "--faults", str(bad), timeout=60)
+    proc = run_skylight("mission", str(TINY), "--faults", str(bad), timeout=60)
     assert proc.returncode == 2
     assert "bad.toml" in proc.stderr and "probability" in proc.stderr
     assert "Traceback" not in proc.stderr
@@ -258,7 +249,7 @@ def test_demo_settings_point_at_built_in_files():
 @pytest.mark.slow
 def test_soak_reference_scenario_under_standard_faults(tmp_path):
     """The reference scenario (one lunar daylight) under every fault: nothing lost, plans valid."""
-    proc = _skylight("mission", str(ROOT / "scenarios" / "lacus_mortis.toml"), "--faults",
+    proc = run_skylight("mission", str(ROOT / "scenarios" / "lacus_mortis.toml"), "--faults",
                      str(STANDARD), "--compare-fault-free", "--report", str(tmp_path),
                      "--wall-s", "60", timeout=900)
     assert proc.returncode == 0, proc.stdout + proc.stderr

@@ -4,13 +4,11 @@ user runs it: the report, what nothing may lose, the team checker, and the Rerun
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import run_skylight
 
 from schemas.faults import parse_fault_script
 from services.onboard.faults import TeamLink, for_rover, kill_schedule, loss_times, resolve_faults
@@ -26,18 +24,11 @@ TEAM_LOSS = ROOT / "scenarios" / "faults" / "team_loss.toml"
 REFERENCE_TEAM = ROOT / "scenarios" / "lacus_mortis_team.toml"
 
 
-def _skylight(*args: str, timeout: float = 1200.0) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    env.pop("SKYLIGHT_DEBUG", None)
-    return subprocess.run([sys.executable, "-m", "services.commands.cli", *args], cwd=ROOT, env=env,
-                          capture_output=True, text=True, timeout=timeout)
-
-
 @pytest.fixture(scope="module")
 def team_mission(tmp_path_factory):
     """`skylight mission tiny_team --faults team --rerun`, run once for this module."""
     out = tmp_path_factory.mktemp("team")
-    proc = _skylight("mission", str(TINY_TEAM), "--faults", str(TEAM_FAULTS), "--report",
+    proc = run_skylight("mission", str(TINY_TEAM), "--faults", str(TEAM_FAULTS), "--report",
                      str(out), "--wall-s", "4", "--solver", "greedy", "--rerun",
                      str(out / "team.rrd"))
     return proc, out
@@ -123,7 +114,7 @@ def test_team_report_pictures(team_mission, tmp_path):
     from ground.scene import PAIR_ACROSS_COLOR, PAIR_ROVER_COLORS
 
     _proc, out = team_mission
-    proc = _skylight("report", str(out), "--out", str(tmp_path / "pics"), timeout=300)
+    proc = run_skylight("report", str(out), "--out", str(tmp_path / "pics"), timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     names = sorted(p.name for p in (tmp_path / "pics").glob("*.png"))
     assert names == ["map.png", "pairs.png", "value.png", "wall.png"]
@@ -176,7 +167,7 @@ def test_team_faults_resolve_per_rover():
 
 def test_single_rover_mission_refuses_team_faults(tmp_path):
     """`skylight mission` on a one-rover scenario refuses a rover_lost fault, naming the file."""
-    proc = _skylight("mission", str(ROOT / "scenarios" / "tiny.toml"), "--faults",
+    proc = run_skylight("mission", str(ROOT / "scenarios" / "tiny.toml"), "--faults",
                      str(TEAM_LOSS), "--wall-s", "2", timeout=600)
     assert proc.returncode != 0
     assert "team_loss.toml" in proc.stderr and "rover_lost" in proc.stderr
@@ -188,7 +179,7 @@ def test_reference_team_keeps_the_survivors_value(tmp_path):
     at least 90 % of the value r1 and r3 reach alone from the start; nothing accepted is lost
     and every plan passes the team checker."""
     out = tmp_path / "ref"
-    proc = _skylight("mission", str(REFERENCE_TEAM), "--faults", str(TEAM_LOSS), "--report",
+    proc = run_skylight("mission", str(REFERENCE_TEAM), "--faults", str(TEAM_LOSS), "--report",
                      str(out), "--wall-s", "60", "--solver", "routing", timeout=1800)
     assert proc.returncode == 0, proc.stdout + proc.stderr[-3000:]
     rep = json.loads((out / "mission.json").read_text())
@@ -239,7 +230,7 @@ def test_first_rover_lost_the_next_takes_over(tmp_path):
     script.write_text('schema_version = 1\n[[fault]]\nkind = "rover_lost"\nrover = "r1"\n'
                       'at_frac = 0.4\n')
     out = tmp_path / "r1lost"
-    proc = _skylight("mission", str(TINY_TEAM), "--faults", str(script), "--report", str(out),
+    proc = run_skylight("mission", str(TINY_TEAM), "--faults", str(script), "--report", str(out),
                      "--wall-s", "4", "--solver", "greedy")
     assert proc.returncode == 0, proc.stdout + proc.stderr[-3000:]
     rep = json.loads((out / "mission.json").read_text())

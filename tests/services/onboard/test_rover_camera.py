@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import run_skylight
 from numpy.testing import assert_allclose
 
 from planner.image_time import judge_plan
@@ -150,16 +151,9 @@ def test_rover_with_a_camera_reports_pixel_verdicts(tiny):
 
 
 def _mission(out: Path, scenario: Path, *extra: str, timeout: float = 300.0):
-    import os
-    import subprocess
-    import sys
-
-    root = Path(__file__).resolve().parents[3]
-    env = {**os.environ, "PYTHONPATH": str(root)}
-    env.pop("SKYLIGHT_DEBUG", None)
-    return subprocess.run([sys.executable, "-m", "services.commands.cli", "mission", str(scenario),
-                           "--render", "--report", str(out), "--solver", "greedy", *extra],
-                          cwd=root, env=env, capture_output=True, text=True, timeout=timeout)
+    """A rendering mission with greedy plans, reported into ``out``."""
+    return run_skylight("mission", str(scenario), "--render", "--report", str(out), "--solver",
+                        "greedy", *extra, timeout=timeout)
 
 
 def _check_flown_reports(out: Path, prep, cam) -> tuple[int, int]:
