@@ -322,6 +322,21 @@ class _Observer:
         return on_sample
 
 
+def clock_ticker(session: Any) -> Callable[[float, float], None]:
+    """The runner's wall clock on ``session`` (one rover's run or a team's):
+    ``tick(t_s, rate)`` publishes mission time ``t_s`` on ``skylight/clock`` with ``rate``
+    mission seconds per wall second (0: stopped), the messages numbered from 0."""
+    from schemas.messages import Clock
+    from services.onboard.bus import CLOCK_KEY, SeqCounter
+
+    publisher = session.declare_publisher(CLOCK_KEY)
+    seq = SeqCounter()
+
+    def tick(t_s: float, rate: float) -> None:
+        publisher.put(Clock(sender="mission", seq=seq(), t_s=t_s, rate=rate).model_dump_json())
+    return tick
+
+
 def launch_recorder(scenario: Path, rovers: str | Sequence[str], record_to: str | Path,
                     endpoint: str, work: Path, faults_path: Path | None,
                     bus_args: Sequence[str] = ()) -> RecorderProcess:
@@ -365,8 +380,7 @@ def _run_on(settings: MissionSettings, inst: Instance, inst_args: list[str], wor
     """:func:`run_once` on its bus ``net``."""
     import zenoh
 
-    from schemas.messages import Clock
-    from services.onboard.bus import CLOCK_KEY, RoverKeys, SeqCounter
+    from services.onboard.bus import RoverKeys
 
     mission_length_s = inst.n_divisions * inst.division_length_s
     endpoint = net.endpoint
@@ -383,7 +397,6 @@ def _run_on(settings: MissionSettings, inst: Instance, inst_args: list[str], wor
     obs = _Observer()
     notes: list[str] = []
     keys = RoverKeys(settings.rover)
-    seq = SeqCounter()
     wall0 = time.monotonic()
     finished = False
     restarts = 0
@@ -391,11 +404,7 @@ def _run_on(settings: MissionSettings, inst: Instance, inst_args: list[str], wor
         subs = [session.declare_subscriber(keys.plan, obs.cb("plans")),
                 session.declare_subscriber(keys.coverage, obs.cb("coverage")),
                 session.declare_subscriber(keys.event, obs.on_event)]
-        clock_pub = session.declare_publisher(CLOCK_KEY)
-
-        def tick(t_s: float, r: float) -> None:
-            clock_pub.put(Clock(sender="mission", seq=seq(), t_s=t_s, rate=r).model_dump_json())
-
+        tick = clock_ticker(session)
         recorder = None
         try:
             if record_to is not None:

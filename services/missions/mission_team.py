@@ -36,6 +36,7 @@ from services.missions.mission import (
     RunClock,
     _Observer,
     _Proc,
+    clock_ticker,
     launch_recorder,
     remove_database,
     rover_argv,
@@ -171,8 +172,7 @@ def _run_team_on(settings: TeamMissionSettings, team: Sequence[TeamMember], work
     """:func:`run_team_once` on its bus ``net``."""
     import zenoh
 
-    from schemas.messages import Clock
-    from services.onboard.bus import CLOCK_KEY, RoverKeys, SeqCounter
+    from services.onboard.bus import RoverKeys
     from services.onboard.rover_outbox import read_stats
 
     inst0 = team[0].instance
@@ -224,7 +224,6 @@ def _run_team_on(settings: TeamMissionSettings, team: Sequence[TeamMember], work
     restarts = dict.fromkeys(ids, 0)
     lost: dict[str, float] = {}
     kills = {r: kill_schedule(for_rover(faults, r), r) for r in ids}
-    seq = SeqCounter()
     wall0 = time.monotonic()
     finished = False
     with zenoh.open(net.router.to_config()) as session:
@@ -234,11 +233,7 @@ def _run_team_on(settings: TeamMissionSettings, team: Sequence[TeamMember], work
             subs.append(session.declare_subscriber(keys.plan, observers[r].cb("plans")))
             subs.append(session.declare_subscriber(keys.coverage, observers[r].cb("coverage")))
             subs.append(session.declare_subscriber(keys.event, watch_events(r)))
-        clock_pub = session.declare_publisher(CLOCK_KEY)
-
-        def tick(t_s: float, r: float) -> None:
-            clock_pub.put(Clock(sender="mission", seq=seq(), t_s=t_s, rate=r).model_dump_json())
-
+        tick = clock_ticker(session)
         recorder = None
         try:
             if record_to is not None:
