@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import json
-import os
 import sqlite3
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import run_skylight
 
 from planner.feasibility import division_of
 from planner.synthetic import random_instance
@@ -26,18 +24,11 @@ TINY = ROOT / "scenarios" / "tiny.toml"
 STANDARD = ROOT / "scenarios" / "faults" / "standard.toml"
 
 
-def _skylight(*args: str, timeout: float = 1200.0) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    env.pop("SKYLIGHT_DEBUG", None)
-    return subprocess.run([sys.executable, "-m", "services.commands.cli", *args], cwd=ROOT, env=env,
-                          capture_output=True, text=True, timeout=timeout)
-
-
 @pytest.fixture(scope="module")
 def standard_mission(tmp_path_factory):
     """`skylight mission tiny --faults standard --compare-fault-free`, run once for this module."""
     out = tmp_path_factory.mktemp("mission")
-    proc = _skylight("mission", str(TINY), "--faults", str(STANDARD), "--compare-fault-free",
+    proc = run_skylight("mission", str(TINY), "--faults", str(STANDARD), "--compare-fault-free",
                      "--report", str(out), "--solver", "greedy")
     return proc, out
 
@@ -64,7 +55,7 @@ def test_lockstep_mission_is_the_same_beside_a_cpu_hog(standard_mission, tmp_pat
     assert proc.returncode == 0, proc.stdout + proc.stderr
     hogs = _hog(3)
     try:
-        again = _skylight("mission", str(TINY), "--faults", str(STANDARD), "--report",
+        again = run_skylight("mission", str(TINY), "--faults", str(STANDARD), "--report",
                           str(tmp_path), "--solver", "greedy", "--json")
     finally:
         for h in hogs:
@@ -201,7 +192,7 @@ def test_journal_and_rover_log_agree_on_accepted_images(standard_mission):
 ])
 def test_cli_bad_input_is_a_clear_error(args, message):
     """Bad arguments end with exit code 2 and one line, no traceback."""
-    proc = _skylight(*args, timeout=60)
+    proc = run_skylight(*args, timeout=60)
     assert proc.returncode == 2
     assert message in proc.stderr and "Traceback" not in proc.stderr
 
@@ -210,7 +201,7 @@ def test_cli_bad_fault_script_names_file_and_field(tmp_path):
     """A fault script with a bad field is refused before anything starts."""
     bad = tmp_path / "bad.toml"
     bad.write_text('[[fault]]\nkind = "drop"\nat_s = 10.0\nduration_s = 5.0\nprobability = 7\n')
-    proc = _skylight("mission", str(TINY), "--faults", str(bad), timeout=60)
+    proc = run_skylight("mission", str(TINY), "--faults", str(bad), timeout=60)
     assert proc.returncode == 2
     assert "bad.toml" in proc.stderr and "probability" in proc.stderr
     assert "Traceback" not in proc.stderr
@@ -226,6 +217,29 @@ def test_settings_refuse_bad_values(kw, message):
         MissionSettings(**kw)
 
 
+def test_one_rover_and_team_settings_share_the_clock_rules():
+    """One rover's mission settings and a team's take their waits and clock checks from one
+    place (``mission.RunClock``): the same defaults and the same refusals, but for the wall
+    clock's start-up wait (a team's first plans wait for each other)."""
+    from services.missions.mission_team import TeamMissionSettings
+
+    for clock, drain_s, one_start_s, team_start_s in (("lockstep", 7200.0, 3600.0, 3600.0),
+                                                       ("wall", 30.0, 30.0, 60.0)):
+        one = MissionSettings(scenario=TINY, clock=clock)
+        team = TeamMissionSettings(scenario=TINY, clock=clock)
+        assert (one.drain_s, one.start_s) == (drain_s, one_start_s)
+        assert (team.drain_s, team.start_s) == (drain_s, team_start_s)
+    given = {"drain_timeout_s": 5.0, "startup_timeout_s": 7.0}
+    assert MissionSettings(scenario=TINY, **given).start_s == 7.0
+    assert TeamMissionSettings(scenario=TINY, **given).drain_s == 5.0
+    for kw, message in [({"rate": 0.0}, "rate"), ({"target_wall_s": -1.0}, "target_wall_s"),
+                        ({"clock_hz": 0.0}, "clock_hz"), ({"clock": "sun"}, "clock"),
+                        ({"startup_timeout_s": 0.0}, "startup_timeout_s")]:
+        for settings in (MissionSettings, TeamMissionSettings):
+            with pytest.raises(ValueError, match=message):
+                settings(scenario=TINY, **kw)
+
+
 def test_demo_settings_point_at_built_in_files():
     """The demo mission uses the shipped tiny scenario and standard fault script."""
     s = demo_settings()
@@ -235,7 +249,7 @@ def test_demo_settings_point_at_built_in_files():
 @pytest.mark.slow
 def test_soak_reference_scenario_under_standard_faults(tmp_path):
     """The reference scenario (one lunar daylight) under every fault: nothing lost, plans valid."""
-    proc = _skylight("mission", str(ROOT / "scenarios" / "lacus_mortis.toml"), "--faults",
+    proc = run_skylight("mission", str(ROOT / "scenarios" / "lacus_mortis.toml"), "--faults",
                      str(STANDARD), "--compare-fault-free", "--report", str(tmp_path),
                      "--wall-s", "60", timeout=900)
     assert proc.returncode == 0, proc.stdout + proc.stderr
