@@ -23,11 +23,17 @@ from ground.report import ReportData, draw_wall  # noqa: E402
 from ground.scene import COVERAGE_COLORS  # noqa: E402
 
 _STATE_NAMES = ("predicted 0", "predicted 0.5", "predicted 1")
+#: The left wall of a plan with no prediction: white, so no cell reads as a predicted score.
+NO_PREDICTION_RGB = (255, 255, 255)
 
 
 def plot_predicted_vs_coverage(data: ReportData, coverage: np.ndarray, path: Path,
-                               summary: str = "") -> Path:
-    """Two unrolled walls: ``data.patch_state`` (predicted) and ``coverage`` (P,) in [0, 1]."""
+                               summary: str = "", predicted: bool = True) -> Path:
+    """Two unrolled walls: ``data.patch_state`` (predicted) and ``coverage`` (P,) in [0, 1].
+
+    ``predicted=False`` (a reference whose images were not planned on the patches, such as the
+    full view set) draws the left wall blank under "no prediction" rather than as predicted 0.
+    """
     coverage = np.asarray(coverage, dtype=float)
     if coverage.shape != data.patch_state.shape:
         raise ValueError(f"coverage has shape {coverage.shape}, expected "
@@ -36,12 +42,16 @@ def plot_predicted_vs_coverage(data: ReportData, coverage: np.ndarray, path: Pat
           else np.asarray(data.patch_on_wall, bool))
     state = data.patch_state.astype(np.int64)
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(16, 4.6), dpi=100, sharey=True)
-    draw_wall(ax0, data, COVERAGE_COLORS[state])
-    counts = np.bincount(state[on], minlength=3)
-    ax0.legend(handles=[Patch(facecolor=COVERAGE_COLORS[i] / 255.0,
-                              label=f"{_STATE_NAMES[i]} ({counts[i]})") for i in range(3)],
-               loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=3, frameon=False)
-    ax0.set_title(f"{data.title}: predicted score")
+    if predicted:
+        draw_wall(ax0, data, COVERAGE_COLORS[state])
+        counts = np.bincount(state[on], minlength=3)
+        ax0.legend(handles=[Patch(facecolor=COVERAGE_COLORS[i] / 255.0,
+                                  label=f"{_STATE_NAMES[i]} ({counts[i]})") for i in range(3)],
+                   loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=3, frameon=False)
+        ax0.set_title(f"{data.title}: predicted score")
+    else:
+        draw_wall(ax0, data, np.full((state.size, 3), NO_PREDICTION_RGB, dtype=np.uint8))
+        ax0.set_title(f"{data.title}: no prediction (images not planned on the patches)")
     cmap = plt.get_cmap("viridis")
     rgb = np.where(np.isfinite(coverage)[:, None], cmap(np.nan_to_num(coverage))[:, :3],
                    np.array([0.8, 0.8, 0.8]))  # grey: a patch with no truth samples

@@ -181,7 +181,8 @@ def run(args: argparse.Namespace) -> int:
             row["wall_png"] = str(plot_predicted_vs_coverage(
                 data, coverage, args.out / f"wall_{label}.png",
                 summary=f"{row['wall_coverage_pct']:.0f} % of the whole wall, "
-                        f"{row['coverage_achievable_pct']:.0f} % of the achievable wall"))
+                        f"{row['coverage_achievable_pct']:.0f} % of the achievable wall",
+                predicted=np.isfinite(plan.model_value_pct)))
         rows.append(row)
         # written after every row: a long run stopped part way keeps the rows it finished
         table = {"scenario": prep.scenario.name, "voxel_m": args.voxel, "rows": _clean(rows)}
