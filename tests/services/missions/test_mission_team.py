@@ -89,6 +89,12 @@ def test_team_recording_shows_every_rover_and_the_pairs(team_mission):
 
     proc, out = team_mission
     rows = by_entity(read_rows(out / "team.rrd"))
+    received_images: dict[str, int] = {}
+    for line in (out / "run" / "messages.jsonl").read_text().splitlines():
+        msg = json.loads(line)
+        if msg["kind"] == "image":
+            received_images[msg["rover"]] = received_images.get(msg["rover"], 0) + 1
+    assert received_images.get("r1", 0) > 0  # the survivor's images reached the ground
     rep = json.loads((out / "mission.json").read_text())
     for r in ("r1", "r2"):
         flew = rep["run"]["per_rover"][r]
@@ -96,7 +102,9 @@ def test_team_recording_shows_every_rover_and_the_pairs(team_mission):
                   f"map/rovers/{r}/plan", f"tracks/{r}/scheduler", f"tracks/{r}/mode"]
         if flew["distance_m"] > 0:  # (r2 may be lost before it has driven anywhere)
             wanted += [f"world/rovers/{r}/trail", f"map/rovers/{r}/trail"]
-        if flew["images_taken"] > 0:
+        # a recording shows what reached the ground: the images of r in the recorder's own
+        # message log (a rover's log can hold an image whose report never crossed the link)
+        if received_images.get(r, 0) > 0:
             wanted += [f"world/images/{r}/taken", f"world/images/{r}/camera"]
         for ent in wanted:
             assert rows.get(ent), f"{ent} is missing or empty"
