@@ -225,3 +225,22 @@ def test_every_solver_plans_under_the_model_objective(tiny_instance, params):
         got[name] = score.total
     assert got["exact"] >= max(got.values()) - 1e-9
     assert got["exact"] > 0
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "the exhaustive search's bound (planner.solvers.enumerate: the value of a route with every "
+    "reachable node added bounds its extensions) assumes the model objective is monotone; under "
+    "the 2026-12-24 fit it is not, and exact proves 253.8 optimal on tiny after one route "
+    "while routing finds 342.4"))
+def test_exact_is_the_best_under_the_fitted_parameters_too(tiny_instance):
+    """The fitted parameters of docs/results/reconstructability_fit.toml: exact's proven optimum
+    is at least what routing finds."""
+    from planner.solvers import solve_checked
+
+    fitted = ReconParams.from_file(Path(__file__).resolve().parents[3] / "docs" / "results"
+                                   / "reconstructability_fit.toml")
+    obj = objective_of("model", fitted)
+    routing, r_score = solve_checked("routing", tiny_instance, time_limit_s=5, objective=obj)
+    exact, e_score = solve_checked("exact", tiny_instance, time_limit_s=5, objective=obj)
+    assert exact.info["optimal"]
+    assert e_score.total >= r_score.total - 1e-9
