@@ -11,8 +11,10 @@ has no such model. On small instances the optimum of any objective of
 - two partial routes with the same visited set ending at the same site, the second neither
   earlier nor shorter, reach nothing the first cannot: the second is pruned;
 - the objective's value before any image cost is monotone, so the value of a route with every
-  node still reachable added, its added images free, bounds every extension: a branch whose
-  bound does not beat the best route is pruned.
+  node whose window is still open added, its added images free, bounds every extension: a
+  branch whose bound does not beat the best route is pruned. (Not only the nodes the route can
+  take next: a node out of a distance cap's reach from here can be in reach from a site on the
+  way.)
 
 The search proves optimality when it ends within the time limit (``optimal`` in the plan's
 info); a size guard refuses instances with more candidate nodes than
@@ -23,7 +25,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from planner.feasibility import Tail, schedule, start_of
+from planner.feasibility import TOLERANCE, Tail, schedule, start_of
 from planner.objective import Objective
 from planner.problem import Instance
 from planner.solvers.base import Reporter
@@ -53,9 +55,11 @@ def enumerate_best(instance: Instance, state: MissionState | None, objective: Ob
     incumbent. Raises ``ValueError`` when more than ``max_nodes`` nodes are candidates.
     """
     start = start_of(instance, state)
+    # every node a route could still visit: its window not closed at the start (one out of a
+    # distance cap's reach from the start can be in reach from a site on the way)
+    begin = Tail.begin(instance, state)
     cand = [n for n in range(instance.n_nodes)
-            if n not in start.visited and Tail.begin(instance, state).append(instance, n)
-            is not None]
+            if n not in start.visited and instance.node_close_s[n] + TOLERANCE >= begin.ready_s]
     if len(cand) > max_nodes:
         raise ValueError(f"instance too large for the exact solver under the "
                          f"{objective.name} objective: {len(cand)} candidate nodes (limit "
@@ -82,8 +86,13 @@ def _dfs(s: _Search, route: list[int], tail: Tail, scorer) -> None:
              for t in (tail.append(s.instance, n),) if t is not None]
     if not nexts:
         return
+    # the bound adds every node an extension could still visit: any whose window is still open,
+    # not only those the tail can take next (a node too far to drive to from here within a
+    # distance cap can be in reach from a site the extension passes first)
     bound = scorer.copy()
-    bound.add_many([n for n, _ in nexts])
+    ready_s = tail.ready_s
+    bound.add_many([n for n in s.cand if n not in scorer
+                    and s.instance.node_close_s[n] + TOLERANCE >= ready_s])
     # images cost value (the model objective): the extension's own images are not charged
     top = float(getattr(bound, "gross_total", bound.total)) - (
         float(getattr(scorer, "gross_total", scorer.total)) - float(scorer.total))

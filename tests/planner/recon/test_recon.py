@@ -227,14 +227,12 @@ def test_every_solver_plans_under_the_model_objective(tiny_instance, params):
     assert got["exact"] > 0
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "the exhaustive search's bound (planner.solvers.enumerate: the value of a route with every "
-    "reachable node added bounds its extensions) assumes the model objective is monotone; under "
-    "the 2026-12-24 fit it is not, and exact proves 253.8 optimal on tiny after one route "
-    "while routing finds 342.4"))
 def test_exact_is_the_best_under_the_fitted_parameters_too(tiny_instance):
     """The fitted parameters of docs/results/reconstructability_fit.toml: exact's proven optimum
-    is at least what routing finds."""
+    is at least what routing finds. (The exhaustive search once took as candidates only the
+    nodes the start could drive to next, and bounded a branch by those: on tiny it proved 253.8
+    optimal after one route while routing's plan, through a node out of a division cap's reach
+    from the start, is worth 344.9.)"""
     from planner.solvers import solve_checked
 
     fitted = ReconParams.from_file(Path(__file__).resolve().parents[3] / "docs" / "results"
