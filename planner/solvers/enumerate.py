@@ -23,6 +23,7 @@ info); a size guard refuses instances with more candidate nodes than
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 from planner.feasibility import TOLERANCE, Tail, schedule, start_of
@@ -55,11 +56,8 @@ def enumerate_best(instance: Instance, state: MissionState | None, objective: Ob
     incumbent. Raises ``ValueError`` when more than ``max_nodes`` nodes are candidates.
     """
     start = start_of(instance, state)
-    # every node a route could still visit: its window not closed at the start (one out of a
-    # distance cap's reach from the start can be in reach from a site on the way)
-    begin = Tail.begin(instance, state)
-    cand = [n for n in range(instance.n_nodes)
-            if n not in start.visited and instance.node_close_s[n] + TOLERANCE >= begin.ready_s]
+    cand = _still_open(instance, (n for n in range(instance.n_nodes) if n not in start.visited),
+                       Tail.begin(instance, state).ready_s)
     if len(cand) > max_nodes:
         raise ValueError(f"instance too large for the exact solver under the "
                          f"{objective.name} objective: {len(cand)} candidate nodes (limit "
@@ -71,6 +69,13 @@ def enumerate_best(instance: Instance, state: MissionState | None, objective: Ob
     scorer = objective.scorer(instance, state)
     _dfs(s, [], Tail.begin(instance, state), scorer)
     return s.best, s.complete, s.visited_routes
+
+
+def _still_open(instance: Instance, nodes: Iterable[int], ready_s: float) -> list[int]:
+    """The ``nodes`` a route ready at ``ready_s`` could still visit: those whose window has not
+    closed. Not only those it can take next: a node out of a distance cap's reach from here
+    can be in reach from a site on the way, so the candidates and every bound take them all."""
+    return [n for n in nodes if instance.node_close_s[n] + TOLERANCE >= ready_s]
 
 
 def _dfs(s: _Search, route: list[int], tail: Tail, scorer) -> None:
@@ -86,13 +91,8 @@ def _dfs(s: _Search, route: list[int], tail: Tail, scorer) -> None:
              for t in (tail.append(s.instance, n),) if t is not None]
     if not nexts:
         return
-    # the bound adds every node an extension could still visit: any whose window is still open,
-    # not only those the tail can take next (a node too far to drive to from here within a
-    # distance cap can be in reach from a site the extension passes first)
     bound = scorer.copy()
-    ready_s = tail.ready_s
-    bound.add_many([n for n in s.cand if n not in scorer
-                    and s.instance.node_close_s[n] + TOLERANCE >= ready_s])
+    bound.add_many(_still_open(s.instance, (n for n in s.cand if n not in scorer), tail.ready_s))
     # images cost value (the model objective): the extension's own images are not charged
     top = float(getattr(bound, "gross_total", bound.total)) - (
         float(getattr(scorer, "gross_total", scorer.total)) - float(scorer.total))

@@ -125,7 +125,8 @@ def reference_plan(prep: Any, which: str, n_images: int, seed: int = 0,
 def full_view_plan(prep: Any) -> PlanImages:
     """The ``fullview`` reference (see the module docstring). Its images are numbered in the
     set's own order (``PlannedImage.image``), not the instance's, and serve no patch."""
-    from shapely.geometry import Point, Polygon
+    import shapely
+    from shapely.geometry import Polygon
 
     from planner.full_view_set import FullViewSetParams, full_view_set, rim_ring, stations_along
     from schemas.plan import PlannedImage
@@ -151,7 +152,7 @@ def full_view_plan(prep: Any) -> PlanImages:
     else:
         rim = Polygon(np.asarray(geo.rim_xy_m, dtype=float))
         site_xy = np.asarray(geo.site_xyz_m, dtype=float)[:, :2]
-        dist = np.array([rim.exterior.distance(Point(xy)) for xy in site_xy])
+        dist = shapely.distance(rim.exterior, shapely.points(site_xy))
         centre = np.asarray(rim.centroid.coords[0], dtype=float)
         ring = rim_ring(site_xy, dist, centre, params.ring_tolerance_m)
         stations = ring[stations_along(site_xy[ring], params.station_spacing_m)]
@@ -315,29 +316,28 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     for v in extra:
         head += [f"wall cov. % @{v} m", f"achievable % @{v} m", f"not in truth % @{v} m"]
     head += ["images MB", "lit under views %", "Spearman"] + [f"{s} s" for s in stages]
-    nan = float("nan")
 
     def f1(x: Any, fmt: str = ".1f") -> str:  # a figure a row does not have (None, NaN): "-"
         return "-" if _finite(x) is None else format(x, fmt)
 
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        cells = [r["plan"], str(r["images"]), f1(_finite(r["model_value_pct"]))]
+        cells = [r["plan"], str(r["images"]), f1(r["model_value_pct"])]
         if both:
             pred = r.get("model_predicted_pct")
             got = r.get("coverage_achievable_pct", 0.0)
-            cells[2:3] = [r.get("objective", "-"), f1(_finite(r["model_value_pct"])),
+            cells[2:3] = [r.get("objective", "-"), f1(r["model_value_pct"]),
                           "-" if pred is None else f"{pred:.1f} vs {got:.1f} ({pred - got:+.1f})",
                           f"{_sizes(r.get('model_predicted_models'))} / {_sizes(r.get('models'))}"]
         cells += [f"{r.get('registered', 0)}", f1(r.get("wall_coverage_pct", 0.0)),
                  f1(r.get("coverage_achievable_pct", 0.0)),
-                 f1(r.get("upper_bound_wall_coverage_pct")), f1(r.get("not_in_truth_pct", nan))]
+                 f1(r.get("upper_bound_wall_coverage_pct")), f1(r.get("not_in_truth_pct"))]
         for v in extra:
             bv = (r.get("by_voxel") or {}).get(v, {})
             cells += [f1(bv.get("wall_coverage_pct")), f1(bv.get("coverage_achievable_pct")),
                       f1(bv.get("not_in_truth_pct"))]
         mb = r.get("image_bytes")
-        cells += ["-" if mb is None else f"{mb / 1e6:.1f}", f1(r.get("lit_share_under_views_pct")),
+        cells += [f1(None if mb is None else mb / 1e6), f1(r.get("lit_share_under_views_pct")),
                   f1(r.get("spearman"), ".2f")]
         cells += [f"{r['stage_s'][s]:.1f}" if s in r["stage_s"] else "-" for s in stages]
         lines.append("| " + " | ".join(cells) + " |")
