@@ -25,7 +25,7 @@ import numpy as np
 
 from planner.feasibility import TOLERANCE, Residual
 from planner.scaling import UNBOUNDED_TICKS, TickScale
-from planner.solvers.routing.ortools_model import search_parameters, solve_routes
+from planner.solvers.routing.ortools_model import prize_factor, search_parameters, solve_routes
 
 
 def team_ortools_round(residuals: Sequence[Residual], team_cand: Sequence[np.ndarray],
@@ -157,12 +157,7 @@ def team_ortools_round(residuals: Sequence[Residual], team_cand: Sequence[np.nda
         solver.Add(solver.IsEqualCstVar(va, -1) + solver.IsEqualCstVar(vb, -1)
                    + solver.IsEqualVar(va, vb) >= 1)
     routing.SetArcCostEvaluatorOfAllVehicles(d_idx)
-    max_route_ticks = float(dist_t[dist_t < UNBOUNDED_TICKS].max(initial=0)) * (m + 1) + 1.0
-    pos = prizes[prizes > 1e-12]
-    unit = float(pos.min()) if pos.size else 1.0
-    factor = max_route_ticks / unit + 1.0
-    if factor * float(prizes.max(initial=0.0)) * max(m, 1) > 2**55:  # keep int64 sums safe
-        factor = 2**55 / max(float(prizes.max(initial=1.0)) * max(m, 1), 1.0)
+    factor = prize_factor(prizes, dist_t, m)
     for j in range(m):
         routing.AddDisjunction([manager.NodeToIndex(j)], max(int(round(prizes[j] * factor)), 0))
     routes = solve_routes(routing, manager, search_parameters(time_limit_s, solution_limit),

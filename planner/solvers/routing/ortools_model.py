@@ -123,13 +123,7 @@ def ortools_round(res: Residual, prizes: np.ndarray, warm: list[int], scale: Tic
     if res.has_div_caps:
         _division_caps(routing, manager, res, div, dist_t, scale)
     routing.SetArcCostEvaluatorOfAllVehicles(d_idx)
-    # one unit of value must outweigh any route's distance ticks
-    max_route_ticks = float(dist_t[dist_t < UNBOUNDED_TICKS].max(initial=0)) * (m + 1) + 1.0
-    pos = prizes[prizes > 1e-12]
-    unit = float(pos.min()) if pos.size else 1.0
-    factor = max_route_ticks / unit + 1.0
-    if factor * float(prizes.max(initial=0.0)) > 2**55:  # keep int64 sums safe
-        factor = 2**55 / max(float(prizes.max(initial=1.0)), 1.0)
+    factor = prize_factor(prizes, dist_t, m)
     for j in range(m):
         pen = int(round(prizes[j] * factor))
         routing.AddDisjunction([manager.NodeToIndex(j + 1)], max(pen, 0))
@@ -140,6 +134,27 @@ def ortools_round(res: Residual, prizes: np.ndarray, warm: list[int], scale: Tic
     if routes is None:
         return None
     return [int(keep[node - 1]) for node in routes[0]]
+
+
+#: Largest sum of disjunction penalties a model may carry: OR-Tools adds the penalties of every
+#: dropped node and the arc costs into one int64 objective, so the sum, not each penalty, must
+#: stay clear of 2**63 (arc costs are bounded by UNBOUNDED_TICKS per arc).
+MAX_PENALTY_SUM = 2**60
+
+
+def prize_factor(prizes: np.ndarray, dist_t: np.ndarray, m: int) -> float:
+    """Ticks per unit of value for the nodes' disjunction penalties: one unit of value must
+    outweigh any route's distance ticks (distance is only a tie-break), unless that would let
+    the penalties of all ``m`` nodes together overflow int64, when value is scaled down to fit
+    (the route's ticks then weigh a little against the smallest prizes)."""
+    max_route_ticks = float(dist_t[dist_t < UNBOUNDED_TICKS].max(initial=0)) * (m + 1) + 1.0
+    pos = prizes[prizes > 1e-12]
+    unit = float(pos.min()) if pos.size else 1.0
+    factor = max_route_ticks / unit + 1.0
+    total = float(np.clip(prizes, 0.0, None).sum())
+    if factor * total > MAX_PENALTY_SUM:
+        factor = MAX_PENALTY_SUM / total
+    return factor
 
 
 def solve_routes(routing, manager, params, warm: list[list[int]]) -> list[list[int]] | None:

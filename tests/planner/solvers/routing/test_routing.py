@@ -413,3 +413,20 @@ def test_bad_routing_knobs_are_refused(kw, needle):
     """The knobs are checked when the parameters are made."""
     with pytest.raises(ValueError, match=needle):
         RoutingParams(**kw)
+
+
+def test_prize_penalties_sum_within_int64_at_any_prize_span():
+    """OR-Tools sums the penalties of every dropped node into one int64 objective: with 1500
+    nodes of prizes of 1e9 and one of 1e-9, the sum of the penalties stays below 2**63, and where it
+    fits, one unit of value outweighs the longest route's ticks."""
+    from planner.solvers.routing.ortools_model import MAX_PENALTY_SUM, prize_factor
+
+    m = 1500
+    dist_t = np.full((m + 1, m + 1), 10**6, dtype=np.int64)
+    prizes = np.full(m, 1e9)
+    prizes[0] = 1e-9
+    factor = prize_factor(prizes, dist_t, m)
+    assert float(np.round(prizes * factor).sum()) <= MAX_PENALTY_SUM < 2**63
+    small = np.array([1.0, 2.0, 0.5])
+    factor_small = prize_factor(small, dist_t[:4, :4], 3)
+    assert 0.5 * factor_small > 10**6 * 4
