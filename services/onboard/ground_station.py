@@ -187,16 +187,31 @@ class GroundStation:
         self.handled += 1
 
     def run(self, stop: threading.Event, *, until_s: float | None = None,
-            poll_s: float = 0.1) -> None:
+            poll_s: float = 0.1, sync_timeout_s: float = 2.0) -> None:
         """Log queued messages until ``stop`` is set (or the monotonic clock passes
-        ``until_s``), then drain what is already queued."""
+        ``until_s``), then :meth:`sync` and drain what is queued."""
         while not stop.is_set() and (until_s is None or time.monotonic() < until_s):
             try:
                 item = self._queue.get(timeout=poll_s)
             except queue.Empty:
                 continue
             self._process(*item)
+        self.sync(sync_timeout_s)
         self.drain()
+
+    def sync(self, timeout_s: float = 2.0) -> int:
+        """Wait until every message the router forwarded to this station before now is in its
+        queue; returns how many answers came back (0: nobody answered, nothing to wait for).
+
+        A stop comes when the mission runner has seen every report acknowledged, but the same
+        reports reach this station over its own link, which may lag behind the scheduler's on a
+        loaded host: stopped at once, the recorder lost a rover's last image (twice in a team
+        recording test). A query to the schedulers' ``plan/latest`` goes out now; its answer
+        comes back over the same link and priority, behind everything the router queued for
+        this station before it, and Zenoh runs the subscription callbacks (which only enqueue)
+        in the order their messages arrived. The answers themselves are not logged again."""
+        return sum(len(query_json(self.session, RoverKeys(rover).plan_latest, timeout_s))
+                   for rover in self.rovers)
 
     def drain(self) -> None:
         """Log everything queued now."""

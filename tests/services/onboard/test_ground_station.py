@@ -123,6 +123,32 @@ def test_every_subscription_is_up_once_the_recorders_probe_matches(router):
             station.close()
 
 
+def test_a_stopped_station_still_takes_what_was_sent_before_the_stop(router):
+    """Stopped, the station syncs before it drains: a message the router sent it before the
+    scheduler's answer to the sync query is logged, however late its link delivers it (the
+    queryable puts an image just before it answers, as a rover's last image precedes the
+    stop)."""
+    ep, rsession = router
+    sent = []
+
+    def answer(query) -> None:
+        rsession.put(RoverKeys("r1").image, b"{}")  # counted (invalid), not lost
+        sent.append(1)
+        query.reply(query.key_expr, b"{}")
+
+    queryable = rsession.declare_queryable(RoverKeys("r1").plan_latest, answer)
+    with _client(ep) as session:
+        station = GroundStation(session, lambda *_: None, ["r1"])
+        _wait_subscribed(rsession, RoverKeys("r1").event)
+        stop = threading.Event()
+        stop.set()
+        station.run(stop)
+        station.close()
+    queryable.undeclare()
+    assert sent == [1]
+    assert station.received == 1 and station.invalid == 1
+
+
 def test_station_sees_the_scheduler_die_when_it_dies(router):
     """The scheduler's liveliness token going away reaches the logger as 'lost' at once."""
     ep, rsession = router
