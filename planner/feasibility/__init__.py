@@ -25,6 +25,7 @@ from planner.feasibility.rules import (
     departure_bounds_s,
     departure_rule_binds,
     departure_s,
+    departures_s,
     division_of,
     division_start_s,
     start_of,
@@ -33,6 +34,6 @@ from planner.feasibility.rules import (
 
 __all__ = ["TOLERANCE", "Residual", "Start", "Tail", "Timeline", "budget_m", "check_plan",
            "departure_bound_s", "departure_bounds_s", "departure_rule_binds",
-           "departure_s", "division_of", "division_start_s", "insertions", "is_feasible",
+           "departure_s", "departures_s", "division_of", "division_start_s", "insertions", "is_feasible",
            "residual_of", "route_distance_m", "schedule", "start_of", "timeline", "why_infeasible",
            "within"]

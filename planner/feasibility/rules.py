@@ -19,7 +19,8 @@ cap rule.
   docs/results/onboard.md, "The departure rule without a per-division cap").
   :func:`departure_bound_s` (and :func:`departure_bounds_s`, its array form) is the one place
   that decides; every time line, the checker and every solver model take the bound from
-  there, and :func:`departure_rule_binds` is its shortcut for hot loops.
+  there, and :func:`departure_rule_binds` is its shortcut for hot loops. :func:`departure_s`
+  times one leg, :func:`departures_s` many at once.
 - **Cap rule.** What a route may still drive in a scope (the whole mission, or one division)
   is :func:`budget_m`: the cap minus what the state already drove there, never below zero.
   A route is within a cap when what it drives in that scope is at most the budget plus
@@ -89,6 +90,12 @@ def departure_s(ready_s: float, leg_m: float, bound_s: float) -> float:
     (:func:`departure_bound_s`) if it drives and that is later (the departure rule of the
     module docstring)."""
     return bound_s if leg_m > TOLERANCE and ready_s < bound_s else ready_s
+
+
+def departures_s(ready_s: np.ndarray, leg_m: np.ndarray, bound_s: np.ndarray) -> np.ndarray:
+    """:func:`departure_s` of each element (arrays broadcast together), the same rule."""
+    ready_s = np.asarray(ready_s, dtype=float)
+    return np.where((np.asarray(leg_m) > TOLERANCE) & (ready_s < bound_s), bound_s, ready_s)
 
 
 def budget_m(cap_m: float, used_m: float) -> float:

@@ -1,4 +1,5 @@
-"""The source's *timewindow* baseline (docs/formulation.md, steps 1-6), implemented faithfully.
+"""The source's *timewindow* baseline (docs/formulation.md, steps 1-6), implemented faithfully,
+with one addition to step 2 (a chain by value beside the forward rule, kept when worth more).
 
 1. The divisions are the coarse time split. Each node (site at a division) gets a value: the
    sum over the patches it sees of their potential value (what the patch can still earn:
@@ -7,6 +8,18 @@
 2. Sites are ordered by that value within each division. Division by division, the top site
    is appended to the trajectory when the route stays feasible (windows, distance caps, end
    site), otherwise the next lower-valued one, and so on: one site per division at most.
+   Beside that forward rule, :func:`best_chain` finds a chain of one node per division of
+   the largest total value that the time line allows, and step 2 keeps whichever of the two
+   trajectories is worth more by these values (the source's on a tie). Where every
+   division's top node can be reached from wherever the rover is, the two are the same
+   chain; they differ where the limits couple the divisions. Under the departure rule
+   (:mod:`planner.feasibility.rules`) they do: a driving leg leaves once its division has
+   begun, so a node whose window opens its division (most lit views on the Martian skylight,
+   whose clipped windows sit at division edges, 66-400 s long) is reachable only from a visit
+   at the same site, and the per-division cap (80 m there) stops long moves. The forward rule
+   takes the best node of each division in turn without looking ahead and strands the rover
+   away from the sites that pay at the next dawn (mars_skylight: 79.8 % of the achievable value with
+   the forward rule alone, 91.3 % with the chain; docs/results/timewindow.md).
 3. Insertion by set difference: within each division, candidate sites are tried in order of
    how many of their available patches the trajectory does not see yet (larger first); each is
    inserted at its cheapest feasible position when it adds value.
@@ -31,7 +44,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.feasibility import TOLERANCE, division_of, route_distance_m, schedule, start_of
+from planner.feasibility import (
+    TOLERANCE,
+    Start,
+    departure_bounds_s,
+    departures_s,
+    division_of,
+    route_distance_m,
+    schedule,
+    start_of,
+)
 from planner.objective import OPTWIND, Objective
 from planner.plan import Plan
 from planner.problem import Instance
@@ -72,6 +94,67 @@ def node_values(instance: Instance, state: MissionState | None = None,
     return np.bincount(pairs[:, 0], weights=weight[pairs[:, 1]], minlength=instance.n_nodes)
 
 
+def best_chain(instance: Instance, values: np.ndarray, start: Start, candidates: np.ndarray,
+               reporter: Reporter | None = None) -> list[int]:
+    """Step 2's chain by value: of the routes of at most one node per division (from
+    ``candidates``, a (N,) mask, with ``values > 0``), one with the largest sum of ``values``,
+    the shortest among equals; its nodes in visiting order.
+
+    A longest path over the nodes in division order (dynamic programming). A node's label is
+    its best chain so far: value, distance and when its imaging ends; each node extends the
+    best label of the earlier divisions that reaches it in time by the departure rule
+    (:func:`~planner.feasibility.departures_s`) within its division's distance budget and, by
+    that label's distance, the total one. Where the departure rule binds, a visit's start
+    depends on the chain only through the site it comes from (the rover cannot leave before
+    the division begins, and every earlier division's imaging ends by then), so the windows
+    and the per-division caps are exact; the total cap and the return to an end site are not
+    (a label keeps only its best chain), which is why the caller replays the chain through
+    :func:`~planner.feasibility.schedule`. ``reporter`` out of time: the best chain so far.
+    """
+    div, site = instance.node_division, instance.node_site
+    nodes = np.flatnonzero(candidates & (values > 0) & (div >= start.division))
+    nodes = nodes[np.lexsort((nodes, div[nodes]))]
+    begin_s = departure_bounds_s(instance, div)
+    total_budget_m = start.total_budget_m(instance)
+    # label 0 is the start; label i > 0 ends at nodes[i - 1]
+    lab_site = np.r_[start.site, site[nodes]]
+    lab_div = np.r_[-1, div[nodes]]
+    lab_end_s = np.r_[start.t_s, np.full(nodes.size, np.inf)]
+    lab_value = np.r_[0.0, np.full(nodes.size, -np.inf)]
+    lab_dist_m = np.r_[0.0, np.full(nodes.size, np.inf)]
+    lab_prev = np.full(nodes.size + 1, -1)
+    for i, n in enumerate(nodes.tolist(), start=1):
+        if reporter is not None and reporter.out_of_time:
+            break
+        d = div[n]
+        prev = np.flatnonzero((lab_div < d) & np.isfinite(lab_value))
+        leg_m = instance.distance_m[lab_site[prev], site[n]]
+        with np.errstate(invalid="ignore"):  # an unreachable site's leg is inf
+            arrive_s = departures_s(lab_end_s[prev], leg_m, begin_s[n]) + leg_m / instance.speed_m_per_s
+        start_s = np.maximum(arrive_s, instance.node_open_s[n])
+        ok = ((start_s <= instance.node_close_s[n] + TOLERANCE)
+              & (leg_m <= start.division_budget_m(instance, d) + TOLERANCE)
+              & (lab_dist_m[prev] + leg_m <= total_budget_m + TOLERANCE))
+        if not ok.any():
+            continue
+        ok = np.flatnonzero(ok)
+        value = lab_value[prev[ok]]
+        best = ok[value >= value.max() - TOLERANCE]
+        j = best[np.argmin(lab_dist_m[prev[best]] + leg_m[best])]
+        p = prev[j]
+        lab_value[i] = lab_value[p] + values[n]
+        lab_dist_m[i] = lab_dist_m[p] + leg_m[j]
+        lab_end_s[i] = start_s[j] + instance.node_service_s[n]
+        lab_prev[i] = p
+    top = np.flatnonzero(lab_value >= lab_value.max() - TOLERANCE)
+    i = int(top[np.argmin(lab_dist_m[top])])
+    chain: list[int] = []
+    while i > 0:
+        chain.append(int(nodes[i - 1]))
+        i = int(lab_prev[i])
+    return chain[::-1]
+
+
 class _Search:
     """The trajectory under construction: the route, its scorer, feasibility by schedule()."""
 
@@ -80,7 +163,7 @@ class _Search:
         self.inst, self.state, self.reporter = instance, state, reporter
         self.route: list[int] = []
         self.scorer = objective.scorer(instance, state)
-        start = start_of(instance, state)
+        self.start = start = start_of(instance, state)
         self.first_division = division_of(instance, start.t_s)
         self.available = np.ones(instance.n_nodes, dtype=bool)
         self.available[list(start.visited)] = False
@@ -122,17 +205,42 @@ class _Search:
 
     # ----- step 2 --------------------------------------------------------------------
     def initial_trajectory(self, values: np.ndarray) -> None:
+        """The forward rule's trajectory or :func:`best_chain`'s, whichever is worth more by
+        ``values`` (the forward rule's on a tie)."""
+        route = self.forward_trajectory(values)
+        chain = self.appended(best_chain(self.inst, values, self.start, self.available,
+                                         self.reporter))
+        if values[chain].sum() > values[route].sum() + TOLERANCE:
+            route = chain
+        self.route = route
+        for n in route:
+            self.scorer.add(n)
+        if route:
+            self.reporter.report(self.scorer.total)
+
+    def forward_trajectory(self, values: np.ndarray) -> list[int]:
+        """The source's rule: division by division, the top node that keeps the route
+        feasible when appended."""
         div = self.inst.node_division
+        route: list[int] = []
         for d in range(self.first_division, self.inst.n_divisions):
             nodes = np.flatnonzero((div == d) & self.available & (values > 0))
             for n in nodes[np.lexsort((nodes, -values[nodes]))]:
                 if self.reporter.out_of_time:
-                    return
-                if self.feasible([*self.route, int(n)]):
-                    self.route.append(int(n))
-                    self.scorer.add(int(n))
-                    self.reporter.report(self.scorer.total)
+                    return route
+                if self.feasible([*route, int(n)]):
+                    route.append(int(n))
                     break
+        return route
+
+    def appended(self, nodes: list[int]) -> list[int]:
+        """``nodes`` appended in order, each kept when the route stays feasible (the chain's
+        total cap and end site are checked here, by the one time line)."""
+        route: list[int] = []
+        for n in nodes:
+            if self.feasible([*route, n]):
+                route.append(n)
+        return route
 
     # ----- step 3 --------------------------------------------------------------------
     def insert_by_set_difference(self) -> None:

@@ -16,6 +16,8 @@ from planner.feasibility import (
     departure_bound_s,
     departure_bounds_s,
     departure_rule_binds,
+    departure_s,
+    departures_s,
     division_of,
     insertions,
     is_feasible,
@@ -353,6 +355,17 @@ def test_departure_rule_binds_only_under_a_per_division_cap(line):
     assert not departure_rule_binds(one)
     np.testing.assert_array_equal(departure_bounds_s(capped, np.array([0, 1])), [0.0, 100.0])
     np.testing.assert_array_equal(departure_bounds_s(line, np.array([0, 1])), [-np.inf] * 2)
+
+
+def test_departures_s_is_departure_s_of_each_leg():
+    """The array form times every leg as the scalar rule does: a leg that drives waits for
+    its bound, a zero-length leg (or one ready after its bound) leaves when ready."""
+    ready = np.array([10.0, 10.0, 150.0, 10.0, 10.0])
+    leg = np.array([5.0, 0.0, 5.0, TOLERANCE / 2, 5.0])
+    bound = np.array([100.0, 100.0, 100.0, 100.0, -np.inf])
+    expected = [departure_s(*args) for args in zip(ready, leg, bound, strict=True)]
+    np.testing.assert_array_equal(departures_s(ready, leg, bound), expected)
+    assert expected == [100.0, 10.0, 150.0, 10.0, 10.0]
 
 
 def test_over_cap_states_are_budgets_of_zero():

@@ -84,21 +84,99 @@ def test_params_validate():
     assert TimewindowSolver(TimewindowParams(max_rounds=1)).params.max_rounds == 1
 
 
+def _stranding_instance(max_distance_per_division_m=1000.0):
+    """Sites S0 = 0 m (start), S1 = 10 m, S2 = 20 m; 1 m/s; two divisions of 100 s; service
+    10 s; a per-division cap (so the departure rule binds) unless told otherwise. One patch per
+    view, each seen by one node only, so a node's step 1 value is 0.005 per patch.
+
+    node 0 = a (div 0, S1): 1 patch     node 1 = b (div 0, S2): 3 patches
+    node 2 = c (div 1, S1): 4 patches, window [100, 105] s: it opens its division
+    node 3 = d (div 1, S2): 1 patch
+
+    A driving leg into division 1 leaves at 100 s and arrives 10 s later, after c closes: c is
+    reachable only by a rover already at S1 when division 1 begins.
+    """
+    import dataclasses
+
+    from helpers import build_instance
+
+    patches = iter(range(9))
+
+    def views(n):
+        return [(next(patches), 0, 10) for _ in range(n)]
+
+    inst = build_instance([0.0, 10.0, 20.0], [
+        (0, 1, 10.0, views(1)), (0, 2, 10.0, views(3)),
+        (1, 1, 10.0, views(4)), (1, 2, 10.0, views(1)),
+    ], n_patches=9, max_distance_per_division_m=max_distance_per_division_m)
+    return dataclasses.replace(inst, node_close_s=np.array([90.0, 90.0, 105.0, 190.0]))
+
+
+def test_step2_forward_rule_strands_the_rover_and_the_chain_does_not():
+    """The source's forward rule takes b (the top of division 0), leaves the rover at S2 and
+    misses c; steps 3-5 cannot bring c back (only a visit at S1 ending division 0 reaches it,
+    and no insertion ahead of c moves the rover there): 2.5 of 4.5. The chain of largest
+    value is a then c (0.025 against b then d, 0.02); from it step 3 inserts b ahead of a
+    and d after c: every patch, 4.5. Without the per-division cap the departure rule does not
+    bind and the forward trajectory reaches c itself (b, then the 10 m leg leaves at 30 s)."""
+    from planner.solvers.timewindow import best_chain
+
+    inst = _stranding_instance()
+    values = node_values(inst)
+    np.testing.assert_allclose(values, [0.005, 0.015, 0.02, 0.005])
+    search = _Search(inst, None, Reporter(None, 10.0))
+    assert search.forward_trajectory(values) == [1, 3]
+    assert best_chain(inst, values, search.start, search.available) == [0, 2]
+    search.route = [1, 3]
+    for n in search.route:
+        search.scorer.add(n)
+    search.insert_by_set_difference()
+    search.shorten()
+    search.insert_for_lacking()
+    assert 2 not in search.route and search.scorer.total == pytest.approx(2.5)
+    plan, score = solve_checked("timewindow", inst)
+    assert plan.nodes == [1, 0, 2, 3] and score.total == pytest.approx(4.5)
+    free = _stranding_instance(max_distance_per_division_m=float("inf"))
+    assert _Search(free, None, Reporter(None, 10.0)).forward_trajectory(values) == [1, 2]
+
+
+def test_step2_keeps_the_forward_trajectory_on_a_tie(hand_instance):
+    """golden_instance: the chain of largest value is the forward rule's own [1, 3]; on a
+    tie step 2 keeps the source's trajectory."""
+    from planner.solvers.timewindow import best_chain
+
+    search = _Search(hand_instance, None, Reporter(None, 10.0))
+    values = node_values(hand_instance)
+    assert best_chain(hand_instance, values, search.start, search.available) == [1, 3]
+    search.initial_trajectory(values)
+    assert search.route == [1, 3]
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_step2_chain_is_feasible_and_worth_at_least_the_forward_rule(seed):
+    """On random instances under both caps, from the start and from a state: step 2's
+    trajectory passes the time line and is worth at least the forward rule's by step 1."""
+    inst = random_instance(seed, max_total_distance_m=300.0, max_distance_per_division_m=150.0)
+    for state in (None, MissionState(t_s=900.0, site=1, distance_travelled_m=20.0,
+                                     visited_nodes=frozenset({0}))):
+        search = _Search(inst, state, Reporter(None, 10.0))
+        values = node_values(inst, state)
+        search.initial_trajectory(values)
+        assert search.feasible(search.route)
+        assert values[search.route].sum() >= values[search.forward_trajectory(values)].sum() - 1e-9
+
+
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "the departure rule (a driving leg leaves once the division it is charged to has begun; "
-    "feasibility, 30e1bc8) meets the clipped lighting windows (image_time, 2214b80), which sit "
-    "at division edges on Mars (most lit views at one sample, 66-400 s long): a node whose "
-    "window opens its division is reachable only without driving, and the source's forward "
-    "rules strand the rover (88.7 % with the rule off, 79.8 % on; routing 95.0 / 94.0 %)"))
-def test_timewindow_holds_its_share_on_the_martian_skylight():
+@pytest.mark.parametrize("seed", [0, 1])
+def test_timewindow_holds_its_share_on_the_martian_skylight(seed):
     """On mars_skylight (48 divisions of 2.05 h, a 10 m overhang all round) timewindow
-    reaches at least 85 % of the achievable value, as it did before the departure rule met
-    the clipped windows (the merge 753d222)."""
+    reaches at least 85 % of the achievable value (91.3 % when this was written; 79.8 % with
+    step 2's forward rule alone, which strands the rover away from the sites whose windows
+    open at dawn: docs/results/timewindow.md)."""
     from helpers import SCENARIOS
 
     from services.pipeline.prepare import prepare
 
     inst = prepare(SCENARIOS / "mars_skylight.toml").instance
-    _, score = solve_checked("timewindow", inst, time_limit_s=30.0, seed=0)
+    _, score = solve_checked("timewindow", inst, time_limit_s=30.0, seed=seed)
     assert score.model_value_pct >= 85.0
