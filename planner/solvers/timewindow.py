@@ -100,58 +100,70 @@ def best_chain(instance: Instance, values: np.ndarray, start: Start, candidates:
     ``candidates``, a (N,) mask, with ``values > 0``), one with the largest sum of ``values``,
     the shortest among equals; its nodes in visiting order.
 
-    A longest path over the nodes in division order (dynamic programming). A node's label is
-    its best chain so far: value, distance and when its imaging ends; each node extends the
-    best label of the earlier divisions that reaches it in time by the departure rule
-    (:func:`~planner.feasibility.departures_s`) within its division's distance budget and, by
-    that label's distance, the total one. Where the departure rule binds, a visit's start
-    depends on the chain only through the site it comes from (the rover cannot leave before
-    the division begins, and every earlier division's imaging ends by then), so the windows
-    and the per-division caps are exact; the total cap and the return to an end site are not
-    (a label keeps only its best chain), which is why the caller replays the chain through
-    :func:`~planner.feasibility.schedule`. ``reporter`` out of time: the best chain so far.
+    A longest path over the divisions in order (dynamic programming). Each site keeps the best
+    chain so far that ends there (value, distance, when its imaging ends); a node extends the
+    best of them that reaches it in time by the departure rule
+    (:func:`~planner.feasibility.departures_s`), within its division's distance budget and, by
+    that chain's distance, the total one. Where the departure rule binds, a visit's start
+    depends on the chain only through the site it comes from (a driving leg cannot leave
+    before the division begins, and every earlier division's imaging ends by then), so one
+    chain per site is enough and the windows and per-division caps are exact; the total cap
+    and the return to an end site are not (each site keeps only its best chain), nor the
+    windows where the rule does not bind, which is why the caller replays the chain through
+    :func:`~planner.feasibility.schedule`. O(sites x nodes). ``reporter`` out of time: the
+    best chain of the divisions done.
     """
     div, site = instance.node_division, instance.node_site
-    nodes = np.flatnonzero(candidates & (values > 0) & (div >= start.division))
-    nodes = nodes[np.lexsort((nodes, div[nodes]))]
     begin_s = departure_bounds_s(instance, div)
     total_budget_m = start.total_budget_m(instance)
-    # label 0 is the start; label i > 0 ends at nodes[i - 1]
-    lab_site = np.r_[start.site, site[nodes]]
-    lab_div = np.r_[-1, div[nodes]]
-    lab_end_s = np.r_[start.t_s, np.full(nodes.size, np.inf)]
-    lab_value = np.r_[0.0, np.full(nodes.size, -np.inf)]
-    lab_dist_m = np.r_[0.0, np.full(nodes.size, np.inf)]
-    lab_prev = np.full(nodes.size + 1, -1)
-    for i, n in enumerate(nodes.tolist(), start=1):
+    n_sites = instance.n_sites
+    # the best chain ending at each site: its last node (-1: the start itself, -2: none yet)
+    at_node = np.full(n_sites, -2)
+    at_value = np.full(n_sites, -np.inf)
+    at_dist_m = np.full(n_sites, np.inf)
+    at_end_s = np.full(n_sites, np.inf)
+    at_node[start.site], at_value[start.site] = -1, 0.0
+    at_dist_m[start.site], at_end_s[start.site] = 0.0, start.t_s
+    prev = np.full(instance.n_nodes, -2)  # the node before each chained node (-1: the start)
+    chained = candidates & (values > 0) & (div >= start.division)
+    for d in range(start.division, instance.n_divisions):
         if reporter is not None and reporter.out_of_time:
             break
-        d = div[n]
-        prev = np.flatnonzero((lab_div < d) & np.isfinite(lab_value))
-        leg_m = instance.distance_m[lab_site[prev], site[n]]
-        with np.errstate(invalid="ignore"):  # an unreachable site's leg is inf
-            arrive_s = departures_s(lab_end_s[prev], leg_m, begin_s[n]) + leg_m / instance.speed_m_per_s
-        start_s = np.maximum(arrive_s, instance.node_open_s[n])
-        ok = ((start_s <= instance.node_close_s[n] + TOLERANCE)
-              & (leg_m <= start.division_budget_m(instance, d) + TOLERANCE)
-              & (lab_dist_m[prev] + leg_m <= total_budget_m + TOLERANCE))
-        if not ok.any():
+        nodes = np.flatnonzero(chained & (div == d))
+        src = np.flatnonzero(at_node > -2)
+        if nodes.size == 0 or src.size == 0:
             continue
-        ok = np.flatnonzero(ok)
-        value = lab_value[prev[ok]]
-        best = ok[value >= value.max() - TOLERANCE]
-        j = best[np.argmin(lab_dist_m[prev[best]] + leg_m[best])]
-        p = prev[j]
-        lab_value[i] = lab_value[p] + values[n]
-        lab_dist_m[i] = lab_dist_m[p] + leg_m[j]
-        lab_end_s[i] = start_s[j] + instance.node_service_s[n]
-        lab_prev[i] = p
-    top = np.flatnonzero(lab_value >= lab_value.max() - TOLERANCE)
-    i = int(top[np.argmin(lab_dist_m[top])])
+        leg_m = instance.distance_m[np.ix_(src, site[nodes])]  # (sources, nodes)
+        with np.errstate(invalid="ignore"):  # an unreachable site's leg is inf
+            arrive_s = (departures_s(at_end_s[src, None], leg_m, begin_s[nodes][None, :])
+                        + leg_m / instance.speed_m_per_s)
+        start_s = np.maximum(arrive_s, instance.node_open_s[nodes])
+        ok = ((start_s <= instance.node_close_s[nodes] + TOLERANCE)
+              & (leg_m <= start.division_budget_m(instance, d) + TOLERANCE)
+              & (at_dist_m[src, None] + leg_m <= total_budget_m + TOLERANCE))
+        value = np.where(ok, at_value[src, None], -np.inf)
+        best = value.max(axis=0)
+        dist_m = np.where(ok & (value >= best - TOLERANCE), at_dist_m[src, None] + leg_m, np.inf)
+        j = np.argmin(dist_m, axis=0)  # the shortest of the best; the lowest site on a tie
+        cols = np.arange(nodes.size)
+        reached = np.isfinite(best)
+        new_value = best + values[nodes]
+        new_dist_m = dist_m[j, cols]
+        new_end_s = start_s[j, cols] + instance.node_service_s[nodes]
+        prev[nodes[reached]] = at_node[src[j[reached]]]  # before this division's updates
+        for c in np.flatnonzero(reached):  # one node per site in a division: no clashes
+            n, s = int(nodes[c]), int(site[nodes[c]])
+            better = new_value[c] > at_value[s] + TOLERANCE
+            if better or (new_value[c] >= at_value[s] - TOLERANCE and new_dist_m[c] < at_dist_m[s]):
+                at_node[s], at_value[s] = n, new_value[c]
+                at_dist_m[s], at_end_s[s] = new_dist_m[c], new_end_s[c]
+    ends = np.flatnonzero(at_node > -2)
+    top = ends[at_value[ends] >= at_value[ends].max() - TOLERANCE]
+    n = int(at_node[top[np.argmin(at_dist_m[top])]])
     chain: list[int] = []
-    while i > 0:
-        chain.append(int(nodes[i - 1]))
-        i = int(lab_prev[i])
+    while n >= 0:
+        chain.append(n)
+        n = int(prev[n])
     return chain[::-1]
 
 

@@ -166,6 +166,37 @@ def test_step2_chain_is_feasible_and_worth_at_least_the_forward_rule(seed):
         assert values[search.route].sum() >= values[search.forward_trajectory(values)].sum() - 1e-9
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_best_chain_is_the_best_one_node_per_division_route(seed):
+    """Where the departure rule binds (a per-division cap) and no total cap or end site
+    applies, the chain is exact: feasible as it stands, and worth as much by step 1 as the
+    best of every route of at most one node per division (all of them tried), with windows
+    narrowed to random parts of their divisions so that the rule and the windows bite."""
+    import dataclasses
+    import itertools
+
+    from planner.feasibility import schedule, start_of
+    from planner.solvers.timewindow import best_chain
+
+    rng = np.random.default_rng(seed)
+    inst = random_instance(seed, n_sites=4, n_divisions=4, max_distance_per_division_m=90.0)
+    t = inst.division_length_s
+    open_s = inst.node_division * t + rng.uniform(0.0, 0.6, inst.n_nodes) * t
+    close_s = np.minimum(open_s + rng.uniform(0.0, 0.3, inst.n_nodes) * t,
+                         (inst.node_division + 1) * t - inst.node_service_s)
+    inst = dataclasses.replace(inst, node_open_s=open_s, node_close_s=close_s)
+    values = node_values(inst)
+    chain = best_chain(inst, values, start_of(inst), np.ones(inst.n_nodes, dtype=bool))
+    assert schedule(inst, chain) is not None
+    assert np.all(np.diff(inst.node_division[chain]) > 0)
+    per_division = [[None, *np.flatnonzero(inst.node_division == d).tolist()]
+                    for d in range(inst.n_divisions)]
+    best = max(values[route].sum()
+               for pick in itertools.product(*per_division)
+               if schedule(inst, route := [n for n in pick if n is not None]) is not None)
+    assert values[chain].sum() == pytest.approx(best)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1])
 def test_timewindow_holds_its_share_on_the_martian_skylight(seed):
