@@ -45,6 +45,7 @@ nav:
       - OPTW and the routing solver: results/optw.md
       - The single-route OPTW, compiled: results/optw_single.md
       - Routing knobs measured not to pay: results/routing_knobs.md
+      - timewindow on the pit scenarios: results/timewindow.md
       - Team OPTW (TOPTW): results/toptw.md
       - The scale ladder: results/scale.md
       - The model loop: results/model.md

@@ -10,7 +10,7 @@ with one addition to step 2 (a chain by value beside the forward rule, kept when
    site), otherwise the next lower-valued one, and so on: one site per division at most.
    Beside that forward rule, :func:`best_chain` finds a chain of one node per division of
    the largest total value that the time line allows, and step 2 keeps whichever of the two
-   trajectories is worth more by these values (the source's on a tie). Where every
+   trajectories the objective values more (the source's on a tie). Where every
    division's top node can be reached from wherever the rover is, the two are the same
    chain; they differ where the limits couple the divisions. Under the departure rule
    (:mod:`planner.feasibility.rules`) they do: a driving leg leaves once its division has
@@ -217,18 +217,27 @@ class _Search:
 
     # ----- step 2 --------------------------------------------------------------------
     def initial_trajectory(self, values: np.ndarray) -> None:
-        """The forward rule's trajectory or :func:`best_chain`'s, whichever is worth more by
-        ``values`` (the forward rule's on a tie)."""
+        """The forward rule's trajectory or :func:`best_chain`'s, whichever the objective
+        values more (the forward rule's on a tie). By the objective, not by the sum of
+        ``values``: that sum counts a patch again at every node that sees it, and where the
+        total distance binds the chain can buy such repeats with the whole budget (the scale
+        ladder's r2_10m: more by ``values`` than the forward trajectory, 283 against 345 by
+        the objective)."""
         route = self.forward_trajectory(values)
         chain = self.appended(best_chain(self.inst, values, self.start, self.available,
                                          self.reporter))
-        if values[chain].sum() > values[route].sum() + TOLERANCE:
+        if self.worth(chain) > self.worth(route) + TOLERANCE:
             route = chain
         self.route = route
-        for n in route:
-            self.scorer.add(n)
+        self.scorer.add_many(route)
         if route:
             self.reporter.report(self.scorer.total)
+
+    def worth(self, route: list[int]) -> float:
+        """The objective's total with ``route`` added to what the search holds now."""
+        scorer = self.scorer.copy()
+        scorer.add_many(route)
+        return float(scorer.total)
 
     def forward_trajectory(self, values: np.ndarray) -> list[int]:
         """The source's rule: division by division, the top node that keeps the route

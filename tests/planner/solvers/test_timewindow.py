@@ -116,8 +116,8 @@ def test_step2_forward_rule_strands_the_rover_and_the_chain_does_not():
     """The source's forward rule takes b (the top of division 0), leaves the rover at S2 and
     misses c; steps 3-5 cannot bring c back (only a visit at S1 ending division 0 reaches it,
     and no insertion ahead of c moves the rover there): 2.5 of 4.5. The chain of largest
-    value is a then c (0.025 against b then d, 0.02); from it step 3 inserts b ahead of a
-    and d after c: every patch, 4.5. Without the per-division cap the departure rule does not
+    value is a then c (0.025 against b then d, 0.02; by the objective 2.5 against 2.0); from
+    it step 3 inserts b ahead of a and d after c: every patch, 4.5. Without the per-division cap the departure rule does not
     bind and the forward trajectory reaches c itself (b, then the 10 m leg leaves at 30 s)."""
     from planner.solvers.timewindow import best_chain
 
@@ -155,7 +155,10 @@ def test_step2_keeps_the_forward_trajectory_on_a_tie(hand_instance):
 @pytest.mark.parametrize("seed", range(5))
 def test_step2_chain_is_feasible_and_worth_at_least_the_forward_rule(seed):
     """On random instances under both caps, from the start and from a state: step 2's
-    trajectory passes the time line and is worth at least the forward rule's by step 1."""
+    trajectory passes the time line and the objective values it at least as much as the
+    forward rule's."""
+    from planner.scoring import score_route
+
     inst = random_instance(seed, max_total_distance_m=300.0, max_distance_per_division_m=150.0)
     for state in (None, MissionState(t_s=900.0, site=1, distance_travelled_m=20.0,
                                      visited_nodes=frozenset({0}))):
@@ -163,7 +166,10 @@ def test_step2_chain_is_feasible_and_worth_at_least_the_forward_rule(seed):
         values = node_values(inst, state)
         search.initial_trajectory(values)
         assert search.feasible(search.route)
-        assert values[search.route].sum() >= values[search.forward_trajectory(values)].sum() - 1e-9
+        forward = search.forward_trajectory(values)
+        assert (score_route(inst, search.route, state).total
+                >= score_route(inst, forward, state).total - 1e-9)
+        assert search.scorer.total == pytest.approx(score_route(inst, search.route, state).total)
 
 
 @pytest.mark.parametrize("seed", range(6))
