@@ -10,16 +10,17 @@ with one addition to step 2 (a chain by value beside the forward rule, kept when
    site), otherwise the next lower-valued one, and so on: one site per division at most.
    Beside that forward rule, :func:`best_chain` finds a chain of one node per division of
    the largest total value that the time line allows, and step 2 keeps whichever of the two
-   trajectories the objective values more (the source's on a tie). Where every
-   division's top node can be reached from wherever the rover is, the two are the same
-   chain; they differ where the limits couple the divisions. Under the departure rule
+   trajectories the objective values more (the source's on a tie). Where every division's
+   top node can be reached from wherever the rover is, the two are the same chain; they
+   differ where the limits couple the divisions. Under the departure rule
    (:mod:`planner.feasibility.rules`) they do: a driving leg leaves once its division has
-   begun, so a node whose window opens its division (most lit views on the Martian skylight,
-   whose clipped windows sit at division edges, 66-400 s long) is reachable only from a visit
-   at the same site, and the per-division cap (80 m there) stops long moves. The forward rule
-   takes the best node of each division in turn without looking ahead and strands the rover
-   away from the sites that pay at the next dawn (mars_skylight: 79.8 % of the achievable value with
-   the forward rule alone, 91.3 % with the chain; docs/results/timewindow.md).
+   begun, so a node whose window opens its division (37 % of the nodes on the Martian
+   skylight, whose clipped windows sit at division edges, most 66-400 s long) is reachable
+   only from a visit at the same site, and the per-division cap (80 m there) stops long
+   moves. The forward rule takes the best node of each division in turn without looking
+   ahead and strands the rover away from the sites that pay at the next dawn (mars_skylight:
+   79.8 % of the achievable value with the forward rule alone, 91.3 % with the chain;
+   docs/results/timewindow.md).
 3. Insertion by set difference: within each division, candidate sites are tried in order of
    how many of their available patches the trajectory does not see yet (larger first); each is
    inserted at its cheapest feasible position when it adds value.
