@@ -193,6 +193,11 @@ class BusSettings:
         conf.insert_json5("listen/endpoints", json.dumps(list(self.effective_listen)))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
         conf.insert_json5("transport/link/rx/max_message_size", json.dumps(self.max_message_bytes))
+        # no shared memory: zenoh 1.x copies a put over 3 KB between processes of one host into
+        # a shared segment when both ends agree (lazily, so only sometimes), and a message that
+        # comes that way escapes max_message_size: an over-limit put then arrived in 3 of 9 runs
+        # of the transport test on a loaded host
+        conf.insert_json5("transport/shared_memory/enabled", "false")
         if self.tls is not None:
             t = self.tls
             conf.insert_json5("transport/link/tls", json.dumps({
@@ -211,7 +216,8 @@ def zenohd_config(rovers: tuple[str, ...], cert_dir: str = "/certs",
     with the ``router`` certificate in ``cert_dir``, and :func:`access_control`."""
     return {"mode": "router", "listen": {"endpoints": [listen]},
             "scouting": {"multicast": {"enabled": False}},
-            "transport": {"link": {"rx": {"max_message_size": DEFAULT_MAX_MESSAGE_BYTES},
+            "transport": {"shared_memory": {"enabled": False},  # see BusSettings.to_config
+                          "link": {"rx": {"max_message_size": DEFAULT_MAX_MESSAGE_BYTES},
                                    "tls": {
                 "root_ca_certificate": f"{cert_dir}/ca.pem", "enable_mtls": True,
                 "listen_certificate": f"{cert_dir}/router.pem",

@@ -206,3 +206,10 @@ def test_bad_message_limit_is_refused():
     """A transport limit outside 64 KiB..1 GiB is refused by name."""
     with pytest.raises(ValueError, match="max_message_bytes"):
         bus.BusSettings(max_message_bytes=10)
+
+
+def test_no_shared_memory_on_any_bus():
+    """Shared memory is off for the services and the official router: a put that came through
+    a shared segment would escape the transport's message limit."""
+    assert bus.BusSettings().to_config().get_json("transport/shared_memory/enabled") == "false"
+    assert bus.zenohd_config(("r1",))["transport"]["shared_memory"] == {"enabled": False}
