@@ -67,8 +67,14 @@ def choose_pairs(rec: Any, params: Any) -> list[tuple[int, int, np.ndarray]]:
 
 
 def _rectified_pair(rec: Any, a: int, b: int, pids: np.ndarray, image_dir: Path,
-                    params: Any) -> tuple[np.ndarray, np.ndarray] | None:
-    """Points (N, 3) SfM frame and grey values (N,) of one rectified SGBM pair, or None."""
+                    params: Any, grey: dict[str, np.ndarray | None] | None = None,
+                    xyz: dict[int, np.ndarray] | None = None
+                    ) -> tuple[np.ndarray, np.ndarray] | None:
+    """Points (N, 3) SfM frame and grey values (N,) of one rectified SGBM pair, or None.
+
+    ``grey`` holds the images already read (name -> grey image, None = unreadable), ``xyz``
+    the sparse points' coordinates by id; what is missing is read from ``rec`` and the disk.
+    """
     import cv2
 
     ia, ib = rec.images[a], rec.images[b]
@@ -92,7 +98,8 @@ def _rectified_pair(rec: Any, a: int, b: int, pids: np.ndarray, image_dir: Path,
     # is then moved so that they sit in the middle of it (convergent views otherwise leave the
     # shared part of the scene hundreds of pixels apart, or outside one of the images)
     # (P2 projects points given in the rectified frame of view a, not of view b)
-    x = np.array([rec.points3D[int(p)].xyz for p in pids], dtype=float)
+    x = np.array([xyz[int(p)] if xyz is not None else rec.points3D[int(p)].xyz
+                  for p in pids], dtype=float)
     xa = (r1 @ (ra @ x.T + ta[:, None])).T
     ok = xa[:, 2] > 0
     if ok.sum() < MIN_SHARED_POINTS:
@@ -115,8 +122,8 @@ def _rectified_pair(rec: Any, a: int, b: int, pids: np.ndarray, image_dir: Path,
     n_disp = int(np.ceil((d_hi - d_min) / 16.0)) * 16
     if abs(d_min) + n_disp >= size[0] - 2 * 5:
         return None
-    img_a = cv2.imread(str(image_dir / ia.name), cv2.IMREAD_GRAYSCALE)
-    img_b = cv2.imread(str(image_dir / ib.name), cv2.IMREAD_GRAYSCALE)
+    img_a, img_b = ((grey[n] if grey is not None and n in grey else _read_grey(image_dir / n))
+                    for n in (ia.name, ib.name))
     if img_a is None or img_b is None:
         return None
     maps = [cv2.initUndistortRectifyMap(kmat, dist, r, p, size, cv2.CV_32FC1) for r, p in
@@ -164,18 +171,38 @@ def trusted_disparity(d: np.ndarray, d_min: int, n_disp: int) -> np.ndarray:
             & (d <= d_min + n_disp - RANGE_EDGE_PX))
 
 
+def _read_grey(path: Path) -> np.ndarray | None:
+    import cv2
+
+    return cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+
+
 def dense_cloud(rec: Any, image_dir: Path, params: Any,
                 on_progress: Any) -> tuple[np.ndarray, np.ndarray, int]:
-    """Fused dense points (N, 3), grey values (N,) uint8 and the number of pairs used."""
+    """Fused dense points (N, 3), grey values (N,) uint8 and the number of pairs used.
+
+    Each image is read once (an image is in several pairs: reading it per pair was a fifth of
+    the step), and the pairs run on ``params.num_threads`` threads (OpenCV and the array code
+    release the GIL); the pairs' points are fused in pair order, so the cloud does not depend
+    on the thread count.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
     pairs = choose_pairs(rec, params)
+    xyz = {int(pid): np.asarray(p.xyz, dtype=float) for pid, p in rec.points3D.items()}
+    names = sorted({rec.images[i].name for a, b, _ in pairs for i in (a, b)})
     clouds, greys, tags = [], [], []
-    for k, (a, b, pids) in enumerate(pairs):
-        on_progress("dense", k, len(pairs))
-        out = _rectified_pair(rec, a, b, pids, image_dir, params)
-        if out is not None and out[0].shape[0]:
-            clouds.append(out[0])
-            greys.append(out[1])
-            tags.append(np.full(out[0].shape[0], k, dtype=np.int64))
+    with ThreadPoolExecutor(max_workers=max(1, int(params.num_threads))) as pool:
+        grey = dict(zip(names, pool.map(lambda n: _read_grey(image_dir / n), names),
+                        strict=True))
+        outs = pool.map(lambda pair: _rectified_pair(rec, pair[0], pair[1], pair[2], image_dir,
+                                                     params, grey, xyz), pairs)
+        for k, out in enumerate(outs):
+            on_progress("dense", k, len(pairs))
+            if out is not None and out[0].shape[0]:
+                clouds.append(out[0])
+                greys.append(out[1])
+                tags.append(np.full(out[0].shape[0], k, dtype=np.int64))
     on_progress("dense", len(pairs), len(pairs))
     if not clouds:
         return np.zeros((0, 3)), np.zeros(0, np.uint8), 0

@@ -233,7 +233,7 @@ def trimmed_icp(points_m: np.ndarray, target: cKDTree, target_points: np.ndarray
     for k in range(params.icp_iterations):
         trim = max(fine, params.icp_coarse_trim_m / 2.0 ** k)
         moved = apply(total, p)
-        d, j = target.query(moved, distance_upper_bound=trim)
+        d, j = target.query(moved, distance_upper_bound=trim, workers=QUERY_WORKERS)
         ok = np.isfinite(d)
         if ok.sum() < 10:
             break
@@ -582,12 +582,10 @@ def lit_share_under_views(mesh: trimesh.Trimesh, samples: TruthSamples,
 def _surface_distance(mesh: trimesh.Trimesh, truth: TruthSamples, tree: cKDTree,
                       points: np.ndarray, k: int = 8) -> np.ndarray:
     """Exact distance to the truth over the faces of each point's ``k`` nearest samples."""
-    _, j = tree.query(points, k=k)
-    faces = truth.face[j]  # (N, k)
-    tri = np.asarray(mesh.triangles)[faces.ravel()]
-    closest = trimesh.triangles.closest_point(tri, np.repeat(points, k, axis=0))
-    dist = np.linalg.norm(closest - np.repeat(points, k, axis=0), axis=1).reshape(-1, k)
-    return dist.min(axis=1)
+    from planner.model.closest_point import min_distance_to_faces
+
+    _, j = tree.query(points, k=k, workers=QUERY_WORKERS)
+    return min_distance_to_faces(points, np.asarray(mesh.triangles), truth.face[j])
 
 
 def spearman(a: np.ndarray, b: np.ndarray) -> float:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -150,13 +151,17 @@ def render_plan(prep: Any, msg: WirePlan, out_dir: Path, *, cache_dir: Path | No
                          meta={"instance_hash": msg.instance_hash, "solver": msg.solver})
 
 
+def _save_png(image: np.ndarray, path: Path) -> None:
+    from PIL import Image
+
+    Image.fromarray(image).save(path)
+
+
 def render_images(prep: Any, images: list[tuple[int, Any]], predicted: np.ndarray,
                   out_dir: Path, *, cache_dir: Path | None = None,
                   on_progress: OnProgress = _noop, seed: int = 0,
                   meta: dict[str, Any] | None = None) -> RenderSummary:
     """Render ``(index, schemas.plan.PlannedImage)`` pairs; see :func:`render_plan`."""
-    from PIL import Image
-
     from planner.model.camera import Pose
     from planner.model.photometry import PhotometryParams, SensorParams
     from planner.model.render import RenderScene, render
@@ -181,28 +186,34 @@ def render_images(prep: Any, images: list[tuple[int, Any]], predicted: np.ndarra
         old.unlink()  # a folder re-used for another image set must not mix the two
     records, rays, lit = [], 0, []
     t1 = time.perf_counter()
-    for n_done, ((k, img), sun) in enumerate(zip(images, suns, strict=True)):
-        if img.site not in site_index:
-            raise UserError(f"plan image {k}: site {img.site!r} is not a site of the scenario")
-        centre = np.asarray(geo.camera_xyz_m[site_index[img.site]], dtype=float)
-        pose = Pose.from_aim(centre, img.pan_deg, img.tilt_deg)
-        out = render(scene, pose, intr, sun, photometry, sensor, seed=seed * 100003 + k)
-        name = image_name(k, img)
-        Image.fromarray(out.image).save(out_dir / name)
-        rays += out.n_rays
-        hit = out.face >= 0
-        lit.append(float(out.lit[hit].mean()) if hit.any() else 0.0)
-        unit = sun / np.linalg.norm(sun)
-        records.append({
-            "name": name, "index": k, "image": img.image, "site": img.site, "t_s": img.t_s,
-            "time_utc": convert.utc_iso(img.time_utc), "pan_deg": img.pan_deg,
-            "tilt_deg": img.tilt_deg, "patches": list(img.patches),
-            "centre_m": centre.tolist(), "site_from_cam": pose.site_from_cam.tolist(),
-            "cam_from_site": pose.cam_from_site.tolist(), "sun_in_site": unit.tolist(),
-            "sun_elevation_deg": float(np.degrees(np.arcsin(np.clip(unit[2], -1, 1)))),
-            "exposure_e_per_unit": out.exposure, "lit_share": lit[-1],
-            "sky_share": float((~hit).mean())})
-        on_progress(n_done + 1, len(images), name)
+    # PNG encoding (zlib: a fifth of the render stage) runs on a thread of its own while the
+    # next image is traced (PIL releases the GIL while it encodes); the files are the same
+    with ThreadPoolExecutor(max_workers=1) as writer:
+        saved: list[Future[None]] = []
+        for n_done, ((k, img), sun) in enumerate(zip(images, suns, strict=True)):
+            if img.site not in site_index:
+                raise UserError(f"plan image {k}: site {img.site!r} is not a site of the scenario")
+            centre = np.asarray(geo.camera_xyz_m[site_index[img.site]], dtype=float)
+            pose = Pose.from_aim(centre, img.pan_deg, img.tilt_deg)
+            out = render(scene, pose, intr, sun, photometry, sensor, seed=seed * 100003 + k)
+            name = image_name(k, img)
+            saved.append(writer.submit(_save_png, out.image, out_dir / name))
+            rays += out.n_rays
+            hit = out.face >= 0
+            lit.append(float(out.lit[hit].mean()) if hit.any() else 0.0)
+            unit = sun / np.linalg.norm(sun)
+            records.append({
+                "name": name, "index": k, "image": img.image, "site": img.site, "t_s": img.t_s,
+                "time_utc": convert.utc_iso(img.time_utc), "pan_deg": img.pan_deg,
+                "tilt_deg": img.tilt_deg, "patches": list(img.patches),
+                "centre_m": centre.tolist(), "site_from_cam": pose.site_from_cam.tolist(),
+                "cam_from_site": pose.cam_from_site.tolist(), "sun_in_site": unit.tolist(),
+                "sun_elevation_deg": float(np.degrees(np.arcsin(np.clip(unit[2], -1, 1)))),
+                "exposure_e_per_unit": out.exposure, "lit_share": lit[-1],
+                "sky_share": float((~hit).mean())})
+            on_progress(n_done + 1, len(images), name)
+        for f in saved:
+            f.result()  # a failed write is raised here
     render_s = time.perf_counter() - t1
     cameras = {"scenario": s.name, "scenario_file": str(path), **(meta or {}), "body": s.body,
                "intrinsics": {"width_px": intr.width_px, "height_px": intr.height_px,

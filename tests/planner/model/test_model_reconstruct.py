@@ -62,6 +62,16 @@ def test_a_small_textured_scene_registers_fully_in_seconds(scene_images, tmp_pat
     assert np.sqrt(np.mean(np.sum((moved - true) ** 2, axis=1))) < 0.1  # metres
     assert r.dense_pairs >= 4 and r.points.shape[0] > 5 * r.sparse_points.shape[0]
     assert elapsed < 120, f"took {elapsed:.0f} s"  # seconds on an idle machine; a loose bound
+    # the dense step's pairs run on threads; the fused cloud must not depend on how many
+    import pycolmap
+
+    from planner.model.dense import dense_cloud
+
+    rec = pycolmap.Reconstruction(str(tmp_path / "rec" / "sparse" / "0"))
+    one, two = (dense_cloud(rec, scene_images, ReconstructParams(dense_scale=0.5, num_threads=n),
+                            lambda *a: None) for n in (1, 2))
+    assert one[2] == two[2] and np.array_equal(one[0], two[0]) and np.array_equal(one[1], two[1])
+    assert one[0].shape == r.points.shape
 
 
 def test_too_few_images_is_a_clear_error(tmp_path):
