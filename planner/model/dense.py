@@ -193,10 +193,10 @@ def dense_cloud(rec: Any, image_dir: Path, params: Any,
     names = sorted({rec.images[i].name for a, b, _ in pairs for i in (a, b)})
     clouds, greys, tags = [], [], []
     with ThreadPoolExecutor(max_workers=max(1, int(params.num_threads))) as pool:
-        grey = dict(zip(names, pool.map(lambda n: _read_grey(image_dir / n), names),
+        read = dict(zip(names, pool.map(lambda n: _read_grey(image_dir / n), names),
                         strict=True))
         outs = pool.map(lambda pair: _rectified_pair(rec, pair[0], pair[1], pair[2], image_dir,
-                                                     params, grey, xyz), pairs)
+                                                     params, read, xyz), pairs)
         for k, out in enumerate(outs):
             on_progress("dense", k, len(pairs))
             if out is not None and out[0].shape[0]:

@@ -73,7 +73,10 @@ class EvalParams:
         The first ICP round's trim, metres, halved each round down to ``icp_trim_voxels``
         voxels: an alignment from the rover's estimated poses starts metres off.
     icp_max_points : int
-        Model points used by ICP at most (a random subset).
+        Model points used by ICP at most (a random subset). 20,000 (from 50,000) took two
+        thirds of the evaluation's CPU time on the reference routing model and moved its
+        figures by less than another seed of the evaluation does (docs/results/model.md,
+        "The loop in under two minutes").
     icp_scale : bool
         ICP refits the scale too: a similarity from the rover's estimated camera centres,
         a metre or so off each, gets the scale wrong by a percent or two, which no rigid
@@ -87,7 +90,7 @@ class EvalParams:
     icp_iterations: int = 40
     icp_trim_voxels: float = 5.0
     icp_coarse_trim_m: float = 4.0
-    icp_max_points: int = 50_000
+    icp_max_points: int = 20_000
     icp_scale: bool = True
     seed: int = 0
 

@@ -37,13 +37,16 @@ class PairParams:
     min_shared : int
         Patches two footprints must share at least.
     min_share : float
-        Share of the smaller footprint they must share at least, in [0, 1].
+        Share of the smaller footprint they must share at least, in [0, 1]. 0.3 (from 0.1)
+        matches 0.69 of the pairs on the reference routing plan (1005 of 1454) for the same
+        model and coverage within run-to-run noise (docs/results/model.md, "The loop in under
+        two minutes").
     margin_px : float
         A patch centre this far outside the image still counts (pose error, patch extent).
     """
 
     min_shared: int = 1
-    min_share: float = 0.1
+    min_share: float = 0.3
     margin_px: float = 40.0
 
     def __post_init__(self) -> None:
