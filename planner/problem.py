@@ -38,10 +38,13 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
+
+from planner.downlink import Link
 
 #: Bumped whenever the saved layout changes, so stale caches are rebuilt rather than misread.
 INSTANCE_FORMAT_VERSION = 2
@@ -107,6 +110,14 @@ class Instance:
     image_foot_ptr: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     image_foot_patch: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
+    # the data budget (planner.downlink; empty image_size_B: no budget, every rule as before)
+    image_size_B: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (I,) bytes stored
+    storage_B: float = float("inf")  # onboard storage for images, bytes
+    downlink_start_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (W,) sorted
+    downlink_end_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (W,) disjoint
+    downlink_rate_B_per_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (W,)
+    downlink_via: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # (W,)
+
     def __post_init__(self) -> None:
         problems = validate_instance(self)
         if problems:
@@ -137,6 +148,12 @@ class Instance:
     def has_view_geometry(self) -> bool:
         """Whether the view geometry :mod:`planner.recon` needs was built with the instance."""
         return self.image_foot_ptr.shape[0] == self.n_images + 1 and self.patch_centre_m.size > 0
+
+    @property
+    def has_data_budget(self) -> bool:
+        """Whether images have sizes, the rover a storage and the mission downlink windows
+        (:mod:`planner.downlink`); without, no rule or score looks at bytes."""
+        return self.image_size_B.size > 0
 
     @property
     def max_value(self) -> float:
@@ -203,6 +220,32 @@ def validate_instance(inst: Instance) -> list[str]:
         if getattr(inst, name).shape != (z,):
             p.append(f"{name} has shape {getattr(inst, name).shape}, expected ({z},)")
     p.extend(_view_geometry_problems(inst))
+    p.extend(_data_budget_problems(inst))
+    return p
+
+
+def _data_budget_problems(inst: Instance) -> list[str]:
+    """The data budget's invariants: absent (no image sizes, no windows), or consistent."""
+    w = inst.downlink_start_s.shape
+    if inst.image_size_B.size == 0:
+        if inst.downlink_start_s.size or math.isfinite(inst.storage_B):
+            return ["downlink windows or a finite storage_B without image sizes (image_size_B)"]
+        return []
+    p: list[str] = []
+    if inst.image_size_B.shape != (inst.n_images,):
+        p.append(f"image_size_B has shape {inst.image_size_B.shape}, expected ({inst.n_images},)")
+    elif not np.all(np.isfinite(inst.image_size_B) & (inst.image_size_B > 0)):
+        p.append("image_size_B must be finite and > 0 bytes")
+    if not inst.storage_B > 0:
+        p.append(f"storage_B must be > 0 bytes, got {inst.storage_B}")
+    for name in ("downlink_end_s", "downlink_rate_B_per_s", "downlink_via"):
+        if getattr(inst, name).shape != w:
+            p.append(f"{name} has shape {getattr(inst, name).shape}, expected {w}")
+    if not p:
+        try:  # the window rules are the queue model's
+            Link.of(inst.downlink_start_s, inst.downlink_end_s, inst.downlink_rate_B_per_s)
+        except ValueError as exc:
+            p.append(str(exc))
     return p
 
 
@@ -233,7 +276,10 @@ def _view_geometry_problems(inst: Instance) -> list[str]:
 
 _SCALARS = ("name", "mission_start_utc", "division_length_s", "n_divisions", "start_site",
             "speed_m_per_s", "max_total_distance_m", "max_distance_per_division_m", "n_patches",
-            "end_site", "end_by_s", "input_hash")
+            "end_site", "end_by_s", "input_hash", "storage_B")
+#: Fields a file written before the data budget lacks (it then has none).
+_DATA_FIELDS = ("image_size_B", "storage_B", "downlink_start_s", "downlink_end_s",
+                "downlink_rate_B_per_s", "downlink_via")
 _TUPLES = ("site_names", "patch_label_names", "rating_names")
 
 
@@ -268,7 +314,7 @@ def load_instance(path: str | Path) -> Instance:
                          f"expected {INSTANCE_FORMAT_VERSION}; prepare it again")
     header.pop("format_version")
     expected = {f.name for f in fields(Instance)}
-    missing = sorted(expected - set(header) - set(arrays))
+    missing = sorted(expected - set(header) - set(arrays) - set(_DATA_FIELDS))
     if missing:
         raise ValueError(f"{path}: not a complete skylight instance file "
                          f"(missing {', '.join(missing)})")

@@ -308,6 +308,10 @@ def reoptimise(instance: Instance, state: MissionState, warm_start: Plan | None 
             got = s.solve(instance, state=pstate, time_limit_s=max(0.05, 0.85 * (left - 0.05)),
                           seed=seed, on_progress=on_progress,
                           warm_start=base if warm else None, **extra)
+            if instance.has_data_budget:
+                from planner.data_fit import fit_plan
+
+                got = fit_plan(instance, got, pstate, objective)
             problems = check_plan(instance, got, pstate)
             if problems:
                 info["solver_error"] = f"{solver} plan invalid: " + "; ".join(problems[:3])

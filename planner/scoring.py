@@ -48,6 +48,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.downlink import downlink_of
+from planner.feasibility import schedule, start_of
 from planner.problem import Instance
 from planner.state import MissionState
 
@@ -782,15 +784,39 @@ def score_route(instance: Instance, nodes: Sequence[int],
     Returns
     -------
     Score
+
+    With a data budget (:mod:`planner.downlink`) and ``nodes`` a feasible route in the given
+    order, only the views of images that arrive home by the mission end count (the images'
+    times from the route's earliest-start time line, :func:`planner.feasibility.schedule`):
+    the ground's model can use nothing else. A set of nodes that is no route has no time
+    line, and all its views count (the estimate the incremental :class:`RouteScorer` makes
+    too).
     """
     counted = _counted_nodes(instance, nodes, state)
     idx = (np.concatenate([np.arange(instance.node_view_ptr[n], instance.node_view_ptr[n + 1])
                            for n in counted]) if counted.size else np.zeros(0, dtype=np.int64))
+    if instance.has_data_budget and idx.size:
+        arrived = arrived_images(instance, nodes, state)
+        if arrived is not None:
+            idx = idx[np.isin(instance.view_image[idx], arrived)]
     s_patch, s_rat = _state_views(instance, state)
     patch = np.r_[instance.view_patch[idx], s_patch].astype(np.int64)
     ratings = np.vstack([instance.view_ratings_deg[idx].astype(float), s_rat])
     status = _status_of_views(instance, patch, ratings)
     return _make_score(instance, status, float(achievable_per_patch(instance, state).sum()))
+
+
+def arrived_images(instance: Instance, nodes: Sequence[int],
+                   state: MissionState | None = None) -> np.ndarray | None:
+    """The images of route ``nodes`` that arrive home by the mission end, sorted (global
+    indices), or ``None`` when ``nodes`` is no feasible route (no time line to send by)."""
+    timed = schedule(instance, [int(n) for n in nodes], state)
+    if timed is None:
+        return None
+    start = start_of(instance, state)
+    dl = downlink_of(instance, timed.visits, t0_s=start.t_s,
+                     backlog_B=float(state.stored_B) if state is not None else 0.0)
+    return np.sort(dl.image[dl.arrived])
 
 
 def score_plan(instance: Instance, plan, state: MissionState | None = None) -> Score:

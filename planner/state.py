@@ -36,6 +36,10 @@ class MissionState:
         Instance images taken and kept so far (an image whose every patch was rejected is
         not among them): the model objective (:mod:`planner.recon`) joins them to a plan's
         images; the OPTWIND objective reads only the views.
+    stored_B : float
+        Bytes of images in the rover's storage at ``t_s``, not yet sent home: the downlink
+        queue's backlog ahead of everything a plan takes (:mod:`planner.downlink`; ignored by
+        an instance without a data budget).
     """
 
     t_s: float = 0.0
@@ -46,8 +50,11 @@ class MissionState:
     views_ratings_deg: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=np.int32))
     visited_nodes: frozenset[int] = frozenset()
     images_taken: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    stored_B: float = 0.0
 
     def __post_init__(self) -> None:
+        if not self.stored_B >= 0:
+            raise ValueError(f"MissionState.stored_B must be >= 0 bytes, got {self.stored_B}")
         if self.t_s < 0:
             raise ValueError(f"MissionState.t_s must be >= 0 (seconds since mission start), got {self.t_s}")
         if self.distance_travelled_m < 0 or self.distance_in_division_m < 0:

@@ -423,6 +423,60 @@ class ScoreSpec(_Strict):
         return self
 
 
+# ----- the data budget ----------------------------------------------------------------------
+
+#: Most downlink windows of a scenario.
+MAX_DOWNLINK_WINDOWS = 10_000
+
+
+class DownlinkWindowSpec(_Strict):
+    """One downlink window (a ``[[data.downlink]]`` entry): the link is up from ``start_utc``
+    to ``end_utc`` at ``rate_bps``, direct to Earth or through a relay orbiter."""
+
+    start_utc: UtcTime
+    end_utc: UtcTime
+    rate_bps: float = Field(gt=0, le=1e12, description="link rate, bits per second")
+    via: Literal["earth", "relay"] = Field("earth", description="direct to Earth, or a relay orbiter")
+
+    @model_validator(mode="after")
+    def _span(self) -> DownlinkWindowSpec:
+        if self.end_utc <= self.start_utc:
+            raise ValueError(f"end_utc after start_utc (got {self.end_utc.isoformat()} <= "
+                             f"{self.start_utc.isoformat()})")
+        return self
+
+
+class DataSpec(_Strict):
+    """The data budget: each image's size, the rover's storage, the downlink windows.
+
+    An image's size is ``image_size_B`` when given, else the camera's
+    ``width_px * height_px * bits_per_pixel / 8 / compression_ratio``. No ``[data]`` table: no
+    data budget at all.
+    """
+
+    image_size_B: float | None = Field(None, gt=0, le=1e12, description="bytes stored per image; unset = from the camera's pixels, bits_per_pixel and compression_ratio")
+    bits_per_pixel: float = Field(12.0, gt=0, le=64, description="bits per pixel before compression")
+    compression_ratio: float = Field(1.0, ge=1, le=1000, description="raw size / stored size (1 = uncompressed)")
+    storage_B: float = Field(gt=0, le=1e15, description="onboard storage for images, bytes")
+    far_side: bool = Field(False, description="no line of sight to Earth: relay windows only")
+    downlink: tuple[DownlinkWindowSpec, ...] = Field((), max_length=MAX_DOWNLINK_WINDOWS, description="the windows, in time order, not overlapping")
+
+    @model_validator(mode="after")
+    def _windows(self) -> DataSpec:
+        for i in range(1, len(self.downlink)):
+            a, b = self.downlink[i - 1], self.downlink[i]
+            if b.start_utc < a.end_utc:
+                raise ValueError(f"downlink windows in time order, not overlapping (downlink[{i}] "
+                                 f"starts at {b.start_utc.isoformat()}, before downlink[{i - 1}] "
+                                 f"ends at {a.end_utc.isoformat()}); one radio sends one stream")
+        if self.far_side:
+            direct = [i for i, w in enumerate(self.downlink) if w.via == "earth"]
+            if direct:
+                raise ValueError(f"far_side = true has relay windows only (downlink{direct} "
+                                 "have via = 'earth')")
+        return self
+
+
 # ----- the true pit (rendering and evaluation only; plans never see it) ---------------------
 
 class _TruthAlbedo(_Strict):
@@ -488,6 +542,7 @@ class Scenario(_Strict):
     rovers: tuple[TeamRoverSpec, ...] = Field((), max_length=MAX_ROVERS, description="a team of rovers ([[rovers]] entries); none = the one rover of [rover]")
     team: TeamSpec | None = Field(None, description="team rules; only with [[rovers]] (default keep_out_m when left out)")
     full_view_set: FullViewSetSpec | None = Field(None, description="the full view set reference; none = no fullview reference")
+    data: DataSpec | None = Field(None, description="the data budget (image sizes, storage, downlink windows); none = no data budget")
 
     @field_validator("rovers")
     @classmethod
@@ -536,6 +591,18 @@ class Scenario(_Strict):
         if sites is not None and sites * n_div > MAX_NODES:
             raise ValueError(f"at most {MAX_NODES} nodes (divisions x sites: {n_div} x "
                              f"~{sites:.0f}); use fewer divisions or sites")
+        return self
+
+    @model_validator(mode="after")
+    def _downlink_in_mission(self) -> Scenario:
+        if self.data is None:
+            return self
+        for i, w in enumerate(self.data.downlink):
+            if w.end_utc <= self.mission.start_utc or w.start_utc >= self.mission.end_utc:
+                raise ValueError(f"data.downlink[{i}] ({w.start_utc.isoformat()} to "
+                                 f"{w.end_utc.isoformat()}) inside the mission "
+                                 f"({self.mission.start_utc.isoformat()} to "
+                                 f"{self.mission.end_utc.isoformat()})")
         return self
 
     @model_validator(mode="after")
@@ -692,10 +759,12 @@ def scenario_dict(scenario: Scenario) -> dict[str, Any]:
     hashing: every field but the rendering-only ones (:data:`RENDER_ONLY`)."""
     data = scenario.model_dump(mode="json", exclude=RENDER_ONLY)
     # the one-rover instance does not depend on the team tables; leaving them out when unset
-    # keeps the hash (and the cache) of every one-rover scenario what it was
+    # keeps the hash (and the cache) of every one-rover scenario what it was. The data budget
+    # is laid on the cached instance afterwards (services.pipeline.prepare), never cached in it
     for key in ("rovers", "team"):
         if not data.get(key):
             data.pop(key, None)
+    data.pop("data", None)
     for rover in data.get("rovers", ()):
         if rover.get("camera"):
             for name in RENDER_ONLY["camera"]:

@@ -15,6 +15,7 @@ from planner.feasibility.reference import (
     is_feasible,
     route_distance_m,
     schedule,
+    schedule_ignoring_data,
     why_infeasible,
 )
 from planner.feasibility.rules import (
@@ -34,5 +35,5 @@ from planner.feasibility.rules import (
 __all__ = ["TOLERANCE", "Residual", "Start", "Tail", "Timeline", "budget_m", "check_plan",
            "departure_bound_s", "departure_bounds_s", "departure_rule_binds",
            "departure_s", "division_of", "division_start_s", "insertions", "is_feasible",
-           "residual_of", "route_distance_m", "schedule", "start_of", "timeline", "why_infeasible",
+           "residual_of", "route_distance_m", "schedule", "schedule_ignoring_data", "start_of", "timeline", "why_infeasible",
            "within"]

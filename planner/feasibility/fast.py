@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner.downlink import Queue, add_visit
 from planner.feasibility.rules import (
     TOLERANCE,
     Start,
@@ -375,11 +376,14 @@ class Tail:
     ready_s: float
     driven_m: float
     driven_div: tuple[tuple[int, float], ...]
+    queue: Queue | None = None  # the downlink queue, with a data budget (planner.downlink)
 
     @staticmethod
     def begin(instance: Instance, state: MissionState | None) -> Tail:
         s = start_of(instance, state)
-        return Tail(s, s.site, s.t_s, 0.0, ())
+        queue = (Queue(s.t_s, float(state.stored_B) if state is not None else 0.0)
+                 if instance.has_data_budget else None)
+        return Tail(s, s.site, s.t_s, 0.0, (), queue)
 
     def append(self, instance: Instance, n: int) -> Tail | None:
         """The tail after visiting node ``n`` next, or ``None`` if that breaks a rule."""
@@ -396,5 +400,10 @@ class Tail:
         if not (within(driven, self.start.total_budget_m(instance))
                 and within(per[d], self.start.division_budget_m(instance, d))):
             return None
+        queue = self.queue
+        if queue is not None:
+            queue = add_visit(instance, queue, n, begin)
+            if queue is None:
+                return None
         return Tail(self.start, site, begin + float(instance.node_service_s[n]), driven,
-                    tuple(per.items()))
+                    tuple(per.items()), queue)

@@ -19,6 +19,9 @@ Rules (docs/formulation.md, eqs. 2-7; ``planner/problem.py``, :mod:`planner.feas
   never below zero), so a state already past a cap still allows a route that drives no
   further there.
 - If ``end_site >= 0`` the return leg must arrive by ``end_by_s`` and counts toward the total.
+- With a data budget (:mod:`planner.downlink`), no image overflows the rover's storage: the
+  downlink queue from the state's ``stored_B``, fed by the route's images at their times and
+  emptied during the windows, never holds more than ``storage_B``.
 
 Every comparison allows :data:`~planner.feasibility.rules.TOLERANCE` (seconds or metres), the
 same slack as the fast time line of :mod:`planner.feasibility.fast`.
@@ -33,6 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.downlink import downlink_of, overflow_message
 from planner.feasibility.rules import (
     TOLERANCE,
     departure_bound_s,
@@ -120,8 +124,15 @@ def why_infeasible(instance: Instance, nodes: Sequence[int],
     return _schedule(instance, nodes, state)[1]
 
 
+def schedule_ignoring_data(instance: Instance, nodes: Sequence[int],
+                           state: MissionState | None = None) -> Plan | None:
+    """:func:`schedule` by every rule but the data budget's: the time line a route would have,
+    so that :mod:`planner.data_fit` can see where its images overflow the storage."""
+    return _schedule(instance, nodes, state, data=False)[0]
+
+
 def _schedule(instance: Instance, nodes: Sequence[int],
-              state: MissionState | None) -> tuple[Plan | None, str]:
+              state: MissionState | None, data: bool = True) -> tuple[Plan | None, str]:
     """:func:`schedule`, and the first rule the route breaks ("" when it breaks none)."""
     lists, start = _lists(instance), start_of(instance, state)
     n_nodes, tol = instance.n_nodes, TOLERANCE
@@ -171,7 +182,16 @@ def _schedule(instance: Instance, nodes: Sequence[int],
         if not (within(driven, total_budget)
                 and within(driven_div[d], start.division_budget_m(instance, d))):
             return None, "the return leg takes a distance past its cap"
+    if data and instance.has_data_budget:
+        dl = downlink_of(instance, visits, t0_s=start.t_s, backlog_B=_backlog_B(state))
+        if dl.overflow >= 0:
+            return None, overflow_message(instance, dl, visits)
     return Plan(visits=tuple(visits)), ""
+
+
+def _backlog_B(state: MissionState | None) -> float:
+    """The bytes in storage when the route begins (the state's ``stored_B``)."""
+    return float(state.stored_B) if state is not None else 0.0
 
 
 def is_feasible(instance: Instance, nodes: Sequence[int],
@@ -279,4 +299,8 @@ def check_plan(instance: Instance, plan: Plan, state: MissionState | None = None
             problems.append(f"division {d}: distance {before + driven_div[d]:.3f} m exceeds "
                             f"max_distance_per_division_m "
                             f"{instance.max_distance_per_division_m:.3f} m")
+    if instance.has_data_budget:
+        dl = downlink_of(instance, plan.visits, t0_s=start.t_s, backlog_B=_backlog_B(state))
+        if dl.overflow >= 0:
+            problems.append("data: " + overflow_message(instance, dl, plan.visits))
     return problems

@@ -3,7 +3,8 @@
 A solver is anything with a ``name`` and a ``solve`` method of the signature below (a
 Protocol, not a base class). :func:`solve_checked` runs one, re-scores its plan with
 :mod:`planner.scoring` and verifies it with :func:`planner.feasibility.check_plan`; a plan that
-fails the checker raises and is never returned.
+fails the checker raises and is never returned. On an instance with a data budget the plan is
+first fitted to it (:mod:`planner.data_fit`), whichever solver made it.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any, Protocol, runtime_checkable
 
+from planner.data_fit import fit_plan
 from planner.feasibility import check_plan
 from planner.objective import OPTWIND, Objective
 from planner.plan import Plan
@@ -125,6 +127,8 @@ def solve_checked(solver: Solver | str, instance: Instance, *,
         extra["objective"] = objective
     plan = solver.solve(instance, state=state, time_limit_s=time_limit_s, seed=seed,
                         on_progress=on_progress, **extra)
+    if instance.has_data_budget:  # the searches that plan time and distance only
+        plan = fit_plan(instance, plan, state, objective if objective is not None else OPTWIND)
     elapsed = time.perf_counter() - t0
     problems = check_plan(instance, plan, state)
     if problems:

@@ -56,7 +56,13 @@ from typing import Any
 import numpy as np
 from ortools.sat.python import cp_model
 
-from planner.feasibility import TOLERANCE, departure_bounds_s, schedule, start_of
+from planner.feasibility import (
+    TOLERANCE,
+    departure_bounds_s,
+    schedule,
+    schedule_ignoring_data,
+    start_of,
+)
 from planner.objective import OPTWIND, Objective
 from planner.plan import Plan
 from planner.problem import Instance
@@ -385,7 +391,9 @@ class ExactSolver:
         if found and hint and (score_route(instance, hint, state).total
                                > score_route(instance, route, state).total):
             route = hint  # CP-SAT stopped before matching its hint: keep the better plan
-        plan = schedule(instance, route, state)
+        # the model knows time and distance only: solve_checked fits a data budget after it
+        plan = (schedule_ignoring_data if instance.has_data_budget else schedule)(
+            instance, route, state)
         if plan is None:  # tick rounding is conservative, so this is a modelling bug
             raise RuntimeError(f"exact: CP-SAT route {route} is infeasible in real arithmetic")
         value = score_route(instance, route, state).total

@@ -172,6 +172,41 @@ def camera_of(s: Scenario, path: Path) -> Any:
                  imaging_time_s=c.imaging_time_s)
 
 
+def with_data_budget(inst: Any, s: Scenario, path: Path) -> Any:
+    """``inst`` with the scenario's ``[data]`` budget laid on it (``inst`` itself without one).
+
+    Window times become seconds since the mission start, clipped to the mission span (an
+    image must arrive by the mission's end to count); the instance's ``input_hash`` gains the
+    budget's hash, so a plan made under one budget is not read against another.
+    """
+    from dataclasses import replace
+
+    from planner.downlink import VIA_NAMES
+    from planner.problem import content_hash
+
+    d = s.data
+    if d is None:
+        return inst
+    size_B = (d.image_size_B if d.image_size_B is not None else
+              s.camera.width_px * s.camera.height_px * d.bits_per_pixel / 8.0 / d.compression_ratio)
+    t0 = s.mission.start_utc
+    end_s = inst.n_divisions * inst.division_length_s
+    start = [min(max((w.start_utc - t0).total_seconds(), 0.0), end_s) for w in d.downlink]
+    stop = [min(max((w.end_utc - t0).total_seconds(), 0.0), end_s) for w in d.downlink]
+    keep = [i for i in range(len(start)) if stop[i] > start[i]]  # a sliver past the end drops
+    budget = {"image_size_B": size_B, "storage_B": d.storage_B,
+              "windows": [[start[i], stop[i], d.downlink[i].rate_bps, d.downlink[i].via]
+                          for i in keep]}
+    return _wrap(path, "data", replace, inst,
+                 image_size_B=np.full(inst.n_images, float(size_B)), storage_B=float(d.storage_B),
+                 downlink_start_s=np.array([start[i] for i in keep], dtype=float),
+                 downlink_end_s=np.array([stop[i] for i in keep], dtype=float),
+                 downlink_rate_B_per_s=np.array([d.downlink[i].rate_bps / 8.0 for i in keep]),
+                 downlink_via=np.array([VIA_NAMES.index(d.downlink[i].via) for i in keep],
+                                       dtype=np.int64),
+                 input_hash=f"{inst.input_hash}-data-{content_hash(budget)[:8]}")
+
+
 def referenced_files(s: Scenario) -> list[Path]:
     """Every file the scenario points to (their bytes are part of the content hash)."""
     out: list[Path] = []

@@ -392,6 +392,7 @@ def prepare(scenario_path: str | Path, *, cache_dir: str | Path | None = None,
             summary.update(from_cache=True, cache_load_s=round(load_s, 4))
             for w in summary.get("warnings", []):
                 emit(StageEvent("sites", "warning", 0.0, w))
+            inst = convert.with_data_budget(inst, s, path)
             return Prepared(s, path, inst, geo, summary, dict(summary.get("stage_s", {})),
                             True, tuple(summary.get("warnings", [])))
     warnings: list[str] = []
@@ -413,6 +414,9 @@ def prepare(scenario_path: str | Path, *, cache_dir: str | Path | None = None,
     sum_path.with_name(sum_path.name + tag).write_text(json.dumps(summary, indent=1))
     for final in (inst_path, geo_path, sum_path):
         os.replace(final.with_name(final.name + tag), final)
+    # the data budget is laid on after the cache: the cached instance is the budget-free one
+    # (the scenario hash leaves [data] out), so a budget never rebuilds the geometry
+    inst = convert.with_data_budget(inst, s, path)
     return Prepared(s, path, inst, geo, summary, timer.stage_s, False, tuple(warnings))
 
 

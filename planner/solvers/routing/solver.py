@@ -48,7 +48,14 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from planner.feasibility import Residual, check_plan, residual_of, schedule, why_infeasible
+from planner.feasibility import (
+    Residual,
+    check_plan,
+    residual_of,
+    schedule,
+    schedule_ignoring_data,
+    why_infeasible,
+)
 from planner.objective import OPTWIND, Objective
 from planner.plan import Plan
 from planner.problem import Instance
@@ -267,7 +274,17 @@ def _compiled_ils(res: Residual, valuer: Valuer, start: Route, p: RoutingParams,
 
 def _finish(instance: Instance, state: MissionState | None, nodes: list[int], solver: str,
             elapsed_s: float, info: dict) -> Plan:
-    """The route timed by ``schedule`` and verified by ``check_plan``, or an error naming why."""
+    """The route timed by ``schedule`` and verified by ``check_plan``, or an error naming why.
+
+    The search plans time and distance only: on an instance with a data budget the route is
+    timed without it and :func:`planner.solvers.solve_checked` fits it (:mod:`planner.data_fit`).
+    """
+    if instance.has_data_budget:
+        plan = schedule_ignoring_data(instance, nodes, state)
+        if plan is None:
+            raise InvalidPlanError(f"solver {solver!r} found a route for {instance.name!r} that "
+                                   f"planner.feasibility.schedule refuses (route {nodes})")
+        return Plan(visits=plan.visits, solver=solver, solve_time_s=elapsed_s, info=info)
     plan = schedule(instance, nodes, state)
     if plan is None:
         raise InvalidPlanError(f"solver {solver!r} found a route for {instance.name!r} that "

@@ -1,0 +1,137 @@
+"""Fit a route to the data budget: drop what overflows the storage or never gets home.
+
+The routing search (its vectorised time line) and CP-SAT plan time and distance only; greedy,
+timewindow and the repair append through :func:`planner.feasibility.schedule`, which refuses
+an overflowing image as it is appended. This step makes any route fit
+(:func:`planner.solvers.solve_checked` and the re-optimisation run it on every plan of an
+instance with a data budget, :mod:`planner.downlink`):
+
+1. **Overflow.** While an image overflows the storage, drop one visit whose images are in the
+   storage at that moment (stored by then, not yet sent), the one that loses the least
+   objective value per byte it holds among those whose removal keeps the route feasible (or,
+   if none, the overflowing visit and every visit after it); re-time the route (earliest
+   start) and look again.
+2. **Never home.** Drop the visits none of whose images arrive by the mission end: worth
+   nothing to the ground (:func:`planner.scoring.score_route` does not count them), they only
+   hold storage. By FIFO order they are the route's last visits.
+3. **Refill.** The freed storage may take other visits: :func:`planner.replan.repair` inserts
+   the cheapest by value per second through the budget-aware time line; the refilled route
+   is kept only if the one judge scores it higher.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from planner.downlink import downlink_of
+from planner.feasibility import schedule, schedule_ignoring_data, start_of
+from planner.objective import OPTWIND, Objective
+from planner.plan import Plan
+from planner.problem import Instance
+from planner.state import MissionState
+
+
+def fit_route(instance: Instance, nodes: Sequence[int], state: MissionState | None = None,
+              objective: Objective = OPTWIND) -> tuple[list[int], list[int]]:
+    """Steps 1-2 of the module docstring: (kept route, dropped nodes), the route in order.
+
+    A route that breaks a rule other than the data budget's is returned as it is (the checker
+    will name that rule).
+    """
+    route = [int(n) for n in nodes]
+    dropped: list[int] = []
+    if not instance.has_data_budget or not route:
+        return route, dropped
+    start = start_of(instance, state)
+    backlog = float(state.stored_B) if state is not None else 0.0
+    scorer = objective.scorer(instance, state)
+    scorer.add_many(route)
+    while route:
+        timed = schedule_ignoring_data(instance, route, state)
+        if timed is None:
+            return route, dropped
+        dl = downlink_of(instance, timed.visits, t0_s=start.t_s, backlog_B=backlog)
+        if dl.overflow < 0:
+            break
+        k = dl.overflow
+        held = np.flatnonzero((np.arange(dl.image.size) <= k) & (dl.arrive_s > dl.stored_s[k]))
+        visits = np.unique(dl.visit[held])
+        bytes_held = np.array([instance.image_size_B[dl.image[held][dl.visit[held] == i]].sum()
+                               for i in visits])
+        losses = np.array([scorer.loss(route[int(i)]) for i in visits])
+        order = visits[np.argsort(losses / np.maximum(bytes_held, 1.0), kind="stable")]
+        # a visit whose removal keeps the rest feasible (a leg it splits may break a division's
+        # cap when driven whole); else cut the route at the overflowing visit
+        cut = next((int(i) for i in order
+                    if schedule_ignoring_data(instance, route[:int(i)] + route[int(i) + 1:],
+                                              state) is not None), None)
+        gone = [route.pop(cut)] if cut is not None else _cut(instance, route, int(dl.visit[k]),
+                                                             state)
+        for n in gone:
+            scorer.remove(n)
+        dropped += gone
+    timed = schedule(instance, route, state)
+    if timed is not None and route:
+        dl = downlink_of(instance, timed.visits, t0_s=start.t_s, backlog_B=backlog)
+        home = np.zeros(len(route), dtype=bool)
+        home[dl.visit[dl.arrived]] = True
+        # visits with no images at all (none in the instance) neither cost nor earn bytes
+        imageless = np.diff(instance.node_image_ptr)[route] == 0
+        keep = home | imageless
+        dropped += [n for n, k in zip(route, keep, strict=True) if not k]
+        route = [n for n, k in zip(route, keep, strict=True) if k]
+    return route, dropped
+
+
+def _cut(instance: Instance, route: list[int], at: int, state: MissionState | None) -> list[int]:
+    """Drop ``route[at:]`` and then, while the rest is infeasible (a return leg), its last
+    visit; edits ``route``, returns what it dropped."""
+    gone = route[at:]
+    del route[at:]
+    while route and schedule_ignoring_data(instance, route, state) is None:
+        gone.insert(0, route.pop())
+    return gone
+
+
+def fit_plan(instance: Instance, plan: Plan, state: MissionState | None = None,
+             objective: Objective = OPTWIND) -> Plan:
+    """``plan`` fitted to the data budget (steps 1-3), re-timed; ``plan`` itself when it has
+    no budget or nothing to change. ``info["data_fit"]`` lists the dropped and inserted nodes."""
+    if not instance.has_data_budget:
+        return plan
+    from planner.replan import RepairParams, repair  # replan imports the solvers' package
+
+    route, _ = fit_route(instance, plan.nodes, state, objective)
+    timed = schedule(instance, route, state)
+    if timed is None:  # another rule is broken: the checker names it
+        return plan
+    fitted = Plan(visits=timed.visits)
+    refilled = repair(instance, fitted, state if state is not None else _initial(instance),
+                      params=RepairParams(time_budget_s=0.5, drop_worthless=False), objective=objective)
+    if (refilled.nodes != fitted.nodes and objective.score(instance, refilled.nodes, state).total
+            > objective.score(instance, fitted.nodes, state).total + 1e-9):
+        # the repair may insert visits whose images never arrive: fit once more (no refill)
+        again, _ = fit_route(instance, refilled.nodes, state, objective)
+        timed_again = schedule(instance, again, state)
+        if timed_again is not None and (objective.score(instance, again, state).total
+                                        > objective.score(instance, fitted.nodes, state).total):
+            fitted = Plan(visits=timed_again.visits)
+    if fitted.visits == plan.visits:
+        return plan
+    final = set(fitted.nodes)
+    info = {**plan.info, "data_fit": {"dropped": [n for n in plan.nodes if n not in final],
+                                      "inserted": [n for n in fitted.nodes
+                                                   if n not in set(plan.nodes)]}}
+    if info.get("optimal"):  # optimal without the budget; its bound still holds
+        info["optimal"] = False
+    return Plan(visits=fitted.visits, solver=plan.solver, solve_time_s=plan.solve_time_s,
+                info=info)
+
+
+def _initial(instance: Instance) -> MissionState:
+    """The mission's start as a state (the repair plans from a state)."""
+    from planner.state import initial_state
+
+    return initial_state(instance.start_site, instance.n_ratings)
