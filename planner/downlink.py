@@ -254,3 +254,29 @@ def overflow_message(instance, dl: Downlink, visits) -> str:
             f"image {int(dl.image[k])} stored at {dl.stored_s[k]:.3f} s brings the storage to "
             f"{dl.storage_B[k]:.0f} B, over storage_B {float(instance.storage_B):.0f} B "
             f"({float(instance.image_size_B[int(dl.image[k])]):.0f} B for the image)")
+
+
+def degraded(link: Link, spans: list[tuple[float, float, float]]) -> Link:
+    """``link`` with its rate multiplied by ``factor`` during each ``(start_s, end_s, factor)``
+    (0: the window is lost there): the link a mission really had when windows were lost or
+    sent less than planned. Overlapping spans multiply."""
+    cuts = sorted({*link.start_s, *link.end_s, *(t for a, b, _ in spans for t in (a, b))})
+    start, end, rate = [], [], []
+    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+        mid = 0.5 * (a + b)
+        w = bisect.bisect_right(link.start_s, mid) - 1
+        if w < 0 or mid >= link.end_s[w]:
+            continue
+        r = link.rate_B_per_s[w]
+        for s0, s1, factor in spans:
+            if s0 <= mid < s1:
+                r *= factor
+        if r <= 0:
+            continue
+        if end and end[-1] == a and rate[-1] == r:  # one window, not pieces
+            end[-1] = b
+        else:
+            start.append(a)
+            end.append(b)
+            rate.append(r)
+    return Link.of(np.array(start), np.array(end), np.array(rate))

@@ -28,6 +28,10 @@ Kinds
 ``clock_jump``
     The rover's clock jumps by ``jump_s`` from ``at`` on: its message stamps (``stamp_utc``)
     and the mission time ``t_s`` it reports (what it actually does is unchanged).
+``downlink_lost``
+    During ``duration`` the downlink sends at ``rate_factor`` times its planned rate (0, the
+    default: a window that does not happen; between 0 and 1: fewer bytes go down than
+    planned). Only a scenario with a data budget (``[data]``) has a downlink.
 
 Team missions (a scenario with several ``[[rovers]]``) add two kinds, and every fault above
 takes an optional ``rover`` (the rover id it applies to; none = every rover of the team):
@@ -176,6 +180,11 @@ class ClockJump(_At):
         return self
 
 
+class DownlinkLost(_Lasting):
+    kind: Literal["downlink_lost"]
+    rate_factor: float = Field(default=0.0, ge=0, lt=1)
+
+
 class RoverLost(_At):
     """A rover lost for good (its scheduler and rover killed, never restarted)."""
 
@@ -210,13 +219,13 @@ class Partition(_Lasting):
 
 Fault = Annotated[
     SchedulerKill | RoverStuck | RoverSlow | RejectBurst | Drop | Duplicate | Reorder | Delay
-    | Malformed | Blackout | ClockJump | RoverLost | Partition,
+    | Malformed | Blackout | ClockJump | DownlinkLost | RoverLost | Partition,
     Field(discriminator="kind"),
 ]
 
 FAULT_KINDS = ("scheduler_kill", "rover_stuck", "rover_slow", "reject_burst", "drop",
-               "duplicate", "reorder", "delay", "malformed", "blackout", "clock_jump", "rover_lost",
-               "partition")
+               "duplicate", "reorder", "delay", "malformed", "blackout", "clock_jump",
+               "downlink_lost", "rover_lost", "partition")
 #: Kinds that only make sense in a team mission ...
 TEAM_FAULT_KINDS = ("rover_lost", "partition")
 #: ... and those of one rover (every one of which a team script may aim at one rover).

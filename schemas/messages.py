@@ -164,6 +164,9 @@ class RoverState(Header):
         leg would take the odometer past the total drive budget), ``division_cap`` (past the
         division's distance cap) or ``stale_plan`` (no word from its scheduler for longer than
         its bound); None once it has started a leg since (or never refused one).
+    stored_B : float or None
+        Bytes of images in the rover's storage, not yet sent home (a scenario with a data
+        budget); None without one.
     """
 
     t_s: MissionTime
@@ -175,6 +178,7 @@ class RoverState(Header):
     battery_soc: float = Field(ge=0.0, le=1.0)
     plan_version: Seq | None = None
     held: HoldReason | None = None
+    stored_B: float | None = Field(None, ge=0.0, le=1e15)
 
     @model_validator(mode="after")
     def _somewhere(self) -> RoverState:
@@ -183,7 +187,9 @@ class RoverState(Header):
         return self
 
 
-RejectReason = Literal["blur", "exposure", "occlusion", "other"]
+#: ``storage_full``: the rover's storage had no room for the image (a data budget), so it was
+#: discarded as taken.
+RejectReason = Literal["blur", "exposure", "occlusion", "other", "storage_full"]
 
 
 class PatchResult(_Strict):

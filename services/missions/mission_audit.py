@@ -9,7 +9,9 @@ log against the journal), plan versions and how many fail ``planner.feasibility.
 (each against the planning state the scheduler journaled with it), replans and their latency
 percentiles, and each fault injected with the evidence that it took effect (for
 ``clock_jump``: whether the scheduler's clock-skew check caught it, from the journal's clipped
-report times).
+report times; for ``downlink_lost``: the window capacity it took and the images that did not
+get home). With a data budget (``services.missions.data_audit``) only images that arrived home
+count, from their arrival on, and ``RunResult.data`` says what the lost windows cost.
 
 :class:`MissionResult` is the whole report (JSON-able through :meth:`MissionResult.to_dict`):
 the run under faults, the offline plan (:func:`offline_plan`, the same solver planned once up
@@ -33,6 +35,7 @@ from schemas.messages import Coverage, ImageReport, MessageError, RoverState, de
 from services.missions.flown_limits import hard_limit_breaches
 from services.onboard.faults import ResolvedFault
 from services.onboard.journal import MessageRow, PlanRow, read_messages, read_plans
+from services.missions.data_audit import data_audit
 from services.onboard.mission_state import build_mission_state
 from services.onboard.rover_outbox import ReportRow, read_meta, read_reports, read_stats
 
@@ -71,6 +74,9 @@ class RunResult:
     hard_limit_breaches: list[str] = field(default_factory=list)
     clock: str = "lockstep"
     startup_s: dict[str, float] = field(default_factory=dict)  # the scheduler's, wall s
+    # the data budget (services.missions.data_audit): storage, arrivals, value lost to the
+    # downlink; None without one. With one, value_total counts only images that arrived
+    data: dict | None = None
 
     @property
     def ok(self) -> bool:
@@ -237,15 +243,19 @@ def accepted_views(rover_log: Path | RoverLog, rating_names: tuple[str, ...],
     return patch[keep], ratings[keep]
 
 
-def _timed_views(log: RoverLog, rating_names: tuple[str, ...]
+def _timed_views(log: RoverLog, rating_names: tuple[str, ...],
+                 arrive_s: dict[int, float] | None = None
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(t_s, patch, ratings) of every accepted patch view, in log order; ``t_s`` is the true
-    time of its report."""
+    time of its report, or with ``arrive_s`` (a data budget: index into ``log.images()`` ->
+    when that image arrived home) its arrival, and only the views of images that arrived."""
     times, patches, ratings = [], [], []
-    for row, rep in log.images():
+    for k, (row, rep) in enumerate(log.images()):
+        if arrive_s is not None and k not in arrive_s:
+            continue
         for p in rep.patches:
             if p.accepted:
-                times.append(row.t_s)
+                times.append(row.t_s if arrive_s is None else arrive_s[k])
                 patches.append(p.patch)
                 ratings.append([p.ratings_deg[n] for n in rating_names])
     return (np.array(times, dtype=float), np.array(patches, dtype=np.int64),
@@ -537,7 +547,12 @@ def audit_run(inst: Instance, rec: RunRecord) -> RunResult:
     j = JournalRecord.read(rec.journal)
     lost, accepted_in_journal = lost_accepted_images([r for r, _m in log.reports],
                                                      j.messages, rec.rover)
-    view_t, view_patch, view_ratings = _timed_views(log, inst.rating_names)
+    data = data_audit(inst, log.images(), rec.faults)
+    if data is None:
+        view_t, view_patch, view_ratings = _timed_views(log, inst.rating_names)
+    else:  # the ground has an image once it arrived: its views count from then on
+        view_t, view_patch, view_ratings = _timed_views(log, inst.rating_names,
+                                                        data.pop("arrive_s"))
     score = value_of_views(inst, view_patch, view_ratings)
     over_time = [(t, value_of_views(inst, view_patch[view_t <= t], view_ratings[view_t <= t])
                   .model_value_pct) for t in division_ends_s(inst)]
@@ -567,6 +582,15 @@ def audit_run(inst: Instance, rec: RunRecord) -> RunResult:
         notes.append(f"link counters: {end.link_counts_text}")
     effects = fault_effects(rec.faults, log, j, end.link_counts, rec.restarts)
     breaches = hard_limit_breaches(inst, log.reports, end.odometer_m)
+    if data is not None:
+        if data["overflowed"]:
+            breaches.append(f"storage: {data['peak_storage_B']:.0f} B stored at the peak, over "
+                            f"storage_B {data['storage_B']:.0f} B")
+        for i, f in enumerate(rec.faults):
+            if f.kind == "downlink_lost":
+                effects[i] = {"capacity_lost_B": int(round(data["capacity_lost_B"])),
+                              "images_not_home": (data["images_arrived_as_planned"]
+                                                  - data["images_arrived"])}
     holds = end.holds
     if holds:
         notes.append("the rover held: " + ", ".join(f"{k} {v}" for k, v in sorted(holds.items())))
@@ -596,4 +620,4 @@ def audit_run(inst: Instance, rec: RunRecord) -> RunResult:
         scheduler_restarts=rec.restarts,
         faults=fault_rows, exit_codes=rec.exit_codes, notes=notes,
         hard_limit_breaches=breaches[:50], clock=rec.clock,
-        startup_s=startup_times(rec.startup_events))
+        startup_s=startup_times(rec.startup_events), data=data)

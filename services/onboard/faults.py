@@ -103,6 +103,19 @@ def load_faults(path: str | Path | None, mission_length_s: float) -> tuple[Fault
     return script, resolve_faults(script, mission_length_s)
 
 
+def flown_link(instance: Any, faults: Iterable[ResolvedFault]) -> Any:
+    """The downlink the mission really has: the instance's windows with every
+    ``downlink_lost`` fault's rate factor applied over its span (``planner.downlink.Link``);
+    ``None`` for an instance without a data budget."""
+    from planner.downlink import degraded, link_of
+
+    if not instance.has_data_budget:
+        return None
+    spans = [(f.start_s, f.end_s, float(f.params.get("rate_factor", 0.0))) for f in faults
+             if f.kind == "downlink_lost"]
+    return degraded(link_of(instance), spans)
+
+
 def kill_schedule(faults: Iterable[ResolvedFault],
                   rover: str | None = None) -> list[tuple[float, float]]:
     """(kill time, restart time) of each scheduler kill, in mission seconds, sorted; with

@@ -258,7 +258,8 @@ def state_to_json(state: Any, *, forbidden: frozenset[int] = frozenset(),
             "distance_in_division_m": float(state.distance_in_division_m),
             "visited_nodes": sorted(int(n) for n in state.visited_nodes),
             "forbidden_nodes": sorted(int(n) for n in forbidden),
-            "n_views": int(len(state.views_patch)), "views_through_row": views_through_row}
+            "n_views": int(len(state.views_patch)), "views_through_row": views_through_row,
+            "stored_B": float(getattr(state, "stored_B", 0.0))}
 
 
 def state_from_json(d: dict, n_ratings: int) -> Any:
@@ -279,7 +280,8 @@ def state_from_json(d: dict, n_ratings: int) -> Any:
         return build_mission_state(n_ratings, t_s=float(d["t_s"]), site=int(d["site"]),
                                    distance_travelled_m=float(d["distance_travelled_m"]),
                                    distance_in_division_m=float(d["distance_in_division_m"]),
-                                   visited_nodes=visited)
+                                   visited_nodes=visited,
+                                   stored_B=float(d.get("stored_B", 0.0)))
     except KeyError as exc:
         raise ValueError(f"journaled plan state has no field {exc}") from None
     except (TypeError, ValueError) as exc:

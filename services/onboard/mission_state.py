@@ -23,7 +23,7 @@ def build_mission_state(n_ratings: int, *, site: int, t_s: float = 0.0,
                         distance_travelled_m: float = 0.0, distance_in_division_m: float = 0.0,
                         views_patch: ArrayLike = (), views_ratings_deg: ArrayLike = (),
                         visited_nodes: Iterable[int] = (),
-                        images_taken: ArrayLike = ()) -> MissionState:
+                        images_taken: ArrayLike = (), stored_B: float = 0.0) -> MissionState:
     """A ``MissionState`` from service-side values.
 
     Parameters
@@ -45,6 +45,8 @@ def build_mission_state(n_ratings: int, *, site: int, t_s: float = 0.0,
         Nodes visited (or excluded) so far.
     images_taken : array-like of int
         Instance images taken and kept (the model objective's), in order.
+    stored_B : float
+        Bytes in the rover's storage at ``t_s``, not yet sent home (a data budget).
 
     Raises
     ------
@@ -64,4 +66,5 @@ def build_mission_state(n_ratings: int, *, site: int, t_s: float = 0.0,
                         distance_in_division_m=float(distance_in_division_m),
                         views_patch=patch, views_ratings_deg=ratings,
                         visited_nodes=frozenset(int(n) for n in visited_nodes),
-                        images_taken=np.asarray(images_taken, dtype=np.int64).reshape(-1))
+                        images_taken=np.asarray(images_taken, dtype=np.int64).reshape(-1),
+                        stored_B=float(stored_B))

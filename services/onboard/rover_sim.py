@@ -29,6 +29,12 @@ occlusion), and always during a ``reject_burst`` fault. The random draws of imag
 timing. With a camera (``--render``: :mod:`services.onboard.rover_camera`) the verdicts come from the
 pixels of the image rendered at its real time instead; its sensor noise is seeded from the
 same generator.
+
+Storage (a scenario with a data budget, :mod:`planner.downlink`): the rover keeps a downlink
+queue fed by each image as its slot ends and emptied during the windows the mission really has
+(the instance's, less what ``downlink_lost`` faults take away). An image that would overflow the
+storage is discarded at once: every patch is reported rejected with reason ``storage_full``, so
+the storage never holds more than ``storage_B``. Every state report carries ``stored_B``.
 """
 
 from __future__ import annotations
@@ -50,7 +56,14 @@ from planner.feasibility import division_of
 from planner.plan import Visit
 from planner.problem import Instance
 from services.onboard.bus import BusSettings
-from services.onboard.faults import FaultyLink, ResolvedFault, RoverFaults, malformed_payloads
+from planner.downlink import BYTES_TOLERANCE, Queue
+from services.onboard.faults import (
+    FaultyLink,
+    ResolvedFault,
+    RoverFaults,
+    flown_link,
+    malformed_payloads,
+)
 from services.onboard.signals import install_stop_handlers
 
 RANDOM_REASONS = ("blur", "exposure", "occlusion")
@@ -204,6 +217,11 @@ class RoverSimulator:
         self.held: str | None = None  # the last refusal, reported with the next state
         self.holds: dict[str, int] = {}  # refusals by reason, for the log
         self._wait_until_s = 0.0  # when _choose next has something to do (next_event_s)
+        # the data budget: the link as flown (faults applied) and the storage's queue
+        self.link = flown_link(instance, faults or [])
+        self.queue = Queue(0.0, 0.0) if self.link is not None else None
+        self.storage_peak_B = 0.0
+        self.images_discarded = 0
 
     # ----- commands --------------------------------------------------------------------
     def set_plan(self, visits: tuple[Visit, ...] | list[Visit], version: int) -> bool:
@@ -275,7 +293,8 @@ class RoverSimulator:
     def snapshot(self) -> dict:
         return {"t_s": self.t_s, "site": self.site, "odometer_m": self.odometer_m,
                 "battery_soc": self.battery_soc, "done": sorted(self.done_nodes),
-                "missed": sorted(self.missed_nodes), "images_taken": self.images_taken}
+                "missed": sorted(self.missed_nodes), "images_taken": self.images_taken,
+                "queue": None if self.queue is None else [self.queue.t_s, self.queue.backlog_B]}
 
     def restore(self, snap: dict) -> None:
         """Resume from :meth:`snapshot` (a leg or image in progress is lost: it restarts)."""
@@ -283,6 +302,8 @@ class RoverSimulator:
         self.odometer_m, self.battery_soc = float(snap["odometer_m"]), float(snap["battery_soc"])
         self.done_nodes, self.missed_nodes = set(snap["done"]), set(snap["missed"])
         self.images_taken = int(snap["images_taken"])
+        if self.queue is not None and snap.get("queue") is not None:  # the storage survives
+            self.queue = Queue(float(snap["queue"][0]), float(snap["queue"][1]))
         self._next_heartbeat_s = self.t_s
         self.faults.mark_malformed_sent_before(self.t_s)
 
@@ -364,7 +385,14 @@ class RoverSimulator:
             "battery_soc": round(self.battery_soc, 4),
             "plan_version": self.plan_version,
             "held": self.held,
+            **({} if self.queue is None else {"stored_B": round(self.stored_B(), 3)}),
         })
+
+    def stored_B(self) -> float:
+        """Bytes in storage now (0 without a data budget)."""
+        if self.queue is None or self.link is None:
+            return 0.0
+        return self.queue.at(self.link, self.t_s).backlog_B
 
     def _choose(self, horizon_s: float, out: list[Report]) -> None:
         """No leg or image in progress: pick the plan's next visit and start on it."""
@@ -456,7 +484,7 @@ class RoverSimulator:
             self._pass_time(horizon_s)
             return
         self._pass_time(im.ends_s)
-        out.append(self._image_report(im.node, im.image))
+        out.append(self._image_report(im.node, im.image, discarded=not self._store(im.image)))
         self.images_taken += 1
         sl = self.inst.images_of(im.node)
         if im.image + 1 < sl.stop:
@@ -466,12 +494,25 @@ class RoverSimulator:
             self.done_nodes.add(im.node)
             self._set_mode("idle", out)
 
-    def _image_report(self, node: int, image: int) -> Report:
+    def _store(self, image: int) -> bool:
+        """Put ``image`` in storage now; False (and nothing stored) if it would overflow."""
+        if self.queue is None or self.link is None:
+            return True
+        after = self.queue.add(self.link, self.t_s, float(self.inst.image_size_B[image]))
+        if after.backlog_B > float(self.inst.storage_B) + BYTES_TOLERANCE:
+            self.queue = self.queue.at(self.link, self.t_s)
+            self.images_discarded += 1
+            return False
+        self.queue = after
+        self.storage_peak_B = max(self.storage_peak_B, after.backlog_B)
+        return True
+
+    def _image_report(self, node: int, image: int, discarded: bool = False) -> Report:
         inst, q = self.inst, self.quality
         vs = inst.views_of(node)
         views = np.flatnonzero(inst.view_image[vs] == image) + vs.start
         rng = np.random.default_rng([self.seed, node, image - inst.images_of(node).start])
-        forced = self.faults.forced_rejection(self.t_s)
+        forced = "storage_full" if discarded else self.faults.forced_rejection(self.t_s)
         patches, n_ok = [], 0
         if self.camera is not None:  # rendered: the verdicts come from the pixels
             patches = self.camera.patch_results(

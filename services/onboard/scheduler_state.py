@@ -48,7 +48,13 @@ from typing import Any
 
 import numpy as np
 
-from planner.feasibility import TOLERANCE, check_plan, division_of, schedule
+from planner.feasibility import (
+    TOLERANCE,
+    check_plan,
+    division_of,
+    schedule,
+    schedule_ignoring_data,
+)
 from planner.plan import Plan, Visit
 from planner.problem import Instance
 from planner.replan import RepairParams, advance_past, planning_state, repair
@@ -573,6 +579,12 @@ class SchedulerCore:
         rest = [v.node for v in cur.plan.visits
                 if v.node not in after.visited_nodes and v.depart_s > now]
         if rest and schedule(self.instance, rest, planning_state(after, self.plan_forbidden())) is None:
+            if (self.instance.has_data_budget and schedule_ignoring_data(
+                    self.instance, rest, planning_state(after, self.plan_forbidden())) is not None):
+                # fewer bytes went down than planned (a window lost, or a slower one): the
+                # rest of the plan no longer fits the storage
+                return (f"downlink behind the plan: {after.stored_B:.0f} B still in storage, "
+                        "the rest of the plan would overflow it")
             return "rover late beyond the plan's slack"
         return None
 
@@ -679,7 +691,19 @@ class SchedulerCore:
             inst.n_ratings, t_s=now, site=site, distance_travelled_m=odo,
             distance_in_division_m=in_div, views_patch=views_patch,
             views_ratings_deg=views_ratings, visited_nodes=self.visited,
-            images_taken=self.images_taken)
+            images_taken=self.images_taken, stored_B=self._stored_B(now))
+
+    def _stored_B(self, now_s: float) -> float:
+        """The rover's storage now: its last reported ``stored_B``, less what the planned
+        windows could send since (0 without a data budget or a report of it). A window that
+        was lost or sent less shows in the next report, which the plan then starts from."""
+        st = self.last_state
+        if not self.instance.has_data_budget or st is None or st.stored_B is None:
+            return 0.0
+        from planner.downlink import Queue, link_of
+
+        t_s = self.last_state_t_s if self.last_state_t_s is not None else st.t_s
+        return Queue(float(t_s), float(st.stored_B)).at(link_of(self.instance), now_s).backlog_B
 
     def _views(self, commitments: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """The accepted views as ``(W,)`` patch and ``(W, Z)`` ratings arrays (cached; the
