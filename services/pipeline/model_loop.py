@@ -140,7 +140,10 @@ def render_plan(prep: Any, msg: WirePlan, out_dir: Path, *, cache_dir: Path | No
     of the plan's images (in plan order; names keep their plan index). ``cameras.json`` also
     keeps the plan's predicted score per patch, for the evaluation.
     """
-    images = [img for v in msg.visits for img in v.images]
+    from services.pipeline import plan_io
+
+    images = plan_io.arrived_images(prep.instance, plan_io.plan_from_wire(prep.instance, msg),
+                                    [img for v in msg.visits for img in v.images])
     order = list(range(len(images)))[select or slice(None)]
     if not order:
         raise UserError("the plan has no images to render" if not images else

@@ -180,7 +180,9 @@ def solver_plan(prep: Any, solver: str, time_limit_s: float, seed: int = 0,
     """A solver's checked plan and its images; ``objective`` (``planner.objective``; None:
     OPTWIND, labelled by the solver alone) is what it maximises, and labels the plan
     ``SOLVER-OBJECTIVE``. ``predicted`` and ``model_value_pct`` are OPTWIND's either way
-    (the model objective's figures: :func:`predict_plan`)."""
+    (the model objective's figures: :func:`predict_plan`). With a data budget only the
+    images that arrive home are the plan's (:func:`services.pipeline.plan_io.arrived_images`):
+    the ground reconstructs nothing else."""
     from planner.scoring import score_route
     from planner.solvers import solve_checked
     from services.pipeline import plan_io
@@ -189,7 +191,8 @@ def solver_plan(prep: Any, solver: str, time_limit_s: float, seed: int = 0,
                                 objective=objective)
     plan_s = time.perf_counter() - t0
     msg = plan_io.plan_to_wire(prep.instance, plan, score=score)
-    images = [img for v in msg.visits for img in v.images]
+    images = plan_io.arrived_images(prep.instance, plan,
+                                    [img for v in msg.visits for img in v.images])
     name = "optwind" if objective is None else objective.name
     label = solver if objective is None else f"{solver}-{name}"
     ow = score_route(prep.instance, plan.nodes)

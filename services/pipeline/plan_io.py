@@ -424,3 +424,16 @@ def write_kml(path: Path, msg: wire.Plan, instance: Instance, **where: Any) -> P
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(plan_kml(msg, instance, **where), encoding="utf-8")
     return path
+
+
+def arrived_images(instance: Instance, plan: Plan, images: list) -> list:
+    """``images`` (the plan's planned images, each with its instance ``image`` index) less
+    those that do not arrive home by the mission end under the instance's data budget
+    (:mod:`planner.downlink`, the plan's own times); all of them without a budget."""
+    if not instance.has_data_budget:
+        return images
+    from planner.downlink import downlink_of
+
+    dl = downlink_of(instance, plan.visits)
+    home = set(dl.image[dl.arrived].tolist())
+    return [img for img in images if int(img.image) in home]
