@@ -225,7 +225,11 @@ def downlink_of(instance, visits, *, t0_s: float = 0.0, backlog_B: float = 0.0,
     sizes = instance.image_size_B
     storage = float(instance.storage_B)
     q = Queue(float(t0_s), float(backlog_B))
-    image, visit, stored, used, arrive = [], [], [], [], []
+    image: list[int] = []
+    visit: list[int] = []
+    stored: list[float] = []
+    used: list[float] = []
+    arrive: list[float] = []
     overflow = -1
     for i, v in enumerate(visits):
         ids, times = image_slots(instance, v.node, v.start_s)
@@ -261,7 +265,9 @@ def degraded(link: Link, spans: list[tuple[float, float, float]]) -> Link:
     (0: the window is lost there): the link a mission really had when windows were lost or
     sent less than planned. Overlapping spans multiply."""
     cuts = sorted({*link.start_s, *link.end_s, *(t for a, b, _ in spans for t in (a, b))})
-    start, end, rate = [], [], []
+    start: list[float] = []
+    end: list[float] = []
+    rate: list[float] = []
     for a, b in zip(cuts[:-1], cuts[1:], strict=True):
         mid = 0.5 * (a + b)
         w = bisect.bisect_right(link.start_s, mid) - 1

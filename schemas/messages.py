@@ -178,7 +178,7 @@ class RoverState(Header):
     battery_soc: float = Field(ge=0.0, le=1.0)
     plan_version: Seq | None = None
     held: HoldReason | None = None
-    stored_B: float | None = Field(None, ge=0.0, le=1e15)
+    stored_B: float | None = Field(default=None, ge=0.0, le=1e15)
 
     @model_validator(mode="after")
     def _somewhere(self) -> RoverState:

@@ -32,10 +32,10 @@ import numpy as np
 from planner.problem import Instance
 from planner.scoring import Score
 from schemas.messages import Coverage, ImageReport, MessageError, RoverState, decode
+from services.missions.data_audit import data_audit
 from services.missions.flown_limits import hard_limit_breaches
 from services.onboard.faults import ResolvedFault
 from services.onboard.journal import MessageRow, PlanRow, read_messages, read_plans
-from services.missions.data_audit import data_audit
 from services.onboard.mission_state import build_mission_state
 from services.onboard.rover_outbox import ReportRow, read_meta, read_reports, read_stats
 

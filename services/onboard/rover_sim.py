@@ -52,11 +52,11 @@ from typing import Any
 
 import numpy as np
 
+from planner.downlink import BYTES_TOLERANCE, Queue
 from planner.feasibility import division_of
 from planner.plan import Visit
 from planner.problem import Instance
 from services.onboard.bus import BusSettings
-from planner.downlink import BYTES_TOLERANCE, Queue
 from services.onboard.faults import (
     FaultyLink,
     ResolvedFault,
