@@ -11,9 +11,11 @@ instance with a data budget, :mod:`planner.downlink`):
    objective value per byte it holds among those whose removal keeps the route feasible (or,
    if none, the overflowing visit and every visit after it); re-time the route (earliest
    start) and look again.
-2. **Never home.** Drop the visits none of whose images arrive by the mission end: worth
-   nothing to the ground (:func:`planner.scoring.score_route` does not count them), they only
-   hold storage. By FIFO order they are the route's last visits.
+2. **Never home.** While a visit's images do not all arrive by the mission end (worth nothing
+   to the ground, :func:`planner.scoring.score_route` does not count them; by FIFO order the
+   route's last visits), drop either a visit ahead of it in the same busy spell of the queue
+   (its bytes delay the late one) that is worth less per byte than the late visit, the least
+   worth per byte first, or else the late visit itself.
 3. **Refill.** The freed storage may take other visits: :func:`planner.replan.repair` inserts
    the cheapest by value per second through the budget-aware time line; the refilled route
    is kept only if the one judge scores it higher.
@@ -25,7 +27,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from planner.downlink import downlink_of
+from planner.downlink import BYTES_TOLERANCE, downlink_of
 from planner.feasibility import schedule, schedule_ignoring_data, start_of
 from planner.objective import OPTWIND, Objective
 from planner.plan import Plan
@@ -48,40 +50,48 @@ def fit_route(instance: Instance, nodes: Sequence[int], state: MissionState | No
     backlog = float(state.stored_B) if state is not None else 0.0
     scorer = objective.scorer(instance, state)
     scorer.add_many(route)
+    sizes = instance.image_size_B
     while route:
         timed = schedule_ignoring_data(instance, route, state)
         if timed is None:
             return route, dropped
         dl = downlink_of(instance, timed.visits, t0_s=start.t_s, backlog_B=backlog)
-        if dl.overflow < 0:
-            break
-        k = dl.overflow
-        held = np.flatnonzero((np.arange(dl.image.size) <= k) & (dl.arrive_s > dl.stored_s[k]))
+        if dl.overflow >= 0:  # step 1: the visits whose images the storage holds then
+            k = dl.overflow
+            held = np.flatnonzero((np.arange(dl.image.size) <= k)
+                                  & (dl.arrive_s > dl.stored_s[k]))
+            late = -1
+        else:  # step 2: the first visit not wholly home, against those ahead of it
+            missing = dl.visit[~dl.arrived]
+            if missing.size == 0:
+                break
+            late = int(missing.min())
+            first = int(np.flatnonzero(dl.visit == late)[0])
+            # only bytes in the same busy spell of the queue delay it (an image sent before
+            # the queue last ran empty took nothing from it)
+            empty = np.flatnonzero(dl.storage_B[:first + 1] - sizes[dl.image[:first + 1]]
+                                   <= BYTES_TOLERANCE)
+            spell = int(empty[-1]) if empty.size else 0
+            held = np.arange(spell, first)
+            k = first
         visits = np.unique(dl.visit[held])
-        bytes_held = np.array([instance.image_size_B[dl.image[held][dl.visit[held] == i]].sum()
-                               for i in visits])
-        losses = np.array([scorer.loss(route[int(i)]) for i in visits])
-        order = visits[np.argsort(losses / np.maximum(bytes_held, 1.0), kind="stable")]
+        rate = {int(i): scorer.loss(route[int(i)]) / max(float(
+            sizes[dl.image[dl.visit == i]].sum()), 1.0) for i in {*visits.tolist(), late}
+            if i >= 0}
+        order = sorted((i for i in visits.tolist() if late < 0 or rate[i] < rate[late]),
+                       key=lambda i: (rate[i], i))
+        if late >= 0:
+            order.append(late)  # nothing ahead is worth less per byte: the late visit goes
         # a visit whose removal keeps the rest feasible (a leg it splits may break a division's
-        # cap when driven whole); else cut the route at the overflowing visit
-        cut = next((int(i) for i in order
-                    if schedule_ignoring_data(instance, route[:int(i)] + route[int(i) + 1:],
-                                              state) is not None), None)
+        # cap when driven whole); else cut the route at the visit the step is about
+        cut = next((i for i in order
+                    if schedule_ignoring_data(instance, route[:i] + route[i + 1:], state)
+                    is not None), None)
         gone = [route.pop(cut)] if cut is not None else _cut(instance, route, int(dl.visit[k]),
                                                              state)
         for n in gone:
             scorer.remove(n)
         dropped += gone
-    timed = schedule(instance, route, state)
-    if timed is not None and route:
-        dl = downlink_of(instance, timed.visits, t0_s=start.t_s, backlog_B=backlog)
-        home = np.zeros(len(route), dtype=bool)
-        home[dl.visit[dl.arrived]] = True
-        # visits with no images at all (none in the instance) neither cost nor earn bytes
-        imageless = np.diff(instance.node_image_ptr)[route] == 0
-        keep = home | imageless
-        dropped += [n for n, k in zip(route, keep, strict=True) if not k]
-        route = [n for n, k in zip(route, keep, strict=True) if k]
     return route, dropped
 
 
