@@ -31,7 +31,7 @@ time on the patch's prior normal, rounded to whole degrees as the instance's are
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -129,6 +129,18 @@ class PatchMeasure:
                 "lit_share": round(self.lit_share, 4),
                 "saturated_share": round(self.saturated_share, 4),
                 "contrast": round(self.contrast, 4), "features": self.features}
+
+
+def png_size_B(image: np.ndarray) -> int:
+    """Bytes of ``image`` as a PNG (lossless, as the model loop writes its images): what it
+    weighs in the rover's storage under a data budget."""
+    import io
+
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(image).save(buf, format="PNG")
+    return buf.tell()
 
 
 def linear_radiance(image: np.ndarray, exposure: float, sensor: Any) -> np.ndarray:
@@ -234,6 +246,8 @@ class RoverCamera:
     albedo_mean: float
     params: PixelQualityParams
     seed: int = 0
+    # the last image's PNG bytes (``last_image_B``): what it weighs in a data budget's storage
+    measured: dict = field(default_factory=dict, compare=False)
 
     @classmethod
     def from_prepared(cls, prep: Any, *, params: PixelQualityParams | None = None,
@@ -272,6 +286,7 @@ class RoverCamera:
         pose = Pose.from_aim(self.camera_xyz_m[site], pan_deg, tilt_deg)
         out = render(self.scene, pose, self.intrinsics, sun, self.photometry, self.sensor,
                      seed=image_seed)
+        self.measured["last_image_B"] = png_size_B(out.image)
         return out, sun, pose
 
     def lit_threshold(self, patches: np.ndarray, sun: np.ndarray, camera_m: np.ndarray

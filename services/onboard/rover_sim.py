@@ -34,7 +34,9 @@ Storage (a scenario with a data budget, :mod:`planner.downlink`): the rover keep
 queue fed by each image as its slot ends and emptied during the windows the mission really has
 (the instance's, less what ``downlink_lost`` faults take away). An image that would overflow the
 storage is discarded at once: every patch is reported rejected with reason ``storage_full``, so
-the storage never holds more than ``storage_B``. Every state report carries ``stored_B``.
+the storage never holds more than ``storage_B``. Every state report carries ``stored_B``. With a
+camera (``--render``) an image weighs what its rendered PNG does (measured), not the
+scenario's size: the plan's bytes are an estimate, the storage holds real ones.
 """
 
 from __future__ import annotations
@@ -484,7 +486,10 @@ class RoverSimulator:
             self._pass_time(horizon_s)
             return
         self._pass_time(im.ends_s)
-        out.append(self._image_report(im.node, im.image, discarded=not self._store(im.image)))
+        report = self._image_report(im.node, im.image)
+        if not self._store(im.image, self._image_size_B(im.image)):
+            report = _discarded(report)
+        out.append(report)
         self.images_taken += 1
         sl = self.inst.images_of(im.node)
         if im.image + 1 < sl.stop:
@@ -494,11 +499,21 @@ class RoverSimulator:
             self.done_nodes.add(im.node)
             self._set_mode("idle", out)
 
-    def _store(self, image: int) -> bool:
-        """Put ``image`` in storage now; False (and nothing stored) if it would overflow."""
+    def _image_size_B(self, image: int) -> float:
+        """What ``image`` weighs in storage: as rendered (PNG) with a camera, else the
+        scenario's size (0 without a data budget)."""
+        measured = (self.camera.measured.get("last_image_B") if self.camera is not None
+                    else None)
+        if measured:
+            return float(measured)
+        return float(self.inst.image_size_B[image]) if self.inst.has_data_budget else 0.0
+
+    def _store(self, image: int, size_B: float) -> bool:
+        """Put ``image`` (``size_B`` bytes) in storage now; False (and nothing stored) if it
+        would overflow."""
         if self.queue is None or self.link is None:
             return True
-        after = self.queue.add(self.link, self.t_s, float(self.inst.image_size_B[image]))
+        after = self.queue.add(self.link, self.t_s, size_B)
         if after.backlog_B > float(self.inst.storage_B) + BYTES_TOLERANCE:
             self.queue = self.queue.at(self.link, self.t_s)
             self.images_discarded += 1
@@ -507,12 +522,12 @@ class RoverSimulator:
         self.storage_peak_B = max(self.storage_peak_B, after.backlog_B)
         return True
 
-    def _image_report(self, node: int, image: int, discarded: bool = False) -> Report:
+    def _image_report(self, node: int, image: int) -> Report:
         inst, q = self.inst, self.quality
         vs = inst.views_of(node)
         views = np.flatnonzero(inst.view_image[vs] == image) + vs.start
         rng = np.random.default_rng([self.seed, node, image - inst.images_of(node).start])
-        forced = "storage_full" if discarded else self.faults.forced_rejection(self.t_s)
+        forced = self.faults.forced_rejection(self.t_s)
         patches, n_ok = [], 0
         if self.camera is not None:  # rendered: the verdicts come from the pixels
             patches = self.camera.patch_results(
@@ -552,6 +567,15 @@ class RoverSimulator:
             "tilt_deg": float(inst.image_tilt_deg[image]),
             "patches": patches,
         }, n_patches=len(patches), n_accepted=n_ok)
+
+
+def _discarded(report: Report) -> Report:
+    """``report`` for an image the storage had no room for: every patch rejected as
+    ``storage_full`` (the image is gone; its ratings are kept, for the record)."""
+    patches = [{**p, "accepted": False, "reason": "storage_full"}
+               for p in report.fields["patches"]]
+    return Report(report.kind, report.t_s, {**report.fields, "patches": patches},
+                  n_patches=report.n_patches, n_accepted=0)
 
 
 # ----- the service -------------------------------------------------------------------------

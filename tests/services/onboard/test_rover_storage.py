@@ -101,3 +101,34 @@ def test_without_faults_every_planned_image_is_kept(data_instance):
     assert sim.images_discarded == 0
     n_images = sum(np.diff(data_instance.node_image_ptr)[plan.nodes])
     assert sim.images_taken == n_images
+
+
+class _HeavyCamera:
+    """A camera whose every rendered image weighs more than the whole storage."""
+
+    def __init__(self, size_B: float) -> None:
+        self.measured: dict = {}
+        self.size_B = size_B
+
+    def patch_results(self, inst, views, image, t_s, forced, image_seed):
+        self.measured["last_image_B"] = self.size_B
+        return [{"patch": int(inst.view_patch[v]), "accepted": True, "reason": None,
+                 "ratings_deg": {n: float(inst.view_ratings_deg[v][z])
+                                 for z, n in enumerate(inst.rating_names)}} for v in views]
+
+
+def test_with_a_camera_the_measured_size_is_stored(data_instance):
+    """--render: the storage takes what the rendered image weighs, not the scenario's size;
+    an image heavier than the storage is discarded, every patch storage_full."""
+    from services.onboard.rover_camera import png_size_B
+
+    assert 0 < png_size_B(np.zeros((8, 8), dtype=np.uint8)) < 200
+    plan, _ = solve_checked("greedy", data_instance, time_limit_s=1)
+    sim = RoverSimulator(data_instance, [], seed=0, camera=_HeavyCamera(5e6),
+                         drive=DriveModel(speed_noise_frac=0.0))
+    sim.set_plan(plan.visits, 1)
+    reports = sim.advance(data_instance.n_divisions * data_instance.division_length_s)
+    images = [r for r in reports if r.kind == "image"]
+    assert images and sim.images_discarded == len(images) and sim.storage_peak_B == 0.0
+    assert all(p["reason"] == "storage_full" and not p["accepted"]
+               for r in images for p in r.fields["patches"])
