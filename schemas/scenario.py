@@ -458,6 +458,8 @@ class DataSpec(_Strict):
     bits_per_pixel: float = Field(12.0, gt=0, le=64, description="bits per pixel before compression")
     compression_ratio: float = Field(1.0, ge=1, le=1000, description="raw size / stored size (1 = uncompressed)")
     storage_B: float = Field(gt=0, le=1e15, description="onboard storage for images, bytes")
+    encoding: Literal["png", "jpeg"] = Field("png", description="how the rover encodes the images it stores and sends (the model loop writes them so): png = lossless, jpeg = lossy at jpeg_quality")
+    jpeg_quality: int = Field(90, ge=1, le=95, description="encoding = 'jpeg': the JPEG quality, 1-95")
     far_side: bool = Field(False, description="no line of sight to Earth: relay windows only")
     downlink: tuple[DownlinkWindowSpec, ...] = Field((), max_length=MAX_DOWNLINK_WINDOWS, description="the windows, in time order, not overlapping")
 

@@ -184,7 +184,7 @@ def loop_record(prep: Any, plan: Any, row: dict[str, Any]) -> dict[str, Any]:
     import numpy as np
 
     from planner.model.pairs import image_footprints
-    from services.pipeline.model_loop import image_name, intrinsics_of
+    from services.pipeline.model_loop import image_name, image_suffix, intrinsics_of
 
     inst, geo = prep.instance, prep.geometry
     rec = row.get("_reconstruction") or {}
@@ -206,7 +206,7 @@ def loop_record(prep: Any, plan: Any, row: dict[str, Any]) -> dict[str, Any]:
     out_images = []
     by_patch: list[dict[int, int]] = [dict() for _ in range(inst.n_patches)]
     for j, ((k, img), foot) in enumerate(zip(images, feet, strict=True)):
-        st = status.get(image_name(k, img), {})
+        st = status.get(image_name(k, img, image_suffix(prep.scenario)), {})
         model = int(st.get("model", -1))
         for p in foot.tolist():
             by_patch[p][model] = by_patch[p].get(model, 0) + 1
@@ -228,7 +228,7 @@ def loop_record(prep: Any, plan: Any, row: dict[str, Any]) -> dict[str, Any]:
         "footprint_images_by_model": [{str(m): c for m, c in sorted(d.items())}
                                       for d in by_patch],
     }
-    names = {image_name(k, img): int(k) for k, img in images}
+    names = {image_name(k, img, image_suffix(prep.scenario)): int(k) for k, img in images}
     pair_file = Path(rec.get("colmap_dir", "")) / "pairs.txt" if rec.get("colmap_dir") else None
     pairs = None
     if pair_file is not None and pair_file.exists():

@@ -104,9 +104,26 @@ def intrinsics_of(s: Scenario) -> Any:
     return Intrinsics.from_fov(c.fov_h_deg, c.fov_v_deg, c.width_px, c.height_px)
 
 
-def image_name(index: int, img: Any) -> str:
+def image_name(index: int, img: Any, suffix: str = ".png") -> str:
     """The file name of the ``index``-th planned image: order, site, instance image id."""
-    return f"img{index:04d}_{img.site}_i{img.image}.png"
+    return f"img{index:04d}_{img.site}_i{img.image}{suffix}"
+
+
+def image_suffix(s: Scenario) -> str:
+    """How the rover encodes its images, as the ground receives them: ``.jpg`` where the
+    scenario's data budget says ``encoding = "jpeg"``, else ``.png`` (lossless)."""
+    return ".jpg" if s.data is not None and s.data.encoding == "jpeg" else ".png"
+
+
+def save_image(image: np.ndarray, path: Path, s: Scenario) -> None:
+    """Write one rendered image in the scenario's encoding (:func:`image_suffix`)."""
+    from PIL import Image
+
+    if path.suffix == ".jpg":
+        assert s.data is not None
+        Image.fromarray(image).save(path, quality=s.data.jpeg_quality)
+    else:
+        Image.fromarray(image).save(path)
 
 
 @dataclass(frozen=True)
@@ -158,8 +175,6 @@ def render_images(prep: Any, images: list[tuple[int, Any]], predicted: np.ndarra
                   on_progress: OnProgress = _noop, seed: int = 0,
                   meta: dict[str, Any] | None = None) -> RenderSummary:
     """Render ``(index, schemas.plan.PlannedImage)`` pairs; see :func:`render_plan`."""
-    from PIL import Image
-
     from planner.model.camera import Pose
     from planner.model.photometry import PhotometryParams, SensorParams
     from planner.model.render import RenderScene, render
@@ -180,7 +195,7 @@ def render_images(prep: Any, images: list[tuple[int, Any]], predicted: np.ndarra
     site_index = {n: i for i, n in enumerate(geo.site_names)}
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    for old in out_dir.glob("img*.png"):
+    for old in [*out_dir.glob("img*.png"), *out_dir.glob("img*.jpg")]:
         old.unlink()  # a folder re-used for another image set must not mix the two
     records, rays, lit = [], 0, []
     t1 = time.perf_counter()
@@ -190,8 +205,8 @@ def render_images(prep: Any, images: list[tuple[int, Any]], predicted: np.ndarra
         centre = np.asarray(geo.camera_xyz_m[site_index[img.site]], dtype=float)
         pose = Pose.from_aim(centre, img.pan_deg, img.tilt_deg)
         out = render(scene, pose, intr, sun, photometry, sensor, seed=seed * 100003 + k)
-        name = image_name(k, img)
-        Image.fromarray(out.image).save(out_dir / name)
+        name = image_name(k, img, image_suffix(s))
+        save_image(out.image, out_dir / name, s)
         rays += out.n_rays
         hit = out.face >= 0
         lit.append(float(out.lit[hit].mean()) if hit.any() else 0.0)
@@ -259,7 +274,7 @@ def footprint_pairs(prep: Any, images: list[tuple[int, Any]],
                             geo.vis_site, geo.vis_patch, prep.scenario.camera.max_range_m,
                             **({} if pair_params is None else
                                {"margin_px": pair_params.margin_px}))
-    names = [image_name(k, img) for k, img in images]
+    names = [image_name(k, img, image_suffix(prep.scenario)) for k, img in images]
     return [(names[i], names[j]) for i, j in overlapping_pairs(feet, sites, pair_params)]
 
 

@@ -245,8 +245,10 @@ def run_loop(prep: Any, plan: PlanImages, out_dir: Path, *, cache_dir: Path | No
                       on_progress=lambda d, n, m: on_step(label, "render", f"{d}/{n}"),
                       meta={"solver": label})
     row["stage_s"]["render"] = round(r.render_s + r.truth_s, 3)
-    # what the images weigh as rendered (PNG, lossless): the plan's data volume, measured
-    row["image_bytes"] = sum(f.stat().st_size for f in img_dir.glob("img*.png"))
+    # what the images weigh as rendered (PNG, lossless; JPEG where the scenario's data budget
+    # says the rover encodes so): the plan's data volume, measured
+    row["image_bytes"] = sum(f.stat().st_size for f in [*img_dir.glob("img*.png"),
+                                                          *img_dir.glob("img*.jpg")])
     on_step(label, "reconstruct", "")
     pairs = footprint_pairs(prep, plan.images) if matching == "footprint" else None
     rec = reconstruct_images(img_dir, model_dir, reconstruct_params,
