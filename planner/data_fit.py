@@ -118,16 +118,13 @@ def fit_plan(instance: Instance, plan: Plan, state: MissionState | None = None,
     if timed is None:  # another rule is broken: the checker names it
         return plan
     fitted = Plan(visits=timed.visits)
+    # the repair's insertion runs through the budget-aware time line and ends with steps 1-2
     refilled = repair(instance, fitted, state if state is not None else _initial(instance),
-                      params=RepairParams(time_budget_s=0.5, drop_worthless=False), objective=objective)
+                      params=RepairParams(time_budget_s=0.5, drop_worthless=False),
+                      objective=objective)
     if (refilled.nodes != fitted.nodes and objective.score(instance, refilled.nodes, state).total
             > objective.score(instance, fitted.nodes, state).total + 1e-9):
-        # the repair may insert visits whose images never arrive: fit once more (no refill)
-        again, _ = fit_route(instance, refilled.nodes, state, objective)
-        timed_again = schedule(instance, again, state)
-        if timed_again is not None and (objective.score(instance, again, state).total
-                                        > objective.score(instance, fitted.nodes, state).total):
-            fitted = Plan(visits=timed_again.visits)
+        fitted = Plan(visits=refilled.visits)
     if fitted.visits == plan.visits:
         return plan
     final = set(fitted.nodes)

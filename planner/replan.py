@@ -181,6 +181,12 @@ def repair(instance: Instance, plan: Plan, state: MissionState, *,
                     route = trial
                     dropped.append(n)
     inserted = _insert_cheapest(instance, route, scorer, pstate, params, deadline)
+    if instance.has_data_budget:  # the insertion fills the storage, not what gets home
+        from planner.data_fit import fit_route
+
+        route, late = fit_route(instance, route, pstate, objective)
+        dropped += [n for n in late if n not in inserted]
+        inserted = [n for n in inserted if n not in late]
     timed = schedule(instance, route, pstate)
     if timed is None:  # cannot happen: every step above kept the route feasible
         raise RuntimeError("repair produced an infeasible route; this is a bug in repair")

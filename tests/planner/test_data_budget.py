@@ -133,3 +133,17 @@ def test_without_a_budget_nothing_changes(tiny_instance):
     assert not tiny_instance.has_data_budget
     plan, _ = solve_checked("timewindow", tiny_instance, time_limit_s=2)
     assert "data_fit" not in plan.info
+
+
+def test_the_onboard_repair_plans_only_what_gets_home(data_instance):
+    """The scheduler's repair from a state with a backlog: valid, and every visit arrives."""
+    from planner.replan import repair
+
+    plan, _ = solve_checked("routing", data_instance, time_limit_s=1)
+    state = MissionState(site=data_instance.start_site,
+                         views_ratings_deg=np.zeros((0, data_instance.n_ratings), np.int32),
+                         stored_B=2.5e6)
+    fixed = repair(data_instance, plan, state)
+    assert check_plan(data_instance, fixed, state) == []
+    dl = downlink_of(data_instance, fixed.visits, backlog_B=2.5e6)
+    assert set(dl.visit[dl.arrived].tolist()) == set(range(len(fixed.visits)))
