@@ -527,6 +527,20 @@ def fault_effects(faults: Sequence[ResolvedFault], log: RoverLog, journal: Journ
     return out
 
 
+def _expected_pct_before(plans: Sequence[PlanRow], t_s: float) -> float | None:
+    """The model value (%) the last plan published by ``t_s`` expected if it completed (its
+    journaled ``Coverage``), or ``None`` if there is no such plan or coverage."""
+    before = [p for p in plans if p.t_s <= t_s + 1e-6 and p.coverage]
+    if not before:
+        return None
+    last = max(before, key=lambda p: p.version)
+    try:
+        cov: Coverage = decode("coverage", last.coverage)  # type: ignore[arg-type]
+    except MessageError:
+        return None
+    return float(cov.model_value_if_plan_completes_pct)
+
+
 def _percentiles(values: list[float]) -> dict[str, float]:
     if not values:
         return {}
@@ -580,7 +594,8 @@ def audit_run(inst: Instance, rec: RunRecord) -> RunResult:
     end = RoverEnd.read(rec.rover_log)
     if end.link_counts:
         notes.append(f"link counters: {end.link_counts_text}")
-    effects = fault_effects(rec.faults, log, j, end.link_counts, rec.restarts)
+    effects: list[dict[str, Any]] = list(fault_effects(rec.faults, log, j, end.link_counts,
+                                                      rec.restarts))
     breaches = hard_limit_breaches(inst, log.reports, end.odometer_m)
     if data is not None:
         if data["overflowed"]:
@@ -591,6 +606,15 @@ def audit_run(inst: Instance, rec: RunRecord) -> RunResult:
                 effects[i] = {"capacity_lost_B": int(round(data["capacity_lost_B"])),
                               "images_not_home": (data["images_arrived_as_planned"]
                                                   - data["images_arrived"])}
+                expected = _expected_pct_before(j.plans, f.start_s)
+                if expected is not None:
+                    # what the plan in force when the window was lost expected, less what the
+                    # mission got home: the images the loss stranded and those it forced out
+                    # of later plans (and any other shortfall after it: with no other fault,
+                    # --compare-fault-free isolates the window's share)
+                    effects[i]["expected_pct_at_loss"] = round(expected, 3)
+                    effects[i]["value_forced_out_pct"] = round(
+                        max(expected - score.model_value_pct, 0.0), 3)
     holds = end.holds
     if holds:
         notes.append("the rover held: " + ", ".join(f"{k} {v}" for k, v in sorted(holds.items())))

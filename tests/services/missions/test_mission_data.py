@@ -37,6 +37,8 @@ def test_a_lost_window_is_survived_and_its_cost_reported(tmp_path):
         assert d["images_arrived"] <= d["images_stored"]
     fault = next(f for f in run["faults"] if f["kind"] == "downlink_lost")
     assert fault["effect"]["capacity_lost_B"] == pytest.approx(3.6e6, rel=1e-3)
+    assert fault["effect"]["value_forced_out_pct"] >= 0
+    assert fault["effect"]["expected_pct_at_loss"] >= run["model_value_pct"] - 1e-9
     assert free["data"]["capacity_lost_B"] == 0
     assert run["data"]["value_lost_to_downlink"] == pytest.approx(
         run["data"]["value_arrived_as_planned"] - run["data"]["value_arrived"])
