@@ -228,8 +228,12 @@ FAULT_KINDS = ("scheduler_kill", "rover_stuck", "rover_slow", "reject_burst", "d
                "downlink_lost", "rover_lost", "partition")
 #: Kinds that only make sense in a team mission ...
 TEAM_FAULT_KINDS = ("rover_lost", "partition")
-#: ... and those of one rover (every one of which a team script may aim at one rover).
-ROVER_FAULT_KINDS = tuple(k for k in FAULT_KINDS if k not in TEAM_FAULT_KINDS)
+#: ... those that act only where the scenario has a data budget ([data]: a downlink) ...
+DATA_FAULT_KINDS = ("downlink_lost",)
+#: ... and those of one rover on any scenario (every one of which a team script may aim at one
+#: rover; scenarios/faults/standard.toml has each once).
+ROVER_FAULT_KINDS = tuple(k for k in FAULT_KINDS
+                          if k not in TEAM_FAULT_KINDS and k not in DATA_FAULT_KINDS)
 
 
 class FaultScript(_Strict):

@@ -36,7 +36,7 @@ from typing import Any, ClassVar
 
 from planner.problem import Instance, save_instance
 from scenarios import builtin
-from schemas.faults import TEAM_FAULT_KINDS
+from schemas.faults import DATA_FAULT_KINDS, TEAM_FAULT_KINDS
 from services.missions.mission_audit import (
     MissionResult,
     RunRecord,
@@ -613,6 +613,12 @@ def main(settings: MissionSettings, on_event: EventCallback | None = None) -> Mi
 
             raise UserError(f"{settings.faults}: {', '.join(team_only)} faults need a team "
                             "mission (a scenario with [[rovers]])")
+        data_only = sorted({f.kind for f in faults if f.kind in DATA_FAULT_KINDS})
+        if data_only and not inst.has_data_budget:
+            from services.pipeline.errors import UserError
+
+            raise UserError(f"{settings.faults}: {', '.join(data_only)} faults need a scenario "
+                            "with a data budget (a [data] table: a downlink to lose)")
     keep = settings.report_dir is not None
     base = Path(settings.report_dir) if settings.report_dir is not None \
         else Path(tempfile.mkdtemp(prefix="skylight-mission-"))

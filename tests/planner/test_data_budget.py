@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import helpers
 import numpy as np
 import pytest
 
@@ -11,7 +12,6 @@ from planner.plan import Plan
 from planner.scoring import score_route
 from planner.solvers import SOLVER_NAMES, solve_checked
 from planner.state import MissionState
-from tests import helpers
 
 TINY_DATA = helpers.ROOT / "scenarios" / "data" / "tiny_data.toml"
 

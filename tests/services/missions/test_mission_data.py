@@ -47,3 +47,13 @@ def test_a_lost_window_is_survived_and_its_cost_reported(tmp_path):
     reasons = [r for (r,) in journal.execute("SELECT reason FROM plans")]
     journal.close()
     assert any(r.startswith("downlink behind the plan") for r in reasons), reasons
+
+
+def test_a_downlink_fault_needs_a_data_budget():
+    """downlink_lost on a scenario without [data] is refused up front, naming the script."""
+    from services.missions.mission import MissionSettings, main
+    from services.pipeline.errors import UserError
+
+    with pytest.raises(UserError, match="downlink_lost faults need a scenario with a data"):
+        main(MissionSettings(scenario=ROOT / "scenarios" / "tiny.toml", faults=LOST,
+                             target_wall_s=3.0, seed=1, solver="greedy"))

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from types import SimpleNamespace
 
+import helpers
 import numpy as np
 import pytest
 
@@ -16,7 +17,6 @@ from schemas.messages import ImageReport, RoverState, decode
 from services.missions.data_audit import data_audit
 from services.onboard.faults import flown_link, resolve_faults
 from services.onboard.rover_sim import DriveModel, QualityModel, RoverSimulator
-from tests import helpers
 
 
 @pytest.fixture(scope="module")
