@@ -49,6 +49,7 @@ nav:
       - The scale ladder: results/scale.md
       - The model loop: results/model.md
       - The model objective against OPTWIND: results/objective.md
+      - A data budget: results/data.md
       - A loop calibration run, as stored: results/loop_calibration_sample/README.md
       - Teams against one rover: results/teams.md
       - Campaign engines: results/campaign.md
