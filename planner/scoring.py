@@ -49,7 +49,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.downlink import downlink_of
-from planner.feasibility import schedule, start_of
+from planner.feasibility import schedule_ignoring_data, start_of
 from planner.problem import Instance
 from planner.state import MissionState
 
@@ -785,9 +785,10 @@ def score_route(instance: Instance, nodes: Sequence[int],
     -------
     Score
 
-    With a data budget (:mod:`planner.downlink`) and ``nodes`` a feasible route in the given
-    order, only the views of images that arrive home by the mission end count (the images'
-    times from the route's earliest-start time line, :func:`planner.feasibility.schedule`):
+    With a data budget (:mod:`planner.downlink`) and ``nodes`` a route in the given order
+    (feasible by time and distance), only the views of images that arrive home by the mission
+    end count (the images' times from the route's earliest-start time line,
+    :func:`planner.feasibility.schedule_ignoring_data`):
     the ground's model can use nothing else. A set of nodes that is no route has no time
     line, and all its views count (the estimate the incremental :class:`RouteScorer` makes
     too).
@@ -809,8 +810,10 @@ def score_route(instance: Instance, nodes: Sequence[int],
 def arrived_images(instance: Instance, nodes: Sequence[int],
                    state: MissionState | None = None) -> np.ndarray | None:
     """The images of route ``nodes`` that arrive home by the mission end, sorted (global
-    indices), or ``None`` when ``nodes`` is no feasible route (no time line to send by)."""
-    timed = schedule(instance, [int(n) for n in nodes], state)
+    indices), or ``None`` when ``nodes`` is no route by the rules of time and distance (no
+    time line to send by). A route that overflows the storage is scored by what its queue
+    would send (the checker refuses it; the searches compare such routes before the fit)."""
+    timed = schedule_ignoring_data(instance, [int(n) for n in nodes], state)
     if timed is None:
         return None
     start = start_of(instance, state)

@@ -599,6 +599,9 @@ class Scenario(_Strict):
     def _downlink_in_mission(self) -> Scenario:
         if self.data is None:
             return self
+        if self.rovers:
+            raise ValueError("[data] with one rover only (a team's storage and downlinks are "
+                             "not modelled yet: leave out [data] or the [[rovers]] entries)")
         for i, w in enumerate(self.data.downlink):
             if w.end_utc <= self.mission.start_utc or w.start_utc >= self.mission.end_utc:
                 raise ValueError(f"data.downlink[{i}] ({w.start_utc.isoformat()} to "

@@ -48,6 +48,13 @@ def test_the_budget_leaves_the_instance_hash_alone(tmp_path):
     assert with_data == scenario_dict(load_scenario(SCENARIOS / "tiny.toml"))
 
 
+def test_a_team_has_no_data_budget_yet(tmp_path):
+    """[data] with [[rovers]] is refused, saying why."""
+    d = tomllib.loads((SCENARIOS / "tiny_team.toml").read_text())
+    d["data"] = {"storage_B": 4e6, "downlink": [dict(WINDOW)]}
+    assert "one rover only" in _error(tmp_path, d)
+
+
 @pytest.mark.parametrize(("change", "field", "says"), [
     ({"downlink": [dict(WINDOW, rate_bps=-1.0)]}, "data.downlink.0.rate_bps", "greater than 0"),
     ({"downlink": [dict(WINDOW, end_utc="2025-06-02T05:00:00Z")]}, "data.downlink.0",
