@@ -32,6 +32,10 @@ Conventions
   those visible from the image's site, inside its field of view and lit at its node). An
   instance built without it (the OPTW benchmarks, synthetic instances) holds empty arrays
   there, and :attr:`Instance.has_view_geometry` is False.
+- The data budget (``image_size_B`` to ``downlink_via``, :mod:`planner.downlink`): each image's
+  bytes, the rover's storage and the downlink windows in mission seconds. An instance without
+  one holds empty arrays and an infinite storage (:attr:`Instance.has_data_budget` is False),
+  and a file saved before the budget existed loads as such.
 """
 
 from __future__ import annotations

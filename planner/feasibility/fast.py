@@ -18,6 +18,11 @@ routes, instances and states (caps exceeded included). The insertion test is exa
 windows and caps of the legs it changes; the departure of a return leg that would cross a
 division boundary is left to the full :func:`timeline`, which a search re-runs on every move
 it takes.
+
+The data budget (:mod:`planner.downlink`) is not in :func:`timeline` or :func:`insertions`:
+the routing search plans time and distance, and its route is fitted to the budget afterwards
+(:mod:`planner.data_fit`). :class:`Tail` (greedy appends, the repair, the exhaustive search)
+does carry the downlink queue and refuses an image that would overflow the storage.
 """
 
 from __future__ import annotations
