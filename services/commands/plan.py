@@ -128,8 +128,25 @@ def image_time_summary(prep, plan) -> dict:
             "model_value_at_image_time_pct": j["model_value_at_image_time_pct"]}
 
 
+def data_summary(inst, plan) -> dict:
+    """The plan's images in the data budget's queue (planner.downlink): bytes, storage, arrivals."""
+    from planner.downlink import downlink_of, link_of
+
+    dl = downlink_of(inst, plan.visits)
+    return {"images_stored": int(dl.image.size), "images_arrive": int(dl.arrived.sum()),
+            "bytes_B": float(inst.image_size_B[dl.image].sum()), "peak_storage_B": dl.peak_B,
+            "storage_B": float(inst.storage_B), "downlink_capacity_B": link_of(inst).total_B,
+            "windows": int(inst.downlink_start_s.size)}
+
+
 def format_plan_summary(s: dict) -> str:
     lines = _summary_lines(s)
+    if "data" in s:
+        d = s["data"]
+        lines.append(f"  data            {d['images_arrive']} of {d['images_stored']} images home "
+                     f"({d['bytes_B'] / 1e6:.2f} MB of {d['downlink_capacity_B'] / 1e6:.2f} MB "
+                     f"the {d['windows']} windows can send); storage peak "
+                     f"{d['peak_storage_B'] / 1e6:.2f} of {d['storage_B'] / 1e6:.2f} MB")
     if "image_time" in s:
         it = s["image_time"]
         lines.append(f"  at image time   {it['valid_pct']:.1f} % of {it['credited_views']} credited "
@@ -244,6 +261,8 @@ def run(args: argparse.Namespace) -> int:
         record_plan(args.rerun, prep, plan, msg)
     summary = plan_summary(msg, plan.solver, plan.solve_time_s, bound)
     summary["image_time"] = image_time_summary(prep, plan)
+    if prep.instance.has_data_budget:
+        summary["data"] = data_summary(prep.instance, plan)
     if args.json:
         print(json.dumps(summary))
     else:

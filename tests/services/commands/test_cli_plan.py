@@ -85,3 +85,21 @@ def test_compare_several_scenarios_share_one_table(tmp_path, capsys):
     doc = json.loads(capsys.readouterr().out)
     assert [s["scenario"] for s in doc["scenarios"]] == ["tiny", "tiny_tight"]
     assert all(len(s["rows"]) == 2 for s in doc["scenarios"])
+
+
+def test_plan_of_a_data_budget_says_what_gets_home(tmp_path, capsys):
+    """With [data], `skylight plan` prints and returns the images home, the bytes, the peak
+    storage against the storage and the windows' capacity; without, nothing of the kind."""
+    code = main(["plan", str(SCENARIOS / "data" / "tiny_data.toml"), "--solver", "timewindow",
+                 "--time-limit", "2", "--json", "--cache-dir", str(tmp_path)])
+    d = json.loads(capsys.readouterr().out)["data"]
+    assert code == 0
+    assert 0 < d["images_arrive"] == d["images_stored"]
+    assert d["peak_storage_B"] <= d["storage_B"] == 4e6
+    assert d["bytes_B"] <= d["downlink_capacity_B"] == pytest.approx(10.8e6)
+    code = main(["plan", str(SCENARIOS / "data" / "tiny_data.toml"), "--solver", "greedy",
+                 "--time-limit", "2", "--cache-dir", str(tmp_path)])
+    assert code == 0 and "images home" in capsys.readouterr().out
+    main(["plan", str(TINY), "--solver", "greedy", "--time-limit", "2", "--json",
+          "--cache-dir", str(tmp_path)])
+    assert "data" not in json.loads(capsys.readouterr().out)
