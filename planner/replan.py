@@ -91,8 +91,8 @@ def advance_past(instance: Instance, state: MissionState, visit: Visit) -> Missi
     -------
     MissionState
         At the visit's site at its ``depart_s``, its node visited, its leg's distance added to
-        the total and to its division. Views are unchanged: the images' verdicts arrive as
-        reports.
+        the total and to its division, its images' bytes to the storage (a data budget). Views
+        are unchanged: the images' verdicts arrive as reports.
     """
     site = int(instance.node_site[visit.node])
     leg = float(instance.distance_m[state.site, site])
@@ -101,10 +101,28 @@ def advance_past(instance: Instance, state: MissionState, visit: Visit) -> Missi
                          f"from site {state.site}")
     div = int(instance.node_division[visit.node])
     same = division_of(instance, state.t_s) == div
-    return replace(state, t_s=max(float(visit.depart_s), state.t_s), site=site,
+    t_s = max(float(visit.depart_s), state.t_s)
+    return replace(state, t_s=t_s, site=site,
                    distance_travelled_m=state.distance_travelled_m + leg,
                    distance_in_division_m=(state.distance_in_division_m if same else 0.0) + leg,
-                   visited_nodes=state.visited_nodes | {int(visit.node)})
+                   visited_nodes=state.visited_nodes | {int(visit.node)},
+                   stored_B=_stored_after(instance, state, visit, t_s))
+
+
+def _stored_after(instance: Instance, state: MissionState, visit: Visit, t_s: float) -> float:
+    """The storage at ``t_s`` once the committed ``visit``'s images are stored (a data budget;
+    the images it already took are counted again, on the safe side: the rest of the plan then
+    has no room it may lack)."""
+    if not instance.has_data_budget:
+        return state.stored_B
+    from planner.downlink import Queue, add_visit, link_of
+
+    link = link_of(instance)
+    q = Queue(state.t_s, state.stored_B)
+    after = add_visit(instance, q, int(visit.node), max(float(visit.start_s), state.t_s), link)
+    if after is None:  # it overflows as planned: the rover discards; count it full
+        return float(instance.storage_B)
+    return after.at(link, t_s).backlog_B
 
 
 def _remaining(instance: Instance, plan: Plan, state: MissionState) -> list[int]:

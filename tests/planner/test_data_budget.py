@@ -147,3 +147,24 @@ def test_the_onboard_repair_plans_only_what_gets_home(data_instance):
     assert check_plan(data_instance, fixed, state) == []
     dl = downlink_of(data_instance, fixed.visits, backlog_B=2.5e6)
     assert set(dl.visit[dl.arrived].tolist()) == set(range(len(fixed.visits)))
+
+
+def test_a_committed_visit_adds_its_images_to_the_storage(data_instance, tiny_instance):
+    """advance_past: the committed visit's images are in the storage after it (less what a
+    window sends meanwhile); without a budget stored_B stays as it was."""
+    from planner.plan import Visit
+    from planner.replan import advance_past
+
+    first = int(np.argmin(data_instance.node_open_s))
+    t0 = float(data_instance.node_open_s[first])
+    visit = Visit(first, t0, t0, t0 + float(data_instance.node_service_s[first]))
+    state = MissionState(site=data_instance.start_site,
+                         views_ratings_deg=np.zeros((0, data_instance.n_ratings), np.int32))
+    after = advance_past(data_instance, state, visit)
+    n_img = int(np.diff(data_instance.node_image_ptr)[first])
+    assert visit.depart_s < data_instance.downlink_start_s[0]
+    assert after.stored_B == pytest.approx(n_img * data_instance.image_size_B[0])
+    plain = advance_past(tiny_instance, MissionState(
+        site=tiny_instance.start_site, stored_B=5.0,
+        views_ratings_deg=np.zeros((0, tiny_instance.n_ratings), np.int32)), visit)
+    assert plain.stored_B == 5.0
