@@ -393,6 +393,7 @@ def prepare(scenario_path: str | Path, *, cache_dir: str | Path | None = None,
             for w in summary.get("warnings", []):
                 emit(StageEvent("sites", "warning", 0.0, w))
             inst = convert.with_data_budget(inst, s, path)
+            summary["instance_hash"] = inst.input_hash
             return Prepared(s, path, inst, geo, summary, dict(summary.get("stage_s", {})),
                             True, tuple(summary.get("warnings", [])))
     warnings: list[str] = []
@@ -417,6 +418,7 @@ def prepare(scenario_path: str | Path, *, cache_dir: str | Path | None = None,
     # the data budget is laid on after the cache: the cached instance is the budget-free one
     # (the scenario hash leaves [data] out), so a budget never rebuilds the geometry
     inst = convert.with_data_budget(inst, s, path)
+    summary = {**summary, "instance_hash": inst.input_hash}
     return Prepared(s, path, inst, geo, summary, timer.stage_s, False, tuple(warnings))
 
 
