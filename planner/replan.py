@@ -110,19 +110,22 @@ def advance_past(instance: Instance, state: MissionState, visit: Visit) -> Missi
 
 
 def _stored_after(instance: Instance, state: MissionState, visit: Visit, t_s: float) -> float:
-    """The storage at ``t_s`` once the committed ``visit``'s images are stored (a data budget;
-    the images it already took are counted again, on the safe side: the rest of the plan then
-    has no room it may lack)."""
+    """The storage at ``t_s`` once the committed ``visit``'s images still to come are stored
+    (a data budget). Those its plan times store by ``state.t_s`` are taken already: they are
+    in the state's ``stored_B`` (a rover running late stores one of them later, and discards
+    it if it finds no room)."""
     if not instance.has_data_budget:
         return state.stored_B
-    from planner.downlink import Queue, add_visit, link_of
+    from planner.downlink import Queue, image_slots, link_of
 
     link = link_of(instance)
     q = Queue(state.t_s, state.stored_B)
-    after = add_visit(instance, q, int(visit.node), max(float(visit.start_s), state.t_s), link)
-    if after is None:  # it overflows as planned: the rover discards; count it full
-        return float(instance.storage_B)
-    return after.at(link, t_s).backlog_B
+    ids, times = image_slots(instance, int(visit.node), float(visit.start_s))
+    for img, t in zip(ids.tolist(), times.tolist(), strict=True):
+        if t > state.t_s:
+            q = q.add(link, t, float(instance.image_size_B[img]))
+    # an overflow as planned leaves the storage full (the rover discards what does not fit)
+    return min(q.at(link, t_s).backlog_B, float(instance.storage_B))
 
 
 def _remaining(instance: Instance, plan: Plan, state: MissionState) -> list[int]:
