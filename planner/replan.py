@@ -91,8 +91,8 @@ def advance_past(instance: Instance, state: MissionState, visit: Visit) -> Missi
     -------
     MissionState
         At the visit's site at its ``depart_s``, its node visited, its leg's distance added to
-        the total and to its division. Views are unchanged: the images' verdicts arrive as
-        reports.
+        the total and to its division, its images' bytes to the storage (a data budget). Views
+        are unchanged: the images' verdicts arrive as reports.
     """
     site = int(instance.node_site[visit.node])
     leg = float(instance.distance_m[state.site, site])
@@ -101,10 +101,31 @@ def advance_past(instance: Instance, state: MissionState, visit: Visit) -> Missi
                          f"from site {state.site}")
     div = int(instance.node_division[visit.node])
     same = division_of(instance, state.t_s) == div
-    return replace(state, t_s=max(float(visit.depart_s), state.t_s), site=site,
+    t_s = max(float(visit.depart_s), state.t_s)
+    return replace(state, t_s=t_s, site=site,
                    distance_travelled_m=state.distance_travelled_m + leg,
                    distance_in_division_m=(state.distance_in_division_m if same else 0.0) + leg,
-                   visited_nodes=state.visited_nodes | {int(visit.node)})
+                   visited_nodes=state.visited_nodes | {int(visit.node)},
+                   stored_B=_stored_after(instance, state, visit, t_s))
+
+
+def _stored_after(instance: Instance, state: MissionState, visit: Visit, t_s: float) -> float:
+    """The storage at ``t_s`` once the committed ``visit``'s images still to come are stored
+    (a data budget). Those its plan times store by ``state.t_s`` are taken already: they are
+    in the state's ``stored_B`` (a rover running late stores one of them later, and discards
+    it if it finds no room)."""
+    if not instance.has_data_budget:
+        return state.stored_B
+    from planner.downlink import Queue, image_slots, link_of
+
+    link = link_of(instance)
+    q = Queue(state.t_s, state.stored_B)
+    ids, times = image_slots(instance, int(visit.node), float(visit.start_s))
+    for img, t in zip(ids.tolist(), times.tolist(), strict=True):
+        if t > state.t_s:
+            q = q.add(link, t, float(instance.image_size_B[img]))
+    # an overflow as planned leaves the storage full (the rover discards what does not fit)
+    return min(q.at(link, t_s).backlog_B, float(instance.storage_B))
 
 
 def _remaining(instance: Instance, plan: Plan, state: MissionState) -> list[int]:
@@ -181,6 +202,12 @@ def repair(instance: Instance, plan: Plan, state: MissionState, *,
                     route = trial
                     dropped.append(n)
     inserted = _insert_cheapest(instance, route, scorer, pstate, params, deadline)
+    if instance.has_data_budget:  # the insertion fills the storage, not what gets home
+        from planner.data_fit import fit_route
+
+        route, late = fit_route(instance, route, pstate, objective)
+        dropped += [n for n in late if n not in inserted]
+        inserted = [n for n in inserted if n not in late]
     timed = schedule(instance, route, pstate)
     if timed is None:  # cannot happen: every step above kept the route feasible
         raise RuntimeError("repair produced an infeasible route; this is a bug in repair")
@@ -308,6 +335,10 @@ def reoptimise(instance: Instance, state: MissionState, warm_start: Plan | None 
             got = s.solve(instance, state=pstate, time_limit_s=max(0.05, 0.85 * (left - 0.05)),
                           seed=seed, on_progress=on_progress,
                           warm_start=base if warm else None, **extra)
+            if instance.has_data_budget:
+                from planner.data_fit import fit_plan
+
+                got = fit_plan(instance, got, pstate, objective)
             problems = check_plan(instance, got, pstate)
             if problems:
                 info["solver_error"] = f"{solver} plan invalid: " + "; ".join(problems[:3])
