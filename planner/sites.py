@@ -1,11 +1,18 @@
 """Candidate rover sites, the traverse graph, and all-pairs shortest path lengths.
 
 Sites come from any mix of sources (:class:`RingSites` round the rim at given standoffs,
-:class:`ExplicitSites` named x/y, :class:`KmlSites` named placemarks). Every site keeps at
-least ``min_standoff_m`` outside the rim outline (closer ones are dropped and reported) and
-stands on the mesh: its ground z is a downward ray's first hit. The traverse graph joins
-sites within ``neighbour_radius_m`` and/or explicit edges; no edge may cross the pit (its
-segment must not meet the rim polygon). Path lengths are Dijkstra over that graph.
+:class:`ExplicitSites` named x/y, :class:`KmlSites` named placemarks, :class:`InteriorSites`
+a grid inside the rim where the rover can drive). Every rim site keeps at least
+``min_standoff_m`` outside the rim outline (closer ones are dropped and reported) and stands
+on the mesh: its ground z is a downward ray's first hit. Interior sites are the grid points
+:func:`planner.drive.interior_candidates` keeps (slope, edge clearance, overhead).
+
+The traverse graph joins sites within ``neighbour_radius_m`` and/or explicit edges. Between
+two rim sites an edge is the straight line and may not cross the pit (its segment must not
+meet the rim polygon), both ways. An edge with an interior end follows the prior surface
+(:func:`planner.drive.surface_legs`): its length is the surface length and each direction
+exists only within the rover's slope limits, so the graph is directed and ``distance_m[a, b]``
+(a -> b) may differ from ``distance_m[b, a]``. Path lengths are directed Dijkstra.
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import shortest_path
 from shapely.geometry import LineString, Polygon
 
+from planner.drive import DriveLimits, interior_candidates, surface_legs
 from planner.terrain import PitModel
 
 
@@ -68,7 +76,22 @@ class KmlSites:
     body: str = "moon"
 
 
-SiteSource = RingSites | ExplicitSites | KmlSites
+@dataclass(frozen=True)
+class InteriorSites:
+    """Sites on a square grid ``spacing_m`` apart inside the rim outline where the rover can
+    stand (:func:`planner.drive.interior_candidates`); named ``{prefix}{k:03d}`` in grid order
+    (rows south to north, west to east within a row)."""
+
+    spacing_m: float = 10.0
+    limits: DriveLimits = DriveLimits()
+    prefix: str = "I"
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.spacing_m) and self.spacing_m > 0):
+            raise ValueError(f"InteriorSites: spacing_m must be > 0, got {self.spacing_m}")
+
+
+SiteSource = RingSites | ExplicitSites | KmlSites | InteriorSites
 
 
 @dataclass(frozen=True)
@@ -95,6 +118,13 @@ class Sites:
     names: tuple[str, ...]
     xyz_m: np.ndarray
     dropped: tuple[str, ...] = ()
+    interior: np.ndarray | None = None  # (L,) bool: inside the rim outline; None = none are
+    interior_rejected: dict[str, int] = field(default_factory=dict)  # grid points left out, by reason
+
+    @property
+    def interior_mask(self) -> np.ndarray:
+        return (np.zeros(len(self.names), dtype=bool) if self.interior is None
+                else np.asarray(self.interior, dtype=bool))
 
     def __len__(self) -> int:
         return len(self.names)
@@ -121,12 +151,25 @@ def make_sites(model: PitModel, params: SiteParams) -> Sites:
     names: list[str] = []
     xy_parts: list[np.ndarray] = []
     rim = Polygon(model.rim_xy_m)
+    inner_names: list[str] = []
+    inner_xyz: list[np.ndarray] = []
+    rejected: dict[str, int] = {}
     for source in params.sources:
+        if isinstance(source, InteriorSites):
+            cand = interior_candidates(model, source.spacing_m, source.limits)
+            keep_i = np.flatnonzero(cand.kept)
+            inner_names += [f"{source.prefix}{k:03d}" for k in range(1, len(keep_i) + 1)]
+            inner_xyz.append(np.c_[cand.xy_m[keep_i], cand.z_m[keep_i]])
+            for reason, count in cand.counts().items():
+                if reason != "kept":
+                    rejected[reason] = rejected.get(reason, 0) + count
+            continue
         n, xy = _source_xy(source, rim)
         names += n
         xy_parts.append(xy)
     xy = np.concatenate(xy_parts) if xy_parts else np.zeros((0, 2))
-    dup = sorted({n for n in names if names.count(n) > 1})
+    every = names + inner_names
+    dup = sorted({n for n in every if every.count(n) > 1})
     if dup:
         raise ValueError(f"site names must be unique; repeated: {', '.join(dup)}")
     pts = shapely.points(xy)
@@ -142,7 +185,12 @@ def make_sites(model: PitModel, params: SiteParams) -> Sites:
         bad = ", ".join(f"{names[i]} at ({xy[i, 0]:.1f}, {xy[i, 1]:.1f})" for i in missing[:5])
         raise ValueError(f"sites outside the modelled surface (surround radius "
                          f"{model.surround_radius_m:.1f} m): {bad}")
-    return Sites(names=tuple(names), xyz_m=np.c_[xy, z], dropped=dropped)
+    if not any(isinstance(src, InteriorSites) for src in params.sources):
+        return Sites(names=tuple(names), xyz_m=np.c_[xy, z], dropped=dropped)
+    xyz = np.concatenate([np.c_[xy, z], *inner_xyz]) if inner_xyz else np.c_[xy, z]
+    interior = np.r_[np.zeros(len(names), dtype=bool), np.ones(len(inner_names), dtype=bool)]
+    return Sites(names=tuple(names + inner_names), xyz_m=xyz, dropped=dropped,
+                 interior=interior, interior_rejected=rejected)
 
 
 def ground_z_m(model: PitModel, xy_m: np.ndarray) -> np.ndarray:
@@ -171,7 +219,7 @@ def _source_xy(source: SiteSource, rim: Polygon) -> tuple[list[str], np.ndarray]
                                   source.body)
         return list(names), xy
     raise ValueError(f"unknown site source {type(source).__name__}; expected RingSites, "
-                     "ExplicitSites or KmlSites")
+                     "ExplicitSites, KmlSites or InteriorSites")
 
 
 def _ring_xy(source: RingSites, rim: Polygon) -> tuple[list[str], np.ndarray]:
@@ -222,10 +270,14 @@ class TraverseParams:
 class Traverse:
     """The traverse graph and its all-pairs shortest path lengths (Dijkstra).
 
-    edges (E, 2) int; edge_length_m (E,); distance_m (L, L) with inf where unreachable;
+    edges (E, 2) int: site pairs joined in at least one direction (a < b); edge_length_m (E,);
+    distance_m (L, L), ``distance_m[a, b]`` the shortest drive from a to b, inf where there is
+    none (directed: with interior sites it may differ from ``distance_m[b, a]``);
     unreachable: names of sites that cannot be reached from the start site.
     start: index of the start site; rejected_edges (R, 2) int: candidate pairs left out
-    because their segment crosses the pit.
+    because their segment crosses the pit or, with an interior end, the surface is too steep
+    both ways or near a drop. arcs (A, 2) int, arc_length_m (A,): the drivable directions
+    (a -> b), both directions of every edge when no site is interior.
     """
 
     edges: np.ndarray
@@ -234,11 +286,16 @@ class Traverse:
     unreachable: tuple[str, ...]
     start: int = 0
     rejected_edges: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))
+    arcs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))
+    arc_length_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 def build_traverse(sites: Sites, model: PitModel, params: TraverseParams,
-                   start_site_name: str) -> Traverse:
+                   start_site_name: str, limits: DriveLimits | None = None) -> Traverse:
     """Traverse graph over ``sites`` avoiding the pit, and all-pairs Dijkstra path lengths.
+
+    ``limits`` (the rover's slopes and clearances) decides the edges with an interior end
+    (:func:`planner.drive.surface_legs`); it is needed when ``sites`` has interior sites.
 
     Raises ``ValueError`` if the start site or an explicit edge's site does not exist (naming
     it and listing the valid names) or an explicit edge crosses the pit.
@@ -246,6 +303,9 @@ def build_traverse(sites: Sites, model: PitModel, params: TraverseParams,
     start = sites.index(start_site_name)
     xyz = np.asarray(sites.xyz_m, dtype=float)
     n = len(sites)
+    inner = sites.interior_mask
+    if inner.any() and limits is None:
+        raise ValueError("build_traverse: interior sites need the rover's drive limits")
     rim = Polygon(model.rim_xy_m)
     keep_out = rim.buffer(params.pit_clearance_m) if params.pit_clearance_m > 0 else rim
 
@@ -259,6 +319,9 @@ def build_traverse(sites: Sites, model: PitModel, params: TraverseParams,
         ia, ib = sites.index(a), sites.index(b)
         if ia == ib:
             raise ValueError(f"traverse edge {a!r}-{b!r} joins a site to itself")
+        if inner[ia] or inner[ib]:
+            raise ValueError(f"traverse edge {a!r}-{b!r}: explicit edges join rim sites only; "
+                             "interior sites are joined by neighbour_radius_m on the surface")
         key = (min(ia, ib), max(ia, ib))
         seg = LineString([xyz[ia, :2], xyz[ib, :2]])
         if keep_out.intersects(seg):
@@ -268,20 +331,46 @@ def build_traverse(sites: Sites, model: PitModel, params: TraverseParams,
                              else float(np.linalg.norm(xyz[ia] - xyz[ib])))
 
     pairs = np.array(cand, dtype=np.int64).reshape(-1, 2)
-    if len(pairs):
-        lines = shapely.linestrings(np.stack([xyz[pairs[:, 0], :2], xyz[pairs[:, 1], :2]], 1))
+    on_surface = inner[pairs[:, 0]] | inner[pairs[:, 1]] if len(pairs) else np.zeros(0, bool)
+    rim_pairs, surf_pairs = pairs[~on_surface], pairs[on_surface]
+    if len(rim_pairs):
+        lines = shapely.linestrings(np.stack([xyz[rim_pairs[:, 0], :2],
+                                              xyz[rim_pairs[:, 1], :2]], 1))
         crosses = shapely.intersects(keep_out, lines)
     else:
         crosses = np.zeros(0, bool)
-    rejected = pairs[crosses]
     lengths = {(int(a), int(b)): float(np.linalg.norm(xyz[a] - xyz[b]))
-               for a, b in pairs[~crosses]}
+               for a, b in rim_pairs[~crosses]}
     lengths.update(explicit_len)  # a given length wins over the straight line
+    arc_len: dict[tuple[int, int], float] = {}
+    for (ia, ib), d in lengths.items():
+        arc_len[(ia, ib)] = arc_len[(ib, ia)] = d
+    rejected = [rim_pairs[crosses]]
+    if len(surf_pairs):
+        assert limits is not None
+        legs = surface_legs(model, xyz[surf_pairs[:, 0]], xyz[surf_pairs[:, 1]], limits)
+        for (ia, ib), ab, ba, d in zip(surf_pairs.tolist(), legs.ok_ab, legs.ok_ba,
+                                       legs.length_m, strict=True):
+            if ab:
+                arc_len[(ia, ib)] = float(d)
+            if ba:
+                arc_len[(ib, ia)] = float(d)
+            if ab or ba:
+                lengths[(ia, ib)] = float(d)
+        rejected.append(surf_pairs[~(legs.ok_ab | legs.ok_ba)])
     edges = np.array(sorted(lengths), dtype=np.int64).reshape(-1, 2)
-    edge_len = np.array([lengths[(a, b)] for a, b in edges.tolist()], dtype=np.float64)
+    edge_len = np.array([lengths[(i, j)] for i, j in edges.tolist()], dtype=np.float64)
+    arcs = np.array(sorted(arc_len), dtype=np.int64).reshape(-1, 2)
+    arc_w = np.array([arc_len[(i, j)] for i, j in arcs.tolist()], dtype=np.float64)
 
-    graph = csr_matrix((edge_len, (edges[:, 0], edges[:, 1])), shape=(n, n))
-    dist = shortest_path(graph, method="D", directed=False)
+    if inner.any():
+        graph = csr_matrix((arc_w, (arcs[:, 0], arcs[:, 1])), shape=(n, n))
+        dist = shortest_path(graph, method="D", directed=True)
+    else:  # today's rim-only graph, bit for bit
+        graph = csr_matrix((edge_len, (edges[:, 0], edges[:, 1])), shape=(n, n))
+        dist = shortest_path(graph, method="D", directed=False)
     unreachable = tuple(sites.names[k] for k in np.flatnonzero(~np.isfinite(dist[start])))
     return Traverse(edges=edges, edge_length_m=edge_len, distance_m=dist,
-                    unreachable=unreachable, start=start, rejected_edges=rejected)
+                    unreachable=unreachable, start=start,
+                    rejected_edges=np.concatenate(rejected).reshape(-1, 2),
+                    arcs=arcs, arc_length_m=arc_w)

@@ -230,11 +230,24 @@ class RoverSpec(_Strict):
     max_distance_per_division_m: float = Field(math.inf, gt=0, description="metres driven within one division at most; inf = no cap")
     max_total_distance_m: float = Field(math.inf, gt=0, description="metres driven in the whole mission at most; inf = no cap")
     min_standoff_m: float = Field(2.0, ge=0, description="closest approach to the rim, metres")
+    # what the rover can drive on the pit's own surface: read only with [sites] interior = true
+    # (rim sites and their straight legs never use them); unset = planner.drive's defaults
+    max_slope_up_deg: float | None = Field(None, gt=0, lt=90, description="steepest climb on a leg to or from an interior site, degrees (default 20)")
+    max_slope_down_deg: float | None = Field(None, gt=0, lt=90, description="steepest descent on such a leg, degrees (default 25)")
+    max_step_m: float | None = Field(None, ge=0, description="ledge height the rover tolerates beside its path, metres (default 0.3)")
+    edge_clearance_m: float | None = Field(None, ge=0, description="no drop the rover could not descend within this of an interior site or its legs, metres (default 3)")
 
 
 # ----- sites and traverse -------------------------------------------------------------------
 
-class RingSitesSpec(_Strict):
+class _InteriorSitesFields(_Strict):
+    """Sites inside the rim where the rover can drive (planner.drive), added to any kind."""
+
+    interior: bool = Field(False, description="also sites on a grid inside the rim outline where the rover can stand and drive (a ramp, a terrace, the floor); false = rim sites only")
+    interior_spacing_m: float = Field(10.0, gt=0, description="grid spacing of the interior sites, metres")
+
+
+class RingSitesSpec(_InteriorSitesFields):
     """Rings of sites around the rim at given standoffs (metres outside the rim outline)."""
 
     kind: Literal["rings"]
@@ -255,7 +268,7 @@ class NamedSite(_Strict):
     y_m: float = Field(description="north, site-frame metres")
 
 
-class ListSitesSpec(_Strict):
+class ListSitesSpec(_InteriorSitesFields):
     kind: Literal["list"]
     sites: tuple[NamedSite, ...] = Field(min_length=1)
 
@@ -269,7 +282,7 @@ class ListSitesSpec(_Strict):
         return v
 
 
-class KmlSitesSpec(_Strict):
+class KmlSitesSpec(_InteriorSitesFields):
     """Sites from the point placemarks of a KML file (names from the placemarks)."""
 
     kind: Literal["kml"]
@@ -533,6 +546,14 @@ class Scenario(_Strict):
                     f"gives ~{sites:.3g} on the rings; use a larger spacing_m)")
         elif isinstance(self.sites, ListSitesSpec):
             sites = len(self.sites.sites)
+        if self.sites.interior and rim is not None:
+            inner = rim[1] / self.sites.interior_spacing_m ** 2
+            if inner > MAX_SITES:
+                raise ValueError(
+                    f"at most {MAX_SITES} sites (sites.interior_spacing_m = "
+                    f"{self.sites.interior_spacing_m} m puts ~{inner:.3g} grid points in the "
+                    f"pit's ~{rim[1]:.3g} m2; use a larger interior_spacing_m)")
+            sites = None if sites is None else sites + inner
         if sites is not None and sites * n_div > MAX_NODES:
             raise ValueError(f"at most {MAX_NODES} nodes (divisions x sites: {n_div} x "
                              f"~{sites:.0f}); use fewer divisions or sites")
@@ -687,6 +708,10 @@ RENDER_ONLY: dict[str, Any] = {"truth": True, "camera": {"width_px", "height_px"
                                "full_view_set": True}
 
 
+_INTERIOR_FIELDS = ("interior", "interior_spacing_m")
+_DRIVE_FIELDS = ("max_slope_up_deg", "max_slope_down_deg", "max_step_m", "edge_clearance_m")
+
+
 def scenario_dict(scenario: Scenario) -> dict[str, Any]:
     """The normalised, JSON-able form of what decides the instance (defaults filled in), for
     hashing: every field but the rendering-only ones (:data:`RENDER_ONLY`)."""
@@ -696,6 +721,14 @@ def scenario_dict(scenario: Scenario) -> dict[str, Any]:
     for key in ("rovers", "team"):
         if not data.get(key):
             data.pop(key, None)
+    # likewise the interior-site fields while they are off or unset: rim-only scenarios keep
+    # the hash they had before interior sites existed
+    if not data["sites"].get("interior"):
+        for key in _INTERIOR_FIELDS:
+            data["sites"].pop(key, None)
+    for key in _DRIVE_FIELDS:
+        if data["rover"].get(key) is None:
+            data["rover"].pop(key, None)
     for rover in data.get("rovers", ()):
         if rover.get("camera"):
             for name in RENDER_ONLY["camera"]:

@@ -183,11 +183,24 @@ def run(args: argparse.Namespace) -> int:
                 summary=f"{row['wall_coverage_pct']:.0f} % of the whole wall, "
                         f"{row['coverage_achievable_pct']:.0f} % of the achievable wall",
                 predicted=np.isfinite(plan.model_value_pct)))
+        if plan.nodes:
+            from services.pipeline.route_check import route_check
+
+            rc = route_check(prep, plan.nodes)
+            if rc is not None:
+                row["route_check"] = rc
         rows.append(row)
         # written after every row: a long run stopped part way keeps the rows it finished
         table = {"scenario": prep.scenario.name, "voxel_m": args.voxel, "rows": _clean(rows)}
         (args.out / "table1.json").write_text(json.dumps(table, indent=1))
         text = format_table(rows)
+        (args.out / "table1.md").write_text(text + "\n")
+    from services.pipeline.route_check import format_route_check
+
+    checks = [format_route_check(r["plan"], r["route_check"]) for r in rows
+              if r.get("route_check")]
+    if checks:
+        text += "\n\n" + "\n".join(checks)
         (args.out / "table1.md").write_text(text + "\n")
     if both and rows:
         text += "\n\n" + _ranking(rows, args.out, prep.scenario.name, table)

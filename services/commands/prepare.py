@@ -65,6 +65,16 @@ def format_summary(prep: Prepared) -> str:
         ("achievable maximum", f"{ach['max_value']:g} (pair {ach['patches_pair']}, single only "
                                f"{ach['patches_single_only']}, none {ach['patches_none']})"),
     ]
+    if "interior" in s:
+        inner = s["interior"]
+        rejected = ", ".join(f"{n} {k}" for k, n in sorted(inner["rejected"].items()))
+        rows.append(("interior sites", f"{inner['sites']} ({inner['reachable']} reachable)"
+                     + (f"; grid points left out: {rejected}" if rejected else "")))
+        for label, a in (("achievable wall, with interior", inner["achievable_with"]),
+                         ("achievable wall, rim only", inner["achievable_rim_only"])):
+            w = max(a["wall_patches"], 1)
+            rows.append((label, f"{100 * a['wall_any'] / w:.1f} % of {a['wall_patches']} wall "
+                                f"patches (pair {100 * a['wall_pair'] / w:.1f} %)"))
     width = max(len(r[0]) for r in rows)
     out = [f"scenario {s['scenario']}  (instance {s['instance_hash']}"
            + (", from cache" if prep.from_cache else "") + ")"]

@@ -207,6 +207,10 @@ def sites_and_traverse(s: Scenario, path: Path, model: terrain.PitModel) -> tupl
         sources.append(_wrap(path, "sites.extra", ps.ExplicitSites,
                              names=tuple(x.name for x in extra),
                              xy_m=np.array([[x.x_m, x.y_m] for x in extra], dtype=float)))
+    limits = drive_limits_of(s, path) if sp.interior else None
+    if limits is not None:
+        sources.append(_wrap(path, "sites.interior_spacing_m", ps.InteriorSites,
+                             spacing_m=sp.interior_spacing_m, limits=limits))
     params = _wrap(path, "sites", ps.SiteParams, sources=tuple(sources),
                    min_standoff_m=s.rover.min_standoff_m)
     sites = _wrap(path, "sites", ps.make_sites, model, params)
@@ -221,6 +225,23 @@ def sites_and_traverse(s: Scenario, path: Path, model: terrain.PitModel) -> tupl
                     edge_lengths_m=None if tr.edge_lengths_m is None else tuple(tr.edge_lengths_m),
                     pit_clearance_m=tr.pit_clearance_m)
     traverse = _wrap(path, "traverse", ps.build_traverse, sites, model, tparams,
-                     s.rover.start_site)
-    return sites, traverse, {"dropped_by_standoff": int(sites.n_dropped),
-                             "dropped_sites": list(sites.dropped)}
+                     s.rover.start_site, limits)
+    info: dict[str, Any] = {"dropped_by_standoff": int(sites.n_dropped),
+                            "dropped_sites": list(sites.dropped)}
+    if limits is not None:
+        inner = sites.interior_mask
+        info["interior_sites"] = int(inner.sum())
+        info["interior_rejected"] = dict(sites.interior_rejected)
+        info["interior_names"] = [n for n, i in zip(sites.names, inner, strict=True) if i]
+    return sites, traverse, info
+
+
+def drive_limits_of(s: Scenario, path: Path) -> Any:
+    """The ``planner.drive.DriveLimits`` of ``[rover]`` (its unset fields take the defaults)."""
+    from planner.drive import DriveLimits
+
+    r = s.rover
+    given = {k: getattr(r, k) for k in ("max_slope_up_deg", "max_slope_down_deg", "max_step_m",
+                                         "edge_clearance_m")
+             if getattr(r, k) is not None}
+    return _wrap(path, "rover", DriveLimits, **given)

@@ -150,6 +150,21 @@ def render_plan(prep: Any, msg: WirePlan, out_dir: Path, *, cache_dir: Path | No
                          meta={"instance_hash": msg.instance_hash, "solver": msg.solver})
 
 
+def _standing_cameras(truth: Any, geo: Any) -> np.ndarray:
+    """(L, 3) camera centres standing on the true ground (planner.model.stand): the planned
+    camera moved up or down by the true ground's difference from the prior's. On the rim the
+    two agree and the planned centre is kept exactly."""
+    from planner.model.stand import true_ground_z_m
+
+    cam = np.array(geo.camera_xyz_m, dtype=float)
+    ground = np.asarray(geo.site_xyz_m, dtype=float)
+    z = true_ground_z_m(truth.mesh, ground[:, :2], ground[:, 2])
+    shift = z - ground[:, 2]
+    moved = np.abs(shift) > 1e-3
+    cam[moved, 2] += shift[moved]
+    return cam
+
+
 def render_images(prep: Any, images: list[tuple[int, Any]], predicted: np.ndarray,
                   out_dir: Path, *, cache_dir: Path | None = None,
                   on_progress: OnProgress = _noop, seed: int = 0,
@@ -181,10 +196,11 @@ def render_images(prep: Any, images: list[tuple[int, Any]], predicted: np.ndarra
         old.unlink()  # a folder re-used for another image set must not mix the two
     records, rays, lit = [], 0, []
     t1 = time.perf_counter()
+    stand = _standing_cameras(truth, geo)
     for n_done, ((k, img), sun) in enumerate(zip(images, suns, strict=True)):
         if img.site not in site_index:
             raise UserError(f"plan image {k}: site {img.site!r} is not a site of the scenario")
-        centre = np.asarray(geo.camera_xyz_m[site_index[img.site]], dtype=float)
+        centre = stand[site_index[img.site]]
         pose = Pose.from_aim(centre, img.pan_deg, img.tilt_deg)
         out = render(scene, pose, intr, sun, photometry, sensor, seed=seed * 100003 + k)
         name = image_name(k, img)

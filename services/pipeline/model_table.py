@@ -49,6 +49,7 @@ class PlanImages:
     model_value_pct: float
     plan_s: float
     objective: str = "optwind"  # what the plan was made for ("-" for a reference)
+    nodes: tuple[int, ...] = ()  # a solver's route (references have none)
 
 
 @dataclass(frozen=True)
@@ -194,7 +195,7 @@ def solver_plan(prep: Any, solver: str, time_limit_s: float, seed: int = 0,
     label = solver if objective is None else f"{solver}-{name}"
     ow = score_route(prep.instance, plan.nodes)
     return PlanImages(label, list(enumerate(images)), np.asarray(ow.status, float) / 2,
-                      float(ow.model_value_pct), plan_s, name)
+                      float(ow.model_value_pct), plan_s, name, tuple(int(n) for n in plan.nodes))
 
 
 #: How image pairs are chosen for matching: footprints overlapping on the prior (from the

@@ -257,12 +257,16 @@ def write_geojson(path: Path, msg: wire.Plan, instance: Instance, **where: Any) 
 # ----- ground's typed inputs -----------------------------------------------------------------
 
 def traverse_predecessors(site_xyz_m: np.ndarray, edges: np.ndarray,
-                          distance_m: np.ndarray) -> np.ndarray:
+                          distance_m: np.ndarray, arcs: np.ndarray | None = None) -> np.ndarray:
     """(L, L) shortest-path predecessors over the traverse graph (scipy's convention).
 
     Each edge weighs the instance's path length between its ends (``distance_m``), so every
-    path found is as long as the distance the planner charges for it.
+    path found is as long as the distance the planner charges for it. ``arcs`` (A, 2), when
+    given, are the drivable directions (a traverse with interior sites is directed): the
+    paths then follow them only.
     """
+    if arcs is not None:
+        edges = arcs
     from scipy.sparse import csr_matrix
     from scipy.sparse.csgraph import shortest_path
 
@@ -274,7 +278,8 @@ def traverse_predecessors(site_xyz_m: np.ndarray, edges: np.ndarray,
     w = np.where(np.isfinite(w) & (w > 0), w,
                  np.linalg.norm(site_xyz_m[e[:, 0]] - site_xyz_m[e[:, 1]], axis=1) + 1e-9)
     graph = csr_matrix((w, (e[:, 0], e[:, 1])), shape=(n, n))
-    _, pred = shortest_path(graph, method="D", directed=False, return_predecessors=True)
+    _, pred = shortest_path(graph, method="D", directed=arcs is not None,
+                            return_predecessors=True)
     return np.asarray(pred, dtype=np.int64)
 
 
@@ -309,7 +314,8 @@ def scene_geometry(prepared: Prepared) -> SceneGeometry:
         patch_on_wall=np.asarray(g.patch_label) != floor,
         traverse_edges=np.asarray(g.traverse_edges, dtype=np.int64).reshape(-1, 2),
         traverse_predecessor=traverse_predecessors(np.asarray(g.site_xyz_m, dtype=float),
-                                                   g.traverse_edges, inst.distance_m))
+                                                   g.traverse_edges, inst.distance_m,
+                                                   g.traverse_arcs))
 
 
 # ----- KML out ---------------------------------------------------------------------------------

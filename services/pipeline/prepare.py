@@ -89,6 +89,9 @@ class Geometry:
     vis_tilt_deg: np.ndarray
     site_names: tuple[str, ...] = ()
     patch_label_names: tuple[str, ...] = ()
+    #: (A, 2) int, the drivable directions a -> b (with interior sites the traverse is
+    #: directed); None = both directions of every traverse edge
+    traverse_arcs: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,7 +116,7 @@ def _noop(_: StageEvent) -> None:
 
 
 #: Modules whose code decides the instance: a change to any of them invalidates cached entries.
-_STAGE_MODULES = ("terrain", "patches", "sites", "kml", "dem", "sun", "kernels", "lighting",
+_STAGE_MODULES = ("terrain", "patches", "sites", "drive", "kml", "dem", "sun", "kernels", "lighting",
                   "visibility", "imaging", "image_time", "assemble", "problem", "recon/footprint")
 
 
@@ -267,6 +270,11 @@ def _compute(s: Scenario, path: Path, timer: _Timer, input_hash: str,
         return _with_view_geometry(built, s, path, inputs, patches, sun_up)
 
     inst = timer.run("instance", _guard(path, "sun", instance_stage))
+    if "interior_sites" in site_info:
+        site_info["achievable_rim_only"] = timer.run("rim_only", _guard(
+            path, "sites", lambda: _rim_only_achievable(inputs, params, light_rule,
+                                                        sites.interior_mask)))
+        inst.meta["achievable_rim_only"] = site_info["achievable_rim_only"]
     geo = Geometry(
         mesh_vertices_m=np.asarray(model.mesh.vertices, dtype=float),
         mesh_faces=np.asarray(model.mesh.faces, dtype=np.int64),
@@ -283,8 +291,40 @@ def _compute(s: Scenario, path: Path, timer: _Timer, input_hash: str,
         vis_view_h_deg=inputs.vis_view_h_deg, vis_view_v_deg=inputs.vis_view_v_deg,
         vis_pan_deg=np.asarray(vis.pan_deg, dtype=float),
         vis_tilt_deg=np.asarray(vis.tilt_deg, dtype=float),
-        site_names=tuple(sites.names), patch_label_names=tuple(LABELS))
+        site_names=tuple(sites.names), patch_label_names=tuple(LABELS),
+        traverse_arcs=(np.asarray(traverse.arcs, dtype=np.int64).reshape(-1, 2)
+                       if "interior_sites" in site_info else None))
     return inst, geo, site_info
+
+
+def achievable_counts(inst: Instance) -> dict[str, int]:
+    """Patches some node can earn the pair on, only a single on, or nothing: all patches
+    and the wall's (label ``wall``)."""
+    best = inst.best_score
+    pair = inst.score_single + inst.score_stereo
+    full = (best >= pair - 1e-12) & (pair > 0)
+    some = best > 0
+    names = tuple(inst.patch_label_names)
+    wall = (np.asarray(inst.patch_label) == names.index("wall")) if "wall" in names \
+        else np.zeros(inst.n_patches, dtype=bool)
+    return {"patches_pair": int(full.sum()), "patches_single_only": int((some & ~full).sum()),
+            "patches_none": int((~some).sum()), "wall_patches": int(wall.sum()),
+            "wall_pair": int((full & wall).sum()), "wall_any": int((some & wall).sum())}
+
+
+def _rim_only_achievable(inputs: AssemblyInputs, params: Any, light_rule: Any,
+                         interior: np.ndarray) -> dict[str, int]:
+    """:func:`achievable_counts` of the same scenario with its interior sites unreachable
+    (the rim-only instance of the same sites, views and lighting)."""
+    import dataclasses
+
+    dist = np.array(inputs.distance_m, dtype=float)
+    dist[:, interior] = np.inf
+    dist[interior, :] = np.inf
+    np.fill_diagonal(dist, 0.0)
+    rim = dataclasses.replace(inputs, distance_m=dist)
+    return achievable_counts(build_instance(rim, params, input_hash="", meta={},
+                                            image_time=light_rule))
 
 
 def _with_view_geometry(inst: Instance, s: Scenario, path: Path, inputs: AssemblyInputs,
@@ -321,6 +361,15 @@ def summarize(inst: Instance, geo: Geometry, stage_s: dict[str, float], *, from_
     labels = {name: int((geo.patch_label == i).sum()) for i, name in enumerate(geo.patch_label_names)}
     best = inst.best_score
     pair = inst.score_single + inst.score_stereo
+    interior = {}
+    if "interior_sites" in inst.meta:
+        interior = {"interior": {
+            "sites": int(inst.meta["interior_sites"]),
+            "rejected": dict(inst.meta.get("interior_rejected", {})),
+            "reachable": sum(1 for n in inst.meta.get("interior_names", [])
+                             if n not in set(inst.meta.get("unreachable_sites", []))),
+            "achievable_with": achievable_counts(inst),
+            "achievable_rim_only": dict(inst.meta.get("achievable_rim_only", {}))}}
     return {
         "scenario": inst.name,
         "instance_hash": inst.input_hash,
@@ -338,6 +387,7 @@ def summarize(inst: Instance, geo: Geometry, stage_s: dict[str, float], *, from_
                        "patches_pair": int(np.sum((best >= pair - 1e-12) & (pair > 0))),
                        "patches_single_only": int(np.sum((best > 0) & (best < pair - 1e-12))),
                        "patches_none": int(np.sum(best == 0))},
+        **interior,
         "stage_s": {k: round(v, 4) for k, v in stage_s.items()},
         "total_s": round(sum(stage_s.values()), 4),
         "from_cache": from_cache,

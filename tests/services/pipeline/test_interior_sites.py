@@ -1,0 +1,63 @@
+"""Interior sites through the pipeline: the ramp/sheer scenario pair, the prepare report's
+achievable wall with and without them, and every solver's plan on a one-way ramp passing the
+independent route check (planner.drive.check_route)."""
+
+from __future__ import annotations
+
+import pytest
+from helpers import SCENARIOS
+
+from schemas.scenario import load_scenario, scenario_dict
+from services.pipeline.prepare import prepare
+from services.pipeline.route_check import route_check
+
+RAMP = SCENARIOS / "variants" / "ramp_small.toml"
+SHEER = SCENARIOS / "variants" / "sheer_small.toml"
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("interior-cache")
+
+
+def test_the_ramp_pit_reaches_the_floor_and_the_sheer_one_does_not(cache):
+    ramp = prepare(RAMP, cache_dir=cache)
+    sheer = prepare(SHEER, cache_dir=cache)
+    for prep, reaches in ((ramp, True), (sheer, False)):
+        inner = prep.summary["interior"]
+        assert inner["sites"] > 10
+        floor = [n for n, xyz in zip(prep.geometry.site_names, prep.geometry.site_xyz_m,
+                                     strict=True)
+                 if n in set(prep.instance.meta["interior_names"]) and xyz[2] < -23.9]
+        assert floor, "floor sites exist either way"
+        reached = [n for n in floor if n not in set(prep.summary["sites"]["unreachable"])]
+        assert bool(reached) == reaches
+        with_i, rim = inner["achievable_with"], inner["achievable_rim_only"]
+        if reaches:
+            assert with_i["wall_any"] > rim["wall_any"]
+        else:
+            assert inner["reachable"] == 0 and with_i == rim
+
+
+def test_rim_only_scenarios_keep_their_hash_fields():
+    data = scenario_dict(load_scenario(SCENARIOS / "lacus_mortis.toml"))
+    assert "interior" not in data["sites"] and "max_slope_up_deg" not in data["rover"]
+    data = scenario_dict(load_scenario(SCENARIOS / "lacus_mortis_interior.toml"))
+    assert data["sites"]["interior"] is True and data["rover"]["max_slope_up_deg"] == 32.0
+
+
+@pytest.mark.parametrize("solver", ["greedy", "timewindow", "routing"])
+def test_every_solver_keeps_a_one_way_ramp_one_way(cache, solver):
+    """Up 12 deg, down 35: the 30 deg ramp is driven down, never up; every plan's legs pass the
+    route check (slopes per direction, lengths charged, the budget)."""
+    from planner.solvers import solve_checked
+
+    s = load_scenario(RAMP)
+    s = s.model_copy(update={"rover": s.rover.model_copy(update={"max_slope_up_deg": 12.0})})
+    prep = prepare(RAMP, cache_dir=cache, scenario=s)
+    inst = prep.instance
+    assert (inst.distance_m != inst.distance_m.T).any()
+    plan, _ = solve_checked(solver, inst, time_limit_s=2.0, seed=0)
+    rc = route_check(prep, plan.nodes)
+    assert rc is not None and rc["ok"], rc
+    assert rc["steepest_up_deg"] <= 12.0 + 1e-6
