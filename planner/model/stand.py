@@ -13,17 +13,19 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-#: How far above and below the prior ground the true ground is looked for, metres: more than
-#: any apron or boulder the truth builds (talus up to 8 m in the built-in scenarios).
-SEARCH_M = 20.0
+#: How far above the prior ground the true ground is looked for, metres: more than any apron
+#: or boulder the truth builds (talus up to 8 m, boulders up to 2.5 m in the built-in
+#: scenarios), and no more, so that a rough wall beside a site is not taken for its ground.
+SEARCH_M = 12.0
 
 
 def true_ground_z_m(truth_mesh: trimesh.Trimesh, xy_m: np.ndarray,
                     prior_z_m: np.ndarray, search_m: float = SEARCH_M) -> np.ndarray:
-    """(N,) height of the true ground at each (N, 2) point: of the upward-facing surfaces a
-    vertical line meets within ``search_m`` of the prior ground, the one nearest to it (an
-    overhang's top is further away than the floor the prior put the site on). ``prior_z_m``
-    where the line meets none."""
+    """(N,) height of the true ground at each (N, 2) point: the first upward-facing surface a
+    vertical line meets coming down from ``search_m`` above the prior ground (a boulder's top,
+    the apron's surface, the floor). Interior sites have nothing above them on the prior
+    (:mod:`planner.drive`), and the truth only perturbs the prior, so the first such surface is
+    the ground. ``prior_z_m`` where the line meets none within ``2 * search_m``."""
     xy = np.asarray(xy_m, dtype=float).reshape(-1, 2)
     z0 = np.asarray(prior_z_m, dtype=float).reshape(-1)
     out = z0.copy()
@@ -35,12 +37,9 @@ def true_ground_z_m(truth_mesh: trimesh.Trimesh, xy_m: np.ndarray,
     if len(ray) == 0:
         return out
     facing_up = np.asarray(truth_mesh.face_normals)[tri, 2] > 0
-    near = np.abs(locs[:, 2] - z0[ray]) <= search_m
-    keep = facing_up & near
-    best = np.full(len(xy), np.inf)
-    for r, z in zip(ray[keep], locs[keep, 2], strict=True):
-        if abs(z - z0[r]) < abs(best[r] - z0[r]):
-            best[r] = z
+    keep = facing_up & (locs[:, 2] >= z0[ray] - search_m)
+    best = np.full(len(xy), -np.inf)
+    np.maximum.at(best, ray[keep], locs[keep, 2])
     found = np.isfinite(best)
     out[found] = best[found]
     return out

@@ -39,6 +39,23 @@ def test_the_ramp_pit_reaches_the_floor_and_the_sheer_one_does_not(cache):
             assert inner["reachable"] == 0 and with_i == rim
 
 
+def test_prepare_prints_the_achievable_wall_both_ways(cache):
+    from services.commands.prepare import format_summary
+
+    text = format_summary(prepare(RAMP, cache_dir=cache))
+    assert "achievable wall, with interior" in text and "achievable wall, rim only" in text
+
+
+def test_a_grid_too_fine_for_the_pit_is_refused(tmp_path):
+    from schemas.scenario import ScenarioError
+
+    bad = tmp_path / "fine.toml"
+    bad.write_text(RAMP.read_text().replace("interior_spacing_m = 6.0",
+                                            "interior_spacing_m = 0.5"))
+    with pytest.raises(ScenarioError, match="interior_spacing_m"):
+        load_scenario(bad)
+
+
 def test_rim_only_scenarios_keep_their_hash_fields():
     data = scenario_dict(load_scenario(SCENARIOS / "lacus_mortis.toml"))
     assert "interior" not in data["sites"] and "max_slope_up_deg" not in data["rover"]
