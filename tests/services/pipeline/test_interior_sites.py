@@ -11,8 +11,8 @@ from schemas.scenario import load_scenario, scenario_dict
 from services.pipeline.prepare import prepare
 from services.pipeline.route_check import route_check
 
-RAMP = SCENARIOS / "variants" / "ramp_small.toml"
-SHEER = SCENARIOS / "variants" / "sheer_small.toml"
+RAMP = SCENARIOS / "interior" / "ramp_small.toml"
+SHEER = SCENARIOS / "interior" / "sheer_small.toml"
 
 
 @pytest.fixture(scope="module")
