@@ -16,9 +16,12 @@ import numpy as np
 from services.pipeline import convert
 
 
-def route_check(prep: Any, nodes: list[int] | tuple[int, ...]) -> dict[str, Any] | None:
+def route_check(prep: Any, nodes: list[int] | tuple[int, ...], from_site: int | None = None,
+                budget_m: float | None = None) -> dict[str, Any] | None:
     """The check of the plan ``nodes`` on ``prep`` (a ``Prepared``), JSON-able; None for a
-    rim-only scenario (no interior sites: its legs are straight lines outside the rim)."""
+    rim-only scenario (no interior sites: its legs are straight lines outside the rim).
+    ``from_site`` and ``budget_m``: a plan made from a mission state (the rover's site and the
+    drive budget left); default the instance's start and its whole budget."""
     from planner.drive import check_route
     from planner.terrain import build_pit_model
 
@@ -29,16 +32,18 @@ def route_check(prep: Any, nodes: list[int] | tuple[int, ...]) -> dict[str, Any]
     model = build_pit_model(convert.prior_of(s, prep.scenario_path))
     limits = convert.drive_limits_of(s, prep.scenario_path)
     interior = np.array([n in inner_names for n in geo.site_names], dtype=bool)
-    seq = [int(inst.start_site)] + [int(inst.node_site[n]) for n in nodes]
+    start = int(inst.start_site) if from_site is None else int(from_site)
+    budget = float(inst.max_total_distance_m) if budget_m is None else float(budget_m)
+    seq = [start] + [int(inst.node_site[n]) for n in nodes]
     seq = [x for k, x in enumerate(seq) if k == 0 or x != seq[k - 1]]
     claimed = [float(inst.distance_m[a, b]) for a, b in zip(seq[:-1], seq[1:], strict=True)]
     res = check_route(model, geo.site_xyz_m, geo.traverse_edges, interior, seq, claimed, limits,
-                      max_total_m=float(inst.max_total_distance_m))
+                      max_total_m=budget)
     names = geo.site_names
     return {"ok": res.ok, "problems": list(res.problems), "legs": len(res.legs),
             "interior_sites_visited": sorted({names[x] for x in seq if interior[x]}),
             "deepest_site_z_m": float(min(geo.site_xyz_m[x, 2] for x in seq)),
-            "driven_m": res.total_m, "budget_m": float(inst.max_total_distance_m),
+            "driven_m": res.total_m, "budget_m": budget,
             "steepest_up_deg": res.steepest_up_deg,
             "steepest_down_deg": res.steepest_down_deg,
             "limit_up_deg": limits.max_slope_up_deg, "limit_down_deg": limits.max_slope_down_deg}

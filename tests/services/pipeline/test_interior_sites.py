@@ -63,18 +63,54 @@ def test_rim_only_scenarios_keep_their_hash_fields():
     assert data["sites"]["interior"] is True and data["rover"]["max_slope_up_deg"] == 32.0
 
 
-@pytest.mark.parametrize("solver", ["greedy", "timewindow", "routing"])
+def _one_way(cache):
+    """ramp_small with a rover that climbs 12 deg: down the 30 deg ramp, never back up."""
+    s = load_scenario(RAMP)
+    s = s.model_copy(update={"rover": s.rover.model_copy(update={"max_slope_up_deg": 12.0})})
+    return prepare(RAMP, cache_dir=cache, scenario=s)
+
+
+@pytest.mark.parametrize("solver", ["greedy", "timewindow", "routing", "exact"])
 def test_every_solver_keeps_a_one_way_ramp_one_way(cache, solver):
     """Up 12 deg, down 35: the 30 deg ramp is driven down, never up; every plan's legs pass the
     route check (slopes per direction, lengths charged, the budget)."""
     from planner.solvers import solve_checked
 
-    s = load_scenario(RAMP)
-    s = s.model_copy(update={"rover": s.rover.model_copy(update={"max_slope_up_deg": 12.0})})
-    prep = prepare(RAMP, cache_dir=cache, scenario=s)
+    prep = _one_way(cache)
     inst = prep.instance
     assert (inst.distance_m != inst.distance_m.T).any()
     plan, _ = solve_checked(solver, inst, time_limit_s=2.0, seed=0)
     rc = route_check(prep, plan.nodes)
     assert rc is not None and rc["ok"], rc
     assert rc["steepest_up_deg"] <= 12.0 + 1e-6
+
+
+def test_replanning_on_the_floor_never_climbs_the_ramp(cache):
+    """From a state on the floor (the rover drove down), repair and re-optimise plan only legs
+    the surface allows that way: nothing back up the ramp."""
+    import numpy as np
+
+    from planner.feasibility import check_plan
+    from planner.replan import advance_past, reoptimise, repair
+    from planner.solvers import solve_checked
+    from planner.state import initial_state
+
+    prep = _one_way(cache)
+    inst = prep.instance
+    z = prep.geometry.site_xyz_m[:, 2]
+    floor = z < -23.9
+    plan, _ = solve_checked("routing", inst, time_limit_s=2.0, seed=0)
+    on_floor = [k for k, v in enumerate(plan.visits) if floor[inst.node_site[v.node]]]
+    assert on_floor, "the plan goes down the ramp (the floor is worth it on this pit)"
+    state = initial_state(inst.start_site, inst.n_ratings)
+    for v in plan.visits[:on_floor[0] + 1]:
+        state = advance_past(inst, state, v)
+    rim = ~np.isin(prep.geometry.site_names, inst.meta["interior_names"])
+    assert floor[state.site] and not np.isfinite(inst.distance_m[state.site, rim]).any()
+    left = float(inst.max_total_distance_m) - state.distance_travelled_m
+    for new in (repair(inst, plan, state), reoptimise(inst, state, plan, time_limit_s=1.0)):
+        assert check_plan(inst, new, state) == []
+        rc = route_check(prep, new.nodes, from_site=state.site, budget_m=left)
+        assert rc is not None and rc["ok"], rc
+        assert not any(rim[inst.node_site[n]] for n in new.nodes)  # never back on the rim
+
