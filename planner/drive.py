@@ -261,7 +261,7 @@ def surface_legs(model: PitModel, a_xyz_m: np.ndarray, b_xyz_m: np.ndarray,
 @dataclass(frozen=True)
 class LegCheck:
     """One leg of a route as the check walked it: site indices along the path, its surface
-    length, the steepest climb and descent met (degrees) and the highest side drop's margin."""
+    length, the length the plan charged, the steepest climb and descent met (degrees)."""
 
     from_site: int
     to_site: int
