@@ -131,9 +131,25 @@ def code_fingerprint() -> str:
 
 
 def scenario_hash(s: Scenario) -> str:
-    """The content hash of the instance a scenario gives (see the module docstring)."""
-    return content_hash(scenario_dict(s), *convert.referenced_files(s), INSTANCE_FORMAT_VERSION,
-                        GEOMETRY_FORMAT_VERSION, code_fingerprint())
+    """The content hash of the instance a scenario gives (see the module docstring).
+
+    A file the scenario points to counts by its bytes and its name, not by where it lies: the
+    absolute path the scenario's relative one resolves to differs from checkout to checkout, and
+    with it in the hash a plan made in one (its ``instance_hash``) was refused in another."""
+    files = convert.referenced_files(s)
+    return content_hash(_without_dirs(scenario_dict(s), {str(f): f.name for f in files}), *files,
+                        INSTANCE_FORMAT_VERSION, GEOMETRY_FORMAT_VERSION, code_fingerprint())
+
+
+def _without_dirs(value: Any, names: dict[str, str]) -> Any:
+    """``value`` (JSON-able) with every string that is one of ``names``' paths cut to its name."""
+    if isinstance(value, dict):
+        return {k: _without_dirs(v, names) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_without_dirs(v, names) for v in value]
+    if isinstance(value, str):
+        return names.get(value, value)
+    return value
 
 
 # ----- geometry persistence ------------------------------------------------------------------

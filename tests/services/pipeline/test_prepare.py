@@ -68,6 +68,20 @@ def test_hash_includes_referenced_file_bytes(tmp_path):
     assert scenario_hash(load_scenario(path)) != h1
 
 
+def test_hash_does_not_depend_on_where_the_checkout_lies(tmp_path):
+    """The same scenario and referenced file in two folders hash alike (a plan made in one
+    checkout is accepted in another); renaming the file still changes the hash."""
+    hashes = []
+    for folder, kernel in (("one", "k.tm"), ("two/deeper", "k.tm"), ("three", "other.tm")):
+        where = tmp_path / folder
+        where.mkdir(parents=True)
+        (where / kernel).write_text("KPL/MK\n")
+        d = tiny_data()
+        d["sun"] = {"model": "spice", "meta_kernel": kernel}
+        hashes.append(scenario_hash(load_scenario(write(where, d))))
+    assert hashes[0] == hashes[1] != hashes[2]
+
+
 def test_geometry_is_consistent_with_instance(tiny_prepared):
     """The geometry arrays match the instance's sizes (patches, sites, divisions)."""
     g, inst = tiny_prepared.geometry, tiny_prepared.instance
