@@ -31,6 +31,9 @@ from services.onboard.signals import child_env, install_stop_handlers
 #: Message kinds the ground station subscribes to, per rover.
 WATCHED = ("plan", "coverage", "state", "image", "event")
 
+#: How long a stopping station waits, after its sync, for the last callbacks' messages.
+QUIET_AFTER_SYNC_S = 0.2
+
 #: The kind under which the scheduler's liveliness changes reach the logger.
 LIVELINESS = "liveliness"
 
@@ -197,6 +200,16 @@ class GroundStation:
                 continue
             self._process(*item)
         self.sync(sync_timeout_s)
+        # a subscription callback may still be putting what arrived before the answer (Zenoh
+        # runs callbacks on its own threads: once, under load, the test below saw a message
+        # counted as received but not yet queued): take in whatever comes within a short
+        # quiet spell, then the rest
+        while True:
+            try:
+                item = self._queue.get(timeout=QUIET_AFTER_SYNC_S)
+            except queue.Empty:
+                break
+            self._process(*item)
         self.drain()
 
     def sync(self, timeout_s: float = 2.0) -> int:
@@ -208,8 +221,9 @@ class GroundStation:
         loaded host: stopped at once, the recorder lost a rover's last image (twice in a team
         recording test). A query to the schedulers' ``plan/latest`` goes out now; its answer
         comes back over the same link and priority, behind everything the router queued for
-        this station before it, and Zenoh runs the subscription callbacks (which only enqueue)
-        in the order their messages arrived. The answers themselves are not logged again."""
+        this station before it. The callbacks of those messages may still be running on Zenoh's
+        threads when the answer is in, so :meth:`run` waits a quiet spell after the sync. The
+        answers themselves are not logged again."""
         return sum(len(query_json(self.session, RoverKeys(rover).plan_latest, timeout_s))
                    for rover in self.rovers)
 
