@@ -127,10 +127,9 @@ def fit_plan(instance: Instance, plan: Plan, state: MissionState | None = None,
         fitted = Plan(visits=refilled.visits)
     if fitted.visits == plan.visits:
         return plan
-    final = set(fitted.nodes)
+    final, first = set(fitted.nodes), set(plan.nodes)
     info = {**plan.info, "data_fit": {"dropped": [n for n in plan.nodes if n not in final],
-                                      "inserted": [n for n in fitted.nodes
-                                                   if n not in set(plan.nodes)]}}
+                                      "inserted": [n for n in fitted.nodes if n not in first]}}
     if info.get("optimal"):  # optimal without the budget; its bound still holds
         info["optimal"] = False
     return Plan(visits=fitted.visits, solver=plan.solver, solve_time_s=plan.solve_time_s,

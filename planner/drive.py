@@ -7,7 +7,7 @@ its legs are straight lines that keep out of the rim outline (:mod:`planner.site
 a leg to or from one follows the surface:
 
 - **Profile.** A leg's straight horizontal segment is sampled every ``sample_step_m`` and
-  each sample is put on the prior (:func:`planner.sites.ground_z_m`, a downward ray); its
+  each sample is put on the prior (:func:`planner.pit_model.ground_z_m`, a downward ray); its
   length is the sum of the 3-D steps between samples.
 - **Slope, per direction.** Driving a -> b, every step's slope ``atan(dz / dh)`` must be at
   most ``max_slope_up_deg`` where it climbs and at most ``max_slope_down_deg`` where it
@@ -43,7 +43,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import shortest_path
 from shapely.geometry import Polygon
 
-from planner.pit_model import PitModel
+from planner.pit_model import PitModel, ground_z_m
 
 #: Directions of the samples round a site (standing slope, edge clearance).
 _N_AROUND = 16
@@ -82,12 +82,6 @@ class DriveLimits:
     def allowed_drop_m(self, d_m: np.ndarray | float) -> np.ndarray:
         """How much lower than the rover ground at horizontal distance ``d_m`` may lie."""
         return np.asarray(d_m, dtype=float) * self.tan_down + self.max_step_m
-
-
-def _ground_z_m(model: PitModel, xy_m: np.ndarray) -> np.ndarray:
-    from planner.sites import ground_z_m  # sites builds on this module; import late
-
-    return ground_z_m(model, xy_m)
 
 
 # ----- interior sites -----------------------------------------------------------------------
@@ -130,7 +124,7 @@ def interior_candidates(model: PitModel, spacing_m: float,
     """Grid points inside the rim outline where the rover may stand (module docstring)."""
     xy = interior_grid_xy(model.rim_polygon, spacing_m)
     n = len(xy)
-    z = _ground_z_m(model, xy)
+    z = ground_z_m(model, xy)
     reason = np.full(n, "", dtype=object)
     reason[~np.isfinite(z)] = "no ground"
     t = np.linspace(0.0, 2 * np.pi, _N_AROUND, endpoint=False)
@@ -140,7 +134,7 @@ def interior_candidates(model: PitModel, spacing_m: float,
     if ok.any():
         r = limits.sample_step_m
         around = (xy[ok, None, :] + r * ring[None]).reshape(-1, 2)
-        za = _ground_z_m(model, around).reshape(-1, _N_AROUND)
+        za = ground_z_m(model, around).reshape(-1, _N_AROUND)
         dz = np.abs(za - z[ok, None])
         steep = ~np.all(np.isfinite(za) & (dz <= r * steep_tan + 1e-9), axis=1)
         idx = np.flatnonzero(ok)
@@ -152,7 +146,7 @@ def interior_candidates(model: PitModel, spacing_m: float,
         low = np.zeros(len(idx), dtype=bool)
         for rad in radii:
             around = (xy[idx, None, :] + rad * ring[None]).reshape(-1, 2)
-            za = _ground_z_m(model, around).reshape(-1, _N_AROUND)
+            za = ground_z_m(model, around).reshape(-1, _N_AROUND)
             drop = z[idx, None] - za
             low |= ~np.all(np.isfinite(za) & (drop <= limits.allowed_drop_m(rad) + 1e-9), axis=1)
         reason[idx[low]] = "near a drop"
@@ -222,7 +216,7 @@ def surface_legs(model: PitModel, a_xyz_m: np.ndarray, b_xyz_m: np.ndarray,
     xy = a[owner, :2] + frac[:, None] * (b[owner, :2] - a[owner, :2])
     d = b[:, :2] - a[:, :2]
     side = np.c_[-d[:, 1], d[:, 0]] / np.maximum(h, 1e-12)[:, None]
-    z = _ground_z_m(model, xy)
+    z = ground_z_m(model, xy)
     first = np.r_[0, np.cumsum(steps + 1)[:-1]]
     last = first + steps
     z[first], z[last] = a[:, 2], b[:, 2]
@@ -230,7 +224,7 @@ def surface_legs(model: PitModel, a_xyz_m: np.ndarray, b_xyz_m: np.ndarray,
     if limits.edge_clearance_m > 0:
         for rad in _clearance_radii(limits):
             for sgn in (-1.0, 1.0):
-                zl = _ground_z_m(model, xy + sgn * rad * side[owner])
+                zl = ground_z_m(model, xy + sgn * rad * side[owner])
                 bad = ~np.isfinite(zl) | (z - zl > limits.allowed_drop_m(rad) + 1e-9)
                 lateral_ok &= ~np.bincount(owner, weights=bad, minlength=n).astype(bool)
     for i in range(n):
@@ -303,7 +297,7 @@ def _walk_profiles(model: PitModel, xyz: np.ndarray, pairs: list[tuple[int, int]
     f = [np.linspace(0.0, 1.0, n + 1) for n in k]
     xy = np.concatenate([p[i, :2] + fi[:, None] * (q[i, :2] - p[i, :2]) for i, fi in enumerate(f)])
     cut = np.cumsum([len(fi) for fi in f])[:-1]
-    z = np.split(_ground_z_m(model, xy), cut)
+    z = np.split(ground_z_m(model, xy), cut)
     for i, zi in enumerate(z):
         zi[0], zi[-1] = p[i, 2], q[i, 2]
     zc = np.concatenate(z)
@@ -315,7 +309,7 @@ def _walk_profiles(model: PitModel, xyz: np.ndarray, pairs: list[tuple[int, int]
                                   for i, fi in enumerate(f)])
         for rad in _clearance_radii(limits):
             for sgn in (-1.0, 1.0):
-                zl = _ground_z_m(model, xy + sgn * rad * side_xy)
+                zl = ground_z_m(model, xy + sgn * rad * side_xy)
                 bad |= ~np.isfinite(zl) | (zc - zl > limits.allowed_drop_m(rad) + 1e-9)
     clear = [not b.any() for b in np.split(bad, cut)]
     return [(np.full(n, h[i] / n), z[i], clear[i]) for i, n in enumerate(k)]

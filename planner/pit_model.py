@@ -46,3 +46,17 @@ class PitModel:
     @property
     def rim_polygon(self) -> Polygon:
         return Polygon(self.rim_xy_m)
+
+
+def ground_z_m(model: PitModel, xy_m: np.ndarray) -> np.ndarray:
+    """(N,) height of the first surface below each (N, 2) point (nan where there is none)."""
+    xy = np.asarray(xy_m, dtype=float).reshape(-1, 2)
+    if len(xy) == 0:
+        return np.zeros(0)
+    top = float(model.mesh.bounds[1, 2]) + 10.0
+    origins = np.c_[xy, np.full(len(xy), top)]
+    down = np.tile([0.0, 0.0, -1.0], (len(xy), 1))
+    locs, index_ray, _ = model.mesh.ray.intersects_location(origins, down, multiple_hits=False)
+    z = np.full(len(xy), np.nan)
+    z[index_ray] = locs[:, 2]
+    return z

@@ -27,6 +27,7 @@ from scipy.sparse.csgraph import shortest_path
 from shapely.geometry import LineString, Polygon
 
 from planner.drive import DriveLimits, interior_candidates, surface_legs
+from planner.pit_model import ground_z_m
 from planner.terrain import PitModel
 
 
@@ -191,20 +192,6 @@ def make_sites(model: PitModel, params: SiteParams) -> Sites:
     interior = np.r_[np.zeros(len(names), dtype=bool), np.ones(len(inner_names), dtype=bool)]
     return Sites(names=tuple(names + inner_names), xyz_m=xyz, dropped=dropped,
                  interior=interior, interior_rejected=rejected)
-
-
-def ground_z_m(model: PitModel, xy_m: np.ndarray) -> np.ndarray:
-    """(N,) height of the first surface below each (N, 2) point (nan where there is none)."""
-    xy = np.asarray(xy_m, dtype=float).reshape(-1, 2)
-    if len(xy) == 0:
-        return np.zeros(0)
-    top = float(model.mesh.bounds[1, 2]) + 10.0
-    origins = np.c_[xy, np.full(len(xy), top)]
-    down = np.tile([0.0, 0.0, -1.0], (len(xy), 1))
-    locs, index_ray, _ = model.mesh.ray.intersects_location(origins, down, multiple_hits=False)
-    z = np.full(len(xy), np.nan)
-    z[index_ray] = locs[:, 2]
-    return z
 
 
 def _source_xy(source: SiteSource, rim: Polygon) -> tuple[list[str], np.ndarray]:

@@ -127,14 +127,14 @@ def solve_checked(solver: Solver | str, instance: Instance, *,
         extra["objective"] = objective
     plan = solver.solve(instance, state=state, time_limit_s=time_limit_s, seed=seed,
                         on_progress=on_progress, **extra)
+    judge = objective if objective is not None else OPTWIND
     if instance.has_data_budget:  # the searches that plan time and distance only
-        plan = fit_plan(instance, plan, state, objective if objective is not None else OPTWIND)
+        plan = fit_plan(instance, plan, state, judge)
     elapsed = time.perf_counter() - t0
     problems = check_plan(instance, plan, state)
     if problems:
         raise InvalidPlanError(f"solver {solver.name!r} returned an invalid plan for "
                                f"{instance.name!r}: " + "; ".join(problems))
-    judge = objective if objective is not None else OPTWIND
     score = judge.score(instance, plan.nodes, state)
     return stamped(plan, solver.name, elapsed, score=score.summary(), objective=judge.name), score
 
