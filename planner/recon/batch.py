@@ -4,14 +4,16 @@ A search asks the gain of every candidate node, and the loss of every visit, aga
 one node at a time (:meth:`planner.recon.scorer.ModelScorer.gain`, the general rule of
 :mod:`planner.recon.models`) is a few milliseconds of numpy each. Here, in one vectorised pass:
 
-- :func:`fast_gains`: the nodes whose images join the main model alone (every edge they have
-  goes to it, directly or through another of their images) gain the new pairs' rates on its
-  patches; a node's images that touch no model make models of their own, valued exactly by
-  :func:`gains_alone`; the others (a node merging another model into the main one) are left
-  to the general rule;
+- :func:`fast_gains`: a node whose images touch no model but the main one: those of them that
+  join it, one at a time (each with ``join_inliers`` matches to the main model and the node's
+  images joined before it), gain the new pairs' rates on its patches, provided the rest of
+  them could not join it even all together (their matches to it sum below the limit); the
+  rest make models of their own, valued exactly by :func:`gains_alone`. A node touching one
+  other model and none of the main one's images leaves the main model as it is when what it
+  could make with that model is worth less. The others go to the general rule;
 - :func:`fast_losses`: a visit whose images are all in the main model, and whose removal leaves
-  it connected (a compiled search through the stored edges), loses its pairs' rates; the
-  others go to the general rule.
+  the rest one group (grown one image at a time from the first, a compiled search through
+  the stored edges), loses its pairs' rates; the others go to the general rule.
 
 Both return what the general rule returns, to rounding (the tests hold them to it).
 """
@@ -25,11 +27,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from planner.recon.arrays import distinct, union
-from planner.recon.kernels import stays_connected
+from planner.recon.graph import join_groups
+from planner.recon.kernels import grow_one_group
 from planner.recon.pairs import (
-    edge_log_odds_limit,
     entries_of_images,
-    match_log_odds,
+    expected_inliers,
+    match_log_inliers,
     pair_features,
     pair_rates,
     support_probability,
@@ -65,21 +68,18 @@ def fast_losses(sc: ModelScorer, nodes: Iterable[int]) -> np.ndarray:
     # it, some in another model: the general rule
     fast = visited & (n_in > 0) & (n_in == n_counted)
     slow = visited & (n_in > 0) & ~fast
-    # the rest of the main model must stay connected
-    members = np.array(sorted(main.members), dtype=np.int64)
-    local = np.full(t.n_images, -1, dtype=np.int64)
-    local[members] = np.arange(members.size)
-    a_ptr, a_nbr = sc.g.adjacency_csr(members, local)
+    # the rest of the main model must stay one group
+    members, a_ptr, a_nbr, a_w = sc.g.model_csr(main)
     for x in np.flatnonzero(fast).tolist():
         removed = np.zeros(members.size, dtype=np.bool_)
-        removed[local[imgs[owner == x]]] = True
-        if not stays_connected(a_ptr, a_nbr, removed):
+        removed[np.searchsorted(members, imgs[owner == x])] = True
+        if not grow_one_group(a_ptr, a_nbr, a_w, removed, sc.g.join):
             fast[x] = False
             slow[x] = True
     if fast.any():
         f_imgs = imgs[fast[owner]]
         f_owner = owner[fast[owner]]
-        _, _, ents, rate = sc.g.scan(f_imgs, sc.g.main)
+        _, _, _, ents, rate = sc.g.scan(f_imgs, sc.g.main)
         own = np.full(t.n_images, -1, dtype=np.int64)
         own[f_imgs] = f_owner
         e_owner = own[t.entry_image[ents]]
@@ -121,9 +121,8 @@ def fast_losses(sc: ModelScorer, nodes: Iterable[int]) -> np.ndarray:
 
 
 def fast_gains(sc: ModelScorer, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Gains of the nodes whose images all join the main model alone (every edge they
-    have goes to it, directly or through another of their images), in one pass; and a
-    mask of the others, for :meth:`gain`."""
+    """Gains of the nodes the module docstring's fast rule answers, in one pass; and a mask
+    of the others, for :meth:`gain`."""
     t = sc.table
     m = nodes.size
     out = np.zeros(m, dtype=float)
@@ -144,27 +143,34 @@ def fast_gains(sc: ModelScorer, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarr
         return out, slow
     owner_of_img = np.full(t.n_images, -1, dtype=np.int64)
     owner_of_img[imgs] = owner
-    new_e, old_e, ents, rate_main = sc.g.scan(imgs, sc.g.main)
+    new_e, old_e, new_w, ents, rate_main = sc.g.scan(imgs, sc.g.main)
     # pairs among each node's own images
     iptr, inner_a, inner_b = node_inner_pairs(t)
     sel = entries_of_images_range(iptr[nodes[cand]], iptr[nodes[cand] + 1])
     ia, ib = inner_a[sel], inner_b[sel]
     fresh_pair = (sc.g.comp[t.entry_image[ia]] < 0) & (sc.g.comp[t.entry_image[ib]] < 0)
     ia, ib = ia[fresh_pair], ib[fresh_pair]
-    ja, jb = node_edges(sc, nodes[cand], sc.g.comp < 0)
+    ja, jb, jw = node_edges(sc, nodes[cand], sc.g.comp < 0)
     other = sc.g.comp[old_e] != sc.g.main
-    linked = np.zeros(t.n_images, dtype=bool)
-    linked[new_e[~other]] = True
-    # images joined to a linked image of their node are linked too
-    if ja.size:
-        for _ in range(int(np.max(np.bincount(owner, minlength=m), initial=1))):
-            grow = linked[ja] != linked[jb]
-            if not grow.any():
-                break
-            linked[ja[grow]] = True
-            linked[jb[grow]] = True
-    links_main = np.zeros(m, dtype=bool)
-    links_main[owner[linked[imgs]]] = True
+    limit = sc.g.join
+    # each image's matches with the main model and the node's images joined to it before:
+    # it joins when they reach the limit, and then adds its own to its node's other images
+    acc = np.bincount(new_e[~other], weights=new_w[~other], minlength=t.n_images)
+    linked = acc >= limit
+    spread = np.zeros(t.n_images, dtype=bool)
+    while ja.size:
+        front = linked & ~spread
+        step_a, step_b = front[ja] & ~linked[jb], front[jb] & ~linked[ja]
+        if not (step_a.any() or step_b.any()):
+            break
+        spread |= front
+        np.add.at(acc, jb[step_a], jw[step_a])
+        np.add.at(acc, ja[step_b], jw[step_b])
+        linked |= acc >= limit
+    # the node's images left out could still join all together: the general rule decides
+    loose_sum = np.bincount(owner[~linked[imgs]], weights=acc[imgs[~linked[imgs]]], minlength=m)
+    near_main = np.zeros(m, dtype=bool)
+    near_main[owner[acc[imgs] > 0]] = True
     # what a node's images outside the main model could be worth at most: the models
     # they touch plus every patch they show, certain and shown; below the main model's
     # value they change nothing, else (or when they merge another model into the main
@@ -174,6 +180,10 @@ def fast_gains(sc: ModelScorer, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarr
                   np.array([sc.g.models[int(c)].value for c in sc.g.comp[old_e[other]]]))
     touches_other = np.zeros(m, dtype=bool)
     touches_other[owner_of_img[new_e[other]]] = True
+    # models touched per node: two of them may join through the node and then the main one
+    pair_key = distinct(owner_of_img[new_e[other]] * (int(sc.g.comp.max(initial=0)) + 1)
+                        + sc.g.comp[old_e[other]])
+    n_touched = np.bincount(pair_key // (int(sc.g.comp.max(initial=0)) + 1), minlength=m)
     loose = ~linked[t.entry_image[ents]]
     reach = np.bincount(owner_of_img[t.entry_image[ents[loose]]],
                         weights=t.patch_weight_m2[t.entry_patch[ents[loose]]], minlength=m)
@@ -184,9 +194,10 @@ def fast_gains(sc: ModelScorer, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarr
     loose_img = np.zeros(t.n_images, dtype=bool)
     loose_img[imgs[~linked[imgs]]] = True
     own, own_slow = gains_alone(sc, nodes, np.flatnonzero(plain), loose_img)
-    slow |= (touches_other & links_main) | (touches_other
-                                            & (other_best + cap * reach >= main.value))
     slow[plain] = own_slow[plain]
+    slow |= (touches_other & (near_main | (n_touched > 1)
+                              | (other_best + cap * reach >= main.value)))
+    slow |= loose_sum >= limit
     slow &= is_open
     ok_ent = ~slow[owner_of_img[t.entry_image[ents]]] & linked[t.entry_image[ents]]
     ok_in = (~slow[owner_of_img[t.entry_image[ia]]] & linked[t.entry_image[ia]]
@@ -220,17 +231,17 @@ def fast_gains(sc: ModelScorer, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 
 def node_edges(sc: ModelScorer, nodes: np.ndarray, keep: np.ndarray | None
-                 ) -> tuple[np.ndarray, np.ndarray]:
-    """The edges among each of ``nodes``' own images (both images with ``keep``), from
-    the instance's list of them (:func:`inner_edges`): an edge depends on its two images
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The weighted edges among each of ``nodes``' own images (both images with ``keep``),
+    from the instance's list of them (:func:`inner_edges`): an edge depends on its two images
     alone."""
-    ptr, a, b = inner_edges(sc.table, sc.params.match)
+    ptr, a, b, w = inner_edges(sc.table, sc.params.match)
     sel = entries_of_images_range(ptr[nodes], ptr[nodes + 1])
-    a, b = a[sel], b[sel]
+    a, b, w = a[sel], b[sel], w[sel]
     if keep is not None:
         ok = keep[a] & keep[b]
-        a, b = a[ok], b[ok]
-    return a, b
+        a, b, w = a[ok], b[ok], w[ok]
+    return a, b, w
 
 
 def gains_alone(sc: ModelScorer, nodes: np.ndarray, cand: np.ndarray,
@@ -253,24 +264,17 @@ def gains_alone(sc: ModelScorer, nodes: np.ndarray, cand: np.ndarray,
         owner, imgs = owner[keep[imgs]], imgs[keep[imgs]]
         both = keep[t.entry_image[ia]] & keep[t.entry_image[ib]]
         ia, ib = ia[both], ib[both]
-    ja, jb = node_edges(sc, nodes[cand], keep)
+    ja, jb, jw = node_edges(sc, nodes[cand], keep)
     owner_of_img = np.full(t.n_images, -1, dtype=np.int64)
     owner_of_img[imgs] = owner
-    # each image's group: the connected pieces of its node's images under their edges
+    # each image's group: what its node's images make alone under their weighted edges
     group = np.full(t.n_images, -1, dtype=np.int64)
     group[imgs] = imgs  # no edge: every image alone
-    if ja.size:  # the edges join images of one node only: components of them all at once
-        from scipy.sparse import coo_matrix
-        from scipy.sparse.csgraph import connected_components
-
+    if ja.size:  # the edges join images of one node only: the groups of them all at once
         local = np.full(t.n_images, -1, dtype=np.int64)
         local[imgs] = np.arange(imgs.size)
-        graph = coo_matrix((np.ones(ja.size), (local[ja], local[jb])),
-                           shape=(imgs.size, imgs.size))
-        _, lab = connected_components(graph, directed=False)
-        first = np.full(int(lab.max()) + 1, np.iinfo(np.int64).max, dtype=np.int64)
-        np.minimum.at(first, lab, imgs)
-        group[imgs] = first[lab]
+        lab = join_groups(imgs.size, local[ja], local[jb], jw, sc.g.join)
+        group[imgs] = imgs[lab]
     ents = entries_of_images(t, imgs)
     eps = sc.params.objective.first_view_weight
     g_ent = group[t.entry_image[ents]]
@@ -292,24 +296,27 @@ def gains_alone(sc: ModelScorer, nodes: np.ndarray, cand: np.ndarray,
 _INNER_EDGES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def inner_edges(table: ViewTable, match: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Every edge of the view graph between two images of one node, grouped by node
-    (cached per table and match parameters): ``ptr`` (N + 1,), image ``a``, image ``b``."""
+def inner_edges(table: ViewTable, match: Any
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Every weighted edge of the view graph between two images of one node, grouped by node
+    (cached per table and match parameters): ``ptr`` (N + 1,), image ``a``, image ``b``,
+    expected inliers ``w``."""
     per = _INNER_EDGES.setdefault(table, {})
     got = per.get(match)
     if got is None:
         iptr, ia, ib = node_inner_pairs(table)
         a, b, f = pair_features(table, ia, ib)
-        z = match_log_odds(f["overlap"], f["view_angle_deg"], f["ln_range_ratio"],
-                           f["sun_az_deg"], f["sun_el_deg"], match)
-        ok = (z >= edge_log_odds_limit(match)) & (f["overlap"] >= match.min_overlap)
-        a, b = a[ok], b[ok]
+        mu = expected_inliers(match_log_inliers(f["overlap"], f["view_angle_deg"],
+                                                f["ln_range_ratio"], f["sun_az_deg"],
+                                                f["sun_el_deg"], match))
+        ok = (mu > 0) & (f["overlap"] >= match.min_overlap)
+        a, b, mu = a[ok], b[ok], mu[ok]
         node = table.image_node[a]
         order = np.argsort(node, kind="stable")
-        a, b = a[order], b[order]
+        a, b, mu = a[order], b[order], mu[order]
         n_nodes = int(table.image_node.max(initial=-1)) + 1
         ptr = np.searchsorted(node[order], np.arange(n_nodes + 1)).astype(np.int64)
-        got = per[match] = (ptr, a, b)
+        got = per[match] = (ptr, a, b, mu)
     return got
 
 

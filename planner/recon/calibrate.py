@@ -10,14 +10,18 @@ coverage of each patch. The fit has three stages, each on the outcomes it is giv
    (``scipy.optimize.least_squares``, weights the patches' areas), for each
    ``support_pairs`` in 1..3, the best kept. The triangulation angles are the dense step's
    own settings and are not fitted.
-2. **Match** (:class:`planner.recon.params.MatchParams`): every two images of one loop whose
-   footprints share wall are an example, positive when structure from motion put both in one
-   model; a logistic regression on the log overlap and the squared view angle, log range
-   ratio and sun differences (their weights bounded to the signs the rule needs) gives the
-   intercept, the overlap weight and the scales.
-3. **Edges**: the edge probability (and a shift of the intercept) that make the whole
-   predictor's registered images and predicted coverage agree best with the loops
-   (a grid search: the view graph's components make the objective piecewise constant).
+2. **Match** (:class:`planner.recon.params.MatchParams`): every image pair a loop matched is an
+   example, with the two-view inliers structure from motion verified for it (the loop's
+   ``database.db``; outcomes without them give none); a least-squares fit of ``ln(1 +
+   inliers)`` on the log overlap and the squared view angle, log range ratio and sun
+   differences (their weights bounded to the signs the rule needs) gives the intercept, the
+   overlap weight and the scales. Without any such pair the match rule is kept.
+3. **Joins** (only when asked, ``fit_joins``): the join limit and a shift of the intercept that
+   make the whole predictor's registered images agree best with the loops, the predicted
+   coverage breaking near-ties (a grid search: the joined groups make the objective piecewise
+   constant). Otherwise the start's join limit is kept: judged by leaving one built-in pit
+   out at a time, the grid's choice moved between 50 and 400 inliers from fold to fold and
+   predicted worse on every pit than the start's 150 (docs/results/objective.md).
 
 :func:`evaluate` runs the whole predictor on other outcomes and reports, per outcome and per
 pit, predicted against reconstructed coverage, registration agreement and rank correlations.
@@ -68,6 +72,9 @@ class Outcome:
         The loop's coverage of the achievable wall, percent.
     optwind_pct : float
         The plan's OPTWIND model value, percent (NaN: unknown), for comparison.
+    pairs : (Q, 3) int, optional
+        Every image pair the loop matched: instance image a, image b, and the two-view
+        inliers structure from motion verified (0 for a pair that did not match).
     """
 
     pit: str
@@ -78,6 +85,7 @@ class Outcome:
     coverage: np.ndarray
     coverage_achievable_pct: float
     optwind_pct: float = float("nan")
+    pairs: np.ndarray | None = None
 
     @property
     def registered(self) -> np.ndarray:
@@ -194,59 +202,56 @@ def fit_dense(outcomes: Sequence[Outcome], start: DenseParams) -> tuple[DensePar
 # ----- stage 2: match ----------------------------------------------------------------------
 
 def _match_examples(o: Outcome) -> tuple[np.ndarray, np.ndarray]:
-    """(features (Q, 5), same model (Q,)) of every two images of ``o`` sharing footprint."""
+    """(features (Q, 6), ln(1 + inliers) (Q,)) of every pair ``o`` matched that shares
+    footprint on the prior: a constant, then the rule's terms."""
+    if o.pairs is None or len(o.pairs) == 0:
+        return np.zeros((0, 6)), np.zeros(0)
     t = view_table(o.instance)
-    imgs = np.unique(o.images)
-    model_of = np.full(t.n_images, -1, dtype=np.int64)
-    model_of[o.images] = o.model
-    ents = entries_of_images(t, imgs)
+    ents = entries_of_images(t, np.unique(o.images))
     ea, eb = entry_pairs(t, ents)
     if ea.size == 0:
-        return np.zeros((0, 5)), np.zeros(0, dtype=bool)
+        return np.zeros((0, 6)), np.zeros(0)
     a, b, f = pair_features(t, ea, eb)
-    x = np.column_stack([np.log(np.maximum(f["overlap"], 1e-6)), f["view_angle_deg"] ** 2,
-                         f["ln_range_ratio"] ** 2, f["sun_az_deg"] ** 2, f["sun_el_deg"] ** 2])
-    same = (model_of[a] >= 0) & (model_of[a] == model_of[b])
-    return x, same
+    pairs = np.asarray(o.pairs, dtype=np.int64)
+    lo, hi = np.minimum(pairs[:, 0], pairs[:, 1]), np.maximum(pairs[:, 0], pairs[:, 1])
+    key = a * t.n_images + b  # a < b, ascending
+    at = np.searchsorted(key, lo * t.n_images + hi)
+    known = (at < key.size) & (key[np.minimum(at, key.size - 1)] == lo * t.n_images + hi)
+    q = at[known]
+    x = np.column_stack([np.ones(q.size), np.log(np.maximum(f["overlap"][q], 1e-6)),
+                         f["view_angle_deg"][q] ** 2, f["ln_range_ratio"][q] ** 2,
+                         f["sun_az_deg"][q] ** 2, f["sun_el_deg"][q] ** 2])
+    return x, np.log1p(np.maximum(pairs[known, 2], 0).astype(float))
 
 
 def fit_match(outcomes: Sequence[Outcome], start: MatchParams) -> tuple[MatchParams, dict]:
     """Stage 2 of the module docstring."""
-    from scipy.optimize import minimize
+    from scipy.optimize import lsq_linear
 
     xs, ys = zip(*(_match_examples(o) for o in outcomes), strict=True)
-    x, y = np.vstack(xs), np.concatenate(ys).astype(float)
-    figures = {"match_pairs": int(x.shape[0]), "match_pairs_same_model": int(y.sum())}
-    if x.shape[0] < 10 or y.min() == y.max():
-        # every pair in one model (or none): nothing tells a match from a miss; keep start
+    x, y = np.vstack(xs), np.concatenate(ys)
+    figures = {"match_pairs": int(x.shape[0]),
+               "match_pairs_outcomes": int(sum(len(v) > 0 for v in ys))}
+    if x.shape[0] < 10 or np.ptp(y) == 0:
+        # no verified pairs (or all alike): nothing to fit the rule to; keep the start
         return start, {**figures, "match_fitted": 0}
     scale = np.maximum(np.abs(x).max(axis=0), 1e-9)
-    xn = x / scale
-    pos = max(float(y.mean()), 1e-6)
-    w = np.where(y > 0, 0.5 / pos, 0.5 / max(1.0 - pos, 1e-6))  # balanced classes
-
-    def nll(c: np.ndarray) -> tuple[float, np.ndarray]:
-        z = c[0] + xn @ c[1:]
-        p = 1.0 / (1.0 + np.exp(-z))
-        loss = np.sum(w * (np.logaddexp(0.0, z) - y * z))
-        g = (w * (p - y))
-        return float(loss), np.r_[g.sum(), xn.T @ g]
-
     # signs the rule needs: more overlap helps, every difference hurts
-    bounds = [(None, None), (0.0, None)] + [(None, -1e-6)] * 4
-    c0 = np.array([1.0, 1.0, -1.0, -1.0, -1.0, -1.0])
-    res = minimize(nll, c0, jac=True, method="L-BFGS-B", bounds=bounds)
-    c = res.x
-    coef = c[1:] / scale
+    lo = np.array([-np.inf, 0.0, -np.inf, -np.inf, -np.inf, -np.inf])
+    hi = np.array([np.inf, np.inf, 0.0, 0.0, 0.0, 0.0])
+    res = lsq_linear(x / scale, y, bounds=(lo * scale, hi * scale))
+    coef = res.x / scale
 
     def scale_of(k: int, cap: float) -> float:
         return float(min(1.0 / math.sqrt(max(-coef[k], 1e-12)), cap))
 
-    got = replace(start, intercept=float(c[0]), overlap_weight=float(coef[0]),
-                  view_angle_scale_deg=scale_of(1, 180.0), range_ratio_scale=scale_of(2, 10.0),
-                  sun_azimuth_scale_deg=scale_of(3, 720.0),
-                  sun_elevation_scale_deg=scale_of(4, 360.0))
-    return got, {**figures, "match_fitted": 1}
+    got = replace(start, intercept=float(coef[0]), overlap_weight=float(coef[1]),
+                  view_angle_scale_deg=scale_of(2, 180.0), range_ratio_scale=scale_of(3, 10.0),
+                  sun_azimuth_scale_deg=scale_of(4, 720.0),
+                  sun_elevation_scale_deg=scale_of(5, 360.0))
+    resid = y - x @ coef
+    return got, {**figures, "match_fitted": 1,
+                 "match_rms_ln_inliers": float(np.sqrt(np.mean(resid ** 2)))}
 
 
 # ----- stage 3 and the judge ---------------------------------------------------------------
@@ -258,36 +263,51 @@ def _registration_agreement(o: Outcome, params: ReconParams) -> tuple[float, flo
     return agree, pred.coverage_pct, pred
 
 
+JOIN_INLIERS = (50.0, 100.0, 150.0, 250.0, 400.0, 650.0, 1000.0)
+INTERCEPT_SHIFTS = (-0.5, 0.0, 0.5)
+
+
 def fit_edges(outcomes: Sequence[Outcome], params: ReconParams) -> tuple[ReconParams, dict]:
-    """Stage 3 of the module docstring: the edge probability and an intercept shift."""
+    """Stage 3 of the module docstring: the join limit and an intercept shift."""
     best: tuple[float, ReconParams, float, float] | None = None
-    for shift in (-2.0, -1.0, 0.0, 1.0, 2.0):
-        for prob in (0.2, 0.35, 0.5, 0.65, 0.8):
+    for shift in INTERCEPT_SHIFTS:
+        for join in JOIN_INLIERS:
             m = replace(params.match, intercept=params.match.intercept + shift,
-                        edge_probability=prob)
+                        join_inliers=join)
             p = replace(params, match=m)
             agree, err = [], []
             for o in outcomes:
                 a, cov, _ = _registration_agreement(o, p)
                 agree.append(a)
                 err.append(abs(cov - o.coverage_achievable_pct))
-            loss = (1.0 - float(np.mean(agree))) * 100.0 + float(np.mean(err))
+            # the join limit decides registration: judged by it, the coverage error only
+            # breaking near-ties (the dense stage has fitted the coverage given registration)
+            loss = (1.0 - float(np.mean(agree))) * 100.0 + 0.1 * float(np.mean(err))
             if best is None or loss < best[0]:
                 best = (loss, p, float(np.mean(agree)), float(np.mean(err)))
     assert best is not None
     return best[1], {"fit_registration_agreement": best[2], "fit_mean_abs_error_pct": best[3]}
 
 
-def fit(outcomes: Sequence[Outcome], start: ReconParams) -> tuple[ReconParams, dict]:
-    """All three stages on ``outcomes``; returns the parameters and the fit's figures."""
+def fit(outcomes: Sequence[Outcome], start: ReconParams, *, fit_joins: bool = False
+        ) -> tuple[ReconParams, dict]:
+    """The stages of the module docstring on ``outcomes`` (the third with ``fit_joins``);
+    returns the parameters and the fit's figures."""
     dense, f1 = fit_dense(outcomes, start.dense)
     match, f2 = fit_match(outcomes, start.match)
-    params, f3 = fit_edges(outcomes, replace(start, dense=dense, match=match))
+    params = replace(start, dense=dense, match=match)
+    if fit_joins:
+        params, f3 = fit_edges(outcomes, params)
+    else:
+        agree = [_registration_agreement(o, params)[0] for o in outcomes]
+        f3 = {"fit_registration_agreement": float(np.mean(agree)) if agree else float("nan"),
+              "joins_fitted": 0}
     return params, {**f1, **f2, **f3, "outcomes": len(outcomes),
                     "pits": sorted({o.pit for o in outcomes})}
 
 
-def cross_validate(outcomes: Sequence[Outcome], start: ReconParams) -> dict:
+def cross_validate(outcomes: Sequence[Outcome], start: ReconParams, *,
+                   fit_joins: bool = False) -> dict:
     """Leave one pit out: each pit of ``outcomes`` judged by a fit on the others (to choose
     between variants of the predictor without looking at the pits held out of the fit)."""
     rows: list[dict] = []
@@ -295,7 +315,7 @@ def cross_validate(outcomes: Sequence[Outcome], start: ReconParams) -> dict:
         rest = [o for o in outcomes if o.pit != pit]
         if not rest:
             continue
-        params, _ = fit(rest, start)
+        params, _ = fit(rest, start, fit_joins=fit_joins)
         rows += evaluate([o for o in outcomes if o.pit == pit], params)["rows"]
     errors = [abs(r["error_pct"]) for r in rows]
     return {"rows": rows, "mean_abs_error_pct": float(np.mean(errors)) if rows else float("nan"),

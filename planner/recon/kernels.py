@@ -4,8 +4,8 @@ For each new image, every footprint entry is paired with the counted entries of 
 (the per-patch lists :class:`planner.recon.scorer.ModelScorer` keeps); the shared area and
 the area-weighted sums of the rays' cosine and of the log range ratio are gathered per
 counted image,
-and each counted image the rule of :class:`planner.recon.params.MatchParams` accepts is an
-edge. In the same pass each new entry gathers the rate
+and each counted image the rule of :class:`planner.recon.params.MatchParams` expects
+matches with is a weighted edge. In the same pass each new entry gathers the rate
 (:class:`planner.recon.params.DenseParams`) its pairs with images of one given model would
 add. The arithmetic is that of :mod:`planner.recon.pairs`, in a different order of summation.
 """
@@ -25,16 +25,18 @@ def scan_new_images(ents: np.ndarray, img_ptr: np.ndarray, new_imgs: np.ndarray,
                     entry_area: np.ndarray, image_area: np.ndarray, sun_az: np.ndarray,
                     sun_el: np.ndarray, comp: np.ndarray, target: int, quality: np.ndarray,
                     match: np.ndarray, dense: np.ndarray):
-    """Edges of new images to counted ones, and each new entry's rate with model ``target``.
+    """Weighted edges of new images to counted ones, and each new entry's rate with model
+    ``target``.
 
     ``ents[img_ptr[x]:img_ptr[x + 1]]`` are the entries of new image ``new_imgs[x]``.
     ``match`` = (intercept, overlap_weight, min_overlap, view_angle_scale_deg,
-    range_ratio_scale, sun_azimuth_scale_deg, sun_elevation_scale_deg, log-odds limit);
+    range_ratio_scale, sun_azimuth_scale_deg, sun_elevation_scale_deg);
     ``dense`` = (pair_rate, cosine of max_angle_deg, cosine of min_angle_deg,
     sun_azimuth_scale_deg, sun_elevation_scale_deg).
 
-    Returns (edge_new (M,), edge_old (M,), rate (E,)): the new and counted image of each
-    edge, and per entry of ``ents`` the rate of its pairs with counted images of ``target``.
+    Returns (edge_new (M,), edge_old (M,), edge_inliers (M,), rate (E,)): the new and counted
+    image of each edge and its expected inliers, and per entry of ``ents`` the rate of its
+    pairs with counted images of ``target``.
     """
     n_img = image_area.shape[0]
     acc_w = np.zeros(n_img)
@@ -45,6 +47,7 @@ def scan_new_images(ents: np.ndarray, img_ptr: np.ndarray, new_imgs: np.ndarray,
     cap = 64 + 8 * new_imgs.shape[0]
     e_new = np.empty(cap, dtype=np.int64)
     e_old = np.empty(cap, dtype=np.int64)
+    e_w = np.empty(cap)
     m = 0
     rate = np.zeros(ents.shape[0])
     to_deg = 180.0 / math.pi
@@ -87,31 +90,37 @@ def scan_new_images(ents: np.ndarray, img_ptr: np.ndarray, new_imgs: np.ndarray,
             z = (match[0] + match[1] * math.log(overlap)
                  - (ang / match[3]) ** 2 - (acc_r[i] / sw / match[4]) ** 2
                  - (daz / match[5]) ** 2 - (dele / match[6]) ** 2)
-            if z >= match[7] and overlap >= match[2]:
+            if z > 0.0 and overlap >= match[2]:
                 if m == cap:
                     cap *= 2
                     grown_n = np.empty(cap, dtype=np.int64)
                     grown_o = np.empty(cap, dtype=np.int64)
+                    grown_w = np.empty(cap)
                     grown_n[:m] = e_new[:m]
                     grown_o[:m] = e_old[:m]
-                    e_new, e_old = grown_n, grown_o
+                    grown_w[:m] = e_w[:m]
+                    e_new, e_old, e_w = grown_n, grown_o, grown_w
                 e_new[m] = j
                 e_old[m] = i
+                e_w[m] = math.expm1(z)
                 m += 1
             acc_w[i] = 0.0
             acc_d[i] = 0.0
             acc_r[i] = 0.0
             light[i] = -1.0
-    return e_new[:m].copy(), e_old[:m].copy(), rate
+    return e_new[:m].copy(), e_old[:m].copy(), e_w[:m].copy(), rate
 
 
 @numba.njit(cache=True, nogil=True)
-def stays_connected(ptr: np.ndarray, nbr: np.ndarray, removed: np.ndarray) -> bool:
-    """Whether the graph of CSR adjacency (``ptr``, ``nbr``; vertices ``0..V-1``) stays
-    connected once the vertices with ``removed`` True are taken out (an empty rest counts as
-    connected)."""
+def grow_one_group(ptr: np.ndarray, nbr: np.ndarray, weight: np.ndarray, removed: np.ndarray,
+                   limit: float) -> bool:
+    """Whether the vertices not ``removed`` of the weighted CSR graph (``ptr``, ``nbr``,
+    ``weight``; vertices ``0..V-1``) grow into one group from the first of them, a vertex at a
+    time, each with summed weight ``>= limit`` to the vertices grown before
+    (:func:`planner.recon.graph.grows_whole`). An empty rest counts as one group."""
     n = ptr.shape[0] - 1
     seen = np.zeros(n, dtype=np.bool_)
+    acc = np.zeros(n)
     stack = np.empty(n, dtype=np.int64)
     left = 0
     start = -1
@@ -131,7 +140,10 @@ def stays_connected(ptr: np.ndarray, nbr: np.ndarray, removed: np.ndarray) -> bo
         top -= 1
         for q in range(ptr[v], ptr[v + 1]):
             u = nbr[q]
-            if not seen[u] and not removed[u]:
+            if seen[u] or removed[u]:
+                continue
+            acc[u] += weight[q]
+            if acc[u] >= limit:
                 seen[u] = True
                 reached += 1
                 top += 1
@@ -146,5 +158,5 @@ def warm_up() -> None:
     f1 = np.zeros(1)
     scan_new_images(z1[:0], np.zeros(2, dtype=np.int64), z1, np.zeros((1, 1), dtype=np.int64),
                     z1, z1, z1, np.zeros((1, 3)), f1, f1, f1, f1, f1, z1, 0, f1,
-                    np.ones(8), np.ones(5))
-    stays_connected(np.zeros(2, dtype=np.int64), z1[:0], np.zeros(1, dtype=np.bool_))
+                    np.ones(7), np.ones(5))
+    grow_one_group(np.zeros(2, dtype=np.int64), z1[:0], f1[:0], np.zeros(1, dtype=np.bool_), 1.0)

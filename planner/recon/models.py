@@ -1,22 +1,26 @@
-"""The counted images' models: the view graph's components as images come and go.
+"""The counted images' models: the view graph's joined groups as images come and go.
 
 :class:`ModelGraph` is what :class:`planner.recon.scorer.ModelScorer` keeps, none of it
 quadratic in the instance:
 
 - per patch, the footprint entries of the counted images that hold it (a short list each);
-- per counted image, its model (component) and its matching neighbours (the view graph's
-  edges among counted images);
+- per counted image, its model and its matching neighbours with their expected inliers (the
+  view graph's weighted edges among counted images); per model, its summed inliers with
+  every other model (``links``, each below the join limit);
 - per model (:class:`Model`), its members, each patch's rate ``lambda`` and how many members
   show it, and its value (:func:`planner.recon.predict.component_value`'s).
 
 Adding images finds their entry pairs with the counted entries of the same patches (the
-compiled scan of :mod:`planner.recon.kernels`), hence their edges; the models those edges
-touch merge with them (one touched: its rates gain the new pairs only; several: the smaller
-ones' rates and their cross pairs are added to the largest's). Removing images takes their
-pairs off their model when the rest stays connected (a search through the stored edges), and
-recomputes each piece when the rest falls apart. Every change stamps the patches it touched
-(``patch_version``), or the whole graph when the main model is another one
-(``main_version``), so that values cached elsewhere know when they are stale.
+compiled scan of :mod:`planner.recon.kernels`), hence their weighted edges; the new images
+and the models, as single vertices with their summed links, are joined by
+:func:`planner.recon.graph.join_groups` (a model can join through another one the new images
+linked it to); a group with one model gains the new pairs' rates only, one with several gets
+the smaller ones' rates and their cross pairs added to the largest's. Removing images takes
+their pairs off their model when the rest still makes one group, and recomputes each piece
+when it falls apart (the pieces cannot join another model: their links only fell). Every
+change stamps the patches it touched (``patch_version``), or the whole graph when the main
+model is another one (``main_version``), so that values cached elsewhere know when they are
+stale.
 """
 
 from __future__ import annotations
@@ -27,14 +31,14 @@ import numpy as np
 
 from planner.problem import Instance
 from planner.recon.arrays import distinct
-from planner.recon.graph import components, connected_pieces
+from planner.recon.graph import join_groups
 from planner.recon.kernels import scan_new_images
 from planner.recon.pairs import (
     angle_window,
-    edge_log_odds_limit,
     entries_of_images,
     entry_pairs,
-    match_log_odds,
+    expected_inliers,
+    match_log_inliers,
     pair_features,
     pair_rates,
     support_probability,
@@ -45,19 +49,24 @@ from planner.recon.table import ViewTable, entry_quality, view_table
 
 @dataclass
 class Model:
-    """One connected component of counted images."""
+    """One model: a joined group of counted images."""
 
     members: set[int]
     rate: np.ndarray  # (P,) float
     shown: np.ndarray  # (P,) int64, members holding the patch
     value: float
+    # its weighted edges among its members as CSR (sorted members, ptr, nbr, weight), built
+    # on first use: a model's members and their edges to each other never change (a change
+    # makes a new Model)
+    csr: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def key(self) -> tuple[float, int, int]:
         """The main model is the one of the largest key."""
         return (self.value, len(self.members), -min(self.members))
 
     def copy(self) -> Model:
-        return Model(set(self.members), self.rate.copy(), self.shown.copy(), self.value)
+        return Model(set(self.members), self.rate.copy(), self.shown.copy(), self.value,
+                     self.csr)
 
 
 @dataclass
@@ -93,7 +102,8 @@ class ModelGraph:
         t = self.table
         self.comp = np.full(t.n_images, -1, dtype=np.int64)
         self.models: dict[int, Model] = {}
-        self.adj: dict[int, set[int]] = {}
+        self.adj: dict[int, dict[int, float]] = {}
+        self.links: dict[int, dict[int, float]] = {}
         self.next_label = 0
         per_patch = np.bincount(t.entry_patch, minlength=t.n_patches)
         self.cap = max(4, int(min(per_patch.max(initial=0), 16)))
@@ -109,8 +119,9 @@ class ModelGraph:
         mp, dp = params.match, params.dense
         self.match_args = np.array([mp.intercept, mp.overlap_weight, mp.min_overlap,
                                     mp.view_angle_scale_deg, mp.range_ratio_scale,
-                                    mp.sun_azimuth_scale_deg, mp.sun_elevation_scale_deg,
-                                    edge_log_odds_limit(mp)], dtype=float)
+                                    mp.sun_azimuth_scale_deg, mp.sun_elevation_scale_deg],
+                                   dtype=float)
+        self.join = float(mp.join_inliers)
         cos_lo, cos_hi = angle_window(dp)
         self.dense_args = np.array([dp.pair_rate, cos_lo, cos_hi, dp.sun_azimuth_scale_deg,
                                     dp.sun_elevation_scale_deg], dtype=float)
@@ -139,7 +150,8 @@ class ModelGraph:
         for name in ("comp", "plist", "pcnt", "ppos", "patch_version"):
             setattr(other, name, getattr(self, name).copy())
         other.models = {k: m.copy() for k, m in self.models.items()}
-        other.adj = {k: set(v) for k, v in self.adj.items()}
+        other.adj = {k: dict(v) for k, v in self.adj.items()}
+        other.links = {k: dict(v) for k, v in self.links.items()}
         return other
 
     @property
@@ -157,13 +169,94 @@ class ModelGraph:
         self.main_version = self.version
 
     def adjacency_csr(self, members: np.ndarray, local: np.ndarray
-                       ) -> tuple[np.ndarray, np.ndarray]:
-        """The view graph among ``members`` as CSR over their local indices."""
-        nbrs = [np.array([local[v] for v in self.adj.get(int(i), ()) if local[v] >= 0],
-                         dtype=np.int64) for i in members.tolist()]
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The weighted view graph among ``members`` as CSR over their local indices:
+        ``ptr``, ``nbr``, ``weight``."""
+        nbrs, ws = [], []
+        for i in members.tolist():
+            d = self.adj.get(int(i), {})
+            nbrs.append(np.array([local[v] for v in d if local[v] >= 0], dtype=np.int64))
+            ws.append(np.array([x for v, x in d.items() if local[v] >= 0], dtype=float))
         ptr = np.r_[0, np.cumsum([x.size for x in nbrs])].astype(np.int64)
         nbr = np.concatenate(nbrs) if nbrs else np.zeros(0, dtype=np.int64)
-        return ptr, nbr.astype(np.int64)
+        wt = np.concatenate(ws) if ws else np.zeros(0)
+        return ptr, nbr.astype(np.int64), wt.astype(float)
+
+    def model_csr(self, model: Model) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``model``'s weighted edges among its members: (sorted members, ptr, nbr, weight)
+        over the members' local indices, kept on the model."""
+        if model.csr is None:
+            members = np.array(sorted(model.members), dtype=np.int64)
+            local = np.full(self.table.n_images, -1, dtype=np.int64)
+            local[members] = np.arange(members.size)
+            model.csr = (members, *self.adjacency_csr(members, local))
+        return model.csr
+
+    def still_one(self, model: Model, lost: np.ndarray) -> bool:
+        """Whether ``model`` without the images ``lost`` certainly stays one group
+        (:func:`planner.recon.graph.grows_whole`'s test, compiled)."""
+        from planner.recon.kernels import grow_one_group
+
+        members, ptr, nbr, w = self.model_csr(model)
+        removed = np.zeros(members.size, dtype=np.bool_)
+        removed[np.searchsorted(members, lost)] = True
+        return bool(grow_one_group(ptr, nbr, w, removed, self.join))
+
+    def relink_group(self, label: int, absorbed: list[int], new_images: list[int]) -> None:
+        """``links`` after model ``label`` was made of the models ``absorbed`` and the images
+        ``new_images`` (their edges already stored): the absorbed models' links summed, plus
+        the new images' edges to other models."""
+        row: dict[int, float] = {}
+        gone = set(absorbed)
+        for c in absorbed:
+            for d, x in self.links.pop(c, {}).items():
+                if d not in gone:
+                    row[d] = row.get(d, 0.0) + x
+        for d in list(row):
+            for c in absorbed:
+                self.links.get(d, {}).pop(c, None)
+        for i in new_images:
+            for y, x in self.adj.get(i, {}).items():
+                cy = int(self.comp[y])
+                if cy >= 0 and cy != label:
+                    row[cy] = row.get(cy, 0.0) + x
+        if row:
+            self.links[label] = row
+            for d, x in row.items():
+                self.links.setdefault(d, {})[label] = x
+
+    def relink(self) -> None:
+        """``links`` from the stored edges: each two models' summed expected inliers."""
+        links: dict[int, dict[int, float]] = {}
+        comp = self.comp
+        for x, d in self.adj.items():
+            cx = int(comp[x])
+            for y, w in d.items():
+                cy = int(comp[y])
+                if x < y and cx != cy and cx >= 0 and cy >= 0:
+                    row = links.setdefault(cx, {})
+                    row[cy] = row.get(cy, 0.0) + w
+                    col = links.setdefault(cy, {})
+                    col[cx] = col.get(cx, 0.0) + w
+        self.links = links
+
+    def join_within(self, images: list[int]) -> list[list[int]]:
+        """The groups ``images`` make on their own (the stored edges among them), each
+        sorted, in order of their smallest image."""
+        local = {v: k for k, v in enumerate(images)}
+        a, b, w = [], [], []
+        for x in images:
+            for y, z in self.adj.get(x, {}).items():
+                if x < y and y in local:
+                    a.append(local[x])
+                    b.append(local[y])
+                    w.append(z)
+        lab = join_groups(len(images), np.array(a, dtype=np.int64), np.array(b, dtype=np.int64),
+                          np.array(w, dtype=float), self.join)
+        groups: dict[int, list[int]] = {}
+        for k, g in enumerate(lab.tolist()):
+            groups.setdefault(g, []).append(images[k])
+        return [sorted(v) for _, v in sorted(groups.items(), key=lambda kv: min(kv[1]))]
 
     # ----- updates ---------------------------------------------------------------------
 
@@ -182,21 +275,21 @@ class ModelGraph:
         return new, old
 
     def scan(self, imgs: np.ndarray, target: int
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Edges of the uncounted ``imgs`` to counted images (new, old), their entries, and
-        each entry's rate with the counted images of model ``target``
-        (:func:`planner.recon.kernels.scan_new_images`)."""
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Weighted edges of the uncounted ``imgs`` to counted images (new, old, expected
+        inliers), their entries, and each entry's rate with the counted images of model
+        ``target`` (:func:`planner.recon.kernels.scan_new_images`)."""
         t = self.table
         ptr = t.foot_ptr
         counts = ptr[imgs + 1] - ptr[imgs]
         ents = entries_of_images(t, imgs)
         img_ptr = np.r_[0, np.cumsum(counts)].astype(np.int64)
-        e_new, e_old, rate = scan_new_images(
+        e_new, e_old, e_w, rate = scan_new_images(
             ents, img_ptr, imgs.astype(np.int64), self.plist, self.pcnt, t.entry_image,
             t.entry_patch, t.entry_ray, t.entry_log_range, t.entry_area_m2, t.image_area_m2,
             t.image_sun_az_deg, t.image_sun_el_deg, self.comp, int(target), self.quality,
             self.match_args, self.dense_args)
-        return e_new, e_old, ents, rate
+        return e_new, e_old, e_w, ents, rate
 
     def insert_entries(self, entries: np.ndarray) -> None:
         t = self.table
@@ -230,17 +323,19 @@ class ModelGraph:
             self.pcnt[k] = last
 
     # ----- the general rule --------------------------------------------------------------
-    def edges(self, ea: np.ndarray, eb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The image pairs among entry pairs that pass the match rule."""
+    def edges(self, ea: np.ndarray, eb: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The weighted edges (image a, image b, expected inliers) among entry pairs."""
         if ea.size == 0:
             empty = np.zeros(0, dtype=np.int64)
-            return empty, empty
+            return empty, empty, np.zeros(0)
         a, b, f = pair_features(self.table, ea, eb)
         p = self.params.match
-        z = match_log_odds(f["overlap"], f["view_angle_deg"], f["ln_range_ratio"],
-                           f["sun_az_deg"], f["sun_el_deg"], p)
-        ok = (z >= edge_log_odds_limit(p)) & (f["overlap"] >= p.min_overlap)
-        return a[ok], b[ok]
+        mu = expected_inliers(match_log_inliers(f["overlap"], f["view_angle_deg"],
+                                                f["ln_range_ratio"], f["sun_az_deg"],
+                                                f["sun_el_deg"], p))
+        ok = (mu > 0) & (f["overlap"] >= p.min_overlap)
+        return a[ok], b[ok], mu[ok]
 
     def rates(self, ea: np.ndarray, eb: np.ndarray) -> np.ndarray:
         """(P,) the rates the entry pairs add."""
@@ -267,20 +362,32 @@ class ModelGraph:
         ea, eb = entry_pairs(self.table, ents)
         return self.rates(ea, eb), self.shown(images)
 
-    def plan_add(self, imgs: np.ndarray) -> tuple[list[Group], tuple[np.ndarray, np.ndarray]]:
+    def plan_add(self, imgs: np.ndarray
+                 ) -> tuple[list[Group], tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """The models the uncounted images ``imgs`` would make with the counted ones, and the
-        edges they would add (pairs of image ids)."""
+        weighted edges they would add (image a, image b, expected inliers)."""
         t = self.table
-        new_e, old_e, ents, rate_main = self.scan(imgs, self.main)
+        new_e, old_e, new_w, ents, rate_main = self.scan(imgs, self.main)
         ia, ib = entry_pairs(t, ents)  # among the new images themselves
-        ja, jb = self.edges(ia, ib)
+        ja, jb, jw = self.edges(ia, ib)
         n_new = imgs.size
         local = np.full(t.n_images, -1, dtype=np.int64)
         local[imgs] = np.arange(n_new)
-        touched = distinct(self.comp[old_e])
+        # every model is one vertex after the new images', with its links to the others
+        touched = np.array(sorted(self.models), dtype=np.int64)
         tok = n_new + np.searchsorted(touched, self.comp[old_e])
-        lab = components(n_new + touched.size, np.r_[local[new_e], local[ja]],
-                         np.r_[tok, local[jb]])
+        la, lb, lw = [], [], []
+        for c, row in self.links.items():
+            for d, x in row.items():
+                if c < d:
+                    la.append(c)
+                    lb.append(d)
+                    lw.append(x)
+        la_ = n_new + np.searchsorted(touched, np.array(la, dtype=np.int64))
+        lb_ = n_new + np.searchsorted(touched, np.array(lb, dtype=np.int64))
+        lab = join_groups(n_new + touched.size, np.r_[local[new_e], local[ja], la_],
+                          np.r_[tok, local[jb], lb_], np.r_[new_w, jw, np.array(lw, float)],
+                          self.join)
         ent_lab = lab[local[t.entry_image[ents]]]
         inner_lab = lab[local[t.entry_image[ia]]]
         inner_ok = inner_lab == lab[local[t.entry_image[ib]]]
@@ -340,25 +447,26 @@ class ModelGraph:
                                                - (base.shown[changed] > 0)))))
             groups.append(Group(g_imgs.tolist(), absorbed, rate, shown, base.value + delta,
                                  changed))
-        return groups, (np.r_[new_e, ja], np.r_[old_e, jb])
+        return groups, (np.r_[new_e, ja], np.r_[old_e, jb], np.r_[new_w, jw])
 
     def value_after(self, groups: list[Group]) -> float:
         absorbed = {c for g in groups for c in g.absorbed}
         best = max((m.value for c, m in self.models.items() if c not in absorbed), default=0.0)
         return max([best, *(g.value for g in groups)])
 
-    def commit(self, planned: tuple[list[Group], tuple[np.ndarray, np.ndarray]],
+    def commit(self, planned: tuple[list[Group], tuple[np.ndarray, np.ndarray, np.ndarray]],
                 imgs: np.ndarray) -> None:
-        """Apply :meth:`_plan_add`'s outcome for the new images ``imgs``."""
+        """Apply :meth:`plan_add`'s outcome for the new images ``imgs``."""
         t = self.table
-        groups, (ea_, eb_) = planned
+        groups, (ea_, eb_, ew_) = planned
         ents = entries_of_images(t, imgs)
         old_main = self.models.get(self.main)
         old_members = old_main.members if old_main is not None else set()
         changed = [ents]
-        for a, b in zip(ea_.tolist(), eb_.tolist(), strict=True):
-            self.adj.setdefault(a, set()).add(b)
-            self.adj.setdefault(b, set()).add(a)
+        made: list[tuple[int, list[int], list[int]]] = []
+        for a, b, w in zip(ea_.tolist(), eb_.tolist(), ew_.tolist(), strict=True):
+            self.adj.setdefault(a, {})[b] = w
+            self.adj.setdefault(b, {})[a] = w
         for g in groups:
             members = set(g.images)
             for c in g.absorbed:
@@ -370,6 +478,9 @@ class ModelGraph:
             self.next_label += 1
             self.models[label] = Model(members, g.rate, g.shown, g.value)
             self.comp[np.fromiter(members, dtype=np.int64)] = label
+            made.append((label, g.absorbed, g.images))
+        for label, absorbed, new_images in made:
+            self.relink_group(label, absorbed, new_images)
         self.insert_entries(ents)
         self.pick_main()
         self.touch(np.concatenate(changed))
@@ -395,7 +506,8 @@ class ModelGraph:
             if not rest:
                 out[c] = []
                 continue
-            pieces = connected_pieces(rest, self.adj)
+            pieces = ([sorted(rest)] if self.still_one(model, lost)
+                      else self.join_within(sorted(rest)))
             if len(pieces) == 1:
                 ents = entries_of_images(t, lost)
                 na, nb = self.counted_partners(ents)
@@ -433,11 +545,12 @@ class ModelGraph:
                 self.models[label] = Model(set(members), rate, shown, value)
                 self.comp[np.array(members, dtype=np.int64)] = label
         for i in imgs.tolist():
-            for nb in self.adj.pop(i, set()):
-                self.adj.get(nb, set()).discard(i)
+            for nb in self.adj.pop(i, {}):
+                self.adj.get(nb, {}).pop(i, None)
         self.comp[imgs] = -1
         ents = entries_of_images(t, imgs)
         self.drop_entries(ents)
+        self.relink()
         self.pick_main()
         self.touch(ents)
         new_main = self.models.get(self.main)
@@ -449,14 +562,14 @@ class ModelGraph:
         t = self.table
         ents = entries_of_images(t, images)
         ea, eb = entry_pairs(t, ents)
-        a, b = self.edges(ea, eb)
+        a, b, w = self.edges(ea, eb)
         self.adj = {}
-        for x, y in zip(a.tolist(), b.tolist(), strict=True):
-            self.adj.setdefault(x, set()).add(y)
-            self.adj.setdefault(y, set()).add(x)
+        for x, y, z in zip(a.tolist(), b.tolist(), w.tolist(), strict=True):
+            self.adj.setdefault(x, {})[y] = z
+            self.adj.setdefault(y, {})[x] = z
         local = np.full(t.n_images, -1, dtype=np.int64)
         local[images] = np.arange(images.size)
-        lab = components(images.size, local[a], local[b])
+        lab = join_groups(images.size, local[a], local[b], w, self.join)
         self.comp[:] = -1
         self.models = {}
         for g in distinct(lab).tolist():
@@ -471,5 +584,6 @@ class ModelGraph:
         self.pcnt[:] = 0
         self.ppos[:] = -1
         self.insert_entries(ents)
+        self.relink()
         self.pick_main()
         self.touch_all()

@@ -1,4 +1,4 @@
-"""Two images: do they match (an edge of the view graph), and what stereo do they give a patch.
+"""Two images: how well they match (an edge of the view graph), and what stereo they give a patch.
 
 The rules are :class:`planner.recon.params.MatchParams` and
 :class:`planner.recon.params.DenseParams`. Everything here works on *entry pairs*: two
@@ -62,9 +62,11 @@ def angle_window(p: DenseParams) -> tuple[float, float]:
     return math.cos(math.radians(p.max_angle_deg)), math.cos(math.radians(p.min_angle_deg))
 
 
-def match_log_odds(overlap: np.ndarray, view_angle_deg: np.ndarray, ln_range_ratio: np.ndarray,
-                   sun_az_deg: np.ndarray, sun_el_deg: np.ndarray, p: MatchParams) -> np.ndarray:
-    """The log-odds of :class:`MatchParams`; ``-inf`` where nothing is shared."""
+def match_log_inliers(overlap: np.ndarray, view_angle_deg: np.ndarray,
+                      ln_range_ratio: np.ndarray, sun_az_deg: np.ndarray,
+                      sun_el_deg: np.ndarray, p: MatchParams) -> np.ndarray:
+    """``ln(1 + mu)`` of :class:`MatchParams` (``mu`` the expected inliers); ``-inf`` where
+    nothing is shared."""
     with np.errstate(divide="ignore"):
         lo = np.log(np.asarray(overlap, dtype=float))
     return (p.intercept + p.overlap_weight * lo
@@ -74,14 +76,10 @@ def match_log_odds(overlap: np.ndarray, view_angle_deg: np.ndarray, ln_range_rat
             - (np.asarray(sun_el_deg) / p.sun_elevation_scale_deg) ** 2)
 
 
-def match_probability(log_odds: np.ndarray) -> np.ndarray:
-    """The logistic function of ``log_odds``."""
-    return 1.0 / (1.0 + np.exp(-np.asarray(log_odds, dtype=float)))
-
-
-def edge_log_odds_limit(p: MatchParams) -> float:
-    """The log-odds an edge needs: ``logit(edge_probability)``."""
-    return float(np.log(p.edge_probability / (1.0 - p.edge_probability)))
+def expected_inliers(log_inliers: np.ndarray) -> np.ndarray:
+    """``mu`` from :func:`match_log_inliers`: ``exp(z) - 1``, 0 where ``z <= 0``."""
+    z = np.asarray(log_inliers, dtype=float)
+    return np.where(z > 0, np.expm1(np.maximum(z, 0.0)), 0.0)
 
 
 def pair_features(table: ViewTable, ea: np.ndarray, eb: np.ndarray
@@ -114,12 +112,14 @@ def pair_features(table: ViewTable, ea: np.ndarray, eb: np.ndarray
 
 def edges_of(table: ViewTable, ea: np.ndarray, eb: np.ndarray, p: MatchParams
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The view-graph edges among the entry pairs: (image a, image b, match probability)."""
+    """The view graph's weighted edges among the entry pairs: (image a, image b, expected
+    inliers), for the pairs that share ``min_overlap`` and expect some."""
     a, b, f = pair_features(table, ea, eb)
-    z = match_log_odds(f["overlap"], f["view_angle_deg"], f["ln_range_ratio"],
-                       f["sun_az_deg"], f["sun_el_deg"], p)
-    ok = (z >= edge_log_odds_limit(p)) & (f["overlap"] >= p.min_overlap)
-    return a[ok], b[ok], match_probability(z[ok])
+    mu = expected_inliers(match_log_inliers(f["overlap"], f["view_angle_deg"],
+                                            f["ln_range_ratio"], f["sun_az_deg"],
+                                            f["sun_el_deg"], p))
+    ok = (mu > 0) & (f["overlap"] >= p.min_overlap)
+    return a[ok], b[ok], mu[ok]
 
 
 def light_factor(table: ViewTable, ia: np.ndarray, ib: np.ndarray, p: DenseParams) -> np.ndarray:

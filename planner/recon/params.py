@@ -6,7 +6,7 @@ code: the dataclasses have no defaults. A file holds the tables ``[match]``, ``[
 ``[objective]``, each with every key of its dataclass, plus an optional ``[fit]`` table of
 facts about the fit (free text and numbers, kept for people and ignored here).
 
-Angles are degrees, ranges metres; "log-odds" are natural logarithms of odds.
+Angles are degrees, ranges metres; "inliers" are verified feature matches of two images.
 """
 
 from __future__ import annotations
@@ -34,17 +34,25 @@ def _positive(owner: str, **values: float) -> None:
 
 @dataclass(frozen=True)
 class MatchParams:
-    """Whether two images match well enough to join one model (an edge of the view graph).
+    """How strongly two images match, and how much matching joins images into one model.
 
-    The log-odds of a match are ``intercept + overlap_weight * ln(overlap)
-    - (view_angle / view_angle_scale_deg) ** 2 - (ln_range_ratio / range_ratio_scale) ** 2
+    Two images that share at least ``min_overlap`` of the smaller footprint are expected to
+    give ``mu`` verified feature matches (two-view inliers), where ``ln(1 + mu) = intercept +
+    overlap_weight * ln(overlap) - (view_angle / view_angle_scale_deg) ** 2
+    - (ln_range_ratio / range_ratio_scale) ** 2
     - (sun_azimuth_difference / sun_azimuth_scale_deg) ** 2
-    - (sun_elevation_difference / sun_elevation_scale_deg) ** 2``, where ``overlap`` is the
-    area of wall both footprints hold over the smaller footprint's area, ``view_angle`` the
-    angle whose cosine is the area-weighted mean, over that shared wall, of the cosine
-    between the two viewing rays, and ``ln_range_ratio`` the area-weighted mean of
-    ``|ln(range_a / range_b)|``. Two images are joined when the
-    probability reaches ``edge_probability`` and they share at least ``min_overlap``.
+    - (sun_elevation_difference / sun_elevation_scale_deg) ** 2`` (``mu`` taken as 0 where
+    the right side is not positive). ``overlap`` is the area of wall both footprints hold over
+    the smaller footprint's area, ``view_angle`` the angle whose cosine is the area-weighted
+    mean, over that shared wall, of the cosine between the two viewing rays, and
+    ``ln_range_ratio`` the area-weighted mean of ``|ln(range_a / range_b)|``.
+
+    Models: two groups of images join one model when the expected matches between them sum
+    to at least ``join_inliers``; the models are the finest partition of the images in which
+    no two groups are joined that way (:func:`planner.recon.graph.join_groups`). Structure
+    from motion registers an image by enough matches to the model grown so far, from any of
+    its images: one weak pair is not enough, many moderate ones are (fitted to COLMAP's own
+    two-view inliers, docs/results/objective.md).
     """
 
     intercept: float
@@ -54,22 +62,20 @@ class MatchParams:
     range_ratio_scale: float
     sun_azimuth_scale_deg: float
     sun_elevation_scale_deg: float
-    edge_probability: float
+    join_inliers: float
 
     def __post_init__(self) -> None:
         _finite("MatchParams", intercept=self.intercept, overlap_weight=self.overlap_weight)
         _positive("MatchParams", view_angle_scale_deg=self.view_angle_scale_deg,
                   range_ratio_scale=self.range_ratio_scale,
                   sun_azimuth_scale_deg=self.sun_azimuth_scale_deg,
-                  sun_elevation_scale_deg=self.sun_elevation_scale_deg)
+                  sun_elevation_scale_deg=self.sun_elevation_scale_deg,
+                  join_inliers=self.join_inliers)
         if self.overlap_weight < 0:
             raise ValueError("MatchParams.overlap_weight must be >= 0 (more shared wall never "
                              f"matches worse), got {self.overlap_weight}")
         if not 0 < self.min_overlap < 1:
             raise ValueError(f"MatchParams.min_overlap must be in (0, 1), got {self.min_overlap}")
-        if not 0 < self.edge_probability < 1:
-            raise ValueError("MatchParams.edge_probability must be in (0, 1), got "
-                             f"{self.edge_probability}")
 
 
 @dataclass(frozen=True)

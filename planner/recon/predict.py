@@ -1,9 +1,10 @@
 """The predictor, from scratch: a set of images -> which register, what each patch gets.
 
-1. Every two images that share footprint (:mod:`planner.recon.pairs`) are tested by the match
-   rule; the pairs that pass are the edges of the view graph.
-2. Its connected components (:mod:`planner.recon.graph`) are the models structure from motion
-   can build. Each model's value is ``sum_k w_k (P_k + first_view_weight * [k shown])`` over
+1. Every two images that share footprint (:mod:`planner.recon.pairs`) get the matches the
+   match rule expects of them; the pairs that expect some are the weighted edges of the view
+   graph.
+2. Its groups joined by ``join_inliers`` matches or more (:mod:`planner.recon.graph`) are the
+   models structure from motion can build. Each model's value is ``sum_k w_k (P_k + first_view_weight * [k shown])`` over
    achievable patches ``k`` (``w_k`` their area), ``P_k`` the dense step's probability of
    reconstructing ``k`` from the stereo pairs inside that model
    (:func:`planner.recon.pairs.support_probability`). The **main model** is the one of the
@@ -26,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.problem import Instance
-from planner.recon.graph import components
+from planner.recon.graph import join_groups
 from planner.recon.pairs import (
     edges_of,
     entries_of_images,
@@ -63,7 +64,7 @@ class Prediction:
     predicted_m2, max_m2 : float
         ``sum_k w_k P_k`` and ``sum_k w_k`` (the achievable wall's area).
     edges : (E, 3) float
-        The view graph's edges: image a, image b, match probability.
+        The view graph's edges: image a, image b, expected inliers.
     component_value : dict[int, float]
         Every model's value.
     """
@@ -124,10 +125,10 @@ def predict(instance: Instance, images: Iterable[int], params: ReconParams) -> P
     p_count = table.n_patches
     ents = entries_of_images(table, imgs)
     ea, eb = entry_pairs(table, ents)
-    a, b, prob = edges_of(table, ea, eb, params.match)
+    a, b, mu = edges_of(table, ea, eb, params.match)
     local = np.full(table.n_images, -1, dtype=np.int64)
     local[imgs] = np.arange(imgs.size)
-    lab_local = components(imgs.size, local[a], local[b])
+    lab_local = join_groups(imgs.size, local[a], local[b], mu, params.match.join_inliers)
     comp = imgs[lab_local] if imgs.size else np.zeros(0, dtype=np.int64)
     comp_of = np.full(table.n_images, -1, dtype=np.int64)
     comp_of[imgs] = comp
@@ -156,5 +157,5 @@ def predict(instance: Instance, images: Iterable[int], params: ReconParams) -> P
     return Prediction(images=imgs, component=comp, main=int(main), registered=comp == main,
                       patch_rate=rate, patch_probability=p_k, patch_shown=shown,
                       value=values.get(main, 0.0), predicted_m2=float(np.sum(w * p_k)),
-                      max_m2=float(w.sum()), edges=np.column_stack([a, b, prob]).astype(float),
+                      max_m2=float(w.sum()), edges=np.column_stack([a, b, mu]).astype(float),
                       component_value=values)

@@ -179,7 +179,8 @@ def loop_record(prep: Any, plan: Any, row: dict[str, Any]) -> dict[str, Any]:
     model (None where no sample), achievable, and how many of the plan's images hold it in
     their footprint per component (``footprint_images_by_model``: {model index: count},
     ``-1`` for unregistered images). ``models``: registered images per model. ``pairs``: the
-    image pairs matched (plan indices).
+    image pairs matched (plan indices); ``pair_inliers``: per pair matched, the two instance
+    images and the two-view inliers structure from motion verified.
     """
     import numpy as np
 
@@ -234,9 +235,19 @@ def loop_record(prep: Any, plan: Any, row: dict[str, Any]) -> dict[str, Any]:
     if pair_file is not None and pair_file.exists():
         pairs = [[names[a], names[b]] for a, b in (ln.split() for ln in
                                                    pair_file.read_text().splitlines() if ln)]
+    # the two-view inliers of every pair matched, by instance image: the match rule's fit
+    # (planner.recon.calibrate) reads them; None where the database is gone
+    from services.pipeline.loop_outcomes import verified_pairs
+
+    db = Path(rec["colmap_dir"]) / "database.db" if rec.get("colmap_dir") else None
+    inliers = None if db is None else verified_pairs(
+        db, {image_name(k, img, image_suffix(prep.scenario)): int(img.image) for k, img in images},
+        on_skip=lambda why: None)
     return {"scenario": prep.scenario.name, "plan": plan.label,
             "model_value_pct": plan.model_value_pct, "models": rec.get("models", []),
-            "matched_pairs": pairs, "images": out_images, "patches": patches,
+            "matched_pairs": pairs,
+            "pair_inliers": None if inliers is None else inliers.tolist(),
+            "images": out_images, "patches": patches,
             "figures": {k: row.get(k) for k in (
                 "registered", "wall_coverage_pct", "coverage_pct", "coverage_achievable_pct",
                 "upper_bound_wall_coverage_pct", "not_in_truth_pct", "by_voxel",

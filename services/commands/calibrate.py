@@ -18,7 +18,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "calibrate", help="fit the predictor of reconstruction to model-loop runs",
         description="Reads the outcomes of whole model loops (a 'model' campaign folder, or a "
                     "skylight model --out folder), fits the predictor's parameters "
-                    "(planner.recon.calibrate: the dense step, the match rule, the edges) on "
+                    "(planner.recon.calibrate: the dense step, the match rule from the "
+                    "verified pairs in each loop's COLMAP database, optionally the joins) on "
                     "the pits not held out, and reports the fit on the held-out pits only: "
                     "predicted against reconstructed achievable coverage per plan, rank "
                     "correlation across each pit's plans, registration agreement. Writes the "
@@ -36,6 +37,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--cross-validate", action="store_true",
                    help="also judge each fitted pit by a fit on the other fitted pits (leave "
                         "one pit out; the held-out pits stay out of it)")
+    p.add_argument("--fit-joins", action="store_true",
+                   help="also fit the join limit and the match rule's intercept by a grid "
+                        "search (default: keep the starting file's)")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     p.set_defaults(func=run)
 
@@ -88,14 +92,14 @@ def run(args: argparse.Namespace) -> int:
         print(f"skipped: {s}", file=sys.stderr)
     start = recon_params(args.start)
     try:
-        params, figures = fit(fit_on, start)
+        params, figures = fit(fit_on, start, fit_joins=args.fit_joins)
     except ValueError as exc:
         raise UserError(f"calibrate: {exc}") from None
     report = evaluate(held, params)
     if args.cross_validate:
         from planner.recon.calibrate import cross_validate
 
-        cv = cross_validate(fit_on, start)
+        cv = cross_validate(fit_on, start, fit_joins=args.fit_joins)
         figures.update(cv_mean_abs_error_pct=cv["mean_abs_error_pct"],
                        cv_within_10_points=cv["within_10_points"],
                        cv_registration_agreement=cv["registration_agreement"])

@@ -5,9 +5,10 @@ Two sources, both written by this repository's own loop:
 - a campaign folder of the ``model`` kind (``skylight campaign``): each finished run's
   ``spec.json`` (the pit's scenario data) and ``loop.json``
   (:func:`services.campaign.execute.loop_record`: per image its instance image and model,
-  per patch its reconstructed coverage);
+  per patch its reconstructed coverage, per pair matched its inliers);
 - a ``skylight model --out DIR`` folder: ``table1.json`` and, per plan, ``images/cameras.json``,
-  ``model/reconstruction.json`` and ``eval.json``.
+  ``model/reconstruction.json``, ``eval.json`` and, where kept, ``model/colmap/database.db``
+  (the two-view inliers of every pair matched, for the match rule's fit).
 
 Each becomes a :class:`planner.recon.calibrate.Outcome` over an instance prepared by this
 version of the pipeline; a run whose images do not belong to it (another site for the same
@@ -17,6 +18,7 @@ image id) is skipped with a reason, never silently used.
 from __future__ import annotations
 
 import json
+import sqlite3
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -44,6 +46,42 @@ def _check_images(prep: Any, images: list[int], sites: list[str], where: str) ->
             return (f"{where}: image {img} is at site {site!r} in the run but at "
                     f"{inst.site_names[int(inst.node_site[node])]!r} in this instance")
     return ""
+
+
+# COLMAP's pair ids: image_id1 * 2147483647 + image_id2, image_id1 < image_id2
+_PAIR_ID_BASE = 2147483647
+
+
+def verified_pairs(db: Path, image_of_name: dict[str, int], *,
+                   on_skip: Callable[[str], None]) -> np.ndarray | None:
+    """(Q, 3) int64 of a COLMAP database: per pair it matched, the two instance images
+    (``image_of_name``: the file name each image has there) and the two-view inliers (0 where
+    the pair did not match); None when the database is missing or unreadable (said through
+    ``on_skip``)."""
+    if not db.exists():
+        return None
+    try:
+        con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+        try:
+            names = dict(con.execute("SELECT image_id, name FROM images").fetchall())
+            rows = con.execute("SELECT pair_id, rows FROM two_view_geometries").fetchall()
+        finally:
+            con.close()
+    except sqlite3.Error as exc:
+        on_skip(f"{db}: cannot read its matches ({exc}); the match rule gets none of them")
+        return None
+    out = []
+    for pair_id, inliers in rows:
+        i2 = int(pair_id) % _PAIR_ID_BASE
+        i1 = (int(pair_id) - i2) // _PAIR_ID_BASE
+        a = image_of_name.get(Path(str(names.get(i1, ""))).name)
+        b = image_of_name.get(Path(str(names.get(i2, ""))).name)
+        if a is None or b is None:
+            on_skip(f"{db}: pair {pair_id} names an image the plan does not hold; "
+                    "the match rule gets none of its matches")
+            return None
+        out.append((a, b, int(inliers or 0)))
+    return np.asarray(out, dtype=np.int64).reshape(-1, 3)
 
 
 def campaign_outcomes(out_dir: Path, *, on_skip: Callable[[str], None]) -> list[Any]:
@@ -80,6 +118,7 @@ def campaign_outcomes(out_dir: Path, *, on_skip: Callable[[str], None]) -> list[
             on_skip(why)
             continue
         fig = loop.get("figures") or {}
+        pin = loop.get("pair_inliers")
         got.append(Outcome(pit=prep.scenario.name, label=str(loop.get("plan", run.name)),
                            instance=prep.instance, images=np.asarray(imgs, dtype=np.int64),
                            model=np.asarray([int(r["model"]) for r in loop["images"]],
@@ -88,7 +127,9 @@ def campaign_outcomes(out_dir: Path, *, on_skip: Callable[[str], None]) -> list[
                                               prep.instance.n_patches),
                            coverage_achievable_pct=float(fig.get("coverage_achievable_pct")
                                                          or 0.0),
-                           optwind_pct=float(loop.get("model_value_pct", np.nan))))
+                           optwind_pct=float(loop.get("model_value_pct", np.nan)),
+                           pairs=(None if not pin else
+                                  np.asarray(pin, dtype=np.int64).reshape(-1, 3))))
     return got
 
 
@@ -124,12 +165,16 @@ def table_outcomes(out_dir: Path, *, on_skip: Callable[[str], None]) -> list[Any
         cov = (_coverage(json.loads(ev_file.read_text()).get("patch_coverage", []),
                          prep.instance.n_patches) if ev_file.exists()
                else np.zeros(prep.instance.n_patches))
+        pairs = verified_pairs(d / "model" / "colmap" / "database.db",
+                               {Path(c["name"]).name: int(c["image"]) for c in cams["images"]},
+                               on_skip=on_skip)
         got.append(Outcome(pit=prep.scenario.name, label=label, instance=prep.instance,
                            images=np.asarray(imgs, dtype=np.int64),
                            model=np.asarray(model, dtype=np.int64), coverage=cov,
                            coverage_achievable_pct=float(row.get("coverage_achievable_pct")
                                                          or 0.0),
-                           optwind_pct=float(row.get("model_value_pct", np.nan))))
+                           optwind_pct=float(row.get("model_value_pct", np.nan)),
+                           pairs=pairs))
     return got
 
 

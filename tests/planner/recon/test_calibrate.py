@@ -74,3 +74,41 @@ def test_the_ranking_picture(tmp_path):
     assert path.stat().st_size > 1000
     with pytest.raises(ValueError, match="one predicted and one reconstructed"):
         plot_ranking(["a"], [1.0, 2.0], [1.0], tmp_path / "x.png")
+
+
+def test_the_match_fit_recovers_the_rule_from_verified_pairs(tiny_instance, truth):
+    """Pairs whose inliers the rule itself made give the rule back (its intercept and scales)."""
+    from planner.recon.calibrate import fit_match
+    from planner.recon.pairs import (
+        entries_of_images,
+        entry_pairs,
+        expected_inliers,
+        match_log_inliers,
+        pair_features,
+    )
+    from planner.recon.table import view_table
+
+    t = view_table(tiny_instance)
+    rng = np.random.default_rng(4)
+    data = []
+    for i in range(6):
+        nodes = rng.choice(tiny_instance.n_nodes, size=10, replace=False)
+        imgs = images_of_nodes(tiny_instance, nodes)
+        a, b, f = pair_features(t, *entry_pairs(t, entries_of_images(t, imgs)))
+        mu = expected_inliers(match_log_inliers(f["overlap"], f["view_angle_deg"],
+                                                f["ln_range_ratio"], f["sun_az_deg"],
+                                                f["sun_el_deg"], truth.match))
+        pairs = np.column_stack([a, b, np.round(mu)]).astype(np.int64)
+        data.append(Outcome(pit="tiny", label=f"p{i}", instance=tiny_instance, images=imgs,
+                            model=np.zeros(imgs.size, dtype=np.int64),
+                            coverage=np.zeros(tiny_instance.n_patches),
+                            coverage_achievable_pct=0.0, pairs=pairs))
+    far = replace(truth.match, intercept=1.0, view_angle_scale_deg=10.0)
+    got, figures = fit_match(data, far)
+    assert figures["match_fitted"] == 1 and figures["match_pairs"] > 50
+    assert got.intercept == pytest.approx(truth.match.intercept, abs=0.3)
+    assert got.view_angle_scale_deg == pytest.approx(truth.match.view_angle_scale_deg, rel=0.2)
+    # without verified pairs the rule is kept as it was
+    bare = [replace(o, pairs=None) for o in data]
+    kept, f2 = fit_match(bare, far)
+    assert kept == far and f2["match_fitted"] == 0

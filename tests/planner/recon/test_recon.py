@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from planner.objective import objective_of
-from planner.recon.pairs import entries_of_images, entry_pairs, match_log_odds, pair_features
+from planner.recon.pairs import entries_of_images, entry_pairs, match_log_inliers, pair_features
 from planner.recon.params import ReconParams
 from planner.recon.predict import images_of_nodes, predict
 from planner.recon.score import score_model
@@ -76,7 +76,7 @@ def test_a_pair_under_suns_120_degrees_apart_scores_lower(params):
         t = view_table(inst)
         ea, eb = entry_pairs(t, entries_of_images(t, np.array([0, 1])))
         _, _, f = pair_features(t, ea, eb)
-        z[name] = float(match_log_odds(f["overlap"], f["view_angle_deg"], f["ln_range_ratio"],
+        z[name] = float(match_log_inliers(f["overlap"], f["view_angle_deg"], f["ln_range_ratio"],
                                        f["sun_az_deg"], f["sun_el_deg"], params.match)[0])
         assert f["sun_az_deg"][0] == pytest.approx(0.0 if name == "same" else 120.0)
     assert z["apart"] < z["same"]
@@ -97,10 +97,20 @@ def _random_routes(inst, rng, n_routes: int, size: int):
         yield rng.choice(inst.n_nodes, size=min(size, inst.n_nodes), replace=False)
 
 
+JOIN_LIMITS = [None, 20.0, 400.0, 1500.0]  # the file's, and joins easy to hard
+
+
+def _with_join(params: ReconParams, join: float | None) -> ReconParams:
+    return params if join is None else replace(params, match=replace(params.match,
+                                                                     join_inliers=join))
+
+
+@pytest.mark.parametrize("join", JOIN_LIMITS)
 @pytest.mark.parametrize("which", ["tiny", "chain"])
-def test_incremental_scorer_agrees_with_the_prediction(which, tiny_instance, params):
+def test_incremental_scorer_agrees_with_the_prediction(which, join, tiny_instance, params):
     """Adding and removing nodes one by one, and all at once, gives the from-scratch value."""
     inst = tiny_instance if which == "tiny" else _chain(12, 2, 5)
+    params = _with_join(params, join)
     rng = np.random.default_rng(3)
     for nodes in _random_routes(inst, rng, 6, 9):
         sc = ModelScorer(inst, params)
@@ -120,13 +130,15 @@ def test_incremental_scorer_agrees_with_the_prediction(which, tiny_instance, par
         np.testing.assert_allclose(bulk.total, want, rtol=1e-9, atol=1e-9)
 
 
-def test_many_gains_and_losses_equal_one_at_a_time(tiny_instance, params):
+@pytest.mark.parametrize("join", JOIN_LIMITS)
+def test_many_gains_and_losses_equal_one_at_a_time(join, tiny_instance, params):
     """``gains`` and ``losses`` answer what ``gain`` and ``loss`` answer, node by node."""
     inst = tiny_instance
+    params = _with_join(params, join)
     sc = ModelScorer(inst, params)
     every = np.arange(inst.n_nodes)
     rng = np.random.default_rng(5)
-    for step in range(8):
+    for step in range(12):
         np.testing.assert_allclose(sc.gains(every), [sc.gain(int(n)) for n in every], atol=1e-9)
         if sc.nodes:
             np.testing.assert_allclose(sc.losses(sc.nodes), [sc.loss(n) for n in sc.nodes],
@@ -188,7 +200,7 @@ def test_the_model_objective_needs_view_geometry(hand_instance, params):
 
 @pytest.mark.parametrize("change, message", [
     (lambda t: t.replace("[objective]", "[objectives]"), r"unknown table \[objectives\]"),
-    (lambda t: t.replace("edge_probability = 0.5\n", ""), r"\[match\]: missing key 'edge_probability'"),
+    (lambda t: t.replace("join_inliers = ", "#"), r"\[match\]: missing key 'join_inliers'"),
     (lambda t: t.replace("support_pairs = 2", "support_pairs = 2.5"), r"support_pairs: expected an integer"),
     (lambda t: t.replace("max_coverage = ", "max_coverage = 1.5 #"), r"max_coverage must be in"),
     (lambda t: t + "\n[dense]\n", r"not valid TOML"),
@@ -227,18 +239,83 @@ def test_every_solver_plans_under_the_model_objective(tiny_instance, params):
     assert got["exact"] > 0
 
 
-def test_exact_is_the_best_under_the_fitted_parameters_too(tiny_instance):
-    """The fitted parameters of docs/results/reconstructability_fit.toml: exact's proven optimum
-    is at least what routing finds. (The exhaustive search once took as candidates only the
-    nodes the start could drive to next, and bounded a branch by those: on tiny it proved 253.8
-    optimal after one route while routing's plan, through a node out of a division cap's reach
-    from the start, is worth 344.9.)"""
+@pytest.mark.parametrize("join", [None, 400.0])
+def test_exact_is_the_best_under_harder_joins_too(join, tiny_instance, params):
+    """exact's proven optimum is at least what routing finds, under the file's join limit and
+    a harder one. (The exhaustive search once took as candidates only the nodes the start
+    could drive to next, and bounded a branch by those: on tiny, under the fit of the earlier
+    match rule, it proved 253.8 optimal after one route while routing's plan, through a node
+    out of a division cap's reach from the start, was worth 344.9.)"""
     from planner.solvers import solve_checked
 
-    fitted = ReconParams.from_file(Path(__file__).resolve().parents[3] / "docs" / "results"
-                                   / "reconstructability_fit.toml")
-    obj = objective_of("model", fitted)
+    obj = objective_of("model", _with_join(params, join))
     routing, r_score = solve_checked("routing", tiny_instance, time_limit_s=5, objective=obj)
     exact, e_score = solve_checked("exact", tiny_instance, time_limit_s=5, objective=obj)
     assert exact.info["optimal"]
     assert e_score.total >= r_score.total - 1e-9
+
+
+def test_one_weak_bridge_does_not_join_but_many_moderate_pairs_do():
+    """Two groups linked by one pair under the limit stay two models; the same groups linked
+    by several such pairs whose matches sum past it are one (structure from motion registers
+    an image by its matches with the whole model, not with one image)."""
+    from planner.recon.graph import join_groups
+
+    # images 0-2 and 3-5 each tightly matched among themselves
+    inner_a, inner_b = [0, 1, 0, 3, 4, 3], [1, 2, 2, 4, 5, 5]
+    inner_w = [500.0] * 6
+    weak = join_groups(6, np.r_[inner_a, 2], np.r_[inner_b, 3], np.r_[inner_w, 60.0], 150.0)
+    assert weak.tolist() == [0, 0, 0, 3, 3, 3]
+    many = join_groups(6, np.r_[inner_a, 2, 1, 0], np.r_[inner_b, 3, 4, 5],
+                       np.r_[inner_w, 60.0, 60.0, 60.0], 150.0)
+    assert many.tolist() == [0] * 6
+
+
+def test_the_joined_groups_do_not_depend_on_the_order_of_the_edges():
+    """The partition is unique: any order of the same weighted edges gives it, and no two of
+    its groups share the limit or more."""
+    from planner.recon.graph import join_groups
+
+    rng = np.random.default_rng(11)
+    n = 40
+    a = rng.integers(0, n, 100)
+    b = rng.integers(0, n, 100)
+    w = rng.exponential(100.0, 100)
+    want = join_groups(n, a, b, w, 150.0)
+    assert 1 < len(set(want.tolist())) < n  # neither all one nor all apart: a real test
+    for _ in range(5):
+        p = rng.permutation(100)
+        np.testing.assert_array_equal(join_groups(n, a[p], b[p], w[p], 150.0), want)
+        np.testing.assert_array_equal(join_groups(n, b[p], a[p], w[p], 150.0), want)
+    sums: dict[tuple[int, int], float] = {}
+    for x, y, z in zip(want[a].tolist(), want[b].tolist(), w.tolist(), strict=True):
+        if x != y:
+            key = (min(x, y), max(x, y))
+            sums[key] = sums.get(key, 0.0) + z
+    assert max(sums.values()) < 150.0
+
+
+def test_a_model_without_a_node_stays_one_only_when_the_rest_still_joins(tiny_instance, params):
+    """The compiled growth test of a removal (fast_losses' and plan_remove's shortcut) never
+    says "one group" where the from-scratch partition of the rest says two."""
+    from planner.recon.graph import join_groups
+
+    sc = ModelScorer(tiny_instance, params)
+    sc.add_many(list(range(0, tiny_instance.n_nodes, 2)))
+    main = sc.g.models[sc.g.main]
+    members = np.array(sorted(main.members), dtype=np.int64)
+    checked = 0
+    for i in members.tolist():
+        rest = members[members != i]
+        pred = predict(tiny_instance, rest, params)
+        if sc.g.still_one(main, np.array([i])):
+            checked += 1
+            local = {v: k for k, v in enumerate(rest.tolist())}
+            ea = [(local[x], local[y], z) for x in rest.tolist()
+                  for y, z in sc.g.adj.get(x, {}).items() if y in local and x < y]
+            lab = join_groups(rest.size, np.array([e[0] for e in ea], dtype=np.int64),
+                              np.array([e[1] for e in ea], dtype=np.int64),
+                              np.array([e[2] for e in ea]), params.match.join_inliers)
+            assert len(set(lab.tolist())) == 1
+            assert len(set(pred.component.tolist())) == 1
+    assert checked > 0
