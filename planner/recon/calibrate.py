@@ -21,7 +21,8 @@ coverage of each patch. The fit has three stages, each on the outcomes it is giv
    coverage breaking near-ties (a grid search: the joined groups make the objective piecewise
    constant). Otherwise the start's join limit is kept: judged by leaving one built-in pit
    out at a time, the grid's choice moved between 50 and 400 inliers from fold to fold and
-   predicted worse on every pit than the start's 150 (docs/results/objective.md).
+   predicted as well as the start's 150 on three pits and far worse on two
+   (docs/results/objective.md).
 
 :func:`evaluate` runs the whole predictor on other outcomes and reports, per outcome and per
 pit, predicted against reconstructed coverage, registration agreement and rank correlations.
