@@ -3,6 +3,7 @@ incremental scorer against the from-scratch prediction."""
 
 from __future__ import annotations
 
+import re
 from dataclasses import replace
 from pathlib import Path
 
@@ -201,7 +202,8 @@ def test_the_model_objective_needs_view_geometry(hand_instance, params):
 @pytest.mark.parametrize("change, message", [
     (lambda t: t.replace("[objective]", "[objectives]"), r"unknown table \[objectives\]"),
     (lambda t: t.replace("join_inliers = ", "#"), r"\[match\]: missing key 'join_inliers'"),
-    (lambda t: t.replace("support_pairs = 2", "support_pairs = 2.5"), r"support_pairs: expected an integer"),
+    (lambda t: re.sub(r"support_pairs = \d+", "support_pairs = 2.5", t),
+     r"support_pairs: expected an integer"),
     (lambda t: t.replace("max_coverage = ", "max_coverage = 1.5 #"), r"max_coverage must be in"),
     (lambda t: t + "\n[dense]\n", r"not valid TOML"),
 ])
