@@ -18,7 +18,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "calibrate", help="fit the predictor of reconstruction to model-loop runs",
         description="Reads the outcomes of whole model loops (a 'model' campaign folder, or a "
                     "skylight model --out folder), fits the predictor's parameters "
-                    "(planner.recon.calibrate: the dense step, the match rule, the edges) on "
+                    "(planner.recon.calibrate: the dense step, the match rule from the "
+                    "verified pairs in each loop's COLMAP database, optionally the joins) on "
                     "the pits not held out, and reports the fit on the held-out pits only: "
                     "predicted against reconstructed achievable coverage per plan, rank "
                     "correlation across each pit's plans, registration agreement. Writes the "
@@ -36,12 +37,34 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--cross-validate", action="store_true",
                    help="also judge each fitted pit by a fit on the other fitted pits (leave "
                         "one pit out; the held-out pits stay out of it)")
+    p.add_argument("--fit-joins", action="store_true",
+                   help="also fit the join limit and the match rule's intercept by a grid "
+                        "search (default: keep the starting file's)")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     p.set_defaults(func=run)
 
 
 def _held(pit: str, patterns: list[str]) -> bool:
     return any(fnmatch.fnmatchcase(pit, p) for p in patterns)
+
+
+def cross_validated_pits(rows: list[dict]) -> dict[str, str]:
+    """Per pit left out, one line: its plans' rank correlation (and OPTWIND's), largest error
+    and plans within 10 points."""
+    from planner.recon.calibrate import rank_correlation
+
+    out = {}
+    for pit in sorted({r["pit"] for r in rows}):
+        mine = [r for r in rows if r["pit"] == pit]
+        rho = rank_correlation([r["predicted_pct"] for r in mine],
+                               [r["reconstructed_pct"] for r in mine])
+        rho_o = rank_correlation([r["optwind_pct"] for r in mine],
+                                 [r["reconstructed_pct"] for r in mine])
+        worst = max(abs(r["error_pct"]) for r in mine)
+        within = sum(abs(r["error_pct"]) <= 10.0 for r in mine)
+        out[pit] = (f"{len(mine)} plans, Spearman {rho:.2f} (OPTWIND's value {rho_o:.2f}), "
+                    f"largest error {worst:.1f} points, {within} within 10")
+    return out
 
 
 def format_report(report: dict) -> str:
@@ -88,20 +111,22 @@ def run(args: argparse.Namespace) -> int:
         print(f"skipped: {s}", file=sys.stderr)
     start = recon_params(args.start)
     try:
-        params, figures = fit(fit_on, start)
+        params, figures = fit(fit_on, start, fit_joins=args.fit_joins)
     except ValueError as exc:
         raise UserError(f"calibrate: {exc}") from None
     report = evaluate(held, params)
     if args.cross_validate:
         from planner.recon.calibrate import cross_validate
 
-        cv = cross_validate(fit_on, start)
+        cv = cross_validate(fit_on, start, fit_joins=args.fit_joins)
         figures.update(cv_mean_abs_error_pct=cv["mean_abs_error_pct"],
                        cv_within_10_points=cv["within_10_points"],
                        cv_registration_agreement=cv["registration_agreement"])
         print(f"leave one fitted pit out: mean absolute error {cv['mean_abs_error_pct']:.1f} "
               f"points, {cv['within_10_points']} of {len(cv['rows'])} within 10, registration "
               f"agreement {cv['registration_agreement']:.2f}", file=sys.stderr)
+        for pit, line in cross_validated_pits(cv["rows"]).items():
+            print(f"  left out: {pit:<22} {line}", file=sys.stderr)
     fit_table = {"fitted_on_pits": ", ".join(figures.pop("pits")),
                  "held_out_pits": ", ".join(sorted({o.pit for o in held})),
                  "fitted_outcomes": len(fit_on), "held_out_outcomes": len(held),
