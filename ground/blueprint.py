@@ -67,11 +67,12 @@ def _plot(name: str, origin: str, geom: SceneGeometry | None, *,
 
 def default_blueprint(geom: SceneGeometry | None = None, *, rovers: Sequence[str] = ("r1",),
                       kind: Literal["mission", "plan"] = "mission",
-                      live: bool = False) -> rrb.Blueprint:
+                      live: bool = False, data_budget: bool = False) -> rrb.Blueprint:
     """The layout above; ``geom`` frames the 3-D view and the map (auto-framed without).
 
     ``live`` (a viewer watching a mission as it flies) follows the latest data instead of
-    opening paused at the start.
+    opening paused at the start. ``data_budget`` (the scenario has a ``[data]`` table) adds
+    the plot of the bytes stored on board, waiting for a downlink window.
     """
     eye = eye_controls(geom) if geom is not None else None
     coverage_3d = rrb.Spatial3DView(
@@ -104,7 +105,9 @@ def default_blueprint(geom: SceneGeometry | None = None, *, rovers: Sequence[str
             value,
             rrb.Horizontal(_plot("Distance (m)", paths.DISTANCE, geom),
                            _plot("Images (count)", paths.IMAGE_COUNTS, geom),
-                           _plot("Replan latency (s)", paths.LATENCY, geom)),
+                           _plot("Replan latency (s)", paths.LATENCY, geom),
+                           *((_plot("Stored on board (MB)", paths.STORAGE, geom),)
+                             if data_budget else ())),
             rrb.StateTimelineView(name="Tracks: mode, link, scheduler, faults",
                                   origin=paths.TRACKS, time_ranges=[_whole_mission()],
                                   time_view=_mission_axis(geom)),

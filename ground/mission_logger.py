@@ -279,6 +279,8 @@ class MissionLogger:
         self.sink.log_points(paths.map_position(rover), map_xy(xyz), colors=TRAIL_COLOR,
                              radii_m=MAP_SCALE * point_radius_m(g), labels=label)
         self.sink.log_scalar(paths.distance(rover), float(msg.odometer_m))
+        if msg.stored_B is not None:  # a scenario with a data budget: what waits for a window
+            self.sink.log_scalar(paths.storage(rover), float(msg.stored_B) / 1e6)
 
     def _on_path(self, track: _RoverTrack, pos: np.ndarray) -> np.ndarray:
         """A between-sites position, put on the traverse path of the leg it lies on.

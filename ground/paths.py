@@ -62,6 +62,7 @@ VALUE = "metrics/model_value_pct"
 DISTANCE = "metrics/distance_m"
 IMAGE_COUNTS = "metrics/images"
 LATENCY = "metrics/replan_latency_s"
+STORAGE = "metrics/stored_MB"
 TRACKS = "tracks"
 ALERTS = "alerts"
 EVENTS = "events"
@@ -138,6 +139,11 @@ def image_count(rover: str, which: str) -> str:
 
 def latency(rover: str) -> str:
     return f"{LATENCY}/{rover}"
+
+
+def storage(rover: str) -> str:
+    """Images held on board and not yet sent home, megabytes (with a data budget)."""
+    return f"{STORAGE}/{rover}"
 
 
 def track(rover: str, name: str) -> str:

@@ -280,7 +280,8 @@ def main(settings: GroundSettings, *, on_event: EventCallback | None = None,
     say = on_event or (lambda _msg: None)
     stop = stop or threading.Event()
     install_stop_handlers(stop)
-    geom = scene_geometry(prepare(settings.scenario))
+    prep = prepare(settings.scenario)
+    geom = scene_geometry(prep)
     try:
         faults = fault_windows(settings.faults, geom.mission_length_s)
     except ValueError as exc:  # a bad script is the user's to fix, not a traceback
@@ -289,7 +290,8 @@ def main(settings: GroundSettings, *, on_event: EventCallback | None = None,
         raise UserError(f"--faults {settings.faults}: {exc}") from None
     sink = open_sink(settings.target, grpc_port=settings.grpc_port, web_port=settings.web_port,
                      blueprint=default_blueprint(geom, rovers=settings.rovers,
-                                                 live=not str(settings.target).endswith(".rrd")))
+                                                 live=not str(settings.target).endswith(".rrd"),
+                                                 data_budget=prep.instance.has_data_budget))
     log_fh = None
     try:
         logger = MissionLogger(sink, geom, faults=faults)

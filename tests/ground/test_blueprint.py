@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ground import paths
 from ground.blueprint import default_blueprint, eye_controls, map_bounds
 from ground.synthetic import cylinder_geometry
 
@@ -35,3 +36,21 @@ def test_default_blueprint_builds(geom, kind, live):
     """Mission, live and plan layouts build (and without a geometry too)."""
     assert default_blueprint(geom, kind=kind, live=live) is not None
     assert default_blueprint(None, kind=kind) is not None
+
+
+def _time_series_origins(node) -> list[str]:
+    import rerun.blueprint as rrb
+
+    if isinstance(node, rrb.TimeSeriesView):
+        return [str(node.origin)]
+    return [o for child in getattr(node, "contents", None) or [] if not isinstance(child, str)
+            for o in _time_series_origins(child)]
+
+
+def test_the_storage_plot_comes_with_a_data_budget_only(geom):
+    """A scenario with a [data] table gets the plot of the bytes stored on board; without
+    one the layout has no empty plot for it."""
+    with_budget = _time_series_origins(default_blueprint(geom, data_budget=True).root_container)
+    without = _time_series_origins(default_blueprint(geom).root_container)
+    assert paths.STORAGE in with_budget and paths.DISTANCE in with_budget
+    assert paths.STORAGE not in without and paths.DISTANCE in without

@@ -200,3 +200,19 @@ def test_team_pairs_paint_the_wall_by_who_made_them(geom):
         assert tuple(int(x) for x in color) in present
     doc = s.of("document", paths.PAIRS)[-1].data["markdown"]
     assert "| 1 | r1/n1-i0 | r2/n7-i1 |" in doc and "r1 + r2: 1" in doc
+
+
+def test_the_storage_on_board_is_a_time_series_when_the_rover_reports_it(geom):
+    """With a data budget each state carries stored_B: the plot gets it in megabytes; without
+    one (no stored_B) nothing is logged there."""
+    s = MemorySink()
+    logger = MissionLogger(s, geom, log_scene=False)
+    for i, stored in enumerate([0.0, 2.5e6, 4.0e6, 1.0e6]):
+        st = _state(1 + i, 100.0 * i, site="S01").model_copy(update={"stored_B": stored})
+        logger.handle("r1", "state", st)
+    got = [r.data["value"] for r in s.of("scalar", paths.storage("r1"))]
+    assert got == pytest.approx([0.0, 2.5, 4.0, 1.0])
+    plain = MemorySink()
+    MissionLogger(plain, geom, log_scene=False).handle("r1", "state", _state(9, 0.0, site="S01"))
+    assert plain.of("scalar", paths.storage("r1")) == []
+    assert plain.of("scalar", paths.distance("r1"))  # the state was logged
