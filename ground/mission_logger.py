@@ -122,7 +122,6 @@ class MissionLogger:
         self.t_s = 0.0
         self.clock_s: float | None = None
         self._clock_steps: deque[float] = deque(maxlen=64)  # recent steps of the clock
-        self._lockstep = False  # the last clock was a lockstep step (Clock.step set)
         self.counts: dict[str, int] = {}
         self.duplicates = 0
         self._seen: dict[tuple[str, str], set[int]] = {}
@@ -161,11 +160,7 @@ class MissionLogger:
         # two, and a tick is long when the mission runs thousands of times faster than life
         step = float(np.median(self._clock_steps)) if self._clock_steps else 0.0
         slack = max(60.0, self.geom.division_length_s / 100, 3.0 * step)
-        # in lockstep the runner owns time and no participant can run ahead of it, but the
-        # ground, a bystander, hears the rover's reports of a step before the runner's clocks
-        # of it, at times by tens of steps (two publishers, no order between them: measured
-        # on a reference mission's message log). There only the mission's end bounds a stamp
-        if self.clock_s is not None and not self._lockstep:
+        if self.clock_s is not None:
             limit = min(limit, self.clock_s + slack)
         if t > limit:
             track.clipped += 1
@@ -232,7 +227,6 @@ class MissionLogger:
             t = float(msg.t_s)
             if self.clock_s is not None and t > self.clock_s:
                 self._clock_steps.append(t - self.clock_s)
-            self._lockstep = msg.step is not None
             self.clock_s = self.t_s = max(t, self.clock_s or 0.0)
         elif isinstance(msg, RoverState):
             self._on_state(rover, msg)

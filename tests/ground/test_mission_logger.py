@@ -216,22 +216,3 @@ def test_the_storage_on_board_is_a_time_series_when_the_rover_reports_it(geom):
     MissionLogger(plain, geom, log_scene=False).handle("r1", "state", _state(9, 0.0, site="S01"))
     assert plain.of("scalar", paths.storage("r1")) == []
     assert plain.of("scalar", paths.distance("r1"))  # the state was logged
-
-
-def test_lockstep_reports_ahead_of_the_clocks_heard_are_drawn_at_their_own_time(geom):
-    """In lockstep the ground hears a rover's reports before the runner's clocks of their
-    steps (by tens of steps on a reference mission): no alert, and each drawn at its own
-    stamp; a stamp past the mission's end is still clipped and said. A free-running clock keeps
-    the clipping (the test above)."""
-    s = MemorySink()
-    logger = MissionLogger(s, geom, log_scene=False)
-    logger.handle("r1", "clock", Clock(sender="mission", seq=1, t_s=1000.0, rate=0.0, step=1))
-    logger.handle("r1", "state", _state(10, 1000.0 + 8084.0, site="S01"))
-    logger.handle("r1", "state", _state(11, 1000.0 + 10_739.0, site="S01"))
-    assert not [g for g in logger.alert_board("r1").groups.values() if g.kind == "clock"]
-    times = [r.mission_s for r in s.of("points", paths.position("r1"))]
-    assert times == [9084.0, 11_739.0]
-    logger.handle("r1", "state", _state(12, geom.mission_length_s + 5000.0, site="S01"))
-    (group,) = [g for g in logger.alert_board("r1").groups.values() if g.kind == "clock"]
-    assert group.count == 1
-    assert max(r.mission_s or 0.0 for r in s.records) <= geom.mission_length_s
