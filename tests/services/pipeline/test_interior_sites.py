@@ -114,3 +114,27 @@ def test_replanning_on_the_floor_never_climbs_the_ramp(cache):
         assert rc is not None and rc["ok"], rc
         assert not any(rim[inst.node_site[n]] for n in new.nodes)  # never back on the rim
 
+
+
+@pytest.mark.parametrize("solver", ["greedy", "routing", "exact", "sequential"])
+def test_every_team_solver_keeps_a_one_way_ramp_one_way(cache, solver):
+    """Two rovers on the one-way ramp: every team solver's plans, rover by rover, pass the
+    route check (nothing back up the 30 deg ramp a rover climbing 12 deg cannot drive)."""
+    from planner.team.instance import RoverLimits, team_of
+    from planner.team.solve import solve_team_checked
+
+    prep = _one_way(cache)
+    inst = prep.instance
+    limits = [RoverLimits(f"r{i}", int(inst.start_site), float(inst.speed_m_per_s),
+                          float(inst.max_total_distance_m),
+                          float(inst.max_distance_per_division_m)) for i in (1, 2)]
+    team = team_of(inst, limits, None)
+    plans, _ = solve_team_checked(solver, team, time_limit_s=2.0, seed=0)
+    z = prep.geometry.site_xyz_m[:, 2]
+    # a rover goes down to the floor (the ramp is worth it): the one-way rule is in play
+    assert any(z[inst.node_site[n]] < -23.9 for p in plans for n in p.nodes)
+    for lim, plan in zip(limits, plans, strict=True):
+        rc = route_check(prep, plan.nodes, from_site=lim.start_site,
+                         budget_m=lim.max_total_distance_m)
+        assert rc is not None and rc["ok"], (lim.rover_id, rc)
+        assert rc["steepest_up_deg"] <= 12.0 + 1e-6
