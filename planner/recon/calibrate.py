@@ -225,6 +225,17 @@ def _match_examples(o: Outcome) -> tuple[np.ndarray, np.ndarray]:
     return x, np.log1p(np.maximum(pairs[known, 2], 0).astype(float))
 
 
+def match_residuals(outcome: Outcome, match: MatchParams) -> np.ndarray:
+    """``ln(1 + inliers)`` of the pairs ``outcome`` verified minus what ``match`` expects,
+    (Q,) (empty without verified pairs)."""
+    x, y = _match_examples(outcome)
+    m = match
+    z = (m.intercept + m.overlap_weight * x[:, 1] - x[:, 2] / m.view_angle_scale_deg ** 2
+         - x[:, 3] / m.range_ratio_scale ** 2 - x[:, 4] / m.sun_azimuth_scale_deg ** 2
+         - x[:, 5] / m.sun_elevation_scale_deg ** 2)
+    return y - z
+
+
 def fit_match(outcomes: Sequence[Outcome], start: MatchParams) -> tuple[MatchParams, dict]:
     """Stage 2 of the module docstring."""
     from scipy.optimize import lsq_linear

@@ -112,3 +112,33 @@ def test_the_match_fit_recovers_the_rule_from_verified_pairs(tiny_instance, trut
     bare = [replace(o, pairs=None) for o in data]
     kept, f2 = fit_match(bare, far)
     assert kept == far and f2["match_fitted"] == 0
+
+
+def test_match_residuals_measure_how_far_a_rule_is_from_the_verified_pairs(tiny_instance, truth):
+    """Pairs made by the rule itself leave residuals near 0; the same pairs judged by a rule
+    whose intercept is 0.7 higher leave a mean residual of -0.7."""
+    from planner.recon.calibrate import match_residuals
+    from planner.recon.pairs import (
+        entries_of_images,
+        entry_pairs,
+        expected_inliers,
+        match_log_inliers,
+        pair_features,
+    )
+    from planner.recon.table import view_table
+
+    t = view_table(tiny_instance)
+    imgs = images_of_nodes(tiny_instance, list(range(0, tiny_instance.n_nodes, 2)))
+    a, b, f = pair_features(t, *entry_pairs(t, entries_of_images(t, imgs)))
+    z = match_log_inliers(f["overlap"], f["view_angle_deg"], f["ln_range_ratio"],
+                          f["sun_az_deg"], f["sun_el_deg"], truth.match)
+    keep = z > 3.0  # pairs of 20 inliers or more: the rounding to whole matches is small there
+    assert keep.sum() > 10
+    pairs = np.column_stack([a[keep], b[keep], np.round(expected_inliers(z[keep]))])
+    o = Outcome(pit="tiny", label="p", instance=tiny_instance, images=imgs,
+                model=np.zeros(imgs.size, dtype=np.int64),
+                coverage=np.zeros(tiny_instance.n_patches), coverage_achievable_pct=0.0,
+                pairs=pairs.astype(np.int64))
+    assert abs(float(np.mean(match_residuals(o, truth.match)))) < 0.05
+    higher = replace(truth.match, intercept=truth.match.intercept + 0.7)
+    assert float(np.mean(match_residuals(o, higher))) == pytest.approx(-0.7, abs=0.05)
