@@ -181,9 +181,9 @@ def fast_gains(sc: ModelScorer, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarr
     touches_other = np.zeros(m, dtype=bool)
     touches_other[owner_of_img[new_e[other]]] = True
     # models touched per node: two of them may join through the node and then the main one
-    pair_key = distinct(owner_of_img[new_e[other]] * (int(sc.g.comp.max(initial=0)) + 1)
-                        + sc.g.comp[old_e[other]])
-    n_touched = np.bincount(pair_key // (int(sc.g.comp.max(initial=0)) + 1), minlength=m)
+    n_labels = int(sc.g.comp.max(initial=0)) + 1
+    pair_key = distinct(owner_of_img[new_e[other]] * n_labels + sc.g.comp[old_e[other]])
+    n_touched = np.bincount(pair_key // n_labels, minlength=m)
     loose = ~linked[t.entry_image[ents]]
     reach = np.bincount(owner_of_img[t.entry_image[ents[loose]]],
                         weights=t.patch_weight_m2[t.entry_patch[ents[loose]]], minlength=m)

@@ -229,11 +229,14 @@ def match_residuals(outcome: Outcome, match: MatchParams) -> np.ndarray:
     """``ln(1 + inliers)`` of the pairs ``outcome`` verified minus what ``match`` expects,
     (Q,) (empty without verified pairs)."""
     x, y = _match_examples(outcome)
-    m = match
-    z = (m.intercept + m.overlap_weight * x[:, 1] - x[:, 2] / m.view_angle_scale_deg ** 2
-         - x[:, 3] / m.range_ratio_scale ** 2 - x[:, 4] / m.sun_azimuth_scale_deg ** 2
-         - x[:, 5] / m.sun_elevation_scale_deg ** 2)
-    return y - z
+    return y - x @ _coefficients(match)
+
+
+def _coefficients(m: MatchParams) -> np.ndarray:
+    """The rule as the weights of :func:`_match_examples`' columns (what stage 2 fits)."""
+    return np.array([m.intercept, m.overlap_weight, -m.view_angle_scale_deg ** -2.0,
+                     -m.range_ratio_scale ** -2.0, -m.sun_azimuth_scale_deg ** -2.0,
+                     -m.sun_elevation_scale_deg ** -2.0])
 
 
 def fit_match(outcomes: Sequence[Outcome], start: MatchParams) -> tuple[MatchParams, dict]:
@@ -356,6 +359,23 @@ def rank_correlation(a: Sequence[float], b: Sequence[float]) -> float:
     return float(np.corrcoef(rx, ry)[0, 1])
 
 
+def per_pit(rows: Sequence[dict]) -> dict[str, dict[str, Any]]:
+    """Per pit of :func:`evaluate`'s rows: its plans, the rank correlation of the predicted
+    (and of OPTWIND's) value with the reconstruction, the largest error and the plans within
+    10 points."""
+    pits: dict[str, Any] = {}
+    for pit in sorted({r["pit"] for r in rows}):
+        mine = [r for r in rows if r["pit"] == pit]
+        pits[pit] = {"plans": len(mine),
+                     "spearman": rank_correlation([r["predicted_pct"] for r in mine],
+                                                  [r["reconstructed_pct"] for r in mine]),
+                     "spearman_optwind": rank_correlation([r["optwind_pct"] for r in mine],
+                                                          [r["reconstructed_pct"] for r in mine]),
+                     "max_abs_error_pct": max(abs(r["error_pct"]) for r in mine),
+                     "within_10_points": int(sum(abs(r["error_pct"]) <= 10.0 for r in mine))}
+    return pits
+
+
 def evaluate(outcomes: Sequence[Outcome], params: ReconParams) -> dict:
     """The whole predictor against each outcome (see the module docstring)."""
     rows = []
@@ -368,16 +388,7 @@ def evaluate(outcomes: Sequence[Outcome], params: ReconParams) -> dict:
                      "reconstructed_pct": o.coverage_achievable_pct,
                      "error_pct": cov - o.coverage_achievable_pct,
                      "optwind_pct": o.optwind_pct})
-    pits: dict[str, Any] = {}
-    for pit in sorted({r["pit"] for r in rows}):
-        mine = [r for r in rows if r["pit"] == pit]
-        pits[pit] = {"plans": len(mine),
-                     "spearman": rank_correlation([r["predicted_pct"] for r in mine],
-                                                  [r["reconstructed_pct"] for r in mine]),
-                     "spearman_optwind": rank_correlation([r["optwind_pct"] for r in mine],
-                                                          [r["reconstructed_pct"] for r in mine]),
-                     "max_abs_error_pct": max(abs(r["error_pct"]) for r in mine)}
-    return {"rows": rows, "pits": pits,
+    return {"rows": rows, "pits": per_pit(rows),
             "spearman_all": rank_correlation([r["predicted_pct"] for r in rows],
                                              [r["reconstructed_pct"] for r in rows]),
             "mean_abs_error_pct": float(np.mean([abs(r["error_pct"]) for r in rows]))

@@ -116,8 +116,10 @@ def grow_one_group(ptr: np.ndarray, nbr: np.ndarray, weight: np.ndarray, removed
                    limit: float) -> bool:
     """Whether the vertices not ``removed`` of the weighted CSR graph (``ptr``, ``nbr``,
     ``weight``; vertices ``0..V-1``) grow into one group from the first of them, a vertex at a
-    time, each with summed weight ``>= limit`` to the vertices grown before
-    (:func:`planner.recon.graph.grows_whole`). An empty rest counts as one group."""
+    time, each with summed weight ``>= limit`` to the vertices grown before. True is exact
+    for :func:`planner.recon.graph.join_groups` (the growth is a valid sequence of joins);
+    False means "not shown": the rest may still be one group through joins of larger groups.
+    An empty rest counts as one group."""
     n = ptr.shape[0] - 1
     seen = np.zeros(n, dtype=np.bool_)
     acc = np.zeros(n)

@@ -32,7 +32,7 @@ import numpy as np
 from planner.problem import Instance
 from planner.recon.arrays import distinct
 from planner.recon.graph import join_groups
-from planner.recon.kernels import scan_new_images
+from planner.recon.kernels import grow_one_group, scan_new_images
 from planner.recon.pairs import (
     angle_window,
     entries_of_images,
@@ -194,9 +194,7 @@ class ModelGraph:
 
     def still_one(self, model: Model, lost: np.ndarray) -> bool:
         """Whether ``model`` without the images ``lost`` certainly stays one group
-        (:func:`planner.recon.graph.grows_whole`'s test, compiled)."""
-        from planner.recon.kernels import grow_one_group
-
+        (:func:`planner.recon.kernels.grow_one_group`'s test)."""
         members, ptr, nbr, w = self.model_csr(model)
         removed = np.zeros(members.size, dtype=np.bool_)
         removed[np.searchsorted(members, lost)] = True

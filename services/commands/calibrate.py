@@ -48,25 +48,6 @@ def _held(pit: str, patterns: list[str]) -> bool:
     return any(fnmatch.fnmatchcase(pit, p) for p in patterns)
 
 
-def cross_validated_pits(rows: list[dict]) -> dict[str, str]:
-    """Per pit left out, one line: its plans' rank correlation (and OPTWIND's), largest error
-    and plans within 10 points."""
-    from planner.recon.calibrate import rank_correlation
-
-    out = {}
-    for pit in sorted({r["pit"] for r in rows}):
-        mine = [r for r in rows if r["pit"] == pit]
-        rho = rank_correlation([r["predicted_pct"] for r in mine],
-                               [r["reconstructed_pct"] for r in mine])
-        rho_o = rank_correlation([r["optwind_pct"] for r in mine],
-                                 [r["reconstructed_pct"] for r in mine])
-        worst = max(abs(r["error_pct"]) for r in mine)
-        within = sum(abs(r["error_pct"]) <= 10.0 for r in mine)
-        out[pit] = (f"{len(mine)} plans, Spearman {rho:.2f} (OPTWIND's value {rho_o:.2f}), "
-                    f"largest error {worst:.1f} points, {within} within 10")
-    return out
-
-
 def format_report(report: dict) -> str:
     lines = [f"{'pit':<24} {'plan':<26} {'images':>6} {'reg':>7} {'pred reg':>8} "
              f"{'predicted %':>11} {'reconstructed %':>15} {'error':>6}"]
@@ -89,7 +70,7 @@ def format_report(report: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from planner.recon.calibrate import evaluate, fit
+    from planner.recon.calibrate import evaluate, fit, per_pit
     from planner.recon.params import to_toml
     from services.pipeline.errors import UserError
     from services.pipeline.loop_outcomes import read_outcomes
@@ -125,8 +106,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"leave one fitted pit out: mean absolute error {cv['mean_abs_error_pct']:.1f} "
               f"points, {cv['within_10_points']} of {len(cv['rows'])} within 10, registration "
               f"agreement {cv['registration_agreement']:.2f}", file=sys.stderr)
-        for pit, line in cross_validated_pits(cv["rows"]).items():
-            print(f"  left out: {pit:<22} {line}", file=sys.stderr)
+        for pit, p in per_pit(cv["rows"]).items():
+            print(f"  left out: {pit:<22} {p['plans']} plans, Spearman {p['spearman']:.2f} "
+                  f"(OPTWIND's value {p['spearman_optwind']:.2f}), largest error "
+                  f"{p['max_abs_error_pct']:.1f} points, {p['within_10_points']} within 10",
+                  file=sys.stderr)
     fit_table = {"fitted_on_pits": ", ".join(figures.pop("pits")),
                  "held_out_pits": ", ".join(sorted({o.pit for o in held})),
                  "fitted_outcomes": len(fit_on), "held_out_outcomes": len(held),

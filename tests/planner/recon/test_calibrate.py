@@ -76,9 +76,9 @@ def test_the_ranking_picture(tmp_path):
         plot_ranking(["a"], [1.0, 2.0], [1.0], tmp_path / "x.png")
 
 
-def test_the_match_fit_recovers_the_rule_from_verified_pairs(tiny_instance, truth):
-    """Pairs whose inliers the rule itself made give the rule back (its intercept and scales)."""
-    from planner.recon.calibrate import fit_match
+def _rule_made(inst, imgs, match, *, min_log_inliers: float = -np.inf) -> Outcome:
+    """An outcome of ``imgs`` whose verified pairs are the ones the rule ``match`` expects
+    (rounded to whole matches), keeping pairs with ``ln(1 + mu) > min_log_inliers``."""
     from planner.recon.pairs import (
         entries_of_images,
         entry_pairs,
@@ -88,21 +88,25 @@ def test_the_match_fit_recovers_the_rule_from_verified_pairs(tiny_instance, trut
     )
     from planner.recon.table import view_table
 
-    t = view_table(tiny_instance)
+    t = view_table(inst)
+    a, b, f = pair_features(t, *entry_pairs(t, entries_of_images(t, imgs)))
+    z = match_log_inliers(f["overlap"], f["view_angle_deg"], f["ln_range_ratio"],
+                          f["sun_az_deg"], f["sun_el_deg"], match)
+    keep = z > min_log_inliers
+    pairs = np.column_stack([a[keep], b[keep], np.round(expected_inliers(z[keep]))])
+    return Outcome(pit="tiny", label="p", instance=inst, images=imgs,
+                   model=np.zeros(imgs.size, dtype=np.int64), coverage=np.zeros(inst.n_patches),
+                   coverage_achievable_pct=0.0, pairs=pairs.astype(np.int64))
+
+
+def test_the_match_fit_recovers_the_rule_from_verified_pairs(tiny_instance, truth):
+    """Pairs whose inliers the rule itself made give the rule back (its intercept and scales)."""
+    from planner.recon.calibrate import fit_match
+
     rng = np.random.default_rng(4)
-    data = []
-    for i in range(6):
-        nodes = rng.choice(tiny_instance.n_nodes, size=10, replace=False)
-        imgs = images_of_nodes(tiny_instance, nodes)
-        a, b, f = pair_features(t, *entry_pairs(t, entries_of_images(t, imgs)))
-        mu = expected_inliers(match_log_inliers(f["overlap"], f["view_angle_deg"],
-                                                f["ln_range_ratio"], f["sun_az_deg"],
-                                                f["sun_el_deg"], truth.match))
-        pairs = np.column_stack([a, b, np.round(mu)]).astype(np.int64)
-        data.append(Outcome(pit="tiny", label=f"p{i}", instance=tiny_instance, images=imgs,
-                            model=np.zeros(imgs.size, dtype=np.int64),
-                            coverage=np.zeros(tiny_instance.n_patches),
-                            coverage_achievable_pct=0.0, pairs=pairs))
+    data = [_rule_made(tiny_instance, images_of_nodes(
+        tiny_instance, rng.choice(tiny_instance.n_nodes, size=10, replace=False)), truth.match)
+        for _ in range(6)]
     far = replace(truth.match, intercept=1.0, view_angle_scale_deg=10.0)
     got, figures = fit_match(data, far)
     assert figures["match_fitted"] == 1 and figures["match_pairs"] > 50
@@ -118,27 +122,11 @@ def test_match_residuals_measure_how_far_a_rule_is_from_the_verified_pairs(tiny_
     """Pairs made by the rule itself leave residuals near 0; the same pairs judged by a rule
     whose intercept is 0.7 higher leave a mean residual of -0.7."""
     from planner.recon.calibrate import match_residuals
-    from planner.recon.pairs import (
-        entries_of_images,
-        entry_pairs,
-        expected_inliers,
-        match_log_inliers,
-        pair_features,
-    )
-    from planner.recon.table import view_table
 
-    t = view_table(tiny_instance)
     imgs = images_of_nodes(tiny_instance, list(range(0, tiny_instance.n_nodes, 2)))
-    a, b, f = pair_features(t, *entry_pairs(t, entries_of_images(t, imgs)))
-    z = match_log_inliers(f["overlap"], f["view_angle_deg"], f["ln_range_ratio"],
-                          f["sun_az_deg"], f["sun_el_deg"], truth.match)
-    keep = z > 3.0  # pairs of 20 inliers or more: the rounding to whole matches is small there
-    assert keep.sum() > 10
-    pairs = np.column_stack([a[keep], b[keep], np.round(expected_inliers(z[keep]))])
-    o = Outcome(pit="tiny", label="p", instance=tiny_instance, images=imgs,
-                model=np.zeros(imgs.size, dtype=np.int64),
-                coverage=np.zeros(tiny_instance.n_patches), coverage_achievable_pct=0.0,
-                pairs=pairs.astype(np.int64))
+    # pairs of 20 inliers or more: the rounding to whole matches is small there
+    o = _rule_made(tiny_instance, imgs, truth.match, min_log_inliers=3.0)
+    assert len(o.pairs) > 10
     assert abs(float(np.mean(match_residuals(o, truth.match)))) < 0.05
     higher = replace(truth.match, intercept=truth.match.intercept + 0.7)
     assert float(np.mean(match_residuals(o, higher))) == pytest.approx(-0.7, abs=0.05)
