@@ -8,8 +8,9 @@ arrival order, and logs them through :mod:`ground.scene`. What it adds on top of
   alert, so nothing lands after the end of the mission;
 - **routes along the traverse graph**: the driven trail joins the sites the rover reported
   being at by their traverse paths, and a rover between sites is drawn on that path;
-- **tracks**: rover mode, link (up / silent, from arrival gaps), scheduler (alive / lost, from
-  its liveliness token) and the fault script's windows, as states on the timeline;
+- **tracks**: rover mode, link (up / silent: more than 2.5 of the heartbeats its ``RoverState``
+  states missed, or a gap ten times the usual one when it states none), scheduler (alive /
+  lost, from its liveliness token) and the fault script's windows, as states on the timeline;
 - **alerts**: faults, rejected messages and image rejections grouped and counted
   (:class:`ground.alerts.AlertBoard`); the event log gets the first of each group only;
 - **plan changes**: each new plan version is compared with the previous one (visits added,
@@ -69,6 +70,9 @@ MODE_COLORS = {"driving": (80, 160, 255), "imaging": (60, 220, 110), "idle": (15
 LINK_COLORS = {"up": (60, 200, 110), "silent": (235, 90, 60)}
 SCHEDULER_COLORS = {"alive": (60, 200, 110), "lost": (235, 50, 50)}
 
+#: Heartbeats a rover that states its heartbeat may miss before its link counts as silent.
+SILENT_HEARTBEATS = 2.5
+
 #: Event kinds that are alerts (grouped and counted) rather than plain log lines.
 ALERT_KINDS = {"rejected": "WARN", "fault": "ERROR", "warning": "WARN", "stale": "DEBUG",
                "duplicate": "DEBUG"}
@@ -89,6 +93,7 @@ class _RoverTrack:
     last_arrival_s: float | None = None
     gaps_s: deque[float] = field(default_factory=lambda: deque(maxlen=32))
     clipped: int = 0
+    heartbeat_s: float | None = None  # the rover's promise: a state at least this often
     state: np.ndarray | None = None
     board: AlertBoard = field(default_factory=AlertBoard)
 
@@ -195,7 +200,14 @@ class MissionLogger:
         if last is not None and now > last:
             gap = now - last
             usual = float(np.median(track.gaps_s)) if track.gaps_s else gap
-            if len(track.gaps_s) >= 4 and gap > max(10 * usual, 60.0):
+            if track.heartbeat_s is not None:
+                # a rover that says how often it reports is silent once it has missed more
+                # than two of its heartbeats (one lost frame is re-sent and comes late)
+                silent, usual = gap > max(SILENT_HEARTBEATS * track.heartbeat_s, 60.0), \
+                    track.heartbeat_s
+            else:  # a rover that does not: against its usual gap between reports
+                silent = len(track.gaps_s) >= 4 and gap > max(10 * usual, 60.0)
+            if silent:
                 set_mission_time(self.sink, self.geom, last + usual)
                 self.sink.log_state(paths.track(rover, "link"), "silent")
                 track.link = "silent"
@@ -246,6 +258,8 @@ class MissionLogger:
         track = self._rover(rover)
         t = self._time(rover, track, msg.t_s)
         self._stamp(track, t, msg.plan_version)
+        if msg.heartbeat_s is not None:
+            track.heartbeat_s = float(msg.heartbeat_s)
         self._arrived(rover, track)
         set_mission_time(self.sink, self.geom, t, plan_version=track.plan_version)
         g = self.geom

@@ -167,6 +167,10 @@ class RoverState(Header):
     stored_B : float or None
         Bytes of images in the rover's storage, not yet sent home (a scenario with a data
         budget); None without one.
+    heartbeat_s : float or None
+        The longest the rover lets pass between two states, mission seconds: what the ground
+        measures a silent link against (a rover that reports often while imaging and once a
+        heartbeat while it waits is not silent when it waits). None: the rover does not say.
     """
 
     t_s: MissionTime
@@ -179,6 +183,7 @@ class RoverState(Header):
     plan_version: Seq | None = None
     held: HoldReason | None = None
     stored_B: float | None = Field(default=None, ge=0.0, le=1e15)
+    heartbeat_s: float | None = Field(default=None, gt=0.0, le=MAX_T_S, allow_inf_nan=False)
 
     @model_validator(mode="after")
     def _somewhere(self) -> RoverState:

@@ -34,6 +34,7 @@ import json
 import os
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -603,6 +604,21 @@ class Outbox:
                     congestion_control=zenoh.CongestionControl.BLOCK)
                 self._publishers[key] = pub
             return pub
+
+
+def in_order(callback: Callable[[Any], None]) -> Any:
+    """``callback`` as a Zenoh handler run on the thread that receives the data, so the
+    callbacks of several subscriptions see their samples in the order they arrived.
+
+    A plain Python callable is run on a thread of its own per subscription (Zenoh's default,
+    ``indirect=True``), and then two keys' samples reach their callbacks in any order: the
+    ground station, which subscribes to the clock and to each rover's keys separately, heard a
+    lockstep rover's reports up to 57 steps before the clock of their step, and raised false
+    "stamps ahead of the mission clock" and "nothing heard" alerts. ``callback`` must be quick
+    and never block (put on a queue without waiting), since the link waits for it."""
+    import zenoh
+
+    return zenoh.handlers.Callback(callback, indirect=False)
 
 
 def publish_json(target: Any, payload: str | bytes, key: str | None = None) -> None:

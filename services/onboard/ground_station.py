@@ -25,7 +25,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from services.onboard.bus import BusSettings, RoverKeys, query_json
+from services.onboard.bus import BusSettings, RoverKeys, in_order, query_json
+from services.onboard.clock_order import ClockOrder
 from services.onboard.signals import child_env, install_stop_handlers
 
 #: Message kinds the ground station subscribes to, per rover.
@@ -122,20 +123,23 @@ class GroundStation:
         self.dropped = 0
         self.invalid = 0
         self.handled = 0
+        #: lockstep reports that beat their step's clock here wait for it (see ClockOrder)
+        self.order = ClockOrder()
         self._subs = []
         # the clock is shared; give it to the first rover's stream (it only moves time). It is
         # declared first: RecorderProcess.wait_subscribed probes the last rover's event key, so
         # every data subscription must be declared before that one (declared after it, the
         # clock's subscription could still be on its way when the first clock message went)
         self._subs.append(session.declare_subscriber(RoverKeys(self.rovers[0]).clock,
-                                                     self._enqueue(self.rovers[0], "clock")))
+                                                     in_order(self._enqueue(self.rovers[0],
+                                                                            "clock"))))
         for rover in self.rovers:
             keys = RoverKeys(rover)
             for kind in WATCHED:
-                self._subs.append(session.declare_subscriber(getattr(keys, kind),
-                                                             self._enqueue(rover, kind)))
+                self._subs.append(session.declare_subscriber(
+                    getattr(keys, kind), in_order(self._enqueue(rover, kind))))
             self._subs.append(session.liveliness().declare_subscriber(
-                keys.liveliness, self._on_liveliness(rover), history=True))
+                keys.liveliness, in_order(self._on_liveliness(rover)), history=True))
 
     def _on_liveliness(self, rover: str) -> Callable[[Any], None]:
         import zenoh
@@ -173,32 +177,39 @@ class GroundStation:
         if kind == LIVELINESS:  # no payload to validate, nothing to log for `report`
             from ground.mission_logger import SchedulerLiveliness
 
-            self.handle(rover, kind, SchedulerLiveliness(alive=payload == b"1"))
-            self.handled += 1
-            return
+            msg: Any = SchedulerLiveliness(alive=payload == b"1")
+        else:
+            try:
+                msg = decode(kind, payload)
+            except (MessageError, ValueError) as exc:
+                self.invalid += 1
+                self.on_invalid(rover, kind, str(exc))
+                return
+        self._deliver(self.order.push(rover, kind, msg))
 
-        try:
-            msg = decode(kind, payload)
-        except (MessageError, ValueError) as exc:
-            self.invalid += 1
-            self.on_invalid(rover, kind, str(exc))
-            return
-        if self.message_log is not None:
-            self.message_log.write(json.dumps({"rover": rover, "kind": kind,
-                                               "message": msg.model_dump(mode="json")}) + "\n")
-        self.handle(rover, kind, msg)
-        self.handled += 1
+    def _deliver(self, items: list[tuple[str, str, Any]]) -> None:
+        """Log and hand on messages in the order :class:`ClockOrder` gives them."""
+        for rover, kind, msg in items:
+            if self.message_log is not None and kind != LIVELINESS:
+                self.message_log.write(json.dumps({"rover": rover, "kind": kind,
+                                                   "message": msg.model_dump(mode="json")})
+                                       + "\n")
+            self.handle(rover, kind, msg)
+            self.handled += 1
 
     def run(self, stop: threading.Event, *, until_s: float | None = None,
             poll_s: float = 0.1, sync_timeout_s: float = 2.0) -> None:
         """Log queued messages until ``stop`` is set (or the monotonic clock passes
         ``until_s``), then :meth:`sync` and drain what is queued."""
         while not stop.is_set() and (until_s is None or time.monotonic() < until_s):
+            held = self.order.wait_s()
             try:
-                item = self._queue.get(timeout=poll_s)
+                item = self._queue.get(timeout=poll_s if held is None else min(poll_s, held))
             except queue.Empty:
+                self._deliver(self.order.due())
                 continue
             self._process(*item)
+            self._deliver(self.order.due())
         self.sync(sync_timeout_s)
         # a subscription callback may still be putting what arrived before the answer (Zenoh
         # runs callbacks on its own threads: once, under load, the test below saw a message
@@ -228,13 +239,14 @@ class GroundStation:
                    for rover in self.rovers)
 
     def drain(self) -> None:
-        """Log everything queued now."""
+        """Log everything queued now, and everything held for a clock (it will not come)."""
         while True:
             try:
                 item = self._queue.get_nowait()
             except queue.Empty:
-                return
+                break
             self._process(*item)
+        self._deliver(self.order.flush())
 
     def close(self) -> None:
         for sub in self._subs:

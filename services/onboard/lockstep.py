@@ -313,6 +313,8 @@ class Conductor:
                  sender: str = "mission", on_demand: Iterable[str] = ()) -> None:
         import queue
 
+        import zenoh
+
         self.params, self.sender = params, sender
         self._on_demand = frozenset(on_demand)
         self._done_keys = dict(done_keys)
@@ -326,7 +328,11 @@ class Conductor:
         #: wall seconds of steps, each charged to the member whose acknowledgment came last
         self.waited_wall_s: defaultdict[str, float] = defaultdict(float)
         self.rejected = 0
-        self._clock = session.declare_publisher(CLOCK_KEY)
+        # BLOCK, as every report is (the default DROP may lose a step a participant then
+        # waits for until hang_wall_s)
+        self._clock = session.declare_publisher(CLOCK_KEY,
+                                                encoding=zenoh.Encoding.APPLICATION_JSON,
+                                                congestion_control=zenoh.CongestionControl.BLOCK)
         self._subs = [session.declare_subscriber(k, self._on_done) for k in self._done_keys]
 
     def _on_done(self, sample: Any) -> None:

@@ -387,6 +387,7 @@ class RoverSimulator:
             "battery_soc": round(self.battery_soc, 4),
             "plan_version": self.plan_version,
             "held": self.held,
+            "heartbeat_s": self.drive.state_period_s,
             **({} if self.queue is None else {"stored_B": round(self.stored_B(), 3)}),
         })
 

@@ -134,6 +134,26 @@ def test_link_goes_silent_on_a_long_gap(geom):
     assert states == ["up", "silent", "up"]
 
 
+def test_a_rover_that_states_its_heartbeat_is_silent_only_after_missing_it(geom):
+    """States every 10 s while imaging, then one a heartbeat (600 s) while idle: the link stays
+    up (the gap rule alone called the first idle heartbeat silent: 190-250 false "nothing
+    heard" alerts in a lacus_mortis mission); then a gap of three heartbeats is silent."""
+    s = MemorySink()
+    logger = MissionLogger(s, geom, log_scene=False)
+    t, seq = 0.0, 0
+    for dt in [10.0] * 8 + [600.0] * 4 + [10.0] * 4 + [600.0] * 3:
+        t, seq = t + dt, seq + 1
+        logger.handle("r1", "state", _state(seq, t, site="S00").model_copy(
+            update={"heartbeat_s": 600.0}))
+    track = paths.track("r1", "link")
+    assert [r.data["state"] for r in s.of("state", track)] == ["up"]
+    logger.handle("r1", "state", _state(seq + 1, t + 1800.0, site="S00").model_copy(
+        update={"heartbeat_s": 600.0}))
+    assert [r.data["state"] for r in s.of("state", track)] == ["up", "silent", "up"]
+    silent_at = [r.mission_s for r in s.of("state", track)][1]
+    assert silent_at == pytest.approx(t + 600.0)  # when the missed heartbeat was due
+
+
 def test_unknown_site_is_an_alert(geom):
     """A state naming a site the scene does not have becomes a warning, not a crash."""
     s = MemorySink()

@@ -19,8 +19,15 @@ from ground.mission_logger import MissionLogger
 from ground.readback import by_entity, read_rows
 from ground.sink import MemorySink
 from ground.synthetic import cylinder_geometry, synthetic_mission
-from schemas.messages import Event, decode
-from services.onboard.bus import BusSettings, RoverKeys, free_tcp_endpoint, publish_json
+from schemas.messages import Clock, Event, RoverState, decode
+from services.onboard.bus import (
+    CLOCK_KEY,
+    BusSettings,
+    RoverKeys,
+    free_tcp_endpoint,
+    in_order,
+    publish_json,
+)
 from services.onboard.ground_station import GroundStation, read_message_log, send_command
 from services.pipeline.plan_io import scene_geometry
 
@@ -169,6 +176,56 @@ def test_station_sees_the_scheduler_die_when_it_dies(router):
         stop.set()
         worker.join(5)
         station.close()
+
+
+def test_a_lockstep_rovers_reports_reach_the_logger_behind_their_steps_clock(router):
+    """The ground hears the runner's clock and a rover's answers to it from two senders; each
+    report must reach the logger after the clock of its step, as it was made. Before, every
+    subscription's callback ran on a thread of its own and 1-2 % of the reports came first
+    (up to 57 steps first in a lacus_mortis mission): false "stamps ahead of the mission
+    clock" and "nothing heard" alerts. The runner waits for each answer, as in lockstep."""
+    ep, rsession = router
+    n_steps = 1500
+    handled: list[tuple[str, float]] = []
+    answered = threading.Event()
+    with _client(ep) as rover, _client(ep) as ground:
+        station = GroundStation(ground, lambda _r, kind, msg: handled.append((kind, msg.t_s)),
+                                ["r1"])
+        state_pub = rover.declare_publisher(RoverKeys("r1").state,
+                                            congestion_control=zenoh.CongestionControl.BLOCK)
+
+        def on_clock(sample) -> None:
+            clock = decode("clock", sample.payload.to_bytes())
+            state_pub.put(RoverState(sender="r1", seq=clock.step, t_s=clock.t_s, site="S0",
+                                     mode="idle", battery_soc=0.9).model_dump_json())
+            answered.set()
+
+        rover_sub = rover.declare_subscriber(CLOCK_KEY, in_order(on_clock))
+        _wait_subscribed(rsession, RoverKeys("r1").event)
+        _wait_subscribed(rsession, RoverKeys("r1").state)
+        stop = threading.Event()
+        worker = threading.Thread(target=station.run, args=(stop,), daemon=True)
+        worker.start()
+        clock_pub = rsession.declare_publisher(CLOCK_KEY,
+                                               congestion_control=zenoh.CongestionControl.BLOCK)
+        for step in range(n_steps):
+            answered.clear()
+            clock_pub.put(Clock(sender="mission", seq=step, t_s=10.0 * step, rate=0.0,
+                                step=step).model_dump_json())
+            assert answered.wait(5), f"the rover did not answer step {step}"
+        assert _wait(lambda: sum(k == "state" for k, _ in handled) == n_steps)
+        stop.set()
+        worker.join(5)
+        station.close()
+        rover_sub.undeclare()
+    clock_s, early = -1.0, []
+    for kind, t_s in handled:
+        if kind == "clock":
+            clock_s = t_s
+        elif t_s > clock_s:
+            early.append(t_s)
+    assert sum(k == "clock" for k, _ in handled) == n_steps
+    assert early == [], f"{len(early)} of {n_steps} reports reached the logger before their clock"
 
 
 def test_ground_cli_records_and_stops_cleanly_on_sigint(router, tmp_path, tiny_prepared):

@@ -143,14 +143,14 @@ def test_reference_mission_recording_is_small_and_complete(tmp_path, monkeypatch
     import signal
 
     import services.missions.mission as mission
-    import services.onboard.bus as bus
+    import services.missions.run_bus as run_bus
     from services.onboard.ground_station import read_message_log
 
     repo = Path(__file__).resolve().parents[3]
     scenario = repo / "scenarios" / "lacus_mortis.toml"
     rrd, log = tmp_path / "mission.rrd", tmp_path / "messages.jsonl"
     where: dict = {}
-    free = bus.free_tcp_endpoint
+    free = run_bus.free_tcp_endpoint
 
     def remember(host: str = "127.0.0.1") -> str:
         where["ep"] = free(host)
@@ -170,10 +170,11 @@ def test_reference_mission_recording_is_small_and_complete(tmp_path, monkeypatch
             where["ground"] = g
         start(self)
 
-    monkeypatch.setattr(bus, "free_tcp_endpoint", remember)
+    monkeypatch.setattr(run_bus, "free_tcp_endpoint", remember)
     monkeypatch.setattr(mission._Proc, "start", start_with_ground)
     result = mission.main(mission.MissionSettings(scenario=scenario, target_wall_s=30,
-                                                  report_dir=tmp_path / "report"))
+                                                  report_dir=tmp_path / "report",
+                                                  insecure=True))
     g = where["ground"]
     g.send_signal(signal.SIGINT)
     assert g.wait(timeout=60) == 0
@@ -191,6 +192,21 @@ def test_reference_mission_recording_is_small_and_complete(tmp_path, monkeypatch
     # the recorder was listening before the clock ran: the rover's track starts at the start
     first = min(r.times[MISSION_TIMELINE].total_seconds() for r in ents[paths.position("r1")])
     assert first <= end_s / 50
+    # a fault-free lockstep mission raises no clock or link alert on the ground (it raised 16
+    # to 26 "stamps ahead of the mission clock" and 190 to 250 "nothing heard" before the
+    # ground kept its reports behind their steps' clocks and measured silence in heartbeats)
+    from ground.mission_logger import MissionLogger
+    from ground.sink import NullSink
+    from services.pipeline.plan_io import scene_geometry
+    from services.pipeline.prepare import prepare
+
+    replay = MissionLogger(NullSink(), scene_geometry(prepare(scenario)))
+    for rover, kind, msg in msgs:
+        replay.handle(rover, kind, msg)
+    board = replay.alert_board("r1")
+    assert board is not None
+    alerts = [g for g in board.groups.values() if g.kind in ("clock", "link")]
+    assert alerts == []
 
 
 @pytest.mark.slow
