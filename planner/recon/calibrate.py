@@ -24,6 +24,10 @@ coverage of each patch. The fit has three stages, each on the outcomes it is giv
    predicted as well as the start's 150 on three pits and far worse on two
    (docs/results/objective.md).
 
+:func:`adapt_intercept` is not a fit of the rule but a move of it to one pit: the intercept
+shifted by that pit's own verified pairs (a mission's first images), every other parameter
+kept.
+
 :func:`evaluate` runs the whole predictor on other outcomes and reports, per outcome and per
 pit, predicted against reconstructed coverage, registration agreement and rank correlations.
 Nothing here reads files: :mod:`services.commands.calibrate` gathers the outcomes.
@@ -318,6 +322,31 @@ def fit(outcomes: Sequence[Outcome], start: ReconParams, *, fit_joins: bool = Fa
         f3 = {"fit_registration_agreement": float(np.mean(agree)) if agree else float("nan"),
               "joins_fitted": 0}
     return params, {**f1, **f2, **f3, "outcomes": len(outcomes),
+                    "pits": sorted({o.pit for o in outcomes})}
+
+
+def adapt_intercept(outcomes: Sequence[Outcome], start: ReconParams,
+                    min_pairs: int = 20) -> tuple[ReconParams, dict]:
+    """The start's match rule moved to one pit's own matches: its intercept shifted by the
+    mean residual of ``ln(1 + inliers)`` over every pair ``outcomes`` verified (the
+    least-squares intercept of the pit's pairs with every other weight kept), for a mission's
+    first images to tune the rule to its pit before the rest is planned.
+
+    Why only the intercept: across the fitted pits the rule's residual is mostly a per-pit
+    offset (mean from -1.4 on tiny to +1.2 on mars_skylight), and a first plan's hundred pairs
+    are too few to refit the scales. ``ValueError`` with fewer than ``min_pairs`` pairs."""
+    res = [match_residuals(o, start.match) for o in outcomes]
+    r = np.concatenate(res) if res else np.zeros(0)
+    if r.size < min_pairs:
+        raise ValueError(f"{r.size} verified pairs in {len(outcomes)} loops; adapting the match "
+                         f"rule needs at least {min_pairs} (loops of skylight model or a model "
+                         "campaign keep them in model/colmap/database.db)")
+    shift = float(np.mean(r))
+    params = replace(start, match=replace(start.match, intercept=start.match.intercept + shift))
+    return params, {"adapted_pairs": int(r.size), "adapted_outcomes": int(sum(x.size > 0
+                                                                            for x in res)),
+                    "intercept_shift": shift, "start_intercept": start.match.intercept,
+                    "residual_sd": float(np.std(r)),
                     "pits": sorted({o.pit for o in outcomes})}
 
 

@@ -40,6 +40,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--fit-joins", action="store_true",
                    help="also fit the join limit and the match rule's intercept by a grid "
                         "search (default: keep the starting file's)")
+    p.add_argument("--adapt", action="store_true",
+                   help="instead of a fit: move the starting file's match rule to the one pit "
+                        "of these loops (its intercept shifted by their verified pairs), e.g. "
+                        "from a mission's first images, to plan the rest of that pit with "
+                        "--recon-params; nothing is held out or judged here")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     p.set_defaults(func=run)
 
@@ -69,6 +74,46 @@ def format_report(report: dict) -> str:
     return "\n".join(lines)
 
 
+def _adapt(args: argparse.Namespace, outcomes: list, skipped: list[str]) -> int:
+    """``--adapt``: the starting parameters tuned to one pit's verified pairs."""
+    from planner.recon.calibrate import adapt_intercept
+    from planner.recon.params import to_toml
+    from services.pipeline.errors import UserError
+    from services.pipeline.objectives import recon_params
+
+    for s in skipped:
+        print(f"skipped: {s}", file=sys.stderr)
+    pits = sorted({o.pit for o in outcomes})
+    if len(pits) != 1:
+        raise UserError(f"--adapt tunes the rule to one pit; {', '.join(map(str, args.runs))} "
+                        f"hold loops of {len(pits)} pits" + (f" ({', '.join(pits)})" if pits
+                                                              else ""))
+    start = recon_params(args.start)
+    try:
+        params, figures = adapt_intercept(outcomes, start)
+    except ValueError as exc:
+        raise UserError(f"calibrate --adapt: {exc}") from None
+    fit_table = {"adapted_to_pit": pits[0], "adapted_outcomes": figures["adapted_outcomes"],
+                 "adapted_pairs": figures["adapted_pairs"],
+                 "intercept_shift": figures["intercept_shift"],
+                 "start": str(args.start or "scenarios/params/reconstructability.toml"),
+                 "sources": ", ".join(str(r) for r in args.runs)}
+    header = (f"The predictor of reconstruction (planner.recon) tuned to {pits[0]} by skylight "
+              "calibrate --adapt:\nthe starting file's match rule with its intercept shifted "
+              "by the pit's own verified pairs.")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(to_toml({**params.to_dict(), "fit": fit_table}, header))
+    if args.json:
+        print(json.dumps({"params": params.to_dict(), "fit": fit_table}, default=float))
+    else:
+        print(f"{pits[0]}: {figures['adapted_pairs']} verified pairs of "
+              f"{figures['adapted_outcomes']} loops; ln(1 + inliers) runs "
+              f"{figures['intercept_shift']:+.2f} from the rule (sd {figures['residual_sd']:.2f}): "
+              f"intercept {start.match.intercept:.3f} -> {params.match.intercept:.3f}")
+        print(f"  parameters     {args.out}")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     from planner.recon.calibrate import evaluate, fit, per_pit
     from planner.recon.params import to_toml
@@ -78,6 +123,8 @@ def run(args: argparse.Namespace) -> int:
 
     skipped: list[str] = []
     outcomes = read_outcomes(args.runs, on_skip=skipped.append)
+    if args.adapt:
+        return _adapt(args, outcomes, skipped)
     patterns = [p.strip() for p in args.hold_out.split(",") if p.strip()]
     fit_on = [o for o in outcomes if not _held(o.pit, patterns)]
     held = [o for o in outcomes if _held(o.pit, patterns)]

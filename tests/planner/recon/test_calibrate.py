@@ -130,3 +130,23 @@ def test_match_residuals_measure_how_far_a_rule_is_from_the_verified_pairs(tiny_
     assert abs(float(np.mean(match_residuals(o, truth.match)))) < 0.05
     higher = replace(truth.match, intercept=truth.match.intercept + 0.7)
     assert float(np.mean(match_residuals(o, higher))) == pytest.approx(-0.7, abs=0.05)
+
+
+def test_adapting_to_a_pit_moves_only_the_intercept_back_to_its_pairs(tiny_instance, truth):
+    """A rule 0.8 too low for a pit's pairs (its pairs made by the true rule) is moved back by
+    the pit's own verified pairs: the intercept to within 0.05, every scale as it was; with
+    too few pairs it says so instead."""
+    from planner.recon.calibrate import adapt_intercept
+
+    imgs = images_of_nodes(tiny_instance, list(range(0, tiny_instance.n_nodes, 2)))
+    o = _rule_made(tiny_instance, imgs, truth.match, min_log_inliers=3.0)
+    low = replace(truth, match=replace(truth.match, intercept=truth.match.intercept - 0.8))
+    got, figures = adapt_intercept([o], low)
+    assert got.match.intercept == pytest.approx(truth.match.intercept, abs=0.05)
+    assert figures["intercept_shift"] == pytest.approx(0.8, abs=0.05)
+    assert replace(got.match, intercept=0.0) == replace(low.match, intercept=0.0)
+    assert got.dense == low.dense
+    with pytest.raises(ValueError, match="needs at least 20"):
+        adapt_intercept([replace(o, pairs=o.pairs[:5])], low)
+    with pytest.raises(ValueError, match="0 verified pairs"):
+        adapt_intercept([replace(o, pairs=None)], low)
