@@ -199,7 +199,9 @@ def test_coverage_colours_absent_at_start_present_at_end(render):
     start3d, end3d = render["start"]["Coverage 3D"], render["end"]["Coverage 3D"]
     coloured_start = _greenish(start3d) + _amber(start3d)
     coloured_end = _greenish(end3d) + _amber(end3d)
-    assert _greenish(end3d) > 0.005 and coloured_end > 0.03
+    # measured against the pit's own pixels, not the panel's: tiny's wall is a thin ring seen
+    # from above the rim, and half of it coloured was 2 % of the panel (16 % of the pit)
+    assert _greenish(end3d) > 0.005 and coloured_end > 0.1 * _lit(end3d).mean()
     wall = next(k for k in render["end"] if k.startswith("Wall by coverage"))
     start_wall, end_wall = render["start"][wall], render["end"][wall]
     for colour in COVERAGE_COLORS[1:]:
