@@ -327,26 +327,36 @@ def fit(outcomes: Sequence[Outcome], start: ReconParams, *, fit_joins: bool = Fa
 
 def adapt_intercept(outcomes: Sequence[Outcome], start: ReconParams,
                     min_pairs: int = 20) -> tuple[ReconParams, dict]:
-    """The start's match rule moved to one pit's own matches: its intercept shifted by the
-    mean residual of ``ln(1 + inliers)`` over every pair ``outcomes`` verified (the
-    least-squares intercept of the pit's pairs with every other weight kept), for a mission's
-    first images to tune the rule to its pit before the rest is planned.
+    """The start's match rule moved to one pit's own matches: its intercept shifted so that
+    the pairs ``outcomes`` verified hold as many inliers in all as the rule expects of them,
+    ``ln(sum(1 + inliers) / sum(1 + mu))``, every other weight kept; for a mission's first
+    images to tune the rule to its pit before the rest is planned.
 
-    Why only the intercept: across the fitted pits the rule's residual is mostly a per-pit
-    offset (mean from -1.4 on tiny to +1.2 on mars_skylight), and a first plan's hundred pairs
-    are too few to refit the scales. ``ValueError`` with fewer than ``min_pairs`` pairs."""
-    res = [match_residuals(o, start.match) for o in outcomes]
-    r = np.concatenate(res) if res else np.zeros(0)
-    if r.size < min_pairs:
-        raise ValueError(f"{r.size} verified pairs in {len(outcomes)} loops; adapting the match "
+    Why the sums: models join by summed expected inliers (:func:`planner.recon.graph.
+    join_groups`), so the shift that keeps those sums right is the one the joins need. The
+    mean residual of ``ln(1 + inliers)`` (the least-squares intercept) is pulled down by the
+    pairs that failed outright: on generated pit 100, where 63 % of a first plan's pairs
+    verified nothing, it shifted by -1.22 against the sums' -0.60, and routing under it
+    planned 3 images, predicting that no two would join, where the first plan's 52 had built
+    a model of 36. Why only the intercept: across the fitted pits the residual is mostly a
+    per-pit offset (from -1.4 on tiny to +1.2 on mars_skylight), and a first plan's hundred
+    pairs are too few to refit the scales. ``ValueError`` with fewer than ``min_pairs``
+    pairs."""
+    examples = [_match_examples(o) for o in outcomes]
+    y = np.concatenate([e[1] for e in examples]) if examples else np.zeros(0)
+    if y.size < min_pairs:
+        raise ValueError(f"{y.size} verified pairs in {len(outcomes)} loops; adapting the match "
                          f"rule needs at least {min_pairs} (loops of skylight model or a model "
                          "campaign keep them in model/colmap/database.db)")
-    shift = float(np.mean(r))
+    z = np.concatenate([e[0] for e in examples]) @ _coefficients(start.match)
+    # log-sum-exp on both sides: ln(sum e^y) - ln(sum e^z), safe for large exponents
+    shift = float(np.logaddexp.reduce(y) - np.logaddexp.reduce(z))
     params = replace(start, match=replace(start.match, intercept=start.match.intercept + shift))
-    return params, {"adapted_pairs": int(r.size), "adapted_outcomes": int(sum(x.size > 0
-                                                                            for x in res)),
+    return params, {"adapted_pairs": int(y.size),
+                    "adapted_outcomes": int(sum(e[1].size > 0 for e in examples)),
                     "intercept_shift": shift, "start_intercept": start.match.intercept,
-                    "residual_sd": float(np.std(r)),
+                    "mean_log_residual": float(np.mean(y - z)),
+                    "failed_share": float(np.mean(y < np.log(2.0))),
                     "pits": sorted({o.pit for o in outcomes})}
 
 

@@ -96,6 +96,7 @@ def _adapt(args: argparse.Namespace, outcomes: list, skipped: list[str]) -> int:
     fit_table = {"adapted_to_pit": pits[0], "adapted_outcomes": figures["adapted_outcomes"],
                  "adapted_pairs": figures["adapted_pairs"],
                  "intercept_shift": figures["intercept_shift"],
+                 "failed_share": figures["failed_share"],
                  "start": str(args.start or "scenarios/params/reconstructability.toml"),
                  "sources": ", ".join(str(r) for r in args.runs)}
     header = (f"The predictor of reconstruction (planner.recon) tuned to {pits[0]} by skylight "
@@ -107,9 +108,10 @@ def _adapt(args: argparse.Namespace, outcomes: list, skipped: list[str]) -> int:
         print(json.dumps({"params": params.to_dict(), "fit": fit_table}, default=float))
     else:
         print(f"{pits[0]}: {figures['adapted_pairs']} verified pairs of "
-              f"{figures['adapted_outcomes']} loops; ln(1 + inliers) runs "
-              f"{figures['intercept_shift']:+.2f} from the rule (sd {figures['residual_sd']:.2f}): "
-              f"intercept {start.match.intercept:.3f} -> {params.match.intercept:.3f}")
+              f"{figures['adapted_outcomes']} loops ({100 * figures['failed_share']:.0f} % "
+              f"verified nothing) hold {math.exp(figures['intercept_shift']):.2f} times the "
+              f"inliers the rule expects: intercept {start.match.intercept:.3f} -> "
+              f"{params.match.intercept:.3f} ({figures['intercept_shift']:+.2f})")
         print(f"  parameters     {args.out}")
     return 0
 

@@ -67,7 +67,7 @@ def test_adapt_moves_the_rule_to_the_pits_pairs(tmp_path, capsys):
     out = tmp_path / "tiny_adapted.toml"
     assert main(["calibrate", str(folder), "--adapt", "--out", str(out)]) == 0
     said = capsys.readouterr().out
-    assert "tiny" in said and "+0.6" in said
+    assert "tiny" in said and "(+0.6" in said
     got = ReconParams.from_file(out)
     assert got.match.intercept == pytest.approx(pit_rule.intercept, abs=0.05)
     assert replace(got.match, intercept=0.0) == replace(base.match, intercept=0.0)
