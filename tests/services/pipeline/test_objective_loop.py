@@ -13,6 +13,7 @@ PIT_SEED = 107
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # three whole loops: 232 s alone, past the default 300 s under load
 def test_the_predictor_ranks_the_plans_as_their_models_do(tmp_path):
     """Routing for each objective and a random plan: the plan the predictor ranks higher
     builds the better model, each predicted coverage lies within 10 points of the
