@@ -330,7 +330,8 @@ def main(settings: GroundSettings, *, on_event: EventCallback | None = None,
             station.run(stop, until_s=until)
             station.close()
             say(f"stopped: {station.received} received, {station.handled} logged, {station.invalid} invalid, "
-                f"{station.dropped} dropped")
+                f"{station.dropped} dropped; {station.order.reordered} came before their "
+                f"step's clock and waited for it, {station.order.timed_out} still ahead of it")
     finally:
         if log_fh is not None:
             log_fh.close()
