@@ -243,8 +243,18 @@ def _coefficients(m: MatchParams) -> np.ndarray:
                      -m.sun_elevation_scale_deg ** -2.0])
 
 
-def fit_match(outcomes: Sequence[Outcome], start: MatchParams) -> tuple[MatchParams, dict]:
-    """Stage 2 of the module docstring."""
+#: How :func:`fit_match` weighs the pairs: ``log`` least squares on ``ln(1 + inliers)``;
+#: ``counts`` the Poisson deviance of ``1 + inliers`` against ``1 + mu``, which fits the
+#: expected inliers themselves (what models join by), failed pairs pulling them down where
+#: pairs fail.
+MATCH_LOSSES = ("log", "counts")
+
+
+def fit_match(outcomes: Sequence[Outcome], start: MatchParams, loss: str = "log"
+              ) -> tuple[MatchParams, dict]:
+    """Stage 2 of the module docstring (with ``loss`` of :data:`MATCH_LOSSES`)."""
+    if loss not in MATCH_LOSSES:
+        raise ValueError(f"match loss must be one of {', '.join(MATCH_LOSSES)}, got {loss!r}")
     from scipy.optimize import lsq_linear
 
     xs, ys = zip(*(_match_examples(o) for o in outcomes), strict=True)
@@ -260,6 +270,8 @@ def fit_match(outcomes: Sequence[Outcome], start: MatchParams) -> tuple[MatchPar
     hi = np.array([np.inf, np.inf, 0.0, 0.0, 0.0, 0.0])
     res = lsq_linear(x / scale, y, bounds=(lo * scale, hi * scale))
     coef = res.x / scale
+    if loss == "counts":
+        coef = _fit_counts(x / scale, np.expm1(y), res.x, lo * scale, hi * scale) / scale
 
     def scale_of(k: int, cap: float) -> float:
         return float(min(1.0 / math.sqrt(max(-coef[k], 1e-12)), cap))
@@ -271,6 +283,24 @@ def fit_match(outcomes: Sequence[Outcome], start: MatchParams) -> tuple[MatchPar
     resid = y - x @ coef
     return got, {**figures, "match_fitted": 1,
                  "match_rms_ln_inliers": float(np.sqrt(np.mean(resid ** 2)))}
+
+
+def _fit_counts(x: np.ndarray, inliers: np.ndarray, start: np.ndarray, lo: np.ndarray,
+                hi: np.ndarray) -> np.ndarray:
+    """Weights ``c`` minimising the Poisson deviance of ``1 + inliers`` against
+    ``exp(x @ c)`` within the bounds (convex; from the least-squares ``start``)."""
+    from scipy.optimize import minimize
+
+    n = 1.0 + inliers
+
+    def f(c: np.ndarray) -> tuple[float, np.ndarray]:
+        z = x @ c
+        e = np.exp(np.minimum(z, 50.0))
+        return float(np.sum(e - n * z)) / n.size, x.T @ (e - n) / n.size
+
+    res = minimize(f, np.clip(start, lo, hi), jac=True, method="L-BFGS-B",
+                   bounds=list(zip(lo, hi, strict=True)), options={"maxiter": 2000})
+    return np.asarray(res.x)
 
 
 # ----- stage 3 and the judge ---------------------------------------------------------------
@@ -308,12 +338,12 @@ def fit_edges(outcomes: Sequence[Outcome], params: ReconParams) -> tuple[ReconPa
     return best[1], {"fit_registration_agreement": best[2], "fit_mean_abs_error_pct": best[3]}
 
 
-def fit(outcomes: Sequence[Outcome], start: ReconParams, *, fit_joins: bool = False
-        ) -> tuple[ReconParams, dict]:
+def fit(outcomes: Sequence[Outcome], start: ReconParams, *, fit_joins: bool = False,
+        match_loss: str = "log") -> tuple[ReconParams, dict]:
     """The stages of the module docstring on ``outcomes`` (the third with ``fit_joins``);
     returns the parameters and the fit's figures."""
     dense, f1 = fit_dense(outcomes, start.dense)
-    match, f2 = fit_match(outcomes, start.match)
+    match, f2 = fit_match(outcomes, start.match, loss=match_loss)
     params = replace(start, dense=dense, match=match)
     if fit_joins:
         params, f3 = fit_edges(outcomes, params)
@@ -361,7 +391,7 @@ def adapt_intercept(outcomes: Sequence[Outcome], start: ReconParams,
 
 
 def cross_validate(outcomes: Sequence[Outcome], start: ReconParams, *,
-                   fit_joins: bool = False) -> dict:
+                   fit_joins: bool = False, match_loss: str = "log") -> dict:
     """Leave one pit out: each pit of ``outcomes`` judged by a fit on the others (to choose
     between variants of the predictor without looking at the pits held out of the fit)."""
     rows: list[dict] = []
@@ -369,7 +399,7 @@ def cross_validate(outcomes: Sequence[Outcome], start: ReconParams, *,
         rest = [o for o in outcomes if o.pit != pit]
         if not rest:
             continue
-        params, _ = fit(rest, start, fit_joins=fit_joins)
+        params, _ = fit(rest, start, fit_joins=fit_joins, match_loss=match_loss)
         rows += evaluate([o for o in outcomes if o.pit == pit], params)["rows"]
     errors = [abs(r["error_pct"]) for r in rows]
     return {"rows": rows, "mean_abs_error_pct": float(np.mean(errors)) if rows else float("nan"),

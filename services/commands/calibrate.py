@@ -40,6 +40,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--fit-joins", action="store_true",
                    help="also fit the join limit and the match rule's intercept by a grid "
                         "search (default: keep the starting file's)")
+    p.add_argument("--match-loss", choices=("log", "counts"), default="log",
+                   help="how the match rule is fitted to the verified pairs: least squares on "
+                        "ln(1 + inliers) (default), or the Poisson deviance of the inliers "
+                        "themselves (the expected inliers models join by)")
     p.add_argument("--adapt", action="store_true",
                    help="instead of a fit: move the starting file's match rule to the one pit "
                         "of these loops (its intercept shifted by their verified pairs), e.g. "
@@ -141,14 +145,16 @@ def run(args: argparse.Namespace) -> int:
         print(f"skipped: {s}", file=sys.stderr)
     start = recon_params(args.start)
     try:
-        params, figures = fit(fit_on, start, fit_joins=args.fit_joins)
+        params, figures = fit(fit_on, start, fit_joins=args.fit_joins,
+                              match_loss=args.match_loss)
     except ValueError as exc:
         raise UserError(f"calibrate: {exc}") from None
     report = evaluate(held, params)
     if args.cross_validate:
         from planner.recon.calibrate import cross_validate
 
-        cv = cross_validate(fit_on, start, fit_joins=args.fit_joins)
+        cv = cross_validate(fit_on, start, fit_joins=args.fit_joins,
+                            match_loss=args.match_loss)
         figures.update(cv_mean_abs_error_pct=cv["mean_abs_error_pct"],
                        cv_within_10_points=cv["within_10_points"],
                        cv_registration_agreement=cv["registration_agreement"])
@@ -161,6 +167,7 @@ def run(args: argparse.Namespace) -> int:
                   f"{p['max_abs_error_pct']:.1f} points, {p['within_10_points']} within 10",
                   file=sys.stderr)
     fit_table = {"fitted_on_pits": ", ".join(figures.pop("pits")),
+                 "match_loss": args.match_loss,
                  "held_out_pits": ", ".join(sorted({o.pit for o in held})),
                  "fitted_outcomes": len(fit_on), "held_out_outcomes": len(held),
                  "held_out_spearman": report["spearman_all"],

@@ -3,6 +3,7 @@ predict them again, and the judge reports what it is given."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import helpers
@@ -99,8 +100,10 @@ def _rule_made(inst, imgs, match, *, min_log_inliers: float = -np.inf) -> Outcom
                    coverage_achievable_pct=0.0, pairs=pairs.astype(np.int64))
 
 
-def test_the_match_fit_recovers_the_rule_from_verified_pairs(tiny_instance, truth):
-    """Pairs whose inliers the rule itself made give the rule back (its intercept and scales)."""
+@pytest.mark.parametrize("loss", ["log", "counts"])
+def test_the_match_fit_recovers_the_rule_from_verified_pairs(tiny_instance, truth, loss):
+    """Pairs whose inliers the rule itself made give the rule back (its intercept and scales),
+    under either loss."""
     from planner.recon.calibrate import fit_match
 
     rng = np.random.default_rng(4)
@@ -108,14 +111,37 @@ def test_the_match_fit_recovers_the_rule_from_verified_pairs(tiny_instance, trut
         tiny_instance, rng.choice(tiny_instance.n_nodes, size=10, replace=False)), truth.match)
         for _ in range(6)]
     far = replace(truth.match, intercept=1.0, view_angle_scale_deg=10.0)
-    got, figures = fit_match(data, far)
+    got, figures = fit_match(data, far, loss=loss)
     assert figures["match_fitted"] == 1 and figures["match_pairs"] > 50
     assert got.intercept == pytest.approx(truth.match.intercept, abs=0.3)
     assert got.view_angle_scale_deg == pytest.approx(truth.match.view_angle_scale_deg, rel=0.2)
     # without verified pairs the rule is kept as it was
     bare = [replace(o, pairs=None) for o in data]
-    kept, f2 = fit_match(bare, far)
+    kept, f2 = fit_match(bare, far, loss=loss)
     assert kept == far and f2["match_fitted"] == 0
+
+
+def test_the_counts_loss_lowers_the_rule_where_pairs_fail(tiny_instance, truth):
+    """Half the rule's pairs verifying nothing (the other half as the rule expects): the
+    least-squares intercept on ln(1 + inliers) falls far (the mean of logs), the counts fit
+    by about ln 2 (half the expected inliers), the factor the summed inliers fell by."""
+    from planner.recon.calibrate import fit_match
+
+    rng = np.random.default_rng(5)
+    data = [_rule_made(tiny_instance, images_of_nodes(
+        tiny_instance, rng.choice(tiny_instance.n_nodes, size=12, replace=False)), truth.match,
+        min_log_inliers=3.0) for _ in range(6)]
+    failed = []
+    for o in data:
+        pairs = o.pairs.copy()
+        pairs[rng.random(len(pairs)) < 0.5, 2] = 0
+        failed.append(replace(o, pairs=pairs))
+    log_fit, _ = fit_match(failed, truth.match, loss="log")
+    counts_fit, _ = fit_match(failed, truth.match, loss="counts")
+    assert truth.match.intercept - counts_fit.intercept == pytest.approx(math.log(2), abs=0.25)
+    assert truth.match.intercept - log_fit.intercept > 1.5
+    with pytest.raises(ValueError, match="match loss"):
+        fit_match(failed, truth.match, loss="squares")
 
 
 def test_match_residuals_measure_how_far_a_rule_is_from_the_verified_pairs(tiny_instance, truth):
