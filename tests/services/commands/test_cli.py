@@ -41,3 +41,20 @@ def test_parser_lists_every_command():
     text = build_parser().format_help()
     for name in ("demo", "prepare", "plan", "compare", "bench", "mission", "scheduler", "ground"):
         assert name in text
+
+
+def test_a_reader_that_goes_away_stops_the_command_quietly(monkeypatch, capsys):
+    """`skylight schemas | head -1`: the pipe's reader closes, and the command ends with 141
+    (a shell's code for SIGPIPE) and no traceback instead of a BrokenPipeError."""
+    import os
+
+    read_fd, write_fd = os.pipe()
+    os.close(read_fd)  # the reader has gone
+    out = os.fdopen(write_fd, "w", buffering=1)
+    monkeypatch.setattr(sys, "stdout", out)
+    try:
+        assert main(["schemas"]) == 141
+    finally:
+        monkeypatch.undo()
+        out.close()
+    assert "Traceback" not in capsys.readouterr().err
