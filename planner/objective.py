@@ -18,7 +18,7 @@ out, so the searches' bounds hold.
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -146,6 +146,17 @@ class ModelObjective:
         """No route is worth more: every achievable patch certain and shown (the value of
         all nodes at once would build every pair of their images)."""
         return float(self.achievable(instance, state).sum())
+
+    def with_match(self, match: Any) -> ModelObjective:
+        """The same objective with another match rule
+        (:class:`planner.recon.params.MatchParams`)."""
+        return ModelObjective(replace(self.params, match=match))
+
+    def with_match_shift(self, shift: float) -> ModelObjective:
+        """The same objective, its match rule's intercept moved by ``shift`` (a pit's own
+        verified pairs, :func:`planner.recon.calibrate.adapt_intercept`)."""
+        m = self.params.match
+        return self.with_match(replace(m, intercept=m.intercept + float(shift)))
 
 
 OPTWIND = OptwindObjective()

@@ -64,6 +64,9 @@ MAX_SEQ = 2**53 - 1
 SEQ_AHEAD_US = 86_400 * 10**6
 #: Latest mission time of any message, seconds (about 317 years).
 MAX_T_S = 1e10
+#: Largest shift of the match rule's intercept a command may ask (a factor of e^5, about 150,
+#: on the expected inliers: beyond it the rule, not its offset, is wrong).
+MAX_MATCH_SHIFT = 5.0
 #: Largest clock rate, mission seconds per wall second (the mission runner uses up to ~2e5).
 MAX_CLOCK_RATE = 1e7
 #: Angles (ratings, headings, pan) lie in [-360, 360] degrees; a tilt in [-90, 90].
@@ -280,13 +283,21 @@ class Command(Header):
     ----------
     action : str
         pause (stop publishing new plans), resume, replan (re-optimise now),
-        set_constraints (apply ``constraints`` and re-plan).
+        set_constraints (apply ``constraints`` and re-plan), tune_match (move the model
+        objective's match rule by ``match_shift`` and re-plan).
     constraints : Constraints or None
         Required for set_constraints, forbidden otherwise.
+    match_shift : float or None
+        Required for tune_match, forbidden otherwise: the shift of the match rule's intercept
+        (``ln`` of the factor on the expected inliers) from the scheduler's parameter file,
+        as ``skylight calibrate --adapt`` measures it from the images already down. Not
+        cumulative: each tune_match replaces the last; 0 restores the file's rule.
     """
 
-    action: Literal["pause", "resume", "replan", "set_constraints"]
+    action: Literal["pause", "resume", "replan", "set_constraints", "tune_match"]
     constraints: Constraints | None = None
+    match_shift: float | None = Field(default=None, ge=-MAX_MATCH_SHIFT, le=MAX_MATCH_SHIFT,
+                                      allow_inf_nan=False)
 
     @model_validator(mode="after")
     def _constraints_iff_set(self) -> Command:
@@ -294,6 +305,10 @@ class Command(Header):
             raise ValueError("action set_constraints needs constraints")
         if self.action != "set_constraints" and self.constraints is not None:
             raise ValueError(f"action {self.action} takes no constraints")
+        if self.action == "tune_match" and self.match_shift is None:
+            raise ValueError("action tune_match needs match_shift")
+        if self.action != "tune_match" and self.match_shift is not None:
+            raise ValueError(f"action {self.action} takes no match_shift")
         return self
 
 

@@ -17,12 +17,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     from services.onboard.bus import add_bus_arguments
 
     p = subparsers.add_parser(
-        "cmd", help="send pause / resume / replan / constraints to a rover's scheduler",
+        "cmd", help="send pause / resume / replan / constraints / a match-rule tuning to a "
+                    "rover's scheduler",
         description="Publish a Command on skylight/<rover>/cmd as the ground id and wait for "
                     "the scheduler's Event acknowledging it (kind 'command') or refusing it "
                     "(kind 'rejected'). Exit 0 when acknowledged, 1 when refused, 2 on a "
                     "timeout or bad input.")
-    p.add_argument("action", choices=("pause", "resume", "replan", "set_constraints"))
+    p.add_argument("action", choices=("pause", "resume", "replan", "set_constraints",
+                                      "tune_match"))
     p.add_argument("--rover", default="r1", help="rover id (default r1)")
     p.add_argument("--ground-id", default=os.environ.get("SKYLIGHT_GROUND_ID", DEFAULT_GROUND_ID),
                    help="sender id of this ground station (default $SKYLIGHT_GROUND_ID or "
@@ -33,6 +35,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     g.add_argument("--max-total-distance-m", type=inputs.nonneg_float, default=None)
     g.add_argument("--max-distance-per-division-m", type=inputs.nonneg_float, default=None)
     g.add_argument("--exclude-site", action="append", default=[], metavar="NAME")
+    t = p.add_argument_group("tune_match (a scheduler under the model objective)")
+    t.add_argument("--match-shift", type=float, default=None, metavar="SHIFT",
+                   help="move the match rule's intercept by SHIFT from the scheduler's file "
+                        "(the intercept_shift `skylight calibrate --adapt` wrote from the "
+                        "images down so far; 0 restores the file's rule)")
     add_bus_arguments(p)
     p.set_defaults(func=run)
 
@@ -48,6 +55,11 @@ def run(args: argparse.Namespace) -> int:
                         "--max-distance-per-division-m or --exclude-site")
     if args.action != "set_constraints" and wants:
         raise UserError(f"{args.action} takes no constraint flags (use set_constraints)")
+    if args.action == "tune_match" and args.match_shift is None:
+        raise UserError("tune_match needs --match-shift (the intercept_shift of a "
+                        "`skylight calibrate --adapt` file)")
+    if args.action != "tune_match" and args.match_shift is not None:
+        raise UserError(f"{args.action} takes no --match-shift (use tune_match)")
     if args.timeout <= 0:
         raise UserError(f"--timeout must be > 0 seconds, got {args.timeout}")
     constraints = None
@@ -59,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         outcome = send_command(bus, args.rover, args.action,
                                ground_id=args.ground_id, constraints=constraints,
-                               timeout_s=args.timeout)
+                               match_shift=args.match_shift, timeout_s=args.timeout)
     except ValueError as exc:
         raise UserError(str(exc)) from None
     if outcome.acknowledged:

@@ -387,7 +387,8 @@ def _answers(event: Any, action: str, seq: int, ground_id: str) -> str | None:
 
 
 def send_command(bus: BusSettings, rover: str, action: str, *, ground_id: str,
-                 constraints: dict | None = None, timeout_s: float = 10.0) -> CommandOutcome:
+                 constraints: dict | None = None, match_shift: float | None = None,
+                 timeout_s: float = 10.0) -> CommandOutcome:
     """Publish a :class:`schemas.messages.Command` and wait for the scheduler's Event.
 
     Raises ``ValueError`` (naming the field) for a command the schema refuses.
@@ -401,7 +402,8 @@ def send_command(bus: BusSettings, rover: str, action: str, *, ground_id: str,
     keys = RoverKeys(rover)
     try:
         msg = Command(sender=ground_id, seq=SeqCounter()(), action=action,  # type: ignore[arg-type]
-                      constraints=Constraints(**constraints) if constraints else None)
+                      constraints=Constraints(**constraints) if constraints else None,
+                      match_shift=match_shift)
     except ValidationError as exc:
         err = exc.errors(include_url=False)[0]
         where = ".".join(str(p) for p in err["loc"]) or "command"

@@ -577,9 +577,12 @@ class _Service:
         inst, state, warm, forbidden = self.core.reoptimise_inputs()
         caps = {"max_total_distance_m": inst.max_total_distance_m,
                 "max_distance_per_division_m": inst.max_distance_per_division_m}
+        # the match rule goes with each job: the process holds the file's, and a tune_match
+        # command moves it here
+        match = self.core.match_params()
         if self.part is not None:  # lockstep: a counted budget, charged as mission time
             job = (caps, state, warm, forbidden, LOCKSTEP_SOLVE_CAP_WALL_S, self.s.solver,
-                   self.s.reoptimise_iterations)
+                   self.s.reoptimise_iterations, match)
             if self._reopt_due is None:
                 self.reoptimiser.request(job)
                 self._reopt_due = self.core.now_s() + self.s.reoptimise_charge_s
@@ -587,7 +590,7 @@ class _Service:
                 self._reopt_waiting = job  # only the latest state is worth solving for
             return
         self.reoptimiser.request((caps, state, warm, forbidden, self.reoptimise_budget_s(),
-                                  self.s.solver, None))
+                                  self.s.solver, None, match))
 
     def lockstep_reoptimised(self, t_s: float, stop: threading.Event) -> None:
         """Lockstep: once the solve in flight is due, wait for it (the clock waits too),
@@ -986,10 +989,13 @@ def worker_loop(instance: Instance, requests: Any, results: Any, objective: Any 
         job = requests.get()
         if job is None:
             return
-        caps, state, warm, forbidden, budget_s, solver, iterations = job
+        caps, state, warm, forbidden, budget_s, solver, iterations, match = job
         inst = instance
         if any(getattr(instance, k) != v for k, v in caps.items()):
             inst = replace(instance, **caps)
+        judge = objective
+        if match is not None and objective.name == "model" and match != objective.params.match:
+            judge = objective.with_match(match)  # moved by a tune_match command
         t0 = time.perf_counter()
         try:
             params = None
@@ -999,9 +1005,9 @@ def worker_loop(instance: Instance, requests: Any, results: Any, objective: Any 
                 # to its end first (a second repair of it inserts nothing and needs no time)
                 params = lockstep_solver_params(iterations)
                 warm = repair(inst, warm, state, forbidden=forbidden,
-                              params=params.of("repair"), objective=objective)
+                              params=params.of("repair"), objective=judge)
             plan = reoptimise(inst, state, warm, time_limit_s=budget_s, solver=solver,
-                              forbidden=forbidden, params=params, objective=objective)
+                              forbidden=forbidden, params=params, objective=judge)
             results.put((plan, time.perf_counter() - t0, plan.info.get("solver_error")))
         except Exception as exc:  # a planning bug must not kill the service
             results.put((None, time.perf_counter() - t0, f"{type(exc).__name__}: {exc}"))

@@ -55,6 +55,7 @@ from planner.feasibility import (
     schedule,
     schedule_ignoring_data,
 )
+from planner.objective import ModelObjective
 from planner.plan import Plan, Visit
 from planner.problem import Instance
 from planner.replan import RepairParams, advance_past, planning_state, repair
@@ -213,7 +214,9 @@ class SchedulerCore:
         self.settings = settings
         from planner.objective import OPTWIND
 
-        self.objective = settings.objective or OPTWIND
+        self.objective: Any = settings.objective or OPTWIND
+        self._file_objective = self.objective  # what tune_match shifts from
+        self.match_shift = 0.0
         self.now_s = now_s
         self._site_index = {n: i for i, n in enumerate(instance.site_names)}
         self._rating_index = {n: i for i, n in enumerate(instance.rating_names)}
@@ -466,6 +469,10 @@ class SchedulerCore:
             if msg.sender != self.settings.ground:
                 raise m.MessageError(kind, "sender", f"{msg.sender!r} is not the ground id "
                                                      f"{self.settings.ground!r}; command refused")
+            if msg.action == "tune_match" and self._file_objective.name != "model":
+                raise m.MessageError(kind, "action", "tune_match moves the model objective's "
+                                     "match rule; this scheduler plans for "
+                                     f"{self._file_objective.name}")
             if msg.constraints is not None:
                 for i, s in enumerate(msg.constraints.exclude_sites):
                     if s not in self._site_index:
@@ -636,6 +643,15 @@ class SchedulerCore:
         elif msg.action == "replan":
             out.replan_reasons.append("replan commanded by ground")
             out.reoptimise = True
+        elif msg.action == "tune_match":
+            assert msg.match_shift is not None  # the schema requires it with tune_match
+            # _check_meaning refused it unless the file's objective is the model one
+            assert isinstance(self._file_objective, ModelObjective)
+            self.match_shift = float(msg.match_shift)
+            self.objective = self._file_objective.with_match_shift(self.match_shift)
+            self.facts_version += 1
+            out.replan_reasons.append(f"match rule tuned by ground ({self.match_shift:+.2f})")
+            out.reoptimise = True
         else:
             c = msg.constraints
             assert c is not None  # the schema requires constraints with set_constraints
@@ -658,6 +674,13 @@ class SchedulerCore:
                                f"{msg.sender}", "refs": {"action": msg.action, "seq": msg.seq}})
 
     # ----- planning ----------------------------------------------------------------------
+    def match_params(self) -> Any:
+        """The model objective's match rule now (tune_match moves it), for a re-optimisation
+        process that holds the file's; None under OPTWIND."""
+        if not isinstance(self.objective, ModelObjective):
+            return None
+        return self.objective.params.match
+
     def plan_forbidden(self) -> frozenset[int]:
         """Nodes no plan may visit: the ground's exclusions and, in a team, the keep-out of
         the committed team-mates' stays (``services.onboard.scheduler_team``)."""

@@ -118,6 +118,19 @@ def test_command_constraints_only_with_set_constraints():
         m.Command(sender="g", seq=1, action="pause", constraints=m.Constraints())
 
 
+@pytest.mark.parametrize("fields, match", [
+    ({"action": "tune_match"}, "needs match_shift"),
+    ({"action": "replan", "match_shift": 0.5}, "takes no match_shift"),
+    ({"action": "tune_match", "match_shift": 5.5}, "less than or equal to 5"),
+    ({"action": "tune_match", "match_shift": float("nan")}, "finite number"),
+])
+def test_tune_match_needs_a_shift_within_bounds_and_only_it_takes_one(fields, match):
+    with pytest.raises(ValueError, match=match):
+        m.Command(sender="g", seq=1, **fields)
+    ok = m.Command(sender="g", seq=1, action="tune_match", match_shift=-0.59)
+    assert m.decode("cmd", m.encode(ok)).match_shift == -0.59
+
+
 def test_unknown_kind():
     """decode of an unknown kind says which kinds exist."""
     with pytest.raises(ValueError, match="unknown message kind"):

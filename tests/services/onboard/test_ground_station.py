@@ -319,6 +319,16 @@ def test_cmd_cli_exit_codes(router):
                           capture_output=True, text=True, timeout=30)
     assert late.returncode == 2
     assert "no answer to pause from rover r2" in late.stderr
+    tuned = subprocess.run([*base, "tune_match", "--match-shift", "0.46", "--rover", "r1"],
+                           cwd=REPO, capture_output=True, text=True, timeout=30)
+    assert tuned.returncode == 0, tuned.stderr
+    assert "tune_match acknowledged" in tuned.stdout
+    for argv, says in ((["tune_match"], "tune_match needs --match-shift"),
+                       (["replan", "--match-shift", "1"], "replan takes no --match-shift"),
+                       (["tune_match", "--match-shift", "9"], "match_shift")):
+        bad = subprocess.run([*base, *argv, "--timeout", "1"], cwd=REPO, capture_output=True,
+                             text=True, timeout=30)
+        assert bad.returncode == 2 and says in bad.stderr and "Traceback" not in bad.stderr
 
 
 def test_recorder_process_starts_subscribed_and_finalises_the_rrd(router, tmp_path,

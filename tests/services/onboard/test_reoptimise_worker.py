@@ -31,7 +31,7 @@ def test_worker_answers_a_counted_job_and_closes():
         caps = {"max_total_distance_m": inst.max_total_distance_m,
                 "max_distance_per_division_m": inst.max_distance_per_division_m}
         state = initial_state(inst.start_site, inst.n_ratings)
-        worker.request((caps, state, Plan(visits=()), frozenset(), 60.0, "greedy", 5))
+        worker.request((caps, state, Plan(visits=()), frozenset(), 60.0, "greedy", 5, None))
         got = []
         for _ in range(600):
             got = worker.results(block_s=0.1)

@@ -8,6 +8,7 @@ import pytest
 
 from planner.feasibility import check_plan
 from planner.objective import objective_of
+from planner.plan import Plan
 from planner.recon.params import ReconParams
 from planner.replan import planning_state, reoptimise, repair
 from schemas import messages as m
@@ -96,3 +97,72 @@ def test_repair_and_reoptimise_take_the_objective(tiny_instance, model):
     assert check_plan(inst, best, state) == []
     assert best.info["score"]["objective"] == "model"
     assert best.info["score"]["total"] >= fixed.info["score"]["total"] - 1e-9
+
+
+def test_the_ground_tunes_the_match_rule_and_a_restart_keeps_it(tiny_instance, tmp_path, model):
+    """tune_match moves the objective's intercept from the file's (not from the last shift),
+    asks for a re-optimisation, and is journaled: a scheduler recovered from the journal
+    plans with the moved rule. The same command to an OPTWIND scheduler is refused, naming
+    why, and changes nothing."""
+    clock = SimClock()
+    path = tmp_path / "j.sqlite"
+    j = Journal(path, scenario=tiny_instance.name, instance_hash="h")
+    core = SchedulerCore(tiny_instance, j, CoreSettings(objective=model), clock.now_s,
+                         observe_t=clock.observe)
+    core.recover()
+    base = model.params.match.intercept
+    for seq, shift in ((1, 0.8), (2, -0.4)):
+        out = core.ingest([(R + "cmd", m.encode(m.Command(sender="ground", seq=seq,
+                                                          action="tune_match",
+                                                          match_shift=shift)))])
+        assert out.reoptimise and any("match rule tuned" in r for r in out.replan_reasons)
+        assert core.objective.params.match.intercept == pytest.approx(base + shift)
+        assert core.match_params().intercept == pytest.approx(base + shift)
+    assert core.objective.params.dense == model.params.dense
+    j.close()
+    j2 = Journal(path, scenario=tiny_instance.name, instance_hash="h")
+    again = SchedulerCore(tiny_instance, j2, CoreSettings(objective=model), clock.now_s,
+                          observe_t=clock.observe)
+    again.recover()
+    assert again.objective.params.match.intercept == pytest.approx(base - 0.4)
+    j2.close()
+
+    j3 = Journal(tmp_path / "o.sqlite", scenario=tiny_instance.name, instance_hash="h")
+    optwind = SchedulerCore(tiny_instance, j3, CoreSettings(), clock.now_s,
+                            observe_t=clock.observe)
+    optwind.recover()
+    out = optwind.ingest([(R + "cmd", m.encode(m.Command(sender="ground", seq=1,
+                                                         action="tune_match",
+                                                         match_shift=0.5)))])
+    assert not out.reoptimise and optwind.match_params() is None
+    assert any("tune_match moves the model objective" in e["text"] for e in out.events)
+    j3.close()
+
+
+def test_a_reoptimisation_job_plans_with_the_rule_it_carries(tiny_instance, model):
+    """The re-optimisation process holds the file's objective; a job carrying a moved match
+    rule is planned and scored under the moved one."""
+    import queue
+
+    from planner.state import initial_state
+    from services.onboard.scheduler import worker_loop
+
+    state = initial_state(tiny_instance.start_site, tiny_instance.n_ratings)
+    caps = {"max_total_distance_m": tiny_instance.max_total_distance_m,
+            "max_distance_per_division_m": tiny_instance.max_distance_per_division_m}
+    moved = model.with_match_shift(-2.0)
+    got = {}
+    for name, match in (("file", None), ("moved", moved.params.match)):
+        requests, results = queue.Queue(), queue.Queue()
+        requests.put((caps, state, Plan(visits=()), frozenset(), 60.0, "greedy", 5, match))
+        requests.put(None)
+        worker_loop(tiny_instance, requests, results, model)
+        plan, _, error = results.get_nowait()
+        assert error is None
+        got[name] = plan
+    judge = {"file": model, "moved": moved}
+    for name, plan in got.items():
+        want = judge[name].score(tiny_instance, plan.nodes, state).summary()
+        assert plan.info["score"]["total"] == pytest.approx(want["total"])
+    # the moved rule expects e^-2 of the matches: its plan's value is not the file's
+    assert got["moved"].info["score"]["total"] != pytest.approx(got["file"].info["score"]["total"])
