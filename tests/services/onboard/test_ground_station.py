@@ -218,11 +218,14 @@ def test_a_lockstep_rovers_reports_reach_the_logger_behind_their_steps_clock(rou
         worker.join(5)
         station.close()
         rover_sub.undeclare()
-    clock_s, early = -1.0, []
+    # before its first clock the station cannot know the mission is in lockstep, so the first
+    # step's report may come first (it is drawn at its own stamp, under no alert)
+    clock_s: float | None = None
+    early = []
     for kind, t_s in handled:
         if kind == "clock":
             clock_s = t_s
-        elif t_s > clock_s:
+        elif clock_s is not None and t_s > clock_s:
             early.append(t_s)
     assert sum(k == "clock" for k, _ in handled) == n_steps
     assert early == [], f"{len(early)} of {n_steps} reports reached the logger before their clock"
