@@ -243,6 +243,9 @@ def _coefficients(m: MatchParams) -> np.ndarray:
                      -m.sun_elevation_scale_deg ** -2.0])
 
 
+#: The view-angle scales an adaptation may choose, degrees (:func:`adapt_intercept`).
+VIEW_ANGLE_SCALE_DEG = (5.0, 180.0)
+
 #: How :func:`fit_match` weighs the pairs: ``log`` least squares on ``ln(1 + inliers)``;
 #: ``counts`` the Poisson deviance of ``1 + inliers`` against ``1 + mu``, which fits the
 #: expected inliers themselves (what models join by), failed pairs pulling them down where
@@ -286,15 +289,15 @@ def fit_match(outcomes: Sequence[Outcome], start: MatchParams, loss: str = "log"
 
 
 def _fit_counts(x: np.ndarray, inliers: np.ndarray, start: np.ndarray, lo: np.ndarray,
-                hi: np.ndarray) -> np.ndarray:
+                hi: np.ndarray, offset: np.ndarray | float = 0.0) -> np.ndarray:
     """Weights ``c`` minimising the Poisson deviance of ``1 + inliers`` against
-    ``exp(x @ c)`` within the bounds (convex; from the least-squares ``start``)."""
+    ``exp(x @ c + offset)`` within the bounds (convex; from ``start``)."""
     from scipy.optimize import minimize
 
     n = 1.0 + inliers
 
     def f(c: np.ndarray) -> tuple[float, np.ndarray]:
-        z = x @ c
+        z = x @ c + offset
         e = np.exp(np.minimum(z, 50.0))
         return float(np.sum(e - n * z)) / n.size, x.T @ (e - n) / n.size
 
@@ -356,7 +359,8 @@ def fit(outcomes: Sequence[Outcome], start: ReconParams, *, fit_joins: bool = Fa
 
 
 def adapt_intercept(outcomes: Sequence[Outcome], start: ReconParams,
-                    min_pairs: int = 20) -> tuple[ReconParams, dict]:
+                    min_pairs: int = 20, *, view_angle: bool = False
+                    ) -> tuple[ReconParams, dict]:
     """The start's match rule moved to one pit's own matches: its intercept shifted so that
     the pairs ``outcomes`` verified hold as many inliers in all as the rule expects of them,
     ``ln(sum(1 + inliers) / sum(1 + mu))``, every other weight kept; for a mission's first
@@ -371,7 +375,12 @@ def adapt_intercept(outcomes: Sequence[Outcome], start: ReconParams,
     a model of 36. Why only the intercept: across the fitted pits the residual is mostly a
     per-pit offset (from -1.4 on tiny to +1.2 on mars_skylight), and a first plan's hundred
     pairs are too few to refit the scales. ``ValueError`` with fewer than ``min_pairs``
-    pairs."""
+    pairs.
+
+    With ``view_angle`` the view-angle scale moves too, both by the Poisson deviance of the
+    pit's pairs (the other weights kept): how fast matching fails as the view angle grows is
+    the scene's (at 30-45 degrees no pair failed on mars_skylight and half did on
+    lacus_mortis). The intercept is then the fit's, not the sums' shift."""
     examples = [_match_examples(o) for o in outcomes]
     y = np.concatenate([e[1] for e in examples]) if examples else np.zeros(0)
     if y.size < min_pairs:
@@ -381,10 +390,26 @@ def adapt_intercept(outcomes: Sequence[Outcome], start: ReconParams,
     z = np.concatenate([e[0] for e in examples]) @ _coefficients(start.match)
     # log-sum-exp on both sides: ln(sum e^y) - ln(sum e^z), safe for large exponents
     shift = float(np.logaddexp.reduce(y) - np.logaddexp.reduce(z))
-    params = replace(start, match=replace(start.match, intercept=start.match.intercept + shift))
+    match = replace(start.match, intercept=start.match.intercept + shift)
+    if view_angle:
+        x = np.vstack([e[0] for e in examples])
+        c = _coefficients(start.match)
+        free = [0, 2]  # the intercept and the view angle's weight, -1 / scale^2
+        offset = x[:, [1, 3, 4, 5]] @ c[[1, 3, 4, 5]]
+        lo = np.array([-np.inf, -1.0 / VIEW_ANGLE_SCALE_DEG[0] ** 2])
+        hi = np.array([np.inf, -1.0 / VIEW_ANGLE_SCALE_DEG[1] ** 2])
+        got = _fit_counts(x[:, free], np.expm1(y), np.array([c[0] + shift, c[2]]), lo, hi,
+                          offset=offset)
+        match = replace(start.match, intercept=float(got[0]),
+                        view_angle_scale_deg=float((-got[1]) ** -0.5))
+        shift = match.intercept - start.match.intercept
+    params = replace(start, match=match)
     return params, {"adapted_pairs": int(y.size),
                     "adapted_outcomes": int(sum(e[1].size > 0 for e in examples)),
                     "intercept_shift": shift, "start_intercept": start.match.intercept,
+                    "view_angle_scale_deg": params.match.view_angle_scale_deg,
+                    "start_view_angle_scale_deg": start.match.view_angle_scale_deg,
+                    "sums_ratio": float(np.exp(np.logaddexp.reduce(y) - np.logaddexp.reduce(z))),
                     "mean_log_residual": float(np.mean(y - z)),
                     "failed_share": float(np.mean(y < np.log(2.0))),
                     "pits": sorted({o.pit for o in outcomes})}

@@ -49,6 +49,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "of these loops (its intercept shifted by their verified pairs), e.g. "
                         "from a mission's first images, to plan the rest of that pit with "
                         "--recon-params; nothing is held out or judged here")
+    p.add_argument("--adapt-view-angle", action="store_true",
+                   help="with --adapt: move the view-angle scale too (how fast matching fails "
+                        "as the view angle grows), both by the Poisson deviance of the pit's "
+                        "pairs")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     p.set_defaults(func=run)
 
@@ -94,13 +98,14 @@ def _adapt(args: argparse.Namespace, outcomes: list, skipped: list[str]) -> int:
                                                               else ""))
     start = recon_params(args.start)
     try:
-        params, figures = adapt_intercept(outcomes, start)
+        params, figures = adapt_intercept(outcomes, start, view_angle=args.adapt_view_angle)
     except ValueError as exc:
         raise UserError(f"calibrate --adapt: {exc}") from None
     fit_table = {"adapted_to_pit": pits[0], "adapted_outcomes": figures["adapted_outcomes"],
                  "adapted_pairs": figures["adapted_pairs"],
                  "intercept_shift": figures["intercept_shift"],
                  "failed_share": figures["failed_share"],
+                 "view_angle_scale_deg": figures["view_angle_scale_deg"],
                  "start": str(args.start or "scenarios/params/reconstructability.toml"),
                  "sources": ", ".join(str(r) for r in args.runs)}
     header = (f"The predictor of reconstruction (planner.recon) tuned to {pits[0]} by skylight "
@@ -113,9 +118,12 @@ def _adapt(args: argparse.Namespace, outcomes: list, skipped: list[str]) -> int:
     else:
         print(f"{pits[0]}: {figures['adapted_pairs']} verified pairs of "
               f"{figures['adapted_outcomes']} loops ({100 * figures['failed_share']:.0f} % "
-              f"verified nothing) hold {math.exp(figures['intercept_shift']):.2f} times the "
+              f"verified nothing) hold {figures['sums_ratio']:.2f} times the "
               f"inliers the rule expects: intercept {start.match.intercept:.3f} -> "
-              f"{params.match.intercept:.3f} ({figures['intercept_shift']:+.2f})")
+              f"{params.match.intercept:.3f} ({figures['intercept_shift']:+.2f})"
+              + (f", view-angle scale {start.match.view_angle_scale_deg:.1f} -> "
+                 f"{params.match.view_angle_scale_deg:.1f} deg" if args.adapt_view_angle
+                 else ""))
         print(f"  parameters     {args.out}")
     return 0
 
@@ -127,6 +135,8 @@ def run(args: argparse.Namespace) -> int:
     from services.pipeline.loop_outcomes import read_outcomes
     from services.pipeline.objectives import recon_params
 
+    if args.adapt_view_angle and not args.adapt:
+        raise UserError("--adapt-view-angle moves the rule to one pit: it needs --adapt")
     skipped: list[str] = []
     outcomes = read_outcomes(args.runs, on_skip=skipped.append)
     if args.adapt:

@@ -176,3 +176,23 @@ def test_adapting_to_a_pit_moves_only_the_intercept_back_to_its_pairs(tiny_insta
         adapt_intercept([replace(o, pairs=o.pairs[:5])], low)
     with pytest.raises(ValueError, match="0 verified pairs"):
         adapt_intercept([replace(o, pairs=None)], low)
+
+
+def test_adapting_the_view_angle_finds_a_pits_steeper_fall(tiny_instance, truth):
+    """A pit whose matches fall off with the view angle twice as fast as the start's rule
+    (its pairs made by that rule): with ``view_angle`` the adaptation finds the scale (within
+    15 %) and the intercept, every other weight kept; without it the scale stays."""
+    from planner.recon.calibrate import adapt_intercept
+
+    steep = replace(truth.match, view_angle_scale_deg=truth.match.view_angle_scale_deg / 2)
+    imgs = images_of_nodes(tiny_instance, list(range(tiny_instance.n_nodes)))
+    o = _rule_made(tiny_instance, imgs, steep, min_log_inliers=1.0)
+    got, figures = adapt_intercept([o], truth, view_angle=True)
+    assert got.match.view_angle_scale_deg == pytest.approx(steep.view_angle_scale_deg, rel=0.15)
+    assert got.match.intercept == pytest.approx(steep.intercept, abs=0.3)
+    assert figures["view_angle_scale_deg"] == got.match.view_angle_scale_deg
+    keep = {"overlap_weight", "range_ratio_scale", "sun_azimuth_scale_deg",
+            "sun_elevation_scale_deg", "join_inliers", "min_overlap"}
+    assert all(getattr(got.match, k) == getattr(truth.match, k) for k in keep)
+    only, _ = adapt_intercept([o], truth)
+    assert only.match.view_angle_scale_deg == truth.match.view_angle_scale_deg
