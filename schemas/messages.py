@@ -292,12 +292,17 @@ class Command(Header):
         (``ln`` of the factor on the expected inliers) from the scheduler's parameter file,
         as ``skylight calibrate --adapt`` measures it from the images already down. Not
         cumulative: each tune_match replaces the last; 0 restores the file's rule.
+    match_view_angle_scale_deg : float or None
+        tune_match only, optional: the match rule's view-angle scale, degrees (``skylight
+        calibrate --adapt --adapt-view-angle``); None keeps the file's.
     """
 
     action: Literal["pause", "resume", "replan", "set_constraints", "tune_match"]
     constraints: Constraints | None = None
     match_shift: float | None = Field(default=None, ge=-MAX_MATCH_SHIFT, le=MAX_MATCH_SHIFT,
                                       allow_inf_nan=False)
+    match_view_angle_scale_deg: float | None = Field(default=None, ge=1.0, le=360.0,
+                                                     allow_inf_nan=False)
 
     @model_validator(mode="after")
     def _constraints_iff_set(self) -> Command:
@@ -307,7 +312,8 @@ class Command(Header):
             raise ValueError(f"action {self.action} takes no constraints")
         if self.action == "tune_match" and self.match_shift is None:
             raise ValueError("action tune_match needs match_shift")
-        if self.action != "tune_match" and self.match_shift is not None:
+        if self.action != "tune_match" and (self.match_shift is not None or
+                                            self.match_view_angle_scale_deg is not None):
             raise ValueError(f"action {self.action} takes no match_shift")
         return self
 

@@ -40,6 +40,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="move the match rule's intercept by SHIFT from the scheduler's file "
                         "(the intercept_shift `skylight calibrate --adapt` wrote from the "
                         "images down so far; 0 restores the file's rule)")
+    t.add_argument("--match-view-angle-scale", type=float, default=None, metavar="DEG",
+                   help="also set the match rule's view-angle scale (the view_angle_scale_deg "
+                        "of a `skylight calibrate --adapt --adapt-view-angle` file)")
     add_bus_arguments(p)
     p.set_defaults(func=run)
 
@@ -58,7 +61,8 @@ def run(args: argparse.Namespace) -> int:
     if args.action == "tune_match" and args.match_shift is None:
         raise UserError("tune_match needs --match-shift (the intercept_shift of a "
                         "`skylight calibrate --adapt` file)")
-    if args.action != "tune_match" and args.match_shift is not None:
+    if args.action != "tune_match" and (args.match_shift is not None
+                                        or args.match_view_angle_scale is not None):
         raise UserError(f"{args.action} takes no --match-shift (use tune_match)")
     if args.timeout <= 0:
         raise UserError(f"--timeout must be > 0 seconds, got {args.timeout}")
@@ -71,7 +75,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         outcome = send_command(bus, args.rover, args.action,
                                ground_id=args.ground_id, constraints=constraints,
-                               match_shift=args.match_shift, timeout_s=args.timeout)
+                               match_shift=args.match_shift,
+                               match_view_angle_scale_deg=args.match_view_angle_scale,
+                               timeout_s=args.timeout)
     except ValueError as exc:
         raise UserError(str(exc)) from None
     if outcome.acknowledged:

@@ -388,6 +388,7 @@ def _answers(event: Any, action: str, seq: int, ground_id: str) -> str | None:
 
 def send_command(bus: BusSettings, rover: str, action: str, *, ground_id: str,
                  constraints: dict | None = None, match_shift: float | None = None,
+                 match_view_angle_scale_deg: float | None = None,
                  timeout_s: float = 10.0) -> CommandOutcome:
     """Publish a :class:`schemas.messages.Command` and wait for the scheduler's Event.
 
@@ -403,7 +404,8 @@ def send_command(bus: BusSettings, rover: str, action: str, *, ground_id: str,
     try:
         msg = Command(sender=ground_id, seq=SeqCounter()(), action=action,  # type: ignore[arg-type]
                       constraints=Constraints(**constraints) if constraints else None,
-                      match_shift=match_shift)
+                      match_shift=match_shift,
+                      match_view_angle_scale_deg=match_view_angle_scale_deg)
     except ValidationError as exc:
         err = exc.errors(include_url=False)[0]
         where = ".".join(str(p) for p in err["loc"]) or "command"

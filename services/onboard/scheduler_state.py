@@ -648,9 +648,16 @@ class SchedulerCore:
             # _check_meaning refused it unless the file's objective is the model one
             assert isinstance(self._file_objective, ModelObjective)
             self.match_shift = float(msg.match_shift)
-            self.objective = self._file_objective.with_match_shift(self.match_shift)
+            tuned = self._file_objective.with_match_shift(self.match_shift)
+            scale = msg.match_view_angle_scale_deg
+            if scale is not None:
+                tuned = tuned.with_match(replace(tuned.params.match,
+                                                 view_angle_scale_deg=float(scale)))
+            self.objective = tuned
             self.facts_version += 1
-            out.replan_reasons.append(f"match rule tuned by ground ({self.match_shift:+.2f})")
+            out.replan_reasons.append(
+                f"match rule tuned by ground ({self.match_shift:+.2f}"
+                + (f", view-angle scale {scale:g} deg)" if scale is not None else ")"))
             out.reoptimise = True
         else:
             c = msg.constraints

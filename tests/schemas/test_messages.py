@@ -123,6 +123,9 @@ def test_command_constraints_only_with_set_constraints():
     ({"action": "replan", "match_shift": 0.5}, "takes no match_shift"),
     ({"action": "tune_match", "match_shift": 5.5}, "less than or equal to 5"),
     ({"action": "tune_match", "match_shift": float("nan")}, "finite number"),
+    ({"action": "replan", "match_view_angle_scale_deg": 30.0}, "takes no match_shift"),
+    ({"action": "tune_match", "match_shift": 0.1, "match_view_angle_scale_deg": 0.0},
+     "greater than or equal to 1"),
 ])
 def test_tune_match_needs_a_shift_within_bounds_and_only_it_takes_one(fields, match):
     with pytest.raises(ValueError, match=match):

@@ -328,7 +328,10 @@ def test_cmd_cli_exit_codes(router):
     assert "tune_match acknowledged" in tuned.stdout
     for argv, says in ((["tune_match"], "tune_match needs --match-shift"),
                        (["replan", "--match-shift", "1"], "replan takes no --match-shift"),
-                       (["tune_match", "--match-shift", "9"], "match_shift")):
+                       (["tune_match", "--match-shift", "9"], "match_shift"),
+                       (["tune_match", "--match-shift", "0.1", "--match-view-angle-scale",
+                         "0"], "match_view_angle_scale_deg"),
+                       (["pause", "--match-view-angle-scale", "30"], "pause takes no")):
         bad = subprocess.run([*base, *argv, "--timeout", "1"], cwd=REPO, capture_output=True,
                              text=True, timeout=30)
         assert bad.returncode == 2 and says in bad.stderr and "Traceback" not in bad.stderr

@@ -119,6 +119,17 @@ def test_the_ground_tunes_the_match_rule_and_a_restart_keeps_it(tiny_instance, t
         assert core.objective.params.match.intercept == pytest.approx(base + shift)
         assert core.match_params().intercept == pytest.approx(base + shift)
     assert core.objective.params.dense == model.params.dense
+    out = core.ingest([(R + "cmd", m.encode(m.Command(
+        sender="ground", seq=3, action="tune_match", match_shift=-0.4,
+        match_view_angle_scale_deg=26.0)))])
+    assert any("view-angle scale 26 deg" in r for r in out.replan_reasons)
+    assert core.objective.params.match.view_angle_scale_deg == 26.0
+    assert core.match_params().view_angle_scale_deg == 26.0
+    out = core.ingest([(R + "cmd", m.encode(m.Command(sender="ground", seq=4,
+                                                      action="tune_match", match_shift=-0.4)))])
+    # each command replaces the last: without a scale the file's comes back
+    assert core.objective.params.match.view_angle_scale_deg == \
+        model.params.match.view_angle_scale_deg
     j.close()
     j2 = Journal(path, scenario=tiny_instance.name, instance_hash="h")
     again = SchedulerCore(tiny_instance, j2, CoreSettings(objective=model), clock.now_s,
