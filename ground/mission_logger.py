@@ -203,8 +203,8 @@ class MissionLogger:
             if track.heartbeat_s is not None:
                 # a rover that says how often it reports is silent once it has missed more
                 # than two of its heartbeats (one lost frame is re-sent and comes late)
-                silent, usual = gap > max(SILENT_HEARTBEATS * track.heartbeat_s, 60.0), \
-                    track.heartbeat_s
+                usual = track.heartbeat_s
+                silent = gap > max(SILENT_HEARTBEATS * usual, 60.0)
             else:  # a rover that does not: against its usual gap between reports
                 silent = len(track.gaps_s) >= 4 and gap > max(10 * usual, 60.0)
             if silent:

@@ -149,14 +149,9 @@ class ModelObjective:
 
     def with_match(self, match: Any) -> ModelObjective:
         """The same objective with another match rule
-        (:class:`planner.recon.params.MatchParams`)."""
+        (:class:`planner.recon.params.MatchParams`: a pit's own, moved by a tune_match
+        command from :func:`planner.recon.calibrate.adapt_intercept`'s figures)."""
         return ModelObjective(replace(self.params, match=match))
-
-    def with_match_shift(self, shift: float) -> ModelObjective:
-        """The same objective, its match rule's intercept moved by ``shift`` (a pit's own
-        verified pairs, :func:`planner.recon.calibrate.adapt_intercept`)."""
-        m = self.params.match
-        return self.with_match(replace(m, intercept=m.intercept + float(shift)))
 
 
 OPTWIND = OptwindObjective()

@@ -389,7 +389,8 @@ def adapt_intercept(outcomes: Sequence[Outcome], start: ReconParams,
                          "campaign keep them in model/colmap/database.db)")
     z = np.concatenate([e[0] for e in examples]) @ _coefficients(start.match)
     # log-sum-exp on both sides: ln(sum e^y) - ln(sum e^z), safe for large exponents
-    shift = float(np.logaddexp.reduce(y) - np.logaddexp.reduce(z))
+    sums_shift = float(np.logaddexp.reduce(y) - np.logaddexp.reduce(z))
+    shift = sums_shift
     match = replace(start.match, intercept=start.match.intercept + shift)
     if view_angle:
         x = np.vstack([e[0] for e in examples])
@@ -409,7 +410,7 @@ def adapt_intercept(outcomes: Sequence[Outcome], start: ReconParams,
                     "intercept_shift": shift, "start_intercept": start.match.intercept,
                     "view_angle_scale_deg": params.match.view_angle_scale_deg,
                     "start_view_angle_scale_deg": start.match.view_angle_scale_deg,
-                    "sums_ratio": float(np.exp(np.logaddexp.reduce(y) - np.logaddexp.reduce(z))),
+                    "sums_ratio": math.exp(sums_shift),
                     "mean_log_residual": float(np.mean(y - z)),
                     "failed_share": float(np.mean(y < np.log(2.0))),
                     "pits": sorted({o.pit for o in outcomes})}

@@ -108,9 +108,10 @@ def _adapt(args: argparse.Namespace, outcomes: list, skipped: list[str]) -> int:
                  "view_angle_scale_deg": figures["view_angle_scale_deg"],
                  "start": str(args.start or "scenarios/params/reconstructability.toml"),
                  "sources": ", ".join(str(r) for r in args.runs)}
+    moved = "intercept and view-angle scale" if args.adapt_view_angle else "intercept"
     header = (f"The predictor of reconstruction (planner.recon) tuned to {pits[0]} by skylight "
-              "calibrate --adapt:\nthe starting file's match rule with its intercept shifted "
-              "by the pit's own verified pairs.")
+              f"calibrate --adapt:\nthe starting file's match rule with its {moved} moved to "
+              "the pit's own verified pairs.")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(to_toml({**params.to_dict(), "fit": fit_table}, header))
     if args.json:

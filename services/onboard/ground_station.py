@@ -211,10 +211,10 @@ class GroundStation:
             self._process(*item)
             self._deliver(self.order.due())
         self.sync(sync_timeout_s)
-        # a subscription callback may still be putting what arrived before the answer (Zenoh
-        # runs callbacks on its own threads: once, under load, the test below saw a message
-        # counted as received but not yet queued): take in whatever comes within a short
-        # quiet spell, then the rest
+        # a subscription callback may still be putting what arrived before the answer (when
+        # Zenoh ran each on a thread of its own, once, under load, a test saw a message
+        # counted as received but not yet queued; they now run on the receiving thread, and
+        # the quiet spell stays as a guard): take in whatever comes within it, then the rest
         while True:
             try:
                 item = self._queue.get(timeout=QUIET_AFTER_SYNC_S)
@@ -232,8 +232,8 @@ class GroundStation:
         loaded host: stopped at once, the recorder lost a rover's last image (twice in a team
         recording test). A query to the schedulers' ``plan/latest`` goes out now; its answer
         comes back over the same link and priority, behind everything the router queued for
-        this station before it. The callbacks of those messages may still be running on Zenoh's
-        threads when the answer is in, so :meth:`run` waits a quiet spell after the sync. The
+        this station before it. The callbacks of those messages run on the receiving thread
+        (``in_order``), and :meth:`run` still waits a quiet spell after the sync. The
         answers themselves are not logged again."""
         return sum(len(query_json(self.session, RoverKeys(rover).plan_latest, timeout_s))
                    for rover in self.rovers)

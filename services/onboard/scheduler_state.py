@@ -216,7 +216,6 @@ class SchedulerCore:
 
         self.objective: Any = settings.objective or OPTWIND
         self._file_objective = self.objective  # what tune_match shifts from
-        self.match_shift = 0.0
         self.now_s = now_s
         self._site_index = {n: i for i, n in enumerate(instance.site_names)}
         self._rating_index = {n: i for i, n in enumerate(instance.rating_names)}
@@ -469,7 +468,8 @@ class SchedulerCore:
             if msg.sender != self.settings.ground:
                 raise m.MessageError(kind, "sender", f"{msg.sender!r} is not the ground id "
                                                      f"{self.settings.ground!r}; command refused")
-            if msg.action == "tune_match" and self._file_objective.name != "model":
+            if msg.action == "tune_match" and not isinstance(self._file_objective,
+                                                             ModelObjective):
                 raise m.MessageError(kind, "action", "tune_match moves the model objective's "
                                      "match rule; this scheduler plans for "
                                      f"{self._file_objective.name}")
@@ -647,16 +647,15 @@ class SchedulerCore:
             assert msg.match_shift is not None  # the schema requires it with tune_match
             # _check_meaning refused it unless the file's objective is the model one
             assert isinstance(self._file_objective, ModelObjective)
-            self.match_shift = float(msg.match_shift)
-            tuned = self._file_objective.with_match_shift(self.match_shift)
-            scale = msg.match_view_angle_scale_deg
-            if scale is not None:
-                tuned = tuned.with_match(replace(tuned.params.match,
-                                                 view_angle_scale_deg=float(scale)))
-            self.objective = tuned
+            shift, scale = float(msg.match_shift), msg.match_view_angle_scale_deg
+            file_match = self._file_objective.params.match
+            self.objective = self._file_objective.with_match(replace(
+                file_match, intercept=file_match.intercept + shift,
+                view_angle_scale_deg=(file_match.view_angle_scale_deg if scale is None
+                                      else float(scale))))
             self.facts_version += 1
             out.replan_reasons.append(
-                f"match rule tuned by ground ({self.match_shift:+.2f}"
+                f"match rule tuned by ground ({shift:+.2f}"
                 + (f", view-angle scale {scale:g} deg)" if scale is not None else ")"))
             out.reoptimise = True
         else:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import helpers
 import numpy as np
 import pytest
@@ -161,7 +163,8 @@ def test_a_reoptimisation_job_plans_with_the_rule_it_carries(tiny_instance, mode
     state = initial_state(tiny_instance.start_site, tiny_instance.n_ratings)
     caps = {"max_total_distance_m": tiny_instance.max_total_distance_m,
             "max_distance_per_division_m": tiny_instance.max_distance_per_division_m}
-    moved = model.with_match_shift(-2.0)
+    moved = model.with_match(replace(model.params.match,
+                                     intercept=model.params.match.intercept - 2.0))
     got = {}
     for name, match in (("file", None), ("moved", moved.params.match)):
         requests, results = queue.Queue(), queue.Queue()
