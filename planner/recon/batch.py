@@ -30,10 +30,8 @@ from planner.recon.arrays import distinct, union
 from planner.recon.graph import join_groups
 from planner.recon.kernels import grow_one_group
 from planner.recon.pairs import (
+    edges_of,
     entries_of_images,
-    expected_inliers,
-    match_log_inliers,
-    pair_features,
     pair_rates,
     support_probability,
 )
@@ -305,12 +303,7 @@ def inner_edges(table: ViewTable, match: Any
     got = per.get(match)
     if got is None:
         iptr, ia, ib = node_inner_pairs(table)
-        a, b, f = pair_features(table, ia, ib)
-        mu = expected_inliers(match_log_inliers(f["overlap"], f["view_angle_deg"],
-                                                f["ln_range_ratio"], f["sun_az_deg"],
-                                                f["sun_el_deg"], match))
-        ok = (mu > 0) & (f["overlap"] >= match.min_overlap)
-        a, b, mu = a[ok], b[ok], mu[ok]
+        a, b, mu = edges_of(table, ia, ib, match)
         node = table.image_node[a]
         order = np.argsort(node, kind="stable")
         a, b, mu = a[order], b[order], mu[order]

@@ -13,9 +13,9 @@ coverage of each patch. The fit has three stages, each on the outcomes it is giv
 2. **Match** (:class:`planner.recon.params.MatchParams`): every image pair a loop matched is an
    example, with the two-view inliers structure from motion verified for it (the loop's
    ``database.db``; outcomes without them give none); a least-squares fit of ``ln(1 +
-   inliers)`` on the log overlap and the squared view angle, log range ratio and sun
-   differences (their weights bounded to the signs the rule needs) gives the intercept, the
-   overlap weight and the scales. Without any such pair the match rule is kept.
+   inliers)`` on the log overlap, the squared view angle, log range ratio, sun differences
+   and log transition tilt, and the log incidence (their weights bounded to the signs the
+   rule needs) gives the intercept, the two weights and the scales. Without any such pair the match rule is kept.
 3. **Joins** (only when asked, ``fit_joins``): the join limit and a shift of the intercept that
    make the whole predictor's registered images agree best with the loops, the predicted
    coverage breaking near-ties (a grid search: the joined groups make the objective piecewise
@@ -206,16 +206,20 @@ def fit_dense(outcomes: Sequence[Outcome], start: DenseParams) -> tuple[DensePar
 
 # ----- stage 2: match ----------------------------------------------------------------------
 
+#: The columns of :func:`_match_examples`: a constant, then the rule's terms.
+_MATCH_COLUMNS = 8
+
+
 def _match_examples(o: Outcome) -> tuple[np.ndarray, np.ndarray]:
-    """(features (Q, 6), ln(1 + inliers) (Q,)) of every pair ``o`` matched that shares
-    footprint on the prior: a constant, then the rule's terms."""
+    """(features (Q, 8), ln(1 + inliers) (Q,)) of every pair ``o`` matched that shares
+    footprint on the prior: a constant, then the rule's terms (:data:`_MATCH_COLUMNS`)."""
     if o.pairs is None or len(o.pairs) == 0:
-        return np.zeros((0, 6)), np.zeros(0)
+        return np.zeros((0, _MATCH_COLUMNS)), np.zeros(0)
     t = view_table(o.instance)
     ents = entries_of_images(t, np.unique(o.images))
     ea, eb = entry_pairs(t, ents)
     if ea.size == 0:
-        return np.zeros((0, 6)), np.zeros(0)
+        return np.zeros((0, _MATCH_COLUMNS)), np.zeros(0)
     a, b, f = pair_features(t, ea, eb)
     pairs = np.asarray(o.pairs, dtype=np.int64)
     lo, hi = np.minimum(pairs[:, 0], pairs[:, 1]), np.maximum(pairs[:, 0], pairs[:, 1])
@@ -225,7 +229,8 @@ def _match_examples(o: Outcome) -> tuple[np.ndarray, np.ndarray]:
     q = at[known]
     x = np.column_stack([np.ones(q.size), np.log(np.maximum(f["overlap"][q], 1e-6)),
                          f["view_angle_deg"][q] ** 2, f["ln_range_ratio"][q] ** 2,
-                         f["sun_az_deg"][q] ** 2, f["sun_el_deg"][q] ** 2])
+                         f["sun_az_deg"][q] ** 2, f["sun_el_deg"][q] ** 2,
+                         f["ln_tilt"][q] ** 2, f["ln_incidence"][q]])
     return x, np.log1p(np.maximum(pairs[known, 2], 0).astype(float))
 
 
@@ -240,7 +245,8 @@ def _coefficients(m: MatchParams) -> np.ndarray:
     """The rule as the weights of :func:`_match_examples`' columns (what stage 2 fits)."""
     return np.array([m.intercept, m.overlap_weight, -m.view_angle_scale_deg ** -2.0,
                      -m.range_ratio_scale ** -2.0, -m.sun_azimuth_scale_deg ** -2.0,
-                     -m.sun_elevation_scale_deg ** -2.0])
+                     -m.sun_elevation_scale_deg ** -2.0, -m.tilt_scale ** -2.0,
+                     m.incidence_weight])
 
 
 #: The view-angle scales an adaptation may choose, degrees (:func:`adapt_intercept`).
@@ -269,8 +275,8 @@ def fit_match(outcomes: Sequence[Outcome], start: MatchParams, loss: str = "log"
         return start, {**figures, "match_fitted": 0}
     scale = np.maximum(np.abs(x).max(axis=0), 1e-9)
     # signs the rule needs: more overlap helps, every difference hurts
-    lo = np.array([-np.inf, 0.0, -np.inf, -np.inf, -np.inf, -np.inf])
-    hi = np.array([np.inf, np.inf, 0.0, 0.0, 0.0, 0.0])
+    lo = np.array([-np.inf, 0.0, -np.inf, -np.inf, -np.inf, -np.inf, -np.inf, 0.0])
+    hi = np.array([np.inf, np.inf, 0.0, 0.0, 0.0, 0.0, 0.0, np.inf])
     res = lsq_linear(x / scale, y, bounds=(lo * scale, hi * scale))
     coef = res.x / scale
     if loss == "counts":
@@ -282,7 +288,8 @@ def fit_match(outcomes: Sequence[Outcome], start: MatchParams, loss: str = "log"
     got = replace(start, intercept=float(coef[0]), overlap_weight=float(coef[1]),
                   view_angle_scale_deg=scale_of(2, 180.0), range_ratio_scale=scale_of(3, 10.0),
                   sun_azimuth_scale_deg=scale_of(4, 720.0),
-                  sun_elevation_scale_deg=scale_of(5, 360.0))
+                  sun_elevation_scale_deg=scale_of(5, 360.0), tilt_scale=scale_of(6, 100.0),
+                  incidence_weight=float(coef[7]))
     resid = y - x @ coef
     return got, {**figures, "match_fitted": 1,
                  "match_rms_ln_inliers": float(np.sqrt(np.mean(resid ** 2)))}
@@ -396,7 +403,8 @@ def adapt_intercept(outcomes: Sequence[Outcome], start: ReconParams,
         x = np.vstack([e[0] for e in examples])
         c = _coefficients(start.match)
         free = [0, 2]  # the intercept and the view angle's weight, -1 / scale^2
-        offset = x[:, [1, 3, 4, 5]] @ c[[1, 3, 4, 5]]
+        kept = [k for k in range(_MATCH_COLUMNS) if k not in free]
+        offset = x[:, kept] @ c[kept]
         lo = np.array([-np.inf, -1.0 / VIEW_ANGLE_SCALE_DEG[0] ** 2])
         hi = np.array([np.inf, -1.0 / VIEW_ANGLE_SCALE_DEG[1] ** 2])
         got = _fit_counts(x[:, free], np.expm1(y), np.array([c[0] + shift, c[2]]), lo, hi,

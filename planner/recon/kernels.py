@@ -2,8 +2,9 @@
 
 For each new image, every footprint entry is paired with the counted entries of its patch
 (the per-patch lists :class:`planner.recon.scorer.ModelScorer` keeps); the shared area and
-the area-weighted sums of the rays' cosine and of the log range ratio are gathered per
-counted image,
+the area-weighted sums of the rays' cosine, of the log range ratio, of the views' cosines
+(for the transition tilt of the mean views) and of the smaller incidence cosine are gathered
+per counted image,
 and each counted image the rule of :class:`planner.recon.params.MatchParams` expects
 matches with is a weighted edge. In the same pass each new entry gathers the rate
 (:class:`planner.recon.params.DenseParams`) its pairs with images of one given model would
@@ -19,9 +20,48 @@ import numpy as np
 
 
 @numba.njit(cache=True, nogil=True)
+def _log_transition_tilt(cos_a: float, cos_b: float, cross: float, min_cos: float) -> float:
+    """:func:`planner.recon.pairs.log_transition_tilt` of one pair of (mean) views."""
+    ca, cb = max(cos_a, min_cos), max(cos_b, min_cos)
+    sines = math.sqrt(max(1.0 - ca * ca, 0.0) * max(1.0 - cb * cb, 0.0))
+    c2 = 1.0
+    if sines > 1e-12:
+        c2 = min(1.0, max(-1.0, cross / sines)) ** 2
+    x = (cb / ca + ca / cb) * c2 + (ca * cb + 1.0 / (ca * cb)) * (1.0 - c2)
+    return math.acosh(max(0.5 * x, 1.0))
+
+
+@numba.njit(cache=True, nogil=True)
+def pair_sums(ea: np.ndarray, eb: np.ndarray, inv: np.ndarray, n_keys: int,
+              entry_ray: np.ndarray, entry_log_range: np.ndarray, entry_cos_view: np.ndarray,
+              entry_cos_incidence: np.ndarray, entry_area: np.ndarray) -> np.ndarray:
+    """Per image pair ``inv`` numbers (``0..n_keys-1``), the area-weighted sums over its
+    entry pairs (``ea``, ``eb``) that :func:`planner.recon.pairs.pair_features` reads, (7, K):
+    the area, the rays' cosine, ``|ln range ratio|``, the first and the second view's cosine,
+    the rays' cosine less the product of the views' cosines, and the smaller incidence
+    cosine, each times the area."""
+    out = np.zeros((7, n_keys))
+    for m in range(ea.shape[0]):
+        e, f, q = ea[m], eb[m], inv[m]
+        w = entry_area[e]
+        dot = (entry_ray[e, 0] * entry_ray[f, 0] + entry_ray[e, 1] * entry_ray[f, 1]
+               + entry_ray[e, 2] * entry_ray[f, 2])
+        ca, cb = entry_cos_view[e], entry_cos_view[f]
+        out[0, q] += w
+        out[1, q] += w * dot
+        out[2, q] += w * abs(entry_log_range[e] - entry_log_range[f])
+        out[3, q] += w * ca
+        out[4, q] += w * cb
+        out[5, q] += w * (dot - ca * cb)
+        out[6, q] += w * min(entry_cos_incidence[e], entry_cos_incidence[f])
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
 def scan_new_images(ents: np.ndarray, img_ptr: np.ndarray, new_imgs: np.ndarray,
                     plist: np.ndarray, pcnt: np.ndarray, entry_image: np.ndarray,
                     entry_patch: np.ndarray, entry_ray: np.ndarray, entry_log_range: np.ndarray,
+                    entry_cos_view: np.ndarray, entry_cos_incidence: np.ndarray,
                     entry_area: np.ndarray, image_area: np.ndarray, sun_az: np.ndarray,
                     sun_el: np.ndarray, comp: np.ndarray, target: int, quality: np.ndarray,
                     match: np.ndarray, dense: np.ndarray):
@@ -30,7 +70,8 @@ def scan_new_images(ents: np.ndarray, img_ptr: np.ndarray, new_imgs: np.ndarray,
 
     ``ents[img_ptr[x]:img_ptr[x + 1]]`` are the entries of new image ``new_imgs[x]``.
     ``match`` = (intercept, overlap_weight, min_overlap, view_angle_scale_deg,
-    range_ratio_scale, sun_azimuth_scale_deg, sun_elevation_scale_deg);
+    range_ratio_scale, sun_azimuth_scale_deg, sun_elevation_scale_deg, tilt_scale,
+    incidence_weight, min_incidence_cosine, min_view_cosine);
     ``dense`` = (pair_rate, cosine of max_angle_deg, cosine of min_angle_deg,
     sun_azimuth_scale_deg, sun_elevation_scale_deg).
 
@@ -42,6 +83,10 @@ def scan_new_images(ents: np.ndarray, img_ptr: np.ndarray, new_imgs: np.ndarray,
     acc_w = np.zeros(n_img)
     acc_d = np.zeros(n_img)
     acc_r = np.zeros(n_img)
+    acc_ca = np.zeros(n_img)
+    acc_cb = np.zeros(n_img)
+    acc_x = np.zeros(n_img)
+    acc_i = np.zeros(n_img)
     light = np.full(n_img, -1.0)
     touched = np.empty(n_img, dtype=np.int64)
     cap = 64 + 8 * new_imgs.shape[0]
@@ -60,6 +105,8 @@ def scan_new_images(ents: np.ndarray, img_ptr: np.ndarray, new_imgs: np.ndarray,
             w = entry_area[e]
             rx, ry, rz = entry_ray[e, 0], entry_ray[e, 1], entry_ray[e, 2]
             lr = entry_log_range[e]
+            ca = entry_cos_view[e]
+            ci = entry_cos_incidence[e]
             for q in range(pcnt[k]):
                 f = plist[k, q]
                 i = entry_image[f]
@@ -72,6 +119,11 @@ def scan_new_images(ents: np.ndarray, img_ptr: np.ndarray, new_imgs: np.ndarray,
                 acc_w[i] += w
                 acc_d[i] += w * dot
                 acc_r[i] += w * abs(lr - entry_log_range[f])
+                cb = entry_cos_view[f]
+                acc_ca[i] += w * ca
+                acc_cb[i] += w * cb
+                acc_x[i] += w * (dot - ca * cb)
+                acc_i[i] += w * min(ci, entry_cos_incidence[f])
                 if comp[i] == target and dense[1] <= dot <= dense[2]:
                     if light[i] < 0.0:
                         daz = abs(sun_az[j] - sun_az[i]) % 360.0
@@ -89,7 +141,10 @@ def scan_new_images(ents: np.ndarray, img_ptr: np.ndarray, new_imgs: np.ndarray,
             ang = math.acos(min(1.0, max(-1.0, acc_d[i] / sw))) * to_deg
             z = (match[0] + match[1] * math.log(overlap)
                  - (ang / match[3]) ** 2 - (acc_r[i] / sw / match[4]) ** 2
-                 - (daz / match[5]) ** 2 - (dele / match[6]) ** 2)
+                 - (daz / match[5]) ** 2 - (dele / match[6]) ** 2
+                 - (_log_transition_tilt(acc_ca[i] / sw, acc_cb[i] / sw, acc_x[i] / sw,
+                                         match[10]) / match[7]) ** 2
+                 + match[8] * math.log(max(acc_i[i] / sw, match[9])))
             if z > 0.0 and overlap >= match[2]:
                 if m == cap:
                     cap *= 2
@@ -107,6 +162,10 @@ def scan_new_images(ents: np.ndarray, img_ptr: np.ndarray, new_imgs: np.ndarray,
             acc_w[i] = 0.0
             acc_d[i] = 0.0
             acc_r[i] = 0.0
+            acc_ca[i] = 0.0
+            acc_cb[i] = 0.0
+            acc_x[i] = 0.0
+            acc_i[i] = 0.0
             light[i] = -1.0
     return e_new[:m].copy(), e_old[:m].copy(), e_w[:m].copy(), rate
 
@@ -159,6 +218,7 @@ def warm_up() -> None:
     z1 = np.zeros(1, dtype=np.int64)
     f1 = np.zeros(1)
     scan_new_images(z1[:0], np.zeros(2, dtype=np.int64), z1, np.zeros((1, 1), dtype=np.int64),
-                    z1, z1, z1, np.zeros((1, 3)), f1, f1, f1, f1, f1, z1, 0, f1,
-                    np.ones(7), np.ones(5))
+                    z1, z1, z1, np.zeros((1, 3)), f1, f1, f1, f1, f1, f1, f1, z1, 0,
+                    f1, np.ones(11), np.ones(5))
     grow_one_group(np.zeros(2, dtype=np.int64), z1[:0], f1[:0], np.zeros(1, dtype=np.bool_), 1.0)
+    pair_sums(z1, z1, z1, 1, np.zeros((1, 3)), f1, f1, f1, f1)

@@ -34,16 +34,15 @@ from planner.recon.arrays import distinct
 from planner.recon.graph import join_groups
 from planner.recon.kernels import grow_one_group, scan_new_images
 from planner.recon.pairs import (
+    MIN_VIEW_COSINE,
     angle_window,
+    edges_of,
     entries_of_images,
     entry_pairs,
-    expected_inliers,
-    match_log_inliers,
-    pair_features,
     pair_rates,
     support_probability,
 )
-from planner.recon.params import ReconParams
+from planner.recon.params import MIN_INCIDENCE_COSINE, ReconParams
 from planner.recon.table import ViewTable, entry_quality, view_table
 
 
@@ -119,8 +118,9 @@ class ModelGraph:
         mp, dp = params.match, params.dense
         self.match_args = np.array([mp.intercept, mp.overlap_weight, mp.min_overlap,
                                     mp.view_angle_scale_deg, mp.range_ratio_scale,
-                                    mp.sun_azimuth_scale_deg, mp.sun_elevation_scale_deg],
-                                   dtype=float)
+                                    mp.sun_azimuth_scale_deg, mp.sun_elevation_scale_deg,
+                                    mp.tilt_scale, mp.incidence_weight,
+                                    MIN_INCIDENCE_COSINE, MIN_VIEW_COSINE], dtype=float)
         self.join = float(mp.join_inliers)
         cos_lo, cos_hi = angle_window(dp)
         self.dense_args = np.array([dp.pair_rate, cos_lo, cos_hi, dp.sun_azimuth_scale_deg,
@@ -284,7 +284,8 @@ class ModelGraph:
         img_ptr = np.r_[0, np.cumsum(counts)].astype(np.int64)
         e_new, e_old, e_w, rate = scan_new_images(
             ents, img_ptr, imgs.astype(np.int64), self.plist, self.pcnt, t.entry_image,
-            t.entry_patch, t.entry_ray, t.entry_log_range, t.entry_area_m2, t.image_area_m2,
+            t.entry_patch, t.entry_ray, t.entry_log_range, t.entry_cos_view,
+            t.entry_cos_incidence, t.entry_area_m2, t.image_area_m2,
             t.image_sun_az_deg, t.image_sun_el_deg, self.comp, int(target), self.quality,
             self.match_args, self.dense_args)
         return e_new, e_old, e_w, ents, rate
@@ -327,13 +328,7 @@ class ModelGraph:
         if ea.size == 0:
             empty = np.zeros(0, dtype=np.int64)
             return empty, empty, np.zeros(0)
-        a, b, f = pair_features(self.table, ea, eb)
-        p = self.params.match
-        mu = expected_inliers(match_log_inliers(f["overlap"], f["view_angle_deg"],
-                                                f["ln_range_ratio"], f["sun_az_deg"],
-                                                f["sun_el_deg"], p))
-        ok = (mu > 0) & (f["overlap"] >= p.min_overlap)
-        return a[ok], b[ok], mu[ok]
+        return edges_of(self.table, ea, eb, self.params.match)
 
     def rates(self, ea: np.ndarray, eb: np.ndarray) -> np.ndarray:
         """(P,) the rates the entry pairs add."""

@@ -13,7 +13,8 @@ import math
 
 import numpy as np
 
-from planner.recon.params import DenseParams, MatchParams
+from planner.recon.kernels import pair_sums
+from planner.recon.params import MIN_INCIDENCE_COSINE, DenseParams, MatchParams
 from planner.recon.table import ViewTable, sun_difference_deg
 
 
@@ -62,18 +63,48 @@ def angle_window(p: DenseParams) -> tuple[float, float]:
     return math.cos(math.radians(p.max_angle_deg)), math.cos(math.radians(p.min_angle_deg))
 
 
-def match_log_inliers(overlap: np.ndarray, view_angle_deg: np.ndarray,
-                      ln_range_ratio: np.ndarray, sun_az_deg: np.ndarray,
-                      sun_el_deg: np.ndarray, p: MatchParams) -> np.ndarray:
-    """``ln(1 + mu)`` of :class:`MatchParams` (``mu`` the expected inliers); ``-inf`` where
-    nothing is shared."""
+#: Cosines of the view below this are taken as this in the transition tilt (a view within
+#: 0.06 degrees of grazing: the tilt is then about 1000, and its log finite).
+MIN_VIEW_COSINE = 1e-3
+
+
+def log_transition_tilt(cos_view_a: np.ndarray, cos_view_b: np.ndarray, cross: np.ndarray
+                        ) -> np.ndarray:
+    """``ln`` of the transition tilt between two views of a plane (Morel and Yu, ASIFT),
+    from each view's cosine to the plane's normal and ``cross``, the cosine between the two
+    rays less the product of those two cosines.
+
+    With tilts ``t = 1 / cos_a``, ``s = 1 / cos_b`` and ``phi`` the angle between the rays'
+    projections on the plane (``cross = sin_a sin_b cos phi``), the transition tilt ``tau``
+    solves ``tau + 1 / tau = (t / s + s / t) cos^2 phi + (t s + 1 / (t s)) sin^2 phi``: 1
+    for two views alike, ``t`` against a square-on view, ``t s`` for two grazing views at
+    right angles. :func:`pair_features` takes it of the two images' mean views of the wall
+    they share (the area-weighted means of the cosines and of ``cross``): a wall's patches
+    shared by two images face about one way, and the means keep a transcendental function
+    out of the scorer's loop over patch pairs."""
+    ca = np.maximum(np.asarray(cos_view_a, dtype=float), MIN_VIEW_COSINE)
+    cb = np.maximum(np.asarray(cos_view_b, dtype=float), MIN_VIEW_COSINE)
+    sines = np.sqrt(np.maximum(1.0 - ca * ca, 0.0) * np.maximum(1.0 - cb * cb, 0.0))
+    # a view along the normal has no direction on the plane: then phi does not matter
+    cos_phi = np.where(sines > 1e-12, np.asarray(cross, dtype=float) / np.maximum(sines, 1e-12),
+                       1.0)
+    c2 = np.clip(cos_phi, -1.0, 1.0) ** 2
+    x = (cb / ca + ca / cb) * c2 + (ca * cb + 1.0 / (ca * cb)) * (1.0 - c2)
+    return np.arccosh(np.maximum(0.5 * x, 1.0))
+
+
+def match_log_inliers(f: dict[str, np.ndarray], p: MatchParams) -> np.ndarray:
+    """``ln(1 + mu)`` of :class:`MatchParams` (``mu`` the expected inliers) for pair features
+    ``f`` of :func:`pair_features`; ``-inf`` where nothing is shared."""
     with np.errstate(divide="ignore"):
-        lo = np.log(np.asarray(overlap, dtype=float))
+        lo = np.log(np.asarray(f["overlap"], dtype=float))
     return (p.intercept + p.overlap_weight * lo
-            - (np.asarray(view_angle_deg) / p.view_angle_scale_deg) ** 2
-            - (np.asarray(ln_range_ratio) / p.range_ratio_scale) ** 2
-            - (np.asarray(sun_az_deg) / p.sun_azimuth_scale_deg) ** 2
-            - (np.asarray(sun_el_deg) / p.sun_elevation_scale_deg) ** 2)
+            - (np.asarray(f["view_angle_deg"]) / p.view_angle_scale_deg) ** 2
+            - (np.asarray(f["ln_range_ratio"]) / p.range_ratio_scale) ** 2
+            - (np.asarray(f["sun_az_deg"]) / p.sun_azimuth_scale_deg) ** 2
+            - (np.asarray(f["sun_el_deg"]) / p.sun_elevation_scale_deg) ** 2
+            - (np.asarray(f["ln_tilt"]) / p.tilt_scale) ** 2
+            + p.incidence_weight * np.asarray(f["ln_incidence"]))
 
 
 def expected_inliers(log_inliers: np.ndarray) -> np.ndarray:
@@ -89,24 +120,28 @@ def pair_features(table: ViewTable, ea: np.ndarray, eb: np.ndarray
     Features (each (Q,)): ``overlap`` (shared area over the smaller footprint's area),
     ``view_angle_deg`` (the angle whose cosine is the area-weighted mean cosine between the
     two rays over the shared patches), ``ln_range_ratio`` (the area-weighted mean of
-    ``|ln(range_a / range_b)|``), ``sun_az_deg``, ``sun_el_deg`` (differences), ``shared_m2``.
+    ``|ln(range_a / range_b)|``), ``ln_tilt`` (:func:`log_transition_tilt` of the two
+    images' mean views of the shared patches), ``ln_incidence`` (the log of the area-weighted mean of the
+    smaller incidence cosine, floored at :data:`MIN_INCIDENCE_COSINE`), ``sun_az_deg``,
+    ``sun_el_deg`` (differences), ``shared_m2``.
     """
     ia, ib = table.entry_image[ea], table.entry_image[eb]
     lo, hi = np.minimum(ia, ib), np.maximum(ia, ib)
     key = lo * table.n_images + hi
     uk, inv = np.unique(key, return_inverse=True)
-    w = table.entry_area_m2[ea]
-    shared = np.bincount(inv, weights=w, minlength=uk.size)
-    dot = np.bincount(inv, weights=w * ray_cosine(table, ea, eb), minlength=uk.size)
-    rr = np.abs(table.entry_log_range[ea] - table.entry_log_range[eb])
-    rho = np.bincount(inv, weights=w * rr, minlength=uk.size)
+    # one compiled pass, not a bincount per sum
+    shared, dot, rho, cos_a, cos_b, cross, inc = pair_sums(
+        np.asarray(ea, dtype=np.int64), np.asarray(eb, dtype=np.int64), inv.astype(np.int64),
+        uk.size, table.entry_ray, table.entry_log_range, table.entry_cos_view,
+        table.entry_cos_incidence, table.entry_area_m2)
     a, b = uk // table.n_images, uk % table.n_images
     smaller = np.minimum(table.image_area_m2[a], table.image_area_m2[b])
     daz, dele = sun_difference_deg(table, a, b)
     safe = np.maximum(shared, 1e-300)
     return a, b, {"overlap": shared / np.maximum(smaller, 1e-300),
                   "view_angle_deg": np.degrees(np.arccos(np.clip(dot / safe, -1.0, 1.0))),
-                  "ln_range_ratio": rho / safe,
+                  "ln_range_ratio": rho / safe, "ln_tilt": log_transition_tilt(cos_a / safe, cos_b / safe, cross / safe),
+                  "ln_incidence": np.log(np.maximum(inc / safe, MIN_INCIDENCE_COSINE)),
                   "sun_az_deg": daz, "sun_el_deg": dele, "shared_m2": shared}
 
 
@@ -115,9 +150,7 @@ def edges_of(table: ViewTable, ea: np.ndarray, eb: np.ndarray, p: MatchParams
     """The view graph's weighted edges among the entry pairs: (image a, image b, expected
     inliers), for the pairs that share ``min_overlap`` and expect some."""
     a, b, f = pair_features(table, ea, eb)
-    mu = expected_inliers(match_log_inliers(f["overlap"], f["view_angle_deg"],
-                                            f["ln_range_ratio"], f["sun_az_deg"],
-                                            f["sun_el_deg"], p))
+    mu = expected_inliers(match_log_inliers(f, p))
     ok = (mu > 0) & (f["overlap"] >= p.min_overlap)
     return a[ok], b[ok], mu[ok]
 

@@ -32,6 +32,11 @@ def _positive(owner: str, **values: float) -> None:
             raise ValueError(f"{owner}.{name} must be > 0, got {v!r}")
 
 
+#: The floor of the sun's incidence cosine in :class:`MatchParams`' light term: wall in the
+#: prior's shade (cosine 0) is dark but not without texture in a real image (scattered light).
+MIN_INCIDENCE_COSINE = 0.02
+
+
 @dataclass(frozen=True)
 class MatchParams:
     """How strongly two images match, and how much matching joins images into one model.
@@ -41,11 +46,21 @@ class MatchParams:
     overlap_weight * ln(overlap) - (view_angle / view_angle_scale_deg) ** 2
     - (ln_range_ratio / range_ratio_scale) ** 2
     - (sun_azimuth_difference / sun_azimuth_scale_deg) ** 2
-    - (sun_elevation_difference / sun_elevation_scale_deg) ** 2`` (``mu`` taken as 0 where
-    the right side is not positive). ``overlap`` is the area of wall both footprints hold over
-    the smaller footprint's area, ``view_angle`` the angle whose cosine is the area-weighted
-    mean, over that shared wall, of the cosine between the two viewing rays, and
+    - (sun_elevation_difference / sun_elevation_scale_deg) ** 2
+    - (ln_tilt / tilt_scale) ** 2 + incidence_weight * ln(incidence)`` (``mu`` taken as 0
+    where the right side is not positive). ``overlap`` is the area of wall both footprints
+    hold over the smaller footprint's area, ``view_angle`` the angle whose cosine is the
+    area-weighted mean, over that shared wall, of the cosine between the two viewing rays, and
     ``ln_range_ratio`` the area-weighted mean of ``|ln(range_a / range_b)|``.
+
+    ``ln_tilt`` is the area-weighted mean of the log *transition tilt* between the two views
+    of each shared patch (Morel and Yu's ASIFT: the largest stretch of the affine map from one
+    image of a plane to the other; 1 for views alike however far apart in angle, large where
+    one view is grazing). It is what makes a wall seen obliquely fail to match at a view-angle
+    difference that matches a wall seen square on: feature descriptors tolerate a transition
+    tilt of about 2 to 2.5. ``incidence`` is the area-weighted mean over the shared wall of the
+    smaller of the two images' cosines of the sun's incidence (floored at
+    :data:`MIN_INCIDENCE_COSINE`): a grazing sun leaves little texture to match.
 
     Models: two groups of images join one model when the expected matches between them sum
     to at least ``join_inliers``; the models are the finest partition of the images in which
@@ -62,18 +77,24 @@ class MatchParams:
     range_ratio_scale: float
     sun_azimuth_scale_deg: float
     sun_elevation_scale_deg: float
+    tilt_scale: float
+    incidence_weight: float
     join_inliers: float
 
     def __post_init__(self) -> None:
-        _finite("MatchParams", intercept=self.intercept, overlap_weight=self.overlap_weight)
+        _finite("MatchParams", intercept=self.intercept, overlap_weight=self.overlap_weight,
+                incidence_weight=self.incidence_weight)
         _positive("MatchParams", view_angle_scale_deg=self.view_angle_scale_deg,
                   range_ratio_scale=self.range_ratio_scale,
                   sun_azimuth_scale_deg=self.sun_azimuth_scale_deg,
                   sun_elevation_scale_deg=self.sun_elevation_scale_deg,
-                  join_inliers=self.join_inliers)
+                  tilt_scale=self.tilt_scale, join_inliers=self.join_inliers)
         if self.overlap_weight < 0:
             raise ValueError("MatchParams.overlap_weight must be >= 0 (more shared wall never "
                              f"matches worse), got {self.overlap_weight}")
+        if self.incidence_weight < 0:
+            raise ValueError("MatchParams.incidence_weight must be >= 0 (a higher sun never "
+                             f"matches worse), got {self.incidence_weight}")
         if not 0 < self.min_overlap < 1:
             raise ValueError(f"MatchParams.min_overlap must be in (0, 1), got {self.min_overlap}")
 
@@ -180,7 +201,9 @@ class ReconParams:
                                  f"{', '.join(keys)}")
             missing = [k for k in keys if k not in table]
             if missing:
-                raise ValueError(f"{source} [{name}]: missing key {missing[0]!r}")
+                raise ValueError(f"{source} [{name}]: missing key {missing[0]!r}; a file "
+                                 f"holds every one of {', '.join(keys)} (one written before a "
+                                 "key was added is refitted by skylight calibrate)")
             kw: dict[str, Any] = {}
             for key, hint in keys.items():
                 v = table[key]

@@ -40,10 +40,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--fit-joins", action="store_true",
                    help="also fit the join limit and the match rule's intercept by a grid "
                         "search (default: keep the starting file's)")
-    p.add_argument("--match-loss", choices=("log", "counts"), default="log",
-                   help="how the match rule is fitted to the verified pairs: least squares on "
-                        "ln(1 + inliers) (default), or the Poisson deviance of the inliers "
-                        "themselves (the expected inliers models join by)")
+    p.add_argument("--match-loss", choices=("log", "counts"), default="counts",
+                   help="how the match rule is fitted to the verified pairs: the Poisson "
+                        "deviance of the inliers themselves (the expected inliers models join "
+                        "by; default, how the repository's file is fitted), or least squares "
+                        "on ln(1 + inliers)")
     p.add_argument("--adapt", action="store_true",
                    help="instead of a fit: move the starting file's match rule to the one pit "
                         "of these loops (its intercept shifted by their verified pairs), e.g. "

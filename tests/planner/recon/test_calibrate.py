@@ -3,7 +3,6 @@ predict them again, and the judge reports what it is given."""
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 
 import helpers
@@ -91,8 +90,7 @@ def _rule_made(inst, imgs, match, *, min_log_inliers: float = -np.inf) -> Outcom
 
     t = view_table(inst)
     a, b, f = pair_features(t, *entry_pairs(t, entries_of_images(t, imgs)))
-    z = match_log_inliers(f["overlap"], f["view_angle_deg"], f["ln_range_ratio"],
-                          f["sun_az_deg"], f["sun_el_deg"], match)
+    z = match_log_inliers(f, match)
     keep = z > min_log_inliers
     pairs = np.column_stack([a[keep], b[keep], np.round(expected_inliers(z[keep]))])
     return Outcome(pit="tiny", label="p", instance=inst, images=imgs,
@@ -107,14 +105,19 @@ def test_the_match_fit_recovers_the_rule_from_verified_pairs(tiny_instance, trut
     from planner.recon.calibrate import fit_match
 
     rng = np.random.default_rng(4)
+    # a rule with every term at work, whatever the repository's file holds
+    rule = replace(truth.match, tilt_scale=0.5, incidence_weight=0.6)
     data = [_rule_made(tiny_instance, images_of_nodes(
-        tiny_instance, rng.choice(tiny_instance.n_nodes, size=10, replace=False)), truth.match)
-        for _ in range(6)]
-    far = replace(truth.match, intercept=1.0, view_angle_scale_deg=10.0)
+        tiny_instance, rng.choice(tiny_instance.n_nodes, size=10, replace=False)), rule,
+        min_log_inliers=1.0) for _ in range(6)]
+    far = replace(rule, intercept=1.0, view_angle_scale_deg=10.0, tilt_scale=5.0,
+                  incidence_weight=0.0)
     got, figures = fit_match(data, far, loss=loss)
     assert figures["match_fitted"] == 1 and figures["match_pairs"] > 50
-    assert got.intercept == pytest.approx(truth.match.intercept, abs=0.3)
-    assert got.view_angle_scale_deg == pytest.approx(truth.match.view_angle_scale_deg, rel=0.2)
+    assert got.intercept == pytest.approx(rule.intercept, abs=0.3)
+    assert got.view_angle_scale_deg == pytest.approx(rule.view_angle_scale_deg, rel=0.2)
+    assert got.tilt_scale == pytest.approx(rule.tilt_scale, rel=0.2)
+    assert got.incidence_weight == pytest.approx(rule.incidence_weight, abs=0.15)
     # without verified pairs the rule is kept as it was
     bare = [replace(o, pairs=None) for o in data]
     kept, f2 = fit_match(bare, far, loss=loss)
@@ -123,8 +126,8 @@ def test_the_match_fit_recovers_the_rule_from_verified_pairs(tiny_instance, trut
 
 def test_the_counts_loss_lowers_the_rule_where_pairs_fail(tiny_instance, truth):
     """Half the rule's pairs verifying nothing (the other half as the rule expects): the
-    least-squares intercept on ln(1 + inliers) falls far (the mean of logs), the counts fit
-    by about ln 2 (half the expected inliers), the factor the summed inliers fell by."""
+    least-squares fit on ln(1 + inliers) expects far fewer inliers (the mean of logs), the
+    counts fit about half as many, the factor the summed inliers fell by."""
     from planner.recon.calibrate import fit_match
 
     rng = np.random.default_rng(5)
@@ -138,8 +141,18 @@ def test_the_counts_loss_lowers_the_rule_where_pairs_fail(tiny_instance, truth):
         failed.append(replace(o, pairs=pairs))
     log_fit, _ = fit_match(failed, truth.match, loss="log")
     counts_fit, _ = fit_match(failed, truth.match, loss="counts")
-    assert truth.match.intercept - counts_fit.intercept == pytest.approx(math.log(2), abs=0.25)
-    assert truth.match.intercept - log_fit.intercept > 1.5
+
+    def summed(rule):
+        """The rule's summed 1 + mu over the pairs (exp of ln(1 + inliers) less residual)."""
+        from planner.recon.calibrate import match_residuals
+
+        return sum(float(np.sum((1 + o.pairs[:, 2]) * np.exp(-match_residuals(o, rule))))
+                   for o in failed)
+
+    # the other weights may take part of the fall (several columns move together), so the
+    # sums are what is checked
+    assert summed(counts_fit) / summed(truth.match) == pytest.approx(0.5, abs=0.1)
+    assert summed(log_fit) / summed(truth.match) < 0.3
     with pytest.raises(ValueError, match="match loss"):
         fit_match(failed, truth.match, loss="squares")
 
@@ -192,7 +205,8 @@ def test_adapting_the_view_angle_finds_a_pits_steeper_fall(tiny_instance, truth)
     assert got.match.intercept == pytest.approx(steep.intercept, abs=0.3)
     assert figures["view_angle_scale_deg"] == got.match.view_angle_scale_deg
     keep = {"overlap_weight", "range_ratio_scale", "sun_azimuth_scale_deg",
-            "sun_elevation_scale_deg", "join_inliers", "min_overlap"}
+            "sun_elevation_scale_deg", "tilt_scale", "incidence_weight", "join_inliers",
+            "min_overlap"}
     assert all(getattr(got.match, k) == getattr(truth.match, k) for k in keep)
     only, _ = adapt_intercept([o], truth)
     assert only.match.view_angle_scale_deg == truth.match.view_angle_scale_deg

@@ -3,6 +3,7 @@ incremental scorer against the from-scratch prediction."""
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import replace
 from pathlib import Path
@@ -77,11 +78,75 @@ def test_a_pair_under_suns_120_degrees_apart_scores_lower(params):
         t = view_table(inst)
         ea, eb = entry_pairs(t, entries_of_images(t, np.array([0, 1])))
         _, _, f = pair_features(t, ea, eb)
-        z[name] = float(match_log_inliers(f["overlap"], f["view_angle_deg"], f["ln_range_ratio"],
-                                       f["sun_az_deg"], f["sun_el_deg"], params.match)[0])
+        z[name] = float(match_log_inliers(f, params.match)[0])
         assert f["sun_az_deg"][0] == pytest.approx(0.0 if name == "same" else 120.0)
     assert z["apart"] < z["same"]
     assert predict(apart, [0, 1], params).value < predict(same, [0, 1], params).value
+
+
+def _pair_at(angles_deg: tuple[float, float], *, range_m: float = 30.0, sun_az_deg: float = 180.0,
+             sun_el_deg: float = 30.0):
+    """Two images of one patch (patch 6 of a wall in the cameras' plane, normal -y), from
+    ``range_m`` away at horizontal angles ``angles_deg`` to its normal: their pair features."""
+    centre_x = 6 * 4.0
+    cams = [(centre_x + range_m * math.sin(math.radians(a)), -range_m * math.cos(math.radians(a)))
+            for a in angles_deg]
+    inst = wall_instance(cams, [[6], [6]], [sun_az_deg] * 2, sun_el_deg=sun_el_deg,
+                         wall_depth_m=0.0)
+    t = view_table(inst)
+    return pair_features(t, *entry_pairs(t, entries_of_images(t, np.array([0, 1]))))[2]
+
+
+def test_the_transition_tilt_of_simple_views():
+    """1 for two views alike; 1 / cos against a square-on view; t * s for two grazing views
+    at right angles on the plane; the same in the compiled kernel."""
+    from planner.recon.kernels import _log_transition_tilt
+    from planner.recon.pairs import log_transition_tilt
+
+    def tilt(dot, ca, cb):
+        return float(log_transition_tilt(ca, cb, dot - ca * cb))
+
+    c60 = 0.5
+    assert tilt(1.0, c60, c60) == pytest.approx(0.0, abs=1e-6)
+    assert tilt(c60, 1.0, c60) == pytest.approx(math.log(2.0))
+    # two rays at 60 degrees to the normal whose projections on the plane are at right angles
+    assert tilt(c60 * c60, c60, c60) == pytest.approx(math.log(4.0))
+    # mirror views (+-60 degrees in one plane): the stretch of one undone and applied again
+    assert tilt(math.cos(math.radians(120.0)), c60, c60) == pytest.approx(0.0, abs=1e-6)
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        a, b = rng.normal(size=3), rng.normal(size=3)
+        a[2], b[2] = abs(a[2]), abs(b[2])  # the normal is +z
+        a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
+        dot, ca, cb = float(a @ b), float(a[2]), float(b[2])
+        assert _log_transition_tilt(ca, cb, dot - ca * cb, 1e-3) == pytest.approx(
+            tilt(dot, ca, cb), rel=1e-9, abs=1e-7)
+
+
+def test_the_same_view_angle_matches_worse_on_a_wall_seen_obliquely(params):
+    """Two pairs 30 degrees apart: views at -15 and +15 degrees to the wall's normal match
+    better than views at 50 and 80 degrees (the affine stretch between them is larger)."""
+    square, oblique = _pair_at((-15.0, 15.0)), _pair_at((50.0, 80.0))
+    assert square["view_angle_deg"][0] == pytest.approx(oblique["view_angle_deg"][0], abs=0.5)
+    assert square["ln_range_ratio"][0] == pytest.approx(oblique["ln_range_ratio"][0], abs=1e-6)
+    assert oblique["ln_tilt"][0] > square["ln_tilt"][0] + 1.0
+    rule = replace(params.match, tilt_scale=0.5)
+    assert match_log_inliers(oblique, rule)[0] < match_log_inliers(square, rule)[0] - 4.0
+    # and the term is what makes the difference: without it the two pairs are alike
+    flat = replace(rule, tilt_scale=1e6)
+    assert match_log_inliers(oblique, flat)[0] == pytest.approx(
+        match_log_inliers(square, flat)[0], abs=0.2)
+
+
+def test_a_grazing_sun_matches_worse_than_a_high_one(params):
+    """The same pair with the sun 10 degrees off the wall's plane against 60 degrees off it:
+    fewer expected inliers, by the rule's incidence weight times the log of the cosines."""
+    rule = replace(params.match, incidence_weight=0.6)
+    high = _pair_at((-10.0, 10.0), sun_az_deg=180.0, sun_el_deg=30.0)
+    grazing = _pair_at((-10.0, 10.0), sun_az_deg=100.0, sun_el_deg=0.0)
+    gap = math.log(math.cos(math.radians(30.0)) / math.cos(math.radians(80.0)))
+    assert (match_log_inliers(high, rule)[0] - match_log_inliers(grazing, rule)[0]
+            == pytest.approx(0.6 * gap, rel=1e-6))
 
 
 def test_stereo_needs_two_viewpoints(params):
@@ -202,6 +267,10 @@ def test_the_model_objective_needs_view_geometry(hand_instance, params):
 @pytest.mark.parametrize("change, message", [
     (lambda t: t.replace("[objective]", "[objectives]"), r"unknown table \[objectives\]"),
     (lambda t: t.replace("join_inliers = ", "#"), r"\[match\]: missing key 'join_inliers'"),
+    (lambda t: re.sub(r"tilt_scale = \S+", "", t), r"\[match\]: missing key 'tilt_scale'.*refitted"),
+    (lambda t: re.sub(r"tilt_scale = \S+", "tilt_scale = 0.0", t), r"tilt_scale must be > 0"),
+    (lambda t: re.sub(r"incidence_weight = \S+", "incidence_weight = -1.0", t),
+     r"incidence_weight must be >= 0"),
     (lambda t: re.sub(r"support_pairs = \d+", "support_pairs = 2.5", t),
      r"support_pairs: expected an integer"),
     (lambda t: t.replace("max_coverage = ", "max_coverage = 1.5 #"), r"max_coverage must be in"),
@@ -321,3 +390,4 @@ def test_a_model_without_a_node_stays_one_only_when_the_rest_still_joins(tiny_in
             assert len(set(lab.tolist())) == 1
             assert len(set(pred.component.tolist())) == 1
     assert checked > 0
+

@@ -34,8 +34,7 @@ def _campaign(folder: Path, prep, scenario: Path, match, nodes) -> Path:
     imgs = images_of_nodes(inst, nodes)
     t = view_table(inst)
     a, b, f = pair_features(t, *entry_pairs(t, entries_of_images(t, imgs)))
-    z = match_log_inliers(f["overlap"], f["view_angle_deg"], f["ln_range_ratio"],
-                          f["sun_az_deg"], f["sun_el_deg"], match)
+    z = match_log_inliers(f, match)
     keep = z > 3.0
     node_of = np.searchsorted(inst.node_image_ptr, imgs, side="right") - 1
     run = folder / "runs" / "0000"
