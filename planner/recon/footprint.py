@@ -10,7 +10,10 @@ every patch ``k`` that
   (``image_pan_deg[i]``, ``image_tilt_deg[i]``) with no roll (:func:`planner.imaging.in_fov`),
 - is lit at the node's time (no shadow, sun in front of the patch), judged at the lighting
   sample nearest the middle of the node's window when samples exist, else at its division's
-  centre.
+  centre; or, while the sun is up, lies in shade that scattered light shows well enough to
+  match (:func:`shade_shown`: under Mars's dusty sky a shaded wall gets about a sixth of the
+  direct sun's light, and its images matched across sun azimuths 116 degrees apart; on the
+  airless Moon shade gets a hundredth).
 
 Returned CSR by image, patches ascending. Positions are site-frame metres; angles degrees.
 """
@@ -22,7 +25,26 @@ from dataclasses import replace
 import numpy as np
 
 from planner.imaging import camera_axes
+from planner.model.photometry import PhotometryParams, reflectance
 from planner.problem import Instance
+
+#: Shade counts as shown when the light scattered into it (the body's sky and the light from
+#: lit rock, :func:`planner.model.photometry.reflectance` with no direct sun) is at least
+#: this share of the direct sun's on a surface facing it. Set between the two bodies with a
+#: sky: a shaded wall gets 0.17 on Mars, where counting its shade made the predictor call
+#: the models of mars_skylight's plans (Spearman 0.32 -> 0.96 over its 7 loops, no refit),
+#: and 0.095 on Earth, where counting it made the predictor join kings_bowl's greedy plan,
+#: which structure from motion built in two (docs/results/objective.md).
+MIN_SHADE_LIGHT = 0.12
+
+
+def shade_shown(photometry: PhotometryParams, normal_z: np.ndarray) -> np.ndarray:
+    """(P,) bool: the patches (up component of the normal ``normal_z``) whose shade shows
+    texture to match under ``photometry`` (see :data:`MIN_SHADE_LIGHT`)."""
+    nz = np.asarray(normal_z, dtype=float).reshape(-1)
+    light = reflectance(photometry, np.zeros_like(nz), np.ones_like(nz),
+                        np.zeros(nz.shape, dtype=bool), nz)
+    return light >= MIN_SHADE_LIGHT
 
 
 def _in_fov_many(directions: np.ndarray, pan_deg: np.ndarray, tilt_deg: np.ndarray,
@@ -104,22 +126,33 @@ def image_footprints(*, node_site: np.ndarray, node_image_ptr: np.ndarray,
 def lit_rows_of(incidence_deg: np.ndarray, sun_up: np.ndarray,
                 sample_incidence_deg: np.ndarray | None, sample_times_s: np.ndarray | None,
                 node_division: np.ndarray, node_open_s: np.ndarray, node_close_s: np.ndarray,
-                node_service_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                node_service_s: np.ndarray, shade: np.ndarray | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
     """``lit_rows`` and ``node_lit_row`` for :func:`image_footprints`.
 
     With samples (``(K, S + 1, P)`` incidences at ``sample_times_s`` ``(K, S + 1)``), a node's
     row is the sample nearest the middle of its window (open to close plus imaging); without,
     its division's centre (``incidence_deg`` (K, P), NaN where unlit, and ``sun_up`` (K,)).
+    ``shade`` (P,) bool (:func:`shade_shown`) adds those patches to every row in which the
+    sun lights some patch.
     """
     div = np.asarray(node_division, dtype=np.int64)
     if sample_incidence_deg is None or sample_times_s is None:
         rows = np.isfinite(incidence_deg) & np.asarray(sun_up, dtype=bool)[:, None]
-        return rows, div
+        return _with_shade(rows, shade), div
     k_, s1, p_ = sample_incidence_deg.shape
     rows = np.isfinite(sample_incidence_deg).reshape(k_ * s1, p_)
     middle = (np.asarray(node_open_s) + np.asarray(node_close_s) + np.asarray(node_service_s)) / 2
     nearest = np.argmin(np.abs(sample_times_s[div] - middle[:, None]), axis=1)
-    return rows, div * s1 + nearest
+    return _with_shade(rows, shade), div * s1 + nearest
+
+
+def _with_shade(rows: np.ndarray, shade: np.ndarray | None) -> np.ndarray:
+    if shade is None or not np.any(shade):
+        return rows
+    # a row without a lit patch is night (or the sun below the pit's horizon): no light to
+    # scatter into the shade either
+    return rows | (rows.any(axis=1, keepdims=True) & np.asarray(shade, dtype=bool)[None, :])
 
 
 def with_view_geometry(instance: Instance, *, camera_m: np.ndarray, patch_centre_m: np.ndarray,

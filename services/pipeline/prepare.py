@@ -117,7 +117,8 @@ def _noop(_: StageEvent) -> None:
 
 #: Modules whose code decides the instance: a change to any of them invalidates cached entries.
 _STAGE_MODULES = ("terrain", "patches", "sites", "drive", "kml", "dem", "sun", "kernels", "lighting",
-                  "visibility", "imaging", "image_time", "assemble", "problem", "recon/footprint")
+                  "visibility", "imaging", "image_time", "assemble", "problem", "recon/footprint",
+                  "model/photometry")
 
 
 def code_fingerprint() -> str:
@@ -348,7 +349,13 @@ def _with_view_geometry(inst: Instance, s: Scenario, path: Path, inputs: Assembl
     """The instance with the view geometry :mod:`planner.recon` reads: the sun at the middle
     of each node's window and each image's footprint (:mod:`planner.recon.footprint`)."""
     from planner import image_time
-    from planner.recon.footprint import image_footprints, lit_rows_of, with_view_geometry
+    from planner.model.photometry import PhotometryParams
+    from planner.recon.footprint import (
+        image_footprints,
+        lit_rows_of,
+        shade_shown,
+        with_view_geometry,
+    )
 
     middle_s = (inst.node_open_s + inst.node_close_s + inst.node_service_s) / 2.0
     sun = (np.asarray(convert.sun_of(s, path).directions_in_site(middle_s), dtype=float)
@@ -356,9 +363,10 @@ def _with_view_geometry(inst: Instance, s: Scenario, path: Path, inputs: Assembl
     samples = inputs.sample_incidence_deg
     times = (None if samples is None else image_time.sample_times_s(
         inst.n_divisions, inst.division_length_s, samples.shape[1] - 1))
+    shade = shade_shown(PhotometryParams.for_body(s.body), np.asarray(patches.normal)[:, 2])
     rows, node_row = lit_rows_of(inputs.incidence_deg, sun_up, samples, times,
                                  inst.node_division, inst.node_open_s, inst.node_close_s,
-                                 inst.node_service_s)
+                                 inst.node_service_s, shade=shade)
     ptr, foot = image_footprints(
         node_site=inst.node_site, node_image_ptr=inst.node_image_ptr,
         image_pan_deg=inst.image_pan_deg, image_tilt_deg=inst.image_tilt_deg,

@@ -391,3 +391,33 @@ def test_a_model_without_a_node_stays_one_only_when_the_rest_still_joins(tiny_in
             assert len(set(pred.component.tolist())) == 1
     assert checked > 0
 
+
+def test_shade_is_shown_under_a_dusty_sky_only():
+    """Mars's sky lights a shaded wall and floor enough to match (not an overhang's
+    underside); the Moon's shade is dark everywhere; Earth's clear sky lights a shaded floor
+    but not a wall."""
+    from planner.model.photometry import PhotometryParams
+    from planner.recon.footprint import shade_shown
+
+    nz = np.array([1.0, 0.0, -1.0])  # a floor, a wall, an overhang's underside
+    assert shade_shown(PhotometryParams.for_body("mars"), nz).tolist() == [True, True, False]
+    assert shade_shown(PhotometryParams.for_body("moon"), nz).tolist() == [False, False, False]
+    assert shade_shown(PhotometryParams.for_body("earth"), nz).tolist() == [True, False, False]
+
+
+def test_shade_joins_the_footprint_only_while_the_sun_is_up():
+    """A patch in shade is in the lit rows of the daytime divisions when its shade is shown,
+    never at night, and the lit patches stay as they were."""
+    from planner.recon.footprint import lit_rows_of
+
+    incidence = np.array([[30.0, np.nan, np.nan], [np.nan, np.nan, np.nan]])
+    sun_up = np.array([True, False])
+    div = np.array([0, 1])
+    kw = dict(node_division=div, node_open_s=np.zeros(2), node_close_s=np.ones(2),
+              node_service_s=np.zeros(2))
+    plain, row = lit_rows_of(incidence, sun_up, None, None, **kw)
+    assert plain.tolist() == [[True, False, False], [False, False, False]]
+    shaded, row2 = lit_rows_of(incidence, sun_up, None, None, shade=np.array([False, True, False]),
+                               **kw)
+    assert shaded.tolist() == [[True, True, False], [False, False, False]]
+    assert row.tolist() == row2.tolist() == [0, 1]
