@@ -71,7 +71,7 @@ def scan_new_images(ents: np.ndarray, img_ptr: np.ndarray, new_imgs: np.ndarray,
     ``ents[img_ptr[x]:img_ptr[x + 1]]`` are the entries of new image ``new_imgs[x]``.
     ``match`` = (intercept, overlap_weight, min_overlap, view_angle_scale_deg,
     range_ratio_scale, sun_azimuth_scale_deg, sun_elevation_scale_deg, tilt_scale,
-    incidence_weight, min_incidence_cosine, min_view_cosine);
+    incidence_weight, min_incidence_cosine, min_view_cosine, min_pair_inliers);
     ``dense`` = (pair_rate, cosine of max_angle_deg, cosine of min_angle_deg,
     sun_azimuth_scale_deg, sun_elevation_scale_deg).
 
@@ -145,7 +145,7 @@ def scan_new_images(ents: np.ndarray, img_ptr: np.ndarray, new_imgs: np.ndarray,
                  - (_log_transition_tilt(acc_ca[i] / sw, acc_cb[i] / sw, acc_x[i] / sw,
                                          match[10]) / match[7]) ** 2
                  + match[8] * math.log(max(acc_i[i] / sw, match[9])))
-            if z > 0.0 and overlap >= match[2]:
+            if z > 0.0 and overlap >= match[2] and math.expm1(z) >= match[11]:
                 if m == cap:
                     cap *= 2
                     grown_n = np.empty(cap, dtype=np.int64)
@@ -219,6 +219,6 @@ def warm_up() -> None:
     f1 = np.zeros(1)
     scan_new_images(z1[:0], np.zeros(2, dtype=np.int64), z1, np.zeros((1, 1), dtype=np.int64),
                     z1, z1, z1, np.zeros((1, 3)), f1, f1, f1, f1, f1, f1, f1, z1, 0,
-                    f1, np.ones(11), np.ones(5))
+                    f1, np.ones(12), np.ones(5))
     grow_one_group(np.zeros(2, dtype=np.int64), z1[:0], f1[:0], np.zeros(1, dtype=np.bool_), 1.0)
     pair_sums(z1, z1, z1, 1, np.zeros((1, 3)), f1, f1, f1, f1)

@@ -120,7 +120,8 @@ class ModelGraph:
                                     mp.view_angle_scale_deg, mp.range_ratio_scale,
                                     mp.sun_azimuth_scale_deg, mp.sun_elevation_scale_deg,
                                     mp.tilt_scale, mp.incidence_weight,
-                                    MIN_INCIDENCE_COSINE, MIN_VIEW_COSINE], dtype=float)
+                                    MIN_INCIDENCE_COSINE, MIN_VIEW_COSINE,
+                                    mp.min_pair_inliers], dtype=float)
         self.join = float(mp.join_inliers)
         cos_lo, cos_hi = angle_window(dp)
         self.dense_args = np.array([dp.pair_rate, cos_lo, cos_hi, dp.sun_azimuth_scale_deg,

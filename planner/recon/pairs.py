@@ -148,10 +148,11 @@ def pair_features(table: ViewTable, ea: np.ndarray, eb: np.ndarray
 def edges_of(table: ViewTable, ea: np.ndarray, eb: np.ndarray, p: MatchParams
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The view graph's weighted edges among the entry pairs: (image a, image b, expected
-    inliers), for the pairs that share ``min_overlap`` and expect some."""
+    inliers), for the pairs that share ``min_overlap`` and expect at least
+    ``min_pair_inliers`` (and some)."""
     a, b, f = pair_features(table, ea, eb)
     mu = expected_inliers(match_log_inliers(f, p))
-    ok = (mu > 0) & (f["overlap"] >= p.min_overlap)
+    ok = (mu > 0) & (mu >= p.min_pair_inliers) & (f["overlap"] >= p.min_overlap)
     return a[ok], b[ok], mu[ok]
 
 

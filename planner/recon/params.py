@@ -62,6 +62,11 @@ class MatchParams:
     smaller of the two images' cosines of the sun's incidence (floored at
     :data:`MIN_INCIDENCE_COSINE`): a grazing sun leaves little texture to match.
 
+    A pair expected to give fewer than ``min_pair_inliers`` is no edge at all: the structure
+    from motion drops a pair verified with fewer inliers than that (COLMAP's
+    ``TwoViewGeometryOptions.min_num_inliers`` and the mapper's ``min_num_matches``, both 15 in
+    the loop), so many weak pairs never add up to a join. It is the loop's setting, not fitted.
+
     Models: two groups of images join one model when the expected matches between them sum
     to at least ``join_inliers``; the models are the finest partition of the images in which
     no two groups are joined that way (:func:`planner.recon.graph.join_groups`). Structure
@@ -79,6 +84,7 @@ class MatchParams:
     sun_elevation_scale_deg: float
     tilt_scale: float
     incidence_weight: float
+    min_pair_inliers: float
     join_inliers: float
 
     def __post_init__(self) -> None:
@@ -92,6 +98,10 @@ class MatchParams:
         if self.overlap_weight < 0:
             raise ValueError("MatchParams.overlap_weight must be >= 0 (more shared wall never "
                              f"matches worse), got {self.overlap_weight}")
+        _finite("MatchParams", min_pair_inliers=self.min_pair_inliers)
+        if self.min_pair_inliers < 0:
+            raise ValueError("MatchParams.min_pair_inliers must be >= 0, got "
+                             f"{self.min_pair_inliers}")
         if self.incidence_weight < 0:
             raise ValueError("MatchParams.incidence_weight must be >= 0 (a higher sun never "
                              f"matches worse), got {self.incidence_weight}")

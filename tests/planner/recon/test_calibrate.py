@@ -205,8 +205,8 @@ def test_adapting_the_view_angle_finds_a_pits_steeper_fall(tiny_instance, truth)
     assert got.match.intercept == pytest.approx(steep.intercept, abs=0.3)
     assert figures["view_angle_scale_deg"] == got.match.view_angle_scale_deg
     keep = {"overlap_weight", "range_ratio_scale", "sun_azimuth_scale_deg",
-            "sun_elevation_scale_deg", "tilt_scale", "incidence_weight", "join_inliers",
-            "min_overlap"}
+            "sun_elevation_scale_deg", "tilt_scale", "incidence_weight", "min_pair_inliers",
+            "join_inliers", "min_overlap"}
     assert all(getattr(got.match, k) == getattr(truth.match, k) for k in keep)
     only, _ = adapt_intercept([o], truth)
     assert only.match.view_angle_scale_deg == truth.match.view_angle_scale_deg

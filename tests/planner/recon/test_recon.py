@@ -271,6 +271,8 @@ def test_the_model_objective_needs_view_geometry(hand_instance, params):
     (lambda t: re.sub(r"tilt_scale = \S+", "tilt_scale = 0.0", t), r"tilt_scale must be > 0"),
     (lambda t: re.sub(r"incidence_weight = \S+", "incidence_weight = -1.0", t),
      r"incidence_weight must be >= 0"),
+    (lambda t: re.sub(r"min_pair_inliers = \S+", "min_pair_inliers = -1.0", t),
+     r"min_pair_inliers must be >= 0"),
     (lambda t: re.sub(r"support_pairs = \d+", "support_pairs = 2.5", t),
      r"support_pairs: expected an integer"),
     (lambda t: t.replace("max_coverage = ", "max_coverage = 1.5 #"), r"max_coverage must be in"),
@@ -340,6 +342,28 @@ def test_one_weak_bridge_does_not_join_but_many_moderate_pairs_do():
     many = join_groups(6, np.r_[inner_a, 2, 1, 0], np.r_[inner_b, 3, 4, 5],
                        np.r_[inner_w, 60.0, 60.0, 60.0], 150.0)
     assert many.tolist() == [0] * 6
+
+
+def test_pairs_under_the_verification_minimum_are_no_edge(params):
+    """A chain of images whose neighbours expect some inliers each: one model while every
+    pair clears ``min_pair_inliers``; apart, in the prediction and in the incremental scorer,
+    once the limit is above what each pair expects (structure from motion drops such pairs,
+    however many there are)."""
+    inst = _chain(4, 3, 6)
+    t = view_table(inst)
+    imgs = np.arange(4)
+    _, _, f = pair_features(t, *entry_pairs(t, entries_of_images(t, imgs)))
+    mu = np.expm1(match_log_inliers(f, params.match))
+    loose = replace(params, match=replace(params.match, min_pair_inliers=0.0, join_inliers=1.0))
+    strict = replace(params, match=replace(loose.match, min_pair_inliers=float(mu.max()) + 1))
+    assert predict(inst, imgs, loose).model_sizes == [4]
+    assert predict(inst, imgs, strict).model_sizes == [1, 1, 1, 1]
+    for p in (loose, strict):
+        sc = ModelScorer(inst, p)
+        sc.add_many(list(range(inst.n_nodes)))
+        assert len(sc.g.models) == len(predict(inst, imgs, p).model_sizes)
+        np.testing.assert_allclose(sc.total, score_model(inst, list(range(inst.n_nodes)),
+                                                         p).total, rtol=1e-9, atol=1e-9)
 
 
 def test_the_joined_groups_do_not_depend_on_the_order_of_the_edges():
