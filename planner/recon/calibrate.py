@@ -15,7 +15,8 @@ coverage of each patch. The fit has three stages, each on the outcomes it is giv
    ``database.db``; outcomes without them give none); a least-squares fit of ``ln(1 +
    inliers)`` on the log overlap, the squared view angle, log range ratio, sun differences
    and log transition tilt, and the log incidence (their weights bounded to the signs the
-   rule needs) gives the intercept, the two weights and the scales. Without any such pair the match rule is kept.
+   rule needs) gives the intercept, the two weights and the scales. Without any such pair
+   the match rule is kept.
 3. **Joins** (only when asked, ``fit_joins``): the join limit and a shift of the intercept that
    make the whole predictor's registered images agree best with the loops, the predicted
    coverage breaking near-ties (a grid search: the joined groups make the objective piecewise

@@ -121,9 +121,9 @@ def pair_features(table: ViewTable, ea: np.ndarray, eb: np.ndarray
     ``view_angle_deg`` (the angle whose cosine is the area-weighted mean cosine between the
     two rays over the shared patches), ``ln_range_ratio`` (the area-weighted mean of
     ``|ln(range_a / range_b)|``), ``ln_tilt`` (:func:`log_transition_tilt` of the two
-    images' mean views of the shared patches), ``ln_incidence`` (the log of the area-weighted mean of the
-    smaller incidence cosine, floored at :data:`MIN_INCIDENCE_COSINE`), ``sun_az_deg``,
-    ``sun_el_deg`` (differences), ``shared_m2``.
+    images' mean views of the shared patches), ``ln_incidence`` (the log of the area-weighted
+    mean of the smaller incidence cosine, floored at :data:`MIN_INCIDENCE_COSINE`),
+    ``sun_az_deg``, ``sun_el_deg`` (differences), ``shared_m2``.
     """
     ia, ib = table.entry_image[ea], table.entry_image[eb]
     lo, hi = np.minimum(ia, ib), np.maximum(ia, ib)
@@ -140,7 +140,8 @@ def pair_features(table: ViewTable, ea: np.ndarray, eb: np.ndarray
     safe = np.maximum(shared, 1e-300)
     return a, b, {"overlap": shared / np.maximum(smaller, 1e-300),
                   "view_angle_deg": np.degrees(np.arccos(np.clip(dot / safe, -1.0, 1.0))),
-                  "ln_range_ratio": rho / safe, "ln_tilt": log_transition_tilt(cos_a / safe, cos_b / safe, cross / safe),
+                  "ln_range_ratio": rho / safe,
+                  "ln_tilt": log_transition_tilt(cos_a / safe, cos_b / safe, cross / safe),
                   "ln_incidence": np.log(np.maximum(inc / safe, MIN_INCIDENCE_COSINE)),
                   "sun_az_deg": daz, "sun_el_deg": dele, "shared_m2": shared}
 

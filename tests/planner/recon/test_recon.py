@@ -267,7 +267,8 @@ def test_the_model_objective_needs_view_geometry(hand_instance, params):
 @pytest.mark.parametrize("change, message", [
     (lambda t: t.replace("[objective]", "[objectives]"), r"unknown table \[objectives\]"),
     (lambda t: t.replace("join_inliers = ", "#"), r"\[match\]: missing key 'join_inliers'"),
-    (lambda t: re.sub(r"tilt_scale = \S+", "", t), r"\[match\]: missing key 'tilt_scale'.*refitted"),
+    (lambda t: re.sub(r"tilt_scale = \S+", "", t),
+     r"\[match\]: missing key 'tilt_scale'.*refitted"),
     (lambda t: re.sub(r"tilt_scale = \S+", "tilt_scale = 0.0", t), r"tilt_scale must be > 0"),
     (lambda t: re.sub(r"incidence_weight = \S+", "incidence_weight = -1.0", t),
      r"incidence_weight must be >= 0"),
