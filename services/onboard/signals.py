@@ -13,7 +13,8 @@ What every runnable process shares, kept in one place:
   ``prctl(PR_SET_PDEATHSIG)`` asks for a signal when the parent dies (SIGTERM, so a service
   still stops cleanly). Elsewhere a daemon thread polls ``os.getppid()``. Either way, a parent
   that died before the child got there (the race between ``fork`` and ``prctl``) is caught by
-  comparing ``os.getppid()`` with the parent's pid.
+  comparing ``os.getppid()`` with the parent's pid, and an orphan whose clean stop hangs ends
+  itself hard ``ORPHAN_GRACE_S`` seconds after its parent.
 
 A parent marks its children with :func:`child_env` (the ``SKYLIGHT_PARENT_PID`` variable);
 ``skylight``'s entry point calls :func:`die_with_parent_from_env`, so any subcommand started
@@ -36,8 +37,17 @@ from collections.abc import Callable, Mapping
 PARENT_PID_ENV = "SKYLIGHT_PARENT_PID"
 #: ``PR_SET_PDEATHSIG`` from ``<linux/prctl.h>``.
 _PR_SET_PDEATHSIG = 1
-#: Wall seconds between two looks at the parent where ``prctl`` is not available.
+#: Wall seconds between two looks at the parent (where ``prctl`` is not available, and for
+#: the orphan's deadline).
 _POLL_S = 0.5
+#: Wall seconds an orphan has to stop cleanly after its parent ended before it ends itself
+#: hard (``os._exit``): a clean stop can hang where the main thread waits in native code that
+#: a signal handler cannot interrupt (a rover simulator outlived its SIGKILLed mission by more
+#: than 30 s in a fresh CI run, its SIGTERM caught and its shutdown stuck). Every accepted
+#: message is already committed to the journal, so ending hard loses nothing accepted.
+ORPHAN_GRACE_S = 10.0
+#: The exit status of an orphan ended hard.
+ORPHAN_EXIT_STATUS = 70
 
 
 def install_stop_handlers(stop: threading.Event) -> Callable[[], None]:
@@ -84,12 +94,14 @@ def child_env(env: Mapping[str, str] | None = None) -> dict[str, str]:
     return out
 
 
-def die_with_parent(parent_pid: int, sig: int = signal.SIGTERM) -> str:
-    """Have this process receive ``sig`` when ``parent_pid`` (its parent) ends.
+def die_with_parent(parent_pid: int, sig: int = signal.SIGTERM,
+                    grace_s: float = ORPHAN_GRACE_S) -> str:
+    """Have this process receive ``sig`` when ``parent_pid`` (its parent) ends, and end hard
+    (``os._exit(ORPHAN_EXIT_STATUS)``) if it still runs ``grace_s`` seconds after that.
 
-    Returns how: ``"prctl"`` (Linux: the kernel sends ``sig``) or ``"poll"`` (a daemon thread
-    sends it to this process once the parent is gone). If the parent is already gone, ``sig``
-    is sent at once.
+    Returns how ``sig`` comes: ``"prctl"`` (Linux: the kernel sends it) or ``"poll"`` (a
+    daemon thread sends it to this process once the parent is gone). If the parent is already
+    gone, ``sig`` is sent at once. The same daemon thread keeps the deadline either way.
 
     With ``prctl``, "the parent" is the thread that started this process: a parent that starts
     children from a thread which exits while the process lives on would kill them early. The
@@ -100,15 +112,19 @@ def die_with_parent(parent_pid: int, sig: int = signal.SIGTERM) -> str:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
         if libc.prctl(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0) == 0:
             how = "prctl"
-    if os.getppid() != parent_pid:  # died before the prctl took hold: we are an orphan already
+    orphan = os.getppid() != parent_pid  # died before the prctl took hold
+    if orphan:
         os.kill(os.getpid(), sig)
-        return how
-    if how == "poll":
-        def watch() -> None:
-            while os.getppid() == parent_pid:
-                time.sleep(_POLL_S)
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(_POLL_S)
+        if how == "poll" and not orphan:
             os.kill(os.getpid(), sig)
-        threading.Thread(target=watch, name="skylight-parent-watch", daemon=True).start()
+        time.sleep(grace_s)
+        os._exit(ORPHAN_EXIT_STATUS)
+
+    threading.Thread(target=watch, name="skylight-parent-watch", daemon=True).start()
     return how
 
 

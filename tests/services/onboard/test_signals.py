@@ -111,3 +111,49 @@ def test_sigterm_interrupts_like_ctrl_c_and_is_restored():
     finally:
         restore()
     assert signal.getsignal(signal.SIGTERM) is before
+
+
+# a grandchild whose clean stop hangs: SIGTERM ignored, so only the orphan's deadline ends it
+_STUCK_GRANDCHILD = """
+import signal, sys, time
+from services.onboard.signals import die_with_parent
+signal.signal(signal.SIGTERM, signal.SIG_IGN)
+print(die_with_parent(int(sys.argv[1]), grace_s=1.0), flush=True)
+time.sleep(60)
+"""
+_STUCK_MIDDLE = """
+import os, subprocess, sys, time
+p = subprocess.Popen([sys.executable, "-c", sys.argv[1], str(os.getpid())],
+                     stdout=subprocess.PIPE, text=True)
+print(p.pid, p.stdout.readline().strip(), flush=True)
+time.sleep(60)
+"""
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+def test_an_orphan_whose_clean_stop_hangs_ends_itself_after_its_grace():
+    """A child that ignores the SIGTERM its parent's death brings still ends, by itself,
+    about ``grace_s`` after the parent's SIGKILL (and not before it)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    middle = subprocess.Popen([sys.executable, "-c", _STUCK_MIDDLE, _STUCK_GRANDCHILD],
+                              env=env, stdout=subprocess.PIPE, text=True)
+    assert middle.stdout is not None
+    pid_text, how = middle.stdout.readline().split()
+    child = int(pid_text)
+    assert how == "prctl"
+    time.sleep(1.5)  # more than the grace: the deadline runs only once the parent is gone
+    assert Path(f"/proc/{child}").exists()
+    middle.kill()
+    middle.wait()
+    deadline = time.monotonic() + 8
+    while time.monotonic() < deadline:
+        try:
+            state = Path(f"/proc/{child}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            break
+        if state == "Z":
+            break
+        time.sleep(0.05)
+    else:
+        os.kill(child, signal.SIGKILL)
+        pytest.fail("the orphan outlived its grace")
