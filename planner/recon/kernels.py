@@ -145,7 +145,8 @@ def scan_new_images(ents: np.ndarray, img_ptr: np.ndarray, new_imgs: np.ndarray,
                  - (_log_transition_tilt(acc_ca[i] / sw, acc_cb[i] / sw, acc_x[i] / sw,
                                          match[10]) / match[7]) ** 2
                  + match[8] * math.log(max(acc_i[i] / sw, match[9])))
-            if z > 0.0 and overlap >= match[2] and math.expm1(z) >= match[11]:
+            mu = math.expm1(z) if z > 0.0 else 0.0
+            if mu > 0.0 and overlap >= match[2] and mu >= match[11]:
                 if m == cap:
                     cap *= 2
                     grown_n = np.empty(cap, dtype=np.int64)
@@ -157,7 +158,7 @@ def scan_new_images(ents: np.ndarray, img_ptr: np.ndarray, new_imgs: np.ndarray,
                     e_new, e_old, e_w = grown_n, grown_o, grown_w
                 e_new[m] = j
                 e_old[m] = i
-                e_w[m] = math.expm1(z)
+                e_w[m] = mu
                 m += 1
             acc_w[i] = 0.0
             acc_d[i] = 0.0

@@ -55,6 +55,21 @@ def test_child_env_marks_this_process_and_the_mark_is_consumed(monkeypatch):
     assert die_with_parent_from_env() is None and PARENT_PID_ENV not in os.environ
 
 
+def _ends_within(pid: int, seconds: float) -> bool:
+    """Whether process ``pid`` is gone (or a zombie) within ``seconds``; SIGKILLed if not."""
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            return True
+        if state == "Z":
+            return True
+        time.sleep(0.05)
+    os.kill(pid, signal.SIGKILL)
+    return False
+
+
 _GRANDCHILD = """
 import sys, time
 from services.onboard.signals import die_with_parent_from_env
@@ -84,17 +99,7 @@ def test_a_marked_child_dies_when_its_parent_is_sigkilled():
     assert how == "prctl"
     middle.kill()
     middle.wait()
-    deadline = time.monotonic() + 5
-    while time.monotonic() < deadline:
-        try:
-            state = Path(f"/proc/{child}/stat").read_text().rsplit(")", 1)[1].split()[0]
-        except OSError:
-            break
-        if state == "Z":
-            break
-        time.sleep(0.05)
-    else:
-        os.kill(child, signal.SIGKILL)
+    if not _ends_within(child, 5.0):
         pytest.fail("the child outlived its SIGKILLed parent")
 
 
@@ -145,15 +150,5 @@ def test_an_orphan_whose_clean_stop_hangs_ends_itself_after_its_grace():
     assert Path(f"/proc/{child}").exists()
     middle.kill()
     middle.wait()
-    deadline = time.monotonic() + 8
-    while time.monotonic() < deadline:
-        try:
-            state = Path(f"/proc/{child}/stat").read_text().rsplit(")", 1)[1].split()[0]
-        except OSError:
-            break
-        if state == "Z":
-            break
-        time.sleep(0.05)
-    else:
-        os.kill(child, signal.SIGKILL)
+    if not _ends_within(child, 8.0):
         pytest.fail("the orphan outlived its grace")
