@@ -12,8 +12,10 @@ The source judged its models against a LiDAR truth after ICP at 0.2 m voxels
    ICP against the truth: repeated closest-point pairing, each round keeping the pairs closer
    than its trim (from ``icp_coarse_trim_m`` halving down to ``icp_trim_voxels`` voxels) and
    than three median residuals (the dense cloud's outliers would otherwise drag the fit), and
-   refitting a similarity (``icp_scale``; rigid without it) with the same procrustes. The same alignment started from the
-   true poses is reported beside it as an upper bound (``Evaluation.upper_bound``).
+   refitting a similarity (``icp_scale``; rigid without it) that moves the points onto the
+   planes of the truth's faces they paired with (point-to-plane, ``icp_point_to_plane``; else
+   the same procrustes onto the samples). The same alignment started from the true poses is
+   reported beside it as an upper bound (``Evaluation.upper_bound``).
 2. **Truth samples.** The pit's own surface (``in_pit_faces``: wherever it is, the shaft wall
    under an overhanging lip too, :func:`planner.model.truth._in_pit`) is sampled uniformly by
    area, one point per ``voxel ** 2``: each sample stands for one surface voxel. A sample is
@@ -81,6 +83,12 @@ class EvalParams:
         ICP refits the scale too: a similarity from the rover's estimated camera centres,
         a metre or so off each, gets the scale wrong by a percent or two, which no rigid
         refinement can undo (half a metre across a 60 m pit).
+    icp_point_to_plane : bool
+        Each ICP round minimises the distances to the truth's face planes (its sample's face
+        normal) rather than to the nearest samples. A model a metre off along a wall slides
+        home in about ten rounds, where point-to-point took 100 to 250: with 40 it stopped
+        early on nearly every loop, and on the reference routing model 0.62 m off, at 64.9 %
+        against 85.7 % from the true poses (docs/results/model.md, "Point-to-plane ICP").
     seed : int
     """
 
@@ -92,6 +100,7 @@ class EvalParams:
     icp_coarse_trim_m: float = 4.0
     icp_max_points: int = 20_000
     icp_scale: bool = True
+    icp_point_to_plane: bool = True
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -218,13 +227,47 @@ def apply(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
                      for j in range(3)], axis=1)
 
 
+def _point_to_plane_step(p: np.ndarray, q: np.ndarray, n: np.ndarray,
+                         scale: bool) -> np.ndarray:
+    """(4, 4) least-squares step moving points ``p`` onto the planes through ``q`` with normals
+    ``n`` (a similarity with ``scale``, else rigid), linearised about the identity.
+
+    About the points' centroid ``c`` the step is ``x -> c + t + (1 + s) R(w) (x - c)``; to
+    first order the residual ``n . (x' - q)`` is linear in ``(w, t, s)``:
+    ``n . (p - q) + w . ((p - c) x n) + t . n + s n . (p - c)``. Point-to-plane lets a model
+    slide along the walls it lies on, which point-to-point pairing resists (each round moves
+    it only by a share of the offset along the wall).
+    """
+    c = p.mean(axis=0)
+    pc = p - c
+    cols = [np.cross(pc, n), n] + ([np.sum(n * pc, axis=1)[:, None]] if scale else [])
+    a = np.concatenate(cols, axis=1)
+    b = np.sum(n * (q - p), axis=1)
+    x = np.linalg.lstsq(a, b, rcond=None)[0]
+    w, t = x[:3], x[3:6]
+    s = 1.0 + (float(x[6]) if scale else 0.0)
+    angle = float(np.linalg.norm(w))
+    k = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    r = np.eye(3) if angle == 0.0 else (
+        np.eye(3) + np.sin(angle) / angle * k + (1.0 - np.cos(angle)) / angle ** 2 * (k @ k))
+    out = np.eye(4)
+    out[:3, :3] = s * r
+    out[:3, 3] = c + t - s * (r @ c)
+    return out
+
+
 def trimmed_icp(points_m: np.ndarray, target: cKDTree, target_points: np.ndarray,
-                params: EvalParams) -> tuple[np.ndarray, list[float]]:
+                params: EvalParams,
+                target_normals: np.ndarray | None = None) -> tuple[np.ndarray, list[float]]:
     """(4, 4) refinement of already roughly aligned points (a similarity with ``icp_scale``,
     else rigid), and the RMS per round.
 
     Round ``k`` pairs points with targets closer than ``max(icp_coarse_trim_m / 2**k,
-    icp_trim_voxels * voxel_m)`` (coarse to fine: a start metres off still finds pairs).
+    icp_trim_voxels * voxel_m)`` (coarse to fine: a start metres off still finds pairs). With
+    ``target_normals`` (unit, one per target point) each round is a point-to-plane step
+    (:func:`_point_to_plane_step`), else a point-to-point procrustes. It stops at the finest
+    trim when a round moves the points by less than a thousandth of a voxel or the residual
+    repeats that of two rounds before (the pairing flipping between two sets).
     """
     rng = np.random.default_rng(params.seed)
     p = np.asarray(points_m, float)
@@ -244,11 +287,19 @@ def trimmed_icp(points_m: np.ndarray, target: cKDTree, target_points: np.ndarray
         # fixed cut-off would let them pull the fit toward themselves
         ok &= d <= max(params.voxel_m, 3.0 * float(np.median(d[ok])))
         rms.append(float(np.sqrt(np.mean(d[ok] ** 2))))
-        step, _, _ = trimesh.registration.procrustes(moved[ok], target_points[j[ok]],
-                                                     reflection=False, translation=True,
-                                                     scale=params.icp_scale, return_cost=True)
-        total = np.asarray(step) @ total
-        if trim <= fine and np.linalg.norm(np.asarray(step)[:3, 3]) < 1e-4 * params.voxel_m:
+        if target_normals is None:
+            step = np.asarray(trimesh.registration.procrustes(
+                moved[ok], target_points[j[ok]], reflection=False, translation=True,
+                scale=params.icp_scale, return_cost=True)[0])
+        else:
+            step = _point_to_plane_step(moved[ok], target_points[j[ok]],
+                                        target_normals[j[ok]], params.icp_scale)
+        total = step @ total
+        shift = float(np.max(np.linalg.norm(apply(step, moved[ok]) - moved[ok], axis=1)))
+        # done when a round at the finest trim barely moves the points, or when the pairing
+        # flips between two sets (the residual back to that of two rounds before)
+        if trim <= fine and (shift < 1e-3 * params.voxel_m or (
+                len(rms) >= 3 and abs(rms[-1] - rms[-3]) < 1e-4 * params.voxel_m)):
             break
     return total, rms
 
@@ -381,8 +432,10 @@ def _align(points: np.ndarray, sfm_centres: np.ndarray, ref_centres: np.ndarray,
     icp, icp_rms = np.eye(4), list[float]()
     if truth is not None and params.icp_iterations:
         v = params.voxel_m
+        normals = (np.asarray(truth.mesh.face_normals)[truth.samples[v].face]
+                   if params.icp_point_to_plane else None)
         icp, icp_rms = trimmed_icp(apply(sim, points), truth.trees[v], truth.samples[v].points_m,
-                                   params)
+                                   params, normals)
     transform = icp @ sim
     cam_err = (apply(transform, sfm_centres) - np.asarray(true_centres, float))[good]
     return transform, float(np.sqrt(np.mean(np.sum(cam_err ** 2, axis=1)))), int(good.sum()), icp_rms

@@ -5,9 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from planner.model.evaluate import EvalParams, apply, evaluate_model, sample_truth, spearman
+from planner.model.evaluate import (EvalParams, _point_to_plane_step, apply, evaluate_model,
+                                     sample_truth, spearman, trimmed_icp)
 from planner.model.truth import TruthParams, build_truth
 from planner.patches import PatchParams, make_patches
 from planner.terrain import CylinderPrior, build_pit_model
@@ -112,3 +114,43 @@ def test_alignment_needs_three_cameras(pit):
     with pytest.raises(ValueError, match="at least 3"):
         evaluate_model(np.zeros((10, 3)), cameras()[:2], cameras()[:2], truth.mesh, truth.in_pit,
                        patches.centre_m, np.zeros(len(patches)), np.ones(len(patches), bool))
+
+
+def test_point_to_plane_icp_slides_a_model_home_along_the_wall(pit):
+    """A model turned 5 degrees about the pit's axis (half a metre along the wall) and 0.3 m
+    low comes back within 2 cm in a few point-to-plane rounds; point-to-point pairing, which
+    resists sliding along a wall, needs several times as many."""
+    truth, _ = pit
+    target = sample_truth(truth.mesh, truth.in_pit, VOXEL, keep_faces=truth.in_pit, seed=5)
+    tree = cKDTree(target.points_m)
+    normals = truth.mesh.face_normals[target.face]
+    off = np.eye(4)
+    off[:3, :3] = Rotation.from_euler("z", 5, degrees=True).as_matrix()
+    off[2, 3] = -0.3
+    pts = apply(off, dense_truth(truth, 6))
+    params = EvalParams(voxel_m=VOXEL, icp_iterations=200)
+    m_plane, rms_plane = trimmed_icp(pts, tree, target.points_m, params, normals)
+    m_point, rms_point = trimmed_icp(pts, tree, target.points_m, params)
+    probe = dense_truth(truth, 7)
+    err = np.linalg.norm(apply(m_plane @ off, probe) - probe, axis=1)
+    assert err.max() < 0.02
+    assert len(rms_plane) < 20
+    assert len(rms_point) > 2 * len(rms_plane)
+    assert rms_plane[-1] < rms_plane[0]
+
+
+def test_a_point_to_plane_step_undoes_a_small_similarity():
+    """On points spread over planes of many orientations, one linearised step undoes a small
+    rotation, shift and scale to second order, and keeps the scale with ``scale=False`` off."""
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(500, 3)) * 5.0
+    n = rng.normal(size=(500, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    small = np.eye(4)
+    small[:3, :3] = 1.002 * Rotation.from_euler("xyz", [0.3, -0.2, 0.4], degrees=True).as_matrix()
+    small[:3, 3] = [0.02, -0.01, 0.03]
+    p = apply(small, q)
+    step = _point_to_plane_step(p, q, n, scale=True)
+    assert np.abs(apply(step, p) - q).max() < 1e-3  # from 7 cm off
+    rigid = _point_to_plane_step(p, q, n, scale=False)
+    assert_allclose(np.linalg.det(rigid[:3, :3]), 1.0, atol=1e-12)
