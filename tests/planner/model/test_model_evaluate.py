@@ -8,8 +8,15 @@ from numpy.testing import assert_allclose
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from planner.model.evaluate import (EvalParams, _point_to_plane_step, apply, evaluate_model,
-                                     sample_truth, spearman, trimmed_icp)
+from planner.model.evaluate import (
+    EvalParams,
+    _point_to_plane_step,
+    apply,
+    evaluate_model,
+    sample_truth,
+    spearman,
+    trimmed_icp,
+)
 from planner.model.truth import TruthParams, build_truth
 from planner.patches import PatchParams, make_patches
 from planner.terrain import CylinderPrior, build_pit_model
