@@ -39,6 +39,8 @@ __all__ = ["ReportData", "cells_from_corners", "draw_ground", "draw_wall", "fini
            "plot_value", "plot_wall", "report_from_messages", "save_figure", "write_report"]
 
 _STATE_NAMES = ("no view", "single view", "stereo pair")
+#: The same states of the model objective's prediction (planner.recon.score)
+MODEL_STATE_NAMES = ("not in the model", "shown only", "predicted reconstructed")
 
 
 @dataclass(frozen=True, eq=False)
@@ -81,6 +83,11 @@ class ReportData:
         Shaded on the value plot.
     replan_t_s : (R,) float
         Mission times of replans, marked on the value plot.
+    state_names : (3,) str
+        What states 0, 1, 2 mean (default OPTWIND's: no view, single view, stereo pair); a
+        plan for the model objective gives :data:`MODEL_STATE_NAMES`.
+    value_label : str
+        The value plot's axis name.
     """
 
     title: str
@@ -101,6 +108,8 @@ class ReportData:
     traverse_edges: np.ndarray | None = None
     fault_windows: list[tuple[str, float, float]] = field(default_factory=list)
     replan_t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    state_names: tuple[str, str, str] = _STATE_NAMES
+    value_label: str = "model value"
 
     def __post_init__(self) -> None:
         p = self.patch_azimuth_deg.shape
@@ -151,6 +160,11 @@ def draw_wall(ax: Any, data: ReportData, patch_rgb: np.ndarray) -> WallRaster:
     return raster
 
 
+def _with(state_name: str) -> str:
+    """A title's words for the patches in the best state."""
+    return "with a stereo pair" if state_name == "stereo pair" else state_name
+
+
 def plot_wall(data: ReportData, path: Path) -> Path:
     """The unrolled wall, coloured by coverage state (one raster, so no gaps between cells)."""
     on = (np.ones(data.patch_state.shape, bool) if data.patch_on_wall is None
@@ -162,7 +176,7 @@ def plot_wall(data: ReportData, path: Path) -> Path:
     wall_state = state[on]
     counts = np.bincount(wall_state, minlength=3)
     legend = [Patch(facecolor=COVERAGE_COLORS[i] / 255.0, edgecolor="none",
-                    label=f"{_STATE_NAMES[i]} ({counts[i]})") for i in range(3)]
+                    label=f"{data.state_names[i]} ({counts[i]})") for i in range(3)]
     if achievable is not None:
         legend.append(Patch(facecolor="white", edgecolor="black", hatch="////",
                             label=f"not achievable at all ({int((~achievable[on]).sum())})"))
@@ -170,8 +184,8 @@ def plot_wall(data: ReportData, path: Path) -> Path:
               ncol=len(legend), frameon=False)
     hidden = int((~on).sum())
     ax.set_title(f"{data.title}: wall coverage, {counts[STEREO_PAIR]} of {wall_state.size} "
-                 "wall patches with a stereo pair" + (f" ({hidden} floor patches not shown)"
-                                                      if hidden else ""))
+                 f"wall patches {_with(data.state_names[STEREO_PAIR])}"
+                 + (f" ({hidden} floor patches not shown)" if hidden else ""))
     return save_figure(fig, path)
 
 
@@ -328,8 +342,8 @@ def plot_value(data: ReportData, path: Path) -> Path:
     ax.set_ylim(0, 100)
     ax.set_xlim(0, max(t_end, 1.0) / unit_s)
     ax.set_xlabel(f"mission time ({unit})")
-    ax.set_ylabel("model value (%)")
-    ax.set_title(f"{data.title}: model value over time"
+    ax.set_ylabel(f"{data.value_label} (%)")
+    ax.set_title(f"{data.title}: {data.value_label} over time"
                  + (" (shaded: fault windows)" if data.fault_windows else ""))
     ax.grid(alpha=0.3)
     if handles:

@@ -2,7 +2,8 @@
 
 1. prepares the reference scenario (Lacus Mortis, one lunar daylight, SPICE sun) and prints
    what the OPTWIND instance holds;
-2. plans it with the routing solver and prints the plan's summary (re-scored and checked);
+2. plans it with the routing solver for the default objective (``DEFAULT_OBJECTIVE``: the
+   predicted model) and prints the plan's summary (re-scored and checked);
 3. flies a short simulated mission (the onboard scheduler and a simulated rover as two
    processes over loopback Zenoh, mutual TLS with certificates made for the run, under the standard fault script, against the fault-free run)
    recorded by the ground station to ``mission.rrd``, and prints its report;
@@ -64,8 +65,12 @@ def run(args: argparse.Namespace) -> int:
     print(format_summary(prep))
     print(format_sun_table(sun_table(prep)))
 
-    _step(f"plan with routing ({args.time_limit:g} s)")
-    plan, score = solve_checked("routing", prep.instance, time_limit_s=args.time_limit, seed=0)
+    from services.pipeline.objectives import DEFAULT_OBJECTIVE, objective
+
+    goal = objective(DEFAULT_OBJECTIVE)
+    _step(f"plan with routing for the {goal.name} objective ({args.time_limit:g} s)")
+    plan, score = solve_checked("routing", prep.instance, time_limit_s=args.time_limit, seed=0,
+                                objective=goal)
     msg = plan_io.plan_to_wire(prep.instance, plan, score=score)
     plan_io.write_plan_file(out / "plan.json", msg)
     plan_io.write_image_csv(out / "images.csv", msg)
@@ -75,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
                       latitude_deg=s.latitude_deg, longitude_deg=s.longitude_deg,
                       patch_corners_m=prep.geometry.patch_corners_m,
                       route_xy_m=plan_io.route_xy_along_traverse(prep, msg))
-    record_plan(str(out / "plan.rrd"), prep, plan, msg)
+    record_plan(str(out / "plan.rrd"), prep, plan, msg, goal)
     pictures = write_report(plan_report(_report_args(REFERENCE), out / "plan.json"),
                             out / "report" / "plan")
     print(f"  written         {out / 'plan.json'}, {out / 'images.csv'}, {out / 'plan.kml'}, "

@@ -202,8 +202,10 @@ def run(args: argparse.Namespace) -> int:
     if checks:
         text += "\n\n" + "\n".join(checks)
         (args.out / "table1.md").write_text(text + "\n")
-    if both and rows:
-        text += "\n\n" + _ranking(rows, args.out, prep.scenario.name, table)
+    # the full view set's images are not the instance's: it has no prediction to rank
+    ranked = [r for r in rows if "model_predicted_pct" in r]
+    if both and ranked:
+        text += "\n\n" + _ranking(ranked, args.out, prep.scenario.name, table)
         (args.out / "table1.json").write_text(json.dumps(table, indent=1))
         (args.out / "table1.md").write_text(text + "\n")
     print(json.dumps(table) if args.json else text)

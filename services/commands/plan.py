@@ -82,8 +82,10 @@ def check_memory(instance, solver_name: str, limit_bytes: int, knob: str = "--ma
     return fp
 
 
-def record_plan(target: str, prep, plan, msg) -> None:
-    """Log the prepared scene and the plan (coverage after each visit) to a Rerun sink."""
+def record_plan(target: str, prep, plan, msg, objective=None) -> None:
+    """Log the prepared scene and the plan to a Rerun sink: after each visit the patches'
+    states and the value, both by ``objective`` (a ``planner.objective`` object; default
+    OPTWIND), the one the plan was made for."""
     from ground.blueprint import default_blueprint
     from ground.rerun_sink import open_sink
     from ground.scene import log_prepared, log_wire_plan
@@ -93,8 +95,11 @@ def record_plan(target: str, prep, plan, msg) -> None:
     inst = prep.instance
     geom = scene_geometry(prep)
     nodes = plan.nodes
-    after = [(sc.status, sc.model_value_pct)
-             for sc in (score_route(inst, nodes[:i + 1]) for i in range(len(nodes)))]
+    def score(upto: list[int]):
+        return score_route(inst, upto) if objective is None else objective.score(inst, upto)
+
+    after = [(sc.status, sc.model_value_pct) for sc in (score(nodes[:i + 1])
+                                                        for i in range(len(nodes)))]
     sink = open_sink(target, blueprint=default_blueprint(geom, kind="plan"))
     try:
         log_prepared(sink, geom)
@@ -210,11 +215,14 @@ def run(args: argparse.Namespace) -> int:
     from services.pipeline.prepare import prepare
 
     params = load_params(args.params)
-    objective = objectives.objective(args.objective, args.recon_params)
+    team = _is_team(args.scenario)
+    # a team's schedulers maximise OPTWIND only, so a team scenario's default is OPTWIND
+    objective = objectives.objective(args.objective or ("optwind" if team else None),
+                                     args.recon_params)
     limit_bytes = memory_limit_bytes(args.max_memory)  # a bad size fails before the prepare
     if not args.bound_time_limit >= 0:  # NaN fails this too
         raise UserError(f"--bound-time-limit must be >= 0 s, got {args.bound_time_limit}")
-    if _is_team(args.scenario):
+    if team:
         from services.commands.plan_team import run_team
 
         if objective.name != "optwind":
@@ -258,7 +266,7 @@ def run(args: argparse.Namespace) -> int:
     if args.rerun:
         if args.rerun.endswith(".rrd"):
             Path(args.rerun).parent.mkdir(parents=True, exist_ok=True)
-        record_plan(args.rerun, prep, plan, msg)
+        record_plan(args.rerun, prep, plan, msg, objective)
     summary = plan_summary(msg, plan.solver, plan.solve_time_s, bound)
     summary["image_time"] = image_time_summary(prep, plan)
     if prep.instance.has_data_budget:

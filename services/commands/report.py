@@ -94,6 +94,7 @@ def plan_report(args: argparse.Namespace, path: Path) -> Any:
     """Report data of a plan file."""
     from planner.scoring import score_route
     from schemas.plan import Plan as WirePlan
+    from services.pipeline.objectives import objective
     from services.pipeline.plan_io import read_plan_file
     from services.pipeline.prepare import prepare
 
@@ -108,13 +109,28 @@ def plan_report(args: argparse.Namespace, path: Path) -> Any:
         raise UserError(f"{path}: made for instance {wire.instance_hash}, but the scenario "
                         f"gives {inst.input_hash}; give the --scenario it was planned for")
     nodes = plan.nodes
-    state = score_route(inst, nodes).status
+    # the pictures score the plan by the objective it was made for, as its summary did
+    model = wire.score is not None and wire.score.objective == "model"
+    goal = objective("model") if model else None
+
+    def score(upto: list[int]) -> Any:
+        return score_route(inst, upto) if goal is None else goal.score(inst, upto)
+
+    state = score(nodes).status
     t = [0.0] + [v.depart_s for v in plan.visits]
-    v = [0.0] + [score_route(inst, nodes[: i + 1]).model_value_pct for i in range(len(nodes))]
+    v = [0.0] + [score(nodes[: i + 1]).model_value_pct for i in range(len(nodes))]
     sites = [inst.start_site] + [int(inst.node_site[n]) for n in nodes]
-    return _base_data(prepared, f"{inst.name} ({wire.solver or 'plan'})", state, sites,
+    data = _base_data(prepared, f"{inst.name} ({wire.solver or 'plan'})", state, sites,
                       {f"plan ({wire.solver or 'plan'})": (np.array(t), np.array(v))},
                       "planned route, along the traverse graph")
+    if not model:
+        return data
+    from dataclasses import replace
+
+    from ground.report import MODEL_STATE_NAMES
+
+    return replace(data, state_names=MODEL_STATE_NAMES,
+                   value_label="predicted model of the achievable wall")
 
 
 def mission_report(args: argparse.Namespace, mission_json: Path) -> Any:

@@ -19,7 +19,7 @@ from services.pipeline.errors import UserError
 DEFAULT_RECON_PARAMS = builtin("params", "reconstructability.toml")
 
 #: What a pit scenario plans for when no ``--objective`` is given.
-DEFAULT_OBJECTIVE = "optwind"
+DEFAULT_OBJECTIVE = "model"
 
 OBJECTIVES = ("optwind", "model")
 

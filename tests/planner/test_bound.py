@@ -62,13 +62,15 @@ def test_no_cp_sat_gives_the_reachable_bound():
 
 
 def test_plan_reports_the_bound_and_the_gap(tmp_path, capsys):
-    """`skylight plan` prints the bound beside the plan, never below the plan's value."""
+    """`skylight plan --objective optwind` prints the bound beside the plan, never below the
+    plan's value (the bound relaxes eqs. 8-12: the model objective's plans have none)."""
     import json
 
     from services.commands.cli import main
 
     code = main(["plan", str(TINY[0]), "--solver", "greedy", "--time-limit", "2", "--json",
-                 "--bound-time-limit", "2", "--cache-dir", str(tmp_path)])
+                 "--objective", "optwind", "--bound-time-limit", "2",
+                 "--cache-dir", str(tmp_path)])
     s = json.loads(capsys.readouterr().out)
     assert code == 0
     assert s["value"] <= s["upper_bound"] + 1e-9 <= s["max_value"] + 1e-9

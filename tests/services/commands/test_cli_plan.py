@@ -32,13 +32,34 @@ def test_plan_writes_plan_csv_geojson(tmp_path, capsys, tiny_instance):
 
 
 def test_plan_json_summary(tmp_path, capsys):
-    """--json gives one object whose value matches model_value_pct."""
+    """--json gives one object; under OPTWIND its value matches model_value_pct."""
     code = main(["plan", str(TINY), "--solver", "greedy", "--time-limit", "2", "--json",
-                 "--cache-dir", str(tmp_path)])
+                 "--objective", "optwind", "--cache-dir", str(tmp_path)])
     s = json.loads(capsys.readouterr().out)
-    assert code == 0
+    assert code == 0 and s["objective"] == "optwind"
     assert s["model_value_pct"] == pytest.approx(100 * s["value"] / s["max_value"])
     assert s["patches_0"] + s["patches_half"] + s["patches_1"] == 39
+
+
+def test_a_pit_scenario_plans_for_the_model_objective_by_default(tmp_path, capsys):
+    """Without --objective a pit scenario's plan maximises the predicted model (the objective
+    that predicts the reconstruction: docs/results/objective.md), and says so."""
+    from planner.recon.params import ReconParams
+    from planner.recon.score import score_model
+    from services.pipeline.objectives import DEFAULT_RECON_PARAMS
+    from services.pipeline.prepare import prepare
+
+    out = tmp_path / "plan.json"
+    code = main(["plan", str(TINY), "--solver", "greedy", "--time-limit", "2", "--json",
+                 "--out", str(out), "--cache-dir", str(tmp_path)])
+    s = json.loads(capsys.readouterr().out)
+    assert code == 0 and s["objective"] == "model"
+    assert "upper_bound" not in s  # the bound relaxes eqs. 8-12 only
+    inst = prepare(TINY, cache_dir=tmp_path).instance
+    nodes = read_plan_file(out, inst)[1].nodes
+    again = score_model(inst, nodes, ReconParams.from_file(DEFAULT_RECON_PARAMS))
+    assert s["value"] == pytest.approx(again.total) and nodes
+    assert s["model_value_pct"] == pytest.approx(again.model_value_pct)
 
 
 def test_unknown_solver_is_a_user_error(tmp_path, capsys):

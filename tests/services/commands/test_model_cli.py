@@ -175,19 +175,24 @@ def test_reference_plans(tmp_path):
 
 def test_model_command_writes_table_and_wall(small_scenario, tmp_path, capsys):
     """skylight model runs the loop for a solver and a reference and writes Table 1 and the
-    wall picture; every stage is timed."""
+    wall picture; every stage is timed. The solver plans for the default objective (the
+    predicted model), which labels its row and ranks the plans by prediction."""
     out = tmp_path / "cmp"
     code = main(["model", str(small_scenario), "--solvers", "greedy", "--references", "random",
                  "--time-limit", "2", "--no-dense", "--out", str(out),
                  "--cache-dir", str(tmp_path / "cache"), "--json"])
     assert code == 0
     table = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert [r["plan"] for r in table["rows"]] == ["greedy", "random"]
+    assert [r["plan"] for r in table["rows"]] == ["greedy-model", "random"]
+    assert table["rows"][0]["objective"] == "model"
     for row in table["rows"]:
         assert {"plan", "render", "features", "matching", "mapping"} <= set(row["stage_s"])
         assert row["images"] > 0 and "registered" in row
-    assert (out / "table1.md").read_text().startswith("| plan | images | predicted %")
-    assert (out / "greedy" / "images" / "cameras.json").exists()
+        assert 0.0 <= row["model_predicted_pct"] <= 100.0
+    assert (out / "table1.md").read_text().startswith(
+        "| plan | images | objective | OPTWIND % | predicted vs reconstructed %")
+    assert (out / "greedy-model" / "images" / "cameras.json").exists()
+    assert Path(table["ranking"]["png"]).stat().st_size > 0
 
 
 def _with_full_view_set(src: Path, folder: Path, **spec: Any) -> Path:
@@ -244,12 +249,15 @@ def test_the_full_view_reference_runs_the_loop_and_weighs_its_images(small_scena
                  "--cache-dir", str(tmp_path / "cache"), "--json"]) == 0
     table = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     rows = {r["plan"]: r for r in table["rows"]}
-    assert set(rows) == {"greedy", "fullview"}
+    assert set(rows) == {"greedy-model", "fullview"}
+    # the full view set's images are its own: no prediction, and the ranking leaves it out
+    assert "model_predicted_pct" not in rows["fullview"]
+    assert "ranking" in table
     for r in rows.values():  # the rendered images' bytes, as written
         pngs = sorted((out / r["plan"] / "images").glob("img*.png"))
         assert len(pngs) == r["images"] > 0
         assert r["image_bytes"] == sum(p.stat().st_size for p in pngs)
-    assert rows["fullview"]["images"] > rows["greedy"]["images"]
+    assert rows["fullview"]["images"] > rows["greedy-model"]["images"]
     line = [ln for ln in (out / "table1.md").read_text().splitlines()
             if ln.startswith("| fullview |")][0]
     assert line.split("|")[3].strip() == "-"  # no OPTWIND value for images of its own

@@ -144,3 +144,28 @@ def test_report_command_refuses_unknown_input(tmp_path, capsys):
     bad.write_text('{"hello": 1}')
     assert main(["report", str(bad), "--out", str(tmp_path / "rep")]) == 2
     assert "neither a plan file" in capsys.readouterr().err
+
+
+def test_a_model_objective_plan_is_pictured_by_its_own_objective(tmp_path, capsys):
+    """`skylight report` on a plan made for the model objective colours and plots the
+    predicted model (its states' own names), ending at the plan's own predicted value; an
+    OPTWIND plan keeps OPTWIND's names."""
+    import argparse
+    import json
+
+    from ground.report import MODEL_STATE_NAMES
+    from services.commands.cli import main
+    from services.commands.report import plan_report
+
+    tiny = Path(__file__).resolve().parents[3] / "scenarios" / "tiny.toml"
+    for name in ("model", "optwind"):
+        out = tmp_path / f"{name}.json"
+        assert main(["plan", str(tiny), "--solver", "greedy", "--time-limit", "2",
+                     "--objective", name, "--out", str(out), "--json",
+                     "--cache-dir", str(tmp_path / "c")]) == 0
+        s = json.loads(capsys.readouterr().out)
+        data = plan_report(argparse.Namespace(scenario=tiny, input=None, rover=None), out)
+        (_, values), = data.value_series.values()
+        assert values[-1] == pytest.approx(s["model_value_pct"])
+        assert (data.state_names == MODEL_STATE_NAMES) == (name == "model")
+        assert int((data.patch_state == 2).sum()) == s["patches_1"]
