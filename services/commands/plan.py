@@ -89,17 +89,15 @@ def record_plan(target: str, prep, plan, msg, objective=None) -> None:
     from ground.blueprint import default_blueprint
     from ground.rerun_sink import open_sink
     from ground.scene import log_prepared, log_wire_plan
-    from planner.scoring import score_route
+    from planner.objective import OPTWIND
     from services.pipeline.plan_io import scene_geometry
 
     inst = prep.instance
     geom = scene_geometry(prep)
     nodes = plan.nodes
-    def score(upto: list[int]):
-        return score_route(inst, upto) if objective is None else objective.score(inst, upto)
-
-    after = [(sc.status, sc.model_value_pct) for sc in (score(nodes[:i + 1])
-                                                        for i in range(len(nodes)))]
+    goal = objective or OPTWIND
+    after = [(sc.status, sc.model_value_pct)
+             for sc in (goal.score(inst, nodes[:i + 1]) for i in range(len(nodes)))]
     sink = open_sink(target, blueprint=default_blueprint(geom, kind="plan"))
     try:
         log_prepared(sink, geom)

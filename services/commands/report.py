@@ -92,7 +92,7 @@ def _base_data(prepared: Any, title: str, state: np.ndarray, route_sites: list[i
 
 def plan_report(args: argparse.Namespace, path: Path) -> Any:
     """Report data of a plan file."""
-    from planner.scoring import score_route
+    from planner.objective import OPTWIND
     from schemas.plan import Plan as WirePlan
     from services.pipeline.objectives import objective
     from services.pipeline.plan_io import read_plan_file
@@ -111,14 +111,10 @@ def plan_report(args: argparse.Namespace, path: Path) -> Any:
     nodes = plan.nodes
     # the pictures score the plan by the objective it was made for, as its summary did
     model = wire.score is not None and wire.score.objective == "model"
-    goal = objective("model") if model else None
-
-    def score(upto: list[int]) -> Any:
-        return score_route(inst, upto) if goal is None else goal.score(inst, upto)
-
-    state = score(nodes).status
+    goal = objective("model") if model else OPTWIND
+    state = goal.score(inst, nodes).status
     t = [0.0] + [v.depart_s for v in plan.visits]
-    v = [0.0] + [score(nodes[: i + 1]).model_value_pct for i in range(len(nodes))]
+    v = [0.0] + [goal.score(inst, nodes[: i + 1]).model_value_pct for i in range(len(nodes))]
     sites = [inst.start_site] + [int(inst.node_site[n]) for n in nodes]
     data = _base_data(prepared, f"{inst.name} ({wire.solver or 'plan'})", state, sites,
                       {f"plan ({wire.solver or 'plan'})": (np.array(t), np.array(v))},
