@@ -158,8 +158,10 @@ def insert_all(res: Residual, route: Route, rng: np.random.Generator | None,
     return route
 
 
-def replace_visit(res: Residual, route: Route, deadline: float) -> bool:
-    """Try dropping one visit so that a more valuable unvisited node fits; first improvement."""
+def replace_visit(res: Residual, route: Route, deadline: float, max_tries: int = 0) -> bool:
+    """Try dropping one visit so that a more valuable unvisited node fits; first improvement.
+
+    The visits are tried least valuable first, at most ``max_tries`` of them (0: all)."""
     m = res.m
     members = route.tracker.members
     if not route.nodes or len(members) == m:
@@ -170,7 +172,8 @@ def replace_visit(res: Residual, route: Route, deadline: float) -> bool:
     losses = route.tracker.losses(route.nodes)
     if isinstance(route.tracker, AdditiveTracker) and swap_in_place(res, route, js, losses):
         return True
-    for i in np.argsort(losses, kind="stable"):
+    order = np.argsort(losses, kind="stable")
+    for i in order[:max_tries] if max_tries > 0 else order:
         if time.monotonic() > deadline:
             return False
         out = route.nodes[i]
@@ -246,7 +249,7 @@ def local_search(res: Residual, route: Route, rng: np.random.Generator | None, n
     dist_weight = params.dist_weight
     route = insert_all(res, route, rng, noise, deadline, power=power, dist_weight=dist_weight)
     while (params.replace and time.monotonic() < deadline
-           and replace_visit(res, route, deadline)):
+           and replace_visit(res, route, deadline, params.replace_tries)):
         route = insert_all(res, route, None, 0.0, deadline, dist_weight=dist_weight)
     return route
 

@@ -31,6 +31,11 @@ class RoutingParams:
         Exponents of the insertion ratio ``gain**power / shift``; each ILS iteration draws one.
     replace : bool
         Use the replace move in the local search.
+    replace_tries : int
+        If > 0, a replace move tries at most this many visits (the least valuable first)
+        before it gives up; 0 tries every visit. Each try re-prices the candidates without
+        that visit, which under the model objective on a large instance is most of an ILS
+        iteration's time (docs/results/scale.md, "Why the 60 s search falls short there").
     accept_drop : float
         A perturbed route worse than the previous one by more than this fraction of the best
         value is discarded (1 = always accept: a random walk between restarts).
@@ -52,6 +57,7 @@ class RoutingParams:
     ils_restart_after: int = 30
     noise: float = 0.9
     replace: bool = True
+    replace_tries: int = 0
     seed_nodes: int = 8
     accept_drop: float = 1.0
     powers: tuple[float, ...] = (1.0, 2.0, 3.0)
@@ -60,7 +66,8 @@ class RoutingParams:
     def __post_init__(self) -> None:
         if not 0.0 <= self.ortools_fraction <= 1.0:
             raise ValueError(f"ortools_fraction must be in [0, 1], got {self.ortools_fraction}")
-        for name in ("ortools_rounds", "ortools_solution_limit", "ils_iterations"):
+        for name in ("ortools_rounds", "ortools_solution_limit", "ils_iterations",
+                     "replace_tries"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.ils_restart_after < 1:

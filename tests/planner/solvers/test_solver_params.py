@@ -92,3 +92,17 @@ def test_the_shipped_deterministic_file_is_routing_by_counts():
     p = SolverParams.from_file(SCENARIOS / "params" / "deterministic.toml")
     routing = p.of("routing")
     assert routing.ortools_solution_limit == 30 and routing.ils_iterations == 400
+
+
+def test_the_shipped_model_objective_routing_file_caps_the_replace_tries():
+    """scenarios/params/routing_model_objective.toml loads, caps the replace move at three
+    tries and leaves every other routing knob at its default."""
+    from dataclasses import replace
+
+    from helpers import SCENARIOS
+
+    from planner.solvers.routing import RoutingParams
+
+    routing = SolverParams.from_file(SCENARIOS / "params" / "routing_model_objective.toml"
+                                     ).of("routing")
+    assert routing == replace(RoutingParams(), replace_tries=3)

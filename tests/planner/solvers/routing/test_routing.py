@@ -124,6 +124,7 @@ def test_without_ortools_stage():
     ({"ils_iterations": -1}, "ils_iterations"),
     ({"noise": 1.0}, "noise"),
     ({"ils_restart_after": 0}, "ils_restart_after"),
+    ({"replace_tries": -1}, "replace_tries"),
 ])
 def test_bad_params(kw, message):
     """Parameters check themselves and name the field."""
@@ -430,3 +431,26 @@ def test_prize_penalties_sum_within_int64_at_any_prize_span():
     small = np.array([1.0, 2.0, 0.5])
     factor_small = prize_factor(small, dist_t[:4, :4], 3)
     assert 0.5 * factor_small > 10**6 * 4
+
+
+def test_a_replace_move_tries_at_most_replace_tries_visits(monkeypatch):
+    """With ``max_tries`` the replace move looks at that many visits, the least valuable
+    first, and gives up; with 0 it looks at every visit. Counted by the route re-timings it
+    makes: one per visit it tries."""
+    from planner.feasibility import residual_of
+    from planner.solvers.routing import ils
+    from planner.solvers.routing.values import Valuer
+
+    inst = _hard(6, n_sites=7, n_patches=14)
+    res = residual_of(inst, None)
+    valuer = Valuer(res, None)
+    empty = ils.make_route(res, valuer, [])
+    route = ils.local_search(res, empty, None, 0.0, float("inf"), COUNTED)
+    assert len(route.nodes) >= 3  # a settled route: no replace improves it
+    calls = []
+    real = ils.timeline
+    monkeypatch.setattr(ils, "timeline", lambda r, nodes: calls.append(1) or real(r, nodes))
+    for tries, expected in ((0, len(route.nodes)), (2, 2)):
+        calls.clear()
+        assert not ils.replace_visit(res, route.copy(), float("inf"), tries)
+        assert len(calls) == expected
