@@ -404,12 +404,14 @@ class Evaluation:
 
 @dataclass(frozen=True, eq=False)
 class _Truth:
-    """The truth sampled at each voxel size, with its trees."""
+    """The truth sampled at each voxel size, with its trees; ``icp_normals`` the face normal
+    of each sample ICP pairs with (those at ``voxel_m``), or None for point-to-point."""
 
     mesh: trimesh.Trimesh
     samples: dict[float, TruthSamples]
     trees: dict[float, cKDTree]
     achievable: dict[float, np.ndarray]
+    icp_normals: np.ndarray | None = None
 
 
 def _align(points: np.ndarray, sfm_centres: np.ndarray, ref_centres: np.ndarray,
@@ -432,10 +434,8 @@ def _align(points: np.ndarray, sfm_centres: np.ndarray, ref_centres: np.ndarray,
     icp, icp_rms = np.eye(4), list[float]()
     if truth is not None and params.icp_iterations:
         v = params.voxel_m
-        normals = (np.asarray(truth.mesh.face_normals)[truth.samples[v].face]
-                   if params.icp_point_to_plane else None)
         icp, icp_rms = trimmed_icp(apply(sim, points), truth.trees[v], truth.samples[v].points_m,
-                                   params, normals)
+                                   params, truth.icp_normals)
     transform = icp @ sim
     cam_err = (apply(transform, sfm_centres) - np.asarray(true_centres, float))[good]
     return transform, float(np.sqrt(np.mean(np.sum(cam_err ** 2, axis=1)))), int(good.sum()), icp_rms
@@ -534,7 +534,10 @@ def evaluate_model(points: np.ndarray, sfm_centres: np.ndarray, true_centres_m: 
         a = has.copy()
         a[has] = ach[ts.patch[has]]
         achievable[vox] = a
-    truth = _Truth(mesh, samples, trees, achievable)
+    # gathered once: both alignments (the rover's estimates, the true poses) pair with them
+    normals = (np.asarray(mesh.face_normals)[samples[v].face] if params.icp_point_to_plane
+               else None)
+    truth = _Truth(mesh, samples, trees, achievable, normals)
 
     transform, cam_rms, used, icp_rms = _align(points, sfm_centres, ref_c, true_c,
                                                sfm_rotations, ref_r, truth, params)

@@ -53,10 +53,11 @@ class MatchParams:
     area-weighted mean, over that shared wall, of the cosine between the two viewing rays, and
     ``ln_range_ratio`` the area-weighted mean of ``|ln(range_a / range_b)|``.
 
-    ``ln_tilt`` is the area-weighted mean of the log *transition tilt* between the two views
-    of each shared patch (Morel and Yu's ASIFT: the largest stretch of the affine map from one
-    image of a plane to the other; 1 for views alike however far apart in angle, large where
-    one view is grazing). It is what makes a wall seen obliquely fail to match at a view-angle
+    ``ln_tilt`` is the log *transition tilt* between the two images' mean views of the wall
+    they share (the area-weighted means of the views' cosines to the wall's normal and of the
+    cross term; :func:`planner.recon.pairs.log_transition_tilt`; Morel and Yu's ASIFT: the
+    largest stretch of the affine map from one image of a plane to the other; 1 for views
+    alike however far apart in angle, large where one view is grazing). It is what makes a wall seen obliquely fail to match at a view-angle
     difference that matches a wall seen square on: feature descriptors tolerate a transition
     tilt of about 2 to 2.5. ``incidence`` is the area-weighted mean over the shared wall of the
     smaller of the two images' cosines of the sun's incidence (floored at
