@@ -133,9 +133,17 @@ def test_loopback_pub_sub_query_liveliness():
         assert decode("event", got[0]).text == "hello"
         assert decode("event", got[0]).sender == "tester"
         assert sent.seq > 0
-        assert bus.query_json(b, keys.status) == [b'{"ok": true}']
-        alive = list(b.liveliness().get(keys.liveliness, timeout=2.0))
-        assert [str(r.ok.key_expr) for r in alive] == [keys.liveliness]
+        # the queryable and the token propagate apart from the subscription: on a loaded
+        # machine a query sent the moment the subscription lands can find no queryable yet
+        answers: list[bytes] = []
+        alive_keys: list[str] = []
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and not (answers and alive_keys):
+            answers = answers or bus.query_json(b, keys.status, timeout_s=0.5)
+            alive_keys = alive_keys or [
+                str(r.ok.key_expr) for r in b.liveliness().get(keys.liveliness, timeout=0.5)]
+        assert answers == [b'{"ok": true}']
+        assert alive_keys == [keys.liveliness]
         token.undeclare()
 
 
