@@ -14,7 +14,15 @@ Steps (each reported through ``on_progress``):
    exhaustively. ``skylight model --matching footprint`` (:mod:`planner.model.pairs`) matches
    only the pairs whose planned footprints overlap.
 3. **Incremental mapping**: pycolmap's incremental pipeline; every model it finds is kept and
-   reported, and the largest one is used.
+   reported, and the largest one is used. Given the rover's own estimates of where each image
+   was taken (``prior_centres_m``; never the true poses), the largest model's camera centres
+   are fitted to them by a similarity; where ``mapping="fast"`` (fewer, shorter global bundle
+   adjustments) built a model more than ``max_prior_rms_m`` off, the mapping is run again with
+   pycolmap's own options and the model that fits the estimates better is kept. (On gen100_moon
+   the fast mapper twice built a model of 103-125 images whose cameras were 25-49 m RMS from
+   where they were taken, covering 0-1 % of the wall; mapped again with the default options
+   the same matches gave cameras 0.6 m off and 66 % of the achievable wall:
+   docs/results/model.md, "A broken model, caught by the rover's own poses".)
 4. **Dense** (pycolmap's PatchMatch needs CUDA): each registered image is paired with the
    ``pairs_per_image`` registered images it shares most sparse points with, at a triangulation
    angle in
@@ -33,14 +41,15 @@ for the fewest points not in the truth (the measurements: docs/results/model.md,
 variants").
 
 Nothing here reads the true poses: coordinates are the SfM frame's (arbitrary scale and pose);
-:mod:`planner.model.evaluate` aligns them to the truth.
+:mod:`planner.model.evaluate` aligns them to the truth. The pose estimates only judge a model,
+they never place a camera.
 """
 
 from __future__ import annotations
 
 import shutil
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -100,6 +109,12 @@ class ReconstructParams:
     mapping : str
         "fast" (:data:`FAST_MAPPING`: fewer and shorter global bundle adjustments) or
         "default" (pycolmap's incremental mapper as it comes).
+    max_prior_rms_m : float
+        With pose estimates given (``reconstruct(prior_centres_m=...)``) and ``mapping="fast"``:
+        a model whose camera centres are further than this RMS from the estimates, after a
+        similarity fit, is mapped again with the default options (module docstring, step 3).
+        Good models sit at 0.1-1.6 m from the true centres and the estimates are about 1 m off
+        (:class:`planner.model.pose_estimate.PoseErrorParams`); the broken ones were 25-49 m.
     num_threads : int
     """
 
@@ -116,6 +131,7 @@ class ReconstructParams:
     support_px: float = 3.0
     focal_px: float | None = None
     mapping: str = "fast"
+    max_prior_rms_m: float = 5.0
     num_threads: int = 2
 
     def __post_init__(self) -> None:
@@ -133,6 +149,9 @@ class ReconstructParams:
         if self.mapping not in ("fast", "default"):
             raise ValueError(f"ReconstructParams.mapping must be 'fast' or 'default', got "
                              f"{self.mapping!r}")
+        if not self.max_prior_rms_m > 0:
+            raise ValueError(f"ReconstructParams.max_prior_rms_m must be > 0, got "
+                             f"{self.max_prior_rms_m}")
         if self.sequential_overlap < 1 or self.exhaustive_max_images < 2 or self.pairs_per_image < 1:
             raise ValueError("ReconstructParams: sequential_overlap >= 1, exhaustive_max_images "
                              ">= 2 and pairs_per_image >= 1 needed")
@@ -176,6 +195,13 @@ class SfmResult:
     timing_s : dict
         Seconds per stage.
     dense_pairs : int
+    prior_rms_m : float
+        RMS distance of the model's camera centres from the pose estimates after a similarity
+        fit (NaN without estimates, or with fewer than three registered at two places).
+    remapped : bool
+        The fast mapping's model was too far from the estimates and the mapping was run again
+        (``prior_rms_m`` is then the kept model's; ``first_prior_rms_m`` the first's).
+    first_prior_rms_m : float
     """
 
     points: np.ndarray
@@ -188,6 +214,9 @@ class SfmResult:
     matcher: str
     timing_s: dict[str, float] = field(default_factory=dict)
     dense_pairs: int = 0
+    prior_rms_m: float = float("nan")
+    remapped: bool = False
+    first_prior_rms_m: float = float("nan")
 
     @property
     def n_registered(self) -> int:
@@ -201,14 +230,17 @@ def _image_names(image_dir: Path) -> list[str]:
 
 def reconstruct(image_dir: str | Path, work_dir: str | Path, params: ReconstructParams | None = None,
                 on_progress: OnProgress = _noop,
-                pairs: Sequence[tuple[str, str]] | None = None) -> SfmResult:
+                pairs: Sequence[tuple[str, str]] | None = None,
+                prior_centres_m: Mapping[str, np.ndarray] | None = None) -> SfmResult:
     """Structure from motion and a dense step from the images in ``image_dir`` alone.
 
     ``work_dir`` receives the COLMAP database and sparse models (replaced if present).
     ``pairs`` (image file names) restricts matching to those pairs (``pycolmap.
     match_image_pairs``, e.g. the footprint overlaps of :mod:`planner.model.pairs`); None
-    matches exhaustively or sequentially (see the module docstring). Raises ``ValueError``
-    when the folder holds fewer than two images or a pair names an image not in it.
+    matches exhaustively or sequentially (see the module docstring). ``prior_centres_m`` (image
+    name -> the rover's estimate of the camera centre, any metric frame) judges the mapping
+    (step 3 of the module docstring). Raises ``ValueError`` when the folder holds fewer than
+    two images or a pair names an image not in it.
     """
     import pycolmap
 
@@ -294,13 +326,27 @@ def reconstruct(image_dir: str | Path, work_dir: str | Path, params: Reconstruct
     on_progress("mapping", 0, len(names))
     recs = pycolmap.incremental_mapping(db_path, image_dir, work_dir / "sparse", opts,
                                         next_image_callback=next_image)
-    timing["mapping"] = time.perf_counter() - t2
     models = sorted(recs.values(), key=lambda r: r.num_reg_images(), reverse=True)
+    rms = first_rms = _prior_rms(models, prior_centres_m)
+    remapped = False
+    if params.mapping == "fast" and rms > params.max_prior_rms_m:
+        done[0] = 0
+        on_progress("mapping (again, default options)", 0, len(names))
+        again = pycolmap.IncrementalPipelineOptions()
+        again.num_threads = params.num_threads
+        recs2 = pycolmap.incremental_mapping(db_path, image_dir, work_dir / "sparse_default",
+                                             again, next_image_callback=next_image)
+        models2 = sorted(recs2.values(), key=lambda r: r.num_reg_images(), reverse=True)
+        rms2 = _prior_rms(models2, prior_centres_m)
+        remapped = True
+        if rms2 < rms or (models2 and not models):
+            models, rms = models2, rms2
+    timing["mapping"] = time.perf_counter() - t2
     statuses = _image_statuses(db_path, names, models)
 
     if not models:
         return SfmResult(np.zeros((0, 3)), np.zeros(0, np.uint8), np.zeros((0, 3)), {}, statuses,
-                         [], float("nan"), matcher, timing)
+                         [], float("nan"), matcher, timing, remapped=remapped)
     rec = models[0]
     cameras = {}
     for im in rec.images.values():
@@ -321,7 +367,27 @@ def reconstruct(image_dir: str | Path, work_dir: str | Path, params: Reconstruct
         if points.shape[0] == 0:  # no usable pair: fall back to the sparse cloud
             points, colors = sparse, sparse_col
     return SfmResult(points, colors, sparse, cameras, statuses,
-                     [r.num_reg_images() for r in models], focal, matcher, timing, n_pairs)
+                     [r.num_reg_images() for r in models], focal, matcher, timing, n_pairs,
+                     prior_rms_m=rms, remapped=remapped, first_prior_rms_m=first_rms)
+
+
+def _prior_rms(models: list[Any], prior_centres_m: Mapping[str, np.ndarray] | None) -> float:
+    """RMS distance, metres, of the largest model's camera centres from the pose estimates
+    after the least-squares similarity between them (NaN where it cannot be fitted)."""
+    if prior_centres_m is None or not models:
+        return float("nan")
+    from planner.model.evaluate import apply, similarity_from_cameras
+
+    pairs = [(np.asarray(im.projection_center(), float), np.asarray(prior_centres_m[im.name], float))
+             for im in models[0].images.values() if im.has_pose and im.name in prior_centres_m]
+    if len(pairs) < 3:
+        return float("nan")
+    sfm, est = (np.array(x).reshape(-1, 3) for x in zip(*pairs, strict=True))
+    try:
+        m = similarity_from_cameras(sfm, est)
+    except ValueError:  # too few distinct places to fix a similarity
+        return float("nan")
+    return float(np.sqrt(np.mean(np.sum((apply(m, sfm) - est) ** 2, axis=1))))
 
 
 def _image_statuses(db_path: Path, names: list[str], models: list[Any]) -> list[ImageStatus]:

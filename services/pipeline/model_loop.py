@@ -303,17 +303,21 @@ def footprint_pairs(prep: Any, images: list[tuple[int, Any]],
 
 def reconstruct_images(image_dir: Path, out_dir: Path, params: Any = None,
                        on_progress: Callable[[str, int, int], None] | None = None,
-                       pairs: list[tuple[str, str]] | None = None) -> dict[str, Any]:
+                       pairs: list[tuple[str, str]] | None = None,
+                       prior_centres_m: dict[str, np.ndarray] | None = None) -> dict[str, Any]:
     """Run :func:`planner.model.reconstruct.reconstruct` and write its outputs.
 
     Writes ``out_dir/model.ply`` (the fused dense cloud, SfM frame), ``sparse.ply``,
     ``reconstruction.json`` (per-image status and reasons, SfM camera centres, timing) and the
     COLMAP workspace under ``out_dir/colmap``. Returns the JSON-able summary. A reconstruction
     that finds no model still writes the report (and no PLY); it is not an error. ``pairs``
-    restricts matching to those image pairs (:func:`footprint_pairs`).
+    restricts matching to those image pairs (:func:`footprint_pairs`); ``prior_centres_m``
+    (the rover's pose estimates, :func:`estimated_centres`) judges the mapping
+    (:func:`planner.model.reconstruct.reconstruct`).
     """
-    from planner.model.reconstruct import reconstruct
+    from planner.model.reconstruct import ReconstructParams, reconstruct
 
+    params = params or ReconstructParams()
     image_dir, out_dir = Path(image_dir), Path(out_dir)
     if not image_dir.is_dir():
         raise UserError(f"{image_dir}: no such folder of images")
@@ -321,7 +325,8 @@ def reconstruct_images(image_dir: Path, out_dir: Path, params: Any = None,
     t0 = time.perf_counter()
     try:
         r = reconstruct(image_dir, out_dir / "colmap", params,
-                        on_progress=on_progress or (lambda s, d, n: None), pairs=pairs)
+                        on_progress=on_progress or (lambda s, d, n: None), pairs=pairs,
+                        prior_centres_m=prior_centres_m)
     except ValueError as exc:
         raise UserError(str(exc)) from None
     total_s = time.perf_counter() - t0
@@ -337,6 +342,8 @@ def reconstruct_images(image_dir: Path, out_dir: Path, params: Any = None,
         "registered_share": r.n_registered / n if n else 0.0, "models": r.models,
         "matcher": r.matcher, "matched_pairs": None if pairs is None else len(pairs),
         "focal_px": r.focal_px, "dense_pairs": r.dense_pairs,
+        "prior_rms_m": _finite_or_none(r.prior_rms_m), "remapped": r.remapped,
+        "first_prior_rms_m": _finite_or_none(r.first_prior_rms_m),
         "points": int(r.points.shape[0]), "sparse_points": int(r.sparse_points.shape[0]),
         "timing_s": {k: round(v, 3) for k, v in r.timing_s.items()},
         "total_s": round(total_s, 3),
@@ -346,13 +353,32 @@ def reconstruct_images(image_dir: Path, out_dir: Path, params: Any = None,
         "image_status": [{"name": s.name, "keypoints": s.keypoints,
                           "verified_pairs": s.verified_pairs, "best_inliers": s.best_inliers,
                           "model": s.model, "reason": s.reason} for s in r.images],
-        "problems": reconstruction_problems(r),
+        "problems": reconstruction_problems(r, params.max_prior_rms_m),
     }
     (out_dir / RECONSTRUCTION_FILE).write_text(json.dumps(summary, indent=1))
     return summary
 
 
-def reconstruction_problems(r: Any) -> list[str]:
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
+
+
+def estimated_centres(cams: dict[str, Any], pose_error: Any = None) -> dict[str, np.ndarray]:
+    """The rover's estimates of its camera centres (image name -> (3,), site frame) from a
+    ``cameras.json``: the true centres with the seeded per-site error of ``pose_error``
+    (``planner.model.pose_estimate.PoseErrorParams``), the same estimates the evaluation aligns
+    from."""
+    from planner.model.pose_estimate import estimated_poses
+
+    records = cams["images"]
+    est_c, _ = estimated_poses(
+        np.array([c["centre_m"] for c in records], dtype=float),
+        np.array([np.asarray(c["cam_from_site"], float)[:, :3] for c in records]),
+        np.array([c["site"] for c in records]), pose_error)
+    return {c["name"]: est_c[i] for i, c in enumerate(records)}
+
+
+def reconstruction_problems(r: Any, max_prior_rms_m: float) -> list[str]:
     """Plain sentences for a bad image set (too few registered, several models)."""
     out = []
     n = len(r.images)
@@ -367,6 +393,13 @@ def reconstruction_problems(r: Any) -> list[str]:
                    "images): the image set falls apart into groups that share too few features")
     if r.n_registered < 3:
         out.append("fewer than 3 registered images: the model cannot be aligned to the truth")
+    if r.remapped:
+        out.append(f"the fast mapping's model had its cameras {r.first_prior_rms_m:.1f} m RMS "
+                   f"from the rover's pose estimates; mapped again with the default options "
+                   f"(kept: {r.prior_rms_m:.1f} m)")
+    if r.prior_rms_m > max_prior_rms_m:
+        out.append(f"the model's cameras are {r.prior_rms_m:.1f} m RMS from the rover's pose "
+                   f"estimates (more than {max_prior_rms_m:g} m): its geometry is likely wrong")
     return out
 
 

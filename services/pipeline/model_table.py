@@ -222,8 +222,11 @@ def run_loop(prep: Any, plan: PlanImages, out_dir: Path, *, cache_dir: Path | No
     ``_eval`` (the evaluation summary) for callers that want more; pop them before storing.
     """
     from services.pipeline.model_loop import (
+        CAMERAS_FILE,
+        estimated_centres,
         evaluate_model_dir,
         footprint_pairs,
+        read_json,
         reconstruct_images,
         render_images,
     )
@@ -252,9 +255,11 @@ def run_loop(prep: Any, plan: PlanImages, out_dir: Path, *, cache_dir: Path | No
                                                           *img_dir.glob("img*.jpg")])
     on_step(label, "reconstruct", "")
     pairs = footprint_pairs(prep, plan.images) if matching == "footprint" else None
+    # what the rover believes of its poses judges the mapping (never places a camera)
+    priors = estimated_centres(read_json(img_dir / CAMERAS_FILE, "cameras file"), pose_error)
     rec = reconstruct_images(img_dir, model_dir, reconstruct_params,
                              on_progress=lambda st, d, n: on_step(label, st, f"{d}/{n}"),
-                             pairs=pairs)
+                             pairs=pairs, prior_centres_m=priors)
     for k, v in rec["timing_s"].items():
         row["stage_s"][k] = v
     row.update(registered=rec["registered"], models=rec["models"], matcher=rec["matcher"],

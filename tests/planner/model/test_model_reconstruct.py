@@ -138,3 +138,26 @@ def test_disparities_at_depth_edges_and_range_ends_are_not_trusted():
     assert not ok[:, 59:61].any()                # the step
     assert not ok[20:30, 20:30].any() and not ok[19, 25] and not ok[30, 25]  # hole and rim
     assert not ok[46:49, 6:9].any() and not ok[46:49, 31:34].any()
+
+
+def test_pose_estimates_judge_the_fast_mapping(scene_images, tmp_path):
+    """Estimates near the true centres pass the fast mapping's model; estimates it cannot be
+    fitted to (the views' places shuffled, 20 times apart) make it map again with the default
+    options, and the report says so. The default mapping is never run twice."""
+    true = {f"v{k:02d}.png": c for k, c in enumerate(camera_centres())}
+    fast = ReconstructParams(dense=False, num_threads=1)
+    good = reconstruct(scene_images, tmp_path / "good", fast, prior_centres_m=true)
+    assert good.prior_rms_m < 0.2 and not good.remapped and good.models == [9]
+    order = [4, 8, 0, 6, 2, 7, 1, 5, 3]
+    wrong = {n: 20.0 * camera_centres()[order[k]] for k, n in enumerate(sorted(true))}
+    bad = reconstruct(scene_images, tmp_path / "bad", fast, prior_centres_m=wrong)
+    assert bad.remapped and bad.first_prior_rms_m > fast.max_prior_rms_m
+    assert bad.prior_rms_m <= bad.first_prior_rms_m and bad.n_registered == 9
+    plain = reconstruct(scene_images, tmp_path / "plain",
+                        ReconstructParams(dense=False, num_threads=1, mapping="default"),
+                        prior_centres_m=wrong)
+    assert not plain.remapped and plain.prior_rms_m > fast.max_prior_rms_m
+    none = reconstruct(scene_images, tmp_path / "none", fast)
+    assert np.isnan(none.prior_rms_m) and not none.remapped
+    with pytest.raises(ValueError, match="max_prior_rms_m"):
+        ReconstructParams(max_prior_rms_m=0.0)

@@ -193,6 +193,12 @@ def test_model_command_writes_table_and_wall(small_scenario, tmp_path, capsys):
         "| plan | images | objective | OPTWIND % | predicted vs reconstructed %")
     assert (out / "greedy-model" / "images" / "cameras.json").exists()
     assert Path(table["ranking"]["png"]).stat().st_size > 0
+    # the rover's pose estimates judged each mapping
+    for row in table["rows"]:
+        rec = json.loads((out / row["plan"] / "model" / "reconstruction.json").read_text())
+        assert isinstance(rec["remapped"], bool)
+        if row["registered"] >= 3:
+            assert rec["prior_rms_m"] >= 0.0
 
 
 def _with_full_view_set(src: Path, folder: Path, **spec: Any) -> Path:
