@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import tomllib
+import types
 import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
@@ -43,7 +44,12 @@ def _params_class(table: str) -> type:
 
 
 def _convert(value: Any, hint: Any, where: str) -> Any:
-    """``value`` as type ``hint`` (bool, int, float, str, tuple[X, ...]) or a ValueError."""
+    """``value`` as type ``hint`` (bool, int, float, str, tuple[X, ...], or one of them or
+    None: TOML has no null, so a key given is the type and a key left out the default) or a
+    ValueError."""
+    args = typing.get_args(hint)
+    if isinstance(hint, types.UnionType) and type(None) in args and len(args) == 2:
+        hint = next(a for a in args if a is not type(None))
     if hint is bool:
         if isinstance(value, bool):
             return value

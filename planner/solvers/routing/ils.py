@@ -158,10 +158,12 @@ def insert_all(res: Residual, route: Route, rng: np.random.Generator | None,
     return route
 
 
-def replace_visit(res: Residual, route: Route, deadline: float, max_tries: int = 0) -> bool:
+def replace_visit(res: Residual, route: Route, deadline: float,
+                  max_tries: int | None = 0) -> bool:
     """Try dropping one visit so that a more valuable unvisited node fits; first improvement.
 
-    The visits are tried least valuable first, at most ``max_tries`` of them (0: all)."""
+    The visits are tried least valuable first, at most ``max_tries`` of them (0 or None: all;
+    the solver settles None per objective first, :meth:`RoutingParams.for_objective`)."""
     m = res.m
     members = route.tracker.members
     if not route.nodes or len(members) == m:
@@ -173,7 +175,7 @@ def replace_visit(res: Residual, route: Route, deadline: float, max_tries: int =
     if isinstance(route.tracker, AdditiveTracker) and swap_in_place(res, route, js, losses):
         return True
     order = np.argsort(losses, kind="stable")
-    for i in order[:max_tries] if max_tries > 0 else order:
+    for i in order[:max_tries] if max_tries else order:
         if time.monotonic() > deadline:
             return False
         out = route.nodes[i]

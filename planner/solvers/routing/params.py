@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+
+#: The replace move's tries per objective where ``RoutingParams.replace_tries`` is None (other
+#: objectives: every visit). Under the model objective three tries found far better plans in
+#: the same time (scale r3_7m 600 s 13,295 against 10,948, 60 s 10,924 against 10,586;
+#: lacus_mortis 10 s +1.5-1.9 %); under OPTWIND slightly worse (r3_7m 60 s 598 / 593 against
+#: 602.5 / 610): docs/results/scale.md, "Fewer tries per replace move".
+REPLACE_TRIES_OF = {"model": 3}
 
 
 @dataclass(frozen=True)
@@ -31,11 +38,12 @@ class RoutingParams:
         Exponents of the insertion ratio ``gain**power / shift``; each ILS iteration draws one.
     replace : bool
         Use the replace move in the local search.
-    replace_tries : int
+    replace_tries : int or None
         If > 0, a replace move tries at most this many visits (the least valuable first)
-        before it gives up; 0 tries every visit. Each try re-prices the candidates without
-        that visit, which under the model objective on a large instance is most of an ILS
-        iteration's time (docs/results/scale.md, "Why the 60 s search falls short there").
+        before it gives up; 0 tries every visit; None (the default) takes the objective's
+        own: :data:`REPLACE_TRIES_OF`. Each try re-prices the candidates without that visit,
+        which under the model objective on a large instance is most of an ILS iteration's
+        time (docs/results/scale.md, "Why the 60 s search falls short there").
     accept_drop : float
         A perturbed route worse than the previous one by more than this fraction of the best
         value is discarded (1 = always accept: a random walk between restarts).
@@ -57,7 +65,7 @@ class RoutingParams:
     ils_restart_after: int = 30
     noise: float = 0.9
     replace: bool = True
-    replace_tries: int = 0
+    replace_tries: int | None = None
     seed_nodes: int = 8
     accept_drop: float = 1.0
     powers: tuple[float, ...] = (1.0, 2.0, 3.0)
@@ -68,7 +76,7 @@ class RoutingParams:
             raise ValueError(f"ortools_fraction must be in [0, 1], got {self.ortools_fraction}")
         for name in ("ortools_rounds", "ortools_solution_limit", "ils_iterations",
                      "replace_tries"):
-            if getattr(self, name) < 0:
+            if (getattr(self, name) or 0) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.ils_restart_after < 1:
             raise ValueError(f"ils_restart_after must be >= 1, got {self.ils_restart_after}")
@@ -84,3 +92,9 @@ class RoutingParams:
             raise ValueError(f"powers must be a non-empty tuple of numbers in [0, 10], "
                              f"got {self.powers}")
 
+    def for_objective(self, name: str) -> RoutingParams:
+        """These knobs with ``replace_tries`` settled for the objective ``name`` (None:
+        :data:`REPLACE_TRIES_OF`, else every visit)."""
+        if self.replace_tries is not None:
+            return self
+        return replace(self, replace_tries=REPLACE_TRIES_OF.get(name, 0))

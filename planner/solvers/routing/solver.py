@@ -128,9 +128,10 @@ class RoutingSolver:
         reporter = Reporter(on_progress, time_limit_s)
         t_start = time.monotonic()
         deadline = t_start + time_limit_s
-        p = self.params
+        objective = objective or OPTWIND
+        p = self.params.for_objective(objective.name)
         res = residual_of(instance, state)
-        valuer = Valuer(res, state, objective or OPTWIND)
+        valuer = Valuer(res, state, objective)
         rng = np.random.default_rng(seed)
         info: dict = {"candidates": res.m, "additive": valuer.additive}
 

@@ -313,6 +313,27 @@ def test_every_solver_plans_under_the_model_objective(tiny_instance, params):
     assert got["exact"] > 0
 
 
+@pytest.mark.parametrize("objective, tries, expected", [
+    ("model", None, 3), ("optwind", None, 0), ("model", 0, 0), ("optwind", 5, 5)])
+def test_routing_takes_the_replace_tries_of_its_objective(objective, tries, expected, monkeypatch,
+                                                          tiny_instance, params):
+    """Left unset, ``replace_tries`` is the objective's own (three under the model objective,
+    every visit under OPTWIND); set, it is what it says. Seen in the replace moves made."""
+    from planner.solvers import solve_checked
+    from planner.solvers.routing import RoutingParams, RoutingSolver, ils
+
+    seen = []
+    real = ils.replace_visit
+    monkeypatch.setattr(ils, "replace_visit",
+                        lambda *a, **k: seen.append(a[3] if len(a) > 3 else k["max_tries"])
+                        or real(*a, **k))
+    solver = RoutingSolver(RoutingParams(ils_iterations=3, ortools_fraction=0.0,
+                                         replace_tries=tries))
+    obj = objective_of(objective, params if objective == "model" else None)
+    solve_checked(solver, tiny_instance, time_limit_s=5, objective=obj)
+    assert seen and set(seen) == {expected}
+
+
 @pytest.mark.parametrize("join", [None, 400.0])
 def test_exact_is_the_best_under_harder_joins_too(join, tiny_instance, params):
     """exact's proven optimum is at least what routing finds, under the file's join limit and

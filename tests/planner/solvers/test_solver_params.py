@@ -94,15 +94,17 @@ def test_the_shipped_deterministic_file_is_routing_by_counts():
     assert routing.ortools_solution_limit == 30 and routing.ils_iterations == 400
 
 
-def test_the_shipped_model_objective_routing_file_caps_the_replace_tries():
-    """scenarios/params/routing_model_objective.toml loads, caps the replace move at three
-    tries and leaves every other routing knob at its default."""
-    from dataclasses import replace
-
-    from helpers import SCENARIOS
-
+def test_replace_tries_left_out_is_the_objectives_and_given_is_kept():
+    """A file that leaves ``replace_tries`` out leaves it to the objective (None); one that
+    gives it keeps it, 0 (every visit) included."""
     from planner.solvers.routing import RoutingParams
 
-    routing = SolverParams.from_file(SCENARIOS / "params" / "routing_model_objective.toml"
-                                     ).of("routing")
-    assert routing == replace(RoutingParams(), replace_tries=3)
+    assert SolverParams.from_dict({"routing": {}}).of("routing").replace_tries is None
+    for tries in (0, 3):
+        got = SolverParams.from_dict({"routing": {"replace_tries": tries}}).of("routing")
+        assert got.replace_tries == tries
+        assert got.for_objective("model").replace_tries == tries
+    assert RoutingParams().for_objective("model").replace_tries == 3
+    assert RoutingParams().for_objective("optwind").replace_tries == 0
+    with pytest.raises(ValueError, match="replace_tries: expected int"):
+        SolverParams.from_dict({"routing": {"replace_tries": 2.5}})
