@@ -13,9 +13,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "reconstruct", help="build a 3D model (PLY) from a folder of images with pycolmap",
         description="Structure from motion with pycolmap (SIFT, exhaustive or sequential "
                     "matching, incremental mapping), then a CPU dense step (OpenCV rectified "
-                    "pairs + semi-global matching, fused). Reads the images only; cameras.json "
-                    "is never used. Writes model.ply, sparse.ply and reconstruction.json, "
-                    "which says which images registered and why the others did not.")
+                    "pairs + semi-global matching, fused). Reads the images only (and, with "
+                    "--pose-estimates, the rover's own estimates of where they were taken, "
+                    "to judge the mapping); cameras.json is never used. Writes model.ply, "
+                    "sparse.ply and reconstruction.json, which says which images registered "
+                    "and why the others did not.")
     p.add_argument("images", type=Path, help="folder of images (skylight render --out)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     p.add_argument("--max-features", type=int, default=4096, help="SIFT features per image")
@@ -26,8 +28,43 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="image scale of the dense matching (default 0.5)")
     p.add_argument("--focal-px", type=float, default=None,
                    help="calibrated focal length (pixels) to start from; the mapper refines it")
+    p.add_argument("--pose-estimates", type=Path, default=None, metavar="FILE.json",
+                   help="the rover's own estimate of each camera centre, a JSON object of "
+                        "image name -> [x, y, z] metres in any one metric frame; it only "
+                        "judges the mapping (a model whose cameras are more than 5 m RMS from "
+                        "it is mapped again with pycolmap's default options), never places "
+                        "a camera")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=run)
+
+
+def read_pose_estimates(path: Path) -> dict:
+    """``--pose-estimates``: image name -> (3,) float array; a UserError names the file and
+    the entry that is wrong."""
+    import math
+
+    import numpy as np
+
+    from services.pipeline.errors import UserError
+
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise UserError(f"--pose-estimates {path}: cannot read it: {exc.strerror}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise UserError(f"--pose-estimates {path}: not valid JSON: {exc}") from None
+    if not isinstance(data, dict) or not data:
+        raise UserError(f"--pose-estimates {path}: expected a JSON object of image name -> "
+                        "[x, y, z] metres, with at least one entry")
+    out = {}
+    for name, xyz in data.items():
+        if not (isinstance(xyz, list) and len(xyz) == 3
+                and all(isinstance(v, int | float) and not isinstance(v, bool)
+                        and math.isfinite(v) for v in xyz)):
+            raise UserError(f"--pose-estimates {path}: {name!r}: expected [x, y, z], three "
+                            f"finite numbers (metres), got {xyz!r}")
+        out[str(name)] = np.asarray(xyz, dtype=float)
+    return out
 
 
 def progress(quiet: bool):
@@ -44,6 +81,9 @@ def format_summary(s: dict) -> str:
              f"  points {s['points']} ({s['dense_pairs']} dense pairs; sparse "
              f"{s['sparse_points']}); focal {s['focal_px']:.1f} px",
              "  time " + ", ".join(f"{k} {v:.1f} s" for k, v in s["timing_s"].items())]
+    if s.get("prior_rms_m") is not None:
+        lines.append(f"  cameras {s['prior_rms_m']:.2f} m RMS from the pose estimates"
+                     + (" (mapped again)" if s.get("remapped") else ""))
     for p in s["problems"]:
         lines.append(f"  problem: {p}")
     missing = [st for st in s["image_status"] if st["reason"]]
@@ -64,7 +104,9 @@ def run(args: argparse.Namespace) -> int:
                                exhaustive_max_images=args.exhaustive_max,
                                dense=not args.no_dense, dense_scale=args.dense_scale,
                                focal_px=args.focal_px)
-    s = reconstruct_images(args.images, args.out, params, on_progress=progress(args.json))
+    priors = read_pose_estimates(args.pose_estimates) if args.pose_estimates else None
+    s = reconstruct_images(args.images, args.out, params, on_progress=progress(args.json),
+                           prior_centres_m=priors)
     if args.json:
         print(json.dumps({k: v for k, v in s.items() if k != "cameras_sfm"}))
     else:

@@ -113,11 +113,39 @@ def test_reconstruct_of_unrelated_images_reports_why(tmp_path, capsys):
     rng = np.random.default_rng(1)
     for k in range(3):
         Image.fromarray(rng.integers(0, 255, (160, 160), dtype=np.uint8)).save(tmp_path / f"n{k}.png")
-    assert main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "rec"), "--no-dense"]) == 1
+    est = tmp_path / "est.json"
+    est.write_text(json.dumps({f"n{k}.png": [float(k), 0.0, 1.5] for k in range(3)}))
+    assert main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "rec"), "--no-dense",
+                 "--pose-estimates", str(est)]) == 1
     out = capsys.readouterr().out
     assert "registered 0 of 3" in out and "not in the model: n0.png" in out
     report = json.loads((tmp_path / "rec" / "reconstruction.json").read_text())
     assert report["problems"] and all(s["reason"] for s in report["image_status"])
+    assert report["prior_rms_m"] is None and report["remapped"] is False  # no model to judge
+
+
+@pytest.mark.parametrize("content, needle", [
+    ("", "not valid JSON"),
+    ("[1, 2]", "expected a JSON object"),
+    ("{}", "expected a JSON object"),
+    ('{"n0.png": [0, 0]}', "'n0.png': expected [x, y, z]"),
+    ('{"n0.png": [0, 0, NaN]}', "'n0.png': expected [x, y, z]"),
+    ('{"n0.png": [0, true, 1]}', "'n0.png': expected [x, y, z]"),
+])
+def test_bad_pose_estimates_are_refused_by_entry(content, needle, tmp_path, capsys):
+    """``reconstruct --pose-estimates`` names the file and the entry that is wrong, before any
+    work is done."""
+    Image.fromarray(np.zeros((64, 64), np.uint8)).save(tmp_path / "n0.png")
+    bad = tmp_path / "est.json"
+    bad.write_text(content)
+    assert main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "rec"),
+                 "--pose-estimates", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and needle in err
+    assert not (tmp_path / "rec").exists()
+    assert main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "rec"),
+                 "--pose-estimates", str(tmp_path / "missing.json")]) == 2
+    assert "cannot read it" in capsys.readouterr().err
 
 
 def test_images_are_logged_under_their_cameras_and_cloud_by_distance():
