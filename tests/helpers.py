@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -179,3 +180,15 @@ def scheduler_core(instance: Instance, journal_path: Path, clock=None, **journal
     core = SchedulerCore(instance, j, CoreSettings(), clock.now_s, observe_t=clock.observe)
     core.recover()
     return core
+
+
+def footed(inst):
+    """``inst`` with its patch 0 a floor patch 2 m below the wall and every other patch raised
+    by 6 m: half the wall 2 m above the floor, half 8 m (tiny's wall is one row, no floor)."""
+    names = list(inst.patch_label_names)
+    label = inst.patch_label.copy()
+    label[0] = names.index("floor")
+    centre = inst.patch_centre_m.copy()
+    centre[0, 2] = float(centre[:, 2].min()) - 2.0
+    centre[1::2, 2] += 6.0
+    return replace(inst, patch_label=label, patch_centre_m=centre)

@@ -35,7 +35,7 @@ from planner.recon.pairs import (
     pair_rates,
     support_probability,
 )
-from planner.recon.table import ViewTable, node_inner_pairs
+from planner.recon.table import ViewTable, node_inner_pairs, patch_ceiling
 
 if TYPE_CHECKING:
     from planner.recon.scorer import ModelScorer
@@ -101,9 +101,10 @@ def fast_losses(sc: ModelScorer, nodes: Iterable[int]) -> np.ndarray:
         rate_new = np.maximum(main.rate[k] - removed_rate, 0.0)
         shown_new = main.shown[k] - lost_shown
         eps = sc.params.objective.first_view_weight
+        ceil = patch_ceiling(t, sc.params.dense)[k]
         d = t.patch_weight_m2[k] * (
-            support_probability(rate_new, sc.params.dense)
-            - support_probability(main.rate[k], sc.params.dense)
+            support_probability(rate_new, sc.params.dense, ceil)
+            - support_probability(main.rate[k], sc.params.dense, ceil)
             + eps * ((shown_new > 0).astype(float) - (main.shown[k] > 0)))
         delta = np.bincount(keys // p_count, weights=d, minlength=arr.size)
         others = max((m.value for c, m in sc.g.models.items() if c != sc.g.main),
@@ -212,8 +213,9 @@ def fast_gains(sc: ModelScorer, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarr
         add_rate = np.zeros(keys.size)
         np.add.at(add_rate, np.searchsorted(keys, key_rate), rates)
         k = keys % p_count
-        prob_new = support_probability(main.rate[k] + add_rate, sc.params.dense)
-        prob_old = support_probability(main.rate[k], sc.params.dense)
+        ceil = patch_ceiling(t, sc.params.dense)[k]
+        prob_new = support_probability(main.rate[k] + add_rate, sc.params.dense, ceil)
+        prob_old = support_probability(main.rate[k], sc.params.dense, ceil)
         eps = sc.params.objective.first_view_weight
         first = (main.shown[k] == 0).astype(float)  # each key's patch: shown by its node
         np.add.at(out, keys // p_count,
@@ -283,7 +285,9 @@ def gains_alone(sc: ModelScorer, nodes: np.ndarray, cand: np.ndarray,
     np.add.at(r, np.searchsorted(keys, group[t.entry_image[ia[same]]] * t.n_patches
                                  + t.entry_patch[ia[same]]), rates)
     k = keys % t.n_patches
-    val = t.patch_weight_m2[k] * (support_probability(r, sc.params.dense) + eps)
+    val = t.patch_weight_m2[k] * (support_probability(r, sc.params.dense,
+                                                      patch_ceiling(t, sc.params.dense)[k])
+                                  + eps)
     g_of_key = keys // t.n_patches
     ug, inv = np.unique(g_of_key, return_inverse=True)
     g_val = np.bincount(inv, weights=val, minlength=ug.size)

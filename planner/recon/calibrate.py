@@ -6,6 +6,7 @@ coverage of each patch. The fit has three stages, each on the outcomes it is giv
 
 1. **Dense** (:class:`planner.recon.params.DenseParams`): given the images that really
    registered, the per-patch probability of :func:`planner.recon.pairs.support_probability`
+   (the foot of the wall's ceiling ``foot_coverage`` with it, in the start's ``foot_band_m``)
    against each achievable patch's reconstructed coverage, by weighted least squares
    (``scipy.optimize.least_squares``, weights the patches' areas), for each
    ``support_pairs`` in 1..3, the best kept. The triangulation angles are the dense step's
@@ -112,6 +113,7 @@ class _DenseData:
     sun_az_deg: np.ndarray
     sun_el_deg: np.ndarray
     target: np.ndarray  # (K,) patches fitted
+    foot: np.ndarray  # (K,) bool: at the foot of a wall (DenseParams.foot_band_m)
     coverage: np.ndarray  # (K,)
     weight: np.ndarray  # (K,)
     n_patches: int
@@ -134,22 +136,24 @@ def _dense_data(o: Outcome, dense: DenseParams) -> _DenseData:
                                                t.entry_cos_incidence[eb]]),
                       range_m=np.column_stack([t.entry_range_m[ea], t.entry_range_m[eb]]),
                       sun_az_deg=daz, sun_el_deg=dele, target=target,
+                      foot=t.patch_foot_height_m[target] < dense.foot_band_m,
                       coverage=np.clip(o.coverage[target], 0.0, 1.0), weight=w[target],
                       n_patches=t.n_patches)
 
 
 _DENSE_FREE = ("pair_rate", "view_exponent", "incidence_exponent", "half_quality_range_m",
-               "sun_azimuth_scale_deg", "sun_elevation_scale_deg", "max_coverage")
+               "sun_azimuth_scale_deg", "sun_elevation_scale_deg", "max_coverage",
+               "foot_coverage")
 _DENSE_LO = np.array([math.log(1e-3), 0.0, 0.0, math.log(10.0), math.log(5.0), math.log(2.0),
-                      0.05])
+                      0.05, 0.01])
 _DENSE_HI = np.array([math.log(1e3), 4.0, 4.0, math.log(2000.0), math.log(720.0),
-                      math.log(360.0), 1.0])
+                      math.log(360.0), 1.0, 1.0])
 
 
 def _dense_vector(d: DenseParams) -> np.ndarray:
     return np.array([math.log(d.pair_rate), d.view_exponent, d.incidence_exponent,
                      math.log(d.half_quality_range_m), math.log(d.sun_azimuth_scale_deg),
-                     math.log(d.sun_elevation_scale_deg), d.max_coverage])
+                     math.log(d.sun_elevation_scale_deg), d.max_coverage, d.foot_coverage])
 
 
 def _dense_of(x: np.ndarray, base: DenseParams, support: int) -> DenseParams:
@@ -157,7 +161,8 @@ def _dense_of(x: np.ndarray, base: DenseParams, support: int) -> DenseParams:
                    incidence_exponent=float(x[2]), half_quality_range_m=float(math.exp(x[3])),
                    sun_azimuth_scale_deg=float(math.exp(x[4])),
                    sun_elevation_scale_deg=float(math.exp(x[5])),
-                   max_coverage=float(min(max(x[6], 1e-6), 1.0)), support_pairs=support)
+                   max_coverage=float(min(max(x[6], 1e-6), 1.0)), support_pairs=support,
+                   foot_coverage=float(min(max(x[7], 1e-6), 1.0)))
 
 
 def _support(lam: np.ndarray, support: int) -> np.ndarray:
@@ -180,7 +185,7 @@ def _dense_residuals(x: np.ndarray, data: list[_DenseData], base: DenseParams,
                        - (dd.sun_el_deg / d.sun_elevation_scale_deg) ** 2)
         rate = d.pair_rate * q[:, 0] * q[:, 1] * light
         lam = np.bincount(dd.patch, weights=rate, minlength=dd.n_patches)[dd.target]
-        prob = d.max_coverage * _support(lam, support)
+        prob = d.max_coverage * _support(lam, support) * np.where(dd.foot, d.foot_coverage, 1.0)
         out.append(np.sqrt(dd.weight / dd.weight.sum()) * (prob - dd.coverage))
     return np.concatenate(out) if out else np.zeros(0)
 

@@ -43,7 +43,7 @@ from planner.recon.pairs import (
     support_probability,
 )
 from planner.recon.params import MIN_INCIDENCE_COSINE, ReconParams
-from planner.recon.table import ViewTable, entry_quality, view_table
+from planner.recon.table import ViewTable, entry_quality, patch_ceiling, view_table
 
 
 @dataclass
@@ -347,7 +347,8 @@ class ModelGraph:
 
     def value_of(self, rate: np.ndarray, shown: np.ndarray) -> float:
         w = self.table.patch_weight_m2
-        prob = support_probability(rate, self.params.dense)
+        prob = support_probability(rate, self.params.dense,
+                                   patch_ceiling(self.table, self.params.dense))
         return float(np.sum(w * (prob + self.params.objective.first_view_weight * (shown > 0))))
 
     def scratch(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -434,8 +435,9 @@ class ModelGraph:
             changed = np.flatnonzero((add_rate != 0) | (add_shown != 0))
             w = t.patch_weight_m2[changed]
             eps = self.params.objective.first_view_weight
-            prob_new = support_probability(rate[changed], self.params.dense)
-            prob_old = support_probability(base.rate[changed], self.params.dense)
+            ceil = patch_ceiling(t, self.params.dense)[changed]
+            prob_new = support_probability(rate[changed], self.params.dense, ceil)
+            prob_old = support_probability(base.rate[changed], self.params.dense, ceil)
             delta = float(np.sum(w * (prob_new - prob_old
                                       + eps * ((shown[changed] > 0).astype(float)
                                                - (base.shown[changed] > 0)))))

@@ -174,12 +174,15 @@ def pair_rates(table: ViewTable, quality: np.ndarray, ea: np.ndarray, eb: np.nda
                     0.0)
 
 
-def support_probability(rate: np.ndarray, p: DenseParams) -> np.ndarray:
-    """``max_coverage * P(Poisson(rate) >= support_pairs)``, elementwise."""
+def support_probability(rate: np.ndarray, p: DenseParams,
+                        ceiling: np.ndarray | None = None) -> np.ndarray:
+    """``max_coverage * P(Poisson(rate) >= support_pairs)``, elementwise, times ``ceiling``
+    (the patches' :func:`planner.recon.table.patch_ceiling`, same shape as ``rate``) if given."""
     lam = np.maximum(np.asarray(rate, dtype=float), 0.0)
     term = np.exp(-lam)
     below = term.copy()
     for m in range(1, p.support_pairs):
         term = term * lam / m
         below = below + term
-    return p.max_coverage * np.clip(1.0 - below, 0.0, 1.0)
+    prob = p.max_coverage * np.clip(1.0 - below, 0.0, 1.0)
+    return prob if ceiling is None else prob * ceiling

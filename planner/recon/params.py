@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import tomllib
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, fields
+from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -123,6 +123,15 @@ class DenseParams:
     sun_elevation_scale_deg) ** 2)``. The patch is reconstructed with probability
     ``max_coverage * P(at least support_pairs events of a Poisson(lambda_k))``: the dense
     step keeps a point only where ``support_pairs`` pairs agree.
+
+    At the foot of a wall, a wall patch whose centre is less than ``foot_band_m`` above the
+    pit's floor (the lowest floor patch centre of the prior; no floor patch, no foot) is
+    reconstructed at most
+    ``foot_coverage`` of that: the rubble a prior does not hold (talus, fallen blocks) hides
+    part of the true wall there from the rim. (On the six held-out pits of 2026-12-24 the
+    patches predicted reconstructed covered 0.28 and 0.49 in their lowest 3 m on the two Mars
+    pits whose walls were seen to the floor, 0.96-1.00 higher up: docs/results/objective.md,
+    "The foot of the wall".) ``foot_band_m = 0`` leaves every patch to the rule above.
     """
 
     pair_rate: float
@@ -135,8 +144,16 @@ class DenseParams:
     sun_elevation_scale_deg: float
     max_coverage: float
     support_pairs: int
+    foot_band_m: float = 0.0
+    foot_coverage: float = 1.0
 
     def __post_init__(self) -> None:
+        _finite("DenseParams", foot_band_m=self.foot_band_m, foot_coverage=self.foot_coverage)
+        if self.foot_band_m < 0:
+            raise ValueError(f"DenseParams.foot_band_m must be >= 0, got {self.foot_band_m}")
+        if not 0 < self.foot_coverage <= 1:
+            raise ValueError(f"DenseParams.foot_coverage must be in (0, 1], got "
+                             f"{self.foot_coverage}")
         _positive("DenseParams", pair_rate=self.pair_rate,
                   half_quality_range_m=self.half_quality_range_m,
                   sun_azimuth_scale_deg=self.sun_azimuth_scale_deg,
@@ -206,17 +223,22 @@ class ReconParams:
             if not isinstance(table, Mapping):
                 raise ValueError(f"{source}: missing table [{name}]")
             keys = {f.name: f.type for f in fields(kind)}
+            # keys added later with a default that changes nothing (DenseParams.foot_band_m):
+            # a file written before them still reads as it was fitted
+            optional = {f.name for f in fields(kind) if f.default is not MISSING}
             extra = sorted(set(table) - set(keys))
             if extra:
                 raise ValueError(f"{source} [{name}]: unknown key {extra[0]!r}; expected "
                                  f"{', '.join(keys)}")
-            missing = [k for k in keys if k not in table]
+            missing = [k for k in keys if k not in table and k not in optional]
             if missing:
                 raise ValueError(f"{source} [{name}]: missing key {missing[0]!r}; a file "
                                  f"holds every one of {', '.join(keys)} (one written before a "
                                  "key was added is refitted by skylight calibrate)")
             kw: dict[str, Any] = {}
             for key, hint in keys.items():
+                if key not in table:
+                    continue
                 v = table[key]
                 if hint == "int":
                     if not isinstance(v, int) or isinstance(v, bool):

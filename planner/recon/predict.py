@@ -36,7 +36,7 @@ from planner.recon.pairs import (
     support_probability,
 )
 from planner.recon.params import ReconParams
-from planner.recon.table import ViewTable, entry_quality, view_table
+from planner.recon.table import ViewTable, entry_quality, patch_ceiling, view_table
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,7 +102,7 @@ def component_value(table: ViewTable, params: ReconParams, rate: np.ndarray,
                     shown: np.ndarray) -> float:
     """A model's value from its patches' rates and shown flags, (P,) each."""
     w = table.patch_weight_m2
-    prob = support_probability(rate, params.dense)
+    prob = support_probability(rate, params.dense, patch_ceiling(table, params.dense))
     return float(np.sum(w * (prob + params.objective.first_view_weight * shown)))
 
 
@@ -152,7 +152,7 @@ def predict(instance: Instance, images: Iterable[int], params: ReconParams) -> P
     main = (max(labels.tolist(), key=lambda c: (values[c], size[c], -c)) if labels.size else -1)
     rate = rate_of.get(main, np.zeros(p_count))
     shown = shown_of.get(main, np.zeros(p_count, dtype=bool))
-    p_k = support_probability(rate, params.dense)
+    p_k = support_probability(rate, params.dense, patch_ceiling(table, params.dense))
     w = table.patch_weight_m2
     return Prediction(images=imgs, component=comp, main=int(main), registered=comp == main,
                       patch_rate=rate, patch_probability=p_k, patch_shown=shown,

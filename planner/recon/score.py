@@ -25,7 +25,7 @@ from planner.problem import Instance
 from planner.recon.pairs import support_probability
 from planner.recon.params import ReconParams
 from planner.recon.predict import Prediction, images_of_nodes, predict
-from planner.recon.table import ViewTable, view_table
+from planner.recon.table import ViewTable, patch_ceiling, view_table
 from planner.scoring import STATUS_NONE, STATUS_PAIR, STATUS_SINGLE
 from planner.state import MissionState
 
@@ -75,7 +75,7 @@ def make_model_score(table: ViewTable, params: ReconParams, *, rate: np.ndarray,
                      model_sizes: list[int]) -> ModelScore:
     """The :class:`ModelScore` of the main model's patch rates and shown flags, (P,) each."""
     w = table.patch_weight_m2
-    prob = support_probability(rate, params.dense)
+    prob = support_probability(rate, params.dense, patch_ceiling(table, params.dense))
     status = np.where(prob >= 0.5, STATUS_PAIR,
                       np.where(shown, STATUS_SINGLE, STATUS_NONE)).astype(np.int64)
     return ModelScore(per_patch=w * prob, probability=prob, status=status, total=float(value),

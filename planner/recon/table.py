@@ -39,6 +39,8 @@ class ViewTable:
     image_sun_az_deg: np.ndarray  # (I,) float64, sun azimuth from north, clockwise
     image_sun_el_deg: np.ndarray  # (I,) float64, sun elevation
     patch_weight_m2: np.ndarray  # (P,) float64: area of the achievable patches, 0 elsewhere
+    patch_foot_height_m: np.ndarray  # (P,) float64: a wall patch's centre above the lowest
+    # floor patch centre, inf for the other patches (and all of an instance without floor)
 
     def entries_of(self, image: int) -> slice:
         return slice(int(self.foot_ptr[image]), int(self.foot_ptr[image + 1]))
@@ -46,6 +48,7 @@ class ViewTable:
 
 _TABLES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 _QUALITY: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_CEILING: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 _LOCK = threading.Lock()
 
 
@@ -82,13 +85,24 @@ def _build(inst: Instance) -> ViewTable:
     az = np.degrees(np.arctan2(sun[:, 0], sun[:, 1])) % 360.0
     el = np.degrees(np.arcsin(np.clip(sun[:, 2], -1.0, 1.0)))
     weight = np.where(inst.best_score > 0, inst.patch_area_m2, 0.0).astype(float)
+    # the floor is the lowest floor patch's centre; without floor patches there is no foot
+    # (a wall of one row, as tiny's, would otherwise be all foot)
+    foot = np.full(inst.n_patches, np.inf)
+    names = list(inst.patch_label_names)
+    if "wall" in names and "floor" in names:
+        wall = inst.patch_label == names.index("wall")
+        floor = inst.patch_label == names.index("floor")
+        if floor.any():
+            z = inst.patch_centre_m[:, 2]
+            foot[wall] = z[wall] - float(z[floor].min())
     return ViewTable(n_images=inst.n_images, n_patches=inst.n_patches, foot_ptr=ptr,
                      entry_patch=patch, entry_image=image, entry_ray=np.ascontiguousarray(ray),
                      entry_range_m=rng, entry_log_range=np.log(np.maximum(rng, 1e-9)),
                      entry_area_m2=area, entry_cos_view=cos_view,
                      entry_cos_incidence=cos_inc, image_node=image_node,
                      image_area_m2=np.bincount(image, weights=area, minlength=inst.n_images),
-                     image_sun_az_deg=az, image_sun_el_deg=el, patch_weight_m2=weight)
+                     image_sun_az_deg=az, image_sun_el_deg=el, patch_weight_m2=weight,
+                     patch_foot_height_m=foot)
 
 
 def entry_quality(table: ViewTable, dense: DenseParams) -> np.ndarray:
@@ -102,6 +116,21 @@ def entry_quality(table: ViewTable, dense: DenseParams) -> np.ndarray:
         got = (table.entry_cos_view ** dense.view_exponent
                * table.entry_cos_incidence ** dense.incidence_exponent
                / (1.0 + (table.entry_range_m / dense.half_quality_range_m) ** 2))
+        got.setflags(write=False)
+        per[dense] = got
+    return got
+
+
+def patch_ceiling(table: ViewTable, dense: DenseParams) -> np.ndarray:
+    """(P,) the most of each patch the dense step can reconstruct, as a share of
+    ``max_coverage``: ``foot_coverage`` at the foot of a wall, 1 elsewhere
+    (:class:`planner.recon.params.DenseParams`); cached per table and parameters."""
+    per = _CEILING.get(table)
+    if per is None:
+        per = _CEILING.setdefault(table, {})
+    got = per.get(dense)
+    if got is None:
+        got = np.where(table.patch_foot_height_m < dense.foot_band_m, dense.foot_coverage, 1.0)
         got.setflags(write=False)
         per[dense] = got
     return got

@@ -45,6 +45,17 @@ def test_the_dense_fit_recovers_what_made_the_coverage(tiny_instance, truth):
     assert got.max_coverage == pytest.approx(truth.dense.max_coverage, abs=0.05)
 
 
+def test_the_dense_fit_recovers_the_foot_of_the_wall(tiny_instance, truth):
+    """Coverage made with a ceiling of 0.3 at the foot of the wall is fitted back to it from a
+    start of 0.9 (tiny made to have a floor: ``helpers.footed``)."""
+    inst = helpers.footed(tiny_instance)
+    made = replace(truth, dense=replace(truth.dense, foot_band_m=4.0, foot_coverage=0.3))
+    data = _outcomes(inst, made, 6, 0, "tiny")
+    got, figures = fit_dense(data, replace(made.dense, foot_coverage=0.9))
+    assert figures["dense_weighted_rms"] < 0.02
+    assert got.foot_band_m == 4.0 and got.foot_coverage == pytest.approx(0.3, abs=0.03)
+
+
 def test_the_judge_reports_held_out_pits(tiny_instance, truth):
     """evaluate gives per-plan errors and per-pit rank correlations; the same parameters that
     made the outcomes predict them exactly."""

@@ -171,12 +171,23 @@ def _with_join(params: ReconParams, join: float | None) -> ReconParams:
                                                                      join_inliers=join))
 
 
+def _with_foot(params: ReconParams, foot: bool) -> ReconParams:
+    """A ceiling of 0.4 on the wall's lowest 4 m (of :func:`helpers.footed`)."""
+    return params if not foot else replace(params, dense=replace(
+        params.dense, foot_band_m=4.0, foot_coverage=0.4))
+
+
+
+@pytest.mark.parametrize("foot", [False, True])
 @pytest.mark.parametrize("join", JOIN_LIMITS)
 @pytest.mark.parametrize("which", ["tiny", "chain"])
-def test_incremental_scorer_agrees_with_the_prediction(which, join, tiny_instance, params):
-    """Adding and removing nodes one by one, and all at once, gives the from-scratch value."""
+def test_incremental_scorer_agrees_with_the_prediction(which, join, foot, tiny_instance, params):
+    """Adding and removing nodes one by one, and all at once, gives the from-scratch value
+    (with and without a ceiling at the foot of the wall)."""
     inst = tiny_instance if which == "tiny" else _chain(12, 2, 5)
-    params = _with_join(params, join)
+    if foot and which == "tiny":
+        inst = helpers.footed(inst)
+    params = _with_foot(_with_join(params, join), foot)
     rng = np.random.default_rng(3)
     for nodes in _random_routes(inst, rng, 6, 9):
         sc = ModelScorer(inst, params)
@@ -196,11 +207,12 @@ def test_incremental_scorer_agrees_with_the_prediction(which, join, tiny_instanc
         np.testing.assert_allclose(bulk.total, want, rtol=1e-9, atol=1e-9)
 
 
+@pytest.mark.parametrize("foot", [False, True])
 @pytest.mark.parametrize("join", JOIN_LIMITS)
-def test_many_gains_and_losses_equal_one_at_a_time(join, tiny_instance, params):
+def test_many_gains_and_losses_equal_one_at_a_time(join, foot, tiny_instance, params):
     """``gains`` and ``losses`` answer what ``gain`` and ``loss`` answer, node by node."""
-    inst = tiny_instance
-    params = _with_join(params, join)
+    inst = helpers.footed(tiny_instance) if foot else tiny_instance
+    params = _with_foot(_with_join(params, join), foot)
     sc = ModelScorer(inst, params)
     every = np.arange(inst.n_nodes)
     rng = np.random.default_rng(5)
@@ -214,6 +226,31 @@ def test_many_gains_and_losses_equal_one_at_a_time(join, tiny_instance, params):
             sc.remove(int(rng.choice(sc.nodes)))
         elif open_:
             sc.add(int(rng.choice(open_)))
+
+
+def test_the_foot_of_the_wall_is_capped_and_nothing_else(tiny_instance, params):
+    """With a foot band the wall patches within it above the floor are predicted
+    ``foot_coverage`` times what they were, every other patch the same."""
+    from planner.recon.table import view_table
+
+    # tiny's wall is one row and has no floor patch, so no foot
+    assert np.isinf(view_table(tiny_instance).patch_foot_height_m).all()
+    inst = helpers.footed(tiny_instance)
+    t = view_table(inst)
+    wall = inst.patch_label == list(inst.patch_label_names).index("wall")
+    assert np.isinf(t.patch_foot_height_m[~wall]).all()
+    np.testing.assert_allclose(t.patch_foot_height_m[2::2], 2.0)
+    imgs = images_of_nodes(inst, range(inst.n_nodes))
+    plain = predict(inst, imgs, params)
+    capped = predict(inst, imgs, _with_foot(params, True))
+    foot = t.patch_foot_height_m < 4.0
+    assert (foot & (plain.patch_probability > 0)).any() and (~foot & wall).any()
+    np.testing.assert_allclose(capped.patch_probability[foot], 0.4 * plain.patch_probability[foot])
+    np.testing.assert_array_equal(capped.patch_probability[~foot], plain.patch_probability[~foot])
+    with pytest.raises(ValueError, match="foot_coverage"):
+        replace(params.dense, foot_coverage=0.0)
+    with pytest.raises(ValueError, match="foot_band_m"):
+        replace(params.dense, foot_band_m=-1.0)
 
 
 def test_a_copy_is_independent(tiny_instance, params):
@@ -305,7 +342,10 @@ def test_every_solver_plans_under_the_model_objective(tiny_instance, params):
     obj = objective_of("model", params)
     got = {}
     for name in ("greedy", "timewindow", "routing", "exact"):
-        plan, score = solve_checked(name, tiny_instance, time_limit_s=5, objective=obj)
+        # exact stops when it has proven its optimum; the long limit is for a loaded machine
+        # (at 5 s, beside two other jobs on two cores, it once ran out first)
+        plan, score = solve_checked(name, tiny_instance,
+                                    time_limit_s=120 if name == "exact" else 5, objective=obj)
         assert plan.info["objective"] == "model"
         np.testing.assert_allclose(score.total, score_model(tiny_instance, plan.nodes, params).total)
         got[name] = score.total
@@ -345,7 +385,7 @@ def test_exact_is_the_best_under_harder_joins_too(join, tiny_instance, params):
 
     obj = objective_of("model", _with_join(params, join))
     routing, r_score = solve_checked("routing", tiny_instance, time_limit_s=5, objective=obj)
-    exact, e_score = solve_checked("exact", tiny_instance, time_limit_s=5, objective=obj)
+    exact, e_score = solve_checked("exact", tiny_instance, time_limit_s=120, objective=obj)
     assert exact.info["optimal"]
     assert e_score.total >= r_score.total - 1e-9
 
