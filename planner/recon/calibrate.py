@@ -162,7 +162,8 @@ def _dense_of(x: np.ndarray, base: DenseParams, support: int) -> DenseParams:
                    sun_azimuth_scale_deg=float(math.exp(x[4])),
                    sun_elevation_scale_deg=float(math.exp(x[5])),
                    max_coverage=float(min(max(x[6], 1e-6), 1.0)), support_pairs=support,
-                   foot_coverage=float(min(max(x[7], 1e-6), 1.0)))
+                   foot_coverage=(float(min(max(x[7], 1e-6), 1.0)) if x.size > 7
+                                  else base.foot_coverage))
 
 
 def _support(lam: np.ndarray, support: int) -> np.ndarray:
@@ -198,9 +199,14 @@ def fit_dense(outcomes: Sequence[Outcome], start: DenseParams) -> tuple[DensePar
     if not data:
         raise ValueError("no outcome with two registered images to fit the dense step to")
     best: tuple[float, DenseParams, Any] | None = None
+    # with no patch at the foot of a wall (foot_band_m = 0) its ceiling changes nothing: left
+    # free, the flat direction only slowed the solver (the leave-one-out fits of the
+    # repository's file took more than 15 min of CPU with it, 3.3 min without)
+    n = len(_DENSE_FREE) if any(dd.foot.any() for dd in data) else len(_DENSE_FREE) - 1
+    lo, hi = _DENSE_LO[:n], _DENSE_HI[:n]
     for support in (1, 2, 3):
-        x0 = np.clip(_dense_vector(start), _DENSE_LO + 1e-9, _DENSE_HI - 1e-9)
-        res = least_squares(_dense_residuals, x0, bounds=(_DENSE_LO, _DENSE_HI),
+        x0 = np.clip(_dense_vector(start)[:n], lo + 1e-9, hi - 1e-9)
+        res = least_squares(_dense_residuals, x0, bounds=(lo, hi),
                             args=(data, start, support), max_nfev=400)
         cost = float(np.sum(res.fun ** 2))
         if best is None or cost < best[0]:

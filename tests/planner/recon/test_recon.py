@@ -172,9 +172,9 @@ def _with_join(params: ReconParams, join: float | None) -> ReconParams:
 
 
 def _with_foot(params: ReconParams, foot: bool) -> ReconParams:
-    """A ceiling of 0.4 on the wall's lowest 4 m (of :func:`helpers.footed`)."""
-    return params if not foot else replace(params, dense=replace(
-        params.dense, foot_band_m=4.0, foot_coverage=0.4))
+    """A ceiling of 0.4 on the wall's lowest 4 m (of :func:`helpers.footed`), or none."""
+    return replace(params, dense=replace(params.dense, foot_band_m=4.0 if foot else 0.0,
+                                         foot_coverage=0.4 if foot else 1.0))
 
 
 
@@ -241,7 +241,7 @@ def test_the_foot_of_the_wall_is_capped_and_nothing_else(tiny_instance, params):
     assert np.isinf(t.patch_foot_height_m[~wall]).all()
     np.testing.assert_allclose(t.patch_foot_height_m[2::2], 2.0)
     imgs = images_of_nodes(inst, range(inst.n_nodes))
-    plain = predict(inst, imgs, params)
+    plain = predict(inst, imgs, _with_foot(params, False))
     capped = predict(inst, imgs, _with_foot(params, True))
     foot = t.patch_foot_height_m < 4.0
     assert (foot & (plain.patch_probability > 0)).any() and (~foot & wall).any()
