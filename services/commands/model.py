@@ -202,6 +202,10 @@ def run(args: argparse.Namespace) -> int:
     if checks:
         text += "\n\n" + "\n".join(checks)
         (args.out / "table1.md").write_text(text + "\n")
+    problems = format_problems(rows)
+    if problems:
+        text += "\n\n" + problems
+        (args.out / "table1.md").write_text(text + "\n")
     # the full view set's images are not the instance's: it has no prediction to rank
     ranked = [r for r in rows if "model_predicted_pct" in r]
     if both and ranked:
@@ -210,6 +214,14 @@ def run(args: argparse.Namespace) -> int:
         (args.out / "table1.md").write_text(text + "\n")
     print(json.dumps(table) if args.json else text)
     return 0
+
+
+def format_problems(rows: list[dict]) -> str:
+    """What went wrong in each plan's reconstruction (its ``problems``: models that fell apart,
+    a mapping done again, images left out), one line each; empty when nothing did. Without it
+    a split or re-mapped model shows only as a number in the models column."""
+    lines = [f"  {r['plan']}: {p}" for r in rows for p in r.get("problems") or []]
+    return "reconstruction problems:\n" + "\n".join(lines) if lines else ""
 
 
 def _ranking(rows: list[dict], out: Path, scenario: str, table: dict) -> str:

@@ -229,6 +229,23 @@ def test_model_command_writes_table_and_wall(small_scenario, tmp_path, capsys):
             assert rec["prior_rms_m"] >= 0.0
 
 
+def test_reconstruction_problems_are_printed_under_the_table():
+    """Each plan's problems (a split model, a mapping done again) get a line under Table 1;
+    a table without any gets no section."""
+    from services.commands.model import format_problems
+
+    rows = [{"plan": "routing-model", "problems": [
+                "2 disconnected models (125, 6 images): the image set falls apart",
+                "the fast mapping's model had its cameras 17.2 m RMS from the rover's pose "
+                "estimates; mapped again with the default options (kept: 0.9 m)"]},
+            {"plan": "random", "problems": []}, {"plan": "greedy-model"}]
+    text = format_problems(rows)
+    assert text.splitlines()[0] == "reconstruction problems:"
+    assert text.splitlines()[1].startswith("  routing-model: 2 disconnected models")
+    assert "mapped again" in text.splitlines()[2] and len(text.splitlines()) == 3
+    assert format_problems([{"plan": "random", "problems": []}]) == ""
+
+
 def _with_full_view_set(src: Path, folder: Path, **spec: Any) -> Path:
     data = tomllib.loads(src.read_text())
     data["full_view_set"] = spec
