@@ -35,7 +35,7 @@ from planner.recon.pairs import (
     pair_rates,
     support_probability,
 )
-from planner.recon.table import ViewTable, node_inner_pairs, patch_ceiling
+from planner.recon.table import ViewTable, node_inner_pairs
 
 if TYPE_CHECKING:
     from planner.recon.scorer import ModelScorer
@@ -101,7 +101,7 @@ def fast_losses(sc: ModelScorer, nodes: Iterable[int]) -> np.ndarray:
         rate_new = np.maximum(main.rate[k] - removed_rate, 0.0)
         shown_new = main.shown[k] - lost_shown
         eps = sc.params.objective.first_view_weight
-        ceil = patch_ceiling(t, sc.params.dense)[k]
+        ceil = sc.g.ceiling[k]
         d = t.patch_weight_m2[k] * (
             support_probability(rate_new, sc.params.dense, ceil)
             - support_probability(main.rate[k], sc.params.dense, ceil)
@@ -213,7 +213,7 @@ def fast_gains(sc: ModelScorer, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarr
         add_rate = np.zeros(keys.size)
         np.add.at(add_rate, np.searchsorted(keys, key_rate), rates)
         k = keys % p_count
-        ceil = patch_ceiling(t, sc.params.dense)[k]
+        ceil = sc.g.ceiling[k]
         prob_new = support_probability(main.rate[k] + add_rate, sc.params.dense, ceil)
         prob_old = support_probability(main.rate[k], sc.params.dense, ceil)
         eps = sc.params.objective.first_view_weight
@@ -285,9 +285,7 @@ def gains_alone(sc: ModelScorer, nodes: np.ndarray, cand: np.ndarray,
     np.add.at(r, np.searchsorted(keys, group[t.entry_image[ia[same]]] * t.n_patches
                                  + t.entry_patch[ia[same]]), rates)
     k = keys % t.n_patches
-    val = t.patch_weight_m2[k] * (support_probability(r, sc.params.dense,
-                                                      patch_ceiling(t, sc.params.dense)[k])
-                                  + eps)
+    val = t.patch_weight_m2[k] * (support_probability(r, sc.params.dense, sc.g.ceiling[k]) + eps)
     g_of_key = keys // t.n_patches
     ug, inv = np.unique(g_of_key, return_inverse=True)
     g_val = np.bincount(inv, weights=val, minlength=ug.size)

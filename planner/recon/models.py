@@ -98,6 +98,7 @@ class ModelGraph:
         self.params = params
         self.table: ViewTable = view_table(instance)
         self.quality = entry_quality(self.table, params.dense)
+        self.ceiling = patch_ceiling(self.table, params.dense)  # (P,) the foot of the wall's cap
         t = self.table
         self.comp = np.full(t.n_images, -1, dtype=np.int64)
         self.models: dict[int, Model] = {}
@@ -347,8 +348,7 @@ class ModelGraph:
 
     def value_of(self, rate: np.ndarray, shown: np.ndarray) -> float:
         w = self.table.patch_weight_m2
-        prob = support_probability(rate, self.params.dense,
-                                   patch_ceiling(self.table, self.params.dense))
+        prob = support_probability(rate, self.params.dense, self.ceiling)
         return float(np.sum(w * (prob + self.params.objective.first_view_weight * (shown > 0))))
 
     def scratch(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -435,7 +435,7 @@ class ModelGraph:
             changed = np.flatnonzero((add_rate != 0) | (add_shown != 0))
             w = t.patch_weight_m2[changed]
             eps = self.params.objective.first_view_weight
-            ceil = patch_ceiling(t, self.params.dense)[changed]
+            ceil = self.ceiling[changed]
             prob_new = support_probability(rate[changed], self.params.dense, ceil)
             prob_old = support_probability(base.rate[changed], self.params.dense, ceil)
             delta = float(np.sum(w * (prob_new - prob_old

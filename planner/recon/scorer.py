@@ -27,7 +27,7 @@ from planner.recon.models import ModelGraph
 from planner.recon.pairs import support_probability
 from planner.recon.params import ReconParams
 from planner.recon.score import ModelScore, make_model_score
-from planner.recon.table import node_patches, patch_ceiling
+from planner.recon.table import node_patches
 from planner.state import MissionState
 
 
@@ -195,7 +195,7 @@ class ModelScorer:
             return np.zeros(0, dtype=np.int64)
         old_rate = main.rate if main is not None else np.zeros(self.table.n_patches)
         old_shown = main.shown if main is not None else np.zeros(self.table.n_patches, np.int64)
-        ceil = patch_ceiling(self.table, self.params.dense)
+        ceil = self.g.ceiling
         better = ((support_probability(best.rate, self.params.dense, ceil)
                    > support_probability(old_rate, self.params.dense, ceil) + 1e-12)
                   | ((best.shown > 0) & (old_shown == 0)))

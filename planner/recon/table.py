@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import threading
 import weakref
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -105,35 +106,35 @@ def _build(inst: Instance) -> ViewTable:
                      patch_foot_height_m=foot)
 
 
-def entry_quality(table: ViewTable, dense: DenseParams) -> np.ndarray:
-    """(F,) how well each entry's image shows its patch for dense matching, in [0, 1]
-    (:class:`planner.recon.params.DenseParams`); cached per table and parameters."""
-    per = _QUALITY.get(table)
+def _per_dense(cache: weakref.WeakKeyDictionary, table: ViewTable, dense: DenseParams,
+               make: Callable[[], np.ndarray]) -> np.ndarray:
+    """``make()`` for ``table`` and ``dense``, computed once and kept read-only in ``cache``."""
+    per = cache.get(table)
     if per is None:
-        per = _QUALITY.setdefault(table, {})
+        per = cache.setdefault(table, {})
     got = per.get(dense)
     if got is None:
-        got = (table.entry_cos_view ** dense.view_exponent
-               * table.entry_cos_incidence ** dense.incidence_exponent
-               / (1.0 + (table.entry_range_m / dense.half_quality_range_m) ** 2))
+        got = make()
         got.setflags(write=False)
         per[dense] = got
     return got
+
+
+def entry_quality(table: ViewTable, dense: DenseParams) -> np.ndarray:
+    """(F,) how well each entry's image shows its patch for dense matching, in [0, 1]
+    (:class:`planner.recon.params.DenseParams`); cached per table and parameters."""
+    return _per_dense(_QUALITY, table, dense, lambda: (
+        table.entry_cos_view ** dense.view_exponent
+        * table.entry_cos_incidence ** dense.incidence_exponent
+        / (1.0 + (table.entry_range_m / dense.half_quality_range_m) ** 2)))
 
 
 def patch_ceiling(table: ViewTable, dense: DenseParams) -> np.ndarray:
     """(P,) the most of each patch the dense step can reconstruct, as a share of
     ``max_coverage``: ``foot_coverage`` at the foot of a wall, 1 elsewhere
     (:class:`planner.recon.params.DenseParams`); cached per table and parameters."""
-    per = _CEILING.get(table)
-    if per is None:
-        per = _CEILING.setdefault(table, {})
-    got = per.get(dense)
-    if got is None:
-        got = np.where(table.patch_foot_height_m < dense.foot_band_m, dense.foot_coverage, 1.0)
-        got.setflags(write=False)
-        per[dense] = got
-    return got
+    return _per_dense(_CEILING, table, dense, lambda: np.where(
+        table.patch_foot_height_m < dense.foot_band_m, dense.foot_coverage, 1.0))
 
 
 def sun_difference_deg(table: ViewTable, a: np.ndarray, b: np.ndarray

@@ -342,8 +342,8 @@ def reconstruct_images(image_dir: Path, out_dir: Path, params: Any = None,
         "registered_share": r.n_registered / n if n else 0.0, "models": r.models,
         "matcher": r.matcher, "matched_pairs": None if pairs is None else len(pairs),
         "focal_px": r.focal_px, "dense_pairs": r.dense_pairs,
-        "prior_rms_m": _finite_or_none(r.prior_rms_m), "remapped": r.remapped,
-        "first_prior_rms_m": _finite_or_none(r.first_prior_rms_m),
+        "prior_rms_m": finite_or_none(r.prior_rms_m), "remapped": r.remapped,
+        "first_prior_rms_m": finite_or_none(r.first_prior_rms_m),
         "points": int(r.points.shape[0]), "sparse_points": int(r.sparse_points.shape[0]),
         "timing_s": {k: round(v, 3) for k, v in r.timing_s.items()},
         "total_s": round(total_s, 3),
@@ -359,23 +359,31 @@ def reconstruct_images(image_dir: Path, out_dir: Path, params: Any = None,
     return summary
 
 
-def _finite_or_none(x: float) -> float | None:
-    return float(x) if np.isfinite(x) else None
+def finite_or_none(x: Any) -> float | None:
+    """``x``, or None where it is missing or not a number (JSON has no NaN)."""
+    return None if x is None or not np.isfinite(x) else float(x)
 
 
-def estimated_centres(cams: dict[str, Any], pose_error: Any = None) -> dict[str, np.ndarray]:
-    """The rover's estimates of its camera centres (image name -> (3,), site frame) from a
-    ``cameras.json``: the true centres with the seeded per-site error of ``pose_error``
-    (``planner.model.pose_estimate.PoseErrorParams``), the same estimates the evaluation aligns
-    from."""
+def rover_estimates(cams: dict[str, Any], pose_error: Any = None
+                    ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The rover's estimates of its camera poses from a ``cameras.json``: image name ->
+    (centre (3,), cam_from_site (3, 3)), site frame. The true poses with the seeded per-site
+    error of ``pose_error`` (``planner.model.pose_estimate.PoseErrorParams``), over every image
+    of the plan, so an image's error does not depend on which others registered."""
     from planner.model.pose_estimate import estimated_poses
 
     records = cams["images"]
-    est_c, _ = estimated_poses(
+    est_c, est_r = estimated_poses(
         np.array([c["centre_m"] for c in records], dtype=float),
         np.array([np.asarray(c["cam_from_site"], float)[:, :3] for c in records]),
         np.array([c["site"] for c in records]), pose_error)
-    return {c["name"]: est_c[i] for i, c in enumerate(records)}
+    return {c["name"]: (est_c[i], est_r[i]) for i, c in enumerate(records)}
+
+
+def estimated_centres(cams: dict[str, Any], pose_error: Any = None) -> dict[str, np.ndarray]:
+    """The centres of :func:`rover_estimates`: what the mapping is judged by, and the same
+    estimates the evaluation aligns from."""
+    return {name: c for name, (c, _) in rover_estimates(cams, pose_error).items()}
 
 
 def reconstruction_problems(r: Any, max_prior_rms_m: float) -> list[str]:
@@ -436,7 +444,7 @@ def evaluate_model_dir(model_dir: Path, scenario_path: Path, *, cameras_path: Pa
     ``planner.model.evaluate.Evaluation``).
     """
     from planner.model.evaluate import EvalParams, evaluate_model, lit_share_under_views
-    from planner.model.pose_estimate import PoseErrorParams, estimated_poses
+    from planner.model.pose_estimate import PoseErrorParams
     from services.pipeline.prepare import prepare
 
     model_dir = Path(model_dir)
@@ -461,16 +469,9 @@ def evaluate_model_dir(model_dir: Path, scenario_path: Path, *, cameras_path: Pa
     true_c = np.array([records[n]["centre_m"] for n in names], dtype=float)
     sfm_r = np.array([np.asarray(rec["cameras_sfm"][n]["cam_from_world"])[:, :3] for n in names])
     true_r = np.array([np.asarray(records[n]["cam_from_site"], float)[:, :3] for n in names])
-    # the rover's estimates: every image of the plan, so an image's error does not depend on
-    # which others registered
-    all_names = list(records)
-    est_c_all, est_r_all = estimated_poses(
-        np.array([records[n]["centre_m"] for n in all_names], dtype=float),
-        np.array([np.asarray(records[n]["cam_from_site"], float)[:, :3] for n in all_names]),
-        np.array([records[n]["site"] for n in all_names]), pose_error)
-    pos = {n: i for i, n in enumerate(all_names)}
-    est_c = est_c_all[[pos[n] for n in names]]
-    est_r = est_r_all[[pos[n] for n in names]]
+    est = rover_estimates(cams, pose_error)
+    est_c = np.array([est[n][0] for n in names])
+    est_r = np.array([est[n][1] for n in names])
     truth = load_truth(prep.scenario, prep.scenario_path, cache_dir)
     inst, geo = prep.instance, prep.geometry
     predicted = np.asarray(cams.get("plan_patch_predicted", np.zeros(inst.n_patches)), float)

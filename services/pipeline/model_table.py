@@ -295,11 +295,6 @@ def run_loop(prep: Any, plan: PlanImages, out_dir: Path, *, cache_dir: Path | No
     return row
 
 
-def _finite(x: Any) -> float | None:
-    """``x``, or None where it is missing or not a number (a reference with no estimate)."""
-    return None if x is None or not np.isfinite(x) else float(x)
-
-
 def _sizes(models: Any) -> str:
     """Images per model, largest first, as ``72+3`` (at most four)."""
     if not models:
@@ -312,6 +307,8 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     """Table 1 as Markdown: the whole pit's wall coverage first (from the rover's pose
     estimates), the achievable wall beside it, the true-pose upper bound, both figures again
     at the coarser voxel, not in truth at the same voxels, and the light under the views."""
+    from services.pipeline.model_loop import finite_or_none
+
     stages = []
     for r in rows:
         for k in r["stage_s"]:
@@ -329,7 +326,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     head += ["images MB", "lit under views %", "Spearman"] + [f"{s} s" for s in stages]
 
     def f1(x: Any, fmt: str = ".1f") -> str:  # a figure a row does not have (None, NaN): "-"
-        return "-" if _finite(x) is None else format(x, fmt)
+        return "-" if finite_or_none(x) is None else format(x, fmt)
 
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
