@@ -178,8 +178,7 @@ class RayEngine:
         elif self._started:
             # a cluster's workers get the driver's very code, uploaded by Ray, whatever is
             # installed on the nodes (they need the dependencies: docs/operations.md)
-            ray.init(address=self.address, runtime_env={"py_modules": _code_modules()},
-                     log_to_driver=False, configure_logging=False)
+            _connect_client(ray, self.address, _code_modules())
         if self.address is not None or not self._started:
             self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
         self._remote: Any = ray.remote(num_cpus=1, max_retries=0)(execute)
@@ -227,3 +226,23 @@ def make_engine(name: str, workers: int | None = None, address: str | None = Non
 
 
 __all__ = ["Engine", "LocalEngine", "RayEngine", "make_engine"]
+
+
+#: Connections to a cluster tried before giving up (:func:`_connect_client`).
+CLIENT_CONNECT_TRIES = 3
+
+
+def _connect_client(ray: Any, address: str, py_modules: list[str]) -> None:
+    """``ray.init`` through the Ray Client, tried again where the head could not start the
+    connection's own client server: its proxier then answers ConnectionAbortedError ("Starting
+    Ray client server failed"), which a fresh-clone CI run met on an otherwise idle 2-core
+    machine, and which the next connection did not."""
+    for attempt in range(1, CLIENT_CONNECT_TRIES + 1):
+        try:
+            ray.init(address=address, runtime_env={"py_modules": py_modules},
+                     log_to_driver=False, configure_logging=False)
+            return
+        except ConnectionAbortedError:
+            ray.shutdown()
+            if attempt == CLIENT_CONNECT_TRIES:
+                raise

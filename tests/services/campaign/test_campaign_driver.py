@@ -226,3 +226,35 @@ def test_a_cluster_through_the_ray_client_gives_the_same_table(local_run, campai
     assert (result.done, result.failed) == (6, 2)
     local = comparable(read_table(local_run[0] / "results.parquet"))
     assert comparable(read_table(out / "results.parquet")) == local
+
+
+def test_a_cluster_connection_the_head_aborts_is_tried_again():
+    """The Ray Client's "Starting Ray client server failed" (ConnectionAbortedError) is tried
+    again, up to CLIENT_CONNECT_TRIES times, each after a shutdown; anything else is not."""
+    from services.campaign import engines
+
+    class FakeRay:
+        def __init__(self, fails: int, error: type[Exception] = ConnectionAbortedError):
+            self.fails, self.error, self.inits, self.shutdowns = fails, error, 0, 0
+
+        def init(self, **kw):
+            self.inits += 1
+            assert kw["address"] == "ray://h:1" and kw["runtime_env"] == {"py_modules": ["m"]}
+            if self.inits <= self.fails:
+                raise self.error("Starting Ray client server failed")
+
+        def shutdown(self):
+            self.shutdowns += 1
+
+    ok = FakeRay(fails=engines.CLIENT_CONNECT_TRIES - 1)
+    engines._connect_client(ok, "ray://h:1", ["m"])
+    assert (ok.inits, ok.shutdowns) == (engines.CLIENT_CONNECT_TRIES,
+                                        engines.CLIENT_CONNECT_TRIES - 1)
+    never = FakeRay(fails=99)
+    with pytest.raises(ConnectionAbortedError):
+        engines._connect_client(never, "ray://h:1", ["m"])
+    assert never.inits == engines.CLIENT_CONNECT_TRIES
+    other = FakeRay(fails=99, error=ConnectionRefusedError)
+    with pytest.raises(ConnectionRefusedError):
+        engines._connect_client(other, "ray://h:1", ["m"])
+    assert other.inits == 1
