@@ -175,7 +175,7 @@ class RayEngine:
             # (whose per-worker set-up showed in the wall time: benchmarks/bench_campaign.py)
             ray.init(num_cpus=self.workers, include_dashboard=False,
                      log_to_driver=False, configure_logging=False)
-        elif self._started:
+        elif self._started and self.address is not None:
             # a cluster's workers get the driver's very code, uploaded by Ray, whatever is
             # installed on the nodes (they need the dependencies: docs/operations.md)
             _connect_client(ray, self.address, _code_modules())
