@@ -151,6 +151,12 @@ def test_resume_after_sigkill_gives_the_uninterrupted_table(tmp_path):
     assert meta["run_ids"] == read_table(cut / "results.parquet")["run_id"]
 
 
+# slow: it starts a real Ray head (45 s alone, up to 4 min beside the other test worker), and
+# the head's client server answers a loaded 2-core machine late or not at all (two fresh-clone
+# CI runs of 2026-12-24 failed on it, "Starting Ray client server failed" and "ray client
+# connection timeout"); `make test-all` runs it; the retry of an aborted connection is tested without Ray
+# (test_a_cluster_connection_the_head_aborts_is_tried_again)
+@pytest.mark.slow
 def test_a_cluster_through_the_ray_client_gives_the_same_table(local_run, campaign_file,
                                                                 tmp_path):
     """A Ray head started apart (`ray start --head`, as on a cluster) reached through the Ray
