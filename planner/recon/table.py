@@ -173,6 +173,10 @@ def node_inner_pairs(table: ViewTable) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 
 _NODE_PATCHES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+#: Largest (nodes x patches) for which :func:`node_patches` marks a boolean table (one byte
+#: each) instead of sorting the footprint entries: on scale r3_7m (31 M cells, 23,765 images)
+#: marking takes a fraction of the 1.7 s the sort took, the first plan's largest cost.
+NODE_PATCH_TABLE_MAX_CELLS = 1 << 26
 
 
 def node_patches(table: ViewTable) -> tuple[np.ndarray, np.ndarray]:
@@ -183,7 +187,14 @@ def node_patches(table: ViewTable) -> tuple[np.ndarray, np.ndarray]:
         return cached
     n_nodes = int(table.image_node.max(initial=-1)) + 1
     node = table.image_node[table.entry_image]
-    key = np.unique(node * table.n_patches + table.entry_patch)
+    key = node * table.n_patches + table.entry_patch
+    cells = n_nodes * table.n_patches
+    if cells <= NODE_PATCH_TABLE_MAX_CELLS:  # the sorted distinct keys, without a sort
+        mark = np.zeros(cells, dtype=bool)
+        mark[key] = True
+        key = np.flatnonzero(mark)
+    else:
+        key = np.unique(key)
     ptr = np.searchsorted(key // table.n_patches, np.arange(n_nodes + 1)).astype(np.int64)
     cached = _NODE_PATCHES[table] = (ptr, (key % table.n_patches).astype(np.int64))
     return cached

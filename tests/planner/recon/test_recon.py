@@ -507,3 +507,23 @@ def test_shade_joins_the_footprint_only_while_the_sun_is_up():
                                **kw)
     assert shaded.tolist() == [[True, True, False], [False, False, False]]
     assert row.tolist() == row2.tolist() == [0, 1]
+
+
+def test_node_patches_are_each_nodes_footprint_union_by_either_path(tiny_instance, monkeypatch):
+    """Each node's footprint patches (the marked table, and the sort beyond its size limit)
+    are the union of its images' footprints, ascending, the same both ways."""
+    from planner.recon import table as table_module
+
+    table = view_table(tiny_instance)
+    ptr, patch = table_module.node_patches(table)
+    inst = tiny_instance
+    for n in range(inst.n_nodes):
+        im = inst.images_of(n)
+        want = np.unique(inst.image_foot_patch[inst.image_foot_ptr[im.start]:
+                                               inst.image_foot_ptr[im.stop]])
+        np.testing.assert_array_equal(patch[ptr[n]:ptr[n + 1]], want)
+    monkeypatch.setattr(table_module, "NODE_PATCH_TABLE_MAX_CELLS", 0)
+    monkeypatch.setattr(table_module, "_NODE_PATCHES", type(table_module._NODE_PATCHES)())
+    ptr2, patch2 = table_module.node_patches(table)
+    np.testing.assert_array_equal(ptr2, ptr)
+    np.testing.assert_array_equal(patch2, patch)
