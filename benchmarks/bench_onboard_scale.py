@@ -43,6 +43,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="time limit of the re-optimised first plan that is flown, s")
     ap.add_argument("--save-situations", type=Path, default=None,
                     help="pickle (plan, flown states) here, for bench_repair_sbs.py time")
+    ap.add_argument("--objective", choices=("optwind", "model"), default="optwind",
+                    help="what the scheduler's plans, repairs and re-optimisation maximise")
+    ap.add_argument("--cache-dir", type=Path, default=None, help="prepare's cache")
     a = ap.parse_args(argv)
 
     from planner.plan import Plan
@@ -52,17 +55,19 @@ def main(argv: list[str] | None = None) -> int:
     from schemas import messages as m
     from services.onboard.journal import Journal, PlanRow, state_to_json
     from services.onboard.scheduler_state import CoreSettings, SchedulerCore
+    from services.pipeline.objectives import objective as objective_of
     from services.pipeline.plan_io import plan_to_wire
     from services.pipeline.prepare import prepare
 
-    inst = prepare(Path(a.scenario)).instance
+    inst = prepare(Path(a.scenario), cache_dir=a.cache_dir).instance
+    goal = objective_of(a.objective)
     print(f"{inst.name}: {inst.n_nodes:,} nodes, {inst.n_views:,} views, "
           f"{inst.n_patches:,} patches, {inst.n_images:,} images")
     start = initial_state(inst.start_site, inst.n_ratings)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "journal.sqlite"
         journal = Journal(path, scenario=inst.name, instance_hash=inst.input_hash or "h")
-        core = SchedulerCore(inst, journal, CoreSettings(), lambda: 0.0)
+        core = SchedulerCore(inst, journal, CoreSettings(objective=goal), lambda: 0.0)
         core.recover()
         t0 = time.perf_counter()
         pub = core.replan("start", budget_s=1.0)  # what the service does first
@@ -71,7 +76,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"scheduler's first plan (repair from nothing, 1 s budget): "
               f"{len(pub.plan.visits)} visits in {first_s:.2f} s")
         t0 = time.perf_counter()  # the plan it then re-optimises towards, and flies
-        plan = reoptimise(inst, start, Plan(visits=()), time_limit_s=a.plan_limit)
+        plan = reoptimise(inst, start, Plan(visits=()), time_limit_s=a.plan_limit,
+                          objective=goal)
         print(f"reoptimised first plan ({a.plan_limit:g} s limit): {len(plan.visits)} visits "
               f"in {time.perf_counter() - t0:.1f} s")
         coverage = m.encode(m.Coverage(sender="scheduler-r1", seq=1, **core.coverage_fields()))
@@ -101,15 +107,15 @@ def main(argv: list[str] | None = None) -> int:
     lat = []
     for s in states:
         t0 = time.perf_counter()
-        repair(inst, plan, s)
+        repair(inst, plan, s, objective=goal)
         lat.append(time.perf_counter() - t0)
     if lat:
         print(f"repair: {len(lat)} situations, median {statistics.median(lat) * 1e3:.1f} ms, "
               f"p95 {np.percentile(lat, 95) * 1e3:.1f} ms, max {max(lat) * 1e3:.1f} ms")
         mid = states[len(states) // 2]
-        fixed = repair(inst, plan, mid)
+        fixed = repair(inst, plan, mid, objective=goal)
         t0 = time.perf_counter()
-        got = reoptimise(inst, mid, fixed, time_limit_s=a.reoptimise_limit)
+        got = reoptimise(inst, mid, fixed, time_limit_s=a.reoptimise_limit, objective=goal)
         print(f"reoptimise ({a.reoptimise_limit:g} s limit): {time.perf_counter() - t0:.2f} s, "
               f"{len(got.visits)} visits")
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

@@ -171,6 +171,19 @@ class Instance:
     def images_of(self, node: int) -> slice:
         return slice(int(self.node_image_ptr[node]), int(self.node_image_ptr[node + 1]))
 
+    def image_aimed(self, node: int, pan_deg: float, tilt_deg: float,
+                    tol_deg: float = 1.0) -> int:
+        """The image of ``node`` aimed nearest (pan, tilt) within ``tol_deg`` in each angle,
+        or -1 if none (an image the instance does not hold). The scheduler and the mission
+        audit both map a rover's image report to the instance's image by this."""
+        sl = self.images_of(node)
+        if sl.stop == sl.start:
+            return -1
+        dpan = np.abs((self.image_pan_deg[sl] - pan_deg + 180.0) % 360.0 - 180.0)
+        d = np.maximum(dpan, np.abs(self.image_tilt_deg[sl] - tilt_deg))
+        k = int(np.argmin(d))
+        return sl.start + k if d[k] <= tol_deg else -1
+
     def travel_time_s(self, site_a: int, site_b: int) -> float:
         return float(self.distance_m[site_a, site_b]) / self.speed_m_per_s
 

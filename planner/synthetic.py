@@ -110,19 +110,24 @@ def flown_states(instance: Instance, plan: Plan, state: MissionState, *,
                  seed: int = 0) -> list[MissionState]:
     """The mission states after each visit of ``plan`` flown from ``state``: a seeded
     ``accept_fraction`` of every visit's views accepted (the rest rejected) and a random
-    delay from ``delays_s`` after each visit, as events reach the onboard re-planner."""
+    delay from ``delays_s`` after each visit, as events reach the onboard re-planner. The
+    images with an accepted view are the state's ``images_taken`` (the model objective's),
+    as the scheduler keeps them."""
     rng = np.random.default_rng(seed)
-    patches, ratings, out = [], [], []
+    patches, ratings, images, out = [], [], [], []
     for v in plan.visits:
         sl = instance.views_of(v.node)
         keep = rng.random(sl.stop - sl.start) < accept_fraction
         patches += instance.view_patch[sl][keep].tolist()
         ratings += instance.view_ratings_deg[sl][keep].tolist()
+        if instance.view_image.size:
+            images += np.unique(instance.view_image[sl][keep]).tolist()
         state = advance_past(instance, state, v)
         state = replace(state, t_s=state.t_s + float(rng.choice(delays_s)),
                         views_patch=np.array(patches, dtype=np.int64),
                         views_ratings_deg=np.array(ratings, dtype=np.int32).reshape(
-                            -1, instance.n_ratings))
+                            -1, instance.n_ratings),
+                        images_taken=np.array(images, dtype=np.int64))
         out.append(state)
     return out
 

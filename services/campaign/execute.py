@@ -100,7 +100,9 @@ def _mission(spec: RunSpec, prep: Any, work: Path) -> tuple[dict[str, Any], dict
         instance_path=npz, faults=faults, report_dir=work / "mission",
         target_wall_s=st["wall_s"], compare_fault_free=st["compare_fault_free"],
         solver=st["solver"], solver_time_limit_s=st["time_limit_s"], seed=st["seed"],
-        clock=st.get("clock", "lockstep"))
+        clock=st.get("clock", "lockstep"),
+        # a campaign's runs keep their meaning (and ids): OPTWIND unless the spec says model
+        objective=st.get("objective", "optwind"))
     rep = main(settings).to_dict()
     off, run = rep["offline"], rep["run"]
     latency = run["replan_latency_s"].get("all", {})

@@ -77,7 +77,7 @@ SETTINGS_READ: dict[str, tuple[str, ...]] = {
     "prepare": (),
     "plan": ("solver", "time_limit_s", "seed", "params", "objective"),
     "mission": ("solver", "time_limit_s", "seed", "faults", "wall_s", "compare_fault_free",
-                "clock"),
+                "clock", "objective"),
     "model": ("solver", "time_limit_s", "seed", "voxel_m", "dense", "plan", "thin_share",
               "matching", "pose_error_m", "pose_error_deg", "objective"),
 }

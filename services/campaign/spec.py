@@ -99,7 +99,8 @@ class RunSettingsSpec(_Strict):
                                                        "site the alignment starts from, m")
     pose_error_deg: float = Field(1.5, ge=0, description="model: its heading error, degrees")
     objective: Literal["optwind", "model"] = Field(
-        "optwind", description="plan, model: what the solver maximises (planner.objective); "
+        "optwind", description="plan, model, mission: what the solver (and a mission's "
+        "scheduler) maximises (planner.objective); "
         "the model objective reads the repository's scenarios/params/reconstructability.toml")
 
 

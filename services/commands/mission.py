@@ -45,9 +45,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="solver of the offline plan and of the scheduler's re-optimisation "
                         "(default routing)")
     p.add_argument("--time-limit", type=inputs.duration_s, default=5.0, help="offline solver time limit, s")
-    p.add_argument("--objective", choices=("optwind", "model"), default="optwind",
-                   help="what the offline plan and the scheduler's repairs maximise (the "
-                        "mission's figures are OPTWIND's either way; default optwind)")
+    p.add_argument("--objective", choices=("optwind", "model"), default=None,
+                   help="what the offline plan and the scheduler's repairs maximise: model "
+                        "(the predicted reconstruction; the default, as for skylight plan) or "
+                        "optwind (the source's eqs. 8-12; a team's default and only choice, and "
+                        "an instance's without view geometry). The report gives OPTWIND's "
+                        "figures either way, and the predicted model beside them")
     p.add_argument("--seed", type=inputs.seed, default=0)
     p.add_argument("--rerun", metavar="FILE.rrd|spawn|serve",
                    help="record the mission for review in Rerun (a .rrd file, or 'spawn' a "
@@ -89,17 +92,27 @@ def format_report(rep: dict) -> str:
     if rep.get("fault_free"):
         runs.append(("fault-free", rep["fault_free"]))
     off = rep["offline"]
+    # under the model objective the plans maximised the predicted reconstruction: it is
+    # printed beside OPTWIND's figures (a column and a time series), which every run has
+    predicted = rep["run"].get("predicted_pct") is not None
+    objective = rep["run"].get("objective", "optwind")
     lines = [f"mission {rep['instance']}: {rep['n_divisions']} divisions, "
-             f"{rep['mission_length_s'] / 3600:.1f} h of mission time", ""]
-    head = f"{'':<14}{'value':>8}{'model %':>9}{'dist m':>9}{'images':>8}{'acc.':>6}" \
-           f"{'rej.':>6}{'lost':>6}{'plans':>7}{'bad':>5}{'repair p95 s':>14}{'wall s':>8}"
+             f"{rep['mission_length_s'] / 3600:.1f} h of mission time; objective {objective}",
+             ""]
+    head = f"{'':<14}{'value':>8}{'model %':>9}" + (f"{'predicted %':>13}" if predicted else "") \
+        + f"{'dist m':>9}{'images':>8}{'acc.':>6}" \
+        f"{'rej.':>6}{'lost':>6}{'plans':>7}{'bad':>5}{'repair p95 s':>14}{'wall s':>8}"
+
+    def pred(r: dict) -> str:
+        return f"{r['predicted_pct']:>13.1f}" if predicted else ""
+
     lines.append(head)
     lines.append(f"{'offline plan':<14}{off['value_total']:>8.2f}{off['model_value_pct']:>9.1f}"
-                 f"{off['distance_m']:>9.0f}{off['images']:>8}")
+                 f"{pred(off)}{off['distance_m']:>9.0f}{off['images']:>8}")
     for name, r in runs:
         p95 = r["replan_latency_s"].get("repair", {}).get("p95")
         lines.append(
-            f"{name:<14}{r['value_total']:>8.2f}{r['model_value_pct']:>9.1f}"
+            f"{name:<14}{r['value_total']:>8.2f}{r['model_value_pct']:>9.1f}{pred(r)}"
             f"{r['distance_m']:>9.0f}{r['images_taken']:>8}{r['images_with_accepted']:>6}"
             f"{r['images_taken'] - r['images_with_accepted']:>6}{r['accepted_images_lost']:>6}"
             f"{r['plans_published']:>7}{r['plans_failing_check']:>5}"
@@ -114,11 +127,17 @@ def format_report(rep: dict) -> str:
     if "value_ratio_vs_offline" in rep:
         lines.append(f"value / offline plan: {rep['value_ratio_vs_offline']:.3f}")
     # model value by division end, side by side
-    lines.append("\nmodel value % by division end:")
+    lines.append("\nmodel value % by division end (OPTWIND"
+                 + (f"; then predicted %, the {objective} objective" if predicted else "")
+                 + "):")
     cols = [("offline", off["value_over_time"])] + [(n, r["value_over_time"]) for n, r in runs]
-    lines.append(f"{'t h':>8}" + "".join(f"{n:>12}" for n, _ in cols))
+    if predicted:
+        cols += [(f"{n} pred.", r["predicted_over_time"])
+                 for n, r in [("offline", off), *runs]]
+    width = max(12, *(len(n) + 2 for n, _ in cols))
+    lines.append(f"{'t h':>8}" + "".join(f"{n:>{width}}" for n, _ in cols))
     for i, (t, _) in enumerate(off["value_over_time"]):
-        lines.append(f"{t / 3600:>8.1f}" + "".join(f"{c[i][1]:>12.1f}" for _, c in cols))
+        lines.append(f"{t / 3600:>8.1f}" + "".join(f"{c[i][1]:>{width}.1f}" for _, c in cols))
     lines += _fault_lines(rep["run"]["faults"], say_caught=True)
     for name, r in runs:
         for breach in r.get("hard_limit_breaches", [])[:10]:
@@ -200,6 +219,9 @@ def run_team(args: argparse.Namespace, rerun: str | None) -> int:
     if args.compare_fault_free or args.render:
         raise UserError("a team mission takes neither --compare-fault-free nor --render (with "
                         "a rover_lost fault it flies the survivors alone from the start instead)")
+    if args.objective not in (None, "optwind"):
+        raise UserError(f"--objective {args.objective}: a team's schedulers maximise the "
+                        "OPTWIND objective only")
     settings = TeamMissionSettings(
         scenario=args.scenario, faults=args.faults, report_dir=args.report, rate=args.rate,
         target_wall_s=args.wall_s, solver=args.solver, seed=args.seed, rerun=rerun,

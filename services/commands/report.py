@@ -153,6 +153,13 @@ def mission_report(args: argparse.Namespace, mission_json: Path) -> Any:
     if result.get("offline", {}).get("value_over_time"):
         series[f"offline plan ({result['offline'].get('solver', '')})"] = series_of(
             result["offline"]["value_over_time"])
+    # under the model objective: what it predicts of the same runs, beside OPTWIND's value
+    predicted = {f"predicted: mission ({run.get('label', 'run')})": run,
+                 "predicted: fault-free run": result.get("fault_free") or {},
+                 "predicted: offline plan": result.get("offline") or {}}
+    for name, rows in predicted.items():
+        if rows.get("predicted_over_time"):
+            series[name] = series_of(rows["predicted_over_time"])
     rover_log = mission_json.parent / "run" / "rover.sqlite"
     journal = mission_json.parent / "run" / "journal.sqlite"
     state = np.zeros(inst.n_patches, dtype=np.int64)
@@ -166,9 +173,14 @@ def mission_report(args: argparse.Namespace, mission_json: Path) -> Any:
     # every plan after the first is a replan; the journal holds when each was made
     plans = read_plans(journal) if journal.is_file() else []
     replans = [float(p.t_s) for p in plans[1:]]
-    return _base_data(prepared, f"{inst.name} mission", state, route, series,
+    from dataclasses import replace
+
+    data = _base_data(prepared, f"{inst.name} mission", state, route, series,
                       "sites imaged from, along the traverse graph", faults=faults,
                       replan_t_s=replans)
+    if run.get("predicted_over_time"):
+        data = replace(data, value_label="OPTWIND value, predicted model")
+    return data
 
 
 def _track_from_rover_log(rover_log: Path, inst: Any) -> list[int]:

@@ -86,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
         journal=args.journal, scenario=args.scenario, instance_path=args.instance,
         synthetic_seed=args.synthetic, rover=args.rover, ground=args.ground,
         bus=bus_settings_from_args(args, identity=f"scheduler-{args.rover}"), clock=args.clock, solver=args.solver,
-        objective=args.objective or "optwind", recon_params=args.recon_params,
+        objective=args.objective, recon_params=args.recon_params,
         reoptimise_time_s=args.reoptimise_time, queue_size=args.queue_size,
         reoptimise_iterations=args.reoptimise_iterations,
         reoptimise_charge_s=args.reoptimise_charge,

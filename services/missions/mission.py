@@ -149,9 +149,12 @@ class MissionSettings(RunClock):
         lockstep, wall seconds before the clock starts with ``wall``.
     clock_hz : float
         Clock messages per wall second (``wall``).
-    objective : str
-        What the offline plan and the scheduler's repairs maximise (``services.pipeline.objectives``;
-        the mission's figures are OPTWIND's either way).
+    objective : str or None
+        What the offline plan and the scheduler's repairs maximise (``optwind`` or ``model``,
+        ``services.pipeline.objectives``). None: the default objective
+        (``DEFAULT_OBJECTIVE``, the predicted reconstruction, as ``skylight plan``) where the
+        instance has view geometry, OPTWIND where it has none. The report gives OPTWIND's
+        figures either way, and under the model objective also what it predicts.
     scheduler_args : tuple of str
         Extra flags for ``skylight scheduler``.
     rover_args : tuple of str
@@ -182,7 +185,7 @@ class MissionSettings(RunClock):
     drain_timeout_s: float | None = None
     startup_timeout_s: float | None = None
     clock_hz: float = 20.0
-    objective: str = "optwind"
+    objective: str | None = None
     scheduler_args: tuple[str, ...] = ()
     rover_args: tuple[str, ...] = ()
     rerun: str | None = None
@@ -353,11 +356,13 @@ def launch_recorder(scenario: Path, rovers: str | Sequence[str], record_to: str 
 
 def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], work: Path,
              faults_path: Path | None, label: str, on_event: EventCallback,
-             record_to: str | None = None) -> RunResult:
+             record_to: str | None = None, goal: Any = None) -> RunResult:
     """One mission: clock, scheduler and rover processes, faults, drain, then the tallies.
     With ``record_to``, a ground recorder (``skylight ground``) joins the mission's router
     before the scheduler starts and is stopped after the drain. The run's bus is mutual TLS
     with certificates of its own unless ``settings.insecure`` (``services.missions.run_bus``)."""
+    if settings.objective is None:  # called without main(): the same default
+        settings, goal = _resolve_objective(settings, inst)
     mission_length_s = inst.n_divisions * inst.division_length_s
     rate = settings.rate or mission_length_s / settings.target_wall_s
     _, faults = load_faults(faults_path, mission_length_s)
@@ -370,14 +375,15 @@ def run_once(settings: MissionSettings, inst: Instance, inst_args: list[str], wo
     with run_bus((settings.rover,), insecure=settings.insecure,
                  min_days=cert_days(settings.clock, planned_wall_s)) as net:
         return _run_on(settings, inst, inst_args, work, faults_path, label, on_event,
-                       record_to, net, journal, outbox, faults, kills, rate)
+                       record_to, net, journal, outbox, faults, kills, rate, goal)
 
 
 def _run_on(settings: MissionSettings, inst: Instance, inst_args: list[str], work: Path,
             faults_path: Path | None, label: str, on_event: EventCallback,
             record_to: str | None, net: RunBus, journal: Path, outbox: Path, faults: Any,
-            kills: list[tuple[float, float]], rate: float) -> RunResult:
-    """:func:`run_once` on its bus ``net``."""
+            kills: list[tuple[float, float]], rate: float, goal: Any = None) -> RunResult:
+    """:func:`run_once` on its bus ``net``; ``goal`` the objective the audit also reports
+    (None: OPTWIND's figures only)."""
     import zenoh
 
     from services.onboard.bus import RoverKeys
@@ -386,7 +392,8 @@ def _run_on(settings: MissionSettings, inst: Instance, inst_args: list[str], wor
     endpoint = net.endpoint
     sched = _Proc("scheduler", scheduler_argv(
         inst_args, settings.rover, journal, endpoint, settings.solver,
-        ("--objective", settings.objective, *settings.scheduler_args,
+        (*(("--objective", settings.objective) if settings.objective else ()),
+         *settings.scheduler_args,
          *net.child_args(f"scheduler-{settings.rover}")),
         settings.clock), work / "scheduler.log")
     rover = _Proc("rover", rover_argv(inst_args, settings.rover, outbox, endpoint, faults_path,
@@ -502,7 +509,7 @@ def _run_on(settings: MissionSettings, inst: Instance, inst_args: list[str], wor
         journal=journal, rover=settings.rover, wire_plans=wire_plans,
         wire_coverage=wire_coverage, restarts=restarts,
         exit_codes={"scheduler": sched.exit_codes, "rover": rover.exit_codes}, notes=notes,
-        clock=settings.clock, startup_events=startup))
+        clock=settings.clock, startup_events=startup), goal)
 
 
 def _fly_lockstep(settings: MissionSettings, session: Any, sched: _Proc, rover: _Proc,
@@ -599,6 +606,20 @@ def _fly_lockstep(settings: MissionSettings, session: Any, sched: _Proc, rover: 
 # ----- the whole mission -------------------------------------------------------------------
 
 
+def _resolve_objective(settings: MissionSettings, inst: Instance
+                       ) -> tuple[MissionSettings, Any]:
+    """The settings with their objective named (None: the default objective where the
+    instance has view geometry, OPTWIND where it has none) and its ``planner.objective``
+    object (None for OPTWIND, the audit's own judge)."""
+    from dataclasses import replace
+
+    from services.pipeline.objectives import objective, objective_name_for
+
+    name = objective_name_for(settings.objective, inst)
+    goal = objective(name)
+    return replace(settings, objective=name), (None if goal.name == "optwind" else goal)
+
+
 def main(settings: MissionSettings, on_event: EventCallback | None = None) -> MissionResult:
     """Run the mission (and the fault-free one if asked); write ``mission.json`` to
     ``report_dir`` when given. Returns the report."""
@@ -619,6 +640,7 @@ def main(settings: MissionSettings, on_event: EventCallback | None = None) -> Mi
 
             raise UserError(f"{settings.faults}: {', '.join(data_only)} faults need a scenario "
                             "with a data budget (a [data] table: a downlink to lose)")
+    settings, goal = _resolve_objective(settings, inst)
     keep = settings.report_dir is not None
     base = Path(settings.report_dir) if settings.report_dir is not None \
         else Path(tempfile.mkdtemp(prefix="skylight-mission-"))
@@ -633,19 +655,16 @@ def main(settings: MissionSettings, on_event: EventCallback | None = None) -> Mi
             from services.onboard.scheduler import lockstep_solver_params
 
             params = lockstep_solver_params(settings.offline_iterations)
-        from services.pipeline.objectives import objective
-
         offline = offline_plan(inst, settings.solver, settings.solver_time_limit_s
                                if params is None else LOCKSTEP_OFFLINE_CAP_WALL_S,
-                               settings.seed, params,
-                               objective(settings.objective) if settings.objective != "optwind"
-                               else None)
+                               settings.seed, params, goal)
         run = run_once(settings, inst, inst_args, base / "run", settings.faults,
-                       "faults" if settings.faults else "run", say, record_to=settings.rerun)
+                       "faults" if settings.faults else "run", say, record_to=settings.rerun,
+                       goal=goal)
         free = None
         if settings.compare_fault_free:
             free = run_once(settings, inst, inst_args, base / "fault_free", None, "fault-free",
-                            say)
+                            say, goal=goal)
         result = MissionResult(
             scenario=str(settings.scenario or settings.instance_path), instance=inst.name,
             mission_length_s=inst.n_divisions * inst.division_length_s,

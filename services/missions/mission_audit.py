@@ -77,6 +77,12 @@ class RunResult:
     # the data budget (services.missions.data_audit): storage, arrivals, value lost to the
     # downlink; None without one. With one, value_total counts only images that arrived
     data: dict | None = None
+    # what the mission's objective predicts, when it is not OPTWIND (the model objective:
+    # the achievable wall % the predictor expects reconstructed from the images kept), in
+    # total and by division end; None under OPTWIND, whose figures are the ones above
+    objective: str = "optwind"
+    predicted_pct: float | None = None
+    predicted_over_time: list[tuple[float, float]] | None = None
 
     @property
     def ok(self) -> bool:
@@ -175,9 +181,10 @@ def startup_times(events: list[bytes]) -> dict[str, float]:
 def offline_plan(inst: Instance, solver: str, time_limit_s: float, seed: int,
                  params: Any = None, objective: Any = None) -> dict:
     """Plan once up front (for ``objective``, default OPTWIND); its value, distance, images
-    and, by OPTWIND's judge as every mission figure, value by each division end. ``params``
-    (``planner.solvers.params.SolverParams``): the solver's, e.g. a counted budget so that the
-    plan does not depend on the machine."""
+    and, by OPTWIND's judge as every mission figure, value by each division end; under another
+    objective also what that one predicts (``predicted_pct``, ``predicted_over_time``).
+    ``params`` (``planner.solvers.params.SolverParams``): the solver's, e.g. a counted budget
+    so that the plan does not depend on the machine."""
     from planner.feasibility import route_distance_m
     from planner.scoring import score_route
     from planner.solvers import get_solver, solve_checked
@@ -189,10 +196,18 @@ def offline_plan(inst: Instance, solver: str, time_limit_s: float, seed: int,
     over_time = [(t, score_route(inst, [v.node for v in plan.visits if v.depart_s <= t + 1e-6])
                   .model_value_pct) for t in ends]
     n_images = sum(inst.images_of(v.node).stop - inst.images_of(v.node).start for v in plan.visits)
-    return {"solver": plan.solver, "solve_time_s": plan.solve_time_s, "visits": len(plan.visits),
-            "value_total": score.total, "model_value_pct": score.model_value_pct,
-            "distance_m": route_distance_m(inst, plan.nodes), "images": int(n_images),
-            "value_over_time": over_time}
+    out = {"solver": plan.solver, "solve_time_s": plan.solve_time_s, "visits": len(plan.visits),
+           "value_total": score.total, "model_value_pct": score.model_value_pct,
+           "distance_m": route_distance_m(inst, plan.nodes), "images": int(n_images),
+           "value_over_time": over_time}
+    if objective is not None and objective.name != "optwind":
+        out["objective"] = objective.name
+        out["predicted_pct"] = float(objective.score(inst, plan.nodes).model_value_pct)
+        out["predicted_over_time"] = [
+            (t, float(objective.score(inst, [v.node for v in plan.visits
+                                             if v.depart_s <= t + 1e-6]).model_value_pct))
+            for t in ends]
+    return out
 
 
 def division_ends_s(inst: Instance) -> list[float]:
@@ -260,6 +275,37 @@ def _timed_views(log: RoverLog, rating_names: tuple[str, ...],
                 ratings.append([p.ratings_deg[n] for n in rating_names])
     return (np.array(times, dtype=float), np.array(patches, dtype=np.int64),
             np.array(ratings, dtype=float).reshape(-1, len(rating_names)))
+
+
+def _timed_images(inst: Instance, log: RoverLog, arrive_s: dict[int, float] | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """(t_s, image) of every instance image the rover kept (at least one patch accepted),
+    in log order, as the scheduler counts them (``Instance.image_aimed`` at the node of the
+    report's division and site); times and arrivals as :func:`_timed_views`. Reports of no
+    node or no instance image (an image the plan did not hold) are left out."""
+    from planner.feasibility.rules import division_of
+
+    site_index = {n: i for i, n in enumerate(inst.site_names)}
+    times, images = [], []
+    for k, (row, rep) in enumerate(log.images()):
+        if (arrive_s is not None and k not in arrive_s) or rep.site not in site_index \
+                or not any(p.accepted for p in rep.patches):
+            continue
+        node = inst.node_index(division_of(inst, row.t_s), site_index[rep.site])
+        image = inst.image_aimed(node, rep.pan_deg, rep.tilt_deg) if node >= 0 else -1
+        if image >= 0:
+            times.append(row.t_s if arrive_s is None else arrive_s[k])
+            images.append(image)
+    return np.array(times, dtype=float), np.array(images, dtype=np.int64)
+
+
+def predicted_of_views(inst: Instance, objective: Any, patch: np.ndarray, ratings: np.ndarray,
+                       images: np.ndarray) -> float:
+    """What ``objective`` predicts (its ``model_value_pct``) of the accepted views and kept
+    images, with no further visit: the model objective's achievable wall % reconstructed."""
+    state = build_mission_state(inst.n_ratings, site=inst.start_site, views_patch=patch,
+                                views_ratings_deg=ratings, images_taken=images)
+    return float(objective.score(inst, [], state).model_value_pct)
 
 
 def value_of_views(inst: Instance, patch: np.ndarray, ratings: np.ndarray) -> Score:
@@ -552,8 +598,10 @@ def _percentiles(values: list[float]) -> dict[str, float]:
 # ----- the tally ---------------------------------------------------------------------------
 
 
-def audit_run(inst: Instance, rec: RunRecord) -> RunResult:
-    """The :class:`RunResult` of one run, from its files and what the runner saw."""
+def audit_run(inst: Instance, rec: RunRecord, objective: Any = None) -> RunResult:
+    """The :class:`RunResult` of one run, from its files and what the runner saw; under an
+    ``objective`` other than OPTWIND (a ``planner.objective`` object) also what it predicts
+    of the views and images the ground has, by each division end."""
     notes = rec.notes
     stats = read_stats(rec.rover_log)
     log = RoverLog.read(rec.rover_log)
@@ -562,14 +610,21 @@ def audit_run(inst: Instance, rec: RunRecord) -> RunResult:
     lost, accepted_in_journal = lost_accepted_images([r for r, _m in log.reports],
                                                      j.messages, rec.rover)
     data = data_audit(inst, log.images(), rec.faults)
-    if data is None:
-        view_t, view_patch, view_ratings = _timed_views(log, inst.rating_names)
-    else:  # the ground has an image once it arrived: its views count from then on
-        view_t, view_patch, view_ratings = _timed_views(log, inst.rating_names,
-                                                        data.pop("arrive_s"))
+    # the ground has an image once it arrived (a data budget): its views count from then on
+    arrive_s = None if data is None else data.pop("arrive_s")
+    view_t, view_patch, view_ratings = _timed_views(log, inst.rating_names, arrive_s)
     score = value_of_views(inst, view_patch, view_ratings)
+    ends = division_ends_s(inst)
     over_time = [(t, value_of_views(inst, view_patch[view_t <= t], view_ratings[view_t <= t])
-                  .model_value_pct) for t in division_ends_s(inst)]
+                  .model_value_pct) for t in ends]
+    predicted, predicted_over_time = None, None
+    if objective is not None and objective.name != "optwind":
+        image_t, images = _timed_images(inst, log, arrive_s)
+        predicted_over_time = [
+            (t, predicted_of_views(inst, objective, view_patch[view_t <= t],
+                                   view_ratings[view_t <= t], images[image_t <= t]))
+            for t in ends]
+        predicted = predicted_of_views(inst, objective, view_patch, view_ratings, images)
     odometer = odometer_by_seq(log)
     problems = check_journal_plans(inst, j.plans, odometer)
     problems += [f"{p} (as published)"
@@ -644,4 +699,6 @@ def audit_run(inst: Instance, rec: RunRecord) -> RunResult:
         scheduler_restarts=rec.restarts,
         faults=fault_rows, exit_codes=rec.exit_codes, notes=notes,
         hard_limit_breaches=breaches[:50], clock=rec.clock,
-        startup_s=startup_times(rec.startup_events), data=data)
+        startup_s=startup_times(rec.startup_events), data=data,
+        objective="optwind" if objective is None else objective.name,
+        predicted_pct=predicted, predicted_over_time=predicted_over_time)

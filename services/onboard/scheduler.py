@@ -53,7 +53,7 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -93,9 +93,12 @@ class SchedulerSettings:
         free-running ``skylight/clock``) or ``wall`` (UTC since the mission start).
     solver : str
         Re-optimisation solver (``planner.solvers``).
-    objective : str
+    objective : str or None
         What repairs and re-optimisations maximise: ``optwind`` or ``model``
         (``services.pipeline.objectives``; the model objective reads ``recon_params``).
+        None: the default objective (``DEFAULT_OBJECTIVE``, as ``skylight plan`` and
+        ``skylight mission``) for one rover on an instance with view geometry; OPTWIND for a
+        team or an instance without view geometry (the model objective cannot score those).
     recon_params : Path or None
         The predictor's parameters (None: the repository's file).
     reoptimise_time_s : float
@@ -156,7 +159,7 @@ class SchedulerSettings:
     bus: BusSettings = field(default_factory=BusSettings)
     clock: str = "sim"
     solver: str = "routing"
-    objective: str = "optwind"
+    objective: str | None = None
     recon_params: Path | None = None
     reoptimise_time_s: float = 2.0
     reoptimise_iterations: int = 20
@@ -198,7 +201,7 @@ class SchedulerSettings:
             raise ValueError(f"rover {self.rover!r} is not in its team {list(self.team)}")
         if self.team_period_s is not None and not self.team_period_s > 0 or self.keep_out_m < 0:
             raise ValueError("team_period_s must be > 0 and keep_out_m >= 0")
-        if self.objective not in ("optwind", "model"):
+        if self.objective not in (None, "optwind", "model"):
             raise ValueError(f"objective must be optwind or model, got {self.objective!r}")
         if self.objective == "model" and self.team:
             raise ValueError("the model objective plans one rover's images; a team's "
@@ -1110,6 +1113,11 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
     t_load = time.perf_counter()
     inst, identity = load_instance_for(settings)
     load_s = time.perf_counter() - t_load
+    from services.pipeline.objectives import objective_name_for
+
+    settings = replace(settings, objective=objective_name_for(settings.objective, inst,
+                                                              team=bool(settings.team)))
+    say(f"objective {settings.objective}")
     if settings.clock == "wall":  # refused past the mission's span, warned before it
         from services.onboard.clock import check_wall_clock_span
 

@@ -600,7 +600,7 @@ class SchedulerCore:
         node = self.instance.node_index(division_of(self.instance, t_s), site)
         if node >= 0:
             self.visited.add(node)
-            image = self._image_of(node, msg.pan_deg, msg.tilt_deg)
+            image = self.instance.image_aimed(node, msg.pan_deg, msg.tilt_deg)
             if image >= 0 and any(p.accepted for p in msg.patches):
                 self.images_taken.append(image)
         rejected = []
@@ -622,17 +622,6 @@ class SchedulerCore:
             out.replan_reasons.append(
                 f"image {msg.image_id}: {len(rejected)} patch(es) rejected "
                 f"({', '.join(sorted({p.reason or 'other' for p in rejected}))})")
-
-    def _image_of(self, node: int, pan_deg: float, tilt_deg: float) -> int:
-        """The instance image of ``node`` aimed nearest (pan, tilt), within 1 degree; -1 if
-        none (an image the plan did not hold)."""
-        sl = self.instance.images_of(node)
-        if sl.stop == sl.start:
-            return -1
-        dpan = np.abs((self.instance.image_pan_deg[sl] - pan_deg + 180.0) % 360.0 - 180.0)
-        d = np.maximum(dpan, np.abs(self.instance.image_tilt_deg[sl] - tilt_deg))
-        k = int(np.argmin(d))
-        return sl.start + k if d[k] <= 1.0 else -1
 
     def _apply_command(self, msg: m.Command, out: Outputs, replaying: bool) -> None:
         if msg.action == "pause":

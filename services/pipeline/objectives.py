@@ -35,6 +35,23 @@ def recon_params(path: Path | None = None) -> Any:
         raise UserError(f"--recon-params {exc}") from None
 
 
+def objective_name_for(name: str | None, instance: Any, *, team: bool = False) -> str:
+    """The objective a scheduler or mission of ``instance`` flies: ``name``, or when None the
+    default (:data:`DEFAULT_OBJECTIVE`) for one rover on an instance with view geometry and
+    OPTWIND for a team or an instance without it (the model objective scores neither).
+    A UserError when ``name`` is the model objective and the instance cannot take it."""
+    if name is None:
+        return DEFAULT_OBJECTIVE if instance.has_view_geometry and not team else "optwind"
+    if name == "model" and not instance.has_view_geometry:
+        raise UserError(f"--objective model: the instance {instance.name!r} has no view "
+                        "geometry (a camera and footprints, from a scenario's prepare); the "
+                        "model objective cannot score it. Use --objective optwind")
+    if name == "model" and team:
+        raise UserError("--objective model: a team's schedulers maximise the OPTWIND "
+                        "objective only")
+    return name
+
+
 def objective(name: str | None, params_path: Path | None = None) -> Any:
     """The ``planner.objective`` object of ``--objective NAME`` (None: the default)."""
     from planner.objective import objective_of
@@ -65,7 +82,8 @@ def add_arguments(parser: Any, *, several: bool = False) -> None:
         parser.add_argument("--objective", default=None, choices=OBJECTIVES,
                             help="what the solver maximises: optwind (the source's eqs. 8-12) "
                                  "or model (the predicted reconstruction, planner.recon); "
-                                 f"default {DEFAULT_OBJECTIVE}")
+                                 f"default {DEFAULT_OBJECTIVE} (a team's, and an instance's "
+                                 "without view geometry: optwind)")
     parser.add_argument("--recon-params", type=Path, default=None, metavar="FILE.toml",
                         help="the predictor's parameters (default "
                              "scenarios/params/reconstructability.toml, written by "

@@ -85,3 +85,18 @@ def test_node_index_finds_division_site_pairs():
     assert inst.node_index(inst.n_divisions + 5, 0) == -1
 
 
+
+
+def test_image_aimed_finds_the_nodes_image_within_a_degree(tiny_instance):
+    """image_aimed maps a report's (pan, tilt) to the node's image: across 0/360 degrees,
+    within the tolerance in each angle, and -1 past it."""
+    inst = tiny_instance
+    node = next(n for n in range(inst.n_nodes) if inst.images_of(n).stop - inst.images_of(n).start > 1)
+    for image in range(inst.images_of(node).start, inst.images_of(node).stop):
+        pan, tilt = float(inst.image_pan_deg[image]), float(inst.image_tilt_deg[image])
+        assert inst.image_aimed(node, pan, tilt) == image
+        assert inst.image_aimed(node, pan + 360.6, tilt - 0.6) == image  # a turn and 0.6 off
+        assert inst.image_aimed(node, pan - 359.4, tilt) == image
+        assert inst.image_aimed(node, pan, tilt + 1.5) != image
+    far = float(inst.image_tilt_deg[inst.images_of(node)].max()) + 30.0
+    assert inst.image_aimed(node, 0.0, far) == -1

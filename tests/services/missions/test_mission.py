@@ -159,6 +159,93 @@ def test_cli_mission_prints_the_table(standard_mission):
         assert needle in text, text
 
 
+def test_default_mission_flies_the_model_objective_and_reports_its_prediction(standard_mission):
+    """With no --objective a pit scenario's mission plans and repairs for the model objective
+    (as `skylight plan` does). Its report gives OPTWIND's figures and, beside them, the model
+    the objective predicts of the images the ground has: the audit's prediction, made from the
+    rover's log, agrees with the one the scheduler published from its own state."""
+    import re
+
+    proc, out = standard_mission
+    rep = json.loads((out / "mission.json").read_text())
+    assert rep["offline"]["objective"] == "model"
+    for name in ("run", "fault_free"):
+        r = rep[name]
+        assert r["objective"] == "model" and 0.0 < r["predicted_pct"] <= 100.0
+        assert len(r["predicted_over_time"]) == rep["n_divisions"]
+        assert r["predicted_over_time"][-1][1] == pytest.approx(r["predicted_pct"])
+        said = [re.search(r"scheduler's last Coverage: model value ([0-9.]+) %", n)
+                for n in r["notes"]]
+        published = [float(m.group(1)) for m in said if m]
+        assert published and published[-1] == pytest.approx(r["predicted_pct"], abs=0.05), \
+            (name, published, r["predicted_pct"])
+    assert "objective model" in proc.stdout and "predicted %" in proc.stdout
+    assert "run pred." in proc.stdout
+
+
+def test_mission_picture_draws_the_prediction_beside_optwind(standard_mission, tmp_path):
+    """`skylight report` on a model-objective mission plots the predicted model of each run
+    beside OPTWIND's value: the series are there, end at the report's figures, and their
+    lines are drawn (their colours are in value.png's pixels)."""
+    import argparse
+
+    import matplotlib.colors as mcolors
+    import matplotlib.image as mpimg
+
+    from ground.report import write_report
+    from services.commands.report import mission_report
+
+    _, out = standard_mission
+    rep = json.loads((out / "mission.json").read_text())
+    data = mission_report(argparse.Namespace(scenario=TINY, input=None, rover=None),
+                          out / "mission.json")
+    names = list(data.value_series)
+    predicted = [n for n in names if n.startswith("predicted: ")]
+    assert len(names) == 6 and len(predicted) == 3, names
+    assert data.value_series[predicted[0]][1][-1] == pytest.approx(rep["run"]["predicted_pct"])
+    assert "predicted" in data.value_label
+    value_png = next(f for f in write_report(data, tmp_path) if f.name == "value.png")
+    img = (mpimg.imread(value_png)[..., :3] * 255).round()
+    plot = img[:, : int(0.7 * img.shape[1])]  # the axes; the legend is on the right
+
+    def pixels(area, i):  # matplotlib's colour cycle: series i is drawn in C{i}
+        rgb = (np.array(mcolors.to_rgb(f"C{i}")) * 255).round()
+        return int((np.abs(area - rgb) <= 3).all(axis=-1).sum())
+
+    for i, name in enumerate(names):
+        assert pixels(img, i) > 20, name  # in the legend at least
+    # the offline plan's and the fault-free run's predictions differ from every other series
+    # early on, so their lines show in the axes (the faulted run's may lie under them)
+    for name in ("predicted: fault-free run", "predicted: offline plan"):
+        assert pixels(plot, names.index(name)) > 100, name
+
+
+def test_the_objective_flown_by_default_and_what_is_refused(tiny_instance):
+    """One rule for the scheduler and the mission (``objective_name_for``): one rover on an
+    instance with view geometry flies the model objective by default; a team, or an instance
+    without view geometry, flies OPTWIND. Asking the model objective of either is a clear
+    error, and the mission's settings resolve by the same rule."""
+    from services.missions.mission import _resolve_objective
+    from services.pipeline.errors import UserError
+    from services.pipeline.objectives import objective_name_for
+
+    bare = random_instance(3)
+    assert tiny_instance.has_view_geometry and not bare.has_view_geometry
+    assert objective_name_for(None, tiny_instance) == "model"
+    assert objective_name_for(None, tiny_instance, team=True) == "optwind"
+    assert objective_name_for(None, bare) == "optwind"
+    assert objective_name_for("optwind", tiny_instance) == "optwind"
+    with pytest.raises(UserError, match="no view geometry"):
+        objective_name_for("model", bare)
+    with pytest.raises(UserError, match="team"):
+        objective_name_for("model", tiny_instance, team=True)
+    resolved, goal = _resolve_objective(MissionSettings(instance_path=Path("x.npz")), bare)
+    assert resolved.objective == "optwind" and goal is None
+    resolved, goal = _resolve_objective(MissionSettings(instance_path=Path("x.npz")),
+                                        tiny_instance)
+    assert resolved.objective == "model" and goal.name == "model"
+
+
 def test_report_value_over_time_never_decreases(standard_mission):
     """Accepted views only accumulate: the model value by division end never drops."""
     _, out = standard_mission

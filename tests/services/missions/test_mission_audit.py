@@ -286,3 +286,88 @@ def test_a_rover_that_saved_nothing_drove_nothing(tmp_path):
     with RoverOutbox(tmp_path / "rover.sqlite", "r1"):
         pass
     assert RoverEnd.read(tmp_path / "rover.sqlite") == RoverEnd()
+
+
+def _aimed_report(inst, seq: int, node: int, image: int, verdicts, tilt_shift_deg: float = 0.0):
+    """An image report of ``image`` at ``node``, mid-division, with each patch's verdict."""
+    from schemas.messages import ImageReport, PatchResult
+
+    t_s = (int(inst.node_division[node]) + 0.5) * inst.division_length_s
+    patches = [PatchResult(patch=p, accepted=reason is None, reason=reason,
+                           ratings_deg={n: 5.0 for n in inst.rating_names})
+               for p, reason in verdicts]
+    msg = ImageReport(sender="r1", seq=seq, image_id=f"img{seq}", t_s=t_s,
+                      site=inst.site_names[int(inst.node_site[node])],
+                      pan_deg=float(inst.image_pan_deg[image]) % 360.0,
+                      tilt_deg=float(inst.image_tilt_deg[image]) + tilt_shift_deg,
+                      patches=patches)
+    return t_s, msg.model_dump_json().encode()
+
+
+def test_model_objective_audit_predicts_from_the_images_the_rover_kept(tiny_instance, tmp_path):
+    """Under the model objective the audit maps each image report to the instance's image (the
+    node of its division and site, its pan and tilt), leaves out an image whose every patch
+    was rejected and one the instance does not hold, and gives by division end what the
+    objective predicts of the images and views the ground had by then."""
+    from planner.solvers import solve_checked
+    from services.missions.mission_audit import predicted_of_views
+    from services.pipeline.objectives import objective
+
+    inst, goal = tiny_instance, objective("model")
+    plan, _ = solve_checked("greedy", inst, time_limit_s=5.0, seed=0, objective=goal)
+    route = plan.nodes
+
+    def patches_of(image):
+        return [int(p) for p in inst.view_patch[inst.view_image == image]][:3] or [0]
+
+    kept = [(n, i) for n in route for i in range(inst.images_of(n).start, inst.images_of(n).stop)]
+    other = next(n for n in range(inst.n_nodes)
+                 if n not in route and inst.images_of(n).stop > inst.images_of(n).start)
+    node0, image0 = kept[0]
+    assert inst.image_aimed(node0, float(inst.image_pan_deg[image0]),
+                            float(inst.image_tilt_deg[image0]) + 20.0) == -1
+    reports = [(n, i, [(p, None) for p in patches_of(i)], 0.0) for n, i in kept] + [
+        (node0, image0, [(0, None)], 20.0),  # aimed where the instance has no image
+        (other, inst.images_of(other).start,  # every patch rejected
+         [(p, "blur") for p in patches_of(inst.images_of(other).start)], 0.0)]
+    with RoverOutbox(tmp_path / "rover.sqlite", "r1") as box:
+        for node, image, verdicts, shift in reports:
+            t_s, payload = _aimed_report(inst, 0, node, image, verdicts, shift)
+            box.add("image", "skylight/r1/image", t_s,
+                    lambda s, n=node, i=image, v=verdicts, d=shift: _aimed_report(inst, s, n, i, v, d)[1],
+                    image_id=f"i{image}-{shift}", n_patches=len(verdicts),
+                    n_accepted=sum(r is None for _p, r in verdicts))
+    rec = RunRecord(label="model", faults_path=None, faults=[], wall_s=1.0, rate=1.0,
+                    finished=True, rover_log=tmp_path / "rover.sqlite",
+                    journal=tmp_path / "journal.sqlite", rover="r1")
+    r = audit_run(inst, rec, goal)
+    assert r.objective == "model" and r.predicted_over_time is not None
+    assert audit_run(inst, rec).predicted_pct is None  # OPTWIND's audit predicts nothing more
+
+    def expected(until_s):
+        def due(node):
+            return (int(inst.node_division[node]) + 0.5) * inst.division_length_s <= until_s
+        patch = np.array([p for n, _i, vs, _d in reports if due(n) for p, why in vs
+                          if why is None], dtype=np.int64)
+        ratings = np.full((patch.size, inst.n_ratings), 5.0)
+        images = np.array([i for n, i in kept if due(n)], dtype=np.int64)
+        return predicted_of_views(inst, goal, patch, ratings, images)
+
+    ends = [(k + 1) * inst.division_length_s for k in range(inst.n_divisions)]
+    assert [v for _t, v in r.predicted_over_time] == pytest.approx([expected(t) for t in ends])
+    # what the objective predicts of the plan itself: every image it planned was kept
+    assert r.predicted_pct == pytest.approx(goal.score(inst, route).model_value_pct)
+    assert r.predicted_pct > 10.0
+
+
+def test_offline_plan_under_the_model_objective_says_what_it_predicts(tiny_instance):
+    """Under the model objective the offline plan also reports its predicted model, by
+    division end too, ending at the plan's prediction; under OPTWIND it has none."""
+    from services.pipeline.objectives import objective
+
+    goal = objective("model")
+    off = offline_plan(tiny_instance, "greedy", 5.0, 0, objective=goal)
+    assert off["objective"] == "model" and 10.0 < off["predicted_pct"] <= 100.0
+    assert len(off["predicted_over_time"]) == tiny_instance.n_divisions
+    assert off["predicted_over_time"][-1][1] == pytest.approx(off["predicted_pct"])
+    assert "predicted_pct" not in offline_plan(tiny_instance, "greedy", 5.0, 0)

@@ -244,3 +244,12 @@ def test_first_rover_lost_the_next_takes_over(tmp_path):
     rep = json.loads((out / "mission.json").read_text())
     assert rep["run"]["lost"].keys() == {"r1"} and rep["run"]["accepted_views_lost"] == 0
     assert rep["value_ratio_vs_survivors_alone"] >= 0.9
+
+
+def test_team_mission_refuses_the_model_objective():
+    """A team's schedulers maximise OPTWIND only: `--objective model` on a team scenario is
+    refused before anything starts, saying so (no silent OPTWIND)."""
+    proc = run_skylight("mission", str(TINY_TEAM), "--objective", "model", timeout=120)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert "--objective model" in proc.stderr and "OPTWIND" in proc.stderr
+    assert "Traceback" not in proc.stderr
