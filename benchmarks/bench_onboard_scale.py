@@ -68,6 +68,9 @@ def main(argv: list[str] | None = None) -> int:
         path = Path(tmp) / "journal.sqlite"
         journal = Journal(path, scenario=inst.name, instance_hash=inst.input_hash or "h")
         core = SchedulerCore(inst, journal, CoreSettings(objective=goal), lambda: 0.0)
+        t0 = time.perf_counter()
+        goal.warm(inst)  # as the scheduler service does while loading
+        print(f"objective {goal.name}: tables built in {time.perf_counter() - t0:.2f} s")
         core.recover()
         t0 = time.perf_counter()
         pub = core.replan("start", budget_s=1.0)  # what the service does first

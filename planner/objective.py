@@ -79,6 +79,8 @@ class Objective(Protocol):
     def bound(self, instance: Instance, state: MissionState | None,
               nodes: Sequence[int] | np.ndarray) -> float: ...
 
+    def warm(self, instance: Instance) -> None: ...
+
 
 @dataclass(frozen=True)
 class OptwindObjective:
@@ -113,6 +115,9 @@ class OptwindObjective:
         scorer.add_many(nodes)
         return float(scorer.total)
 
+    def warm(self, instance: Instance) -> None:
+        """Nothing to build ahead: OPTWIND's scorer needs no per-instance table."""
+
 
 @dataclass(frozen=True)
 class ModelObjective:
@@ -146,6 +151,14 @@ class ModelObjective:
         """No route is worth more: every achievable patch certain and shown (the value of
         all nodes at once would build every pair of their images)."""
         return float(self.achievable(instance, state).sum())
+
+    def warm(self, instance: Instance) -> None:
+        """Build the instance's cached tables now (the view table, each node's footprint
+        patches: about a second on a million-view pit), so that a scheduler's first plan,
+        which has a budget of its own, does not pay for them."""
+        from planner.recon.table import node_patches, view_table
+
+        node_patches(view_table(instance))
 
     def with_match(self, match: Any) -> ModelObjective:
         """The same objective with another match rule

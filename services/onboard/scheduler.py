@@ -1151,6 +1151,9 @@ def main(settings: SchedulerSettings, *, stop: threading.Event | None = None,
         clock.now_s,
         observe_t=_follow_rover(clock), skew_bound_s=skew_bound)
     t0 = time.perf_counter()
+    core.objective.warm(inst)  # its tables now, not inside the first plan's budget
+    load_s += time.perf_counter() - t0
+    t0 = time.perf_counter()
     replayed = core.recover()
     recover_s = time.perf_counter() - t0
     say(f"journal {settings.journal}: {replayed} accepted messages replayed in "

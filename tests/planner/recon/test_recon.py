@@ -527,3 +527,17 @@ def test_node_patches_are_each_nodes_footprint_union_by_either_path(tiny_instanc
     ptr2, patch2 = table_module.node_patches(table)
     np.testing.assert_array_equal(ptr2, ptr)
     np.testing.assert_array_equal(patch2, patch)
+
+
+def test_warming_the_model_objective_builds_its_tables(params):
+    """warm() builds the view table and the node footprints a first plan would build, so the
+    scorer finds them cached; OPTWIND's warm builds nothing and does not fail."""
+    from planner.objective import OPTWIND
+    from planner.recon import table as table_module
+
+    inst = _chain(5, 2, 4)
+    assert inst not in table_module._TABLES
+    objective_of("model", params).warm(inst)
+    table = table_module._TABLES[inst]
+    assert table in table_module._NODE_PATCHES
+    OPTWIND.warm(inst)
