@@ -392,8 +392,7 @@ def _run_on(settings: MissionSettings, inst: Instance, inst_args: list[str], wor
     endpoint = net.endpoint
     sched = _Proc("scheduler", scheduler_argv(
         inst_args, settings.rover, journal, endpoint, settings.solver,
-        (*(("--objective", settings.objective) if settings.objective else ()),
-         *settings.scheduler_args,
+        ("--objective", str(settings.objective), *settings.scheduler_args,
          *net.child_args(f"scheduler-{settings.rover}")),
         settings.clock), work / "scheduler.log")
     rover = _Proc("rover", rover_argv(inst_args, settings.rover, outbox, endpoint, faults_path,
@@ -616,8 +615,7 @@ def _resolve_objective(settings: MissionSettings, inst: Instance
     from services.pipeline.objectives import objective, objective_name_for
 
     name = objective_name_for(settings.objective, inst)
-    goal = objective(name)
-    return replace(settings, objective=name), (None if goal.name == "optwind" else goal)
+    return replace(settings, objective=name), (None if name == "optwind" else objective(name))
 
 
 def main(settings: MissionSettings, on_event: EventCallback | None = None) -> MissionResult:

@@ -36,7 +36,7 @@ from services.missions.data_audit import data_audit
 from services.missions.flown_limits import hard_limit_breaches
 from services.onboard.faults import ResolvedFault
 from services.onboard.journal import MessageRow, PlanRow, read_messages, read_plans
-from services.onboard.mission_state import build_mission_state
+from services.onboard.mission_state import build_mission_state, reported_node_image
 from services.onboard.rover_outbox import ReportRow, read_meta, read_reports, read_stats
 
 
@@ -193,8 +193,9 @@ def offline_plan(inst: Instance, solver: str, time_limit_s: float, seed: int,
                                 seed=seed, objective=objective)
     score = score_route(inst, plan.nodes)
     ends = division_ends_s(inst)
-    over_time = [(t, score_route(inst, [v.node for v in plan.visits if v.depart_s <= t + 1e-6])
-                  .model_value_pct) for t in ends]
+    done_by = [[v.node for v in plan.visits if v.depart_s <= t + 1e-6] for t in ends]
+    over_time = [(t, score_route(inst, nodes).model_value_pct)
+                 for t, nodes in zip(ends, done_by, strict=True)]
     n_images = sum(inst.images_of(v.node).stop - inst.images_of(v.node).start for v in plan.visits)
     out = {"solver": plan.solver, "solve_time_s": plan.solve_time_s, "visits": len(plan.visits),
            "value_total": score.total, "model_value_pct": score.model_value_pct,
@@ -203,10 +204,8 @@ def offline_plan(inst: Instance, solver: str, time_limit_s: float, seed: int,
     if objective is not None and objective.name != "optwind":
         out["objective"] = objective.name
         out["predicted_pct"] = float(objective.score(inst, plan.nodes).model_value_pct)
-        out["predicted_over_time"] = [
-            (t, float(objective.score(inst, [v.node for v in plan.visits
-                                             if v.depart_s <= t + 1e-6]).model_value_pct))
-            for t in ends]
+        out["predicted_over_time"] = [(t, float(objective.score(inst, nodes).model_value_pct))
+                                      for t, nodes in zip(ends, done_by, strict=True)]
     return out
 
 
@@ -280,19 +279,18 @@ def _timed_views(log: RoverLog, rating_names: tuple[str, ...],
 def _timed_images(inst: Instance, log: RoverLog, arrive_s: dict[int, float] | None = None
                   ) -> tuple[np.ndarray, np.ndarray]:
     """(t_s, image) of every instance image the rover kept (at least one patch accepted),
-    in log order, as the scheduler counts them (``Instance.image_aimed`` at the node of the
-    report's division and site); times and arrivals as :func:`_timed_views`. Reports of no
-    node or no instance image (an image the plan did not hold) are left out."""
-    from planner.feasibility.rules import division_of
-
+    in log order, as the scheduler counts them
+    (``services.onboard.mission_state.reported_node_image``); times and arrivals as
+    :func:`_timed_views`. Reports of no node or no instance image (an image the plan did not
+    hold) are left out."""
     site_index = {n: i for i, n in enumerate(inst.site_names)}
     times, images = [], []
     for k, (row, rep) in enumerate(log.images()):
         if (arrive_s is not None and k not in arrive_s) or rep.site not in site_index \
                 or not any(p.accepted for p in rep.patches):
             continue
-        node = inst.node_index(division_of(inst, row.t_s), site_index[rep.site])
-        image = inst.image_aimed(node, rep.pan_deg, rep.tilt_deg) if node >= 0 else -1
+        _, image = reported_node_image(inst, site_index[rep.site], row.t_s, rep.pan_deg,
+                                       rep.tilt_deg)
         if image >= 0:
             times.append(row.t_s if arrive_s is None else arrive_s[k])
             images.append(image)

@@ -16,7 +16,21 @@ from collections.abc import Iterable
 import numpy as np
 from numpy.typing import ArrayLike
 
+from planner.feasibility import division_of
+from planner.problem import Instance
 from planner.state import MissionState
+
+
+def reported_node_image(instance: Instance, site: int, t_s: float, pan_deg: float,
+                        tilt_deg: float) -> tuple[int, int]:
+    """The (node, image) an image report stands for: the node of ``t_s``'s division at
+    ``site`` (a site index), and its image aimed at (pan, tilt) (``Instance.image_aimed``);
+    -1 for either that the instance does not hold. The scheduler keeps the images it applies
+    by this, and the mission audit recounts them from the rover's log by the same rule."""
+    node = instance.node_index(division_of(instance, t_s), site)
+    if node < 0:
+        return -1, -1
+    return node, instance.image_aimed(node, pan_deg, tilt_deg)
 
 
 def build_mission_state(n_ratings: int, *, site: int, t_s: float = 0.0,

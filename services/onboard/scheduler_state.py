@@ -64,7 +64,7 @@ from planner.state import MissionState
 from schemas import messages as m
 from services.onboard.bus import parse_key
 from services.onboard.journal import Journal, MessageRow, PlanRow, state_to_json
-from services.onboard.mission_state import build_mission_state
+from services.onboard.mission_state import build_mission_state, reported_node_image
 from services.onboard.scheduler_team import TeamKnowledge, first_pairs, news_fields
 
 
@@ -596,11 +596,10 @@ class SchedulerCore:
         return None
 
     def _apply_image(self, msg: m.ImageReport, t_s: float, out: Outputs, replaying: bool) -> None:
-        site = self._site_index[msg.site]
-        node = self.instance.node_index(division_of(self.instance, t_s), site)
+        node, image = reported_node_image(self.instance, self._site_index[msg.site], t_s,
+                                          msg.pan_deg, msg.tilt_deg)
         if node >= 0:
             self.visited.add(node)
-            image = self.instance.image_aimed(node, msg.pan_deg, msg.tilt_deg)
             if image >= 0 and any(p.accepted for p in msg.patches):
                 self.images_taken.append(image)
         rejected = []
