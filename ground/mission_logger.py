@@ -45,6 +45,7 @@ from ground.scene import (
     log_pairs,
     log_plan,
     log_prepared,
+    log_value_names,
     map_xy,
     point_radius_m,
     route_xyz,
@@ -96,6 +97,7 @@ class _RoverTrack:
     heartbeat_s: float | None = None  # the rover's promise: a state at least this often
     state: np.ndarray | None = None
     board: AlertBoard = field(default_factory=AlertBoard)
+    objective: str = "optwind"  # what the value series are by, as the legend names them
 
 
 class MissionLogger:
@@ -373,6 +375,9 @@ class MissionLogger:
                                 self.geom.score_single)
         changed = track.state is None or not np.array_equal(track.state, state)
         track.state = state
+        if msg.objective != track.objective:  # the legend says which figure is plotted
+            track.objective = msg.objective
+            log_value_names(self.sink, rover, msg.objective)
         log_coverage(self.sink, self.geom, rover, state, model_value_pct=msg.model_value_pct,
                      projected_value_pct=msg.model_value_if_plan_completes_pct,
                      pictures=changed)

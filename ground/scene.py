@@ -283,15 +283,28 @@ def _log_map(sink: TelemetrySink, geom: SceneGeometry) -> None:
                    show_labels=False, static=True)
 
 
-def log_coverage_mesh(sink: TelemetrySink, geom: SceneGeometry, rover: str) -> None:
+#: What the "Model value (%)" plot's figures are under each objective: the two are not the
+#: same number (on tiny, a plan's 79 % of OPTWIND's value is a 32 % predicted model).
+VALUE_MEANING = {"optwind": "OPTWIND value", "model": "predicted model"}
+
+
+def log_value_names(sink: TelemetrySink, rover: str, objective: str = "optwind") -> None:
+    """The legend names of ``rover``'s value series, saying which ``objective`` they are by
+    (static: a later call renames them, as the ground learns the scheduler's objective)."""
+    meaning = VALUE_MEANING.get(objective, objective)
+    sink.log_series_style(paths.value(rover, "achieved"), f"{rover} {meaning}, achieved",
+                          np.array([38, 170, 90]))
+    sink.log_series_style(paths.value(rover, "projected"),
+                          f"{rover} {meaning}, if the plan completes", np.array([120, 160, 255]))
+
+
+def log_coverage_mesh(sink: TelemetrySink, geom: SceneGeometry, rover: str,
+                      objective: str = "optwind") -> None:
     """One rover's patch mesh (static, no colours), its 'no view' colours and wall at time 0,
-    and the legend names of its value series."""
+    and the legend names of its series (the value's by ``objective``)."""
     pv, pf = patch_mesh(geom.patch_corners_m, geom.normals(), 1.5 * patch_offset_m(geom))
     sink.log_mesh(paths.coverage(rover), pv, pf, static=True)
-    sink.log_series_style(paths.value(rover, "achieved"), f"{rover} achieved",
-                          np.array([38, 170, 90]))
-    sink.log_series_style(paths.value(rover, "projected"), f"{rover} if the plan completes",
-                          np.array([120, 160, 255]))
+    log_value_names(sink, rover, objective)
     sink.log_series_style(paths.distance(rover), f"{rover} driven", TRAIL_COLOR)
     sink.log_series_style(paths.image_count(rover, "accepted"), f"{rover} accepted",
                           ACCEPTED_COLOR)
@@ -432,21 +445,22 @@ def log_plan(sink: TelemetrySink, geom: SceneGeometry, rover: str, version: int,
 
 def log_wire_plan(sink: TelemetrySink, geom: SceneGeometry, plan: Plan, *, rover: str = "r1",
                   start_site: str | None = None,
-                  coverage_after_visit: Sequence[tuple[np.ndarray, float]] | None = None) -> None:
+                  coverage_after_visit: Sequence[tuple[np.ndarray, float]] | None = None,
+                  objective: str = "optwind") -> None:
     """A whole plan recording from a ``schemas.plan.Plan`` (``skylight plan --rerun``).
 
     Logs the route, every planned image as the moving ``planned_camera`` frustum with rays
     to its patches (beside it, not under it), the rover at each visit, and, when
     ``coverage_after_visit`` is given (one ``(state (P,), model_value_pct)`` per visit, e.g.
     from ``planner.scoring.score_route`` on each prefix of the route), the coverage colours
-    and model value at each visit's departure.
+    and model value at each visit's departure (by ``objective``, named in the legend).
     """
     index = geom.site_index()
     unknown = sorted({v.site for v in plan.visits if v.site not in index})
     if unknown:
         raise ValueError(f"plan v{plan.version} names sites the scene does not have: "
                          f"{', '.join(unknown)}")
-    log_coverage_mesh(sink, geom, rover)
+    log_coverage_mesh(sink, geom, rover, objective)
     start = index.get(start_site) if start_site else None
     log_plan(sink, geom, rover, plan.version, [index[v.site] for v in plan.visits],
              [v.start_s for v in plan.visits], from_site=start, made_at_s=plan.made_at_s,

@@ -360,9 +360,14 @@ class Coverage(Header):
     patches : list of PatchCoverage
         Patches with at least one view attempt or a positive best score.
     model_value_pct : float
-        ``100 * value / max_possible`` of what is accepted so far.
+        What is accepted so far, by ``objective``: ``100 * value / max_possible`` under
+        ``optwind`` (eqs. 8-12); the predicted model's share of the achievable wall under
+        ``model``.
     model_value_if_plan_completes_pct : float
         The same, if the rest of the current plan is carried out as planned.
+    objective : {"optwind", "model"}
+        The scheduler's objective, which the two figures are by (a sender of before this
+        field sent OPTWIND's).
     """
 
     t_s: MissionTime
@@ -370,6 +375,7 @@ class Coverage(Header):
     patches: list[PatchCoverage] = Field(max_length=MAX_INDEX)
     model_value_pct: float = Field(ge=0.0, le=100.0)
     model_value_if_plan_completes_pct: float = Field(ge=0.0, le=100.0)
+    objective: Literal["optwind", "model"] = "optwind"
 
 
 EventKind = Literal[

@@ -102,7 +102,7 @@ def record_plan(target: str, prep, plan, msg, objective=None) -> None:
     try:
         log_prepared(sink, geom)
         log_wire_plan(sink, geom, msg, start_site=inst.site_names[inst.start_site],
-                      coverage_after_visit=after)
+                      coverage_after_visit=after, objective=goal.name)
     finally:
         sink.close()
 

@@ -926,7 +926,8 @@ class SchedulerCore:
                 "model_value_pct": min(100.0, float(
                     now_score.model_value_pct if self.objective.name == "optwind"
                     else self.objective.score(inst, [], state).model_value_pct)),
-                "model_value_if_plan_completes_pct": min(100.0, float(plan_score.model_value_pct))}
+                "model_value_if_plan_completes_pct": min(100.0, float(plan_score.model_value_pct)),
+                "objective": self.objective.name}
 
     def team_pairs(self) -> dict[int, tuple]:
         """A team mission: patch -> the two views (``(rover, image_id, patch)``) that first

@@ -236,3 +236,22 @@ def test_the_storage_on_board_is_a_time_series_when_the_rover_reports_it(geom):
     MissionLogger(plain, geom, log_scene=False).handle("r1", "state", _state(9, 0.0, site="S01"))
     assert plain.of("scalar", paths.storage("r1")) == []
     assert plain.of("scalar", paths.distance("r1"))  # the state was logged
+
+
+def test_value_legend_names_the_schedulers_objective(geom):
+    """The value plot's legend says OPTWIND until a coverage report says the scheduler flies
+    the model objective; then it names the predicted model, once."""
+    cov = [m for _, k, m in synthetic_mission(geom, n_visits=4, seed=5) if k == "coverage"]
+    s = MemorySink()
+    logger = MissionLogger(s, geom, log_scene=False)
+    logger.handle("r1", "coverage", cov[0])
+    names = [r.data["name"] for r in s.of("series_style", paths.value("r1", "achieved"))]
+    assert names == ["r1 OPTWIND value, achieved"]
+    for i, msg in enumerate(cov[1:3]):
+        logger.handle("r1", "coverage", msg.model_copy(update={"objective": "model",
+                                                                "seq": msg.seq + 100 + i}))
+    names = [r.data["name"] for r in s.of("series_style", paths.value("r1", "achieved"))]
+    assert names == ["r1 OPTWIND value, achieved", "r1 predicted model, achieved"]
+    (projected,) = [r.data["name"] for r in s.of("series_style", paths.value("r1", "projected"))
+                    if "predicted" in r.data["name"]]
+    assert projected == "r1 predicted model, if the plan completes"

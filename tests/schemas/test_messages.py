@@ -79,6 +79,18 @@ def test_decode_errors_name_field_and_reason(payload, field, words):
     assert field in str(err.value)
 
 
+def test_coverage_objective_is_one_of_the_two():
+    """A coverage report without ``objective`` (a sender of before it) is OPTWIND's; an
+    unknown one is refused, naming the field and the two it may be."""
+    raw = _raw(ALL[3][1])
+    assert raw.pop("objective") == "optwind"
+    assert m.decode("coverage", json.dumps(raw)).objective == "optwind"
+    with pytest.raises(m.MessageError) as err:
+        m.decode("coverage", json.dumps({**raw, "objective": "points"}))
+    assert err.value.field == "objective"
+    assert "optwind" in err.value.reason and "model" in err.value.reason
+
+
 def test_nested_field_path():
     """An error inside a list names the full dotted path."""
     raw = _raw(_image())

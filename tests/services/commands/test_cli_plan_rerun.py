@@ -33,3 +33,8 @@ def test_plan_rerun_records_scene_route_and_every_planned_image(tmp_path, capsys
     last = value[-1].components["Scalars:scalars"]
     last = last[0] if isinstance(last, list) else last
     assert abs(float(last) - plan["score"]["model_value_pct"]) < 1e-6
+    # the default objective on a pit is the predicted model, and the legend says so
+    assert plan["score"]["objective"] == "model"
+    style = [r for r in ents[paths.value("r1", "achieved")] if "SeriesLines:names" in r.components]
+    names = style[-1].components["SeriesLines:names"]
+    assert "r1 predicted model, achieved" in (names if isinstance(names, list) else [names])

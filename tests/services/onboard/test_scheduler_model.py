@@ -60,6 +60,21 @@ def test_the_first_plan_is_made_for_the_model_objective(core, tiny_instance):
     assert check_plan(tiny_instance, core.current.plan, core.mission_state()) == []
 
 
+def test_coverage_says_which_objective_its_figures_are_by(core, tiny_instance, tmp_path):
+    """The Coverage message names the model objective, so the ground's legend can; a scheduler
+    flying OPTWIND names OPTWIND."""
+    fields = core.coverage_fields()
+    assert fields["objective"] == "model"
+    assert m.Coverage(sender="r1", seq=1, **fields).objective == "model"
+    clock = SimClock()
+    j = Journal(tmp_path / "o.sqlite", scenario=tiny_instance.name, instance_hash="h")
+    other = SchedulerCore(tiny_instance, j, CoreSettings(), clock.now_s, observe_t=clock.observe)
+    other.recover()
+    other.replan("start")
+    assert other.coverage_fields()["objective"] == "optwind"
+    j.close()
+
+
 def test_taken_images_count_and_a_rejected_image_does_not(core, tiny_instance, model):
     """An image with an accepted patch joins the state's images; one whose every patch was
     rejected does not: it adds no edge to the view graph and nothing to the value."""
