@@ -481,11 +481,14 @@ def per_pit(rows: Sequence[dict]) -> dict[str, dict[str, Any]]:
     pits: dict[str, Any] = {}
     for pit in sorted({r["pit"] for r in rows}):
         mine = [r for r in rows if r["pit"] == pit]
+        # OPTWIND's value over the plans it scores (the full view set has none)
+        scored = [r for r in mine if math.isfinite(r["optwind_pct"])]
         pits[pit] = {"plans": len(mine),
                      "spearman": rank_correlation([r["predicted_pct"] for r in mine],
                                                   [r["reconstructed_pct"] for r in mine]),
-                     "spearman_optwind": rank_correlation([r["optwind_pct"] for r in mine],
-                                                          [r["reconstructed_pct"] for r in mine]),
+                     "spearman_optwind": rank_correlation(
+                         [r["optwind_pct"] for r in scored],
+                         [r["reconstructed_pct"] for r in scored]),
                      "max_abs_error_pct": max(abs(r["error_pct"]) for r in mine),
                      "within_10_points": int(sum(abs(r["error_pct"]) <= 10.0 for r in mine))}
     return pits

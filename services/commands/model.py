@@ -165,7 +165,7 @@ def run(args: argparse.Namespace) -> int:
         row = run_loop(prep, plan, args.out, cache_dir=args.cache_dir, reconstruct_params=rparams,
                        eval_params=eparams, on_step=on_step, matching=args.matching,
                        pose_error=pose_error)
-        if both and plan.label != "fullview":  # its images are not the instance's
+        if both and (plan.label != "fullview" or plan.instance is not None):
             mp = predict_plan(prep, plan, recon)
             row.update(objective=plan.objective, model_predicted_pct=mp.coverage_pct,
                        model_predicted_value_m2=mp.value,
@@ -206,7 +206,7 @@ def run(args: argparse.Namespace) -> int:
     if problems:
         text += "\n\n" + problems
         (args.out / "table1.md").write_text(text + "\n")
-    # the full view set's images are not the instance's: it has no prediction to rank
+    # every plan the predictor scored (the full view set too, through its own instance)
     ranked = [r for r in rows if "model_predicted_pct" in r]
     if both and ranked:
         text += "\n\n" + _ranking(ranked, args.out, prep.scenario.name, table)
@@ -232,8 +232,11 @@ def _ranking(rows: list[dict], out: Path, scenario: str, table: dict) -> str:
     labels = [r["plan"] for r in rows]
     got = [float(r.get("coverage_achievable_pct", 0.0)) for r in rows]
     pred = [float(r["model_predicted_pct"]) for r in rows]
-    optw = [float(r["model_value_pct"]) for r in rows]
-    rho_model, rho_optw = rank_correlation(pred, got), rank_correlation(optw, got)
+    # OPTWIND's value over the plans it scores (the full view set credits no patch)
+    scored = [(float(r["model_value_pct"]), g) for r, g in zip(rows, got, strict=True)
+              if r.get("model_value_pct") is not None and np.isfinite(r["model_value_pct"])]
+    rho_model = rank_correlation(pred, got)
+    rho_optw = rank_correlation([v for v, _ in scored], [g for _, g in scored])
     path = plot_ranking(labels, pred, got, out / "ranking.png",
                         title=f"{scenario}: predicted against reconstructed achievable coverage, "
                               f"Spearman {rho_model:.2f} over {len(rows)} plans")

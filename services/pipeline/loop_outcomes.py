@@ -36,8 +36,7 @@ def _coverage(values: list[Any], n: int) -> np.ndarray:
     return out
 
 
-def _check_images(prep: Any, images: list[int], sites: list[str], where: str) -> str:
-    inst = prep.instance
+def _check_images(inst: Any, images: list[int], sites: list[str], where: str) -> str:
     node_of = np.searchsorted(inst.node_image_ptr, np.asarray(images), side="right") - 1
     for img, node, site in zip(images, node_of.tolist(), sites, strict=True):
         if not 0 <= img < inst.n_images:
@@ -113,7 +112,7 @@ def campaign_outcomes(out_dir: Path, *, on_skip: Callable[[str], None]) -> list[
             continue
         prep = prepare(base, cache_dir=cache, scenario=scenario)
         imgs = [int(r["image"]) for r in loop["images"]]
-        why = _check_images(prep, imgs, [r["site"] for r in loop["images"]], str(run))
+        why = _check_images(prep.instance, imgs, [r["site"] for r in loop["images"]], str(run))
         if why:
             on_skip(why)
             continue
@@ -156,7 +155,15 @@ def table_outcomes(out_dir: Path, *, on_skip: Callable[[str], None]) -> list[Any
         prep = preps[scen]
         status = {s["name"]: s for s in rec.get("image_status", [])}
         imgs = [int(c["image"]) for c in cams["images"]]
-        why = _check_images(prep, imgs, [c["site"] for c in cams["images"]], str(d))
+        inst = prep.instance
+        if label == "fullview":
+            # the full view set's images are an instance of their own, rebuilt as the
+            # loop built the set (services.pipeline.model_table.full_view_plan)
+            own = _full_view_instance(prep, str(d), on_skip)
+            if own is None:
+                continue
+            inst = own
+        why = _check_images(inst, imgs, [c["site"] for c in cams["images"]], str(d))
         if why:
             on_skip(why)
             continue
@@ -168,14 +175,32 @@ def table_outcomes(out_dir: Path, *, on_skip: Callable[[str], None]) -> list[Any
         pairs = verified_pairs(d / "model" / "colmap" / "database.db",
                                {Path(c["name"]).name: int(c["image"]) for c in cams["images"]},
                                on_skip=on_skip)
-        got.append(Outcome(pit=prep.scenario.name, label=label, instance=prep.instance,
+        got.append(Outcome(pit=prep.scenario.name, label=label, instance=inst,
                            images=np.asarray(imgs, dtype=np.int64),
                            model=np.asarray(model, dtype=np.int64), coverage=cov,
                            coverage_achievable_pct=float(row.get("coverage_achievable_pct")
                                                          or 0.0),
-                           optwind_pct=float(row.get("model_value_pct", np.nan)),
+                           # None: a reference OPTWIND does not score (the full view set)
+                           optwind_pct=float(row.get("model_value_pct") if
+                                             row.get("model_value_pct") is not None else np.nan),
                            pairs=pairs))
     return got
+
+
+def _full_view_instance(prep: Any, where: str, on_skip: Callable[[str], None]) -> Any:
+    """The full view set's own instance for ``prep`` (None, said through ``on_skip``, when
+    the scenario has no [full_view_set] or no view geometry)."""
+    from services.pipeline.model_table import full_view_plan
+
+    try:
+        own = full_view_plan(prep).instance
+    except UserError as exc:
+        on_skip(f"{where}: {exc}")
+        return None
+    if own is None:
+        on_skip(f"{where}: the instance has no view geometry to rebuild the full view set's "
+                "footprints")
+    return own
 
 
 def read_outcomes(folders: list[Path], *, on_skip: Callable[[str], None]) -> list[Any]:

@@ -50,6 +50,9 @@ class PlanImages:
     plan_s: float
     objective: str = "optwind"  # what the plan was made for ("-" for a reference)
     nodes: tuple[int, ...] = ()  # a solver's route (references have none)
+    # the instance the images' ids index, where it is not the prepared one (the full view
+    # set's images are an instance of their own: planner.recon.image_set)
+    instance: Any = None
 
 
 @dataclass(frozen=True)
@@ -67,7 +70,8 @@ def predict_plan(prep: Any, plan: PlanImages, params: Any) -> ModelPrediction:
     """The predictor's view of ``plan``'s images (whatever objective made the plan)."""
     from planner.recon.predict import predict
 
-    pred = predict(prep.instance, [int(img.image) for _, img in plan.images], params)
+    inst = plan.instance if plan.instance is not None else prep.instance
+    pred = predict(inst, [int(img.image) for _, img in plan.images], params)
     return ModelPrediction(coverage_pct=pred.coverage_pct, value=pred.value,
                            registered=pred.n_registered, models=pred.model_sizes,
                            patch_probability=pred.patch_probability)
@@ -125,7 +129,9 @@ def reference_plan(prep: Any, which: str, n_images: int, seed: int = 0,
 
 def full_view_plan(prep: Any) -> PlanImages:
     """The ``fullview`` reference (see the module docstring). Its images are numbered in the
-    set's own order (``PlannedImage.image``), not the instance's, and serve no patch."""
+    set's own order (``PlannedImage.image``), not the instance's, and serve no patch; they are
+    the images of the plan's own ``instance`` (:func:`images_instance`), which the predictor
+    reads."""
     import shapely
     from shapely.geometry import Polygon
 
@@ -172,8 +178,44 @@ def full_view_plan(prep: Any) -> PlanImages:
             image=i, t_s=t_s, time_utc=plan_io._utc(start, t_s),
             site=names[int(fvs.image_site[i])], pan_deg=float(fvs.image_pan_deg[i]),
             tilt_deg=float(fvs.image_tilt_deg[i]), patches=(), ratings_deg=())))
+    own = images_instance(prep, [img for _, img in images]) if inst.has_view_geometry else None
     return PlanImages("fullview", images, np.zeros(inst.n_patches), float("nan"),
-                      time.perf_counter() - t0, "-")
+                      time.perf_counter() - t0, "-", instance=own)
+
+
+def images_instance(prep: Any, images: list[Any]) -> Any:
+    """The prepared instance with ``images`` (``schemas.plan.PlannedImage``, numbered 0, 1,
+    ... in order) as its only nodes and images (:func:`planner.recon.image_set.
+    instance_of_images`): each image's footprint on the prior (:mod:`planner.recon.footprint`,
+    lit as at its division's centre, as the instance's own images are without lighting
+    samples) and the sun at its own time."""
+    from planner.model.photometry import PhotometryParams
+    from planner.recon.footprint import image_footprints, lit_rows_of, shade_shown
+    from planner.recon.image_set import instance_of_images
+    from services.pipeline import convert
+
+    s, geo, inst = prep.scenario, prep.geometry, prep.instance
+    index = {n: i for i, n in enumerate(inst.site_names)}
+    site = np.array([index[img.site] for img in images], dtype=np.int64)
+    t_s = np.array([img.t_s for img in images], dtype=float)
+    pan = np.array([img.pan_deg for img in images], dtype=float)
+    tilt = np.array([img.tilt_deg for img in images], dtype=float)
+    division = np.clip((t_s // inst.division_length_s).astype(np.int64), 0,
+                       inst.n_divisions - 1)
+    shade = shade_shown(PhotometryParams.for_body(s.body), np.asarray(geo.patch_normal)[:, 2])
+    rows, row_of = lit_rows_of(np.asarray(geo.incidence_deg), inst.division_sun_up, None, None,
+                               division, t_s, t_s, np.zeros_like(t_s), shade=shade)
+    ptr, foot = image_footprints(
+        node_site=site, node_image_ptr=np.arange(site.size + 1), image_pan_deg=pan,
+        image_tilt_deg=tilt, camera_m=inst.site_camera_m, vis_site=np.asarray(geo.vis_site),
+        vis_patch=np.asarray(geo.vis_patch), patch_centre_m=inst.patch_centre_m,
+        lit_rows=rows, node_lit_row=row_of, fov_h_deg=s.camera.fov_h_deg,
+        fov_v_deg=s.camera.fov_v_deg)
+    sun = (np.asarray(convert.sun_of(s, prep.scenario_path).directions_in_site(t_s), float)
+           if site.size else np.zeros((0, 3)))
+    return instance_of_images(inst, image_site=site, image_t_s=t_s, image_pan_deg=pan,
+                              image_tilt_deg=tilt, image_sun_in_site=sun, foot_ptr=ptr,
+                              foot_patch=foot, service_s=s.camera.imaging_time_s)
 
 
 def solver_plan(prep: Any, solver: str, time_limit_s: float, seed: int = 0,

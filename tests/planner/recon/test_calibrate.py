@@ -78,6 +78,19 @@ def test_rank_correlation():
     assert np.isnan(rank_correlation([1, 1, 1], [1, 2, 3]))
 
 
+def test_optwinds_rank_correlation_leaves_out_a_plan_it_does_not_score():
+    """A pit's plans with a full view set among them (no OPTWIND value: NaN): the predictor's
+    rank correlation takes every plan, OPTWIND's the plans it scores."""
+    from planner.recon.calibrate import per_pit
+
+    rows = [{"pit": "p", "predicted_pct": v, "reconstructed_pct": v + 1.0, "error_pct": -1.0,
+             "optwind_pct": o} for v, o in ((10.0, 30.0), (20.0, 50.0), (30.0, 70.0),
+                                            (40.0, float("nan")))]
+    got = per_pit(rows)["p"]
+    assert got["plans"] == 4 and got["spearman"] == pytest.approx(1.0)
+    assert got["spearman_optwind"] == pytest.approx(1.0)
+
+
 def test_the_ranking_picture(tmp_path):
     """ranking.png is written; mismatched inputs are refused."""
     path = plot_ranking(["a", "b", "c"], [10.0, 20.0, 30.0], [12.0, 25.0, 28.0],

@@ -301,8 +301,10 @@ def test_the_full_view_reference_runs_the_loop_and_weighs_its_images(small_scena
     table = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     rows = {r["plan"]: r for r in table["rows"]}
     assert set(rows) == {"greedy-model", "fullview"}
-    # the full view set's images are its own: no prediction, and the ranking leaves it out
-    assert "model_predicted_pct" not in rows["fullview"]
+    # the full view set's images are its own instance's: predicted all the same, and ranked
+    fv = rows["fullview"]
+    assert 0.0 <= fv["model_predicted_pct"] <= 100.0
+    assert 0 <= fv["model_predicted_registered"] <= fv["images"]
     assert "ranking" in table
     for r in rows.values():  # the rendered images' bytes, as written
         pngs = sorted((out / r["plan"] / "images").glob("img*.png"))
@@ -313,6 +315,68 @@ def test_the_full_view_reference_runs_the_loop_and_weighs_its_images(small_scena
             if ln.startswith("| fullview |")][0]
     assert line.split("|")[3].strip() == "-"  # no OPTWIND value for images of its own
     assert "nan" not in line  # nor a light share or rank correlation under planned views
+    # the loop's outcome of the full view set reads back for a calibration, on its own instance
+    from services.pipeline.loop_outcomes import read_outcomes
+
+    skipped: list[str] = []
+    outs = {o.label: o for o in read_outcomes([out], on_skip=skipped.append)}
+    assert set(outs) == {"greedy-model", "fullview"}, skipped
+    assert outs["fullview"].instance.n_images == rows["fullview"]["images"]
+    assert outs["fullview"].instance.n_views == 0
+    assert not np.isfinite(outs["fullview"].optwind_pct)
+
+
+def test_the_full_view_sets_own_instance_holds_its_images_as_the_instance_would(
+        small_scenario, tmp_path):
+    """An image set's own instance (what the full view set is predicted on) gives an image the
+    footprint and sun the prepared instance gives its own image of the same aim, site and
+    division; the full view set is one node per image in one session, and the predictor
+    scores it through that instance."""
+    from planner.recon.params import ReconParams
+    from planner.recon.predict import predict
+    from schemas.plan import PlannedImage
+    from services.pipeline.model_table import full_view_plan, images_instance, predict_plan
+    from services.pipeline.prepare import prepare
+
+    # lit at the division's centre, the rule the set's footprints follow (the default rule
+    # lights a node at the sample nearest its window's middle, which prepare does not keep)
+    data = tomllib.loads(small_scenario.read_text())
+    data["sun"]["lighting_rule"] = "centre"
+    centre = tmp_path / "centre.toml"
+    centre.write_text(tomli_w.dumps(data))
+    path = _with_full_view_set(centre, tmp_path, station_spacing_m=60.0)
+    prep = prepare(path, cache_dir=tmp_path / "cache")
+    inst = prep.instance
+    # the instance's own images, taken again as a set of their own
+    ptr = inst.node_image_ptr
+    picked = [(n, i) for n in range(0, inst.n_nodes, 2) for i in range(ptr[n], ptr[n + 1])]
+    assert len(picked) > 5
+    # at the middle of the node's window, where the instance takes its node's sun
+    middle = (inst.node_open_s + inst.node_close_s + inst.node_service_s) / 2.0
+    images = [PlannedImage(image=j, t_s=float(middle[n]),
+                           time_utc="2025-01-01T00:00:00Z",
+                           site=inst.site_names[int(inst.node_site[n])],
+                           pan_deg=float(inst.image_pan_deg[i]),
+                           tilt_deg=float(inst.image_tilt_deg[i]), patches=(), ratings_deg=())
+              for j, (n, i) in enumerate(picked)]
+    own = images_instance(prep, images)
+    assert own.n_images == own.n_nodes == len(picked) and own.n_views == 0
+    for j, (n, i) in enumerate(picked):
+        assert own.node_division[j] == inst.node_division[n]
+        np.testing.assert_array_equal(
+            own.image_foot_patch[own.image_foot_ptr[j]:own.image_foot_ptr[j + 1]],
+            inst.image_foot_patch[inst.image_foot_ptr[i]:inst.image_foot_ptr[i + 1]])
+        assert float(own.node_sun_in_site[j] @ inst.node_sun_in_site[n]) > 1.0 - 1e-9
+
+    plan = full_view_plan(prep)
+    fv = plan.instance
+    assert fv.n_images == fv.n_nodes == len(plan.images) > 0
+    assert [fv.site_names[s] for s in fv.node_site] == [img.site for _, img in plan.images]
+    assert len(set(fv.node_division.tolist())) == 1  # one session
+    params = ReconParams.from_file(SCENARIOS / "params" / "reconstructability.toml")
+    mp = predict_plan(prep, plan, params)
+    direct = predict(fv, [img.image for _, img in plan.images], params)
+    assert mp.coverage_pct == direct.coverage_pct and mp.registered == direct.n_registered
 
 
 @pytest.mark.parametrize("spec, needle", [
