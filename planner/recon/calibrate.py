@@ -219,11 +219,11 @@ def fit_dense(outcomes: Sequence[Outcome], start: DenseParams) -> tuple[DensePar
 # ----- stage 2: match ----------------------------------------------------------------------
 
 #: The columns of :func:`_match_examples`: a constant, then the rule's terms.
-_MATCH_COLUMNS = 8
+_MATCH_COLUMNS = 9
 
 
 def _match_examples(o: Outcome) -> tuple[np.ndarray, np.ndarray]:
-    """(features (Q, 8), ln(1 + inliers) (Q,)) of every pair ``o`` matched that shares
+    """(features (Q, 9), ln(1 + inliers) (Q,)) of every pair ``o`` matched that shares
     footprint on the prior: a constant, then the rule's terms (:data:`_MATCH_COLUMNS`)."""
     if o.pairs is None or len(o.pairs) == 0:
         return np.zeros((0, _MATCH_COLUMNS)), np.zeros(0)
@@ -242,7 +242,7 @@ def _match_examples(o: Outcome) -> tuple[np.ndarray, np.ndarray]:
     x = np.column_stack([np.ones(q.size), np.log(np.maximum(f["overlap"][q], 1e-6)),
                          f["view_angle_deg"][q] ** 2, f["ln_range_ratio"][q] ** 2,
                          f["sun_az_deg"][q] ** 2, f["sun_el_deg"][q] ** 2,
-                         f["ln_tilt"][q] ** 2, f["ln_incidence"][q]])
+                         f["ln_tilt"][q] ** 2, f["ln_incidence"][q], f["grazing"][q]])
     return x, np.log1p(np.maximum(pairs[known, 2], 0).astype(float))
 
 
@@ -258,7 +258,7 @@ def _coefficients(m: MatchParams) -> np.ndarray:
     return np.array([m.intercept, m.overlap_weight, -m.view_angle_scale_deg ** -2.0,
                      -m.range_ratio_scale ** -2.0, -m.sun_azimuth_scale_deg ** -2.0,
                      -m.sun_elevation_scale_deg ** -2.0, -m.tilt_scale ** -2.0,
-                     m.incidence_weight])
+                     m.incidence_weight, -m.grazing_weight])
 
 
 #: The view-angle scales an adaptation may choose, degrees (:func:`adapt_intercept`).
@@ -287,8 +287,8 @@ def fit_match(outcomes: Sequence[Outcome], start: MatchParams, loss: str = "log"
         return start, {**figures, "match_fitted": 0}
     scale = np.maximum(np.abs(x).max(axis=0), 1e-9)
     # signs the rule needs: more overlap helps, every difference hurts
-    lo = np.array([-np.inf, 0.0, -np.inf, -np.inf, -np.inf, -np.inf, -np.inf, 0.0])
-    hi = np.array([np.inf, np.inf, 0.0, 0.0, 0.0, 0.0, 0.0, np.inf])
+    lo = np.array([-np.inf, 0.0, -np.inf, -np.inf, -np.inf, -np.inf, -np.inf, 0.0, -np.inf])
+    hi = np.array([np.inf, np.inf, 0.0, 0.0, 0.0, 0.0, 0.0, np.inf, 0.0])
     res = lsq_linear(x / scale, y, bounds=(lo * scale, hi * scale))
     coef = res.x / scale
     if loss == "counts":
@@ -301,7 +301,8 @@ def fit_match(outcomes: Sequence[Outcome], start: MatchParams, loss: str = "log"
                   view_angle_scale_deg=scale_of(2, 180.0), range_ratio_scale=scale_of(3, 10.0),
                   sun_azimuth_scale_deg=scale_of(4, 720.0),
                   sun_elevation_scale_deg=scale_of(5, 360.0), tilt_scale=scale_of(6, 100.0),
-                  incidence_weight=float(coef[7]))
+                  incidence_weight=float(coef[7]),
+                  grazing_weight=float(max(-coef[8], 0.0)))
     resid = y - x @ coef
     return got, {**figures, "match_fitted": 1,
                  "match_rms_ln_inliers": float(np.sqrt(np.mean(resid ** 2)))}

@@ -34,13 +34,14 @@ def _log_transition_tilt(cos_a: float, cos_b: float, cross: float, min_cos: floa
 @numba.njit(cache=True, nogil=True)
 def pair_sums(ea: np.ndarray, eb: np.ndarray, inv: np.ndarray, n_keys: int,
               entry_ray: np.ndarray, entry_log_range: np.ndarray, entry_cos_view: np.ndarray,
-              entry_cos_incidence: np.ndarray, entry_area: np.ndarray) -> np.ndarray:
+              entry_cos_incidence: np.ndarray, entry_area: np.ndarray,
+              entry_grazing: np.ndarray) -> np.ndarray:
     """Per image pair ``inv`` numbers (``0..n_keys-1``), the area-weighted sums over its
-    entry pairs (``ea``, ``eb``) that :func:`planner.recon.pairs.pair_features` reads, (7, K):
+    entry pairs (``ea``, ``eb``) that :func:`planner.recon.pairs.pair_features` reads, (8, K):
     the area, the rays' cosine, ``|ln range ratio|``, the first and the second view's cosine,
-    the rays' cosine less the product of the views' cosines, and the smaller incidence
-    cosine, each times the area."""
-    out = np.zeros((7, n_keys))
+    the rays' cosine less the product of the views' cosines, the smaller incidence cosine and
+    the larger ``entry_grazing`` (``-ln`` of the floored view cosine), each times the area."""
+    out = np.zeros((8, n_keys))
     for m in range(ea.shape[0]):
         e, f, q = ea[m], eb[m], inv[m]
         w = entry_area[e]
@@ -54,6 +55,7 @@ def pair_sums(ea: np.ndarray, eb: np.ndarray, inv: np.ndarray, n_keys: int,
         out[4, q] += w * cb
         out[5, q] += w * (dot - ca * cb)
         out[6, q] += w * min(entry_cos_incidence[e], entry_cos_incidence[f])
+        out[7, q] += w * max(entry_grazing[e], entry_grazing[f])
     return out
 
 
@@ -62,6 +64,7 @@ def scan_new_images(ents: np.ndarray, img_ptr: np.ndarray, new_imgs: np.ndarray,
                     plist: np.ndarray, pcnt: np.ndarray, entry_image: np.ndarray,
                     entry_patch: np.ndarray, entry_ray: np.ndarray, entry_log_range: np.ndarray,
                     entry_cos_view: np.ndarray, entry_cos_incidence: np.ndarray,
+                    entry_grazing: np.ndarray,
                     entry_area: np.ndarray, image_area: np.ndarray, sun_az: np.ndarray,
                     sun_el: np.ndarray, comp: np.ndarray, target: int, quality: np.ndarray,
                     match: np.ndarray, dense: np.ndarray):
@@ -71,7 +74,8 @@ def scan_new_images(ents: np.ndarray, img_ptr: np.ndarray, new_imgs: np.ndarray,
     ``ents[img_ptr[x]:img_ptr[x + 1]]`` are the entries of new image ``new_imgs[x]``.
     ``match`` = (intercept, overlap_weight, min_overlap, view_angle_scale_deg,
     range_ratio_scale, sun_azimuth_scale_deg, sun_elevation_scale_deg, tilt_scale,
-    incidence_weight, min_incidence_cosine, min_view_cosine, min_pair_inliers);
+    incidence_weight, min_incidence_cosine, min_view_cosine, min_pair_inliers,
+    grazing_weight); ``entry_grazing`` ``-ln`` of each entry's floored view cosine;
     ``dense`` = (pair_rate, cosine of max_angle_deg, cosine of min_angle_deg,
     sun_azimuth_scale_deg, sun_elevation_scale_deg).
 
@@ -87,6 +91,7 @@ def scan_new_images(ents: np.ndarray, img_ptr: np.ndarray, new_imgs: np.ndarray,
     acc_cb = np.zeros(n_img)
     acc_x = np.zeros(n_img)
     acc_i = np.zeros(n_img)
+    acc_g = np.zeros(n_img)
     light = np.full(n_img, -1.0)
     touched = np.empty(n_img, dtype=np.int64)
     cap = 64 + 8 * new_imgs.shape[0]
@@ -107,6 +112,7 @@ def scan_new_images(ents: np.ndarray, img_ptr: np.ndarray, new_imgs: np.ndarray,
             lr = entry_log_range[e]
             ca = entry_cos_view[e]
             ci = entry_cos_incidence[e]
+            ge = entry_grazing[e]
             for q in range(pcnt[k]):
                 f = plist[k, q]
                 i = entry_image[f]
@@ -124,6 +130,7 @@ def scan_new_images(ents: np.ndarray, img_ptr: np.ndarray, new_imgs: np.ndarray,
                 acc_cb[i] += w * cb
                 acc_x[i] += w * (dot - ca * cb)
                 acc_i[i] += w * min(ci, entry_cos_incidence[f])
+                acc_g[i] += w * max(ge, entry_grazing[f])
                 if comp[i] == target and dense[1] <= dot <= dense[2]:
                     if light[i] < 0.0:
                         daz = abs(sun_az[j] - sun_az[i]) % 360.0
@@ -144,7 +151,8 @@ def scan_new_images(ents: np.ndarray, img_ptr: np.ndarray, new_imgs: np.ndarray,
                  - (daz / match[5]) ** 2 - (dele / match[6]) ** 2
                  - (_log_transition_tilt(acc_ca[i] / sw, acc_cb[i] / sw, acc_x[i] / sw,
                                          match[10]) / match[7]) ** 2
-                 + match[8] * math.log(max(acc_i[i] / sw, match[9])))
+                 + match[8] * math.log(max(acc_i[i] / sw, match[9]))
+                 - match[12] * acc_g[i] / sw)
             mu = math.expm1(z) if z > 0.0 else 0.0
             if mu > 0.0 and overlap >= match[2] and mu >= match[11]:
                 if m == cap:
@@ -167,6 +175,7 @@ def scan_new_images(ents: np.ndarray, img_ptr: np.ndarray, new_imgs: np.ndarray,
             acc_cb[i] = 0.0
             acc_x[i] = 0.0
             acc_i[i] = 0.0
+            acc_g[i] = 0.0
             light[i] = -1.0
     return e_new[:m].copy(), e_old[:m].copy(), e_w[:m].copy(), rate
 
@@ -219,7 +228,7 @@ def warm_up() -> None:
     z1 = np.zeros(1, dtype=np.int64)
     f1 = np.zeros(1)
     scan_new_images(z1[:0], np.zeros(2, dtype=np.int64), z1, np.zeros((1, 1), dtype=np.int64),
-                    z1, z1, z1, np.zeros((1, 3)), f1, f1, f1, f1, f1, f1, f1, z1, 0,
-                    f1, np.ones(12), np.ones(5))
+                    z1, z1, z1, np.zeros((1, 3)), f1, f1, f1, f1, f1, f1, f1, f1, z1, 0,
+                    f1, np.ones(13), np.ones(5))
     grow_one_group(np.zeros(2, dtype=np.int64), z1[:0], f1[:0], np.zeros(1, dtype=np.bool_), 1.0)
-    pair_sums(z1, z1, z1, 1, np.zeros((1, 3)), f1, f1, f1, f1)
+    pair_sums(z1, z1, z1, 1, np.zeros((1, 3)), f1, f1, f1, f1, f1)

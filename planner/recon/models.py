@@ -34,7 +34,6 @@ from planner.recon.arrays import distinct
 from planner.recon.graph import join_groups
 from planner.recon.kernels import grow_one_group, scan_new_images
 from planner.recon.pairs import (
-    MIN_VIEW_COSINE,
     angle_window,
     edges_of,
     entries_of_images,
@@ -42,7 +41,7 @@ from planner.recon.pairs import (
     pair_rates,
     support_probability,
 )
-from planner.recon.params import MIN_INCIDENCE_COSINE, ReconParams
+from planner.recon.params import MIN_INCIDENCE_COSINE, MIN_VIEW_COSINE, ReconParams
 from planner.recon.table import ViewTable, entry_quality, patch_ceiling, view_table
 
 
@@ -122,7 +121,7 @@ class ModelGraph:
                                     mp.sun_azimuth_scale_deg, mp.sun_elevation_scale_deg,
                                     mp.tilt_scale, mp.incidence_weight,
                                     MIN_INCIDENCE_COSINE, MIN_VIEW_COSINE,
-                                    mp.min_pair_inliers], dtype=float)
+                                    mp.min_pair_inliers, mp.grazing_weight], dtype=float)
         self.join = float(mp.join_inliers)
         cos_lo, cos_hi = angle_window(dp)
         self.dense_args = np.array([dp.pair_rate, cos_lo, cos_hi, dp.sun_azimuth_scale_deg,
@@ -287,7 +286,7 @@ class ModelGraph:
         e_new, e_old, e_w, rate = scan_new_images(
             ents, img_ptr, imgs.astype(np.int64), self.plist, self.pcnt, t.entry_image,
             t.entry_patch, t.entry_ray, t.entry_log_range, t.entry_cos_view,
-            t.entry_cos_incidence, t.entry_area_m2, t.image_area_m2,
+            t.entry_cos_incidence, t.entry_grazing, t.entry_area_m2, t.image_area_m2,
             t.image_sun_az_deg, t.image_sun_el_deg, self.comp, int(target), self.quality,
             self.match_args, self.dense_args)
         return e_new, e_old, e_w, ents, rate

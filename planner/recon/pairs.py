@@ -14,7 +14,12 @@ import math
 import numpy as np
 
 from planner.recon.kernels import pair_sums
-from planner.recon.params import MIN_INCIDENCE_COSINE, DenseParams, MatchParams
+from planner.recon.params import (
+    MIN_INCIDENCE_COSINE,
+    MIN_VIEW_COSINE,
+    DenseParams,
+    MatchParams,
+)
 from planner.recon.table import ViewTable, sun_difference_deg
 
 
@@ -63,11 +68,6 @@ def angle_window(p: DenseParams) -> tuple[float, float]:
     return math.cos(math.radians(p.max_angle_deg)), math.cos(math.radians(p.min_angle_deg))
 
 
-#: Cosines of the view below this are taken as this in the transition tilt (a view within
-#: 0.06 degrees of grazing: the tilt is then about 1000, and its log finite).
-MIN_VIEW_COSINE = 1e-3
-
-
 def log_transition_tilt(cos_view_a: np.ndarray, cos_view_b: np.ndarray, cross: np.ndarray
                         ) -> np.ndarray:
     """``ln`` of the transition tilt between two views of a plane (Morel and Yu, ASIFT),
@@ -104,7 +104,8 @@ def match_log_inliers(f: dict[str, np.ndarray], p: MatchParams) -> np.ndarray:
             - (np.asarray(f["sun_az_deg"]) / p.sun_azimuth_scale_deg) ** 2
             - (np.asarray(f["sun_el_deg"]) / p.sun_elevation_scale_deg) ** 2
             - (np.asarray(f["ln_tilt"]) / p.tilt_scale) ** 2
-            + p.incidence_weight * np.asarray(f["ln_incidence"]))
+            + p.incidence_weight * np.asarray(f["ln_incidence"])
+            - p.grazing_weight * np.asarray(f["grazing"]))
 
 
 def expected_inliers(log_inliers: np.ndarray) -> np.ndarray:
@@ -123,17 +124,18 @@ def pair_features(table: ViewTable, ea: np.ndarray, eb: np.ndarray
     ``|ln(range_a / range_b)|``), ``ln_tilt`` (:func:`log_transition_tilt` of the two
     images' mean views of the shared patches), ``ln_incidence`` (the log of the area-weighted
     mean of the smaller incidence cosine, floored at :data:`MIN_INCIDENCE_COSINE`),
-    ``sun_az_deg``, ``sun_el_deg`` (differences), ``shared_m2``.
+    ``grazing`` (the area-weighted mean of ``-ln`` of the smaller view cosine, floored at
+    :data:`MIN_VIEW_COSINE`), ``sun_az_deg``, ``sun_el_deg`` (differences), ``shared_m2``.
     """
     ia, ib = table.entry_image[ea], table.entry_image[eb]
     lo, hi = np.minimum(ia, ib), np.maximum(ia, ib)
     key = lo * table.n_images + hi
     uk, inv = np.unique(key, return_inverse=True)
     # one compiled pass, not a bincount per sum
-    shared, dot, rho, cos_a, cos_b, cross, inc = pair_sums(
+    shared, dot, rho, cos_a, cos_b, cross, inc, grazing = pair_sums(
         np.asarray(ea, dtype=np.int64), np.asarray(eb, dtype=np.int64), inv.astype(np.int64),
         uk.size, table.entry_ray, table.entry_log_range, table.entry_cos_view,
-        table.entry_cos_incidence, table.entry_area_m2)
+        table.entry_cos_incidence, table.entry_area_m2, table.entry_grazing)
     a, b = uk // table.n_images, uk % table.n_images
     smaller = np.minimum(table.image_area_m2[a], table.image_area_m2[b])
     daz, dele = sun_difference_deg(table, a, b)
@@ -143,6 +145,7 @@ def pair_features(table: ViewTable, ea: np.ndarray, eb: np.ndarray
                   "ln_range_ratio": rho / safe,
                   "ln_tilt": log_transition_tilt(cos_a / safe, cos_b / safe, cross / safe),
                   "ln_incidence": np.log(np.maximum(inc / safe, MIN_INCIDENCE_COSINE)),
+                  "grazing": grazing / safe,
                   "sun_az_deg": daz, "sun_el_deg": dele, "shared_m2": shared}
 
 

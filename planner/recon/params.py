@@ -36,6 +36,11 @@ def _positive(owner: str, **values: float) -> None:
 #: prior's shade (cosine 0) is dark but not without texture in a real image (scattered light).
 MIN_INCIDENCE_COSINE = 0.02
 
+#: Cosines of the view below this are taken as this in the transition tilt and the grazing
+#: term of :class:`MatchParams` (a view within 0.06 degrees of grazing: the tilt is then about
+#: 1000, and its log finite).
+MIN_VIEW_COSINE = 1e-3
+
 
 @dataclass(frozen=True)
 class MatchParams:
@@ -47,7 +52,8 @@ class MatchParams:
     - (ln_range_ratio / range_ratio_scale) ** 2
     - (sun_azimuth_difference / sun_azimuth_scale_deg) ** 2
     - (sun_elevation_difference / sun_elevation_scale_deg) ** 2
-    - (ln_tilt / tilt_scale) ** 2 + incidence_weight * ln(incidence)`` (``mu`` taken as 0
+    - (ln_tilt / tilt_scale) ** 2 + incidence_weight * ln(incidence)
+    - grazing_weight * grazing`` (``mu`` taken as 0
     where the right side is not positive). ``overlap`` is the area of wall both footprints
     hold over the smaller footprint's area, ``view_angle`` the angle whose cosine is the
     area-weighted mean, over that shared wall, of the cosine between the two viewing rays, and
@@ -62,6 +68,15 @@ class MatchParams:
     tilt of about 2 to 2.5. ``incidence`` is the area-weighted mean over the shared wall of the
     smaller of the two images' cosines of the sun's incidence (floored at
     :data:`MIN_INCIDENCE_COSINE`): a grazing sun leaves little texture to match.
+    ``grazing`` is the area-weighted mean over the shared wall of ``-ln`` of the smaller of the
+    two views' cosines to the wall's normal (floored at
+    :data:`MIN_VIEW_COSINE`): how obliquely the more grazing of the two
+    images sees it. The transition tilt prices how differently two images see a wall, not how
+    obliquely both do, and a wall foreshortened in either image keeps fewer features to match.
+    Where joins are decided (pairs expected to give 30-300 inliers) the pairs that verified
+    nothing on Indian Tunnel had a median smaller view cosine of 0.57 against 0.78
+    (docs/results/objective.md). Files written before the term read with weight 0, the rule
+    they were fitted as.
 
     A pair expected to give fewer than ``min_pair_inliers`` is no edge at all: the structure
     from motion drops a pair verified with fewer inliers than that (COLMAP's
@@ -87,10 +102,11 @@ class MatchParams:
     incidence_weight: float
     min_pair_inliers: float
     join_inliers: float
+    grazing_weight: float = 0.0
 
     def __post_init__(self) -> None:
         _finite("MatchParams", intercept=self.intercept, overlap_weight=self.overlap_weight,
-                incidence_weight=self.incidence_weight)
+                incidence_weight=self.incidence_weight, grazing_weight=self.grazing_weight)
         _positive("MatchParams", view_angle_scale_deg=self.view_angle_scale_deg,
                   range_ratio_scale=self.range_ratio_scale,
                   sun_azimuth_scale_deg=self.sun_azimuth_scale_deg,
@@ -106,6 +122,9 @@ class MatchParams:
         if self.incidence_weight < 0:
             raise ValueError("MatchParams.incidence_weight must be >= 0 (a higher sun never "
                              f"matches worse), got {self.incidence_weight}")
+        if self.grazing_weight < 0:
+            raise ValueError("MatchParams.grazing_weight must be >= 0 (a wall seen more "
+                             f"obliquely never matches better), got {self.grazing_weight}")
         if not 0 < self.min_overlap < 1:
             raise ValueError(f"MatchParams.min_overlap must be in (0, 1), got {self.min_overlap}")
 

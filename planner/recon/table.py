@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.problem import Instance
-from planner.recon.params import DenseParams
+from planner.recon.params import MIN_VIEW_COSINE, DenseParams
 
 
 @dataclass(frozen=True, eq=False)
@@ -34,6 +34,7 @@ class ViewTable:
     entry_log_range: np.ndarray  # (F,) float64, ln(range / 1 m)
     entry_area_m2: np.ndarray  # (F,) float64
     entry_cos_view: np.ndarray  # (F,) float64, normal . ray, clipped to [0, 1]
+    entry_grazing: np.ndarray  # (F,) float64, -ln of it floored at MIN_VIEW_COSINE
     entry_cos_incidence: np.ndarray  # (F,) float64, normal . sun, clipped to [0, 1]
     image_node: np.ndarray  # (I,) int64
     image_area_m2: np.ndarray  # (I,) float64, area of the footprint
@@ -100,6 +101,7 @@ def _build(inst: Instance) -> ViewTable:
                      entry_patch=patch, entry_image=image, entry_ray=np.ascontiguousarray(ray),
                      entry_range_m=rng, entry_log_range=np.log(np.maximum(rng, 1e-9)),
                      entry_area_m2=area, entry_cos_view=cos_view,
+                     entry_grazing=-np.log(np.maximum(cos_view, MIN_VIEW_COSINE)),
                      entry_cos_incidence=cos_inc, image_node=image_node,
                      image_area_m2=np.bincount(image, weights=area, minlength=inst.n_images),
                      image_sun_az_deg=az, image_sun_el_deg=el, patch_weight_m2=weight,

@@ -130,7 +130,8 @@ def test_the_same_view_angle_matches_worse_on_a_wall_seen_obliquely(params):
     assert square["view_angle_deg"][0] == pytest.approx(oblique["view_angle_deg"][0], abs=0.5)
     assert square["ln_range_ratio"][0] == pytest.approx(oblique["ln_range_ratio"][0], abs=1e-6)
     assert oblique["ln_tilt"][0] > square["ln_tilt"][0] + 1.0
-    rule = replace(params.match, tilt_scale=0.5)
+    # the tilt term alone (the grazing term, which prices the obliquity too, off)
+    rule = replace(params.match, tilt_scale=0.5, grazing_weight=0.0)
     assert match_log_inliers(oblique, rule)[0] < match_log_inliers(square, rule)[0] - 4.0
     # and the term is what makes the difference: without it the two pairs are alike
     flat = replace(rule, tilt_scale=1e6)
@@ -147,6 +148,42 @@ def test_a_grazing_sun_matches_worse_than_a_high_one(params):
     gap = math.log(math.cos(math.radians(30.0)) / math.cos(math.radians(80.0)))
     assert (match_log_inliers(high, rule)[0] - match_log_inliers(grazing, rule)[0]
             == pytest.approx(0.6 * gap, rel=1e-6))
+
+
+def test_a_wall_seen_grazing_in_either_image_matches_worse(params):
+    """Two pairs 30 degrees apart in view angle and alike in transition tilt's terms of the
+    rule otherwise: views at -15 and +15 degrees to the wall's normal against 15 and 45. The
+    grazing term takes ``weight * -ln(cos 45)`` off the second, ``weight * -ln(cos 15)`` off
+    the first: the more oblique of the two views is what it prices."""
+    square, oblique = _pair_at((-15.0, 15.0)), _pair_at((15.0, 45.0))
+    assert square["grazing"][0] == pytest.approx(-math.log(math.cos(math.radians(15.0))),
+                                                 rel=1e-6)
+    assert oblique["grazing"][0] == pytest.approx(-math.log(math.cos(math.radians(45.0))),
+                                                  rel=1e-6)
+    off = replace(params.match, grazing_weight=0.0)
+    on = replace(params.match, grazing_weight=2.0)
+    for f in (square, oblique):
+        assert (match_log_inliers(f, off)[0] - match_log_inliers(f, on)[0]
+                == pytest.approx(2.0 * f["grazing"][0], rel=1e-9))
+
+
+@pytest.mark.parametrize("join", [None, 400.0])
+def test_the_incremental_scorer_agrees_with_the_grazing_term(join, tiny_instance, params):
+    """With a heavy grazing term, the compiled scan (adds, gains, losses) still gives the
+    from-scratch prediction's values."""
+    params = _with_join(replace(params, match=replace(params.match, grazing_weight=2.0)), join)
+    rng = np.random.default_rng(11)
+    every = np.arange(tiny_instance.n_nodes)
+    for nodes in _random_routes(tiny_instance, rng, 4, 9):
+        sc = ModelScorer(tiny_instance, params)
+        for n in nodes:
+            expect = sc.gain(int(n))
+            np.testing.assert_allclose(sc.add(int(n)), expect, atol=1e-9)
+        np.testing.assert_allclose(sc.total, score_model(tiny_instance, nodes, params).total,
+                                   rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(sc.gains(every), [sc.gain(int(n)) for n in every], atol=1e-9)
+        np.testing.assert_allclose(sc.losses(sc.nodes), [sc.loss(n) for n in sc.nodes],
+                                   atol=1e-9)
 
 
 def test_stereo_needs_two_viewpoints(params):
@@ -309,6 +346,8 @@ def test_the_model_objective_needs_view_geometry(hand_instance, params):
     (lambda t: re.sub(r"tilt_scale = \S+", "tilt_scale = 0.0", t), r"tilt_scale must be > 0"),
     (lambda t: re.sub(r"incidence_weight = \S+", "incidence_weight = -1.0", t),
      r"incidence_weight must be >= 0"),
+    (lambda t: re.sub(r"grazing_weight = \S+", "grazing_weight = -0.5", t),
+     r"grazing_weight must be >= 0"),
     (lambda t: re.sub(r"min_pair_inliers = \S+", "min_pair_inliers = -1.0", t),
      r"min_pair_inliers must be >= 0"),
     (lambda t: re.sub(r"support_pairs = \d+", "support_pairs = 2.5", t),
@@ -323,6 +362,14 @@ def test_bad_parameter_files_name_the_file_table_and_key(tmp_path, change, messa
     with pytest.raises(ValueError, match=message) as err:
         ReconParams.from_file(bad)
     assert str(bad) in str(err.value)
+
+
+def test_a_file_written_before_the_grazing_term_reads_as_it_was_fitted(tmp_path, params):
+    """A parameter file without ``grazing_weight`` is the rule it was fitted as: weight 0."""
+    old = tmp_path / "old.toml"
+    old.write_text(re.sub(r"grazing_weight = \S+\n", "", PARAMS_FILE.read_text()))
+    assert "grazing_weight" not in old.read_text()
+    assert ReconParams.from_file(old).match.grazing_weight == 0.0
 
 
 def test_the_parameters_round_trip_through_toml(tmp_path, params):
