@@ -196,6 +196,10 @@ def images_instance(prep: Any, images: list[Any]) -> Any:
 
     s, geo, inst = prep.scenario, prep.geometry, prep.instance
     index = {n: i for i, n in enumerate(inst.site_names)}
+    unknown = sorted({img.site for img in images} - set(index))
+    if unknown:
+        raise UserError(f"{prep.scenario_path}: images at {', '.join(unknown)}, which are not "
+                        "sites of the scenario")
     site = np.array([index[img.site] for img in images], dtype=np.int64)
     t_s = np.array([img.t_s for img in images], dtype=float)
     pan = np.array([img.pan_deg for img in images], dtype=float)

@@ -24,6 +24,7 @@ from ground.model_log import (
 from ground.sink import MemorySink
 from schemas.scenario import ScenarioError, load_scenario, scenario_dict
 from services.commands.cli import main
+from services.pipeline.errors import UserError
 
 ROOT = Path(__file__).resolve().parents[3]
 SCENARIOS = ROOT / "scenarios"
@@ -367,6 +368,10 @@ def test_the_full_view_sets_own_instance_holds_its_images_as_the_instance_would(
             own.image_foot_patch[own.image_foot_ptr[j]:own.image_foot_ptr[j + 1]],
             inst.image_foot_patch[inst.image_foot_ptr[i]:inst.image_foot_ptr[i + 1]])
         assert float(own.node_sun_in_site[j] @ inst.node_sun_in_site[n]) > 1.0 - 1e-9
+
+    bad = images[0].model_copy(update={"site": "NOPE"})
+    with pytest.raises(UserError, match="NOPE, which are not sites"):
+        images_instance(prep, [bad])
 
     plan = full_view_plan(prep)
     fv = plan.instance
