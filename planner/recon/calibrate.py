@@ -456,10 +456,13 @@ def cross_validate(outcomes: Sequence[Outcome], start: ReconParams, *,
 
 
 def rank_correlation(a: Sequence[float], b: Sequence[float]) -> float:
-    """Spearman's rank correlation (mean ranks for ties; NaN under 3 values, with a value
-    not finite, or constant)."""
+    """Spearman's rank correlation over the pairs whose two values are finite (a plan a
+    figure does not score, as OPTWIND the full view set, is left out of it); mean ranks for
+    ties; NaN under 3 such pairs or constant."""
     x, y = np.asarray(a, float), np.asarray(b, float)
-    if x.size < 3 or not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+    both = np.isfinite(x) & np.isfinite(y)
+    x, y = x[both], y[both]
+    if x.size < 3:
         return float("nan")
 
     def ranks(v: np.ndarray) -> np.ndarray:
@@ -482,14 +485,11 @@ def per_pit(rows: Sequence[dict]) -> dict[str, dict[str, Any]]:
     pits: dict[str, Any] = {}
     for pit in sorted({r["pit"] for r in rows}):
         mine = [r for r in rows if r["pit"] == pit]
-        # OPTWIND's value over the plans it scores (the full view set has none)
-        scored = [r for r in mine if math.isfinite(r["optwind_pct"])]
         pits[pit] = {"plans": len(mine),
                      "spearman": rank_correlation([r["predicted_pct"] for r in mine],
                                                   [r["reconstructed_pct"] for r in mine]),
-                     "spearman_optwind": rank_correlation(
-                         [r["optwind_pct"] for r in scored],
-                         [r["reconstructed_pct"] for r in scored]),
+                     "spearman_optwind": rank_correlation([r["optwind_pct"] for r in mine],
+                                                          [r["reconstructed_pct"] for r in mine]),
                      "max_abs_error_pct": max(abs(r["error_pct"]) for r in mine),
                      "within_10_points": int(sum(abs(r["error_pct"]) <= 10.0 for r in mine))}
     return pits

@@ -22,6 +22,7 @@ from planner.problem import Instance
 
 
 def instance_of_images(instance: Instance, *, image_site: np.ndarray, image_t_s: np.ndarray,
+                       image_division: np.ndarray,
                        image_pan_deg: np.ndarray, image_tilt_deg: np.ndarray,
                        image_sun_in_site: np.ndarray, foot_ptr: np.ndarray,
                        foot_patch: np.ndarray, service_s: float) -> Instance:
@@ -35,6 +36,9 @@ def instance_of_images(instance: Instance, *, image_site: np.ndarray, image_t_s:
         Site of each image.
     image_t_s : (I,) float
         Mission time each image is taken, s (its node opens and closes then).
+    image_division : (I,) int
+        The division of each image's time (:func:`planner.feasibility.division_of`, as its
+        footprint's light was taken).
     image_pan_deg, image_tilt_deg : (I,) float
     image_sun_in_site : (I, 3) float
         Unit sun direction at each image's time, site frame.
@@ -54,7 +58,9 @@ def instance_of_images(instance: Instance, *, image_site: np.ndarray, image_t_s:
     pan = np.asarray(image_pan_deg, dtype=float).reshape(-1)
     tilt = np.asarray(image_tilt_deg, dtype=float).reshape(-1)
     sun = np.asarray(image_sun_in_site, dtype=float).reshape(-1, 3)
-    for name, arr in (("image_t_s", t_s), ("image_pan_deg", pan), ("image_tilt_deg", tilt),
+    division = np.asarray(image_division, dtype=np.int64).reshape(-1)
+    for name, arr in (("image_t_s", t_s), ("image_division", division),
+                      ("image_pan_deg", pan), ("image_tilt_deg", tilt),
                       ("image_sun_in_site", sun)):
         if arr.shape[0] != n:
             raise ValueError(f"{name} holds {arr.shape[0]} rows for {n} images")
@@ -62,10 +68,10 @@ def instance_of_images(instance: Instance, *, image_site: np.ndarray, image_t_s:
         raise ValueError(f"image_site out of range 0..{instance.n_sites - 1}")
     if not np.all(np.isfinite(t_s)):
         raise ValueError("image_t_s must be finite mission times")
+    if n and (division.min() < 0 or division.max() >= instance.n_divisions):
+        raise ValueError(f"image_division out of range 0..{instance.n_divisions - 1}")
     norm = np.linalg.norm(sun, axis=1, keepdims=True)
     sun = np.divide(sun, norm, out=np.zeros_like(sun), where=norm > 0)
-    division = np.clip((t_s // instance.division_length_s).astype(np.int64), 0,
-                       instance.n_divisions - 1)
     z = instance.n_ratings
     return replace(
         instance, node_division=division, node_site=site, node_open_s=t_s.copy(),

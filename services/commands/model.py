@@ -232,11 +232,8 @@ def _ranking(rows: list[dict], out: Path, scenario: str, table: dict) -> str:
     labels = [r["plan"] for r in rows]
     got = [float(r.get("coverage_achievable_pct", 0.0)) for r in rows]
     pred = [float(r["model_predicted_pct"]) for r in rows]
-    # OPTWIND's value over the plans it scores (the full view set credits no patch)
-    scored = [(float(r["model_value_pct"]), g) for r, g in zip(rows, got, strict=True)
-              if r.get("model_value_pct") is not None and np.isfinite(r["model_value_pct"])]
-    rho_model = rank_correlation(pred, got)
-    rho_optw = rank_correlation([v for v, _ in scored], [g for _, g in scored])
+    optw = [float(r["model_value_pct"]) for r in rows]  # NaN for the full view set
+    rho_model, rho_optw = rank_correlation(pred, got), rank_correlation(optw, got)
     path = plot_ranking(labels, pred, got, out / "ranking.png",
                         title=f"{scenario}: predicted against reconstructed achievable coverage, "
                               f"Spearman {rho_model:.2f} over {len(rows)} plans")

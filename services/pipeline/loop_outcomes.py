@@ -126,7 +126,7 @@ def campaign_outcomes(out_dir: Path, *, on_skip: Callable[[str], None]) -> list[
                                               prep.instance.n_patches),
                            coverage_achievable_pct=float(fig.get("coverage_achievable_pct")
                                                          or 0.0),
-                           optwind_pct=float(loop.get("model_value_pct", np.nan)),
+                           optwind_pct=_optwind_pct(loop.get("model_value_pct")),
                            pairs=(None if not pin else
                                   np.asarray(pin, dtype=np.int64).reshape(-1, 3))))
     return got
@@ -180,11 +180,14 @@ def table_outcomes(out_dir: Path, *, on_skip: Callable[[str], None]) -> list[Any
                            model=np.asarray(model, dtype=np.int64), coverage=cov,
                            coverage_achievable_pct=float(row.get("coverage_achievable_pct")
                                                          or 0.0),
-                           # None: a reference OPTWIND does not score (the full view set)
-                           optwind_pct=float(row.get("model_value_pct") if
-                                             row.get("model_value_pct") is not None else np.nan),
+                           optwind_pct=_optwind_pct(row.get("model_value_pct")),
                            pairs=pairs))
     return got
+
+
+def _optwind_pct(value: Any) -> float:
+    """A row's OPTWIND value; NaN where it has none (the full view set's ``null``)."""
+    return float("nan") if value is None else float(value)
 
 
 def _full_view_instance(prep: Any, where: str, on_skip: Callable[[str], None]) -> Any:

@@ -189,6 +189,7 @@ def images_instance(prep: Any, images: list[Any]) -> Any:
     instance_of_images`): each image's footprint on the prior (:mod:`planner.recon.footprint`,
     lit as at its division's centre, as the instance's own images are without lighting
     samples) and the sun at its own time."""
+    from planner.feasibility import division_of
     from planner.model.photometry import PhotometryParams
     from planner.recon.footprint import image_footprints, lit_rows_of, shade_shown
     from planner.recon.image_set import instance_of_images
@@ -204,8 +205,7 @@ def images_instance(prep: Any, images: list[Any]) -> Any:
     t_s = np.array([img.t_s for img in images], dtype=float)
     pan = np.array([img.pan_deg for img in images], dtype=float)
     tilt = np.array([img.tilt_deg for img in images], dtype=float)
-    division = np.clip((t_s // inst.division_length_s).astype(np.int64), 0,
-                       inst.n_divisions - 1)
+    division = np.array([division_of(inst, t) for t in t_s.tolist()], dtype=np.int64)
     shade = shade_shown(PhotometryParams.for_body(s.body), np.asarray(geo.patch_normal)[:, 2])
     rows, row_of = lit_rows_of(np.asarray(geo.incidence_deg), inst.division_sun_up, None, None,
                                division, t_s, t_s, np.zeros_like(t_s), shade=shade)
@@ -217,7 +217,8 @@ def images_instance(prep: Any, images: list[Any]) -> Any:
         fov_v_deg=s.camera.fov_v_deg)
     sun = (np.asarray(convert.sun_of(s, prep.scenario_path).directions_in_site(t_s), float)
            if site.size else np.zeros((0, 3)))
-    return instance_of_images(inst, image_site=site, image_t_s=t_s, image_pan_deg=pan,
+    return instance_of_images(inst, image_site=site, image_t_s=t_s, image_division=division,
+                              image_pan_deg=pan,
                               image_tilt_deg=tilt, image_sun_in_site=sun, foot_ptr=ptr,
                               foot_patch=foot, service_s=s.camera.imaging_time_s)
 
